@@ -56,7 +56,7 @@ class GaitSpec:
     duty: float = 0.5
     offsets: tuple[float, float, float, float] = GAIT_OFFSETS["trot"]
     forward_speed: float = 0.6
-    base_height: float = 0.30
+    base_height: float = 0.27
     foot_clearance: float = 0.08
 
     def __post_init__(self):
@@ -93,11 +93,11 @@ class GaitSpec:
 
 # Defaults per gait for a Go2 (WTW ranges: 2-4 Hz, duty 0.5; clearance 6-10 cm for trots).
 GAIT_DEFAULTS: dict[str, dict] = {
-    "trot": dict(stride_hz=2.5, duty=0.5, forward_speed=0.6, base_height=0.30, foot_clearance=0.08),
-    "pace": dict(stride_hz=2.5, duty=0.5, forward_speed=0.5, base_height=0.30, foot_clearance=0.08),
-    "bound": dict(stride_hz=2.5, duty=0.45, forward_speed=0.6, base_height=0.30, foot_clearance=0.08),
-    "pronk": dict(stride_hz=2.0, duty=0.45, forward_speed=0.3, base_height=0.30, foot_clearance=0.08),
-    "walk": dict(stride_hz=1.5, duty=0.7, forward_speed=0.3, base_height=0.30, foot_clearance=0.06),
+    "trot": dict(stride_hz=2.5, duty=0.5, forward_speed=0.6, base_height=0.27, foot_clearance=0.08),
+    "pace": dict(stride_hz=2.5, duty=0.5, forward_speed=0.5, base_height=0.27, foot_clearance=0.08),
+    "bound": dict(stride_hz=2.5, duty=0.45, forward_speed=0.6, base_height=0.27, foot_clearance=0.08),
+    "pronk": dict(stride_hz=2.0, duty=0.45, forward_speed=0.3, base_height=0.27, foot_clearance=0.08),
+    "walk": dict(stride_hz=1.5, duty=0.7, forward_speed=0.3, base_height=0.27, foot_clearance=0.06),
 }
 
 
