@@ -9,6 +9,10 @@ import sys
 
 # Modules that add subcommands; each defines register(subparsers).
 COMMAND_MODULES = (
+    "maroesl_jax.rewards.commands",
+    "maroesl_jax.design.commands",
+    "maroesl_jax.video.commands",
+    "maroesl_jax.evaluation.commands",
 )
 
 

@@ -20,7 +20,7 @@ GAIT_OFFSETS: dict[str, tuple[float, float, float, float]] = {
     "pace": (0.0, 0.5, 0.0, 0.5),
     "bound": (0.0, 0.0, 0.5, 0.5),
     "pronk": (0.0, 0.0, 0.0, 0.0),
-    "walk": (0.0, 0.5, 0.75, 0.25),
+    "walk": (0.0, 0.5, 0.25, 0.75),  # touchdowns FL, RR, FR, RL: lateral sequence
 }
 GAIT_NAMES = tuple(GAIT_OFFSETS)
 # "hop" is what users often call a pronk.

@@ -1,0 +1,74 @@
+"""`maroesl` subcommands of the reward package: check-reward, reward-doc, reward-template."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _read_source(path: str) -> str:
+    if path == "-":
+        return sys.stdin.read()
+    with open(path, encoding="utf-8") as f:
+        return f.read()
+
+
+def check_reward(args: argparse.Namespace) -> int:
+    from maroesl_jax.rewards.compiler import RewardCompileError, compile_reward
+
+    try:
+        source = _read_source(args.file)
+    except OSError as e:
+        print(f"cannot read reward file {args.file!r}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    try:
+        fn = compile_reward(source, timeout_s=args.timeout)
+    except RewardCompileError as e:
+        print(str(e), file=sys.stderr)
+        return 1
+    print(f"reward OK ({fn.name}): {len(fn.component_names)} components")
+    for name in fn.component_names:
+        print(f"  {name}")
+    return 0
+
+
+def reward_doc(args: argparse.Namespace) -> int:
+    from maroesl_jax.rewards.compiler import reward_prompt_doc
+
+    print(reward_prompt_doc())
+    return 0
+
+
+def reward_template(args: argparse.Namespace) -> int:
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.rewards.templates import reward_source
+
+    overrides = {k: v for k, v in (("stride_hz", args.stride_hz), ("duty", args.duty),
+                                   ("forward_speed", args.speed)) if v is not None}
+    try:
+        spec = GaitSpec.for_gait(args.gait, **overrides)
+    except ValueError as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    sys.stdout.write(reward_source(spec))
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("check-reward", help="compile a reward source file and list its components",
+                              description="Compile one reward source (the format a VLM writes) through the sandboxed "
+                                          "compiler. Prints the component names and exits 0, or prints why the "
+                                          "source was rejected and exits 1.")
+    p.add_argument("file", help="reward source file, or - for stdin (a model reply with a ``` block works too)")
+    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit of the sandboxed check, seconds")
+    p.set_defaults(handler=check_reward)
+
+    p = subparsers.add_parser("reward-doc", help="print the reward format and RewardState documentation shown to a VLM")
+    p.set_defaults(handler=reward_doc)
+
+    p = subparsers.add_parser("reward-template", help="print the built-in reward source for a gait")
+    p.add_argument("gait", help="trot, pace, bound, pronk or walk (aliases like hop work)")
+    p.add_argument("--stride-hz", type=float, default=None)
+    p.add_argument("--duty", type=float, default=None)
+    p.add_argument("--speed", type=float, default=None, help="forward speed, m/s")
+    p.set_defaults(handler=reward_template)
