@@ -1,0 +1,136 @@
+"""CLI: `maroesl analyze VIDEO` and `maroesl demo-clips --out DIR`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _crop(text: str) -> tuple[int, int, int, int]:
+    try:
+        parts = tuple(int(v) for v in text.replace("x", ",").split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--crop wants X,Y,W,H in source pixels, got {text!r}") from None
+    if len(parts) != 4:
+        raise argparse.ArgumentTypeError(f"--crop wants 4 integers X,Y,W,H, got {text!r}")
+    return parts  # type: ignore[return-value]
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size wants WIDTHxHEIGHT, e.g. 320x240, got {text!r}") from None
+    return w, h
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "analyze", help="frames for the VLM and the gait (class, stride frequency) of one video",
+        description="Read a clip, pick K frames by motion (and K uniformly, the baseline), and "
+                    "estimate the gait from optical flow. Prints a summary and writes the "
+                    "comparison figure, or prints one JSON object with --json.")
+    p.add_argument("video", help="the clip (any container/codec OpenCV's FFmpeg reads)")
+    p.add_argument("--k", type=int, default=16, help="frames to select (default 16; SDS uses 64)")
+    p.add_argument("--gait", default=None, help="gait class hint (trot, pace, bound, pronk, walk); "
+                                                 "replaces the estimated class, keeps the measured stride")
+    p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
+    p.add_argument("--start", type=float, default=None, help="start of the part to analyse, s")
+    p.add_argument("--end", type=float, default=None, help="end of the part to analyse, s")
+    p.add_argument("--crop", type=_crop, default=None, help="crop box X,Y,W,H in source pixels")
+    p.add_argument("--figure", default=None, help="where to write the comparison figure "
+                                                  "(default: <video stem>_selection.png in the current directory)")
+    p.add_argument("--grid", default=None, help="also write the motion-aware frame grid (PNG) here")
+    p.add_argument("--sds-grid", default=None, help="also write the SDS baseline grid: 64 uniformly "
+                                                    "sampled frames (fewer if the clip is shorter)")
+    p.add_argument("--camera-motion", choices=("median", "affine", "none"), default="median",
+                   help="camera-motion compensation before scoring (default median)")
+    p.set_defaults(handler=run_analyze)
+
+    d = subparsers.add_parser(
+        "demo-clips", help="render synthetic Go2 clips (trot, pace, bound, pronk) with ground truth",
+        description="Render side-view clips of the Go2 playing kinematic reference gaits, each "
+                    "with a JSON ground truth (gait spec, contacts, swing phases, 2D keypoints).")
+    d.add_argument("--out", required=True, help="output directory")
+    d.add_argument("--gaits", default="trot,pace,bound,pronk", help="comma-separated gaits")
+    d.add_argument("--seconds", type=float, default=5.0)
+    d.add_argument("--fps", type=float, default=30.0)
+    d.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
+    d.add_argument("--pan", action="store_true", help="pan the camera to follow the robot")
+    d.add_argument("--noise", type=float, default=2.0, help="Gaussian pixel noise (0-255 units)")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(handler=run_demo_clips)
+
+
+def run_analyze(args) -> int:
+    from maroesl_jax.video import analysis, grid, io as vio, flow as flowlib, selection
+    from maroesl_jax.gait import canonical_gait
+    try:
+        if args.gait is not None:
+            canonical_gait(args.gait)
+        if args.k < 1:
+            raise ValueError(f"--k must be >= 1, got {args.k}")
+        clip = vio.read_video(args.video, start=args.start, end=args.end, crop=args.crop)
+        config = analysis.AnalysisConfig(camera=flowlib.CameraMotionConfig(method=args.camera_motion))
+        result, _ = analysis.analyze_clip(clip, k=args.k, gait_hint=args.gait, config=config)
+    except (vio.VideoError, ValueError) as e:
+        print(f"maroesl analyze: {e}", file=sys.stderr)
+        return 2
+    if args.grid:
+        grid.save_png(args.grid, grid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
+    if args.sds_grid:
+        sds = selection.uniform_indices(clip.n_frames, min(selection.SDS_NUM_FRAMES, clip.n_frames))
+        grid.save_png(args.sds_grid, grid.make_grid(clip.frames, sds, fps=clip.fps))
+    if args.json:
+        print(json.dumps(result.to_json_dict()))
+        return 0
+    figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
+    img = grid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
+                                 result.frames_uniform, result.selection_reasons, fps=clip.fps,
+                                 title=f"{Path(args.video).name}: motion score and selected frames")
+    grid.save_png(figure, img)
+    print(summary_text(result))
+    print(f"comparison figure: {figure}")
+    if args.grid:
+        print(f"frame grid: {args.grid}")
+    if args.sds_grid:
+        print(f"SDS grid: {args.sds_grid}")
+    return 0
+
+
+def summary_text(r) -> str:
+    speed = ("n/a (camera does not show the subject's advance)" if r.speed_body_lengths_per_s is None
+             else f"{r.speed_body_lengths_per_s:.2f} body lengths/s, {r.direction.replace('_', ' ')}")
+    gait = r.gait + (" (from --gait)" if r.gait_from_hint else f" (confidence {r.gait_confidence:.2f})")
+    if r.gait == "symmetric":
+        gait += "; trot and pace cannot be told apart here, the spec uses " + r.gait_spec.name
+    lines = [
+        f"video:     {r.path}  ({r.n_frames} frames, {r.fps:.3g} fps, {r.duration_s:.2f} s"
+        + (f", {r.n_corrupt} corrupt frames skipped" if r.n_corrupt else "") + ")",
+        f"gait:      {gait}",
+        f"stride:    {r.stride_hz:.2f} Hz (confidence {r.stride_confidence:.2f})",
+        f"speed:     {speed}",
+        f"camera:    {'moving' if r.camera_moving_fraction > 0.5 else 'static'} "
+        f"({100 * r.camera_moving_fraction:.0f} % of frame pairs compensated)",
+        f"frames (motion-aware, K={len(r.frames_motion)}): {list(r.frames_motion)}",
+        f"frames (uniform,      K={len(r.frames_uniform)}): {list(r.frames_uniform)}",
+        f"gait spec: {r.gait_spec}",
+    ]
+    return "\n".join(lines)
+
+
+def run_demo_clips(args) -> int:
+    from maroesl_jax.video import demo_clips
+    from maroesl_jax.gait import canonical_gait
+    try:
+        gaits = [canonical_gait(g) for g in args.gaits.split(",") if g.strip()]
+        out = demo_clips.write_demo_clips(args.out, gaits=gaits, seconds=args.seconds, size=args.size,
+                                          seed=args.seed, pan=args.pan, noise=args.noise, fps=args.fps)
+    except (ValueError, RuntimeError) as e:
+        print(f"maroesl demo-clips: {e}", file=sys.stderr)
+        return 2
+    for gait, paths in out.items():
+        print(f"{gait}: {paths['video']}  (ground truth {paths['truth']})")
+    return 0

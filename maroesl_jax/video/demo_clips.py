@@ -1,0 +1,622 @@
+"""Synthetic demo clips with known ground truth: a Go2 playing a kinematic reference gait.
+
+The pipeline has three pure parts and one impure edge:
+1. `reference_motion(spec, times)`: per-foot clocks from the GaitSpec (offsets, duty), foot
+   trajectories in the world (stance feet stay put, swing feet follow a minimum-jerk arc), and
+   a base that moves forward at `spec.forward_speed`, sinks when legs are loaded, rises on
+   flights (ballistic apex) and pitches/rolls with the front/rear and left/right load balance.
+2. `leg_ik(foot_in_hip, left)`: closed-form inverse kinematics of one Go2 leg (abduction, thigh,
+   knee), from the link geometry in `env.constants`.
+3. `camera_track(...)`: a side camera looking along +y (the robot walks along +x, left to
+   right in the image), static or panning, with its pinhole projection.
+4. `render_demo_clip(...)`: sets qpos kinematically, calls mj_forward (no dynamics), renders
+   with mujoco.Renderer, composites the backdrop, adds noise, writes the video and returns
+   the ground truth (also written as JSON next to the clip).
+
+Rendering needs headless OpenGL: MUJOCO_GL=egl or osmesa, set before mujoco is imported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+from typing import Sequence
+
+if not os.environ.get("DISPLAY"):
+    # Headless machines: choose a software/EGL context before mujoco picks GLFW. Has no effect
+    # when mujoco was already imported; `_make_renderer` then explains what to set.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+import cv2
+import numpy as np
+
+from maroesl_jax.env import constants as go2
+from maroesl_jax.gait import FEET, GaitSpec
+
+GRAVITY = 9.81
+DEMO_GAITS = ("trot", "pace", "bound", "pronk")
+# Whole-body length of the Go2 seen from the side (tail of the trunk box to the nose), m.
+BODY_LENGTH_M = 0.1881 + 0.335 + 0.03  # = analysis.GO2_BODY_LENGTH_M
+# Hip (thigh-joint) positions in the base frame, feet FL, FR, RL, RR.
+_HIP_X = np.array([go2.HIP_OFFSET_X, go2.HIP_OFFSET_X, -go2.HIP_OFFSET_X, -go2.HIP_OFFSET_X])
+_HIP_Y = np.array([go2.HIP_OFFSET_Y, -go2.HIP_OFFSET_Y, go2.HIP_OFFSET_Y, -go2.HIP_OFFSET_Y])
+_LEFT = np.array([True, False, True, False])
+_THIGH_Y = np.where(_LEFT, go2.THIGH_OFFSET_Y, -go2.THIGH_OFFSET_Y)
+
+
+# ----------------------------------------------------------------------------- kinematics
+
+@dataclasses.dataclass(frozen=True)
+class BodyMotionConfig:
+    """How much the base moves with the legs (m, rad). The flight arc is ballistic."""
+
+    compression: float = 0.02       # base sinks this much at mid-stance of a fully loaded stride
+    pitch_per_load: float = 0.12    # rad of nose-down pitch per unit front-minus-rear load
+    roll_per_load: float = 0.06     # rad of roll per unit left-minus-right load
+    ballistic_flight: bool = True   # add the g*T^2/8 apex of each all-feet-in-air phase
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceMotion:
+    """A kinematic reference gait sampled at `t` (seconds). Feet are FL, FR, RL, RR."""
+
+    t: np.ndarray               # [T]
+    phase: np.ndarray           # [T] global gait clock, cycles in [0, 1)
+    foot_phase: np.ndarray      # [T, 4] each foot's own clock, cycles; stance while < duty
+    contact: np.ndarray         # [T, 4] bool
+    swing_progress: np.ndarray  # [T, 4] in [0, 1) during swing, NaN during stance
+    base_pos: np.ndarray        # [T, 3] world
+    base_rpy: np.ndarray        # [T, 3] roll, pitch, yaw
+    base_quat: np.ndarray       # [T, 4] (w, x, y, z)
+    foot_world: np.ndarray      # [T, 4, 3] foot-centre targets in the world
+    joint_angles: np.ndarray    # [T, 12] FL, FR, RL, RR x (hip, thigh, calf)
+
+
+def _min_jerk(s: np.ndarray) -> np.ndarray:
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+def _foot_clocks(spec: GaitSpec, phase: np.ndarray):
+    """Per-foot clock, stance flag, stance progress and swing progress for global phases."""
+    foot_phase = (phase[..., None] + np.asarray(spec.offsets)) % 1.0
+    stance = foot_phase < spec.duty
+    stance_s = np.where(stance, foot_phase / spec.duty, 0.0)
+    swing_s = np.where(stance, 0.0, (foot_phase - spec.duty) / (1.0 - spec.duty))
+    return foot_phase, stance, stance_s, swing_s
+
+
+def _base_profile(spec: GaitSpec, cfg: BodyMotionConfig, phase: np.ndarray):
+    """Base height offset, pitch and roll as periodic functions of the global phase.
+
+    Leg load is a half-sine over each stance; the base sinks with the mean load, pitches with
+    front-minus-rear load and rolls with left-minus-right load, so a trot stays level, a pace
+    rolls, a bound pitches and a pronk bobs, as their load patterns dictate.
+    """
+    grid = (np.arange(2048) + 0.5) / 2048
+    _, stance, stance_s, _ = _foot_clocks(spec, grid)
+    load = np.where(stance, np.sin(np.pi * stance_s), 0.0)        # [G, 4]
+    mean_load = load.mean(axis=1)
+    z = -cfg.compression * (mean_load - mean_load.mean()) / max(float(mean_load.max()), 1e-6)
+    if cfg.ballistic_flight:
+        z = z + _flight_arc(stance.any(axis=1), spec.stride_hz)
+    front_minus_rear = load[:, :2].mean(1) - load[:, 2:].mean(1)
+    left_minus_right = load[:, [0, 2]].mean(1) - load[:, [1, 3]].mean(1)
+    pitch = cfg.pitch_per_load * front_minus_rear
+    roll = -cfg.roll_per_load * left_minus_right
+    idx = np.floor((phase % 1.0) * len(grid)).astype(int) % len(grid)
+    return z[idx], pitch[idx], roll[idx]
+
+
+def _flight_arc(any_stance: np.ndarray, stride_hz: float) -> np.ndarray:
+    """Parabolic rise of the base during each all-feet-in-air interval of a periodic grid."""
+    n = len(any_stance)
+    arc = np.zeros(n)
+    if any_stance.all() or not any_stance.any():
+        return arc
+    start = int(np.argmax(any_stance))  # rotate so the grid starts in stance
+    rolled = np.roll(~any_stance, -start)
+    i = 0
+    while i < n:
+        if rolled[i]:
+            j = i
+            while j < n and rolled[j]:
+                j += 1
+            duration = (j - i) / n / stride_hz
+            apex = GRAVITY * duration ** 2 / 8.0
+            p = (np.arange(i, j) - i + 0.5) / (j - i)
+            arc_part = 4.0 * apex * p * (1.0 - p)
+            arc[(np.arange(i, j) + start) % n] = arc_part
+            i = j
+        else:
+            i += 1
+    return arc
+
+
+def rpy_to_quat(rpy: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) -> quaternion (w, x, y, z), ZYX convention."""
+    r, p, y = (rpy[..., i] / 2.0 for i in range(3))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy], axis=-1)
+
+
+def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) -> rotation matrix [.., 3, 3], R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+        np.stack([-sp, cp * sr, cp * cr], -1)], -2)
+
+
+def leg_ik(foot_in_hip: np.ndarray, left: np.ndarray | bool) -> np.ndarray:
+    """Joint angles (abduction, thigh, knee) placing the foot centre at `foot_in_hip`.
+
+    foot_in_hip: [..., 3], the foot in the hip body frame (base axes, origin at the hip
+    abduction joint). Closed form: abduction puts the foot in the leg plane, the knee angle
+    follows from the law of cosines on the thigh and the (slightly offset) calf, the thigh
+    angle aligns the leg with the target. Unreachable targets are clamped to full extension.
+    """
+    p = np.asarray(foot_in_hip, dtype=np.float64)
+    d = np.where(left, go2.THIGH_OFFSET_Y, -go2.THIGH_OFFSET_Y)
+    y, z = p[..., 1], p[..., 2]
+    rho2 = y * y + z * z
+    pz = -np.sqrt(np.maximum(rho2 - d * d, 1e-12))                 # foot height in the leg plane
+    q_hip = np.arctan2(z, y) - np.arctan2(pz, d)
+    q_hip = (q_hip + np.pi) % (2 * np.pi) - np.pi
+    px = p[..., 0]
+    l1 = go2.THIGH_LENGTH
+    cx, cz = go2.FOOT_OFFSET_X, -go2.CALF_LENGTH
+    lc = math.hypot(cx, cz)
+    beta = math.atan2(-cx, -cz)
+    reach2 = px * px + pz * pz
+    cos_k = np.clip((reach2 - l1 * l1 - lc * lc) / (2 * l1 * lc), -1.0, 1.0)
+    q_knee = -np.arccos(cos_k) - beta
+    # Leg vector with the thigh vertical: (0, -l1) + R(q_knee) c, in the (x, z) plane.
+    vx = cx * np.cos(q_knee) + cz * np.sin(q_knee)
+    vz = -l1 - cx * np.sin(q_knee) + cz * np.cos(q_knee)
+    q_thigh = np.arctan2(-px, -pz) - np.arctan2(-vx, -vz)
+    return np.stack([q_hip, q_thigh, q_knee], axis=-1)
+
+
+def leg_fk(q: np.ndarray, left: np.ndarray | bool) -> np.ndarray:
+    """Foot centre in the hip body frame for joint angles (abduction, thigh, knee); inverse of leg_ik."""
+    q = np.asarray(q, dtype=np.float64)
+    qh, qt, qk = q[..., 0], q[..., 1], q[..., 2]
+    d = np.where(left, go2.THIGH_OFFSET_Y, -go2.THIGH_OFFSET_Y)
+    cx, cz = go2.FOOT_OFFSET_X, -go2.CALF_LENGTH
+    # In the leg plane: rotate the calf by the knee, add the thigh, rotate by the thigh angle.
+    vx = cx * np.cos(qk) + cz * np.sin(qk)
+    vz = -go2.THIGH_LENGTH - cx * np.sin(qk) + cz * np.cos(qk)
+    px = vx * np.cos(qt) + vz * np.sin(qt)
+    pz = -vx * np.sin(qt) + vz * np.cos(qt)
+    y = d * np.cos(qh) - pz * np.sin(qh)
+    z = d * np.sin(qh) + pz * np.cos(qh)
+    return np.stack([px, y, z], axis=-1)
+
+
+def reference_motion(spec: GaitSpec, times: np.ndarray, x0: float = 0.0,
+                     body: BodyMotionConfig = BodyMotionConfig()) -> ReferenceMotion:
+    """The kinematic reference gait of `spec` at `times` (s). Pure function of its inputs.
+
+    Stance feet are fixed in the world: the stance stroke is L = v * duty / f, so the foot's
+    rearward sweep relative to the hip exactly cancels the base's advance. Swing feet move
+    forward by L relative to the hip on a minimum-jerk profile and lift `foot_clearance`.
+    """
+    t = np.asarray(times, dtype=np.float64)
+    v, f = spec.forward_speed, spec.stride_hz
+    phase = (t * f) % 1.0
+    foot_phase, stance, stance_s, swing_s = _foot_clocks(spec, phase)
+    stroke = v * spec.duty / f
+    rel_x = np.where(stance, stroke / 2 - stroke * stance_s, -stroke / 2 + stroke * _min_jerk(swing_s))
+    lift = np.where(stance, 0.0, 64.0 * swing_s ** 3 * (1.0 - swing_s) ** 3)
+    base_x = x0 + v * t
+    foot_world = np.stack([
+        base_x[:, None] + _HIP_X[None, :] + go2.FOOT_OFFSET_X + rel_x,
+        np.broadcast_to(_HIP_Y + _THIGH_Y, rel_x.shape),
+        go2.FOOT_RADIUS + spec.foot_clearance * lift], axis=-1)
+    dz, pitch, roll = _base_profile(spec, body, phase)
+    base_pos = np.stack([base_x, np.zeros_like(t), spec.base_height + dz], axis=-1)
+    rpy = np.stack([roll, pitch, np.zeros_like(t)], axis=-1)
+    rot = rpy_to_matrix(rpy)                                        # [T, 3, 3]
+    foot_in_base = np.einsum("tji,tfj->tfi", rot, foot_world - base_pos[:, None, :])
+    hip_in_base = np.stack([_HIP_X, _HIP_Y, np.zeros(4)], axis=-1)
+    q = leg_ik(foot_in_base - hip_in_base[None], _LEFT[None, :])    # [T, 4, 3]
+    swing_progress = np.where(stance, np.nan, swing_s)
+    return ReferenceMotion(t=t, phase=phase, foot_phase=foot_phase, contact=stance,
+                           swing_progress=swing_progress, base_pos=base_pos, base_rpy=rpy,
+                           base_quat=rpy_to_quat(rpy), foot_world=foot_world,
+                           joint_angles=q.reshape(len(t), 12))
+
+
+# ----------------------------------------------------------------------------- camera
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """Side camera on the -y side, looking along +y (the robot walks along +x: left to right).
+
+    mode: "static" (fixed, frames the whole path), "pan" (fixed position, rotates to follow
+    the robot with a lag and a slow sway: the background sweeps across the image, as in
+    hand-held or tripod-panned footage), or "track" (translates with the robot, like a dolly
+    shot: background parallax, which a global-motion model removes only partly).
+    """
+
+    mode: str = "static"
+    distance: float | None = None   # m; None: fit the path (static), 2.0 m (pan), 1.7 m (track)
+    height: float = 0.30            # lookat height, m
+    elevation_deg: float = -6.0
+    follow: float = 0.85            # fraction of the robot's advance the pan/track follows
+    sway_m: float = 0.08            # sway of the followed point, m
+    sway_hz: float = 0.35
+
+    def __post_init__(self):
+        if self.mode not in ("static", "pan", "track"):
+            raise ValueError(f"CameraConfig.mode must be 'static', 'pan' or 'track', got {self.mode!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraPath:
+    """Per-frame free-camera parameters (mujoco.MjvCamera): lookat [T, 3], distance,
+    azimuth and elevation [T] (degrees)."""
+
+    lookat: np.ndarray
+    distance: np.ndarray
+    azimuth: np.ndarray
+    elevation: np.ndarray
+
+
+def camera_path(cfg: CameraConfig, base_x: np.ndarray, t: np.ndarray, aspect: float,
+                fovy_deg: float) -> CameraPath:
+    """Where the camera is and looks at each frame of a clip."""
+    n = len(t)
+    path_mid = 0.5 * (base_x[0] + base_x[-1]) + 0.05
+    el = np.full(n, cfg.elevation_deg)
+    if cfg.mode == "static":
+        span = abs(base_x[-1] - base_x[0]) + BODY_LENGTH_M + 0.9
+        half_w = math.tan(math.radians(fovy_deg) / 2) * aspect
+        distance = cfg.distance or max(1.4, span / (2 * half_w))
+        lookat = np.stack([np.full(n, path_mid), np.zeros(n), np.full(n, cfg.height)], -1)
+        return CameraPath(lookat, np.full(n, distance), np.full(n, 90.0), el)
+    target_x = path_mid + cfg.follow * (base_x - path_mid) + cfg.sway_m * np.sin(2 * np.pi * cfg.sway_hz * t)
+    target = np.stack([target_x, np.zeros(n), np.full(n, cfg.height)], -1)
+    if cfg.mode == "track":
+        return CameraPath(target, np.full(n, cfg.distance or 1.7), np.full(n, 90.0), el)
+    distance = cfg.distance or 2.0
+    e = math.radians(cfg.elevation_deg)
+    eye = np.array([path_mid, -distance * math.cos(e), cfg.height - distance * math.sin(e)])
+    d = target - eye
+    dist = np.linalg.norm(d, axis=1)
+    az = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+    elev = np.degrees(np.arcsin(d[:, 2] / dist))
+    return CameraPath(target, dist, az, elev)
+
+
+@dataclasses.dataclass(frozen=True)
+class PinholeCamera:
+    """World->pixel projection of one rendered frame (from mujoco's mjvGLCamera)."""
+
+    pos: np.ndarray      # [3]
+    forward: np.ndarray  # [3] unit
+    up: np.ndarray       # [3] unit
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """[..., 3] world points -> [..., 2] pixel (u right, v down)."""
+        right = np.cross(self.forward, self.up)
+        d = np.asarray(points) - self.pos
+        depth = d @ self.forward
+        u = self.cx + self.fx * (d @ right) / depth
+        v = self.cy - self.fy * (d @ self.up) / depth
+        return np.stack([u, v], axis=-1)
+
+    def to_dict(self) -> dict:
+        return dict(pos=self.pos.tolist(), forward=self.forward.tolist(), up=self.up.tolist(),
+                    fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy)
+
+
+def _gl_pinhole(scene, width: int, height: int) -> PinholeCamera:
+    """Mono pinhole camera from the scene's two eye cameras (their mean; no stereo is used)."""
+    cams = [scene.camera[0], scene.camera[1]]
+    pos = np.mean([np.array(c.pos) for c in cams], axis=0)
+    fwd = np.mean([np.array(c.forward) for c in cams], axis=0)
+    up = np.mean([np.array(c.up) for c in cams], axis=0)
+    fwd, up = fwd / np.linalg.norm(fwd), up / np.linalg.norm(up)
+    c0 = cams[0]
+    half_h = (c0.frustum_top - c0.frustum_bottom) / 2.0
+    fy = (height / 2.0) * c0.frustum_near / half_h
+    cy = height / 2.0 + fy * (c0.frustum_top + c0.frustum_bottom) / 2.0 / c0.frustum_near
+    cx = width / 2.0 - fy * c0.frustum_center / c0.frustum_near
+    return PinholeCamera(pos=pos, forward=fwd, up=up, fx=fy, fy=fy, cx=cx, cy=cy)
+
+
+# ----------------------------------------------------------------------------- backdrop
+
+@dataclasses.dataclass(frozen=True)
+class Backdrop:
+    """What is seen behind the robot.
+
+    sky: "model" (the model's skybox), an (r, g, b) colour in [0, 1], or "texture" (a seeded
+    procedural pattern on a wall `wall_distance` m behind the robot, which scrolls with pans).
+    floor_rgb: None (the model's floor) or an (r, g, b) tint of the floor material.
+    """
+
+    sky: str | tuple[float, float, float] = "texture"
+    floor_rgb: tuple[float, float, float] | None = None
+    wall_distance: float = 2.5    # y of the wall (the robot walks along y = 0)
+    texture_seed: int = 0
+
+    def __post_init__(self):
+        if isinstance(self.sky, str) and self.sky not in ("model", "texture"):
+            raise ValueError(f"Backdrop.sky must be 'model', 'texture' or an (r, g, b) tuple, got {self.sky!r}")
+
+
+WALL_PX_PER_M = 120.0
+
+
+def _wall_texture(seed: int, height: int = 600, width: int = 2400) -> np.ndarray:
+    """A muted multi-scale blob pattern (BGR uint8) that optical flow can lock onto.
+
+    It tiles a wall of width / WALL_PX_PER_M metres (wrapping), seen through `_wall_view`.
+    """
+    rng = np.random.default_rng(seed)
+    img = np.zeros((height, width, 3), np.float32)
+    for scale, weight in ((60, 0.5), (20, 0.3), (6, 0.2)):
+        small = rng.random((max(2, height // scale), max(2, width // scale), 3)).astype(np.float32)
+        small = 0.7 * small + 0.3 * small.mean(axis=2, keepdims=True)  # desaturate
+        img += weight * cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
+    base = np.array([0.70, 0.66, 0.60], np.float32)
+    img = base + 0.5 * (img - img.mean())
+    return (np.clip(img, 0, 1) * 255).astype(np.uint8)
+
+
+def _wall_view(texture: np.ndarray, pin: "PinholeCamera", width: int, height: int, wall_y: float) -> np.ndarray:
+    """The textured wall y = wall_y as this camera sees it (exact ray-plane intersection), so a
+    pan, a dolly or a tilt moves the backdrop with the right perspective."""
+    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    right = np.cross(pin.forward, pin.up)
+    rays = (pin.forward[None, None] + ((u - pin.cx) / pin.fx)[..., None] * right
+            - ((v - pin.cy) / pin.fy)[..., None] * pin.up)
+    s = (wall_y - pin.pos[1]) / np.maximum(rays[..., 1], 1e-6)
+    hit_x = pin.pos[0] + s * rays[..., 0]
+    hit_z = pin.pos[2] + s * rays[..., 2]
+    th, tw = texture.shape[:2]
+    # Offset so the texture's wrap seam sits far from the stage around x = 0.
+    map_x = np.mod((hit_x + 0.5 * tw / WALL_PX_PER_M) * WALL_PX_PER_M, tw).astype(np.float32)
+    map_y = np.mod(th - hit_z * WALL_PX_PER_M, th).astype(np.float32)
+    return cv2.remap(texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+
+
+# ----------------------------------------------------------------------------- rendering
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    size: tuple[int, int] = (320, 240)   # (width, height)
+    fps: float = 30.0
+    seconds: float = 5.0
+    noise_std: float = 2.0               # Gaussian pixel noise, in 0..255 units
+    shadows: bool = False                # shadows/reflections quadruple the CPU render time
+    codec: str = "mp4v"
+
+
+def _make_renderer(model, height: int, width: int):
+    import mujoco
+    from mujoco.rendering.classic import gl_context
+    gl_cls = getattr(gl_context, "GLContext", None)
+    if gl_cls is not None and "glfw" in gl_cls.__module__ and not os.environ.get("DISPLAY"):
+        raise RuntimeError(
+            "cannot render the demo clips: mujoco was imported with the GLFW backend and there is "
+            "no display. Set MUJOCO_GL=egl (or MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa) in the "
+            "environment before starting Python.")
+    if model.vis.global_.offwidth < width or model.vis.global_.offheight < height:
+        model.vis.global_.offwidth = max(width, model.vis.global_.offwidth)
+        model.vis.global_.offheight = max(height, model.vis.global_.offheight)
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as e:  # no usable GL context: say how to get one
+        raise RuntimeError(
+            f"cannot create an OpenGL context to render the demo clips ({e}); MUJOCO_GL is "
+            f"{os.environ.get('MUJOCO_GL', 'unset')!r}. Use MUJOCO_GL=egl, or install libosmesa6 and set "
+            f"MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa, before Python starts") from e
+
+
+def _keypoint_sources(model):
+    """(name, kind, id, local offset) for the base, hips, knees and feet of the Go2 model."""
+    import mujoco
+
+    def body(name):
+        i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0:
+            raise ValueError(f"the model has no body {name!r}; render_demo_clip needs the Go2 "
+                             f"body names of maroesl_jax.env.go2_model (base, FL_thigh, FL_calf, ...)")
+        return i
+
+    out = [("base", body("base"), np.zeros(3))]
+    for leg in FEET:
+        out.append((f"{leg}_hip", body(f"{leg}_thigh"), np.zeros(3)))
+        out.append((f"{leg}_knee", body(f"{leg}_calf"), np.zeros(3)))
+        out.append((f"{leg}_foot", body(f"{leg}_calf"),
+                    np.array([go2.FOOT_OFFSET_X, 0.0, -go2.CALF_LENGTH])))
+    return out
+
+
+def _tint_floor(model, rgb) -> None:
+    import mujoco
+    gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    if gid < 0:
+        gid = int(np.argmax(np.asarray(model.geom_type) == mujoco.mjtGeom.mjGEOM_PLANE))
+    mat = model.geom_matid[gid]
+    if mat >= 0:
+        model.mat_rgba[mat, :3] = rgb
+    model.geom_rgba[gid, :3] = rgb
+
+
+def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
+                     render: RenderConfig = RenderConfig(), camera: CameraConfig = CameraConfig(),
+                     backdrop: Backdrop = Backdrop(), body: BodyMotionConfig = BodyMotionConfig(),
+                     seed: int = 0, write_json: bool = True) -> dict:
+    """Render `spec` as a side-view clip at `path` and return its ground truth.
+
+    model: a mujoco.MjModel with the Go2 tree (defaults to go2_model.load_mj_model("full")).
+    The ground truth dict holds the GaitSpec, fps, n_frames, size, camera per frame, foot
+    contacts [T, 4], foot clocks and swing progress [T, 4], and pixel positions of the base,
+    hips, knees and feet [T, 2]. It is also written to `<path stem>.json` unless write_json
+    is False.
+    """
+    import mujoco
+    if model is None:
+        from maroesl_jax.env import go2_model
+        model = go2_model.load_mj_model(collision="full")
+    else:
+        model = _copy_model(model)
+    width, height = render.size
+    if width < 16 or height < 16:
+        raise ValueError(f"clip size must be at least 16x16 pixels, got {render.size}")
+    n = int(round(render.seconds * render.fps))
+    if n < 2:
+        raise ValueError(f"a clip needs at least 2 frames; got seconds={render.seconds}, fps={render.fps}")
+    t = np.arange(n) / render.fps
+    motion = reference_motion(spec, t, x0=-0.5 * spec.forward_speed * t[-1], body=body)
+    fovy = float(model.vis.global_.fovy)
+    cam_path = camera_path(camera, motion.base_pos[:, 0], t, width / height, fovy)
+    if backdrop.floor_rgb is not None:
+        _tint_floor(model, backdrop.floor_rgb)
+
+    rng = np.random.default_rng(seed)
+    data = mujoco.MjData(model)
+    free_cam = mujoco.MjvCamera()
+    free_cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    sources = _keypoint_sources(model)
+    composite = backdrop.sky != "model"
+    wall = _wall_texture(backdrop.texture_seed) if backdrop.sky == "texture" else None
+    sky_rgb = None if isinstance(backdrop.sky, str) else np.array(backdrop.sky[::-1]) * 255.0
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*render.codec), render.fps, (width, height))
+    if not writer.isOpened():
+        raise RuntimeError(f"OpenCV cannot write {path} with codec {render.codec!r}; try a .avi path "
+                           f"with codec 'MJPG'")
+    keypoints = {name: np.zeros((n, 2)) for name, _, _ in sources}
+    cams = []
+    renderer = _make_renderer(model, height, width)
+    try:
+        for i in range(n):
+            data.qpos[:3] = motion.base_pos[i]
+            data.qpos[3:7] = motion.base_quat[i]
+            data.qpos[7:19] = motion.joint_angles[i]
+            mujoco.mj_forward(model, data)
+            free_cam.lookat[:] = cam_path.lookat[i]
+            free_cam.distance = cam_path.distance[i]
+            free_cam.azimuth = cam_path.azimuth[i]
+            free_cam.elevation = cam_path.elevation[i]
+            renderer.disable_segmentation_rendering()
+            renderer.update_scene(data, camera=free_cam)
+            if not render.shadows:
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+            rgb = renderer.render()
+            pin = _gl_pinhole(renderer.scene, width, height)
+            bgr = rgb[:, :, ::-1].astype(np.float32)
+            if composite:
+                renderer.enable_segmentation_rendering()
+                renderer.update_scene(data, camera=free_cam)
+                seg = renderer.render()
+                sky = seg[:, :, 0] < 0
+                if wall is not None:
+                    back = _wall_view(wall, pin, width, height, backdrop.wall_distance).astype(np.float32)
+                else:
+                    back = np.broadcast_to(sky_rgb, bgr.shape)
+                bgr = np.where(sky[:, :, None], back, bgr)
+            if render.noise_std > 0:
+                bgr = bgr + rng.normal(0.0, render.noise_std, bgr.shape)
+            writer.write(np.clip(bgr, 0, 255).astype(np.uint8))
+            for name, bid, offset in sources:
+                world = data.xpos[bid] + data.xmat[bid].reshape(3, 3) @ offset
+                keypoints[name][i] = pin.project(world)
+            cams.append(pin.to_dict())
+    finally:
+        renderer.close()
+        writer.release()
+
+    truth = dict(
+        gait=spec.name, gait_spec=spec.to_dict(), fps=render.fps, n_frames=n,
+        size=[width, height], seconds=n / render.fps, camera_mode=camera.mode,
+        camera_distance=float(cam_path.distance.mean()), direction="left_to_right",
+        body_length_m=BODY_LENGTH_M,
+        speed_body_lengths_per_s=spec.forward_speed / BODY_LENGTH_M,
+        noise_std=render.noise_std, seed=seed, video=path.name,
+        time=t.tolist(),
+        contact=motion.contact.astype(int).tolist(),
+        foot_phase=np.round(motion.foot_phase, 6).tolist(),
+        swing_phase=[[None if math.isnan(x) else round(float(x), 6) for x in row]
+                     for row in motion.swing_progress],
+        keypoints_px={k: np.round(v, 3).tolist() for k, v in keypoints.items()},
+        keypoint_definitions=dict(
+            base="base body origin", hip="thigh (hip-pitch) joint, *_thigh body origin",
+            knee="knee joint, *_calf body origin", foot="foot sphere centre",
+            pixels="(u, v): u to the right, v down, origin at the top-left corner of the frame"),
+        base_pos=np.round(motion.base_pos, 6).tolist(),
+        joint_angles=np.round(motion.joint_angles, 6).tolist(),
+        cameras=cams,
+        feet=list(FEET),
+    )
+    if write_json:
+        path.with_suffix(".json").write_text(json.dumps(truth))
+    return truth
+
+
+def _copy_model(model):
+    import copy
+    return copy.copy(model)
+
+
+def load_ground_truth(video_path: str | os.PathLike) -> dict:
+    """Read the JSON ground truth written next to a demo clip."""
+    p = Path(video_path).with_suffix(".json")
+    if not p.exists():
+        raise FileNotFoundError(f"no ground truth next to {video_path}: expected {p}")
+    return json.loads(p.read_text())
+
+
+def demo_spec(gait: str, **overrides) -> GaitSpec:
+    """The spec a demo clip plays: the gait's defaults at a speed that keeps a static side
+    camera close enough for the legs to be a few pixels wide at 320x240."""
+    speeds = {"trot": 0.35, "pace": 0.3, "bound": 0.4, "pronk": 0.25, "walk": 0.2}
+    spec = GaitSpec.for_gait(gait)
+    fields = dict(forward_speed=speeds.get(spec.name, 0.3))
+    fields.update(overrides)
+    return GaitSpec.for_gait(spec.name, **fields)
+
+
+def write_demo_clips(out_dir: str | os.PathLike, gaits: Sequence[str] = DEMO_GAITS, seconds: float = 5.0,
+                     size: tuple[int, int] = (320, 240), seed: int = 0, pan: bool = False,
+                     noise: float = 2.0, fps: float = 30.0, model=None,
+                     backdrop: Backdrop = Backdrop()) -> dict[str, dict[str, Path]]:
+    """Render one clip per gait into out_dir: `<gait>.mp4` + `<gait>.json` (`<gait>_pan.*` with pan).
+
+    Returns {gait: {"video": path, "truth": path}}.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    render = RenderConfig(size=tuple(size), fps=fps, seconds=seconds, noise_std=noise)
+    cam = CameraConfig(mode="pan" if pan else "static")
+    result = {}
+    manifest = {}
+    for k, gait in enumerate(gaits):
+        spec = demo_spec(gait)
+        stem = f"{spec.name}_pan" if pan else spec.name
+        video = out / f"{stem}.mp4"
+        render_demo_clip(spec, video, model=model, render=render, camera=cam,
+                         backdrop=dataclasses.replace(backdrop, texture_seed=seed + k), seed=seed + k)
+        result[spec.name] = {"video": video, "truth": video.with_suffix(".json")}
+        manifest[spec.name] = dict(video=video.name, truth=video.with_suffix(".json").name,
+                                   gait_spec=spec.to_dict(), camera=cam.mode)
+    (out / ("manifest_pan.json" if pan else "manifest.json")).write_text(json.dumps(manifest, indent=1))
+    return result

@@ -1,0 +1,318 @@
+"""Reading a user's clip into frames the rest of the pipeline can trust.
+
+Real clips are messy: phone videos have variable frame rates, odd sizes, sometimes a gray or
+alpha channel, and a few packets that do not decode. `read_video` returns BGR uint8 frames at
+a working size (the long side at most `max_side`, aspect kept), their timestamps, and a count
+of the frames it had to skip. Every failure raises a `VideoError` subclass whose message names
+the file, the problem, and what to do about it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+# One stride at a slow walk takes about 1 s (dogs and horses walk at ~1 Hz strides; the Go2
+# walk default is 1.5 Hz). A clip shorter than this cannot show one full stride.
+WALKING_STRIDE_HZ = 1.0
+MIN_FRAMES = 8
+DEFAULT_MAX_SIDE = 320
+# Stop reading after this many failed decodes in a row: the stream has ended or is ruined.
+MAX_CONSECUTIVE_FAILURES = 16
+FALLBACK_FPS = 30.0
+
+
+class VideoError(ValueError):
+    """A clip that cannot be used. `path` is the file, `problem` a short machine-readable tag."""
+
+    def __init__(self, path, problem: str, message: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{path}: {message}")
+
+
+class VideoNotFoundError(VideoError, FileNotFoundError):
+    def __init__(self, path, message: str):
+        VideoError.__init__(self, path, "missing", message)
+
+
+class VideoDecodeError(VideoError):
+    def __init__(self, path, message: str):
+        super().__init__(path, "unreadable", message)
+
+
+class NoFramesError(VideoError):
+    def __init__(self, path, message: str):
+        super().__init__(path, "no_frames", message)
+
+
+class ClipTooShortError(VideoError):
+    def __init__(self, path, message: str):
+        super().__init__(path, "too_short", message)
+
+
+class BadTrimError(VideoError):
+    def __init__(self, path, message: str):
+        super().__init__(path, "bad_trim", message)
+
+
+@dataclasses.dataclass(frozen=True)
+class VideoClip:
+    """Decoded frames of one clip at the working size.
+
+    frames: [T, H, W, 3] uint8 BGR. times: [T] seconds from the first kept frame.
+    source_indices: [T] index of each frame among the decodable frames of the file.
+    fps: effective frame rate (1 / median frame interval); source_fps: what the container says.
+    n_corrupt: frames that failed to decode and were skipped. scale: working / source pixels.
+    crop: (x, y, w, h) in source pixels, or None. start_s: where the kept part begins in the file.
+    """
+
+    path: str
+    frames: np.ndarray
+    times: np.ndarray
+    source_indices: np.ndarray
+    fps: float
+    source_fps: float
+    n_corrupt: int
+    source_size: tuple[int, int]
+    scale: float
+    crop: tuple[int, int, int, int] | None
+    start_s: float
+    variable_fps: bool
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frames.shape[0])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the working frames."""
+        return int(self.frames.shape[2]), int(self.frames.shape[1])
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0]) + 1.0 / self.fps if self.n_frames else 0.0
+
+    def gray(self) -> np.ndarray:
+        """[T, H, W] uint8 luminance."""
+        return np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in self.frames])
+
+    def frame_intervals(self) -> np.ndarray:
+        """[T-1] seconds between consecutive kept frames."""
+        return np.diff(self.times)
+
+
+def to_bgr(frame: np.ndarray) -> np.ndarray:
+    """Any decoded frame (gray HxW, HxWx1, BGR, BGRA; uint8 or uint16) -> BGR uint8.
+
+    Alpha is composited over mid-gray, so transparent areas become a flat, motionless
+    background rather than black-or-garbage colour behind the subject.
+    """
+    f = np.asarray(frame)
+    if f.dtype == np.uint16:
+        f = (f >> 8).astype(np.uint8)
+    elif f.dtype != np.uint8:
+        f = np.clip(f, 0, 255).astype(np.uint8)
+    if f.ndim == 2:
+        return cv2.cvtColor(f, cv2.COLOR_GRAY2BGR)
+    if f.ndim == 3 and f.shape[2] == 1:
+        return cv2.cvtColor(f[:, :, 0], cv2.COLOR_GRAY2BGR)
+    if f.ndim == 3 and f.shape[2] == 4:
+        alpha = f[:, :, 3:4].astype(np.float32) / 255.0
+        rgb = f[:, :, :3].astype(np.float32)
+        return (rgb * alpha + 128.0 * (1.0 - alpha) + 0.5).astype(np.uint8)
+    if f.ndim == 3 and f.shape[2] == 3:
+        return f
+    raise ValueError(f"unsupported frame shape {f.shape}")
+
+
+def working_size(width: int, height: int, max_side: int) -> tuple[int, int]:
+    """Downscale (never upscale) so the long side is at most max_side, keeping the aspect."""
+    scale = min(1.0, max_side / max(width, height))
+    return max(1, int(round(width * scale))), max(1, int(round(height * scale)))
+
+
+def _check_crop(path, crop, width: int, height: int) -> tuple[int, int, int, int]:
+    x, y, w, h = (int(v) for v in crop)
+    if w <= 0 or h <= 0:
+        raise BadTrimError(path, f"crop box {crop} has a non-positive width or height; give --crop X,Y,W,H "
+                                 f"with W, H > 0 in source pixels")
+    if x < 0 or y < 0 or x + w > width or y + h > height:
+        raise BadTrimError(path, f"crop box {crop} (x, y, w, h) is outside the {width}x{height} frame; "
+                                 f"keep x + w <= {width} and y + h <= {height}")
+    if w < 16 or h < 16:
+        raise BadTrimError(path, f"crop box {crop} is smaller than 16x16 pixels; nothing to analyse")
+    return x, y, w, h
+
+
+def _clean_times(raw_ms: list[float], n_good: list[int], fps: float) -> np.ndarray:
+    """Timestamps (s) per kept frame; falls back to index / fps where the container gives none."""
+    t = np.asarray(raw_ms, dtype=np.float64) / 1000.0
+    idx = np.asarray(n_good, dtype=np.float64)
+    if len(t) >= 2 and np.all(np.diff(t) > 0):
+        return t
+    return idx / fps
+
+
+def _sequence_file(pattern: Path, i: int) -> Path:
+    try:
+        return pattern.with_name(pattern.name % i)
+    except (TypeError, ValueError):
+        return pattern
+
+
+def read_video(path: str | os.PathLike, *, start: float | None = None, end: float | None = None,
+               crop: tuple[int, int, int, int] | None = None, max_side: int = DEFAULT_MAX_SIDE,
+               min_seconds: float = 1.0 / WALKING_STRIDE_HZ, max_frames: int | None = None) -> VideoClip:
+    """Decode `path` into a VideoClip.
+
+    start, end: seconds into the file (trim). crop: (x, y, w, h) in source pixels, applied
+    before downscaling. max_side: long side of the working frames. min_seconds: shortest
+    usable clip (default: one stride at a walking pace). max_frames: stop after this many.
+    Raises VideoNotFoundError, VideoDecodeError, NoFramesError, ClipTooShortError, BadTrimError.
+    """
+    p = Path(path)
+    sequence = "%" in p.name  # an image sequence pattern such as frames_%04d.png
+    if sequence:
+        if not any(_sequence_file(p, i).exists() for i in (0, 1)):
+            raise VideoNotFoundError(p, f"image sequence pattern matches no file (looked for "
+                                        f"{_sequence_file(p, 0).name} and {_sequence_file(p, 1).name})")
+    elif not p.exists():
+        raise VideoNotFoundError(p, "no such file; check the path (relative paths are taken from "
+                                    f"{Path.cwd()})")
+    elif p.is_dir():
+        raise VideoNotFoundError(p, "is a directory, not a video file")
+    elif p.stat().st_size == 0:
+        raise VideoDecodeError(p, "the file is empty (0 bytes); the download or copy did not finish")
+    if start is not None and end is not None and end <= start:
+        raise BadTrimError(p, f"--end ({end} s) must be after --start ({start} s)")
+    if start is not None and start < 0:
+        raise BadTrimError(p, f"--start must be >= 0 s, got {start}")
+
+    cap = cv2.VideoCapture(str(p))
+    try:
+        if not cap.isOpened():
+            raise VideoDecodeError(p, "OpenCV/FFmpeg cannot open this file as a video: the container or "
+                                      "codec is not supported or the file is damaged. Re-encode it, e.g. "
+                                      "`ffmpeg -i IN -c:v libx264 -pix_fmt yuv420p OUT.mp4`")
+        source_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        fps_guess = source_fps if 1.0 <= source_fps <= 1000.0 else FALLBACK_FPS
+        n_declared = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        frames, raw_ms, good_idx = [], [], []
+        interior_failures = 0
+        pending_failures = 0
+        n_good = 0
+        size = None
+        src_size = None
+        crop_box = None
+        while True:
+            ok = cap.grab()
+            if not ok:
+                pending_failures += 1
+                if pending_failures >= MAX_CONSECUTIVE_FAILURES:
+                    break
+                continue
+            ok, frame = cap.retrieve()
+            if not ok or frame is None or frame.size == 0:
+                pending_failures += 1
+                continue
+            t_ms = float(cap.get(cv2.CAP_PROP_POS_MSEC))
+            interior_failures += pending_failures
+            pending_failures = 0
+            t_s = t_ms / 1000.0 if t_ms > 0 or n_good == 0 else n_good / fps_guess
+            index = n_good
+            n_good += 1
+            if start is not None and t_s + 1e-9 < start:
+                continue
+            if end is not None and t_s >= end:
+                break
+            bgr = to_bgr(frame)
+            if src_size is None:
+                src_size = (bgr.shape[1], bgr.shape[0])
+                if crop is not None:
+                    crop_box = _check_crop(p, crop, *src_size)
+                w0, h0 = (crop_box[2], crop_box[3]) if crop_box else src_size
+                size = working_size(w0, h0, max_side)
+            elif (bgr.shape[1], bgr.shape[0]) != src_size:
+                interior_failures += 1   # a frame of another size is a decoding glitch
+                continue
+            if crop_box is not None:
+                x, y, w, h = crop_box
+                bgr = bgr[y:y + h, x:x + w]
+            if (bgr.shape[1], bgr.shape[0]) != size:
+                bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
+            frames.append(bgr)
+            raw_ms.append(t_ms)
+            good_idx.append(index)
+            if max_frames is not None and len(frames) >= max_frames:
+                break
+        # Failures at the very end count as corrupt only where the container says frames remain.
+        if pending_failures and n_declared > 0:
+            interior_failures += min(pending_failures, max(0, n_declared - n_good - interior_failures))
+    finally:
+        cap.release()
+
+    if n_good == 0:
+        raise NoFramesError(p, f"the file opens but no frame decodes ({interior_failures} failed reads, "
+                               f"{n_declared} frames declared by the container); the video stream is "
+                               f"empty or its codec is missing. Re-encode it with ffmpeg")
+    if not frames:
+        raise BadTrimError(p, f"no frames between --start {start} s and --end {end} s; the clip holds "
+                              f"{n_good} frames ({n_good / fps_guess:.2f} s at {fps_guess:g} fps)")
+    times = _clean_times(raw_ms, good_idx, fps_guess)
+    start_s = float(times[0])
+    times = times - times[0]
+    dt = np.diff(times)
+    fps = float(1.0 / np.median(dt)) if len(dt) else fps_guess
+    variable = bool(len(dt) > 2 and np.std(dt) > 0.1 * np.median(dt))
+    n = len(frames)
+    duration = n / fps
+    if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
+        raise ClipTooShortError(
+            p, f"too short: {n} frames = {duration:.2f} s at {fps:.3g} fps, but one stride at a walking "
+               f"pace ({WALKING_STRIDE_HZ:g} Hz) needs at least {max(min_seconds, MIN_FRAMES / fps):.2f} s. "
+               f"Use a longer clip (or widen --start/--end)")
+    scale = size[0] / (crop_box[2] if crop_box else src_size[0])
+    return VideoClip(path=str(p), frames=np.stack(frames), times=times,
+                     source_indices=np.asarray(good_idx), fps=fps, source_fps=source_fps,
+                     n_corrupt=int(interior_failures), source_size=src_size, scale=float(scale),
+                     crop=crop_box, start_s=start_s, variable_fps=variable)
+
+
+def write_video(path: str | os.PathLike, frames, fps: float, codec: str | None = None) -> Path:
+    """Write BGR uint8 frames; codec defaults to mp4v for .mp4 and MJPG otherwise."""
+    p = Path(path)
+    frames = list(frames)
+    if not frames:
+        raise ValueError(f"write_video({p}): no frames")
+    h, w = frames[0].shape[:2]
+    codec = codec or ("mp4v" if p.suffix.lower() == ".mp4" else "MJPG")
+    writer = cv2.VideoWriter(str(p), cv2.VideoWriter_fourcc(*codec), float(fps), (w, h))
+    if not writer.isOpened():
+        raise RuntimeError(f"OpenCV cannot write {p} with codec {codec!r}")
+    try:
+        for f in frames:
+            writer.write(to_bgr(f))
+    finally:
+        writer.release()
+    return p
+
+
+def resample_uniform(times: np.ndarray, values: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation of a signal sampled at `times` onto a uniform grid at `fps`.
+
+    Used for motion signals of variable-frame-rate clips (and clips with skipped corrupt
+    frames) before spectral analysis, which assumes uniform sampling.
+    """
+    times = np.asarray(times, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    n = max(2, int(math.floor((times[-1] - times[0]) * fps)) + 1)
+    grid = times[0] + np.arange(n) / fps
+    if values.ndim == 1:
+        return grid, np.interp(grid, times, values)
+    return grid, np.stack([np.interp(grid, times, values[:, j]) for j in range(values.shape[1])], axis=1)

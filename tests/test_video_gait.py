@@ -1,0 +1,169 @@
+"""Gait analysis from video on rendered clips with known ground truth (static and panning)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.video import analysis
+from video_fixtures import CLIPS, clip, moving_square_frames, write_frames
+
+SYMMETRIC_OK = {"trot", "pace", "symmetric"}
+
+
+@pytest.fixture(scope="module")
+def results():
+    """name -> (VideoAnalysis, ground truth), analysed once per module."""
+    out = {}
+    for name in CLIPS:
+        path, truth = clip(name)
+        out[name] = (analysis.analyze_video(path, k=16), truth)
+    return out
+
+
+@pytest.mark.parametrize("name", list(CLIPS))
+def test_stride_frequency_within_10_percent(results, name):
+    res, truth = results[name]
+    true_hz = truth["gait_spec"]["stride_hz"]
+    assert res.stride_hz == pytest.approx(true_hz, rel=0.10), (name, res.stride_hz, true_hz, res.evidence)
+    assert res.gait_spec.stride_hz == pytest.approx(res.stride_hz)
+
+
+@pytest.mark.parametrize("name", list(CLIPS))
+def test_gait_class(results, name):
+    res, truth = results[name]
+    if truth["gait"] in ("bound", "pronk"):
+        assert res.gait == truth["gait"], (name, res.gait, res.gait_probabilities, res.evidence)
+        assert res.gait_confidence > 0.6
+    else:
+        assert res.gait in SYMMETRIC_OK, (name, res.gait, res.gait_probabilities, res.evidence)
+    assert isinstance(res.gait_spec, GaitSpec)
+    assert 0.0 <= res.gait_confidence <= 1.0 and 0.0 <= res.stride_confidence <= 1.0
+
+
+def test_pan_is_detected_and_compensated(results):
+    for name, (res, _) in results.items():
+        moving = res.camera_moving_fraction
+        assert (moving > 0.5) if name.endswith("_pan") else (moving == 0.0), (name, moving)
+
+
+@pytest.mark.parametrize("name", ["trot", "bound", "trot_pan"])
+def test_direction_and_speed_in_body_lengths(results, name):
+    res, truth = results[name]
+    assert res.direction == "left_to_right"
+    true_bl = truth["speed_body_lengths_per_s"]
+    assert res.speed_body_lengths_per_s is not None
+    assert true_bl / 1.6 < res.speed_body_lengths_per_s < true_bl * 1.6, (res.speed_body_lengths_per_s, true_bl)
+
+
+def test_hint_overrides_class_but_keeps_measured_frequency(results):
+    path, truth = clip("bound")
+    hinted = analysis.analyze_video(path, k=8, gait_hint="trot")
+    res, _ = results["bound"]
+    assert hinted.gait == "trot" and hinted.gait_from_hint and hinted.gait_confidence == 1.0
+    assert hinted.gait_spec.name == "trot"
+    assert hinted.stride_hz == pytest.approx(res.stride_hz, rel=1e-6)
+    assert hinted.gait_spec.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)
+    with pytest.raises(ValueError, match="unknown gait"):
+        analysis.analyze_video(path, gait_hint="moonwalk")
+
+
+def test_no_periodic_motion_is_unknown(tmp_path):
+    # A square drifting across the frame at constant speed: motion, but no stride.
+    p = write_frames(tmp_path / "drift.avi", moving_square_frames(60, step=1.5), fps=30)
+    res = analysis.analyze_video(p, k=8)
+    assert res.gait == "unknown" or res.stride_confidence < 0.3
+    d = res.to_json_dict()
+    assert d["gait"] in ("trot", "pace", "bound", "pronk", "walk", "gallop", "unknown")
+
+
+def test_cli_json(capsys):
+    from maroesl_jax.cli import main
+
+    path, truth = clip("pronk")
+    assert main(["analyze", str(path), "--k", "12", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("gait", "gait_confidence", "stride_hz", "frames_motion", "frames_uniform", "motion_scores"):
+        assert key in out
+    assert out["gait"] in ("trot", "pace", "bound", "pronk", "walk", "gallop", "unknown")
+    assert len(out["frames_motion"]) == 12 and len(out["frames_uniform"]) == 12
+    assert len(out["motion_scores"]) == truth["n_frames"]
+    assert all(0 <= i < truth["n_frames"] for i in out["frames_motion"])
+    assert out["gait_spec"]["stride_hz"] == pytest.approx(out["stride_hz"], rel=1e-3)
+
+
+def test_cli_summary_writes_figure(tmp_path, capsys):
+    import cv2
+
+    from maroesl_jax.cli import main
+
+    path, _ = clip("trot")
+    fig = tmp_path / "fig.png"
+    grid = tmp_path / "grid.png"
+    sds = tmp_path / "sds.png"
+    assert main(["analyze", str(path), "--k", "8", "--figure", str(fig), "--grid", str(grid),
+                 "--sds-grid", str(sds)]) == 0
+    text = capsys.readouterr().out
+    assert "gait:" in text and "stride:" in text and str(fig) in text
+    img = cv2.imread(str(fig))
+    assert img is not None and img.shape[1] == 1280 and img.std() > 10
+    assert cv2.imread(str(grid)) is not None
+    # 64 uniform frames of 320x240 in an 8x8 grid, shrunk to at most 2048 px wide.
+    sds_img = cv2.imread(str(sds))
+    assert sds_img is not None and sds_img.shape[1] <= 2048 and sds_img.shape[0] > 8 * 100
+
+
+def test_json_dict_is_serialisable(results):
+    res, _ = results["pace"]
+    d = res.to_json_dict()
+    json.dumps(d)
+    assert d["gait_class"] == res.gait
+    assert np.isclose(d["stride_hz"], res.stride_hz, atol=1e-3)
+
+
+def test_mirrored_clip_walks_right_to_left(tmp_path, results):
+    import cv2
+
+    path, truth = clip("bound")
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(cv2.flip(f, 1))
+    cap.release()
+    mirrored = write_frames(tmp_path / "mirrored.avi", frames, fps=truth["fps"])
+    res = analysis.analyze_video(mirrored, k=8)
+    assert res.direction == "right_to_left"
+    assert res.gait == "bound"
+    assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)
+
+
+def test_spec_speed_follows_measured_body_lengths(results):
+    res, _ = results["trot"]
+    assert res.gait_spec.forward_speed == pytest.approx(
+        np.clip(res.speed_body_lengths_per_s * analysis.GO2_BODY_LENGTH_M, 0.1, 1.5), abs=1e-3)
+
+
+def test_corrupt_frames_do_not_break_the_analysis(tmp_path):
+    import cv2
+
+    from test_video_io import _corrupt_mjpeg_frames
+
+    path, truth = clip("pronk")
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    cap.release()
+    p = write_frames(tmp_path / "pronk_corrupt.avi", frames, fps=truth["fps"])
+    _corrupt_mjpeg_frames(p, [15, 16, 50, 90])
+    res = analysis.analyze_video(p, k=8)
+    assert res.n_corrupt == 4 and res.n_frames == truth["n_frames"] - 4
+    assert res.gait == "pronk"
+    assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)
