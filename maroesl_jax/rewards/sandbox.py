@@ -17,7 +17,7 @@ Two defences, used by maroesl_jax/rewards/compiler.py:
    read-only jnp subset and the helpers.
 
 2. `check_in_sandbox`: the first execution of a new source happens in a worker process with
-   RLIMIT_AS (4 GiB), RLIMIT_CPU (per check), RLIMIT_FSIZE = 0 (it cannot write files) and a
+   RLIMIT_DATA (4 GiB), RLIMIT_CPU (per check), RLIMIT_FSIZE = 0 (it cannot write files) and a
    wall-clock timeout, on the CPU backend. The static check bounds loops, but Python-level
    arithmetic on names (`x = x * x` in a loop, big integer powers through variables) cannot be
    bounded statically; the limits turn those into a clean rejection instead of a hung or
@@ -907,9 +907,12 @@ def _limit_cpu(seconds: int) -> None:
 def _limit_memory_and_files(memory_mb: int) -> None:
     import resource
 
+    # RLIMIT_DATA (private writable memory: heap, anonymous mmap), not RLIMIT_AS: on a GPU host
+    # the CUDA plugin maps tens of GiB of address space that is never backed, and an address-space
+    # limit then fails every check with bad_alloc.
     limit = memory_mb * 2**20
-    _, hard = resource.getrlimit(resource.RLIMIT_AS)
-    resource.setrlimit(resource.RLIMIT_AS, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard))
+    _, hard = resource.getrlimit(resource.RLIMIT_DATA)
+    resource.setrlimit(resource.RLIMIT_DATA, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard))
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write then fails with an error instead of a kill
     resource.setrlimit(resource.RLIMIT_FSIZE, (0, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
 
