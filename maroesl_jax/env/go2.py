@@ -227,11 +227,12 @@ def _observe(env: Go2Env, rs: RewardState, dom: DomainSample, key: jax.Array):
     """Policy obs (noisy) and privileged obs (clean + extras) from a RewardState."""
     n = env.params.obs_noise
     k = jax.random.split(key, 4)
+    # The policy's "last action" is the one just applied (rs.action); rs.last_action is one older.
     clean = [rs.projected_gravity, rs.base_ang_vel, rs.joint_pos - rs.default_joint_pos, rs.joint_vel,
-             rs.last_action, rs.command, _clock(rs.gait_phase)]
+             rs.action, rs.command, _clock(rs.gait_phase)]
     noisy = [_noise(k[0], rs.projected_gravity, n.gravity), _noise(k[1], rs.base_ang_vel, n.ang_vel),
              _noise(k[2], rs.joint_pos - rs.default_joint_pos, n.joint_pos), _noise(k[3], rs.joint_vel, n.joint_vel),
-             rs.last_action, rs.command, _clock(rs.gait_phase)]
+             rs.action, rs.command, _clock(rs.gait_phase)]
     extra = [rs.base_lin_vel, rs.base_height[None], rs.foot_contact.astype(jnp.float32), rs.foot_height,
              rs.air_time, rs.foot_vel[:, :2].reshape(-1), dom.as_vector()]
     return jnp.concatenate(noisy), jnp.concatenate(clean + extra)

@@ -1,0 +1,12 @@
+"""Skill fidelity and deployability: keypoint tracks and DTW, sim-to-sim in CPU MuJoCo, export.
+
+- `keypoints`: exact 2D projections of base/hips/knees/feet through a MuJoCo camera, side-view
+  rendering of rollouts, and an OpenCV Lucas-Kanade point tracker for videos.
+- `dtw`: exact DTW under a Sakoe-Chiba band (NumPy and JAX), frame normalization, resampling.
+- `sim2sim`: the CPU-MuJoCo deployment loop (full collisions, strict solver, randomization,
+  pushes) and the same protocol in MJX, summarized identically.
+- `export` / `policy_numpy`: `maroesl export RUN_DIR` (NumPy module + npz + deploy.json + ONNX).
+- `plots`: thigh-joint traces, DTW bar chart, contact patterns (OpenCV, no matplotlib).
+
+Submodules import lazily (MuJoCo, JAX and OpenCV load only when used).
+"""

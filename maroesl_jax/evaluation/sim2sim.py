@@ -1,0 +1,448 @@
+"""Sim-to-sim: run a policy trained in MJX (feet-only collisions, soft solver) in CPU MuJoCo on
+the full-collision Go2 with a stricter solver, and summarize both the same way.
+
+    report = run_cpu(policy_fn, env_params, spec, Sim2SimConfig())     # CPU MuJoCo
+    report = run_mjx(policy, env_params, spec, Sim2SimConfig(), key)   # the training simulator
+
+The CPU loop is the deployment loop: observations, joint targets and PD torques come from
+`policy_numpy` (the module `maroesl export` ships), with the spec `export.deploy_spec` writes.
+It mirrors `env.go2.step` exactly: actions clipped, optional one-step latency, targets clipped
+to the joint range, the PD law tau = m * (kp (q* - q) - kd qd) clipped to the torque limits at
+every physics step, pushes as velocity kicks, the gait clock advanced after the physics, and
+falls (tilt, height, body-floor contact on the full model) ending the episode with an
+auto-reset. Domain randomization draws from the same `Randomization` ranges as training.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+
+from maroesl_jax.env import constants as c
+from maroesl_jax.evaluation import policy_numpy as pn
+
+# env.go2.step shows the policy the action it just applied (RewardState.action): the
+# observation at control step k holds a_{k-1}. tests/test_sim2sim.py checks this against the
+# env, so a change there shows up here.
+LAST_ACTION_LAG = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Sim2SimConfig:
+    """The evaluation protocol. Defaults: 10 episodes x 20 s, CPU MuJoCo at dt 0.002 with 100
+    solver iterations and an elliptic friction cone on the full-collision model, training
+    randomization (friction, masses, COM, gains, motor strength, latency) and pushes on."""
+
+    n_episodes: int = 10
+    episode_s: float = 20.0
+    warmup_s: float = 1.0           # left out of speed and gait statistics (not of falls)
+    sim_dt: float = 0.002
+    iterations: int = 100
+    ls_iterations: int = 50
+    cone: str = "elliptic"
+    collision: str = "full"
+    randomize: bool = True
+    pushes: bool = True
+    obs_noise: bool = True
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.n_episodes < 1 or not self.episode_s > 0:
+            raise ValueError(f"need n_episodes >= 1 and episode_s > 0, got {self.n_episodes}, {self.episode_s}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
+
+
+# ----------------------------------------------------------------------------- observation
+
+def control_spec(env_params, gait_spec=None, command=None) -> dict:
+    """The deploy spec (what `maroesl export` writes) for these env params: the CPU loop uses it."""
+    from maroesl_jax.env.go2 import OBS_SIZE
+    from maroesl_jax.evaluation.export import deploy_spec
+
+    return deploy_spec(env_params, obs_size=OBS_SIZE, action_size=c.ACTION_SIZE, activation="elu", obs_clip=10.0,
+                       hidden=(), gait_spec=gait_spec, command=command)
+
+
+def observation(spec: dict, qpos, qvel, last_action, command, phase) -> np.ndarray:
+    """The policy observation from a MuJoCo state (qpos [19], qvel [18]), noise-free: the
+    same vector env.go2._observe builds from the RewardState (tested to 1e-5)."""
+    qpos, qvel = np.asarray(qpos, np.float64), np.asarray(qvel, np.float64)
+    return pn.build_observation(spec, quat_wxyz=qpos[3:7], gyro_body=qvel[3:6], q=qpos[7:19], qd=qvel[6:18],
+                                last_action=last_action, command=command, phase=phase)
+
+
+def _noise_scales(env_params) -> np.ndarray:
+    """Per-entry uniform noise amplitudes in the order of POLICY_OBS_LAYOUT (as env._observe)."""
+    from maroesl_jax.env.go2 import POLICY_OBS_LAYOUT
+
+    n = env_params.obs_noise
+    per_part = {"projected_gravity": n.gravity, "base_ang_vel": n.ang_vel, "joint_pos_minus_default": n.joint_pos,
+                "joint_vel": n.joint_vel}
+    return np.concatenate([np.full(size, per_part.get(name, 0.0)) for name, size in POLICY_OBS_LAYOUT])
+
+
+# ----------------------------------------------------------------------------- model and randomization
+
+def cpu_model(cfg: Sim2SimConfig = Sim2SimConfig()) -> mujoco.MjModel:
+    from maroesl_jax.env.go2_model import load_mj_model
+
+    return load_mj_model(cfg.collision, timestep=cfg.sim_dt, iterations=cfg.iterations,
+                         ls_iterations=cfg.ls_iterations, cone=cfg.cone)
+
+
+@dataclasses.dataclass(frozen=True)
+class Domain:
+    friction: float = 0.8
+    base_mass_offset: float = 0.0
+    com_offset: tuple = (0.0, 0.0, 0.0)
+    link_mass_scale: float = 1.0
+    kp_scale: float = 1.0
+    kd_scale: float = 1.0
+    motor_strength: float = 1.0
+    latency: bool = False
+
+
+def sample_domain(rng: np.random.Generator, randomization) -> Domain:
+    """One draw from the env's Randomization ranges (as env.go2.sample_domain, with numpy)."""
+    r = randomization
+    if not r.enabled:
+        return Domain()
+    u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
+    return Domain(friction=u(r.friction), base_mass_offset=u(r.base_mass_offset),
+                  com_offset=tuple(rng.uniform(-r.com_offset, r.com_offset, 3).tolist()),
+                  link_mass_scale=u(r.link_mass_scale), kp_scale=u(r.kp_scale), kd_scale=u(r.kd_scale),
+                  motor_strength=u(r.motor_strength), latency=bool(rng.random() < r.latency_prob))
+
+
+@dataclasses.dataclass
+class _Nominal:
+    mass: np.ndarray
+    inertia: np.ndarray
+    ipos: np.ndarray
+    friction: np.ndarray
+
+
+def _foot_geoms(model) -> np.ndarray:
+    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in c.FOOT_GEOMS])
+
+
+def apply_domain(model, nominal: _Nominal, dom: Domain, foot_geoms: np.ndarray) -> None:
+    """Set the model's masses, trunk COM and foot friction for one draw (as env.randomized_model)."""
+    mass = nominal.mass * dom.link_mass_scale
+    inertia = nominal.inertia * dom.link_mass_scale
+    mass[1] += dom.base_mass_offset
+    inertia[1] *= mass[1] / (nominal.mass[1] * dom.link_mass_scale)
+    model.body_mass[:] = mass
+    model.body_inertia[:] = inertia
+    model.body_ipos[:] = nominal.ipos
+    model.body_ipos[1] += np.asarray(dom.com_offset)
+    model.geom_friction[:] = nominal.friction
+    model.geom_friction[foot_geoms, 0] = dom.friction
+
+
+# ----------------------------------------------------------------------------- contacts and falls
+
+@dataclasses.dataclass(frozen=True)
+class _ContactIds:
+    floor: int
+    feet: np.ndarray
+    illegal_geoms: np.ndarray  # bool per geom: base, hip and thigh bodies
+
+
+def _contact_ids(model) -> _ContactIds:
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    illegal_bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
+                      for n in ["base"] + [f"{leg}_thigh" for leg in c.LEGS] + [f"{leg}_hip" for leg in c.LEGS]}
+    illegal = np.array([model.geom_bodyid[g] in illegal_bodies for g in range(model.ngeom)])
+    return _ContactIds(floor=floor, feet=_foot_geoms(model), illegal_geoms=illegal)
+
+
+def foot_forces(model, data, ids: _ContactIds) -> tuple[np.ndarray, bool]:
+    """Normal force on each foot [4] (N) and whether a trunk/hip/thigh geom touches the floor."""
+    force = np.zeros(4)
+    f6 = np.zeros(6)
+    illegal = False
+    for i in range(data.ncon):
+        con = data.contact[i]
+        g1, g2 = int(con.geom1), int(con.geom2)
+        other = g2 if g1 == ids.floor else g1 if g2 == ids.floor else -1
+        if other < 0:
+            continue
+        hit = np.flatnonzero(ids.feet == other)
+        if hit.size:
+            mujoco.mj_contactForce(model, data, i, f6)
+            force[hit[0]] += max(f6[0], 0.0)
+        elif ids.illegal_geoms[other] and con.dist < 0.0:
+            illegal = True
+    return force, illegal
+
+
+# ----------------------------------------------------------------------------- CPU rollout
+
+@dataclasses.dataclass
+class RolloutArrays:
+    """Per control step, time first [T, n, ...]: what both simulators report."""
+
+    qpos: np.ndarray           # [T, n, 19] after the step (before an auto-reset)
+    base_lin_vel: np.ndarray   # [T, n, 3] body frame
+    contacts: np.ndarray       # [T, n, 4] bool
+    foot_height: np.ndarray    # [T, n, 4]
+    command: np.ndarray        # [T, n, 3]
+    terminated: np.ndarray     # [T, n] bool: a fall ended the episode at this step
+    dt: float
+
+
+def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, gait_spec=None,
+                    cfg: Sim2SimConfig = Sim2SimConfig(), command=None, model=None) -> RolloutArrays:
+    """n_episodes slots of episode_s seconds in CPU MuJoCo; a fall auto-resets the slot."""
+    from maroesl_jax.env.go2 import OBS_SIZE
+
+    p = env_params
+    spec = control_spec(p, gait_spec, command)
+    cmd = np.asarray(spec["command"]["default"], np.float64)
+    hz = float(spec["gait_clock"]["hz"])
+    m = model if model is not None else cpu_model(cfg)
+    ratio = p.ctrl_dt / m.opt.timestep
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ValueError(f"ctrl_dt {p.ctrl_dt} is not a multiple of the CPU timestep {m.opt.timestep}")
+    n_sub = int(round(ratio))
+    d = mujoco.MjData(m)
+    ids = _contact_ids(m)
+    foot_sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS]
+    nominal = _Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
+    r = p.randomization if cfg.randomize else dataclasses.replace(p.randomization, enabled=False)
+    noise = _noise_scales(p) if cfg.obs_noise else np.zeros(OBS_SIZE)
+    rng = np.random.default_rng(cfg.seed)
+    T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
+    n = cfg.n_episodes
+    out = RolloutArrays(qpos=np.zeros((T, n, m.nq)), base_lin_vel=np.zeros((T, n, 3)),
+                        contacts=np.zeros((T, n, 4), bool), foot_height=np.zeros((T, n, 4)),
+                        command=np.broadcast_to(cmd, (T, n, 3)).copy(), terminated=np.zeros((T, n), bool),
+                        dt=float(p.ctrl_dt))
+    jnt_lo, jnt_hi = np.asarray(m.jnt_range[1:, 0]), np.asarray(m.jnt_range[1:, 1])
+    push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1) if (r.enabled and cfg.pushes
+                                                                        and r.push_interval_s > 0) else 0
+    clip = p.action_clip
+
+    def fresh():
+        dom = sample_domain(rng, r)
+        apply_domain(m, nominal, dom, ids.feet)
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        if r.enabled:
+            d.qpos[7:] += rng.uniform(-1, 1, 12) * r.init_joint_noise
+            d.qpos[7:] = np.clip(d.qpos[7:], jnt_lo, jnt_hi)
+            d.qvel[:6] = rng.uniform(-1, 1, 6) * r.init_base_vel_noise
+        mujoco.mj_forward(m, d)
+        phase = float(rng.random()) if r.enabled else 0.0
+        history = [np.zeros(c.ACTION_SIZE) for _ in range(LAST_ACTION_LAG)]  # [oldest, ..., newest]
+        return dom, phase, history, 0
+
+    for slot in range(n):
+        dom, phase, history, ep_step = fresh()
+        for t in range(T):
+            obs = observation(spec, d.qpos, d.qvel, history[0], cmd, phase)
+            if noise.any():
+                obs = obs + noise * rng.uniform(-1.0, 1.0, obs.shape)
+            action = np.clip(np.asarray(policy_fn(obs), np.float64), -clip, clip)
+            applied = history[-1] if dom.latency else action
+            target = np.clip(np.asarray(spec["default_joint_pos"]) + p.action_scale * applied, jnt_lo, jnt_hi)
+            if push_every and ep_step > 0 and ep_step % push_every == 0:
+                d.qvel[:2] += rng.uniform(-r.push_velocity, r.push_velocity, 2)
+            pd_physics(m, d, target, p, dom, n_sub)
+            phase = (phase + hz * p.ctrl_dt) % 1.0
+            history = history[1:] + [action]
+            ep_step += 1
+            force, illegal = foot_forces(m, d, ids)
+            quat = d.qpos[3:7]
+            grav = pn.projected_gravity(quat)
+            out.qpos[t, slot] = d.qpos
+            out.base_lin_vel[t, slot] = _rotate_inverse(quat, d.qvel[:3])
+            out.contacts[t, slot] = force > p.contact_force_threshold
+            out.foot_height[t, slot] = d.site_xpos[foot_sites, 2] - c.FOOT_RADIUS
+            finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+            fallen = (-grav[2] < math.cos(p.max_tilt)) or (d.qpos[2] < p.min_base_height) or not finite
+            if cfg.collision == "full":
+                fallen = fallen or illegal
+            if fallen:
+                out.terminated[t, slot] = True
+            if fallen or ep_step >= p.episode_length:
+                dom, phase, history, ep_step = fresh()
+    apply_domain(m, nominal, Domain(friction=float(nominal.friction[ids.feet[0], 0])), ids.feet)
+    return out
+
+
+def pd_physics(model, data, target, env_params, dom: Domain = Domain(), n_substeps: int | None = None) -> np.ndarray:
+    """One control step of physics: the PD law at every physics step, as env.go2._pd_physics:
+    tau = motor_strength * (kp * kp_scale * (target - q) - kd * kd_scale * qd), clipped to the
+    torque limits. Returns the last torque."""
+    p = env_params
+    n_sub = n_substeps or int(round(p.ctrl_dt / model.opt.timestep))
+    kp, kd = p.kp * dom.kp_scale, p.kd * dom.kd_scale
+    lim = np.asarray(p.torque_limits, np.float64)
+    tau = np.zeros(c.ACTION_SIZE)
+    for _ in range(n_sub):
+        tau = np.clip(dom.motor_strength * (kp * (target - data.qpos[7:]) - kd * data.qvel[6:]), -lim, lim)
+        data.ctrl[:] = tau
+        mujoco.mj_step(model, data)
+    return tau
+
+
+def _rotate_inverse(quat_wxyz, v) -> np.ndarray:
+    """World vector -> base frame."""
+    res = np.zeros(3)
+    conj = np.array([quat_wxyz[0], -quat_wxyz[1], -quat_wxyz[2], -quat_wxyz[3]])
+    mujoco.mju_rotVecQuat(res, np.asarray(v, np.float64), conj)
+    return res
+
+
+# ----------------------------------------------------------------------------- MJX rollout
+
+def run_mjx_rollout(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), key=None,
+                    env=None) -> RolloutArrays:
+    """The same protocol in the training simulator (MJX, env params as trained), via
+    ppo.rollout (vmapped envs with auto-reset)."""
+    import jax
+
+    from maroesl_jax.env import go2
+    from maroesl_jax.ppo.rollout import qpos_from_trajectory, rollout
+
+    p = env_params if cfg.randomize else dataclasses.replace(
+        env_params, randomization=dataclasses.replace(env_params.randomization, enabled=False))
+    if not cfg.pushes:
+        p = dataclasses.replace(p, randomization=dataclasses.replace(p.randomization, push_interval_s=0.0))
+    if not cfg.obs_noise:
+        from maroesl_jax.env.params import ObsNoise
+
+        p = dataclasses.replace(p, obs_noise=ObsNoise(0.0, 0.0, 0.0, 0.0))
+    env = env if env is not None else go2.make_env(p)
+    task = go2.task_from_gait(gait_spec) if gait_spec is not None else go2.default_task(env)
+    key = jax.random.PRNGKey(cfg.seed) if key is None else key
+    T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
+    traj = rollout(policy, env, cfg.n_episodes, T, key, task=task)
+    rs = traj.reward_state
+    return RolloutArrays(qpos=qpos_from_trajectory(traj), base_lin_vel=np.asarray(rs.base_lin_vel),
+                         contacts=np.asarray(rs.foot_contact).astype(bool), foot_height=np.asarray(rs.foot_height),
+                         command=np.asarray(rs.command), terminated=np.asarray(traj.terminated) > 0.5,
+                         dt=float(p.ctrl_dt))
+
+
+# ----------------------------------------------------------------------------- summary
+
+@dataclasses.dataclass
+class Sim2SimReport:
+    """Falls, speed and gait match of one simulator run (speeds in m/s, body frame)."""
+
+    simulator: str
+    episodes: int
+    episode_s: float
+    falls: int                   # falls over all slots (a slot auto-resets after a fall)
+    fall_free_episodes: int
+    mean_forward_speed: float
+    commanded_speed: float
+    speed_error: float           # |mean - command| / |command| (absolute when the command is 0)
+    mean_lateral_speed: float
+    gait_score: float | None = None          # mean gait_match_score over slots
+    gait_class: list | None = None           # measured gait class per slot
+    stride_hz: float | None = None
+    duty: list | None = None
+    dtw_to_demo: float | None = None         # keypoint DTW to a demo clip, when one was given
+    notes: list = dataclasses.field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def summarize(arr: RolloutArrays, simulator: str, gait_spec=None, warmup_s: float = 1.0) -> Sim2SimReport:
+    """Statistics of a rollout, computed the same way for both simulators."""
+    T, n = arr.terminated.shape
+    skip = min(int(round(warmup_s / arr.dt)), T - 1)
+    vel = arr.base_lin_vel[skip:]
+    cmd = arr.command[skip:]
+    mean_v, cmd_v = float(vel[..., 0].mean()), float(cmd[..., 0].mean())
+    err = abs(mean_v - cmd_v) / abs(cmd_v) if abs(cmd_v) > 1e-6 else abs(mean_v - cmd_v)
+    rep = Sim2SimReport(simulator=simulator, episodes=n, episode_s=T * arr.dt, falls=int(arr.terminated.sum()),
+                        fall_free_episodes=int((arr.terminated.sum(axis=0) == 0).sum()), mean_forward_speed=mean_v,
+                        commanded_speed=cmd_v, speed_error=float(err), mean_lateral_speed=float(vel[..., 1].mean()))
+    if gait_spec is not None:
+        from maroesl_jax.rewards.gait_metrics import gait_match_score, gait_metrics
+
+        scores, classes, hz, duty = [], [], [], []
+        for i in range(n):
+            try:
+                gm = gait_metrics(arr.contacts[skip:, i], arr.dt)
+            except ValueError as e:  # too short for the metric's own discard window
+                rep.notes.append(f"slot {i}: no gait metrics ({e})")
+                continue
+            scores.append(gait_match_score(gm, gait_spec))
+            classes.append(gm.gait)
+            hz.append(gm.stride_hz)
+            duty.append(list(gm.duty))
+        if scores:
+            rep.gait_score = float(np.mean(scores))
+            rep.gait_class = classes
+            rep.stride_hz = float(np.mean(hz))
+            rep.duty = [float(x) for x in np.mean(duty, axis=0)]
+    return rep
+
+
+def stable_slot(arr: RolloutArrays) -> int:
+    """The slot with the fewest falls (first on ties): where figures are drawn from."""
+    return int(np.argmin(arr.terminated.sum(axis=0)))
+
+
+def demo_dtw(arr: RolloutArrays, truth: dict, slot: int | None = None, band: float = 0.1,
+             camera: str = "side", warmup_s: float = 1.0) -> float:
+    """Keypoint DTW between a demo clip's ground truth and one slot of a rollout projected
+    through the model's side camera (a window as long as the clip, after the warm-up)."""
+    from maroesl_jax.env.go2_model import load_mj_model
+    from maroesl_jax.evaluation.dtw import keypoint_dtw
+    from maroesl_jax.evaluation.keypoints import KeypointTrack, project_qpos
+
+    slot = stable_slot(arr) if slot is None else slot
+    demo = KeypointTrack.from_ground_truth(truth)
+    fps = 1.0 / arr.dt
+    skip = int(round(warmup_s * fps))
+    length = int(round(len(demo.points) / demo.fps * fps))
+    qpos = arr.qpos[skip:skip + length, slot]
+    track = project_qpos(load_mj_model("full"), qpos, fps, camera=camera, size=tuple(demo.size))
+    return keypoint_dtw(demo.points, demo.fps, track.points, fps, band=band).distance
+
+
+def run_cpu(policy_fn, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), **kw) -> tuple[Sim2SimReport, RolloutArrays]:
+    arr = run_cpu_rollout(policy_fn, env_params, gait_spec, cfg, **kw)
+    return summarize(arr, "cpu_mujoco", gait_spec, cfg.warmup_s), arr
+
+
+def run_mjx(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), key=None,
+            **kw) -> tuple[Sim2SimReport, RolloutArrays]:
+    arr = run_mjx_rollout(policy, env_params, gait_spec, cfg, key, **kw)
+    return summarize(arr, "mjx", gait_spec, cfg.warmup_s), arr
+
+
+def load_policy_any(path: str) -> tuple[Any, Callable[[np.ndarray], np.ndarray], dict]:
+    """(JAX Policy, NumPy policy fn, info) from a save_policy directory, a run directory, an
+    export directory (deploy.json + policy_weights.npz) or a policy_weights.npz file."""
+    import os
+
+    from maroesl_jax.evaluation import export
+
+    if os.path.isfile(path) and path.endswith(".npz"):
+        path = os.path.dirname(os.path.abspath(path))
+    if os.path.exists(os.path.join(path, pn.SPEC_FILE)):
+        spec = pn.load_spec(path)
+        with np.load(os.path.join(path, spec["policy"]["weights"])) as z:
+            arrays = {k: z[k] for k in z.files}
+        policy = export.policy_from_arrays(arrays, spec["policy"]["activation"], spec["policy"]["obs_clip"])
+        return policy, pn.NumpyPolicy.load(path), dict(kind="export", path=path, deploy_spec=spec)
+    from maroesl_jax.ppo.checkpoint import load_policy
+
+    policy_dir = export.find_policy_dir(path)
+    policy, _ = load_policy(policy_dir)
+    env_params, spec, notes = export.run_metadata(policy_dir, path)
+    return policy, export.numpy_policy(policy), dict(kind="policy", path=policy_dir, env_params=env_params,
+                                                     gait_spec=spec, notes=notes)

@@ -1,0 +1,142 @@
+"""CPU-MuJoCo runner: same observation, same PD law and same loop as the MJX env; smoke runs."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from maroesl_jax.env import constants as c
+from maroesl_jax.env import go2
+from maroesl_jax.env.params import EnvParams
+from maroesl_jax.evaluation import sim2sim as S
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _env_obs(env, qpos, qvel, last_action, command, phase):
+    """The env's own observation of a state: _reward_state + _observe, noise off."""
+    data = mjx.forward(env.model, env.init_data.replace(qpos=qpos, qvel=qvel))
+    z4 = jnp.zeros(4)
+    rs = go2._reward_state(env, data, torque=jnp.zeros(12), action=last_action, last_action=jnp.zeros(12),
+                           contact=jnp.ones(4, bool), last_contact=jnp.ones(4, bool), foot_force=z4, air_time=z4,
+                           contact_time=z4, command=command, gait_phase=phase, gait_hz=jnp.float32(2.5))
+    dom = go2.sample_domain(env.params, jax.random.PRNGKey(0))
+    obs, _ = go2._observe(env, rs, dom, jax.random.PRNGKey(1))
+    return obs
+
+
+def test_observation_matches_the_env_to_1e5(go2_env):
+    spec = S.control_spec(go2_env.params)
+    rng = np.random.default_rng(0)
+    env_obs = jax.jit(lambda *a: _env_obs(go2_env, *a))
+    for _ in range(4):
+        qpos = np.asarray(go2_env.init_data.qpos, np.float64).copy()
+        qpos[:3] += rng.normal(scale=0.05, size=3)
+        quat = rng.normal(size=4)
+        qpos[3:7] = quat / np.linalg.norm(quat)          # any orientation, not only upright
+        qpos[7:] += rng.normal(scale=0.3, size=12)
+        qvel = rng.normal(scale=1.5, size=18)
+        last_action, command, phase = rng.normal(size=12), rng.normal(size=3), float(rng.random())
+        ours = S.observation(spec, qpos, qvel, last_action, command, phase)
+        theirs = np.asarray(env_obs(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32),
+                                    jnp.asarray(last_action, jnp.float32), jnp.asarray(command, jnp.float32),
+                                    jnp.float32(phase)))
+        assert ours.shape == theirs.shape == (go2.OBS_SIZE,)
+        np.testing.assert_allclose(ours, theirs, atol=1e-5, rtol=1e-5)
+
+
+def test_control_loop_bookkeeping_matches_env_steps(go2_env, go2_batched):
+    """Action history (LAST_ACTION_LAG), gait clock and command as env.go2.step keeps them."""
+    reset, step = go2_batched
+    spec = S.control_spec(go2_env.params)
+    hz = float(go2_env.params.gait_hz)
+    state = reset(jax.random.split(jax.random.PRNGKey(3), 1))
+    rng = np.random.default_rng(1)
+    history = [np.zeros(12) for _ in range(S.LAST_ACTION_LAG)]
+    phase = 0.0
+    for k in range(5):
+        qpos, qvel = np.asarray(state.data.qpos[0], np.float64), np.asarray(state.data.qvel[0], np.float64)
+        ours = S.observation(spec, qpos, qvel, history[0], np.asarray(state.command[0]), phase)
+        np.testing.assert_allclose(ours, np.asarray(state.obs[0]), atol=1e-5, rtol=1e-5,
+                                   err_msg=f"control step {k}")
+        action = rng.uniform(-0.5, 0.5, 12)
+        state = step(state, jnp.asarray(action[None], jnp.float32))
+        history = history[1:] + [action]
+        phase = (phase + hz * go2_env.params.ctrl_dt) % 1.0
+
+
+def test_pd_physics_matches_mjx_on_the_training_model(go2_env, go2_batched):
+    """Same model and solver (feet, dt 0.004): one control step of CPU PD == one MJX step."""
+    reset, step = go2_batched
+    p = go2_env.params
+    state = reset(jax.random.split(jax.random.PRNGKey(4), 1))
+    action = np.random.default_rng(2).uniform(-1, 1, 12)
+    nxt = step(state, jnp.asarray(action[None], jnp.float32))
+    from maroesl_jax.env.go2_model import load_mj_model
+
+    m = load_mj_model("feet", timestep=p.sim_dt)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(state.data.qpos[0])
+    d.qvel[:] = np.asarray(state.data.qvel[0])
+    target = np.clip(c.DEFAULT_JOINT_POS + p.action_scale * action, m.jnt_range[1:, 0], m.jnt_range[1:, 1])
+    S.pd_physics(m, d, target, p)
+    np.testing.assert_allclose(d.qpos, np.asarray(nxt.data.qpos[0]), atol=1e-5)  # measured: ~1e-7
+    assert np.abs(d.qpos[7:] - np.asarray(state.data.qpos[0, 7:])).max() > 0.02, "the step should move the joints"
+
+
+def test_cpu_rollout_stands_with_zero_action_and_randomization_runs():
+    params = EnvParams()
+    cfg = S.Sim2SimConfig(n_episodes=1, episode_s=2.0, randomize=False, obs_noise=False)
+    rep, arr = S.run_cpu(lambda obs: np.zeros(12), params, None, cfg)
+    assert rep.falls == 0 and arr.qpos.shape == (100, 1, 19)
+    assert 0.22 < arr.qpos[-1, 0, 2] < 0.28 and arr.contacts[-10:].all()
+    assert abs(rep.mean_forward_speed) < 0.05
+    # Randomization + pushes + noise, a policy that kicks hard: it runs, and falls are counted.
+    push = params.replace(randomization=dataclasses.replace(params.randomization, push_interval_s=0.2))
+    rng = np.random.default_rng(0)
+    cfg = S.Sim2SimConfig(n_episodes=2, episode_s=2.0, seed=3)
+    rep, arr = S.run_cpu(lambda obs: rng.uniform(-4, 4, 12), push, None, cfg)
+    assert arr.terminated.shape == (100, 2) and rep.falls == int(arr.terminated.sum())
+    assert np.isfinite(arr.qpos).all()
+
+
+def test_domain_draws_stay_in_the_training_ranges():
+    r = EnvParams().randomization
+    rng = np.random.default_rng(0)
+    m = S.cpu_model()
+    nominal = S._Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
+    feet = S._foot_geoms(m)
+    for _ in range(20):
+        dom = S.sample_domain(rng, r)
+        assert r.friction[0] <= dom.friction <= r.friction[1]
+        S.apply_domain(m, nominal, dom, feet)
+        assert np.allclose(m.geom_friction[feet, 0], dom.friction)
+        total = m.body_mass[1:].sum()
+        assert abs(total - (nominal.mass[1:].sum() * dom.link_mass_scale + dom.base_mass_offset)) < 1e-9
+
+
+@pytest.mark.slow
+def test_sim_to_sim_script_smoke_with_an_untrained_policy(tmp_path):
+    """experiments/sim_to_sim.py runs MJX and CPU MuJoCo and prints one JSON line."""
+    from maroesl_jax.ppo.checkpoint import save_policy
+    from maroesl_jax.ppo.networks import NetworkConfig, make_policy
+
+    pol = make_policy(NetworkConfig(actor_hidden=(32,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12)
+    save_policy(str(tmp_path / "pol"), pol)
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "sim_to_sim.py"), str(tmp_path / "pol"),
+                          "--tiny", "--gait", "trot", "--figures", str(tmp_path / "fig")],
+                         check=True, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    for sim in ("mjx", "cpu_mujoco"):
+        r = res[sim]
+        assert r["episodes"] == 2 and isinstance(r["falls"], int) and r["gait_score"] is not None
+    assert "comparison" in res and os.path.exists(tmp_path / "fig" / "contacts_cpu_mujoco.png")
