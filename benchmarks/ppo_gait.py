@@ -1,0 +1,132 @@
+"""Train one gait from the built-in reward template with our PPO, then evaluate it.
+
+    python benchmarks/ppo_gait.py --gait trot                  # GPU: 4096 envs, up to 5 minutes
+    python benchmarks/ppo_gait.py --gait bound --iterations 1500 --run-dir runs/bound
+    python benchmarks/ppo_gait.py --gait trot --tiny           # CPU smoke run
+
+Reward: rewards.templates.reward_source(GaitSpec.for_gait(gait)) compiled with compile_reward;
+task: env.go2.task_from_gait(spec) (fixed forward command, gait clock at the spec's frequency).
+Training env: feet-only Go2 with domain randomization (EnvParams defaults). Evaluation: 10 x 20 s
+episodes with the deterministic policy on the same env without randomization and noise
+(and, with --eval-randomized, also with them). Pass criteria (issue 4): no falls, majority gait
+class = the gait, phase-offset error < 0.1 cycle, forward speed within 20 % of the command,
+training under 5 minutes. Progress goes to stderr; one JSON line to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import time
+
+import jax
+
+
+def _rate(result, trainer, train_s: float) -> int | None:
+    """Env steps/s over the chunks after the first (which holds the compile)."""
+    first_steps = trainer.env_steps_per_iteration() * trainer.cfg.chunk_iters
+    rest_s = train_s - (result.first_chunk_s or 0.0)
+    rest_steps = len(result.metrics.get("loss", [])) * trainer.env_steps_per_iteration() - first_steps
+    return round(rest_steps / rest_s) if rest_steps > 0 and rest_s > 0 else None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--gait", default="trot", help="trot, pace, bound, pronk or walk")
+    ap.add_argument("--num-envs", type=int, default=4096)
+    ap.add_argument("--iterations", type=int, default=1000, help="PPO iterations (multiple of --chunk-iters)")
+    ap.add_argument("--chunk-iters", type=int, default=10)
+    ap.add_argument("--unroll", type=int, default=24)
+    ap.add_argument("--max-minutes", type=float, default=5.0, help="stop training after this wall time (0: off)")
+    ap.add_argument("--termination-penalty", type=float, default=None, help="override PPOConfig's default")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--run-dir", default=None, help="checkpoints, metrics, and the final policy go here")
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--episode-s", type=float, default=20.0)
+    ap.add_argument("--eval-randomized", action="store_true", help="also evaluate with randomization and noise on")
+    ap.add_argument("--no-randomization", action="store_true", help="train without domain randomization")
+    ap.add_argument("--tiny", action="store_true", help="CPU smoke sizes")
+    args = ap.parse_args(argv)
+
+    from maroesl_jax.env import go2
+    from maroesl_jax.env.params import EnvParams, no_randomization
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.ppo import NetworkConfig, PPOConfig, evaluate, make_train, run, save_policy
+    from maroesl_jax.rewards import compile_reward, reward_source
+
+    spec = GaitSpec.for_gait(args.gait)
+    overrides = {}
+    if args.termination_penalty is not None:
+        overrides["termination_penalty"] = args.termination_penalty
+    if args.tiny:
+        cfg = PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=2, chunk_iters=2, checkpoint_every=2,
+                             **overrides)
+        args.eval_episodes, args.episode_s = 2, 1.0
+    else:
+        cfg = PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll, num_iterations=args.iterations,
+                        chunk_iters=args.chunk_iters, checkpoint_every=max(args.iterations // 4, args.chunk_iters),
+                        network=NetworkConfig(), **overrides)
+    params = EnvParams(command_min=(spec.forward_speed, 0.0, 0.0), command_max=(spec.forward_speed, 0.0, 0.0),
+                       gait_hz=spec.stride_hz)
+    if args.no_randomization:
+        params = no_randomization(params)
+    task = go2.task_from_gait(spec)
+    source = reward_source(spec)
+
+    with contextlib.redirect_stdout(sys.stderr):
+        t_setup = time.perf_counter()
+        reward = compile_reward(source, isolate=not args.tiny)
+        env = go2.make_env(params)
+        trainer = make_train(cfg, env, [reward], go2)
+        setup_s = time.perf_counter() - t_setup
+        t_start = time.perf_counter()
+
+        def budget(it, metrics, state):
+            return args.max_minutes > 0 and time.perf_counter() - t_start > 60.0 * args.max_minutes
+
+        result = run(trainer, jax.random.PRNGKey(args.seed), run_dir=args.run_dir, tasks=task, on_chunk=budget,
+                     metadata=dict(gait=spec.to_dict(), reward_source=source))
+        train_s = time.perf_counter() - t_start
+        policy = trainer.policy(result.state, 0)
+        if args.run_dir:
+            save_policy(os.path.join(args.run_dir, "policy"), policy, metadata=dict(gait=spec.to_dict()))
+        t_eval = time.perf_counter()
+        eval_env = go2.make_env(no_randomization(params))
+        clean = evaluate(policy, eval_env, jax.random.PRNGKey(args.seed + 1), spec=spec, task=task,
+                         n_episodes=args.eval_episodes, episode_s=args.episode_s, env_spec=go2)
+        randomized = None
+        if args.eval_randomized:
+            randomized = evaluate(policy, env, jax.random.PRNGKey(args.seed + 2), spec=spec, task=task,
+                                  n_episodes=args.eval_episodes, episode_s=args.episode_s, env_spec=go2)
+        eval_s = time.perf_counter() - t_eval
+
+    last = {k: float(v[-10:, 0].mean()) for k, v in result.metrics.items()
+            if k in ("episode_return", "episode_length", "fall_rate", "step_reward", "lr", "kl", "entropy")}
+
+    def summary(rep):
+        d = rep.to_dict()
+        d.pop("gait_per_episode", None)
+        return d
+
+    gait_class = (clean.gait or {}).get("majority_class")
+    checks = dict(no_falls=clean.falls == 0, gait_class_ok=gait_class == spec.name,
+                  phase_error_ok=clean.phase_offset_error is not None and clean.phase_offset_error < 0.1,
+                  speed_ok=clean.speed_error <= 0.2, under_5_min=train_s < 300.0,
+                  completed=result.iterations >= cfg.num_iterations)
+    out = dict(benchmark="ppo_gait", gait=spec.name, device=str(jax.devices()[0].device_kind),
+               backend=jax.default_backend(), num_envs=cfg.num_envs, iterations=result.iterations,
+               env_steps=result.env_steps, train_s=round(train_s, 1), train_minutes=round(train_s / 60.0, 2),
+               first_chunk_s=round(result.first_chunk_s or 0.0, 1), setup_s=round(setup_s, 1),
+               eval_s=round(eval_s, 1),
+               steps_per_s_after_compile=_rate(result, trainer, train_s),
+               final_training=last, eval=summary(clean), eval_randomized=summary(randomized) if randomized else None,
+               checks=checks, passed=all(checks.values()), termination_penalty=cfg.termination_penalty)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

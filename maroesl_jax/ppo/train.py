@@ -1,0 +1,509 @@
+"""PPO for a population of K reward candidates, as one jitted program.
+
+    trainer = make_train(cfg, env, reward_fns, env_spec(go2))   # K = len(reward_fns)
+    state = trainer.init(key, tasks=None, warm_start=None)       # TrainState, every leaf [K, ...]
+    state, metrics, data = trainer.train_chunk(state)            # cfg.chunk_iters iterations
+    metrics[name]: [chunk_iters, K];  data: Dataset [G, K, T, M] or None
+
+One iteration per candidate (vmapped over K, envs vmapped inside): roll out unroll_length steps
+with the sampled policy, reward = candidate's reward fn (chosen by index) - termination penalty,
+update the observation normalizers, GAE with truncation bootstrapping, num_epochs x
+num_minibatches Adam steps with an adaptive learning rate, then a NaN check that freezes a
+broken candidate (state kept at its last good values) while the others go on. The Python loop
+(checkpoints, logs, dataset files) lives in `maroesl_jax.ppo.runner.run`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from maroesl_jax.env.reward_state import RewardState, random_reward_state
+from maroesl_jax.ppo.config import PPOConfig
+from maroesl_jax.ppo.dataset import Dataset
+from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
+from maroesl_jax.ppo.gae import compute_gae
+from maroesl_jax.ppo.losses import PPOBatch, ppo_loss
+from maroesl_jax.ppo.networks import (Policy, gaussian_log_prob, init_actor_params, init_critic_params, make_actor,
+                                      make_critic)
+from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
+
+RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
+StackedRewardFn = Callable[[jax.Array, RewardState], tuple[jax.Array, dict[str, jax.Array]]]
+
+
+# --- rewards -----------------------------------------------------------------------------------
+
+
+def reward_component_names(fn: RewardFn) -> tuple[str, ...]:
+    """Component names of a reward fn, found by tracing it on a dummy batch (no FLOPs)."""
+    _, comps = jax.eval_shape(fn, random_reward_state(jax.random.PRNGKey(0), 2))
+    return tuple(comps)
+
+
+def stack_reward_fns(fns: Sequence[RewardFn]) -> tuple[StackedRewardFn, tuple[str, ...]]:
+    """One fn (k, s) -> (total [N], components) choosing candidate k's reward with lax.switch.
+
+    Components are the union of all candidates' names (first-appearance order), zero where a
+    candidate lacks one. Compiled rewards (rewards.compile_reward) go through
+    rewards.stack_rewards; plain callables (tests, hand-written rewards) through the same logic
+    here. Under vmap over k, every branch is evaluated (cheap next to the physics).
+    """
+    fns = list(fns)
+    if not fns:
+        raise ValueError("need at least one reward function")
+    bad = [f for f in fns if not callable(f)]
+    if bad:
+        raise TypeError(f"reward functions must be callables s -> (total, components), got {type(bad[0]).__name__}")
+    from maroesl_jax.rewards.compiler import RewardFn as CompiledReward
+
+    if all(isinstance(f, CompiledReward) for f in fns):
+        from maroesl_jax.rewards.relabel import stack_rewards
+
+        stacked = stack_rewards(fns)
+        return stacked, stacked.component_names
+    names: list[str] = []
+    for fn in fns:
+        names += [n for n in reward_component_names(fn) if n not in names]
+    names = tuple(names)
+
+    def padded(fn):
+        def f(s):
+            total, comps = fn(s)
+            zero = jnp.zeros_like(total)
+            return total, {n: comps.get(n, zero).astype(total.dtype) for n in names}
+        return f
+
+    branches = [padded(fn) for fn in fns]
+    if len(branches) == 1:
+        return (lambda k, s: branches[0](s)), names
+
+    def stacked_fn(k, s):
+        return jax.lax.switch(k, branches, s)
+
+    return stacked_fn, names
+
+
+# --- state -------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class WarmStart:
+    """Start training from a given policy (e.g. the IQL actor).
+
+    policy: actor params (networks.make_actor layout) + obs normalizer.
+    critic_params: optional critic params (make_critic layout); None: a fresh critic.
+    privileged_norm: optional critic-input normalizer; None: a fresh one.
+    freeze_normalizer: keep the given normalizers fixed (default), so the policy keeps acting
+      exactly as the given one did; False lets PPO's running statistics move them.
+    """
+
+    policy: Policy
+    critic_params: Any = None
+    privileged_norm: NormalizerState | None = None
+    freeze_normalizer: bool = struct.field(pytree_node=False, default=True)
+
+
+@struct.dataclass
+class EpisodeAccumulator:
+    """Running sums of the episodes in progress, per env [N]."""
+
+    ret: jax.Array
+    length: jax.Array
+    components: dict
+
+
+@struct.dataclass
+class Anchor:
+    """The policy the anchor loss pulls towards (the initial policy)."""
+
+    actor_params: Any
+    obs_norm: NormalizerState
+
+
+@struct.dataclass
+class TrainState:
+    """State of the population. Every leaf has a leading candidate axis [K, ...].
+
+    params = {"actor": ..., "critic": ...}; opt_state: Adam state of params; lr: current
+    learning rate; obs_norm / priv_norm: actor / critic input statistics; env_state: EnvState
+    [K, N]; task: Task per candidate; episode: running episode sums; anchor: initial policy
+    (None unless cfg.anchor != "none"); key: PRNG key (uint32[2]); iteration: int32 iterations
+    done; candidate: int32 reward index; alive: False once a NaN stopped the candidate;
+    freeze_obs_norm / freeze_priv_norm: keep that normalizer fixed (warm start).
+    """
+
+    params: dict
+    opt_state: Any
+    lr: jax.Array
+    obs_norm: NormalizerState
+    priv_norm: NormalizerState
+    env_state: Any
+    task: Any
+    episode: EpisodeAccumulator
+    anchor: Anchor | None
+    key: jax.Array
+    iteration: jax.Array
+    candidate: jax.Array
+    alive: jax.Array
+    freeze_obs_norm: jax.Array
+    freeze_priv_norm: jax.Array
+
+
+@struct.dataclass
+class _Step:
+    """Per-step rollout record [N, ...] (stacked to [T, N, ...] by the scan)."""
+
+    obs: jax.Array
+    privileged_obs: jax.Array
+    action: jax.Array  # sampled, what the log-prob is of
+    reward: jax.Array  # PPO reward: candidate reward - termination penalty
+    terminated: jax.Array
+    done: jax.Array
+    next_privileged_obs: jax.Array
+
+
+def _raw_key(key: jax.Array) -> jax.Array:
+    key = jnp.asarray(key)
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    return key
+
+
+def _strong(tree):
+    """Drop weak types, so a state restored from a checkpoint (always strongly typed) hits the same
+    compiled program as a fresh one."""
+    return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), tree)
+
+
+def _where_tree(pred, new, old):
+    return jax.tree.map(lambda n, o: jnp.where(pred, n, o), new, old)
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+# --- trainer -----------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The compiled pieces of one PPO setup (see the module docstring).
+
+    init(key, tasks=None, warm_start=None) -> TrainState
+      tasks: None (env default task for all), one Task (broadcast), a list of K Tasks, or a
+      Task with a leading K axis. warm_start: WarmStart or Policy, shared by all candidates.
+    train_chunk(state) -> (state, metrics {name: [chunk_iters, K]}, Dataset [G, K, T, M] | None)
+    """
+
+    cfg: PPOConfig
+    env: Any
+    spec: EnvSpec
+    num_candidates: int
+    component_names: tuple[str, ...]
+    obs_size: int
+    privileged_obs_size: int
+    action_size: int
+    _init: Callable = dataclasses.field(repr=False)
+    _chunk: Callable = dataclasses.field(repr=False)
+
+    def init(self, key: jax.Array, tasks: Any = None, warm_start: WarmStart | Policy | None = None) -> TrainState:
+        if isinstance(warm_start, Policy):
+            warm_start = WarmStart(policy=warm_start)
+        if warm_start is not None:
+            self._check_warm_start(warm_start)
+        return self._init(self.env, _raw_key(key), self.stack_tasks(tasks), warm_start)
+
+    def train_chunk(self, state: TrainState) -> tuple[TrainState, dict, Dataset | None]:
+        return self._chunk(self.env, state)
+
+    def stack_tasks(self, tasks: Any) -> Any:
+        k = self.num_candidates
+        if tasks is None:
+            tasks = self.spec.default_task(self.env)
+        if isinstance(tasks, (list, tuple)):
+            if len(tasks) != k:
+                raise ValueError(f"got {len(tasks)} tasks for {k} reward candidates; pass one task or one per candidate")
+            return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *tasks)
+        single = jax.tree.map(jnp.asarray, tasks)
+        ref = jax.tree.map(jnp.asarray, self.spec.default_task(self.env))
+        ndims = {jnp.ndim(a) - jnp.ndim(b) for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(ref))}
+        if ndims == {0}:
+            return jax.tree.map(lambda x: jnp.broadcast_to(x, (k, *x.shape)), single)
+        if ndims == {1} and all(x.shape[0] == k for x in jax.tree.leaves(single)):
+            return single
+        raise ValueError(f"tasks must be one Task, K={k} Tasks, or a Task with a leading axis of {k}")
+
+    def policy(self, state: TrainState, k: int = 0) -> Policy:
+        """Candidate k's policy (actor params + obs normalizer), without the K axis."""
+        sel = jax.tree.map(lambda x: x[k], (state.params["actor"], state.obs_norm))
+        return Policy(actor_params=sel[0], obs_norm=sel[1], net=self.cfg.network, action_size=self.action_size)
+
+    def policies(self, state: TrainState) -> Policy:
+        """All K policies stacked (leading K axis), e.g. for jax.vmap(rollout)."""
+        return Policy(actor_params=state.params["actor"], obs_norm=state.obs_norm, net=self.cfg.network,
+                      action_size=self.action_size)
+
+    def abstract_state(self, tasks: Any = None, warm_start: WarmStart | Policy | None = None) -> TrainState:
+        """Shapes/dtypes of init's output, without computing it (checkpoint restore target)."""
+        if isinstance(warm_start, Policy):
+            warm_start = WarmStart(policy=warm_start)
+        return jax.eval_shape(self._init, self.env, jax.random.PRNGKey(0), self.stack_tasks(tasks), warm_start)
+
+    def env_steps_per_iteration(self) -> int:
+        return self.num_candidates * self.cfg.num_envs * self.cfg.unroll_length
+
+    def _check_warm_start(self, ws: WarmStart) -> None:
+        net = self.cfg.network
+        want = jax.eval_shape(lambda: init_actor_params(net, jax.random.PRNGKey(0), self.obs_size, self.action_size))
+        _check_tree(ws.policy.actor_params, want, "warm-start actor params",
+                    f"build the actor with maroesl_jax.ppo.networks.make_actor(cfg.network, {self.action_size}) "
+                    f"for obs size {self.obs_size}, with cfg.network = {net}")
+        if ws.policy.obs_norm.mean.shape != (self.obs_size,):
+            raise ValueError(f"warm-start obs normalizer has shape {ws.policy.obs_norm.mean.shape}, "
+                             f"expected ({self.obs_size},)")
+        if ws.critic_params is not None:
+            want_c = jax.eval_shape(lambda: init_critic_params(net, jax.random.PRNGKey(0), self.privileged_obs_size))
+            _check_tree(ws.critic_params, want_c, "warm-start critic params",
+                        f"build it with make_critic(cfg.network) for privileged obs size {self.privileged_obs_size}")
+        if ws.privileged_norm is not None and ws.privileged_norm.mean.shape != (self.privileged_obs_size,):
+            raise ValueError(f"warm-start privileged normalizer has shape {ws.privileged_norm.mean.shape}, "
+                             f"expected ({self.privileged_obs_size},)")
+
+
+def _check_tree(got, want, what: str, fix: str) -> None:
+    g = jax.tree_util.tree_flatten_with_path(got)[0]
+    w = jax.tree_util.tree_flatten_with_path(want)[0]
+    gs = {jax.tree_util.keystr(p): tuple(np.shape(x)) for p, x in g}
+    ws = {jax.tree_util.keystr(p): tuple(x.shape) for p, x in w}
+    if gs != ws:
+        diff = sorted(set(gs.items()) ^ set(ws.items()))[:6]
+        raise ValueError(f"{what} do not match the configured network (differences: {diff}); {fix}")
+
+
+def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | RewardFn,
+               spec: EnvSpec | Any = None) -> Trainer:
+    """Build the population trainer for K = len(reward_fns) candidates (one reward fn each).
+
+    reward_fns: callables s -> (total [N], {name: [N]}) on a batched RewardState (dt included),
+      e.g. rewards.compile_reward(source) results; or one such callable (K = 1); or a
+      rewards.StackedReward. The PPO reward is total - cfg.termination_penalty * terminated.
+    spec: EnvSpec or env module (default: maroesl_jax.env.go2).
+    """
+    if hasattr(reward_fns, "fns") and hasattr(reward_fns, "component_names"):  # a rewards.StackedReward
+        reward_fns = list(reward_fns.fns)
+    elif callable(reward_fns) and not isinstance(reward_fns, (list, tuple)):
+        reward_fns = [reward_fns]
+    reward_fns = list(reward_fns)
+    spec = _env_spec(spec)
+    num_k = len(reward_fns)
+    reward, names = stack_reward_fns(reward_fns)
+    n_obs, n_priv, n_act = int(spec.obs_size(env)), int(spec.privileged_obs_size(env)), spec.action_size
+    net = cfg.network
+    actor, critic = make_actor(net, n_act), make_critic(net)
+    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam())
+    n_envs, horizon = cfg.num_envs, cfg.unroll_length
+    collect = cfg.dataset.collect
+    n_collect = cfg.collect_envs
+    use_anchor = cfg.anchor != "none"
+    v_reset = jax.vmap(spec.reset, in_axes=(None, 0, None))
+    v_step = jax.vmap(spec.step, in_axes=(None, 0, 0))
+    norm = functools.partial(normalize, clip=net.obs_clip)
+
+    # ---- init ----
+    def init_one(env, key, k_index, task, warm):
+        k_actor, k_critic, k_env, k_next = jax.random.split(key, 4)
+        if warm is None:
+            actor_params = init_actor_params(net, k_actor, n_obs, n_act)
+            obs_norm = init_normalizer(n_obs)
+        else:
+            actor_params, obs_norm = warm.policy.actor_params, warm.policy.obs_norm
+        critic_params = init_critic_params(net, k_critic, n_priv)
+        priv_norm = init_normalizer(n_priv)
+        if warm is not None and warm.critic_params is not None:
+            critic_params = warm.critic_params
+        if warm is not None and warm.privileged_norm is not None:
+            priv_norm = warm.privileged_norm
+        params = {"actor": actor_params, "critic": critic_params}
+        env_state = v_reset(env, jax.random.split(k_env, n_envs), task)
+        zeros = jnp.zeros((n_envs,), jnp.float32)
+        episode = EpisodeAccumulator(ret=zeros, length=zeros, components={n: zeros for n in names})
+        anchor = Anchor(actor_params=actor_params, obs_norm=obs_norm) if use_anchor else None
+        freeze = warm is not None and warm.freeze_normalizer
+        freeze_priv = freeze and warm.privileged_norm is not None
+        return TrainState(params=params, opt_state=tx.init(params), lr=jnp.asarray(cfg.learning_rate, jnp.float32),
+                          obs_norm=obs_norm, priv_norm=priv_norm, env_state=env_state, task=task, episode=episode,
+                          anchor=anchor, key=k_next, iteration=jnp.zeros((), jnp.int32),
+                          candidate=jnp.asarray(k_index, jnp.int32), alive=jnp.asarray(True),
+                          freeze_obs_norm=jnp.asarray(freeze), freeze_priv_norm=jnp.asarray(freeze_priv))
+
+    def init(env, key, tasks, warm):
+        keys = jax.random.split(key, num_k)
+        return _strong(jax.vmap(init_one, in_axes=(None, 0, 0, 0, None))(env, keys, jnp.arange(num_k), tasks, warm))
+
+    # ---- one iteration of one candidate ----
+    def iteration(env, s: TrainState):
+        key, k_roll, k_sgd = jax.random.split(s.key, 3)
+        actor_params = s.params["actor"]
+
+        def env_step(carry, k):
+            env_state, ep, acc = carry
+            mean, log_std = actor.apply(actor_params, norm(s.obs_norm, env_state.obs))
+            action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
+            env_action = action if cfg.action_clip is None else jnp.clip(action, -cfg.action_clip, cfg.action_clip)
+            nxt = v_step(env, env_state, env_action)
+            total, comps = reward(s.candidate, nxt.reward_state)
+            done, term = nxt.done.astype(jnp.float32), nxt.terminated.astype(jnp.float32)
+            ret, length = ep.ret + total, ep.length + 1.0
+            comp_sums = {n: ep.components[n] + comps[n] for n in names}
+            # Per-env sums (elementwise, fused); reduced over envs once after the unroll.
+            step_stats = dict(episodes=done, falls=term * done, ret=done * ret, length=done * length,
+                              **{f"c/{n}": done * comp_sums[n] for n in names},
+                              step_reward=total, **{f"s/{n}": comps[n] for n in names})
+            acc = {name: acc[name] + value for name, value in step_stats.items()}
+            keep = 1.0 - done
+            ep = EpisodeAccumulator(ret=ret * keep, length=length * keep,
+                                    components={n: comp_sums[n] * keep for n in names})
+            rec = _Step(obs=env_state.obs, privileged_obs=env_state.privileged_obs, action=action,
+                        reward=total - cfg.termination_penalty * term, terminated=term, done=done,
+                        next_privileged_obs=nxt.final_privileged_obs)
+            data = None
+            if collect:
+                sl = lambda x: x[:n_collect]  # noqa: E731
+                data = Dataset(obs=sl(env_state.obs), privileged_obs=sl(env_state.privileged_obs),
+                               action=sl(env_action), next_obs=sl(nxt.final_obs),
+                               next_privileged_obs=sl(nxt.final_privileged_obs), reward=sl(total),
+                               done=sl(done), terminated=sl(term), truncated=sl(nxt.truncated.astype(jnp.float32)),
+                               reward_state=jax.tree.map(sl, nxt.reward_state),
+                               candidate_id=jnp.full((n_collect,), s.candidate, jnp.int32),
+                               iteration=jnp.full((n_collect,), s.iteration, jnp.int32),
+                               source_id=jnp.zeros((n_collect,), jnp.int32))
+            return (nxt, ep, acc), (rec, data)
+
+        zeros = jnp.zeros((n_envs,), jnp.float32)
+        acc0 = {name: zeros for name in ("episodes", "falls", "ret", "length", "step_reward",
+                                         *(f"c/{n}" for n in names), *(f"s/{n}" for n in names))}
+        (env_state, episode, acc), (traj, data) = jax.lax.scan(
+            env_step, (s.env_state, s.episode, acc0), jax.random.split(k_roll, horizon))
+        fin = {name: value.sum() for name, value in acc.items()}
+
+        # Normalizers first, then old log-probs with the new statistics, so the first ratio is 1.
+        obs_norm, priv_norm = s.obs_norm, s.priv_norm
+        if cfg.normalize_obs:
+            obs_norm = _where_tree(s.freeze_obs_norm, obs_norm,
+                                   update_normalizer(obs_norm, traj.obs, cfg.normalizer_max_count))
+            priv_norm = _where_tree(s.freeze_priv_norm, priv_norm,
+                                    update_normalizer(priv_norm, traj.privileged_obs, cfg.normalizer_max_count))
+        obs_n = norm(obs_norm, traj.obs)
+        priv_n = norm(priv_norm, traj.privileged_obs)
+        old_mean, old_log_std = actor.apply(actor_params, obs_n)
+        old_log_prob = gaussian_log_prob(old_mean, old_log_std, traj.action)
+        values = critic.apply(s.params["critic"], priv_n)
+        next_values = critic.apply(s.params["critic"], norm(priv_norm, traj.next_privileged_obs))
+        adv, target = compute_gae(traj.reward, values, next_values, traj.terminated, traj.done,
+                                  cfg.gamma, cfg.gae_lambda)
+        if use_anchor:
+            anchor_mean, anchor_log_std = actor.apply(s.anchor.actor_params, norm(s.anchor.obs_norm, traj.obs))
+        else:
+            anchor_mean, anchor_log_std = jnp.zeros_like(old_mean), jnp.zeros_like(old_log_std)
+        flat = lambda x: x.reshape(n_envs * horizon, *x.shape[2:])  # noqa: E731
+        batch = PPOBatch(obs=flat(obs_n), privileged_obs=flat(priv_n), action=flat(traj.action),
+                         old_log_prob=flat(old_log_prob), old_mean=flat(old_mean), old_value=flat(values),
+                         advantage=flat(adv), target=flat(target), anchor_mean=flat(anchor_mean))
+
+        warm_up = s.iteration < cfg.value_warmup_iters
+        actor_weight = jnp.where(warm_up, 0.0, 1.0)
+        if cfg.lr_schedule == "linear":
+            lr0 = cfg.learning_rate * jnp.maximum(1.0 - s.iteration / cfg.num_iterations, cfg.lr_min / cfg.learning_rate)
+        else:
+            lr0 = s.lr
+
+        def minibatch_step(carry, mb):
+            params, opt_state, lr = carry
+            (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
+                params, mb, actor, critic, cfg, old_log_std, anchor_log_std, actor_weight)
+            if cfg.lr_schedule == "adaptive":
+                kl = aux["kl"]
+                adapted = jnp.where(kl > 2.0 * cfg.desired_kl, lr / 1.5,
+                                    jnp.where(kl < 0.5 * cfg.desired_kl, lr * 1.5, lr))
+                lr = jnp.where(warm_up, lr, jnp.clip(adapted, cfg.lr_min, cfg.lr_max))
+            updates, opt_state = tx.update(grads, opt_state, params)
+            params = optax.apply_updates(params, jax.tree.map(lambda u: -lr * u, updates))
+            aux = dict(aux, grad_norm=optax.tree.norm(grads))
+            return (params, opt_state, lr), aux
+
+        def epoch(carry, k):
+            perm = jax.random.permutation(k, n_envs * horizon)
+            mbs = jax.tree.map(lambda x: x[perm].reshape(cfg.num_minibatches, -1, *x.shape[1:]), batch)
+            return jax.lax.scan(minibatch_step, carry, mbs)
+
+        (params, opt_state, lr), aux = jax.lax.scan(
+            epoch, (s.params, s.opt_state, lr0), jax.random.split(k_sgd, cfg.num_epochs))
+        aux = jax.tree.map(jnp.mean, aux)
+
+        # Metrics of this iteration.
+        n_ep = fin["episodes"].sum()
+        per_ep = lambda x: x.sum() / jnp.maximum(n_ep, 1.0)  # noqa: E731
+        n_steps = float(n_envs * horizon)
+        metrics = dict(episode_return=per_ep(fin["ret"]), episode_length=per_ep(fin["length"]), episodes=n_ep,
+                       falls=fin["falls"].sum(), fall_rate=fin["falls"].sum() / jnp.maximum(n_ep, 1.0),
+                       step_reward=fin["step_reward"].sum() / n_steps,
+                       **{f"episode_reward/{n}": per_ep(fin[f"c/{n}"]) for n in names},
+                       **{f"reward/{n}": fin[f"s/{n}"].sum() / n_steps for n in names},
+                       value_mean=values.mean(), advantage_std=adv.std(), lr=lr, **aux)
+
+        bad_reward = ~jnp.isfinite(fin["step_reward"].sum())
+        bad_loss = ~(jnp.isfinite(aux["loss"]) & _all_finite(params))
+        ok = ~bad_reward & ~bad_loss
+        new = s.replace(params=params, opt_state=opt_state, lr=lr, obs_norm=obs_norm, priv_norm=priv_norm,
+                        env_state=env_state, episode=episode, key=key)
+        keep = s.alive & ok
+        out = _where_tree(keep, new, s).replace(iteration=s.iteration + 1, alive=keep)
+        metrics.update(alive=keep.astype(jnp.float32), nan_reward=(s.alive & bad_reward).astype(jnp.float32),
+                       nan_loss=(s.alive & bad_loss).astype(jnp.float32),
+                       iteration=(s.iteration + 1).astype(jnp.float32))
+        return out, metrics, data
+
+    pop_iteration = jax.vmap(iteration, in_axes=(None, 0))
+
+    # ---- chunk of iterations ----
+    def chunk(env, state):
+        if not collect:
+            def body(st, _):
+                st, m, _ = pop_iteration(env, st)
+                return st, m
+            state, metrics = jax.lax.scan(body, _strong(state), None, length=cfg.chunk_iters)
+            return _strong(state), metrics, None
+
+        every = cfg.dataset.every
+        data_shape = jax.eval_shape(pop_iteration, env, state)[2]
+        empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), data_shape)
+
+        def inner(carry, _):
+            st, _last = carry
+            st, m, data = pop_iteration(env, st)
+            return (st, data), m
+
+        def group(st, _):
+            (st, data), m = jax.lax.scan(inner, (st, empty), None, length=every)
+            return st, (m, data)
+
+        state, (metrics, data) = jax.lax.scan(group, _strong(state), None, length=cfg.chunk_iters // every)
+        state = _strong(state)
+        # metrics [G, every, K] -> [chunk_iters, K]; data is already [G, K, T, M, ...].
+        metrics = jax.tree.map(lambda x: x.reshape(cfg.chunk_iters, *x.shape[2:]), metrics)
+        return state, metrics, data
+
+    donate = (1,) if cfg.donate_state else ()
+    return Trainer(cfg=cfg, env=env, spec=spec, num_candidates=num_k, component_names=names, obs_size=n_obs,
+                   privileged_obs_size=n_priv, action_size=n_act, _init=jax.jit(init),
+                   _chunk=jax.jit(chunk, donate_argnums=donate))
