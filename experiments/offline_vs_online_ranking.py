@@ -1,0 +1,273 @@
+"""Does the offline (IQL) ranking of reward candidates predict their online (PPO) ranking?
+
+    python experiments/offline_vs_online_ranking.py --out runs/ranking            # GPU, all stages
+    python experiments/offline_vs_online_ranking.py --out runs/ranking --stage online
+    python experiments/offline_vs_online_ranking.py --out /tmp/rank --tiny        # CPU smoke run
+
+Stages (each writes <out>/<stage>.json; a rerun skips finished stages, and the PPO stages
+resume from their newest checkpoint, so a run cut off by a time limit continues where it was):
+1. phase1: PPO (one vmapped program) on 2-4 built-in template rewards for the demo gait,
+   collecting the offline dataset (every `--collect-every`-th iteration, a fraction of envs).
+2. offline: 6-8 NEW candidates (template variants of differing quality: good ones, a weak gait
+   term, no gait terms, a wrong gait's phase offsets, no velocity tracking, over-regularised)
+   relabeled on that dataset, K IQL learners in one program, each policy rolled out in MJX,
+   measured and ranked by the offline judge (`maroesl_jax.iql.run_phase2`). The best
+   candidate's warm start is exported to <out>/offline/warm_start for finetune_from_iql.py.
+3. online: the same candidates trained from scratch with full PPO (one vmapped program), each
+   final policy evaluated with the same evaluation loop, judge and seeds.
+4. report: Spearman's rho between the offline and online scores, top-1 agreement and regret,
+   and the wall time of both (printed as one JSON line, also <out>/report.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import jax
+
+from maroesl_jax import iql, ppo
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.ppo.dataset import dataset_counts
+from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, RewardWeights, reward_source
+
+STAGES = ("phase1", "offline", "online", "report")
+
+
+# --- candidates ----------------------------------------------------------------------------------
+
+
+def _w(**changes) -> RewardWeights:
+    return DEFAULT_WEIGHTS.replace(**changes)
+
+
+def phase1_candidates(spec: GaitSpec) -> list[dict]:
+    """Rewards whose PPO runs make the dataset: three reasonable designs for the demo gait."""
+    return [
+        dict(id="p1_default", why="template defaults", spec=spec, weights=DEFAULT_WEIGHTS),
+        dict(id="p1_gait_heavy", why="gait terms doubled", spec=spec,
+             weights=_w(gait_contact=3.0, gait_swing_force=-2.0, gait_stance_vel=-2.0)),
+        dict(id="p1_fast_smooth", why="stronger tracking, smoother actions", spec=spec,
+             weights=_w(tracking_lin_vel=2.0, action_rate=-0.05)),
+        dict(id="p1_clearance", why="higher swing-clearance weight", spec=spec, weights=_w(feet_clearance=-40.0)),
+    ]
+
+
+def ranking_candidates(spec: GaitSpec) -> list[dict]:
+    """New candidates, ordered so that the first 6 already span good to poor."""
+    def other_gait(name):
+        return dataclasses.replace(spec, name=name, offsets=GaitSpec.for_gait(name).offsets)
+
+    return [
+        dict(id="balanced", why="good: gait and tracking slightly up", spec=spec,
+             weights=_w(gait_contact=2.0, tracking_lin_vel=1.2)),
+        dict(id="weak_gait", why="medium: gait terms at a fifth", spec=spec,
+             weights=_w(gait_contact=0.3, gait_swing_force=-0.2, gait_stance_vel=-0.2)),
+        dict(id="no_gait_terms", why="poor: no contact-schedule or clearance terms", spec=spec,
+             weights=_w(gait_contact=0.0, gait_swing_force=0.0, gait_stance_vel=0.0, feet_clearance=0.0)),
+        dict(id="pace_offsets", why="poor: a pace's phase offsets for a trot demo", spec=other_gait("pace"),
+             weights=DEFAULT_WEIGHTS),
+        dict(id="no_tracking", why="poor: no velocity tracking", spec=spec,
+             weights=_w(tracking_lin_vel=0.0, tracking_ang_vel=0.0)),
+        dict(id="over_regularised", why="poor: action, torque and posture penalties x20", spec=spec,
+             weights=_w(action_rate=-0.2, torques=-4e-3, orientation=-100.0, lin_vel_z=-40.0)),
+        dict(id="gait_strong", why="good: gait terms doubled, clearance up", spec=spec,
+             weights=_w(gait_contact=3.0, gait_swing_force=-2.0, gait_stance_vel=-2.0, feet_clearance=-30.0)),
+        dict(id="bound_offsets", why="poor: a bound's phase offsets for a trot demo", spec=other_gait("bound"),
+             weights=DEFAULT_WEIGHTS),
+    ]
+
+
+def compile_candidates(cands: list[dict]) -> list:
+    from maroesl_jax.rewards.compiler import compile_reward
+
+    for c in cands:
+        c["source"] = reward_source(c["spec"], c["weights"])
+    return [compile_reward(c["source"]) for c in cands]
+
+
+def describe(cands: list[dict]) -> list[dict]:
+    return [dict(id=c["id"], why=c["why"], spec=c["spec"].to_dict(), weights=c["weights"].terms(),
+                 source=c.get("source")) for c in cands]
+
+
+# --- settings ------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    env_params: object
+    phase1_ppo: ppo.PPOConfig
+    online_ppo: ppo.PPOConfig
+    iql: iql.IQLConfig
+    eval: iql.EvalConfig
+    n_phase1: int
+    n_candidates: int
+
+
+def settings(args) -> Settings:
+    from maroesl_jax.env.params import EnvParams
+
+    if args.tiny:
+        collect = ppo.DatasetConfig(collect=True, every=1)
+        p1 = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2,
+                                dataset=collect)
+        on = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2)
+        return Settings(env_params=EnvParams(episode_length=50), phase1_ppo=p1, online_ppo=on,
+                        iql=iql.IQLConfig.tiny(num_steps=100, chunk_steps=50, network=p1.network,
+                                               termination_penalty=p1.termination_penalty),
+                        eval=iql.EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False),
+                        n_phase1=min(args.phase1_candidates, 2), n_candidates=min(args.candidates, 3))
+    base = ppo.PPOConfig()
+    collect = ppo.DatasetConfig(collect=True, every=args.collect_every, env_fraction=args.collect_fraction)
+    common = dict(num_envs=args.num_envs, chunk_iters=10, checkpoint_every=50)
+    p1 = dataclasses.replace(base, num_iterations=args.phase1_iterations, dataset=collect, **common)
+    on = dataclasses.replace(base, num_iterations=args.online_iterations, **common)
+    steps = args.iql_steps or iql.IQLConfig().num_steps
+    cfg = iql.IQLConfig(num_steps=steps, network=base.network, gamma=base.gamma,
+                        termination_penalty=base.termination_penalty)
+    return Settings(env_params=EnvParams(), phase1_ppo=p1, online_ppo=on, iql=cfg,
+                    eval=iql.EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=not args.no_render),
+                    n_phase1=args.phase1_candidates, n_candidates=args.candidates)
+
+
+def _write(path: str, obj) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, default=repr)
+    os.replace(tmp, path)
+
+
+def _read(path: str):
+    with open(path) as f:
+        return json.load(f)
+
+
+# --- stages --------------------------------------------------------------------------------------
+
+
+def stage_phase1(args, s: Settings, env, spec, out: str) -> dict:
+    from maroesl_jax.env import go2
+
+    cands = phase1_candidates(spec)[:s.n_phase1]
+    fns = compile_candidates(cands)
+    trainer = ppo.make_train(s.phase1_ppo, env, fns, go2)
+    t0 = time.perf_counter()
+    res = ppo.run(trainer, jax.random.PRNGKey(args.seed), run_dir=os.path.join(out, "phase1"),
+                  tasks=go2.task_from_gait(spec), progress=True,
+                  metadata=dict(gait_spec=spec.to_dict(), candidates=[c["id"] for c in cands]))
+    counts = dataset_counts(res.dataset)
+    return dict(candidates=describe(cands), dataset=counts, iterations=res.iterations, env_steps=res.env_steps,
+                wall_s=time.perf_counter() - t0, train_s_this_call=res.train_s,
+                final_step_reward=res.metrics["step_reward"][-1].tolist() if res.metrics else None)
+
+
+def _evaluate_ppo(trainer, state, env, spec, s: Settings, ids, out_dir, seed):
+    policies = [trainer.policy(state, k) for k in range(trainer.num_candidates)]
+    return iql.evaluate_policies(policies, env, jax.random.PRNGKey(seed + 7), spec, candidate_ids=ids, cfg=s.eval,
+                                 out_dir=out_dir)
+
+
+def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
+    ds = ppo.load_run_dataset(os.path.join(out, "phase1"))
+    if ds is None:
+        raise SystemExit(f"no phase-1 dataset under {out}/phase1/dataset; run --stage phase1 first")
+    cands = ranking_candidates(spec)[:s.n_candidates]
+    fns = compile_candidates(cands)
+    ids = [c["id"] for c in cands]
+    p2 = iql.run_phase2(ds, fns, env, jax.random.PRNGKey(args.seed + 1), spec, candidate_ids=ids, cfg=s.iql,
+                        eval_cfg=s.eval, out_dir=os.path.join(out, "offline"), progress=True,
+                        eval_key=jax.random.PRNGKey(args.seed + 7))  # the online stage's evaluation key
+    best = p2.best_index
+    iql.export_candidate(os.path.join(out, "offline", "warm_start"), p2.learner, p2.result.states, p2.stats, best,
+                         metadata=dict(candidate_id=ids[best], source=cands[best]["source"],
+                                       gait_spec=spec.to_dict()))
+    return dict(candidates=describe(cands), dataset_transitions=len(ds), phase2=p2.to_dict(),
+                scores=p2.evaluation.scores(), best_id=ids[best], warm_start=os.path.join(out, "offline", "warm_start"))
+
+
+def stage_online(args, s: Settings, env, spec, out: str) -> dict:
+    from maroesl_jax.env import go2
+
+    cands = ranking_candidates(spec)[:s.n_candidates]
+    fns = compile_candidates(cands)
+    ids = [c["id"] for c in cands]
+    trainer = ppo.make_train(s.online_ppo, env, fns, go2)
+    t0 = time.perf_counter()
+    res = ppo.run(trainer, jax.random.PRNGKey(args.seed + 2), run_dir=os.path.join(out, "online"),
+                  tasks=go2.task_from_gait(spec), progress=True,
+                  metadata=dict(gait_spec=spec.to_dict(), candidates=ids))
+    train_wall = time.perf_counter() - t0
+    ev = _evaluate_ppo(trainer, res.state, env, spec, s, ids, os.path.join(out, "online", "frames"), args.seed)
+    return dict(candidates=describe(cands), iterations=res.iterations, env_steps=res.env_steps,
+                train_wall_s=train_wall, train_s_this_call=res.train_s,
+                stopped=[dataclasses.asdict(x) for x in res.stopped],
+                scores={c.candidate_id: c.score for c in ev.candidates}, evaluation=ev.to_dict())
+
+
+def stage_report(args, s: Settings, env, spec, out: str) -> dict:
+    off, on = _read(os.path.join(out, "offline.json")), _read(os.path.join(out, "online.json"))
+    ids = [c["id"] for c in off["candidates"]]
+    if ids != [c["id"] for c in on["candidates"]]:
+        raise SystemExit("offline and online stages used different candidates; rerun one of them with --force")
+    a = [off["scores"][i] for i in ids]
+    b = [on["scores"][i] for i in ids]
+    agree = iql.rank_agreement(ids, a, b)
+    p2 = off["phase2"]["timings"]
+    return dict(experiment="offline_vs_online_ranking", device=str(jax.devices()[0].device_kind), gait=spec.name,
+                candidates=ids, offline_scores=dict(zip(ids, a)), online_scores=dict(zip(ids, b)), **agree,
+                phase2_s=p2["total_s"], phase2_parts_s=p2,
+                online_ppo_train_s_all_candidates=on["train_wall_s"], online_iterations=on["iterations"],
+                dataset_transitions=off["dataset_transitions"], tiny=bool(args.tiny))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, help="experiment directory (reruns resume here)")
+    ap.add_argument("--stage", choices=("all",) + STAGES, default="all")
+    ap.add_argument("--force", action="store_true", help="rerun the chosen stage(s) even if finished")
+    ap.add_argument("--gait", default="trot")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--phase1-candidates", type=int, default=3, choices=(2, 3, 4))
+    ap.add_argument("--candidates", type=int, default=8, choices=(6, 7, 8))
+    ap.add_argument("--num-envs", type=int, default=4096, help="PPO envs per candidate")
+    ap.add_argument("--phase1-iterations", type=int, default=1000)
+    ap.add_argument("--online-iterations", type=int, default=1000)
+    ap.add_argument("--collect-every", type=int, default=10, help="keep every n-th phase-1 iteration's rollout")
+    ap.add_argument("--collect-fraction", type=float, default=0.125, help="fraction of envs kept")
+    ap.add_argument("--iql-steps", type=int, default=None, help="IQL gradient steps (default IQLConfig's)")
+    ap.add_argument("--eval-envs", type=int, default=16)
+    ap.add_argument("--eval-seconds", type=float, default=10.0)
+    ap.add_argument("--no-render", action="store_true")
+    ap.add_argument("--tiny", action="store_true", help="CPU smoke run: tiny PPO, IQL and evaluation")
+    args = ap.parse_args(argv)
+
+    from maroesl_jax.env import go2
+
+    s = settings(args)
+    spec = GaitSpec.for_gait(args.gait)
+    os.makedirs(args.out, exist_ok=True)
+    env = go2.make_env(s.env_params)
+    stages = STAGES if args.stage == "all" else (args.stage,)
+    fns = dict(phase1=stage_phase1, offline=stage_offline, online=stage_online, report=stage_report)
+    result = None
+    for name in stages:
+        path = os.path.join(args.out, f"{name}.json")
+        if os.path.exists(path) and not args.force:
+            print(f"[ranking] {name}: done already ({path}); --force reruns it", file=sys.stderr, flush=True)
+            result = _read(path)
+            continue
+        print(f"[ranking] {name} ...", file=sys.stderr, flush=True)
+        result = fns[name](args, s, env, spec, args.out)
+        _write(path, result)
+    if result is not None and (args.stage in ("all", "report")):
+        print(json.dumps(result), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,33 @@
+"""IQL offline RL for K relabeled reward candidates at once (MA-ROESL phase 2).
+
+    rewards = relabel_rewards(dataset, reward_fns)                 # [K, N]
+    data, stats = make_device_data(dataset, rewards, cfg)          # shared dataset on device
+    learner = make_learner(cfg, obs_size, privileged_obs_size, action_size)
+    result = train(learner, data, key)                             # one vmapped, scanned program
+    ev = evaluate_policies([learner.policy(result.states, stats, k) for k in range(K)], env, key, spec)
+    export_candidate(path, learner, result.states, stats, k=ev.ranking.best_index)   # phase-3 warm start
+
+or all of it at once: `run_phase2(dataset, reward_fns, env, key, spec)`.
+"""
+
+from maroesl_jax.iql.config import IQLConfig
+from maroesl_jax.iql.data import (DataStats, DeviceData, dataset_normalizers, make_device_data, prepare_rewards,
+                                  relabel_rewards, reward_scale)
+from maroesl_jax.iql.evaluate import (CandidateEval, EvalConfig, OfflineEvaluation, evaluate_policies, rank_agreement,
+                                      spearman_rho)
+from maroesl_jax.iql.export import (export_candidate, load_warm_start, save_warm_start, value_in_reward_units,
+                                    warm_start_from_iql, with_min_std)
+from maroesl_jax.iql.learner import (Batch, IQLLearner, IQLResult, IQLState, make_learner, select_states,
+                                     stack_states, train, unstack_state)
+from maroesl_jax.iql.networks import IQLNetworks, TwinQ, make_networks
+from maroesl_jax.iql.phase2 import Phase2Result, run_phase2
+
+__all__ = [
+    "IQLConfig", "DataStats", "DeviceData", "dataset_normalizers", "make_device_data", "prepare_rewards",
+    "relabel_rewards", "reward_scale", "CandidateEval", "EvalConfig", "OfflineEvaluation", "evaluate_policies",
+    "rank_agreement", "spearman_rho",
+    "export_candidate", "load_warm_start", "save_warm_start", "value_in_reward_units", "warm_start_from_iql",
+    "with_min_std",
+    "Batch", "IQLLearner", "IQLResult", "IQLState", "make_learner", "select_states", "stack_states", "train",
+    "unstack_state", "IQLNetworks", "TwinQ", "make_networks", "Phase2Result", "run_phase2",
+]

@@ -1,0 +1,221 @@
+"""The phase-1 dataset as IQL reads it: one shared device copy plus K reward rows.
+
+    rewards = relabel_rewards(dataset, reward_fns)          # [K, N], one jitted call
+    data, stats = make_device_data(dataset, rewards, cfg)    # DeviceData on device, DataStats
+
+Observations are normalized once, here, with statistics of the dataset itself (the same
+`normalize` PPO applies, clip included), so the K learners read ready inputs and the
+exported policy carries exactly these statistics. Rewards are made comparable per
+candidate: the termination penalty is applied, then each row is multiplied by its own scale
+(`IQLConfig.reward_norm`); no offset is added, because with falls ending episodes an offset
+would change how much surviving is worth. The scale is kept so the exported V can be put
+back into PPO's reward units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from maroesl_jax.iql.config import IQLConfig
+from maroesl_jax.ppo.dataset import Dataset
+from maroesl_jax.ppo.normalizer import NormalizerState, normalize
+
+_DEGENERATE = 1e-8
+
+
+@struct.dataclass
+class DeviceData:
+    """What the learners sample from. N transitions, K candidates.
+
+    obs [N, obs]: normalized policy obs; privileged_obs / next_privileged_obs [N, priv]:
+    normalized critic inputs at s and s' (s' is the true successor, also at an episode end);
+    action [N, A]; mask [N] float32: 1 - terminated (0 only for falls, so truncations
+    bootstrap); rewards [K, N]: normalized rewards of each candidate.
+    """
+
+    obs: jax.Array
+    privileged_obs: jax.Array
+    action: jax.Array
+    next_privileged_obs: jax.Array
+    mask: jax.Array
+    rewards: jax.Array
+
+    @property
+    def num_transitions(self) -> int:
+        return int(self.mask.shape[0])
+
+    @property
+    def num_candidates(self) -> int:
+        return int(self.rewards.shape[0])
+
+    def select(self, candidates: Sequence[int]) -> "DeviceData":
+        """The same shared data with only some candidates' reward rows."""
+        return self.replace(rewards=self.rewards[np.asarray(candidates, dtype=np.int32)])
+
+
+@dataclasses.dataclass
+class DataStats:
+    """Statistics fixed at data preparation; they travel with the exported policy.
+
+    obs_norm / privileged_norm: dataset mean and variance (count = N) of obs / privileged obs.
+    reward_scale [K]: normalized reward = reward_scale * (reward - termination_penalty * terminal).
+    reward_summary: per candidate, the raw reward's mean, std, p5, p95 and a note on degenerate rows.
+    """
+
+    obs_norm: NormalizerState
+    privileged_norm: NormalizerState
+    reward_scale: np.ndarray
+    reward_summary: list[dict]
+    transitions: int
+    terminals: int
+    truncations: int
+    obs_clip: float
+
+    def select(self, candidates: Sequence[int]) -> "DataStats":
+        idx = [int(k) for k in candidates]
+        return dataclasses.replace(self, reward_scale=self.reward_scale[idx],
+                                   reward_summary=[self.reward_summary[k] for k in idx])
+
+    def to_dict(self) -> dict:
+        return dict(transitions=self.transitions, terminals=self.terminals, truncations=self.truncations,
+                    obs_clip=self.obs_clip, reward_scale=[float(s) for s in self.reward_scale],
+                    reward_summary=self.reward_summary)
+
+
+# --- observations --------------------------------------------------------------------------------
+
+
+def _stats(x: np.ndarray) -> NormalizerState:
+    x = np.asarray(x, dtype=np.float64).reshape(-1, np.shape(x)[-1])
+    return NormalizerState(mean=jnp.asarray(x.mean(axis=0), jnp.float32), var=jnp.asarray(x.var(axis=0), jnp.float32),
+                           count=jnp.asarray(float(x.shape[0]), jnp.float32))
+
+
+def dataset_normalizers(ds: Dataset) -> tuple[NormalizerState, NormalizerState]:
+    """(obs normalizer, privileged-obs normalizer) from the dataset's own rows."""
+    return _stats(ds.obs), _stats(ds.privileged_obs)
+
+
+# --- rewards -------------------------------------------------------------------------------------
+
+
+def relabel_rewards(ds: Dataset, reward_fns: Sequence[Callable] | Callable) -> np.ndarray:
+    """[K, N] reward totals of K reward functions on the dataset's stored RewardStates.
+
+    Compiled rewards (`maroesl_jax.rewards.compile_reward`) go through the reward issue's
+    one-call `relabel`; plain callables s -> (total, components) are jitted one by one.
+    """
+    fns = [reward_fns] if callable(reward_fns) and not isinstance(reward_fns, (list, tuple)) else list(reward_fns)
+    if not fns:
+        raise ValueError("relabel_rewards needs at least one reward function")
+    from maroesl_jax.rewards.compiler import RewardFn
+
+    if all(isinstance(f, RewardFn) for f in fns):
+        from maroesl_jax.rewards.relabel import relabel
+
+        return np.asarray(relabel(ds.reward_state, fns, with_components=False).totals, dtype=np.float32)
+    states = jax.tree.map(jnp.asarray, ds.reward_state)
+    return np.stack([np.asarray(jax.jit(lambda s, f=f: f(s)[0])(states), dtype=np.float32) for f in fns])
+
+
+def reward_scale(rewards: np.ndarray, method: str, target: float = 1.0) -> tuple[float, str]:
+    """(scale, note) for one candidate's per-step rewards [N]; see IQLConfig.reward_norm."""
+    r = np.asarray(rewards, dtype=np.float64)
+    if method == "none":
+        return 1.0, ""
+    std = float(r.std())
+    if method == "step_spread":
+        p5, p95 = np.percentile(r, [5.0, 95.0])
+        spread = float(p95 - p5)
+        if spread > _DEGENERATE:
+            return target / spread, ""
+        if std > _DEGENERATE:  # most steps equal (e.g. a sparse reward): fall back to the std
+            return target / std, "p95 - p5 is 0 (sparse reward); scaled by the std instead"
+        return 1.0, "the reward is constant on the dataset; left unscaled (IQL cannot tell actions apart)"
+    if method == "std":
+        if std > _DEGENERATE:
+            return target / std, ""
+        return 1.0, "the reward is constant on the dataset; left unscaled (IQL cannot tell actions apart)"
+    raise ValueError(f"unknown reward normalisation {method!r}; choose step_spread, std or none")
+
+
+def prepare_rewards(rewards: Any, terminated: Any, cfg: IQLConfig) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """(normalized rewards [K, N] float32, scales [K], per-candidate summaries).
+
+    normalized = scale_k * (reward - termination_penalty * terminated), scale_k from the
+    candidate's non-terminal steps (IQLConfig.reward_norm).
+    """
+    r = np.asarray(rewards, dtype=np.float32)
+    if r.ndim == 1:
+        r = r[None]
+    term = np.asarray(terminated, dtype=np.float32).reshape(-1)
+    if r.ndim != 2 or r.shape[1] != term.shape[0]:
+        raise ValueError(f"rewards must be [K, N] with N = {term.shape[0]} dataset transitions, got shape "
+                         f"{np.shape(rewards)}; relabel the same dataset (relabel_rewards(dataset, fns))")
+    bad = [k for k in range(r.shape[0]) if not np.all(np.isfinite(r[k]))]
+    if bad:
+        n_bad = int((~np.isfinite(r[bad[0]])).sum())
+        raise ValueError(f"reward rows {bad} contain NaN/inf ({n_bad} entries in row {bad[0]}); fix the reward "
+                         "code (it must be finite on every stored RewardState) or drop those candidates")
+    shaped = r - cfg.termination_penalty * term[None]
+    # The scale is measured on non-terminal steps: otherwise a dataset with many falls would put
+    # the (shared) penalty into p5 and shrink the scale of candidates with small per-step rewards.
+    alive = term == 0 if np.any(term == 0) else np.ones_like(term, dtype=bool)
+    scales, summaries = [], []
+    for k in range(r.shape[0]):
+        scale, note = reward_scale(shaped[k][alive], cfg.reward_norm, cfg.reward_norm_target)
+        p5, p95 = np.percentile(shaped[k], [5.0, 95.0])
+        scales.append(scale)
+        summaries.append(dict(mean=float(shaped[k].mean()), std=float(shaped[k].std()), p5=float(p5),
+                              p95=float(p95), scale=float(scale), note=note))
+    scales = np.asarray(scales, dtype=np.float64)
+    return (shaped * scales[:, None]).astype(np.float32), scales, summaries
+
+
+# --- the device view -----------------------------------------------------------------------------
+
+
+def _check_dataset(ds: Dataset) -> int:
+    n = len(ds)
+    if n == 0:
+        raise ValueError("the dataset is empty; collect phase-1 transitions with PPOConfig(dataset="
+                         "DatasetConfig(collect=True)) first")
+    for name in ("obs", "privileged_obs", "action", "next_privileged_obs"):
+        x = np.asarray(getattr(ds, name))
+        if x.ndim != 2 or x.shape[0] != n:
+            raise ValueError(f"dataset.{name} must be [N, d] with N = {n}, got {x.shape}; "
+                             "flatten it first (maroesl_jax.ppo.dataset.flatten_rows)")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"dataset.{name} has {int((~np.isfinite(x)).sum())} NaN/inf entries; "
+                             "drop those rows (dataset.take(mask)) before IQL")
+    if np.shape(ds.next_privileged_obs) != np.shape(ds.privileged_obs):
+        raise ValueError("dataset.next_privileged_obs and privileged_obs differ in shape")
+    return n
+
+
+def make_device_data(ds: Dataset, rewards: Any, cfg: IQLConfig) -> tuple[DeviceData, DataStats]:
+    """Normalize and move the dataset to the default device (see the module docstring)."""
+    n = _check_dataset(ds)
+    terminated = np.asarray(ds.terminated, dtype=np.float32).reshape(-1)
+    norm_r, scales, summaries = prepare_rewards(rewards, terminated, cfg)
+    obs_norm, priv_norm = dataset_normalizers(ds)
+    clip = cfg.network.obs_clip
+    action = np.asarray(ds.action, dtype=np.float32)
+    if cfg.action_clip is not None:
+        action = np.clip(action, -cfg.action_clip, cfg.action_clip)
+    norm = jax.jit(lambda st, x: normalize(st, x, clip=clip))
+    data = DeviceData(obs=norm(obs_norm, jnp.asarray(ds.obs, jnp.float32)),
+                      privileged_obs=norm(priv_norm, jnp.asarray(ds.privileged_obs, jnp.float32)),
+                      action=jnp.asarray(action),
+                      next_privileged_obs=norm(priv_norm, jnp.asarray(ds.next_privileged_obs, jnp.float32)),
+                      mask=jnp.asarray(1.0 - terminated), rewards=jnp.asarray(norm_r))
+    stats = DataStats(obs_norm=obs_norm, privileged_norm=priv_norm, reward_scale=scales, reward_summary=summaries,
+                      transitions=n, terminals=int(terminated.sum()),
+                      truncations=int(np.asarray(ds.truncated, dtype=np.float32).sum()), obs_clip=float(clip))
+    return data, stats

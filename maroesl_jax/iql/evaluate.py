@@ -1,0 +1,352 @@
+"""Phase-2 evaluation: roll out each candidate's IQL policy in MJX, measure it, judge it.
+
+    ev = evaluate_policies(policies, env, key, spec, candidate_ids=ids, out_dir="runs/p2/eval")
+    ev.ranking.best_id, ev.order, ev.candidates[i].wall_s
+
+For every candidate (one after the other, so its wall time is its own): a deterministic
+rollout of `n_envs` envs for `episode_s` seconds with the env's auto-reset (a fall starts a new
+episode and counts), gait metrics of every env (`maroesl_jax.rewards.gait_metrics`) and their
+match to the demo's GaitSpec, falls, forward speed, and a frame grid of env 0 over one stride
+for the judge. All candidates start from the same reset keys (common random numbers), so the
+comparison is not decided by which one got the easier pushes. The judge (default: the offline
+judge) ranks the `RolloutSummary`s; the VLM judge takes the same input.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import os
+import time
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from maroesl_jax.design.types import DemoReference, Judge, Ranking, RolloutSummary
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
+from maroesl_jax.ppo.networks import Policy
+from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """How each candidate is rolled out and shown to the judge."""
+
+    n_envs: int = 16
+    """Parallel evaluation envs per candidate (episodes run with auto-reset)."""
+    episode_s: float = 10.0
+    """Rollout length in seconds."""
+    warmup_s: float = 1.0
+    """Left out of speed and gait statistics (the start from standing), not out of the fall count."""
+    deterministic: bool = True
+    """Act with the mean action (IQL's evaluation convention)."""
+    render: bool = True
+    """Render a frame grid of env 0 for the judge (needs an OpenGL backend, see env/render.py)."""
+    grid_frames: int = 8
+    """Frames in the grid, spread evenly over one stride in the middle of the rollout."""
+    grid_cols: int = 4
+    """Columns of the grid."""
+    frame_width: int = 240
+    frame_height: int = 180
+    camera: str = "side"
+    """Camera of the Go2 scene (side, track or side_fixed)."""
+
+    def __post_init__(self):
+        if self.n_envs < 1 or not self.episode_s > 0 or self.warmup_s < 0 or self.warmup_s >= self.episode_s:
+            raise ValueError(f"EvalConfig needs n_envs >= 1 and 0 <= warmup_s < episode_s, got n_envs={self.n_envs}, "
+                             f"warmup_s={self.warmup_s}, episode_s={self.episode_s}")
+        if self.grid_frames < 1 or self.grid_cols < 1:
+            raise ValueError("EvalConfig.grid_frames and grid_cols must be >= 1")
+
+
+@dataclasses.dataclass
+class CandidateEval:
+    """One candidate's evaluation. Times in seconds; speeds in m/s."""
+
+    candidate_id: str
+    index: int
+    falls: int
+    episodes: int
+    fall_rate: float
+    forward_speed: float
+    commanded_speed: float
+    speed_error: float
+    gait_match: float  # mean gait_match score over envs (0 when not periodic)
+    gait_class_fraction: float  # fraction of envs whose measured gait class equals the spec's
+    gait: dict  # env 0's GaitMetrics (as a dict), or {} when the rollout was too short
+    score: float = math.nan  # the judge's total, 0-100
+    rank: int = -1  # 0 = best
+    grid_path: str | None = None
+    rollout_s: float = 0.0  # includes the rollout's compile for the first candidate
+    metrics_s: float = 0.0
+    render_s: float = 0.0
+    wall_s: float = 0.0  # rollout + metrics + render of this candidate
+    includes_compile: bool = False
+    notes: list = dataclasses.field(default_factory=list)
+    summary: RolloutSummary | None = dataclasses.field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("summary")
+        return d
+
+
+@dataclasses.dataclass
+class OfflineEvaluation:
+    """All candidates' evaluations, the judge's ranking, and the order best-first."""
+
+    candidates: list[CandidateEval]
+    ranking: Ranking
+    order: list[str]
+    wall_s: float
+
+    def scores(self) -> dict[str, float]:
+        return {c.candidate_id: c.score for c in self.candidates}
+
+    def to_dict(self) -> dict:
+        return dict(candidates=[c.to_dict() for c in self.candidates], ranking=self.ranking.to_dict(),
+                    order=list(self.order), wall_s=self.wall_s)
+
+
+# --- measurements ------------------------------------------------------------------------------------
+
+
+def roll_pitch(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and pitch (rad) of (w, x, y, z) quaternions [..., 4]."""
+    w, x, y, z = (np.asarray(quat, dtype=np.float64)[..., i] for i in range(4))
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    return roll, pitch
+
+
+def _gait_per_env(contacts: np.ndarray, heights: np.ndarray, dt: float, spec: GaitSpec, discard_s: float):
+    from maroesl_jax.rewards.gait_metrics import gait_match, gait_metrics
+
+    out = []
+    for i in range(contacts.shape[1]):
+        try:
+            m = gait_metrics(contacts[:, i], dt, foot_heights=heights[:, i], discard_s=discard_s)
+        except ValueError:
+            out.append(None)
+            continue
+        out.append((m, gait_match(m, spec)))
+    return out
+
+
+def measure_trajectory(traj: Trajectory, spec: GaitSpec, warmup_s: float) -> dict:
+    """Falls, episodes, speed and gait numbers of a rollout [T, n] (host side)."""
+    rs = traj.reward_state
+    dt = float(np.asarray(rs.dt).reshape(-1)[0])
+    term = np.asarray(traj.terminated, dtype=np.float64)
+    done = np.asarray(traj.done, dtype=np.float64)
+    t_len, n = term.shape
+    skip = min(int(round(warmup_s / dt)), t_len - 1)
+    vel = np.asarray(rs.base_lin_vel)[skip:]
+    cmd = np.asarray(rs.command)[skip:]
+    mean_v, cmd_v = float(vel[..., 0].mean()), float(cmd[..., 0].mean())
+    err = abs(mean_v - cmd_v) / abs(cmd_v) if abs(cmd_v) > 1e-6 else abs(mean_v - cmd_v)
+    falls = int(term.sum())
+    episodes = int(n + done[:-1].sum())  # every env starts one; each end but the last step starts another
+    per_env = _gait_per_env(np.asarray(rs.foot_contact), np.asarray(rs.foot_height), dt, spec, warmup_s)
+    matches = [pe[1] for pe in per_env if pe is not None]
+    return dict(dt=dt, falls=falls, episodes=episodes, fall_rate=falls / episodes, forward_speed=mean_v,
+                commanded_speed=cmd_v, speed_error=float(err),
+                gait_match=float(np.mean([m.score for m in matches])) if matches else 0.0,
+                gait_class_fraction=float(np.mean([m.class_match for m in matches])) if matches else 0.0,
+                gait=per_env[0][0].to_dict() if per_env[0] is not None else {})
+
+
+def rollout_summary(traj: Trajectory, candidate_id: str, measured: dict, grid: Any = None, env_index: int = 0
+                    ) -> RolloutSummary:
+    """The judge's view of a rollout: env `env_index`'s traces, falls over all envs."""
+    rs = traj.reward_state
+    roll, pitch = roll_pitch(np.asarray(rs.base_quat)[:, env_index])
+    return RolloutSummary(candidate_id=candidate_id, contacts=np.asarray(rs.foot_contact)[:, env_index],
+                          dt=measured["dt"], base_height=np.asarray(rs.base_height)[:, env_index], roll=roll,
+                          pitch=pitch, falls=measured["falls"], episodes=measured["episodes"],
+                          forward_speed=measured["forward_speed"], grid=grid)
+
+
+# --- frames ------------------------------------------------------------------------------------------
+
+
+def tile_frames(frames: np.ndarray, cols: int) -> np.ndarray:
+    """[n, H, W, 3] frames -> one [rows * H, cols * W, 3] image (row-major, black padding)."""
+    n, h, w, c = frames.shape
+    cols = min(cols, n)
+    rows = int(math.ceil(n / cols))
+    grid = np.zeros((rows * h, cols * w, c), dtype=frames.dtype)
+    for i, f in enumerate(frames):
+        r, q = divmod(i, cols)
+        grid[r * h:(r + 1) * h, q * w:(q + 1) * w] = f
+    return grid
+
+
+def grid_frame_indices(n_steps: int, dt: float, stride_hz: float, n_frames: int) -> np.ndarray:
+    """n_frames control steps spread over one stride, centred in the rollout."""
+    span = max(1, int(round(1.0 / (stride_hz * dt))))
+    start = max(0, min(n_steps - span, n_steps // 2 - span // 2))
+    return np.unique(np.linspace(start, min(n_steps - 1, start + span - 1), n_frames).round().astype(int))
+
+
+def _render_grid(traj: Trajectory, cfg: EvalConfig, spec: GaitSpec, dt: float, mj_model) -> np.ndarray:
+    from maroesl_jax.env.render import render_qpos
+
+    qpos = qpos_from_trajectory(traj)[:, 0]
+    idx = grid_frame_indices(qpos.shape[0], dt, spec.stride_hz, cfg.grid_frames)
+    frames = render_qpos(qpos[idx], width=cfg.frame_width, height=cfg.frame_height, camera=cfg.camera,
+                         mj_model=mj_model)
+    return tile_frames(frames, cfg.grid_cols)
+
+
+# --- the loop ----------------------------------------------------------------------------------------
+
+
+def _control_dt(env: Any, spec_env: EnvSpec, key: jax.Array, task: Any) -> float:
+    params = getattr(env, "params", None)
+    for name in ("ctrl_dt", "dt"):
+        if isinstance(getattr(params, name, None), (int, float)):
+            return float(getattr(params, name))
+    return float(np.asarray(jax.jit(spec_env.reset)(env, key, task).reward_state.dt))
+
+
+def _task_for(spec_env: EnvSpec, env: Any, spec: GaitSpec):
+    module = importlib.import_module(spec_env.reset.__module__)
+    if hasattr(module, "task_from_gait"):
+        return module.task_from_gait(spec)
+    return spec_env.default_task(env)
+
+
+def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec: GaitSpec, *,
+                      candidate_ids: Sequence[str] | None = None, judge: Judge | None = None,
+                      cfg: EvalConfig = EvalConfig(), env_spec: EnvSpec | Any = None, task: Any = None,
+                      out_dir: str | None = None, demo: DemoReference | None = None) -> OfflineEvaluation:
+    """Roll out, measure, render and rank K policies (see the module docstring).
+
+    spec: the demo's GaitSpec (metrics target and, without `task`, the env task: its command
+    and gait clock). judge: any design.Judge (default OfflineJudge). out_dir: where frame
+    grids are written (<out_dir>/<id>_grid.png); without it grids stay in memory.
+    """
+    if not policies:
+        raise ValueError("evaluate_policies needs at least one policy")
+    if not isinstance(spec, GaitSpec):
+        raise TypeError(f"spec must be the demo's GaitSpec, got {type(spec).__name__}")
+    ids = [f"c{k}" for k in range(len(policies))] if candidate_ids is None else [str(c) for c in candidate_ids]
+    if len(ids) != len(policies) or len(set(ids)) != len(ids):
+        raise ValueError(f"need one unique candidate id per policy: {len(policies)} policies, ids {ids}")
+    if judge is None:
+        from maroesl_jax.design.offline_judge import OfflineJudge
+
+        judge = OfflineJudge()
+    spec_env = _env_spec(env_spec)
+    task = _task_for(spec_env, env, spec) if task is None else task
+    key = jnp.asarray(key)
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    mj_model = None
+    if cfg.render:
+        try:
+            from maroesl_jax.env.go2_model import load_mj_model
+
+            mj_model = load_mj_model("full")
+        except Exception as e:  # noqa: BLE001 - rendering is optional
+            mj_model = e
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+
+    t_all = time.perf_counter()
+    evals: list[CandidateEval] = []
+    for i, (cid, policy) in enumerate(zip(ids, policies)):
+        t0 = time.perf_counter()
+        if i == 0:
+            dt = _control_dt(env, spec_env, key, task)
+        steps = int(math.ceil(cfg.episode_s / dt))
+        traj = rollout(policy, env, cfg.n_envs, steps, key, task=task, deterministic=cfg.deterministic,
+                       spec=spec_env)
+        traj = jax.device_get(traj)
+        t1 = time.perf_counter()
+        measured = measure_trajectory(traj, spec, cfg.warmup_s)
+        t2 = time.perf_counter()
+        notes, grid, grid_path = [], None, None
+        if cfg.render:
+            if isinstance(mj_model, Exception):
+                notes.append(f"no frames: the render model failed to load ({mj_model})")
+            else:
+                try:
+                    grid = _render_grid(traj, cfg, spec, dt, mj_model)
+                except Exception as e:  # noqa: BLE001 - e.g. RenderError without GL; the judge copes
+                    notes.append(f"no frames: {e}")
+                if grid is not None and out_dir:
+                    import cv2
+
+                    grid_path = os.path.join(out_dir, f"{cid}_grid.png")
+                    cv2.imwrite(grid_path, cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+        t3 = time.perf_counter()
+        summary = rollout_summary(traj, cid, measured, grid=grid_path or grid)
+        evals.append(CandidateEval(candidate_id=cid, index=i, falls=measured["falls"], episodes=measured["episodes"],
+                                   fall_rate=measured["fall_rate"], forward_speed=measured["forward_speed"],
+                                   commanded_speed=measured["commanded_speed"], speed_error=measured["speed_error"],
+                                   gait_match=measured["gait_match"],
+                                   gait_class_fraction=measured["gait_class_fraction"], gait=measured["gait"],
+                                   grid_path=grid_path, rollout_s=t1 - t0, metrics_s=t2 - t1, render_s=t3 - t2,
+                                   wall_s=t3 - t0, includes_compile=i == 0, notes=notes, summary=summary))
+
+    demo = demo if demo is not None else DemoReference(spec=spec)
+    ranking = judge.rank(demo, [e.summary for e in evals])
+    order = ranking.order()
+    for r, i in enumerate(order):
+        evals[i].rank = r
+        evals[i].score = float(ranking.scores[i])
+    return OfflineEvaluation(candidates=evals, ranking=ranking, order=[ids[i] for i in order],
+                             wall_s=time.perf_counter() - t_all)
+
+
+# --- comparing two rankings ---------------------------------------------------------------------------
+
+
+def rankdata(x: Sequence[float]) -> np.ndarray:
+    """Ranks 1..n of x (ascending), ties sharing their mean rank."""
+    x = np.asarray(x, dtype=np.float64)
+    order = np.argsort(x, kind="mergesort")
+    ranks = np.empty(len(x), dtype=np.float64)
+    sx = x[order]
+    i = 0
+    while i < len(x):
+        j = i
+        while j + 1 < len(x) and sx[j + 1] == sx[i]:
+            j += 1
+        ranks[order[i:j + 1]] = 0.5 * (i + j) + 1.0
+        i = j + 1
+    return ranks
+
+
+def spearman_rho(a: Sequence[float], b: Sequence[float]) -> float:
+    """Spearman's rank correlation (Pearson correlation of tie-averaged ranks); nan if a side is constant."""
+    if len(a) != len(b) or len(a) < 2:
+        raise ValueError(f"spearman_rho needs two score lists of equal length >= 2, got {len(a)} and {len(b)}")
+    ra, rb = rankdata(a), rankdata(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = math.sqrt(float(np.sum(ra**2) * np.sum(rb**2)))
+    return float(np.sum(ra * rb) / den) if den > 0 else math.nan
+
+
+def rank_agreement(ids: Sequence[str], offline: Sequence[float], online: Sequence[float]) -> dict:
+    """How well offline scores predict online ones: Spearman's rho, top-1 agreement, regret.
+
+    top1_agrees: the offline pick is among the online best (ties count). regret: online best
+    score minus the online score of the offline pick (0 when they agree).
+    """
+    offline, online = np.asarray(offline, dtype=np.float64), np.asarray(online, dtype=np.float64)
+    if not (len(ids) == len(offline) == len(online)):
+        raise ValueError("rank_agreement needs one offline and one online score per id")
+    pick = int(np.argmax(offline))
+    best = float(online.max())
+    online_best = [str(ids[i]) for i in np.flatnonzero(online == best)]
+    return dict(spearman_rho=spearman_rho(offline, online), top1_agrees=str(ids[pick]) in online_best,
+                offline_top1=str(ids[pick]), online_top1=online_best, regret=best - float(online[pick]),
+                offline_order=[str(ids[i]) for i in np.argsort(-offline, kind="mergesort")],
+                online_order=[str(ids[i]) for i in np.argsort(-online, kind="mergesort")])

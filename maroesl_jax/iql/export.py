@@ -1,0 +1,149 @@
+"""Hand-off to phase 3: the chosen IQL candidate as PPO's `WarmStart`.
+
+    warm = warm_start_from_iql(learner, result.states, stats, k)
+    save_warm_start("runs/p2/warm_start", warm, metadata={...})
+    warm, meta = load_warm_start("runs/p2/warm_start")
+    state = ppo_trainer.init(key, warm_start=warm)
+
+What travels, without conversion (the modules are PPO's own):
+- policy: the IQL actor params (layout of `ppo.networks.make_actor(cfg.network, A)`) and the
+  dataset's obs normalizer; PPO keeps it frozen (freeze_normalizer=True), so the first PPO
+  rollout acts exactly as the IQL policy did in phase 2.
+- critic_params: IQL's V (layout of `ppo.networks.make_critic(cfg.network)`) with its output
+  layer divided by the candidate's reward scale, so it predicts values in PPO's reward units
+  (IQL trained on scale * (reward - termination_penalty * fall); values are linear in the
+  reward). It is an expectile value of the dataset's behaviour, not V of the IQL policy, so
+  PPO's value warm-up iterations (PPOConfig.value_warmup_iters) are still worth running.
+- privileged_norm: the dataset's privileged-obs normalizer (the critic's inputs).
+
+On disk: <dir>/policy (ppo.checkpoint.save_policy format, so `load_policy` reads it too),
+<dir>/critic (orbax: critic params and privileged normalizer), <dir>/warm_start.json.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from maroesl_jax.iql.data import DataStats
+from maroesl_jax.iql.learner import IQLLearner, IQLState
+from maroesl_jax.ppo.checkpoint import load_policy, save_policy
+from maroesl_jax.ppo.normalizer import NormalizerState
+from maroesl_jax.ppo.train import WarmStart
+
+WARM_START_FORMAT = 1
+
+
+def value_in_reward_units(v_params: Any, reward_scale: float) -> Any:
+    """V params whose output is divided by reward_scale (the output Dense layer's kernel and bias)."""
+    if not (math.isfinite(reward_scale) and reward_scale > 0):
+        raise ValueError(f"reward_scale must be a positive number, got {reward_scale}")
+    inner = dict(v_params["params"])
+    if "value" not in inner:
+        raise ValueError("V params have no 'value' output layer; they were not built by ppo.networks.make_critic")
+    inner["value"] = jax.tree.map(lambda x: x / reward_scale, inner["value"])
+    return {**v_params, "params": inner}
+
+
+def warm_start_from_iql(learner: IQLLearner, states: IQLState, stats: DataStats, k: int = 0, *,
+                        min_std: float | None = None, freeze_normalizer: bool = True) -> WarmStart:
+    """Candidate k of a stacked IQL state as a PPO WarmStart (see the module docstring).
+
+    min_std: raise the actor's std to at least this (e.g. 0.1-0.2) when PPO should explore
+    more than the IQL fit left it; None keeps IQL's std exactly.
+    """
+    n = int(np.shape(states.step)[0])
+    if not 0 <= k < n:
+        raise IndexError(f"candidate {k} is not in the state (K = {n})")
+    if len(stats.reward_scale) != n:
+        raise ValueError(f"stats hold {len(stats.reward_scale)} reward scales for {n} candidates; pass the "
+                         "DataStats of the same make_device_data call (or stats.select([...]))")
+    v = jax.tree.map(lambda x: x[k], states.v)
+    critic = value_in_reward_units(v, float(stats.reward_scale[k]))
+    warm = WarmStart(policy=learner.policy(states, stats, k), critic_params=critic,
+                     privileged_norm=stats.privileged_norm, freeze_normalizer=freeze_normalizer)
+    return warm if min_std is None else with_min_std(warm, min_std)
+
+
+def with_min_std(warm: WarmStart, min_std: float) -> WarmStart:
+    """The same warm start with the actor's std raised to at least min_std (mean actions unchanged)."""
+    if not (isinstance(min_std, (int, float)) and min_std > 0):
+        raise ValueError(f"min_std must be a number > 0, got {min_std!r}")
+    inner = dict(warm.policy.actor_params["params"])
+    inner["log_std"] = jnp.maximum(jnp.asarray(inner["log_std"]), math.log(min_std))
+    return warm.replace(policy=warm.policy.replace(actor_params={**warm.policy.actor_params, "params": inner}))
+
+
+def _norm_tree(n: NormalizerState) -> dict:
+    return {"mean": n.mean, "var": n.var, "count": n.count}
+
+
+def save_warm_start(path: str, warm: WarmStart, metadata: dict | None = None) -> str:
+    """Write a WarmStart to directory `path` (overwriting). Returns the absolute path."""
+    path = os.path.abspath(path)
+    os.makedirs(path, exist_ok=True)
+    save_policy(os.path.join(path, "policy"), warm.policy, metadata=metadata)
+    has_critic = warm.critic_params is not None
+    has_priv = warm.privileged_norm is not None
+    tree = {}
+    if has_critic:
+        tree["critic_params"] = warm.critic_params
+    if has_priv:
+        tree["privileged_norm"] = _norm_tree(warm.privileged_norm)
+    if tree:
+        tree = jax.tree.map(np.asarray, jax.device_get(tree))
+        with ocp.StandardCheckpointer() as ckptr:
+            ckptr.save(os.path.join(path, "critic"), tree, force=True)
+    info = dict(format=WARM_START_FORMAT, has_critic=has_critic, has_privileged_norm=has_priv,
+                freeze_normalizer=bool(warm.freeze_normalizer), user=metadata or {})
+    tmp = os.path.join(path, "warm_start.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(info, f, indent=1, default=repr)
+    os.replace(tmp, os.path.join(path, "warm_start.json"))  # written last: its presence means complete
+    return path
+
+
+def load_warm_start(path: str) -> tuple[WarmStart, dict]:
+    """(WarmStart, user metadata) from save_warm_start's directory."""
+    path = os.path.abspath(path)
+    info_file = os.path.join(path, "warm_start.json")
+    if not os.path.exists(info_file):
+        raise FileNotFoundError(f"{path} is not a saved warm start (no warm_start.json); write one with "
+                                "maroesl_jax.iql.export.save_warm_start")
+    with open(info_file) as f:
+        info = json.load(f)
+    if info.get("format") != WARM_START_FORMAT:
+        raise ValueError(f"{path}: warm-start format {info.get('format')}, this code reads {WARM_START_FORMAT}")
+    policy, _ = load_policy(os.path.join(path, "policy"))
+    critic = priv = None
+    if info["has_critic"] or info["has_privileged_norm"]:
+        with ocp.StandardCheckpointer() as ckptr:
+            tree = ckptr.restore(os.path.join(path, "critic"))
+        if info["has_critic"]:
+            critic = jax.tree.map(np.asarray, tree["critic_params"])
+        if info["has_privileged_norm"]:
+            priv = NormalizerState(**{k: np.asarray(v) for k, v in tree["privileged_norm"].items()})
+    return WarmStart(policy=policy, critic_params=critic, privileged_norm=priv,
+                     freeze_normalizer=bool(info["freeze_normalizer"])), info.get("user", {})
+
+
+def export_candidate(path: str, learner: IQLLearner, states: IQLState, stats: DataStats, k: int, *,
+                     metadata: dict | None = None, min_std: float | None = None) -> str:
+    """warm_start_from_iql + save_warm_start, with the facts phase 3 needs in the metadata."""
+    import dataclasses
+
+    warm = warm_start_from_iql(learner, states, stats, k, min_std=min_std)
+    cfg = learner.cfg
+    meta = dict(candidate=int(k), reward_scale=float(stats.reward_scale[k]), reward_summary=stats.reward_summary[k],
+                gamma=cfg.gamma, termination_penalty=cfg.termination_penalty, min_std=min_std,
+                iql_steps=int(np.asarray(states.step)[k]),
+                value_units="PPO reward units: IQL V divided by reward_scale",
+                iql=json.loads(json.dumps(dataclasses.asdict(cfg), default=repr)), **(metadata or {}))
+    return save_warm_start(path, warm, meta)

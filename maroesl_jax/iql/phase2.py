@@ -1,0 +1,112 @@
+"""Phase 2 in one call: relabel -> device data -> K vmapped IQL learners -> evaluate -> rank.
+
+    p2 = run_phase2(dataset, reward_fns, env, key, spec, candidate_ids=ids, out_dir="runs/x/phase2")
+    p2.best_id, p2.evaluation.order, p2.timings, p2.per_candidate_s
+    export_candidate(path, p2.learner, p2.result.states, p2.stats, p2.best_index)
+
+Timings are wall seconds of each stage (compiles included, as a user waits for them). The
+IQL training is one program for all K, so a candidate's share of it is train_s / K; its
+evaluation time is its own (`CandidateEval.wall_s`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+import numpy as np
+
+from maroesl_jax.design.types import Judge
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.iql.config import IQLConfig
+from maroesl_jax.iql.data import DataStats, make_device_data, relabel_rewards
+from maroesl_jax.iql.evaluate import EvalConfig, OfflineEvaluation, evaluate_policies
+from maroesl_jax.iql.learner import IQLLearner, IQLResult, make_learner, train
+from maroesl_jax.ppo.dataset import Dataset
+
+
+@dataclasses.dataclass
+class Phase2Result:
+    candidate_ids: list[str]
+    learner: IQLLearner
+    result: IQLResult
+    stats: DataStats
+    evaluation: OfflineEvaluation
+    timings: dict[str, float]  # relabel_s, data_s, train_s, eval_s, total_s
+
+    @property
+    def best_index(self) -> int:
+        return self.evaluation.ranking.best_index
+
+    @property
+    def best_id(self) -> str:
+        return self.candidate_ids[self.best_index]
+
+    @property
+    def per_candidate_s(self) -> dict[str, float]:
+        """train_s / K (the shared program's share) + the candidate's own evaluation time."""
+        share = self.timings["train_s"] / len(self.candidate_ids)
+        return {c.candidate_id: share + c.wall_s for c in self.evaluation.candidates}
+
+    def to_dict(self) -> dict:
+        return dict(candidate_ids=self.candidate_ids, best_id=self.best_id, order=self.evaluation.order,
+                    scores=self.evaluation.scores(), timings=self.timings, per_candidate_s=self.per_candidate_s,
+                    iql_steps=self.result.steps, iql_steps_per_s=self.result.steps_per_s,
+                    iql_first_chunk_s=self.result.first_chunk_s, iql_stopped=self.result.stopped,
+                    iql_final_metrics=self.result.final_metrics(), data=self.stats.to_dict(),
+                    evaluation=self.evaluation.to_dict())
+
+
+def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any, key: jax.Array, spec: GaitSpec, *,
+               candidate_ids: Sequence[str] | None = None, rewards: np.ndarray | None = None,
+               cfg: IQLConfig = IQLConfig(), eval_cfg: EvalConfig = EvalConfig(), judge: Judge | None = None,
+               env_spec: Any = None, task: Any = None, out_dir: str | None = None, eval_key: jax.Array | None = None,
+               progress: bool = True) -> Phase2Result:
+    """Train and judge K candidate rewards offline on one phase-1 dataset.
+
+    reward_fns: K reward functions (compiled RewardFns, or callables s -> (total, comps)), or
+    None when `rewards` [K, N] are given already. spec: the demo's GaitSpec (evaluation target
+    and task). out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default:
+    split from key); pass the same one to compare with other policies on the same starts.
+    """
+    if (reward_fns is None) == (rewards is None):
+        raise ValueError("run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)")
+    k_key, e_key = jax.random.split(key)
+    e_key = e_key if eval_key is None else eval_key
+    t0 = time.perf_counter()
+    if rewards is None:
+        rewards = relabel_rewards(dataset, reward_fns)
+    t1 = time.perf_counter()
+    rewards = np.asarray(rewards)
+    k = rewards.shape[0] if rewards.ndim == 2 else 1
+    ids = [f"c{i}" for i in range(k)] if candidate_ids is None else [str(c) for c in candidate_ids]
+    if len(ids) != k:
+        raise ValueError(f"{len(ids)} candidate ids for {k} reward rows")
+    data, stats = make_device_data(dataset, rewards, cfg)
+    jax.block_until_ready(data)
+    t2 = time.perf_counter()
+    learner = make_learner(cfg, int(np.shape(dataset.obs)[-1]), int(np.shape(dataset.privileged_obs)[-1]),
+                           int(np.shape(dataset.action)[-1]))
+    result = train(learner, data, k_key, progress=progress)
+    del data  # the K learners no longer need the device copy; free it before the rollouts
+    t3 = time.perf_counter()
+    policies = [learner.policy(result.states, stats, i) for i in range(k)]
+    evaluation = evaluate_policies(policies, env, e_key, spec, candidate_ids=ids, judge=judge, cfg=eval_cfg,
+                                   env_spec=env_spec, task=task, out_dir=out_dir)
+    t4 = time.perf_counter()
+    timings = dict(relabel_s=t1 - t0, data_s=t2 - t1, train_s=t3 - t2, eval_s=t4 - t3, total_s=t4 - t0)
+    p2 = Phase2Result(candidate_ids=ids, learner=learner, result=result, stats=stats, evaluation=evaluation,
+                      timings=timings)
+    if progress:
+        print(f"[iql] phase 2: {k} candidates in {timings['total_s']:.1f} s (train {timings['train_s']:.1f} s, "
+              f"eval {timings['eval_s']:.1f} s); order {evaluation.order}", file=sys.stderr, flush=True)
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+        with open(os.path.join(out_dir, "phase2.json"), "w") as f:
+            json.dump(p2.to_dict(), f, indent=1, default=repr)
+    return p2
