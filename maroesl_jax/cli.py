@@ -12,6 +12,7 @@ COMMAND_MODULES = (
     "maroesl_jax.rewards.commands",
     "maroesl_jax.design.commands",
     "maroesl_jax.video.commands",
+    "maroesl_jax.pipeline.commands",
     "maroesl_jax.evaluation.commands",
 )
 

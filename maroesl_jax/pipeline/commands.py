@@ -1,0 +1,119 @@
+"""CLI: `maroesl learn`, `maroesl baseline-sds`, `maroesl eval`, `maroesl report`."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def _add_common(p) -> None:
+    p.add_argument("video", help="input video (mp4, avi, mov, ...)")
+    p.add_argument("--out", required=True, help="run directory; rerunning on it resumes the run")
+    p.add_argument("--gait", default=None, help="gait hint (trot, pace, bound, pronk, walk): overrides the class "
+                                                "read from the video, keeps its measured frequency")
+    p.add_argument("--task", default="", help="words for the designer, e.g. 'trot forward at 0.6 m/s'")
+    p.add_argument("--designer", choices=("offline", "vlm"), default=None)
+    p.add_argument("--judge", choices=("offline", "vlm"), default=None)
+    p.add_argument("--vlm-config", default=None, help="VLMConfig JSON (see docs/vlm.md)")
+    p.add_argument("--preset", choices=("default", "tiny"), default="default",
+                   help="default: one GPU; tiny: the whole pipeline on a CPU in minutes (does not walk)")
+    p.add_argument("--config", default=None, help="JSON file of overrides, e.g. {\"phase1\": {\"num_envs\": 1024}}")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override one setting, e.g. --set phase1.num_iterations=300 (repeatable)")
+    p.add_argument("--seed", type=int, default=None)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("learn", help="learn a Go2 skill from a video (MA-ROESL, three phases)")
+    _add_common(p)
+    p.set_defaults(handler=lambda a: _run(a, "learn"))
+    p = sub.add_parser("baseline-sds", help="SDS-style baseline: every candidate trained online with PPO")
+    _add_common(p)
+    p.set_defaults(handler=lambda a: _run(a, "sds"))
+    p = sub.add_parser("eval", help="evaluate a saved policy in MJX (falls, speed, gait)")
+    p.add_argument("policy", help="a policy directory (policy.json + params/)")
+    p.add_argument("--gait", default=None, help="gait to compare with (default: the one stored with the policy)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--episode-s", type=float, default=20.0)
+    p.set_defaults(handler=_eval)
+    p = sub.add_parser("report", help="(re)write RUN_DIR/report.html from what the run directory holds")
+    p.add_argument("run_dir")
+    p.set_defaults(handler=_report)
+
+
+def _run(args, mode: str) -> int:
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.learn import PipelineError, baseline_sds, learn
+    from maroesl_jax.pipeline.rundir import RunDirError
+    from maroesl_jax.video.io import VideoError
+
+    try:
+        sets = list(args.set)
+        if args.seed is not None:
+            sets.append(f"seed={args.seed}")
+        cfg = resolve_config(args.preset, args.config, sets, designer=args.designer, judge=args.judge,
+                             vlm_config=args.vlm_config)
+        fn = learn if mode == "learn" else baseline_sds
+        summary = fn(args.video, args.out, cfg, gait_hint=args.gait, task_hint=args.task)
+    except VideoError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (PipelineError, RunDirError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        print(f"what finished is kept in {args.out}; rerun the same command to resume", file=sys.stderr)
+        return 1
+    except ValueError as e:  # configuration
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        hint = " (disk full: free space, then rerun the same command to resume)" if e.errno == 28 else ""
+        print(f"error: {e}{hint}", file=sys.stderr)
+        return 1
+    final = summary["final"]
+    gait = (final.get("gait") or {}).get("majority_class")
+    print(json.dumps(dict(run_dir=summary["run_dir"], policy=summary["policy"], gait=gait, falls=final["falls"],
+                          episodes=final["episodes"], forward_speed=final["mean_forward_speed"],
+                          gait_score=final.get("gait_score"), stage_minutes={k: round(v / 60, 3) for k, v in
+                                                                            summary["stage_times"].items()})))
+    print(f"report: {summary['run_dir']}/report.html", file=sys.stderr)
+    return 0
+
+
+def _eval(args) -> int:
+    import jax
+
+    from maroesl_jax.env import go2
+    from maroesl_jax.env.params import EnvParams, make_params, no_randomization
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.ppo import evaluate, load_policy
+
+    try:
+        policy, meta = load_policy(args.policy)
+    except (FileNotFoundError, ValueError, RuntimeError) as e:
+        print(f"error: could not load a policy from {args.policy}: {e}", file=sys.stderr)
+        return 2
+    spec = GaitSpec.from_dict(meta["gait_spec"]) if "gait_spec" in meta else None
+    if args.gait:
+        spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz)))
+    spec = spec or GaitSpec.for_gait("trot")
+    params = make_params({k: v for k, v in meta.get("env_params", {}).items()
+                          if k not in ("randomization", "obs_noise")}) if meta.get("env_params") else EnvParams()
+    env = go2.make_env(no_randomization(params))
+    report = evaluate(policy, env, jax.random.PRNGKey(0), spec=spec, task=go2.task_from_gait(spec),
+                      n_episodes=args.episodes, episode_s=args.episode_s)
+    out = report.to_dict()
+    out.pop("gait_per_episode", None)
+    print(json.dumps(out))
+    return 0
+
+
+def _report(args) -> int:
+    from pathlib import Path
+
+    from maroesl_jax.pipeline.report import write_report
+
+    if not (Path(args.run_dir) / "run.json").exists():
+        print(f"error: {args.run_dir} is not a run directory (no run.json)", file=sys.stderr)
+        return 2
+    print(write_report(args.run_dir))
+    return 0

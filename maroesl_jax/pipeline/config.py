@@ -1,0 +1,214 @@
+"""Configuration of `maroesl learn` and `maroesl baseline-sds`: frozen dataclasses and presets.
+
+Presets: "default" is the one-GPU setting; "tiny" runs the whole pipeline on a CPU in minutes
+(the result does not walk). Overrides come from a JSON file (`--config`) and from
+`--set section.field=value` flags, applied in that order; unknown keys raise a ValueError
+that lists the valid ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from pathlib import Path
+from typing import Any
+
+from maroesl_jax.iql.config import IQLConfig
+from maroesl_jax.iql.evaluate import EvalConfig
+from maroesl_jax.ppo.config import DatasetConfig, PPOConfig
+from maroesl_jax.ppo.networks import NetworkConfig
+
+PRESETS = ("default", "tiny")
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignConfig:
+    """Who writes and who judges the rewards, and how many candidates per round (Algorithm 1)."""
+
+    designer: str = "offline"
+    """offline (built-in, no network) or vlm (needs vlm_config)."""
+    judge: str = "offline"
+    """offline or vlm."""
+    vlm_config: str | None = None
+    """Path to a VLMConfig JSON (base_url, model, api_key_env, ...); see docs/vlm.md."""
+    phase1_rounds: int = 1
+    """N1: rounds of online PPO candidates (each round is one population program)."""
+    phase1_candidates: int = 3
+    """K1: candidates per phase-1 round."""
+    phase2_rounds: int = 2
+    """N2: rounds of offline (IQL) candidates."""
+    phase2_candidates: int = 4
+    """K2: candidates per phase-2 round."""
+    frames_k: int = 16
+    """Frames the motion-aware selection keeps for the designer."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnConfig:
+    """Everything `learn` needs besides the video."""
+
+    preset: str = "default"
+    seed: int = 0
+    design: DesignConfig = DesignConfig()
+    env: dict = dataclasses.field(default_factory=dict)
+    """Overrides of EnvParams (maroesl_jax.env.params.make_params), e.g. {"kp": 45}."""
+    phase1: PPOConfig = PPOConfig()
+    """Online PPO of the phase-1 candidates (dataset collection on)."""
+    iql: IQLConfig = IQLConfig()
+    """Offline training of the phase-2 candidates."""
+    finetune: PPOConfig = PPOConfig()
+    """Phase 3: PPO fine-tune of the best IQL policy."""
+    eval: EvalConfig = EvalConfig()
+    """Rollouts shown to the judge (phases 1 and 2)."""
+    final_episodes: int = 10
+    """Final evaluation: episodes of final_episode_s each (the issue's 10 x 20 s)."""
+    final_episode_s: float = 20.0
+    render: bool = True
+    """Render the final rollout video and judge grids (needs an OpenGL backend)."""
+    video_seconds: float = 6.0
+    """Length of the final rollout video."""
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {PRESETS}, got {self.preset!r}")
+        d = self.design
+        for name in ("phase1_rounds", "phase1_candidates", "phase2_candidates", "frames_k"):
+            if getattr(d, name) < 1:
+                raise ValueError(f"design.{name} must be >= 1, got {getattr(d, name)}")
+        if d.phase2_rounds < 0:
+            raise ValueError("design.phase2_rounds must be >= 0 (0 skips phase 2 and fine-tunes the phase-1 best)")
+        for role in ("designer", "judge"):
+            if getattr(d, role) not in ("offline", "vlm"):
+                raise ValueError(f"design.{role} must be 'offline' or 'vlm', got {getattr(d, role)!r}")
+        if (d.designer == "vlm" or d.judge == "vlm") and not d.vlm_config:
+            raise ValueError("a VLM designer or judge needs design.vlm_config (a VLMConfig JSON file); "
+                             "see docs/vlm.md, or use --designer offline --judge offline")
+        self.iql.check_ppo_compatible(self.finetune)
+
+
+def _default_preset() -> LearnConfig:
+    net = NetworkConfig()
+    phase1 = PPOConfig(num_envs=2048, num_iterations=500, chunk_iters=10, checkpoint_every=50, network=net,
+                       dataset=DatasetConfig(collect=True, every=5, env_fraction=0.125))
+    finetune = PPOConfig(num_envs=4096, num_iterations=300, chunk_iters=10, checkpoint_every=50, network=net,
+                         value_warmup_iters=10, anchor="kl", anchor_coef=0.1, learning_rate=3e-4)
+    iql = IQLConfig(network=net, num_steps=100_000, chunk_steps=5_000)
+    return LearnConfig(preset="default", phase1=phase1, iql=iql, finetune=finetune,
+                       eval=EvalConfig(n_envs=16, episode_s=10.0))
+
+
+def _tiny_preset() -> LearnConfig:
+    net = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32))
+    phase1 = PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=2, chunk_iters=2, checkpoint_every=2,
+                            network=net, dataset=DatasetConfig(collect=True, every=1, env_fraction=1.0))
+    finetune = PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=2, chunk_iters=2, checkpoint_every=2,
+                              network=net, value_warmup_iters=1)
+    iql = IQLConfig.tiny(network=net, num_steps=40, chunk_steps=20)
+    return LearnConfig(preset="tiny", design=DesignConfig(phase1_candidates=2, phase2_candidates=2, phase2_rounds=1,
+                                                          frames_k=8),
+                       env={"episode_length": 50}, phase1=phase1, iql=iql, finetune=finetune,
+                       eval=EvalConfig(n_envs=2, episode_s=1.0, warmup_s=0.2, render=False),
+                       final_episodes=2, final_episode_s=1.0, render=False, video_seconds=1.0)
+
+
+def preset(name: str) -> LearnConfig:
+    if name == "default":
+        return _default_preset()
+    if name == "tiny":
+        return _tiny_preset()
+    raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+
+
+# ------------------------------------------------------------------ overrides
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+        return None  # handled by the caller (nested section)
+    if hint in (int, float) and isinstance(value, str):
+        return hint(value)
+    if hint is bool and isinstance(value, str):
+        if value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if value.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{where}: expected true/false, got {value!r}")
+    if origin is tuple and isinstance(value, (list, str)):
+        items = value.split(",") if isinstance(value, str) else value
+        args = typing.get_args(hint)
+        elem = args[0] if args else float
+        return tuple(elem(v) if elem in (int, float) else v for v in items)
+    return value
+
+
+def apply_overrides(obj: Any, overrides: dict, where: str = "config") -> Any:
+    """A copy of dataclass `obj` with nested dict overrides applied (validated by the dataclasses)."""
+    hints = typing.get_type_hints(type(obj))
+    fields = {f.name for f in dataclasses.fields(obj)}
+    changes = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            raise ValueError(f"unknown key {where}.{key}; valid keys: {', '.join(sorted(fields))}")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ValueError(f"{where}.{key} is a section; give a dict of its fields")
+            changes[key] = apply_overrides(current, value, f"{where}.{key}")
+        elif isinstance(current, dict):
+            changes[key] = {**current, **value} if isinstance(value, dict) else value
+        else:
+            changes[key] = _coerce(value, hints.get(key), f"{where}.{key}")
+    try:
+        return dataclasses.replace(obj, **changes)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {e}") from e
+
+
+def parse_set_flags(flags: list[str]) -> dict:
+    """["phase1.num_envs=1024", "design.designer=vlm"] -> nested dict (values as strings)."""
+    out: dict = {}
+    for flag in flags or []:
+        if "=" not in flag:
+            raise ValueError(f"--set expects section.field=value, got {flag!r}")
+        path, value = flag.split("=", 1)
+        node = out
+        parts = path.strip().split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        try:
+            node[parts[-1]] = json.loads(value)
+        except json.JSONDecodeError:
+            node[parts[-1]] = value
+    return out
+
+
+def resolve_config(preset_name: str = "default", config_file: str | None = None, sets: list[str] | None = None,
+                   **top) -> LearnConfig:
+    cfg = preset(preset_name)
+    if config_file:
+        path = Path(config_file)
+        if not path.exists():
+            raise ValueError(f"config file {config_file} does not exist")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"config file {config_file} is not valid JSON: {e}") from e
+        data.pop("preset", None)
+        cfg = apply_overrides(cfg, data)
+    if sets:
+        cfg = apply_overrides(cfg, parse_set_flags(sets))
+    design = {k: v for k, v in top.items() if v is not None}
+    if design:
+        cfg = apply_overrides(cfg, {"design": design})
+    return cfg
+
+
+def config_to_dict(cfg: LearnConfig) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=repr))
+
+
+def config_from_dict(d: dict) -> LearnConfig:
+    d = dict(d)
+    base = preset(d.pop("preset", "default"))
+    return apply_overrides(base, d)

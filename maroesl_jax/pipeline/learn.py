@@ -1,0 +1,603 @@
+"""`learn`: a Go2 skill from one video, in MA-ROESL's three phases (Algorithm 1 of the paper).
+
+    analyze   video -> gait analysis, motion-aware frames, grids
+    phase 1   N1 rounds: designer proposes K1 rewards -> one PPO population program (dataset
+              collected) -> rollouts -> judge -> feedback
+    phase 2   N2 rounds: designer proposes K2 rewards -> relabel the phase-1 dataset -> K2 IQL
+              learners in one vmapped program -> rollouts -> judge -> feedback
+    phase 3   PPO fine-tunes the best IQL policy under its own reward
+    final     10 x 20 s evaluation, contact pattern, thigh plot, DTW, video, report.html
+
+`baseline_sds` runs the SDS-style loop instead: uniform frames, and every candidate of every
+round trained online with PPO.
+
+Every step is a stage of the run directory (pipeline/rundir.py): rerunning on the same
+directory skips finished stages, PPO resumes from its newest checkpoint, and candidate
+evaluations are stored one by one, so a killed run continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+import types
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.pipeline.config import LearnConfig, config_to_dict
+from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
+
+NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
+
+
+class PipelineError(RuntimeError):
+    """A problem of the input or of the run that the user has to act on (exit code 1)."""
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _versions() -> dict:
+    import mujoco
+
+    import maroesl_jax
+
+    out = {"maroesl_jax": maroesl_jax.__version__, "jax": jax.__version__, "mujoco": mujoco.__version__,
+           "python": sys.version.split()[0], "device": str(jax.devices()[0].device_kind)}
+    for name in ("flax", "optax", "orbax.checkpoint", "cv2"):
+        try:
+            out[name] = __import__(name, fromlist=["__version__"]).__version__
+        except Exception:  # noqa: BLE001 - versions are informational
+            pass
+    return out
+
+
+# ----------------------------------------------------------------------------------- context
+
+@dataclasses.dataclass
+class Run:
+    """What every stage needs; built once per process."""
+
+    rd: RunDir
+    cfg: LearnConfig
+    video: Path
+    mode: str  # "maroesl" or "sds"
+    gait_hint: str | None
+    task_hint: str
+    key: jax.Array
+    env: Any = None
+    eval_env: Any = None
+    designer: Any = None
+    judge: Any = None
+    analysis: Any = None
+    demo: Any = None
+    ctx: Any = None
+
+    def stage(self, name: str, fn: Callable[[], dict]) -> dict:
+        return self.rd.run_stage(name, fn, log=_say)
+
+    def subkey(self, name: str) -> jax.Array:
+        """A key per stage name: stages stay reproducible whichever of them a resumed run redoes."""
+        salt = int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little") % (2**31)
+        return jax.random.fold_in(self.key, salt)
+
+
+def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None) -> None:
+    digest = file_sha256(video)
+    record = rd.read_json("run.json")
+    wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, config=config_to_dict(cfg))
+    if record is not None:
+        for k in ("mode", "video_sha256", "gait_hint", "config"):
+            if record.get(k) != wanted[k]:
+                raise RunDirError(
+                    f"{rd.root} holds a run with a different {k.replace('_', ' ')} "
+                    f"({record.get(k) if k != 'config' else 'see its run.json'}); resume it with the same "
+                    f"arguments, or pass a new --out directory")
+        return
+    rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                   versions=_versions()))
+    rd.write_json("config.json", config_to_dict(cfg))
+
+
+# ----------------------------------------------------------------------------------- analyze
+
+def _stage_analyze(run: Run) -> dict:
+    from maroesl_jax.video import analysis as va
+    from maroesl_jax.video import grid as vgrid
+    from maroesl_jax.video import io as vio
+    from maroesl_jax.video.selection import SDS_NUM_FRAMES, uniform_indices
+
+    clip = vio.read_video(str(run.video))
+    result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
+    scores = np.asarray(result.motion_scores, dtype=np.float64)
+    if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
+        raise PipelineError(f"{run.video}: the video shows no motion (largest mean optical flow "
+                            f"{float(np.nanmax(scores)) if scores.size else 0.0:.3f} px/frame); give a clip in which "
+                            f"the animal or robot moves, or trim it to the moving part with a shorter clip")
+    rd = run.rd
+    vgrid.save_png(rd.path("frames", "grid_motion.png"), vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
+    vgrid.save_png(rd.path("frames", "grid_uniform.png"),
+                   vgrid.make_grid(clip.frames, result.frames_uniform, fps=clip.fps))
+    sds = uniform_indices(len(clip.frames), min(SDS_NUM_FRAMES, len(clip.frames)))
+    vgrid.save_png(rd.path("frames", "grid_sds64.png"), vgrid.make_grid(clip.frames, sds, fps=clip.fps))
+    vgrid.save_png(rd.path("frames", "selection.png"),
+                   vgrid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
+                                           result.frames_uniform, result.selection_reasons, fps=clip.fps))
+    d = result.to_json_dict()
+    d["gait_spec"] = result.gait_spec.to_dict()
+    rd.write_json("analysis.json", d)
+    warn = None
+    if result.gait in ("unknown",) and not run.gait_hint:
+        warn = (f"the gait could not be read from the video (confidence {result.gait_confidence:.2f}); "
+                f"using {result.gait_spec.name}. Pass --gait to say which gait the clip shows")
+        _say(f"[analyze] warning: {warn}")
+    return dict(gait=result.gait, gait_spec=result.gait_spec.to_dict(), gait_confidence=result.gait_confidence,
+                stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
+                warning=warn)
+
+
+def _analysis_view(rd: RunDir) -> Any:
+    d = rd.read_json("analysis.json")
+    spec = GaitSpec.from_dict(d["gait_spec"])
+    return types.SimpleNamespace(gait_spec=spec, gait_confidence=d.get("gait_confidence"), gait=d.get("gait"),
+                                 stride_hz=d.get("stride_hz"), raw=d)
+
+
+# ----------------------------------------------------------------------------------- candidates
+
+def _candidate_dir(phase: str, r: int) -> str:
+    return f"{phase}/round{r}"
+
+
+def _propose(run: Run, phase: str, r: int, k: int) -> dict:
+    from maroesl_jax.design.types import save_candidates
+    from maroesl_jax.rewards import RewardCompileError, compile_reward
+
+    cands = run.designer.propose(run.ctx, k)
+    base = _candidate_dir(phase, r)
+    # Candidate ids are per phase/round so that files never collide across rounds.
+    short = {"phase1": "p1", "phase2": "p2", "sds": "sds"}[phase]
+    cands = [dataclasses.replace(c, id=f"{short}r{r}-{c.id}") for c in cands]
+    status = []
+    checked = []
+    for c in cands:
+        run.rd.write_text(f"{base}/{c.id}.py", c.source)
+        error = c.error
+        components: list = []
+        if error is None:
+            try:
+                components = list(compile_reward(c.source).component_names)
+            except RewardCompileError as e:
+                error = f"compile error: {e}"
+        checked.append(dataclasses.replace(c, error=error))
+        status.append(dict(id=c.id, ok=error is None, error=error, components=components, origin=c.origin,
+                           rationale=c.rationale, spec=None if c.spec is None else c.spec.to_dict()))
+    save_candidates(run.rd.path(f"{base}/candidates.json"), checked)
+    run.rd.write_json(f"{base}/compile_status.json", status)
+    ok = [s for s in status if s["ok"]]
+    run.rd.event("candidates", phase=phase, round=r, proposed=len(status), compiled=len(ok))
+    if not ok:
+        reasons = "; ".join(f"{s['id']}: {s['error']}" for s in status)[:2000]
+        raise PipelineError(f"every candidate of {phase} round {r} failed ({reasons}). The sources and errors are in "
+                            f"{run.rd.root / base}; check the VLM settings (docs/vlm.md) or use --designer offline")
+    return dict(proposed=len(status), compiled=len(ok), ids=[s["id"] for s in ok])
+
+
+def _load_candidates(run: Run, phase: str, r: int, only_ok: bool = True):
+    from maroesl_jax.design.types import load_candidates
+
+    cands = load_candidates(run.rd.path(f"{_candidate_dir(phase, r)}/candidates.json"))
+    return [c for c in cands if c.ok] if only_ok else cands
+
+
+def _spec_of(run: Run, cand) -> GaitSpec:
+    return cand.spec if cand.spec is not None else run.demo.spec
+
+
+def _tasks(cands, run: Run):
+    from maroesl_jax.env import go2
+
+    tasks = [go2.task_from_gait(_spec_of(run, c)) for c in cands]
+    return jax.tree.map(lambda *x: jnp.stack(x), *tasks)
+
+
+def _policy_meta(run: Run, cand, phase: str) -> dict:
+    return dict(candidate_id=cand.id, phase=phase, gait_spec=_spec_of(run, cand).to_dict(),
+                env_params=dataclasses.asdict(run.env.params), reward_source=cand.source)
+
+
+# ----------------------------------------------------------------------------------- outcome checks
+
+def check_training(phase: str, stopped: list, n_candidates: int, checkpoints: Path) -> None:
+    """Raise when every candidate of a PPO program stopped on NaN (the others would have gone on)."""
+    if n_candidates and len(stopped) >= n_candidates:
+        section = "finetune" if phase == "phase3" else "phase1"
+        raise PipelineError(f"{phase}: training became NaN/inf for every candidate ({stopped}); the last good "
+                            f"checkpoints are kept in {checkpoints}. Lower {section}.learning_rate "
+                            f"(--set {section}.learning_rate=3e-4) or check the reward code")
+
+
+def check_falls(judged: dict, what: str, policies: Path, analysis: Path) -> None:
+    """Raise when every candidate fell in every evaluation episode: nothing to build on."""
+    if judged["fell_everywhere"]:
+        raise PipelineError(f"every {what} candidate fell in every evaluation episode; the policies are kept in "
+                            f"{policies}. Train longer (--set phase1.num_iterations=...) or check the gait estimate "
+                            f"in {analysis}")
+
+
+# ----------------------------------------------------------------------------------- PPO stages
+
+def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, warm_start=None) -> dict:
+    from maroesl_jax.ppo import make_train, run as ppo_run, save_policy
+    from maroesl_jax.rewards import compile_reward
+
+    fns = [compile_reward(c.source) for c in cands]
+    trainer = make_train(cfg_ppo, run.env, fns)
+    res = ppo_run(trainer, key, run_dir=str(run.rd.path(rel_dir, "ppo")), tasks=_tasks(cands, run),
+                  warm_start=warm_start, metadata=dict(candidates=[c.id for c in cands], phase=phase))
+    stopped = {s.candidate: dataclasses.asdict(s) for s in res.stopped}
+    per_cand = []
+    for k, c in enumerate(cands):
+        save_policy(str(run.rd.path(rel_dir, "policies", c.id)), trainer.policy(res.state, k),
+                    _policy_meta(run, c, phase))
+        last = {n: float(v[-1, k]) for n, v in res.metrics.items() if v.ndim == 2} if res.metrics else {}
+        traces = {n.split("/", 1)[1]: [float(x) for x in v[:, k]] for n, v in res.metrics.items()
+                  if n.startswith("reward/") and v.ndim == 2} if res.metrics else {}
+        run.rd.write_json(f"{rel_dir}/traces/{c.id}.json", traces)
+        per_cand.append(dict(id=c.id, stopped=stopped.get(k), final=last))
+    check_training(phase, list(stopped.values()), len(cands), run.rd.root / rel_dir / "ppo" / "checkpoints")
+    return dict(iterations=res.iterations, env_steps=res.env_steps, train_s=res.train_s,
+                first_chunk_s=res.first_chunk_s, candidates=per_cand, stopped=list(stopped.values()))
+
+
+def _load_policy(path: Path):
+    from maroesl_jax.ppo import load_policy
+
+    return load_policy(str(path))[0]
+
+
+# ----------------------------------------------------------------------------------- evaluation
+
+def _summary_arrays(summary) -> dict:
+    return dict(contacts=summary.contacts, base_height=summary.base_height, roll=summary.roll, pitch=summary.pitch)
+
+
+def _save_npz(path: Path, **arrays) -> None:
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _save_eval(run: Run, rel: str, ce) -> None:
+    s = ce.summary
+    _save_npz(run.rd.path(rel + ".npz"), **_summary_arrays(s))
+    run.rd.write_json(rel + ".json", dict(ce.to_dict(), summary=dict(
+        dt=s.dt, falls=s.falls, episodes=s.episodes, forward_speed=s.forward_speed,
+        grid=str(s.grid) if isinstance(s.grid, (str, os.PathLike)) else None, keypoint_dtw=s.keypoint_dtw)))
+
+
+def _load_summary(run: Run, rel: str, candidate_id: str):
+    from maroesl_jax.design.types import RolloutSummary
+
+    meta = run.rd.read_json(rel + ".json")
+    arr = np.load(run.rd.path(rel + ".npz"))
+    s = meta["summary"]
+    return meta, RolloutSummary(candidate_id=candidate_id, contacts=arr["contacts"], dt=s["dt"],
+                                base_height=arr["base_height"], roll=arr["roll"], pitch=arr["pitch"],
+                                falls=s["falls"], episodes=s["episodes"], forward_speed=s["forward_speed"],
+                                grid=s.get("grid"), keypoint_dtw=s.get("keypoint_dtw"))
+
+
+def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, key) -> dict:
+    """Roll out every candidate (each stored on its own, so a resumed run skips finished ones) and rank."""
+    from maroesl_jax.env import go2
+    from maroesl_jax.iql.evaluate import evaluate_policies
+
+    summaries, evals = [], []
+    for c, pdir in zip(cands, policy_dirs):
+        rel = f"{rel_dir}/eval/{c.id}"
+        if not run.rd.path(rel + ".json").exists():
+            t0 = time.perf_counter()
+            out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec, candidate_ids=[c.id],
+                                    cfg=run.cfg.eval, task=go2.task_from_gait(_spec_of(run, c)),
+                                    out_dir=str(run.rd.path(rel_dir, "eval")))
+            _save_eval(run, rel, out.candidates[0])
+            run.rd.event("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
+                         falls=out.candidates[0].falls, gait_match=out.candidates[0].gait_match)
+        meta, summary = _load_summary(run, rel, c.id)
+        summaries.append(summary)
+        evals.append(meta)
+    ranking = run.judge.rank(run.demo, summaries)
+    run.rd.write_json(f"{rel_dir}/ranking.json", ranking.to_dict())
+    best = int(ranking.best_index)
+    fell_everywhere = all(e["falls"] >= e["episodes"] for e in evals)
+    scores = [float(x) for x in ranking.scores]
+    _say(f"[judge] {rel_dir}: " + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
+         + f" -> best {cands[best].id}")
+    return dict(best_id=cands[best].id, best_score=scores[best], scores=dict(zip([c.id for c in cands], scores)),
+                fell_everywhere=fell_everywhere,
+                evals={e["candidate_id"]: {k: e[k] for k in ("falls", "episodes", "forward_speed", "gait_match",
+                                                              "gait_class_fraction", "wall_s")} for e in evals})
+
+
+def _feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None) -> None:
+    """Fold the round's verdict into the designer's context for the next round."""
+    from maroesl_jax.design.types import Ranking
+
+    best = {c.id: c for c in _load_candidates(run, phase, r)}[judged["best_id"]]
+    ranking = Ranking.from_dict(run.rd.read_json(f"{_candidate_dir(phase, r)}/ranking.json"))
+    traces = run.rd.read_json(f"{traces_dir}/{best.id}.json", {}) if traces_dir else {}
+    run.ctx = run.ctx.next_round(ranking.round_feedback(best, traces))
+
+
+# ----------------------------------------------------------------------------------- phases
+
+def _phase1(run: Run) -> list[dict]:
+    cfg = run.cfg
+    results = []
+    for r in range(cfg.design.phase1_rounds):
+        d = f"phase1/round{r}"
+        run.stage(f"phase1_round{r}_design", lambda: _propose(run, "phase1", r, cfg.design.phase1_candidates))
+        cands = _load_candidates(run, "phase1", r)
+        train = run.stage(f"phase1_round{r}_train",
+                          lambda: _train_population(run, cands, cfg.phase1, d, "phase1", run.subkey(f"p1r{r}")))
+        alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
+        judged = run.stage(f"phase1_round{r}_judge", lambda: _evaluate_and_judge(
+            run, alive, [run.rd.path(d, "policies", c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
+        check_falls(judged, f"phase-1 round {r}", run.rd.root / d / "policies", run.rd.root / "analysis.json")
+        _feedback(run, "phase1", r, judged, f"{d}/traces")
+        results.append(judged)
+    return results
+
+
+def _phase1_dataset(run: Run):
+    from maroesl_jax.ppo import concat_datasets, load_run_dataset
+
+    parts = [load_run_dataset(str(run.rd.path(f"phase1/round{r}/ppo"))) for r in range(run.cfg.design.phase1_rounds)]
+    parts = [p for p in parts if p is not None]
+    if not parts:
+        raise PipelineError("phase 1 collected no transitions; set phase1.dataset.collect=true")
+    return concat_datasets(parts, tag_sources=True) if len(parts) > 1 else parts[0]
+
+
+def _phase2_round(run: Run, r: int, dataset, p1_best_task) -> dict:
+    from maroesl_jax.iql.export import export_candidate
+    from maroesl_jax.iql.phase2 import run_phase2
+    from maroesl_jax.rewards import compile_reward
+
+    d = f"phase2/round{r}"
+    cands = _load_candidates(run, "phase2", r)
+    fns = [compile_reward(c.source) for c in cands]
+    p2 = run_phase2(dataset, fns, run.eval_env, run.subkey(f"p2r{r}"), run.demo.spec,
+                    candidate_ids=[c.id for c in cands], cfg=run.cfg.iql, eval_cfg=run.cfg.eval, judge=run.judge,
+                    task=p1_best_task, out_dir=str(run.rd.path(d, "eval")))
+    for k, c in enumerate(cands):
+        export_candidate(str(run.rd.path(d, "warm", c.id)), p2.learner, p2.result.states, p2.stats, k,
+                         metadata=_policy_meta(run, c, "phase2"))
+    summary = p2.to_dict()
+    run.rd.write_json(f"{d}/phase2.json", summary)
+    run.rd.write_json(f"{d}/ranking.json", p2.evaluation.ranking.to_dict())
+    scores = p2.evaluation.scores()
+    best = p2.best_id
+    _say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best}")
+    return dict(best_id=best, best_score=float(scores[best]), scores=scores, timings=p2.timings,
+                iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s)
+
+
+def _phase2(run: Run, p1: list[dict]) -> list[dict]:
+    from maroesl_jax.env import go2
+
+    cfg = run.cfg
+    if cfg.design.phase2_rounds == 0:
+        return []
+    dataset = None
+    best1 = max(p1, key=lambda j: j["best_score"])
+    c1 = {c.id: c for r in range(cfg.design.phase1_rounds) for c in _load_candidates(run, "phase1", r)}[best1["best_id"]]
+    task = go2.task_from_gait(_spec_of(run, c1))
+    results = []
+    for r in range(cfg.design.phase2_rounds):
+        run.stage(f"phase2_round{r}_design", lambda: _propose(run, "phase2", r, cfg.design.phase2_candidates))
+        if not run.rd.stage_done(f"phase2_round{r}_iql"):
+            dataset = dataset if dataset is not None else _phase1_dataset(run)
+        judged = run.stage(f"phase2_round{r}_iql", lambda: _phase2_round(run, r, dataset, task))
+        _feedback(run, "phase2", r, judged, None)
+        results.append(judged)
+    return results
+
+
+def _best_overall(run: Run, p1: list[dict], p2: list[dict]) -> tuple[Any, str, str]:
+    """(candidate, phase, round dir) of the final candidate: phase 2's best, else phase 1's."""
+    pool = [("phase2", r, j) for r, j in enumerate(p2)] or [("phase1", r, j) for r, j in enumerate(p1)]
+    phase, r, judged = max(pool, key=lambda t: t[2]["best_score"])
+    cand = {c.id: c for c in _load_candidates(run, phase, r)}[judged["best_id"]]
+    return cand, phase, f"{phase}/round{r}"
+
+
+def _phase3(run: Run, cand, phase: str, rdir: str) -> dict:
+    from maroesl_jax.iql.export import load_warm_start
+    from maroesl_jax.ppo import WarmStart
+
+    if phase == "phase2":
+        warm, _ = load_warm_start(str(run.rd.path(rdir, "warm", cand.id)))
+    else:
+        warm = WarmStart(policy=_load_policy(run.rd.path(rdir, "policies", cand.id)))
+    out = _train_population(run, [cand], run.cfg.finetune, "phase3", "phase3", run.subkey("p3"), warm_start=warm)
+    return dict(out, candidate=cand.id, from_phase=phase)
+
+
+# ----------------------------------------------------------------------------------- final
+
+def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
+    from maroesl_jax.env import go2
+    from maroesl_jax.ppo import evaluate, qpos_from_trajectory, rollout
+    from maroesl_jax.rewards.gait_metrics import contacts_from_spec
+    from maroesl_jax.rewards.plots import plot_contact_pattern
+
+    policy = _load_policy(policy_dir)
+    spec = run.demo.spec
+    task = go2.task_from_gait(_spec_of(run, cand))
+    cfg = run.cfg
+    key = run.subkey("final")
+    report = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
+                      episode_s=cfg.final_episode_s)
+    dt = float(run.eval_env.params.ctrl_dt)
+    steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 10)
+    traj = jax.device_get(rollout(policy, run.eval_env, 1, max(steps, 400 if cfg.preset != "tiny" else steps),
+                                  key, task=task))
+    rs = traj.reward_state
+    contacts = np.asarray(rs.foot_contact)[:, 0]
+    qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
+    rd = run.rd
+    _save_npz(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos, joint_pos=np.asarray(rs.joint_pos)[:, 0],
+             terminated=np.asarray(traj.terminated)[:, 0])
+    show = min(len(contacts) * dt, 4.0)
+    skip = min(1.0, len(contacts) * dt / 4)
+    plot_contact_pattern(contacts, dt, str(rd.path("final", "contacts_policy.png")), title="policy (sim)",
+                         start_s=skip, duration_s=min(show, len(contacts) * dt - skip))
+    plot_contact_pattern(contacts_from_spec(spec, show, dt), dt, str(rd.path("final", "contacts_demo.png")),
+                         title=f"demo estimate: {spec.name} {spec.stride_hz:.2f} Hz, duty {spec.duty:.2f}")
+    extras: dict = {}
+    try:
+        from maroesl_jax.evaluation.plots import plot_thigh_joints, stable_window
+
+        window = min(300, len(contacts) - 1)
+        start = stable_window(np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, len(contacts) - window))
+        plot_thigh_joints(np.asarray(rs.joint_pos)[:, 0], dt, str(rd.path("final", "thigh_joints.png")),
+                          start=start, window=window)
+    except Exception as e:  # noqa: BLE001 - a fall inside the window: say so in the report
+        extras["thigh_plot"] = f"not drawn: {e}"
+    extras.update(_demo_dtw(run, qpos, dt))
+    if cfg.render:
+        try:
+            from maroesl_jax.env.render import render_rollout
+
+            n = int(round(cfg.video_seconds / dt))
+            render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
+            extras["video"] = "final/rollout.mp4"
+        except Exception as e:  # noqa: BLE001 - no GL on this host
+            extras["video"] = f"not rendered: {e}"
+    out = dict(report.to_dict(), **extras)
+    out.pop("gait_per_episode", None)
+    rd.write_json("final/eval.json", out)
+    return out
+
+
+def _demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
+    """Keypoint DTW to the demo, where the demo has keypoint ground truth (our generated clips)."""
+    truth_path = run.video.with_suffix(".json")
+    if not truth_path.exists():
+        return {"dtw": None, "dtw_note": "no keypoint track for this video (only generated demo clips carry one)"}
+    try:
+        from maroesl_jax.env.go2_model import load_mj_model
+        from maroesl_jax.evaluation.dtw import keypoint_dtw
+        from maroesl_jax.evaluation.keypoints import KeypointTrack, project_qpos
+
+        truth = json.loads(truth_path.read_text())
+        demo = KeypointTrack.from_ground_truth(truth)
+        ours = project_qpos(load_mj_model("full"), qpos, fps=1.0 / dt)
+        res = keypoint_dtw(demo.points, demo.fps, ours.points, ours.fps)
+        return {"dtw": float(res.distance), "dtw_note": "keypoint DTW to the demo's ground-truth track"}
+    except Exception as e:  # noqa: BLE001 - informational
+        return {"dtw": None, "dtw_note": f"not computed: {e}"}
+
+
+# ----------------------------------------------------------------------------------- entry points
+
+def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, mode: str, gait_hint: str | None,
+           task_hint: str) -> Run:
+    from maroesl_jax.design import make_roles
+    from maroesl_jax.env import go2
+    from maroesl_jax.env.params import make_params, no_randomization
+
+    video = Path(video)
+    if not video.exists():
+        raise PipelineError(f"{video}: no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
+                            f"clips with `maroesl demo-clips --out demos`")
+    rd = RunDir(out)
+    _init_run_dir(rd, video, cfg, mode, gait_hint)
+    run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
+              key=jax.random.PRNGKey(cfg.seed))
+    run.stage("analyze", lambda: _stage_analyze(run))
+    run.analysis = _analysis_view(rd)
+    params = make_params(cfg.env)
+    run.env = go2.make_env(params)
+    run.eval_env = go2.make_env(no_randomization(params))
+    vlm = None
+    if cfg.design.designer == "vlm" or cfg.design.judge == "vlm":
+        from maroesl_jax.design.vlm_client import VLMConfig
+
+        vlm = VLMConfig.from_dict(json.loads(Path(cfg.design.vlm_config).read_text()))
+    run.designer, run.judge = make_roles(vlm, run_dir=str(rd.path("design")), seed=cfg.seed,
+                                         vlm_designer=cfg.design.designer == "vlm",
+                                         vlm_judge=cfg.design.judge == "vlm")
+    from maroesl_jax.design import context_from_analysis
+    from maroesl_jax.design.prompts import env_description_from_params
+    from maroesl_jax.design.types import DemoReference
+
+    grid = rd.path("frames", "grid_uniform.png" if mode == "sds" else "grid_motion.png")
+    run.ctx = context_from_analysis(run.analysis, grid=str(grid), task_hint=task_hint,
+                                    env_description=env_description_from_params(params))
+    run.demo = DemoReference(spec=run.analysis.gait_spec, grid=str(grid),
+                             gait_confidence=run.analysis.gait_confidence)
+    return run
+
+
+def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
+    final = run.stage("final_eval", lambda: _final_eval(run, policy_dir, cand))
+    from maroesl_jax.pipeline.report import write_report
+
+    summary = dict(extra, final=final, stage_times=run.rd.stage_times(), run_dir=str(run.rd.root),
+                   policy=str(policy_dir), candidate=cand.id)
+    run.rd.write_json("summary.json", summary)
+    write_report(run.rd.root)
+    run.rd.event("done")
+    return summary
+
+
+def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *, gait_hint: str | None = None,
+          task_hint: str = "") -> dict:
+    """Run (or resume) MA-ROESL on one video; returns the summary also written to summary.json."""
+    run = _setup(video, out, cfg, "maroesl", gait_hint, task_hint)
+    p1 = _phase1(run)
+    p2 = _phase2(run, p1)
+    cand, phase, rdir = _best_overall(run, p1, p2)
+    run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir))
+    final_dir = run.rd.path("phase3", "policies", cand.id)
+    return _finish(run, final_dir, cand, dict(mode="maroesl", phase1=p1, phase2=p2, final_from=phase))
+
+
+def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
+                 gait_hint: str | None = None, task_hint: str = "") -> dict:
+    """SDS-style loop: uniform frames; every candidate of every round is trained online with PPO.
+
+    Rounds: phase1_rounds + phase2_rounds, with phase1_candidates then phase2_candidates per
+    round, so both methods see the same number of candidates. PPO per round as in phase 1."""
+    run = _setup(video, out, cfg, "sds", gait_hint, task_hint)
+    d = cfg.design
+    counts = [d.phase1_candidates] * d.phase1_rounds + [d.phase2_candidates] * d.phase2_rounds
+    cfg_ppo = dataclasses.replace(cfg.phase1, dataset=dataclasses.replace(cfg.phase1.dataset, collect=False))
+    rounds = []
+    for r, k in enumerate(counts):
+        rel = f"sds/round{r}"
+        run.stage(f"sds_round{r}_design", lambda: _propose(run, "sds", r, k))
+        cands = _load_candidates(run, "sds", r)
+        train = run.stage(f"sds_round{r}_train",
+                          lambda: _train_population(run, cands, cfg_ppo, rel, "sds", run.subkey(f"sds{r}")))
+        alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
+        judged = run.stage(f"sds_round{r}_judge", lambda: _evaluate_and_judge(
+            run, alive, [run.rd.path(rel, "policies", c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
+        _feedback(run, "sds", r, judged, f"{rel}/traces")
+        rounds.append(judged)
+    r_best, judged = max(enumerate(rounds), key=lambda t: t[1]["best_score"])
+    cand = {c.id: c for c in _load_candidates(run, "sds", r_best)}[judged["best_id"]]
+    return _finish(run, run.rd.path(f"sds/round{r_best}", "policies", cand.id), cand,
+                   dict(mode="sds", rounds=rounds))

@@ -1,0 +1,142 @@
+"""report.html: one self-contained file (PNGs and the video inlined) that shows what a run did.
+
+Sections follow the paper: frame selection (Fig. 3), candidates per round with code and
+verdicts, contact patterns of the final policy beside the demo's estimate (Fig. 4), thigh
+joints over a stable window (Fig. 6), DTW and gait metrics, and per-phase wall time (Table II).
+Everything is read back from the run directory, so `maroesl report RUN_DIR` can redraw it.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+from maroesl_jax.pipeline.rundir import atomic_write_text
+
+MAX_INLINE_VIDEO = 24 * 2**20
+PHASES = (("analyze", "video analysis"), ("phase1", "phase 1: PPO candidates + dataset"),
+          ("phase2", "phase 2: relabel + IQL candidates"), ("phase3", "phase 3: PPO fine-tune"),
+          ("sds", "SDS loop: PPO for every candidate"), ("final", "final evaluation"))
+
+
+def _img(path: Path, alt: str, width: str = "100%") -> str:
+    if not path.exists():
+        return f"<p class='missing'>({html.escape(alt)}: not available)</p>"
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f"<img alt='{html.escape(alt)}' style='max-width:{width}' src='data:image/png;base64,{data}'/>"
+
+
+def _video(path: Path) -> str:
+    if not path.exists():
+        return "<p class='missing'>(no rollout video: rendering was off or no OpenGL backend was found)</p>"
+    if path.stat().st_size > MAX_INLINE_VIDEO:
+        return f"<p><a href='{html.escape(path.name)}'>rollout video</a> (too large to inline)</p>"
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f"<video controls loop width='640' src='data:video/mp4;base64,{data}'></video>"
+
+
+def _json(path: Path, default=None):
+    return json.loads(path.read_text()) if path.exists() else default
+
+
+def _fmt(x, nd: int = 3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{nd}f}"
+    return html.escape(str(x))
+
+
+def phase_times(root: Path) -> dict[str, float]:
+    """Summed stage wall time per phase (seconds)."""
+    out: dict[str, float] = {}
+    for p in sorted((root / "stages").glob("*.json")):
+        wall = float(json.loads(p.read_text()).get("wall_s", 0.0))
+        name = p.stem
+        phase = next((k for k, _ in PHASES if name.startswith(k)), name)
+        out[phase] = out.get(phase, 0.0) + wall
+    return out
+
+
+def _rounds_html(root: Path) -> str:
+    parts = []
+    for rdir in sorted([*root.glob("phase1/round*"), *root.glob("phase2/round*"), *root.glob("sds/round*")]):
+        status = _json(rdir / "compile_status.json", [])
+        ranking = _json(rdir / "ranking.json")
+        score, reason = {}, {}
+        if ranking:
+            score = dict(zip(ranking["candidate_ids"], ranking["scores"]))
+            reason = dict(zip(ranking["candidate_ids"], ranking["reasons"]))
+        rows = []
+        for s in status:
+            cid = s["id"]
+            src = (rdir / f"{cid}.py").read_text() if (rdir / f"{cid}.py").exists() else ""
+            compiled = "ok" if s["ok"] else f"failed: {s['error']}"
+            rows.append(f"<tr><td>{html.escape(cid)}</td><td>{html.escape(s.get('origin') or '')}</td>"
+                        f"<td>{html.escape(compiled)}</td><td>{_fmt(score.get(cid), 1)}</td>"
+                        f"<td>{html.escape(reason.get(cid, ''))}</td></tr>"
+                        f"<tr><td colspan='5'><details><summary>reward code ({len(src.splitlines())} lines)</summary>"
+                        f"<pre>{html.escape(src)}</pre></details></td></tr>")
+        title = rdir.relative_to(root).as_posix()
+        judge = f" (judge: {html.escape(ranking['judge'])})" if ranking else " (not judged yet)"
+        parts.append(f"<h3>{html.escape(title)}{judge}</h3><table><tr><th>candidate</th><th>origin</th>"
+                     f"<th>compile</th><th>score</th><th>reason</th></tr>{''.join(rows)}</table>")
+    return "".join(parts) or "<p>No candidates yet.</p>"
+
+
+def render_report(root: str | Path) -> str:
+    root = Path(root)
+    run = _json(root / "run.json", {})
+    analysis = _json(root / "analysis.json", {})
+    final = _json(root / "final" / "eval.json")
+    summary = _json(root / "summary.json", {})
+    times = phase_times(root)
+    gait = (final or {}).get("gait") or {}
+    spec = analysis.get("gait_spec", {})
+    time_rows = "".join(f"<tr><td>{html.escape(label)}</td><td>{times[k] / 60:.2f}</td></tr>"
+                        for k, label in PHASES if k in times)
+    total = sum(times.values())
+    metrics_rows = ""
+    if final:
+        items = [("episodes x seconds", f"{final['episodes']} x {final['episode_s']:.0f}"),
+                 ("falls", final["falls"]), ("fall-free episodes", final["fall_free_episodes"]),
+                 ("forward speed (m/s)", final["mean_forward_speed"]), ("commanded speed (m/s)", final["commanded_speed"]),
+                 ("gait class (majority)", gait.get("majority_class")), ("demo gait", spec.get("name")),
+                 ("stride frequency (Hz)", gait.get("stride_hz")), ("demo stride (Hz)", spec.get("stride_hz")),
+                 ("duty factor", gait.get("duty")), ("phase-offset error (cycles)", final.get("phase_offset_error")),
+                 ("gait-match score (0-1)", final.get("gait_score")), ("keypoint DTW to demo", final.get("dtw")),
+                 ("DTW note", final.get("dtw_note"))]
+        metrics_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
+    status = "finished" if summary else "in progress (rerun the same command to continue)"
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>maroesl-jax run: {html.escape(root.name)}</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}} table{{border-collapse:collapse;margin:.5em 0}}
+td,th{{border:1px solid #ccc;padding:3px 8px;vertical-align:top;font-size:14px}} pre{{font-size:12px;background:#f6f6f6;padding:6px;overflow:auto}}
+.missing{{color:#999}} h2{{border-bottom:1px solid #ddd}}</style></head><body>
+<h1>maroesl-jax run: {html.escape(root.name)}</h1>
+<p>Mode: <b>{html.escape(run.get('mode', '?'))}</b>. Video: {html.escape(run.get('video', '?'))}
+(sha256 {html.escape(str(run.get('video_sha256', ''))[:12])}). Status: {status}.
+Versions: {html.escape(json.dumps(run.get('versions', {})))}</p>
+<h2>Video analysis and frame selection</h2>
+<p>Estimated gait: <b>{html.escape(str(analysis.get('gait')))}</b> (confidence {_fmt(analysis.get('gait_confidence'), 2)}),
+stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dumps(spec))}</p>
+{_img(root / 'frames' / 'selection.png', 'motion-aware vs uniform selection')}
+<p>Motion-aware frames (shown to the designer):</p>{_img(root / 'frames' / 'grid_motion.png', 'motion grid', '70%')}
+<h2>Candidates per round</h2>{_rounds_html(root)}
+<h2>Final policy</h2>
+<p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {html.escape(str(summary.get('policy', '-')))}</p>
+<h3>Contact pattern (policy vs demo estimate; blue = stance; rows FL, FR, RL, RR)</h3>
+{_img(root / 'final' / 'contacts_policy.png', 'policy contacts')}{_img(root / 'final' / 'contacts_demo.png', 'demo contacts')}
+<h3>Thigh joint positions over a stable window</h3>{_img(root / 'final' / 'thigh_joints.png', 'thigh joints')}
+<h3>Gait metrics and DTW</h3><table>{metrics_rows or '<tr><td>not evaluated yet</td></tr>'}</table>
+<h3>Rollout</h3>{_video(root / 'final' / 'rollout.mp4')}
+<h2>Wall time per phase (minutes)</h2><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
+<tr><td><b>total</b></td><td><b>{total / 60:.2f}</b></td></tr></table>
+<p>Device: {html.escape(str(run.get('versions', {}).get('device', '?')))}. Stage details are in stages/*.json; events in events.jsonl.</p>
+</body></html>"""
+
+
+def write_report(root: str | Path) -> Path:
+    root = Path(root)
+    return atomic_write_text(root / "report.html", render_report(root))

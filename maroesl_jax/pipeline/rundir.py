@@ -1,0 +1,139 @@
+"""The run directory is the record of a run, and what makes it resumable.
+
+Every write is atomic (temp file + os.replace), so a file that exists is complete. A stage
+is finished when its marker `stages/<name>.json` exists; the marker holds the stage's
+summary and wall time. Rerunning skips finished stages and reads their outputs back.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+
+class RunDirError(RuntimeError):
+    pass
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if np.isfinite(v) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if hasattr(x, "tolist") and hasattr(x, "shape"):  # jax arrays
+        return _jsonable(np.asarray(x).tolist())
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        hint = " (the disk is full: free space and rerun the same command to resume)" if e.errno == 28 else ""
+        raise RunDirError(f"could not write {path}: {e}{hint}") from e
+    return path
+
+
+def atomic_write_text(path: Path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_json(path: Path, obj: Any) -> Path:
+    return atomic_write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+class RunDir:
+    """Paths and atomic, resumable I/O under one run directory."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        (self.root / "stages").mkdir(exist_ok=True)
+
+    def path(self, *parts: str) -> Path:
+        p = self.root.joinpath(*parts)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    # ---- JSON / text
+    def write_json(self, rel: str, obj: Any) -> Path:
+        return atomic_write_json(self.path(rel), obj)
+
+    def read_json(self, rel: str, default: Any = None) -> Any:
+        p = self.root / rel
+        if not p.exists():
+            return default
+        return json.loads(p.read_text())
+
+    def write_text(self, rel: str, text: str) -> Path:
+        return atomic_write_text(self.path(rel), text)
+
+    # ---- events
+    def event(self, kind: str, **fields) -> None:
+        """Append one line to events.jsonl (append of a single short line is atomic enough on POSIX)."""
+        rec = {"t": time.time(), "event": kind, **_jsonable(fields)}
+        with open(self.path("events.jsonl"), "a") as f:
+            f.write(json.dumps(rec) + "\n")
+
+    # ---- stages
+    def stage_done(self, name: str) -> bool:
+        return (self.root / "stages" / f"{name}.json").exists()
+
+    def stage_result(self, name: str) -> dict | None:
+        return self.read_json(f"stages/{name}.json")
+
+    def run_stage(self, name: str, fn: Callable[[], dict], *, log: Callable[[str], None] = print) -> dict:
+        """Run fn() unless the stage is already finished; record its summary and wall time."""
+        if self.stage_done(name):
+            result = self.stage_result(name)
+            log(f"[resume] {name}: already done ({result.get('wall_s', 0):.1f} s), skipping")
+            return result
+        self.event("stage_start", stage=name)
+        t0 = time.perf_counter()
+        result = dict(fn() or {})
+        result["wall_s"] = time.perf_counter() - t0
+        result["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        self.write_json(f"stages/{name}.json", result)
+        self.event("stage_done", stage=name, wall_s=result["wall_s"])
+        return result
+
+    def stage_times(self) -> dict[str, float]:
+        out = {}
+        for p in sorted((self.root / "stages").glob("*.json")):
+            out[p.stem] = float(json.loads(p.read_text()).get("wall_s", 0.0))
+        return out

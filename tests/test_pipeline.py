@@ -1,0 +1,228 @@
+"""The `learn` pipeline end to end on a CPU (tiny preset), resume after a kill, and bad input."""
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+# Phase 1 runs 2 chunks with a checkpoint after each, so a kill can land between them.
+TINY = ["--preset", "tiny", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2"]
+
+
+def _cli(args, **kw):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", MUJOCO_GL=os.environ.get("MUJOCO_GL", "osmesa"),
+               PYOPENGL_PLATFORM=os.environ.get("PYOPENGL_PLATFORM", "osmesa"), PYTHONUNBUFFERED="1")
+    return subprocess.run([sys.executable, "-m", "maroesl_jax", *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True, **kw)
+
+
+@pytest.fixture(scope="module")
+def trot_clip(tmp_path_factory):
+    from maroesl_jax.video.demo_clips import write_demo_clips
+
+    out = tmp_path_factory.mktemp("demos")
+    try:
+        clips = write_demo_clips(out, gaits=("trot",), seconds=3, size=(240, 180))
+    except Exception as e:  # noqa: BLE001
+        pytest.skip(f"cannot render demo clips here: {e}")
+    return Path(clips["trot"]["video"])
+
+
+@pytest.fixture(scope="module")
+def full_run(trot_clip, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "trot"
+    res = _cli(["learn", str(trot_clip), "--out", str(out), *TINY], timeout=1500)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, res
+
+
+@pytest.mark.slow
+def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
+    out, res = full_run
+    line = json.loads(res.stdout.strip().splitlines()[-1])
+    assert line["run_dir"] == str(out) and Path(line["policy"]).exists()
+    for stage in ("analyze", "phase1_round0_design", "phase1_round0_train", "phase1_round0_judge",
+                  "phase2_round0_design", "phase2_round0_iql", "phase3_finetune", "final_eval"):
+        assert (out / "stages" / f"{stage}.json").exists(), stage
+    run = json.loads((out / "run.json").read_text())
+    assert len(run["video_sha256"]) == 64 and "jax" in run["versions"]
+    for rel in ("config.json", "analysis.json", "frames/grid_motion.png", "frames/selection.png",
+                "phase1/round0/candidates.json", "phase1/round0/compile_status.json", "phase1/round0/ranking.json",
+                "phase2/round0/ranking.json", "phase2/round0/phase2.json", "final/eval.json",
+                "final/contacts_policy.png", "final/contacts_demo.png", "summary.json", "report.html", "events.jsonl"):
+        assert (out / rel).exists(), rel
+    assert list((out / "phase1/round0/ppo/dataset").glob("part_*.npz")), "phase 1 must collect a dataset"
+    assert list((out / "phase1/round0/ppo/checkpoints").iterdir())
+    status = json.loads((out / "phase1/round0/compile_status.json").read_text())
+    assert len(status) == 2 and all(s["ok"] for s in status)
+    for s in status:
+        assert (out / "phase1/round0" / f"{s['id']}.py").read_text().strip()
+    final = json.loads((out / "final/eval.json").read_text())
+    assert final["episodes"] == 2 and 0 <= final["falls"] <= 2
+    html = (out / "report.html").read_text()
+    for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
+                   "phase 3", "data:image/png;base64"):
+        assert needle in html, needle
+    # Rerunning a finished run does nothing but report.
+    again = _cli(["learn", str(run["video"]), "--out", str(out), *TINY], timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "[resume] phase3_finetune: already done" in again.stderr
+
+
+def _policy_arrays(policy_dir: Path) -> dict:
+    from maroesl_jax.ppo import load_policy
+
+    policy, _ = load_policy(str(policy_dir))
+    import jax
+
+    return {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(policy)[0]}
+
+
+@pytest.mark.slow
+def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, trot_clip, tmp_path):
+    ref_out, _ = full_run
+    out = tmp_path / "killed"
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "maroesl_jax", "learn", str(trot_clip), "--out", str(out), *TINY],
+                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    first_ckpt = out / "phase1/round0/ppo/checkpoints/2"
+    deadline = time.time() + 900
+    while time.time() < deadline and proc.poll() is None and not first_ckpt.exists():
+        time.sleep(0.2)
+    assert first_ckpt.exists(), "phase 1 never wrote its first checkpoint"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "stages" / "phase1_round0_train.json").exists(), "the kill came too late to test resume"
+    design_mtime = (out / "stages" / "phase1_round0_design.json").stat().st_mtime
+
+    res = _cli(["learn", str(trot_clip), "--out", str(out), *TINY], timeout=1500)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "[resume] phase1_round0_design: already done" in res.stderr
+    assert "resumed from" in res.stderr, "PPO should continue from its checkpoint"
+    assert (out / "stages" / "phase1_round0_design.json").stat().st_mtime == design_mtime
+    # Same seed, same result as the run that was never interrupted.
+    ref = json.loads((ref_out / "summary.json").read_text())
+    got = json.loads((out / "summary.json").read_text())
+    assert got["candidate"] == ref["candidate"]
+    a = _policy_arrays(Path(ref["policy"]))
+    b = _policy_arrays(Path(got["policy"]))
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    ref_eval = json.loads((ref_out / "final/eval.json").read_text())
+    got_eval = json.loads((out / "final/eval.json").read_text())
+    for k in ("falls", "mean_forward_speed", "gait_score"):
+        assert got_eval[k] == ref_eval[k], k
+
+
+# ------------------------------------------------------------------ bad input (no MJX needed)
+
+def test_missing_video_is_a_clear_error(tmp_path):
+    res = _cli(["learn", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    assert res.returncode != 0
+    assert "no such file" in res.stderr and "nope.mp4" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_corrupt_video_is_a_clear_error(tmp_path):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"\x00\x00\x00\x18ftypmp42" + os.urandom(4000))
+    res = _cli(["learn", str(bad), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    assert res.returncode != 0
+    assert "broken.mp4" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_video_without_motion_is_refused(tmp_path):
+    import cv2
+
+    path = tmp_path / "still.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (160, 120))
+    frame = np.zeros((120, 160, 3), np.uint8)
+    cv2.rectangle(frame, (40, 40), (120, 90), (200, 180, 40), -1)
+    for _ in range(120):
+        writer.write(frame)
+    writer.release()
+    res = _cli(["learn", str(path), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    assert res.returncode == 1, res.stderr[-2000:]
+    assert "no motion" in res.stderr and "Traceback" not in res.stderr
+    assert (tmp_path / "run" / "run.json").exists()  # what was done is kept
+
+
+def test_unknown_setting_is_a_clear_error(tmp_path):
+    res = _cli(["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.nume=3"])
+    assert res.returncode == 2
+    assert "unknown key config.phase1.nume" in res.stderr and "num_envs" in res.stderr
+
+
+class _BadDesigner:
+    def propose(self, ctx, k):
+        from maroesl_jax.design.types import CandidateReward
+
+        return [CandidateReward(id=f"c{i}", source="import os\ndef compute_reward(s):\n    return 0, {}\n")
+                for i in range(k)]
+
+
+def test_every_candidate_failing_to_compile_stops_with_the_errors_kept(tmp_path):
+    import types
+
+    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.rundir import RunDir
+
+    run = types.SimpleNamespace(designer=_BadDesigner(), ctx=None, rd=RunDir(tmp_path))
+    with pytest.raises(L.PipelineError, match="every candidate of phase1 round 0 failed") as e:
+        L._propose(run, "phase1", 0, 3)
+    assert "import" in str(e.value)
+    status = json.loads((tmp_path / "phase1/round0/compile_status.json").read_text())
+    assert len(status) == 3 and not any(s["ok"] for s in status)
+    assert (tmp_path / "phase1/round0/p1r0-c0.py").read_text().startswith("import os")
+
+
+def test_all_candidates_nan_or_fallen_give_clear_errors(tmp_path):
+    from maroesl_jax.pipeline import learn as L
+
+    L.check_training("phase1", [{"candidate": 0}], 2, tmp_path)  # one of two stopped: the run goes on
+    with pytest.raises(L.PipelineError, match="NaN/inf for every candidate"):
+        L.check_training("phase1", [{"candidate": 0}, {"candidate": 1}], 2, tmp_path / "ckpt")
+    L.check_falls({"fell_everywhere": False}, "phase-1 round 0", tmp_path, tmp_path)
+    with pytest.raises(L.PipelineError, match="fell in every evaluation episode"):
+        L.check_falls({"fell_everywhere": True}, "phase-1 round 0", tmp_path / "policies", tmp_path / "a.json")
+
+
+def test_full_disk_names_the_problem_and_the_way_forward(tmp_path, monkeypatch):
+    from maroesl_jax.pipeline import rundir
+
+    def no_space(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(rundir.os, "fsync", no_space)
+    rd = rundir.RunDir(tmp_path)
+    with pytest.raises(rundir.RunDirError, match="disk is full.*rerun the same command"):
+        rd.write_json("x.json", {"a": 1})
+    assert not (tmp_path / "x.json").exists()
+    assert not list(tmp_path.glob(".x.json.tmp*")), "no half-written temp file is left behind"
+
+
+def test_stage_markers_make_reruns_skip_finished_work(tmp_path):
+    from maroesl_jax.pipeline.rundir import RunDir
+
+    calls = []
+    rd = RunDir(tmp_path)
+    assert rd.run_stage("a", lambda: calls.append(1) or {"x": 1}, log=lambda m: None)["x"] == 1
+    assert rd.run_stage("a", lambda: calls.append(2) or {"x": 2}, log=lambda m: None)["x"] == 1
+    assert calls == [1]
+
+    def boom():
+        raise RuntimeError("crash")
+
+    with pytest.raises(RuntimeError):
+        rd.run_stage("b", boom)
+    assert not rd.stage_done("b")
