@@ -66,12 +66,13 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
                candidate_ids: Sequence[str] | None = None, rewards: np.ndarray | None = None,
                cfg: IQLConfig = IQLConfig(), eval_cfg: EvalConfig = EvalConfig(), judge: Judge | None = None,
                env_spec: Any = None, task: Any = None, out_dir: str | None = None, eval_key: jax.Array | None = None,
-               progress: bool = True) -> Phase2Result:
+               progress: bool = True, demo: Any = None) -> Phase2Result:
     """Train and judge K candidate rewards offline on one phase-1 dataset.
 
     reward_fns: K reward functions (compiled RewardFns, or callables s -> (total, comps)), or
     None when `rewards` [K, N] are given already. spec: the demo's GaitSpec (evaluation target
-    and task). out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default:
+    and task). demo: what the judge compares against (DemoReference with the video's grid; default:
+    the spec alone). out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default:
     split from key); pass the same one to compare with other policies on the same starts.
     """
     if (reward_fns is None) == (rewards is None):
@@ -97,7 +98,7 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
     t3 = time.perf_counter()
     policies = [learner.policy(result.states, stats, i) for i in range(k)]
     evaluation = evaluate_policies(policies, env, e_key, spec, candidate_ids=ids, judge=judge, cfg=eval_cfg,
-                                   env_spec=env_spec, task=task, out_dir=out_dir)
+                                   env_spec=env_spec, task=task, out_dir=out_dir, demo=demo)
     t4 = time.perf_counter()
     timings = dict(relabel_s=t1 - t0, data_s=t2 - t1, train_s=t3 - t2, eval_s=t4 - t3, total_s=t4 - t0)
     p2 = Phase2Result(candidate_ids=ids, learner=learner, result=result, stats=stats, evaluation=evaluation,

@@ -45,6 +45,7 @@ def _run(args, mode: str) -> int:
     from maroesl_jax.pipeline.config import resolve_config
     from maroesl_jax.pipeline.learn import PipelineError, baseline_sds, learn
     from maroesl_jax.pipeline.rundir import RunDirError
+    from maroesl_jax.design.vlm_client import VLMError
     from maroesl_jax.video.io import VideoError
 
     try:
@@ -60,7 +61,12 @@ def _run(args, mode: str) -> int:
         return 2
     except (PipelineError, RunDirError) as e:
         print(f"error: {e}", file=sys.stderr)
-        print(f"what finished is kept in {args.out}; rerun the same command to resume", file=sys.stderr)
+        print(f"what finished is kept in {args.out}", file=sys.stderr)
+        return 1
+    except VLMError as e:
+        print(f"error: the VLM could not be used: {e}", file=sys.stderr)
+        print("check the VLM settings (docs/vlm.md, `maroesl vlm-check`), or use --designer offline --judge offline; "
+              f"what finished is kept in {args.out}", file=sys.stderr)
         return 1
     except ValueError as e:  # configuration
         print(f"error: {e}", file=sys.stderr)
@@ -68,6 +74,10 @@ def _run(args, mode: str) -> int:
     except OSError as e:
         hint = " (disk full: free space, then rerun the same command to resume)" if e.errno == 28 else ""
         print(f"error: {e}{hint}", file=sys.stderr)
+        return 1
+    except RuntimeError as e:  # e.g. a checkpoint that does not fit the current setup
+        print(f"error: {e}", file=sys.stderr)
+        print(f"what finished is kept in {args.out}; if the settings changed, use a new --out", file=sys.stderr)
         return 1
     final = summary["final"]
     gait = (final.get("gait") or {}).get("majority_class")

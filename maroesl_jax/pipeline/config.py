@@ -183,9 +183,18 @@ def parse_set_flags(flags: list[str]) -> dict:
     return out
 
 
+def _deep_merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def resolve_config(preset_name: str = "default", config_file: str | None = None, sets: list[str] | None = None,
                    **top) -> LearnConfig:
-    cfg = preset(preset_name)
+    """Preset, then the JSON file, then --set flags, then the top-level design flags (e.g.
+    designer=, vlm_config=), merged into one set of overrides and validated once."""
+    overrides: dict = {}
     if config_file:
         path = Path(config_file)
         if not path.exists():
@@ -194,14 +203,16 @@ def resolve_config(preset_name: str = "default", config_file: str | None = None,
             data = json.loads(path.read_text())
         except json.JSONDecodeError as e:
             raise ValueError(f"config file {config_file} is not valid JSON: {e}") from e
+        if not isinstance(data, dict):
+            raise ValueError(f"config file {config_file} must hold a JSON object of sections")
         data.pop("preset", None)
-        cfg = apply_overrides(cfg, data)
+        overrides = _deep_merge(overrides, data)
     if sets:
-        cfg = apply_overrides(cfg, parse_set_flags(sets))
+        overrides = _deep_merge(overrides, parse_set_flags(sets))
     design = {k: v for k, v in top.items() if v is not None}
     if design:
-        cfg = apply_overrides(cfg, {"design": design})
-    return cfg
+        overrides = _deep_merge(overrides, {"design": design})
+    return apply_overrides(preset(preset_name), overrides) if overrides else preset(preset_name)
 
 
 def config_to_dict(cfg: LearnConfig) -> dict:

@@ -19,6 +19,7 @@ evaluations are stored one by one, so a killed run continues where it stopped.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import sys
@@ -87,25 +88,55 @@ class Run:
 
     def subkey(self, name: str) -> jax.Array:
         """A key per stage name: stages stay reproducible whichever of them a resumed run redoes."""
-        salt = int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little") % (2**31)
+        salt = int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little") & 0x7FFFFFFF
         return jax.random.fold_in(self.key, salt)
 
 
-def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None) -> None:
+def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None,
+                  task_hint: str) -> None:
     digest = file_sha256(video)
     record = rd.read_json("run.json")
-    wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, config=config_to_dict(cfg))
-    if record is not None:
-        for k in ("mode", "video_sha256", "gait_hint", "config"):
+    wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, task_hint=task_hint,
+                  config=config_to_dict(cfg))
+    started = any(rd.root.joinpath("stages").glob("*.json"))
+    if record is not None and started:
+        for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
             if record.get(k) != wanted[k]:
                 raise RunDirError(
-                    f"{rd.root} holds a run with a different {k.replace('_', ' ')} "
-                    f"({record.get(k) if k != 'config' else 'see its run.json'}); resume it with the same "
-                    f"arguments, or pass a new --out directory")
+                    f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
+                    f"({record.get(k) if k != 'config' else 'compare its config.json'}); resume it with the same "
+                    f"arguments, or pass a new --out directory for the changed run")
         return
     rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
                                    versions=_versions()))
     rd.write_json("config.json", config_to_dict(cfg))
+
+
+def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | None, Any, Any]:
+    """Everything that can be checked before the run directory is touched: (gait, EnvParams, VLMConfig)."""
+    from maroesl_jax.env.params import make_params
+    from maroesl_jax.gait import canonical_gait
+
+    gait = canonical_gait(gait_hint) if gait_hint else None
+    params = make_params(cfg.env)
+    vlm = None
+    if cfg.design.designer == "vlm" or cfg.design.judge == "vlm":
+        from maroesl_jax.design.vlm_client import VLMConfig
+
+        path = Path(cfg.design.vlm_config)
+        if not path.exists():
+            raise ValueError(f"VLM config {path} does not exist; see docs/vlm.md for its fields")
+        try:
+            vlm = VLMConfig.from_dict(json.loads(path.read_text()))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"VLM config {path} is not valid JSON: {e}") from e
+    if cfg.design.phase2_rounds > 0 and not cfg.phase1.dataset.collect:
+        raise ValueError("phase 2 relabels the phase-1 dataset: set phase1.dataset.collect=true, or "
+                         "design.phase2_rounds=0")
+    if cfg.design.phase2_rounds == 0 and cfg.phase1.network != cfg.finetune.network:
+        raise ValueError("with design.phase2_rounds=0 phase 3 starts from a phase-1 policy: phase1.network and "
+                         "finetune.network must be equal")
+    return gait, params, vlm
 
 
 # ----------------------------------------------------------------------------------- analyze
@@ -238,6 +269,7 @@ def check_falls(judged: dict, what: str, policies: Path, analysis: Path) -> None
 
 def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, warm_start=None) -> dict:
     from maroesl_jax.ppo import make_train, run as ppo_run, save_policy
+    from maroesl_jax.ppo.logging import read_metrics
     from maroesl_jax.rewards import compile_reward
 
     fns = [compile_reward(c.source) for c in cands]
@@ -249,13 +281,15 @@ def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, w
     for k, c in enumerate(cands):
         save_policy(str(run.rd.path(rel_dir, "policies", c.id)), trainer.policy(res.state, k),
                     _policy_meta(run, c, phase))
-        last = {n: float(v[-1, k]) for n, v in res.metrics.items() if v.ndim == 2} if res.metrics else {}
-        traces = {n.split("/", 1)[1]: [float(x) for x in v[:, k]] for n, v in res.metrics.items()
-                  if n.startswith("reward/") and v.ndim == 2} if res.metrics else {}
+        # From the metrics files, not res.metrics: after a resume those hold only this call's iterations.
+        rows = read_metrics(str(run.rd.path(rel_dir, "ppo")), k)
+        last = {n: v for n, v in (rows[-1] if rows else {}).items() if isinstance(v, (int, float))}
+        traces = {n.split("/", 1)[1]: [r.get(n) for r in rows] for n in (rows[0] if rows else {})
+                  if n.startswith("reward/")}
         run.rd.write_json(f"{rel_dir}/traces/{c.id}.json", traces)
         per_cand.append(dict(id=c.id, stopped=stopped.get(k), final=last))
     check_training(phase, list(stopped.values()), len(cands), run.rd.root / rel_dir / "ppo" / "checkpoints")
-    return dict(iterations=res.iterations, env_steps=res.env_steps, train_s=res.train_s,
+    return dict(iterations=res.iterations, env_steps=res.env_steps, train_s_this_call=res.train_s,
                 first_chunk_s=res.first_chunk_s, candidates=per_cand, stopped=list(stopped.values()))
 
 
@@ -319,7 +353,8 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
     ranking = run.judge.rank(run.demo, summaries)
     run.rd.write_json(f"{rel_dir}/ranking.json", ranking.to_dict())
     best = int(ranking.best_index)
-    fell_everywhere = all(e["falls"] >= e["episodes"] for e in evals)
+    n_envs = run.cfg.eval.n_envs  # `episodes` counts each env's unfinished last episode too
+    fell_everywhere = all(e["falls"] >= max(n_envs, e["episodes"] - n_envs) for e in evals)
     scores = [float(x) for x in ranking.scores]
     _say(f"[judge] {rel_dir}: " + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
          + f" -> best {cands[best].id}")
@@ -369,7 +404,7 @@ def _phase1_dataset(run: Run):
     return concat_datasets(parts, tag_sources=True) if len(parts) > 1 else parts[0]
 
 
-def _phase2_round(run: Run, r: int, dataset, p1_best_task) -> dict:
+def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     from maroesl_jax.iql.export import export_candidate
     from maroesl_jax.iql.phase2 import run_phase2
     from maroesl_jax.rewards import compile_reward
@@ -377,9 +412,13 @@ def _phase2_round(run: Run, r: int, dataset, p1_best_task) -> dict:
     d = f"phase2/round{r}"
     cands = _load_candidates(run, "phase2", r)
     fns = [compile_reward(c.source) for c in cands]
+    from maroesl_jax.env import go2
+
+    # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all
+    # an offline policy can have learned; phase 3 and the final evaluation keep it.
     p2 = run_phase2(dataset, fns, run.eval_env, run.subkey(f"p2r{r}"), run.demo.spec,
                     candidate_ids=[c.id for c in cands], cfg=run.cfg.iql, eval_cfg=run.cfg.eval, judge=run.judge,
-                    task=p1_best_task, out_dir=str(run.rd.path(d, "eval")))
+                    task=go2.task_from_gait(task_spec), out_dir=str(run.rd.path(d, "eval")), demo=run.demo)
     for k, c in enumerate(cands):
         export_candidate(str(run.rd.path(d, "warm", c.id)), p2.learner, p2.result.states, p2.stats, k,
                          metadata=_policy_meta(run, c, "phase2"))
@@ -390,39 +429,39 @@ def _phase2_round(run: Run, r: int, dataset, p1_best_task) -> dict:
     best = p2.best_id
     _say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best}")
     return dict(best_id=best, best_score=float(scores[best]), scores=scores, timings=p2.timings,
-                iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s)
+                iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
+                task_spec=task_spec.to_dict())
 
 
 def _phase2(run: Run, p1: list[dict]) -> list[dict]:
-    from maroesl_jax.env import go2
-
     cfg = run.cfg
     if cfg.design.phase2_rounds == 0:
         return []
     dataset = None
     best1 = max(p1, key=lambda j: j["best_score"])
     c1 = {c.id: c for r in range(cfg.design.phase1_rounds) for c in _load_candidates(run, "phase1", r)}[best1["best_id"]]
-    task = go2.task_from_gait(_spec_of(run, c1))
+    task_spec = _spec_of(run, c1)
     results = []
     for r in range(cfg.design.phase2_rounds):
         run.stage(f"phase2_round{r}_design", lambda: _propose(run, "phase2", r, cfg.design.phase2_candidates))
         if not run.rd.stage_done(f"phase2_round{r}_iql"):
             dataset = dataset if dataset is not None else _phase1_dataset(run)
-        judged = run.stage(f"phase2_round{r}_iql", lambda: _phase2_round(run, r, dataset, task))
+        judged = run.stage(f"phase2_round{r}_iql", lambda: _phase2_round(run, r, dataset, task_spec))
         _feedback(run, "phase2", r, judged, None)
         results.append(judged)
     return results
 
 
-def _best_overall(run: Run, p1: list[dict], p2: list[dict]) -> tuple[Any, str, str]:
-    """(candidate, phase, round dir) of the final candidate: phase 2's best, else phase 1's."""
+def _best_overall(run: Run, p1: list[dict], p2: list[dict]) -> tuple[Any, str, str, GaitSpec]:
+    """(candidate, phase, round dir, task spec) of the final candidate: phase 2's best, else phase 1's."""
     pool = [("phase2", r, j) for r, j in enumerate(p2)] or [("phase1", r, j) for r, j in enumerate(p1)]
     phase, r, judged = max(pool, key=lambda t: t[2]["best_score"])
     cand = {c.id: c for c in _load_candidates(run, phase, r)}[judged["best_id"]]
-    return cand, phase, f"{phase}/round{r}"
+    spec = GaitSpec.from_dict(judged["task_spec"]) if "task_spec" in judged else _spec_of(run, cand)
+    return cand, phase, f"{phase}/round{r}", spec
 
 
-def _phase3(run: Run, cand, phase: str, rdir: str) -> dict:
+def _phase3(run: Run, cand, phase: str, rdir: str, task_spec: GaitSpec) -> dict:
     from maroesl_jax.iql.export import load_warm_start
     from maroesl_jax.ppo import WarmStart
 
@@ -430,7 +469,8 @@ def _phase3(run: Run, cand, phase: str, rdir: str) -> dict:
         warm, _ = load_warm_start(str(run.rd.path(rdir, "warm", cand.id)))
     else:
         warm = WarmStart(policy=_load_policy(run.rd.path(rdir, "policies", cand.id)))
-    out = _train_population(run, [cand], run.cfg.finetune, "phase3", "phase3", run.subkey("p3"), warm_start=warm)
+    out = _train_population(run, [dataclasses.replace(cand, spec=task_spec)], run.cfg.finetune, "phase3", "phase3",
+                            run.subkey("p3"), warm_start=warm)
     return dict(out, candidate=cand.id, from_phase=phase)
 
 
@@ -516,26 +556,23 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
            task_hint: str) -> Run:
     from maroesl_jax.design import make_roles
     from maroesl_jax.env import go2
-    from maroesl_jax.env.params import make_params, no_randomization
+    from maroesl_jax.env.params import no_randomization
 
     video = Path(video)
     if not video.exists():
         raise PipelineError(f"{video}: no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
                             f"clips with `maroesl demo-clips --out demos`")
+    gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
     rd = RunDir(out)
-    _init_run_dir(rd, video, cfg, mode, gait_hint)
+    _init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
     run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
               key=jax.random.PRNGKey(cfg.seed))
     run.stage("analyze", lambda: _stage_analyze(run))
     run.analysis = _analysis_view(rd)
-    params = make_params(cfg.env)
     run.env = go2.make_env(params)
+    # Judge and final rollouts: the training model (feet-only collisions) without randomization;
+    # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
     run.eval_env = go2.make_env(no_randomization(params))
-    vlm = None
-    if cfg.design.designer == "vlm" or cfg.design.judge == "vlm":
-        from maroesl_jax.design.vlm_client import VLMConfig
-
-        vlm = VLMConfig.from_dict(json.loads(Path(cfg.design.vlm_config).read_text()))
     run.designer, run.judge = make_roles(vlm, run_dir=str(rd.path("design")), seed=cfg.seed,
                                          vlm_designer=cfg.design.designer == "vlm",
                                          vlm_judge=cfg.design.judge == "vlm")
@@ -543,7 +580,9 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
     from maroesl_jax.design.prompts import env_description_from_params
     from maroesl_jax.design.types import DemoReference
 
-    grid = rd.path("frames", "grid_uniform.png" if mode == "sds" else "grid_motion.png")
+    # SDS shows its designer 64 uniformly sampled frames; MA-ROESL the motion-aware selection.
+    # (With the offline designer the frames are not read, only the gait analysis.)
+    grid = rd.path("frames", "grid_sds64.png" if mode == "sds" else "grid_motion.png")
     run.ctx = context_from_analysis(run.analysis, grid=str(grid), task_hint=task_hint,
                                     env_description=env_description_from_params(params))
     run.demo = DemoReference(spec=run.analysis.gait_spec, grid=str(grid),
@@ -569,10 +608,11 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     run = _setup(video, out, cfg, "maroesl", gait_hint, task_hint)
     p1 = _phase1(run)
     p2 = _phase2(run, p1)
-    cand, phase, rdir = _best_overall(run, p1, p2)
-    run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir))
+    cand, phase, rdir, task_spec = _best_overall(run, p1, p2)
+    run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir, task_spec))
     final_dir = run.rd.path("phase3", "policies", cand.id)
-    return _finish(run, final_dir, cand, dict(mode="maroesl", phase1=p1, phase2=p2, final_from=phase))
+    return _finish(run, final_dir, dataclasses.replace(cand, spec=task_spec),
+                   dict(mode="maroesl", phase1=p1, phase2=p2, final_from=phase))
 
 
 def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,

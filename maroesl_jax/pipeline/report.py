@@ -32,7 +32,7 @@ def _video(path: Path) -> str:
     if not path.exists():
         return "<p class='missing'>(no rollout video: rendering was off or no OpenGL backend was found)</p>"
     if path.stat().st_size > MAX_INLINE_VIDEO:
-        return f"<p><a href='{html.escape(path.name)}'>rollout video</a> (too large to inline)</p>"
+        return f"<p><a href='final/{html.escape(path.name)}'>rollout video</a> (too large to inline)</p>"
     data = base64.b64encode(path.read_bytes()).decode()
     return f"<video controls loop width='640' src='data:video/mp4;base64,{data}'></video>"
 
@@ -60,10 +60,17 @@ def phase_times(root: Path) -> dict[str, float]:
     return out
 
 
+def _round_key(p: Path) -> tuple:
+    return (("phase1", "phase2", "sds").index(p.parent.name), int(p.name.removeprefix("round") or 0))
+
+
 def _rounds_html(root: Path) -> str:
     parts = []
-    for rdir in sorted([*root.glob("phase1/round*"), *root.glob("phase2/round*"), *root.glob("sds/round*")]):
+    for rdir in sorted([*root.glob("phase1/round*"), *root.glob("phase2/round*"), *root.glob("sds/round*")],
+                       key=_round_key):
         status = _json(rdir / "compile_status.json", [])
+        train = _json(root / "stages" / f"{rdir.parent.name}_{rdir.name}_train.json", {})
+        stopped = {c["id"]: c["stopped"] for c in train.get("candidates", []) if c.get("stopped")}
         ranking = _json(rdir / "ranking.json")
         score, reason = {}, {}
         if ranking:
@@ -74,6 +81,8 @@ def _rounds_html(root: Path) -> str:
             cid = s["id"]
             src = (rdir / f"{cid}.py").read_text() if (rdir / f"{cid}.py").exists() else ""
             compiled = "ok" if s["ok"] else f"failed: {s['error']}"
+            if cid in stopped:
+                compiled += f"; training stopped: {stopped[cid]['reason']} at iteration {stopped[cid]['iteration']}"
             rows.append(f"<tr><td>{html.escape(cid)}</td><td>{html.escape(s.get('origin') or '')}</td>"
                         f"<td>{html.escape(compiled)}</td><td>{_fmt(score.get(cid), 1)}</td>"
                         f"<td>{html.escape(reason.get(cid, ''))}</td></tr>"
@@ -84,6 +93,14 @@ def _rounds_html(root: Path) -> str:
         parts.append(f"<h3>{html.escape(title)}{judge}</h3><table><tr><th>candidate</th><th>origin</th>"
                      f"<th>compile</th><th>score</th><th>reason</th></tr>{''.join(rows)}</table>")
     return "".join(parts) or "<p>No candidates yet.</p>"
+
+
+def _designer_frames(root: Path, mode: str | None) -> str:
+    if mode == "sds":
+        return ("<p>64 uniformly sampled frames (shown to the SDS-style designer):</p>"
+                + _img(root / "frames" / "grid_sds64.png", "SDS grid", "70%"))
+    return ("<p>Motion-aware frames (shown to the designer):</p>"
+            + _img(root / "frames" / "grid_motion.png", "motion grid", "70%"))
 
 
 def render_report(root: str | Path) -> str:
@@ -122,7 +139,7 @@ Versions: {html.escape(json.dumps(run.get('versions', {})))}</p>
 <p>Estimated gait: <b>{html.escape(str(analysis.get('gait')))}</b> (confidence {_fmt(analysis.get('gait_confidence'), 2)}),
 stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dumps(spec))}</p>
 {_img(root / 'frames' / 'selection.png', 'motion-aware vs uniform selection')}
-<p>Motion-aware frames (shown to the designer):</p>{_img(root / 'frames' / 'grid_motion.png', 'motion grid', '70%')}
+{_designer_frames(root, run.get('mode'))}
 <h2>Candidates per round</h2>{_rounds_html(root)}
 <h2>Final policy</h2>
 <p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {html.escape(str(summary.get('policy', '-')))}</p>
@@ -131,7 +148,10 @@ stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dum
 <h3>Thigh joint positions over a stable window</h3>{_img(root / 'final' / 'thigh_joints.png', 'thigh joints')}
 <h3>Gait metrics and DTW</h3><table>{metrics_rows or '<tr><td>not evaluated yet</td></tr>'}</table>
 <h3>Rollout</h3>{_video(root / 'final' / 'rollout.mp4')}
-<h2>Wall time per phase (minutes)</h2><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
+<h2>Wall time per phase (minutes)</h2>
+<p>Sum of the stages of each phase, compiles included; a stage that was resumed counts its finishing attempt.
+Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only collisions, no
+randomization); the full-collision CPU check is <code>experiments/sim_to_sim.py</code>.</p><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
 <tr><td><b>total</b></td><td><b>{total / 60:.2f}</b></td></tr></table>
 <p>Device: {html.escape(str(run.get('versions', {}).get('device', '?')))}. Stage details are in stages/*.json; events in events.jsonl.</p>
 </body></html>"""

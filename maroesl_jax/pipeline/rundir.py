@@ -118,7 +118,10 @@ class RunDir:
         return self.read_json(f"stages/{name}.json")
 
     def run_stage(self, name: str, fn: Callable[[], dict], *, log: Callable[[str], None] = print) -> dict:
-        """Run fn() unless the stage is already finished; record its summary and wall time."""
+        """Run fn() unless the stage is already finished; record its summary and wall time.
+
+        The recorded wall time is that of the attempt that finished: time spent in an attempt that
+        was killed is not counted (PPO resumes from its checkpoint, so most of it is not redone)."""
         if self.stage_done(name):
             result = self.stage_result(name)
             log(f"[resume] {name}: already done ({result.get('wall_s', 0):.1f} s), skipping")
@@ -128,6 +131,7 @@ class RunDir:
         result = dict(fn() or {})
         result["wall_s"] = time.perf_counter() - t0
         result["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        result = json.loads(json.dumps(_jsonable(result)))  # what a resumed run will read back
         self.write_json(f"stages/{name}.json", result)
         self.event("stage_done", stage=name, wall_s=result["wall_s"])
         return result
