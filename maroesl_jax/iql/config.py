@@ -83,6 +83,10 @@ class IQLConfig:
     """Clip dataset actions to [-c, c] (e.g. the env's action_clip, 4.0 for Go2) before training."""
     donate_state: bool = True
     """Donate the learner state's buffers to each jitted chunk (the input state becomes unusable)."""
+    devices: int | None = None
+    """Spread the K learners over the first `devices` of jax.devices() (all hosts' devices under
+    jax.distributed), K / devices per device, the dataset copied to each; K must be a multiple.
+    None: one device, no sharding."""
 
     def __post_init__(self):
         self.validate()
@@ -132,6 +136,9 @@ class IQLConfig:
             raise ValueError(f"IQLConfig.termination_penalty must be >= 0, got {self.termination_penalty}")
         if self.action_clip is not None and not self.action_clip > 0.0:
             raise ValueError(f"IQLConfig.action_clip must be > 0 or None, got {self.action_clip}")
+        if self.devices is not None and (isinstance(self.devices, bool) or not isinstance(self.devices, int)
+                                         or self.devices < 1):
+            raise ValueError(f"IQLConfig.devices must be None or a device count >= 1, got {self.devices!r}")
 
     def check_ppo_compatible(self, ppo_cfg) -> None:
         """Raise if a PPOConfig could not warm-start from this IQL setup without conversion."""

@@ -34,12 +34,15 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+from jax.sharding import PartitionSpec as P
 
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import DataStats, DeviceData
 from maroesl_jax.iql.losses import actor_loss, awr_weights, q_loss, td_target, value_loss
 from maroesl_jax.iql.networks import IQLNetworks, make_networks
 from maroesl_jax.ppo.networks import Policy
+from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_spec, check_divisible, map_candidates,
+                                  replicate, replicated, shard_candidates)
 
 
 @struct.dataclass
@@ -221,6 +224,8 @@ class IQLLearner:
 
     init(keys [K]) -> IQLState [K]; update_step(state, batch) -> (state, metrics) for one
     learner (pure, unjitted); train_chunk(states, data, key) -> (states, {name: [K]}) jitted.
+    mesh: the candidate mesh when cfg.devices is set (states split over K, the dataset copied to
+    every device but its reward rows split over K, metrics replicated), else None.
     """
 
     cfg: IQLConfig
@@ -228,6 +233,7 @@ class IQLLearner:
     txs: Optimizers = dataclasses.field(repr=False)
     _init: Callable = dataclasses.field(repr=False)
     _chunk: Callable = dataclasses.field(repr=False)
+    mesh: Any = None
 
     def init_one(self, key: jax.Array) -> IQLState:
         return init_one(self.nets, self.txs, key)
@@ -238,6 +244,7 @@ class IQLLearner:
         if keys.ndim != 2:
             raise ValueError(f"IQLLearner.init takes one key per candidate, shape [K, 2]; got {keys.shape}. "
                              "Use jax.random.split(key, K).")
+        check_divisible(int(keys.shape[0]), self.mesh)
         states = self._init(keys)
         # A real copy, made outside jit: donated chunks must never see q and q_target share a buffer.
         return states.replace(q_target=jax.tree.map(lambda x: jnp.array(x, copy=True), states.q_target))
@@ -252,7 +259,18 @@ class IQLLearner:
         if data.num_candidates != k_states:
             raise ValueError(f"the data has {data.num_candidates} reward rows but the state has {k_states} "
                              "candidates; use data.select([...]) or init one learner per reward row")
+        if self.mesh is not None:
+            check_divisible(k_states, self.mesh)
+            states, data = shard_candidates(states, self.mesh), self.place_data(data)
         return self._chunk(states, data, _raw_key(key))
+
+    def place_data(self, data: DeviceData) -> DeviceData:
+        """The dataset as the chunks read it: with a mesh, a full copy per device and the reward
+        rows [K, N] split over K (done once by `train`; already placed data is not copied again)."""
+        if self.mesh is None:
+            return data
+        check_divisible(data.num_candidates, self.mesh)
+        return replicate(data, self.mesh).replace(rewards=shard_candidates(data.rewards, self.mesh))
 
     def policy(self, states: IQLState, stats: DataStats, k: int = 0) -> Policy:
         """Candidate k's actor with the dataset's obs normalizer: a ppo Policy, as PPO builds it."""
@@ -266,8 +284,27 @@ def make_learner(cfg: IQLConfig, obs_size: int, privileged_obs_size: int, action
     nets = make_networks(cfg, obs_size, privileged_obs_size, action_size)
     txs = make_optimizers(cfg)
     step = functools.partial(update_step, cfg, nets, txs)
-    return IQLLearner(cfg=cfg, nets=nets, txs=txs, _init=jax.jit(jax.vmap(functools.partial(init_one, nets, txs))),
-                      _chunk=jax.jit(make_chunk(cfg, step), donate_argnums=(0,) if cfg.donate_state else ()))
+    init = jax.vmap(functools.partial(init_one, nets, txs))
+    chunk = make_chunk(cfg, step)
+    donate = (0,) if cfg.donate_state else ()
+    mesh = candidate_mesh(cfg.devices)
+    if mesh is None:
+        return IQLLearner(cfg=cfg, nets=nets, txs=txs, _init=jax.jit(init),
+                          _chunk=jax.jit(chunk, donate_argnums=donate))
+
+    # Several devices: each runs the chunk on its K / n learners and reward rows; the minibatch
+    # key is replicated, so with shared indices every device draws the single-device indices.
+    k_spec = candidate_spec(0)
+    data_spec = DeviceData(obs=P(), privileged_obs=P(), action=P(), next_privileged_obs=P(), mask=P(), rewards=k_spec)
+    local_chunk = map_candidates(chunk, mesh, in_specs=(k_spec, data_spec, P()), out_specs=(k_spec, k_spec))
+
+    def mesh_chunk(states, data, key):
+        states, metrics = local_chunk(states, data, key)
+        return states, jax.lax.with_sharding_constraint(metrics, replicated(mesh))
+
+    return IQLLearner(cfg=cfg, nets=nets, txs=txs, mesh=mesh,
+                      _init=jax.jit(init, out_shardings=candidate_sharding(mesh)),
+                      _chunk=jax.jit(mesh_chunk, donate_argnums=donate))
 
 
 # --- the Python loop ---------------------------------------------------------------------------------
@@ -340,6 +377,7 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
     """
     cfg = learner.cfg
     k_init, k_sample = jax.random.split(_raw_key(key))
+    data = learner.place_data(data)  # once, not per chunk
     if states is None:
         states = learner.init(jax.random.split(k_init, data.num_candidates))
     start = int(np.asarray(states.step).max())

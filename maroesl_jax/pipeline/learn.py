@@ -273,6 +273,10 @@ def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, w
     from maroesl_jax.rewards import compile_reward
 
     fns = [compile_reward(c.source) for c in cands]
+    if cfg_ppo.devices:  # K may have shrunk (failed candidates): use the most devices K divides evenly
+        from maroesl_jax.sharding import usable_devices
+
+        cfg_ppo = dataclasses.replace(cfg_ppo, devices=usable_devices(len(cands), cfg_ppo.devices))
     trainer = make_train(cfg_ppo, run.env, fns)
     res = ppo_run(trainer, key, run_dir=str(run.rd.path(rel_dir, "ppo")), tasks=_tasks(cands, run),
                   warm_start=warm_start, metadata=dict(candidates=[c.id for c in cands], phase=phase))
@@ -412,12 +416,17 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     d = f"phase2/round{r}"
     cands = _load_candidates(run, "phase2", r)
     fns = [compile_reward(c.source) for c in cands]
+    iql_cfg = run.cfg.iql
+    if iql_cfg.devices:
+        from maroesl_jax.sharding import usable_devices
+
+        iql_cfg = dataclasses.replace(iql_cfg, devices=usable_devices(len(cands), iql_cfg.devices))
     from maroesl_jax.env import go2
 
     # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all
     # an offline policy can have learned; phase 3 and the final evaluation keep it.
     p2 = run_phase2(dataset, fns, run.eval_env, run.subkey(f"p2r{r}"), run.demo.spec,
-                    candidate_ids=[c.id for c in cands], cfg=run.cfg.iql, eval_cfg=run.cfg.eval, judge=run.judge,
+                    candidate_ids=[c.id for c in cands], cfg=iql_cfg, eval_cfg=run.cfg.eval, judge=run.judge,
                     task=go2.task_from_gait(task_spec), out_dir=str(run.rd.path(d, "eval")), demo=run.demo)
     for k, c in enumerate(cands):
         export_candidate(str(run.rd.path(d, "warm", c.id)), p2.learner, p2.result.states, p2.stats, k,

@@ -96,6 +96,9 @@ class PPOConfig:
     """Checkpoints kept on disk (the newest ones)."""
     donate_state: bool = True
     """Donate the train state's buffers to train_chunk (halves GPU memory; the old state becomes unusable)."""
+    devices: int | None = None
+    """Spread the K candidates over the first `devices` of jax.devices() (all hosts' devices under
+    jax.distributed), K / devices per device; K must be a multiple. None: one device, no sharding."""
     network: NetworkConfig = NetworkConfig()
     """Actor and critic sizes."""
     dataset: DatasetConfig = DatasetConfig()
@@ -158,3 +161,6 @@ class PPOConfig:
                              f"{self.learning_rate}, {self.lr_max}")
         if self.value_warmup_iters < 0:
             raise ValueError("PPOConfig.value_warmup_iters must be >= 0")
+        if self.devices is not None and (isinstance(self.devices, bool) or not isinstance(self.devices, int)
+                                         or self.devices < 1):
+            raise ValueError(f"PPOConfig.devices must be None or a device count >= 1, got {self.devices!r}")

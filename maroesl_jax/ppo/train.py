@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+from jax.sharding import PartitionSpec as P
 
 from maroesl_jax.env.reward_state import RewardState, random_reward_state
 from maroesl_jax.ppo.config import PPOConfig
@@ -34,6 +35,8 @@ from maroesl_jax.ppo.losses import PPOBatch, ppo_loss
 from maroesl_jax.ppo.networks import (Policy, gaussian_log_prob, init_actor_params, init_critic_params, make_actor,
                                       make_critic)
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
+from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_spec, map_candidates, replicate,
+                                  replicated, shard_candidates)
 
 RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
 StackedRewardFn = Callable[[jax.Array, RewardState], tuple[jax.Array, dict[str, jax.Array]]]
@@ -203,6 +206,8 @@ class Trainer:
       tasks: None (env default task for all), one Task (broadcast), a list of K Tasks, or a
       Task with a leading K axis. warm_start: WarmStart or Policy, shared by all candidates.
     train_chunk(state) -> (state, metrics {name: [chunk_iters, K]}, Dataset [G, K, T, M] | None)
+    mesh: the candidate mesh when cfg.devices is set (state split over K, metrics replicated,
+      data split over its K axis), else None.
     """
 
     cfg: PPOConfig
@@ -215,6 +220,8 @@ class Trainer:
     action_size: int
     _init: Callable = dataclasses.field(repr=False)
     _chunk: Callable = dataclasses.field(repr=False)
+    mesh: Any = None
+    _mesh_env: Any = dataclasses.field(default=None, repr=False)  # env replicated on the mesh, once
 
     def init(self, key: jax.Array, tasks: Any = None, warm_start: WarmStart | Policy | None = None) -> TrainState:
         if isinstance(warm_start, Policy):
@@ -224,6 +231,8 @@ class Trainer:
         return self._init(self.env, _raw_key(key), self.stack_tasks(tasks), warm_start)
 
     def train_chunk(self, state: TrainState) -> tuple[TrainState, dict, Dataset | None]:
+        if self.mesh is not None:  # e.g. a state restored from a checkpoint onto one device
+            return self._chunk(self._mesh_env, shard_candidates(state, self.mesh))
         return self._chunk(self.env, state)
 
     def stack_tasks(self, tasks: Any) -> Any:
@@ -306,6 +315,7 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
     reward_fns = list(reward_fns)
     spec = _env_spec(spec)
     num_k = len(reward_fns)
+    mesh = candidate_mesh(cfg.devices, num_k)
     reward, names = stack_reward_fns(reward_fns)
     n_obs, n_priv, n_act = int(spec.obs_size(env)), int(spec.privileged_obs_size(env)), spec.action_size
     net = cfg.network
@@ -504,6 +514,21 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
         return state, metrics, data
 
     donate = (1,) if cfg.donate_state else ()
-    return Trainer(cfg=cfg, env=env, spec=spec, num_candidates=num_k, component_names=names, obs_size=n_obs,
-                   privileged_obs_size=n_priv, action_size=n_act, _init=jax.jit(init),
-                   _chunk=jax.jit(chunk, donate_argnums=donate))
+    sizes = dict(num_candidates=num_k, component_names=names, obs_size=n_obs, privileged_obs_size=n_priv,
+                 action_size=n_act)
+    if mesh is None:
+        return Trainer(cfg=cfg, env=env, spec=spec, **sizes, _init=jax.jit(init),
+                       _chunk=jax.jit(chunk, donate_argnums=donate))
+
+    # Several devices: each runs `chunk` on its K / n candidates (no communication); the small
+    # metrics are gathered to every device so any process can read them.
+    k_spec, data_spec = candidate_spec(0), candidate_spec(1)
+    local_chunk = map_candidates(chunk, mesh, in_specs=(P(), k_spec), out_specs=(k_spec, data_spec, data_spec))
+
+    def mesh_chunk(env, state):
+        state, metrics, data = local_chunk(env, state)
+        return state, jax.lax.with_sharding_constraint(metrics, replicated(mesh)), data
+
+    return Trainer(cfg=cfg, env=env, spec=spec, **sizes, mesh=mesh, _mesh_env=replicate(env, mesh),
+                   _init=jax.jit(init, out_shardings=candidate_sharding(mesh)),
+                   _chunk=jax.jit(mesh_chunk, donate_argnums=donate))
