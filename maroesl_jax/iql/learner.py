@@ -43,6 +43,7 @@ from maroesl_jax.iql.networks import IQLNetworks, make_networks
 from maroesl_jax.ppo.networks import Policy
 from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_spec, check_divisible, map_candidates,
                                   replicate, replicated, shard_candidates)
+from maroesl_jax.treeutil import all_finite, raw_key, where_tree
 
 
 @struct.dataclass
@@ -80,22 +81,6 @@ class Batch:
     mask: jax.Array
 
 
-def _raw_key(key: jax.Array) -> jax.Array:
-    key = jnp.asarray(key)
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    return key
-
-
-def _all_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
-
-
-def _where_tree(pred, new, old):
-    return jax.tree.map(lambda n, o: jnp.where(pred, n, o), new, old)
-
-
 def stack_states(states: list[IQLState]) -> IQLState:
     """K single-learner states -> one stacked state [K, ...]."""
     return jax.tree.map(lambda *xs: jnp.stack(xs), *states)
@@ -128,7 +113,7 @@ def make_optimizers(cfg: IQLConfig) -> Optimizers:
 
 def init_one(nets: IQLNetworks, txs: Optimizers, key: jax.Array) -> IQLState:
     """A fresh learner (not stacked). The target Q starts equal to Q."""
-    k_params, k_batch = jax.random.split(_raw_key(key))
+    k_params, k_batch = jax.random.split(raw_key(key))
     p = nets.init(k_params)
     return IQLState(actor=p["actor"], q=p["q"], q_target=jax.tree.map(jnp.copy, p["q"]), v=p["v"],
                     actor_opt=txs.actor.init(p["actor"]), q_opt=txs.q.init(p["q"]), v_opt=txs.v.init(p["v"]),
@@ -209,9 +194,9 @@ def make_chunk(cfg: IQLConfig, step: Callable[[IQLState, Batch], tuple[IQLState,
         new, metrics = jax.lax.scan(step_fn, states, jax.random.split(key, cfg.chunk_steps))
         metrics = jax.tree.map(lambda x: jnp.mean(x, axis=0), metrics)  # [K]
         finite = jnp.stack([jnp.isfinite(metrics[n]) for n in ("v_loss", "q_loss", "actor_loss")]).all(axis=0)
-        ok = finite & jax.vmap(_all_finite)(dict(actor=new.actor, q=new.q, v=new.v))
+        ok = finite & jax.vmap(all_finite)(dict(actor=new.actor, q=new.q, v=new.v))
         keep = states.alive & ok
-        out = jax.vmap(_where_tree)(keep, new, states).replace(alive=keep)
+        out = jax.vmap(where_tree)(keep, new, states).replace(alive=keep)
         metrics.update(alive=keep.astype(jnp.float32), nonfinite=(states.alive & ~ok).astype(jnp.float32))
         return out, metrics
 
@@ -240,7 +225,7 @@ class IQLLearner:
 
     def init(self, keys: jax.Array) -> IQLState:
         """Stacked learners [K, ...], one per key (keys: [K] PRNG keys, e.g. jax.random.split(key, K))."""
-        keys = _raw_key(keys)
+        keys = raw_key(keys)
         if keys.ndim != 2:
             raise ValueError(f"IQLLearner.init takes one key per candidate, shape [K, 2]; got {keys.shape}. "
                              "Use jax.random.split(key, K).")
@@ -262,7 +247,7 @@ class IQLLearner:
         if self.mesh is not None:
             check_divisible(k_states, self.mesh)
             states, data = shard_candidates(states, self.mesh), self.place_data(data)
-        return self._chunk(states, data, _raw_key(key))
+        return self._chunk(states, data, raw_key(key))
 
     def place_data(self, data: DeviceData) -> DeviceData:
         """The dataset as the chunks read it: with a mesh, a full copy per device and the reward
@@ -376,7 +361,7 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
     on_chunk(steps_done, metrics {name: [K]}, states) runs after every chunk.
     """
     cfg = learner.cfg
-    k_init, k_sample = jax.random.split(_raw_key(key))
+    k_init, k_sample = jax.random.split(raw_key(key))
     data = learner.place_data(data)  # once, not per chunk
     if states is None:
         states = learner.init(jax.random.split(k_init, data.num_candidates))

@@ -37,6 +37,7 @@ from maroesl_jax.ppo.networks import (Policy, gaussian_log_prob, init_actor_para
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
 from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_spec, map_candidates, replicate,
                                   replicated, shard_candidates)
+from maroesl_jax.treeutil import all_finite, raw_key, where_tree
 
 RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
 StackedRewardFn = Callable[[jax.Array, RewardState], tuple[jax.Array, dict[str, jax.Array]]]
@@ -173,26 +174,10 @@ class _Step:
     next_privileged_obs: jax.Array
 
 
-def _raw_key(key: jax.Array) -> jax.Array:
-    key = jnp.asarray(key)
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    return key
-
-
 def _strong(tree):
     """Drop weak types, so a state restored from a checkpoint (always strongly typed) hits the same
     compiled program as a fresh one."""
     return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), tree)
-
-
-def _where_tree(pred, new, old):
-    return jax.tree.map(lambda n, o: jnp.where(pred, n, o), new, old)
-
-
-def _all_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
 
 # --- trainer -----------------------------------------------------------------------------------
@@ -228,7 +213,7 @@ class Trainer:
             warm_start = WarmStart(policy=warm_start)
         if warm_start is not None:
             self._check_warm_start(warm_start)
-        return self._init(self.env, _raw_key(key), self.stack_tasks(tasks), warm_start)
+        return self._init(self.env, raw_key(key), self.stack_tasks(tasks), warm_start)
 
     def train_chunk(self, state: TrainState) -> tuple[TrainState, dict, Dataset | None]:
         if self.mesh is not None:  # e.g. a state restored from a checkpoint onto one device
@@ -409,9 +394,9 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
         # Normalizers first, then old log-probs with the new statistics, so the first ratio is 1.
         obs_norm, priv_norm = s.obs_norm, s.priv_norm
         if cfg.normalize_obs:
-            obs_norm = _where_tree(s.freeze_obs_norm, obs_norm,
+            obs_norm = where_tree(s.freeze_obs_norm, obs_norm,
                                    update_normalizer(obs_norm, traj.obs, cfg.normalizer_max_count))
-            priv_norm = _where_tree(s.freeze_priv_norm, priv_norm,
+            priv_norm = where_tree(s.freeze_priv_norm, priv_norm,
                                     update_normalizer(priv_norm, traj.privileged_obs, cfg.normalizer_max_count))
         obs_n = norm(obs_norm, traj.obs)
         priv_n = norm(priv_norm, traj.privileged_obs)
@@ -472,12 +457,12 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
                        value_mean=values.mean(), advantage_std=adv.std(), lr=lr, **aux)
 
         bad_reward = ~jnp.isfinite(fin["step_reward"].sum())
-        bad_loss = ~(jnp.isfinite(aux["loss"]) & _all_finite(params))
+        bad_loss = ~(jnp.isfinite(aux["loss"]) & all_finite(params))
         ok = ~bad_reward & ~bad_loss
         new = s.replace(params=params, opt_state=opt_state, lr=lr, obs_norm=obs_norm, priv_norm=priv_norm,
                         env_state=env_state, episode=episode, key=key)
         keep = s.alive & ok
-        out = _where_tree(keep, new, s).replace(iteration=s.iteration + 1, alive=keep)
+        out = where_tree(keep, new, s).replace(iteration=s.iteration + 1, alive=keep)
         metrics.update(alive=keep.astype(jnp.float32), nan_reward=(s.alive & bad_reward).astype(jnp.float32),
                        nan_loss=(s.alive & bad_loss).astype(jnp.float32),
                        iteration=(s.iteration + 1).astype(jnp.float32))
