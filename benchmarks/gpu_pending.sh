@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # GPU runs still owed by the open issues, one step per device call (each < 10 minutes).
 #   bash benchmarks/gpu_pending.sh STEP      (on the GPU machine, from the repo root; carry .whl)
-# Outputs go to $OUT (the device tool's folder) or ./runs/gpu.
+# Outputs go to $OUT (the device tool's folder) or ./runs/gpu. runs/ lives on the GPU machine only
+# while it stays warm (about 30 s after a call): resume a `learn-*` step, or run `sim2sim-*` after
+# `gaits`, with the next call right away, or carry $OUT/gait_policies.tgz back in and untar it first.
 set -uo pipefail
 source benchmarks/gpu_setup.sh >/dev/null || exit 1
 OUTDIR="${OUT:-runs/gpu}"; mkdir -p "$OUTDIR"
