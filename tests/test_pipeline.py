@@ -203,12 +203,12 @@ def test_full_disk_names_the_problem_and_the_way_forward(tmp_path, monkeypatch):
     def no_space(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(rundir.os, "fsync", no_space)
+    monkeypatch.setattr(os, "fsync", no_space)
     rd = rundir.RunDir(tmp_path)
     with pytest.raises(rundir.RunDirError, match="disk is full.*rerun the same command"):
         rd.write_json("x.json", {"a": 1})
     assert not (tmp_path / "x.json").exists()
-    assert not list(tmp_path.glob(".x.json.tmp*")), "no half-written temp file is left behind"
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()], "no half-written temp file is left behind"
 
 
 def test_stage_markers_make_reruns_skip_finished_work(tmp_path):

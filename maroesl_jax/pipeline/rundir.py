@@ -7,15 +7,15 @@ summary and wall time. Rerunning skips finished stages and reads their outputs b
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from maroesl_jax import fileio
 
 
 class RunDirError(RuntimeError):
@@ -44,21 +44,13 @@ def _jsonable(x: Any) -> Any:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    """fileio.atomic_write_bytes, with a RunDirError that names the file and, for a full disk, the way on."""
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        fileio.atomic_write_bytes(path, data)
     except OSError as e:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
         hint = " (the disk is full: free space and rerun the same command to resume)" if e.errno == 28 else ""
         raise RunDirError(f"could not write {path}: {e}{hint}") from e
-    return path
+    return Path(path)
 
 
 def atomic_write_text(path: Path, text: str) -> Path:
