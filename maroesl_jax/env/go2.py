@@ -365,10 +365,3 @@ def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
     restarted = stepped.replace(**fresh)
     return jax.tree.map(lambda a, b: jnp.where(done, a, b), restarted, stepped)
 
-
-def step_with_reward(env: Go2Env, state: EnvState, action: jax.Array, reward_fn):
-    """step() plus the reward of that step from a batched reward fn (applied to a batch of one)."""
-    nxt = step(env, state, action)
-    batch = jax.tree.map(lambda x: x[None], nxt.reward_state)
-    total, comps = reward_fn(batch)
-    return nxt, total[0], {k: v[0] for k, v in comps.items()}

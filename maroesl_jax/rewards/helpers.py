@@ -15,6 +15,8 @@ import inspect
 import jax
 import jax.numpy as jnp
 
+from maroesl_jax.env.math import quat_rotate, quat_rotate_inverse  # noqa: F401 (reward helpers)
+
 # Width of the normal-CDF smoothing of the desired contact, as in Walk These Ways.
 CONTACT_KAPPA = 0.07
 
@@ -22,20 +24,6 @@ CONTACT_KAPPA = 0.07
 def exp_kernel(err_sq, sigma):
     """exp(-err_sq / sigma): 1 at zero error, falling with the squared error. Typical sigma 0.25."""
     return jnp.exp(-err_sq / sigma)
-
-
-def quat_rotate(q, v):
-    """Rotate vectors v [..., 3] by unit quaternions q [..., 4] (w, x, y, z): body to world."""
-    w = q[..., :1]
-    xyz = q[..., 1:]
-    t = 2.0 * jnp.cross(xyz, v)
-    return v + w * t + jnp.cross(xyz, t)
-
-
-def quat_rotate_inverse(q, v):
-    """Rotate vectors v [..., 3] by the inverse of q [..., 4] (w, x, y, z): world to body."""
-    conj = jnp.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
-    return quat_rotate(conj, v)
 
 
 def quat_to_yaw(q):
