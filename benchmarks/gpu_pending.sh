@@ -7,18 +7,34 @@
 set -uo pipefail
 source benchmarks/gpu_setup.sh >/dev/null || exit 1
 OUTDIR="${OUT:-runs/gpu}"; mkdir -p "$OUTDIR"
-step="${1:?step: ppo-throughput | gaits | iql | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
+step="${1:?step: gaits | throughput | ranking | finetune | ppo-throughput | iql | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   ppo-throughput)   # issue 4: PPO vs env-only in one run; K=4 population vs sequential
     timeout 280 python3 benchmarks/ppo_throughput.py --num-envs 8192 | tee "$OUTDIR/ppo_throughput.jsonl"
     timeout 280 python3 benchmarks/ppo_throughput.py --num-envs 4096 --candidates 4 --compare-sequential \
       | tee -a "$OUTDIR/ppo_throughput.jsonl" ;;
-  gaits)            # issue 4: trot/bound/pronk from the templates (policies kept for sim-to-sim)
-    for g in trot bound pronk; do
-      timeout 190 python3 benchmarks/ppo_gait.py --gait "$g" --iterations 700 --max-minutes 2.5 \
-        --run-dir "runs/gait_$g" | tee -a "$OUTDIR/ppo_gait.jsonl"
+  gaits)            # issues 4 + 9: trot/bound/pronk as one K=3 population, then sim-to-sim of each
+    timeout 420 python3 benchmarks/ppo_gait.py --gait trot,bound,pronk --iterations 700 --max-minutes 4.5 \
+      --run-dir runs/gaits | tee "$OUTDIR/ppo_gait.jsonl"
+    for g in trot bound pronk; do   # CPU MuJoCo side on the host's cores, three at once
+      [ -d "runs/gaits/policy_$g" ] && timeout 150 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" \
+        > "$OUTDIR/sim2sim_$g.json" 2> "$OUTDIR/sim2sim_$g.err" &
     done
-    tar czf "$OUTDIR/gait_policies.tgz" runs/gait_*/policy ;;
+    wait
+    tar czf "$OUTDIR/gait_policies.tgz" runs/gaits/policy_* runs/gaits/metrics ;;
+  throughput)       # issues 4 + 6: PPO vs env-only, K=4 vs sequential, IQL K=1/8 and phase 2 vs one PPO candidate
+    timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 | tee "$OUTDIR/ppo_throughput.jsonl"
+    timeout 200 python3 benchmarks/ppo_throughput.py --num-envs 4096 --candidates 4 --compare-sequential \
+      | tee -a "$OUTDIR/ppo_throughput.jsonl"
+    timeout 220 python3 benchmarks/iql_throughput.py | tee "$OUTDIR/iql_throughput.jsonl" ;;
+  ranking)          # issue 6: offline (IQL) vs online (PPO) ranking of 8 candidates (resumable)
+    timeout 570 python3 experiments/offline_vs_online_ranking.py --out runs/ranking --num-envs 1024 \
+      --phase1-envs 2048 --phase1-iterations 500 --online-iterations 600 --collect-every 5 --iql-steps 100000 \
+      --no-render 2>&1 | tee "$OUTDIR/ranking.log" | grep -v '^\[ppo\] it'
+    cp runs/ranking/*.json "$OUTDIR/" 2>/dev/null; tar czf "$OUTDIR/ranking_warm_start.tgz" runs/ranking/offline/warm_start ;;
+  finetune)         # issue 6: PPO from the ranking's IQL warm start vs from scratch (needs `ranking` first)
+    timeout 570 python3 experiments/finetune_from_iql.py --out runs/finetune --from-ranking runs/ranking \
+      --num-envs 4096 --iterations 300 | tee "$OUTDIR/finetune.jsonl" ;;
   iql)              # issue 6: gradient steps/s for K=1 and 8, phase-2 time beside one PPO candidate
     timeout 560 python3 benchmarks/iql_throughput.py | tee "$OUTDIR/iql_throughput.jsonl" ;;
   demos)

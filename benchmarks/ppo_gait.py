@@ -1,8 +1,13 @@
-"""Train one gait from the built-in reward template with our PPO, then evaluate it.
+"""Train gaits from the built-in reward templates with our PPO, then evaluate them.
 
     python benchmarks/ppo_gait.py --gait trot                  # GPU: 4096 envs, up to 5 minutes
     python benchmarks/ppo_gait.py --gait bound --iterations 1500 --run-dir runs/bound
+    python benchmarks/ppo_gait.py --gait trot,bound,pronk --iterations 700 --run-dir runs/gaits
     python benchmarks/ppo_gait.py --gait trot --tiny           # CPU smoke run
+
+Several comma-separated gaits train as one population (one jitted program, K = number of
+gaits, --num-envs envs each, every candidate with its own reward, gait clock and command);
+each gait then gets its own evaluation and JSON line, and the training time is the shared one.
 
 Reward: rewards.templates.reward_source(GaitSpec.for_gait(gait)) compiled with compile_reward;
 task: env.go2.task_from_gait(spec) (fixed forward command, gait clock at the spec's frequency).
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -35,8 +41,9 @@ def _rate(result, trainer, train_s: float) -> int | None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--gait", default="trot", help="trot, pace, bound, pronk or walk")
-    ap.add_argument("--num-envs", type=int, default=4096)
+    ap.add_argument("--gait", default="trot", help="trot, pace, bound, pronk or walk; several comma-separated "
+                    "gaits train as one population")
+    ap.add_argument("--num-envs", type=int, default=4096, help="envs per gait")
     ap.add_argument("--iterations", type=int, default=1000, help="PPO iterations (multiple of --chunk-iters)")
     ap.add_argument("--chunk-iters", type=int, default=10)
     ap.add_argument("--unroll", type=int, default=24)
@@ -57,7 +64,9 @@ def main(argv=None) -> int:
     from maroesl_jax.ppo import NetworkConfig, PPOConfig, evaluate, make_train, run, save_policy
     from maroesl_jax.rewards import compile_reward, reward_source
 
-    spec = GaitSpec.for_gait(args.gait)
+    specs = [GaitSpec.for_gait(g) for g in args.gait.split(",")]
+    if len({s.name for s in specs}) != len(specs):
+        ap.error(f"--gait lists a gait twice: {args.gait}")
     overrides = {}
     if args.termination_penalty is not None:
         overrides["termination_penalty"] = args.termination_penalty
@@ -69,48 +78,64 @@ def main(argv=None) -> int:
         cfg = PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll, num_iterations=args.iterations,
                         chunk_iters=args.chunk_iters, checkpoint_every=max(args.iterations // 4, args.chunk_iters),
                         network=NetworkConfig(), **overrides)
-    params = EnvParams(command_min=(spec.forward_speed, 0.0, 0.0), command_max=(spec.forward_speed, 0.0, 0.0),
-                       gait_hz=spec.stride_hz)
+    # The env's own default task is unused: every candidate gets its gait's task.
+    params = EnvParams(gait_hz=specs[0].stride_hz)
     if args.no_randomization:
         params = no_randomization(params)
-    task = go2.task_from_gait(spec)
-    source = reward_source(spec)
+    tasks = [go2.task_from_gait(spec) for spec in specs]
+    sources = [reward_source(spec) for spec in specs]
 
     with contextlib.redirect_stdout(sys.stderr):
         t_setup = time.perf_counter()
-        reward = compile_reward(source, isolate=not args.tiny)
+        rewards = [compile_reward(source, isolate=not args.tiny) for source in sources]
         env = go2.make_env(params)
-        trainer = make_train(cfg, env, [reward], go2)
+        trainer = make_train(cfg, env, rewards, go2)
         setup_s = time.perf_counter() - t_setup
         t_start = time.perf_counter()
 
         def budget(it, metrics, state):
             return args.max_minutes > 0 and time.perf_counter() - t_start > 60.0 * args.max_minutes
 
-        result = run(trainer, jax.random.PRNGKey(args.seed), run_dir=args.run_dir, tasks=task, on_chunk=budget,
-                     metadata=dict(gait=spec.to_dict(), reward_source=source))
+        meta = (dict(gait=specs[0].to_dict(), reward_source=sources[0]) if len(specs) == 1 else
+                dict(gaits=[s.to_dict() for s in specs], reward_sources=sources))
+        result = run(trainer, jax.random.PRNGKey(args.seed), run_dir=args.run_dir, tasks=tasks, on_chunk=budget,
+                     metadata=meta)
         train_s = time.perf_counter() - t_start
-        policy = trainer.policy(result.state, 0)
-        if args.run_dir:
-            save_policy(os.path.join(args.run_dir, "policy"), policy, metadata=dict(gait=spec.to_dict()))
-        t_eval = time.perf_counter()
         eval_env = go2.make_env(no_randomization(params))
-        clean = evaluate(policy, eval_env, jax.random.PRNGKey(args.seed + 1), spec=spec, task=task,
-                         n_episodes=args.eval_episodes, episode_s=args.episode_s, env_spec=go2)
-        randomized = None
-        if args.eval_randomized:
-            randomized = evaluate(policy, env, jax.random.PRNGKey(args.seed + 2), spec=spec, task=task,
-                                  n_episodes=args.eval_episodes, episode_s=args.episode_s, env_spec=go2)
-        eval_s = time.perf_counter() - t_eval
+        reports = []
+        for k, (spec, task) in enumerate(zip(specs, tasks)):
+            policy = trainer.policy(result.state, k)
+            if args.run_dir:
+                name = "policy" if len(specs) == 1 else f"policy_{spec.name}"
+                # What the sim-to-sim check and `maroesl export` read back (evaluation/export.py).
+                save_policy(os.path.join(args.run_dir, name), policy,
+                            metadata=dict(gait_spec=spec.to_dict(), env_params=dataclasses.asdict(params)))
+            t_eval = time.perf_counter()
+            clean = evaluate(policy, eval_env, jax.random.PRNGKey(args.seed + 1), spec=spec, task=task,
+                             n_episodes=args.eval_episodes, episode_s=args.episode_s, env_spec=go2)
+            randomized = None
+            if args.eval_randomized:
+                randomized = evaluate(policy, env, jax.random.PRNGKey(args.seed + 2), spec=spec, task=task,
+                                      n_episodes=args.eval_episodes, episode_s=args.episode_s, env_spec=go2)
+            reports.append((clean, randomized, time.perf_counter() - t_eval))
 
-    last = {k: float(v[-10:, 0].mean()) for k, v in result.metrics.items()
-            if k in ("episode_return", "episode_length", "fall_rate", "step_reward", "lr", "kl", "entropy")}
+    for k, (spec, (clean, randomized, eval_s)) in enumerate(zip(specs, reports)):
+        print(json.dumps(_report(cfg, trainer, result, spec, k, specs, clean, randomized, train_s, setup_s, eval_s)))
+    return 0
 
-    def summary(rep):
-        d = rep.to_dict()
-        d.pop("gait_per_episode", None)
-        return d
 
+def _summary(rep) -> dict:
+    d = rep.to_dict()
+    d.pop("gait_per_episode", None)
+    return d
+
+
+def _report(cfg, trainer, result, spec, k, specs, clean, randomized, train_s, setup_s, eval_s) -> dict:
+    """One gait's JSON line; training numbers are the population's, evaluation is this gait's."""
+    from maroesl_jax.rewards.templates import default_weights
+
+    last = {name: float(v[-10:, k].mean()) for name, v in result.metrics.items()
+            if name in ("episode_return", "episode_length", "fall_rate", "step_reward", "lr", "kl", "entropy")}
     gait_class = (clean.gait or {}).get("majority_class")
     checks = dict(no_falls=clean.falls == 0, gait_class_ok=gait_class == spec.name,
                   phase_error_ok=clean.phase_offset_error is not None and clean.phase_offset_error < 0.1,
@@ -118,14 +143,16 @@ def main(argv=None) -> int:
                   completed=result.iterations >= cfg.num_iterations)
     out = dict(benchmark="ppo_gait", gait=spec.name, device=str(jax.devices()[0].device_kind),
                backend=jax.default_backend(), num_envs=cfg.num_envs, iterations=result.iterations,
-               env_steps=result.env_steps, train_s=round(train_s, 1), train_minutes=round(train_s / 60.0, 2),
+               population=[s.name for s in specs], env_steps=result.env_steps // len(specs),
+               env_steps_all_candidates=result.env_steps,
+               train_s=round(train_s, 1), train_minutes=round(train_s / 60.0, 2),
                first_chunk_s=round(result.first_chunk_s or 0.0, 1), setup_s=round(setup_s, 1),
                eval_s=round(eval_s, 1),
                steps_per_s_after_compile=_rate(result, trainer, train_s),
-               final_training=last, eval=summary(clean), eval_randomized=summary(randomized) if randomized else None,
-               checks=checks, passed=all(checks.values()), termination_penalty=cfg.termination_penalty)
-    print(json.dumps(out))
-    return 0
+               final_training=last, eval=_summary(clean), eval_randomized=_summary(randomized) if randomized else None,
+               checks=checks, passed=all(checks.values()), termination_penalty=cfg.termination_penalty,
+               reward_weights=default_weights(spec).terms())
+    return out
 
 
 if __name__ == "__main__":

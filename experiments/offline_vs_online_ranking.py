@@ -124,9 +124,10 @@ def settings(args) -> Settings:
                         n_phase1=min(args.phase1_candidates, 2), n_candidates=min(args.candidates, 3))
     base = ppo.PPOConfig()
     collect = ppo.DatasetConfig(collect=True, every=args.collect_every, env_fraction=args.collect_fraction)
-    common = dict(num_envs=args.num_envs, chunk_iters=10, checkpoint_every=50)
-    p1 = dataclasses.replace(base, num_iterations=args.phase1_iterations, dataset=collect, **common)
-    on = dataclasses.replace(base, num_iterations=args.online_iterations, **common)
+    common = dict(chunk_iters=10, checkpoint_every=50)
+    p1 = dataclasses.replace(base, num_iterations=args.phase1_iterations, dataset=collect,
+                             num_envs=args.phase1_envs or args.num_envs, **common)
+    on = dataclasses.replace(base, num_iterations=args.online_iterations, num_envs=args.num_envs, **common)
     steps = args.iql_steps or iql.IQLConfig().num_steps
     cfg = iql.IQLConfig(num_steps=steps, network=base.network, gamma=base.gamma,
                         termination_penalty=base.termination_penalty)
@@ -234,7 +235,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--phase1-candidates", type=int, default=3, choices=(2, 3, 4))
     ap.add_argument("--candidates", type=int, default=8, choices=(6, 7, 8))
-    ap.add_argument("--num-envs", type=int, default=4096, help="PPO envs per candidate")
+    ap.add_argument("--num-envs", type=int, default=4096, help="PPO envs per candidate (online stage)")
+    ap.add_argument("--phase1-envs", type=int, default=None, help="PPO envs per candidate in phase 1 "
+                    "(default: --num-envs)")
     ap.add_argument("--phase1-iterations", type=int, default=1000)
     ap.add_argument("--online-iterations", type=int, default=1000)
     ap.add_argument("--collect-every", type=int, default=10, help="keep every n-th phase-1 iteration's rollout")

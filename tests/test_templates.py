@@ -21,9 +21,11 @@ def gait_fns():
     return {g: compile_reward(reward_source(GaitSpec.for_gait(g))) for g in GAIT_NAMES}
 
 
-def test_every_gait_template_compiles_with_every_term(gait_fns):
-    for fn in gait_fns.values():
-        assert set(fn.component_names) == set(TERM_NAMES)
+def test_every_gait_template_compiles_with_every_nonzero_term(gait_fns):
+    from maroesl_jax.rewards.templates import default_weights
+    for g, fn in gait_fns.items():
+        assert set(fn.component_names) == set(default_weights(GaitSpec.for_gait(g)).terms())
+    assert set(gait_fns["trot"].component_names) == set(TERM_NAMES)
 
 
 def test_source_shows_the_spec_numbers():
@@ -113,3 +115,16 @@ def test_gait_terms_prefer_their_own_contact_pattern(gait_fns, gait):
                                   foot_force=jnp.asarray(np.where(pattern, 60.0, 0.0), jnp.float32)))
         scores[other] = float(jnp.mean(comps["gait_contact"] + comps["gait_swing_force"]))
     assert max(scores, key=scores.get) == gait, scores
+
+
+def test_flight_gaits_get_flight_weights():
+    from maroesl_jax.rewards.templates import clock_aerial_fraction, default_weights
+    pronk = GaitSpec.for_gait("pronk")
+    assert abs(clock_aerial_fraction(pronk) - (1.0 - pronk.duty)) < 0.01
+    assert clock_aerial_fraction(GaitSpec.for_gait("trot")) == 0.0
+    for gait in ("trot", "pace", "bound", "walk"):
+        assert default_weights(GaitSpec.for_gait(gait)) == DEFAULT_WEIGHTS
+    w = default_weights(pronk)
+    assert w.lin_vel_z == 0.0 and w.gait_contact > DEFAULT_WEIGHTS.gait_contact
+    src = reward_source(pronk)
+    assert "'lin_vel_z'" not in src and src == reward_source(pronk, w)

@@ -27,7 +27,7 @@ import numpy as np
 
 from maroesl_jax.design.types import CandidateReward, DesignContext
 from maroesl_jax.gait import GAIT_NAMES, GaitSpec, canonical_gait, GAIT_ALIASES
-from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, RewardWeights, reward_source
+from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, RewardWeights, default_weights, reward_source
 
 # Which template terms each kind of change scales (magnitudes scale, signs stay).
 TERM_GROUPS: dict[str, tuple[str, ...]] = {
@@ -209,7 +209,8 @@ class OfflineDesigner:
                            "the task hint" if spec_from_hint(context.task_hint) else "the default trot (no gait estimate)")
         prev = context.previous
         if prev is None or prev.compile_error or (prev.candidate.spec is None and prev.candidate.weights is None):
-            anchor = _Design(video, DEFAULT_WEIGHTS, (f"{source_of_video}: {_describe(video)}, default weights",))
+            anchor = _Design(video, default_weights(video),
+                             (f"{source_of_video}: {_describe(video)}, default weights for its gait",))
             if prev is not None:
                 anchor = anchor.with_note(f"(restart: previous best {prev.candidate.id} gave nothing to build on)")
             step = 1.0

@@ -159,4 +159,4 @@ def reward_example_text(spec: GaitSpec | None = None) -> str:
         from maroesl_jax.rewards import templates
     except ImportError:
         return FALLBACK_REWARD_EXAMPLE
-    return templates.reward_source(spec or GaitSpec(), templates.DEFAULT_WEIGHTS)
+    return templates.reward_source(spec or GaitSpec())

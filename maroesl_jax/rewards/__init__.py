@@ -6,7 +6,7 @@ import JAX. Main entry points:
 
 - compile_reward(source) -> RewardFn; RewardCompileError (compiler.py, sandbox.py)
 - stack_rewards(fns) -> StackedReward; relabel(states, fns) -> Relabeled (relabel.py)
-- reward_source(spec, weights), RewardWeights, DEFAULT_WEIGHTS (templates.py)
+- reward_source(spec, weights), RewardWeights, DEFAULT_WEIGHTS, default_weights(spec) (templates.py)
 - gait_metrics(contacts, dt), gait_match(metrics, spec), gait_match_score (gait_metrics.py)
 - plot_contact_pattern(contacts, dt, path) (plots.py)
 """
@@ -20,7 +20,7 @@ _EXPORTS = {
     "reward_format_doc": "compiler", "extract_code": "compiler", "standing_reward_state": "compiler",
     "RewardCompileError": "sandbox", "Problem": "sandbox", "check_code": "sandbox",
     "stack_rewards": "relabel", "StackedReward": "relabel", "relabel": "relabel", "Relabeled": "relabel",
-    "reward_source": "templates", "RewardWeights": "templates", "DEFAULT_WEIGHTS": "templates",
+    "reward_source": "templates", "RewardWeights": "templates", "DEFAULT_WEIGHTS": "templates", "default_weights": "templates",
     "gait_metrics": "gait_metrics", "gait_match": "gait_metrics", "gait_match_score": "gait_metrics",
     "GaitMetrics": "gait_metrics", "GaitMatch": "gait_metrics", "contacts_from_spec": "gait_metrics",
     "plot_contact_pattern": "plots",

@@ -79,6 +79,26 @@ class RewardWeights:
 DEFAULT_WEIGHTS = RewardWeights()
 TERM_NAMES = tuple(DEFAULT_WEIGHTS.terms(include_zero=True))
 
+# A gait whose clock has all four feet in the air this much of a stride is a flight gait.
+FLIGHT_AERIAL_MIN = 0.25
+# Flight gaits: the trunk must rise and fall, so no vertical-velocity penalty and a soft height
+# term, and heavier foot timing. (Measured: with the walking-gait weights a 2 Hz pronk kept
+# its feet down 55 % of the time instead of 45 % and did not become periodic.)
+FLIGHT_CHANGES = dict(lin_vel_z=0.0, base_height=-2.0, gait_contact=2.5, gait_swing_force=-2.0)
+
+
+def clock_aerial_fraction(spec: GaitSpec, samples: int = 400) -> float:
+    """Fraction of the gait clock during which the spec wants every foot in swing."""
+    phase = [i / samples for i in range(samples)]
+    return sum(all((p + o) % 1.0 >= spec.duty for o in spec.offsets) for p in phase) / samples
+
+
+def default_weights(spec: GaitSpec) -> RewardWeights:
+    """The template weights for a gait: DEFAULT_WEIGHTS, with FLIGHT_CHANGES for flight gaits."""
+    if clock_aerial_fraction(spec) >= FLIGHT_AERIAL_MIN:
+        return DEFAULT_WEIGHTS.replace(**FLIGHT_CHANGES)
+    return DEFAULT_WEIGHTS
+
 # Python (reward format) expression of each unscaled term, [N]. `desired` and `contact` are [N, 4].
 _TERM_CODE = {
     "tracking_lin_vel": "exp_kernel(jnp.sum(jnp.square(s.command[:, :2] - s.base_lin_vel[:, :2]), axis=-1), TRACKING_SIGMA)",
@@ -121,10 +141,11 @@ def _num(x: float) -> str:
 
 
 def reward_source(spec: GaitSpec, weights: RewardWeights | None = None) -> str:
-    """Reward source text (compiler format) for a gait spec and term weights."""
+    """Reward source text (compiler format) for a gait spec and term weights
+    (default: `default_weights(spec)`)."""
     if not isinstance(spec, GaitSpec):
         raise TypeError(f"reward_source needs a GaitSpec, got {type(spec).__name__}; e.g. GaitSpec.for_gait('trot')")
-    weights = DEFAULT_WEIGHTS if weights is None else weights
+    weights = default_weights(spec) if weights is None else weights
     if not isinstance(weights, RewardWeights):
         raise TypeError(f"weights must be a RewardWeights, got {type(weights).__name__}")
     scales = weights.terms()
