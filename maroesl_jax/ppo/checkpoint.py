@@ -20,6 +20,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.ppo.networks import NetworkConfig, Policy
 from maroesl_jax.ppo.normalizer import NormalizerState
 
@@ -81,6 +82,9 @@ def save_policy(path: str, policy: Policy, metadata: dict | None = None) -> str:
     """Write a Policy to directory `path` (overwriting). Returns the path."""
     path = os.path.abspath(path)
     os.makedirs(path, exist_ok=True)
+    info_file = os.path.join(path, "policy.json")
+    if os.path.exists(info_file):  # an old policy.json must not vouch for half-overwritten params
+        os.remove(info_file)
     tree = {"actor_params": policy.actor_params, "obs_norm": {"mean": policy.obs_norm.mean,
             "var": policy.obs_norm.var, "count": policy.obs_norm.count}}
     tree = jax.tree.map(np.asarray, jax.device_get(tree))
@@ -88,8 +92,8 @@ def save_policy(path: str, policy: Policy, metadata: dict | None = None) -> str:
         ckptr.save(os.path.join(path, "params"), tree, force=True)
     info = dict(format=POLICY_FORMAT, network=dataclasses.asdict(policy.net), action_size=policy.action_size,
                 obs_size=int(np.shape(policy.obs_norm.mean)[-1]), user=metadata or {})
-    with open(os.path.join(path, "policy.json"), "w") as f:
-        json.dump(info, f, indent=1)
+    # Written last and atomically: a policy.json always means complete params beside it.
+    atomic_write_text(info_file, json.dumps(info, indent=1))
     return path
 
 
