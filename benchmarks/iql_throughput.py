@@ -194,6 +194,8 @@ def main():
     ap.add_argument("--no-render", action="store_true", help="evaluate without frame grids")
     ap.add_argument("--tiny", action="store_true", help="CPU smoke: small data, networks, envs")
     args = ap.parse_args()
+    from maroesl_jax.compile_cache import enable_compilation_cache
+    enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
 
     from maroesl_jax.env import go2
     from maroesl_jax.iql.config import IQLConfig

@@ -57,6 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-randomization", action="store_true", help="train without domain randomization")
     ap.add_argument("--tiny", action="store_true", help="CPU smoke sizes")
     args = ap.parse_args(argv)
+    from maroesl_jax.compile_cache import enable_compilation_cache
+    enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
 
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams, no_randomization

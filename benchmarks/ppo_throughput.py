@@ -98,6 +98,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-randomization", action="store_true")
     ap.add_argument("--tiny", action="store_true", help="CPU smoke sizes")
     args = ap.parse_args(argv)
+    from maroesl_jax.compile_cache import enable_compilation_cache
+    enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
     if args.tiny:
         args.num_envs, args.unroll, args.chunk_iters, args.repeats = 8, 4, 1, 1
         args.epochs, args.minibatches, args.hidden = 1, 2, [32, 32]

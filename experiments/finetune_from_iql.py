@@ -137,6 +137,8 @@ def main(argv=None) -> int:
     ap.add_argument("--bar-speed-error", type=float, default=0.3)
     ap.add_argument("--tiny", action="store_true")
     args = ap.parse_args(argv)
+    from maroesl_jax.compile_cache import enable_compilation_cache
+    enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
 
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams

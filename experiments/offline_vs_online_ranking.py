@@ -248,6 +248,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-render", action="store_true")
     ap.add_argument("--tiny", action="store_true", help="CPU smoke run: tiny PPO, IQL and evaluation")
     args = ap.parse_args(argv)
+    from maroesl_jax.compile_cache import enable_compilation_cache
+    enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
 
     from maroesl_jax.env import go2
 

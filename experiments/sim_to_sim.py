@@ -55,6 +55,8 @@ def _env_params_from_deploy(spec: dict):
 
 def main(argv=None) -> int:
     args = _parse(argv)
+    from maroesl_jax.compile_cache import enable_compilation_cache
+    enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
     import jax
     import numpy as np
 

@@ -31,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
+    from maroesl_jax.compile_cache import enable_compilation_cache
+    enable_compilation_cache()
     try:
         return int(args.handler(args) or 0)
     except KeyboardInterrupt:

@@ -1,13 +1,20 @@
 """Shared, session-scoped compiled programs: MJX compiles take 10-40 s on a CPU."""
 
 import os
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+# Tests rebuild the same MJX programs many times (and in subprocesses): share compiles on disk.
+os.environ.setdefault("MAROESL_XLA_CACHE", os.path.join(tempfile.gettempdir(), "maroesl_jax_test_xla"))
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
+
+from maroesl_jax.compile_cache import enable_compilation_cache  # noqa: E402
+
+enable_compilation_cache()
 
 
 @pytest.fixture(scope="session")
