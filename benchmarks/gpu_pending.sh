@@ -7,6 +7,7 @@
 set -uo pipefail
 source benchmarks/gpu_setup.sh >/dev/null || exit 1
 OUTDIR="${OUT:-runs/gpu}"; mkdir -p "$OUTDIR"
+GAITS="${GAITS:-trot,bound,pronk}"
 step="${1:?step: gaits | gaits-plus | throughput | ranking | finetune | ppo-throughput | iql | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   ppo-throughput)   # issue 4: PPO vs env-only in one run; K=4 population vs sequential
@@ -15,11 +16,13 @@ case "$step" in
       | tee -a "$OUTDIR/ppo_throughput.jsonl" ;;
   gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk as one K=3 population, then sim-to-sim of each;
                     # gaits-plus also measures PPO vs env-only throughput at 8192 envs in between
-    timeout 400 python3 benchmarks/ppo_gait.py --gait trot,bound,pronk --iterations 700 --max-minutes 4.0 \
+    # GAITS / MINUTES override the population and its training budget (for a short device window).
+    timeout 400 python3 benchmarks/ppo_gait.py --gait "$GAITS" --iterations 700 \
+      --max-minutes "${MINUTES:-4.0}" \
       --run-dir runs/gaits | tee "$OUTDIR/ppo_gait.jsonl"
     [ "$step" = gaits-plus ] && timeout 120 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
       | tee "$OUTDIR/ppo_throughput.jsonl"
-    for g in trot bound pronk; do   # CPU MuJoCo side on the host's cores, three at once
+    for g in ${GAITS//,/ }; do   # CPU MuJoCo side on the host's cores, all at once
       [ -d "runs/gaits/policy_$g" ] && timeout 140 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" \
         > "$OUTDIR/sim2sim_$g.json" 2>> "$OUTDIR/sim2sim.err" &
     done

@@ -108,7 +108,7 @@ def main(argv=None) -> int:
         for k, (spec, task) in enumerate(zip(specs, tasks)):
             policy = trainer.policy(result.state, k)
             if args.run_dir:
-                name = "policy" if len(specs) == 1 else f"policy_{spec.name}"
+                name = f"policy_{spec.name}"
                 # What the sim-to-sim check and `maroesl export` read back (evaluation/export.py).
                 save_policy(os.path.join(args.run_dir, name), policy,
                             metadata=dict(gait_spec=spec.to_dict(), env_params=dataclasses.asdict(params)))
