@@ -54,6 +54,6 @@ case "$step" in
     timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl" ;;
   sim2sim-*)        # issue 9: needs the policy of the `gaits` step
     g="${step#sim2sim-}"
-    timeout 570 python3 experiments/sim_to_sim.py "runs/gait_$g/policy" --gait "$g" | tee -a "$OUTDIR/sim2sim.jsonl" ;;
+    timeout 570 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" --gait "$g" | tee -a "$OUTDIR/sim2sim.jsonl" ;;
   *) echo "unknown step $step"; exit 2 ;;
 esac
