@@ -29,6 +29,34 @@ def check_reward(args: argparse.Namespace) -> int:
     print(f"reward OK ({fn.name}): {len(fn.component_names)} components")
     for name in fn.component_names:
         print(f"  {name}")
+    if args.gait:
+        return _print_reference_check(fn, args.gait)
+    return 0
+
+
+def _print_reference_check(fn, gait: str) -> int:
+    """Score the reward on kinematic reference gaits; exit 1 when another motion beats the target."""
+    from maroesl_jax.evaluation.reference_rewards import reference_returns
+    from maroesl_jax.gait import GaitSpec
+
+    try:
+        spec = GaitSpec.for_gait(gait)
+    except ValueError as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    try:
+        returns = reference_returns(fn, spec)
+    except Exception as e:  # noqa: BLE001 - the reward compiled but fails on these states
+        print(f"the reward fails on kinematic reference states: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    print(f"reward per second on kinematic references ({spec.name} clock {spec.stride_hz:g} Hz, "
+          f"command {spec.forward_speed:g} m/s):")
+    for name, value in sorted(returns.items(), key=lambda kv: -kv[1]):
+        print(f"  {name:6s} {value:8.3f}{'  <- target' if name == spec.name else ''}")
+    best = max(returns, key=returns.get)
+    if best != spec.name:
+        print(f"warning: this reward prefers {best!r} to the {spec.name} it should teach", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -61,6 +89,8 @@ def register(subparsers) -> None:
                                           "source was rejected and exits 1.")
     p.add_argument("file", help="reward source file, or - for stdin (a model reply with a ``` block works too)")
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit of the sandboxed check, seconds")
+    p.add_argument("--gait", default=None, help="also score the reward on kinematic reference gaits (trot, pace, "
+                   "bound, pronk, walk) and standing still; exit 1 if GAIT is not the one it prefers")
     p.set_defaults(handler=check_reward)
 
     p = subparsers.add_parser("reward-doc", help="print the reward format and RewardState documentation shown to a VLM")

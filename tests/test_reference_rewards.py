@@ -1,0 +1,62 @@
+"""Built-in templates prefer their own gait's kinematic reference (no training involved)."""
+
+import numpy as np
+import pytest
+
+from maroesl_jax.evaluation.reference_rewards import (STAND, reference_returns, reference_reward_states,
+                                                      standing_reward_states)
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.rewards import compile_reward, reward_source
+from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS
+
+GAITS = ("trot", "pace", "bound", "pronk", "walk")
+
+
+@pytest.fixture(scope="module")
+def template_returns():
+    out = {}
+    for g in GAITS:
+        spec = GaitSpec.for_gait(g)
+        out[g] = reference_returns(compile_reward(reward_source(spec), isolate=False), spec)
+    return out
+
+
+def test_reference_states_are_physical():
+    spec = GaitSpec.for_gait("trot")
+    s = reference_reward_states(spec, seconds=2.0)
+    assert s.base_height.shape == (100,)
+    np.testing.assert_allclose(np.mean(np.asarray(s.base_lin_vel[:, 0])), spec.forward_speed, rtol=0.02)
+    contact = np.asarray(s.foot_contact)
+    assert np.all(np.asarray(s.foot_height)[contact] < 1e-6)  # planted feet are on the floor
+    assert np.all(np.asarray(s.foot_force)[~contact] == 0.0)
+    total = np.asarray(s.foot_force).sum(axis=1).mean()
+    np.testing.assert_allclose(total, 15.206408 * 9.81, rtol=0.1)  # the legs carry the weight (clipped at 0 N)
+    assert np.all(np.asarray(s.air_time)[contact & np.asarray(s.last_contact)] == 0.0)
+    stand = standing_reward_states(spec)
+    assert np.all(np.asarray(stand.foot_contact)) and np.all(np.asarray(stand.base_lin_vel) == 0.0)
+
+
+@pytest.mark.parametrize("gait", GAITS)
+def test_each_template_prefers_its_own_gait(template_returns, gait):
+    r = template_returns[gait]
+    others = {k: v for k, v in r.items() if k != gait}
+    assert r[gait] > max(others.values()), r
+    assert r[gait] > r[STAND], r
+
+
+def test_flight_weights_widen_the_pronk_margin(template_returns):
+    spec = GaitSpec.for_gait("pronk")
+    old = reference_returns(compile_reward(reward_source(spec, DEFAULT_WEIGHTS), isolate=False), spec)
+    new = template_returns["pronk"]
+    margin = lambda r: r["pronk"] / max(v for k, v in r.items() if k != "pronk")  # noqa: E731
+    assert margin(new) > margin(old) + 0.2, (old, new)
+
+
+def test_check_reward_cli_flags_a_reward_for_the_wrong_gait(tmp_path, capsys):
+    from maroesl_jax.cli import main
+
+    path = tmp_path / "pace.py"
+    path.write_text(reward_source(GaitSpec.for_gait("pace")))
+    assert main(["check-reward", str(path), "--gait", "pace"]) == 0
+    assert main(["check-reward", str(path), "--gait", "trot"]) == 1
+    assert "prefers 'pace'" in capsys.readouterr().err
