@@ -65,12 +65,15 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert len(status) == 2 and all(s["ok"] for s in status)
     for s in status:
         assert (out / "phase1/round0" / f"{s['id']}.py").read_text().strip()
+        # Built-in trot candidates are checked on the kinematic references and prefer the trot.
+        assert s["reference"]["target"] == "trot" and s["reference"]["prefers"] == "trot", s["reference"]
     final = json.loads((out / "final/eval.json").read_text())
     assert final["episodes"] == 2 and 0 <= final["falls"] <= 2
     html = (out / "report.html").read_text()
     for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
                    "phase 3", "data:image/png;base64"):
         assert needle in html, needle
+    assert "prefers the trot reference" in html
     # Rerunning a finished run does nothing but report.
     again = _cli(["learn", str(run["video"]), "--out", str(out), *TINY], timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]

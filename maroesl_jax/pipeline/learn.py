@@ -204,14 +204,23 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
         run.rd.write_text(f"{base}/{c.id}.py", c.source)
         error = c.error
         components: list = []
+        reference = None
         if error is None:
             try:
-                components = list(compile_reward(c.source).component_names)
+                fn = compile_reward(c.source)
+                components = list(fn.component_names)
+                reference = _reference_check(fn, _spec_of(run, c), run.demo.spec)
             except RewardCompileError as e:
                 error = f"compile error: {e}"
         checked.append(dataclasses.replace(c, error=error))
         status.append(dict(id=c.id, ok=error is None, error=error, components=components, origin=c.origin,
-                           rationale=c.rationale, spec=None if c.spec is None else c.spec.to_dict()))
+                           rationale=c.rationale, spec=None if c.spec is None else c.spec.to_dict(),
+                           reference=reference))
+        if reference and reference.get("prefers") not in (None, reference["target"]):
+            run.rd.event("reference_warning", phase=phase, round=r, id=c.id, prefers=reference["prefers"],
+                         target=reference["target"])
+            _say(f"[design] warning: {c.id} rewards a kinematic {reference['prefers']} more than the video's "
+                 f"{reference['target']}; it is trained anyway, the judge decides")
     save_candidates(run.rd.path(f"{base}/candidates.json"), checked)
     run.rd.write_json(f"{base}/compile_status.json", status)
     ok = [s for s in status if s["ok"]]
@@ -221,6 +230,20 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
         raise PipelineError(f"every candidate of {phase} round {r} failed ({reasons}). The sources and errors are in "
                             f"{run.rd.root / base}; check the VLM settings (docs/vlm.md) or use --designer offline")
     return dict(proposed=len(status), compiled=len(ok), ids=[s["id"] for s in ok])
+
+
+def _reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
+    """The candidate's reward per second on kinematic reference gaits, under its own clock and
+    command, with the video's gait as the target. Advice for the reader: nothing is dropped."""
+    from maroesl_jax.evaluation.reference_rewards import reference_returns
+
+    target = dataclasses.replace(cand_spec, name=video_spec.name, offsets=video_spec.offsets)
+    try:
+        returns = reference_returns(fn, target)
+    except Exception as e:  # noqa: BLE001 - a reward that fails here will fail in training too; say so there
+        return dict(target=video_spec.name, error=f"{type(e).__name__}: {e}"[:300])
+    return dict(target=video_spec.name, returns={k: round(v, 4) for k, v in returns.items()},
+                prefers=max(returns, key=returns.get))
 
 
 def _load_candidates(run: Run, phase: str, r: int, only_ok: bool = True):

@@ -81,6 +81,10 @@ def _rounds_html(root: Path) -> str:
             cid = s["id"]
             src = (rdir / f"{cid}.py").read_text() if (rdir / f"{cid}.py").exists() else ""
             compiled = "ok" if s["ok"] else f"failed: {s['error']}"
+            ref = s.get("reference") or {}
+            if ref.get("prefers"):
+                compiled += (f"; prefers the {ref['prefers']} reference" if ref["prefers"] != ref["target"]
+                             else f"; prefers the {ref['target']} reference (as it should)")
             if cid in stopped:
                 compiled += f"; training stopped: {stopped[cid]['reason']} at iteration {stopped[cid]['iteration']}"
             rows.append(f"<tr><td>{html.escape(cid)}</td><td>{html.escape(s.get('origin') or '')}</td>"
