@@ -99,6 +99,7 @@ def default_weights(spec: GaitSpec) -> RewardWeights:
         return DEFAULT_WEIGHTS.replace(**FLIGHT_CHANGES)
     return DEFAULT_WEIGHTS
 
+
 # Python (reward format) expression of each unscaled term, [N]. `desired` and `contact` are [N, 4].
 _TERM_CODE = {
     "tracking_lin_vel": "exp_kernel(jnp.sum(jnp.square(s.command[:, :2] - s.base_lin_vel[:, :2]), axis=-1), TRACKING_SIGMA)",
