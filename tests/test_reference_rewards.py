@@ -60,3 +60,10 @@ def test_check_reward_cli_flags_a_reward_for_the_wrong_gait(tmp_path, capsys):
     assert main(["check-reward", str(path), "--gait", "pace"]) == 0
     assert main(["check-reward", str(path), "--gait", "trot"]) == 1
     assert "prefers 'pace'" in capsys.readouterr().err
+
+
+def test_a_custom_pattern_is_its_own_target():
+    spec = GaitSpec(name="free", offsets=(0.0, 0.25, 0.5, 0.75), duty=0.6)
+    r = reference_returns(compile_reward(reward_source(spec), isolate=False), spec)
+    assert set(r) == {"free", "trot", "pace", "bound", "pronk", "walk", STAND}
+    assert max(r, key=r.get) == "free", r

@@ -126,12 +126,15 @@ def pattern_spec(spec: GaitSpec, gait: str) -> GaitSpec:
 
 def reference_returns(reward_fn, spec: GaitSpec, gaits=("trot", "pace", "bound", "pronk", "walk"),
                       seconds: float = 2.0, dt: float = 0.02) -> dict[str, float]:
-    """Reward per second of `reward_fn` on each gait's reference (spec's clock and speed, the
-    gait's foot pattern) and on standing still (key "stand"), all under spec's command."""
-    out = {}
-    cases = {g: reference_reward_states(pattern_spec(spec, g), seconds, dt,
-                                        command=(spec.forward_speed, 0.0, 0.0)) for g in gaits}
+    """Reward per second of `reward_fn` on the reference of `spec` itself (key spec.name), of
+    each other gait (spec's clock and speed, that gait's foot pattern and duty), and of standing
+    still (key "stand"), all under spec's command."""
+    command = (spec.forward_speed, 0.0, 0.0)
+    specs = {g: pattern_spec(spec, g) for g in gaits if g != spec.name}
+    specs[spec.name] = spec
+    cases = {name: reference_reward_states(s, seconds, dt, command=command) for name, s in specs.items()}
     cases[STAND] = standing_reward_states(spec, seconds, dt)
+    out = {}
     for name, states in cases.items():
         total, _ = reward_fn(states)
         out[name] = float(np.sum(np.asarray(total)) / seconds)
