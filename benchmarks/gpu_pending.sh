@@ -32,7 +32,7 @@ case "$step" in
     timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 | tee "$OUTDIR/ppo_throughput.jsonl"
     timeout 200 python3 benchmarks/ppo_throughput.py --num-envs 4096 --candidates 4 --compare-sequential \
       | tee -a "$OUTDIR/ppo_throughput.jsonl"
-    timeout 220 python3 benchmarks/iql_throughput.py | tee "$OUTDIR/iql_throughput.jsonl" ;;
+    timeout 220 python3 benchmarks/iql_throughput.py --no-render | tee "$OUTDIR/iql_throughput.jsonl" ;;
   ranking)          # issue 6: offline (IQL) vs online (PPO) ranking of 8 candidates (resumable)
     timeout 570 python3 experiments/offline_vs_online_ranking.py --out runs/ranking --num-envs 1024 \
       --phase1-envs 2048 --phase1-iterations 500 --online-iterations 600 --collect-every 5 --iql-steps 100000 \
