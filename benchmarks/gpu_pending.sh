@@ -4,10 +4,18 @@
 # Outputs go to $OUT (the device tool's folder) or ./runs/gpu. runs/ lives on the GPU machine only
 # while it stays warm (about 30 s after a call): resume a `learn-*` step, or run `sim2sim-*` after
 # `gaits`, with the next call right away, or carry $OUT/gait_policies.tgz back in and untar it first.
+# Carry [".whl"] always, and [".whl", ".gl"] for the steps that render (demos, learn-*, sds-*).
 set -uo pipefail
 source benchmarks/gpu_setup.sh >/dev/null || exit 1
 OUTDIR="${OUT:-runs/gpu}"; mkdir -p "$OUTDIR"
 GAITS="${GAITS:-trot,bound,pronk}"
+# Rendering (demo clips, judge grids, the final video) needs EGL: carry .gl (device README) too.
+use_egl() {
+  [ -d .gl ] || { echo "no .gl folder carried: rendering will be skipped"; return 0; }
+  for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
+  export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
+  v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
+}
 step="${1:?step: gaits | gaits-plus | throughput | ranking | finetune | ppo-throughput | iql | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   ppo-throughput)   # issue 4: PPO vs env-only in one run; K=4 population vs sequential
@@ -44,13 +52,13 @@ case "$step" in
   iql)              # issue 6: gradient steps/s for K=1 and 8, phase-2 time beside one PPO candidate
     timeout 560 python3 benchmarks/iql_throughput.py | tee "$OUTDIR/iql_throughput.jsonl" ;;
   demos)
-    python3 -m maroesl_jax demo-clips --out demos ;;
+    use_egl; python3 -m maroesl_jax demo-clips --out demos ;;
   learn-*)          # issue 8: the whole pipeline on one demo clip (resumable: repeat the call)
-    g="${step#learn-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
+    use_egl; g="${step#learn-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
     timeout 570 python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" | tee -a "$OUTDIR/learn.jsonl"
     cp "runs/learn_$g/report.html" "$OUTDIR/report_$g.html" 2>/dev/null || true ;;
   sds-*)
-    g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
+    use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
     timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl" ;;
   sim2sim-*)        # issue 9: needs the policy of the `gaits` step
     g="${step#sim2sim-}"
