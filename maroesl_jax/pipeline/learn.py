@@ -398,7 +398,22 @@ def _feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None
     best = {c.id: c for c in _load_candidates(run, phase, r)}[judged["best_id"]]
     ranking = Ranking.from_dict(run.rd.read_json(f"{_candidate_dir(phase, r)}/ranking.json"))
     traces = run.rd.read_json(f"{traces_dir}/{best.id}.json", {}) if traces_dir else {}
-    run.ctx = run.ctx.next_round(ranking.round_feedback(best, traces))
+    feedback = ranking.round_feedback(best, traces)
+    status = {st["id"]: st for st in run.rd.read_json(f"{_candidate_dir(phase, r)}/compile_status.json", [])}
+    note = _reference_note((status.get(best.id) or {}).get("reference"))
+    if note:
+        feedback = dataclasses.replace(feedback, feedback=(feedback.feedback + "\n" + note).strip())
+    run.ctx = run.ctx.next_round(feedback)
+
+
+def _reference_note(reference: dict | None) -> str:
+    """One sentence for the designer when the best reward prefers another kinematic gait."""
+    if not reference or not reference.get("returns") or reference.get("prefers") == reference.get("target"):
+        return ""
+    r = reference["returns"]
+    return (f"Check on kinematic reference motions: this reward gives {r[reference['prefers']]:.2f}/s to a "
+            f"{reference['prefers']} but {r.get(reference['target'], float('nan')):.2f}/s to the target "
+            f"{reference['target']}; change the terms that favour the {reference['prefers']}.")
 
 
 # ----------------------------------------------------------------------------------- phases
