@@ -16,12 +16,8 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | gaits-plus | throughput | ranking | finetune | ppo-throughput | iql | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
+step="${1:?step: gaits | gaits-plus | throughput | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
-  ppo-throughput)   # issue 4: PPO vs env-only in one run; K=4 population vs sequential
-    timeout 280 python3 benchmarks/ppo_throughput.py --num-envs 8192 | tee "$OUTDIR/ppo_throughput.jsonl"
-    timeout 280 python3 benchmarks/ppo_throughput.py --num-envs 4096 --candidates 4 --compare-sequential \
-      | tee -a "$OUTDIR/ppo_throughput.jsonl" ;;
   gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk as one K=3 population, then sim-to-sim of each;
                     # gaits-plus also measures PPO vs env-only throughput at 8192 envs in between
     # GAITS / MINUTES override the population and its training budget (for a short device window).
@@ -49,8 +45,6 @@ case "$step" in
   finetune)         # issue 6: PPO from the ranking's IQL warm start vs from scratch (needs `ranking` first)
     timeout 570 python3 experiments/finetune_from_iql.py --out runs/finetune --from-ranking runs/ranking \
       --num-envs 4096 --iterations 300 | tee "$OUTDIR/finetune.jsonl" ;;
-  iql)              # issue 6: gradient steps/s for K=1 and 8, phase-2 time beside one PPO candidate
-    timeout 560 python3 benchmarks/iql_throughput.py | tee "$OUTDIR/iql_throughput.jsonl" ;;
   demos)
     use_egl; python3 -m maroesl_jax demo-clips --out demos ;;
   learn-*)          # issue 8: the whole pipeline on one demo clip (resumable: repeat the call)

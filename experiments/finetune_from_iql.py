@@ -32,6 +32,7 @@ import time
 import jax
 
 from maroesl_jax import iql, ppo
+from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.logging import read_metrics
 
@@ -39,10 +40,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def _write(path, obj):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, default=repr)
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(obj, indent=1, default=repr))
 
 
 def ensure_warm_start(args) -> str:

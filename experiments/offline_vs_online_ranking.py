@@ -31,6 +31,7 @@ import time
 import jax
 
 from maroesl_jax import iql, ppo
+from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.dataset import dataset_counts
 from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, RewardWeights, reward_source
@@ -137,10 +138,7 @@ def settings(args) -> Settings:
 
 
 def _write(path: str, obj) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, default=repr)
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(obj, indent=1, default=repr))
 
 
 def _read(path: str):

@@ -41,6 +41,7 @@ DEFAULT_JOINT_POS = np.array(DEFAULT_POSE_PER_LEG * 4, dtype=np.float32)
 # Base height where the feet (r 0.022) just touch in the home pose: 0.2884 m; start a bit above.
 INIT_BASE_HEIGHT = 0.29
 
+GRAVITY = 9.81  # m/s^2, the models' and the reference motions' gravity
 TOTAL_MASS = 15.206408
 
 # Leg colours (RGBA) so rendered videos show which leg is which.

@@ -22,7 +22,6 @@ from maroesl_jax.env import constants as C
 from maroesl_jax.env.reward_state import RewardState
 from maroesl_jax.gait import GAIT_DEFAULTS, GAIT_OFFSETS, GaitSpec
 
-GRAVITY = 9.81
 STAND = "stand"
 
 
@@ -55,7 +54,7 @@ def _states(*, base_pos, quat, rot, rpy, joints, feet, contact, phase, spec: Gai
     a_z = grad(v_world[:, 2])
     to_body = lambda v: np.einsum("tji,tj->ti", rot, v)  # noqa: E731 - rot is body to world
     n_stance = contact.sum(axis=1, keepdims=True)
-    total_force = C.TOTAL_MASS * np.maximum(GRAVITY + a_z, 0.0)[:, None]
+    total_force = C.TOTAL_MASS * np.maximum(C.GRAVITY + a_z, 0.0)[:, None]
     force = np.where(contact, total_force / np.maximum(n_stance, 1), 0.0)
     action = (joints - C.DEFAULT_JOINT_POS) / action_scale
     air, stance_t = _timers(contact, dt)

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.iql.data import DataStats
 from maroesl_jax.iql.learner import IQLLearner, IQLState
 from maroesl_jax.ppo.checkpoint import load_policy, save_policy
@@ -103,10 +104,8 @@ def save_warm_start(path: str, warm: WarmStart, metadata: dict | None = None) ->
             ckptr.save(os.path.join(path, "critic"), tree, force=True)
     info = dict(format=WARM_START_FORMAT, has_critic=has_critic, has_privileged_norm=has_priv,
                 freeze_normalizer=bool(warm.freeze_normalizer), user=metadata or {})
-    tmp = os.path.join(path, "warm_start.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(info, f, indent=1, default=repr)
-    os.replace(tmp, os.path.join(path, "warm_start.json"))  # written last: its presence means complete
+    # Written last: its presence means complete.
+    atomic_write_text(os.path.join(path, "warm_start.json"), json.dumps(info, indent=1, default=repr))
     return path
 
 

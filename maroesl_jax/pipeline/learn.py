@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from maroesl_jax.fileio import atomic_savez
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
@@ -333,9 +334,7 @@ def _summary_arrays(summary) -> dict:
 
 
 def _save_npz(path: Path, **arrays) -> None:
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    atomic_savez(path, **arrays)
 
 
 def _save_eval(run: Run, rel: str, ce) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 from flax import struct
 
 from maroesl_jax.env.reward_state import FIELD_NAMES, RewardState
+from maroesl_jax.fileio import atomic_savez
 
 FORMAT_VERSION = 1
 _ARRAY_FIELDS = ("obs", "privileged_obs", "action", "next_obs", "next_privileged_obs", "reward", "done",
@@ -142,10 +143,8 @@ def save_dataset(path: str, ds: Dataset, metadata: dict | None = None) -> str:
                 action_size=int(ds.action.shape[-1]), user=jsonable(metadata or {}))
     arrays = {name: getattr(ds, name) for name in _ARRAY_FIELDS}
     arrays.update({f"reward_state/{name}": getattr(ds.reward_state, name) for name in FIELD_NAMES})
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, metadata=np.asarray(json.dumps(meta)), **arrays)
-    os.replace(tmp, path)  # a killed run never leaves a half-written file under the real name
+    # Atomic: a killed run never leaves a half-written file under the real name.
+    atomic_savez(os.path.abspath(path), metadata=np.asarray(json.dumps(meta)), **arrays)
     return path
 
 

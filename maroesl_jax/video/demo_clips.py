@@ -36,7 +36,6 @@ import numpy as np
 from maroesl_jax.env import constants as go2
 from maroesl_jax.gait import FEET, GaitSpec
 
-GRAVITY = 9.81
 DEMO_GAITS = ("trot", "pace", "bound", "pronk")
 # Whole-body length of the Go2 seen from the side (tail of the trunk box to the nose), m.
 BODY_LENGTH_M = 0.1881 + 0.335 + 0.03  # = analysis.GO2_BODY_LENGTH_M
@@ -125,7 +124,7 @@ def _flight_arc(any_stance: np.ndarray, stride_hz: float) -> np.ndarray:
             while j < n and rolled[j]:
                 j += 1
             duration = (j - i) / n / stride_hz
-            apex = GRAVITY * duration ** 2 / 8.0
+            apex = go2.GRAVITY * duration ** 2 / 8.0
             p = (np.arange(i, j) - i + 0.5) / (j - i)
             arc_part = 4.0 * apex * p * (1.0 - p)
             arc[(np.arange(i, j) + start) % n] = arc_part
