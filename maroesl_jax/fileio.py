@@ -45,3 +45,39 @@ def atomic_savez(path: str | os.PathLike, **arrays) -> str:
             os.unlink(tmp)
         raise
     return path
+
+
+def jsonable(x):
+    """`x` as plain JSON types: numpy/jax scalars and arrays to Python, dataclasses to dicts, paths to
+    strings, NaN/inf to null (json.dumps would write `NaN`, which strict JSON readers reject), and
+    anything else to its repr (a record should not fail to save over one odd value)."""
+    import dataclasses
+    import math
+
+    import numpy as np
+
+    if x is None or isinstance(x, str):
+        return x
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (np.integer, int)):
+        return int(x)
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, np.ndarray) or (hasattr(x, "tolist") and hasattr(x, "shape")):  # numpy and jax arrays
+        return jsonable(np.asarray(x).tolist())
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return jsonable(dataclasses.asdict(x))
+    if isinstance(x, os.PathLike):
+        return os.fspath(x)
+    return repr(x)
+
+
+def atomic_write_json(path: str | os.PathLike, obj, sort_keys: bool = False) -> str:
+    import json
+
+    return atomic_write_text(path, json.dumps(jsonable(obj), indent=2, sort_keys=sort_keys) + "\n")

@@ -20,6 +20,7 @@ from typing import Any, Mapping, Protocol, Sequence, Union, runtime_checkable
 
 import numpy as np
 
+from maroesl_jax import fileio
 from maroesl_jax.fileio import atomic_write_bytes, atomic_write_text  # noqa: F401 (re-exported)
 from maroesl_jax.gait import GaitSpec
 
@@ -295,19 +296,7 @@ class Judge(Protocol):
 
 # --------------------------------------------------------------------------- saving
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
-
-
-def _json_default(o: Any):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if dataclasses.is_dataclass(o):
-        return dataclasses.asdict(o)
-    if isinstance(o, os.PathLike):
-        return os.fspath(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    fileio.atomic_write_json(path, obj, sort_keys=True)
 
 
 def save_candidates(path: str | os.PathLike, candidates: Sequence[CandidateReward]) -> None:

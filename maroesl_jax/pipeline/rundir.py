@@ -13,34 +13,12 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 
 from maroesl_jax import fileio
 
 
 class RunDirError(RuntimeError):
     pass
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if np.isfinite(v) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if hasattr(x, "tolist") and hasattr(x, "shape"):  # jax arrays
-        return _jsonable(np.asarray(x).tolist())
-    if isinstance(x, Path):
-        return str(x)
-    return x
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
@@ -58,7 +36,7 @@ def atomic_write_text(path: Path, text: str) -> Path:
 
 
 def atomic_write_json(path: Path, obj: Any) -> Path:
-    return atomic_write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
+    return atomic_write_text(path, json.dumps(fileio.jsonable(obj), indent=2) + "\n")
 
 
 def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -98,7 +76,7 @@ class RunDir:
     # ---- events
     def event(self, kind: str, **fields) -> None:
         """Append one line to events.jsonl (append of a single short line is atomic enough on POSIX)."""
-        rec = {"t": time.time(), "event": kind, **_jsonable(fields)}
+        rec = {"t": time.time(), "event": kind, **fileio.jsonable(fields)}
         with open(self.path("events.jsonl"), "a") as f:
             f.write(json.dumps(rec) + "\n")
 
@@ -123,7 +101,7 @@ class RunDir:
         result = dict(fn() or {})
         result["wall_s"] = time.perf_counter() - t0
         result["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
-        result = json.loads(json.dumps(_jsonable(result)))  # what a resumed run will read back
+        result = json.loads(json.dumps(fileio.jsonable(result)))  # what a resumed run will read back
         self.write_json(f"stages/{name}.json", result)
         self.event("stage_done", stage=name, wall_s=result["wall_s"])
         return result

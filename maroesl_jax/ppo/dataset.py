@@ -18,7 +18,7 @@ import numpy as np
 from flax import struct
 
 from maroesl_jax.env.reward_state import FIELD_NAMES, RewardState
-from maroesl_jax.fileio import atomic_savez
+from maroesl_jax.fileio import atomic_savez, jsonable
 
 FORMAT_VERSION = 1
 _ARRAY_FIELDS = ("obs", "privileged_obs", "action", "next_obs", "next_privileged_obs", "reward", "done",
@@ -110,22 +110,6 @@ def _versions() -> dict:
         except md.PackageNotFoundError:
             out[pkg] = None
     return out
-
-
-def jsonable(x: Any) -> Any:
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, (np.ndarray, jax.Array)):
-        return np.asarray(x).tolist()
-    if isinstance(x, (np.generic,)):
-        return x.item()
-    if isinstance(x, (str, int, float, bool)) or x is None:
-        return x
-    return repr(x)
 
 
 def save_dataset(path: str, ds: Dataset, metadata: dict | None = None) -> str:
