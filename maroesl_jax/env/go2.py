@@ -26,6 +26,7 @@ from mujoco import mjx
 from mujoco.mjx._src import support as mjx_support
 
 from maroesl_jax.env import constants as c
+from maroesl_jax.env.body_clearance import BodyShapes, body_on_floor, body_shapes
 from maroesl_jax.env.go2_model import load_mj_model
 from maroesl_jax.env.math import quat_rotate, quat_rotate_inverse
 from maroesl_jax.env.params import EnvParams
@@ -104,6 +105,7 @@ class Go2Env:
     contact_foot_mask: np.ndarray = struct.field(pytree_node=False)    # [ncon, 4]
     contact_illegal_mask: np.ndarray = struct.field(pytree_node=False)  # [ncon] base/thigh-floor pairs
     contact_dims: tuple = struct.field(pytree_node=False)
+    body_shapes: BodyShapes = struct.field(pytree_node=False)  # full model's trunk/hip/thigh geoms
 
 
 def make_env(params: EnvParams | None = None, mj_model: mujoco.MjModel | None = None) -> Go2Env:
@@ -130,7 +132,8 @@ def make_env(params: EnvParams | None = None, mj_model: mujoco.MjModel | None = 
         model=mx, init_data=init, params=params, foot_geom_ids=foot_geoms,
         foot_site_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS),
         foot_body_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_calf") for leg in c.LEGS),
-        contact_foot_mask=foot_mask, contact_illegal_mask=illegal, contact_dims=dims)
+        contact_foot_mask=foot_mask, contact_illegal_mask=illegal, contact_dims=dims,
+        body_shapes=body_shapes(load_mj_model("full")))
 
 
 def default_task(env: Go2Env) -> Task:
@@ -348,6 +351,8 @@ def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
     fallen = (up < jnp.cos(p.max_tilt)) | (rs.base_height < p.min_base_height)
     if p.collision == "full":
         fallen = fallen | illegal
+    elif p.body_floor_fall:  # the feet-only model lets the body sink through the floor
+        fallen = fallen | body_on_floor(env.body_shapes, data.xpos, data.xmat)
     unstable = ~jnp.all(jnp.isfinite(data.qpos)) | ~jnp.all(jnp.isfinite(data.qvel))
     terminated = fallen | unstable
     episode_step = state.episode_step + 1

@@ -55,6 +55,9 @@ class EnvParams:
     collision: str = "feet"               # "feet" for training, "full" for evaluation
     max_tilt: float = 1.0                 # rad; terminate beyond this roll/pitch tilt
     min_base_height: float = 0.12         # m; terminate below this
+    # "feet" model: also terminate when a trunk/hip/thigh geom of the full model would be below the
+    # floor (the contact the full model counts as a fall; env/body_clearance.py).
+    body_floor_fall: bool = True
     contact_force_threshold: float = 1.0  # N; a foot is in contact above this normal force
     command_min: tuple[float, float, float] = (0.6, 0.0, 0.0)  # default task: vx, vy, yaw rate
     command_max: tuple[float, float, float] = (0.6, 0.0, 0.0)
