@@ -55,6 +55,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episode-s", type=float, default=20.0)
     ap.add_argument("--eval-randomized", action="store_true", help="also evaluate with randomization and noise on")
     ap.add_argument("--no-randomization", action="store_true", help="train without domain randomization")
+    ap.add_argument("--init", default=None, metavar="POLICY_DIR",
+                    help="warm start every candidate from a saved policy (actor and obs normalizer)")
     ap.add_argument("--tiny", action="store_true", help="CPU smoke sizes")
     args = ap.parse_args(argv)
     from maroesl_jax.compile_cache import enable_compilation_cache
@@ -64,6 +66,7 @@ def main(argv=None) -> int:
     from maroesl_jax.env.params import EnvParams, no_randomization
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.ppo import NetworkConfig, PPOConfig, evaluate, make_train, run, save_policy
+    from maroesl_jax.ppo.checkpoint import load_policy
     from maroesl_jax.rewards import compile_reward, reward_source
 
     specs = [GaitSpec.for_gait(g) for g in args.gait.split(",")]
@@ -80,6 +83,9 @@ def main(argv=None) -> int:
         cfg = PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll, num_iterations=args.iterations,
                         chunk_iters=args.chunk_iters, checkpoint_every=max(args.iterations // 4, args.chunk_iters),
                         network=NetworkConfig(), **overrides)
+    init_policy = load_policy(args.init)[0] if args.init else None
+    if init_policy is not None:
+        cfg = dataclasses.replace(cfg, network=init_policy.net)
     # The env's own default task is unused: every candidate gets its gait's task.
     params = EnvParams(gait_hz=specs[0].stride_hz)
     if args.no_randomization:
@@ -101,7 +107,7 @@ def main(argv=None) -> int:
         meta = (dict(gait=specs[0].to_dict(), reward_source=sources[0]) if len(specs) == 1 else
                 dict(gaits=[s.to_dict() for s in specs], reward_sources=sources))
         result = run(trainer, jax.random.PRNGKey(args.seed), run_dir=args.run_dir, tasks=tasks, on_chunk=budget,
-                     metadata=meta)
+                     metadata=dict(meta, init=args.init), warm_start=init_policy)
         train_s = time.perf_counter() - t_start
         eval_env = go2.make_env(no_randomization(params))
         reports = []
@@ -142,8 +148,7 @@ def _report(cfg, trainer, result, spec, k, specs, clean, randomized, train_s, se
     gait_class = (clean.gait or {}).get("majority_class")
     checks = dict(no_falls=clean.falls == 0, gait_class_ok=gait_class == spec.name,
                   phase_error_ok=clean.phase_offset_error is not None and clean.phase_offset_error < 0.1,
-                  speed_ok=clean.speed_error <= 0.2, under_5_min=train_s < 300.0,
-                  completed=result.iterations >= cfg.num_iterations)
+                  speed_ok=clean.speed_error <= 0.2, under_5_min=train_s < 300.0)
     out = dict(benchmark="ppo_gait", gait=spec.name, device=str(jax.devices()[0].device_kind),
                backend=jax.default_backend(), num_envs=cfg.num_envs, iterations=result.iterations,
                population=[s.name for s in specs], env_steps=result.env_steps // len(specs),
@@ -154,6 +159,8 @@ def _report(cfg, trainer, result, spec, k, specs, clean, randomized, train_s, se
                steps_per_s_after_compile=_rate(result, trainer, train_s),
                final_training=last, eval=_summary(clean), eval_randomized=_summary(randomized) if randomized else None,
                checks=checks, passed=all(checks.values()), termination_penalty=cfg.termination_penalty,
+               # The --max-minutes budget may stop a run early; the checks above are issue 4's bar.
+               completed=result.iterations >= cfg.num_iterations,
                reward_weights=default_weights(spec).terms())
     return out
 
