@@ -15,12 +15,13 @@ own spec) at the policy control rate. Columns: the clips <demos>/<gait>.json (gr
 `maroesl demo-clips`). Each cell is the mean keypoint DTW over rollout windows as long as
 the clip, starting at --window-starts seconds.
 
-Setups (all reported; "library" is sim2sim.demo_dtw as it is):
-  library             model "side" camera (trackcom: follows the COM, 1.6 m, level),
+Setups (all reported; "clip_camera_motion" is what sim2sim.demo_dtw and `learn` use now,
+"side_pose" what they used before):
+  side_pose           model "side" camera (trackcom: follows the COM, 1.6 m, level),
                       keypoint_dtw's per-frame normalised pose
   clip_camera         the clip's own camera, moved along x to frame the rollout where the clip
                       frames the robot, per-frame normalised pose
-  side_motion         "side" camera, motion features (see `features`)
+  side_motion         "side" camera, motion features (dtw.motion_features)
   clip_camera_motion  clip camera + motion features
 Motion features drop the policy's standing posture (time-mean pose) and the stride amplitude
 (RMS motion; it scales with speed, and the policies are trained at one commanded speed while
@@ -36,7 +37,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import os
 import sys
 import time
@@ -47,7 +47,7 @@ GAITS = ("trot", "pace", "bound", "pronk")
 DEFAULT_DEMOS = "demos"  # what `maroesl demo-clips --out demos` writes
 # what `benchmarks/ppo_gait.py --gait trot,bound,pronk --run-dir runs/gaits` writes; used where present
 DEFAULT_POLICIES = {g: f"runs/gaits/policy_{g}" for g in GAITS}
-SETUPS = {"library": ("side", "pose"), "clip_camera": ("clip", "pose"),
+SETUPS = {"side_pose": ("side", "pose"), "clip_camera": ("clip", "pose"),
           "side_motion": ("side", "motion"), "clip_camera_motion": ("clip", "motion")}
 
 
@@ -114,58 +114,20 @@ def playback_rollout(gait: str, episode_s: float, ctrl_dt: float = 0.02):
 
 # ----------------------------------------------------------------------------- tracks and features
 
-def clip_camera(truth: dict, base_x: np.ndarray):
-    """The clip's (middle-frame) camera, moved along x so that the rollout's mean base x sits
-    where the clip's does: perspective then matches frame for frame up to the path length."""
-    from maroesl_jax.evaluation.keypoints import Pinhole
-
-    cams = truth["cameras"]
-    cam = cams[len(cams) // 2]
-    shift = float(np.mean(base_x) - np.mean(np.asarray(truth["base_pos"])[:, 0]))
-    return Pinhole(pos=np.asarray(cam["pos"]) + [shift, 0.0, 0.0], forward=np.asarray(cam["forward"]),
-                   up=np.asarray(cam["up"]), f=float(cam["fy"]), cx=float(cam["cx"]), cy=float(cam["cy"]))
-
-
 def rollout_points(model, qpos: np.ndarray, truth: dict, camera: str) -> np.ndarray:
     """[T, K, 2] keypoint pixels of qpos [T, nq] through the model's side camera or the clip's camera."""
-    import mujoco
+    from maroesl_jax.evaluation.keypoints import clip_camera, project_qpos
 
-    from maroesl_jax.evaluation.keypoints import keypoint_sites, keypoint_world, project_qpos
-
-    size = tuple(truth["size"])
-    if camera == "side":
-        return project_qpos(model, qpos, 1.0, camera="side", size=size).points
-    pin = clip_camera(truth, qpos[:, 0])
-    data, sources = mujoco.MjData(model), keypoint_sites(model)
-    out = np.empty((len(qpos), len(sources), 2))
-    for t, q in enumerate(qpos):
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        out[t] = pin.project(keypoint_world(model, data, sources))
-    return out
+    view = clip_camera(truth, qpos[:, 0]) if camera == "clip" else camera
+    return project_qpos(model, qpos, 1.0, camera=view, size=tuple(truth["size"])).points
 
 
 def features(points: np.ndarray, kind: str) -> np.ndarray:
-    """[T, 2K] features of pixel tracks [T, K, 2].
+    """[T, 2K] features of pixel tracks [T, K, 2]: "pose" (keypoint_dtw's per-frame
+    normalisation) or "motion" (dtw.motion_features)."""
+    from maroesl_jax.evaluation.dtw import track_features
 
-    "pose": keypoint_dtw's per-frame normalisation (centroid and RMS radius of each frame).
-    "motion": centred on a straight-line fit of the centroid over time instead, which takes
-    out the progression across a static view but keeps the within-stride bob and sway (a
-    pronk's main signature, which per-frame centring deletes); one scale per sequence (median
-    RMS radius); then minus the time-mean pose and divided by the RMS motion.
-    """
-    from maroesl_jax.evaluation.dtw import keypoint_features
-
-    if kind == "pose":
-        return keypoint_features(points)
-    p = np.asarray(points, dtype=np.float64)
-    T, K = p.shape[:2]
-    basis = np.stack([np.ones(T), np.arange(T, dtype=np.float64)], axis=1)
-    trend = basis @ np.linalg.lstsq(basis, p.mean(axis=1), rcond=None)[0]
-    d = p - trend[:, None, :]
-    f = d.reshape(T, -1) / (np.median(np.sqrt(np.mean(np.sum(d * d, axis=-1), axis=1))) * math.sqrt(K))
-    f = f - f.mean(axis=0)
-    return f / max(math.sqrt(float(np.mean(np.sum(f * f, axis=1)))), 1e-9)
+    return track_features(points, kind)
 
 
 # ----------------------------------------------------------------------------- matrix and verdict

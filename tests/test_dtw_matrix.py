@@ -1,6 +1,6 @@
 """experiments/dtw_gait_matrix.py on kinematic playback (no policies, no video): the motion
-features ignore posture and stride amplitude, the "library" setup is sim2sim.demo_dtw, and
-every gait's clip is nearest to its own gait's playback."""
+features ignore posture and stride amplitude, the setups are sim2sim.demo_dtw's, and every
+gait's clip is nearest to its own gait's playback."""
 
 import importlib.util
 import os
@@ -65,19 +65,20 @@ def test_motion_features_ignore_posture_zoom_and_amplitude(M):
     assert np.sqrt(np.mean(M.features(p, "motion") ** 2)) > 0.1
 
 
-def test_playback_matrix_diagonal_and_library_setup(M):
+def test_playback_matrix_diagonal_and_demo_dtw_setups(M):
     from maroesl_jax.evaluation.sim2sim import demo_dtw
 
     truths = {g: _fake_clip(g) for g in M.GAITS}
     rollouts = {g: M.playback_rollout(g, 5.0)[0] for g in M.GAITS}
     mats = M.dtw_matrices(rollouts, truths, [1.0])
     rows = list(M.GAITS)
-    for name in ("library", "clip_camera_motion"):
+    for name in ("side_pose", "clip_camera_motion"):
         v = M.verdict(mats[name], rows, rows, policy_rows=[])
         assert v["pass_all"], (name, mats[name])
         assert v["pass_policy_rows"] is None
-    ref = demo_dtw(rollouts["bound"], truths["trot"], slot=0, warmup_s=1.0)
-    assert mats["library"][rows.index("bound"), rows.index("trot")] == pytest.approx(ref, rel=1e-9)
+    for name, camera, features in (("side_pose", "side", "pose"), ("clip_camera_motion", "clip", "motion")):
+        ref = demo_dtw(rollouts["bound"], truths["trot"], slot=0, warmup_s=1.0, camera=camera, features=features)
+        assert mats[name][rows.index("bound"), rows.index("trot")] == pytest.approx(ref, rel=1e-9)
     # the wrong gait is clearly further away with the motion features
     m = mats["clip_camera_motion"]
     assert (m.min(axis=0) == np.diag(m)).all() and (np.sort(m, axis=0)[1] - np.diag(m)).min() > 0.1

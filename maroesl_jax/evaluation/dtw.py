@@ -290,14 +290,46 @@ def keypoint_features(points, center: str = "mean") -> np.ndarray:
     return p.reshape(p.shape[0], -1) / math.sqrt(p.shape[1])
 
 
+def motion_features(points) -> np.ndarray:
+    """[T, K, 2] pixel tracks -> [T, 2K] motion only: centred on a straight-line fit of the
+    centroid over time (the progression across a static view goes, the within-stride bob and
+    sway stay; per-frame centring would delete a pronk's bob), one scale per sequence (median
+    RMS radius), minus the time-mean pose (a policy's standing posture differs from the clip's
+    and would otherwise dominate), divided by the RMS motion (stride amplitude grows with speed)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 3 or p.shape[-1] != 2:
+        raise ValueError(f"points must be [T, K, 2] pixel coordinates, got shape {p.shape}")
+    T, K = p.shape[:2]
+    basis = np.stack([np.ones(T), np.arange(T, dtype=np.float64)], axis=1)
+    trend = basis @ np.linalg.lstsq(basis, p.mean(axis=1), rcond=None)[0]
+    d = p - trend[:, None, :]
+    f = d.reshape(T, -1) / (np.median(np.sqrt(np.mean(np.sum(d * d, axis=-1), axis=1))) * math.sqrt(K))
+    f = f - f.mean(axis=0)
+    return f / max(math.sqrt(float(np.mean(np.sum(f * f, axis=1)))), 1e-9)
+
+
+FEATURES = ("pose", "motion")
+
+
+def track_features(points, features: str = "pose", center: str = "mean") -> np.ndarray:
+    """keypoint_features ("pose") or motion_features ("motion") of a [T, K, 2] track."""
+    if features == "pose":
+        return keypoint_features(points, center)
+    if features == "motion":
+        return motion_features(points)
+    raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
+
+
 def keypoint_dtw(points_a, fps_a: float, points_b, fps_b: float, *, band: float | None = 0.1,
-                 fps: float | None = None, center: str = "mean", return_path: bool = False) -> DTWResult:
+                 fps: float | None = None, center: str = "mean", features: str = "pose",
+                 return_path: bool = False) -> DTWResult:
     """DTW between two keypoint tracks [T, K, 2] with the same K keypoints in the same order
-    (e.g. a demo clip's ground truth and a rollout's projection through a similar side view)."""
+    (e.g. a demo clip's ground truth and a rollout's projection through a similar view).
+    features: "pose" (per-frame normalised keypoints) or "motion" (motion_features)."""
     pa, pb = np.asarray(points_a), np.asarray(points_b)
     if pa.shape[1:] != pb.shape[1:]:
         raise ValueError(f"keypoint tracks must have the same keypoints: shapes {pa.shape} and {pb.shape}")
-    return dtw_distance(keypoint_features(pa, center), keypoint_features(pb, center), band=band,
+    return dtw_distance(track_features(pa, features, center), track_features(pb, features, center), band=band,
                         fps_a=fps_a, fps_b=fps_b, fps=fps, return_path=return_path)
 
 

@@ -142,8 +142,10 @@ def keypoint_world(model, data, sources=None) -> np.ndarray:
                      for _, kind, i in sources])
 
 
-def project_qpos(model, qpos, fps: float, camera: str = "side", size: tuple[int, int] = (320, 240)) -> KeypointTrack:
-    """Exact pixel tracks of a qpos trajectory [T, nq] through model camera `camera`."""
+def project_qpos(model, qpos, fps: float, camera: "str | Pinhole" = "side",
+                 size: tuple[int, int] = (320, 240)) -> KeypointTrack:
+    """Exact pixel tracks of a qpos trajectory [T, nq] through model camera `camera` (a name)
+    or a fixed Pinhole (e.g. clip_camera)."""
     import mujoco
 
     qpos = np.asarray(qpos, dtype=np.float64)
@@ -155,8 +157,38 @@ def project_qpos(model, qpos, fps: float, camera: str = "side", size: tuple[int,
     for t, q in enumerate(qpos):
         data.qpos[:] = q
         mujoco.mj_forward(model, data)
-        out[t] = model_camera(model, data, camera, size).project(keypoint_world(model, data, sources))
+        cam = camera if isinstance(camera, Pinhole) else model_camera(model, data, camera, size)
+        out[t] = cam.project(keypoint_world(model, data, sources))
     return KeypointTrack(points=out, names=KEYPOINT_NAMES, fps=float(fps), size=tuple(size))
+
+
+def clip_camera(truth: dict, base_x) -> Pinhole:
+    """A generated clip's recorded camera (its middle frame), moved along x so that a rollout
+    with base x positions `base_x` is framed where the clip frames the robot."""
+    cams = truth.get("cameras")
+    if not cams:
+        raise ValueError("clip ground truth has no recorded cameras (regenerate it with `maroesl demo-clips`)")
+    cam = cams[len(cams) // 2]
+    shift = float(np.mean(base_x) - np.mean(np.asarray(truth["base_pos"])[:, 0]))
+    return Pinhole(pos=np.asarray(cam["pos"], np.float64) + [shift, 0.0, 0.0], forward=np.asarray(cam["forward"]),
+                   up=np.asarray(cam["up"]), f=float(cam["fy"]), cx=float(cam["cx"]), cy=float(cam["cy"]))
+
+
+def clip_dtw(model, qpos, fps: float, truth: dict, *, camera: str = "clip", features: str = "motion",
+             band: float = 0.1) -> float:
+    """Keypoint DTW between a generated clip's ground truth and a qpos trajectory [T, nq].
+
+    Default: the rollout seen through the clip's own camera, compared on motion features
+    (posture, stride amplitude and framing drop out; the gait's timing and bob stay). Only
+    this setup told every demo gait from the others on trained policies (benchmarks/RESULTS.md);
+    camera="side", features="pose" is the older comparison."""
+    from maroesl_jax.evaluation.dtw import keypoint_dtw
+
+    demo = KeypointTrack.from_ground_truth(truth)
+    qpos = np.asarray(qpos, dtype=np.float64)
+    view = clip_camera(truth, qpos[:, 0]) if camera == "clip" else camera
+    track = project_qpos(model, qpos, fps, camera=view, size=tuple(demo.size))
+    return float(keypoint_dtw(demo.points, demo.fps, track.points, fps, band=band, features=features).distance)
 
 
 # ----------------------------------------------------------------------------- rendering

@@ -396,12 +396,11 @@ def stable_slot(arr: RolloutArrays) -> int:
 
 
 def demo_dtw(arr: RolloutArrays, truth: dict, slot: int | None = None, band: float = 0.1,
-             camera: str = "side", warmup_s: float = 1.0) -> float:
-    """Keypoint DTW between a demo clip's ground truth and one slot of a rollout projected
-    through the model's side camera (a window as long as the clip, after the warm-up)."""
+             camera: str = "clip", features: str = "motion", warmup_s: float = 1.0) -> float:
+    """Keypoint DTW (keypoints.clip_dtw) between a demo clip's ground truth and one slot of a
+    rollout: a window as long as the clip, after the warm-up."""
     from maroesl_jax.env.go2_model import load_mj_model
-    from maroesl_jax.evaluation.dtw import keypoint_dtw
-    from maroesl_jax.evaluation.keypoints import KeypointTrack, project_qpos
+    from maroesl_jax.evaluation.keypoints import KeypointTrack, clip_dtw
 
     slot = stable_slot(arr) if slot is None else slot
     demo = KeypointTrack.from_ground_truth(truth)
@@ -409,8 +408,7 @@ def demo_dtw(arr: RolloutArrays, truth: dict, slot: int | None = None, band: flo
     skip = int(round(warmup_s * fps))
     length = int(round(len(demo.points) / demo.fps * fps))
     qpos = arr.qpos[skip:skip + length, slot]
-    track = project_qpos(load_mj_model("full"), qpos, fps, camera=camera, size=tuple(demo.size))
-    return keypoint_dtw(demo.points, demo.fps, track.points, fps, band=band).distance
+    return clip_dtw(load_mj_model("full"), qpos, fps, truth, camera=camera, features=features, band=band)
 
 
 def run_cpu(policy_fn, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), **kw) -> tuple[Sim2SimReport, RolloutArrays]:

@@ -584,14 +584,12 @@ def _demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
         return {"dtw": None, "dtw_note": "no keypoint track for this video (only generated demo clips carry one)"}
     try:
         from maroesl_jax.env.go2_model import load_mj_model
-        from maroesl_jax.evaluation.dtw import keypoint_dtw
-        from maroesl_jax.evaluation.keypoints import KeypointTrack, project_qpos
+        from maroesl_jax.evaluation.keypoints import clip_dtw
 
         truth = json.loads(truth_path.read_text())
-        demo = KeypointTrack.from_ground_truth(truth)
-        ours = project_qpos(load_mj_model("full"), qpos, fps=1.0 / dt)
-        res = keypoint_dtw(demo.points, demo.fps, ours.points, ours.fps)
-        return {"dtw": float(res.distance), "dtw_note": "keypoint DTW to the demo's ground-truth track"}
+        dist = clip_dtw(load_mj_model("full"), qpos, 1.0 / dt, truth)
+        return {"dtw": dist, "dtw_note": "keypoint DTW to the demo's ground-truth track (clip camera, motion "
+                                         "features; other gaits' rollouts score about 0.85 to 1.0)"}
     except Exception as e:  # noqa: BLE001 - informational
         return {"dtw": None, "dtw_note": f"not computed: {e}"}
 
