@@ -31,6 +31,8 @@ case "$step" in
         > "$OUTDIR/sim2sim_$g.json" 2>> "$OUTDIR/sim2sim.err" &
     done
     wait
+    # Keypoint DTW per clip vs every gait's rollout runs on a CPU afterwards (needs the demo clips):
+    #   tar xzf gait_policies.tgz && python experiments/dtw_gait_matrix.py --demos demos
     tar czf "$OUTDIR/gait_policies.tgz" runs/gaits/policy_* runs/gaits/metrics ;;
   throughput)       # issues 4 + 6: PPO vs env-only, K=4 vs sequential, IQL K=1/8 and phase 2 vs one PPO candidate
     timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 | tee "$OUTDIR/ppo_throughput.jsonl"
