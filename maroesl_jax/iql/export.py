@@ -30,12 +30,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import orbax.checkpoint as ocp
 
-from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.iql.data import DataStats
 from maroesl_jax.iql.learner import IQLLearner, IQLState
-from maroesl_jax.ppo.checkpoint import load_policy, save_policy
+from maroesl_jax.ppo.checkpoint import (load_policy, read_manifest, restore_tree, save_policy, save_tree,
+                                        start_manifest, write_manifest)
 from maroesl_jax.ppo.normalizer import NormalizerState
 from maroesl_jax.ppo.train import WarmStart
 
@@ -89,7 +88,7 @@ def _norm_tree(n: NormalizerState) -> dict:
 def save_warm_start(path: str, warm: WarmStart, metadata: dict | None = None) -> str:
     """Write a WarmStart to directory `path` (overwriting). Returns the absolute path."""
     path = os.path.abspath(path)
-    os.makedirs(path, exist_ok=True)
+    info_file = start_manifest(path, "warm_start.json")
     save_policy(os.path.join(path, "policy"), warm.policy, metadata=metadata)
     has_critic = warm.critic_params is not None
     has_priv = warm.privileged_norm is not None
@@ -99,32 +98,21 @@ def save_warm_start(path: str, warm: WarmStart, metadata: dict | None = None) ->
     if has_priv:
         tree["privileged_norm"] = _norm_tree(warm.privileged_norm)
     if tree:
-        tree = jax.tree.map(np.asarray, jax.device_get(tree))
-        with ocp.StandardCheckpointer() as ckptr:
-            ckptr.save(os.path.join(path, "critic"), tree, force=True)
-    info = dict(format=WARM_START_FORMAT, has_critic=has_critic, has_privileged_norm=has_priv,
-                freeze_normalizer=bool(warm.freeze_normalizer), user=metadata or {})
-    # Written last: its presence means complete.
-    atomic_write_text(os.path.join(path, "warm_start.json"), json.dumps(info, indent=1, default=repr))
+        save_tree(os.path.join(path, "critic"), tree)
+    write_manifest(info_file, dict(format=WARM_START_FORMAT, has_critic=has_critic, has_privileged_norm=has_priv,
+                                   freeze_normalizer=bool(warm.freeze_normalizer), user=metadata or {}))
     return path
 
 
 def load_warm_start(path: str) -> tuple[WarmStart, dict]:
     """(WarmStart, user metadata) from save_warm_start's directory."""
     path = os.path.abspath(path)
-    info_file = os.path.join(path, "warm_start.json")
-    if not os.path.exists(info_file):
-        raise FileNotFoundError(f"{path} is not a saved warm start (no warm_start.json); write one with "
-                                "maroesl_jax.iql.export.save_warm_start")
-    with open(info_file) as f:
-        info = json.load(f)
-    if info.get("format") != WARM_START_FORMAT:
-        raise ValueError(f"{path}: warm-start format {info.get('format')}, this code reads {WARM_START_FORMAT}")
+    info = read_manifest(path, "warm_start.json", WARM_START_FORMAT, "warm start",
+                         "maroesl_jax.iql.export.save_warm_start")
     policy, _ = load_policy(os.path.join(path, "policy"))
     critic = priv = None
     if info["has_critic"] or info["has_privileged_norm"]:
-        with ocp.StandardCheckpointer() as ckptr:
-            tree = ckptr.restore(os.path.join(path, "critic"))
+        tree = restore_tree(os.path.join(path, "critic"))
         if info["has_critic"]:
             critic = jax.tree.map(np.asarray, tree["critic_params"])
         if info["has_privileged_norm"]:

@@ -78,42 +78,66 @@ def _unpack(packed: dict, abstract: Any) -> Any:
     return jax.tree.unflatten(treedef, out)
 
 
+def start_manifest(path: str, name: str) -> str:
+    """Make directory `path` and remove a stale manifest `name` in it (an old one must not vouch
+    for half-overwritten files); returns the manifest's path, to be written last."""
+    os.makedirs(path, exist_ok=True)
+    info_file = os.path.join(path, name)
+    if os.path.exists(info_file):
+        os.remove(info_file)
+    return info_file
+
+
+def write_manifest(info_file: str, info: dict) -> None:
+    """Written last and atomically: the manifest's presence means the files beside it are complete."""
+    atomic_write_text(info_file, json.dumps(info, indent=1, default=repr))
+
+
+def read_manifest(path: str, name: str, fmt: int, what: str, writer: str) -> dict:
+    """The JSON manifest `name` of a saved directory, checked for presence and format."""
+    info_file = os.path.join(path, name)
+    if not os.path.exists(info_file):
+        raise FileNotFoundError(f"{path} is not a saved {what} (no {name}); write one with {writer}")
+    with open(info_file) as f:
+        info = json.load(f)
+    if info.get("format") != fmt:
+        raise ValueError(f"{path}: {what} format {info.get('format')}, this code reads {fmt}")
+    return info
+
+
+def save_tree(path: str, tree: Any) -> None:
+    """A pytree of arrays to an orbax directory (overwriting)."""
+    tree = jax.tree.map(np.asarray, jax.device_get(tree))
+    with ocp.StandardCheckpointer() as ckptr:
+        ckptr.save(path, tree, force=True)
+
+
+def restore_tree(path: str) -> Any:
+    with ocp.StandardCheckpointer() as ckptr:
+        return ckptr.restore(path)
+
+
 def save_policy(path: str, policy: Policy, metadata: dict | None = None) -> str:
     """Write a Policy to directory `path` (overwriting). Returns the path."""
     path = os.path.abspath(path)
-    os.makedirs(path, exist_ok=True)
-    info_file = os.path.join(path, "policy.json")
-    if os.path.exists(info_file):  # an old policy.json must not vouch for half-overwritten params
-        os.remove(info_file)
-    tree = {"actor_params": policy.actor_params, "obs_norm": {"mean": policy.obs_norm.mean,
-            "var": policy.obs_norm.var, "count": policy.obs_norm.count}}
-    tree = jax.tree.map(np.asarray, jax.device_get(tree))
-    with ocp.StandardCheckpointer() as ckptr:
-        ckptr.save(os.path.join(path, "params"), tree, force=True)
-    info = dict(format=POLICY_FORMAT, network=dataclasses.asdict(policy.net), action_size=policy.action_size,
-                obs_size=int(np.shape(policy.obs_norm.mean)[-1]), user=metadata or {})
-    # Written last and atomically: a policy.json always means complete params beside it.
-    atomic_write_text(info_file, json.dumps(info, indent=1))
+    info_file = start_manifest(path, "policy.json")
+    save_tree(os.path.join(path, "params"), {"actor_params": policy.actor_params, "obs_norm": {
+        "mean": policy.obs_norm.mean, "var": policy.obs_norm.var, "count": policy.obs_norm.count}})
+    write_manifest(info_file, dict(format=POLICY_FORMAT, network=dataclasses.asdict(policy.net),
+                                   action_size=policy.action_size, obs_size=int(np.shape(policy.obs_norm.mean)[-1]),
+                                   user=metadata or {}))
     return path
 
 
 def load_policy(path: str) -> tuple[Policy, dict]:
     """(Policy, user metadata) from save_policy's directory."""
     path = os.path.abspath(path)
-    info_file = os.path.join(path, "policy.json")
-    if not os.path.exists(info_file):
-        raise FileNotFoundError(f"{path} is not a saved policy (no policy.json); write one with "
-                                "maroesl_jax.ppo.checkpoint.save_policy")
-    with open(info_file) as f:
-        info = json.load(f)
-    if info.get("format") != POLICY_FORMAT:
-        raise ValueError(f"{path}: policy format {info.get('format')}, this code reads {POLICY_FORMAT}")
+    info = read_manifest(path, "policy.json", POLICY_FORMAT, "policy", "maroesl_jax.ppo.checkpoint.save_policy")
     net_d = dict(info["network"])
     net_d["actor_hidden"] = tuple(net_d["actor_hidden"])
     net_d["critic_hidden"] = tuple(net_d["critic_hidden"])
     net = NetworkConfig(**net_d)
-    with ocp.StandardCheckpointer() as ckptr:
-        tree = ckptr.restore(os.path.join(path, "params"))
+    tree = restore_tree(os.path.join(path, "params"))
     norm = NormalizerState(**{k: np.asarray(v) for k, v in tree["obs_norm"].items()})
     actor = jax.tree.map(np.asarray, tree["actor_params"])
     return Policy(actor_params=actor, obs_norm=norm, net=net, action_size=int(info["action_size"])), info.get("user", {})
