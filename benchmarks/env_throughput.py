@@ -17,9 +17,9 @@ import time
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 
-from maroesl_jax.env import go2
+from maroesl_jax.env import go2  # first: imports mujoco.mjx with its stdout notes sent to stderr
+from mujoco import mjx  # noqa: E402,I001
 from maroesl_jax.env.params import EnvParams
 
 

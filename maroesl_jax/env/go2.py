@@ -15,20 +15,25 @@ data is recomputed by the next mjx.step.
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
+import sys
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
+
+# mujoco.mjx prints notes on optional backends ("Failed to import warp") to stdout at import;
+# stdout is where our commands print JSON, so the notes go to stderr.
+with contextlib.redirect_stdout(sys.stderr):
+    from mujoco import mjx
 from mujoco.mjx._src import support as mjx_support
 
 from maroesl_jax.env import constants as c
 from maroesl_jax.env.body_clearance import BodyShapes, body_on_floor, body_shapes
 from maroesl_jax.env.go2_model import load_mj_model
-from maroesl_jax.env.math import quat_rotate, quat_rotate_inverse
+from maroesl_jax.env.math import quat_rotate_inverse
 from maroesl_jax.env.params import EnvParams
 from maroesl_jax.env.reward_state import RewardState
 
