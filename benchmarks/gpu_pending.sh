@@ -8,7 +8,10 @@
 set -uo pipefail
 source benchmarks/gpu_setup.sh >/dev/null || exit 1
 OUTDIR="${OUT:-runs/gpu}"; mkdir -p "$OUTDIR"
-GAITS="${GAITS:-trot,bound,pronk}"
+# The population of the `gaits` step; pronk_tight is the pronk with a speed-tracking sigma scaled to
+# its slow command (benchmarks/rewards/pronk_tight_tracking.py), to test why the pronk runs slow.
+GAITS="${GAITS:-trot,bound,pronk,pronk_tight=pronk}"
+REWARDS="${REWARDS:-pronk_tight=benchmarks/rewards/pronk_tight_tracking.py}"
 # Rendering (demo clips, judge grids, the final video) needs EGL: carry .gl (device README) too.
 use_egl() {
   [ -d .gl ] || { echo "no .gl folder carried: rendering will be skipped"; return 0; }
@@ -18,16 +21,18 @@ use_egl() {
 }
 step="${1:?step: gaits | gaits-plus | throughput | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
-  gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk as one K=3 population, then sim-to-sim of each;
+  gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each;
                     # gaits-plus also measures PPO vs env-only throughput at 8192 envs in between
     # GAITS / MINUTES override the population and its training budget (for a short device window).
-    timeout 400 python3 benchmarks/ppo_gait.py --gait "$GAITS" --iterations 700 \
-      --max-minutes "${MINUTES:-4.0}" \
+    reward_args=(); for r in ${REWARDS//,/ }; do [[ ",$GAITS," == *",${r%%=*}="* ]] && reward_args+=(--reward "$r"); done
+    timeout 440 python3 benchmarks/ppo_gait.py --gait "$GAITS" "${reward_args[@]}" --iterations 700 \
+      --max-minutes "${MINUTES:-4.5}" \
       --run-dir runs/gaits | tee "$OUTDIR/ppo_gait.jsonl"
     [ "$step" = gaits-plus ] && timeout 120 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
       | tee "$OUTDIR/ppo_throughput.jsonl"
-    for g in ${GAITS//,/ }; do   # CPU MuJoCo side on the host's cores, all at once
-      [ -d "runs/gaits/policy_$g" ] && timeout 140 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" \
+    for m in ${GAITS//,/ }; do   # CPU MuJoCo side on the host's cores, all at once
+      g="${m%%=*}"
+      [ -d "runs/gaits/policy_$g" ] && timeout 120 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" \
         > "$OUTDIR/sim2sim_$g.json" 2>> "$OUTDIR/sim2sim.err" &
     done
     wait

@@ -4,12 +4,16 @@
     python benchmarks/ppo_gait.py --gait bound --iterations 1500 --run-dir runs/bound
     python benchmarks/ppo_gait.py --gait trot,bound,pronk --iterations 700 --run-dir runs/gaits
     python benchmarks/ppo_gait.py --gait trot --tiny           # CPU smoke run
+    python benchmarks/ppo_gait.py --gait pronk,pronk_tight=pronk \
+        --reward pronk_tight=benchmarks/rewards/pronk_tight_tracking.py   # template vs a variant
 
 Several comma-separated gaits train as one population (one jitted program, K = number of
 gaits, --num-envs envs each, every candidate with its own reward, gait clock and command);
 each gait then gets its own evaluation and JSON line, and the training time is the shared one.
 
-Reward: rewards.templates.reward_source(GaitSpec.for_gait(gait)) compiled with compile_reward;
+A population member is GAIT or LABEL=GAIT (the same gait twice needs labels); --reward
+LABEL=FILE gives it a reward source file (`maroesl reward-template GAIT` prints one to edit).
+Default reward: rewards.templates.reward_source(GaitSpec.for_gait(gait)) compiled with compile_reward;
 task: env.go2.task_from_gait(spec) (fixed forward command, gait clock at the spec's frequency).
 Training env: feet-only Go2 with domain randomization (EnvParams defaults). Evaluation: 10 x 20 s
 episodes with the deterministic policy on the same env without randomization and noise
@@ -42,7 +46,9 @@ def _rate(result, trainer, train_s: float) -> int | None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--gait", default="trot", help="trot, pace, bound, pronk or walk; several comma-separated "
-                    "gaits train as one population")
+                    "gaits train as one population; LABEL=GAIT names a member")
+    ap.add_argument("--reward", action="append", default=[], metavar="LABEL=FILE",
+                    help="reward source file for one member instead of its template (repeatable)")
     ap.add_argument("--num-envs", type=int, default=4096, help="envs per gait")
     ap.add_argument("--iterations", type=int, default=1000, help="PPO iterations (multiple of --chunk-iters)")
     ap.add_argument("--chunk-iters", type=int, default=10)
@@ -69,9 +75,14 @@ def main(argv=None) -> int:
     from maroesl_jax.ppo.checkpoint import load_policy
     from maroesl_jax.rewards import compile_reward, reward_source
 
-    specs = [GaitSpec.for_gait(g) for g in args.gait.split(",")]
-    if len({s.name for s in specs}) != len(specs):
-        ap.error(f"--gait lists a gait twice: {args.gait}")
+    members = [item.partition("=") for item in args.gait.split(",")]
+    labels = [label for label, _, _ in members]
+    specs = [GaitSpec.for_gait(gait or label) for label, _, gait in members]
+    if len(set(labels)) != len(labels):
+        ap.error(f"--gait lists a member twice: {args.gait} (name repeats LABEL=GAIT)")
+    reward_files = dict(item.partition("=")[::2] for item in args.reward)
+    if set(reward_files) - set(labels) or "" in reward_files.values():
+        ap.error(f"--reward takes LABEL=FILE with LABEL one of {labels}, got {args.reward}")
     overrides = {}
     if args.termination_penalty is not None:
         overrides["termination_penalty"] = args.termination_penalty
@@ -91,7 +102,13 @@ def main(argv=None) -> int:
     if args.no_randomization:
         params = no_randomization(params)
     tasks = [go2.task_from_gait(spec) for spec in specs]
-    sources = [reward_source(spec) for spec in specs]
+    sources = []
+    for label, spec in zip(labels, specs):
+        if label in reward_files:
+            with open(reward_files[label], encoding="utf-8") as f:
+                sources.append(f.read())
+        else:
+            sources.append(reward_source(spec))
 
     with contextlib.redirect_stdout(sys.stderr):
         t_setup = time.perf_counter()
@@ -105,16 +122,16 @@ def main(argv=None) -> int:
             return args.max_minutes > 0 and time.perf_counter() - t_start > 60.0 * args.max_minutes
 
         meta = (dict(gait=specs[0].to_dict(), reward_source=sources[0]) if len(specs) == 1 else
-                dict(gaits=[s.to_dict() for s in specs], reward_sources=sources))
+                dict(gaits=[s.to_dict() for s in specs], labels=labels, reward_sources=sources))
         result = run(trainer, jax.random.PRNGKey(args.seed), run_dir=args.run_dir, tasks=tasks, on_chunk=budget,
                      metadata=dict(meta, init=args.init), warm_start=init_policy)
         train_s = time.perf_counter() - t_start
         eval_env = go2.make_env(no_randomization(params))
         reports = []
-        for k, (spec, task) in enumerate(zip(specs, tasks)):
+        for k, (label, spec, task) in enumerate(zip(labels, specs, tasks)):
             policy = trainer.policy(result.state, k)
             if args.run_dir:
-                name = f"policy_{spec.name}"
+                name = f"policy_{label}"
                 # What the sim-to-sim check and `maroesl export` read back (evaluation/export.py).
                 save_policy(os.path.join(args.run_dir, name), policy,
                             metadata=dict(gait_spec=spec.to_dict(),
@@ -129,7 +146,10 @@ def main(argv=None) -> int:
             reports.append((clean, randomized, time.perf_counter() - t_eval))
 
     for k, (spec, (clean, randomized, eval_s)) in enumerate(zip(specs, reports)):
-        print(json.dumps(_report(cfg, trainer, result, spec, k, specs, clean, randomized, train_s, setup_s, eval_s)))
+        out = _report(cfg, trainer, result, spec, k, labels, clean, randomized, train_s, setup_s, eval_s)
+        if labels[k] in reward_files:
+            out.update(reward_file=reward_files[labels[k]], reward_weights=None)
+        print(json.dumps(out))
     return 0
 
 
@@ -139,7 +159,7 @@ def _summary(rep) -> dict:
     return d
 
 
-def _report(cfg, trainer, result, spec, k, specs, clean, randomized, train_s, setup_s, eval_s) -> dict:
+def _report(cfg, trainer, result, spec, k, labels, clean, randomized, train_s, setup_s, eval_s) -> dict:
     """One gait's JSON line; training numbers are the population's, evaluation is this gait's."""
     from maroesl_jax.rewards.templates import default_weights
 
@@ -149,9 +169,9 @@ def _report(cfg, trainer, result, spec, k, specs, clean, randomized, train_s, se
     checks = dict(no_falls=clean.falls == 0, gait_class_ok=gait_class == spec.name,
                   phase_error_ok=clean.phase_offset_error is not None and clean.phase_offset_error < 0.1,
                   speed_ok=clean.speed_error <= 0.2, under_5_min=train_s < 300.0)
-    out = dict(benchmark="ppo_gait", gait=spec.name, device=str(jax.devices()[0].device_kind),
+    out = dict(benchmark="ppo_gait", gait=spec.name, label=labels[k], device=str(jax.devices()[0].device_kind),
                backend=jax.default_backend(), num_envs=cfg.num_envs, iterations=result.iterations,
-               population=[s.name for s in specs], env_steps=result.env_steps // len(specs),
+               population=labels, env_steps=result.env_steps // len(labels),
                env_steps_all_candidates=result.env_steps,
                train_s=round(train_s, 1), train_minutes=round(train_s / 60.0, 2),
                first_chunk_s=round(result.first_chunk_s or 0.0, 1), setup_s=round(setup_s, 1),
