@@ -77,7 +77,10 @@ def main(argv=None) -> int:
 
     members = [item.partition("=") for item in args.gait.split(",")]
     labels = [label for label, _, _ in members]
-    specs = [GaitSpec.for_gait(gait or label) for label, _, gait in members]
+    try:
+        specs = [GaitSpec.for_gait(gait or label) for label, _, gait in members]
+    except ValueError as e:
+        ap.error(f"--gait {args.gait}: {e}")
     if len(set(labels)) != len(labels):
         ap.error(f"--gait lists a member twice: {args.gait} (name repeats LABEL=GAIT)")
     reward_files = dict(item.partition("=")[::2] for item in args.reward)
@@ -105,8 +108,11 @@ def main(argv=None) -> int:
     sources = []
     for label, spec in zip(labels, specs):
         if label in reward_files:
-            with open(reward_files[label], encoding="utf-8") as f:
-                sources.append(f.read())
+            try:
+                with open(reward_files[label], encoding="utf-8") as f:
+                    sources.append(f.read())
+            except OSError as e:
+                ap.error(f"--reward {label}: cannot read {reward_files[label]}: {e.strerror}")
         else:
             sources.append(reward_source(spec))
 
