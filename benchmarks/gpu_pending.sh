@@ -55,10 +55,14 @@ case "$step" in
   demos)
     use_egl; python3 -m maroesl_jax demo-clips --out demos ;;
   learn-*)          # issue 8: the whole pipeline on one demo clip (resumable: repeat the call)
+    # Own compilation cache per step: learn and sds share programs, and whichever ran second
+    # would load them from the first one's cache (session 3: sds after learn on one machine).
+    export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#learn-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
     timeout 570 python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" | tee -a "$OUTDIR/learn.jsonl"
     cp "runs/learn_$g/report.html" "$OUTDIR/report_$g.html" 2>/dev/null || true ;;
   sds-*)
+    export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
     timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl" ;;
   sim2sim-*)        # issue 9: needs the policy of the `gaits` step
