@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 
 from maroesl_jax.env import body_clearance as bc
 from maroesl_jax.env import go2
@@ -39,6 +40,17 @@ def test_kinematic_check_equals_full_model_contacts_on_random_poses():
     kinematic, contact = np.array(kinematic), np.array(contact)
     assert 40 < contact.sum() < 360, "the poses should cover both cases"
     np.testing.assert_array_equal(kinematic, contact)
+    # The CPU loop's NumPy path and the env's JAX path agree.
+    xmat = d.xmat.reshape(-1, 3, 3)
+    np.testing.assert_allclose(bc.lowest_points(shapes, d.xpos, xmat),
+                               np.asarray(bc.lowest_points(shapes, jnp.asarray(d.xpos), jnp.asarray(xmat))), atol=1e-6)
+
+
+def test_shapes_map_bodies_by_name_onto_the_checked_model():
+    full, feet = load_mj_model("full"), load_mj_model("feet")
+    np.testing.assert_array_equal(bc.body_shapes(full, target=feet).body_ids, bc.body_shapes(full).body_ids)
+    with pytest.raises(ValueError, match="no bodies named"):
+        bc.body_shapes(full, target=mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>"))
 
 
 def _sitting(state):

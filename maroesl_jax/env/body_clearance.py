@@ -34,8 +34,9 @@ class BodyShapes:
     is_cylinder: np.ndarray  # [G] bool: a flat end (its rim, not a hemisphere, is lowest)
 
 
-def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES) -> BodyShapes:
-    """The colliding geoms of `bodies` in the full-collision model."""
+def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoco.MjModel | None = None) -> BodyShapes:
+    """The colliding geoms of `bodies` in the full-collision model, with body ids of `target`
+    (the model whose poses will be checked; default: full_model), matched by body name."""
     ids = {mujoco.mj_name2id(full_model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies}
     box_t, capsule_t, sphere_t, cylinder_t = (int(t) for t in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE,
                                                                mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CYLINDER))
@@ -57,7 +58,14 @@ def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES) -> BodyShapes
     if not rows:
         raise ValueError(f"body clearance: no colliding geoms on {bodies} (is this the full-collision model?)")
     cols = list(zip(*rows))
-    return BodyShapes(body_ids=np.array(cols[0], np.int32), local_pos=np.array(cols[1], np.float32),
+    body_ids = np.array(cols[0], np.int32)
+    if target is not None:
+        names = [mujoco.mj_id2name(full_model, mujoco.mjtObj.mjOBJ_BODY, int(b)) for b in body_ids]
+        body_ids = np.array([mujoco.mj_name2id(target, mujoco.mjtObj.mjOBJ_BODY, n) for n in names], np.int32)
+        if (body_ids < 0).any():
+            missing = sorted({n for n, b in zip(names, body_ids) if b < 0})
+            raise ValueError(f"body clearance: the model has no bodies named {missing}")
+    return BodyShapes(body_ids=body_ids, local_pos=np.array(cols[1], np.float32),
                       local_rot=np.array(cols[2], np.float32), box_half=np.array(cols[3], np.float32),
                       axis_half=np.array(cols[4], np.float32), radius=np.array(cols[5], np.float32),
                       is_cylinder=np.array(cols[6], bool))
@@ -65,16 +73,18 @@ def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES) -> BodyShapes
 
 def lowest_points(shapes: BodyShapes, xpos, xmat):
     """Height [G] of each shape's lowest point, from body positions [nbody, 3] and
-    orientations [nbody, 3, 3] (mjx.Data.xpos / xmat, or MjData's reshaped)."""
-    pos = xpos[shapes.body_ids] + jnp.einsum("gij,gj->gi", xmat[shapes.body_ids], shapes.local_pos)
-    rot = jnp.einsum("gij,gjk->gik", xmat[shapes.body_ids], shapes.local_rot)
+    orientations [nbody, 3, 3] (mjx.Data.xpos / xmat under jit, or MjData's reshaped in NumPy)."""
+    xp = np if isinstance(xpos, np.ndarray) else jnp  # NumPy in the CPU MuJoCo loop: no dispatch cost
+    pos = xpos[shapes.body_ids] + xp.einsum("gij,gj->gi", xmat[shapes.body_ids], shapes.local_pos)
+    rot = xp.einsum("gij,gjk->gik", xmat[shapes.body_ids], shapes.local_rot)
     up = rot[:, 2, :]  # world z of each geom axis
-    box = jnp.sum(jnp.abs(up) * shapes.box_half, axis=-1)
-    along = jnp.abs(up[:, 2]) * shapes.axis_half
-    side = jnp.where(shapes.is_cylinder, jnp.sqrt(jnp.clip(1.0 - up[:, 2] ** 2, 0.0, 1.0)), 1.0) * shapes.radius
+    box = xp.sum(xp.abs(up) * shapes.box_half, axis=-1)
+    along = xp.abs(up[:, 2]) * shapes.axis_half
+    side = xp.where(shapes.is_cylinder, xp.sqrt(xp.clip(1.0 - up[:, 2] ** 2, 0.0, 1.0)), 1.0) * shapes.radius
     return pos[:, 2] - box - along - side
 
 
 def body_on_floor(shapes: BodyShapes, xpos, xmat, margin: float = 0.0):
     """True when a trunk, hip or thigh geom reaches below the floor (plus `margin`)."""
-    return jnp.any(lowest_points(shapes, xpos, xmat) < margin)
+    xp = np if isinstance(xpos, np.ndarray) else jnp
+    return xp.any(lowest_points(shapes, xpos, xmat) < margin)

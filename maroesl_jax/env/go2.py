@@ -138,7 +138,7 @@ def make_env(params: EnvParams | None = None, mj_model: mujoco.MjModel | None = 
         foot_site_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS),
         foot_body_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_calf") for leg in c.LEGS),
         contact_foot_mask=foot_mask, contact_illegal_mask=illegal, contact_dims=dims,
-        body_shapes=body_shapes(load_mj_model("full")))
+        body_shapes=body_shapes(load_mj_model("full"), target=m))
 
 
 def default_task(env: Go2Env) -> Task:

@@ -22,7 +22,9 @@ from typing import Any, Callable
 import mujoco
 import numpy as np
 
+from maroesl_jax.env import body_clearance
 from maroesl_jax.env import constants as c
+from maroesl_jax.env.go2_model import load_mj_model
 from maroesl_jax.evaluation import policy_numpy as pn
 
 # env.go2.step shows the policy the action it just applied (RewardState.action): the
@@ -89,8 +91,6 @@ def _noise_scales(env_params) -> np.ndarray:
 # ----------------------------------------------------------------------------- model and randomization
 
 def cpu_model(cfg: Sim2SimConfig = Sim2SimConfig()) -> mujoco.MjModel:
-    from maroesl_jax.env.go2_model import load_mj_model
-
     return load_mj_model(cfg.collision, timestep=cfg.sim_dt, iterations=cfg.iterations,
                          ls_iterations=cfg.ls_iterations, cone=cfg.cone)
 
@@ -213,6 +213,9 @@ def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, g
     n_sub = int(round(ratio))
     d = mujoco.MjData(m)
     ids = _contact_ids(m)
+    # Feet-only CPU runs judge body-floor contact as the feet-only training env does (from poses).
+    shapes = (body_clearance.body_shapes(load_mj_model("full"), target=m)
+              if cfg.collision != "full" and getattr(p, "body_floor_fall", False) else None)
     foot_sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS]
     nominal = _Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
     r = p.randomization if cfg.randomize else dataclasses.replace(p.randomization, enabled=False)
@@ -268,6 +271,8 @@ def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, g
             fallen = (-grav[2] < math.cos(p.max_tilt)) or (d.qpos[2] < p.min_base_height) or not finite
             if cfg.collision == "full":
                 fallen = fallen or illegal
+            elif shapes is not None:
+                fallen = fallen or bool(body_clearance.body_on_floor(shapes, d.xpos, d.xmat.reshape(-1, 3, 3)))
             if fallen:
                 out.terminated[t, slot] = True
             if fallen or ep_step >= p.episode_length:
@@ -399,7 +404,6 @@ def demo_dtw(arr: RolloutArrays, truth: dict, slot: int | None = None, band: flo
              camera: str = "clip", features: str = "motion", warmup_s: float = 1.0) -> float:
     """Keypoint DTW (keypoints.clip_dtw) between a demo clip's ground truth and one slot of a
     rollout: a window as long as the clip, after the warm-up."""
-    from maroesl_jax.env.go2_model import load_mj_model
     from maroesl_jax.evaluation.keypoints import KeypointTrack, clip_dtw
 
     slot = stable_slot(arr) if slot is None else slot
