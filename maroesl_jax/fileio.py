@@ -70,8 +70,8 @@ def jsonable(x):
         return float(x) if math.isfinite(float(x)) else None
     if isinstance(x, np.ndarray) or (hasattr(x, "tolist") and hasattr(x, "shape")):  # numpy and jax arrays
         return jsonable(np.asarray(x).tolist())
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return jsonable(dataclasses.asdict(x))
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):  # field by field: asdict deep-copies
+        return {f.name: jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
     if isinstance(x, os.PathLike):
         return os.fspath(x)
     return repr(x)

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from maroesl_jax.fileio import atomic_write_text
+from maroesl_jax.fileio import atomic_write_text, jsonable
 from maroesl_jax.ppo.networks import NetworkConfig, Policy
 from maroesl_jax.ppo.normalizer import NormalizerState
 
@@ -90,7 +90,7 @@ def start_manifest(path: str, name: str) -> str:
 
 def write_manifest(info_file: str, info: dict) -> None:
     """Written last and atomically: the manifest's presence means the files beside it are complete."""
-    atomic_write_text(info_file, json.dumps(info, indent=1, default=repr))
+    atomic_write_text(info_file, json.dumps(jsonable(info), indent=1))
 
 
 def read_manifest(path: str, name: str, fmt: int, what: str, writer: str) -> dict:

@@ -7,7 +7,6 @@ JSON metadata entry (env params, gait clock, versions, counts).
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import json
 import os
