@@ -24,7 +24,7 @@ case "$step" in
   gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each;
                     # gaits-plus also measures PPO vs env-only throughput at 8192 envs in between
     # GAITS / MINUTES override the population and its training budget (for a short device window).
-    reward_args=(); for r in ${REWARDS//,/ }; do [[ ",$GAITS," == *",${r%%=*}="* ]] && reward_args+=(--reward "$r"); done
+    reward_args=(); for r in ${REWARDS//,/ }; do [[ ",$GAITS," =~ ,${r%%=*}[=,] ]] && reward_args+=(--reward "$r"); done
     timeout 440 python3 benchmarks/ppo_gait.py --gait "$GAITS" "${reward_args[@]}" --iterations 700 \
       --max-minutes "${MINUTES:-4.5}" \
       --run-dir runs/gaits | tee "$OUTDIR/ppo_gait.jsonl"
@@ -67,6 +67,6 @@ case "$step" in
     timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl" ;;
   sim2sim-*)        # issue 9: needs the policy of the `gaits` step
     g="${step#sim2sim-}"
-    timeout 570 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" --gait "$g" | tee -a "$OUTDIR/sim2sim.jsonl" ;;
+    timeout 570 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" | tee -a "$OUTDIR/sim2sim.jsonl" ;;
   *) echo "unknown step $step"; exit 2 ;;
 esac

@@ -81,6 +81,8 @@ def main(argv=None) -> int:
         specs = [GaitSpec.for_gait(gait or label) for label, _, gait in members]
     except ValueError as e:
         ap.error(f"--gait {args.gait}: {e}")
+    if "" in labels:
+        ap.error(f"--gait {args.gait}: an empty member or label")
     if len(set(labels)) != len(labels):
         ap.error(f"--gait lists a member twice: {args.gait} (name repeats LABEL=GAIT)")
     reward_files = dict(item.partition("=")[::2] for item in args.reward)

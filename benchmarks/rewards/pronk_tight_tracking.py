@@ -1,8 +1,9 @@
 """The pronk template with a speed-tracking sigma scaled to the 0.3 m/s command.
 
-Variant for benchmarks/ppo_gait.py (label pronk_tight): the template's exp(-err^2 / 0.25) keeps
-99 % of the reward at 0.2 m/s for a 0.3 m/s command (benchmarks/RESULTS.md); here sigma is
-0.25 * (0.3 / 0.6)^2 = 0.0625, so 0.23 m/s keeps 92.5 % and standing still 24 %.
+Variant for benchmarks/ppo_gait.py (label pronk_tight): with the template's exp(-err^2 / 0.25),
+pronking at 0.2 m/s under a 0.3 m/s command keeps 99 % of the total reward (the tracking term
+itself 96 %; benchmarks/RESULTS.md). Here the velocity sigma is 0.25 * (0.3 / 0.6)^2 = 0.0625,
+so the tracking term keeps 92.5 % at 0.23 m/s and 24 % standing still.
 """
 # Task: the env runs the gait clock s.gait_phase at s.gait_hz and sets the command s.command;
 # both come from the same gait spec, whose stride frequency and speed are listed for the reader.
