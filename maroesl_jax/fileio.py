@@ -8,22 +8,31 @@ import contextlib
 import os
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> str:
-    """Write `data` to `path` atomically; on failure the temp file is removed and the OSError re-raised."""
+def _write_via_temp(path: str | os.PathLike, suffix: str, write) -> str:
+    """write(tmp) a temp file beside `path`, then os.replace it there; on failure the temp file is
+    removed and the OSError re-raised."""
     path = os.fspath(path)
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    tmp = f"{path}.tmp.{os.getpid()}"
+    tmp = f"{path}.tmp.{os.getpid()}{suffix}"
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        write(tmp)
         os.replace(tmp, path)
     except OSError:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
     return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> str:
+    """Write `data` to `path` atomically (fsynced before the rename)."""
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+
+    return _write_via_temp(path, "", write)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> str:
@@ -31,20 +40,10 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> str:
 
 
 def atomic_savez(path: str | os.PathLike, **arrays) -> str:
-    """np.savez to `path` atomically (a temp .npz beside it, then os.replace)."""
+    """np.savez to `path` atomically (a temp .npz beside it: savez would append .npz to another suffix)."""
     import numpy as np
 
-    path = os.fspath(path)
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    tmp = f"{path}.tmp.{os.getpid()}.npz"
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except OSError:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return path
+    return _write_via_temp(path, ".npz", lambda tmp: np.savez(tmp, **arrays))
 
 
 def jsonable(x):

@@ -333,13 +333,9 @@ def _summary_arrays(summary) -> dict:
     return dict(contacts=summary.contacts, base_height=summary.base_height, roll=summary.roll, pitch=summary.pitch)
 
 
-def _save_npz(path: Path, **arrays) -> None:
-    atomic_savez(path, **arrays)
-
-
 def _save_eval(run: Run, rel: str, ce) -> None:
     s = ce.summary
-    _save_npz(run.rd.path(rel + ".npz"), **_summary_arrays(s))
+    atomic_savez(run.rd.path(rel + ".npz"), **_summary_arrays(s))
     run.rd.write_json(rel + ".json", dict(ce.to_dict(), summary=dict(
         dt=s.dt, falls=s.falls, episodes=s.episodes, forward_speed=s.forward_speed,
         grid=str(s.grid) if isinstance(s.grid, (str, os.PathLike)) else None, keypoint_dtw=s.keypoint_dtw)))
@@ -543,7 +539,7 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     contacts = np.asarray(rs.foot_contact)[:, 0]
     qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
     rd = run.rd
-    _save_npz(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos, joint_pos=np.asarray(rs.joint_pos)[:, 0],
+    atomic_savez(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos, joint_pos=np.asarray(rs.joint_pos)[:, 0],
              terminated=np.asarray(traj.terminated)[:, 0])
     show = min(len(contacts) * dt, 4.0)
     skip = min(1.0, len(contacts) * dt / 4)
