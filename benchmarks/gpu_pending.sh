@@ -22,14 +22,15 @@ use_egl() {
 step="${1:?step: gaits | gaits-plus | throughput | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each;
-                    # gaits-plus also measures PPO vs env-only throughput at 8192 envs in between
+                    # gaits-plus also measures PPO vs env-only throughput at 8192 envs beside the sim-to-sim runs
     # GAITS / MINUTES override the population and its training budget (for a short device window).
     reward_args=(); for r in ${REWARDS//,/ }; do [[ ",$GAITS," =~ ,${r%%=*}[=,] ]] && reward_args+=(--reward "$r"); done
     timeout 440 python3 benchmarks/ppo_gait.py --gait "$GAITS" "${reward_args[@]}" --iterations 700 \
       --max-minutes "${MINUTES:-4.5}" \
       --run-dir runs/gaits | tee "$OUTDIR/ppo_gait.jsonl"
-    [ "$step" = gaits-plus ] && timeout 120 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
-      | tee "$OUTDIR/ppo_throughput.jsonl"
+    # The GPU is free once training ends: the throughput run overlaps the CPU-bound sim-to-sim runs.
+    [ "$step" = gaits-plus ] && { timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
+      > "$OUTDIR/ppo_throughput.jsonl" 2> "$OUTDIR/ppo_throughput.err" & }
     for m in ${GAITS//,/ }; do   # CPU MuJoCo side on the host's cores, all at once
       g="${m%%=*}"
       [ -d "runs/gaits/policy_$g" ] && timeout 120 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" \
