@@ -19,7 +19,7 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | gaits-plus | throughput | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
+step="${1:?step: gaits | gaits-plus | throughput | population-iql | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each;
                     # gaits-plus also measures PPO vs env-only throughput at 8192 envs beside the sim-to-sim runs
@@ -40,8 +40,10 @@ case "$step" in
     # Keypoint DTW per clip vs every gait's rollout runs on a CPU afterwards (needs the demo clips):
     #   tar xzf gait_policies.tgz && python experiments/dtw_gait_matrix.py --demos demos
     tar czf "$OUTDIR/gait_policies.tgz" runs/gaits/policy_* runs/gaits/metrics ;;
-  throughput)       # issues 4 + 6: PPO vs env-only, K=4 vs sequential, IQL K=1/8 and phase 2 vs one PPO candidate
-    timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 | tee "$OUTDIR/ppo_throughput.jsonl"
+  throughput|population-iql) # issues 4 + 6: PPO vs env-only, K=4 vs sequential, IQL K=1/8 and phase 2 vs one
+                    # PPO candidate; population-iql leaves out the first (gaits-plus measures it)
+    [ "$step" = throughput ] && timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
+      | tee "$OUTDIR/ppo_throughput.jsonl"
     timeout 200 python3 benchmarks/ppo_throughput.py --num-envs 4096 --candidates 4 --compare-sequential \
       | tee -a "$OUTDIR/ppo_throughput.jsonl"
     timeout 220 python3 benchmarks/iql_throughput.py --no-render | tee "$OUTDIR/iql_throughput.jsonl" ;;
