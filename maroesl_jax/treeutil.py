@@ -2,6 +2,7 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def raw_key(key: jax.Array) -> jax.Array:
@@ -21,3 +22,33 @@ def all_finite(tree) -> jax.Array:
 def where_tree(pred, new, old):
     """Leafwise jnp.where(pred, new, old): keep a candidate's last good state when an update fails."""
     return jax.tree.map(lambda n, o: jnp.where(pred, n, o), new, old)
+
+
+class StaticArray:
+    """A read-only NumPy array that can be static pytree metadata (or a jit static argument).
+
+    JAX compares and hashes metadata to find a compiled program; a bare ndarray there fails
+    ("truth value of an array is ambiguous") as soon as two equal-looking objects meet. This
+    compares and hashes by shape, dtype and bytes, so two envs built alike share programs.
+    """
+
+    __slots__ = ("array", "_key")
+
+    def __init__(self, array):
+        a = np.array(array)
+        a.setflags(write=False)
+        self.array = a
+        self._key = (a.shape, a.dtype.str, a.tobytes())
+
+    @property
+    def shape(self) -> tuple:
+        return self.array.shape
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, StaticArray) and self._key == other._key
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __repr__(self) -> str:
+        return f"StaticArray(shape={self.array.shape}, dtype={self.array.dtype})"

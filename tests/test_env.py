@@ -126,3 +126,23 @@ def test_bad_params_raise_value_error(bad, fragment):
 def test_direct_construction_is_validated():
     with pytest.raises(ValueError, match="whole multiple"):
         EnvParams(ctrl_dt=0.01, sim_dt=0.003)
+
+
+def test_envs_built_alike_share_compiled_programs(go2_env):
+    # Static NumPy fields once made a second, equal env crash jit ("truth value of an array is
+    # ambiguous"); now equal envs compare equal and reuse the program, different ones do not.
+    from maroesl_jax.env.params import no_randomization
+
+    traces = []
+
+    @jax.jit
+    def timestep(env):
+        traces.append(1)
+        return env.model.opt.timestep
+
+    twin = go2.make_env(no_randomization(go2_env.params))
+    assert float(timestep(go2_env)) == float(timestep(twin)) == pytest.approx(go2_env.params.sim_dt)
+    assert len(traces) == 1
+    other = go2.make_env(no_randomization(dataclasses.replace(go2_env.params, kp=go2_env.params.kp + 5.0)))
+    timestep(other)
+    assert len(traces) == 2

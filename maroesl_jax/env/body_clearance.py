@@ -17,11 +17,12 @@ import mujoco
 import numpy as np
 
 from maroesl_jax.env import constants as c
+from maroesl_jax.treeutil import StaticArray
 
 CHECKED_BODIES = ("base",) + tuple(f"{leg}_{part}" for leg in c.LEGS for part in ("hip", "thigh"))
 
 
-@dataclasses.dataclass(frozen=True, eq=False)  # identity equality: NumPy fields, static under jit
+@dataclasses.dataclass(frozen=True, eq=False)  # static under jit: compared and hashed by value below
 class BodyShapes:
     """Collision primitives in their bodies' frames."""
 
@@ -32,6 +33,15 @@ class BodyShapes:
     axis_half: np.ndarray   # [G] capsule/cylinder half length along the geom z axis
     radius: np.ndarray      # [G] sphere/capsule/cylinder radius
     is_cylinder: np.ndarray  # [G] bool: a flat end (its rim, not a hemisphere, is lowest)
+
+    def _key(self) -> tuple:
+        return tuple(StaticArray(getattr(self, f.name)) for f in dataclasses.fields(self))
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, BodyShapes) and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
 
 
 def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoco.MjModel | None = None) -> BodyShapes:

@@ -36,6 +36,7 @@ from maroesl_jax.env.go2_model import load_mj_model
 from maroesl_jax.env.math import quat_rotate_inverse
 from maroesl_jax.env.params import EnvParams
 from maroesl_jax.env.reward_state import RewardState
+from maroesl_jax.treeutil import StaticArray
 
 ACTION_SIZE = c.ACTION_SIZE
 POLICY_OBS_LAYOUT = (("projected_gravity", 3), ("base_ang_vel", 3), ("joint_pos_minus_default", 12),
@@ -107,8 +108,8 @@ class Go2Env:
     foot_geom_ids: tuple = struct.field(pytree_node=False)
     foot_site_ids: tuple = struct.field(pytree_node=False)
     foot_body_ids: tuple = struct.field(pytree_node=False)
-    contact_foot_mask: np.ndarray = struct.field(pytree_node=False)    # [ncon, 4]
-    contact_illegal_mask: np.ndarray = struct.field(pytree_node=False)  # [ncon] base/thigh-floor pairs
+    contact_foot_mask: StaticArray = struct.field(pytree_node=False)    # [ncon, 4]
+    contact_illegal_mask: StaticArray = struct.field(pytree_node=False)  # [ncon] base/thigh-floor pairs
     contact_dims: tuple = struct.field(pytree_node=False)
     body_shapes: BodyShapes = struct.field(pytree_node=False)  # full model's trunk/hip/thigh geoms
 
@@ -137,7 +138,7 @@ def make_env(params: EnvParams | None = None, mj_model: mujoco.MjModel | None = 
         model=mx, init_data=init, params=params, foot_geom_ids=foot_geoms,
         foot_site_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS),
         foot_body_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_calf") for leg in c.LEGS),
-        contact_foot_mask=foot_mask, contact_illegal_mask=illegal, contact_dims=dims,
+        contact_foot_mask=StaticArray(foot_mask), contact_illegal_mask=StaticArray(illegal), contact_dims=dims,
         body_shapes=body_shapes(load_mj_model("full"), target=m))
 
 
@@ -217,9 +218,9 @@ def _foot_forces(env: Go2Env, data: mjx.Data):
         force, idx = mjx_support.contact_force_dim(env.model, data, dim)
         normal = normal.at[idx].set(force[:, 0])
     normal = jnp.maximum(normal, 0.0)
-    foot_force = normal @ env.contact_foot_mask
+    foot_force = normal @ env.contact_foot_mask.array
     dist = data._impl.contact.dist
-    illegal = jnp.any(jnp.asarray(env.contact_illegal_mask) & (dist < 0.0))
+    illegal = jnp.any(jnp.asarray(env.contact_illegal_mask.array) & (dist < 0.0))
     return foot_force, illegal
 
 
