@@ -28,6 +28,10 @@ case "$step" in
     timeout 440 python3 benchmarks/ppo_gait.py --gait "$GAITS" "${reward_args[@]}" --iterations 700 \
       --max-minutes "${MINUTES:-4.5}" \
       --run-dir runs/gaits | tee "$OUTDIR/ppo_gait.jsonl"
+    # Policies first, so a call cut short by the device budget still brings them back; keypoint DTW
+    # per clip vs every gait's rollout runs on a CPU afterwards (needs the demo clips):
+    #   tar xzf gait_policies.tgz && python experiments/dtw_gait_matrix.py --demos demos
+    tar czf "$OUTDIR/gait_policies.tgz" runs/gaits/policy_* runs/gaits/metrics
     # The GPU is free once training ends: the throughput run overlaps the CPU-bound sim-to-sim runs.
     [ "$step" = gaits-plus ] && { timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
       > "$OUTDIR/ppo_throughput.jsonl" 2> "$OUTDIR/ppo_throughput.err" & }
@@ -36,10 +40,7 @@ case "$step" in
       [ -d "runs/gaits/policy_$g" ] && timeout 120 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" \
         > "$OUTDIR/sim2sim_$g.json" 2>> "$OUTDIR/sim2sim.err" &
     done
-    wait
-    # Keypoint DTW per clip vs every gait's rollout runs on a CPU afterwards (needs the demo clips):
-    #   tar xzf gait_policies.tgz && python experiments/dtw_gait_matrix.py --demos demos
-    tar czf "$OUTDIR/gait_policies.tgz" runs/gaits/policy_* runs/gaits/metrics ;;
+    wait ;;
   throughput|population-iql) # issues 4 + 6: PPO vs env-only, K=4 vs sequential, IQL K=1/8 and phase 2 vs one
                     # PPO candidate; population-iql leaves out the first (gaits-plus measures it)
     [ "$step" = throughput ] && timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
