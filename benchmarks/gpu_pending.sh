@@ -19,10 +19,9 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | gaits-plus | throughput | population-iql | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
+step="${1:?step: gaits | throughput | iql-cost | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
-  gaits|gaits-plus) # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each;
-                    # gaits-plus also measures PPO vs env-only throughput at 8192 envs beside the sim-to-sim runs
+  gaits)            # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
     reward_args=(); for r in ${REWARDS//,/ }; do [[ ",$GAITS," =~ ,${r%%=*}[=,] ]] && reward_args+=(--reward "$r"); done
     timeout 440 python3 benchmarks/ppo_gait.py --gait "$GAITS" "${reward_args[@]}" --iterations 700 \
@@ -32,22 +31,20 @@ case "$step" in
     # per clip vs every gait's rollout runs on a CPU afterwards (needs the demo clips):
     #   tar xzf gait_policies.tgz && python experiments/dtw_gait_matrix.py --demos demos
     tar czf "$OUTDIR/gait_policies.tgz" runs/gaits/policy_* runs/gaits/metrics
-    # The GPU is free once training ends: the throughput run overlaps the CPU-bound sim-to-sim runs.
-    [ "$step" = gaits-plus ] && { timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
-      > "$OUTDIR/ppo_throughput.jsonl" 2> "$OUTDIR/ppo_throughput.err" & }
     for m in ${GAITS//,/ }; do   # CPU MuJoCo side on the host's cores, all at once
       g="${m%%=*}"
       [ -d "runs/gaits/policy_$g" ] && timeout 120 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" \
         > "$OUTDIR/sim2sim_$g.json" 2>> "$OUTDIR/sim2sim.err" &
     done
     wait ;;
-  throughput|population-iql) # issues 4 + 6: PPO vs env-only, K=4 vs sequential, IQL K=1/8 and phase 2 vs one
-                    # PPO candidate; population-iql leaves out the first (gaits-plus measures it)
-    [ "$step" = throughput ] && timeout 150 python3 benchmarks/ppo_throughput.py --num-envs 8192 \
-      | tee "$OUTDIR/ppo_throughput.jsonl"
-    timeout 200 python3 benchmarks/ppo_throughput.py --num-envs 4096 --candidates 4 --compare-sequential \
-      | tee -a "$OUTDIR/ppo_throughput.jsonl"
-    timeout 220 python3 benchmarks/iql_throughput.py --no-render | tee "$OUTDIR/iql_throughput.jsonl" ;;
+  throughput)       # issue 4: PPO vs env-only at 8192 envs, and K=4 in one program vs K=1 (sequential)
+    # Cold compiles take minutes here (session 4: nothing printed within 140 s); each part prints its
+    # JSON line as soon as it is measured, so a cut-off run keeps what it got.
+    timeout 270 python3 benchmarks/ppo_throughput.py --num-envs 8192 | tee "$OUTDIR/ppo_throughput.jsonl"
+    timeout 300 python3 benchmarks/ppo_throughput.py --num-envs 4096 --candidates 4 --compare-sequential \
+      | tee -a "$OUTDIR/ppo_throughput.jsonl" ;;
+  iql-cost)         # issue 6: IQL gradient steps/s for K=1 and K=8, phase 2 beside one PPO candidate
+    timeout 540 python3 benchmarks/iql_throughput.py --no-render | tee "$OUTDIR/iql_throughput.jsonl" ;;
   ranking)          # issue 6: offline (IQL) vs online (PPO) ranking of 8 candidates (resumable)
     timeout 570 python3 experiments/offline_vs_online_ranking.py --out runs/ranking --num-envs 1024 \
       --phase1-envs 2048 --phase1-iterations 500 --online-iterations 600 --collect-every 5 --iql-steps 100000 \

@@ -10,7 +10,8 @@ PPO: full iterations (rollout with the policy, the built-in trot reward template
 num_epochs x num_minibatches Adam steps), chunk_iters iterations per jitted call.
 --compare-sequential also times K = 1 with num_envs envs: K sequential runs of that size give
 the same steps/s, so "population >= sequential" means population steps/s >= K=1 steps/s.
-Prints one JSON line.
+Prints one JSON line per part as it finishes (env_only, ppo, sequential; a run cut off by a time
+limit keeps what it measured), then the summary line.
 """
 
 from __future__ import annotations
@@ -115,16 +116,28 @@ def main(argv=None) -> int:
                     num_minibatches=args.minibatches, chunk_iters=args.chunk_iters,
                     num_iterations=args.chunk_iters, donate_state=True,
                     network=NetworkConfig(actor_hidden=tuple(args.hidden), critic_hidden=tuple(args.hidden)))
+    head = dict(benchmark="ppo_throughput", device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
+                jax=jax.__version__, num_envs_per_candidate=args.num_envs, candidates=k, total_envs=k * args.num_envs,
+                unroll=args.unroll, epochs=args.epochs, minibatches=args.minibatches, hidden=args.hidden,
+                randomization=not args.no_randomization)
+
+    def measured(part: str, result: dict) -> dict:
+        print(json.dumps(dict(head, part=part, **result)), flush=True)
+        return result
+
     with contextlib.redirect_stdout(sys.stderr):
         fns = _reward_fns(k, args.tiny)
-        env_only = time_env_only(env, k * args.num_envs, args.unroll, args.repeats * args.chunk_iters)
+    env_only = measured("env_only", time_env_only(env, k * args.num_envs, args.unroll, args.repeats * args.chunk_iters))
+    with contextlib.redirect_stdout(sys.stderr):
         ppo = time_ppo(cfg, env, fns, args.repeats)
-        sequential = time_ppo(cfg, env, fns[:1], args.repeats) if args.compare_sequential and k > 1 else None
+    measured("ppo", ppo)
+    sequential = None
+    if args.compare_sequential and k > 1:
+        with contextlib.redirect_stdout(sys.stderr):
+            sequential = time_ppo(cfg, env, fns[:1], args.repeats)
+        measured("sequential_k1", sequential)
     out = dict(
-        benchmark="ppo_throughput", device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
-        jax=jax.__version__, num_envs_per_candidate=args.num_envs, candidates=k, total_envs=k * args.num_envs,
-        unroll=args.unroll, epochs=args.epochs, minibatches=args.minibatches, hidden=args.hidden,
-        randomization=not args.no_randomization,
+        head, part="summary",
         env_only_steps_per_s=round(env_only["steps_per_s"]), ppo_steps_per_s=round(ppo["steps_per_s"]),
         ratio=round(ppo["steps_per_s"] / env_only["steps_per_s"], 3), ratio_target=0.6,
         ratio_ok=ppo["steps_per_s"] >= 0.6 * env_only["steps_per_s"], ppo_iteration_ms=round(ppo["iteration_ms"], 2),
