@@ -19,7 +19,7 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | throughput | iql-cost | ranking | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
+step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online] | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   gaits)            # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
@@ -45,12 +45,28 @@ case "$step" in
       | tee -a "$OUTDIR/ppo_throughput.jsonl" ;;
   iql-cost)         # issue 6: IQL gradient steps/s for K=1 and K=8, phase 2 beside one PPO candidate
     timeout 540 python3 benchmarks/iql_throughput.py --no-render | tee "$OUTDIR/iql_throughput.jsonl" ;;
-  ranking)          # issue 6: offline (IQL) vs online (PPO) ranking of 8 candidates (resumable)
-    timeout 570 python3 experiments/offline_vs_online_ranking.py --out runs/ranking --num-envs 1024 \
-      --phase1-envs 2048 --phase1-iterations 500 --online-iterations 600 --collect-every 5 --iql-steps 100000 \
-      --no-render 2>&1 | tee "$OUTDIR/ranking.log" | grep -v '^\[ppo\] it'
-    cp runs/ranking/*.json "$OUTDIR/" 2>/dev/null; tar czf "$OUTDIR/ranking_warm_start.tgz" runs/ranking/offline/warm_start ;;
-  finetune)         # issue 6: PPO from the ranking's IQL warm start vs from scratch (needs `ranking` first)
+  ranking|ranking-offline|ranking-online) # issue 6: offline (IQL) vs online (PPO) ranking of 8 candidates
+    # ranking-offline: phase-1 PPO dataset, then the 8 new candidates by IQL + rollout; ranking-online:
+    # the same candidates by full PPO. They need nothing of each other, so they can run on different
+    # machines; the report stage reads only their JSON and runs on a CPU:
+    #   python experiments/offline_vs_online_ranking.py --out runs/ranking --stage report (same flags)
+    # Stages resume from checkpoints on a machine that is still warm. One deadline for the whole call.
+    rank_args=(--out runs/ranking --num-envs 1024 --phase1-envs 2048 --phase1-iterations 500 \
+      --online-iterations 600 --collect-every 5 --iql-steps 100000 --no-render)
+    case "$step" in ranking) stages="phase1 offline online report";; ranking-offline) stages="phase1 offline";;
+      *) stages="online";; esac
+    t0=$SECONDS
+    for st in $stages; do
+      left=$((570 - (SECONDS - t0))); [ "$left" -gt 10 ] || break
+      timeout "$left" python3 experiments/offline_vs_online_ranking.py --stage "$st" "${rank_args[@]}" 2>&1 \
+        | tee -a "$OUTDIR/ranking.log" | grep -v '^\[ppo\] it'
+    done
+    cp runs/ranking/*.json "$OUTDIR/" 2>/dev/null
+    # Untar ranking_offline.tgz here and carry runs/ranking to run `finetune` on a fresh machine.
+    if [ -d runs/ranking/offline/warm_start ]; then
+      tar czf "$OUTDIR/ranking_offline.tgz" runs/ranking/offline.json runs/ranking/offline/warm_start
+    fi ;;
+  finetune)         # issue 6: PPO from the ranking's IQL warm start vs from scratch (needs ranking-offline)
     timeout 570 python3 experiments/finetune_from_iql.py --out runs/finetune --from-ranking runs/ranking \
       --num-envs 4096 --iterations 300 | tee "$OUTDIR/finetune.jsonl" ;;
   demos)
