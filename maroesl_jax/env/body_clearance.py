@@ -34,14 +34,15 @@ class BodyShapes:
     radius: np.ndarray      # [G] sphere/capsule/cylinder radius
     is_cylinder: np.ndarray  # [G] bool: a flat end (its rim, not a hemisphere, is lowest)
 
-    def _key(self) -> tuple:
-        return tuple(StaticArray(getattr(self, f.name)) for f in dataclasses.fields(self))
+    def __post_init__(self):
+        # jit hashes static metadata on every call: build the by-value key once
+        object.__setattr__(self, "_key", tuple(StaticArray(getattr(self, f.name)) for f in dataclasses.fields(self)))
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, BodyShapes) and self._key() == other._key()
+        return isinstance(other, BodyShapes) and self._key == other._key
 
     def __hash__(self) -> int:
-        return hash(self._key())
+        return hash(self._key)
 
 
 def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoco.MjModel | None = None) -> BodyShapes:
