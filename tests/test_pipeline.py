@@ -74,6 +74,9 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
                    "phase 3", "data:image/png;base64"):
         assert needle in html, needle
     assert "prefers the trot reference" in html
+    # The live view names each stage, and once a judge has scored, the best candidate so far.
+    assert "[maroesl] phase1_round0_train\n" in res.stderr
+    assert "[maroesl] phase2_round0_iql | best so far p1r0-" in res.stderr
     # Rerunning a finished run does nothing but report.
     again = _cli(["learn", str(run["video"]), "--out", str(out), *TINY], timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]

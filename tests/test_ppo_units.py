@@ -208,3 +208,17 @@ def test_stack_reward_fns_uses_compiled_rewards():
     total, comps = jax.jit(f)(jnp.int32(1), s)
     np.testing.assert_allclose(total, fns[1](s)[0], rtol=1e-6)
     assert set(comps) == set(names)
+
+
+def test_progress_line_gives_time_left_once_compiled():
+    import io
+
+    from maroesl_jax.ppo.logging import Progress
+
+    metrics = dict(episode_return=np.ones((2, 3)), step_reward=np.ones((2, 3)), falls=np.zeros((2, 3)))
+    p = Progress(100, stream=io.StringIO())
+    # 50 of 100 iterations at 100 steps each, 100 steps/s: 50 iterations x 1 s left.
+    assert "| ETA 50 s |" in p.update(50, 5000, 100.0, metrics)
+    assert "| ETA 1.5 min |" in p.update(10, 1000, 100.0, metrics)  # 90 iterations left
+    assert "ETA" not in p.update(10, 1000, 60.0, metrics, note="incl. compile")
+    assert "ETA" not in p.update(100, 10000, 100.0, metrics)

@@ -83,9 +83,17 @@ class Run:
     analysis: Any = None
     demo: Any = None
     ctx: Any = None
+    best: tuple | None = None
+    """(candidate id, judge score) of the best candidate judged so far, for the live view."""
 
     def stage(self, name: str, fn: Callable[[], dict]) -> dict:
-        return self.rd.run_stage(name, fn, log=_say)
+        so_far = f" | best so far {self.best[0]} ({self.best[1]:.1f})" if self.best else ""
+        _say(f"[{self.mode}] {name}{so_far}")
+        result = self.rd.run_stage(name, fn, log=_say)
+        score = result.get("best_score")
+        if isinstance(score, (int, float)) and (self.best is None or score > self.best[1]):
+            self.best = (result.get("best_id"), float(score))
+        return result
 
     def subkey(self, name: str) -> jax.Array:
         """A key per stage name: stages stay reproducible whichever of them a resumed run redoes."""

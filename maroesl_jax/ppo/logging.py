@@ -61,7 +61,7 @@ def read_metrics(run_dir: str, candidate: int = 0) -> list[dict]:
 
 
 class Progress:
-    """One line per chunk: iteration, env steps, steps/s (all candidates), returns and falls."""
+    """One line per chunk: iteration, env steps, steps/s (all candidates), time left, returns and falls."""
 
     def __init__(self, total_iterations: int, enabled: bool = True, stream: TextIO | None = None):
         self.total = total_iterations
@@ -74,8 +74,11 @@ class Progress:
         rets = " ".join(f"{r:.3g}" for r in last["episode_return"])
         step_r = " ".join(f"{r:.3g}" for r in last["step_reward"])
         falls = " ".join(f"{int(f)}" for f in metrics["falls"].sum(axis=0))
-        line = (f"[ppo] it {iteration}/{self.total} | {env_steps / 1e6:.2f}M steps | "
-                f"{steps_per_s / 1e3:.1f}k steps/s | ep_return {rets} | step_reward {step_r} | falls {falls}")
+        line = f"[ppo] it {iteration}/{self.total} | {env_steps / 1e6:.2f}M steps | {steps_per_s / 1e3:.1f}k steps/s"
+        if not note and 0 < iteration < self.total and steps_per_s > 0:  # a compiling chunk says nothing of speed
+            eta_s = (self.total - iteration) * (env_steps / iteration) / steps_per_s
+            line += f" | ETA {eta_s / 60:.1f} min" if eta_s >= 60 else f" | ETA {eta_s:.0f} s"
+        line += f" | ep_return {rets} | step_reward {step_r} | falls {falls}"
         if note:
             line += f" | {note}"
         if self.enabled:
