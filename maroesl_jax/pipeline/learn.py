@@ -547,8 +547,8 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     contacts = np.asarray(rs.foot_contact)[:, 0]
     qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
     rd = run.rd
-    atomic_savez(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos, joint_pos=np.asarray(rs.joint_pos)[:, 0],
-             terminated=np.asarray(traj.terminated)[:, 0])
+    atomic_savez(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos,
+                 joint_pos=np.asarray(rs.joint_pos)[:, 0], terminated=np.asarray(traj.terminated)[:, 0])
     show = min(len(contacts) * dt, 4.0)
     skip = min(1.0, len(contacts) * dt / 4)
     plot_contact_pattern(contacts, dt, str(rd.path("final", "contacts_policy.png")), title="policy (sim)",
