@@ -8,10 +8,11 @@
 set -uo pipefail
 source benchmarks/gpu_setup.sh >/dev/null || exit 1
 OUTDIR="${OUT:-runs/gpu}"; mkdir -p "$OUTDIR"
-# The population of the `gaits` step; pronk_tight is the pronk with a speed-tracking sigma scaled to
-# its slow command (benchmarks/rewards/pronk_tight_tracking.py), to test why the pronk runs slow.
-GAITS="${GAITS:-trot,bound,pronk,pronk_tight=pronk}"
-REWARDS="${REWARDS:-pronk_tight=benchmarks/rewards/pronk_tight_tracking.py}"
+# The population of the `gaits` step. A member LABEL=GAIT with LABEL=FILE in REWARDS trains GAIT's
+# clock and command under the reward in FILE (e.g. pronk_tall=pronk and
+# REWARDS=pronk_tall=benchmarks/rewards/pronk_tall_height.py).
+GAITS="${GAITS:-trot,bound,pronk,pace}"
+REWARDS="${REWARDS:-}"
 # Rendering (demo clips, judge grids, the final video) needs EGL: carry .gl (device README) too.
 use_egl() {
   [ -d .gl ] || { echo "no .gl folder carried: rendering will be skipped"; return 0; }
@@ -21,7 +22,7 @@ use_egl() {
 }
 step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online] | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
-  gaits)            # issues 4 + 9: trot/bound/pronk (+ pronk_tight) as one population, then sim-to-sim of each
+  gaits)            # issues 4 + 9: trot/bound/pronk/pace as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
     reward_args=(); for r in ${REWARDS//,/ }; do [[ ",$GAITS," =~ ,${r%%=*}[=,] ]] && reward_args+=(--reward "$r"); done
     timeout 440 python3 benchmarks/ppo_gait.py --gait "$GAITS" "${reward_args[@]}" --iterations 700 \

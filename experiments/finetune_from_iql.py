@@ -112,7 +112,9 @@ def run_one(name: str, args, cfg: ppo.PPOConfig, env, spec, reward_fn, warm, eva
                 bar_iteration=bar["iteration"] if bar else None, bar_env_steps=bar["env_steps"] if bar else None,
                 first20_step_reward=[h["step_reward"] for h in first],
                 first20_episode_return=[h["episode_return"] for h in first],
-                first20_fall_rate=[h["fall_rate"] for h in first],
+                # Counts, not fall_rate: before the first 1000-step timeout only falls end episodes,
+                # so falls per ended episode reads 1.0 whenever any robot fell (GPU run, session 5).
+                first20_falls=[int(h["falls"]) for h in first],
                 final_eval=evals[-1] if evals else None)
 
 
@@ -202,7 +204,8 @@ def main(argv=None) -> int:
                   scratch_first20_step_reward=s["first20_step_reward"],
                   warm_first20_episode_return=w["first20_episode_return"],
                   scratch_first20_episode_return=s["first20_episode_return"],
-                  warm_first20_fall_rate=w["first20_fall_rate"], head_start_step_reward=head,
+                  warm_first20_falls=w["first20_falls"], scratch_first20_falls=s["first20_falls"],
+                  head_start_step_reward=head,
                   warm_collapsed=collapsed, warm_final=w["final_eval"], scratch_final=s["final_eval"],
                   tiny=bool(args.tiny))
     _write(os.path.join(args.out, "report.json"), dict(report, runs=runs))

@@ -76,3 +76,41 @@ def test_designer_note_only_when_another_gait_wins():
     assert _reference_note(dict(target="trot", prefers="trot", returns={"trot": 2.0, "pace": 1.0})) == ""
     note = _reference_note(dict(target="trot", prefers="pace", returns={"trot": 1.0, "pace": 2.0}))
     assert "pace" in note and "1.00/s to the target trot" in note
+
+
+def test_slow_commands_get_a_tighter_velocity_sigma():
+    from maroesl_jax.rewards.templates import TRACKING_SIGMA, lin_tracking_sigma
+
+    assert lin_tracking_sigma(0.6) == lin_tracking_sigma(1.5) == TRACKING_SIGMA  # trot, bound unchanged
+    assert lin_tracking_sigma(0.3) == pytest.approx(0.0625)
+    assert lin_tracking_sigma(0.0) == lin_tracking_sigma(0.15) > 0.0  # in place: still a finite kernel
+
+
+def test_pronk_template_charges_running_slow():
+    """Pronking at 2/3 of the command used to keep 99 % of the reward (RESULTS.md, issue 4)."""
+    spec = GaitSpec.for_gait("pronk")
+    source = reward_source(spec)
+    flat = source.replace("LIN_TRACKING_SIGMA = 0.0625", "LIN_TRACKING_SIGMA = 0.25")  # the old kernel
+    assert flat != source
+    states = {v: reference_reward_states(GaitSpec.for_gait("pronk", forward_speed=v), command=(0.3, 0.0, 0.0))
+              for v in (0.3, 0.2)}
+    lost = {}
+    for name, src in (("scaled", source), ("flat", flat)):
+        fn = compile_reward(src, isolate=False)
+        per_s = {v: float(np.mean(np.asarray(fn(s)[0]))) for v, s in states.items()}
+        lost[name] = 1.0 - per_s[0.2] / per_s[0.3]
+    assert lost["flat"] < 0.015 and lost["scaled"] > 3 * lost["flat"], lost
+
+
+def test_pronk_template_is_the_reward_measured_on_the_gpu():
+    """RESULTS.md's pronk_tight run (benchmarks/rewards/pronk_tight_tracking.py) is the template."""
+    from pathlib import Path
+
+    spec = GaitSpec.for_gait("pronk")
+    measured = Path(__file__).resolve().parents[1] / "benchmarks" / "rewards" / "pronk_tight_tracking.py"
+    states = reference_reward_states(GaitSpec.for_gait("pronk", forward_speed=0.2), command=(0.3, 0.0, 0.0))
+    ours = compile_reward(reward_source(spec), isolate=False)(states)
+    theirs = compile_reward(measured.read_text(), isolate=False)(states)
+    np.testing.assert_allclose(np.asarray(ours[0]), np.asarray(theirs[0]), rtol=1e-6)
+    for name in ours[1]:
+        np.testing.assert_allclose(np.asarray(ours[1][name]), np.asarray(theirs[1][name]), rtol=1e-6, atol=1e-9)

@@ -1,9 +1,12 @@
 """The pronk template with a speed-tracking sigma scaled to the 0.3 m/s command.
 
-Variant for benchmarks/ppo_gait.py (label pronk_tight): with the template's exp(-err^2 / 0.25),
-pronking at 0.2 m/s under a 0.3 m/s command keeps 99 % of the total reward (the tracking term
-itself 96 %; benchmarks/RESULTS.md). Here the velocity sigma is 0.25 * (0.3 / 0.6)^2 = 0.0625,
-so the tracking term keeps 92.5 % at 0.23 m/s and 24 % standing still.
+Variant for benchmarks/ppo_gait.py (label pronk_tight), measured from scratch on an H200 beside the
+plain pronk (benchmarks/RESULTS.md): 0.29 m/s for 0.3 where the template's exp(-err^2 / 0.25) ran
+0.24. The built-in template now scales the velocity sigma the same way (templates.lin_tracking_sigma),
+so this file computes what `reward_source(GaitSpec.for_gait("pronk"))` does
+(tests/test_reference_rewards.py); it stays as the source of that measurement.
+Here the velocity sigma is 0.25 * (0.3 / 0.6)^2 = 0.0625, so the tracking term keeps 92.5 % at
+0.23 m/s and 24 % standing still.
 """
 # Task: the env runs the gait clock s.gait_phase at s.gait_hz and sets the command s.command;
 # both come from the same gait spec, whose stride frequency and speed are listed for the reader.

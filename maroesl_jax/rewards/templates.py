@@ -11,8 +11,10 @@ the total and a per-second weight does not change with the control rate. The tot
 at zero unless `RewardWeights.clip_at_zero` asks for it (then the components no longer sum to it).
 
 Terms (positive scale = reward, negative = penalty):
-- tracking_lin_vel / tracking_ang_vel: exp(-err^2 / 0.25) on the commanded body velocity and
-  yaw rate (s.command, which the env sets from the task).
+- tracking_lin_vel / tracking_ang_vel: exp(-err^2 / sigma) on the commanded body velocity and
+  yaw rate (s.command, which the env sets from the task). sigma is 0.25 for the yaw rate and for
+  commands of 0.6 m/s and up; below, the velocity sigma shrinks with the square of the command
+  (`lin_tracking_sigma`), so standing still keeps the same 24 % of the term at every speed.
 - gait_contact: agreement of the foot contacts with the gait clock's desired contact
   (phase_contact_target: per-foot phase = (s.gait_phase + offset) mod 1, stance while < duty,
   normal-CDF edges with kappa 0.07 as in Walk These Ways).
@@ -33,6 +35,11 @@ from maroesl_jax.gait import GaitSpec
 
 # Fixed shape parameters of the terms (the weights are what candidates vary).
 TRACKING_SIGMA = 0.25  # (m/s)^2 and (rad/s)^2
+# At slower commands a fixed sigma is flat: with 0.25, pronking at 0.2 m/s under a 0.3 m/s command
+# kept 99 % of the reward and PPO ran the pronk 23 % slow (H100, H200); scaled (0.0625 at 0.3 m/s)
+# it ran 3 % slow with fewer training falls (H200, benchmarks/RESULTS.md).
+TRACKING_SIGMA_SPEED = 0.6  # m/s at and above which the velocity sigma is TRACKING_SIGMA
+TRACKING_SIGMA_MIN_SPEED = 0.15  # m/s; keeps the sigma > 0 for in-place skills (hop, stand)
 FORCE_SIGMA = 100.0  # N^2, WTW
 FOOT_VEL_SIGMA = 1.0  # (m/s)^2
 SOFT_LIMIT = 0.95  # fraction of the joint range that is free of penalty
@@ -87,6 +94,12 @@ FLIGHT_AERIAL_MIN = 0.25
 FLIGHT_CHANGES = dict(lin_vel_z=0.0, base_height=-2.0, gait_contact=2.5, gait_swing_force=-2.0)
 
 
+def lin_tracking_sigma(forward_speed: float) -> float:
+    """Velocity-tracking sigma, (m/s)^2, for a commanded forward speed."""
+    speed = max(abs(float(forward_speed)), TRACKING_SIGMA_MIN_SPEED)
+    return TRACKING_SIGMA * min(1.0, (speed / TRACKING_SIGMA_SPEED) ** 2)
+
+
 def clock_aerial_fraction(spec: GaitSpec, samples: int = 400) -> float:
     """Fraction of the gait clock during which the spec wants every foot in swing."""
     phase = [i / samples for i in range(samples)]
@@ -102,7 +115,7 @@ def default_weights(spec: GaitSpec) -> RewardWeights:
 
 # Python (reward format) expression of each unscaled term, [N]. `desired` and `contact` are [N, 4].
 _TERM_CODE = {
-    "tracking_lin_vel": "exp_kernel(jnp.sum(jnp.square(s.command[:, :2] - s.base_lin_vel[:, :2]), axis=-1), TRACKING_SIGMA)",
+    "tracking_lin_vel": "exp_kernel(jnp.sum(jnp.square(s.command[:, :2] - s.base_lin_vel[:, :2]), axis=-1), LIN_TRACKING_SIGMA)",
     "tracking_ang_vel": "exp_kernel(jnp.square(s.command[:, 2] - s.base_ang_vel[:, 2]), TRACKING_SIGMA)",
     "gait_contact": "jnp.mean(desired * contact + (1.0 - desired) * (1.0 - contact), axis=-1)",
     "gait_swing_force": "jnp.mean((1.0 - desired) * (1.0 - jnp.exp(-jnp.square(s.foot_force) / FORCE_SIGMA)), axis=-1)",
@@ -169,7 +182,8 @@ def reward_source(spec: GaitSpec, weights: RewardWeights | None = None) -> str:
         f"DUTY = {_num(spec.duty)}  # stance fraction of each foot's cycle",
         f"TARGET_HEIGHT = {_num(spec.base_height)}  # m",
         f"CLEARANCE = {_num(spec.foot_clearance)}  # peak swing-foot height, m",
-        f"TRACKING_SIGMA = {_num(TRACKING_SIGMA)}",
+        f"LIN_TRACKING_SIGMA = {_num(lin_tracking_sigma(spec.forward_speed))}  # (m/s)^2, tighter for slow commands",
+        f"TRACKING_SIGMA = {_num(TRACKING_SIGMA)}  # (rad/s)^2, yaw rate",
         f"FORCE_SIGMA = {_num(FORCE_SIGMA)}  # N^2",
         f"FOOT_VEL_SIGMA = {_num(FOOT_VEL_SIGMA)}  # (m/s)^2",
         f"SOFT_LIMIT = {_num(SOFT_LIMIT)}",
