@@ -20,7 +20,7 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online] | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
+step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix] | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   gaits)            # issues 4 + 9: trot/bound/pronk/pace as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
@@ -46,26 +46,37 @@ case "$step" in
       | tee -a "$OUTDIR/ppo_throughput.jsonl" ;;
   iql-cost)         # issue 6: IQL gradient steps/s for K=1 and K=8, phase 2 beside one PPO candidate
     timeout 540 python3 benchmarks/iql_throughput.py --no-render | tee "$OUTDIR/iql_throughput.jsonl" ;;
-  ranking|ranking-offline|ranking-online) # issue 6: offline (IQL) vs online (PPO) ranking of 8 candidates
+  ranking|ranking-offline|ranking-online|ranking-beta|ranking-mix) # issue 6: offline (IQL) vs online (PPO) ranking
     # ranking-offline: phase-1 PPO dataset, then the 8 new candidates by IQL + rollout; ranking-online:
     # the same candidates by full PPO. They need nothing of each other, so they can run on different
     # machines; the report stage reads only their JSON and runs on a CPU:
     #   python experiments/offline_vs_online_ranking.py --out runs/ranking --stage report (same flags)
+    # Investigating a low rho (session 5: every IQL policy trotted alike): ranking-beta redoes the
+    # trot dataset and ranks it with IQL beta 3 (a replicate) and 10 (tag b10); ranking-mix does both
+    # on a dataset of the trot plus the pace's and bound's offsets. Report them against the one
+    # online stage: --out runs/ranking_mix --online-from runs/ranking --stage report [--tag b10].
     # Stages resume from checkpoints on a machine that is still warm. One deadline for the whole call.
-    rank_args=(--out runs/ranking --num-envs 1024 --phase1-envs 2048 --phase1-iterations 500 \
-      --online-iterations 600 --collect-every 5 --iql-steps 100000 --no-render)
-    case "$step" in ranking) stages="phase1 offline online report";; ranking-offline) stages="phase1 offline";;
-      *) stages="online";; esac
+    out=runs/ranking; extra=()
+    case "$step" in
+      ranking) stages="phase1 offline online report";;
+      ranking-offline) stages="phase1 offline";;
+      ranking-online) stages="online";;
+      ranking-beta) stages="phase1 offline offline:b10";;
+      *) out=runs/ranking_mix; extra=(--phase1-mix); stages="phase1 offline offline:b10";;
+    esac
+    rank_args=(--out "$out" --num-envs 1024 --phase1-envs 2048 --phase1-iterations 500 \
+      --online-iterations 600 --collect-every 5 --iql-steps 100000 --no-render "${extra[@]}")
     t0=$SECONDS
-    for st in $stages; do
+    for item in $stages; do
       left=$((570 - (SECONDS - t0))); [ "$left" -gt 10 ] || break
-      timeout "$left" python3 experiments/offline_vs_online_ranking.py --stage "$st" "${rank_args[@]}" 2>&1 \
-        | tee -a "$OUTDIR/ranking.log" | grep -v '^\[ppo\] it'
+      variant=(); [ "$item" = offline:b10 ] && variant=(--tag b10 --iql-beta 10)
+      timeout "$left" python3 experiments/offline_vs_online_ranking.py --stage "${item%%:*}" "${rank_args[@]}" \
+        "${variant[@]}" 2>&1 | tee -a "$OUTDIR/ranking.log" | grep -v '^\[ppo\] it'
     done
-    cp runs/ranking/*.json "$OUTDIR/" 2>/dev/null
+    mkdir -p "$OUTDIR/$(basename "$out")"; cp "$out"/*.json "$OUTDIR/$(basename "$out")/" 2>/dev/null
     # Untar ranking_offline.tgz here and carry runs/ranking to run `finetune` on a fresh machine.
-    if [ -d runs/ranking/offline/warm_start ]; then
-      tar czf "$OUTDIR/ranking_offline.tgz" runs/ranking/offline.json runs/ranking/offline/warm_start
+    if [ -d "$out/offline/warm_start" ]; then
+      tar czf "$OUTDIR/$(basename "$out")_offline.tgz" "$out/offline.json" "$out/offline/warm_start"
     fi ;;
   finetune)         # issue 6: PPO from the ranking's IQL warm start vs from scratch (needs ranking-offline)
     timeout 570 python3 experiments/finetune_from_iql.py --out runs/finetune --from-ranking runs/ranking \

@@ -17,6 +17,12 @@ resume from their newest checkpoint, so a run cut off by a time limit continues 
    final policy evaluated with the same evaluation loop, judge and seeds.
 4. report: Spearman's rho between the offline and online scores, top-1 agreement and regret,
    and the wall time of both (printed as one JSON line, also <out>/report.json).
+
+Investigating a low rho (issue 6): `--tag T` writes the offline stage and its report as
+offline_T.json / report_T.json, so offline variants (`--iql-beta`, `--iql-steps`) share one
+online stage; `--phase1-mix` builds the dataset from the demo gait and two other gaits' phase
+offsets (a more varied behaviour policy; use its own --out and `--online-from` the first one's).
+Every offline stage records `action_spread`: how far its K IQL policies' actions are apart.
 """
 
 from __future__ import annotations
@@ -46,6 +52,11 @@ def _w(**changes) -> RewardWeights:
     return DEFAULT_WEIGHTS.replace(**changes)
 
 
+def _other_gait(spec: GaitSpec, name: str) -> GaitSpec:
+    """The demo spec (clock, speed, height) with another gait's phase offsets."""
+    return dataclasses.replace(spec, name=name, offsets=GaitSpec.for_gait(name).offsets)
+
+
 def phase1_candidates(spec: GaitSpec) -> list[dict]:
     """Rewards whose PPO runs make the dataset: three reasonable designs for the demo gait."""
     return [
@@ -58,10 +69,19 @@ def phase1_candidates(spec: GaitSpec) -> list[dict]:
     ]
 
 
+def phase1_mixed_candidates(spec: GaitSpec) -> list[dict]:
+    """A more varied dataset: the demo gait's defaults, then the same weights with other gaits'
+    phase offsets (in MA-ROESL the first round's designs need not agree on the gait either)."""
+    others = [g for g in ("pace", "bound", "trot", "pronk") if g != spec.name]
+    return [dict(id="p1_default", why="template defaults", spec=spec, weights=DEFAULT_WEIGHTS),
+            *(dict(id=f"p1_{g}", why=f"{g}'s phase offsets", spec=_other_gait(spec, g), weights=DEFAULT_WEIGHTS)
+              for g in others)]
+
+
 def ranking_candidates(spec: GaitSpec) -> list[dict]:
     """New candidates, ordered so that the first 6 already span good to poor."""
     def other_gait(name):
-        return dataclasses.replace(spec, name=name, offsets=GaitSpec.for_gait(name).offsets)
+        return _other_gait(spec, name)
 
     return [
         dict(id="balanced", why="good: gait and tracking slightly up", spec=spec,
@@ -120,7 +140,8 @@ def settings(args) -> Settings:
         on = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2)
         return Settings(env_params=EnvParams(episode_length=50), phase1_ppo=p1, online_ppo=on,
                         iql=iql.IQLConfig.tiny(num_steps=100, chunk_steps=50, network=p1.network,
-                                               termination_penalty=p1.termination_penalty),
+                                               termination_penalty=p1.termination_penalty,
+                                               **({} if args.iql_beta is None else dict(beta=args.iql_beta))),
                         eval=iql.EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False),
                         n_phase1=min(args.phase1_candidates, 2), n_candidates=min(args.candidates, 3))
     base = ppo.PPOConfig()
@@ -130,11 +151,16 @@ def settings(args) -> Settings:
                              num_envs=args.phase1_envs or args.num_envs, **common)
     on = dataclasses.replace(base, num_iterations=args.online_iterations, num_envs=args.num_envs, **common)
     steps = args.iql_steps or iql.IQLConfig().num_steps
-    cfg = iql.IQLConfig(num_steps=steps, network=base.network, gamma=base.gamma,
+    beta = iql.IQLConfig().beta if args.iql_beta is None else args.iql_beta
+    cfg = iql.IQLConfig(num_steps=steps, beta=beta, network=base.network, gamma=base.gamma,
                         termination_penalty=base.termination_penalty)
     return Settings(env_params=EnvParams(), phase1_ppo=p1, online_ppo=on, iql=cfg,
                     eval=iql.EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=not args.no_render),
                     n_phase1=args.phase1_candidates, n_candidates=args.candidates)
+
+
+def _tagged(name: str, tag: str | None) -> str:
+    return f"{name}_{tag}" if tag else name
 
 
 def _write(path: str, obj) -> None:
@@ -152,7 +178,7 @@ def _read(path: str):
 def stage_phase1(args, s: Settings, env, spec, out: str) -> dict:
     from maroesl_jax.env import go2
 
-    cands = phase1_candidates(spec)[:s.n_phase1]
+    cands = (phase1_mixed_candidates if args.phase1_mix else phase1_candidates)(spec)[:s.n_phase1]
     fns = compile_candidates(cands)
     trainer = ppo.make_train(s.phase1_ppo, env, fns, go2)
     t0 = time.perf_counter()
@@ -178,15 +204,20 @@ def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
     cands = ranking_candidates(spec)[:s.n_candidates]
     fns = compile_candidates(cands)
     ids = [c["id"] for c in cands]
+    offline_dir = os.path.join(out, _tagged("offline", args.tag))
     p2 = iql.run_phase2(ds, fns, env, jax.random.PRNGKey(args.seed + 1), spec, candidate_ids=ids, cfg=s.iql,
-                        eval_cfg=s.eval, out_dir=os.path.join(out, "offline"), progress=True,
+                        eval_cfg=s.eval, out_dir=offline_dir, progress=True,
                         eval_key=jax.random.PRNGKey(args.seed + 7))  # the online stage's evaluation key
     best = p2.best_index
-    iql.export_candidate(os.path.join(out, "offline", "warm_start"), p2.learner, p2.result.states, p2.stats, best,
+    iql.export_candidate(os.path.join(offline_dir, "warm_start"), p2.learner, p2.result.states, p2.stats, best,
                          metadata=dict(candidate_id=ids[best], source=cands[best]["source"],
                                        gait_spec=spec.to_dict()))
-    return dict(candidates=describe(cands), dataset_transitions=len(ds), phase2=p2.to_dict(),
-                scores=p2.evaluation.scores(), best_id=ids[best], warm_start=os.path.join(out, "offline", "warm_start"))
+    p1_json = os.path.join(out, "phase1.json")
+    p1_ids = [c["id"] for c in _read(p1_json)["candidates"]] if os.path.exists(p1_json) else None
+    return dict(candidates=describe(cands), dataset_transitions=len(ds), iql_beta=s.iql.beta,
+                iql_steps=s.iql.num_steps, phase1_candidates=p1_ids, phase2=p2.to_dict(),
+                scores=p2.evaluation.scores(), best_id=ids[best], action_spread=p2.action_spread,
+                warm_start=os.path.join(offline_dir, "warm_start"))
 
 
 def stage_online(args, s: Settings, env, spec, out: str) -> dict:
@@ -209,7 +240,12 @@ def stage_online(args, s: Settings, env, spec, out: str) -> dict:
 
 
 def stage_report(args, s: Settings, env, spec, out: str) -> dict:
-    off, on = _read(os.path.join(out, "offline.json")), _read(os.path.join(out, "online.json"))
+    off_path = os.path.join(out, _tagged("offline", args.tag) + ".json")
+    on_path = os.path.join(args.online_from or out, "online.json")
+    for path, stage in ((off_path, "offline"), (on_path, "online")):
+        if not os.path.exists(path):
+            raise SystemExit(f"no {path}: run --stage {stage} first (or copy its JSON there)")
+    off, on = _read(off_path), _read(on_path)
     ids = [c["id"] for c in off["candidates"]]
     if ids != [c["id"] for c in on["candidates"]]:
         raise SystemExit("offline and online stages used different candidates; rerun one of them with --force")
@@ -221,7 +257,9 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
                 candidates=ids, offline_scores=dict(zip(ids, a)), online_scores=dict(zip(ids, b)), **agree,
                 phase2_s=p2["total_s"], phase2_parts_s=p2,
                 online_ppo_train_s_all_candidates=on["train_wall_s"], online_iterations=on["iterations"],
-                dataset_transitions=off["dataset_transitions"], tiny=bool(args.tiny))
+                dataset_transitions=off["dataset_transitions"], tag=args.tag, iql_beta=off.get("iql_beta"),
+                iql_steps=off.get("iql_steps"), phase1_candidates=off.get("phase1_candidates"),
+                action_spread_ratio=(off.get("action_spread") or {}).get("ratio"), tiny=bool(args.tiny))
 
 
 def main(argv=None) -> int:
@@ -241,6 +279,11 @@ def main(argv=None) -> int:
     ap.add_argument("--collect-every", type=int, default=10, help="keep every n-th phase-1 iteration's rollout")
     ap.add_argument("--collect-fraction", type=float, default=0.125, help="fraction of envs kept")
     ap.add_argument("--iql-steps", type=int, default=None, help="IQL gradient steps (default IQLConfig's)")
+    ap.add_argument("--iql-beta", type=float, default=None, help="IQL inverse temperature (default IQLConfig's)")
+    ap.add_argument("--phase1-mix", action="store_true",
+                    help="phase-1 dataset from the demo gait and other gaits' phase offsets (more varied data)")
+    ap.add_argument("--tag", default=None, help="name the offline stage and report offline_TAG / report_TAG")
+    ap.add_argument("--online-from", default=None, help="experiment dir whose online.json the report uses")
     ap.add_argument("--eval-envs", type=int, default=16)
     ap.add_argument("--eval-seconds", type=float, default=10.0)
     ap.add_argument("--no-render", action="store_true")
@@ -259,7 +302,7 @@ def main(argv=None) -> int:
     fns = dict(phase1=stage_phase1, offline=stage_offline, online=stage_online, report=stage_report)
     result = None
     for name in stages:
-        path = os.path.join(args.out, f"{name}.json")
+        path = os.path.join(args.out, (_tagged(name, args.tag) if name in ("offline", "report") else name) + ".json")
         if os.path.exists(path) and not args.force:
             print(f"[ranking] {name}: done already ({path}); --force reruns it", file=sys.stderr, flush=True)
             result = _read(path)

@@ -118,3 +118,19 @@ def test_export_then_ppo_warm_start_acts_identically(phase2, env, tmp_path):
     np.testing.assert_array_equal(policy_action(floored.policy, obs), policy_action(iql_policy, obs))
     with pytest.raises(FileNotFoundError, match="warm_start.json"):
         iql.load_warm_start(str(tmp_path))
+
+
+def test_action_spread_tells_copies_from_different_policies(phase1, phase2):
+    ds, _, _, stats, learner, result = phase2
+    fwd, still = (learner.policy(result.states, stats, k) for k in range(2))
+    twins = iql.action_spread([fwd, fwd], ds, n=64)
+    assert twins["mean_pairwise"] == 0.0 and twins["same_policy"] and twins["rows"] == 64
+    assert "near copies" in iql.spread_note(twins)
+    pair = iql.action_spread([fwd, still], ds, n=64)
+    assert pair["pairwise"][0][1] == pytest.approx(pair["pairwise"][1][0]) and pair["pairwise"][0][1] > 0.0
+    assert pair["pairwise"][0][0] == 0.0 and pair["dataset_spread"] > 0.0
+    # A policy far from the data is far from it by this measure too.
+    actor = jax.tree.map(lambda x: x + 1.0, fwd.actor_params)
+    shifted = iql.action_spread([fwd, fwd.replace(actor_params=actor)], ds, n=64)
+    assert shifted["to_dataset"][1] > shifted["to_dataset"][0] and not shifted["same_policy"]
+    assert iql.spread_note(shifted) == ""
