@@ -89,11 +89,15 @@ case "$step" in
     export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#learn-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
     timeout 570 python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" | tee -a "$OUTDIR/learn.jsonl"
-    cp "runs/learn_$g/report.html" "$OUTDIR/report_$g.html" 2>/dev/null || true ;;
+    cp "runs/learn_$g/report.html" "$OUTDIR/report_$g.html" 2>/dev/null || true
+    # Table II on a CPU: python experiments/paper_comparison.py --out runs/compare --table-only
+    #   --summary summary_learn_GAIT.json --summary summary_sds_GAIT.json ...
+    cp "runs/learn_$g/summary.json" "$OUTDIR/summary_learn_$g.json" 2>/dev/null || true ;;
   sds-*)
     export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
-    timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl" ;;
+    timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl"
+    cp "runs/sds_$g/summary.json" "$OUTDIR/summary_sds_$g.json" 2>/dev/null || true ;;
   sim2sim-*)        # issue 9: needs the policy of the `gaits` step
     g="${step#sim2sim-}"
     timeout 570 python3 experiments/sim_to_sim.py "runs/gaits/policy_$g" | tee -a "$OUTDIR/sim2sim.jsonl" ;;

@@ -50,8 +50,16 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     line = json.loads(res.stdout.strip().splitlines()[-1])
     assert line["run_dir"] == str(out) and Path(line["policy"]).exists()
     for stage in ("analyze", "phase1_round0_design", "phase1_round0_train", "phase1_round0_judge",
-                  "phase2_round0_design", "phase2_round0_iql", "phase3_finetune", "final_eval"):
+                  "phase2_round0_design", "phase2_round0_iql", "phase3_finetune", "phase3_pick", "final_eval"):
         assert (out / "stages" / f"{stage}.json").exists(), stage
+    # The judge compared the fine-tune with the best phase-1 policy; the better one is final.
+    summary = json.loads((out / "summary.json").read_text())
+    pick = json.loads((out / "stages" / "phase3_pick.json").read_text())
+    tuned, start = sorted(pick["scores"], key=lambda i: not i.startswith("finetuned-"))
+    want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"
+    assert pick["final_policy_from"] == summary["final_policy_from"] == want, pick
+    assert summary["policy"] == pick["policy"] and Path(pick["policy"]).exists()
+    assert summary["final_pick_note"] in (out / "report.html").read_text()
     run = json.loads((out / "run.json").read_text())
     assert len(run["video_sha256"]) == 64 and "jax" in run["versions"]
     for rel in ("config.json", "analysis.json", "frames/grid_motion.png", "frames/selection.png",
@@ -232,3 +240,26 @@ def test_stage_markers_make_reruns_skip_finished_work(tmp_path):
     with pytest.raises(RuntimeError):
         rd.run_stage("b", boom)
     assert not rd.stage_done("b")
+
+
+@pytest.mark.slow
+def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import paper_comparison
+
+    out, _ = full_run
+    ours = json.loads((out / "summary.json").read_text())
+    assert ours["mode"] == "maroesl" and Path(ours["video"]).stem == "trot" and ours["demo_spec"]["name"] == "trot"
+    sds = dict(ours, mode="sds", stage_times={k: 2.0 * v for k, v in ours["stage_times"].items()})
+    sds_path = tmp_path / "sds_summary.json"
+    sds_path.write_text(json.dumps(sds))
+    assert paper_comparison.main(["--out", str(tmp_path / "cmp"), "--summary", str(out / "summary.json"),
+                                  "--summary", str(sds_path), "--table-only"]) == 0
+    text = (tmp_path / "cmp" / "table2.md").read_text()
+    minutes = sum(ours["stage_times"].values()) / 60
+    row = next(line for line in text.splitlines() if line.startswith("| trot | "))
+    assert f"| {minutes:.2f} | {2 * minutes:.2f} | 50 % |" in row, row
+    gait = ours["final"]["gait"]["majority_class"]
+    assert f"| trot | maroesl | trot | {gait} | {ours['final']['falls']} / {ours['final']['episodes']} |" in text
+    with pytest.raises(SystemExit, match="no clips"):
+        paper_comparison.main(["--out", str(tmp_path / "none")])

@@ -42,6 +42,9 @@ class DesignConfig:
     """K2: candidates per phase-2 round."""
     frames_k: int = 16
     """Frames the motion-aware selection keeps for the designer."""
+    final_guard: bool = True
+    """Judge the phase-3 fine-tune against the best phase-1 policy on the same starts and keep the
+    better (ties: the fine-tune). False: the fine-tune is final, as in the paper's Algorithm 1."""
 
 
 @dataclasses.dataclass(frozen=True)

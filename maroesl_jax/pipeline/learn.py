@@ -5,7 +5,8 @@
               collected) -> rollouts -> judge -> feedback
     phase 2   N2 rounds: designer proposes K2 rewards -> relabel the phase-1 dataset -> K2 IQL
               learners in one vmapped program -> rollouts -> judge -> feedback
-    phase 3   PPO fine-tunes the best IQL policy under its own reward
+    phase 3   PPO fine-tunes the best IQL policy under its own reward; the judge then compares it
+              with the best phase-1 policy and the better is final (design.final_guard)
     final     10 x 20 s evaluation, contact pattern, thigh plot, DTW, video, report.html
 
 `baseline_sds` runs the SDS-style loop instead: uniform frames, and every candidate of every
@@ -524,6 +525,28 @@ def _phase3(run: Run, cand, phase: str, rdir: str, task_spec: GaitSpec) -> dict:
     return dict(out, candidate=cand.id, from_phase=phase)
 
 
+def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
+    """Judge the fine-tuned policy beside the best phase-1 policy (same task, starts and judge) and
+    name the better one (ties: the fine-tune). Why: phase 3 trains under a reward that was only ever
+    judged offline, and the offline ranking can pick a flawed reward whose fine-tune then drifts
+    (H200, session 5: a pick without velocity tracking slowed from 0.59 to 0.27 m/s in 300 iterations)."""
+    r1, j1 = max(enumerate(p1), key=lambda t: t[1]["best_score"])
+    c1 = {c.id: c for c in _load_candidates(run, "phase1", r1)}[j1["best_id"]]
+    tuned = dataclasses.replace(cand, id=f"finetuned-{cand.id}", spec=task_spec)
+    start = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=task_spec)
+    dirs = {tuned.id: run.rd.path("phase3", "policies", cand.id),
+            start.id: run.rd.path(f"phase1/round{r1}", "policies", c1.id)}
+    judged = _evaluate_and_judge(run, [tuned, start], list(dirs.values()), "phase3/pick", run.subkey("pick"))
+    keep_tuned = judged["scores"][tuned.id] >= judged["scores"][start.id]
+    kept, other = (tuned, start) if keep_tuned else (start, tuned)
+    a, b = judged["scores"][tuned.id], judged["scores"][start.id]
+    note = (f"fine-tuned policy kept (judge {a:.2f} against the phase-1 best's {b:.2f})" if keep_tuned else
+            f"the fine-tune judged lower ({a:.2f}) than the phase-1 best {c1.id} ({b:.2f}): keeping the phase-1 policy")
+    _say(f"[maroesl] phase 3: {note}")
+    return dict(judged, final_policy_from="phase3" if keep_tuned else "phase1", policy=str(dirs[kept.id]),
+                candidate=cand.id if keep_tuned else c1.id, phase1_round=r1, note=note, compared_with=other.id)
+
+
 # ----------------------------------------------------------------------------------- final
 
 def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
@@ -643,7 +666,8 @@ def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), run_dir=str(run.rd.root),
-                   policy=str(policy_dir), candidate=cand.id)
+                   policy=str(policy_dir), candidate=cand.id, video=str(run.video), demo_spec=run.demo.spec.to_dict(),
+                   device=str(jax.devices()[0].device_kind))
     run.rd.write_json("summary.json", summary)
     write_report(run.rd.root)
     run.rd.event("done")
@@ -658,9 +682,16 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     p2 = _phase2(run, p1)
     cand, phase, rdir, task_spec = _best_overall(run, p1, p2)
     run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir, task_spec))
-    final_dir = run.rd.path("phase3", "policies", cand.id)
-    return _finish(run, final_dir, dataclasses.replace(cand, spec=task_spec),
-                   dict(mode="maroesl", phase1=p1, phase2=p2, final_from=phase))
+    final_dir, final_cand, pick = run.rd.path("phase3", "policies", cand.id), cand, None
+    if run.cfg.design.final_guard:
+        pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))
+        if pick["final_policy_from"] == "phase1":
+            final_dir = Path(pick["policy"])
+            final_cand = {c.id: c for c in _load_candidates(run, "phase1", pick["phase1_round"])}[pick["candidate"]]
+    return _finish(run, final_dir, dataclasses.replace(final_cand, spec=task_spec),
+                   dict(mode="maroesl", phase1=p1, phase2=p2, final_from=phase,
+                        final_policy_from=pick["final_policy_from"] if pick else "phase3",
+                        final_pick_note=pick["note"] if pick else "fine-tune final (design.final_guard off)"))
 
 
 def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,

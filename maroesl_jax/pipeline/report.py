@@ -17,7 +17,7 @@ from maroesl_jax.pipeline.rundir import atomic_write_text
 
 MAX_INLINE_VIDEO = 24 * 2**20
 PHASES = (("analyze", "video analysis"), ("phase1", "phase 1: PPO candidates + dataset"),
-          ("phase2", "phase 2: relabel + IQL candidates"), ("phase3", "phase 3: PPO fine-tune"),
+          ("phase2", "phase 2: relabel + IQL candidates"), ("phase3", "phase 3: PPO fine-tune + final pick"),
           ("sds", "SDS loop: PPO for every candidate"), ("final", "final evaluation"))
 
 
@@ -128,7 +128,7 @@ def render_report(root: str | Path) -> str:
                  ("stride frequency (Hz)", gait.get("stride_hz")), ("demo stride (Hz)", spec.get("stride_hz")),
                  ("duty factor", gait.get("duty")), ("phase-offset error (cycles)", final.get("phase_offset_error")),
                  ("gait-match score (0-1)", final.get("gait_score")), ("keypoint DTW to demo", final.get("dtw")),
-                 ("DTW note", final.get("dtw_note"))]
+                 ("DTW note", final.get("dtw_note")), ("final policy", summary.get("final_pick_note"))]
         metrics_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
     status = "finished" if summary else "in progress (rerun the same command to continue)"
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>maroesl-jax run: {html.escape(root.name)}</title>
