@@ -51,17 +51,18 @@ case "$step" in
     # the same candidates by full PPO. They need nothing of each other, so they can run on different
     # machines; the report stage reads only their JSON and runs on a CPU:
     #   python experiments/offline_vs_online_ranking.py --out runs/ranking --stage report (same flags)
-    # Investigating a low rho (session 5: every IQL policy trotted alike): ranking-beta redoes the
-    # trot dataset and ranks it with IQL beta 3 (a replicate) and 10 (tag b10); ranking-mix does both
-    # on a dataset of the trot plus the pace's and bound's offsets. Report them against the one
-    # online stage: --out runs/ranking_mix --online-from runs/ranking --stage report [--tag b10].
+    # Investigating a low rho (session 5: every IQL policy trotted alike): ranking-beta makes the
+    # trot dataset again (runs/ranking_beta) and ranks it with IQL beta 3 (a replicate of the first
+    # offline stage) and 10 (tag b10); ranking-mix does both on a dataset of the trot plus the pace's
+    # and bound's offsets (runs/ranking_mix). Report each against the one online stage, e.g.
+    #   --out runs/ranking_mix --online-from runs/ranking --stage report [--tag b10]
     # Stages resume from checkpoints on a machine that is still warm. One deadline for the whole call.
     out=runs/ranking; extra=()
     case "$step" in
       ranking) stages="phase1 offline online report";;
       ranking-offline) stages="phase1 offline";;
       ranking-online) stages="online";;
-      ranking-beta) stages="phase1 offline offline:b10";;
+      ranking-beta) out=runs/ranking_beta; stages="phase1 offline offline:b10";;
       *) out=runs/ranking_mix; extra=(--phase1-mix); stages="phase1 offline offline:b10";;
     esac
     rank_args=(--out "$out" --num-envs 1024 --phase1-envs 2048 --phase1-iterations 500 \

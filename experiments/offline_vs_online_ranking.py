@@ -262,6 +262,21 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
                 action_spread_ratio=(off.get("action_spread") or {}).get("ratio"), tiny=bool(args.tiny))
 
 
+def _check_same_settings(name: str, done: dict, path: str, args, s: Settings, spec: GaitSpec) -> None:
+    """A finished stage is reused only if it was made with the settings asked for now."""
+    wanted = {}
+    if name == "phase1":
+        cands = (phase1_mixed_candidates if args.phase1_mix else phase1_candidates)(spec)[:s.n_phase1]
+        wanted["candidates"] = ([c["id"] for c in cands], [c["id"] for c in done.get("candidates", [])])
+    elif name == "offline":
+        wanted["iql_beta"] = (s.iql.beta, done.get("iql_beta", s.iql.beta))
+        wanted["iql_steps"] = (s.iql.num_steps, done.get("iql_steps", s.iql.num_steps))
+    for key, (now, then) in wanted.items():
+        if now != then:
+            raise SystemExit(f"{path} was made with {key} {then}, not {now}: pass --force to redo it, or use another "
+                             f"--out (phase1) or --tag (offline)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="experiment directory (reruns resume here)")
@@ -306,6 +321,7 @@ def main(argv=None) -> int:
         if os.path.exists(path) and not args.force:
             print(f"[ranking] {name}: done already ({path}); --force reruns it", file=sys.stderr, flush=True)
             result = _read(path)
+            _check_same_settings(name, result, path, args, s, spec)
             continue
         print(f"[ranking] {name} ...", file=sys.stderr, flush=True)
         result = fns[name](args, s, env, spec, args.out)

@@ -90,8 +90,16 @@ def fidelity_table(runs: dict[tuple[str, str], dict]) -> str:
 def tables(runs: dict[tuple[str, str], dict]) -> str:
     if not runs:
         return "no finished runs yet"
-    return ("Summed phase time per skill (minutes, compiles included):\n\n" + time_table(runs)
+    text = ("Summed phase time per skill (minutes, compiles included; card: the machine that finished the run):\n\n"
+            + time_table(runs)
             + "\n\nGait fidelity of the final policies (final evaluation in MJX, nominal physics):\n\n" + fidelity_table(runs))
+    resumed = [f"{clip} / {m}: {', '.join(r['resumed_stages'])}" for (clip, m), r in sorted(runs.items())
+               if r.get("resumed_stages")]
+    if resumed:
+        text += ("\n\nResumed stages (each counts only its finishing attempt; PPO resumes from its last checkpoint, "
+                 "so a killed attempt's compile and unsaved iterations are missing from the times):\n"
+                 + "\n".join(f"- {x}" for x in resumed))
+    return text
 
 
 def _read(path: Path) -> dict | None:

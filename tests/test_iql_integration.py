@@ -125,7 +125,7 @@ def test_action_spread_tells_copies_from_different_policies(phase1, phase2):
     fwd, still = (learner.policy(result.states, stats, k) for k in range(2))
     twins = iql.action_spread([fwd, fwd], ds, n=64)
     assert twins["mean_pairwise"] == 0.0 and twins["same_policy"] and twins["rows"] == 64
-    assert "near copies" in iql.spread_note(twins)
+    assert "ranking near copies" in iql.spread_note(twins)
     pair = iql.action_spread([fwd, still], ds, n=64)
     assert pair["pairwise"][0][1] == pytest.approx(pair["pairwise"][1][0]) and pair["pairwise"][0][1] > 0.0
     assert pair["pairwise"][0][0] == 0.0 and pair["dataset_spread"] > 0.0

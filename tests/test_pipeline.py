@@ -59,7 +59,9 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"
     assert pick["final_policy_from"] == summary["final_policy_from"] == want, pick
     assert summary["policy"] == pick["policy"] and Path(pick["policy"]).exists()
-    assert summary["final_pick_note"] in (out / "report.html").read_text()
+    import html as html_lib
+
+    assert html_lib.escape(summary["final_pick_note"]) in (out / "report.html").read_text()
     run = json.loads((out / "run.json").read_text())
     assert len(run["video_sha256"]) == 64 and "jax" in run["versions"]
     for rel in ("config.json", "analysis.json", "frames/grid_motion.png", "frames/selection.png",
@@ -127,6 +129,7 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
     ref = json.loads((ref_out / "summary.json").read_text())
     got = json.loads((out / "summary.json").read_text())
     assert got["candidate"] == ref["candidate"]
+    assert "phase1_round0_train" in got["resumed_stages"] and ref["resumed_stages"] == []
     a = _policy_arrays(Path(ref["policy"]))
     b = _policy_arrays(Path(got["policy"]))
     assert a.keys() == b.keys()
@@ -250,7 +253,9 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
     out, _ = full_run
     ours = json.loads((out / "summary.json").read_text())
     assert ours["mode"] == "maroesl" and Path(ours["video"]).stem == "trot" and ours["demo_spec"]["name"] == "trot"
-    sds = dict(ours, mode="sds", stage_times={k: 2.0 * v for k, v in ours["stage_times"].items()})
+    assert ours["resumed_stages"] == []  # this run was never interrupted
+    sds = dict(ours, mode="sds", stage_times={k: 2.0 * v for k, v in ours["stage_times"].items()},
+               resumed_stages=["sds_round0_train"])
     sds_path = tmp_path / "sds_summary.json"
     sds_path.write_text(json.dumps(sds))
     assert paper_comparison.main(["--out", str(tmp_path / "cmp"), "--summary", str(out / "summary.json"),
@@ -261,5 +266,18 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
     assert f"| {minutes:.2f} | {2 * minutes:.2f} | 50 % |" in row, row
     gait = ours["final"]["gait"]["majority_class"]
     assert f"| trot | maroesl | trot | {gait} | {ours['final']['falls']} / {ours['final']['episodes']} |" in text
+    assert "- trot / sds: sds_round0_train" in text
     with pytest.raises(SystemExit, match="no clips"):
         paper_comparison.main(["--out", str(tmp_path / "none")])
+
+
+def test_run_dirs_of_earlier_versions_stay_resumable():
+    from maroesl_jax.pipeline.config import config_to_dict, resolve_config
+    from maroesl_jax.pipeline.learn import _same_config
+
+    new = config_to_dict(resolve_config("tiny", None, []))
+    old = json.loads(json.dumps(new))
+    del old["design"]["final_guard"]  # a setting added later
+    assert _same_config(old, new)
+    old["design"]["phase2_rounds"] = new["design"]["phase2_rounds"] + 1
+    assert not _same_config(old, new)

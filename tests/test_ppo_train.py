@@ -191,7 +191,8 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     assert report.speed_error == pytest.approx(abs(report.mean_forward_speed - 0.6) / 0.6, rel=1e-5)
     assert 0 <= report.fall_free_episodes <= 8
     same = ppo.rollout(pol, env, 8, 40, jax.random.PRNGKey(1), spec=toy)  # evaluate's own rollout
-    heights = np.asarray(same.reward_state.base_height)[10:]  # after the 0.5 s warm-up
+    heights = np.asarray(same.reward_state.base_height)[10:]  # after the 0.5 s warm-up, no fall steps
+    heights = heights[np.asarray(same.terminated)[10:] == 0]
     assert report.base_height_mean == pytest.approx(float(heights.mean()), rel=1e-5)
     assert report.base_height_p10 == pytest.approx(float(np.percentile(heights, 10)), rel=1e-5)
     json.dumps(report.to_dict())

@@ -90,7 +90,7 @@ def test_pronk_template_charges_running_slow():
     """Pronking at 2/3 of the command used to keep 99 % of the reward (RESULTS.md, issue 4)."""
     spec = GaitSpec.for_gait("pronk")
     source = reward_source(spec)
-    flat = source.replace("LIN_TRACKING_SIGMA = 0.0625", "LIN_TRACKING_SIGMA = 0.25")  # the old kernel
+    flat = source.replace("SIGMA_SPEED = 0.6", "SIGMA_SPEED = 0.001")  # sigma 0.25 at any speed: the old kernel
     assert flat != source
     states = {v: reference_reward_states(GaitSpec.for_gait("pronk", forward_speed=v), command=(0.3, 0.0, 0.0))
               for v in (0.3, 0.2)}
@@ -100,6 +100,18 @@ def test_pronk_template_charges_running_slow():
         per_s = {v: float(np.mean(np.asarray(fn(s)[0]))) for v, s in states.items()}
         lost[name] = 1.0 - per_s[0.2] / per_s[0.3]
     assert lost["flat"] < 0.015 and lost["scaled"] > 3 * lost["flat"], lost
+
+
+def test_velocity_sigma_follows_the_command_not_the_spec():
+    """A candidate judged or fine-tuned under another task's command gets that command's sigma."""
+    from maroesl_jax.rewards.templates import lin_tracking_sigma
+
+    fn = compile_reward(reward_source(GaitSpec.for_gait("trot")), isolate=False)  # written for 0.6 m/s
+    for command in (0.6, 0.3, 0.05):
+        states = reference_reward_states(GaitSpec.for_gait("trot", forward_speed=0.2), command=(command, 0.0, 0.0))
+        err = np.sum((np.asarray(states.command)[:, :2] - np.asarray(states.base_lin_vel)[:, :2]) ** 2, axis=-1)
+        want = np.exp(-err / lin_tracking_sigma(command)) * 1.0 * np.asarray(states.dt)  # scale 1.0
+        np.testing.assert_allclose(np.asarray(fn(states)[1]["tracking_lin_vel"]), want, rtol=1e-5)
 
 
 def test_pronk_template_is_the_reward_measured_on_the_gpu():

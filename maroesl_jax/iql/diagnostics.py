@@ -29,7 +29,8 @@ def action_spread(policies: Sequence[Policy], dataset, n: int = 4096, seed: int 
     """Mean L2 distances between the policies' mean actions on n dataset observations.
 
     pairwise [K, K]: candidate vs candidate; mean_pairwise: their off-diagonal mean (0 for K = 1);
-    to_dataset [K]: each policy vs the dataset's actions (which include PPO's exploration noise);
+    to_dataset [K]: each policy vs the dataset's actions (which include PPO's exploration noise,
+    and PPO's action_clip if one was set; the policy means here are not clipped);
     dataset_spread: the dataset actions' mean distance to their own mean; ratio: mean_pairwise /
     dataset_spread; same_policy: ratio < SAME_POLICY_RATIO (K > 1 only).
     """
@@ -56,6 +57,6 @@ def spread_note(spread: dict) -> str:
         return ""
     return (f"the {len(spread['pairwise'])} IQL policies act almost alike (mean action distance "
             f"{spread['mean_pairwise']:.3f} against the dataset's spread {spread['dataset_spread']:.3f}): "
-            "the offline ranking compares near copies of the phase-1 behaviour. A more varied phase-1 "
-            "dataset (candidates of other gaits or weights) or a higher IQLConfig.beta lets the rewards "
-            "tell the policies apart.")
+            "the judge is ranking near copies, and the ranking says little about the rewards. A more varied "
+            "phase-1 dataset (candidates of other gaits or weights) or a higher IQLConfig.beta may let the "
+            "rewards tell the policies apart.")

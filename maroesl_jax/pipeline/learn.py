@@ -111,7 +111,8 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     started = any(rd.root.joinpath("stages").glob("*.json"))
     if record is not None and started:
         for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
-            if record.get(k) != wanted[k]:
+            same = _same_config(record.get(k), wanted[k]) if k == "config" else record.get(k) == wanted[k]
+            if not same:
                 raise RunDirError(
                     f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
                     f"({record.get(k) if k != 'config' else 'compare its config.json'}); resume it with the same "
@@ -120,6 +121,14 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
                                    versions=_versions()))
     rd.write_json("config.json", config_to_dict(cfg))
+
+
+def _same_config(old, new) -> bool:
+    """Equal configs, where a setting that a newer version added (absent from the old record) is
+    not a difference: run directories of earlier versions stay resumable."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return all(k in new and _same_config(v, new[k]) for k, v in old.items())
+    return old == new
 
 
 def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | None, Any, Any]:
@@ -540,7 +549,7 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
     keep_tuned = judged["scores"][tuned.id] >= judged["scores"][start.id]
     kept, other = (tuned, start) if keep_tuned else (start, tuned)
     a, b = judged["scores"][tuned.id], judged["scores"][start.id]
-    note = (f"fine-tuned policy kept (judge {a:.2f} against the phase-1 best's {b:.2f})" if keep_tuned else
+    note = (f"fine-tuned policy kept (judge {a:.2f} against {b:.2f} for the phase-1 best)" if keep_tuned else
             f"the fine-tune judged lower ({a:.2f}) than the phase-1 best {c1.id} ({b:.2f}): keeping the phase-1 policy")
     _say(f"[maroesl] phase 3: {note}")
     return dict(judged, final_policy_from="phase3" if keep_tuned else "phase1", policy=str(dirs[kept.id]),
@@ -661,11 +670,27 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
     return run
 
 
+def _resumed_stages(rd: RunDir) -> list[str]:
+    """Stages started more than once (a kill or a time limit in between): their stage time counts
+    only the attempt that finished."""
+    starts: dict[str, int] = {}
+    path = rd.path("events.jsonl")
+    for line in (path.read_text().splitlines() if path.exists() else []):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by a kill
+            continue
+        if rec.get("event") == "stage_start":
+            starts[rec.get("stage")] = starts.get(rec.get("stage"), 0) + 1
+    return sorted(k for k, n in starts.items() if n > 1)
+
+
 def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
     final = run.stage("final_eval", lambda: _final_eval(run, policy_dir, cand))
     from maroesl_jax.pipeline.report import write_report
 
-    summary = dict(extra, final=final, stage_times=run.rd.stage_times(), run_dir=str(run.rd.root),
+    summary = dict(extra, final=final, stage_times=run.rd.stage_times(), resumed_stages=_resumed_stages(run.rd),
+                   run_dir=str(run.rd.root),
                    policy=str(policy_dir), candidate=cand.id, video=str(run.video), demo_spec=run.demo.spec.to_dict(),
                    device=str(jax.devices()[0].device_kind))
     run.rd.write_json("summary.json", summary)
@@ -685,11 +710,11 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     final_dir, final_cand, pick = run.rd.path("phase3", "policies", cand.id), cand, None
     if run.cfg.design.final_guard:
         pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))
-        if pick["final_policy_from"] == "phase1":
-            final_dir = Path(pick["policy"])
+        if pick["final_policy_from"] == "phase1":  # rebuilt, not read: the run dir may have moved
+            final_dir = run.rd.path(f"phase1/round{pick['phase1_round']}", "policies", pick["candidate"])
             final_cand = {c.id: c for c in _load_candidates(run, "phase1", pick["phase1_round"])}[pick["candidate"]]
     return _finish(run, final_dir, dataclasses.replace(final_cand, spec=task_spec),
-                   dict(mode="maroesl", phase1=p1, phase2=p2, final_from=phase,
+                   dict(mode="maroesl", phase1=p1, phase2=p2, finetune_from=phase,
                         final_policy_from=pick["final_policy_from"] if pick else "phase3",
                         final_pick_note=pick["note"] if pick else "fine-tune final (design.final_guard off)"))
 

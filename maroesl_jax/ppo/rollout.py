@@ -107,7 +107,8 @@ class EvalReport:
     commanded_speed: float
     speed_error: float  # |mean speed - command| / |command| (absolute error when the command is 0)
     mean_lateral_speed: float
-    # trunk height above the floor after the warm-up, m: a crouch (pronk, session 3) shows here
+    # trunk height above the floor after the warm-up, m, fall steps left out: a crouch (the
+    # session-3 pronk) shows here
     base_height_mean: float | None = None
     base_height_p10: float | None = None
     gait: dict | None = None  # majority gait class and mean stride_hz, duty, errors over episodes
@@ -184,7 +185,8 @@ def evaluate(policy: Policy, env: Any, key: jax.Array, spec: Any = None, task: A
     report = EvalReport(episodes=n_episodes, episode_s=T * dt, falls=int(term.sum()),
                         fall_free_episodes=int((term.sum(axis=0) == 0).sum()), mean_forward_speed=mean_v,
                         commanded_speed=cmd_v, speed_error=float(err), mean_lateral_speed=float(vel[..., 1].mean()))
-    height = np.asarray(rs.base_height)[skip:]
+    standing = term[skip:] == 0
+    height = np.asarray(rs.base_height)[skip:][standing] if standing.any() else np.asarray(rs.base_height)[skip:]
     report.base_height_mean, report.base_height_p10 = float(height.mean()), float(np.percentile(height, 10))
     if spec is not None:
         _gait_summary(rs, skip, dt, spec, report)

@@ -14,7 +14,8 @@ Terms (positive scale = reward, negative = penalty):
 - tracking_lin_vel / tracking_ang_vel: exp(-err^2 / sigma) on the commanded body velocity and
   yaw rate (s.command, which the env sets from the task). sigma is 0.25 for the yaw rate and for
   commands of 0.6 m/s and up; below, the velocity sigma shrinks with the square of the command
-  (`lin_tracking_sigma`), so standing still keeps the same 24 % of the term at every speed.
+  speed read from s.command (`lin_tracking_sigma`; floor 0.15 m/s), so standing still keeps 24 %
+  of the term at any command from 0.15 to 0.6 m/s.
 - gait_contact: agreement of the foot contacts with the gait clock's desired contact
   (phase_contact_target: per-foot phase = (s.gait_phase + offset) mod 1, stance while < duty,
   normal-CDF edges with kappa 0.07 as in Walk These Ways).
@@ -95,7 +96,8 @@ FLIGHT_CHANGES = dict(lin_vel_z=0.0, base_height=-2.0, gait_contact=2.5, gait_sw
 
 
 def lin_tracking_sigma(forward_speed: float) -> float:
-    """Velocity-tracking sigma, (m/s)^2, for a commanded forward speed."""
+    """Velocity-tracking sigma, (m/s)^2, for a commanded speed: what the template's code computes
+    from s.command at every step (kept here for tests and tables)."""
     speed = max(abs(float(forward_speed)), TRACKING_SIGMA_MIN_SPEED)
     return TRACKING_SIGMA * min(1.0, (speed / TRACKING_SIGMA_SPEED) ** 2)
 
@@ -115,7 +117,7 @@ def default_weights(spec: GaitSpec) -> RewardWeights:
 
 # Python (reward format) expression of each unscaled term, [N]. `desired` and `contact` are [N, 4].
 _TERM_CODE = {
-    "tracking_lin_vel": "exp_kernel(jnp.sum(jnp.square(s.command[:, :2] - s.base_lin_vel[:, :2]), axis=-1), LIN_TRACKING_SIGMA)",
+    "tracking_lin_vel": "exp_kernel(jnp.sum(jnp.square(s.command[:, :2] - s.base_lin_vel[:, :2]), axis=-1), lin_sigma)",
     "tracking_ang_vel": "exp_kernel(jnp.square(s.command[:, 2] - s.base_ang_vel[:, 2]), TRACKING_SIGMA)",
     "gait_contact": "jnp.mean(desired * contact + (1.0 - desired) * (1.0 - contact), axis=-1)",
     "gait_swing_force": "jnp.mean((1.0 - desired) * (1.0 - jnp.exp(-jnp.square(s.foot_force) / FORCE_SIGMA)), axis=-1)",
@@ -182,8 +184,9 @@ def reward_source(spec: GaitSpec, weights: RewardWeights | None = None) -> str:
         f"DUTY = {_num(spec.duty)}  # stance fraction of each foot's cycle",
         f"TARGET_HEIGHT = {_num(spec.base_height)}  # m",
         f"CLEARANCE = {_num(spec.foot_clearance)}  # peak swing-foot height, m",
-        f"LIN_TRACKING_SIGMA = {_num(lin_tracking_sigma(spec.forward_speed))}  # (m/s)^2, tighter for slow commands",
-        f"TRACKING_SIGMA = {_num(TRACKING_SIGMA)}  # (rad/s)^2, yaw rate",
+        f"TRACKING_SIGMA = {_num(TRACKING_SIGMA)}  # (m/s)^2 at >= SIGMA_SPEED, and (rad/s)^2 for the yaw rate",
+        f"SIGMA_SPEED = {_num(TRACKING_SIGMA_SPEED)}  # m/s; slower commands get a tighter velocity sigma",
+        f"SIGMA_MIN_SPEED = {_num(TRACKING_SIGMA_MIN_SPEED)}  # m/s",
         f"FORCE_SIGMA = {_num(FORCE_SIGMA)}  # N^2",
         f"FOOT_VEL_SIGMA = {_num(FOOT_VEL_SIGMA)}  # (m/s)^2",
         f"SOFT_LIMIT = {_num(SOFT_LIMIT)}",
@@ -202,6 +205,10 @@ def reward_source(spec: GaitSpec, weights: RewardWeights | None = None) -> str:
         body.append("contact = s.foot_contact.astype(jnp.float32)  # [N, 4]")
     if "feet_clearance" in uses:
         body.append("swing_height = swing_height_target(s.gait_phase, GAIT_OFFSETS, DUTY, CLEARANCE)  # [N, 4]")
+    if "tracking_lin_vel" in uses:
+        body.append("# the velocity sigma follows the command: a flat kernel would barely tell 0.2 from 0.3 m/s")
+        body.append("speed = jnp.maximum(jnp.sqrt(jnp.sum(jnp.square(s.command[:, :2]), axis=-1)), SIGMA_MIN_SPEED)")
+        body.append("lin_sigma = TRACKING_SIGMA * jnp.minimum(1.0, jnp.square(speed / SIGMA_SPEED))  # [N]")
     if "joint_limits" in uses:
         body.append("joint_mid = 0.5 * (s.joint_lower + s.joint_upper)")
         body.append("joint_half_range = 0.5 * SOFT_LIMIT * (s.joint_upper - s.joint_lower)")
