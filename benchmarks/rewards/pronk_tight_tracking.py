@@ -2,9 +2,10 @@
 
 Variant for benchmarks/ppo_gait.py (label pronk_tight), measured from scratch on an H200 beside the
 plain pronk (benchmarks/RESULTS.md): 0.29 m/s for 0.3 where the template's exp(-err^2 / 0.25) ran
-0.24. The built-in template now scales the velocity sigma the same way (templates.lin_tracking_sigma),
-so this file computes what `reward_source(GaitSpec.for_gait("pronk"))` does
-(tests/test_reference_rewards.py); it stays as the source of that measurement.
+0.24. The built-in template now scales the velocity sigma the same way, from the command at each
+step (templates.lin_tracking_sigma), so under the pronk's 0.3 m/s command this file computes what
+`reward_source(GaitSpec.for_gait("pronk"))` does (tests/test_reference_rewards.py); it stays as
+the source of that measurement.
 Here the velocity sigma is 0.25 * (0.3 / 0.6)^2 = 0.0625, so the tracking term keeps 92.5 % at
 0.23 m/s and 24 % standing still.
 """
