@@ -22,7 +22,9 @@ Investigating a low rho (issue 6): `--tag T` writes the offline stage and its re
 offline_T.json / report_T.json, so offline variants (`--iql-beta`, `--iql-steps`) share one
 online stage; `--phase1-mix` builds the dataset from the demo gait and two other gaits' phase
 offsets (a more varied behaviour policy; use its own --out and `--online-from` the first one's).
-Every offline stage records `action_spread`: how far its K IQL policies' actions are apart.
+Every offline stage records `action_spread` (how far its K IQL policies' actions are apart) and
+`reward_agreement` (each reward's rank agreement with a judge proxy on the dataset, no IQL), and
+the report ranks by both.
 """
 
 from __future__ import annotations
@@ -252,6 +254,10 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
     a = [off["scores"][i] for i in ids]
     b = [on["scores"][i] for i in ids]
     agree = iql.rank_agreement(ids, a, b)
+    # A second offline predictor that needs no IQL: each reward's agreement with the judge on the data.
+    rho = ((off.get("phase2") or {}).get("reward_agreement") or {}).get("rho") or {}
+    by_agreement = (iql.rank_agreement(ids, [rho[i] for i in ids], b)
+                    if ids and all(rho.get(i) is not None for i in ids) else None)
     p2 = off["phase2"]["timings"]
     return dict(experiment="offline_vs_online_ranking", device=str(jax.devices()[0].device_kind), gait=spec.name,
                 candidates=ids, offline_scores=dict(zip(ids, a)), online_scores=dict(zip(ids, b)), **agree,
@@ -259,7 +265,8 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
                 online_ppo_train_s_all_candidates=on["train_wall_s"], online_iterations=on["iterations"],
                 dataset_transitions=off["dataset_transitions"], tag=args.tag, iql_beta=off.get("iql_beta"),
                 iql_steps=off.get("iql_steps"), phase1_candidates=off.get("phase1_candidates"),
-                action_spread_ratio=(off.get("action_spread") or {}).get("ratio"), tiny=bool(args.tiny))
+                action_spread_ratio=(off.get("action_spread") or {}).get("ratio"),
+                reward_agreement=rho or None, reward_agreement_vs_online=by_agreement, tiny=bool(args.tiny))
 
 
 def _check_same_settings(name: str, done: dict, path: str, args, s: Settings, spec: GaitSpec) -> None:

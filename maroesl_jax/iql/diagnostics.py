@@ -1,4 +1,4 @@
-"""Is phase 2 choosing between different policies?
+"""Is phase 2 choosing between different policies, and do the rewards agree with the judge?
 
 All K IQL actors are fit to the same dataset. Where the relabeled rewards barely change the
 advantage weights, every actor clones the behaviour policy and the judge ranks K copies of one
@@ -60,3 +60,69 @@ def spread_note(spread: dict) -> str:
             "the judge is ranking near copies, and the ranking says little about the rewards. A more varied "
             "phase-1 dataset (candidates of other gaits or weights) or a higher IQLConfig.beta may let the "
             "rewards tell the policies apart.")
+
+
+# --- does each candidate reward prefer what the judge prefers, on the behaviour already seen? ------
+
+SHIFTS = 20  # global clock shifts tried when matching contacts to the demo's pattern
+EPISODE_S = 10.0  # s, the phase-2 evaluation's episode: what "fall rate" is counted per
+
+
+def judge_proxy(dataset, spec, group: np.ndarray, n_groups: int) -> dict[str, np.ndarray]:
+    """Per group of transitions, a judge-like score in [0, 1] from the stored RewardStates.
+
+    gait: agreement of the foot contacts with the demo spec's stance pattern on the env clock,
+    at the best global clock shift (a trot half a cycle off the clock is still a trot), mapped so
+    that chance (0.5) is 0; speed: exp(-((v - v_cmd) / tol)^2), tol = max(0.25, v_cmd / 2), as the
+    offline judge; fall_rate: falls per 10 s of env time (the phase-2 evaluation's episode).
+    total = (0.6 gait + 0.4 speed) x (1 - 0.9 min(1, fall_rate)), the judge's weights and fall gate
+    folded onto what a short segment of behaviour shows.
+    """
+    rs = dataset.reward_state
+    phase = np.asarray(rs.gait_phase, np.float64).reshape(-1)
+    contact = np.asarray(rs.foot_contact).astype(bool)
+    offsets, duty = np.asarray(spec.offsets, np.float64), float(spec.duty)
+    count = np.maximum(np.bincount(group, minlength=n_groups), 1)
+    agree = np.zeros((SHIFTS, n_groups))
+    for i in range(SHIFTS):
+        desired = np.mod(phase[:, None] + offsets[None, :] + i / SHIFTS, 1.0) < duty
+        agree[i] = np.bincount(group, weights=(desired == contact).mean(axis=1), minlength=n_groups) / count
+    gait = np.clip((agree.max(axis=0) - 0.5) / 0.5, 0.0, 1.0)
+    v = np.bincount(group, weights=np.asarray(rs.base_lin_vel)[:, 0], minlength=n_groups) / count
+    v_cmd = np.bincount(group, weights=np.asarray(rs.command)[:, 0], minlength=n_groups) / count
+    tol = np.maximum(0.25, 0.5 * np.abs(v_cmd))
+    speed = np.exp(-(((v - v_cmd) / tol) ** 2))
+    falls = np.bincount(group, weights=np.asarray(dataset.terminated, np.float64), minlength=n_groups)
+    env_s = np.bincount(group, weights=np.asarray(rs.dt, np.float64).reshape(-1), minlength=n_groups)
+    fall_rate = falls / np.maximum(env_s / EPISODE_S, 1e-9)
+    total = (0.6 * gait + 0.4 * speed) * (1.0 - 0.9 * np.minimum(fall_rate, 1.0))
+    return dict(gait=gait, speed=speed, fall_rate=fall_rate, total=total)
+
+
+def reward_judge_agreement(dataset, rewards: np.ndarray, spec, candidate_ids: Sequence[str]) -> dict:
+    """Spearman's rho, per candidate, between its mean relabeled reward and `judge_proxy` over
+    groups of the dataset (one group per phase-1 run, candidate and PPO iteration, so the groups
+    span early clumsy and late skilled behaviour).
+
+    A reward that pays most where the judge's numbers are best scores near 1; one that pays for
+    another gait or ignores the speed scores lower. It needs no training, and it measures the
+    rewards on the data phase 2 has, not on behaviour the data does not hold.
+    """
+    from maroesl_jax.iql.evaluate import spearman_rho
+
+    keys = np.stack([np.asarray(dataset.source_id), np.asarray(dataset.candidate_id), np.asarray(dataset.iteration)], 1)
+    _, group = np.unique(keys, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    n_groups = int(group.max()) + 1 if group.size else 0
+    rewards = np.asarray(rewards, np.float64).reshape(len(candidate_ids), -1)
+    if n_groups < 3:
+        return dict(groups=n_groups, rho={c: None for c in candidate_ids},
+                    note="fewer than 3 groups of transitions: no agreement measured")
+    total = judge_proxy(dataset, spec, group, n_groups)["total"]
+    count = np.maximum(np.bincount(group, minlength=n_groups), 1)
+    rho = {}
+    for cid, r in zip(candidate_ids, rewards):
+        mean_r = np.bincount(group, weights=r, minlength=n_groups) / count
+        value = spearman_rho(mean_r, total)
+        rho[str(cid)] = None if not np.isfinite(value) else float(value)
+    return dict(groups=n_groups, rho=rho, proxy_range=[float(total.min()), float(total.max())])

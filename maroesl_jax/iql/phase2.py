@@ -25,7 +25,7 @@ from maroesl_jax.design.types import Judge
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import DataStats, make_device_data, relabel_rewards
-from maroesl_jax.iql.diagnostics import action_spread, spread_note
+from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
 from maroesl_jax.iql.evaluate import EvalConfig, OfflineEvaluation, evaluate_policies
 from maroesl_jax.iql.learner import IQLLearner, IQLResult, make_learner, train
 from maroesl_jax.ppo.dataset import Dataset
@@ -38,8 +38,9 @@ class Phase2Result:
     result: IQLResult
     stats: DataStats
     evaluation: OfflineEvaluation
-    timings: dict[str, float]  # relabel_s, data_s, train_s, eval_s, total_s
+    timings: dict[str, float]  # relabel_s, data_s, train_s, eval_s, agreement_s, total_s
     action_spread: dict | None = None  # diagnostics.action_spread: are the K policies near copies?
+    reward_agreement: dict | None = None  # diagnostics.reward_judge_agreement: rewards vs judge on the data
 
     @property
     def best_index(self) -> int:
@@ -61,7 +62,8 @@ class Phase2Result:
                     iql_steps=self.result.steps, iql_steps_per_s=self.result.steps_per_s,
                     iql_first_chunk_s=self.result.first_chunk_s, iql_stopped=self.result.stopped,
                     iql_final_metrics=self.result.final_metrics(), data=self.stats.to_dict(),
-                    evaluation=self.evaluation.to_dict(), action_spread=self.action_spread)
+                    evaluation=self.evaluation.to_dict(), action_spread=self.action_spread,
+                    reward_agreement=self.reward_agreement)
 
 
 def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any, key: jax.Array, spec: GaitSpec, *,
@@ -103,12 +105,18 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
     evaluation = evaluate_policies(policies, env, e_key, spec, candidate_ids=ids, judge=judge, cfg=eval_cfg,
                                    env_spec=env_spec, task=task, out_dir=out_dir, demo=demo)
     t4 = time.perf_counter()
-    timings = dict(relabel_s=t1 - t0, data_s=t2 - t1, train_s=t3 - t2, eval_s=t4 - t3, total_s=t4 - t0)
+    agreement = reward_judge_agreement(dataset, rewards, spec, ids)  # host NumPy, no training
+    t5 = time.perf_counter()
+    timings = dict(relabel_s=t1 - t0, data_s=t2 - t1, train_s=t3 - t2, eval_s=t4 - t3, agreement_s=t5 - t4,
+                   total_s=t5 - t0)
     p2 = Phase2Result(candidate_ids=ids, learner=learner, result=result, stats=stats, evaluation=evaluation,
-                      timings=timings, action_spread=spread)
+                      timings=timings, action_spread=spread, reward_agreement=agreement)
     if progress:
         print(f"[iql] phase 2: {k} candidates in {timings['total_s']:.1f} s (train {timings['train_s']:.1f} s, "
               f"eval {timings['eval_s']:.1f} s); order {evaluation.order}", file=sys.stderr, flush=True)
+        rho = ", ".join(f"{c} {r:+.2f}" if r is not None else f"{c} -" for c, r in agreement["rho"].items())
+        print(f"[iql] reward vs judge on the dataset (Spearman over {agreement['groups']} groups): {rho}",
+              file=sys.stderr, flush=True)
         if spread_note(spread):
             print(f"[iql] note: {spread_note(spread)}", file=sys.stderr, flush=True)
     if out_dir:
