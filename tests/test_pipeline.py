@@ -54,6 +54,8 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
         assert (out / "stages" / f"{stage}.json").exists(), stage
     # The judge compared the fine-tune with the best phase-1 policy; the better one is final.
     summary = json.loads((out / "summary.json").read_text())
+    p2 = summary["phase2"][0]  # phase 2's diagnostics, one value per candidate
+    assert set(p2["reward_agreement"]) == set(p2["scores"]) and p2["action_spread_ratio"] >= 0.0
     pick = json.loads((out / "stages" / "phase3_pick.json").read_text())
     tuned, start = sorted(pick["scores"], key=lambda i: not i.startswith("finetuned-"))
     want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"

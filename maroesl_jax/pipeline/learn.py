@@ -490,6 +490,7 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     _say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best}")
     return dict(best_id=best, best_score=float(scores[best]), scores=scores, timings=p2.timings,
                 iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
+                action_spread_ratio=p2.action_spread["ratio"], reward_agreement=p2.reward_agreement["rho"],
                 task_spec=task_spec.to_dict())
 
 
