@@ -83,7 +83,7 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert final["episodes"] == 2 and 0 <= final["falls"] <= 2
     html = (out / "report.html").read_text()
     for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
-                   "phase 3", "data:image/png;base64"):
+                   "phase 3", "data:image/png;base64", "trunk height mean / p10 (m)</td><td>0."):
         assert needle in html, needle
     assert "prefers the trot reference" in html
     # The live view names each stage, and once a judge has scored, the best candidate so far.

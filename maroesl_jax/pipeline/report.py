@@ -127,7 +127,10 @@ def render_report(root: str | Path) -> str:
                  ("gait class (majority)", gait.get("majority_class")), ("demo gait", spec.get("name")),
                  ("stride frequency (Hz)", gait.get("stride_hz")), ("demo stride (Hz)", spec.get("stride_hz")),
                  ("duty factor", gait.get("duty")), ("phase-offset error (cycles)", final.get("phase_offset_error")),
-                 ("gait-match score (0-1)", final.get("gait_score")), ("keypoint DTW to demo", final.get("dtw")),
+                 ("gait-match score (0-1)", final.get("gait_score")),
+                 ("trunk height mean / p10 (m)",
+                  f"{_fmt(final.get('base_height_mean'))} / {_fmt(final.get('base_height_p10'))}"),
+                 ("keypoint DTW to demo", final.get("dtw")),
                  ("DTW note", final.get("dtw_note")), ("final policy", summary.get("final_pick_note"))]
         metrics_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
     status = "finished" if summary else "in progress (rerun the same command to continue)"
