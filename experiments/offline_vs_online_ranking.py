@@ -80,11 +80,13 @@ def phase1_mixed_candidates(spec: GaitSpec) -> list[dict]:
               for g in others)]
 
 
+def _phase1_for(args, s: "Settings", spec: GaitSpec) -> list[dict]:
+    """The phase-1 candidates these arguments ask for."""
+    return (phase1_mixed_candidates if args.phase1_mix else phase1_candidates)(spec)[:s.n_phase1]
+
+
 def ranking_candidates(spec: GaitSpec) -> list[dict]:
     """New candidates, ordered so that the first 6 already span good to poor."""
-    def other_gait(name):
-        return _other_gait(spec, name)
-
     return [
         dict(id="balanced", why="good: gait and tracking slightly up", spec=spec,
              weights=_w(gait_contact=2.0, tracking_lin_vel=1.2)),
@@ -92,7 +94,7 @@ def ranking_candidates(spec: GaitSpec) -> list[dict]:
              weights=_w(gait_contact=0.3, gait_swing_force=-0.2, gait_stance_vel=-0.2)),
         dict(id="no_gait_terms", why="poor: no contact-schedule or clearance terms", spec=spec,
              weights=_w(gait_contact=0.0, gait_swing_force=0.0, gait_stance_vel=0.0, feet_clearance=0.0)),
-        dict(id="pace_offsets", why="poor: a pace's phase offsets for a trot demo", spec=other_gait("pace"),
+        dict(id="pace_offsets", why="poor: a pace's phase offsets for a trot demo", spec=_other_gait(spec, "pace"),
              weights=DEFAULT_WEIGHTS),
         dict(id="no_tracking", why="poor: no velocity tracking", spec=spec,
              weights=_w(tracking_lin_vel=0.0, tracking_ang_vel=0.0)),
@@ -100,7 +102,7 @@ def ranking_candidates(spec: GaitSpec) -> list[dict]:
              weights=_w(action_rate=-0.2, torques=-4e-3, orientation=-100.0, lin_vel_z=-40.0)),
         dict(id="gait_strong", why="good: gait terms doubled, clearance up", spec=spec,
              weights=_w(gait_contact=3.0, gait_swing_force=-2.0, gait_stance_vel=-2.0, feet_clearance=-30.0)),
-        dict(id="bound_offsets", why="poor: a bound's phase offsets for a trot demo", spec=other_gait("bound"),
+        dict(id="bound_offsets", why="poor: a bound's phase offsets for a trot demo", spec=_other_gait(spec, "bound"),
              weights=DEFAULT_WEIGHTS),
     ]
 
@@ -180,7 +182,7 @@ def _read(path: str):
 def stage_phase1(args, s: Settings, env, spec, out: str) -> dict:
     from maroesl_jax.env import go2
 
-    cands = (phase1_mixed_candidates if args.phase1_mix else phase1_candidates)(spec)[:s.n_phase1]
+    cands = _phase1_for(args, s, spec)
     fns = compile_candidates(cands)
     trainer = ppo.make_train(s.phase1_ppo, env, fns, go2)
     t0 = time.perf_counter()
@@ -218,8 +220,7 @@ def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
     p1_ids = [c["id"] for c in _read(p1_json)["candidates"]] if os.path.exists(p1_json) else None
     return dict(candidates=describe(cands), dataset_transitions=len(ds), iql_beta=s.iql.beta,
                 iql_steps=s.iql.num_steps, phase1_candidates=p1_ids, phase2=p2.to_dict(),
-                scores=p2.evaluation.scores(), best_id=ids[best], action_spread=p2.action_spread,
-                warm_start=os.path.join(offline_dir, "warm_start"))
+                scores=p2.evaluation.scores(), best_id=ids[best], warm_start=os.path.join(offline_dir, "warm_start"))
 
 
 def stage_online(args, s: Settings, env, spec, out: str) -> dict:
@@ -254,8 +255,9 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
     a = [off["scores"][i] for i in ids]
     b = [on["scores"][i] for i in ids]
     agree = iql.rank_agreement(ids, a, b)
+    p2_off = off.get("phase2") or {}
     # A second offline predictor that needs no IQL: each reward's agreement with the judge on the data.
-    rho = ((off.get("phase2") or {}).get("reward_agreement") or {}).get("rho") or {}
+    rho = (p2_off.get("reward_agreement") or {}).get("rho") or {}
     by_agreement = (iql.rank_agreement(ids, [rho[i] for i in ids], b)
                     if ids and all(rho.get(i) is not None for i in ids) else None)
     p2 = off["phase2"]["timings"]
@@ -265,7 +267,7 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
                 online_ppo_train_s_all_candidates=on["train_wall_s"], online_iterations=on["iterations"],
                 dataset_transitions=off["dataset_transitions"], tag=args.tag, iql_beta=off.get("iql_beta"),
                 iql_steps=off.get("iql_steps"), phase1_candidates=off.get("phase1_candidates"),
-                action_spread_ratio=(off.get("action_spread") or {}).get("ratio"),
+                action_spread_ratio=(p2_off.get("action_spread") or {}).get("ratio"),
                 reward_agreement=rho or None, reward_agreement_vs_online=by_agreement, tiny=bool(args.tiny))
 
 
@@ -273,8 +275,8 @@ def _check_same_settings(name: str, done: dict, path: str, args, s: Settings, sp
     """A finished stage is reused only if it was made with the settings asked for now."""
     wanted = {}
     if name == "phase1":
-        cands = (phase1_mixed_candidates if args.phase1_mix else phase1_candidates)(spec)[:s.n_phase1]
-        wanted["candidates"] = ([c["id"] for c in cands], [c["id"] for c in done.get("candidates", [])])
+        wanted["candidates"] = ([c["id"] for c in _phase1_for(args, s, spec)],
+                                [c["id"] for c in done.get("candidates", [])])
     elif name == "offline":
         wanted["iql_beta"] = (s.iql.beta, done.get("iql_beta", s.iql.beta))
         wanted["iql_steps"] = (s.iql.num_steps, done.get("iql_steps", s.iql.num_steps))

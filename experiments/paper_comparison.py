@@ -33,12 +33,11 @@ def _minutes(summary: dict) -> float:
 
 
 def _phase_minutes(summary: dict) -> dict[str, float]:
-    from maroesl_jax.pipeline.report import PHASES
+    from maroesl_jax.pipeline.report import phase_of
 
     out: dict[str, float] = {}
     for stage, seconds in summary.get("stage_times", {}).items():
-        phase = next((k for k, _ in PHASES if stage.startswith(k)), stage)
-        out[phase] = out.get(phase, 0.0) + seconds / 60.0
+        out[phase_of(stage)] = out.get(phase_of(stage), 0.0) + seconds / 60.0
     return out
 
 

@@ -15,6 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
+from maroesl_jax.iql.evaluate import spearman_rho
 from maroesl_jax.ppo.networks import Policy, policy_action
 
 # Below this ratio of candidate spread to dataset spread the ranking compares near copies.
@@ -68,6 +69,14 @@ SHIFTS = 20  # global clock shifts tried when matching contacts to the demo's pa
 EPISODE_S = 10.0  # s, the phase-2 evaluation's episode: what "fall rate" is counted per
 
 
+def _group_mean(values, group: np.ndarray, count: np.ndarray) -> np.ndarray:
+    return np.bincount(group, weights=np.asarray(values, np.float64).reshape(-1), minlength=len(count)) / count
+
+
+def _group_counts(group: np.ndarray, n_groups: int) -> np.ndarray:
+    return np.maximum(np.bincount(group, minlength=n_groups), 1)
+
+
 def judge_proxy(dataset, spec, group: np.ndarray, n_groups: int) -> dict[str, np.ndarray]:
     """Per group of transitions, a judge-like score in [0, 1] from the stored RewardStates.
 
@@ -82,19 +91,19 @@ def judge_proxy(dataset, spec, group: np.ndarray, n_groups: int) -> dict[str, np
     phase = np.asarray(rs.gait_phase, np.float64).reshape(-1)
     contact = np.asarray(rs.foot_contact).astype(bool)
     offsets, duty = np.asarray(spec.offsets, np.float64), float(spec.duty)
-    count = np.maximum(np.bincount(group, minlength=n_groups), 1)
+    count = _group_counts(group, n_groups)
     agree = np.zeros((SHIFTS, n_groups))
     for i in range(SHIFTS):
         desired = np.mod(phase[:, None] + offsets[None, :] + i / SHIFTS, 1.0) < duty
-        agree[i] = np.bincount(group, weights=(desired == contact).mean(axis=1), minlength=n_groups) / count
+        agree[i] = _group_mean((desired == contact).mean(axis=1), group, count)
     gait = np.clip((agree.max(axis=0) - 0.5) / 0.5, 0.0, 1.0)
-    v = np.bincount(group, weights=np.asarray(rs.base_lin_vel)[:, 0], minlength=n_groups) / count
-    v_cmd = np.bincount(group, weights=np.asarray(rs.command)[:, 0], minlength=n_groups) / count
+    v = _group_mean(np.asarray(rs.base_lin_vel)[:, 0], group, count)
+    v_cmd = _group_mean(np.asarray(rs.command)[:, 0], group, count)
     tol = np.maximum(0.25, 0.5 * np.abs(v_cmd))
     speed = np.exp(-(((v - v_cmd) / tol) ** 2))
-    falls = np.bincount(group, weights=np.asarray(dataset.terminated, np.float64), minlength=n_groups)
-    env_s = np.bincount(group, weights=np.asarray(rs.dt, np.float64).reshape(-1), minlength=n_groups)
-    fall_rate = falls / np.maximum(env_s / EPISODE_S, 1e-9)
+    # falls per EPISODE_S of env time = mean termination per row x rows per episode
+    fall_rate = _group_mean(dataset.terminated, group, count) / np.maximum(
+        _group_mean(rs.dt, group, count) / EPISODE_S, 1e-9)
     total = (0.6 * gait + 0.4 * speed) * (1.0 - 0.9 * np.minimum(fall_rate, 1.0))
     return dict(gait=gait, speed=speed, fall_rate=fall_rate, total=total)
 
@@ -108,8 +117,6 @@ def reward_judge_agreement(dataset, rewards: np.ndarray, spec, candidate_ids: Se
     another gait or ignores the speed scores lower. It needs no training, and it measures the
     rewards on the data phase 2 has, not on behaviour the data does not hold.
     """
-    from maroesl_jax.iql.evaluate import spearman_rho
-
     keys = np.stack([np.asarray(dataset.source_id), np.asarray(dataset.candidate_id), np.asarray(dataset.iteration)], 1)
     _, group = np.unique(keys, axis=0, return_inverse=True)
     group = group.reshape(-1)
@@ -119,10 +126,9 @@ def reward_judge_agreement(dataset, rewards: np.ndarray, spec, candidate_ids: Se
         return dict(groups=n_groups, rho={c: None for c in candidate_ids},
                     note="fewer than 3 groups of transitions: no agreement measured")
     total = judge_proxy(dataset, spec, group, n_groups)["total"]
-    count = np.maximum(np.bincount(group, minlength=n_groups), 1)
+    count = _group_counts(group, n_groups)
     rho = {}
     for cid, r in zip(candidate_ids, rewards):
-        mean_r = np.bincount(group, weights=r, minlength=n_groups) / count
-        value = spearman_rho(mean_r, total)
+        value = spearman_rho(_group_mean(r, group, count), total)
         rho[str(cid)] = None if not np.isfinite(value) else float(value)
     return dict(groups=n_groups, rho=rho, proxy_range=[float(total.min()), float(total.max())])

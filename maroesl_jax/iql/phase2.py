@@ -117,8 +117,9 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
         rho = ", ".join(f"{c} {r:+.2f}" if r is not None else f"{c} -" for c, r in agreement["rho"].items())
         print(f"[iql] reward vs judge on the dataset (Spearman over {agreement['groups']} groups): {rho}",
               file=sys.stderr, flush=True)
-        if spread_note(spread):
-            print(f"[iql] note: {spread_note(spread)}", file=sys.stderr, flush=True)
+        note = spread_note(spread)
+        if note:
+            print(f"[iql] note: {note}", file=sys.stderr, flush=True)
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "phase2.json"), "w") as f:

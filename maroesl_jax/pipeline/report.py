@@ -49,14 +49,17 @@ def _fmt(x, nd: int = 3) -> str:
     return html.escape(str(x))
 
 
+def phase_of(stage: str) -> str:
+    """The PHASES key a stage name belongs to (the name itself when none matches)."""
+    return next((k for k, _ in PHASES if stage.startswith(k)), stage)
+
+
 def phase_times(root: Path) -> dict[str, float]:
     """Summed stage wall time per phase (seconds)."""
     out: dict[str, float] = {}
     for p in sorted((root / "stages").glob("*.json")):
-        wall = float(json.loads(p.read_text()).get("wall_s", 0.0))
-        name = p.stem
-        phase = next((k for k, _ in PHASES if name.startswith(k)), name)
-        out[phase] = out.get(phase, 0.0) + wall
+        phase = phase_of(p.stem)
+        out[phase] = out.get(phase, 0.0) + float(json.loads(p.read_text()).get("wall_s", 0.0))
     return out
 
 

@@ -185,8 +185,8 @@ def evaluate(policy: Policy, env: Any, key: jax.Array, spec: Any = None, task: A
     report = EvalReport(episodes=n_episodes, episode_s=T * dt, falls=int(term.sum()),
                         fall_free_episodes=int((term.sum(axis=0) == 0).sum()), mean_forward_speed=mean_v,
                         commanded_speed=cmd_v, speed_error=float(err), mean_lateral_speed=float(vel[..., 1].mean()))
-    standing = term[skip:] == 0
-    height = np.asarray(rs.base_height)[skip:][standing] if standing.any() else np.asarray(rs.base_height)[skip:]
+    height, standing = np.asarray(rs.base_height)[skip:], term[skip:] == 0
+    height = height[standing] if standing.any() else height
     report.base_height_mean, report.base_height_p10 = float(height.mean()), float(np.percentile(height, 10))
     if spec is not None:
         _gait_summary(rs, skip, dt, spec, report)
