@@ -7,16 +7,15 @@
 Parts (each prints one JSON line; a last line sums up):
 1. iql: the default IQLConfig learner (PPO-sized actor and V, 2 x 256 twin Q, batch 256) on a
    synthetic Go2-sized dataset (obs 47, privileged obs 81, action 12) held on the device; one
-   compile chunk, then timed chunks. steps_per_s counts lockstep steps (each updates all K
-   learners); candidate_steps_per_s = K * steps_per_s.
-2. relabel + data: the reward issue's one-call relabel of K built-in template rewards on
-   random RewardStates, and make_device_data (normalizers, reward scales, upload), measured on
-   min(transitions, --prep-rows) rows and scaled linearly to --transitions.
-3. eval: the phase-2 evaluation loop (rollout, gait metrics, frames, judge) of K policies in
-   the Go2 env at the default EvalConfig.
-4. ppo: one phase-1 PPO candidate (default PPOConfig, trot template reward) on the same card:
+   compile chunk, then timed chunks, for each K and each --unroll (IQLConfig.scan_unroll).
+   steps_per_s counts lockstep steps (each updates all K learners); candidate_steps_per_s =
+   K * steps_per_s.
+2. phase2: `run_phase2` end to end, as `learn` calls it, for K = max(--k) at the default
+   IQLConfig (with the fastest unroll of part 1) on a synthetic dataset of --transitions rows:
+   relabel of K built-in template rewards, device data, IQL with its compile, rollouts + gait
+   metrics + judge at the default EvalConfig, the reward-judge agreement. Measured, not summed.
+3. ppo: one phase-1 PPO candidate (default PPOConfig, trot template reward) on the same card:
    the compile chunk, then timed chunks; time per iteration x num_iterations.
-Phase-2 time = relabel + data + IQL compile + num_steps / steps_per_s + eval, for K = max(--k).
 Target: phase 2 for 8 candidates < one PPO candidate.
 """
 
@@ -108,47 +107,28 @@ def synthetic_dataset(n: int, obs: int, priv: int, act: int):
                    iteration=np.zeros(n, np.int32), source_id=np.zeros(n, np.int32))
 
 
-def bench_prep(k: int, cfg, n_target: int, rows: int, obs: int, priv: int, act: int) -> dict:
-    from maroesl_jax.iql.data import make_device_data, relabel_rewards
-
-    t0 = time.perf_counter()
-    fns = template_rewards(k)
-    compile_s = time.perf_counter() - t0
-    ds = synthetic_dataset(rows, obs, priv, act)
-    relabel_rewards(ds.take(slice(0, min(rows, 4096))), fns)  # compile the relabel program once
-    t0 = time.perf_counter()
-    rewards = relabel_rewards(ds, fns)
-    relabel_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    data, _ = make_device_data(ds, rewards, cfg)
-    jax.block_until_ready(data)
-    data_s = time.perf_counter() - t0
-    scale = n_target / rows
-    return dict(bench="iql_throughput", part="relabel_and_data", device=_device(), K=k, rows_measured=rows,
-                transitions=n_target, reward_compile_s=compile_s, relabel_s_measured=relabel_s,
-                data_s_measured=data_s, relabel_s=relabel_s * scale, data_s=data_s * scale,
-                note="relabel/data times scaled linearly from rows_measured to transitions; reward compiles "
-                     "belong to the design step and are not counted in phase 2")
-
-
-def bench_eval(k: int, eval_cfg, net, episode_length: int) -> dict:
+def bench_phase2(k: int, cfg, n: int, eval_cfg, episode_length: int, obs: int, priv: int, act: int) -> dict:
+    """Phase 2 as `learn` runs it (`run_phase2`: relabel, device data, IQL, rollouts + judge, the
+    reward-judge agreement), timed end to end on a synthetic dataset of n transitions. The
+    reward compiles belong to the design step and are done before the clock starts."""
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams
     from maroesl_jax.gait import GaitSpec
-    from maroesl_jax.iql.evaluate import evaluate_policies
-    from maroesl_jax.ppo.networks import make_policy
+    from maroesl_jax.iql.phase2 import run_phase2
 
+    fns = template_rewards(k)
+    ds = synthetic_dataset(n, obs, priv, act)
     env = go2.make_env(EnvParams(episode_length=episode_length))
-    policies = [make_policy(net, jax.random.PRNGKey(i), go2.OBS_SIZE, go2.ACTION_SIZE) for i in range(k)]
     t0 = time.perf_counter()
-    ev = evaluate_policies(policies, env, jax.random.PRNGKey(0), GaitSpec.for_gait("trot"), cfg=eval_cfg)
+    p2 = run_phase2(ds, fns, env, jax.random.PRNGKey(0), GaitSpec.for_gait("trot"), cfg=cfg, eval_cfg=eval_cfg,
+                    progress=False)
     total = time.perf_counter() - t0
-    per = [c.wall_s for c in ev.candidates]
-    return dict(bench="iql_throughput", part="eval", device=_device(), K=k, n_envs=eval_cfg.n_envs,
-                episode_s=eval_cfg.episode_s, render=eval_cfg.render, eval_s=total,
-                first_candidate_s=per[0], later_candidate_s=float(np.mean(per[1:])) if k > 1 else None,
-                rollout_s=[c.rollout_s for c in ev.candidates], render_s=[c.render_s for c in ev.candidates],
-                notes=sorted({n for c in ev.candidates for n in c.notes}))
+    per = [c.wall_s for c in p2.evaluation.candidates]
+    return dict(bench="iql_throughput", part="phase2", device=_device(), K=k, transitions=n, num_steps=cfg.num_steps,
+                scan_unroll=cfg.scan_unroll, phase2_s=total, timings=p2.timings, iql_first_chunk_s=p2.result.first_chunk_s,
+                iql_steps_per_s=p2.result.steps_per_s, eval_first_candidate_s=per[0],
+                eval_later_candidate_s=float(np.mean(per[1:])) if k > 1 else None, render=eval_cfg.render,
+                n_envs=eval_cfg.n_envs, episode_s=eval_cfg.episode_s, peak_gpu_bytes=_peak_bytes())
 
 
 def bench_ppo(ppo_cfg, timed_chunks: int) -> dict:
@@ -186,10 +166,10 @@ def main():
     ap.add_argument("--chunk-steps", type=int, default=2000)
     ap.add_argument("--timed-chunks", type=int, default=3)
     ap.add_argument("--num-steps", type=int, default=None, help="phase-2 gradient steps (default: IQLConfig's)")
-    ap.add_argument("--prep-rows", type=int, default=1_000_000, help="rows for the relabel/data timing")
+    ap.add_argument("--unroll", type=int, nargs="+", default=[1, 4, 8],
+                    help="IQLConfig.scan_unroll values to time; phase 2 runs with the fastest")
     ap.add_argument("--ppo-timed-chunks", type=int, default=2)
-    ap.add_argument("--skip-prep", action="store_true")
-    ap.add_argument("--skip-eval", action="store_true")
+    ap.add_argument("--skip-phase2", action="store_true", help="time the gradient steps only")
     ap.add_argument("--skip-ppo", action="store_true")
     ap.add_argument("--no-render", action="store_true", help="evaluate without frame grids")
     ap.add_argument("--tiny", action="store_true", help="CPU smoke: small data, networks, envs")
@@ -209,7 +189,7 @@ def main():
     episode_length = 1000
     if args.tiny:
         args.k = sorted({min(k, 2) for k in args.k} | {1})
-        args.transitions, args.chunk_steps, args.timed_chunks, args.prep_rows = 4000, 20, 1, 2000
+        args.transitions, args.chunk_steps, args.timed_chunks = 4000, 20, 1
         args.ppo_timed_chunks = 1
         eval_cfg = EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False)
         episode_length = 100
@@ -222,46 +202,36 @@ def main():
 
     rows = {}
     for k in args.k:
-        rows[k] = bench_iql(k, cfg, args.transitions, obs, priv, act, args.timed_chunks)
-        print(json.dumps(rows[k]), flush=True)
-    prep = None
-    if not args.skip_prep:
-        prep = bench_prep(k_phase2, cfg, args.transitions, min(args.prep_rows, args.transitions), obs, priv, act)
-        print(json.dumps(prep), flush=True)
-    ev = None
-    if not args.skip_eval:
-        ev = bench_eval(k_phase2, eval_cfg, cfg.network, episode_length)
-        print(json.dumps(ev), flush=True)
+        for u in args.unroll:
+            rows[k, u] = bench_iql(k, dataclasses.replace(cfg, scan_unroll=u), args.transitions, obs, priv, act,
+                                   args.timed_chunks)
+            rows[k, u]["scan_unroll"] = u
+            print(json.dumps(rows[k, u]), flush=True)
+    best_u = min(args.unroll, key=lambda u: rows[k_phase2, u]["ms_per_step"])
+    p2 = None
+    if not args.skip_phase2:
+        p2 = bench_phase2(k_phase2, dataclasses.replace(cfg, scan_unroll=best_u), args.transitions, eval_cfg,
+                          episode_length, obs, priv, act)
+        print(json.dumps(p2), flush=True)
     ppo_row = None
     if not args.skip_ppo:
         ppo_row = bench_ppo(ppo_cfg, args.ppo_timed_chunks)
         print(json.dumps(ppo_row), flush=True)
 
-    it = rows[k_phase2]
-    train_s = it["first_chunk_s"] + (num_steps - cfg.chunk_steps) / it["steps_per_s"]
-    parts = dict(relabel_s=prep["relabel_s"] if prep else None, data_s=prep["data_s"] if prep else None,
-                 iql_train_s=train_s, eval_s=ev["eval_s"] if ev else None)
-    phase2_s = sum(v for v in parts.values() if v is not None)
-    complete = all(v is not None for v in parts.values())
-    # Without compiles: IQL at its steady rate, every candidate's evaluation at a later candidate's time.
-    warm_parts = dict(parts, iql_train_s=num_steps / it["steps_per_s"])
-    if ev is not None and ev["later_candidate_s"] is not None:
-        warm_parts["eval_s"] = k_phase2 * ev["later_candidate_s"]
-    phase2_warm_s = sum(v for v in warm_parts.values() if v is not None)
-    ppo_warm_s = ppo_row["s_per_iteration"] * ppo_cfg.num_iterations if ppo_row else None
+    it = rows[k_phase2, best_u]
+    phase2_s = p2["phase2_s"] if p2 else None
+    ppo_s = ppo_row["ppo_candidate_s"] if ppo_row else None
     summary = dict(bench="iql_throughput", part="summary", device=_device(), K=k_phase2, num_steps=num_steps,
-                   steps_per_s={str(k): r["steps_per_s"] for k, r in rows.items()},
-                   cost_k_vs_1=(rows[k_phase2]["ms_per_step"] / rows[1]["ms_per_step"]) if 1 in rows else None,
-                   phase2_parts_s=parts, phase2_s=phase2_s, phase2_complete=complete,
-                   ppo_candidate_s=ppo_row["ppo_candidate_s"] if ppo_row else None,
-                   phase2_over_ppo=(phase2_s / ppo_row["ppo_candidate_s"]) if ppo_row else None,
-                   target_met=(phase2_s < ppo_row["ppo_candidate_s"]) if (ppo_row and complete) else None,
-                   phase2_warm_s=phase2_warm_s, ppo_candidate_warm_s=ppo_warm_s,
+                   steps_per_s={f"K{k}_unroll{u}": r["steps_per_s"] for (k, u), r in rows.items()},
+                   best_unroll=best_u,
+                   cost_k_vs_1=(it["ms_per_step"] / rows[1, best_u]["ms_per_step"]) if (1, best_u) in rows else None,
+                   phase2_s=phase2_s, ppo_candidate_s=ppo_s,
+                   phase2_over_ppo=(phase2_s / ppo_s) if (p2 and ppo_row) else None,
+                   target_met=(phase2_s < ppo_s) if (p2 and ppo_row) else None,
                    # IQL steps at which phase 2 would cost exactly one PPO candidate (compiles included).
-                   breakeven_num_steps=(int((ppo_row["ppo_candidate_s"] - (phase2_s - train_s) - it["first_chunk_s"])
-                                            * it["steps_per_s"] + cfg.chunk_steps) if (ppo_row and complete) else None),
-                   iql_1M_steps_min=(1e6 / it["steps_per_s"]) / 60.0,
-                   tiny=args.tiny)
+                   breakeven_num_steps=(int(num_steps + (ppo_s - phase2_s) * it["steps_per_s"])
+                                        if (p2 and ppo_row) else None),
+                   iql_1M_steps_min=(1e6 / it["steps_per_s"]) / 60.0, tiny=args.tiny)
     if any(not math.isfinite(v) for v in summary["steps_per_s"].values()):
         summary["error"] = "non-finite timing"
     print(json.dumps(summary), flush=True)

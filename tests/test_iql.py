@@ -236,6 +236,23 @@ def test_vmapped_k3_matches_three_separate_runs(shared):
     assert float(jnp.abs(v0 - v1).max()) > 1e-3
 
 
+def test_unrolled_loop_computes_the_same_steps():
+    # scan_unroll only changes how the compiled loop is laid out, not the math.
+    base = iql.IQLConfig.tiny(num_steps=20, chunk_steps=20, batch_size=16)
+    data = synthetic_data(64, 2, seed=6)
+    keys, key = jax.random.split(jax.random.PRNGKey(3), 2), jax.random.PRNGKey(4)
+    runs = []
+    for unroll in (1, 4):
+        learner = iql.make_learner(iql.IQLConfig.tiny(num_steps=20, chunk_steps=20, batch_size=16, scan_unroll=unroll),
+                                   OBS, PRIV, ACT)
+        runs.append(iql.train(learner, data, key, states=learner.init(keys), progress=False).states)
+    for a, b in zip(jax.tree.leaves(runs[0].actor), jax.tree.leaves(runs[1].actor)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    assert int(runs[1].step[0]) == base.num_steps
+    with pytest.raises(ValueError, match="scan_unroll"):
+        iql.IQLConfig.tiny(scan_unroll=0)
+
+
 # --- learning direction and NaN handling (one compiled program) -----------------------------------
 
 BANDIT_N = 4096

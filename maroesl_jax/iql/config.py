@@ -56,6 +56,10 @@ class IQLConfig:
     False: each candidate draws its own indices from its own key."""
     chunk_steps: int = 5_000
     """Gradient steps per jitted call (progress bar, metrics and NaN checks once per call)."""
+    scan_unroll: int = 1
+    """Gradient steps per iteration of the compiled loop (lax.scan's unroll). A step at batch 256 is
+    latency-bound on a GPU; unrolling trades compile time for less per-iteration overhead. The
+    math is the same for any value; benchmarks/iql_throughput.py --unroll times it."""
     # --- networks ---
     network: NetworkConfig = NetworkConfig()
     """Actor and V layout: must equal the phase-3 PPOConfig.network (actor_hidden, critic_hidden,
@@ -104,7 +108,7 @@ class IQLConfig:
         return self.num_steps // self.chunk_steps
 
     def validate(self) -> None:
-        for name in ("num_steps", "batch_size", "chunk_steps"):
+        for name in ("num_steps", "batch_size", "chunk_steps", "scan_unroll"):
             if getattr(self, name) < 1:
                 raise ValueError(f"IQLConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.num_steps % self.chunk_steps:

@@ -15,6 +15,7 @@ back into PPO's reward units.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable, Sequence
 
 import jax
@@ -91,10 +92,17 @@ class DataStats:
 # --- observations --------------------------------------------------------------------------------
 
 
-def _stats(x: np.ndarray) -> NormalizerState:
-    x = np.asarray(x, dtype=np.float64).reshape(-1, np.shape(x)[-1])
-    return NormalizerState(mean=jnp.asarray(x.mean(axis=0), jnp.float32), var=jnp.asarray(x.var(axis=0), jnp.float32),
-                           count=jnp.asarray(float(x.shape[0]), jnp.float32))
+@jax.jit
+def _column_stats(x: jax.Array) -> tuple[NormalizerState, jax.Array]:
+    """(mean / variance of the rows of x [N, D], number of non-finite entries), on x's device."""
+    mean = jnp.mean(x, axis=0)
+    var = jnp.mean(jnp.square(x - mean), axis=0)  # two passes: float32 stays accurate at millions of rows
+    return (NormalizerState(mean=mean, var=var, count=jnp.asarray(x.shape[0], jnp.float32)),
+            jnp.sum(~jnp.isfinite(x)))
+
+
+def _stats(x: Any) -> NormalizerState:
+    return _column_stats(jnp.asarray(x, jnp.float32).reshape(-1, np.shape(x)[-1]))[0]
 
 
 def dataset_normalizers(ds: Dataset) -> tuple[NormalizerState, NormalizerState]:
@@ -124,15 +132,11 @@ def relabel_rewards(ds: Dataset, reward_fns: Sequence[Callable] | Callable) -> n
     return np.stack([np.asarray(jax.jit(lambda s, f=f: f(s)[0])(states), dtype=np.float32) for f in fns])
 
 
-def reward_scale(rewards: np.ndarray, method: str, target: float = 1.0) -> tuple[float, str]:
-    """(scale, note) for one candidate's per-step rewards [N]; see IQLConfig.reward_norm."""
-    r = np.asarray(rewards, dtype=np.float64)
+def _scale_from(spread: float, std: float, method: str, target: float) -> tuple[float, str]:
+    """(scale, note) from one candidate's step-reward spread (p95 - p5) and std."""
     if method == "none":
         return 1.0, ""
-    std = float(r.std())
     if method == "step_spread":
-        p5, p95 = np.percentile(r, [5.0, 95.0])
-        spread = float(p95 - p5)
         if spread > _DEGENERATE:
             return target / spread, ""
         if std > _DEGENERATE:  # most steps equal (e.g. a sparse reward): fall back to the std
@@ -145,77 +149,118 @@ def reward_scale(rewards: np.ndarray, method: str, target: float = 1.0) -> tuple
     raise ValueError(f"unknown reward normalisation {method!r}; choose step_spread, std or none")
 
 
+def reward_scale(rewards: np.ndarray, method: str, target: float = 1.0) -> tuple[float, str]:
+    """(scale, note) for one candidate's per-step rewards [N]; see IQLConfig.reward_norm."""
+    r = np.asarray(rewards, dtype=np.float64)
+    p5, p95 = np.percentile(r, [5.0, 95.0]) if r.size else (0.0, 0.0)
+    return _scale_from(float(p95 - p5), float(r.std()) if r.size else 0.0, method, target)
+
+
+@functools.partial(jax.jit, static_argnames=("penalty",))
+def _shape_rewards(r: jax.Array, term: jax.Array, penalty: float) -> tuple[jax.Array, dict]:
+    """shaped = r - penalty * terminated [K, N] and each row's statistics, on the device.
+
+    The scale statistics (spread, std) are measured on non-terminal steps: otherwise a dataset
+    with many falls would put the (shared) penalty into p5 and shrink the scale of candidates
+    with small per-step rewards.
+    """
+    shaped = r - penalty * term[None]
+    alive = jnp.where(jnp.any(term == 0), term == 0, True)
+    on_alive = jnp.where(alive[None], shaped, jnp.nan)
+    p5_alive, p95_alive = jnp.nanpercentile(on_alive, jnp.array([5.0, 95.0]), axis=1)
+    p5, p95 = jnp.percentile(shaped, jnp.array([5.0, 95.0]), axis=1)
+    stats = dict(spread=p95_alive - p5_alive, std_alive=jnp.nanstd(on_alive, axis=1), mean=jnp.mean(shaped, axis=1),
+                 std=jnp.std(shaped, axis=1), p5=p5, p95=p95, nonfinite=jnp.sum(~jnp.isfinite(r), axis=1))
+    return shaped, stats
+
+
+def _device_rewards(rewards: Any, terminated: Any, cfg: IQLConfig) -> tuple[jax.Array, np.ndarray, list[dict]]:
+    """(normalized rewards [K, N] float32 on the device, scales [K], per-candidate summaries)."""
+    term = jnp.asarray(terminated, jnp.float32).reshape(-1)
+    r = jnp.asarray(rewards, jnp.float32)
+    if r.ndim == 1:
+        r = r[None]
+    if r.ndim != 2 or r.shape[1] != term.shape[0]:
+        raise ValueError(f"rewards must be [K, N] with N = {term.shape[0]} dataset transitions, got shape "
+                         f"{np.shape(rewards)}; relabel the same dataset (relabel_rewards(dataset, fns))")
+    if cfg.reward_norm not in ("step_spread", "std", "none"):
+        _scale_from(0.0, 0.0, cfg.reward_norm, 1.0)  # raises the clear error
+    shaped, stats = _shape_rewards(r, term, float(cfg.termination_penalty))
+    stats = {name: np.asarray(v, dtype=np.float64) for name, v in jax.device_get(stats).items()}
+    bad = [k for k in range(r.shape[0]) if stats["nonfinite"][k] > 0]
+    if bad:
+        raise ValueError(f"reward rows {bad} contain NaN/inf ({int(stats['nonfinite'][bad[0]])} entries in row "
+                         f"{bad[0]}); fix the reward code (it must be finite on every stored RewardState) or drop "
+                         "those candidates")
+    scales, summaries = [], []
+    for k in range(r.shape[0]):
+        scale, note = _scale_from(float(stats["spread"][k]), float(stats["std_alive"][k]), cfg.reward_norm,
+                                  cfg.reward_norm_target)
+        scales.append(scale)
+        summaries.append(dict(mean=float(stats["mean"][k]), std=float(stats["std"][k]), p5=float(stats["p5"][k]),
+                              p95=float(stats["p95"][k]), scale=float(scale), note=note))
+    scales = np.asarray(scales, dtype=np.float64)
+    return shaped * jnp.asarray(scales, jnp.float32)[:, None], scales, summaries
+
+
 def prepare_rewards(rewards: Any, terminated: Any, cfg: IQLConfig) -> tuple[np.ndarray, np.ndarray, list[dict]]:
     """(normalized rewards [K, N] float32, scales [K], per-candidate summaries).
 
     normalized = scale_k * (reward - termination_penalty * terminated), scale_k from the
-    candidate's non-terminal steps (IQLConfig.reward_norm).
+    candidate's non-terminal steps (IQLConfig.reward_norm). Computed on the default device.
     """
-    r = np.asarray(rewards, dtype=np.float32)
-    if r.ndim == 1:
-        r = r[None]
-    term = np.asarray(terminated, dtype=np.float32).reshape(-1)
-    if r.ndim != 2 or r.shape[1] != term.shape[0]:
-        raise ValueError(f"rewards must be [K, N] with N = {term.shape[0]} dataset transitions, got shape "
-                         f"{np.shape(rewards)}; relabel the same dataset (relabel_rewards(dataset, fns))")
-    bad = [k for k in range(r.shape[0]) if not np.all(np.isfinite(r[k]))]
-    if bad:
-        n_bad = int((~np.isfinite(r[bad[0]])).sum())
-        raise ValueError(f"reward rows {bad} contain NaN/inf ({n_bad} entries in row {bad[0]}); fix the reward "
-                         "code (it must be finite on every stored RewardState) or drop those candidates")
-    shaped = r - cfg.termination_penalty * term[None]
-    # The scale is measured on non-terminal steps: otherwise a dataset with many falls would put
-    # the (shared) penalty into p5 and shrink the scale of candidates with small per-step rewards.
-    alive = term == 0 if np.any(term == 0) else np.ones_like(term, dtype=bool)
-    scales, summaries = [], []
-    for k in range(r.shape[0]):
-        scale, note = reward_scale(shaped[k][alive], cfg.reward_norm, cfg.reward_norm_target)
-        p5, p95 = np.percentile(shaped[k], [5.0, 95.0])
-        scales.append(scale)
-        summaries.append(dict(mean=float(shaped[k].mean()), std=float(shaped[k].std()), p5=float(p5),
-                              p95=float(p95), scale=float(scale), note=note))
-    scales = np.asarray(scales, dtype=np.float64)
-    return (shaped * scales[:, None]).astype(np.float32), scales, summaries
+    norm, scales, summaries = _device_rewards(rewards, terminated, cfg)
+    return np.asarray(norm), scales, summaries
 
 
 # --- the device view -----------------------------------------------------------------------------
 
 
-def _check_dataset(ds: Dataset) -> int:
+def _check_shapes(ds: Dataset) -> int:
     n = len(ds)
     if n == 0:
         raise ValueError("the dataset is empty; collect phase-1 transitions with PPOConfig(dataset="
                          "DatasetConfig(collect=True)) first")
     for name in ("obs", "privileged_obs", "action", "next_privileged_obs"):
-        x = np.asarray(getattr(ds, name))
-        if x.ndim != 2 or x.shape[0] != n:
-            raise ValueError(f"dataset.{name} must be [N, d] with N = {n}, got {x.shape}; "
+        shape = np.shape(getattr(ds, name))
+        if len(shape) != 2 or shape[0] != n:
+            raise ValueError(f"dataset.{name} must be [N, d] with N = {n}, got {shape}; "
                              "flatten it first (maroesl_jax.ppo.dataset.flatten_rows)")
-        if not np.all(np.isfinite(x)):
-            raise ValueError(f"dataset.{name} has {int((~np.isfinite(x)).sum())} NaN/inf entries; "
-                             "drop those rows (dataset.take(mask)) before IQL")
     if np.shape(ds.next_privileged_obs) != np.shape(ds.privileged_obs):
         raise ValueError("dataset.next_privileged_obs and privileged_obs differ in shape")
     return n
 
 
+def _upload_checked(ds: Dataset, name: str) -> tuple[jax.Array, NormalizerState]:
+    """dataset.<name> as float32 on the device, with its column statistics; NaN/inf is refused."""
+    x = jnp.asarray(getattr(ds, name), jnp.float32)
+    stats, bad = _column_stats(x)
+    if int(bad):
+        raise ValueError(f"dataset.{name} has {int(bad)} NaN/inf entries; drop those rows (dataset.take(mask)) "
+                         "before IQL")
+    return x, stats
+
+
 def make_device_data(ds: Dataset, rewards: Any, cfg: IQLConfig) -> tuple[DeviceData, DataStats]:
-    """Normalize and move the dataset to the default device (see the module docstring)."""
-    n = _check_dataset(ds)
-    terminated = np.asarray(ds.terminated, dtype=np.float32).reshape(-1)
-    norm_r, scales, summaries = prepare_rewards(rewards, terminated, cfg)
-    obs_norm, priv_norm = dataset_normalizers(ds)
+    """Normalize and move the dataset to the default device (see the module docstring).
+
+    Everything past the upload (statistics, finiteness checks, reward scales) runs on the
+    device: on millions of rows host NumPy took seconds (session 5: 11.5 s for 4M rows).
+    """
+    n = _check_shapes(ds)
+    terminated = jnp.asarray(ds.terminated, jnp.float32).reshape(-1)
+    norm_r, scales, summaries = _device_rewards(rewards, terminated, cfg)
+    obs, obs_norm = _upload_checked(ds, "obs")
+    priv, priv_norm = _upload_checked(ds, "privileged_obs")
+    next_priv, _ = _upload_checked(ds, "next_privileged_obs")
+    action, _ = _upload_checked(ds, "action")
     clip = cfg.network.obs_clip
-    action = np.asarray(ds.action, dtype=np.float32)
     if cfg.action_clip is not None:
-        action = np.clip(action, -cfg.action_clip, cfg.action_clip)
+        action = jnp.clip(action, -cfg.action_clip, cfg.action_clip)
     norm = jax.jit(lambda st, x: normalize(st, x, clip=clip))
-    data = DeviceData(obs=norm(obs_norm, jnp.asarray(ds.obs, jnp.float32)),
-                      privileged_obs=norm(priv_norm, jnp.asarray(ds.privileged_obs, jnp.float32)),
-                      action=jnp.asarray(action),
-                      next_privileged_obs=norm(priv_norm, jnp.asarray(ds.next_privileged_obs, jnp.float32)),
-                      mask=jnp.asarray(1.0 - terminated), rewards=jnp.asarray(norm_r))
+    data = DeviceData(obs=norm(obs_norm, obs), privileged_obs=norm(priv_norm, priv), action=action,
+                      next_privileged_obs=norm(priv_norm, next_priv), mask=1.0 - terminated, rewards=norm_r)
     stats = DataStats(obs_norm=obs_norm, privileged_norm=priv_norm, reward_scale=scales, reward_summary=summaries,
-                      transitions=n, terminals=int(terminated.sum()),
+                      transitions=n, terminals=int(jnp.sum(terminated)),
                       truncations=int(np.asarray(ds.truncated, dtype=np.float32).sum()), obs_clip=float(clip))
     return data, stats

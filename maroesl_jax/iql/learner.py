@@ -191,7 +191,8 @@ def make_chunk(cfg: IQLConfig, step: Callable[[IQLState, Batch], tuple[IQLState,
             return jax.vmap(step)(st.replace(key=split[:, 0]), batch)
 
         step_fn = shared_step if cfg.shared_indices else independent_step
-        new, metrics = jax.lax.scan(step_fn, states, jax.random.split(key, cfg.chunk_steps))
+        new, metrics = jax.lax.scan(step_fn, states, jax.random.split(key, cfg.chunk_steps),
+                                    unroll=min(cfg.scan_unroll, cfg.chunk_steps))
         metrics = jax.tree.map(lambda x: jnp.mean(x, axis=0), metrics)  # [K]
         finite = jnp.stack([jnp.isfinite(metrics[n]) for n in ("v_loss", "q_loss", "actor_loss")]).all(axis=0)
         ok = finite & jax.vmap(all_finite)(dict(actor=new.actor, q=new.q, v=new.v))
