@@ -183,8 +183,6 @@ def _device_rewards(rewards: Any, terminated: Any, cfg: IQLConfig) -> tuple[jax.
     if r.ndim != 2 or r.shape[1] != term.shape[0]:
         raise ValueError(f"rewards must be [K, N] with N = {term.shape[0]} dataset transitions, got shape "
                          f"{np.shape(rewards)}; relabel the same dataset (relabel_rewards(dataset, fns))")
-    if cfg.reward_norm not in ("step_spread", "std", "none"):
-        _scale_from(0.0, 0.0, cfg.reward_norm, 1.0)  # raises the clear error
     shaped, stats = _shape_rewards(r, term, float(cfg.termination_penalty))
     stats = {name: np.asarray(v, dtype=np.float64) for name, v in jax.device_get(stats).items()}
     bad = [k for k in range(r.shape[0]) if stats["nonfinite"][k] > 0]
