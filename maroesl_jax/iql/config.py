@@ -56,10 +56,11 @@ class IQLConfig:
     False: each candidate draws its own indices from its own key."""
     chunk_steps: int = 5_000
     """Gradient steps per jitted call (progress bar, metrics and NaN checks once per call)."""
-    scan_unroll: int = 1
+    scan_unroll: int = 8
     """Gradient steps per iteration of the compiled loop (lax.scan's unroll). A step at batch 256 is
-    latency-bound on a GPU; unrolling trades compile time for less per-iteration overhead. The
-    math is the same for any value; benchmarks/iql_throughput.py --unroll times it."""
+    latency-bound on a GPU; unrolling trades compile time for less loop overhead (H100, K = 8:
+    0.424 ms per step at 1, 0.390 ms at 8, about 12 s more compile, which the persistent
+    compilation cache pays once). The math is the same for any value."""
     # --- networks ---
     network: NetworkConfig = NetworkConfig()
     """Actor and V layout: must equal the phase-3 PPOConfig.network (actor_hidden, critic_hidden,
@@ -98,7 +99,7 @@ class IQLConfig:
     @classmethod
     def tiny(cls, **overrides) -> "IQLConfig":
         """Small networks and few steps for CPU tests and smoke runs."""
-        base = dict(num_steps=200, chunk_steps=100, batch_size=32, q_hidden=(32, 32), donate_state=False,
+        base = dict(num_steps=200, chunk_steps=100, batch_size=32, q_hidden=(32, 32), donate_state=False, scan_unroll=1,
                     network=NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)))
         base.update(overrides)
         return cls(**base)
