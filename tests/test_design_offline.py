@@ -133,6 +133,20 @@ def test_next_round_keeps_what_scored_and_moves_what_failed():
     assert fixed[0].spec.offsets == GAIT_OFFSETS["trot"]
 
 
+def test_a_fixed_task_gets_no_stride_variants():
+    # Phase 2 trains every candidate under the phase-1 data's gait clock: a stride change there
+    # would only repeat a reward. Elsewhere the stride variants stay.
+    ctx = _context("trot")
+    free = OfflineDesigner().propose(ctx, 8)
+    assert any("stride" in c.rationale for c in free)
+    best = free[0]
+    for context in (ctx, ctx.next_round(_feedback(best))):
+        fixed = OfflineDesigner().propose(dataclasses.replace(context, fixed_task=best.spec), 8)
+        assert len(fixed) == 8 and not any("stride" in c.rationale for c in fixed)
+        assert {c.spec.stride_hz for c in fixed} == {best.spec.stride_hz}
+        assert len({c.source for c in fixed}) == 8
+
+
 def test_candidates_roundtrip_through_json(tmp_path):
     cands = OfflineDesigner().propose(_context(), 2) + [CandidateReward("r00-c09", "x", error="no code")]
     save_candidates(tmp_path / "round_00" / "candidates.json", cands)

@@ -144,6 +144,11 @@ def test_prompt_files_are_versioned_and_render():
     assert "61/100" in fb and "feet drag" in fb and "duty: 0.7" in fb and "gait: [0.1, 0.2, 0.3]" in fb
     failed = RoundFeedback(CandidateReward("r00-c00", "x"), compile_error="line 3: bad name")
     assert "failed to compile" in designer_messages(_context(previous=failed, round_index=1), "F", "E")[3].content[0]
+    # phase 2: the clock and command are those of the data, and the prompt says so
+    assert "changes nothing" not in msgs[1].content[0]
+    fixed = designer_messages(_context(previous=prev, round_index=1,
+                                       fixed_task=GaitSpec.for_gait("trot")), "F", "E")[1].content[0]
+    assert "2.50 Hz" in fixed and "changes nothing" in fixed
 
 
 # --------------------------------------------------------------------------- designer scenarios

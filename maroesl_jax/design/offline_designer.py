@@ -5,6 +5,9 @@ default weights; the others are single changes of it, in an order that spreads t
 (duty factor down/up, stride frequency up/down, swing clearance up/down, and gait-, stability-,
 velocity- or smoothness-heavy weights), then pairs of changes once those run out.
 
+In MA-ROESL's phase 2 (DesignContext.fixed_task set) the gait clock and command are those of
+the phase-1 data, so stride-frequency changes are left out there.
+
 Later rounds: start from the previous best candidate and read the judge's numbers
 (RoundFeedback.metrics): keep what scored and move what failed (wrong foot pattern -> stronger
 gait terms and the video's offsets; duty off -> shift the duty target against the error;
@@ -109,6 +112,8 @@ CHANGES: tuple[tuple[str, Callable], ...] = (
     ("duty+", _duty(+1)), ("clearance+", _clearance(+1)), ("stride-", _stride(-1)), ("velocity+", _heavier("velocity")),
     ("clearance-", _clearance(-1)), ("smoothness+", _heavier("smoothness")),
 )
+# Changes of the task alone (the env's gait clock), inert where the task is fixed (phase 2).
+TASK_ONLY_CHANGES = ("stride+", "stride-")
 
 
 def spec_from_hint(hint: str) -> GaitSpec | None:
@@ -233,14 +238,16 @@ class OfflineDesigner:
         if prev is not None and step != 1.0:
             for _, move in todo[cfg.max_moves:]:  # the failures candidate 0 left for later, one each
                 add(move(anchor))
-        for j in range(len(CHANGES) + 20 * k):
+        # Under a fixed task a stride change would give a second copy of a reward already proposed.
+        changes = [c for c in CHANGES if context.fixed_task is None or c[0] not in TASK_ONLY_CHANGES]
+        for j in range(len(changes) + 20 * k):
             if len(designs) == k:
                 break
-            if j < len(CHANGES):
-                picks = [CHANGES[j]]
+            if j < len(changes):
+                picks = [changes[j]]
             else:
-                a, b = rng.choice(len(CHANGES), size=2, replace=False)
-                picks = [CHANGES[int(a)], CHANGES[int(b)]]
+                a, b = rng.choice(len(changes), size=2, replace=False)
+                picks = [changes[int(a)], changes[int(b)]]
             d = dataclasses.replace(anchor, notes=anchor.notes[:1] if step == 1.0 else anchor.notes)
             for _, change in picks:
                 d = change(d, step * float(rng.uniform(1.0 - cfg.jitter, 1.0 + cfg.jitter)), cfg)

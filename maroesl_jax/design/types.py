@@ -113,6 +113,9 @@ class DesignContext:
     grid: the SDS-style grid of the selected frames; frames: the selected frames themselves.
     previous: last round's best candidate with its feedback; None in round 0.
     round_index: 0 for the first proposal.
+    fixed_task: set in MA-ROESL's phase 2, where every candidate is trained offline on the
+    phase-1 data and judged under this spec's gait clock and command (those of the data): a
+    candidate's own stride frequency or speed then changes nothing.
     """
 
     env_description: str
@@ -125,6 +128,7 @@ class DesignContext:
     frames: tuple[ImageLike, ...] = ()
     previous: RoundFeedback | None = None
     round_index: int = 0
+    fixed_task: GaitSpec | None = None
 
     def next_round(self, previous: RoundFeedback) -> "DesignContext":
         return dataclasses.replace(self, previous=previous, round_index=self.round_index + 1)

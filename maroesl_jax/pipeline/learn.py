@@ -502,6 +502,7 @@ def _phase2(run: Run, p1: list[dict]) -> list[dict]:
     best1 = max(p1, key=lambda j: j["best_score"])
     c1 = {c.id: c for r in range(cfg.design.phase1_rounds) for c in _load_candidates(run, "phase1", r)}[best1["best_id"]]
     task_spec = _spec_of(run, c1)
+    run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the clock and command of the data
     results = []
     for r in range(cfg.design.phase2_rounds):
         run.stage(f"phase2_round{r}_design", lambda: _propose(run, "phase2", r, cfg.design.phase2_candidates))
