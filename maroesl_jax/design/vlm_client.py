@@ -146,8 +146,8 @@ class VLMConfig:
             raise VLMConfigError("VLMConfig.model is empty; set it to a model the server serves "
                                  f"(GET {self.base_url.rstrip('/')}/models lists them)")
         if self.api_key_env and not self.api_key_env.replace("_", "").isalnum():
-            raise VLMConfigError(f"VLMConfig.api_key_env must be an environment variable *name* such as "
-                                 f"'OPENAI_API_KEY', got something else (never put the key itself in config)")
+            raise VLMConfigError("VLMConfig.api_key_env must be an environment variable *name* such as "
+                                 "'OPENAI_API_KEY', got something else (never put the key itself in config)")
         checks = [
             (0.0 <= self.temperature <= 2.0, f"temperature must be in [0, 2], got {self.temperature}"),
             (self.n_samples >= 1, f"n_samples must be >= 1, got {self.n_samples}"),
