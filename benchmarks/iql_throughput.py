@@ -5,15 +5,16 @@
     python benchmarks/iql_throughput.py --tiny               # CPU smoke run
 
 Parts (each prints one JSON line; a last line sums up):
-1. iql: the default IQLConfig learner (PPO-sized actor and V, 2 x 256 twin Q, batch 256) on a
+1. phase2: `run_phase2` end to end, as `learn` calls it, for K = max(--k) at the default
+   IQLConfig on a synthetic dataset of --transitions rows: relabel of K built-in template
+   rewards, device data, IQL with its compile, rollouts + gait metrics + judge at the default
+   EvalConfig, the reward-judge agreement. Measured, not summed; run first, so that its compiles
+   are its own and not served by the persistent cache from part 2.
+2. iql: the default IQLConfig learner (PPO-sized actor and V, 2 x 256 twin Q, batch 256) on a
    synthetic Go2-sized dataset (obs 47, privileged obs 81, action 12) held on the device; one
    compile chunk, then timed chunks, for each K and each --unroll (IQLConfig.scan_unroll).
    steps_per_s counts lockstep steps (each updates all K learners); candidate_steps_per_s =
    K * steps_per_s.
-2. phase2: `run_phase2` end to end, as `learn` calls it, for K = max(--k) at the default
-   IQLConfig (with the fastest unroll of part 1) on a synthetic dataset of --transitions rows:
-   relabel of K built-in template rewards, device data, IQL with its compile, rollouts + gait
-   metrics + judge at the default EvalConfig, the reward-judge agreement. Measured, not summed.
 3. ppo: one phase-1 PPO candidate (default PPOConfig, trot template reward) on the same card:
    the compile chunk, then timed chunks; time per iteration x num_iterations.
 Target: phase 2 for 8 candidates < one PPO candidate.
@@ -189,7 +190,7 @@ def main():
     episode_length = 1000
     if args.tiny:
         args.k = sorted({min(k, 2) for k in args.k} | {1})
-        args.transitions, args.chunk_steps, args.timed_chunks = 4000, 20, 1
+        args.transitions, args.chunk_steps, args.timed_chunks, args.unroll = 4000, 20, 1, [1]
         args.ppo_timed_chunks = 1
         eval_cfg = EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False)
         episode_length = 100
@@ -200,6 +201,12 @@ def main():
                               donate_state=True)
     k_phase2 = max(args.k)
 
+    # Phase 2 first, so that its compiles are its own (the sweep below builds the same IQL program,
+    # and the persistent compilation cache would hand it over).
+    p2 = None
+    if not args.skip_phase2:
+        p2 = bench_phase2(k_phase2, cfg, args.transitions, eval_cfg, episode_length, obs, priv, act)
+        print(json.dumps(p2), flush=True)
     rows = {}
     for k in args.k:
         for u in args.unroll:
@@ -208,17 +215,12 @@ def main():
             rows[k, u]["scan_unroll"] = u
             print(json.dumps(rows[k, u]), flush=True)
     best_u = min(args.unroll, key=lambda u: rows[k_phase2, u]["ms_per_step"])
-    p2 = None
-    if not args.skip_phase2:
-        p2 = bench_phase2(k_phase2, dataclasses.replace(cfg, scan_unroll=best_u), args.transitions, eval_cfg,
-                          episode_length, obs, priv, act)
-        print(json.dumps(p2), flush=True)
     ppo_row = None
     if not args.skip_ppo:
         ppo_row = bench_ppo(ppo_cfg, args.ppo_timed_chunks)
         print(json.dumps(ppo_row), flush=True)
 
-    it = rows[k_phase2, best_u]
+    it = rows[k_phase2, cfg.scan_unroll] if (k_phase2, cfg.scan_unroll) in rows else rows[k_phase2, best_u]
     phase2_s = p2["phase2_s"] if p2 else None
     ppo_s = ppo_row["ppo_candidate_s"] if ppo_row else None
     summary = dict(bench="iql_throughput", part="summary", device=_device(), K=k_phase2, num_steps=num_steps,
@@ -229,7 +231,7 @@ def main():
                    phase2_over_ppo=(phase2_s / ppo_s) if (p2 and ppo_row) else None,
                    target_met=(phase2_s < ppo_s) if (p2 and ppo_row) else None,
                    # IQL steps at which phase 2 would cost exactly one PPO candidate (compiles included).
-                   breakeven_num_steps=(int(num_steps + (ppo_s - phase2_s) * it["steps_per_s"])
+                   breakeven_num_steps=(max(0, int(cfg.num_steps + (ppo_s - phase2_s) * it["steps_per_s"]))
                                         if (p2 and ppo_row) else None),
                    iql_1M_steps_min=(1e6 / it["steps_per_s"]) / 60.0, tiny=args.tiny)
     if any(not math.isfinite(v) for v in summary["steps_per_s"].values()):

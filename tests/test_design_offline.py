@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import re
 import socket
 
 import numpy as np
@@ -136,14 +137,17 @@ def test_next_round_keeps_what_scored_and_moves_what_failed():
 def test_a_fixed_task_gets_no_stride_variants():
     # Phase 2 trains every candidate under the phase-1 data's gait clock: a stride change there
     # would only repeat a reward. Elsewhere the stride variants stay.
+    stride_change = re.compile(r"stride [0-9.]+ -> [0-9.]+ Hz")
     ctx = _context("trot")
     free = OfflineDesigner().propose(ctx, 8)
-    assert any("stride" in c.rationale for c in free)
+    assert any(stride_change.search(c.rationale) for c in free)
     best = free[0]
+    # the data's clock and command differ from the video's: the candidates list (and run under) the data's
+    data_task = dataclasses.replace(best.spec, stride_hz=2.2, forward_speed=0.5)
     for context in (ctx, ctx.next_round(_feedback(best))):
-        fixed = OfflineDesigner().propose(dataclasses.replace(context, fixed_task=best.spec), 8)
-        assert len(fixed) == 8 and not any("stride" in c.rationale for c in fixed)
-        assert {c.spec.stride_hz for c in fixed} == {best.spec.stride_hz}
+        fixed = OfflineDesigner().propose(dataclasses.replace(context, fixed_task=data_task), 8)
+        assert len(fixed) == 8 and not any(stride_change.search(c.rationale) for c in fixed)
+        assert {(c.spec.stride_hz, c.spec.forward_speed) for c in fixed} == {(2.2, 0.5)}
         assert len({c.source for c in fixed}) == 8
 
 

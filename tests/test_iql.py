@@ -161,6 +161,12 @@ def test_rewards_are_normalised_per_candidate_without_offset():
     p5, p95 = np.percentile(norm[0][alive], [5, 95])  # measured on non-terminal steps
     assert p95 - p5 == pytest.approx(1.0, rel=1e-5)
     assert np.all(norm[2] == 0.0) and scales[2] == 1.0 and "constant" in summary[2]["note"]  # zero stays zero
+    # A non-zero constant is constant too (float32 rounding must not make it look sparse).
+    for value, size in ((0.1, 2000), (0.7, 1000), (-0.2, 999)):
+        for mode in ("step_spread", "std"):
+            n_c, s_c, sum_c = iql.prepare_rewards(np.full((1, size), value, np.float32), np.zeros(size),
+                                                  iql.IQLConfig.tiny(termination_penalty=0.0, reward_norm=mode))
+            assert s_c[0] == 1.0 and "constant" in sum_c[0]["note"], (value, size, mode, s_c)
     # The termination penalty is applied before scaling; the scale is a pure factor.
     cfg2 = iql.IQLConfig.tiny(termination_penalty=2.0)
     norm2, scales2, _ = iql.prepare_rewards(rewards[:1], term, cfg2)
@@ -242,13 +248,14 @@ def test_unrolled_loop_computes_the_same_steps():
     data = synthetic_data(64, 2, seed=6)
     keys, key = jax.random.split(jax.random.PRNGKey(3), 2), jax.random.PRNGKey(4)
     runs = []
-    for unroll in (1, 4):
+    for unroll in (1, 3, 50):  # 3 leaves a remainder of the 20 steps; 50 is clamped to the chunk
         learner = iql.make_learner(iql.IQLConfig.tiny(num_steps=20, chunk_steps=20, batch_size=16, scan_unroll=unroll),
                                    OBS, PRIV, ACT)
         runs.append(iql.train(learner, data, key, states=learner.init(keys), progress=False).states)
-    for a, b in zip(jax.tree.leaves(runs[0].actor), jax.tree.leaves(runs[1].actor)):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
-    assert int(runs[1].step[0]) == base.num_steps
+    for other in runs[1:]:
+        for a, b in zip(jax.tree.leaves(runs[0].actor), jax.tree.leaves(other.actor)):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+        assert int(other.step[0]) == base.num_steps
     with pytest.raises(ValueError, match="scan_unroll"):
         iql.IQLConfig.tiny(scan_unroll=0)
 

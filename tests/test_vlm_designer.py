@@ -11,6 +11,7 @@ After each, the run directory holds a request and a response record for every ex
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import importlib.util
 import json
@@ -146,9 +147,9 @@ def test_prompt_files_are_versioned_and_render():
     assert "failed to compile" in designer_messages(_context(previous=failed, round_index=1), "F", "E")[3].content[0]
     # phase 2: the clock and command are those of the data, and the prompt says so
     assert "changes nothing" not in msgs[1].content[0]
-    fixed = designer_messages(_context(previous=prev, round_index=1,
-                                       fixed_task=GaitSpec.for_gait("trot")), "F", "E")[1].content[0]
-    assert "2.50 Hz" in fixed and "changes nothing" in fixed
+    data_task = dataclasses.replace(GaitSpec.for_gait("trot"), stride_hz=3.1, forward_speed=0.8)
+    fixed = designer_messages(_context(previous=prev, round_index=1, fixed_task=data_task), "F", "E")[1].content[0]
+    assert "3.10 Hz" in fixed and "0.80 m/s" in fixed and "changes nothing" in fixed
 
 
 # --------------------------------------------------------------------------- designer scenarios

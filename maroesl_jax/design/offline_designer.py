@@ -227,6 +227,9 @@ class OfflineDesigner:
             if not todo:
                 anchor = anchor.with_note("kept as is (nothing failed clearly)")
             step = cfg.local_scale
+        if context.fixed_task is not None:  # what the candidate's source lists is what it runs under
+            anchor = dataclasses.replace(anchor, spec=dataclasses.replace(
+                anchor.spec, stride_hz=context.fixed_task.stride_hz, forward_speed=context.fixed_task.forward_speed))
         designs = [anchor]
         seen = {_source(anchor)}
 

@@ -1,6 +1,6 @@
 """Prompt files (maroesl_jax/prompts/*.md) and how they are filled in.
 
-PROMPT_VERSION = 2. Bump it, and the "version N" in the header line of every prompt file,
+PROMPT_VERSION = 3. Bump it, and the "version N" in the header line of every prompt file,
 whenever a prompt's wording changes: the version is saved with every VLM request, so a run
 directory always says which prompts produced its rewards. (A wording change also changes
 the replay keys, so old recordings are never served for new prompts.)
@@ -22,7 +22,7 @@ import numpy as np
 
 from maroesl_jax.gait import FEET, GaitSpec, circular_distance
 
-PROMPT_VERSION = 2
+PROMPT_VERSION = 3
 PROMPT_FILES = ("designer", "judge", "env_go2")
 
 _HEADER_RE = re.compile(r"<!--\s*maroesl prompt:\s*(\w+),\s*version\s+(\d+)\s*-->")

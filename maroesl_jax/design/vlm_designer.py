@@ -92,11 +92,9 @@ def designer_messages(context: DesignContext, reward_format: str, reward_example
         gait_analysis=context.analysis_text or prompts.describe_gait(context.gait_spec, context.gait_confidence),
         image_note=image_note,
     )
-    if context.fixed_task is not None:
-        t = context.fixed_task
-        text += (f"\n\nThis round's rewards are trained offline on recorded data whose gait clock runs at "
-                 f"{t.stride_hz:.2f} Hz with a forward command of {t.forward_speed:.2f} m/s: a different "
-                 "stride_hz in your json block changes nothing; shape the reward itself.")
+    if context.fixed_task is not None:  # phase 2: the data's clock and command
+        text += "\n" + p.render("fixed_task", stride_hz=f"{context.fixed_task.stride_hz:.2f}",
+                                forward_speed=f"{context.fixed_task.forward_speed:.2f}")
     messages = [Message.text("system", system), Message("user", (text, *images))]
     if context.previous is not None:
         prev = context.previous

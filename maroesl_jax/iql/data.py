@@ -169,7 +169,11 @@ def _shape_rewards(r: jax.Array, term: jax.Array, penalty: float) -> tuple[jax.A
     on_alive = jnp.where(alive[None], shaped, jnp.nan)
     p5_alive, p95_alive = jnp.nanpercentile(on_alive, jnp.array([5.0, 95.0]), axis=1)
     p5, p95 = jnp.percentile(shaped, jnp.array([5.0, 95.0]), axis=1)
-    stats = dict(spread=p95_alive - p5_alive, std_alive=jnp.nanstd(on_alive, axis=1), mean=jnp.mean(shaped, axis=1),
+    # A constant row must read as constant: float32 rounding leaves ~1e-7 in nanstd, which a 1e-8
+    # threshold would take for a sparse reward and scale by 1e7.
+    constant = jnp.nanmax(on_alive, axis=1) == jnp.nanmin(on_alive, axis=1)
+    std_alive = jnp.where(constant, 0.0, jnp.nanstd(on_alive, axis=1))
+    stats = dict(spread=p95_alive - p5_alive, std_alive=std_alive, mean=jnp.mean(shaped, axis=1),
                  std=jnp.std(shaped, axis=1), p5=p5, p95=p95, nonfinite=jnp.sum(~jnp.isfinite(r), axis=1))
     return shaped, stats
 
@@ -248,16 +252,19 @@ def make_device_data(ds: Dataset, rewards: Any, cfg: IQLConfig) -> tuple[DeviceD
     n = _check_shapes(ds)
     terminated = jnp.asarray(ds.terminated, jnp.float32).reshape(-1)
     norm_r, scales, summaries = _device_rewards(rewards, terminated, cfg)
-    obs, obs_norm = _upload_checked(ds, "obs")
-    priv, priv_norm = _upload_checked(ds, "privileged_obs")
-    next_priv, _ = _upload_checked(ds, "next_privileged_obs")
-    action, _ = _upload_checked(ds, "action")
     clip = cfg.network.obs_clip
+    norm = jax.jit(lambda st, x: normalize(st, x, clip=clip))
+    # Each raw array is dropped as soon as its normalized copy exists: one extra copy at a time.
+    obs, obs_norm = _upload_checked(ds, "obs")
+    obs = norm(obs_norm, obs)
+    priv, priv_norm = _upload_checked(ds, "privileged_obs")
+    priv = norm(priv_norm, priv)
+    next_priv = norm(priv_norm, _upload_checked(ds, "next_privileged_obs")[0])
+    action, _ = _upload_checked(ds, "action")
     if cfg.action_clip is not None:
         action = jnp.clip(action, -cfg.action_clip, cfg.action_clip)
-    norm = jax.jit(lambda st, x: normalize(st, x, clip=clip))
-    data = DeviceData(obs=norm(obs_norm, obs), privileged_obs=norm(priv_norm, priv), action=action,
-                      next_privileged_obs=norm(priv_norm, next_priv), mask=1.0 - terminated, rewards=norm_r)
+    data = DeviceData(obs=obs, privileged_obs=priv, action=action, next_privileged_obs=next_priv,
+                      mask=1.0 - terminated, rewards=norm_r)
     stats = DataStats(obs_norm=obs_norm, privileged_norm=priv_norm, reward_scale=scales, reward_summary=summaries,
                       transitions=n, terminals=int(jnp.sum(terminated)),
                       truncations=int(np.asarray(ds.truncated, dtype=np.float32).sum()), obs_clip=float(clip))
