@@ -1,5 +1,6 @@
 """The `learn` pipeline end to end on a CPU (tiny preset), resume after a kill, and bad input."""
 
+import dataclasses
 import errno
 import json
 import os
@@ -56,6 +57,7 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     summary = json.loads((out / "summary.json").read_text())
     p2 = summary["phase2"][0]  # phase 2's diagnostics, one value per candidate
     assert set(p2["reward_agreement"]) == set(p2["scores"]) and p2["action_spread_ratio"] >= 0.0
+    assert p2["picked_by"] == "judge" and p2["best_id"] == max(p2["scores"], key=p2["scores"].get)
     pick = json.loads((out / "stages" / "phase3_pick.json").read_text())
     tuned, start = sorted(pick["scores"], key=lambda i: not i.startswith("finetuned-"))
     want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"
@@ -86,6 +88,7 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
                    "phase 3", "data:image/png;base64", "trunk height mean / p10 (m)</td><td>0."):
         assert needle in html, needle
     assert "prefers the trot reference" in html
+    assert f"picked {p2['best_id']} by judge. Reward-judge agreement" in html
     # The live view names each stage, and once a judge has scored, the best candidate so far.
     assert "[maroesl] phase1_round0_train\n" in res.stderr
     assert "[maroesl] phase2_round0_iql | best so far p1r0-" in res.stderr
@@ -228,6 +231,20 @@ def test_full_disk_names_the_problem_and_the_way_forward(tmp_path, monkeypatch):
         rd.write_json("x.json", {"a": 1})
     assert not (tmp_path / "x.json").exists()
     assert not [p for p in tmp_path.rglob("*") if p.is_file()], "no half-written temp file is left behind"
+
+
+def test_phase2_pick_by_judge_or_by_reward_judge_agreement():
+    from maroesl_jax.pipeline.config import preset
+    from maroesl_jax.pipeline.learn import _phase2_best
+
+    scores = {"a": 90.0, "b": 80.0, "c": 85.0}
+    assert _phase2_best("judge", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5}) == ("a", "judge")
+    assert _phase2_best("agreement", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5})[0] == "b"
+    assert _phase2_best("agreement", "a", scores, {"a": 0.5, "b": 0.5, "c": None})[0] == "a"  # tie: judge's score
+    best, why = _phase2_best("agreement", "a", scores, {"a": None, "b": None, "c": None})
+    assert best == "a" and "could not be measured" in why
+    with pytest.raises(ValueError, match="phase2_pick"):
+        dataclasses.replace(preset("tiny"), design=dataclasses.replace(preset("tiny").design, phase2_pick="vote"))
 
 
 def test_stage_markers_make_reruns_skip_finished_work(tmp_path):

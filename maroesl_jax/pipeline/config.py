@@ -20,6 +20,7 @@ from maroesl_jax.ppo.config import DatasetConfig, PPOConfig
 from maroesl_jax.ppo.networks import NetworkConfig
 
 PRESETS = ("default", "tiny")
+PHASE2_PICKS = ("judge", "agreement")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +43,12 @@ class DesignConfig:
     """K2: candidates per phase-2 round."""
     frames_k: int = 16
     """Frames the motion-aware selection keeps for the designer."""
+    phase2_pick: str = "judge"
+    """How a phase-2 round picks its best: judge (the judge's score of each IQL policy's rollouts,
+    as in the paper) or agreement (the highest reward-judge agreement on the dataset, phase2.json's
+    reward_agreement; the judge's score when it could not be measured). Measured against online
+    PPO on one 8-candidate trot task (benchmarks/RESULTS.md): rho 0.57 for the judge, 0.71 for
+    agreement, whose top-1 was right."""
     final_guard: bool = True
     """Judge the phase-3 fine-tune against the best phase-1 policy on the same starts and keep the
     better (ties: the fine-tune). False: the fine-tune is final, as in the paper's Algorithm 1."""
@@ -81,6 +88,8 @@ class LearnConfig:
                 raise ValueError(f"design.{name} must be >= 1, got {getattr(d, name)}")
         if d.phase2_rounds < 0:
             raise ValueError("design.phase2_rounds must be >= 0 (0 skips phase 2 and fine-tunes the phase-1 best)")
+        if d.phase2_pick not in PHASE2_PICKS:
+            raise ValueError(f"design.phase2_pick must be one of {', '.join(PHASE2_PICKS)}, got {d.phase2_pick!r}")
         for role in ("designer", "judge"):
             if getattr(d, role) not in ("offline", "vlm"):
                 raise ValueError(f"design.{role} must be 'offline' or 'vlm', got {getattr(d, role)!r}")

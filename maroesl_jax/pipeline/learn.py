@@ -486,12 +486,24 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     run.rd.write_json(f"{d}/phase2.json", summary)
     run.rd.write_json(f"{d}/ranking.json", p2.evaluation.ranking.to_dict())
     scores = p2.evaluation.scores()
-    best = p2.best_id
-    _say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best}")
-    return dict(best_id=best, best_score=float(scores[best]), scores=scores, timings=p2.timings,
+    best, picked_by = _phase2_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
+    _say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
+    return dict(best_id=best, best_score=float(scores[best]), picked_by=picked_by, scores=scores, timings=p2.timings,
                 iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
-                action_spread_ratio=p2.action_spread["ratio"], reward_agreement=p2.reward_agreement["rho"],
+                action_spread_ratio=p2.action_spread["ratio"], near_copies=p2.action_spread["same_policy"],
+                reward_agreement=p2.reward_agreement["rho"],
                 task_spec=task_spec.to_dict())
+
+
+def _phase2_best(pick: str, judge_best: str, scores: dict, agreement: dict) -> tuple[str, str]:
+    """(best id, how it was picked) of a phase-2 round; see DesignConfig.phase2_pick."""
+    measured = {c: r for c, r in agreement.items() if r is not None and c in scores}
+    if pick != "agreement":
+        return judge_best, "judge"
+    if not measured:
+        return judge_best, "judge: the reward-judge agreement could not be measured on this dataset"
+    # ties in agreement go to the judge's score
+    return max(measured, key=lambda c: (measured[c], scores[c])), "reward-judge agreement"
 
 
 def _phase2(run: Run, p1: list[dict]) -> list[dict]:

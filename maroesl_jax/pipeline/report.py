@@ -98,8 +98,23 @@ def _rounds_html(root: Path) -> str:
         title = rdir.relative_to(root).as_posix()
         judge = f" (judge: {html.escape(ranking['judge'])})" if ranking else " (not judged yet)"
         parts.append(f"<h3>{html.escape(title)}{judge}</h3><table><tr><th>candidate</th><th>origin</th>"
-                     f"<th>compile</th><th>score</th><th>reason</th></tr>{''.join(rows)}</table>")
+                     f"<th>compile</th><th>score</th><th>reason</th></tr>{''.join(rows)}</table>"
+                     + _phase2_pick_html(_json(root / "stages" / f"{rdir.parent.name}_{rdir.name}_iql.json", {})))
     return "".join(parts) or "<p>No candidates yet.</p>"
+
+
+def _phase2_pick_html(stage: dict) -> str:
+    """A phase-2 round's pick, how it was made, and the offline diagnostics behind it."""
+    if not stage.get("best_id"):
+        return ""
+    rho = stage.get("reward_agreement") or {}
+    agreement = ", ".join(f"{c} {_fmt(r, 2)}" for c, r in rho.items())
+    spread = stage.get("action_spread_ratio")
+    return (f"<p>picked {html.escape(stage['best_id'])} by {html.escape(stage.get('picked_by', 'judge'))}. "
+            f"Reward-judge agreement (Spearman on the dataset): {html.escape(agreement or 'not measured')}. "
+            f"Action spread of the IQL policies / the dataset's: {_fmt(spread, 2)}"
+            + (" (near copies: the judge's ranking says little)" if stage.get("near_copies") else "")
+            + ".</p>")
 
 
 def _designer_frames(root: Path, mode: str | None) -> str:
