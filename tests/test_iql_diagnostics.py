@@ -46,3 +46,15 @@ def test_the_demo_gaits_reward_agrees_with_the_judge_and_a_wrong_gaits_does_not(
     few = reward_judge_agreement(types.SimpleNamespace(**{**vars(ds), "iteration": np.zeros_like(ds.iteration)}),
                                  rewards, trot, ["trot", "pace"])
     assert few["rho"] == {"trot": None, "pace": None} and "fewer than 3" in few["note"]
+
+
+def test_group_ids_match_unique_rows():
+    from maroesl_jax.iql.diagnostics import _group_ids
+
+    rng = np.random.default_rng(3)
+    cols = [rng.integers(0, 3, 500), rng.integers(0, 5, 500), rng.integers(0, 40, 500)]
+    want = np.unique(np.stack(cols, 1), axis=0, return_inverse=True)[1].reshape(-1)
+    np.testing.assert_array_equal(_group_ids(*cols), want)
+    cols[0] = cols[0] - 1  # negative ids take the slow path, same answer
+    want = np.unique(np.stack(cols, 1), axis=0, return_inverse=True)[1].reshape(-1)
+    np.testing.assert_array_equal(_group_ids(*cols), want)

@@ -109,6 +109,21 @@ def judge_proxy(dataset, spec, group: np.ndarray, n_groups: int) -> dict[str, np
     return dict(gait=gait, speed=speed, fall_rate=fall_rate, total=total)
 
 
+def _group_ids(*columns: np.ndarray) -> np.ndarray:
+    """Dense ids [N] of the distinct rows of the integer columns, in lexicographic order.
+
+    One int64 key per row (mixed radix) instead of np.unique(axis=0), which sorts rows as
+    structured records: 1.2 s vs a few tens of ms on 1M rows (2-core CPU)."""
+    cols = [np.asarray(c, np.int64).reshape(-1) for c in columns]
+    radices = [int(c.max()) + 1 if c.size else 1 for c in cols]
+    if any(c.size and c.min() < 0 for c in cols) or np.prod(radices, dtype=float) >= 2.0**62:
+        return np.unique(np.stack(cols, 1), axis=0, return_inverse=True)[1].reshape(-1)
+    key = np.zeros_like(cols[0])
+    for c, radix in zip(cols, radices):
+        key = key * radix + c
+    return np.unique(key, return_inverse=True)[1].reshape(-1)
+
+
 def reward_judge_agreement(dataset, rewards: np.ndarray, spec, candidate_ids: Sequence[str]) -> dict:
     """Spearman's rho, per candidate, between its mean relabeled reward and `judge_proxy` over
     groups of the dataset (one group per phase-1 run, candidate and PPO iteration, so the groups
@@ -118,9 +133,7 @@ def reward_judge_agreement(dataset, rewards: np.ndarray, spec, candidate_ids: Se
     another gait or ignores the speed scores lower. It needs no training, and it measures the
     rewards on the data phase 2 has, not on behaviour the data does not hold.
     """
-    keys = np.stack([np.asarray(dataset.source_id), np.asarray(dataset.candidate_id), np.asarray(dataset.iteration)], 1)
-    _, group = np.unique(keys, axis=0, return_inverse=True)
-    group = group.reshape(-1)
+    group = _group_ids(np.asarray(dataset.source_id), np.asarray(dataset.candidate_id), np.asarray(dataset.iteration))
     n_groups = int(group.max()) + 1 if group.size else 0
     rewards = np.asarray(rewards, np.float64).reshape(len(candidate_ids), -1)
     if n_groups < 3:
