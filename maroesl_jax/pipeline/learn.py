@@ -272,6 +272,17 @@ def _load_candidates(run: Run, phase: str, r: int, only_ok: bool = True):
     return [c for c in cands if c.ok] if only_ok else cands
 
 
+def _candidate(run: Run, phase: str, r: int, cid: str):
+    """Candidate `cid` of a phase's round r, as saved by its design stage."""
+    return {c.id: c for c in _load_candidates(run, phase, r)}[cid]
+
+
+def _phase1_best(run: Run, p1: list[dict]) -> tuple[int, Any]:
+    """(round, candidate) of the best-judged phase-1 candidate (the first round of equal scores)."""
+    r, judged = max(enumerate(p1), key=lambda t: t[1]["best_score"])
+    return r, _candidate(run, "phase1", r, judged["best_id"])
+
+
 def _spec_of(run: Run, cand) -> GaitSpec:
     return cand.spec if cand.spec is not None else run.demo.spec
 
@@ -408,7 +419,7 @@ def _feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None
     """Fold the round's verdict into the designer's context for the next round."""
     from maroesl_jax.design.types import Ranking
 
-    best = {c.id: c for c in _load_candidates(run, phase, r)}[judged["best_id"]]
+    best = _candidate(run, phase, r, judged["best_id"])
     ranking = Ranking.from_dict(run.rd.read_json(f"{_candidate_dir(phase, r)}/ranking.json"))
     traces = run.rd.read_json(f"{traces_dir}/{best.id}.json", {}) if traces_dir else {}
     feedback = ranking.round_feedback(best, traces)
@@ -497,9 +508,9 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
 
 def _phase2_best(pick: str, judge_best: str, scores: dict, agreement: dict) -> tuple[str, str]:
     """(best id, how it was picked) of a phase-2 round; see DesignConfig.phase2_pick."""
-    measured = {c: r for c, r in agreement.items() if r is not None and c in scores}
     if pick != "agreement":
         return judge_best, "judge"
+    measured = {c: r for c, r in agreement.items() if r is not None and c in scores}
     if not measured:
         return judge_best, "judge: the reward-judge agreement could not be measured on this dataset"
     # ties in agreement go to the judge's score
@@ -511,8 +522,7 @@ def _phase2(run: Run, p1: list[dict]) -> list[dict]:
     if cfg.design.phase2_rounds == 0:
         return []
     dataset = None
-    best1 = max(p1, key=lambda j: j["best_score"])
-    c1 = {c.id: c for r in range(cfg.design.phase1_rounds) for c in _load_candidates(run, "phase1", r)}[best1["best_id"]]
+    _, c1 = _phase1_best(run, p1)
     task_spec = _spec_of(run, c1)
     run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the clock and command of the data
     results = []
@@ -530,7 +540,7 @@ def _best_overall(run: Run, p1: list[dict], p2: list[dict]) -> tuple[Any, str, s
     """(candidate, phase, round dir, task spec) of the final candidate: phase 2's best, else phase 1's."""
     pool = [("phase2", r, j) for r, j in enumerate(p2)] or [("phase1", r, j) for r, j in enumerate(p1)]
     phase, r, judged = max(pool, key=lambda t: t[2]["best_score"])
-    cand = {c.id: c for c in _load_candidates(run, phase, r)}[judged["best_id"]]
+    cand = _candidate(run, phase, r, judged["best_id"])
     spec = GaitSpec.from_dict(judged["task_spec"]) if "task_spec" in judged else _spec_of(run, cand)
     return cand, phase, f"{phase}/round{r}", spec
 
@@ -553,8 +563,7 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
     name the better one (ties: the fine-tune). Why: phase 3 trains under a reward that was only ever
     judged offline, and the offline ranking can pick a flawed reward whose fine-tune then drifts
     (H200, session 5: a pick without velocity tracking slowed from 0.59 to 0.27 m/s in 300 iterations)."""
-    r1, j1 = max(enumerate(p1), key=lambda t: t[1]["best_score"])
-    c1 = {c.id: c for c in _load_candidates(run, "phase1", r1)}[j1["best_id"]]
+    r1, c1 = _phase1_best(run, p1)
     tuned = dataclasses.replace(cand, id=f"finetuned-{cand.id}", spec=task_spec)
     start = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=task_spec)
     dirs = {tuned.id: run.rd.path("phase3", "policies", cand.id),
@@ -726,7 +735,7 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
         pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))
         if pick["final_policy_from"] == "phase1":  # rebuilt, not read: the run dir may have moved
             final_dir = run.rd.path(f"phase1/round{pick['phase1_round']}", "policies", pick["candidate"])
-            final_cand = {c.id: c for c in _load_candidates(run, "phase1", pick["phase1_round"])}[pick["candidate"]]
+            final_cand = _candidate(run, "phase1", pick["phase1_round"], pick["candidate"])
     return _finish(run, final_dir, dataclasses.replace(final_cand, spec=task_spec),
                    dict(mode="maroesl", phase1=p1, phase2=p2, finetune_from=phase,
                         final_policy_from=pick["final_policy_from"] if pick else "phase3",
@@ -756,6 +765,6 @@ def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnCon
         _feedback(run, "sds", r, judged, f"{rel}/traces")
         rounds.append(judged)
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1]["best_score"])
-    cand = {c.id: c for c in _load_candidates(run, "sds", r_best)}[judged["best_id"]]
+    cand = _candidate(run, "sds", r_best, judged["best_id"])
     return _finish(run, run.rd.path(f"sds/round{r_best}", "policies", cand.id), cand,
                    dict(mode="sds", rounds=rounds))
