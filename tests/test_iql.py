@@ -195,6 +195,9 @@ def test_data_errors_are_clear():
     nan_obs = ds.replace(obs=np.where(np.arange(8)[:, None] == 2, np.nan, ds.obs))
     with pytest.raises(ValueError, match="dataset.obs has 5 NaN"):
         iql.make_device_data(nan_obs, np.zeros((1, 8)), cfg)
+    inf_action = ds.replace(action=np.where(np.arange(8)[:, None] == 4, np.inf, ds.action))
+    with pytest.raises(ValueError, match=f"dataset.action has {ds.action.shape[1]} NaN/inf"):
+        iql.make_device_data(inf_action, np.zeros((1, 8)), cfg)
     # Plain reward callables are relabeled one by one.
     r = iql.relabel_rewards(ds, [lambda s: (s.base_height, {}), lambda s: (2.0 * s.base_height, {})])
     assert r.shape == (2, 8)

@@ -233,10 +233,15 @@ def _check_shapes(ds: Dataset) -> int:
     return n
 
 
-def _upload_checked(ds: Dataset, name: str) -> tuple[jax.Array, NormalizerState]:
-    """dataset.<name> as float32 on the device, with its column statistics; NaN/inf is refused."""
+@jax.jit
+def _count_nonfinite(x: jax.Array) -> jax.Array:
+    return jnp.sum(~jnp.isfinite(x))
+
+
+def _upload_checked(ds: Dataset, name: str, with_stats: bool = True) -> tuple[jax.Array, NormalizerState | None]:
+    """dataset.<name> as float32 on the device, with its column statistics if asked; NaN/inf is refused."""
     x = jnp.asarray(getattr(ds, name), jnp.float32)
-    stats, bad = _column_stats(x)
+    stats, bad = _column_stats(x) if with_stats else (None, _count_nonfinite(x))
     if int(bad):
         raise ValueError(f"dataset.{name} has {int(bad)} NaN/inf entries; drop those rows (dataset.take(mask)) "
                          "before IQL")
@@ -259,8 +264,9 @@ def make_device_data(ds: Dataset, rewards: Any, cfg: IQLConfig) -> tuple[DeviceD
     obs = norm(obs_norm, obs)
     priv, priv_norm = _upload_checked(ds, "privileged_obs")
     priv = norm(priv_norm, priv)
-    next_priv = norm(priv_norm, _upload_checked(ds, "next_privileged_obs")[0])
-    action, _ = _upload_checked(ds, "action")
+    # next_privileged_obs shares priv's normalizer and actions are not normalized: no statistics.
+    next_priv = norm(priv_norm, _upload_checked(ds, "next_privileged_obs", with_stats=False)[0])
+    action, _ = _upload_checked(ds, "action", with_stats=False)
     if cfg.action_clip is not None:
         action = jnp.clip(action, -cfg.action_clip, cfg.action_clip)
     data = DeviceData(obs=obs, privileged_obs=priv, action=action, next_privileged_obs=next_priv,
