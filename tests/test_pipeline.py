@@ -88,6 +88,11 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
                    "phase 3", "data:image/png;base64", "trunk height mean / p10 (m)</td><td>0."):
         assert needle in html, needle
     assert "prefers the trot reference" in html
+    # Phase 3 shows where the fine-tune started, its training and the judge's final comparison.
+    assert (f"phase 3: PPO fine-tune of {tuned.removeprefix('finetuned-')} (the best "
+            f"{summary['finetune_from'].replace('phase', 'phase-')} candidate)") in html
+    assert "anchor loss (KL to the start)" in html and "final pick (judge: offline)" in html
+    assert f"<td>{tuned}</td>" in html and f"<td>{start}</td>" in html
     assert f"picked {p2['best_id']} by judge. Reward-judge agreement" in html
     # The live view names each stage, and once a judge has scored, the best candidate so far.
     assert "[maroesl] phase1_round0_train\n" in res.stderr

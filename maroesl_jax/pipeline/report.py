@@ -117,6 +117,52 @@ def _phase2_pick_html(stage: dict) -> str:
             + ".</p>")
 
 
+def _curve_rows(metrics_path: Path, n_rows: int = 6) -> str:
+    """A few evenly spaced iterations of a PPO metrics log, as table rows (the whole log is in the run dir)."""
+    if not metrics_path.exists():
+        return ""
+    recs = []
+    for line in metrics_path.read_text().splitlines():
+        try:
+            recs.append(json.loads(line))
+        except json.JSONDecodeError:  # a line cut by a kill
+            continue
+    if not recs:
+        return ""
+    picks = sorted({round(i * (len(recs) - 1) / max(n_rows - 1, 1)) for i in range(n_rows)})
+    cols = ("step_reward", "episode_return", "fall_rate", "action_std", "anchor_loss")
+    return "".join(f"<tr><td>{int(recs[i].get('iteration') or 0)}</td>"
+                   + "".join(f"<td>{_fmt(recs[i].get(c))}</td>" for c in cols) + "</tr>" for i in picks)
+
+
+def _phase3_html(root: Path) -> str:
+    """What phase 3 started from, how its training went, and the judge's comparison with the phase-1 best."""
+    tune = _json(root / "stages" / "phase3_finetune.json")
+    if not tune:
+        return ""
+    parts = [f"<h3>phase 3: PPO fine-tune of {html.escape(str(tune.get('candidate')))} "
+             f"(the best {html.escape(str(tune.get('from_phase', '?')).replace('phase', 'phase-'))} candidate)</h3>"
+             f"<p>{tune.get('iterations', '?')} iterations, {_fmt((tune.get('env_steps') or 0) / 1e6, 1)}M env steps, "
+             "warm-started from that candidate's policy and trained under its reward.</p>"]
+    rows = _curve_rows(root / "phase3" / "ppo" / "metrics" / "candidate_0.jsonl")
+    if rows:
+        parts.append("<table><tr><th>iteration</th><th>step reward</th><th>episode return</th><th>fall rate</th>"
+                     f"<th>action std</th><th>anchor loss (KL to the start)</th></tr>{rows}</table>")
+    ranking = _json(root / "phase3" / "pick" / "ranking.json")
+    pick = _json(root / "stages" / "phase3_pick.json", {})
+    if ranking:
+        evals = pick.get("evals", {})
+        body = "".join(
+            f"<tr><td>{html.escape(cid)}</td><td>{_fmt(score, 1)}</td>"
+            f"<td>{_fmt(evals.get(cid, {}).get('falls'))} / {_fmt(evals.get(cid, {}).get('episodes'))}</td>"
+            f"<td>{_fmt(evals.get(cid, {}).get('forward_speed'), 2)}</td><td>{html.escape(reason)}</td></tr>"
+            for cid, score, reason in zip(ranking["candidate_ids"], ranking["scores"], ranking["reasons"]))
+        parts.append(f"<h3>final pick (judge: {html.escape(ranking.get('judge', '?'))})</h3><table><tr><th>policy</th>"
+                     f"<th>score</th><th>falls / episodes</th><th>speed (m/s)</th><th>reason</th></tr>{body}</table>"
+                     f"<p>{html.escape(pick.get('note', ''))}</p>")
+    return "".join(parts)
+
+
 def _designer_frames(root: Path, mode: str | None) -> str:
     if mode == "sds":
         return ("<p>64 uniformly sampled frames (shown to the SDS-style designer):</p>"
@@ -165,7 +211,7 @@ Versions: {html.escape(json.dumps(run.get('versions', {})))}</p>
 stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dumps(spec))}</p>
 {_img(root / 'frames' / 'selection.png', 'motion-aware vs uniform selection')}
 {_designer_frames(root, run.get('mode'))}
-<h2>Candidates per round</h2>{_rounds_html(root)}
+<h2>Candidates per round</h2>{_rounds_html(root)}{_phase3_html(root)}
 <h2>Final policy</h2>
 <p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {html.escape(str(summary.get('policy', '-')))}</p>
 <h3>Contact pattern (policy vs demo estimate; blue = stance; rows FL, FR, RL, RR)</h3>
