@@ -20,7 +20,7 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix] | finetune | demos | learn-GAIT | sds-GAIT | sim2sim-GAIT}"
+step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix] | finetune | demos | learn-GAIT | phase3-GAIT | sds-GAIT | sim2sim-GAIT}"
 case "$step" in
   gaits)            # issues 4 + 9: trot/bound/pronk/pace as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
@@ -94,6 +94,16 @@ case "$step" in
     # Table II on a CPU: python experiments/paper_comparison.py --out runs/compare --table-only
     #   --summary summary_learn_GAIT.json --summary summary_sds_GAIT.json ...
     cp "runs/learn_$g/summary.json" "$OUTDIR/summary_learn_$g.json" 2>/dev/null || true ;;
+  phase3-*)         # issue 8: phase 3 again under other fine-tune settings, on learn-GAIT's finished run
+    # runs/ survives only while the machine stays warm: call right after `learn-GAIT`. The variants
+    # share learn's compilation cache (same programs where the settings allow).
+    export MAROESL_XLA_CACHE="/tmp/xla_cache_learn-${step#phase3-}"
+    use_egl; g="${step#phase3-}"
+    [ -f "runs/learn_$g/summary.json" ] || { echo "runs/learn_$g is not finished on this machine: run learn-$g first"; exit 2; }
+    timeout 570 python3 experiments/phase3_variants.py "runs/learn_$g" \
+      --variant noanchor finetune.anchor=none finetune.anchor_coef=0 \
+      --variant noanchor600 finetune.anchor=none finetune.anchor_coef=0 finetune.num_iterations=600 \
+      | tee "$OUTDIR/phase3_variants_$g.jsonl" ;;
   sds-*)
     export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"

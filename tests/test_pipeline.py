@@ -295,6 +295,35 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
         paper_comparison.main(["--out", str(tmp_path / "none")])
 
 
+
+@pytest.mark.slow
+def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_run):
+    out, _ = full_run
+    before = {p: p.read_bytes() for p in (out / "summary.json", out / "events.jsonl", out / "run.json")}
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    script = str(ROOT / "experiments" / "phase3_variants.py")
+    refused = subprocess.run([sys.executable, script, str(out), "--variant", "x", "phase1.num_envs=4"], cwd=ROOT,
+                             env=env, capture_output=True, text=True, timeout=300)
+    assert refused.returncode != 0 and "only finetune.* can change" in refused.stderr
+    res = subprocess.run([sys.executable, script, str(out), "--variant", "long", "finetune.num_iterations=4"],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    base, long = (json.loads(line) for line in res.stdout.splitlines() if line.startswith("{"))  # PPO's progress too
+    variant = out.parent / f"{out.name}__long"
+    assert base["variant"] == "base" and long["variant"] == "long" and long["run_dir"] == str(variant)
+    assert base["last_iteration"]["iteration"] == 2 and long["last_iteration"]["iteration"] == 4
+    # Phases 1 and 2 were reused, not redone; phase 3 and the final evaluation ran again.
+    assert "[resume] phase1_round0_train: already done" in res.stderr
+    assert "[resume] phase2_round0_iql: already done" in res.stderr
+    assert "[resume] phase3_finetune" not in res.stderr
+    stage = json.loads((out / "stages" / "phase1_round0_train.json").read_text())
+    assert json.loads((variant / "stages" / "phase1_round0_train.json").read_text()) == stage
+    assert json.loads((variant / "run.json").read_text())["config"]["finetune"]["num_iterations"] == 4
+    assert json.loads((variant / "summary.json").read_text())["final_policy_from"] == long["kept"]
+    assert (variant / "report.html").exists()
+    # The original run is untouched (its appended event log included).
+    assert all(p.read_bytes() == b for p, b in before.items())
+
 def test_run_dirs_of_earlier_versions_stay_resumable():
     from maroesl_jax.pipeline.config import config_to_dict, resolve_config
     from maroesl_jax.pipeline.learn import _same_config
