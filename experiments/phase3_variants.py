@@ -71,10 +71,14 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
             raise SystemExit(f"{dst} holds variant {tag} with other settings ({old.get('variant')}); "
                              "remove it or pick another tag")
         return dst, cfg
-    shutil.copytree(run_dir, dst, ignore=_skip_redone(run_dir), copy_function=_link_or_copy)
+    # Built beside and renamed when complete: a copy cut short by a kill is never taken for a variant.
+    partial = dst.with_name(dst.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(run_dir, partial, ignore=_skip_redone(run_dir), copy_function=_link_or_copy)
     record.update(config=config_to_dict(cfg), variant=dict(of=str(run_dir), tag=tag, sets=sets))
-    (dst / "run.json").write_text(json.dumps(record, indent=1))
-    (dst / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))
+    (partial / "run.json").write_text(json.dumps(record, indent=1))
+    (partial / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))
+    os.replace(partial, dst)
     return dst, cfg
 
 
@@ -99,7 +103,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", nargs="+", action="append", default=[], metavar=("TAG", "SECTION.FIELD=VALUE"),
                     help="a tag and its finetune.* overrides (repeatable)")
     args = ap.parse_args(argv)
-    from maroesl_jax.pipeline.learn import learn
+    from maroesl_jax.pipeline.learn import PipelineError, learn
+    from maroesl_jax.pipeline.rundir import RunDirError
 
     run_dir = Path(args.run_dir)
     if not (run_dir / "summary.json").exists():
@@ -112,9 +117,16 @@ def main(argv=None) -> int:
     record = json.loads((run_dir / "run.json").read_text())
     print(json.dumps(_line("base", run_dir, json.loads((run_dir / "summary.json").read_text()))), flush=True)
     for tag, *sets in args.variant:
-        dst, cfg = make_variant(run_dir, tag, sets)
-        summary = learn(record["video"], dst, cfg, gait_hint=record.get("gait_hint"),
-                        task_hint=record.get("task_hint") or "")
+        try:
+            dst, cfg = make_variant(run_dir, tag, sets)
+            summary = learn(record["video"], dst, cfg, gait_hint=record.get("gait_hint"),
+                            task_hint=record.get("task_hint") or "")
+        except ValueError as e:  # a setting that does not exist or does not validate
+            print(f"variant {tag}: {e}", file=sys.stderr)
+            return 2
+        except (PipelineError, RunDirError) as e:
+            print(f"variant {tag}: {e}; what finished is kept, rerun the same command to resume", file=sys.stderr)
+            return 1
         print(json.dumps(dict(_line(tag, dst, summary), sets=sets)), flush=True)
     return 0
 

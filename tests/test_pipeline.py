@@ -190,6 +190,15 @@ def test_unknown_setting_is_a_clear_error(tmp_path):
     assert "unknown key config.phase1.nume" in res.stderr and "num_envs" in res.stderr
 
 
+def test_a_setting_of_the_wrong_type_names_the_setting():
+    from maroesl_jax.pipeline.config import resolve_config
+
+    with pytest.raises(ValueError, match=r"config\.finetune\.num_envs: expected an integer, got 'abc'"):
+        resolve_config("tiny", sets=["finetune.num_envs=abc"])
+    with pytest.raises(ValueError, match=r"config\.iql\.expectile: expected a number, got 'high'"):
+        resolve_config("tiny", sets=["iql.expectile=high"])
+
+
 class _BadDesigner:
     def propose(self, ctx, k):
         from maroesl_jax.design.types import CandidateReward

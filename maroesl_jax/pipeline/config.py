@@ -139,7 +139,10 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
     if dataclasses.is_dataclass(hint) and isinstance(value, dict):
         return None  # handled by the caller (nested section)
     if hint in (int, float) and isinstance(value, str):
-        return hint(value)
+        try:
+            return hint(value)
+        except ValueError:
+            raise ValueError(f"{where}: expected {'an integer' if hint is int else 'a number'}, got {value!r}") from None
     if hint is bool and isinstance(value, str):
         if value.lower() in ("1", "true", "yes", "on"):
             return True
