@@ -96,14 +96,19 @@ case "$step" in
     cp "runs/learn_$g/summary.json" "$OUTDIR/summary_learn_$g.json" 2>/dev/null || true ;;
   phase3-*)         # issue 8: phase 3 again under other fine-tune settings, on learn-GAIT's finished run
     # runs/ survives only while the machine stays warm: call right after `learn-GAIT`. The variants
-    # share learn's compilation cache (same programs where the settings allow).
+    # share learn's compilation cache (same programs where the settings allow), so their fine-tune
+    # minutes are not comparable with the base run's cold ones; their judge scores are.
     export MAROESL_XLA_CACHE="/tmp/xla_cache_learn-${step#phase3-}"
     use_egl; g="${step#phase3-}"
     [ -f "runs/learn_$g/summary.json" ] || { echo "runs/learn_$g is not finished on this machine: run learn-$g first"; exit 2; }
     timeout 570 python3 experiments/phase3_variants.py "runs/learn_$g" \
       --variant noanchor finetune.anchor=none finetune.anchor_coef=0 \
       --variant noanchor600 finetune.anchor=none finetune.anchor_coef=0 finetune.num_iterations=600 \
-      | tee "$OUTDIR/phase3_variants_$g.jsonl" ;;
+      | tee "$OUTDIR/phase3_variants_$g.jsonl"
+    for v in runs/learn_"$g"__*/; do
+      [ -f "$v/summary.json" ] && cp "$v/summary.json" "$OUTDIR/summary_$(basename "$v").json"
+      [ -f "$v/report.html" ] && cp "$v/report.html" "$OUTDIR/report_$(basename "$v").html"
+    done ;;
   sds-*)
     export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"

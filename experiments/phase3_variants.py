@@ -31,16 +31,39 @@ REDONE = ("phase3", "final", "summary.json", "report.html")
 REDONE_STAGES = ("phase3_", "final_eval")
 
 
-def _link_or_copy(src: str, dst: str) -> None:
-    # Only write-once bulk (dataset parts, checkpoints) is shared; a file that a resumed run appends
-    # to or rewrites (events.jsonl, run.json) must stay the original run's own.
-    if os.path.getsize(src) >= LINK_MIN_BYTES and (src.endswith(".npz") or f"{os.sep}checkpoints{os.sep}" in src):
+def _write_once(root: Path, src: str) -> bool:
+    """Dataset parts and checkpoints: files that are only ever replaced whole, never appended to.
+    Judged by the path inside the run dir, so a parent folder's name cannot make events.jsonl one."""
+    rel = Path(src).relative_to(root)
+    return rel.suffix not in (".json", ".jsonl") and (rel.suffix == ".npz" or "checkpoints" in rel.parts[:-1])
+
+
+def _link_or_copy(root: Path):
+    """copytree's copy function: hard links for large write-once files (they can be GBs), copies otherwise,
+    so a file that the variant's resumed run appends to or rewrites stays the original run's own."""
+    def copy(src: str, dst: str) -> None:
+        if os.path.getsize(src) >= LINK_MIN_BYTES and _write_once(root, src):
+            try:
+                os.link(src, dst)
+                return
+            except OSError:  # another file system, or links not allowed
+                pass
+        shutil.copy2(src, dst)
+    return copy
+
+
+def _events_before_phase3(text: str) -> str:
+    """The original's event log without what the variant redoes, so its summary does not count
+    phase 3 and the final evaluation as resumed stages."""
+    keep = []
+    for line in text.splitlines():
         try:
-            os.link(src, dst)
-            return
-        except OSError:  # another file system, or links not allowed
-            pass
-    shutil.copy2(src, dst)
+            rec = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by a kill
+            continue
+        if rec.get("event") != "done" and not str(rec.get("stage", "")).startswith(REDONE_STAGES):
+            keep.append(line)
+    return "".join(f"{line}\n" for line in keep)
 
 
 def _skip_redone(root: Path):
@@ -71,10 +94,14 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
             raise SystemExit(f"{dst} holds variant {tag} with other settings ({old.get('variant')}); "
                              "remove it or pick another tag")
         return dst, cfg
+    if dst.exists():
+        raise SystemExit(f"{dst} exists but is not a variant of {run_dir}; remove it or pick another tag")
     # Built beside and renamed when complete: a copy cut short by a kill is never taken for a variant.
     partial = dst.with_name(dst.name + ".partial")
     shutil.rmtree(partial, ignore_errors=True)
-    shutil.copytree(run_dir, partial, ignore=_skip_redone(run_dir), copy_function=_link_or_copy)
+    shutil.copytree(run_dir, partial, ignore=_skip_redone(run_dir), copy_function=_link_or_copy(run_dir))
+    events = run_dir / "events.jsonl"
+    (partial / "events.jsonl").write_text(_events_before_phase3(events.read_text() if events.exists() else ""))
     record.update(config=config_to_dict(cfg), variant=dict(of=str(run_dir), tag=tag, sets=sets))
     (partial / "run.json").write_text(json.dumps(record, indent=1))
     (partial / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))
@@ -111,6 +138,11 @@ def main(argv=None) -> int:
         print(f"{run_dir}: no summary.json; finish the run first (rerun the same `maroesl learn` command)",
               file=sys.stderr)
         return 2
+    for stage in ("phase3_finetune", "phase3_pick"):
+        if not (run_dir / "stages" / f"{stage}.json").exists():
+            print(f"{run_dir}: no stages/{stage}.json; variants need a `maroesl learn` run with the final pick "
+                  "(design.final_guard on, the default), not a baseline-sds run", file=sys.stderr)
+            return 2
     if not args.variant:
         print("give at least one --variant TAG finetune.FIELD=VALUE", file=sys.stderr)
         return 2
@@ -121,7 +153,7 @@ def main(argv=None) -> int:
             dst, cfg = make_variant(run_dir, tag, sets)
             summary = learn(record["video"], dst, cfg, gait_hint=record.get("gait_hint"),
                             task_hint=record.get("task_hint") or "")
-        except ValueError as e:  # a setting that does not exist or does not validate
+        except ValueError as e:  # a setting that does not validate, or bad data met on the way
             print(f"variant {tag}: {e}", file=sys.stderr)
             return 2
         except (PipelineError, RunDirError) as e:

@@ -91,7 +91,8 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # Phase 3 shows where the fine-tune started, its training and the judge's final comparison.
     assert (f"phase 3: PPO fine-tune of {tuned.removeprefix('finetuned-')} (the best "
             f"{summary['finetune_from'].replace('phase', 'phase-')} candidate)") in html
-    assert "anchor loss (KL to the start)" in html and "final pick (judge: offline)" in html
+    assert "<th>fall rate</th>" in html and "final pick (judge: offline)" in html
+    assert ("anchor loss" in html) == (run["config"]["finetune"]["anchor"] != "none")
     assert f"<td>{tuned}</td>" in html and f"<td>{start}</td>" in html
     assert f"picked {p2['best_id']} by judge. Reward-judge agreement" in html
     # The live view names each stage, and once a judge has scored, the best candidate so far.
@@ -304,7 +305,6 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
         paper_comparison.main(["--out", str(tmp_path / "none")])
 
 
-
 @pytest.mark.slow
 def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_run):
     out, _ = full_run
@@ -328,10 +328,37 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
     stage = json.loads((out / "stages" / "phase1_round0_train.json").read_text())
     assert json.loads((variant / "stages" / "phase1_round0_train.json").read_text()) == stage
     assert json.loads((variant / "run.json").read_text())["config"]["finetune"]["num_iterations"] == 4
-    assert json.loads((variant / "summary.json").read_text())["final_policy_from"] == long["kept"]
+    pick = json.loads((variant / "stages" / "phase3_pick.json").read_text())
+    assert long["kept"] == pick["final_policy_from"] and long["phase1_score"] == base["phase1_score"]
+    # Only what the variant ran counts as its own: nothing of it was resumed.
+    assert json.loads((variant / "summary.json").read_text())["resumed_stages"] == []
     assert (variant / "report.html").exists()
     # The original run is untouched (its appended event log included).
     assert all(p.read_bytes() == b for p, b in before.items())
+
+
+@pytest.mark.slow
+def test_phase3_variant_links_only_write_once_files(full_run, monkeypatch, tmp_path):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import phase3_variants
+
+    out, _ = full_run
+    monkeypatch.setattr(phase3_variants, "LINK_MIN_BYTES", 0)  # the tiny run has no large file
+    run = tmp_path / "run"
+    phase3_variants.shutil.copytree(out, run)
+    dst, cfg = phase3_variants.make_variant(run, "t", ["finetune.num_iterations=6"])
+    assert cfg.finetune.num_iterations == 6 and not (dst / "phase3").exists() and not (dst / "summary.json").exists()
+    linked = [p for p in run.rglob("*") if p.is_file() and (dst / p.relative_to(run)).exists()
+              and os.path.samefile(p, dst / p.relative_to(run))]
+    assert linked and all(p.suffix == ".npz" or "checkpoints" in p.relative_to(run).parts for p in linked), linked
+    assert os.stat(dst / "events.jsonl").st_nlink == 1 and os.stat(dst / "run.json").st_nlink == 1
+    events = [json.loads(line) for line in (dst / "events.jsonl").read_text().splitlines()]
+    assert events and not any(e.get("event") == "done" or str(e.get("stage", "")).startswith("phase3") for e in events)
+    with pytest.raises(SystemExit, match="only finetune"):
+        phase3_variants.make_variant(run, "u", ["design.final_guard=false"])
+    with pytest.raises(SystemExit, match="other settings"):
+        phase3_variants.make_variant(run, "t", ["finetune.num_iterations=8"])
+
 
 def test_run_dirs_of_earlier_versions_stay_resumable():
     from maroesl_jax.pipeline.config import config_to_dict, resolve_config

@@ -117,7 +117,10 @@ def _phase2_pick_html(stage: dict) -> str:
             + ".</p>")
 
 
-def _curve_rows(metrics_path: Path, n_rows: int = 6) -> str:
+ANCHOR_LABELS = {"kl": "anchor loss (KL to the start policy)", "bc": "anchor loss (squared mean-action error to the start)"}
+
+
+def _curve_rows(metrics_path: Path, cols: tuple[str, ...], n_rows: int = 6) -> str:
     """A few evenly spaced iterations of a PPO metrics log, as table rows (the whole log is in the run dir)."""
     if not metrics_path.exists():
         return ""
@@ -130,7 +133,6 @@ def _curve_rows(metrics_path: Path, n_rows: int = 6) -> str:
     if not recs:
         return ""
     picks = sorted({round(i * (len(recs) - 1) / max(n_rows - 1, 1)) for i in range(n_rows)})
-    cols = ("step_reward", "episode_return", "fall_rate", "action_std", "anchor_loss")
     return "".join(f"<tr><td>{int(recs[i].get('iteration') or 0)}</td>"
                    + "".join(f"<td>{_fmt(recs[i].get(c))}</td>" for c in cols) + "</tr>" for i in picks)
 
@@ -144,10 +146,13 @@ def _phase3_html(root: Path) -> str:
              f"(the best {html.escape(str(tune.get('from_phase', '?')).replace('phase', 'phase-'))} candidate)</h3>"
              f"<p>{tune.get('iterations', '?')} iterations, {_fmt((tune.get('env_steps') or 0) / 1e6, 1)}M env steps, "
              "warm-started from that candidate's policy and trained under its reward.</p>"]
-    rows = _curve_rows(root / "phase3" / "ppo" / "metrics" / "candidate_0.jsonl")
+    anchor = ((_json(root / "run.json", {}).get("config") or {}).get("finetune") or {}).get("anchor", "none")
+    cols = {"step_reward": "step reward", "episode_return": "episode return", "fall_rate": "fall rate",
+            "action_std": "action std", **({"anchor_loss": ANCHOR_LABELS[anchor]} if anchor in ANCHOR_LABELS else {})}
+    rows = _curve_rows(root / "phase3" / "ppo" / "metrics" / "candidate_0.jsonl", tuple(cols))
     if rows:
-        parts.append("<table><tr><th>iteration</th><th>step reward</th><th>episode return</th><th>fall rate</th>"
-                     f"<th>action std</th><th>anchor loss (KL to the start)</th></tr>{rows}</table>")
+        head = "".join(f"<th>{html.escape(label)}</th>" for label in ("iteration", *cols.values()))
+        parts.append(f"<table><tr>{head}</tr>{rows}</table>")
     ranking = _json(root / "phase3" / "pick" / "ranking.json")
     pick = _json(root / "stages" / "phase3_pick.json", {})
     if ranking:
