@@ -94,16 +94,18 @@ case "$step" in
     # Table II on a CPU: python experiments/paper_comparison.py --out runs/compare --table-only
     #   --summary summary_learn_GAIT.json --summary summary_sds_GAIT.json ...
     cp "runs/learn_$g/summary.json" "$OUTDIR/summary_learn_$g.json" 2>/dev/null || true ;;
-  phase3-*)         # issue 8: phase 3 again under other fine-tune settings, on learn-GAIT's finished run
+  phase3-*)         # issue 8: phase 3 again under other hand-off / fine-tune settings, on learn-GAIT's finished run
     # runs/ survives only while the machine stays warm: call right after `learn-GAIT`. The variants
     # share learn's compilation cache (same programs where the settings allow), so their fine-tune
     # minutes are not comparable with the base run's cold ones; their judge scores are.
     export MAROESL_XLA_CACHE="/tmp/xla_cache_learn-${step#phase3-}"
     use_egl; g="${step#phase3-}"
     [ -f "runs/learn_$g/summary.json" ] || { echo "runs/learn_$g is not finished on this machine: run learn-$g first"; exit 2; }
+    # Base: the default hand-off (IQL's std capped at the phase-1 best's); iqlstd: IQL's own std,
+    # as in session 7 (std about 0.7); noanchor: the default hand-off without the KL anchor.
     timeout 570 python3 experiments/phase3_variants.py "runs/learn_$g" \
+      --variant iqlstd handoff_std=iql \
       --variant noanchor finetune.anchor=none finetune.anchor_coef=0 \
-      --variant noanchor600 finetune.anchor=none finetune.anchor_coef=0 finetune.num_iterations=600 \
       | tee "$OUTDIR/phase3_variants_$g.jsonl"
     for v in runs/learn_"$g"__*/; do
       [ -f "$v/summary.json" ] && cp "$v/summary.json" "$OUTDIR/summary_$(basename "$v").json"

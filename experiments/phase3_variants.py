@@ -2,14 +2,15 @@
 fine-tune beat the phase-1 policy?
 
     python experiments/phase3_variants.py runs/learn_bound \\
-        --variant noanchor finetune.anchor=none finetune.anchor_coef=0 \\
-        --variant long finetune.num_iterations=600                      # GPU, after `gpu_pending.sh learn-bound`
+        --variant iqlstd handoff_std=iql \\
+        --variant noanchor finetune.anchor=none finetune.anchor_coef=0  # GPU, after `gpu_pending.sh learn-bound`
     python experiments/phase3_variants.py /tmp/tiny_run --variant long finetune.num_iterations=4  # CPU, a --preset tiny run
 
 Each variant is a new run directory <run>__<tag> that holds the original's phases 1 and 2 (copied;
 dataset parts and checkpoints hard-linked where possible: they are never written again) and the original's config
 with the overrides applied; `learn` then resumes it, so only the fine-tune, the final pick and the
-final evaluation run. Only `finetune.*` may change: the reused phases were made with the rest.
+final evaluation run. Only `finetune.*` and `handoff_std` may change: the reused phases were made
+with the rest.
 A variant directory that exists is resumed, not rebuilt. The run's video must still exist at the
 path its run.json names (its hash is checked). Prints one JSON line per variant, and the base run's
 line first: the fine-tune's judge score beside the phase-1 best's, which one was kept, and the
@@ -29,6 +30,7 @@ LINK_MIN_BYTES = 1 << 20
 # Everything phase 3 and later writes; the variant redoes it.
 REDONE = ("phase3", "final", "summary.json", "report.html")
 REDONE_STAGES = ("phase3_", "final_eval")
+PHASE3_SETTINGS = {"finetune", "handoff_std"}  # what only phase 3 reads
 
 
 def _write_once(root: Path, src: str) -> bool:
@@ -82,9 +84,9 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
     from maroesl_jax.pipeline.config import apply_overrides, config_from_dict, config_to_dict, parse_set_flags
 
     overrides = parse_set_flags(sets)
-    if set(overrides) - {"finetune"}:
-        raise SystemExit(f"variant {tag}: only finetune.* can change (phases 1 and 2 are reused); "
-                         f"got {', '.join(sorted(set(overrides) - {'finetune'}))}")
+    if set(overrides) - PHASE3_SETTINGS:
+        raise SystemExit(f"variant {tag}: only finetune.* and handoff_std can change (phases 1 and 2 are reused); "
+                         f"got {', '.join(sorted(set(overrides) - PHASE3_SETTINGS))}")
     record = json.loads((run_dir / "run.json").read_text())
     cfg = apply_overrides(config_from_dict(record["config"]), overrides)
     dst = run_dir.parent / f"{run_dir.name}__{tag}"

@@ -116,6 +116,16 @@ def test_export_then_ppo_warm_start_acts_identically(phase2, env, tmp_path):
     floored = iql.warm_start_from_iql(learner, result.states, stats, 0, min_std=2.0)
     assert np.all(np.asarray(floored.policy.actor_params["params"]["log_std"]) >= np.log(2.0) - 1e-6)
     np.testing.assert_array_equal(policy_action(floored.policy, obs), policy_action(iql_policy, obs))
+    # A cap (one per joint) lowers it only, again with the same mean actions.
+    policy_std, with_max_std = iql.policy_std, iql.with_max_std
+    before = policy_std(floored.policy)
+    cap = np.linspace(0.5, 3.0, before.size)
+    capped = with_max_std(floored, cap)
+    np.testing.assert_allclose(policy_std(capped.policy), np.minimum(before, cap), rtol=1e-6)
+    assert np.any(before > cap) and np.any(before < cap)  # the cap bites on some joints only
+    np.testing.assert_array_equal(policy_action(capped.policy, obs), policy_action(iql_policy, obs))
+    with pytest.raises(ValueError, match="max_std"):
+        with_max_std(floored, 0.0)
     with pytest.raises(FileNotFoundError, match="warm_start.json"):
         iql.load_warm_start(str(tmp_path))
 

@@ -60,6 +60,14 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert p2["picked_by"] == "judge" and p2["best_id"] == max(p2["scores"], key=p2["scores"].get)
     pick = json.loads((out / "stages" / "phase3_pick.json").read_text())
     tuned, start = sorted(pick["scores"], key=lambda i: not i.startswith("finetuned-"))
+    # The fine-tune starts from the IQL policy with its std capped at the phase-1 best policy's.
+    from maroesl_jax.iql import policy_std
+    from maroesl_jax.ppo import load_policy
+
+    tune = json.loads((out / "stages" / "phase3_finetune.json").read_text())
+    p1_std = policy_std(load_policy(str(out / "phase1/round0/policies" / start.removeprefix("phase1-")))[0])
+    assert tune["handoff_std"] == "phase1" and tune["from_phase"] == "phase2"
+    np.testing.assert_allclose(tune["start_std"], np.minimum(tune["iql_std"], p1_std), rtol=1e-5)
     want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"
     assert pick["final_policy_from"] == summary["final_policy_from"] == want, pick
     assert summary["policy"] == pick["policy"] and Path(pick["policy"]).exists()
@@ -92,6 +100,7 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert (f"phase 3: PPO fine-tune of {tuned.removeprefix('finetuned-')} (the best "
             f"{summary['finetune_from'].replace('phase', 'phase-')} candidate)") in html
     assert "<th>fall rate</th>" in html and "final pick (judge: offline)" in html
+    assert "capped at the phase-1 best policy&#x27;s" in html
     assert ("anchor loss" in html) == (run["config"]["finetune"]["anchor"] != "none")
     assert f"<td>{tuned}</td>" in html and f"<td>{start}</td>" in html
     assert f"picked {p2['best_id']} by judge. Reward-judge agreement" in html
@@ -313,9 +322,9 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
     script = str(ROOT / "experiments" / "phase3_variants.py")
     refused = subprocess.run([sys.executable, script, str(out), "--variant", "x", "phase1.num_envs=4"], cwd=ROOT,
                              env=env, capture_output=True, text=True, timeout=300)
-    assert refused.returncode != 0 and "only finetune.* can change" in refused.stderr
-    res = subprocess.run([sys.executable, script, str(out), "--variant", "long", "finetune.num_iterations=4"],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert refused.returncode != 0 and "only finetune.* and handoff_std can change" in refused.stderr
+    res = subprocess.run([sys.executable, script, str(out), "--variant", "long", "finetune.num_iterations=4",
+                          "handoff_std=iql"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
     base, long = (json.loads(line) for line in res.stdout.splitlines() if line.startswith("{"))  # PPO's progress too
     variant = out.parent / f"{out.name}__long"
@@ -328,6 +337,8 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
     stage = json.loads((out / "stages" / "phase1_round0_train.json").read_text())
     assert json.loads((variant / "stages" / "phase1_round0_train.json").read_text()) == stage
     assert json.loads((variant / "run.json").read_text())["config"]["finetune"]["num_iterations"] == 4
+    tune = json.loads((variant / "stages" / "phase3_finetune.json").read_text())
+    assert tune["handoff_std"] == "iql" and tune["start_std"] == tune["iql_std"]
     pick = json.loads((variant / "stages" / "phase3_pick.json").read_text())
     assert long["kept"] == pick["final_policy_from"] and long["phase1_score"] == base["phase1_score"]
     # Only what the variant ran counts as its own: nothing of it was resumed.

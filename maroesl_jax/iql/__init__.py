@@ -16,8 +16,8 @@ from maroesl_jax.iql.data import (DataStats, DeviceData, dataset_normalizers, ma
 from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
 from maroesl_jax.iql.evaluate import (CandidateEval, EvalConfig, OfflineEvaluation, evaluate_policies, rank_agreement,
                                       spearman_rho)
-from maroesl_jax.iql.export import (export_candidate, load_warm_start, save_warm_start, value_in_reward_units,
-                                    warm_start_from_iql, with_min_std)
+from maroesl_jax.iql.export import (export_candidate, load_warm_start, policy_std, save_warm_start,
+                                    value_in_reward_units, warm_start_from_iql, with_max_std, with_min_std)
 from maroesl_jax.iql.learner import (Batch, IQLLearner, IQLResult, IQLState, make_learner, select_states,
                                      stack_states, train, unstack_state)
 from maroesl_jax.iql.networks import IQLNetworks, TwinQ, make_networks
@@ -28,7 +28,7 @@ __all__ = [
     "relabel_rewards", "reward_scale", "CandidateEval", "EvalConfig", "OfflineEvaluation", "evaluate_policies",
     "rank_agreement", "spearman_rho", "action_spread", "spread_note", "reward_judge_agreement",
     "export_candidate", "load_warm_start", "save_warm_start", "value_in_reward_units", "warm_start_from_iql",
-    "with_min_std",
+    "with_min_std", "with_max_std", "policy_std",
     "Batch", "IQLLearner", "IQLResult", "IQLState", "make_learner", "select_states", "stack_states", "train",
     "unstack_state", "IQLNetworks", "TwinQ", "make_networks", "Phase2Result", "run_phase2",
 ]

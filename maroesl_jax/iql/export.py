@@ -72,13 +72,32 @@ def warm_start_from_iql(learner: IQLLearner, states: IQLState, stats: DataStats,
     return warm if min_std is None else with_min_std(warm, min_std)
 
 
+def policy_std(policy) -> np.ndarray:
+    """The actor's (state-independent) action std per joint."""
+    return np.exp(np.asarray(policy.actor_params["params"]["log_std"], dtype=np.float64))
+
+
+def _with_log_std(warm: WarmStart, fn) -> WarmStart:
+    inner = dict(warm.policy.actor_params["params"])
+    inner["log_std"] = fn(jnp.asarray(inner["log_std"]))
+    return warm.replace(policy=warm.policy.replace(actor_params={**warm.policy.actor_params, "params": inner}))
+
+
 def with_min_std(warm: WarmStart, min_std: float) -> WarmStart:
     """The same warm start with the actor's std raised to at least min_std (mean actions unchanged)."""
     if not (isinstance(min_std, (int, float)) and min_std > 0):
         raise ValueError(f"min_std must be a number > 0, got {min_std!r}")
-    inner = dict(warm.policy.actor_params["params"])
-    inner["log_std"] = jnp.maximum(jnp.asarray(inner["log_std"]), math.log(min_std))
-    return warm.replace(policy=warm.policy.replace(actor_params={**warm.policy.actor_params, "params": inner}))
+    return _with_log_std(warm, lambda log_std: jnp.maximum(log_std, math.log(min_std)))
+
+
+def with_max_std(warm: WarmStart, max_std) -> WarmStart:
+    """The same warm start with the actor's std lowered to at most max_std (a number, or one per
+    joint), mean actions unchanged. Why: IQL fits its std to the dataset's actions, which include
+    the first PPO iterations' exploration, so it can hand PPO far more noise than a trained policy has."""
+    cap = np.asarray(max_std, dtype=np.float64)
+    if not (np.all(np.isfinite(cap)) and np.all(cap > 0)):
+        raise ValueError(f"max_std must be > 0 and finite, got {max_std!r}")
+    return _with_log_std(warm, lambda log_std: jnp.minimum(log_std, jnp.log(jnp.asarray(cap, log_std.dtype))))
 
 
 def _norm_tree(n: NormalizerState) -> dict:

@@ -69,6 +69,11 @@ class LearnConfig:
     """Offline training of the phase-2 candidates."""
     finetune: PPOConfig = PPOConfig()
     """Phase 3: PPO fine-tune of the best IQL policy."""
+    handoff_std: str | float = "phase1"
+    """Phase 3's starting std per joint: "phase1" caps the IQL policy's std at the phase-1 best
+    policy's (IQL fits it to all of the dataset's actions, early exploration included: about 0.7
+    against 0.15-0.38 for trained trot and bound PPO policies), "iql" keeps IQL's own, a number
+    caps it at that."""
     eval: EvalConfig = EvalConfig()
     """Rollouts shown to the judge (phases 1 and 2)."""
     final_episodes: int = 10
@@ -96,6 +101,10 @@ class LearnConfig:
         if (d.designer == "vlm" or d.judge == "vlm") and not d.vlm_config:
             raise ValueError("a VLM designer or judge needs design.vlm_config (a VLMConfig JSON file); "
                              "see docs/vlm.md, or use --designer offline --judge offline")
+        if not (self.handoff_std in ("phase1", "iql") or (isinstance(self.handoff_std, (int, float))
+                                                           and not isinstance(self.handoff_std, bool)
+                                                           and 0 < self.handoff_std < float("inf"))):
+            raise ValueError(f'handoff_std must be "phase1", "iql" or a std > 0, got {self.handoff_std!r}')
         self.iql.check_ppo_compatible(self.finetune)
 
 

@@ -545,17 +545,36 @@ def _best_overall(run: Run, p1: list[dict], p2: list[dict]) -> tuple[Any, str, s
     return cand, phase, f"{phase}/round{r}", spec
 
 
-def _phase3(run: Run, cand, phase: str, rdir: str, task_spec: GaitSpec) -> dict:
+def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
+    """The IQL warm start with its std capped as cfg.handoff_std says, and what was done."""
+    from maroesl_jax.iql import policy_std, with_max_std
+
+    mode = run.cfg.handoff_std
+    iql_std = policy_std(warm.policy)
+    if mode == "iql":
+        return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=iql_std.tolist())
+    if mode == "phase1":
+        r1, c1 = _phase1_best(run, p1)
+        cap = policy_std(_load_policy(run.rd.path(f"phase1/round{r1}", "policies", c1.id)))
+    else:
+        cap = np.full_like(iql_std, float(mode))
+    warm = with_max_std(warm, cap)
+    return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=policy_std(warm.policy).tolist())
+
+
+def _phase3(run: Run, cand, phase: str, rdir: str, task_spec: GaitSpec, p1: list[dict]) -> dict:
     from maroesl_jax.iql.export import load_warm_start
     from maroesl_jax.ppo import WarmStart
 
+    handoff = {}
     if phase == "phase2":
         warm, _ = load_warm_start(str(run.rd.path(rdir, "warm", cand.id)))
+        warm, handoff = _handoff(run, warm, p1)
     else:
         warm = WarmStart(policy=_load_policy(run.rd.path(rdir, "policies", cand.id)))
     out = _train_population(run, [dataclasses.replace(cand, spec=task_spec)], run.cfg.finetune, "phase3", "phase3",
                             run.subkey("p3"), warm_start=warm)
-    return dict(out, candidate=cand.id, from_phase=phase)
+    return dict(out, candidate=cand.id, from_phase=phase, **handoff)
 
 
 def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
@@ -729,7 +748,7 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     p1 = _phase1(run)
     p2 = _phase2(run, p1)
     cand, phase, rdir, task_spec = _best_overall(run, p1, p2)
-    run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir, task_spec))
+    run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir, task_spec, p1))
     final_dir, final_cand, pick = run.rd.path("phase3", "policies", cand.id), cand, None
     if run.cfg.design.final_guard:
         pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))

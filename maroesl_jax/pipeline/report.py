@@ -137,6 +137,16 @@ def _curve_rows(metrics_path: Path, cols: tuple[str, ...], n_rows: int = 6) -> s
                    + "".join(f"<td>{_fmt(recs[i].get(c))}</td>" for c in cols) + "</tr>" for i in picks)
 
 
+def _handoff_text(tune: dict) -> str:
+    if "start_std" not in tune:
+        return ""
+    start, fit = (sum(tune[k]) / len(tune[k]) for k in ("start_std", "iql_std"))
+    how = {"iql": "IQL's own", "phase1": "IQL's, capped at the phase-1 best policy's"}.get(
+        tune.get("handoff_std"), f"IQL's, capped at {_fmt(tune.get('handoff_std'), 2)}")
+    return (f" Starting action std (mean over joints): {_fmt(start, 3)}, {html.escape(how)} "
+            f"(IQL's: {_fmt(fit, 3)}; setting handoff_std).")
+
+
 def _phase3_html(root: Path) -> str:
     """What phase 3 started from, how its training went, and the judge's comparison with the phase-1 best."""
     tune = _json(root / "stages" / "phase3_finetune.json")
@@ -145,7 +155,8 @@ def _phase3_html(root: Path) -> str:
     parts = [f"<h3>phase 3: PPO fine-tune of {html.escape(str(tune.get('candidate')))} "
              f"(the best {html.escape(str(tune.get('from_phase', '?')).replace('phase', 'phase-'))} candidate)</h3>"
              f"<p>{tune.get('iterations', '?')} iterations, {_fmt((tune.get('env_steps') or 0) / 1e6, 1)}M env steps, "
-             "warm-started from that candidate's policy and trained under its reward.</p>"]
+             "warm-started from that candidate's policy and trained under its reward."
+             + _handoff_text(tune) + "</p>"]
     anchor = ((_json(root / "run.json", {}).get("config") or {}).get("finetune") or {}).get("anchor", "none")
     cols = {"step_reward": "step reward", "episode_return": "episode return", "fall_rate": "fall rate",
             "action_std": "action std", **({"anchor_loss": ANCHOR_LABELS[anchor]} if anchor in ANCHOR_LABELS else {})}
