@@ -371,6 +371,21 @@ def test_phase3_variant_links_only_write_once_files(full_run, monkeypatch, tmp_p
         phase3_variants.make_variant(run, "t", ["finetune.num_iterations=8"])
 
 
+
+@pytest.mark.slow
+def test_handoff_noise_experiment_on_a_learn_warm_start(full_run, capsys):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import handoff_noise
+
+    out, _ = full_run
+    warm = next((out / "phase2" / "round0" / "warm").iterdir())
+    assert handoff_noise.main([str(warm), "--envs", "2", "--seconds", "0.5", "--caps", "0.05"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["gait"] == "trot" and len(res["iql_std"]) == 12
+    assert res["std capped at 0.05"]["mean_std"] == pytest.approx(np.mean(np.minimum(res["iql_std"], 0.05)), abs=1e-3)
+    assert res["std as IQL fit it"]["mean_std"] == pytest.approx(np.mean(res["iql_std"]), abs=1e-3)
+    assert all(res[k]["episodes"] == 2 for k in ("mean action", "std as IQL fit it", "std capped at 0.05"))
+
 def test_run_dirs_of_earlier_versions_stay_resumable():
     from maroesl_jax.pipeline.config import config_to_dict, resolve_config
     from maroesl_jax.pipeline.learn import _same_config
