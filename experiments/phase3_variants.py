@@ -88,7 +88,8 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
         raise SystemExit(f"variant {tag}: only finetune.* and handoff_std can change (phases 1 and 2 are reused); "
                          f"got {', '.join(sorted(set(overrides) - PHASE3_SETTINGS))}")
     record = json.loads((run_dir / "run.json").read_text())
-    cfg = apply_overrides(config_from_dict(record["config"]), overrides)
+    # A run recorded before handoff_std existed handed IQL's own std over: keep that as its base.
+    cfg = apply_overrides(config_from_dict({"handoff_std": "iql", **record["config"]}), overrides)
     dst = run_dir.parent / f"{run_dir.name}__{tag}"
     if (dst / "run.json").exists():
         old = json.loads((dst / "run.json").read_text())
@@ -117,7 +118,10 @@ def _line(label: str, run_dir: Path, summary: dict) -> dict:
     start = next(c for c in pick["scores"] if c != tuned)
     tune = json.loads((run_dir / "stages" / "phase3_finetune.json").read_text())
     last = (tune.get("candidates") or [{}])[0].get("final") or {}
+    start_std = tune.get("start_std")
     return dict(variant=label, run_dir=str(run_dir), finetune_score=pick["scores"][tuned],
+                handoff_std=tune.get("handoff_std", "iql (before handoff_std)"),
+                start_std_mean=sum(start_std) / len(start_std) if start_std else None,
                 phase1_score=pick["scores"][start], kept=summary.get("final_policy_from"),
                 finetune_eval=pick["evals"].get(tuned), finetune_minutes=round(tune.get("wall_s", 0.0) / 60, 2),
                 last_iteration={k: last.get(k) for k in ("iteration", "step_reward", "episode_return", "fall_rate",

@@ -68,6 +68,7 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     p1_std = policy_std(load_policy(str(out / "phase1/round0/policies" / start.removeprefix("phase1-")))[0])
     assert tune["handoff_std"] == "phase1" and tune["from_phase"] == "phase2"
     np.testing.assert_allclose(tune["start_std"], np.minimum(tune["iql_std"], p1_std), rtol=1e-5)
+    assert np.any(np.less(tune["start_std"], tune["iql_std"]))  # the cap bit (on some joints here)
     want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"
     assert pick["final_policy_from"] == summary["final_policy_from"] == want, pick
     assert summary["policy"] == pick["policy"] and Path(pick["policy"]).exists()
@@ -369,7 +370,12 @@ def test_phase3_variant_links_only_write_once_files(full_run, monkeypatch, tmp_p
         phase3_variants.make_variant(run, "u", ["design.final_guard=false"])
     with pytest.raises(SystemExit, match="other settings"):
         phase3_variants.make_variant(run, "t", ["finetune.num_iterations=8"])
-
+    # A run recorded before handoff_std existed handed IQL's own std over: its variants keep that.
+    record = json.loads((run / "run.json").read_text())
+    del record["config"]["handoff_std"]
+    (run / "run.json").write_text(json.dumps(record))
+    assert phase3_variants.make_variant(run, "old", [])[1].handoff_std == "iql"
+    assert phase3_variants.make_variant(run, "old2", ["handoff_std=phase1"])[1].handoff_std == "phase1"
 
 
 @pytest.mark.slow
@@ -385,6 +391,8 @@ def test_handoff_noise_experiment_on_a_learn_warm_start(full_run, capsys):
     assert res["std capped at 0.05"]["mean_std"] == pytest.approx(np.mean(np.minimum(res["iql_std"], 0.05)), abs=1e-3)
     assert res["std as IQL fit it"]["mean_std"] == pytest.approx(np.mean(res["iql_std"]), abs=1e-3)
     assert all(res[k]["episodes"] == 2 for k in ("mean action", "std as IQL fit it", "std capped at 0.05"))
+    assert res["std as IQL fit it"]["forward_speed"] != res["mean action"]["forward_speed"]  # it did sample
+
 
 def test_run_dirs_of_earlier_versions_stay_resumable():
     from maroesl_jax.pipeline.config import config_to_dict, resolve_config
@@ -392,7 +400,7 @@ def test_run_dirs_of_earlier_versions_stay_resumable():
 
     new = config_to_dict(resolve_config("tiny", None, []))
     old = json.loads(json.dumps(new))
-    del old["design"]["final_guard"]  # a setting added later
+    del old["design"]["final_guard"], old["handoff_std"]  # settings added later
     assert _same_config(old, new)
     old["design"]["phase2_rounds"] = new["design"]["phase2_rounds"] + 1
     assert not _same_config(old, new)

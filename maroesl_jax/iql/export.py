@@ -97,6 +97,9 @@ def with_max_std(warm: WarmStart, max_std) -> WarmStart:
     cap = np.asarray(max_std, dtype=np.float64)
     if not (np.all(np.isfinite(cap)) and np.all(cap > 0)):
         raise ValueError(f"max_std must be > 0 and finite, got {max_std!r}")
+    n = np.shape(warm.policy.actor_params["params"]["log_std"])
+    if cap.shape not in ((), n):
+        raise ValueError(f"max_std must be one number or one per joint {n}, got shape {cap.shape}")
     return _with_log_std(warm, lambda log_std: jnp.minimum(log_std, jnp.log(jnp.asarray(cap, log_std.dtype))))
 
 

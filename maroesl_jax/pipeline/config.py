@@ -73,7 +73,8 @@ class LearnConfig:
     """Phase 3's starting std per joint: "phase1" caps the IQL policy's std at the phase-1 best
     policy's (IQL fits it to all of the dataset's actions, early exploration included: about 0.7
     against 0.15-0.38 for trained trot and bound PPO policies), "iql" keeps IQL's own, a number
-    caps it at that."""
+    caps it at that. Without phase 2 (design.phase2_rounds=0) phase 3 starts from the phase-1 policy
+    itself and this is not used."""
     eval: EvalConfig = EvalConfig()
     """Rollouts shown to the judge (phases 1 and 2)."""
     final_episodes: int = 10
