@@ -53,7 +53,8 @@ def main(argv=None) -> int:
                      episode_s=args.seconds, deterministic=deterministic)
         out[label] = dict(falls=r.falls, episodes=r.episodes, fall_free_episodes=r.fall_free_episodes,
                           forward_speed=round(float(r.mean_forward_speed), 3),
-                          mean_std=round(float(policy_std(w.policy).mean()), 3), wall_s=round(time.perf_counter() - t0, 1))
+                          mean_std=round(float(policy_std(w.policy).mean()), 3),
+                          wall_s=round(time.perf_counter() - t0, 1))
         print(label, out[label], flush=True)
     print(json.dumps(out))
     return 0

@@ -4,7 +4,7 @@ fine-tune beat the phase-1 policy?
     python experiments/phase3_variants.py runs/learn_bound \\
         --variant iqlstd handoff_std=iql \\
         --variant noanchor finetune.anchor=none finetune.anchor_coef=0  # GPU, after `gpu_pending.sh learn-bound`
-    python experiments/phase3_variants.py /tmp/tiny_run --variant long finetune.num_iterations=4  # CPU, a --preset tiny run
+    python experiments/phase3_variants.py /tmp/tiny_run --variant long finetune.num_iterations=4  # CPU, tiny run
 
 Each variant is a new run directory <run>__<tag> that holds the original's phases 1 and 2 (copied;
 dataset parts and checkpoints hard-linked where possible: they are never written again) and the original's config
@@ -131,7 +131,8 @@ def _line(label: str, run_dir: Path, summary: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", help="a finished `maroesl learn` run directory")
     ap.add_argument("--variant", nargs="+", action="append", default=[], metavar=("TAG", "SECTION.FIELD=VALUE"),
                     help="a tag and its finetune.* overrides (repeatable)")

@@ -152,7 +152,8 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
         try:
             return hint(value)
         except ValueError:
-            raise ValueError(f"{where}: expected {'an integer' if hint is int else 'a number'}, got {value!r}") from None
+            kind = "an integer" if hint is int else "a number"
+            raise ValueError(f"{where}: expected {kind}, got {value!r}") from None
     if hint is bool and isinstance(value, str):
         if value.lower() in ("1", "true", "yes", "on"):
             return True

@@ -117,7 +117,8 @@ def _phase2_pick_html(stage: dict) -> str:
             + ".</p>")
 
 
-ANCHOR_LABELS = {"kl": "anchor loss (KL to the start policy)", "bc": "anchor loss (squared mean-action error to the start)"}
+ANCHOR_LABELS = {"kl": "anchor loss (KL to the start policy)",
+                 "bc": "anchor loss (squared mean-action error to the start)"}
 
 
 def _curve_rows(metrics_path: Path, cols: tuple[str, ...], n_rows: int = 6) -> str:
