@@ -54,18 +54,13 @@ def _link_or_copy(root: Path):
     return copy
 
 
-def _events_before_phase3(text: str) -> str:
+def _events_before_phase3(events: Path) -> str:
     """The original's event log without what the variant redoes, so its summary does not count
     phase 3 and the final evaluation as resumed stages."""
-    keep = []
-    for line in text.splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:  # a line cut by a kill
-            continue
-        if rec.get("event") != "done" and not str(rec.get("stage", "")).startswith(REDONE_STAGES):
-            keep.append(line)
-    return "".join(f"{line}\n" for line in keep)
+    from maroesl_jax.fileio import read_jsonl
+
+    return "".join(json.dumps(rec) + "\n" for rec in read_jsonl(events)
+                   if rec.get("event") != "done" and not str(rec.get("stage", "")).startswith(REDONE_STAGES))
 
 
 def _skip_redone(root: Path):
@@ -103,8 +98,7 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
     partial = dst.with_name(dst.name + ".partial")
     shutil.rmtree(partial, ignore_errors=True)
     shutil.copytree(run_dir, partial, ignore=_skip_redone(run_dir), copy_function=_link_or_copy(run_dir))
-    events = run_dir / "events.jsonl"
-    (partial / "events.jsonl").write_text(_events_before_phase3(events.read_text() if events.exists() else ""))
+    (partial / "events.jsonl").write_text(_events_before_phase3(run_dir / "events.jsonl"))
     record.update(config=config_to_dict(cfg), variant=dict(of=str(run_dir), tag=tag, sets=sets))
     (partial / "run.json").write_text(json.dumps(record, indent=1))
     (partial / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))

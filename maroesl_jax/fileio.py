@@ -1,6 +1,6 @@
 """Atomic file writes: a file that exists is complete (temp file in the same folder, fsync,
 os.replace). Shared by the run directory, the VLM logs, the replay cache, saved policies and
-datasets."""
+datasets. Append-only logs (JSONL) are the exception: `read_jsonl` skips a line cut by a kill."""
 
 from __future__ import annotations
 
@@ -80,3 +80,20 @@ def atomic_write_json(path: str | os.PathLike, obj, sort_keys: bool = False) -> 
     import json
 
     return atomic_write_text(path, json.dumps(jsonable(obj), indent=2, sort_keys=sort_keys) + "\n")
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict]:
+    """The records of an append-only JSONL log; [] when it does not exist. A line that does not
+    parse (cut short by a kill mid-append) is skipped."""
+    import json
+
+    if not os.path.exists(path):
+        return []
+    records = []
+    with open(path) as f:
+        for line in f:
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return records

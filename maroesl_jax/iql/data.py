@@ -93,12 +93,17 @@ class DataStats:
 
 
 @jax.jit
+def _count_nonfinite(x: jax.Array) -> jax.Array:
+    return jnp.sum(~jnp.isfinite(x))
+
+
+@jax.jit
 def _column_stats(x: jax.Array) -> tuple[NormalizerState, jax.Array]:
     """(mean / variance of the rows of x [N, D], number of non-finite entries), on x's device."""
     mean = jnp.mean(x, axis=0)
     var = jnp.mean(jnp.square(x - mean), axis=0)  # two passes: float32 stays accurate at millions of rows
     return (NormalizerState(mean=mean, var=var, count=jnp.asarray(x.shape[0], jnp.float32)),
-            jnp.sum(~jnp.isfinite(x)))
+            _count_nonfinite(x))
 
 
 def _stats(x: Any) -> NormalizerState:
@@ -231,11 +236,6 @@ def _check_shapes(ds: Dataset) -> int:
     if np.shape(ds.next_privileged_obs) != np.shape(ds.privileged_obs):
         raise ValueError("dataset.next_privileged_obs and privileged_obs differ in shape")
     return n
-
-
-@jax.jit
-def _count_nonfinite(x: jax.Array) -> jax.Array:
-    return jnp.sum(~jnp.isfinite(x))
 
 
 def _upload_checked(ds: Dataset, name: str, with_stats: bool = True) -> tuple[jax.Array, NormalizerState | None]:

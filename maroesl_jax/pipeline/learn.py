@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.fileio import atomic_savez
+from maroesl_jax.fileio import atomic_savez, read_jsonl
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
@@ -551,14 +551,11 @@ def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
 
     mode = run.cfg.handoff_std
     iql_std = policy_std(warm.policy)
-    if mode == "iql":
-        return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=iql_std.tolist())
     if mode == "phase1":
         r1, c1 = _phase1_best(run, p1)
-        cap = policy_std(_load_policy(run.rd.path(f"phase1/round{r1}", "policies", c1.id)))
-    else:
-        cap = np.full_like(iql_std, float(mode))
-    warm = with_max_std(warm, cap)
+        warm = with_max_std(warm, policy_std(_load_policy(run.rd.path(f"phase1/round{r1}", "policies", c1.id))))
+    elif mode != "iql":
+        warm = with_max_std(warm, float(mode))
     return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=policy_std(warm.policy).tolist())
 
 
@@ -716,12 +713,7 @@ def _resumed_stages(rd: RunDir) -> list[str]:
     """Stages started more than once (a kill or a time limit in between): their stage time counts
     only the attempt that finished."""
     starts: dict[str, int] = {}
-    path = rd.path("events.jsonl")
-    for line in (path.read_text().splitlines() if path.exists() else []):
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:  # a line cut by a kill
-            continue
+    for rec in read_jsonl(rd.path("events.jsonl")):
         if rec.get("event") == "stage_start":
             starts[rec.get("stage")] = starts.get(rec.get("stage"), 0) + 1
     return sorted(k for k, n in starts.items() if n > 1)

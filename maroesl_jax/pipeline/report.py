@@ -13,6 +13,7 @@ import html
 import json
 from pathlib import Path
 
+from maroesl_jax.fileio import read_jsonl
 from maroesl_jax.pipeline.rundir import atomic_write_text
 
 MAX_INLINE_VIDEO = 24 * 2**20
@@ -123,14 +124,7 @@ ANCHOR_LABELS = {"kl": "anchor loss (KL to the start policy)",
 
 def _curve_rows(metrics_path: Path, cols: tuple[str, ...], n_rows: int = 6) -> str:
     """A few evenly spaced iterations of a PPO metrics log, as table rows (the whole log is in the run dir)."""
-    if not metrics_path.exists():
-        return ""
-    recs = []
-    for line in metrics_path.read_text().splitlines():
-        try:
-            recs.append(json.loads(line))
-        except json.JSONDecodeError:  # a line cut by a kill
-            continue
+    recs = read_jsonl(metrics_path)
     if not recs:
         return ""
     picks = sorted({round(i * (len(recs) - 1) / max(n_rows - 1, 1)) for i in range(n_rows)})
