@@ -32,7 +32,7 @@ import time
 import jax
 
 from maroesl_jax import iql, ppo
-from maroesl_jax.fileio import atomic_write_text
+from maroesl_jax.fileio import append_jsonl, atomic_write_text, read_jsonl
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.logging import read_metrics
 
@@ -82,8 +82,7 @@ def run_one(name: str, args, cfg: ppo.PPOConfig, env, spec, reward_fn, warm, eva
                    gait_match=c.gait_match, gait_class_fraction=c.gait_class_fraction, fall_rate=c.fall_rate,
                    forward_speed=c.forward_speed, speed_error=c.speed_error, eval_s=c.wall_s)
         rec["meets_bar"] = meets_bar(rec, args)
-        with open(evals_path, "a") as f:
-            f.write(json.dumps(rec) + "\n")
+        append_jsonl(evals_path, rec)
         print(f"[finetune] {name} it {iteration}: score {c.score:.1f} gait_match {c.gait_match:.2f} "
               f"falls {c.fall_rate:.2f} speed {c.forward_speed:.2f}", file=sys.stderr, flush=True)
 
@@ -99,11 +98,8 @@ def run_one(name: str, args, cfg: ppo.PPOConfig, env, spec, reward_fn, warm, eva
                   progress=True, on_chunk=on_chunk, metadata=dict(run=name, gait_spec=spec.to_dict()))
     wall = time.perf_counter() - t0
     by_it = {}
-    with open(evals_path) as f:
-        for line in f:
-            if line.strip():
-                rec = json.loads(line)
-                by_it[rec["iteration"]] = rec  # a resumed run re-evaluates: keep the newest
+    for rec in read_jsonl(evals_path):
+        by_it[rec["iteration"]] = rec  # a resumed run re-evaluates: keep the newest
     evals = [by_it[i] for i in sorted(by_it)]
     hist = read_metrics(run_dir, 0)
     first = hist[:20]

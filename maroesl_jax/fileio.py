@@ -97,3 +97,13 @@ def read_jsonl(path: str | os.PathLike) -> list[dict]:
             except json.JSONDecodeError:
                 continue
     return records
+
+
+def append_jsonl(path: str | os.PathLike, record: dict) -> None:
+    """Append one record to a JSONL log. After a line cut short by a kill it starts a new line,
+    so only the cut record is lost, not the next one too."""
+    import json
+
+    with open(path, "a+b") as f:
+        cut = f.tell() > 0 and (f.seek(-1, os.SEEK_END) or f.read(1) != b"\n")
+        f.write((("\n" if cut else "") + json.dumps(record) + "\n").encode())

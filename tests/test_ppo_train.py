@@ -144,6 +144,8 @@ def test_killed_run_resumes_from_checkpoint(trainer, tmp_path):
     with pytest.raises(_Kill):
         ppo.run(trainer, key, run_dir=run_dir, progress=False, on_chunk=kill_at_30)
     assert ppo.Checkpointer(os.path.join(run_dir, "checkpoints")).latest_step() == 20
+    with open(os.path.join(run_dir, "metrics", "candidate_1.jsonl"), "a") as f:
+        f.write('{"iteration": 31, "env_st')  # a kill mid-append leaves a cut line
     resumed = ppo.run(trainer, key, run_dir=run_dir, progress=False)
     assert resumed.metrics["loss"].shape[0] == 10  # only the missing chunk was run
     for x, y in zip(jax.tree.leaves(full.state), jax.tree.leaves(resumed.state)):

@@ -75,9 +75,7 @@ class RunDir:
     # ---- events
     def event(self, kind: str, **fields) -> None:
         """Append one line to events.jsonl (append of a single short line is atomic enough on POSIX)."""
-        rec = {"t": time.time(), "event": kind, **fileio.jsonable(fields)}
-        with open(self.path("events.jsonl"), "a") as f:
-            f.write(json.dumps(rec) + "\n")
+        fileio.append_jsonl(self.path("events.jsonl"), {"t": time.time(), "event": kind, **fileio.jsonable(fields)})
 
     # ---- stages
     def stage_done(self, name: str) -> bool:

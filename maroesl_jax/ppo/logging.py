@@ -10,6 +10,8 @@ from typing import TextIO
 
 import numpy as np
 
+from maroesl_jax.fileio import atomic_write_text, read_jsonl
+
 
 def _clean(x: float) -> float | None:
     x = float(x)
@@ -29,14 +31,12 @@ class MetricsLog:
         self.paths = [os.path.join(self.directory, f"candidate_{k}.jsonl") for k in range(num_candidates)]
 
     def truncate_after(self, iteration: int) -> None:
-        """Drop lines past `iteration` (written after the checkpoint a resumed run restarts from)."""
+        """Drop lines past `iteration` (written after the checkpoint a resumed run restarts from), and a
+        line cut short by a kill mid-append (the next append would otherwise run on from its end)."""
         for path in self.paths:
-            if not os.path.exists(path):
-                continue
-            with open(path) as f:
-                keep = [line for line in f if line.strip() and json.loads(line).get("iteration", 0) <= iteration]
-            with open(path, "w") as f:
-                f.writelines(keep)
+            if os.path.exists(path):
+                keep = [json.dumps(r) + "\n" for r in read_jsonl(path) if r.get("iteration", 0) <= iteration]
+                atomic_write_text(path, "".join(keep))
 
     def write(self, metrics: dict[str, np.ndarray], first_iteration: int, steps_per_candidate_iter: int,
               wall_s: float) -> None:
@@ -56,8 +56,11 @@ class MetricsLog:
 
 
 def read_metrics(run_dir: str, candidate: int = 0) -> list[dict]:
-    with open(os.path.join(run_dir, "metrics", f"candidate_{candidate}.jsonl")) as f:
-        return [json.loads(line) for line in f if line.strip()]
+    """One candidate's metric lines; a line cut short by a kill is skipped. Raises if the file is missing."""
+    path = os.path.join(run_dir, "metrics", f"candidate_{candidate}.jsonl")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no metrics for candidate {candidate}: {path} does not exist")
+    return read_jsonl(path)
 
 
 class Progress:
