@@ -258,6 +258,21 @@ def test_full_disk_names_the_problem_and_the_way_forward(tmp_path, monkeypatch):
     assert not [p for p in tmp_path.rglob("*") if p.is_file()], "no half-written temp file is left behind"
 
 
+def test_out_of_memory_names_the_problem_and_the_settings_to_lower(tmp_path, monkeypatch, capsys):
+    from maroesl_jax import cli
+    from maroesl_jax.pipeline import learn as L
+
+    def oom(*a, **k):
+        raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.\nmore detail")
+
+    monkeypatch.setattr(L, "learn", oom)
+    code = cli.main(["learn", str(tmp_path / "x.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "ran out of memory (RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.)" in err
+    assert "phase1.num_envs=" in err and "new --out" in err and "more detail" not in err
+
+
 def test_phase2_pick_by_judge_or_by_reward_judge_agreement():
     from maroesl_jax.pipeline.config import preset
     from maroesl_jax.pipeline.learn import _phase2_best

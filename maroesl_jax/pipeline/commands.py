@@ -75,7 +75,15 @@ def _run(args, mode: str) -> int:
         hint = " (disk full: free space, then rerun the same command to resume)" if e.errno == 28 else ""
         print(f"error: {e}{hint}", file=sys.stderr)
         return 1
-    except RuntimeError as e:  # e.g. a checkpoint that does not fit the current setup
+    except RuntimeError as e:  # XLA's out-of-memory, or a checkpoint that does not fit the current setup
+        if _out_of_memory(e):
+            first = str(e).strip().splitlines()[0][:300]
+            print(f"error: the accelerator ran out of memory ({first})", file=sys.stderr)
+            print(f"what finished is kept in {args.out}. Use fewer envs per candidate with a new --out, e.g. "
+                  "--set phase1.num_envs=1024 --set finetune.num_envs=2048 (IQL: iql.batch_size), or spread "
+                  "the candidates over several GPUs with --set phase1.devices=N; other programs holding the "
+                  "GPU's memory also cause this (XLA_PYTHON_CLIENT_MEM_FRACTION)", file=sys.stderr)
+            return 1
         print(f"error: {e}", file=sys.stderr)
         print(f"what finished is kept in {args.out}; if the settings changed, use a new --out", file=sys.stderr)
         return 1
@@ -87,6 +95,11 @@ def _run(args, mode: str) -> int:
                                                                             summary["stage_times"].items()})))
     print(f"report: {summary['run_dir']}/report.html", file=sys.stderr)
     return 0
+
+
+def _out_of_memory(e: BaseException) -> bool:
+    text = str(e)
+    return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
 
 
 def _eval(args) -> int:
