@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -68,6 +69,37 @@ def time_table(runs: dict[tuple[str, str], dict]) -> str:
     return "\n".join(lines)
 
 
+def round_minutes(summary: dict) -> dict[str, float]:
+    """Minutes per design round ("phase1 round0", "phase2 round1", "sds round2", ...): its
+    design, training (PPO or IQL + rollouts) and judge stages summed."""
+    out: dict[str, float] = {}
+    for stage, seconds in summary.get("stage_times", {}).items():
+        m = re.fullmatch(r"(phase1|phase2|sds)_round(\d+)_\w+", stage)
+        if m:
+            name = f"{m.group(1)} round{m.group(2)}"
+            out[name] = out.get(name, 0.0) + seconds / 60.0
+    return out
+
+
+def round_cost_table(runs: dict[tuple[str, str], dict]) -> str:
+    """What one more design round costs: an SDS round trains its candidates online, a MA-ROESL
+    phase-2 round offline. The first round of each kind also compiles its programs, so the
+    later rounds are the marginal cost."""
+    lines = ["| skill (clip) | method | minutes per round | later rounds, mean |", "| --- | --- | --- | ---: |"]
+    for (clip, m) in sorted(runs):
+        rounds = round_minutes(runs[(clip, m)])
+        kind = "phase2" if m == "maroesl" else "sds"
+        later = [v for k, v in rounds.items() if k.startswith(kind) and not k.endswith("round0")]
+        cells = ", ".join(f"{k} {v:.2f}" for k, v in sorted(rounds.items(), key=lambda kv: _round_order(kv[0])))
+        lines.append(f"| {clip} | {m} | {cells} | {_fmt(sum(later) / len(later)) if later else '-'} |")
+    return "\n".join(lines)
+
+
+def _round_order(name: str) -> tuple[int, int]:
+    kind, rnd = name.split(" round")
+    return (("phase1", "phase2", "sds").index(kind), int(rnd))
+
+
 def fidelity_table(runs: dict[tuple[str, str], dict]) -> str:
     """Does the final policy do the clip's skill? Class, falls, gait match, speed, DTW."""
     lines = ["| skill (clip) | method | clip gait | policy gait | falls / episodes | gait score | phase-offset "
@@ -91,6 +123,8 @@ def tables(runs: dict[tuple[str, str], dict]) -> str:
         return "no finished runs yet"
     text = ("Summed phase time per skill (minutes, compiles included; card: the machine that finished the run):\n\n"
             + time_table(runs)
+            + "\n\nMinutes per design round (design + training + judge; the later rounds are what one more "
+              "round costs):\n\n" + round_cost_table(runs)
             + "\n\nGait fidelity of the final policies (final evaluation in MJX, nominal physics):\n\n" + fidelity_table(runs))
     resumed = [f"{clip} / {m}: {', '.join(r['resumed_stages'])}" for (clip, m), r in sorted(runs.items())
                if r.get("resumed_stages")]

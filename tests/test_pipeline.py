@@ -331,6 +331,21 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
 
 
 @pytest.mark.slow
+def test_paper_comparison_round_costs():
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import paper_comparison
+
+    sds = dict(mode="sds", stage_times=dict(analyze=6.0, sds_round0_design=12.0, sds_round0_train=120.0,
+                                            sds_round0_judge=6.0, sds_round1_design=6.0, sds_round1_train=144.0,
+                                            sds_round10_train=90.0, final_eval=30.0))
+    ours = dict(mode="maroesl", stage_times=dict(phase1_round0_train=120.0, phase2_round0_design=6.0,
+                                                 phase2_round0_iql=90.0, phase2_round1_iql=48.0, phase3_finetune=60.0))
+    assert paper_comparison.round_minutes(sds) == pytest.approx({"sds round0": 2.3, "sds round1": 2.5, "sds round10": 1.5})
+    table = paper_comparison.round_cost_table({("trot", "sds"): sds, ("trot", "maroesl"): ours})
+    assert "| trot | sds | sds round0 2.30, sds round1 2.50, sds round10 1.50 | 2.00 |" in table
+    assert "| trot | maroesl | phase1 round0 2.00, phase2 round0 1.60, phase2 round1 0.80 | 0.80 |" in table
+
+
 def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_run):
     out, _ = full_run
     before = {p: p.read_bytes() for p in (out / "summary.json", out / "events.jsonl", out / "run.json")}
