@@ -340,7 +340,8 @@ def test_paper_comparison_round_costs():
                                             sds_round10_train=90.0, final_eval=30.0))
     ours = dict(mode="maroesl", stage_times=dict(phase1_round0_train=120.0, phase2_round0_design=6.0,
                                                  phase2_round0_iql=90.0, phase2_round1_iql=48.0, phase3_finetune=60.0))
-    assert paper_comparison.round_minutes(sds) == pytest.approx({"sds round0": 2.3, "sds round1": 2.5, "sds round10": 1.5})
+    want = {"sds round0": 2.3, "sds round1": 2.5, "sds round10": 1.5}
+    assert paper_comparison.round_minutes(sds) == pytest.approx(want)
     table = paper_comparison.round_cost_table({("trot", "sds"): sds, ("trot", "maroesl"): ours})
     assert "| trot | sds | sds round0 2.30, sds round1 2.50, sds round10 1.50 | 2.00 |" in table
     assert "| trot | maroesl | phase1 round0 2.00, phase2 round0 1.60, phase2 round1 0.80 | 0.80 |" in table
