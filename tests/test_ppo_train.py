@@ -198,6 +198,12 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     assert report.base_height_mean == pytest.approx(float(heights.mean()), rel=1e-5)
     assert report.base_height_p10 == pytest.approx(float(np.percentile(heights, 10)), rel=1e-5)
     json.dumps(report.to_dict())
+    again, episodes = ppo.evaluate(pol, env, jax.random.PRNGKey(1), spec=GaitSpec.for_gait("trot"), env_spec=toy,
+                                   n_episodes=8, episode_s=2.0, warmup_s=0.5, return_trajectory=True)
+    assert again.to_dict() == report.to_dict()
+    assert isinstance(episodes.obs, np.ndarray)  # on the host
+    assert episodes.obs.shape == (40, 8, trainer.obs_size)
+    np.testing.assert_array_equal(episodes.reward_state.base_height, np.asarray(same.reward_state.base_height))
 
 
 # --- NaN handling, value warm-up and the anchor share one small program ---------------------------

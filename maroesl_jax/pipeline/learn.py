@@ -599,7 +599,7 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
 
 def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     from maroesl_jax.env import go2
-    from maroesl_jax.ppo import evaluate, qpos_from_trajectory, rollout
+    from maroesl_jax.ppo import evaluate, qpos_from_trajectory
     from maroesl_jax.rewards.gait_metrics import contacts_from_spec
     from maroesl_jax.rewards.plots import plot_contact_pattern
 
@@ -608,12 +608,13 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     task = go2.task_from_gait(_spec_of(run, cand))
     cfg = run.cfg
     key = run.subkey("final")
-    report = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
-                      episode_s=cfg.final_episode_s)
+    report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
+                                episode_s=cfg.final_episode_s, return_trajectory=True)
     dt = float(run.eval_env.params.ctrl_dt)
-    steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 10)
-    traj = jax.device_get(rollout(policy, run.eval_env, 1, max(steps, 400 if cfg.preset != "tiny" else steps),
-                                  key, task=task))
+    # Plots, DTW and video show the first 8 s (at least the video's length) of the first evaluation
+    # episode: no second rollout program to compile.
+    steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 400)
+    traj = jax.tree.map(lambda x: x[:steps, :1], episodes)
     rs = traj.reward_state
     contacts = np.asarray(rs.foot_contact)[:, 0]
     qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]

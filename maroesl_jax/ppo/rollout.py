@@ -157,13 +157,15 @@ def _control_dt(env: Any, spec: EnvSpec, key: jax.Array, task: Any) -> float:
 
 def evaluate(policy: Policy, env: Any, key: jax.Array, spec: Any = None, task: Any = None, n_episodes: int = 10,
              episode_s: float = 20.0, warmup_s: float = 1.0, env_spec: EnvSpec | Any = None,
-             deterministic: bool = True) -> EvalReport:
+             deterministic: bool = True, return_trajectory: bool = False
+             ) -> EvalReport | tuple[EvalReport, Trajectory]:
     """Falls in n_episodes x episode_s, forward speed vs command, gait metrics (spec: GaitSpec).
 
     The episodes run in parallel envs. Without a task, one is built from spec
     (env module's task_from_gait) or the env default. The first warmup_s seconds are left out
     of speed and gait statistics (the start from standing; at most half of each episode), not
-    out of the fall count.
+    out of the fall count. return_trajectory: also return the rollout ([T, n_episodes], on the
+    host), e.g. for plots and videos without compiling a second rollout.
     """
     spec_env = _env_spec(env_spec)
     if task is None and spec is not None and spec_env.task_from_gait is not None:
@@ -190,4 +192,4 @@ def evaluate(policy: Policy, env: Any, key: jax.Array, spec: Any = None, task: A
     report.base_height_mean, report.base_height_p10 = float(height.mean()), float(np.percentile(height, 10))
     if spec is not None:
         _gait_summary(rs, skip, dt, spec, report)
-    return report
+    return (report, jax.device_get(traj)) if return_trajectory else report
