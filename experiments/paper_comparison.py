@@ -103,18 +103,20 @@ def _round_order(name: str) -> tuple[int, int]:
 def fidelity_table(runs: dict[tuple[str, str], dict]) -> str:
     """Does the final policy do the clip's skill? Class, falls, gait match, speed, DTW."""
     lines = ["| skill (clip) | method | clip gait | policy gait | falls / episodes | gait score | phase-offset "
-             "error | duty | speed (command) m/s | keypoint DTW | final policy |",
-             "| --- | --- | --- | --- | --- | ---: | ---: | ---: | --- | ---: | --- |"]
+             "error | duty | speed (command) m/s | keypoint DTW | CPU MuJoCo falls / gait | final policy |",
+             "| --- | --- | --- | --- | --- | ---: | ---: | ---: | --- | ---: | --- | --- |"]
     for (clip, m) in sorted(runs):
         r = runs[(clip, m)]
         f, demo = r.get("final", {}), r.get("demo_spec") or {}
         gait = (f.get("gait") or {})
         speed = f"{_fmt(f.get('mean_forward_speed'))} ({_fmt(f.get('commanded_speed'))})"
         pick = r.get("final_policy_from", "sds" if m == "sds" else "phase3")
+        cpu = r.get("sim2sim")
+        cpu_cell = f"{cpu['falls']} / {cpu.get('majority_class') or '?'}" if cpu else "-"
         lines.append(f"| {clip} | {m} | {demo.get('name', '?')} | {gait.get('majority_class', '?')} | "
                      f"{f.get('falls', '?')} / {f.get('episodes', '?')} | {_fmt(f.get('gait_score'), 3)} | "
                      f"{_fmt(f.get('phase_offset_error'), 3)} | {_fmt(gait.get('duty'), 3)} | {speed} | "
-                     f"{_fmt(f.get('dtw'), 3)} | {pick} |")
+                     f"{_fmt(f.get('dtw'), 3)} | {cpu_cell} | {pick} |")
     return "\n".join(lines)
 
 

@@ -51,7 +51,8 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     line = json.loads(res.stdout.strip().splitlines()[-1])
     assert line["run_dir"] == str(out) and Path(line["policy"]).exists()
     for stage in ("analyze", "phase1_round0_design", "phase1_round0_train", "phase1_round0_judge",
-                  "phase2_round0_design", "phase2_round0_iql", "phase3_finetune", "phase3_pick", "final_eval"):
+                  "phase2_round0_design", "phase2_round0_iql", "phase3_finetune", "phase3_pick", "final_eval",
+                  "final_sim2sim"):
         assert (out / "stages" / f"{stage}.json").exists(), stage
     # The judge compared the fine-tune with the best phase-1 policy; the better one is final.
     summary = json.loads((out / "summary.json").read_text())
@@ -92,8 +93,14 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
         assert s["reference"]["target"] == "trot" and s["reference"]["prefers"] == "trot", s["reference"]
     final = json.loads((out / "final/eval.json").read_text())
     assert final["episodes"] == 2 and 0 <= final["falls"] <= 2
+    # The final policy also ran in CPU MuJoCo (full collisions, randomization): same episode count.
+    cpu = json.loads((out / "final/sim2sim.json").read_text())
+    assert cpu["simulator"] == "cpu_mujoco" and cpu["episodes"] == 2 and cpu["episode_s"] == pytest.approx(1.0)
+    assert {k: summary["sim2sim"][k] for k in cpu} == cpu and line["sim2sim_falls"] == cpu["falls"]
+    assert "full collisions" in cpu["protocol"]
     html = (out / "report.html").read_text()
     for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
+                   "Sim-to-sim: the final policy in CPU MuJoCo", "<th>MJX</th><th>CPU MuJoCo</th>",
                    "phase 3", "data:image/png;base64", "trunk height mean / p10 (m)</td><td>0."):
         assert needle in html, needle
     assert "prefers the trot reference" in html
@@ -134,7 +141,7 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
     first_ckpt = out / "phase1/round0/ppo/checkpoints/2"
     deadline = time.time() + 900
     while time.time() < deadline and proc.poll() is None and not first_ckpt.exists():
-        time.sleep(0.2)
+        time.sleep(0.02)  # phase 1 ends soon after its last checkpoint: kill before that
     assert first_ckpt.exists(), "phase 1 never wrote its first checkpoint"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -325,6 +332,8 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
     assert f"| {minutes:.2f} | {2 * minutes:.2f} | 50 % |" in row, row
     gait = ours["final"]["gait"]["majority_class"]
     assert f"| trot | maroesl | trot | {gait} | {ours['final']['falls']} / {ours['final']['episodes']} |" in text
+    cpu = ours["sim2sim"]
+    assert f"| {cpu['falls']} / {cpu.get('majority_class') or '?'} | {ours['final_policy_from']} |" in text
     assert "- trot / sds: sds_round0_train" in text
     with pytest.raises(SystemExit, match="no clips"):
         paper_comparison.main(["--out", str(tmp_path / "none")])

@@ -653,6 +653,28 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     return out
 
 
+def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
+    """The final policy in CPU MuJoCo on the full-collision model, with the training env's
+    randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
+    final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait."""
+    import mujoco
+
+    from maroesl_jax.evaluation import sim2sim as S
+
+    _, policy_fn, _ = S.load_policy_any(str(policy_dir))
+    cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed)
+    arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
+    rep = S.summarize(arr, "cpu_mujoco", run.demo.spec, cfg.warmup_s)
+    out = rep.to_dict()
+    if rep.gait_class:
+        out["majority_class"] = max(set(rep.gait_class), key=rep.gait_class.count)
+    out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, full collisions (trunk, hip or thigh on the floor is a "
+                       f"fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
+                       "randomization, pushes and observation noise")
+    run.rd.write_json("final/sim2sim.json", out)
+    return out
+
+
 def _demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
     """Keypoint DTW to the demo, where the demo has keypoint ground truth (our generated clips)."""
     truth_path = run.video.with_suffix(".json")
@@ -722,6 +744,8 @@ def _resumed_stages(rd: RunDir) -> list[str]:
 
 def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
     final = run.stage("final_eval", lambda: _final_eval(run, policy_dir, cand))
+    if run.cfg.sim2sim:
+        extra = dict(extra, sim2sim=run.stage("final_sim2sim", lambda: _final_sim2sim(run, policy_dir, cand)))
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), resumed_stages=_resumed_stages(run.rd),

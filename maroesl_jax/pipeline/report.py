@@ -182,6 +182,25 @@ def _designer_frames(root: Path, mode: str | None) -> str:
             + _img(root / "frames" / "grid_motion.png", "motion grid", "70%"))
 
 
+def _sim2sim_html(root: Path, final: dict | None) -> str:
+    cpu = _json(root / "final" / "sim2sim.json")
+    if not cpu:
+        return ("<p class='missing'>(no sim-to-sim check in this run: `--set sim2sim=true`, or "
+                "<code>experiments/sim_to_sim.py POLICY_DIR</code>)</p>")
+    mjx = final or {}
+    rows = [("falls", mjx.get("falls"), cpu["falls"]),
+            ("fall-free episodes", mjx.get("fall_free_episodes"), cpu["fall_free_episodes"]),
+            ("forward speed (m/s)", mjx.get("mean_forward_speed"), cpu["mean_forward_speed"]),
+            ("gait class (majority)", (mjx.get("gait") or {}).get("majority_class"), cpu.get("majority_class")),
+            ("gait-match score (0-1)", mjx.get("gait_score"), cpu.get("gait_score"))]
+    body = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(a)}</td><td>{_fmt(b)}</td></tr>" for k, a, b in rows)
+    notes = "".join(f"<li>{html.escape(n)}</li>" for n in cpu.get("notes", []))
+    return (f"<p>{cpu['episodes']} x {cpu['episode_s']:.0f} s in each. MJX: the training model (feet-only "
+            f"collisions), nominal physics. CPU: {html.escape(cpu.get('protocol', ''))}.</p>"
+            f"<table><tr><th></th><th>MJX</th><th>CPU MuJoCo</th></tr>{body}</table>"
+            + (f"<ul>{notes}</ul>" if notes else ""))
+
+
 def render_report(root: str | Path) -> str:
     root = Path(root)
     run = _json(root / "run.json", {})
@@ -229,11 +248,12 @@ stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dum
 {_img(root / 'final' / 'contacts_policy.png', 'policy contacts')}{_img(root / 'final' / 'contacts_demo.png', 'demo contacts')}
 <h3>Thigh joint positions over a stable window</h3>{_img(root / 'final' / 'thigh_joints.png', 'thigh joints')}
 <h3>Gait metrics and DTW</h3><table>{metrics_rows or '<tr><td>not evaluated yet</td></tr>'}</table>
+<h3>Sim-to-sim: the final policy in CPU MuJoCo</h3>{_sim2sim_html(root, final)}
 <h3>Rollout</h3>{_video(root / 'final' / 'rollout.mp4')}
 <h2>Wall time per phase (minutes)</h2>
 <p>Sum of the stages of each phase, compiles included; a stage that was resumed counts its finishing attempt.
 Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only collisions, no
-randomization); the full-collision CPU check is <code>experiments/sim_to_sim.py</code>.</p><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
+randomization); the sim-to-sim section above has the stricter CPU MuJoCo check.</p><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
 <tr><td><b>total</b></td><td><b>{total / 60:.2f}</b></td></tr></table>
 <p>Device: {html.escape(str(run.get('versions', {}).get('device', '?')))}. Stage details are in stages/*.json; events in events.jsonl.</p>
 </body></html>"""
