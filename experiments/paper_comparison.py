@@ -29,8 +29,15 @@ def _clip_name(summary: dict) -> str:
     return Path(summary.get("video") or summary.get("run_dir", "?")).stem
 
 
-def _minutes(summary: dict) -> float:
-    return sum(summary.get("stage_times", {}).values()) / 60.0
+def _minutes(summary: dict, with_final: bool = True) -> float:
+    """Summed stage minutes; with_final=False leaves out the final evaluation (final_* stages),
+    the same work for both methods, so the rest is the cost of learning the skill."""
+    return sum(v for k, v in summary.get("stage_times", {}).items()
+               if with_final or not k.startswith("final")) / 60.0
+
+
+def _reduction(ours: float | None, sds: float | None) -> str:
+    return f"{100.0 * (1.0 - ours / sds):.0f} %" if ours is not None and sds else "-"
 
 
 def _phase_minutes(summary: dict) -> dict[str, float]:
@@ -49,14 +56,17 @@ def _fmt(x, nd: int = 2) -> str:
 def time_table(runs: dict[tuple[str, str], dict]) -> str:
     """Summed phase minutes per skill and method, the reduction, and where the time went."""
     clips = sorted({c for c, _ in runs})
-    lines = ["| skill (clip) | card | MA-ROESL (min) | SDS-style (min) | reduction |", "| --- | --- | ---: | ---: | ---: |"]
+    lines = ["| skill (clip) | card | MA-ROESL (min) | SDS-style (min) | reduction | MA-ROESL without final "
+             "eval | SDS-style without final eval | reduction |", "| --- | --- |" + " ---: |" * 6]
     for clip in clips:
         ours, sds = runs.get((clip, "maroesl")), runs.get((clip, "sds"))
-        a = _minutes(ours) if ours else None
-        b = _minutes(sds) if sds else None
-        red = f"{100.0 * (1.0 - a / b):.0f} %" if a is not None and b else "-"
+        cells = []
+        for with_final in (True, False):
+            a = _minutes(ours, with_final) if ours else None
+            b = _minutes(sds, with_final) if sds else None
+            cells += [_fmt(a), _fmt(b), _reduction(a, b)]
         cards = sorted({r.get("device", "?") for r in (ours, sds) if r})
-        lines.append(f"| {clip} | {', '.join(cards)} | {_fmt(a)} | {_fmt(b)} | {red} |")
+        lines.append(f"| {clip} | {', '.join(cards)} | " + " | ".join(cells) + " |")
     lines += ["", "| skill (clip) | method | " + " | ".join(
         ("analyze", "phase 1", "phase 2", "phase 3", "SDS rounds", "final eval")) + " |",
         "| --- | --- |" + " ---: |" * 6]

@@ -329,7 +329,9 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
     text = (tmp_path / "cmp" / "table2.md").read_text()
     minutes = sum(ours["stage_times"].values()) / 60
     row = next(line for line in text.splitlines() if line.startswith("| trot | "))
-    assert f"| {minutes:.2f} | {2 * minutes:.2f} | 50 % |" in row, row
+    learning = sum(v for k, v in ours["stage_times"].items() if not k.startswith("final")) / 60
+    assert learning < minutes  # the final evaluation and the sim-to-sim check are left out
+    assert f"| {minutes:.2f} | {2 * minutes:.2f} | 50 % | {learning:.2f} | {2 * learning:.2f} | 50 % |" in row, row
     gait = ours["final"]["gait"]["majority_class"]
     assert f"| trot | maroesl | trot | {gait} | {ours['final']['falls']} / {ours['final']['episodes']} |" in text
     cpu = ours["sim2sim"]
