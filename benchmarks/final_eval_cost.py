@@ -30,7 +30,10 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--episode-s", type=float, default=20.0)
     ap.add_argument("--steps", type=int, default=400, help="length of the separate rollout (session 7: 400)")
+    ap.add_argument("--tiny", action="store_true", help="CPU smoke test: 2 episodes x 1 s, a 20-step rollout")
     args = ap.parse_args(argv)
+    if args.tiny:
+        args.episodes, args.episode_s, args.steps = 2, 1.0, 20
 
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import no_randomization

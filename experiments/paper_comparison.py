@@ -93,8 +93,8 @@ def round_minutes(summary: dict) -> dict[str, float]:
 
 def round_cost_table(runs: dict[tuple[str, str], dict]) -> str:
     """What one more design round costs: an SDS round trains its candidates online, a MA-ROESL
-    phase-2 round offline. The first round of each kind also compiles its programs, so the
-    later rounds are the marginal cost."""
+    phase-2 round offline. Every SDS round compiles a new PPO program (new reward code); a
+    phase-2 round reuses the first one's IQL program, so its later rounds are cheaper."""
     lines = ["| skill (clip) | method | minutes per round | later rounds, mean |", "| --- | --- | --- | ---: |"]
     for (clip, m) in sorted(runs):
         rounds = round_minutes(runs[(clip, m)])
@@ -122,7 +122,8 @@ def fidelity_table(runs: dict[tuple[str, str], dict]) -> str:
         speed = f"{_fmt(f.get('mean_forward_speed'))} ({_fmt(f.get('commanded_speed'))})"
         pick = r.get("final_policy_from", "sds" if m == "sds" else "phase3")
         cpu = r.get("sim2sim")
-        cpu_cell = f"{cpu['falls']} / {cpu.get('majority_class') or '?'}" if cpu else "-"
+        cpu_cell = (f"{cpu['falls']} / {cpu.get('majority_class') or '?'}" if cpu and "falls" in cpu
+                    else "failed" if cpu else "-")
         lines.append(f"| {clip} | {m} | {demo.get('name', '?')} | {gait.get('majority_class', '?')} | "
                      f"{f.get('falls', '?')} / {f.get('episodes', '?')} | {_fmt(f.get('gait_score'), 3)} | "
                      f"{_fmt(f.get('phase_offset_error'), 3)} | {_fmt(gait.get('duty'), 3)} | {speed} | "
@@ -135,8 +136,8 @@ def tables(runs: dict[tuple[str, str], dict]) -> str:
         return "no finished runs yet"
     text = ("Summed phase time per skill (minutes, compiles included; card: the machine that finished the run):\n\n"
             + time_table(runs)
-            + "\n\nMinutes per design round (design + training + judge; the later rounds are what one more "
-              "round costs):\n\n" + round_cost_table(runs)
+            + "\n\nMinutes per design round (design + training + judge, compiles included; the later rounds "
+              "are what one more round costs):\n\n" + round_cost_table(runs)
             + "\n\nGait fidelity of the final policies (final evaluation in MJX, nominal physics):\n\n" + fidelity_table(runs))
     resumed = [f"{clip} / {m}: {', '.join(r['resumed_stages'])}" for (clip, m), r in sorted(runs.items())
                if r.get("resumed_stages")]

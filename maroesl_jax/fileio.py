@@ -105,5 +105,9 @@ def append_jsonl(path: str | os.PathLike, record: dict) -> None:
     import json
 
     with open(path, "a+b") as f:
-        cut = f.tell() > 0 and (f.seek(-1, os.SEEK_END) or f.read(1) != b"\n")
+        end = f.seek(0, os.SEEK_END)
+        cut = False
+        if end:
+            f.seek(end - 1)
+            cut = f.read(1) != b"\n"
         f.write((("\n" if cut else "") + json.dumps(record) + "\n").encode())

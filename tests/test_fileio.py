@@ -22,7 +22,14 @@ def test_append_after_a_cut_line_keeps_the_new_record(tmp_path):
     fileio.append_jsonl(path, {"a": 3})
     fileio.append_jsonl(path, {"a": 4})
     assert fileio.read_jsonl(path) == [{"a": 1}, {"a": 3}, {"a": 4}]
-    assert path.read_text().endswith('{"a": 4}\n')
+    assert path.read_text() == '{"a": 1}\n{"a": 2, "b\n{"a": 3}\n{"a": 4}\n'  # no blank lines
+
+
+def test_clean_appends_write_one_line_each(tmp_path):
+    path = tmp_path / "log.jsonl"
+    for i in range(3):
+        fileio.append_jsonl(path, {"i": i})
+    assert path.read_text() == '{"i": 0}\n{"i": 1}\n{"i": 2}\n'
 
 
 def test_atomic_writes_replace_whole_files(tmp_path):

@@ -278,6 +278,25 @@ def test_out_of_memory_names_the_problem_and_the_settings_to_lower(tmp_path, mon
     assert code == 1
     assert "ran out of memory (RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.)" in err
     assert "phase1.num_envs=" in err and "new --out" in err and "more detail" not in err
+    from maroesl_jax.pipeline.commands import _out_of_memory
+
+    assert _out_of_memory(RuntimeError("INTERNAL: CUDA_ERROR_OUT_OF_MEMORY: out of memory"))
+    assert not _out_of_memory(RuntimeError("checkpoint does not fit"))
+
+
+def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
+    import types
+
+    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.report import _sim2sim_html
+    from maroesl_jax.pipeline.rundir import RunDir
+
+    run = types.SimpleNamespace(cfg=resolve_config("tiny"), rd=RunDir(tmp_path))
+    out = L._final_sim2sim(run, tmp_path / "no_policy_here", cand=None)
+    assert out["simulator"] == "cpu_mujoco" and "no_policy_here" in out["error"]
+    assert json.loads((tmp_path / "final/sim2sim.json").read_text()) == out
+    assert "the sim-to-sim check failed" in _sim2sim_html(tmp_path, None)
 
 
 def test_phase2_pick_by_judge_or_by_reward_judge_agreement():
@@ -341,7 +360,6 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
         paper_comparison.main(["--out", str(tmp_path / "none")])
 
 
-@pytest.mark.slow
 def test_paper_comparison_round_costs():
     sys.path.insert(0, str(ROOT / "experiments"))
     import paper_comparison
@@ -358,6 +376,7 @@ def test_paper_comparison_round_costs():
     assert "| trot | maroesl | phase1 round0 2.00, phase2 round0 1.60, phase2 round1 0.80 | 0.80 |" in table
 
 
+@pytest.mark.slow
 def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_run):
     out, _ = full_run
     before = {p: p.read_bytes() for p in (out / "summary.json", out / "events.jsonl", out / "run.json")}

@@ -5,6 +5,7 @@ import contextlib
 import io
 import json
 import os
+import shutil
 import sys
 
 import jax
@@ -175,6 +176,26 @@ def test_warm_start_reproduces_saved_policy(trainer, trained, env, tmp_path):
                           trainer.obs_size, 12)
     with pytest.raises(ValueError, match="do not match the configured network"):
         trainer.init(jax.random.PRNGKey(0), warm_start=bad)
+
+
+def test_killed_before_its_first_checkpoint_starts_clean(trainer, tmp_path):
+    key = jax.random.PRNGKey(1)
+    full = ppo.run(trainer, key, run_dir=str(tmp_path / "full"), progress=False)
+
+    def kill_at_10(it, metrics, state):
+        if it == 10:  # metrics 1..10 are written, checkpoint 10 is not
+            raise _Kill()
+
+    run_dir = str(tmp_path / "killed")
+    with pytest.raises(_Kill):
+        ppo.run(trainer, key, run_dir=run_dir, progress=False, on_chunk=kill_at_10)
+    assert ppo.Checkpointer(os.path.join(run_dir, "checkpoints")).latest_step() is None
+    # A kill between the dataset flush and the checkpoint leaves a part no checkpoint covers.
+    os.makedirs(os.path.join(run_dir, "dataset"), exist_ok=True)
+    shutil.copy(os.path.join(tmp_path, "full", "dataset", "part_00000010.npz"), os.path.join(run_dir, "dataset"))
+    ppo.run(trainer, key, run_dir=run_dir, progress=False)
+    assert [r["iteration"] for r in read_metrics(run_dir, 0)] == list(range(1, 31))
+    assert len(ppo.load_run_dataset(run_dir)) == len(full.dataset)
 
 
 def test_rollout_and_evaluate_on_toy(trainer, trained, env):

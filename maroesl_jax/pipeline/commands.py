@@ -100,7 +100,8 @@ def _run(args, mode: str) -> int:
 
 def _out_of_memory(e: BaseException) -> bool:
     text = str(e)
-    return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
+    lower = text.lower()
+    return "RESOURCE_EXHAUSTED" in text or "out of memory" in lower or "out_of_memory" in lower
 
 
 def _eval(args) -> int:

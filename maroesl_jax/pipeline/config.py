@@ -83,12 +83,13 @@ class LearnConfig:
     render: bool = True
     """Render the final rollout video and judge grids (needs an OpenGL backend)."""
     video_seconds: float = 6.0
-    """Length of the final rollout video."""
+    """Length of the final rollout video. It is cut from the first evaluation episode, so at
+    most final_episode_s."""
     sim2sim: bool = True
-    """After the final evaluation, run the final policy in CPU MuJoCo on the full-collision model
-    with training randomization and pushes (final_episodes x final_episode_s, on the host CPU;
-    about 10 to 30 s): final/sim2sim.json, the summary and the report. Its time counts in the
-    final-evaluation phase."""
+    """After the final evaluation, run the final policy in CPU MuJoCo on the full-collision
+    model with training randomization and pushes (final_episodes x final_episode_s on the host
+    CPU; 5 to 7 s for a trot or bound on a 2-core CPU): final/sim2sim.json, the summary and the
+    report. Its time counts in the final-evaluation phase; a failure is recorded, not raised."""
 
     def __post_init__(self):
         if self.preset not in PRESETS:

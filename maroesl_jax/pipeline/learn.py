@@ -26,6 +26,7 @@ import os
 import sys
 import time
 import types
+from collections import Counter
 from pathlib import Path
 from typing import Any, Callable
 
@@ -611,8 +612,8 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
                                 episode_s=cfg.final_episode_s, return_trajectory=True)
     dt = float(run.eval_env.params.ctrl_dt)
-    # Plots, DTW and video show the first 8 s (at least the video's length) of the first evaluation
-    # episode: no second rollout program to compile.
+    # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
+    # episode, as much of it as final_episode_s holds: no second rollout program to compile.
     steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 400)
     traj = jax.tree.map(lambda x: x[:steps, :1], episodes)
     rs = traj.reward_state
@@ -661,13 +662,19 @@ def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
 
     from maroesl_jax.evaluation import sim2sim as S
 
-    _, policy_fn, _ = S.load_policy_any(str(policy_dir))
     cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed)
-    arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
+    try:
+        _, policy_fn, _ = S.load_policy_any(str(policy_dir))
+        arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
+    except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
+        out = dict(simulator="cpu_mujoco", error=f"{type(e).__name__}: {e}",
+                   hint=f"experiments/sim_to_sim.py {policy_dir} runs it alone")
+        run.rd.write_json("final/sim2sim.json", out)
+        return out
     rep = S.summarize(arr, "cpu_mujoco", run.demo.spec, cfg.warmup_s)
     out = rep.to_dict()
     if rep.gait_class:
-        out["majority_class"] = max(set(rep.gait_class), key=rep.gait_class.count)
+        out["majority_class"] = Counter(rep.gait_class).most_common(1)[0][0]  # ties: the first seen
     out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, full collisions (trunk, hip or thigh on the floor is a "
                        f"fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
                        "randomization, pushes and observation noise")

@@ -185,8 +185,11 @@ def _designer_frames(root: Path, mode: str | None) -> str:
 def _sim2sim_html(root: Path, final: dict | None) -> str:
     cpu = _json(root / "final" / "sim2sim.json")
     if not cpu:
-        return ("<p class='missing'>(no sim-to-sim check in this run: `--set sim2sim=true`, or "
-                "<code>experiments/sim_to_sim.py POLICY_DIR</code>)</p>")
+        return ("<p class='missing'>(no sim-to-sim check in this run: "
+                "<code>experiments/sim_to_sim.py POLICY_DIR</code> runs one)</p>")
+    if "error" in cpu:
+        return (f"<p class='missing'>(the sim-to-sim check failed: {html.escape(cpu['error'])}; "
+                f"{html.escape(cpu.get('hint', ''))})</p>")
     mjx = final or {}
     rows = [("falls", mjx.get("falls"), cpu["falls"]),
             ("fall-free episodes", mjx.get("fall_free_episodes"), cpu["fall_free_episodes"]),

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import Counter
 from functools import partial
 from typing import Any, Callable
 
@@ -136,7 +137,7 @@ def _gait_summary(rs: RewardState, skip: int, dt: float, spec: Any, report: Eval
     report.gait_match_fraction = float(np.mean([p["match"]["class_match"] for p in per_episode]))
     report.phase_offset_error = float(np.mean([p["match"]["phase_error"] for p in per_episode]))
     report.gait = dict(
-        majority_class=max(set(classes), key=classes.count),
+        majority_class=Counter(classes).most_common(1)[0][0],  # ties: the first seen, not set order
         stride_hz=float(np.mean([p["metrics"]["stride_hz"] for p in per_episode])),
         duty=float(np.mean([np.mean(p["metrics"]["duty"]) for p in per_episode])),
         aerial_fraction=float(np.mean([p["metrics"]["aerial_fraction"] for p in per_episode])),
