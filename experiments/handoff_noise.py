@@ -5,8 +5,9 @@ that std capped, as PPO's first fine-tune iterations would act.
     python experiments/handoff_noise.py RUN/phase2/round0/warm/CANDIDATE --envs 64 --seconds 20 --caps 0.3 0.15
 
 The warm start's metadata names its task (gait_spec); `--gait` overrides it. The env is the
-default training env (`go2.make_env()`): a run's `env` overrides are not reproduced. Prints one
-line per setting, then one JSON line with all of them.
+training env of the `learn` run that holds the warm start (its config's `env` overrides, from the
+nearest run.json above it), else the default one. Prints one line per setting, then one JSON line
+with all of them.
 """
 
 from __future__ import annotations
@@ -15,8 +16,18 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import jax
+
+
+def _run_env_overrides(warm_start: Path) -> tuple[dict, Path | None]:
+    """The `env` overrides of the learn run whose directory holds this warm start ({} and None
+    when it is not inside one)."""
+    for d in [warm_start, *warm_start.resolve().parents]:
+        if (d / "run.json").exists():
+            return dict(json.loads((d / "run.json").read_text()).get("config", {}).get("env") or {}), d / "run.json"
+    return {}, None
 
 
 def main(argv=None) -> int:
@@ -30,6 +41,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from maroesl_jax.env import go2
+    from maroesl_jax.env.params import make_params
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.iql import load_warm_start, policy_std, with_max_std
     from maroesl_jax.ppo import evaluate
@@ -42,10 +54,12 @@ def main(argv=None) -> int:
     else:
         print(f"{args.warm_start}: its metadata names no gait_spec; pass --gait", file=sys.stderr)
         return 2
-    env, task = go2.make_env(), go2.task_from_gait(spec)  # the training params: randomization + pushes
+    overrides, run_json = _run_env_overrides(Path(args.warm_start))
+    env, task = go2.make_env(make_params(overrides)), go2.task_from_gait(spec)  # randomization + pushes on
     settings = [("mean action", warm, True), ("std as IQL fit it", warm, False)]
     settings += [(f"std capped at {c:g}", with_max_std(warm, c), False) for c in args.caps]
     out = dict(warm_start=args.warm_start, gait=spec.name, envs=args.envs, episode_s=args.seconds,
+               env_overrides=overrides, env_from=str(run_json) if run_json else "default training env",
                iql_std=[round(float(x), 3) for x in policy_std(warm.policy)], device=str(jax.devices()[0].device_kind))
     for label, w, deterministic in settings:
         t0 = time.perf_counter()

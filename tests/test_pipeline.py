@@ -449,6 +449,7 @@ def test_handoff_noise_experiment_on_a_learn_warm_start(full_run, capsys):
     assert handoff_noise.main([str(warm), "--envs", "2", "--seconds", "0.5", "--caps", "0.05"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["gait"] == "trot" and len(res["iql_std"]) == 12
+    assert res["env_overrides"] == {"episode_length": 50} and res["env_from"] == str(out / "run.json")  # tiny's env
     assert res["std capped at 0.05"]["mean_std"] == pytest.approx(np.mean(np.minimum(res["iql_std"], 0.05)), abs=1e-3)
     assert res["std as IQL fit it"]["mean_std"] == pytest.approx(np.mean(res["iql_std"]), abs=1e-3)
     assert all(res[k]["episodes"] == 2 for k in ("mean action", "std as IQL fit it", "std capped at 0.05"))
