@@ -280,7 +280,7 @@ def test_out_of_memory_names_the_problem_and_the_settings_to_lower(tmp_path, mon
     assert "phase1.num_envs=" in err and "new --out" in err and "more detail" not in err
     from maroesl_jax.pipeline.commands import _out_of_memory
 
-    assert _out_of_memory(RuntimeError("INTERNAL: CUDA_ERROR_OUT_OF_MEMORY: out of memory"))
+    assert _out_of_memory(RuntimeError("INTERNAL: CUDA_ERROR_OUT_OF_MEMORY"))
     assert not _out_of_memory(RuntimeError("checkpoint does not fit"))
 
 

@@ -190,9 +190,11 @@ def test_killed_before_its_first_checkpoint_starts_clean(trainer, tmp_path):
     with pytest.raises(_Kill):
         ppo.run(trainer, key, run_dir=run_dir, progress=False, on_chunk=kill_at_10)
     assert ppo.Checkpointer(os.path.join(run_dir, "checkpoints")).latest_step() is None
-    # A kill between the dataset flush and the checkpoint leaves a part no checkpoint covers.
+    # A kill between the dataset flush and the checkpoint leaves a part no checkpoint covers (named
+    # off this run's save schedule, as after a stop at another iteration, so no save overwrites it).
     os.makedirs(os.path.join(run_dir, "dataset"), exist_ok=True)
-    shutil.copy(os.path.join(tmp_path, "full", "dataset", "part_00000010.npz"), os.path.join(run_dir, "dataset"))
+    shutil.copy(os.path.join(tmp_path, "full", "dataset", "part_00000010.npz"),
+                os.path.join(run_dir, "dataset", "part_00000015.npz"))
     ppo.run(trainer, key, run_dir=run_dir, progress=False)
     assert [r["iteration"] for r in read_metrics(run_dir, 0)] == list(range(1, 31))
     assert len(ppo.load_run_dataset(run_dir)) == len(full.dataset)

@@ -89,7 +89,8 @@ class LearnConfig:
     """After the final evaluation, run the final policy in CPU MuJoCo on the full-collision
     model with training randomization and pushes (final_episodes x final_episode_s on the host
     CPU; 5 to 7 s for a trot or bound on a 2-core CPU): final/sim2sim.json, the summary and the
-    report. Its time counts in the final-evaluation phase; a failure is recorded, not raised."""
+    report. Its time counts in the final-evaluation phase; a failure is printed and recorded, not
+    raised (delete stages/final_sim2sim.json to retry it on a rerun)."""
 
     def __post_init__(self):
         if self.preset not in PRESETS:

@@ -668,7 +668,9 @@ def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
         arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
     except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
         out = dict(simulator="cpu_mujoco", error=f"{type(e).__name__}: {e}",
-                   hint=f"experiments/sim_to_sim.py {policy_dir} runs it alone")
+                   hint=f"experiments/sim_to_sim.py {policy_dir} runs it alone; delete "
+                        f"{run.rd.root / 'stages' / 'final_sim2sim.json'} and rerun to retry it here")
+        print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
         run.rd.write_json("final/sim2sim.json", out)
         return out
     rep = S.summarize(arr, "cpu_mujoco", run.demo.spec, cfg.warmup_s)
