@@ -29,7 +29,7 @@ from pathlib import Path
 LINK_MIN_BYTES = 1 << 20
 # Everything phase 3 and later writes; the variant redoes it.
 REDONE = ("phase3", "final", "summary.json", "report.html")
-REDONE_STAGES = ("phase3_", "final_eval")
+REDONE_STAGES = ("phase3_", "final_")  # final_eval, final_sim2sim: the report's "final" phase
 PHASE3_SETTINGS = {"finetune", "handoff_std"}  # what only phase 3 reads
 
 

@@ -396,6 +396,7 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
     assert "[resume] phase1_round0_train: already done" in res.stderr
     assert "[resume] phase2_round0_iql: already done" in res.stderr
     assert "[resume] phase3_finetune" not in res.stderr
+    assert "[resume] final_sim2sim" not in res.stderr and (variant / "final" / "sim2sim.json").exists()
     stage = json.loads((out / "stages" / "phase1_round0_train.json").read_text())
     assert json.loads((variant / "stages" / "phase1_round0_train.json").read_text()) == stage
     assert json.loads((variant / "run.json").read_text())["config"]["finetune"]["num_iterations"] == 4
