@@ -28,6 +28,14 @@ GAIT_ALIASES = {"hop": "pronk", "stot": "pronk", "stott": "pronk", "pacing": "pa
                 "trotting": "trot", "bounding": "bound", "pronking": "pronk", "walking": "walk"}
 
 
+def majority_gait(classes: list[str]) -> str:
+    """The most frequent gait class of several episodes (ties: the first seen, so never set order)."""
+    counts: dict[str, int] = {}
+    for c in classes:
+        counts[c] = counts.get(c, 0) + 1
+    return max(counts, key=counts.get)
+
+
 def canonical_gait(name: str) -> str:
     """Map a user's gait word to one of GAIT_NAMES, or raise ValueError listing them."""
     key = name.strip().lower()

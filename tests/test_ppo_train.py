@@ -200,6 +200,24 @@ def test_killed_before_its_first_checkpoint_starts_clean(trainer, tmp_path):
     assert len(ppo.load_run_dataset(run_dir)) == len(full.dataset)
 
 
+def test_resume_false_over_a_finished_run_starts_over(trainer, trained, tmp_path):
+    run_dir = str(tmp_path / "again")
+    ppo.run(trainer, jax.random.PRNGKey(1), run_dir=run_dir, progress=False)
+    other = ppo.run(trainer, jax.random.PRNGKey(0), run_dir=str(tmp_path / "other"), progress=False)
+    again = ppo.run(trainer, jax.random.PRNGKey(0), run_dir=run_dir, progress=False, resume=False)
+    assert again.metrics["loss"].shape[0] == 30  # trained from iteration 0, not restored at 30
+    for x, y in zip(jax.tree.leaves(other.state), jax.tree.leaves(again.state)):
+        np.testing.assert_array_equal(x, y)
+    # Nothing of the first attempt is left: metric lines, dataset parts and checkpoints are the new run's.
+    assert read_metrics(run_dir, 0) == [dict(r, wall_s=r2["wall_s"]) for r, r2 in
+                                        zip(read_metrics(str(tmp_path / "other"), 0), read_metrics(run_dir, 0))]
+    assert len(read_metrics(run_dir, 0)) == 30
+    assert len(ppo.load_run_dataset(run_dir)) == len(other.dataset)
+    restored, _ = ppo.Checkpointer(os.path.join(run_dir, "checkpoints")).restore(trainer.abstract_state())
+    for x, y in zip(jax.tree.leaves(other.state), jax.tree.leaves(restored)):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     pol = trainer.policy(trained.state, 0)
     traj = ppo.rollout(pol, env, 8, 40, jax.random.PRNGKey(0), spec=toy, reward_fn=forward_reward)

@@ -140,3 +140,18 @@ def test_sim_to_sim_script_smoke_with_an_untrained_policy(tmp_path):
         r = res[sim]
         assert r["episodes"] == 2 and isinstance(r["falls"], int) and r["gait_score"] is not None
     assert "comparison" in res and os.path.exists(tmp_path / "fig" / "contacts_cpu_mujoco.png")
+
+
+def test_summarize_names_the_majority_gait_of_its_slots():
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.rewards.gait_metrics import contacts_from_spec
+
+    dt, T = 0.02, 400
+    trot, pace = GaitSpec.for_gait("trot"), GaitSpec.for_gait("pace")
+    contacts = np.stack([contacts_from_spec(s, T * dt, dt) for s in (pace, trot, trot)], axis=1)
+    z = np.zeros((T, 3, 3))
+    arr = S.RolloutArrays(qpos=np.zeros((T, 3, 19)), base_lin_vel=z, contacts=contacts,
+                          foot_height=np.zeros((T, 3, 4)), command=z, terminated=np.zeros((T, 3), bool), dt=dt)
+    rep = S.summarize(arr, "cpu_mujoco", trot)
+    assert rep.gait_class == ["pace", "trot", "trot"]
+    assert rep.majority_class == "trot" and rep.to_dict()["majority_class"] == "trot"

@@ -26,6 +26,7 @@ from maroesl_jax.env import body_clearance
 from maroesl_jax.env import constants as c
 from maroesl_jax.env.go2_model import load_mj_model
 from maroesl_jax.evaluation import policy_numpy as pn
+from maroesl_jax.gait import majority_gait
 
 # env.go2.step shows the policy the action it just applied (RewardState.action): the
 # observation at control step k holds a_{k-1}. tests/test_sim2sim.py checks this against the
@@ -353,6 +354,7 @@ class Sim2SimReport:
     mean_lateral_speed: float
     gait_score: float | None = None          # mean gait_match_score over slots
     gait_class: list | None = None           # measured gait class per slot
+    majority_class: str | None = None       # the most frequent of gait_class
     stride_hz: float | None = None
     duty: list | None = None
     dtw_to_demo: float | None = None         # keypoint DTW to a demo clip, when one was given
@@ -390,6 +392,7 @@ def summarize(arr: RolloutArrays, simulator: str, gait_spec=None, warmup_s: floa
         if scores:
             rep.gait_score = float(np.mean(scores))
             rep.gait_class = classes
+            rep.majority_class = majority_gait(classes)
             rep.stride_hz = float(np.mean(hz))
             rep.duty = [float(x) for x in np.mean(duty, axis=0)]
     return rep

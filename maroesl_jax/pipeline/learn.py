@@ -26,7 +26,6 @@ import os
 import sys
 import time
 import types
-from collections import Counter
 from pathlib import Path
 from typing import Any, Callable
 
@@ -207,6 +206,11 @@ def _analysis_view(rd: RunDir) -> Any:
 
 def _candidate_dir(phase: str, r: int) -> str:
     return f"{phase}/round{r}"
+
+
+def _policy_dir(run: Run, phase: str, r: int, cid: str) -> Path:
+    """Where round r of a phase saved candidate cid's trained policy."""
+    return run.rd.path(_candidate_dir(phase, r), "policies", cid)
 
 
 def _propose(run: Run, phase: str, r: int, k: int) -> dict:
@@ -554,7 +558,7 @@ def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
     iql_std = policy_std(warm.policy)
     if mode == "phase1":
         r1, c1 = _phase1_best(run, p1)
-        warm = with_max_std(warm, policy_std(_load_policy(run.rd.path(f"phase1/round{r1}", "policies", c1.id))))
+        warm = with_max_std(warm, policy_std(_load_policy(_policy_dir(run, "phase1", r1, c1.id))))
     elif mode != "iql":
         warm = with_max_std(warm, float(mode))
     return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=policy_std(warm.policy).tolist())
@@ -584,7 +588,7 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
     tuned = dataclasses.replace(cand, id=f"finetuned-{cand.id}", spec=task_spec)
     start = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=task_spec)
     dirs = {tuned.id: run.rd.path("phase3", "policies", cand.id),
-            start.id: run.rd.path(f"phase1/round{r1}", "policies", c1.id)}
+            start.id: _policy_dir(run, "phase1", r1, c1.id)}
     judged = _evaluate_and_judge(run, [tuned, start], list(dirs.values()), "phase3/pick", run.subkey("pick"))
     keep_tuned = judged["scores"][tuned.id] >= judged["scores"][start.id]
     kept, other = (tuned, start) if keep_tuned else (start, tuned)
@@ -675,8 +679,6 @@ def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
         return out
     rep = S.summarize(arr, "cpu_mujoco", run.demo.spec, cfg.warmup_s)
     out = rep.to_dict()
-    if rep.gait_class:
-        out["majority_class"] = Counter(rep.gait_class).most_common(1)[0][0]  # ties: the first seen
     out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, full collisions (trunk, hip or thigh on the floor is a "
                        f"fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
                        "randomization, pushes and observation noise")
@@ -779,7 +781,7 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     if run.cfg.design.final_guard:
         pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))
         if pick["final_policy_from"] == "phase1":  # rebuilt, not read: the run dir may have moved
-            final_dir = run.rd.path(f"phase1/round{pick['phase1_round']}", "policies", pick["candidate"])
+            final_dir = _policy_dir(run, "phase1", pick["phase1_round"], pick["candidate"])
             final_cand = _candidate(run, "phase1", pick["phase1_round"], pick["candidate"])
     return _finish(run, final_dir, dataclasses.replace(final_cand, spec=task_spec),
                    dict(mode="maroesl", phase1=p1, phase2=p2, finetune_from=phase,
@@ -811,5 +813,5 @@ def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnCon
         rounds.append(judged)
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1]["best_score"])
     cand = _candidate(run, "sds", r_best, judged["best_id"])
-    return _finish(run, run.rd.path(f"sds/round{r_best}", "policies", cand.id), cand,
+    return _finish(run, _policy_dir(run, "sds", r_best, cand.id), cand,
                    dict(mode="sds", rounds=rounds))

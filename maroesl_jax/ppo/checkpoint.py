@@ -59,6 +59,11 @@ class Checkpointer:
             state=ocp.args.StandardRestore(_pack(abstract)), meta=ocp.args.JsonRestore()))
         return _unpack(out["state"], abstract), dict(out["meta"] or {})
 
+    def clear(self) -> None:
+        """Delete every checkpoint (a run that starts over must not keep an older attempt's)."""
+        for step in self.all_steps():
+            self._manager.delete(step)
+
     def close(self) -> None:
         self._manager.close()
 

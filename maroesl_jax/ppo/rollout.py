@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import Counter
 from functools import partial
 from typing import Any, Callable
 
@@ -22,6 +21,7 @@ import numpy as np
 from flax import struct
 
 from maroesl_jax.env.reward_state import RewardState
+from maroesl_jax.gait import majority_gait
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
 from maroesl_jax.ppo.networks import Policy, policy_distribution
 
@@ -137,7 +137,7 @@ def _gait_summary(rs: RewardState, skip: int, dt: float, spec: Any, report: Eval
     report.gait_match_fraction = float(np.mean([p["match"]["class_match"] for p in per_episode]))
     report.phase_offset_error = float(np.mean([p["match"]["phase_error"] for p in per_episode]))
     report.gait = dict(
-        majority_class=Counter(classes).most_common(1)[0][0],  # ties: the first seen, not set order
+        majority_class=majority_gait(classes),
         stride_hz=float(np.mean([p["metrics"]["stride_hz"] for p in per_episode])),
         duty=float(np.mean([np.mean(p["metrics"]["duty"]) for p in per_episode])),
         aerial_fraction=float(np.mean([p["metrics"]["aerial_fraction"] for p in per_episode])),

@@ -143,7 +143,10 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
             buffer.resume(step)
         print(f"[ppo] resumed from {ckpt.directory}/{step}", file=sys.stderr, flush=True)
     if state is None:
-        if log is not None and ckpt.latest_step() is None:  # what an attempt killed before its first checkpoint wrote
+        # Starting over: drop what an earlier attempt wrote (one killed before its first
+        # checkpoint, or any with resume=False), or its lines and parts would join this run's.
+        if log is not None:
+            ckpt.clear()
             log.truncate_after(0)
             if buffer is not None:
                 buffer.resume(0)
