@@ -142,8 +142,8 @@ def tables(runs: dict[tuple[str, str], dict]) -> str:
     resumed = [f"{clip} / {m}: {', '.join(r['resumed_stages'])}" for (clip, m), r in sorted(runs.items())
                if r.get("resumed_stages")]
     if resumed:
-        text += ("\n\nResumed stages (each counts only its finishing attempt; PPO resumes from its last checkpoint, "
-                 "so a killed attempt's compile and unsaved iterations are missing from the times):\n"
+        text += ("\n\nResumed stages (each counts its finishing attempt and the killed attempts' time up to their "
+                 "last checkpoint or stored evaluation; work a kill lost is counted once, where it was redone):\n"
                  + "\n".join(f"- {x}" for x in resumed))
     return text
 
@@ -153,20 +153,28 @@ def _read(path: Path) -> dict | None:
 
 
 def collect(out: Path, extra: list[str]) -> dict[tuple[str, str], dict]:
-    runs = {}
-    for path in sorted(out.glob("*/*/summary.json")) + [Path(p) for p in extra]:
+    """Summaries by (clip, method): <out>/<clip>/<method>/summary.json (only the method folders, not
+    e.g. experiments/phase3_variants.py's <method>__<tag> copies) and the extra files."""
+    runs, where = {}, {}
+    found = sorted(p for m in METHODS for p in out.glob(f"*/{m}/summary.json"))
+    for path in found + [Path(p) for p in extra]:
         s = _read(path)
         if s is None:
             raise SystemExit(f"{path}: no such summary file")
         if s.get("mode") not in METHODS:
             raise SystemExit(f"{path}: not a learn / baseline-sds summary (mode {s.get('mode')!r})")
-        runs[(_clip_name(s), s["mode"])] = s
+        key = (_clip_name(s), s["mode"])
+        if key in where:
+            raise SystemExit(f"{path} and {where[key]} are both {LABELS[key[1]]} on {key[0]}: "
+                             "pass one of them (the table has one run per clip and method)")
+        runs[key], where[key] = s, path
     return runs
 
 
 def run_missing(clips: list[Path], methods: list[str], out: Path, cfg) -> list[str]:
     """Run (or resume) every (clip, method) without a summary; returns the failures as lines."""
     from maroesl_jax.pipeline.learn import PipelineError, baseline_sds, learn
+    from maroesl_jax.pipeline.rundir import RunDirError
 
     failed = []
     for clip in clips:
@@ -177,8 +185,9 @@ def run_missing(clips: list[Path], methods: list[str], out: Path, cfg) -> list[s
             print(f"[compare] {clip.stem}: {LABELS[m]} -> {run_dir}", file=sys.stderr, flush=True)
             try:
                 (learn if m == "maroesl" else baseline_sds)(clip, run_dir, cfg)
-            except PipelineError as e:  # one failed skill should not cost the others
-                failed.append(f"{clip.stem} / {m}: {e}")
+            # One failed skill (a bad clip, a refused run dir, a full disk) must not cost the others.
+            except (PipelineError, RunDirError, ValueError, OSError) as e:
+                failed.append(f"{clip.stem} / {m}: {type(e).__name__}: {e}")
                 print(f"[compare] {clip.stem} / {m} failed: {e} (kept in {run_dir}; rerun to resume)",
                       file=sys.stderr, flush=True)
     return failed

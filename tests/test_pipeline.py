@@ -139,8 +139,13 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
                             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     first_ckpt = out / "phase1/round0/ppo/checkpoints/2"
+
+    def checkpoint_logged():  # the `saved` line follows the checkpoint's write
+        log = out / "events.jsonl"
+        return log.exists() and '"what": "ppo_checkpoint"' in log.read_text()
+
     deadline = time.time() + 900
-    while time.time() < deadline and proc.poll() is None and not first_ckpt.exists():
+    while time.time() < deadline and proc.poll() is None and not checkpoint_logged():
         time.sleep(0.02)  # phase 1 ends soon after its last checkpoint: kill before that
     assert first_ckpt.exists(), "phase 1 never wrote its first checkpoint"
     os.killpg(proc.pid, signal.SIGKILL)
@@ -158,6 +163,12 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
     got = json.loads((out / "summary.json").read_text())
     assert got["candidate"] == ref["candidate"]
     assert "phase1_round0_train" in got["resumed_stages"] and ref["resumed_stages"] == []
+    # The killed attempt's time up to its checkpoint counts in the stage's time.
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    start = next(e["t"] for e in events if e["event"] == "stage_start" and e["stage"] == "phase1_round0_train")
+    saved = next(e["t"] for e in events if e["event"] == "saved" and e["stage"] == "phase1_round0_train")
+    train = json.loads((out / "stages" / "phase1_round0_train.json").read_text())
+    assert train["wall_s_earlier_attempts"] == pytest.approx(saved - start)
     a = _policy_arrays(Path(ref["policy"]))
     b = _policy_arrays(Path(got["policy"]))
     assert a.keys() == b.keys()
@@ -329,6 +340,20 @@ def test_stage_markers_make_reruns_skip_finished_work(tmp_path):
         rd.run_stage("b", boom)
     assert not rd.stage_done("b")
 
+    # A killed attempt's time up to its last saved work counts in the resumed stage; after it, not.
+    def killed_after_saving():
+        time.sleep(0.3)
+        rd.saved("checkpoint", iteration=1)
+        time.sleep(0.3)  # lost work: redone (and counted) by the next attempt
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        rd.run_stage("c", killed_after_saving)
+    done = rd.run_stage("c", lambda: time.sleep(0.1) or {}, log=lambda m: None)
+    assert 0.3 <= done["wall_s_earlier_attempts"] < 0.5
+    assert 0.4 <= done["wall_s"] < 0.7 and rd.stage_times()["c"] == done["wall_s"]
+    assert "wall_s_earlier_attempts" not in rd.stage_result("a")
+
 
 @pytest.mark.slow
 def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
@@ -358,6 +383,39 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
     assert "- trot / sds: sds_round0_train" in text
     with pytest.raises(SystemExit, match="no clips"):
         paper_comparison.main(["--out", str(tmp_path / "none")])
+    # A phase-3 variant's copy (<method>__<tag>) beside the run is not the run.
+    cmp2 = tmp_path / "cmp2" / "trot"
+    for d, times in (("maroesl", ours["stage_times"]), ("maroesl__long", {"phase3_finetune": 3600.0})):
+        (cmp2 / d).mkdir(parents=True)
+        (cmp2 / d / "summary.json").write_text(json.dumps(dict(ours, stage_times=times)))
+    paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only"])
+    row = next(line for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines() if line.startswith("| trot | "))
+    assert f"| {minutes:.2f} | - |" in row and "60.00" not in row, row
+    with pytest.raises(SystemExit, match="both MA-ROESL"):
+        paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", str(out / "summary.json")])
+
+
+def test_eval_with_an_unknown_gait_is_a_clear_error(full_run, capsys):
+    from maroesl_jax.cli import main
+
+    out, _ = full_run
+    policy = json.loads((out / "summary.json").read_text())["policy"]
+    assert main(["eval", policy, "--gait", "gallop"]) == 2
+    assert "error: --gait: unknown gait 'gallop'; known gaits:" in capsys.readouterr().err
+
+
+def test_paper_comparison_goes_on_past_a_bad_clip(tmp_path):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import paper_comparison
+
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    for name in ("a", "b"):
+        (demos / f"{name}.mp4").write_bytes(os.urandom(4096))
+    assert paper_comparison.main(["--demos", str(demos), "--out", str(tmp_path / "cmp"), "--only", "maroesl",
+                                  "--preset", "tiny"]) == 1
+    text = (tmp_path / "cmp" / "table2.md").read_text()
+    assert "- a / maroesl: " in text and "- b / maroesl: " in text, text
 
 
 def test_paper_comparison_round_costs():

@@ -158,6 +158,12 @@ def test_killed_run_resumes_from_checkpoint(trainer, tmp_path):
         np.testing.assert_array_equal(x, y)
     loaded = ppo.load_run_dataset(run_dir)
     assert len(loaded) == len(full.dataset)
+    # What the run returns in memory is what its files hold (learn's phase 2 uses either).
+    on_disk = ppo.load_run_dataset(str(tmp_path / "full"))
+    assert jax.tree.structure(on_disk) == jax.tree.structure(full.dataset)
+    for x, y in zip(jax.tree.leaves(full.dataset), jax.tree.leaves(on_disk)):
+        assert np.asarray(x).dtype == np.asarray(y).dtype
+        np.testing.assert_array_equal(x, y)
     with open(os.path.join(run_dir, "config.json")) as f:
         assert json.load(f)["ppo"]["num_envs"] == 16
 

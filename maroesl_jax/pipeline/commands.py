@@ -118,7 +118,11 @@ def _eval(args) -> int:
         return 2
     spec = GaitSpec.from_dict(meta["gait_spec"]) if "gait_spec" in meta else None
     if args.gait:
-        spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz)))
+        try:
+            spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz)))
+        except ValueError as e:
+            print(f"error: --gait: {e}", file=sys.stderr)
+            return 2
     spec = spec or GaitSpec.for_gait("trot")
     params = make_params({k: v for k, v in meta.get("env_params", {}).items()
                           if k not in ("randomization", "obs_noise")}) if meta.get("env_params") else EnvParams()

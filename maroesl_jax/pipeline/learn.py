@@ -86,6 +86,9 @@ class Run:
     ctx: Any = None
     best: tuple | None = None
     """(candidate id, judge score) of the best candidate judged so far, for the live view."""
+    datasets: dict = dataclasses.field(default_factory=dict)
+    """Phase-1 datasets this process trained (PPO dir -> Dataset): phase 2 takes them from memory
+    instead of reading gigabytes back from disk; a resumed run reads the files."""
 
     def stage(self, name: str, fn: Callable[[], dict]) -> dict:
         so_far = f" | best so far {self.best[0]} ({self.best[1]:.1f})" if self.best else ""
@@ -312,15 +315,16 @@ def check_training(phase: str, stopped: list, n_candidates: int, checkpoints: Pa
         section = "finetune" if phase == "phase3" else "phase1"
         raise PipelineError(f"{phase}: training became NaN/inf for every candidate ({stopped}); the last good "
                             f"checkpoints are kept in {checkpoints}. Lower {section}.learning_rate "
-                            f"(--set {section}.learning_rate=3e-4) or check the reward code")
+                            f"(--set {section}.learning_rate=3e-4, with a new --out: a run dir keeps its "
+                            f"settings) or check the reward code")
 
 
 def check_falls(judged: dict, what: str, policies: Path, analysis: Path) -> None:
     """Raise when every candidate fell in every evaluation episode: nothing to build on."""
     if judged["fell_everywhere"]:
         raise PipelineError(f"every {what} candidate fell in every evaluation episode; the policies are kept in "
-                            f"{policies}. Train longer (--set phase1.num_iterations=...) or check the gait estimate "
-                            f"in {analysis}")
+                            f"{policies}. Train longer (--set phase1.num_iterations=... with a new "
+                            f"--out: a run dir keeps its settings) or check the gait estimate in {analysis}")
 
 
 # ----------------------------------------------------------------------------------- PPO stages
@@ -337,7 +341,10 @@ def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, w
         cfg_ppo = dataclasses.replace(cfg_ppo, devices=usable_devices(len(cands), cfg_ppo.devices))
     trainer = make_train(cfg_ppo, run.env, fns)
     res = ppo_run(trainer, key, run_dir=str(run.rd.path(rel_dir, "ppo")), tasks=_tasks(cands, run),
-                  warm_start=warm_start, metadata=dict(candidates=[c.id for c in cands], phase=phase))
+                  warm_start=warm_start, metadata=dict(candidates=[c.id for c in cands], phase=phase),
+                  on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it))
+    if phase == "phase1" and res.dataset is not None:
+        run.datasets[rel_dir] = res.dataset
     stopped = {s.candidate: dataclasses.asdict(s) for s in res.stopped}
     per_cand = []
     for k, c in enumerate(cands):
@@ -401,7 +408,7 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
                                     cfg=run.cfg.eval, task=go2.task_from_gait(_spec_of(run, c)),
                                     out_dir=str(run.rd.path(rel_dir, "eval")))
             _save_eval(run, rel, out.candidates[0])
-            run.rd.event("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
+            run.rd.saved("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
                          falls=out.candidates[0].falls, gait_match=out.candidates[0].gait_match)
         meta, summary = _load_summary(run, rel, c.id)
         summaries.append(summary)
@@ -468,7 +475,8 @@ def _phase1(run: Run) -> list[dict]:
 def _phase1_dataset(run: Run):
     from maroesl_jax.ppo import concat_datasets, load_run_dataset
 
-    parts = [load_run_dataset(str(run.rd.path(f"phase1/round{r}/ppo"))) for r in range(run.cfg.design.phase1_rounds)]
+    rounds = [_candidate_dir("phase1", r) for r in range(run.cfg.design.phase1_rounds)]
+    parts = [run.datasets.pop(d) if d in run.datasets else load_run_dataset(str(run.rd.path(d, "ppo"))) for d in rounds]
     parts = [p for p in parts if p is not None]
     if not parts:
         raise PipelineError("phase 1 collected no transitions; set phase1.dataset.collect=true")
@@ -526,16 +534,20 @@ def _phase2(run: Run, p1: list[dict]) -> list[dict]:
     cfg = run.cfg
     if cfg.design.phase2_rounds == 0:
         return []
-    dataset = None
+    loaded = []
+
+    def dataset():  # read once, inside the first IQL stage that runs, so its time is counted
+        if not loaded:
+            loaded.append(_phase1_dataset(run))
+        return loaded[0]
+
     _, c1 = _phase1_best(run, p1)
     task_spec = _spec_of(run, c1)
     run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the clock and command of the data
     results = []
     for r in range(cfg.design.phase2_rounds):
         run.stage(f"phase2_round{r}_design", lambda: _propose(run, "phase2", r, cfg.design.phase2_candidates))
-        if not run.rd.stage_done(f"phase2_round{r}_iql"):
-            dataset = dataset if dataset is not None else _phase1_dataset(run)
-        judged = run.stage(f"phase2_round{r}_iql", lambda: _phase2_round(run, r, dataset, task_spec))
+        judged = run.stage(f"phase2_round{r}_iql", lambda: _phase2_round(run, r, dataset(), task_spec))
         _feedback(run, "phase2", r, judged, None)
         results.append(judged)
     return results
@@ -744,8 +756,8 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
 
 
 def _resumed_stages(rd: RunDir) -> list[str]:
-    """Stages started more than once (a kill or a time limit in between): their stage time counts
-    only the attempt that finished."""
+    """Stages started more than once (a kill or a time limit in between): their stage time is the
+    finishing attempt's plus the earlier attempts' up to their last saved work (RunDir.run_stage)."""
     starts: dict[str, int] = {}
     for rec in read_jsonl(rd.path("events.jsonl")):
         if rec.get("event") == "stage_start":

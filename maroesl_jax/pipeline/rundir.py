@@ -53,6 +53,7 @@ class RunDir:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         (self.root / "stages").mkdir(exist_ok=True)
+        self._stage: str | None = None  # the stage run_stage is running: `saved` lines name it
 
     def path(self, *parts: str) -> Path:
         p = self.root.joinpath(*parts)
@@ -77,6 +78,11 @@ class RunDir:
         """Append one line to events.jsonl (append of a single short line is atomic enough on POSIX)."""
         fileio.append_jsonl(self.path("events.jsonl"), {"t": time.time(), "event": kind, **fileio.jsonable(fields)})
 
+    def saved(self, what: str, **fields) -> None:
+        """Log durable work of the running stage (a checkpoint, a stored evaluation). When the stage
+        is killed and resumed, the killed attempt's time up to its last such line is counted."""
+        self.event("saved", stage=self._stage, what=what, **fields)
+
     # ---- stages
     def stage_done(self, name: str) -> bool:
         return (self.root / "stages" / f"{name}.json").exists()
@@ -87,21 +93,43 @@ class RunDir:
     def run_stage(self, name: str, fn: Callable[[], dict], *, log: Callable[[str], None] = print) -> dict:
         """Run fn() unless the stage is already finished; record its summary and wall time.
 
-        The recorded wall time is that of the attempt that finished: time spent in an attempt that
-        was killed is not counted (PPO resumes from its checkpoint, so most of it is not redone)."""
+        The recorded wall time is the finishing attempt's plus, for each killed attempt, its time up
+        to its last `saved` line: the work a resume kept. A killed attempt's unsaved work is redone
+        and counted once, in the attempt that redid it."""
         if self.stage_done(name):
             result = self.stage_result(name)
             log(f"[resume] {name}: already done ({result.get('wall_s', 0):.1f} s), skipping")
             return result
         self.event("stage_start", stage=name)
         t0 = time.perf_counter()
-        result = dict(fn() or {})
-        result["wall_s"] = time.perf_counter() - t0
+        self._stage = name
+        try:
+            result = dict(fn() or {})
+        finally:
+            self._stage = None
+        this_attempt = time.perf_counter() - t0
+        earlier = self._kept_time_of_earlier_attempts(name)
+        result["wall_s"] = this_attempt + earlier
+        if earlier:
+            result["wall_s_earlier_attempts"] = earlier
         result["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
         result = json.loads(json.dumps(fileio.jsonable(result)))  # what a resumed run will read back
         self.write_json(f"stages/{name}.json", result)
         self.event("stage_done", stage=name, wall_s=result["wall_s"])
         return result
+
+    def _kept_time_of_earlier_attempts(self, name: str) -> float:
+        """Seconds from each earlier start of stage `name` to that attempt's last `saved` line."""
+        total, start, last = 0.0, None, None
+        for rec in fileio.read_jsonl(self.root / "events.jsonl"):
+            if rec.get("stage") != name:
+                continue
+            if rec.get("event") == "stage_start":  # a new attempt; the last one is the current
+                total += (last - start) if start is not None and last is not None else 0.0
+                start, last = rec["t"], None
+            elif rec.get("event") == "saved" and start is not None:
+                last = rec["t"]
+        return total
 
     def stage_times(self) -> dict[str, float]:
         out = {}

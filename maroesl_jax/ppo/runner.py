@@ -107,12 +107,14 @@ class _DatasetBuffer:
 
 def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any = None, warm_start: Any = None,
         resume: bool = True, progress: bool = True, metadata: dict | None = None,
-        on_chunk: Callable[[int, dict, TrainState], None] | None = None) -> RunResult:
+        on_chunk: Callable[[int, dict, TrainState], None] | None = None,
+        on_save: Callable[[int], None] | None = None) -> RunResult:
     """Train for trainer.cfg.num_iterations (resuming from run_dir's newest checkpoint if any).
 
     metadata: JSON-able facts stored with checkpoints and dataset files (env params, gait spec,
     reward sources). on_chunk(iteration, metrics, state) is called after every chunk; when it
     returns True the run stops there (after a checkpoint), e.g. for a wall-clock budget.
+    on_save(iteration) is called after each checkpoint (with run_dir) is written.
     """
     cfg = trainer.cfg
     k_count = trainer.num_candidates
@@ -164,6 +166,8 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
         if ckpt is not None:
             ckpt.save(it, state, dict(iteration=it, env_steps=it * steps_per_iter,
                                       stopped=[dataclasses.asdict(s) for s in stopped], metadata=meta))
+            if on_save is not None:
+                on_save(it)
 
     while iteration < cfg.num_iterations:
         t0 = time.perf_counter()
