@@ -254,7 +254,7 @@ stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dum
 <h3>Sim-to-sim: the final policy in CPU MuJoCo</h3>{_sim2sim_html(root, final)}
 <h3>Rollout</h3>{_video(root / 'final' / 'rollout.mp4')}
 <h2>Wall time per phase (minutes)</h2>
-<p>Sum of the stages of each phase, compiles included; a stage that was resumed counts its finishing attempt.
+<p>Sum of the stages of each phase, compiles included; a resumed stage counts its finishing attempt and the killed attempts' time up to their last checkpoint or stored evaluation.
 Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only collisions, no
 randomization); the sim-to-sim section above has the stricter CPU MuJoCo check.</p><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
 <tr><td><b>total</b></td><td><b>{total / 60:.2f}</b></td></tr></table>
