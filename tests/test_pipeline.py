@@ -57,6 +57,9 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # The judge compared the fine-tune with the best phase-1 policy; the better one is final.
     summary = json.loads((out / "summary.json").read_text())
     p2 = summary["phase2"][0]  # phase 2's diagnostics, one value per candidate
+    hand = summary["handoff"]  # the fine-tune's start: IQL's std capped at the phase-1 best's (default)
+    assert hand["handoff_std"] == "phase1" and len(hand["start_std"]) == 12
+    assert all(a <= b + 1e-6 for a, b in zip(hand["start_std"], hand["iql_std"]))
     assert set(p2["reward_agreement"]) == set(p2["scores"]) and p2["action_spread_ratio"] >= 0.0
     assert p2["picked_by"] == "judge" and p2["best_id"] == max(p2["scores"], key=p2["scores"].get)
     pick = json.loads((out / "stages" / "phase3_pick.json").read_text())
@@ -391,6 +394,8 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
     paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only"])
     row = next(line for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines() if line.startswith("| trot | "))
     assert f"| {minutes:.2f} | - |" in row and "60.00" not in row, row
+    found = str(cmp2 / "maroesl" / "summary.json")  # naming a file the folder holds anyway is no duplicate
+    assert paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", found]) == 0
     with pytest.raises(SystemExit, match="both MA-ROESL"):
         paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", str(out / "summary.json")])
 

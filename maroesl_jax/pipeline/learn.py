@@ -343,7 +343,7 @@ def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, w
     res = ppo_run(trainer, key, run_dir=str(run.rd.path(rel_dir, "ppo")), tasks=_tasks(cands, run),
                   warm_start=warm_start, metadata=dict(candidates=[c.id for c in cands], phase=phase),
                   on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it))
-    if phase == "phase1" and res.dataset is not None:
+    if phase == "phase1" and res.dataset is not None and run.cfg.design.phase2_rounds > 0:
         run.datasets[rel_dir] = res.dataset
     stopped = {s.candidate: dataclasses.asdict(s) for s in res.stopped}
     per_cand = []
@@ -788,7 +788,7 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     p1 = _phase1(run)
     p2 = _phase2(run, p1)
     cand, phase, rdir, task_spec = _best_overall(run, p1, p2)
-    run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir, task_spec, p1))
+    tuned = run.stage("phase3_finetune", lambda: _phase3(run, cand, phase, rdir, task_spec, p1))
     final_dir, final_cand, pick = run.rd.path("phase3", "policies", cand.id), cand, None
     if run.cfg.design.final_guard:
         pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))
@@ -797,6 +797,7 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
             final_cand = _candidate(run, "phase1", pick["phase1_round"], pick["candidate"])
     return _finish(run, final_dir, dataclasses.replace(final_cand, spec=task_spec),
                    dict(mode="maroesl", phase1=p1, phase2=p2, finetune_from=phase,
+                        handoff={k: tuned[k] for k in ("handoff_std", "iql_std", "start_std") if k in tuned},
                         final_policy_from=pick["final_policy_from"] if pick else "phase3",
                         final_pick_note=pick["note"] if pick else "fine-tune final (design.final_guard off)"))
 
