@@ -157,7 +157,8 @@ def collect(out: Path, extra: list[str]) -> dict[tuple[str, str], dict]:
     e.g. experiments/phase3_variants.py's <method>__<tag> copies) and the extra files."""
     runs, where = {}, {}
     found = sorted(p for m in METHODS for p in out.glob(f"*/{m}/summary.json"))
-    for path in found + [Path(p) for p in extra if Path(p).resolve() not in {f.resolve() for f in found}]:
+    known = {f.resolve() for f in found}
+    for path in found + [Path(p) for p in extra if Path(p).resolve() not in known]:
         s = _read(path)
         if s is None:
             raise SystemExit(f"{path}: no such summary file")

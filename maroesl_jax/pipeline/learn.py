@@ -20,6 +20,7 @@ evaluations are stored one by one, so a killed run continues where it stopped.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -33,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.fileio import atomic_savez, read_jsonl
+from maroesl_jax.fileio import atomic_savez
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
@@ -458,14 +459,14 @@ def _phase1(run: Run) -> list[dict]:
     cfg = run.cfg
     results = []
     for r in range(cfg.design.phase1_rounds):
-        d = f"phase1/round{r}"
+        d = _candidate_dir("phase1", r)
         run.stage(f"phase1_round{r}_design", lambda: _propose(run, "phase1", r, cfg.design.phase1_candidates))
         cands = _load_candidates(run, "phase1", r)
         train = run.stage(f"phase1_round{r}_train",
                           lambda: _train_population(run, cands, cfg.phase1, d, "phase1", run.subkey(f"p1r{r}")))
         alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
         judged = run.stage(f"phase1_round{r}_judge", lambda: _evaluate_and_judge(
-            run, alive, [run.rd.path(d, "policies", c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
+            run, alive, [_policy_dir(run, "phase1", r, c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
         check_falls(judged, f"phase-1 round {r}", run.rd.root / d / "policies", run.rd.root / "analysis.json")
         _feedback(run, "phase1", r, judged, f"{d}/traces")
         results.append(judged)
@@ -534,12 +535,8 @@ def _phase2(run: Run, p1: list[dict]) -> list[dict]:
     cfg = run.cfg
     if cfg.design.phase2_rounds == 0:
         return []
-    loaded = []
-
-    def dataset():  # read once, inside the first IQL stage that runs, so its time is counted
-        if not loaded:
-            loaded.append(_phase1_dataset(run))
-        return loaded[0]
+    # Read once, inside the first IQL stage that runs, so its time is counted.
+    dataset = functools.cache(lambda: _phase1_dataset(run))
 
     _, c1 = _phase1_best(run, p1)
     task_spec = _spec_of(run, c1)
@@ -755,23 +752,13 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
     return run
 
 
-def _resumed_stages(rd: RunDir) -> list[str]:
-    """Stages started more than once (a kill or a time limit in between): their stage time is the
-    finishing attempt's plus the earlier attempts' up to their last saved work (RunDir.run_stage)."""
-    starts: dict[str, int] = {}
-    for rec in read_jsonl(rd.path("events.jsonl")):
-        if rec.get("event") == "stage_start":
-            starts[rec.get("stage")] = starts.get(rec.get("stage"), 0) + 1
-    return sorted(k for k, n in starts.items() if n > 1)
-
-
 def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
     final = run.stage("final_eval", lambda: _final_eval(run, policy_dir, cand))
     if run.cfg.sim2sim:
         extra = dict(extra, sim2sim=run.stage("final_sim2sim", lambda: _final_sim2sim(run, policy_dir, cand)))
     from maroesl_jax.pipeline.report import write_report
 
-    summary = dict(extra, final=final, stage_times=run.rd.stage_times(), resumed_stages=_resumed_stages(run.rd),
+    summary = dict(extra, final=final, stage_times=run.rd.stage_times(), resumed_stages=run.rd.resumed_stages(),
                    run_dir=str(run.rd.root),
                    policy=str(policy_dir), candidate=cand.id, video=str(run.video), demo_spec=run.demo.spec.to_dict(),
                    device=str(jax.devices()[0].device_kind))
@@ -814,14 +801,14 @@ def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnCon
     cfg_ppo = dataclasses.replace(cfg.phase1, dataset=dataclasses.replace(cfg.phase1.dataset, collect=False))
     rounds = []
     for r, k in enumerate(counts):
-        rel = f"sds/round{r}"
+        rel = _candidate_dir("sds", r)
         run.stage(f"sds_round{r}_design", lambda: _propose(run, "sds", r, k))
         cands = _load_candidates(run, "sds", r)
         train = run.stage(f"sds_round{r}_train",
                           lambda: _train_population(run, cands, cfg_ppo, rel, "sds", run.subkey(f"sds{r}")))
         alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
         judged = run.stage(f"sds_round{r}_judge", lambda: _evaluate_and_judge(
-            run, alive, [run.rd.path(rel, "policies", c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
+            run, alive, [_policy_dir(run, "sds", r, c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
         _feedback(run, "sds", r, judged, f"{rel}/traces")
         rounds.append(judged)
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1]["best_score"])

@@ -131,6 +131,15 @@ class RunDir:
                 last = rec["t"]
         return total
 
+    def resumed_stages(self) -> list[str]:
+        """Stages started more than once (a kill or a time limit in between); run_stage adds
+        their earlier attempts' kept time to their wall time."""
+        starts: dict[str, int] = {}
+        for rec in fileio.read_jsonl(self.root / "events.jsonl"):
+            if rec.get("event") == "stage_start":
+                starts[rec.get("stage")] = starts.get(rec.get("stage"), 0) + 1
+        return sorted(k for k, n in starts.items() if n > 1)
+
     def stage_times(self) -> dict[str, float]:
         out = {}
         for p in sorted((self.root / "stages").glob("*.json")):
