@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU runs still owed by the open issues, one step per device call (each < 10 minutes).
+# GPU runs for the issues (the ones still owed and reruns of measured ones), one step per device call (each < 10 minutes).
 #   bash benchmarks/gpu_pending.sh STEP      (on the GPU machine, from the repo root; carry .whl)
 # Outputs go to $OUT (the device tool's folder) or ./runs/gpu. runs/ lives on the GPU machine only
 # while it stays warm (about 30 s after a call): resume a `learn-*` step, or run `sim2sim-*` after
