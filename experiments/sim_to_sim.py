@@ -1,11 +1,11 @@
 """Sim-to-sim check of one policy: MJX (training simulator) vs CPU MuJoCo (full collisions,
 strict solver), same protocol, one JSON line on stdout.
 
-    python experiments/sim_to_sim.py runs/trot/final --gait trot
+    python experiments/sim_to_sim.py runs/trot --gait trot     # a run folder: its final policy
     python experiments/sim_to_sim.py runs/trot/export --demo demos/trot.json --figures out/
     python experiments/sim_to_sim.py POLICY --tiny          # CPU smoke test (2 x 2.5 s)
 
-POLICY: a save_policy folder, a run folder holding one, an export folder (deploy.json +
+POLICY: a save_policy folder, a run folder (a finished run's final policy, or the one policy in it), an export folder (deploy.json +
 policy_weights.npz) or its policy_weights.npz. Protocol (defaults): 10 episodes x 20 s with
 the training randomization (friction, masses, COM, gains, motor strength, latency) and
 pushes in both simulators; CPU MuJoCo at dt 0.002, 100 solver iterations, elliptic cone, on

@@ -149,3 +149,25 @@ def test_maroesl_export_cli_on_a_run_dir(tmp_path, capsys):
     assert main(["export", str(run)]) == 2
     assert "--policy" in capsys.readouterr().err
     assert main(["export", str(tmp_path / "nowhere")]) == 2
+
+
+def test_a_finished_run_dir_stands_for_its_final_policy_even_when_moved(tmp_path):
+    from maroesl_jax.ppo.checkpoint import save_policy
+
+    pol = _trained_looking_policy()
+    run = tmp_path / "run"
+    kept, tuned = run / "phase1/round0/policies/c02", run / "phase3/policies/c05"  # four and three levels down
+    save_policy(str(kept), pol)
+    save_policy(str(tuned), pol)
+    with pytest.raises(ValueError, match="several saved policies"):  # no summary yet (a run in progress)
+        E.find_policy_dir(str(run))
+    # The guard kept phase 1's policy; summaries before policy_rel named it relative to the old cwd.
+    (run / "final").mkdir()
+    (run / "summary.json").write_text(json.dumps(dict(run_dir="runs/old", policy="runs/old/phase1/round0/policies/c02")))
+    assert E.find_policy_dir(str(run)) == E.find_policy_dir(str(run / "final")) == str(kept)
+    (run / "summary.json").write_text(json.dumps(dict(run_dir="elsewhere", policy="x", policy_rel="phase3/policies/c05")))
+    assert E.find_policy_dir(str(run)) == str(tuned)
+    # A baseline-sds round's policy sits four levels down: found when it is the only one.
+    sds = tmp_path / "sds_run/sds/round1/policies/c01"
+    save_policy(str(sds), pol)
+    assert E.find_policy_dir(str(tmp_path / "sds_run")) == str(sds)

@@ -76,6 +76,10 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"
     assert pick["final_policy_from"] == summary["final_policy_from"] == want, pick
     assert summary["policy"] == pick["policy"] and Path(pick["policy"]).exists()
+    from maroesl_jax.evaluation.export import find_policy_dir  # what `maroesl export/eval RUN_DIR` use
+
+    assert Path(find_policy_dir(str(out))) == Path(find_policy_dir(str(out / "final"))) == out / summary["policy_rel"]
+    assert (out / summary["policy_rel"]).resolve() == Path(summary["policy"]).resolve()
     import html as html_lib
 
     assert html_lib.escape(summary["final_pick_note"]) in (out / "report.html").read_text()
@@ -404,8 +408,7 @@ def test_eval_with_an_unknown_gait_is_a_clear_error(full_run, capsys):
     from maroesl_jax.cli import main
 
     out, _ = full_run
-    policy = json.loads((out / "summary.json").read_text())["policy"]
-    assert main(["eval", policy, "--gait", "gallop"]) == 2
+    assert main(["eval", str(out), "--gait", "gallop"]) == 2  # the run dir stands for its final policy
     assert "error: --gait: unknown gait 'gallop'; known gaits:" in capsys.readouterr().err
 
 

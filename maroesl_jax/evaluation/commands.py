@@ -9,7 +9,8 @@ import sys
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "export", help="write a deployable policy: NumPy module + weights + deploy.json (+ ONNX)",
-        description="Find the saved policy in RUN_DIR (a save_policy folder, or one below it) and write "
+        description="Find the saved policy in RUN_DIR (a save_policy folder; in a finished learn / baseline-sds "
+                    "run, its final policy; else the one policy below it) and write "
                     "policy_numpy.py, policy_weights.npz, deploy.json and, when the onnx package is installed, "
                     "policy.onnx. Inference needs only numpy.")
     p.add_argument("run_dir", metavar="RUN_DIR", help="training run folder or saved-policy folder")

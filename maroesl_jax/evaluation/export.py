@@ -299,12 +299,34 @@ def export_policy(policy, out_dir: str, env_params=None, *, gait_spec=None, comm
 _NAME_HINTS = ("final", "finetune", "fine_tune", "ppo_finetune", "policy", "best")
 
 
+def _relative_to(path, base) -> str | None:
+    if not (isinstance(path, str) and isinstance(base, str)):
+        return None
+    path, base = os.path.normpath(path), os.path.normpath(base)
+    return os.path.relpath(path, base) if path.startswith(base + os.sep) else None
+
+
+def _run_final_policy(run_dir: str) -> str | None:
+    """The final policy that a finished `learn` / `baseline-sds` run names in its summary.json.
+
+    Given the run folder or its final/ folder (the final evaluation's). Resolved inside run_dir,
+    so a run folder that was moved or copied still finds its own policy."""
+    roots = [run_dir] + ([os.path.dirname(run_dir)] if os.path.basename(run_dir) == "final" else [])
+    for root in roots:
+        summary = _json_file(os.path.join(root, "summary.json"))
+        rel = summary.get("policy_rel") or _relative_to(summary.get("policy"), summary.get("run_dir"))
+        if rel and os.path.exists(os.path.join(root, rel, "policy.json")):
+            return os.path.join(root, rel)
+    return None
+
+
 def find_policy_dir(run_dir: str, name: str | None = None) -> str:
     """The saved-policy directory (save_policy's: policy.json + params/) in a run directory.
 
-    run_dir itself, or one below it (checkpoint folders are skipped). With several, `name`
-    (a sub-path) picks one; otherwise a folder named final/finetune/policy/best wins, and a
-    remaining tie is an error that lists the candidates.
+    run_dir itself; in a finished `learn` / `baseline-sds` run (or its final/ folder), the final
+    policy its summary.json names; else the one policy up to four levels below (checkpoint folders
+    skipped). With several, `name` (a sub-path) picks one; otherwise a folder named
+    final/finetune/policy/best wins, and a remaining tie is an error that lists the candidates.
     """
     run_dir = os.path.abspath(run_dir)
     if not os.path.isdir(run_dir):
@@ -316,12 +338,15 @@ def find_policy_dir(run_dir: str, name: str | None = None) -> str:
         return path
     if os.path.exists(os.path.join(run_dir, "policy.json")):
         return run_dir
-    found = sorted({os.path.dirname(p) for depth in ("*", "*/*", "*/*/*")
+    final = _run_final_policy(run_dir)
+    if final is not None:
+        return final
+    found = sorted({os.path.dirname(p) for depth in ("*", "*/*", "*/*/*", "*/*/*/*")
                     for p in glob.glob(os.path.join(run_dir, depth, "policy.json"))
                     if "checkpoints" not in os.path.relpath(p, run_dir).split(os.sep)})
     if not found:
         raise FileNotFoundError(f"no saved policy (policy.json from maroesl_jax.ppo.save_policy) in {run_dir} or the "
-                                "three folder levels below it")
+                                "four folder levels below it")
     if len(found) == 1:
         return found[0]
     for hint in _NAME_HINTS:

@@ -31,7 +31,8 @@ def register(sub) -> None:
     _add_common(p)
     p.set_defaults(handler=lambda a: _run(a, "sds"))
     p = sub.add_parser("eval", help="evaluate a saved policy in MJX (falls, speed, gait)")
-    p.add_argument("policy", help="a policy directory (policy.json + params/)")
+    p.add_argument("policy", help="a policy directory (policy.json + params/), or a learn / baseline-sds run "
+                                  "directory (its final policy)")
     p.add_argument("--gait", default=None, help="gait to compare with (default: the one stored with the policy)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--episode-s", type=float, default=20.0)
@@ -111,8 +112,10 @@ def _eval(args) -> int:
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.ppo import evaluate, load_policy
 
+    from maroesl_jax.evaluation.export import find_policy_dir
+
     try:
-        policy, meta = load_policy(args.policy)
+        policy, meta = load_policy(find_policy_dir(args.policy))
     except (FileNotFoundError, ValueError, RuntimeError) as e:
         print(f"error: could not load a policy from {args.policy}: {e}", file=sys.stderr)
         return 2

@@ -88,7 +88,7 @@ class LearnConfig:
     sim2sim: bool = True
     """After the final evaluation, run the final policy in CPU MuJoCo on the full-collision
     model with training randomization and pushes (final_episodes x final_episode_s on the host
-    CPU; 5 to 7 s for a trot or bound on a 2-core CPU): final/sim2sim.json, the summary and the
+    CPU; about 9 s on the H100 host's): final/sim2sim.json, the summary and the
     report. Its time counts in the final-evaluation phase; a failure is printed and recorded, not
     raised (delete stages/final_sim2sim.json to retry it on a rerun)."""
 

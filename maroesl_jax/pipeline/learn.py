@@ -760,7 +760,7 @@ def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
 
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), resumed_stages=run.rd.resumed_stages(),
                    run_dir=str(run.rd.root),
-                   policy=str(policy_dir), candidate=cand.id, video=str(run.video), demo_spec=run.demo.spec.to_dict(),
+                   policy=str(policy_dir), policy_rel=os.path.relpath(policy_dir, run.rd.root), candidate=cand.id, video=str(run.video), demo_spec=run.demo.spec.to_dict(),
                    device=str(jax.devices()[0].device_kind))
     run.rd.write_json("summary.json", summary)
     write_report(run.rd.root)
