@@ -20,7 +20,7 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix] | finetune | demos | learn-GAIT | phase3-GAIT | sds-GAIT | sim2sim-GAIT | final-eval-cost | dataset-read}"
+step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix] | finetune | demos | learn-GAIT | phase3-GAIT | sds-GAIT | sim2sim-GAIT | final-eval-cost | dataset-read | determinism}"
 case "$step" in
   gaits)            # issues 4 + 9: trot/bound/pronk/pace as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
@@ -116,6 +116,8 @@ case "$step" in
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
     timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl"
     cp "runs/sds_$g/summary.json" "$OUTDIR/summary_sds_$g.json" 2>/dev/null || true ;;
+  determinism)      # known gap: are GPU runs bit-reproducible, and what do XLA's deterministic ops cost?
+    timeout 330 python3 benchmarks/gpu_determinism.py --child-timeout 150 | tee "$OUTDIR/gpu_determinism.jsonl" ;;
   dataset-read)     # issue 8: reading a default-size phase-1 dataset back (learn did so between stages until session 9)
     timeout 200 python3 benchmarks/dataset_read_cost.py | tee "$OUTDIR/dataset_read_cost.jsonl" ;;
   final-eval-cost)  # the final evaluation's programs, cold: carry runs/s5_policy_trot (a save_policy dir)
