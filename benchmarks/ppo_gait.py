@@ -143,7 +143,7 @@ def main(argv=None) -> int:
                 # What the sim-to-sim check and `maroesl export` read back (evaluation/export.py).
                 save_policy(os.path.join(args.run_dir, name), policy,
                             metadata=dict(gait_spec=spec.to_dict(),
-                                          env_params=dataclasses.asdict(dataclasses.replace(params, gait_hz=spec.stride_hz))))
+                                          env_params=dataclasses.asdict(go2.params_for_gait(params, spec))))
             t_eval = time.perf_counter()
             clean = evaluate(policy, eval_env, jax.random.PRNGKey(args.seed + 1), spec=spec, task=task,
                              n_episodes=args.eval_episodes, episode_s=args.episode_s, env_spec=go2)

@@ -123,8 +123,8 @@ def main(argv=None) -> int:
             f"| {results['gait'] or '?'} | {a['falls']} / {b['falls']} | {f(a['gait_score'])} / {f(b['gait_score'])} | "
             f"{f(a['mean_forward_speed'])} / {f(b['mean_forward_speed'])} (cmd {f(a['commanded_speed'])}) | "
             f"{f(a['dtw_to_demo'], 3)} / {f(b['dtw_to_demo'], 3)} |")
-        results["markdown_header"] = ("| skill | falls per 10x20 s (MJX / CPU) | gait match (MJX / CPU) | "
-                                      "speed m/s (MJX / CPU) | DTW to demo (MJX / CPU) |")
+        results["markdown_header"] = (f"| skill | falls per {a['episodes']} x {a['episode_s']:g} s (MJX / CPU) | "
+                                      "gait match (MJX / CPU) | speed m/s (MJX / CPU) | DTW to demo (MJX / CPU) |")
 
     if args.figures:
         from maroesl_jax.evaluation.plots import plot_dtw_bars, write_rollout_figures

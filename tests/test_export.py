@@ -134,11 +134,18 @@ def test_maroesl_export_cli_on_a_run_dir(tmp_path, capsys):
 
     pol = _trained_looking_policy()
     run = tmp_path / "run"
-    save_policy(str(run / "final"), pol, metadata=dict(env_params={"kp": 35.0}, gait_spec=GaitSpec.for_gait("trot").to_dict()))
+    trot = GaitSpec.for_gait("trot", forward_speed=0.274, stride_hz=2.51)  # as a clip's analysis gives
+    save_policy(str(run / "final"), pol, metadata=dict(env_params={"kp": 35.0}, gait_spec=trot.to_dict()))
     assert main(["export", str(run), "--no-onnx"]) == 0
     out = json.loads(capsys.readouterr().out)
     spec = pn.load_spec(out["directory"])
     assert spec["control"]["kp"] == 35.0 and spec["gait_spec"]["name"] == "trot"
+    # A policy that stores its GaitSpec was trained on that spec's one command, whatever the
+    # stored EnvParams' default range says (here EnvParams' 0.6 m/s, as older runs recorded).
+    want = [trot.forward_speed, 0.0, 0.0]
+    assert spec["command"]["train_min"] == spec["command"]["train_max"] == want
+    np.testing.assert_allclose(spec["command"]["default"], want)
+    np.testing.assert_allclose(spec["gait_clock"]["hz"], trot.stride_hz)
     obs = _obs(8)
     np.testing.assert_allclose(pn.NumpyPolicy.load(out["directory"])(obs), np.asarray(policy_action(pol, obs)),
                                atol=1e-5, rtol=0)

@@ -80,6 +80,11 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
 
     assert Path(find_policy_dir(str(out))) == Path(find_policy_dir(str(out / "final"))) == out / summary["policy_rel"]
     assert (out / summary["policy_rel"]).resolve() == Path(summary["policy"]).resolve()
+    # ... and records the one command and clock it was trained at (export's deploy.json reads it).
+    meta = load_policy(str(out / summary["policy_rel"]))[1]
+    spec = meta["gait_spec"]
+    assert meta["env_params"]["command_min"] == meta["env_params"]["command_max"] == [spec["forward_speed"], 0.0, 0.0]
+    assert meta["env_params"]["gait_hz"] == spec["stride_hz"]
     import html as html_lib
 
     assert html_lib.escape(summary["final_pick_note"]) in (out / "report.html").read_text()
@@ -191,9 +196,9 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
 
 def test_missing_video_is_a_clear_error(tmp_path):
     res = _cli(["learn", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
-    assert res.returncode != 0
+    assert res.returncode == 2  # refused before anything ran
     assert "no such file" in res.stderr and "nope.mp4" in res.stderr
-    assert "Traceback" not in res.stderr
+    assert "Traceback" not in res.stderr and "kept in" not in res.stderr and not (tmp_path / "run").exists()
 
 
 def test_corrupt_video_is_a_clear_error(tmp_path):
@@ -525,11 +530,15 @@ def test_handoff_noise_experiment_on_a_learn_warm_start(full_run, capsys):
 
 def test_run_dirs_of_earlier_versions_stay_resumable():
     from maroesl_jax.pipeline.config import config_to_dict, resolve_config
-    from maroesl_jax.pipeline.learn import _same_config
+    from maroesl_jax.pipeline.learn import config_differences
 
     new = config_to_dict(resolve_config("tiny", None, []))
     old = json.loads(json.dumps(new))
     del old["design"]["final_guard"], old["handoff_std"]  # settings added later
-    assert _same_config(old, new)
-    old["design"]["phase2_rounds"] = new["design"]["phase2_rounds"] + 1
-    assert not _same_config(old, new)
+    assert config_differences(old, new) == []
+    n = new["design"]["phase2_rounds"]
+    old["design"]["phase2_rounds"] = n + 1
+    old["phase1"]["gone"] = 3
+    # The refusal names what changed, so the user can tell a typo from an intended change.
+    assert sorted(config_differences(old, new)) == [f"design.phase2_rounds: {n + 1} -> {n}",
+                                                     "phase1.gone: 3 -> (no longer a setting)"]

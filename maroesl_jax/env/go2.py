@@ -16,6 +16,7 @@ data is recomputed by the next mjx.step.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 
 import jax
@@ -152,6 +153,13 @@ def task_from_gait(spec, lateral: float = 0.0, yaw_rate: float = 0.0) -> Task:
     """A fixed-command task from a GaitSpec: walk forward at spec.forward_speed with its clock."""
     cmd = jnp.asarray([spec.forward_speed, lateral, yaw_rate], jnp.float32)
     return Task(cmd, cmd, jnp.asarray(spec.stride_hz, jnp.float32))
+
+
+def params_for_gait(params: EnvParams, spec) -> EnvParams:
+    """params whose default task is task_from_gait(spec): what a policy trained on that task
+    records, so that an export states the command and clock it was trained at."""
+    cmd = (float(spec.forward_speed), 0.0, 0.0)
+    return dataclasses.replace(params, command_min=cmd, command_max=cmd, gait_hz=float(spec.stride_hz))
 
 
 def obs_size(env: Go2Env | None = None) -> int:

@@ -406,9 +406,17 @@ def export_run(run_dir: str, out_dir: str | None = None, *, policy_name: str | N
     policy_dir = find_policy_dir(run_dir, policy_name)
     policy, _ = load_policy(policy_dir)
     env_params, spec, notes = run_metadata(policy_dir, run_dir)
+    if spec is not None:
+        # Every trainer that stores a GaitSpec trains on task_from_gait(spec), one fixed command;
+        # older policies recorded EnvParams' default command range instead.
+        from maroesl_jax.env.go2 import params_for_gait
+
+        env_params = params_for_gait(env_params, spec)
+        notes["command"] = "the stored GaitSpec's fixed command and clock (what the policy was trained on)"
     if gait is not None:
         spec = GaitSpec.for_gait(gait)
         notes["gait_spec"] = f"--gait {gait} (defaults of that gait)"
+        notes["command"] = "train range from the run's env_params; the default command and clock are --gait's"
     out_dir = out_dir or os.path.join(run_dir, "export")
     return export_policy(policy, out_dir, env_params, gait_spec=spec, onnx=onnx,
                          source=dict(policy_dir=policy_dir, **notes))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 
@@ -62,12 +63,12 @@ def _run(args, mode: str) -> int:
         return 2
     except (PipelineError, RunDirError) as e:
         print(f"error: {e}", file=sys.stderr)
-        print(f"what finished is kept in {args.out}", file=sys.stderr)
+        print(_kept(args.out), file=sys.stderr)
         return 1
     except VLMError as e:
         print(f"error: the VLM could not be used: {e}", file=sys.stderr)
         print("check the VLM settings (docs/vlm.md, `maroesl vlm-check`), or use --designer offline --judge offline; "
-              f"what finished is kept in {args.out}", file=sys.stderr)
+              + _kept(args.out), file=sys.stderr)
         return 1
     except ValueError as e:  # configuration
         print(f"error: {e}", file=sys.stderr)
@@ -80,13 +81,13 @@ def _run(args, mode: str) -> int:
         if _out_of_memory(e):
             first = str(e).strip().splitlines()[0][:300]
             print(f"error: the accelerator ran out of memory ({first})", file=sys.stderr)
-            print(f"what finished is kept in {args.out}. Use fewer envs per candidate with a new --out, e.g. "
+            print(f"{_kept(args.out)}. Use fewer envs per candidate with a new --out, e.g. "
                   "--set phase1.num_envs=1024 --set finetune.num_envs=2048 (IQL: iql.batch_size), or spread "
                   "the candidates over several GPUs with --set phase1.devices=N; other programs holding the "
                   "GPU's memory also cause this (XLA_PYTHON_CLIENT_MEM_FRACTION)", file=sys.stderr)
             return 1
         print(f"error: {e}", file=sys.stderr)
-        print(f"what finished is kept in {args.out}; if the settings changed, use a new --out", file=sys.stderr)
+        print(f"{_kept(args.out)}; if the settings changed, use a new --out", file=sys.stderr)
         return 1
     final = summary["final"]
     gait = (final.get("gait") or {}).get("majority_class")
@@ -96,6 +97,13 @@ def _run(args, mode: str) -> int:
                           stage_minutes={k: round(v / 60, 3) for k, v in summary["stage_times"].items()})))
     print(f"report: {summary['run_dir']}/report.html", file=sys.stderr)
     return 0
+
+
+def _kept(out: str) -> str:
+    """Where the finished work is, for the error paths (a run that failed before its dir was made has none)."""
+    if os.path.exists(os.path.join(out, "run.json")):
+        return f"what finished is kept in {out} (rerun the same command to resume)"
+    return f"nothing was written to {out}"
 
 
 def _out_of_memory(e: BaseException) -> bool:
@@ -115,7 +123,8 @@ def _eval(args) -> int:
     from maroesl_jax.evaluation.export import find_policy_dir
 
     try:
-        policy, meta = load_policy(find_policy_dir(args.policy))
+        policy_dir = find_policy_dir(args.policy)
+        policy, meta = load_policy(policy_dir)
     except (FileNotFoundError, ValueError, RuntimeError) as e:
         print(f"error: could not load a policy from {args.policy}: {e}", file=sys.stderr)
         return 2
@@ -132,7 +141,7 @@ def _eval(args) -> int:
     env = go2.make_env(no_randomization(params))
     report = evaluate(policy, env, jax.random.PRNGKey(0), spec=spec, task=go2.task_from_gait(spec),
                       n_episodes=args.episodes, episode_s=args.episode_s)
-    out = report.to_dict()
+    out = dict(policy=policy_dir, gait_compared=spec.name, **report.to_dict())
     out.pop("gait_per_episode", None)
     print(json.dumps(out))
     return 0

@@ -115,11 +115,13 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     started = any(rd.root.joinpath("stages").glob("*.json"))
     if record is not None and started:
         for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
-            same = _same_config(record.get(k), wanted[k]) if k == "config" else record.get(k) == wanted[k]
-            if not same:
+            changed = (config_differences(record.get(k), wanted[k]) if k == "config"
+                       else [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"])
+            if changed:
+                more = f" and {len(changed) - 5} more" if len(changed) > 5 else ""
                 raise RunDirError(
                     f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
-                    f"({record.get(k) if k != 'config' else 'compare its config.json'}); resume it with the same "
+                    f"({'; '.join(changed[:5])}{more}); resume it with the same "
                     f"arguments, or pass a new --out directory for the changed run")
         return
     rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -127,12 +129,14 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     rd.write_json("config.json", config_to_dict(cfg))
 
 
-def _same_config(old, new) -> bool:
-    """Equal configs, where a setting that a newer version added (absent from the old record) is
-    not a difference: run directories of earlier versions stay resumable."""
+def config_differences(old, new, prefix: str = "") -> list[str]:
+    """'section.field: old -> new' for each setting that differs. A setting that a newer version
+    added (absent from the old record) is not a difference: older run directories stay resumable."""
     if isinstance(old, dict) and isinstance(new, dict):
-        return all(k in new and _same_config(v, new[k]) for k, v in old.items())
-    return old == new
+        return [d for k, v in old.items()
+                for d in (config_differences(v, new[k], f"{prefix}{k}.") if k in new
+                          else [f"{prefix}{k}: {v!r} -> (no longer a setting)"])]
+    return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
 
 
 def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | None, Any, Any]:
@@ -304,8 +308,11 @@ def _tasks(cands, run: Run):
 
 
 def _policy_meta(run: Run, cand, phase: str) -> dict:
-    return dict(candidate_id=cand.id, phase=phase, gait_spec=_spec_of(run, cand).to_dict(),
-                env_params=dataclasses.asdict(run.env.params), reward_source=cand.source)
+    from maroesl_jax.env import go2
+
+    spec = _spec_of(run, cand)
+    return dict(candidate_id=cand.id, phase=phase, gait_spec=spec.to_dict(),
+                env_params=dataclasses.asdict(go2.params_for_gait(run.env.params, spec)), reward_source=cand.source)
 
 
 # ----------------------------------------------------------------------------------- outcome checks
@@ -720,10 +727,12 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import no_randomization
 
+    from maroesl_jax.video.io import VideoNotFoundError
+
     video = Path(video)
-    if not video.exists():
-        raise PipelineError(f"{video}: no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
-                            f"clips with `maroesl demo-clips --out demos`")
+    if not video.exists():  # before the run dir is made: nothing to keep or resume
+        raise VideoNotFoundError(video, "no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
+                                        "clips with `maroesl demo-clips --out demos`")
     gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
     rd = RunDir(out)
     _init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)

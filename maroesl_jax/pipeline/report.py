@@ -246,7 +246,7 @@ stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dum
 {_designer_frames(root, run.get('mode'))}
 <h2>Candidates per round</h2>{_rounds_html(root)}{_phase3_html(root)}
 <h2>Final policy</h2>
-<p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {html.escape(str(summary.get('policy', '-')))}</p>
+<p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {html.escape(str(summary.get('policy_rel') or summary.get('policy', '-')))}{' (in this run folder)' if summary.get('policy_rel') else ''}</p>
 <h3>Contact pattern (policy vs demo estimate; blue = stance; rows FL, FR, RL, RR)</h3>
 {_img(root / 'final' / 'contacts_policy.png', 'policy contacts')}{_img(root / 'final' / 'contacts_demo.png', 'demo contacts')}
 <h3>Thigh joint positions over a stable window</h3>{_img(root / 'final' / 'thigh_joints.png', 'thigh joints')}

@@ -69,7 +69,7 @@ class Progress:
     def __init__(self, total_iterations: int, enabled: bool = True, stream: TextIO | None = None):
         self.total = total_iterations
         self.enabled = enabled
-        self.stream = stream or sys.stdout
+        self.stream = stream or sys.stderr  # stdout stays for results (learn's last line is JSON)
 
     def update(self, iteration: int, env_steps: int, steps_per_s: float, metrics: dict[str, np.ndarray],
                note: str = "") -> str:
