@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# Phase 1 runs 2 chunks with a checkpoint after each, so a kill can land between them.
-TINY = ["--preset", "tiny", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2"]
+# Phase 1 runs 2 chunks with a checkpoint after each, so a kill can land between them. The
+# commanded speed is set, not read from the clip (design.forward_speed).
+SPEED = 0.42
+TINY = ["--preset", "tiny", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2",
+        "--set", f"design.forward_speed={SPEED}"]
 
 
 def _cli(args, **kw):
@@ -80,10 +83,14 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
 
     assert Path(find_policy_dir(str(out))) == Path(find_policy_dir(str(out / "final"))) == out / summary["policy_rel"]
     assert (out / summary["policy_rel"]).resolve() == Path(summary["policy"]).resolve()
-    # ... and records the one command and clock it was trained at (export's deploy.json reads it).
+    # ... and records the one command and clock it was trained at (export's deploy.json reads it):
+    # design.forward_speed's, not the speed read from the clip (kept beside it in analysis.json).
     meta = load_policy(str(out / summary["policy_rel"]))[1]
     spec = meta["gait_spec"]
-    assert meta["env_params"]["command_min"] == meta["env_params"]["command_max"] == [spec["forward_speed"], 0.0, 0.0]
+    assert meta["env_params"]["command_min"] == meta["env_params"]["command_max"] == [SPEED, 0.0, 0.0]
+    analysis = json.loads((out / "analysis.json").read_text())
+    assert analysis["forward_speed_source"] == "design.forward_speed" and analysis["gait_spec"]["forward_speed"] == SPEED
+    assert analysis["forward_speed_from_video"] != SPEED and summary["demo_spec"]["forward_speed"] == SPEED
     assert meta["env_params"]["gait_hz"] == spec["stride_hz"]
     import html as html_lib
 

@@ -49,6 +49,11 @@ class DesignConfig:
     reward_agreement; the judge's score when it could not be measured). Measured against online
     PPO on one 8-candidate trot task (benchmarks/RESULTS.md): rho 0.57 for the judge, 0.71 for
     agreement, whose top-1 was right."""
+    forward_speed: float | None = None
+    """The Go2's commanded forward speed, m/s. None: from the video (its speed in body lengths per
+    second times the Go2's body length). The body length read from optical flow is rough: on
+    our rendered test clips the video's speed came out x0.55 to x1.6 of the truth
+    (benchmarks/RESULTS.md), so set this where the target speed is known."""
     final_guard: bool = True
     """Judge the phase-3 fine-tune against the best phase-1 policy on the same starts and keep the
     better (ties: the fine-tune). False: the fine-tune is final, as in the paper's Algorithm 1."""
@@ -101,6 +106,10 @@ class LearnConfig:
                 raise ValueError(f"design.{name} must be >= 1, got {getattr(d, name)}")
         if d.phase2_rounds < 0:
             raise ValueError("design.phase2_rounds must be >= 0 (0 skips phase 2 and fine-tunes the phase-1 best)")
+        v = d.forward_speed
+        if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 < v <= 1.5):
+            raise ValueError(f"design.forward_speed must be a speed in (0, 1.5] m/s (what a Go2 gait can command), "
+                             f"or null for the video's, got {v!r}")
         if d.phase2_pick not in PHASE2_PICKS:
             raise ValueError(f"design.phase2_pick must be one of {', '.join(PHASE2_PICKS)}, got {d.phase2_pick!r}")
         for role in ("designer", "judge"):

@@ -191,14 +191,19 @@ def _stage_analyze(run: Run) -> dict:
                    vgrid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
                                            result.frames_uniform, result.selection_reasons, fps=clip.fps))
     d = result.to_json_dict()
-    d["gait_spec"] = result.gait_spec.to_dict()
+    spec, speed = result.gait_spec, run.cfg.design.forward_speed
+    d["forward_speed_source"] = "video" if speed is None else "design.forward_speed"
+    if speed is not None:
+        d["forward_speed_from_video"] = spec.forward_speed
+        spec = dataclasses.replace(spec, forward_speed=float(speed))
+    d["gait_spec"] = spec.to_dict()
     rd.write_json("analysis.json", d)
     warn = None
     if result.gait in ("unknown",) and not run.gait_hint:
         warn = (f"the gait could not be read from the video (confidence {result.gait_confidence:.2f}); "
                 f"using {result.gait_spec.name}. Pass --gait to say which gait the clip shows")
         _say(f"[analyze] warning: {warn}")
-    return dict(gait=result.gait, gait_spec=result.gait_spec.to_dict(), gait_confidence=result.gait_confidence,
+    return dict(gait=result.gait, gait_spec=spec.to_dict(), gait_confidence=result.gait_confidence,
                 stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
                 warning=warn)
 
