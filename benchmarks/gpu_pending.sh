@@ -89,7 +89,8 @@ case "$step" in
     # would load them from the first one's cache (session 3: sds after learn on one machine).
     export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#learn-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
-    timeout 570 python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" | tee -a "$OUTDIR/learn.jsonl"
+    timeout 570 python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" \
+      2> >(tee -a "$OUTDIR/learn_$g.err" >&2) | tee -a "$OUTDIR/learn.jsonl"  # progress is on stderr
     cp "runs/learn_$g/report.html" "$OUTDIR/report_$g.html" 2>/dev/null || true
     # Table II on a CPU: python experiments/paper_comparison.py --out runs/compare --table-only
     #   --summary summary_learn_GAIT.json --summary summary_sds_GAIT.json ...
@@ -114,10 +115,11 @@ case "$step" in
   sds-*)
     export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
-    timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" | tee -a "$OUTDIR/sds.jsonl"
+    timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" \
+      2> >(tee -a "$OUTDIR/sds_$g.err" >&2) | tee -a "$OUTDIR/sds.jsonl"
     cp "runs/sds_$g/summary.json" "$OUTDIR/summary_sds_$g.json" 2>/dev/null || true ;;
   determinism)      # known gap: are GPU runs bit-reproducible, and what do XLA's deterministic ops cost?
-    timeout 330 python3 benchmarks/gpu_determinism.py --child-timeout 150 | tee "$OUTDIR/gpu_determinism.jsonl" ;;
+    timeout 400 python3 benchmarks/gpu_determinism.py --child-timeout 120 | tee "$OUTDIR/gpu_determinism.jsonl" ;;
   dataset-read)     # issue 8: reading a default-size phase-1 dataset back (learn did so between stages until session 9)
     timeout 200 python3 benchmarks/dataset_read_cost.py | tee "$OUTDIR/dataset_read_cost.jsonl" ;;
   final-eval-cost)  # the final evaluation's programs, cold: carry runs/s5_policy_trot (a save_policy dir)

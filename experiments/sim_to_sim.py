@@ -1,7 +1,7 @@
 """Sim-to-sim check of one policy: MJX (training simulator) vs CPU MuJoCo (full collisions,
 strict solver), same protocol, one JSON line on stdout.
 
-    python experiments/sim_to_sim.py runs/trot --gait trot     # a run folder: its final policy
+    python experiments/sim_to_sim.py runs/trot                 # a run folder: its final policy
     python experiments/sim_to_sim.py runs/trot/export --demo demos/trot.json --figures out/
     python experiments/sim_to_sim.py POLICY --tiny          # CPU smoke test (2 x 2.5 s)
 
@@ -76,8 +76,9 @@ def main(argv=None) -> int:
         spec = GaitSpec.from_dict(stored) if stored else None
     else:
         env_params, spec = info["env_params"], info["gait_spec"]
-    if args.gait:
-        spec = GaitSpec.for_gait(args.gait)
+    if args.gait:  # the stored clock and command stay (the policy was trained at them)
+        spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz,
+                                                                           forward_speed=spec.forward_speed)))
     if spec is None:
         print("sim_to_sim: no GaitSpec stored with the policy; pass --gait NAME for the gait-match score",
               file=sys.stderr)

@@ -174,6 +174,15 @@ def test_a_finished_run_dir_stands_for_its_final_policy_even_when_moved(tmp_path
     assert E.find_policy_dir(str(run)) == E.find_policy_dir(str(run / "final")) == str(kept)
     (run / "summary.json").write_text(json.dumps(dict(run_dir="elsewhere", policy="x", policy_rel="phase3/policies/c05")))
     assert E.find_policy_dir(str(run)) == str(tuned)
+    # A summary naming a policy outside the run folder, or not a path at all, is not followed.
+    save_policy(str(tmp_path / "outside"), pol)
+    for bad in ("../outside", str(tmp_path / "outside"), 3, None):
+        (run / "summary.json").write_text(json.dumps(dict(policy_rel=bad)))
+        with pytest.raises(ValueError, match="several saved policies"):
+            E.find_policy_dir(str(run))
+    (run / "summary.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="several saved policies"):
+        E.find_policy_dir(str(run))
     # A baseline-sds round's policy sits four levels down: found when it is the only one.
     sds = tmp_path / "sds_run/sds/round1/policies/c01"
     save_policy(str(sds), pol)

@@ -14,11 +14,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# Phase 1 runs 2 chunks with a checkpoint after each, so a kill can land between them. The
-# commanded speed is set, not read from the clip (design.forward_speed).
-SPEED = 0.42
-TINY = ["--preset", "tiny", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2",
-        "--set", f"design.forward_speed={SPEED}"]
+# Phase 1 runs 2 chunks with a checkpoint after each, so a kill can land between them.
+TINY = ["--preset", "tiny", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2"]
 
 
 def _cli(args, **kw):
@@ -84,13 +81,13 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert Path(find_policy_dir(str(out))) == Path(find_policy_dir(str(out / "final"))) == out / summary["policy_rel"]
     assert (out / summary["policy_rel"]).resolve() == Path(summary["policy"]).resolve()
     # ... and records the one command and clock it was trained at (export's deploy.json reads it):
-    # design.forward_speed's, not the speed read from the clip (kept beside it in analysis.json).
+    # the speed read from the clip.
     meta = load_policy(str(out / summary["policy_rel"]))[1]
     spec = meta["gait_spec"]
-    assert meta["env_params"]["command_min"] == meta["env_params"]["command_max"] == [SPEED, 0.0, 0.0]
     analysis = json.loads((out / "analysis.json").read_text())
-    assert analysis["forward_speed_source"] == "design.forward_speed" and analysis["gait_spec"]["forward_speed"] == SPEED
-    assert analysis["forward_speed_from_video"] != SPEED and summary["demo_spec"]["forward_speed"] == SPEED
+    assert analysis["forward_speed_source"] == "video"
+    assert spec["forward_speed"] == analysis["gait_spec"]["forward_speed"] == summary["demo_spec"]["forward_speed"]
+    assert meta["env_params"]["command_min"] == meta["env_params"]["command_max"] == [spec["forward_speed"], 0.0, 0.0]
     assert meta["env_params"]["gait_hz"] == spec["stride_hz"]
     import html as html_lib
 
@@ -205,7 +202,31 @@ def test_missing_video_is_a_clear_error(tmp_path):
     res = _cli(["learn", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
     assert res.returncode == 2  # refused before anything ran
     assert "no such file" in res.stderr and "nope.mp4" in res.stderr
-    assert "Traceback" not in res.stderr and "kept in" not in res.stderr and not (tmp_path / "run").exists()
+    assert "Traceback" not in res.stderr and "kept in" not in res.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
+    import types
+
+    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.rundir import RunDir
+
+    def analyze(sets):
+        run = types.SimpleNamespace(video=trot_clip, cfg=resolve_config("tiny", None, sets), gait_hint=None,
+                                    rd=RunDir(tmp_path / str(len(sets))))
+        return L._stage_analyze(run), json.loads((run.rd.root / "analysis.json").read_text())
+
+    _, from_video = analyze([])
+    stage, analysis = analyze(["design.forward_speed=0.42"])
+    assert stage["gait_spec"]["forward_speed"] == analysis["gait_spec"]["forward_speed"] == 0.42
+    assert analysis["forward_speed_source"] == "design.forward_speed"
+    assert analysis["forward_speed_from_video"] == from_video["gait_spec"]["forward_speed"] != 0.42
+    # A VLM candidate's own spec does not override it either.
+    run = types.SimpleNamespace(cfg=resolve_config("tiny", None, ["design.forward_speed=0.42"]), demo=None)
+    cand = types.SimpleNamespace(spec=L.GaitSpec.for_gait("bound", forward_speed=0.9))
+    assert L._spec_of(run, cand).forward_speed == 0.42 and L._spec_of(run, cand).name == "bound"
 
 
 def test_corrupt_video_is_a_clear_error(tmp_path):
@@ -416,6 +437,14 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
         paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", str(out / "summary.json")])
 
 
+def test_a_changed_setting_on_a_run_dir_is_refused_by_name(full_run, trot_clip):
+    out, _ = full_run
+    res = _cli(["learn", str(trot_clip), "--out", str(out), *TINY, "--set", "phase1.learning_rate=0.00123"])
+    assert res.returncode == 1, res.stderr[-2000:]
+    assert "phase1.learning_rate: " in res.stderr and "-> 0.00123" in res.stderr and "new --out" in res.stderr
+    assert "rerun the same command" not in res.stderr and "Traceback" not in res.stderr
+
+
 def test_eval_with_an_unknown_gait_is_a_clear_error(full_run, capsys):
     from maroesl_jax.cli import main
 
@@ -466,7 +495,7 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
     res = subprocess.run([sys.executable, script, str(out), "--variant", "long", "finetune.num_iterations=4",
                           "handoff_std=iql"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
-    base, long = (json.loads(line) for line in res.stdout.splitlines() if line.startswith("{"))  # PPO's progress too
+    base, long = (json.loads(line) for line in res.stdout.splitlines() if line.startswith("{"))
     variant = out.parent / f"{out.name}__long"
     assert base["variant"] == "base" and long["variant"] == "long" and long["run_dir"] == str(variant)
     assert base["last_iteration"]["iteration"] == 2 and long["last_iteration"]["iteration"] == 4
@@ -542,10 +571,13 @@ def test_run_dirs_of_earlier_versions_stay_resumable():
     new = config_to_dict(resolve_config("tiny", None, []))
     old = json.loads(json.dumps(new))
     del old["design"]["final_guard"], old["handoff_std"]  # settings added later
-    assert config_differences(old, new) == []
+    assert config_differences(old, new, new) == []
+    # ... but one of them asked of such a run is refused, not silently ignored.
+    asked = config_to_dict(resolve_config("tiny", None, ["design.final_guard=false"]))
+    assert config_differences(old, asked, new) == ["design.final_guard: (not a setting when the run started) -> False"]
     n = new["design"]["phase2_rounds"]
     old["design"]["phase2_rounds"] = n + 1
     old["phase1"]["gone"] = 3
     # The refusal names what changed, so the user can tell a typo from an intended change.
-    assert sorted(config_differences(old, new)) == [f"design.phase2_rounds: {n + 1} -> {n}",
+    assert sorted(config_differences(old, new, new)) == [f"design.phase2_rounds: {n + 1} -> {n}",
                                                      "phase1.gone: 3 -> (no longer a setting)"]

@@ -314,8 +314,12 @@ def _run_final_policy(run_dir: str) -> str | None:
     roots = [run_dir] + ([os.path.dirname(run_dir)] if os.path.basename(run_dir) == "final" else [])
     for root in roots:
         summary = _json_file(os.path.join(root, "summary.json"))
-        rel = summary.get("policy_rel") or _relative_to(summary.get("policy"), summary.get("run_dir"))
-        if rel and os.path.exists(os.path.join(root, rel, "policy.json")):
+        summary = summary if isinstance(summary, dict) else {}
+        rel = summary.get("policy_rel")
+        rel = rel if isinstance(rel, str) else _relative_to(summary.get("policy"), summary.get("run_dir"))
+        rel = os.path.normpath(rel) if rel else None
+        if rel and not os.path.isabs(rel) and rel.split(os.sep)[0] != os.pardir \
+                and os.path.exists(os.path.join(root, rel, "policy.json")):
             return os.path.join(root, rel)
     return None
 
@@ -354,7 +358,8 @@ def find_policy_dir(run_dir: str, name: str | None = None) -> str:
         if len(hits) == 1:
             return hits[0]
     rel = [os.path.relpath(p, run_dir) for p in found]
-    raise ValueError(f"{run_dir} holds several saved policies: {rel}; pick one with --policy SUBDIR")
+    raise ValueError(f"{run_dir} holds several saved policies: {rel}; give one of those folders "
+                     "(`maroesl export` also takes --policy SUBDIR)")
 
 
 def _json_file(path: str) -> dict:

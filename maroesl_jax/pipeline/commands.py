@@ -61,7 +61,10 @@ def _run(args, mode: str) -> int:
     except VideoError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except (PipelineError, RunDirError) as e:
+    except RunDirError as e:  # the run dir was refused (other arguments): the message says what to do
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except PipelineError as e:
         print(f"error: {e}", file=sys.stderr)
         print(_kept(args.out), file=sys.stderr)
         return 1
@@ -130,8 +133,9 @@ def _eval(args) -> int:
         return 2
     spec = GaitSpec.from_dict(meta["gait_spec"]) if "gait_spec" in meta else None
     if args.gait:
-        try:
-            spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz)))
+        try:  # the trained clock and command stay; --gait changes the pattern compared with
+            spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz,
+                                                                               forward_speed=spec.forward_speed)))
         except ValueError as e:
             print(f"error: --gait: {e}", file=sys.stderr)
             return 2

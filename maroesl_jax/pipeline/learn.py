@@ -36,7 +36,7 @@ import numpy as np
 
 from maroesl_jax.fileio import atomic_savez
 from maroesl_jax.gait import GaitSpec
-from maroesl_jax.pipeline.config import LearnConfig, config_to_dict
+from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 
 NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
@@ -115,8 +115,10 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     started = any(rd.root.joinpath("stages").glob("*.json"))
     if record is not None and started:
         for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
-            changed = (config_differences(record.get(k), wanted[k]) if k == "config"
-                       else [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"])
+            if k == "config":
+                changed = config_differences(record.get(k), wanted[k], config_to_dict(preset(cfg.preset)))
+            else:
+                changed = [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"]
             if changed:
                 more = f" and {len(changed) - 5} more" if len(changed) > 5 else ""
                 raise RunDirError(
@@ -129,13 +131,18 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     rd.write_json("config.json", config_to_dict(cfg))
 
 
-def config_differences(old, new, prefix: str = "") -> list[str]:
+def config_differences(old, new, default=None, prefix: str = "") -> list[str]:
     """'section.field: old -> new' for each setting that differs. A setting that a newer version
-    added (absent from the old record) is not a difference: older run directories stay resumable."""
+    added (absent from the old record) differs only when set away from `default` (the preset's
+    value, what the older version did): older run directories stay resumable, and a new setting
+    asked of one is refused rather than silently ignored."""
     if isinstance(old, dict) and isinstance(new, dict):
-        return [d for k, v in old.items()
-                for d in (config_differences(v, new[k], f"{prefix}{k}.") if k in new
-                          else [f"{prefix}{k}: {v!r} -> (no longer a setting)"])]
+        default = default if isinstance(default, dict) else {}
+        out = [d for k, v in old.items()
+               for d in (config_differences(v, new[k], default.get(k), f"{prefix}{k}.") if k in new
+                         else [f"{prefix}{k}: {v!r} -> (no longer a setting)"])]
+        return out + [f"{prefix}{k}: (not a setting when the run started) -> {v!r}" for k, v in new.items()
+                      if k not in old and k in default and v != default[k]]
     return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
 
 
@@ -192,9 +199,11 @@ def _stage_analyze(run: Run) -> dict:
                                            result.frames_uniform, result.selection_reasons, fps=clip.fps))
     d = result.to_json_dict()
     spec, speed = result.gait_spec, run.cfg.design.forward_speed
-    d["forward_speed_source"] = "video" if speed is None else "design.forward_speed"
+    measured = result.speed_body_lengths_per_s is not None
+    d["forward_speed_source"] = ("design.forward_speed" if speed is not None
+                                 else "video" if measured else f"{spec.name} default (the video gave no speed)")
     if speed is not None:
-        d["forward_speed_from_video"] = spec.forward_speed
+        d["forward_speed_from_video"] = spec.forward_speed if measured else None
         spec = dataclasses.replace(spec, forward_speed=float(speed))
     d["gait_spec"] = spec.to_dict()
     rd.write_json("analysis.json", d)
@@ -302,7 +311,10 @@ def _phase1_best(run: Run, p1: list[dict]) -> tuple[int, Any]:
 
 
 def _spec_of(run: Run, cand) -> GaitSpec:
-    return cand.spec if cand.spec is not None else run.demo.spec
+    if cand.spec is None:
+        return run.demo.spec
+    speed = run.cfg.design.forward_speed  # a set speed holds for a VLM candidate's own spec too
+    return cand.spec if speed is None else dataclasses.replace(cand.spec, forward_speed=float(speed))
 
 
 def _tasks(cands, run: Run):
