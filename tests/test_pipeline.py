@@ -574,7 +574,10 @@ def test_run_dirs_of_earlier_versions_stay_resumable():
     assert config_differences(old, new, new) == []
     # ... but one of them asked of such a run is refused, not silently ignored.
     asked = config_to_dict(resolve_config("tiny", None, ["design.final_guard=false"]))
-    assert config_differences(old, asked, new) == ["design.final_guard: (not a setting when the run started) -> False"]
+    assert config_differences(old, asked, new) == ["design.final_guard: (not set when the run started) -> False"]
+    # An env override added on a rerun is a difference too (env is a free dict).
+    kp = config_to_dict(resolve_config("tiny", None, ["env.kp=45"]))
+    assert config_differences(new, kp, new) == ["env.kp: (not set when the run started) -> 45"]
     n = new["design"]["phase2_rounds"]
     old["design"]["phase2_rounds"] = n + 1
     old["phase1"]["gone"] = 3

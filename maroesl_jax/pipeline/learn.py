@@ -141,8 +141,10 @@ def config_differences(old, new, default=None, prefix: str = "") -> list[str]:
         out = [d for k, v in old.items()
                for d in (config_differences(v, new[k], default.get(k), f"{prefix}{k}.") if k in new
                          else [f"{prefix}{k}: {v!r} -> (no longer a setting)"])]
-        return out + [f"{prefix}{k}: (not a setting when the run started) -> {v!r}" for k, v in new.items()
-                      if k not in old and k in default and v != default[k]]
+        # Absent from the old record: a newer setting (a difference when set away from the preset)
+        # or an entry of a free dict such as env (always one).
+        return out + [f"{prefix}{k}: (not set when the run started) -> {v!r}" for k, v in new.items()
+                      if k not in old and (k not in default or v != default[k])]
     return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
 
 
