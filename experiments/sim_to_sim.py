@@ -76,9 +76,8 @@ def main(argv=None) -> int:
         spec = GaitSpec.from_dict(stored) if stored else None
     else:
         env_params, spec = info["env_params"], info["gait_spec"]
-    if args.gait:  # the stored clock and command stay (the policy was trained at them)
-        spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz,
-                                                                           forward_speed=spec.forward_speed)))
+    if args.gait:
+        spec = GaitSpec.for_gait_like(args.gait, spec)
     if spec is None:
         print("sim_to_sim: no GaitSpec stored with the policy; pass --gait NAME for the gait-match score",
               file=sys.stderr)

@@ -84,6 +84,13 @@ class GaitSpec:
         defaults.update(overrides)
         return cls(name=gait, offsets=GAIT_OFFSETS[gait], **defaults)
 
+    @classmethod
+    def for_gait_like(cls, name: str, trained: "GaitSpec | None") -> "GaitSpec":
+        """Gait `name`'s pattern at a trained policy's clock and command (its defaults without
+        one): what to compare a policy with under another gait's label."""
+        keep = {} if trained is None else dict(stride_hz=trained.stride_hz, forward_speed=trained.forward_speed)
+        return cls.for_gait(name, **keep)
+
     def relative_offsets(self) -> tuple[float, float, float]:
         """Phase of FR, RL, RR relative to FL, in cycles [0, 1)."""
         fl = self.offsets[0]

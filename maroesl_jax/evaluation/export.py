@@ -306,6 +306,14 @@ def _relative_to(path, base) -> str | None:
     return os.path.relpath(path, base) if path.startswith(base + os.sep) else None
 
 
+def _inside(root: str, rel) -> str | None:
+    """root/rel when rel is a path that stays inside root (no absolute path, no '..' out)."""
+    if not isinstance(rel, str):
+        return None
+    path = os.path.normpath(os.path.join(root, rel))
+    return path if path.startswith(os.path.normpath(root) + os.sep) else None
+
+
 def _run_final_policy(run_dir: str) -> str | None:
     """The final policy that a finished `learn` / `baseline-sds` run names in its summary.json.
 
@@ -315,12 +323,11 @@ def _run_final_policy(run_dir: str) -> str | None:
     for root in roots:
         summary = _json_file(os.path.join(root, "summary.json"))
         summary = summary if isinstance(summary, dict) else {}
-        rel = summary.get("policy_rel")
-        rel = rel if isinstance(rel, str) else _relative_to(summary.get("policy"), summary.get("run_dir"))
-        rel = os.path.normpath(rel) if rel else None
-        if rel and not os.path.isabs(rel) and rel.split(os.sep)[0] != os.pardir \
-                and os.path.exists(os.path.join(root, rel, "policy.json")):
-            return os.path.join(root, rel)
+        path = _inside(root, summary.get("policy_rel"))
+        if not isinstance(summary.get("policy_rel"), str):  # older summaries: under the run dir's old path
+            path = _inside(root, _relative_to(summary.get("policy"), summary.get("run_dir")))
+        if path is not None and os.path.exists(os.path.join(path, "policy.json")):
+            return path
     return None
 
 

@@ -133,9 +133,8 @@ def _eval(args) -> int:
         return 2
     spec = GaitSpec.from_dict(meta["gait_spec"]) if "gait_spec" in meta else None
     if args.gait:
-        try:  # the trained clock and command stay; --gait changes the pattern compared with
-            spec = GaitSpec.for_gait(args.gait, **({} if spec is None else dict(stride_hz=spec.stride_hz,
-                                                                               forward_speed=spec.forward_speed)))
+        try:
+            spec = GaitSpec.for_gait_like(args.gait, spec)
         except ValueError as e:
             print(f"error: --gait: {e}", file=sys.stderr)
             return 2

@@ -206,7 +206,7 @@ def _stage_analyze(run: Run) -> dict:
                                  else "video" if measured else f"{spec.name} default (the video gave no speed)")
     if speed is not None:
         d["forward_speed_from_video"] = spec.forward_speed if measured else None
-        spec = dataclasses.replace(spec, forward_speed=float(speed))
+        spec = _with_set_speed(run, spec)
     d["gait_spec"] = spec.to_dict()
     rd.write_json("analysis.json", d)
     warn = None
@@ -312,11 +312,14 @@ def _phase1_best(run: Run, p1: list[dict]) -> tuple[int, Any]:
     return r, _candidate(run, "phase1", r, judged["best_id"])
 
 
+def _with_set_speed(run: Run, spec: GaitSpec) -> GaitSpec:
+    speed = run.cfg.design.forward_speed
+    return spec if speed is None else dataclasses.replace(spec, forward_speed=float(speed))
+
+
 def _spec_of(run: Run, cand) -> GaitSpec:
-    if cand.spec is None:
-        return run.demo.spec
-    speed = run.cfg.design.forward_speed  # a set speed holds for a VLM candidate's own spec too
-    return cand.spec if speed is None else dataclasses.replace(cand.spec, forward_speed=float(speed))
+    # A set speed holds for a VLM candidate's own spec too.
+    return run.demo.spec if cand.spec is None else _with_set_speed(run, cand.spec)
 
 
 def _tasks(cands, run: Run):
