@@ -87,11 +87,18 @@ case "$step" in
   learn-*)          # issue 8: the whole pipeline on one demo clip (resumable: repeat the call)
     # Own compilation cache per step: learn and sds share programs, and whichever ran second
     # would load them from the first one's cache (session 3: sds after learn on one machine).
-    export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
+    # SHARED_CACHE=1 shares one cache between learn-* steps: "a second skill on the same machine".
+    if [ "${SHARED_CACHE:-0}" = 1 ]; then export MAROESL_XLA_CACHE=/tmp/xla_cache_learn_shared
+    else export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"; fi
     use_egl; g="${step#learn-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
-    timeout 570 python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" \
+    timeout "${LEARN_TIMEOUT:-570}" python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" \
       2> >(tee -a "$OUTDIR/learn_$g.err" >&2) | tee -a "$OUTDIR/learn.jsonl"  # progress is on stderr
     cp "runs/learn_$g/report.html" "$OUTDIR/report_$g.html" 2>/dev/null || true
+    # The final policy as the NumPy export (issue 26: committed under benchmarks/policies/GAIT/).
+    if [ -f "runs/learn_$g/summary.json" ]; then
+      python3 -m maroesl_jax export "runs/learn_$g" --out "runs/export_$g" --no-onnx >/dev/null \
+        && tar -czf "$OUTDIR/policy_$g.tgz" -C "runs/export_$g" . || echo "export of runs/learn_$g failed"
+    fi
     # Table II on a CPU: python experiments/paper_comparison.py --out runs/compare --table-only
     #   --summary summary_learn_GAIT.json --summary summary_sds_GAIT.json ...
     cp "runs/learn_$g/summary.json" "$OUTDIR/summary_learn_$g.json" 2>/dev/null || true ;;
