@@ -138,18 +138,59 @@ def test_container_without_frames(tmp_path):
     assert str(p) in str(e.value) and e.value.problem in ("no_frames", "unreadable")
 
 
-def test_clip_too_short_for_one_walking_stride(tmp_path):
-    p = write_frames(tmp_path / "short.avi", moving_square_frames(12), fps=30)   # 0.4 s
+def test_clip_too_short_for_a_fast_stride(tmp_path):
+    p = write_frames(tmp_path / "short.avi", moving_square_frames(9), fps=30)   # 0.3 s
     with pytest.raises(vio.ClipTooShortError) as e:
         vio.read_video(p)
     msg = str(e.value)
-    assert str(p) in msg and "too short" in msg and "0.40 s" in msg and "walking pace" in msg
+    assert str(p) in msg and "too short" in msg and "0.30 s" in msg and "strides" in msg
+    # 0.4 s is enough to decode: whether it holds 1.5 strides is the analysis's question.
+    assert vio.read_video(write_frames(tmp_path / "ok.avi", moving_square_frames(12), fps=30)).n_frames == 12
 
 
 def test_trim_leaving_too_little_is_too_short(tmp_path):
     p = write_frames(tmp_path / "long.avi", moving_square_frames(60), fps=30)   # 2 s
     with pytest.raises(vio.ClipTooShortError, match="too short"):
-        vio.read_video(p, start=1.5)
+        vio.read_video(p, start=1.8)
+
+
+def test_gif_runs_at_its_mean_frame_delay():
+    # Encoders round 30 fps to 30/40/30 ms: the mean is the rate the frames were taken at.
+    rounded = np.cumsum([0, 30, 40, 30, 30, 40, 30])
+    assert np.allclose(np.diff(vio.gif_times(rounded)), 1 / 30, atol=2e-3)
+
+
+def test_gif_file_time_base_and_fps_override(tmp_path):
+    pil = pytest.importorskip("PIL.Image")
+    frames = [pil.fromarray(f[:, :, ::-1]) for f in moving_square_frames(20)]
+    p = tmp_path / "fast.gif"
+    frames[0].save(p, save_all=True, append_images=frames[1:], duration=20, loop=0)
+    clip = vio.read_video(p)
+    assert clip.fps == pytest.approx(50.0, rel=0.01) and clip.duration == pytest.approx(0.4, rel=0.01)
+    slow = vio.read_video(p, fps=10.0)
+    assert slow.fps == pytest.approx(10.0) and slow.duration == pytest.approx(2.0)
+    with pytest.raises(vio.BadTrimError, match="--fps"):
+        vio.read_video(p, fps=0.0)
+
+
+def test_repeated_frames_are_dropped_and_keep_their_times(tmp_path):
+    frames = moving_square_frames(30)
+    doubled = [f for f in frames for _ in range(2)]         # a 30 fps clip written at 60 fps
+    clip = vio.read_video(write_frames(tmp_path / "dup.avi", doubled, fps=60))
+    assert clip.n_repeats == 30 and clip.n_frames == 30
+    assert clip.fps == pytest.approx(30.0, rel=0.02)
+    kept = vio.read_video(write_frames(tmp_path / "dup2.avi", doubled, fps=60), keep_repeats=True)
+    assert kept.n_frames == 60 and kept.n_repeats == 0
+
+
+def test_letterbox_bars_are_cut(tmp_path):
+    frames = []
+    for f in moving_square_frames(30, size=(160, 120)):
+        g = np.zeros((160, 160, 3), np.uint8)
+        g[20:140] = f
+        frames.append(g)
+    clip = vio.read_video(write_frames(tmp_path / "lb.avi", frames), max_side=320)
+    assert clip.size == (160, 120) and clip.crop == (0, 20, 160, 120)
 
 
 def test_bad_trim_and_crop_arguments(tmp_path):

@@ -17,10 +17,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-# One stride at a slow walk takes about 1 s (dogs and horses walk at ~1 Hz strides; the Go2
-# walk default is 1.5 Hz). A clip shorter than this cannot show one full stride.
-WALKING_STRIDE_HZ = 1.0
+# Decoding refuses only clips too short to hold 1.5 strides of the fastest gait we read
+# (~4 Hz); the analysis refuses a longer one that holds fewer than MIN_STRIDES strides at the
+# stride frequency it finds (video.analysis).
+MIN_SECONDS = 0.35
+MIN_STRIDES = 1.5
 MIN_FRAMES = 8
+# GIF delays under 20 ms are shown at 100 ms by browsers. We keep the file's delays: on the dev
+# clips a GIF at 10-20 ms delays matches the same footage's MP4 only at its own delays (the
+# browser's time base would make a Go1 pace at 0.6 Hz); `fps=` overrides a wrong time base.
+GIF_PLAYER_MIN_DELAY_MS = 20.0
+# A frame in which almost no pixel (a share under DUPLICATE_SHARE) differs from the one before
+# by more than DUPLICATE_LEVEL grey levels repeats it: an encoder or a frame-rate conversion
+# inserted it. Repeats are dropped and the other frames keep their times.
+DUPLICATE_LEVEL = 12
+DUPLICATE_SHARE = 2e-4
 DEFAULT_MAX_SIDE = 320
 # Stop reading after this many failed decodes in a row: the stream has ended or is ruined.
 MAX_CONSECUTIVE_FAILURES = 16
@@ -70,6 +81,7 @@ class VideoClip:
     fps: effective frame rate (1 / median frame interval); source_fps: what the container says.
     n_corrupt: frames that failed to decode and were skipped. scale: working / source pixels.
     crop: (x, y, w, h) in source pixels, or None. start_s: where the kept part begins in the file.
+    n_repeats: frames dropped as repeats of the one before (see repeated_frames).
     """
 
     path: str
@@ -84,6 +96,7 @@ class VideoClip:
     crop: tuple[int, int, int, int] | None
     start_s: float
     variable_fps: bool
+    n_repeats: int = 0
 
     @property
     def n_frames(self) -> int:
@@ -159,6 +172,65 @@ def _clean_times(raw_ms: list[float], n_good: list[int], fps: float) -> np.ndarr
     return idx / fps
 
 
+def is_gif(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(6) in (b"GIF87a", b"GIF89a")
+    except OSError:
+        return False
+
+
+def gif_times(raw_ms: list[float]) -> np.ndarray:
+    """Uniform timestamps (s) at the GIF's mean frame delay.
+
+    Encoders round a video's frame interval to whole centiseconds (30 fps becomes 30/40/30 ms),
+    so the mean delay, not each one, is the rate the frames were taken at.
+    """
+    t = np.asarray(raw_ms, dtype=np.float64)
+    if len(t) < 2:
+        return np.zeros(len(t))
+    return np.arange(len(t)) * float(np.mean(np.diff(t))) / 1000.0
+
+
+def repeated_frames(frames: list[np.ndarray]) -> np.ndarray:
+    """[T] bool: frame k repeats the last frame kept before it (see DUPLICATE_SHARE)."""
+    out = np.zeros(len(frames), bool)
+    last = None
+    for k, f in enumerate(frames):
+        g = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY).astype(np.int16)
+        if last is not None and float(np.mean(np.abs(g - last) > DUPLICATE_LEVEL)) < DUPLICATE_SHARE:
+            out[k] = True
+        else:
+            last = g
+    return out
+
+
+def letterbox(frames_gray: np.ndarray, level: float = 24.0, still: float = 4.0) -> tuple[int, int, int, int]:
+    """(x, y, w, h) inside the black (or flat) bars around a clip: border rows and columns that
+    are dark and never change. The whole frame when there are none."""
+    mean = frames_gray.mean(axis=0)
+    std = frames_gray.std(axis=0)
+    flat = (mean < level) & (std < still)
+    rows, cols = flat.mean(axis=1) > 0.98, flat.mean(axis=0) > 0.98
+    h, w = flat.shape
+
+    def inner(mask):
+        n = len(mask)
+        a = 0
+        while a < n and mask[a]:
+            a += 1
+        b = n
+        while b > a and mask[b - 1]:
+            b -= 1
+        return a, b
+
+    y0, y1 = inner(rows)
+    x0, x1 = inner(cols)
+    if y1 - y0 < 0.4 * h or x1 - x0 < 0.4 * w:  # a dark scene, not bars
+        return 0, 0, w, h
+    return x0, y0, x1 - x0, y1 - y0
+
+
 def _sequence_file(pattern: Path, i: int) -> Path:
     try:
         return pattern.with_name(pattern.name % i)
@@ -168,12 +240,18 @@ def _sequence_file(pattern: Path, i: int) -> Path:
 
 def read_video(path: str | os.PathLike, *, start: float | None = None, end: float | None = None,
                crop: tuple[int, int, int, int] | None = None, max_side: int = DEFAULT_MAX_SIDE,
-               min_seconds: float = 1.0 / WALKING_STRIDE_HZ, max_frames: int | None = None) -> VideoClip:
+               min_seconds: float = MIN_SECONDS, max_frames: int | None = None,
+               fps: float | None = None, keep_repeats: bool = False) -> VideoClip:
     """Decode `path` into a VideoClip.
 
     start, end: seconds into the file (trim). crop: (x, y, w, h) in source pixels, applied
     before downscaling. max_side: long side of the working frames. min_seconds: shortest
-    usable clip (default: one stride at a walking pace). max_frames: stop after this many.
+    usable clip (the analysis refuses clips shorter than MIN_STRIDES strides at the stride it
+    finds). max_frames: stop after this many. fps: the clip's true frame rate where the file's
+    timestamps are wrong (a slow-motion phone clip, a GIF made for browsers); frames are then
+    evenly spaced at it. GIFs run at their mean frame delay (gif_times). Repeated frames are
+    dropped unless keep_repeats (VideoClip.n_repeats counts them); black bars are cut off
+    (VideoClip.crop says where, in source pixels).
     Raises VideoNotFoundError, VideoDecodeError, NoFramesError, ClipTooShortError, BadTrimError.
     """
     p = Path(path)
@@ -264,24 +342,57 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
     if not frames:
         raise BadTrimError(p, f"no frames between --start {start} s and --end {end} s; the clip holds "
                               f"{n_good} frames ({n_good / fps_guess:.2f} s at {fps_guess:g} fps)")
-    times = _clean_times(raw_ms, good_idx, fps_guess)
+    gif = not sequence and is_gif(p)
+    if fps is not None:
+        if not 0.1 <= fps <= 10000:
+            raise BadTrimError(p, f"--fps must be a frame rate between 0.1 and 10000, got {fps}")
+        times = np.arange(len(frames)) / float(fps)
+    elif gif and len(raw_ms) >= 2:
+        times = gif_times(raw_ms)
+    else:
+        times = _clean_times(raw_ms, good_idx, fps_guess)
+    n_repeats = 0
+    if not keep_repeats and len(frames) > MIN_FRAMES:
+        repeats = repeated_frames(frames)
+        if repeats.sum() < 0.8 * len(frames):  # a still clip stays as it is (no motion to read)
+            keep = ~repeats
+            n_repeats = int(repeats.sum())
+            frames = [f for f, k in zip(frames, keep) if k]
+            times, good_idx = times[keep], [i for i, k in zip(good_idx, keep) if k]
     start_s = float(times[0])
     times = times - times[0]
     dt = np.diff(times)
-    fps = float(1.0 / np.median(dt)) if len(dt) else fps_guess
+    # Repeats removed, the median interval can be a multiple of the frame time: the rate is
+    # that of the frames kept.
+    rate = float(1.0 / np.median(dt)) if len(dt) else fps_guess
     variable = bool(len(dt) > 2 and np.std(dt) > 0.1 * np.median(dt))
     n = len(frames)
-    duration = n / fps
+    duration = float(times[-1]) + 1.0 / rate if n else 0.0
     if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
         raise ClipTooShortError(
-            p, f"too short: {n} frames = {duration:.2f} s at {fps:.3g} fps, but one stride at a walking "
-               f"pace ({WALKING_STRIDE_HZ:g} Hz) needs at least {max(min_seconds, MIN_FRAMES / fps):.2f} s. "
+            p, f"too short: {n} frames = {duration:.2f} s at {rate:.3g} fps; reading a gait needs at least "
+               f"{MIN_FRAMES} frames and {min_seconds:.2f} s ({MIN_STRIDES:g} strides of a fast gait). "
                f"Use a longer clip (or widen --start/--end)")
+    stack = np.stack(frames)
+    if crop is None:
+        stack, crop_box, size = _cut_letterbox(stack, src_size, size)
     scale = size[0] / (crop_box[2] if crop_box else src_size[0])
-    return VideoClip(path=str(p), frames=np.stack(frames), times=times,
-                     source_indices=np.asarray(good_idx), fps=fps, source_fps=source_fps,
+    return VideoClip(path=str(p), frames=stack, times=times,
+                     source_indices=np.asarray(good_idx), fps=rate, source_fps=source_fps,
                      n_corrupt=int(interior_failures), source_size=src_size, scale=float(scale),
-                     crop=crop_box, start_s=start_s, variable_fps=variable)
+                     crop=crop_box, start_s=start_s, variable_fps=variable, n_repeats=n_repeats)
+
+
+def _cut_letterbox(frames: np.ndarray, src_size, size):
+    """(frames, crop box in source pixels or None, working size) with black bars cut off."""
+    gray = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames[:: max(1, len(frames) // 32)]])
+    x, y, w, h = letterbox(gray.astype(np.float32))
+    if (w, h) == (frames.shape[2], frames.shape[1]):
+        return frames, None, size
+    frames = np.ascontiguousarray(frames[:, y:y + h, x:x + w])
+    to_src = src_size[0] / size[0]
+    box = tuple(int(round(v * to_src)) for v in (x, y, w, h))
+    return frames, box, (w, h)
 
 
 def write_video(path: str | os.PathLike, frames, fps: float, codec: str | None = None) -> Path:
