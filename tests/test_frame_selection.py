@@ -88,9 +88,11 @@ def test_static_camera_score_is_unchanged_by_compensation():
     comp = flow.summarize_flow(g, camera=flow.CameraMotionConfig("median"))
     none = flow.summarize_flow(g, camera=flow.CameraMotionConfig("none"))
     affine = flow.summarize_flow(g, camera=flow.CameraMotionConfig("affine"))
-    assert not comp.camera_moving.any() and not affine.camera_moving.any()
+    similarity = flow.summarize_flow(g)
+    assert not comp.camera_moving.any() and not affine.camera_moving.any() and not similarity.camera_moving.any()
     assert np.array_equal(comp.pair_scores, none.pair_scores)
     assert np.array_equal(affine.pair_scores, none.pair_scores)
+    assert np.array_equal(similarity.pair_scores, none.pair_scores)
     assert np.array_equal(comp.pair_scores, comp.raw_scores)
 
 
@@ -99,7 +101,7 @@ def _panned(frames, shift_per_frame):
     return [np.roll(f, int(round(i * shift_per_frame)), axis=1) for i, f in enumerate(frames)]
 
 
-@pytest.mark.parametrize("method", ["median", "affine"])
+@pytest.mark.parametrize("method", ["median", "affine", "similarity"])
 def test_pan_is_subtracted_before_scoring(method):
     base = moving_square_frames(20, size=(200, 120), step=2.0)
     still = flow.summarize_flow(_gray(base), camera=flow.CameraMotionConfig(method))

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 def _crop(text: str) -> tuple[int, int, int, int]:
     try:
@@ -40,13 +42,17 @@ def register(subparsers) -> None:
     p.add_argument("--start", type=float, default=None, help="start of the part to analyse, s")
     p.add_argument("--end", type=float, default=None, help="end of the part to analyse, s")
     p.add_argument("--crop", type=_crop, default=None, help="crop box X,Y,W,H in source pixels")
-    p.add_argument("--figure", default=None, help="where to write the comparison figure "
-                                                  "(default: <video stem>_selection.png in the current directory)")
+    p.add_argument("--fps", type=float, default=None, help="the clip's true frame rate, where the file's timing is "
+                                                           "wrong (slow-motion phone clips, GIFs made for browsers)")
+    p.add_argument("--figure", default=None, help="where to write the diagnostic figure: subject boxes, leg signals, "
+                                                  "spectrum, evidence, then the frame selection (default: <video "
+                                                  "stem>_selection.png in the current directory)")
     p.add_argument("--grid", default=None, help="also write the motion-aware frame grid (PNG) here")
     p.add_argument("--sds-grid", default=None, help="also write the SDS baseline grid: 64 uniformly "
                                                     "sampled frames (fewer if the clip is shorter)")
-    p.add_argument("--camera-motion", choices=("median", "affine", "none"), default="median",
-                   help="camera-motion compensation before scoring (default median)")
+    p.add_argument("--camera-motion", choices=("similarity", "affine", "median", "none"), default="similarity",
+                   help="camera-motion compensation: RANSAC similarity (pan, zoom, roll; default) or affine fit "
+                        "to tracked points, one median translation, or none")
     p.set_defaults(handler=run_analyze)
 
     d = subparsers.add_parser(
@@ -72,9 +78,9 @@ def run_analyze(args) -> int:
             canonical_gait(args.gait)
         if args.k < 1:
             raise ValueError(f"--k must be >= 1, got {args.k}")
-        clip = vio.read_video(args.video, start=args.start, end=args.end, crop=args.crop)
+        clip = analysis.read_clip(args.video, start=args.start, end=args.end, crop=args.crop, fps=args.fps)
         config = analysis.AnalysisConfig(camera=flowlib.CameraMotionConfig(method=args.camera_motion))
-        result, _ = analysis.analyze_clip(clip, k=args.k, gait_hint=args.gait, config=config)
+        result, diag = analysis.analyze_clip(clip, k=args.k, gait_hint=args.gait, config=config)
     except (vio.VideoError, ValueError) as e:
         print(f"maroesl analyze: {e}", file=sys.stderr)
         return 2
@@ -87,10 +93,12 @@ def run_analyze(args) -> int:
         print(json.dumps(result.to_json_dict()))
         return 0
     figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
+    from maroesl_jax.video.figure import gait_figure
+
     img = grid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
                                  result.frames_uniform, result.selection_reasons, fps=clip.fps,
                                  title=f"{Path(args.video).name}: motion score and selected frames")
-    grid.save_png(figure, img)
+    grid.save_png(figure, np.vstack([gait_figure(clip.frames, result, diag), img]))
     print(summary_text(result))
     print(f"comparison figure: {figure}")
     if args.grid:
@@ -104,20 +112,21 @@ def summary_text(r) -> str:
     speed = ("n/a (camera does not show the subject's advance)" if r.speed_body_lengths_per_s is None
              else f"{r.speed_body_lengths_per_s:.2f} body lengths/s, {r.direction.replace('_', ' ')}")
     gait = r.gait + (" (from --gait)" if r.gait_from_hint else f" (confidence {r.gait_confidence:.2f})")
-    if r.gait == "symmetric":
-        gait += "; trot and pace cannot be told apart here, the spec uses " + r.gait_spec.name
+    if not r.gait_is_clear():
+        gait += "; unclear: `learn` with the offline designer asks for --gait"
     lines = [
         f"video:     {r.path}  ({r.n_frames} frames, {r.fps:.3g} fps, {r.duration_s:.2f} s"
         + (f", {r.n_corrupt} corrupt frames skipped" if r.n_corrupt else "") + ")",
         f"gait:      {gait}",
-        f"stride:    {r.stride_hz:.2f} Hz (confidence {r.stride_confidence:.2f})",
-        f"speed:     {speed}",
+        f"stride:    {r.stride_hz:.2f} Hz (periodicity {r.stride_confidence:.2f})",
+        f"speed:     {speed}; commanded {r.gait_spec.forward_speed} m/s",
         f"camera:    {'moving' if r.camera_moving_fraction > 0.5 else 'static'} "
-        f"({100 * r.camera_moving_fraction:.0f} % of frame pairs compensated)",
+        f"({100 * r.camera_moving_fraction:.0f} % of frame pairs compensated); subject from {r.subject}, "
+        f"frames {r.subject_frames[0]}-{max(r.subject_frames[0], r.subject_frames[1] - 1)}",
         f"frames (motion-aware, K={len(r.frames_motion)}): {list(r.frames_motion)}",
         f"frames (uniform,      K={len(r.frames_uniform)}): {list(r.frames_uniform)}",
         f"gait spec: {r.gait_spec}",
-    ]
+    ] + [f"note:      {n}" for n in r.notes]
     return "\n".join(lines)
 
 

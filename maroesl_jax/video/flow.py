@@ -2,10 +2,11 @@
 
 The motion score of the pair (k, k+1) is the paper's sigma_k: the mean over pixels of the L2
 norm of the flow vector. On a panning camera the whole background moves and would dominate
-sigma_k, so the dominant global motion (median flow, or a robust affine fit) is subtracted
-first. The subtraction is gated: when the global motion is below `min_shift_px` (a static
-camera, where the median is sensor noise), nothing is subtracted and sigma_k is bit-for-bit
-the uncompensated score.
+sigma_k, so the dominant global motion is subtracted first: by default OpenCV's RANSAC fit of a
+similarity transform (pan, zoom, roll) to the flow at tracked points, in which the moving
+subject is the outlier set. The subtraction is gated: when the global motion is below
+`min_shift_px` (a static camera, where the fit is sensor noise), nothing is subtracted and
+sigma_k is bit-for-bit the uncompensated score.
 """
 
 from __future__ import annotations
@@ -47,17 +48,19 @@ class FarnebackParams:
 class CameraMotionConfig:
     """How the camera's own motion is removed before scoring.
 
-    method: "median" (one translation: pans, tracking shots), "affine" (pans plus zoom and
-    slight rotation, least squares with outlier rejection), or "none".
-    min_shift_px: global motion below this many pixels per frame counts as a static camera.
+    method: "similarity" (pan, zoom and roll: OpenCV's RANSAC fit of a 4-parameter transform to
+    tracked background points), "affine" (the same with a full 6-parameter affine), "median"
+    (one translation, the median flow), or "none".
+    min_shift_px: camera motion below this many pixels per frame counts as a static camera.
     """
 
-    method: str = "median"
+    method: str = "similarity"
     min_shift_px: float = 0.35
 
     def __post_init__(self):
-        if self.method not in ("median", "affine", "none"):
-            raise ValueError(f"camera motion method must be 'median', 'affine' or 'none', got {self.method!r}")
+        if self.method not in ("similarity", "affine", "median", "none"):
+            raise ValueError(f"camera motion method must be 'similarity', 'affine', 'median' or 'none', "
+                             f"got {self.method!r}")
 
 
 def dense_flow(prev_gray: np.ndarray, gray: np.ndarray, params: FarnebackParams = FarnebackParams()) -> np.ndarray:
@@ -81,46 +84,72 @@ def motion_score(flow: np.ndarray) -> float:
     return float(np.mean(np.sqrt(flow[..., 0] ** 2 + flow[..., 1] ** 2)))
 
 
-def _affine_field(flow: np.ndarray, step: int = 4, rounds: int = 3) -> np.ndarray:
-    """Robust least-squares affine flow model u = A [x, y, 1], evaluated on the full grid."""
+def _track_points(gray: np.ndarray, max_points: int = 400) -> np.ndarray:
+    """[N, 2] float32 corners worth tracking (Shi-Tomasi), plus a coarse grid where texture is thin."""
+    h, w = gray.shape
+    pts = cv2.goodFeaturesToTrack(gray, max_points, 0.01, max(3, min(h, w) // 40))
+    ys, xs = np.mgrid[h // 16:h:h // 8, w // 16:w:w // 8]
+    grid = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float32)
+    return grid if pts is None else np.concatenate([pts.reshape(-1, 2), grid])
+
+
+def fit_camera_motion(flow: np.ndarray, gray: np.ndarray | None, method: str = "similarity",
+                      rows: tuple[int, int] | None = None):
+    """(2x3 transform, inlier share) of the dominant motion in `flow`, by RANSAC.
+
+    The flow is read at tracked points of `gray` (the first frame of the pair), only those in
+    `rows` (y0, y1) if given; the moving subject is the outlier set. None where no fit is found.
+    """
     h, w = flow.shape[:2]
-    ys, xs = np.mgrid[0:h:step, 0:w:step]
-    sub = flow[0:h:step, 0:w:step].reshape(-1, 2).astype(np.float64)
-    design = np.stack([xs.ravel() / w - 0.5, ys.ravel() / h - 0.5, np.ones(xs.size)], axis=1)
-    keep = np.ones(len(sub), bool)
-    coef = np.zeros((3, 2))
-    for _ in range(rounds):
-        coef, *_ = np.linalg.lstsq(design[keep], sub[keep], rcond=None)
-        resid = np.linalg.norm(sub - design @ coef, axis=1)
-        scale = 1.4826 * np.median(resid[keep]) + 1e-3
-        keep = resid < 2.5 * scale
-        if keep.sum() < 12:
-            break
-    yy, xx = np.mgrid[0:h, 0:w]
-    grid = np.stack([xx / w - 0.5, yy / h - 0.5, np.ones_like(xx, dtype=np.float64)], axis=-1)
-    return (grid @ coef).astype(np.float32)
+    pts = _track_points(gray) if gray is not None else _track_points(np.zeros((h, w), np.uint8))
+    if rows is not None:
+        pts = pts[(pts[:, 1] >= rows[0]) & (pts[:, 1] < rows[1])]
+        if len(pts) < 6:
+            return None, 0.0
+    xi = np.clip(pts[:, 0].round().astype(int), 0, w - 1)
+    yi = np.clip(pts[:, 1].round().astype(int), 0, h - 1)
+    dst = pts + flow[yi, xi]
+    estimate = cv2.estimateAffinePartial2D if method == "similarity" else cv2.estimateAffine2D
+    m, inliers = estimate(pts, dst, method=cv2.RANSAC, ransacReprojThreshold=1.0, maxIters=500)
+    if m is None:
+        return None, 0.0
+    return m, float(inliers.mean())
 
 
-def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig()):
+def motion_field(m: np.ndarray, w: int, h: int) -> np.ndarray:
+    """[H, W, 2] displacement of every pixel under the 2x3 transform m."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    fx = m[0, 0] * xx + m[0, 1] * yy + m[0, 2] - xx
+    fy = m[1, 0] * xx + m[1, 1] * yy + m[1, 2] - yy
+    return np.stack([fx, fy], -1).astype(np.float32)
+
+
+def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
     """The dominant (camera) motion of one flow field.
 
     Returns (field, shift): field is None for a static camera (nothing to subtract), else an
-    [H, W, 2] (affine) or [2] (median) array to subtract; shift is the median translation in
-    px/frame, reported either way.
+    [H, W, 2] (similarity, affine) or [2] (median) array to subtract; shift is the camera's
+    translation at the frame centre in px/frame (the median flow for "median" and "none").
     """
     shift = np.median(flow.reshape(-1, 2), axis=0).astype(np.float32)
     if cfg.method == "none":
         return None, shift
     if cfg.method == "median":
         return (shift if float(np.hypot(*shift)) >= cfg.min_shift_px else None), shift
-    field = _affine_field(flow)
-    magnitude = np.sqrt((field ** 2).sum(-1))
-    return (field if float(np.median(magnitude)) >= cfg.min_shift_px else None), shift
+    m, _ = fit_camera_motion(flow, gray, cfg.method)
+    if m is None:
+        return None, shift
+    h, w = flow.shape[:2]
+    field = motion_field(m, w, h)
+    centre = field[h // 2, w // 2]
+    if float(np.median(np.sqrt((field ** 2).sum(-1)))) < cfg.min_shift_px:
+        return None, centre.astype(np.float32)
+    return field, centre.astype(np.float32)
 
 
-def compensate(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig()):
+def compensate(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
     """(compensated flow, shift, camera_moving). Returns `flow` itself on a static camera."""
-    field, shift = camera_motion(flow, cfg)
+    field, shift = camera_motion(flow, cfg, gray)
     if field is None:
         return flow, shift, False
     return flow - field, shift, True
@@ -134,6 +163,7 @@ class FlowSummary:
     raw_scores: [T-1] sigma_k of the raw flow. camera_shift: [T-1, 2] median flow, px/frame.
     camera_moving: [T-1] whether compensation was applied. small_flows: [T-1, h, w, 2]
     compensated flow averaged onto a coarse grid (area average, in working-size pixels).
+    camera_shift is the camera's translation at the frame centre.
     flow_size: (W, H) of the full flow fields. All flows are per nominal frame interval.
     """
 
@@ -175,7 +205,7 @@ def summarize_flow(gray_frames: np.ndarray, intervals: np.ndarray | None = None,
         if ratio[k] != 1.0:
             flow = flow / np.float32(ratio[k])
         raw[k] = motion_score(flow)
-        comp, shift[k], moving[k] = compensate(flow, camera)
+        comp, shift[k], moving[k] = compensate(flow, camera, gray_frames[k])
         pair[k] = raw[k] if not moving[k] else motion_score(comp)
         small[k] = cv2.resize(comp, (sw, sh), interpolation=cv2.INTER_AREA)
     return FlowSummary(pair_scores=pair, raw_scores=raw, camera_shift=shift, camera_moving=moving,
