@@ -28,10 +28,9 @@ CLIPS = {  # name: (gait, stride_hz, camera mode), as tests/video_fixtures.py
 
 def measure(path: Path) -> dict:
     from maroesl_jax.video import analysis as va
-    from maroesl_jax.video import io as vio
-
-    clip = vio.read_video(path)
-    result, summary = va.analyze_clip(clip, k=16)
+    clip = va.read_clip(path)
+    result, diag = va.analyze_clip(clip, k=16)
+    summary = diag.summary
     track = va.track_subject(summary.small_flows)
     sig = va.limb_signals(summary, track, 0.5 * (clip.times[1:] + clip.times[:-1]), clip.fps)
     speed_px = float(np.median(sig.forward))

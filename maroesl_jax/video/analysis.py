@@ -1,31 +1,20 @@
-"""Gait analysis from a side-view clip: no VLM, no pose model, only optical flow.
+"""Gait analysis from a side-view clip: no VLM, no pose model, only images and optical flow.
 
-After camera compensation, flow is (close to) zero on everything that stands still in the
-world: the background and the feet in stance. What moves is the body (steadily) and the
-swinging limbs (fast). Inside the moving subject's box (tracked per frame pair):
-
-- the lower front and lower rear quarters give F(t) and R(t): the mean flow magnitude there,
-  high while that end's legs swing (the front is the end the body moves towards);
-- the trunk above gives the body's vertical velocity V(t), its pitch rate P(t) (front half
-  minus rear half) and its forward velocity.
-
-Body motion names the family, because it follows from how the legs load the body: a pronk
-flies (large vertical excursion, once per stride), a bound pitches (large front-vs-rear
-excursion, once per stride), and the level gaits (trot, pace, walk) bob twice per stride, so
-their stride is half the bobbing frequency. Limb phases confirm and split: F and R are in
-phase in a pronk and anti-phase in a bound; trot and pace move both ends together at the half
-stride (a walk alternates them), and at the stride itself the near fore- and hind-leg are
-anti-phase in a trot and in phase in a pace. That last cue exists only as far as near and
-far legs look different, so trot vs pace may come out as "symmetric" (see `classify_gait`).
-The stride frequency is then refined on the harmonics of F and R.
+1. Optical flow on the whole frame (flow.summarize_flow), with the camera's own motion removed
+   by a RANSAC fit: it scores frames for the designer and finds the moving subject.
+2. The subject's box per frame (video.subject): its silhouette against a background model when
+   the camera stands still and the subject moves on, else the flow blobs. Only the frames in
+   which the subject is inside the picture count (clips often end with it walking out).
+3. The legs' motion relative to the trunk, in a window that follows the subject at the clip's
+   best resolution (video.limbs), and the body's rise and pitch against the background.
+4. Stride and class from those (video.gait_read), and the forward speed in body lengths/s,
+   mapped to the Go2 and clamped to what it does in that gait.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
-from typing import Sequence
 
 import cv2
 import numpy as np
@@ -33,16 +22,11 @@ from scipy import ndimage
 
 from maroesl_jax.gait import GAIT_OFFSETS, GaitSpec, canonical_gait
 from maroesl_jax.video import flow as flowlib
+from maroesl_jax.video import gait_read, limbs, subject
 from maroesl_jax.video import io as vio
 from maroesl_jax.video import selection as sel
 
-GAIT_CLASSES = ("trot", "pace", "bound", "pronk", "walk", "gallop", "symmetric", "unknown")
-# Search range of the dominant limb frequency (Hz): the half stride of a fast trot reaches ~10 Hz.
-MIN_LIMB_HZ = 0.8
-MAX_LIMB_HZ = 12.0
-# The measured speed (body lengths/s) becomes the Go2's forward_speed at the same relative pace.
-GO2_BODY_LENGTH_M = 0.553     # tail of the trunk to the nose (go2_facts: trunk box + head)
-GO2_SPEED_RANGE = (0.1, 1.5)  # m/s
+GAIT_CLASSES = gait_read.GAIT_CLASSES
 
 
 # ----------------------------------------------------------------------------- subject
@@ -236,262 +220,40 @@ def _fill_gaps(x: np.ndarray) -> np.ndarray:
     return np.interp(idx, idx[ok], x[ok])
 
 
-# ----------------------------------------------------------------------------- spectra
-
-def power_spectrum(x: np.ndarray, fps: float, pad: int = 16):
-    """(freqs, power, complex spectrum) of a Hann-windowed, mean-removed signal."""
-    x = np.asarray(x, dtype=np.float64)
-    x = x - x.mean()
-    n = len(x)
-    spec = np.fft.rfft(x * np.hanning(n), n * pad)
-    return np.fft.rfftfreq(n * pad, 1.0 / fps), np.abs(spec) ** 2, spec
-
-
-def _peak_near(freqs, power, f0, rel_tol=0.12):
-    """(frequency, power) of the highest spectral sample within f0 * (1 +- rel_tol)."""
-    band = (freqs >= f0 * (1 - rel_tol)) & (freqs <= f0 * (1 + rel_tol))
-    if not band.any():
-        return f0, 0.0
-    i = np.flatnonzero(band)[np.argmax(power[band])]
-    return float(freqs[i]), float(power[i])
-
-
-def _phase_at(x: np.ndarray, f: float, fps: float) -> complex:
-    t = np.arange(len(x)) / fps
-    w = np.hanning(len(x))
-    return complex(np.sum((x - x.mean()) * w * np.exp(-2j * np.pi * f * t)))
-
-
-def _refine_stride(signals: Sequence[np.ndarray], fps: float, f0: float, harmonics=(1, 2, 3, 4)) -> float:
-    """Stride frequency near f0 maximising the summed power of its harmonics in all signals."""
-    cands = np.linspace(f0 * 0.88, f0 * 1.12, 121)
-    spectra = []
-    for s in signals:
-        fr, p, _ = power_spectrum(s, fps, pad=32)
-        spectra.append((fr, p / (p.max() + 1e-12)))
-    best, best_score = f0, -1.0
-    nyq = fps / 2
-    for f in cands:
-        score = 0.0
-        for fr, p in spectra:
-            for h in harmonics:
-                if h * f < nyq * 0.95:
-                    score += np.interp(h * f, fr, p) / h
-        if score > best_score:
-            best, best_score = float(f), score
-    return best
-
-
-# ----------------------------------------------------------------------------- gait class
-
-@dataclasses.dataclass(frozen=True)
-class GaitEvidence:
-    """The numbers the class and stride decisions rest on (reported for transparency).
-
-    limb_hz: dominant frequency of the front/rear limb signals F, R.
-    vertical_hz / vertical_peak: dominant frequency of the body's vertical velocity and the
-      share of its power there (a pronk rises once per stride; every other gait's body bobs
-      once per stance of a leg pair: twice per stride).
-    pitch_hz / pitch_peak: the same for the pitch signal (a bound pitches once per stride).
-    vertical_bl / pitch_bl: peak-to-peak vertical / front-minus-rear excursion, body lengths.
-    phase_at_stride / phase_at_half: R relative to F (cycles; 0 in phase, 0.5 anti-phase) at
-      the symmetric-gait stride and at its double, clarity_at_stride: how clearly F and R show
-      that stride (0..1). phase_pronk / phase_bound: F vs R phase at those classes' strides.
-    stride_symmetric / stride_pronk / stride_bound: the stride each reading implies (Hz).
-    """
-
-    limb_hz: float
-    vertical_hz: float
-    vertical_peak: float
-    pitch_hz: float
-    pitch_peak: float
-    vertical_bl: float
-    pitch_bl: float
-    stride_symmetric: float
-    stride_pronk: float
-    stride_bound: float
-    phase_at_stride: float
-    phase_at_half: float
-    clarity_at_stride: float
-    phase_pronk: float
-    phase_bound: float
-
-    def to_dict(self) -> dict:
-        return {k: round(float(v), 4) for k, v in dataclasses.asdict(self).items()}
-
-
-@dataclasses.dataclass(frozen=True)
-class GaitEstimate:
-    gait: str                    # one of GAIT_CLASSES
-    gait_confidence: float
-    stride_hz: float
-    stride_confidence: float
-    probabilities: dict          # class -> probability
-    evidence: GaitEvidence
-
-
-def _pair_phase(a: np.ndarray, b: np.ndarray, f: float, fps: float):
-    """(phase of b relative to a in cycles [0, 1), magnitude share in [0, 1])."""
-    pa, pb = _phase_at(a, f, fps), _phase_at(b, f, fps)
-    phase = (np.angle(pb) - np.angle(pa)) / (2 * np.pi) % 1.0
-    return float(phase), float(min(abs(pa), abs(pb)) / (max(abs(pa), abs(pb)) + 1e-12))
-
-
-def _dominant(x: np.ndarray, fps: float, lo: float, hi: float) -> tuple[float, float]:
-    """(frequency of the highest spectral peak in [lo, hi], share of band power within +-8 % of it)."""
-    fr, p, _ = power_spectrum(x, fps)
-    band = (fr >= lo) & (fr <= hi)
-    if not band.any() or p[band].sum() <= 0:
-        return lo, 0.0
-    f = float(fr[band][np.argmax(p[band])])
-    near = band & (np.abs(fr - f) <= 0.08 * f)
-    return f, float(p[near].sum() / p[band].sum())
-
-
-def _excursion(velocity: np.ndarray, fps: float, slowest_hz: float) -> float:
-    """Typical peak-to-peak displacement (px) of a velocity signal over cycles faster than
-    slowest_hz: integrate, remove the running mean over one slow cycle, take the 5-95 % range."""
-    z = np.cumsum(velocity - np.median(velocity))
-    z = z - ndimage.uniform_filter1d(z, max(3, int(round(fps / max(slowest_hz, 1e-3)))), mode="nearest")
-    return float(np.percentile(z, 95) - np.percentile(z, 5))
-
-
-def _comb_share(signals, fps: float, f0: float, lo: float, hi: float) -> float:
-    """Share of the signals' band power lying on the harmonics of f0 (+-6 %)."""
-    num = den = 0.0
-    for x in signals:
-        fr, p, _ = power_spectrum(x, fps)
-        band = (fr >= lo) & (fr <= hi)
-        comb = np.zeros_like(band)
-        for h in range(1, int(hi / f0) + 1):
-            comb |= np.abs(fr - h * f0) <= 0.08 * f0
-        num += float(p[band & comb].sum())
-        den += float(p[band].sum())
-    return num / den if den > 0 else 0.0
-
-
-# Decision thresholds (body lengths, spectral shares), from the physics of the gaits and
-# checked on the synthetic clips (tests/test_video_gait.py):
-VERTICAL_BL_MIN = 0.09   # a pronk's flight lifts the body ~0.15-0.3 BL; trots bob ~0.03 BL
-PITCH_BL_MIN = 0.045     # a bound's nose/tail swing ~0.08 BL apart; level gaits < 0.03 BL
-PEAK_MIN = 0.25          # a body-motion spectrum this concentrated has a usable period
-TROT_PACE_SHARE = 0.75   # below this share of trot+pace, report "symmetric"
-PERIODICITY_MIN = 0.25   # below this the clip shows no stride
-
-
-def gait_evidence(sig: LimbSignals, body_length_px: float) -> GaitEvidence:
-    """Measure everything the classifier needs (see GaitEvidence)."""
-    fps = sig.fps
-    hi = min(MAX_LIMB_HZ, 0.45 * fps)
-    lo = MIN_LIMB_HZ
-    fr, pf, _ = power_spectrum(sig.front, fps)
-    _, pr, _ = power_spectrum(sig.rear, fps)
-    band = (fr >= lo) & (fr <= hi)
-    combined = pf / (pf[band].max() + 1e-12) + pr / (pr[band].max() + 1e-12)
-    limb_hz = float(fr[band][np.argmax(combined[band])])
-    vert = _highpass(sig.vertical, fps)
-    pitch_sig = _highpass(sig.pitch, fps)
-    v_hz, v_peak = _dominant(vert, fps, lo, hi)
-    p_hz, p_peak = _dominant(pitch_sig, fps, lo / 2, hi)
-    # Candidate strides per reading of the body motion; the limb spectrum is the fallback.
-    stride_sym = v_hz / 2 if v_peak >= PEAK_MIN else limb_hz / 2
-    stride_pronk = v_hz if v_peak >= PEAK_MIN else limb_hz
-    stride_bound = p_hz if p_peak >= PEAK_MIN else limb_hz
-    slowest = max(lo / 2, 0.5 * min(stride_sym, stride_pronk, stride_bound))
-    vertical_bl = _excursion(sig.vertical, fps, slowest) / max(body_length_px, 1e-6)
-    pitch_bl = _excursion(sig.pitch, fps, slowest) / max(body_length_px, 1e-6)
-    phase1, coh1 = _pair_phase(sig.front, sig.rear, stride_sym, fps)
-    phase2, _ = _pair_phase(sig.front, sig.rear, 2 * stride_sym, fps)
-    _, p1 = _peak_near(fr, pf + pr, stride_sym, 0.06)
-    _, p2 = _peak_near(fr, pf + pr, 2 * stride_sym, 0.06)
-    ratio = p1 / (p2 + 1e-12)
-    clarity = min(1.0, 2.0 * coh1) * _sigmoid((ratio - 0.08) / 0.03)
-    phase_pronk, _ = _pair_phase(sig.front, sig.rear, stride_pronk, fps)
-    phase_bound, _ = _pair_phase(sig.front, sig.rear, stride_bound, fps)
-    return GaitEvidence(limb_hz=limb_hz, vertical_hz=v_hz, vertical_peak=v_peak, pitch_hz=p_hz,
-                        pitch_peak=p_peak, vertical_bl=vertical_bl, pitch_bl=pitch_bl,
-                        stride_symmetric=stride_sym, stride_pronk=stride_pronk, stride_bound=stride_bound,
-                        phase_at_stride=phase1, phase_at_half=phase2, clarity_at_stride=clarity,
-                        phase_pronk=phase_pronk, phase_bound=phase_bound)
-
-
-def _sigmoid(x: float) -> float:
-    return 1.0 / (1.0 + math.exp(-max(-60.0, min(60.0, x))))
-
-
-def _anti(phase: float) -> float:
-    """0 for in-phase, 1 for anti-phase (phase in cycles)."""
-    return 0.5 * (1.0 - math.cos(2 * math.pi * phase))
-
-
-def classify_gait(ev: GaitEvidence) -> tuple[dict, dict]:
-    """Class probabilities and the stride frequency each class implies.
-
-    Body motion says which family: a pronk flies (large vertical excursion, once per stride),
-    a bound pitches (large front-vs-rear excursion, once per stride), everything else stays
-    level and bobs twice per stride. Limb phases confirm and split: pronk F/R in phase, bound
-    anti-phase; among the level gaits, trot and pace move front and rear ends together at the
-    half stride (a walk alternates them), and at the stride itself the near fore- and hind-leg
-    are anti-phase in a trot and in phase in a pace, which is visible only as far as near and
-    far legs look different (`clarity_at_stride`).
-    Returns ({class: probability}, {class: stride_hz}).
-    """
-    fly = _sigmoid((ev.vertical_bl - VERTICAL_BL_MIN) / 0.02)
-    pitch = _sigmoid((ev.pitch_bl - PITCH_BL_MIN) / 0.012) * (1.0 - fly)  # a flight's tilt is not a bound
-    level = (1.0 - fly) * (1.0 - pitch)
-    in_half = 1.0 - _anti(ev.phase_at_half)
-    anti_stride = 0.5 + ev.clarity_at_stride * (_anti(ev.phase_at_stride) - 0.5)
-    scores = {
-        "pronk": fly * (1.0 - _anti(ev.phase_pronk)),
-        "bound": pitch * _anti(ev.phase_bound),
-        "trot": level * in_half * anti_stride,
-        "pace": level * in_half * (1.0 - anti_stride),
-        "walk": level * (1.0 - in_half),
-    }
-    total = sum(scores.values())
-    if total <= 1e-9:
-        probs = {k: 0.2 for k in scores}
-    else:
-        probs = {k: v / total for k, v in scores.items()}
-    strides = {"pronk": ev.stride_pronk, "bound": ev.stride_bound, "trot": ev.stride_symmetric,
-               "pace": ev.stride_symmetric, "walk": ev.stride_symmetric}
-    return probs, strides
-
-
-def estimate_gait(sig: LimbSignals, body_length_px: float, gait_hint: str | None = None) -> GaitEstimate:
-    """Gait class, stride frequency and their confidences from the limb signals.
-
-    body_length_px: body length in the flow's pixels (scales the vertical/pitch evidence).
-    gait_hint: a user-given class; it replaces the class but the stride stays measured.
-    """
-    ev = gait_evidence(sig, body_length_px)
-    probs, strides = classify_gait(ev)
-    best = max(probs, key=probs.get)
-    gait, conf = best, probs[best]
-    pair = probs["trot"] + probs["pace"]
-    if best in ("trot", "pace") and pair > 0.5 and conf / pair < TROT_PACE_SHARE:
-        # The symmetric family is clear but trot vs pace is not (a side view hides which
-        # legs pair up when near and far legs look alike): say so.
-        gait, conf = "symmetric", pair
-    stride = _refine_stride([sig.front, sig.rear], sig.fps, strides[best])
-    hi = min(MAX_LIMB_HZ, 0.45 * sig.fps)
-    periodicity = _comb_share([sig.front, sig.rear, _highpass(sig.vertical, sig.fps)], sig.fps, stride,
-                              MIN_LIMB_HZ / 2, hi)
-    stride_conf = float(np.clip(periodicity, 0.0, 1.0))
-    if periodicity < PERIODICITY_MIN:
-        gait, conf = "unknown", 1.0 - periodicity
-    if gait_hint is not None:
-        gait, conf = canonical_gait(gait_hint), 1.0
-    probs = {k: round(float(v), 4) for k, v in probs.items()}
-    return GaitEstimate(gait=gait, gait_confidence=float(conf), stride_hz=float(stride),
-                        stride_confidence=stride_conf, probabilities=probs, evidence=ev)
-
-
 # ----------------------------------------------------------------------------- top level
+
+# Working size of the frames the legs are measured in; the whole-frame flow runs at FLOW_SIDE.
+ANALYSIS_MAX_SIDE = 640
+FLOW_SIDE = 320
+# A subject box counts as in the picture while this share of its width is inside the frame.
+INSIDE_SHARE = 0.8
+# The legs are read over at most this long a stretch (a long clip adds time, not evidence).
+LEG_SECONDS = 8.0
+# The gait is clear enough to train on without asking: class probability at least this.
+CLEAR_CONFIDENCE = 0.6
+GO2_BODY_LENGTH_M = 0.553     # tail of the trunk to the nose (go2_facts: trunk box + head)
+# Forward speeds (m/s) the Go2 can be asked for in each gait: the templates' tracking rewards
+# and the trained policies of benchmarks/RESULTS.md cover these; a bound or a pronk much faster
+# than ~1 m/s is beyond a 15 kg robot with 0.2 m legs, whatever the animal in the clip did.
+GO2_GAIT_SPEED = {"trot": (0.2, 1.2), "pace": (0.2, 1.0), "bound": (0.3, 1.0), "pronk": (0.1, 0.6),
+                  "walk": (0.1, 0.6), "gallop": (0.5, 1.5)}
+
+
+class GaitUnclearError(vio.VideoError):
+    """The clip shows no gait that can be read with confidence (and none was given)."""
+
+    def __init__(self, path, message: str):
+        super().__init__(path, "gait_unclear", message)
+
 
 @dataclasses.dataclass(frozen=True)
 class VideoAnalysis:
-    """Everything the designer and the judge need from the user's clip."""
+    """Everything the designer and the judge need from the user's clip.
+
+    subject: how the subject was found ("silhouette", "flow" or "none"); subject_frames: the
+    first and last frame (exclusive) in which it is inside the picture, the part the gait is
+    read from. notes: plain-language remarks on the clip (repeated frames dropped, subject
+    leaving the picture, speed clamped, ...)."""
 
     path: str
     gait_spec: GaitSpec
@@ -514,15 +276,21 @@ class VideoAnalysis:
     camera_moving_fraction: float
     evidence: dict
     frame_size: tuple[int, int]
+    subject: str = "none"
+    subject_frames: tuple[int, int] = (0, 0)
+    n_repeats: int = 0
+    notes: tuple[str, ...] = ()
+
+    def gait_is_clear(self) -> bool:
+        """A concrete gait at CLEAR_CONFIDENCE or more (a --gait hint always is)."""
+        return self.gait_from_hint or (self.gait in GAIT_OFFSETS and self.gait_confidence >= CLEAR_CONFIDENCE)
 
     def to_json_dict(self) -> dict:
-        """JSON-ready dict. `gait` is always one of trot, pace, bound, pronk, walk, gallop,
-        unknown (a "symmetric" result reports the spec's best guess there and says so in
-        `gait_class`)."""
-        gait = self.gait if self.gait != "symmetric" else self.gait_spec.name
+        """JSON-ready dict. `gait` is one of trot, pace, bound, pronk, walk, gallop, unknown."""
         return dict(
-            video=self.path, gait=gait, gait_class=self.gait, gait_confidence=round(self.gait_confidence, 4),
-            gait_probabilities=self.gait_probabilities, gait_from_hint=self.gait_from_hint,
+            video=self.path, gait=self.gait, gait_class=self.gait, gait_confidence=round(self.gait_confidence, 4),
+            gait_clear=self.gait_is_clear(), gait_probabilities=self.gait_probabilities,
+            gait_from_hint=self.gait_from_hint,
             stride_hz=round(self.stride_hz, 4), stride_confidence=round(self.stride_confidence, 4),
             speed_body_lengths_per_s=(None if self.speed_body_lengths_per_s is None
                                       else round(self.speed_body_lengths_per_s, 4)),
@@ -530,9 +298,22 @@ class VideoAnalysis:
             frames_motion=list(self.frames_motion), frames_uniform=list(self.frames_uniform),
             motion_scores=[round(s, 5) for s in self.motion_scores],
             selection_reasons=list(self.selection_reasons),
-            n_frames=self.n_frames, fps=round(self.fps, 4), n_corrupt=self.n_corrupt,
+            n_frames=self.n_frames, fps=round(self.fps, 4), n_corrupt=self.n_corrupt, n_repeats=self.n_repeats,
             duration_s=round(self.duration_s, 4), camera_moving_fraction=round(self.camera_moving_fraction, 4),
-            frame_size=list(self.frame_size), evidence=self.evidence)
+            frame_size=list(self.frame_size), subject=self.subject, subject_frames=list(self.subject_frames),
+            notes=list(self.notes), evidence=self.evidence)
+
+
+def unclear_gait_message(a: VideoAnalysis) -> str:
+    """Why `learn` stops on this clip, and what to do instead."""
+    best = max(a.gait_probabilities, key=a.gait_probabilities.get) if a.gait_probabilities else None
+    read = (f"it reads '{a.gait}' with confidence {a.gait_confidence:.2f}" if a.gait in GAIT_OFFSETS
+            else f"it found no steady gait ({a.gait}" + (f"; likeliest {best}" if best else "") + ")")
+    return (f"the offline designer trains the gait the video analysis reads, and {read}, below the "
+            f"{CLEAR_CONFIDENCE:.2f} needed to train without asking; nothing was trained. Say which gait the clip "
+            f"shows with --gait GAIT (trot, pace, bound, pronk, walk; the stride and speed stay measured), or let "
+            f"a VLM read the frames with --designer vlm --vlm-config FILE. `maroesl analyze VIDEO --figure "
+            f"OUT.png` shows what the analysis saw")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -541,15 +322,144 @@ class AnalysisConfig:
     camera: flowlib.CameraMotionConfig = flowlib.CameraMotionConfig()
     selection: sel.SelectionConfig = sel.SelectionConfig()
     small_side: int = 128
+    flow_side: int = FLOW_SIDE
+
+
+@dataclasses.dataclass(frozen=True)
+class SubjectView:
+    """Where the subject is: boxes [T-1, 4] per flow pair in working px, how they were found,
+    and the frames [a, b) in which it is inside the picture."""
+
+    boxes: np.ndarray
+    source: str
+    frames: tuple[int, int]
+    camera_moving: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ClipDiagnostics:
+    """What the analysis computed on the way, for figures: the whole-frame flow summary, the
+    subject view (None if no subject), and the leg cells [T, rows, cols, 2] sampled at `fps`
+    from time t0 (None if the legs were not read)."""
+
+    summary: flowlib.FlowSummary
+    view: "SubjectView | None"
+    leg_cells: np.ndarray | None
+    fps: float
+    t0: float = 0.0
+
+
+def _downscale(gray: np.ndarray, side: int) -> tuple[np.ndarray, float]:
+    h, w = gray.shape[1:3]
+    s = min(1.0, side / max(w, h))
+    if s >= 1.0:
+        return gray, 1.0
+    size = (max(8, int(round(w * s))), max(8, int(round(h * s))))
+    return np.stack([cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray]), size[0] / w
+
+
+def _longest_run(ok: np.ndarray) -> tuple[int, int]:
+    best, start = (0, 0), None
+    for i, v in enumerate(list(ok) + [False]):
+        if v and start is None:
+            start = i
+        elif not v and start is not None:
+            if i - start > best[1] - best[0]:
+                best = (start, i)
+            start = None
+    return best
+
+
+def find_subject(small_gray: np.ndarray, summary: flowlib.FlowSummary, track: SubjectTrack,
+                 to_work: float, work_w: int, pair_times: np.ndarray) -> SubjectView:
+    """The subject's boxes (see SubjectView): silhouettes when the camera stands still and the
+    subject moves on (a background model needs it elsewhere in most frames), else flow blobs."""
+    cell = small_gray.shape[2] / summary.small_flows.shape[2]
+    flow_boxes = track.boxes * cell
+    source, boxes = "flow", flow_boxes
+    static = float(np.mean(summary.camera_moving)) < subject.STATIC_SHARE
+    if static and np.isfinite(track.width):
+        centre = 0.5 * (flow_boxes[:, 0] + flow_boxes[:, 2])
+        if np.nanstd(centre) > 0.3 * track.width * cell:
+            sil, _ = subject.silhouette_boxes(small_gray, flow_boxes)
+            if sil is not None:
+                source, boxes = "silhouette", 0.5 * (sil[1:] + sil[:-1])
+    boxes = boxes / to_work
+    width = boxes[:, 2] - boxes[:, 0]
+    inside = (np.minimum(boxes[:, 2], work_w) - np.maximum(boxes[:, 0], 0)) >= INSIDE_SHARE * width
+    a, b = _longest_run(inside & np.isfinite(boxes[:, 0]))
+    if b - a > 1:  # the middle LEG_SECONDS of the run: away from a start-up or a stop
+        times = np.asarray(pair_times)
+        while b - a > 8 and times[b - 1] - times[a] > LEG_SECONDS:
+            a, b = a + 1, b - 1
+    return SubjectView(boxes=boxes, source=source, frames=(a, b + 1 if b > a else a),
+                       camera_moving=float(np.mean(summary.camera_moving)))
+
+
+def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView, sig: LimbSignals,
+                       body_px: float):
+    """(LegEvidence, leg cells sampled uniformly, their start time) where the subject is in view."""
+    a, b = view.frames
+    legs = limbs.leg_motion(gray[a:b], view.boxes[a:b - 1])
+    pair_t = 0.5 * (clip.times[a + 1:b] + clip.times[a:b - 1])
+    shape = legs.cells.shape[1:]
+    t, sampled = vio.resample_uniform(pair_t, legs.cells.reshape(len(pair_t), -1), clip.fps)
+    body = None
+    if sig is not None:
+        vert = np.interp(t, sig.t, sig.vertical)
+        pitch = np.interp(t, sig.t, sig.pitch)
+        body = (vert, pitch)
+    # The body's own rise and pitch show against a still background or a compensated pan; a
+    # camera that follows the subject over a bare floor hides them.
+    body_seen = view.source == "silhouette" or view.camera_moving >= 0.5
+    cells = sampled.reshape(len(t), *shape)
+    ev = gait_read.leg_evidence(cells, clip.fps, body[0] if body else None,
+                                body[1] if body else None, body_px, body_seen=body_seen)
+    return ev, cells, float(t[0])
+
+
+def estimate(ev: "gait_read.LegEvidence", gait_hint: str | None):
+    """(gait, confidence, probabilities, stride_hz, stride_confidence)."""
+    probs, strides = gait_read.classify(ev)
+    if not probs or ev.periodic < gait_read.PERIODIC_MIN:
+        gait, conf = "unknown", 1.0 - ev.periodic
+        stride = ev.dominant_hz if np.isfinite(ev.dominant_hz) else float("nan")
+        best = max(probs, key=probs.get) if probs else None
+        stride = strides.get(best, stride) if best else stride
+    else:
+        gait = max(probs, key=probs.get)
+        conf, stride = probs[gait], strides[gait]
+    if gait_hint is not None:
+        stride = strides.get(gait_hint, stride) if strides else stride
+        gait, conf = gait_hint, 1.0
+    return gait, float(conf), {k: round(float(v), 4) for k, v in probs.items()}, float(stride), float(ev.periodic)
+
+
+def go2_speed(gait: str, speed_bl: float) -> tuple[float, bool]:
+    """(commanded m/s, clamped?): the clip's body lengths per second on the Go2's body, within
+    what the Go2 does in that gait (GO2_GAIT_SPEED)."""
+    lo, hi = GO2_GAIT_SPEED.get(gait, (0.1, 1.0))
+    raw = speed_bl * GO2_BODY_LENGTH_M
+    return round(float(np.clip(raw, lo, hi)), 3), not lo <= raw <= hi
+
+
+def read_clip(path: str | os.PathLike, **kwargs) -> vio.VideoClip:
+    """vio.read_video at the analysis's working size (learn and analyze read the same frames)."""
+    kwargs.setdefault("max_side", ANALYSIS_MAX_SIDE)
+    return vio.read_video(path, **kwargs)
 
 
 def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
                  config: AnalysisConfig = AnalysisConfig()):
-    """Analyse a decoded clip. Returns (VideoAnalysis, FlowSummary) — the summary feeds figures."""
+    """Analyse a decoded clip. Returns (VideoAnalysis, ClipDiagnostics) — the latter feeds figures.
+
+    Raises ClipTooShortError when the subject is in the picture for fewer than
+    vio.MIN_STRIDES strides at the stride found."""
     if gait_hint is not None:
         gait_hint = canonical_gait(gait_hint)
-    summary = flowlib.summarize_flow(clip.gray(), clip.frame_intervals(), config.flow, config.camera,
-                                     config.small_side)
+    gray = clip.gray()
+    small, to_work = _downscale(gray, config.flow_side)
+    summary = flowlib.summarize_flow(small, clip.frame_intervals(), config.flow, config.camera, config.small_side)
     frame_scores = sel.frame_scores_from_pairs(summary.pair_scores)
     k_eff = min(k, clip.n_frames)
     pair_times = 0.5 * (clip.times[1:] + clip.times[:-1])
@@ -557,40 +467,56 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
     features = motion_pattern_features(summary.small_flows, track) if np.isfinite(track.width) else None
     motion = sel.select_motion_frames(frame_scores, k_eff, config.selection, features)
     uniform = sel.uniform_indices(clip.n_frames, k_eff)
+    notes = []
+    if clip.n_repeats:
+        notes.append(f"{clip.n_repeats} repeated frames dropped (the file repeats pictures; times kept)")
 
     cell = clip.size[0] / summary.small_flows.shape[2]          # working px per small-grid cell
-    if not np.isfinite(track.width):
-        est = None
-    else:
-        sig = limb_signals(summary, track, pair_times, clip.fps)
-        body_speed = float(np.median(sig.forward))
-        body_len_cells = body_length_cells(summary.small_flows, track, sig.direction, body_speed)
-        body_len_px = (body_len_cells or 0.6 * track.width) * cell
-        est = estimate_gait(sig, body_len_px, gait_hint)
+    view, est, ev, sig, body_len_cells, cells, t0 = None, None, None, None, None, None, 0.0
+    if np.isfinite(track.width):
+        view = find_subject(small, summary, track, to_work, clip.size[0], pair_times)
+        if view.frames[1] - view.frames[0] < vio.MIN_FRAMES:
+            notes.append("the subject is never wholly in the picture for long enough to read its legs")
+        else:
+            if view.frames != (0, clip.n_frames):
+                notes.append(f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
+                             f"inside the picture")
+            sig = limb_signals(summary, track, pair_times, clip.fps)
+            body_speed = float(np.median(sig.forward))
+            body_len_cells = body_length_cells(summary.small_flows, track, sig.direction, body_speed)
+            body_px = (body_len_cells or 0.6 * track.width) * cell
+            ev, cells, t0 = _legs_and_evidence(clip, gray, view, sig, body_px)
+            est = estimate(ev, gait_hint)
     if est is None:
         gait = gait_hint or "unknown"
-        spec_name = gait_hint or "trot"
-        spec = GaitSpec.for_gait(spec_name)
+        spec = GaitSpec.for_gait(gait_hint or "trot")
         analysis_fields = dict(gait=gait, gait_confidence=1.0 if gait_hint else 0.0, gait_probabilities={},
                                stride_hz=spec.stride_hz, stride_confidence=0.0,
                                speed_body_lengths_per_s=None, direction="unknown", evidence={})
     else:
-        spec_name = est.gait if est.gait in GAIT_OFFSETS else _spec_fallback(est)
-        stride = float(np.clip(est.stride_hz, 0.1, 10.0))
-        speed_bl = None
+        gait, conf, probs, stride, stride_conf = est
+        a, b = view.frames
+        seen_s = float(clip.times[b - 1] - clip.times[a]) + 1.0 / clip.fps
+        if np.isfinite(stride) and gait != "unknown" and seen_s * stride < vio.MIN_STRIDES:
+            raise vio.ClipTooShortError(
+                clip.path, f"too short: the subject is in the picture for {seen_s:.2f} s, {seen_s * stride:.1f} "
+                           f"strides at the {stride:.2f} Hz found, and reading a gait needs {vio.MIN_STRIDES:g}. "
+                           f"Use a longer clip in which the whole animal or robot stays in view")
+        spec_name = gait if gait in GAIT_OFFSETS else (max(probs, key=probs.get) if probs else "trot")
+        stride = float(np.clip(stride if np.isfinite(stride) else GaitSpec.for_gait(spec_name).stride_hz, 0.1, 10.0))
         direction = {1: "left_to_right", -1: "right_to_left", 0: "unknown"}[sig.direction]
-        if body_len_cells is not None:
-            speed_bl = abs(body_speed) * clip.fps / body_len_px
+        speed_bl = None
         overrides = {"stride_hz": stride}
-        if speed_bl is not None:
-            # Same body lengths per second on the Go2, within what a Go2 gait can command.
-            overrides["forward_speed"] = round(float(np.clip(speed_bl * GO2_BODY_LENGTH_M, *GO2_SPEED_RANGE)), 3)
+        if body_len_cells is not None:
+            speed_bl = abs(float(np.median(sig.forward))) * clip.fps / (body_len_cells * cell)
+            overrides["forward_speed"], clamped = go2_speed(spec_name, speed_bl)
+            if clamped:
+                notes.append(f"speed {speed_bl:.2f} body lengths/s is {speed_bl * GO2_BODY_LENGTH_M:.2f} m/s on the "
+                             f"Go2, clamped to {overrides['forward_speed']} m/s for a {spec_name}")
         spec = GaitSpec.for_gait(spec_name, **overrides)
-        analysis_fields = dict(gait=est.gait, gait_confidence=est.gait_confidence,
-                               gait_probabilities=est.probabilities, stride_hz=stride,
-                               stride_confidence=est.stride_confidence,
-                               speed_body_lengths_per_s=speed_bl, direction=direction,
-                               evidence=est.evidence.to_dict())
+        analysis_fields = dict(gait=gait, gait_confidence=conf, gait_probabilities=probs, stride_hz=stride,
+                               stride_confidence=stride_conf, speed_body_lengths_per_s=speed_bl,
+                               direction=direction, evidence=ev.to_dict())
     analysis = VideoAnalysis(
         path=clip.path, gait_spec=spec, gait_from_hint=gait_hint is not None,
         frames_motion=tuple(int(i) for i in motion.indices),
@@ -599,14 +525,10 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
         selection_reasons=tuple(motion.reasons), n_frames=clip.n_frames, fps=clip.fps,
         n_corrupt=clip.n_corrupt, duration_s=clip.duration,
         camera_moving_fraction=float(np.mean(summary.camera_moving)),
-        frame_size=clip.size, **analysis_fields)
-    return analysis, summary
-
-
-def _spec_fallback(est: GaitEstimate) -> str:
-    """GaitSpec name for "symmetric"/"unknown" results: the likeliest concrete gait."""
-    probs = {k: v for k, v in est.probabilities.items() if k in GAIT_OFFSETS}
-    return max(probs, key=probs.get) if probs else "trot"
+        frame_size=clip.size, subject=view.source if view else "none",
+        subject_frames=view.frames if view else (0, 0), n_repeats=clip.n_repeats, notes=tuple(notes),
+        **analysis_fields)
+    return analysis, ClipDiagnostics(summary=summary, view=view, leg_cells=cells, fps=clip.fps, t0=t0)
 
 
 def body_length_cells(small_flows: np.ndarray, track: SubjectTrack, direction: int,
@@ -647,7 +569,8 @@ def body_length_cells(small_flows: np.ndarray, track: SubjectTrack, direction: i
 def analyze_video(path: str | os.PathLike, k: int = 16, gait_hint: str | None = None,
                   start: float | None = None, end: float | None = None,
                   crop: tuple[int, int, int, int] | None = None,
-                  config: AnalysisConfig = AnalysisConfig(), max_side: int = vio.DEFAULT_MAX_SIDE) -> VideoAnalysis:
+                  config: AnalysisConfig = AnalysisConfig(), max_side: int = ANALYSIS_MAX_SIDE,
+                  fps: float | None = None) -> VideoAnalysis:
     """Read, select frames and estimate the gait of one clip (see VideoAnalysis)."""
-    clip = vio.read_video(path, start=start, end=end, crop=crop, max_side=max_side)
+    clip = read_clip(path, start=start, end=end, crop=crop, max_side=max_side, fps=fps)
     return analyze_clip(clip, k=k, gait_hint=gait_hint, config=config)[0]

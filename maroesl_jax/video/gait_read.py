@@ -1,0 +1,235 @@
+"""Stride and gait class from the legs' motion relative to the trunk (video.limbs).
+
+A gait is four legs on one clock: each leg swings once per stride, at its own phase offset.
+Seen from the side, the front half of the body shows the two front legs and the rear half the
+two rear legs, the near leg of each pair more clearly than the far one (it is closer, larger
+and in front). Write the front-half signal F and the rear-half signal R as Fourier series of
+the stride frequency f. With a per-leg swing waveform S and the near and far legs weighted a
+and b (a >= b):
+
+  F_h = S_h (a e^{2 pi i h phi_FL} + b e^{2 pi i h phi_FR}), R_h likewise with RL and RR.
+
+So at the stride (h = 1):  pronk: F and R in phase, strong;   bound: anti-phase, strong;
+                            trot:  anti-phase, weak (a - b);   pace:  in phase, weak (a - b);
+and at twice the stride (h = 2) F and R are in phase in all four (anti-phase in a walk).
+The dominant frequency f_d of the legs is therefore the stride in a pronk or a bound and twice
+the stride in a trot, a pace or a walk. Which one shows in how much of the motion repeats only
+every 2 / f_d (near and far legs swapping places), and in the body: a pronk lifts the whole body
+once per stride, a bound pitches it. The trot/pace split rests on the weak h = 1 term, so its
+confidence falls with the near/far contrast that the clip happens to have.
+
+Everything is fit by least squares on sinusoids of a trial frequency, not read off an FFT: a
+clip of two strides has too few samples for spectral peaks to be sharp.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+MIN_HZ = 0.7
+MAX_HZ = 10.0
+GAIT_CLASSES = ("trot", "pace", "bound", "pronk", "walk", "unknown")
+
+
+def _design(n: int, fps: float, f: float, harmonics) -> np.ndarray:
+    """Constant, a quadratic drift (the subject nearing the camera, a slow pan) and sinusoids."""
+    t = np.arange(n) / fps
+    s = np.linspace(-1.0, 1.0, n)
+    cols = [np.ones(n), s, s * s]
+    for h in harmonics:
+        w = 2 * math.pi * h * f * t
+        cols += [np.cos(w), np.sin(w)]
+    return np.stack(cols, 1)
+
+
+def explained(x: np.ndarray, fps: float, f: float, harmonics=(1,)) -> float:
+    """Share of the variance of x [T, D] (all columns together) that sinusoids at the
+    harmonics of f explain, corrected for the fit's freedom (a noise signal scores ~0)."""
+    x = x.reshape(len(x), -1)
+    n = len(x)
+    a = _design(n, fps, f, harmonics)
+    coef, *_ = np.linalg.lstsq(a, x, rcond=None)
+    resid = x - a @ coef
+    drift = a[:, :3] @ np.linalg.lstsq(a[:, :3], x, rcond=None)[0]
+    total = float(((x - drift) ** 2).sum())
+    if total <= 0:
+        return 0.0
+    r2 = 1.0 - float((resid ** 2).sum()) / total
+    return max(0.0, r2 - (a.shape[1] - 3) / max(n - a.shape[1], 1))
+
+
+def amplitude(x: np.ndarray, fps: float, f: float) -> complex:
+    """Complex amplitude of the sinusoid at f in the 1-D signal x (least squares)."""
+    a = _design(len(x), fps, f, (1,))
+    coef, *_ = np.linalg.lstsq(a, x, rcond=None)
+    return complex(coef[3], -coef[4])
+
+
+def dominant_hz(x: np.ndarray, fps: float, lo: float = MIN_HZ, hi: float = MAX_HZ) -> tuple[float, float]:
+    """(frequency, explained share) of the single sinusoid that explains most of x [T, D].
+
+    The search stops where fewer than ~1.2 cycles fit into the clip."""
+    n = len(x)
+    lo = max(lo, 1.2 * fps / n)
+    hi = min(hi, 0.45 * fps)
+    if hi <= lo:
+        return float("nan"), 0.0
+    grid = np.exp(np.linspace(np.log(lo), np.log(hi), 240))
+    share = np.array([explained(x, fps, f) for f in grid])
+    i = int(np.argmax(share))
+    # Refine between the neighbours.
+    fine = np.linspace(grid[max(0, i - 1)], grid[min(len(grid) - 1, i + 1)], 21)
+    s2 = np.array([explained(x, fps, f) for f in fine])
+    j = int(np.argmax(s2))
+    return float(fine[j]), float(s2[j])
+
+
+def phase_of(front: np.ndarray, rear: np.ndarray, fps: float, f: float) -> tuple[float, float]:
+    """(phase of rear relative to front in cycles [0, 1), weaker / stronger amplitude)."""
+    a, b = amplitude(front, fps, f), amplitude(rear, fps, f)
+    phase = (math.atan2(b.imag, b.real) - math.atan2(a.imag, a.real)) / (2 * math.pi) % 1.0
+    return phase, min(abs(a), abs(b)) / (max(abs(a), abs(b)) + 1e-12)
+
+
+def _anti(phase: float) -> float:
+    """1 for anti-phase, 0 for in phase (phase in cycles)."""
+    return 0.5 * (1.0 - math.cos(2 * math.pi * phase))
+
+
+def _sigmoid(x: float) -> float:
+    return 1.0 / (1.0 + math.exp(-max(-60.0, min(60.0, x))))
+
+
+@dataclasses.dataclass(frozen=True)
+class LegEvidence:
+    """What the class and the stride rest on (reported as they are).
+
+    dominant_hz / dominant_share: the legs' strongest sinusoid and the share it explains.
+    half_gain: share of what that sinusoid leaves unexplained that the half frequency's odd
+      harmonics explain: where near and far legs look alike, a trot, a pace or a walk repeats
+      its pattern every 1 / f_d but its stride only every 2 / f_d.
+    in_phase_fd / in_phase_half: front vs rear legs at f_d and at f_d / 2, from -1 (anti-phase)
+      to 1 (in phase), weighted by how clearly both ends show it; the mean over the legs'
+      vertical motion and their motion energy.
+    vertical_bl / pitch_bl: peak-to-peak body rise and front-minus-rear rise at f_d, in body
+      lengths (nan where unknown); body_seen: whether the camera stood still, so that the body's
+      own motion is what the clip shows (a tracking camera hides it).
+    periodic: share of the legs' motion that the stride's harmonics explain.
+    """
+
+    dominant_hz: float
+    dominant_share: float
+    half_gain: float
+    in_phase_fd: float
+    in_phase_half: float
+    vertical_bl: float
+    pitch_bl: float
+    body_seen: bool
+    periodic: float
+
+    def to_dict(self) -> dict:
+        out = {}
+        for k, v in dataclasses.asdict(self).items():
+            out[k] = v if isinstance(v, bool) else (None if not np.isfinite(v) else round(float(v), 4))
+        return out
+
+
+# Scales of the evidence (the physics of the gaits, not fitted to clips): a pronk's flight lifts
+# the body by ~0.1 body lengths or more, a trot's bob by ~0.02; a bound pitches nose and tail
+# ~0.05 body lengths apart, a level gait under 0.02.
+FLIGHT_BL = 0.06
+PITCH_BL = 0.045
+HALF_GAIN = 0.03    # odd-harmonic gain above this: the pattern repeats only every 2 / f_d
+PERIODIC_MIN = 0.05  # below this the clip shows no stride
+
+
+def _end_signals(cells: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(front, rear) pairs of the leg cells [T, rows, cols, 2] (columns rear to front): the
+    vertical motion and the motion energy of each half."""
+    cols = cells.shape[2]
+    front, rear = cells[:, :, cols // 2:], cells[:, :, :cols // 2]
+    mag = np.sqrt((cells ** 2).sum(-1))
+    return [(front[..., 1].mean((1, 2)), rear[..., 1].mean((1, 2))),
+            (mag[:, :, cols // 2:].mean((1, 2)), mag[:, :, :cols // 2].mean((1, 2)))]
+
+
+def in_phase(pairs, fps: float, f: float) -> float:
+    """Mean over (front, rear) pairs of cos(2 pi phase) at f, each weighted by its contrast."""
+    num = den = 0.0
+    for a, b in pairs:
+        phase, contrast = phase_of(a, b, fps, f)
+        w = min(1.0, 2.0 * contrast)
+        num += w * math.cos(2 * math.pi * phase)
+        den += 1.0
+    return num / den if den else 0.0
+
+
+def leg_evidence(cells: np.ndarray, fps: float, vertical_px: np.ndarray | None, pitch_px: np.ndarray | None,
+                 body_px: float, body_seen: bool) -> LegEvidence:
+    """Measure a clip's legs (see LegEvidence).
+
+    cells: [T, rows, cols, 2] leg flow relative to the trunk (video.limbs), uniformly sampled.
+    vertical_px, pitch_px: [T] body rise and pitch velocity against the background (px/frame),
+    or None. body_px: body length in the same pixels.
+    """
+    pattern = cells.reshape(len(cells), -1)
+    fd, share = dominant_hz(pattern, fps)
+    nan = float("nan")
+    if not np.isfinite(fd):
+        return LegEvidence(nan, 0.0, 0.0, 0.0, 0.0, nan, nan, body_seen, 0.0)
+    one = explained(pattern, fps, fd, (1, 2))
+    half_fit = explained(pattern, fps, fd / 2, (1, 2, 3, 4)) if fd / 2 >= 1.0 * fps / len(pattern) else one
+    half_gain = max(0.0, half_fit - one) / max(1e-6, 1.0 - one)
+    pairs = _end_signals(cells)
+    vert = _excursion(vertical_px, fps, fd) / body_px if vertical_px is not None else nan
+    pitch = _excursion(pitch_px, fps, fd) / body_px if pitch_px is not None else nan
+    return LegEvidence(fd, share, half_gain, in_phase(pairs, fps, fd), in_phase(pairs, fps, fd / 2), vert, pitch,
+                       body_seen, max(one, half_fit))
+
+
+def _excursion(velocity: np.ndarray, fps: float, f: float) -> float:
+    """Typical peak-to-peak displacement (px) of a velocity signal over cycles near f: integrate,
+    remove the running mean over two cycles, take the 5-95 % range."""
+    v = np.asarray(velocity, np.float64)
+    z = np.cumsum(v - np.median(v))
+    win = max(3, int(round(2 * fps / max(f, 1e-3))))
+    kernel = np.ones(win) / win
+    z = z - np.convolve(np.pad(z, (win // 2, win - 1 - win // 2), mode="edge"), kernel, mode="valid")
+    return float(np.percentile(z, 95) - np.percentile(z, 5))
+
+
+def classify(ev: LegEvidence) -> tuple[dict, dict]:
+    """({class: probability}, {class: stride Hz}) from the evidence (see the module doc)."""
+    if not np.isfinite(ev.dominant_hz):
+        return {}, {}
+    half = _sigmoid((ev.half_gain - HALF_GAIN) / 0.01)
+    fly = _sigmoid((ev.vertical_bl - FLIGHT_BL) / 0.015) if np.isfinite(ev.vertical_bl) else 0.0
+    pitch = _sigmoid((ev.pitch_bl - PITCH_BL) / 0.012) if np.isfinite(ev.pitch_bl) else 0.0
+    body = max(fly, pitch)
+    # At f_d = stride: both ends' legs together (pronk, bound) or alternating with the near leg
+    # showing (pace, trot). A body that flies or pitches says together; a level body leans to
+    # alternating, weakly (a small robot's hop lifts it little), and not at all where the camera
+    # follows the body and hides its motion.
+    together = (0.25 + 0.65 * body) if ev.body_seen else (0.5 + 0.4 * body)
+    in_fd = 0.5 * (1.0 + ev.in_phase_fd)
+    in_half = 0.5 * (1.0 + ev.in_phase_half)
+    full = 1.0 - half
+    # Which of the two: a pronk flies, a bound pitches; front and rear legs in or out of phase.
+    lean = 0.5 if fly + pitch < 0.2 else fly / (fly + pitch)
+    pronk_share = 0.5 * in_fd + 0.5 * lean
+    scores = {
+        "pronk": full * together * pronk_share,
+        "bound": full * together * (1 - pronk_share),
+        "pace": full * (1 - together) * in_fd + half * in_fd * in_half,
+        "trot": full * (1 - together) * (1 - in_fd) + half * in_fd * (1 - in_half),
+        "walk": half * (1 - in_fd),
+    }
+    total = sum(scores.values())
+    probs = {k: v / total for k, v in scores.items()} if total > 0 else {k: 0.2 for k in scores}
+    fd, f2 = ev.dominant_hz, ev.dominant_hz / 2
+    alt = f2 if half > 0.5 else fd
+    strides = {"pronk": fd, "bound": fd, "pace": alt, "trot": alt, "walk": f2}
+    return probs, strides

@@ -1,0 +1,102 @@
+"""Where the subject is in each frame: its silhouette against a background model.
+
+With a camera that stands still, the median of frames spread over the clip is the empty scene
+(a subject that moves on is elsewhere in most of them), and what differs from it is the
+subject: trunk, legs in stance and in swing alike, with crisp edges. Optical flow alone sees
+only what moves and smears it over its window, so its boxes are loose and miss the planted
+legs. Overlays drawn on the frames (a path line, a marker) are thin and are opened away; a
+floor reflection is dimmer than the subject and mostly stays under the threshold.
+
+A camera that moves (pan, tracking shot) has no single background; there the flow blobs of
+`analysis.track_subject` are used as they are.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+BACKGROUND_SAMPLES = 61
+MIN_CONTRAST = 15.0   # grey levels: sensor noise and compression stay under this
+STATIC_SHARE = 0.3    # camera compensated in fewer pairs than this: a static camera
+
+
+def background(gray: np.ndarray) -> np.ndarray:
+    """[H, W] float32 median of up to BACKGROUND_SAMPLES frames spread over the clip."""
+    idx = np.linspace(0, len(gray) - 1, min(len(gray), BACKGROUND_SAMPLES)).round().astype(int)
+    return np.median(gray[idx].astype(np.float32), axis=0)
+
+
+def foreground_masks(gray: np.ndarray, bg: np.ndarray) -> np.ndarray:
+    """[T, H, W] uint8 masks of what differs from the background."""
+    diff = np.abs(gray.astype(np.float32) - bg[None])
+    diff = np.stack([cv2.GaussianBlur(d, (0, 0), 1.0) for d in diff])
+    med = float(np.median(diff))
+    thr = max(MIN_CONTRAST, med + 6.0 * 1.4826 * float(np.median(np.abs(diff - med))))
+    close, opening = np.ones((5, 5), np.uint8), np.ones((3, 3), np.uint8)
+    out = np.empty(diff.shape, np.uint8)
+    for k, d in enumerate(diff):
+        m = (d > thr).astype(np.uint8)
+        out[k] = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, opening), cv2.MORPH_CLOSE, close)
+    return out
+
+
+def _subject_component(mask: np.ndarray, near: np.ndarray | None):
+    """(x0, y0, x1, y1) of the largest blob of `mask`, preferring blobs that overlap `near`,
+    with the smaller blobs beside it (a leg cut off at the knee) joined in."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask)
+    if n <= 1:
+        return None
+    area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+    if near is not None and np.all(np.isfinite(near)):
+        x0, y0, x1, y1 = near
+        bx0, by0 = stats[1:, 0], stats[1:, 1]
+        bx1, by1 = bx0 + stats[1:, 2], by0 + stats[1:, 3]
+        overlap = (np.minimum(bx1, x1) > np.maximum(bx0, x0)) & (np.minimum(by1, y1) > np.maximum(by0, y0))
+        area = area * np.where(overlap, 1.0, 0.25)
+    j = int(np.argmax(area))
+    if stats[1 + j, cv2.CC_STAT_AREA] < 12:
+        return None
+    x, y, w, h = stats[1 + j, :4]
+    box = [x, y, x + w, y + h]
+    for i in range(n - 1):
+        if i == j or stats[1 + i, cv2.CC_STAT_AREA] < 4:
+            continue
+        cx, cy = stats[1 + i, 0] + stats[1 + i, 2] / 2, stats[1 + i, 1] + stats[1 + i, 3] / 2
+        if x - 0.1 * w <= cx <= x + 1.1 * w and y <= cy <= y + 1.6 * h:
+            box = [min(box[0], stats[1 + i, 0]), min(box[1], stats[1 + i, 1]),
+                   max(box[2], stats[1 + i, 0] + stats[1 + i, 2]), max(box[3], stats[1 + i, 1] + stats[1 + i, 3])]
+    return np.asarray(box, np.float64)
+
+
+def silhouette_boxes(gray: np.ndarray, flow_boxes: np.ndarray | None = None, smooth: int = 5):
+    """([T, 4] boxes (x0, y0, x1, y1) in `gray` pixels, found share) from the background model.
+
+    flow_boxes: [T-1, 4] boxes of the moving subject from the flow (same pixels), to choose
+    among blobs. The box size is held at its typical value over the clip (the subject's size
+    in a side view barely changes); the centre follows the silhouette. None if fewer than a
+    fifth of the frames show a subject.
+    """
+    masks = foreground_masks(gray, background(gray))
+    n = len(gray)
+    boxes = np.full((n, 4), np.nan)
+    for k in range(n):
+        near = None
+        if flow_boxes is not None and len(flow_boxes):
+            near = flow_boxes[min(k, len(flow_boxes) - 1)]
+        b = _subject_component(masks[k], near)
+        if b is not None:
+            boxes[k] = b
+    found = np.isfinite(boxes[:, 0])
+    if found.sum() < max(3, n // 5):
+        return None, float(found.mean())
+    w = float(np.percentile((boxes[:, 2] - boxes[:, 0])[found], 80))
+    h = float(np.percentile((boxes[:, 3] - boxes[:, 1])[found], 80))
+    idx = np.arange(n)
+    cx = np.interp(idx, idx[found], ((boxes[:, 0] + boxes[:, 2]) / 2)[found])
+    bottom = np.interp(idx, idx[found], boxes[:, 3][found])
+    win = max(1, min(smooth, n) | 1)
+    cx = ndimage.median_filter(cx, win, mode="nearest")
+    bottom = ndimage.median_filter(bottom, win, mode="nearest")
+    return np.stack([cx - w / 2, bottom - h, cx + w / 2, bottom], 1), float(found.mean())

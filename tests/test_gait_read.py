@@ -1,0 +1,79 @@
+"""The gait reader's logic on leg signals built from the gaits' phase offsets (no video)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from maroesl_jax.gait import GAIT_OFFSETS
+from maroesl_jax.video import gait_read
+
+FPS, STRIDE, SECONDS = 30.0, 2.5, 3.0
+
+
+def _swing(phase):
+    """A leg's vertical motion over its cycle: up in the first 40 %, down after (px/frame)."""
+    p = np.mod(phase, 1.0)
+    return np.where(p < 0.4, np.sin(math.pi * p / 0.4), 0.0)
+
+
+def _cells(gait, near=1.0, far=0.5, noise=0.05, seed=0):
+    """[T, 3, 6, 2] leg cells: rear columns 0-2 carry RL (near) and RR (far), front 3-5 FL and FR."""
+    t = np.arange(int(SECONDS * FPS)) / FPS
+    fl, fr, rl, rr = GAIT_OFFSETS[gait]
+    ph = STRIDE * t
+    front = near * _swing(ph + fl) + far * _swing(ph + fr)
+    rear = near * _swing(ph + rl) + far * _swing(ph + rr)
+    cells = np.zeros((len(t), 3, 6, 2))
+    cells[:, :, :3, 1] = rear[:, None, None]
+    cells[:, :, 3:, 1] = front[:, None, None]
+    cells[:, :, :3, 0] = 0.5 * rear[:, None, None]
+    cells[:, :, 3:, 0] = 0.5 * front[:, None, None]
+    return cells + noise * np.random.default_rng(seed).standard_normal(cells.shape)
+
+
+def _read(gait, body=None, **kw):
+    cells = _cells(gait, **kw)
+    vert, pitch = body or (None, None)
+    ev = gait_read.leg_evidence(cells, FPS, vert, pitch, body_px=100.0, body_seen=body is not None)
+    probs, strides = gait_read.classify(ev)
+    best = max(probs, key=probs.get)
+    return best, probs, strides[best], ev
+
+
+def _body(kind):
+    t = np.arange(int(SECONDS * FPS)) / FPS
+    w = 2 * math.pi * STRIDE
+    level = 0.02 * np.cos(2 * w * t)
+    if kind == "fly":      # a 0.15 body-length rise once per stride (velocity, px/frame)
+        return 15 * w / FPS / 2 * np.cos(w * t), level
+    if kind == "pitch":
+        return level, 8 * w / FPS / 2 * np.cos(w * t)
+    return level, 0.1 * level
+
+
+@pytest.mark.parametrize("gait,body", [("pronk", "fly"), ("bound", "pitch"), ("pace", "level"), ("trot", "level")])
+def test_each_gait_reads_as_itself_with_its_stride(gait, body):
+    best, probs, stride, ev = _read(gait, body=_body(body))
+    assert best == gait, (probs, ev)
+    assert stride == pytest.approx(STRIDE, rel=0.05)
+
+
+def test_near_and_far_alike_halves_the_dominant_frequency_but_not_the_stride():
+    # Identical near and far legs (our renders): a trot repeats its pattern every half stride.
+    best, probs, stride, ev = _read("trot", body=_body("level"), near=1.0, far=1.0)
+    assert ev.dominant_hz == pytest.approx(2 * STRIDE, rel=0.05) and ev.half_gain < gait_read.HALF_GAIN
+    best_pace, *_ = _read("pace", body=_body("level"), near=1.0, far=1.0)
+    assert {best, best_pace} <= {"trot", "pace"}
+
+
+def test_noise_is_not_a_gait():
+    cells = np.random.default_rng(1).standard_normal((90, 3, 6, 2))
+    ev = gait_read.leg_evidence(cells, FPS, None, None, body_px=100.0, body_seen=False)
+    assert ev.periodic < gait_read.PERIODIC_MIN
+
+
+def test_a_hidden_body_makes_together_or_alternating_unsure():
+    # A tracking camera hides flight and pitch: a pronk's legs alone also fit a pace.
+    _, probs, _, _ = _read("pronk")
+    assert max(probs.values()) < 0.6
