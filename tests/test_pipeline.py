@@ -15,7 +15,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # Phase 1 runs 2 chunks with a checkpoint after each, so a kill can land between them.
-TINY = ["--preset", "tiny", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2"]
+# --gait: from a side view of our renders trot and pace look alike, and learn trains no guess.
+TINY = ["--preset", "tiny", "--gait", "trot", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2"]
 
 
 def _cli(args, **kw):
@@ -214,7 +215,7 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     from maroesl_jax.pipeline.rundir import RunDir
 
     def analyze(sets):
-        run = types.SimpleNamespace(video=trot_clip, cfg=resolve_config("tiny", None, sets), gait_hint=None,
+        run = types.SimpleNamespace(video=trot_clip, cfg=resolve_config("tiny", None, sets), gait_hint="trot",
                                     rd=RunDir(tmp_path / str(len(sets))))
         return L._stage_analyze(run), json.loads((run.rd.root / "analysis.json").read_text())
 
@@ -251,6 +252,19 @@ def test_video_without_motion_is_refused(tmp_path):
     assert res.returncode == 1, res.stderr[-2000:]
     assert "no motion" in res.stderr and "Traceback" not in res.stderr
     assert (tmp_path / "run" / "run.json").exists()  # what was done is kept
+
+
+def test_a_clip_without_a_gait_is_refused_before_training(tmp_path):
+    from video_fixtures import moving_square_frames, write_frames
+
+    path = write_frames(tmp_path / "slide.avi", moving_square_frames(90), fps=30)
+    res = _cli(["learn", str(path), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    assert res.returncode == 2, res.stderr[-2000:]
+    err = res.stderr
+    assert "nothing was trained" in err and "--gait GAIT" in err and "--designer vlm" in err, err[-2000:]
+    assert "Traceback" not in err
+    assert not list((tmp_path / "run" / "stages").glob("*.json"))   # no stage finished
+    assert (tmp_path / "run" / "analysis.json").exists()             # what the analysis read is kept
 
 
 def test_unknown_setting_is_a_clear_error(tmp_path):

@@ -183,7 +183,7 @@ def _stage_analyze(run: Run) -> dict:
     from maroesl_jax.video import io as vio
     from maroesl_jax.video.selection import SDS_NUM_FRAMES, uniform_indices
 
-    clip = vio.read_video(str(run.video))
+    clip = va.read_clip(run.video)
     result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
     scores = np.asarray(result.motion_scores, dtype=np.float64)
     if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
@@ -210,9 +210,12 @@ def _stage_analyze(run: Run) -> dict:
     d["gait_spec"] = spec.to_dict()
     rd.write_json("analysis.json", d)
     warn = None
-    if result.gait in ("unknown",) and not run.gait_hint:
-        warn = (f"the gait could not be read from the video (confidence {result.gait_confidence:.2f}); "
-                f"using {result.gait_spec.name}. Pass --gait to say which gait the clip shows")
+    if not run.gait_hint and not result.gait_is_clear():
+        if run.cfg.design.designer == "offline":  # it trains what the analysis read: no guessing
+            raise va.GaitUnclearError(run.video, va.unclear_gait_message(result))
+        warn = (f"the gait could not be read from the video ({result.gait}, confidence "
+                f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
+                f"say which gait the clip shows")
         _say(f"[analyze] warning: {warn}")
     return dict(gait=result.gait, gait_spec=spec.to_dict(), gait_confidence=result.gait_confidence,
                 stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
