@@ -91,7 +91,8 @@ case "$step" in
     if [ "${SHARED_CACHE:-0}" = 1 ]; then export MAROESL_XLA_CACHE=/tmp/xla_cache_learn_shared
     else export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"; fi
     use_egl; g="${step#learn-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
-    timeout "${LEARN_TIMEOUT:-570}" python3 -m maroesl_jax learn "demos/$g.mp4" --out "runs/learn_$g" \
+    # --gait: from a side view of our renders trot and pace look alike; learn trains no guess.
+    timeout "${LEARN_TIMEOUT:-570}" python3 -m maroesl_jax learn "demos/$g.mp4" --gait "$g" --out "runs/learn_$g" \
       2> >(tee -a "$OUTDIR/learn_$g.err" >&2) | tee -a "$OUTDIR/learn.jsonl"  # progress is on stderr
     cp "runs/learn_$g/report.html" "$OUTDIR/report_$g.html" 2>/dev/null || true
     # The final policy as the NumPy export (issue 26: committed under benchmarks/policies/GAIT/).
@@ -122,7 +123,7 @@ case "$step" in
   sds-*)
     export MAROESL_XLA_CACHE="/tmp/xla_cache_$step"
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
-    timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --out "runs/sds_$g" \
+    timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --gait "$g" --out "runs/sds_$g" \
       2> >(tee -a "$OUTDIR/sds_$g.err" >&2) | tee -a "$OUTDIR/sds.jsonl"
     cp "runs/sds_$g/summary.json" "$OUTDIR/summary_sds_$g.json" 2>/dev/null || true ;;
   determinism)      # known gap: are GPU runs bit-reproducible, and what do XLA's deterministic ops cost?

@@ -172,6 +172,18 @@ def collect(out: Path, extra: list[str]) -> dict[tuple[str, str], dict]:
     return runs
 
 
+def _known_gait(clip: Path) -> str | None:
+    """The gait of a `maroesl demo-clips` clip, from the ground truth beside it: from a side view
+    of our renders trot and pace look alike, and learn trains no guess (both methods get it)."""
+    truth = clip.with_suffix(".json")
+    if not truth.exists():
+        return None
+    try:
+        return json.loads(truth.read_text())["gait_spec"]["name"]
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
 def run_missing(clips: list[Path], methods: list[str], out: Path, cfg) -> list[str]:
     """Run (or resume) every (clip, method) without a summary; returns the failures as lines."""
     from maroesl_jax.pipeline.learn import PipelineError, baseline_sds, learn
@@ -185,7 +197,7 @@ def run_missing(clips: list[Path], methods: list[str], out: Path, cfg) -> list[s
                 continue
             print(f"[compare] {clip.stem}: {LABELS[m]} -> {run_dir}", file=sys.stderr, flush=True)
             try:
-                (learn if m == "maroesl" else baseline_sds)(clip, run_dir, cfg)
+                (learn if m == "maroesl" else baseline_sds)(clip, run_dir, cfg, gait_hint=_known_gait(clip))
             # One failed skill (a bad clip, a refused run dir, a full disk) must not cost the others.
             except (PipelineError, RunDirError, ValueError, OSError) as e:
                 failed.append(f"{clip.stem} / {m}: {type(e).__name__}: {e}")
