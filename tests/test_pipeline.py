@@ -259,6 +259,37 @@ def test_unknown_setting_is_a_clear_error(tmp_path):
     assert "unknown key config.phase1.nume" in res.stderr and "num_envs" in res.stderr
 
 
+def test_a_fraction_for_an_integer_setting_is_refused_up_front(tmp_path):
+    res = _cli(["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.num_envs=2.5"])
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "config.phase1.num_envs: expected an integer, got 2.5" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "run").exists()
+    from maroesl_jax.pipeline.config import resolve_config
+
+    assert resolve_config("tiny", sets=["phase1.num_envs=1e1"]).phase1.num_envs == 10  # JSON's 1e1 is whole
+    for bad in ("phase1.devices=1.5", "iql.batch_size=true"):
+        with pytest.raises(ValueError, match="expected an integer"):
+            resolve_config("tiny", sets=[bad])
+
+
+def test_a_run_dir_that_never_trained_takes_new_settings(trot_clip, tmp_path):
+    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.rundir import RunDir, RunDirError
+
+    rd = RunDir(tmp_path / "run")
+    first, second = (resolve_config("tiny", sets=[f"phase1.num_envs={n}"]) for n in (4, 8))
+    L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+    rd.run_stage("analyze", lambda: {}, log=lambda m: None)
+    rd.run_stage("phase1_round0_design", lambda: {}, log=lambda m: None)
+    L._init_run_dir(rd, trot_clip, second, "maroesl", None, "")  # crashed in training: not pinned
+    assert rd.read_json("run.json")["config"]["phase1"]["num_envs"] == 8
+    assert not rd.stage_done("analyze")  # redone under the new settings
+    rd.saved("ppo_checkpoint", iteration=2)  # trained work exists now: the settings are pinned
+    with pytest.raises(RunDirError, match="phase1.num_envs: 8 -> 4"):
+        L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+
+
 def test_a_setting_of_the_wrong_type_names_the_setting():
     from maroesl_jax.pipeline.config import resolve_config
 

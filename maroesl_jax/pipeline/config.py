@@ -160,10 +160,24 @@ def preset(name: str) -> LearnConfig:
 
 # ------------------------------------------------------------------ overrides
 
+def _number_hint(hint: Any) -> Any:
+    """int or float for `int`, `float`, `int | None` and `float | None` hints; else the hint."""
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    return args[0] if len(args) == 1 and args[0] in (int, float) else hint
+
+
 def _coerce(value: Any, hint: Any, where: str) -> Any:
+    hint = _number_hint(hint) if value is not None else hint
     origin = typing.get_origin(hint)
     if dataclasses.is_dataclass(hint) and isinstance(value, dict):
         return None  # handled by the caller (nested section)
+    if hint is int and (isinstance(value, bool) or isinstance(value, float) and not value.is_integer()):
+        # A fraction (or true/false) would pass the dataclasses and fail deep inside a JAX program.
+        raise ValueError(f"{where}: expected an integer, got {value!r}")
+    if hint is int and isinstance(value, float):
+        return int(value)  # 1e3 from JSON
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
     if hint in (int, float) and isinstance(value, str):
         try:
             return hint(value)

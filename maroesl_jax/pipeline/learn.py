@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.fileio import atomic_savez
+from maroesl_jax.fileio import atomic_savez, read_jsonl
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
@@ -112,23 +112,37 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     record = rd.read_json("run.json")
     wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, task_hint=task_hint,
                   config=config_to_dict(cfg))
-    started = any(rd.root.joinpath("stages").glob("*.json"))
-    if record is not None and started:
+    if record is not None:
         for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
             if k == "config":
                 changed = config_differences(record.get(k), wanted[k], config_to_dict(preset(cfg.preset)))
             else:
                 changed = [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"]
-            if changed:
+            if changed and _holds_trained_work(rd):
                 more = f" and {len(changed) - 5} more" if len(changed) > 5 else ""
                 raise RunDirError(
                     f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
                     f"({'; '.join(changed[:5])}{more}); resume it with the same "
                     f"arguments, or pass a new --out directory for the changed run")
-        return
+            if changed:  # nothing trained yet (e.g. a crash in the first training stage): start over, unpinned
+                _say(f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
+                     f"again with the new arguments ({'; '.join(changed[:3])})")
+                for marker in rd.root.joinpath("stages").glob("*.json"):
+                    marker.unlink()
+                break
+        else:
+            return
     rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
                                    versions=_versions()))
     rd.write_json("config.json", config_to_dict(cfg))
+
+
+def _holds_trained_work(rd: RunDir) -> bool:
+    """A finished stage beyond the video analysis and reward design, or a saved checkpoint or evaluation."""
+    stages = [p.stem for p in rd.root.joinpath("stages").glob("*.json")]
+    if any(s != "analyze" and not s.endswith("_design") for s in stages):
+        return True
+    return any(rec.get("event") == "saved" for rec in read_jsonl(rd.root / "events.jsonl"))
 
 
 def config_differences(old, new, default=None, prefix: str = "") -> list[str]:
