@@ -1,4 +1,5 @@
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -146,3 +147,13 @@ def test_envs_built_alike_share_compiled_programs(go2_env):
     other = go2.make_env(no_randomization(dataclasses.replace(go2_env.params, kp=go2_env.params.kp + 5.0)))
     timestep(other)
     assert len(traces) == 2
+
+
+def test_importing_the_env_prints_no_notes_on_mujocos_optional_warp_backend():
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", "import maroesl_jax.env.go2"], capture_output=True, text=True,
+                         env=dict(os.environ, JAX_PLATFORMS="cpu"), timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "warp" not in res.stdout + res.stderr

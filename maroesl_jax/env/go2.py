@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import io
 import sys
 
 import jax
@@ -25,10 +26,15 @@ import mujoco
 import numpy as np
 from flax import struct
 
-# mujoco.mjx prints notes on optional backends ("Failed to import warp") to stdout at import;
-# stdout is where our commands print JSON, so the notes go to stderr.
-with contextlib.redirect_stdout(sys.stderr):
+# mujoco.mjx prints "Failed to import warp" / "mujoco_warp" to stdout at import: notes on an optional
+# GPU backend we never use. Stdout is where our commands print JSON, so they are dropped; anything
+# else it prints goes to stderr.
+_mjx_notes = io.StringIO()
+with contextlib.redirect_stdout(_mjx_notes):
     from mujoco import mjx
+for _line in _mjx_notes.getvalue().splitlines():
+    if not _line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+        print(_line, file=sys.stderr)
 from mujoco.mjx._src import support as mjx_support
 
 from maroesl_jax.env import constants as c
