@@ -111,3 +111,26 @@ def append_jsonl(path: str | os.PathLike, record: dict) -> None:
             f.seek(end - 1)
             cut = f.read(1) != b"\n"
         f.write((("\n" if cut else "") + json.dumps(record) + "\n").encode())
+
+
+class OutDirError(ValueError):
+    """An output directory that cannot be used (a file, or not writable): a bad argument, exit 2."""
+
+
+def writable_dir(path: str | os.PathLike, flag: str = "--out") -> str:
+    """Make directory `path` (parents included) and prove it writable with a probe file, or raise
+    OutDirError with one sentence that names `flag`, the path and the reason."""
+    import tempfile
+
+    path = os.fspath(path)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise OutDirError(f"{flag} {path} is an existing file, not a directory; give a directory path "
+                          "(it is created when missing)")
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        raise OutDirError(f"{flag} {path} cannot be written ({e.strerror or e}); give a directory you can "
+                          "write to") from None
+    return path

@@ -27,9 +27,12 @@ def register(subparsers) -> None:
 
 def _export(args) -> int:
     from maroesl_jax.evaluation.export import export_run
+    from maroesl_jax.fileio import writable_dir
 
     onnx = "no" if args.no_onnx else "yes" if args.require_onnx else "auto"
     try:
+        if args.out:
+            writable_dir(args.out)
         res = export_run(args.run_dir, args.out, policy_name=args.policy, onnx=onnx, gait=args.gait)
     except (FileNotFoundError, ValueError, RuntimeError) as e:
         print(f"maroesl export: {e}", file=sys.stderr)

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.fileio import atomic_savez, read_jsonl
+from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
@@ -770,7 +770,7 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
         raise VideoNotFoundError(video, "no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
                                         "clips with `maroesl demo-clips --out demos`")
     gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
-    rd = RunDir(out)
+    rd = RunDir(writable_dir(out))
     _init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
     run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
               key=jax.random.PRNGKey(cfg.seed))

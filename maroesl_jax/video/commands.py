@@ -78,19 +78,24 @@ def run_analyze(args) -> int:
     except (vio.VideoError, ValueError) as e:
         print(f"maroesl analyze: {e}", file=sys.stderr)
         return 2
-    if args.grid:
-        grid.save_png(args.grid, grid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
-    if args.sds_grid:
-        sds = selection.uniform_indices(clip.n_frames, min(selection.SDS_NUM_FRAMES, clip.n_frames))
-        grid.save_png(args.sds_grid, grid.make_grid(clip.frames, sds, fps=clip.fps))
-    if args.json:
-        print(json.dumps(result.to_json_dict()))
-        return 0
-    figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
-    img = grid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
-                                 result.frames_uniform, result.selection_reasons, fps=clip.fps,
-                                 title=f"{Path(args.video).name}: motion score and selected frames")
-    grid.save_png(figure, img)
+    try:  # output paths: a message, not a traceback
+        if args.grid:
+            grid.save_png(args.grid, grid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
+        if args.sds_grid:
+            sds = selection.uniform_indices(clip.n_frames, min(selection.SDS_NUM_FRAMES, clip.n_frames))
+            grid.save_png(args.sds_grid, grid.make_grid(clip.frames, sds, fps=clip.fps))
+        if args.json:
+            print(json.dumps(result.to_json_dict()))
+            return 0
+        figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
+        img = grid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
+                                     result.frames_uniform, result.selection_reasons, fps=clip.fps,
+                                     title=f"{Path(args.video).name}: motion score and selected frames")
+        grid.save_png(figure, img)
+    except OSError as e:
+        detail = f"could not write {e.filename}: {e.strerror}" if e.strerror else str(e)
+        print(f"maroesl analyze: {detail}; give a writable path (--figure, --grid, --sds-grid)", file=sys.stderr)
+        return 2
     print(summary_text(result))
     print(f"comparison figure: {figure}")
     if args.grid:
@@ -124,8 +129,10 @@ def summary_text(r) -> str:
 def run_demo_clips(args) -> int:
     from maroesl_jax.video import demo_clips
     from maroesl_jax.gait import canonical_gait
+    from maroesl_jax.fileio import writable_dir
     try:
         gaits = [canonical_gait(g) for g in args.gaits.split(",") if g.strip()]
+        writable_dir(args.out)
         out = demo_clips.write_demo_clips(args.out, gaits=gaits, seconds=args.seconds, size=args.size,
                                           seed=args.seed, pan=args.pan, noise=args.noise, fps=args.fps)
     except (ValueError, RuntimeError) as e:
