@@ -18,7 +18,10 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from maroesl_jax import __version__
+
     parser = argparse.ArgumentParser(prog="maroesl", description="Teach a Go2 a gait from one video (MA-ROESL in JAX).")
+    parser.add_argument("--version", action="version", version=f"maroesl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)

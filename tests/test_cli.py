@@ -62,3 +62,39 @@ def test_analyze_figure_to_an_unwritable_path_is_a_message(tmp_path, capsys):
     assert main(["analyze", str(clip), "--k", "4", "--figure", "/sys/maroesl_figure.png"]) == 2
     err = capsys.readouterr().err
     assert "could not write /sys/maroesl_figure.png" in err and "--figure" in err
+
+
+def test_version_and_help_texts(capsys):
+    from maroesl_jax import __version__
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"maroesl {__version__}"
+    with pytest.raises(SystemExit):
+        main(["report", "--help"])
+    assert "self-contained page" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["demo-clips", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    for default in ("(default 5.0)", "(default 30.0)", "(default 2.0)", "(default 0)", "(default trot,pace,bound,pronk)"):
+        assert default in out, default
+
+
+def test_eval_of_a_video_file_says_it_is_a_file(tmp_path, capsys):
+    video = _moving_square_clip(tmp_path / "clip.mp4")
+    assert main(["eval", str(video)]) == 2
+    err = capsys.readouterr().err
+    assert f"{video} is a file" in err and "does not exist" not in err
+
+
+@pytest.mark.parametrize("command", ["eval", "export"])
+def test_eval_and_export_of_an_unfinished_run_say_it_is_unfinished(command, tmp_path, capsys):
+    run = tmp_path / "run"
+    for cid in ("p1r0-c00", "p1r0-c01"):  # a learn run stopped after phase 1: two policies, no summary.json
+        (run / "phase1/round0/policies" / cid).mkdir(parents=True)
+        (run / "phase1/round0/policies" / cid / "policy.json").write_text("{}")
+    (run / "run.json").write_text("{}")
+    assert main([command, str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "has not finished, so it has no final policy" in err and "phase1/round0/policies/p1r0-c00" in err
+    assert "several saved policies" not in err

@@ -340,6 +340,9 @@ def find_policy_dir(run_dir: str, name: str | None = None) -> str:
     final/finetune/policy/best wins, and a remaining tie is an error that lists the candidates.
     """
     run_dir = os.path.abspath(run_dir)
+    if os.path.isfile(run_dir):
+        raise FileNotFoundError(f"{run_dir} is a file; give a saved-policy folder (policy.json + params/) or a "
+                                "learn / baseline-sds run folder (`maroesl learn VIDEO --out DIR` makes one)")
     if not os.path.isdir(run_dir):
         raise FileNotFoundError(f"run directory {run_dir} does not exist")
     if name is not None:
@@ -355,6 +358,11 @@ def find_policy_dir(run_dir: str, name: str | None = None) -> str:
     found = sorted({os.path.dirname(p) for depth in ("*", "*/*", "*/*/*", "*/*/*/*")
                     for p in glob.glob(os.path.join(run_dir, depth, "policy.json"))
                     if "checkpoints" not in os.path.relpath(p, run_dir).split(os.sep)})
+    if os.path.exists(os.path.join(run_dir, "run.json")):  # a learn run without summary.json: not finished
+        some = ", ".join(os.path.relpath(p, run_dir) for p in found[:3]) or "none yet"
+        raise ValueError(f"{run_dir} is a learn / baseline-sds run that has not finished, so it has no final policy "
+                         "yet; rerun its learn command to finish it, or give one of its saved policies "
+                         f"({some}) as {run_dir}/SUBDIR or with --policy SUBDIR")
     if not found:
         raise FileNotFoundError(f"no saved policy (policy.json from maroesl_jax.ppo.save_policy) in {run_dir} or the "
                                 "four folder levels below it")

@@ -38,8 +38,11 @@ def register(sub) -> None:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--episode-s", type=float, default=20.0)
     p.set_defaults(handler=_eval)
-    p = sub.add_parser("report", help="(re)write RUN_DIR/report.html from what the run directory holds")
-    p.add_argument("run_dir")
+    p = sub.add_parser("report", help="(re)write RUN_DIR/report.html from what the run directory holds",
+                       description="Write RUN_DIR/report.html, one self-contained page (images and video inlined), "
+                                   "from what a learn or baseline-sds run directory holds; a run in progress gets "
+                                   "the part done so far. Prints the page's path.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a learn or baseline-sds --out directory")
     p.set_defaults(handler=_report)
 
 

@@ -54,13 +54,13 @@ def register(subparsers) -> None:
         description="Render side-view clips of the Go2 playing kinematic reference gaits, each "
                     "with a JSON ground truth (gait spec, contacts, swing phases, 2D keypoints).")
     d.add_argument("--out", required=True, help="output directory")
-    d.add_argument("--gaits", default="trot,pace,bound,pronk", help="comma-separated gaits")
-    d.add_argument("--seconds", type=float, default=5.0)
-    d.add_argument("--fps", type=float, default=30.0)
+    d.add_argument("--gaits", default="trot,pace,bound,pronk", help="comma-separated gaits (default %(default)s)")
+    d.add_argument("--seconds", type=float, default=5.0, help="clip length, s (default %(default)s)")
+    d.add_argument("--fps", type=float, default=30.0, help="frames per second (default %(default)s)")
     d.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
-    d.add_argument("--pan", action="store_true", help="pan the camera to follow the robot")
-    d.add_argument("--noise", type=float, default=2.0, help="Gaussian pixel noise (0-255 units)")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--pan", action="store_true", help="pan the camera to follow the robot (default: static)")
+    d.add_argument("--noise", type=float, default=2.0, help="Gaussian pixel noise, 0-255 units (default %(default)s)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the noise and backdrop (default %(default)s)")
     d.set_defaults(handler=run_demo_clips)
 
 
