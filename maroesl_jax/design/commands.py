@@ -24,7 +24,9 @@ def _test_image() -> np.ndarray:
 
 
 def vlm_check(args: argparse.Namespace) -> int:
-    from maroesl_jax.design.vlm_client import ImagePart, Message, VLMClient, VLMConfig, VLMError
+    from maroesl_jax.design.vlm_client import (ImagePart, Message, VLMClient, VLMConfig, VLMConnectionError, VLMError,
+                                               VLMTimeout)
+    from maroesl_jax.progress import waiting
 
     flags = {"base_url": args.base_url, "model": args.model, "api_key_env": args.api_key_env,
              "timeout_s": args.timeout, "max_retries": args.retries, "image_format": args.image_format,
@@ -52,10 +54,15 @@ def vlm_check(args: argparse.Namespace) -> int:
                 "What colour is the square in this image? Answer with one word.")
     t0 = time.monotonic()
     try:
-        result = client.chat([Message("user", (question, ImagePart(image)))], n=1, tag="vlm-check")
+        with waiting(f"asking {config.model} at {config.base_url} (timeout {config.timeout_s:g} s, "
+                     f"up to {config.max_retries} retries)"):
+            result = client.chat([Message("user", (question, ImagePart(image)))], n=1, tag="vlm-check")
     except VLMError as e:
         print(f"VLM check FAILED ({type(e).__name__}): {e}", file=sys.stderr)
-        print(f"the request and the server's reply are saved under {run_dir}/vlm/", file=sys.stderr)
+        if isinstance(e, (VLMConnectionError, VLMTimeout)):
+            print(f"no server replied; the request and each attempt are saved under {run_dir}/vlm/", file=sys.stderr)
+        else:
+            print(f"the request and the server's reply are saved under {run_dir}/vlm/", file=sys.stderr)
         return 1
     reply = result.texts[0].strip()
     u = client.usage

@@ -37,6 +37,7 @@ import numpy as np
 
 from maroesl_jax.design.replay import ExchangeLog, ReplayCache, request_identity, request_key
 from maroesl_jax.design.types import ImageLike
+from maroesl_jax.progress import say
 
 
 # --------------------------------------------------------------------------- errors
@@ -478,6 +479,8 @@ class VLMClient:
                 if retry_after is not None:
                     wait = min(cfg.backoff_max_s, max(wait, retry_after))
                 attempts[-1]["retry_in_s"] = wait
+                say(f"[vlm] attempt {attempt + 1} of {cfg.max_retries + 1} failed ({type(error).__name__}: "
+                    f"{str(error).split('; ')[0][:160]}); retrying in {wait:g} s")
                 self._sleep(wait)
 
         if error is not None or reply is None:

@@ -36,6 +36,7 @@ import optax
 from flax import struct
 from jax.sharding import PartitionSpec as P
 
+from maroesl_jax import progress as progress_lines
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import DataStats, DeviceData
 from maroesl_jax.iql.losses import actor_loss, awr_weights, q_loss, td_target, value_loss
@@ -325,31 +326,6 @@ def _postfix(metrics: dict[str, np.ndarray]) -> str:
     return f"q [{fmt('q_loss')}] v [{fmt('v_loss')}] actor [{fmt('actor_loss')}]"
 
 
-class _LineProgress:
-    """Fallback progress report (one line per chunk) where tqdm is not installed."""
-
-    def __init__(self, total: int, start: int, k: int):
-        self.total, self.n, self.k, self.t0, self.postfix = total, start, k, time.perf_counter(), ""
-
-    def update(self, n: int) -> None:
-        self.n += n
-
-    def set_postfix_str(self, text: str) -> None:
-        rate = self.n / max(time.perf_counter() - self.t0, 1e-9)
-        print(f"[iql] K={self.k} step {self.n}/{self.total} ({rate:.0f} step/s) {text}", file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        pass
-
-
-def _progress_bar(total: int, start: int, k: int):
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return _LineProgress(total, start, k)
-    return tqdm(total=total, initial=start, unit="step", desc=f"[iql] K={k}", file=sys.stderr, dynamic_ncols=True)
-
-
 def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLState | None = None,
           progress: bool = True, on_chunk: Callable[[int, dict, IQLState], None] | None = None) -> IQLResult:
     """Train K = data.num_candidates learners for cfg.num_steps gradient steps.
@@ -372,7 +348,10 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
     history: list[dict] = []
     stopped: list[int] = []
     alive = np.asarray(states.alive).copy()
-    bar = _progress_bar(cfg.num_steps, start, data.num_candidates) if progress else None
+    bar = progress_lines.Bar(f"[iql] K={data.num_candidates}", cfg.num_steps, start) if progress else None
+    wait = (progress_lines.waiting(f"[iql] compiling the IQL program (K={data.num_candidates}, batch "
+                                   f"{cfg.batch_size}) and running its first {cfg.chunk_steps} steps")
+            if progress and start < cfg.num_steps else None)
     train_s, first_s, timed_s, timed_steps = 0.0, None, 0.0, 0
     steps = start
     try:
@@ -382,6 +361,9 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
             metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
             dt = time.perf_counter() - t0
             train_s += dt
+            if wait is not None:
+                wait.done()
+                wait = None
             if first_s is None:
                 first_s = dt
             else:
@@ -396,11 +378,12 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
                       "Check its reward scale (DataStats.reward_summary).", file=sys.stderr, flush=True)
             alive = metrics["alive"] > 0
             if bar is not None:
-                bar.update(cfg.chunk_steps)
-                bar.set_postfix_str(_postfix(metrics))
+                bar.update(cfg.chunk_steps, note=_postfix(metrics))
             if on_chunk is not None:
                 on_chunk(steps, metrics, states)
     finally:
+        if wait is not None:
+            wait.done()
         if bar is not None:
             bar.close()
     merged = {n: np.stack([h[n] for h in history]) for n in history[0]} if history else {}

@@ -11,6 +11,7 @@ evaluation time is its own (`CandidateEval.wall_s`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -21,6 +22,7 @@ from typing import Any, Callable, Sequence
 import jax
 import numpy as np
 
+from maroesl_jax import progress as progress_lines
 from maroesl_jax.design.types import Judge
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.iql.config import IQLConfig
@@ -66,6 +68,10 @@ class Phase2Result:
                     reward_agreement=self.reward_agreement)
 
 
+def _wait(show: bool, what: str):
+    return progress_lines.waiting(what) if show else contextlib.nullcontext()
+
+
 def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any, key: jax.Array, spec: GaitSpec, *,
                candidate_ids: Sequence[str] | None = None, rewards: np.ndarray | None = None,
                cfg: IQLConfig = IQLConfig(), eval_cfg: EvalConfig = EvalConfig(), judge: Judge | None = None,
@@ -85,7 +91,8 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
     e_key = e_key if eval_key is None else eval_key
     t0 = time.perf_counter()
     if rewards is None:
-        rewards = relabel_rewards(dataset, reward_fns)
+        with _wait(progress, f"[iql] relabeling the dataset with {len(reward_fns)} candidate rewards"):
+            rewards = relabel_rewards(dataset, reward_fns)
     t1 = time.perf_counter()
     rewards = np.asarray(rewards)
     k = rewards.shape[0] if rewards.ndim == 2 else 1
@@ -102,8 +109,10 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
     t3 = time.perf_counter()
     policies = [learner.policy(result.states, stats, i) for i in range(k)]
     spread = action_spread(policies, dataset)
-    evaluation = evaluate_policies(policies, env, e_key, spec, candidate_ids=ids, judge=judge, cfg=eval_cfg,
-                                   env_spec=env_spec, task=task, out_dir=out_dir, demo=demo)
+    with _wait(progress, f"[iql] {k} IQL policies x {eval_cfg.n_envs} rollouts of {eval_cfg.episode_s:g} s in MJX "
+                         "for the judge (compiling the rollout first)"):
+        evaluation = evaluate_policies(policies, env, e_key, spec, candidate_ids=ids, judge=judge, cfg=eval_cfg,
+                                       env_spec=env_spec, task=task, out_dir=out_dir, demo=demo)
     t4 = time.perf_counter()
     agreement = reward_judge_agreement(dataset, rewards, spec, ids)  # host NumPy, no training
     t5 = time.perf_counter()

@@ -47,6 +47,7 @@ def register(sub) -> None:
 
 
 def _run(args, mode: str) -> int:
+    print(f"[{'maroesl' if mode == 'learn' else 'sds'}] loading JAX and MuJoCo", file=sys.stderr, flush=True)
     from maroesl_jax.pipeline.config import resolve_config
     from maroesl_jax.pipeline.learn import PipelineError, baseline_sds, learn
     from maroesl_jax.pipeline.rundir import RunDirError
@@ -119,12 +120,14 @@ def _out_of_memory(e: BaseException) -> bool:
 
 
 def _eval(args) -> int:
+    print("[eval] loading JAX, MuJoCo and the policy", file=sys.stderr, flush=True)
     import jax
 
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams, make_params, no_randomization
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.ppo import evaluate, load_policy
+    from maroesl_jax.progress import waiting
 
     from maroesl_jax.evaluation.export import find_policy_dir
 
@@ -145,8 +148,9 @@ def _eval(args) -> int:
     params = make_params({k: v for k, v in meta.get("env_params", {}).items()
                           if k not in ("randomization", "obs_noise")}) if meta.get("env_params") else EnvParams()
     env = go2.make_env(no_randomization(params))
-    report = evaluate(policy, env, jax.random.PRNGKey(0), spec=spec, task=go2.task_from_gait(spec),
-                      n_episodes=args.episodes, episode_s=args.episode_s)
+    with waiting(f"[eval] {args.episodes} x {args.episode_s:g} s in MJX (compiling the rollout first)"):
+        report = evaluate(policy, env, jax.random.PRNGKey(0), spec=spec, task=go2.task_from_gait(spec),
+                          n_episodes=args.episodes, episode_s=args.episode_s)
     out = dict(policy=policy_dir, gait_compared=spec.name, **report.to_dict())
     out.pop("gait_per_episode", None)
     print(json.dumps(out))

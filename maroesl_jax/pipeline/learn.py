@@ -38,6 +38,7 @@ from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
+from maroesl_jax.progress import waiting
 
 NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
 
@@ -197,8 +198,9 @@ def _stage_analyze(run: Run) -> dict:
     from maroesl_jax.video import io as vio
     from maroesl_jax.video.selection import SDS_NUM_FRAMES, uniform_indices
 
-    clip = vio.read_video(str(run.video))
-    result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
+    with waiting(f"[analyze] reading {run.video.name}, scoring its motion (optical flow) and estimating the gait"):
+        clip = vio.read_video(str(run.video))
+        result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
     scores = np.asarray(result.motion_scores, dtype=np.float64)
     if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
         raise PipelineError(f"{run.video}: the video shows no motion (largest mean optical flow "
@@ -255,7 +257,8 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
     from maroesl_jax.design.types import save_candidates
     from maroesl_jax.rewards import RewardCompileError, compile_reward
 
-    cands = run.designer.propose(run.ctx, k)
+    with waiting(f"[design] asking the designer for {k} reward candidates"):
+        cands = run.designer.propose(run.ctx, k)
     base = _candidate_dir(phase, r)
     # Candidate ids are per phase/round so that files never collide across rounds.
     short = {"phase1": "p1", "phase2": "p2", "sds": "sds"}[phase]
@@ -269,9 +272,11 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
         reference = None
         if error is None:
             try:
-                fn = compile_reward(c.source)
-                components = list(fn.component_names)
-                reference = _reference_check(fn, _spec_of(run, c), run.demo.spec)
+                with waiting(f"[design] {c.id}: compiling the reward (sandboxed) and scoring it on kinematic "
+                             "reference gaits"):
+                    fn = compile_reward(c.source)
+                    components = list(fn.component_names)
+                    reference = _reference_check(fn, _spec_of(run, c), run.demo.spec)
             except RewardCompileError as e:
                 error = f"compile error: {e}"
         checked.append(dataclasses.replace(c, error=error))
@@ -448,9 +453,12 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
         rel = f"{rel_dir}/eval/{c.id}"
         if not run.rd.path(rel + ".json").exists():
             t0 = time.perf_counter()
-            out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec, candidate_ids=[c.id],
-                                    cfg=run.cfg.eval, task=go2.task_from_gait(_spec_of(run, c)),
-                                    out_dir=str(run.rd.path(rel_dir, "eval")))
+            with waiting(f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
+                         "for the judge (the first one compiles)"):
+                out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec,
+                                        candidate_ids=[c.id], cfg=run.cfg.eval,
+                                        task=go2.task_from_gait(_spec_of(run, c)),
+                                        out_dir=str(run.rd.path(rel_dir, "eval")))
             _save_eval(run, rel, out.candidates[0])
             run.rd.saved("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
                          falls=out.candidates[0].falls, gait_match=out.candidates[0].gait_match)
@@ -665,8 +673,10 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     task = go2.task_from_gait(_spec_of(run, cand))
     cfg = run.cfg
     key = run.subkey("final")
-    report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
-                                episode_s=cfg.final_episode_s, return_trajectory=True)
+    with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
+                 "(compiling the rollout first)"):
+        report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
+                                    episode_s=cfg.final_episode_s, return_trajectory=True)
     dt = float(run.eval_env.params.ctrl_dt)
     # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
     # episode, as much of it as final_episode_s holds: no second rollout program to compile.
@@ -700,7 +710,8 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
             from maroesl_jax.env.render import render_rollout
 
             n = int(round(cfg.video_seconds / dt))
-            render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
+            with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
+                render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
             extras["video"] = "final/rollout.mp4"
         except Exception as e:  # noqa: BLE001 - no GL on this host
             extras["video"] = f"not rendered: {e}"
@@ -721,7 +732,9 @@ def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
     cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed)
     try:
         _, policy_fn, _ = S.load_policy_any(str(policy_dir))
-        arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
+        with waiting(f"[sim2sim] the final policy in CPU MuJoCo (full collisions): {cfg.n_episodes} x "
+                     f"{cfg.episode_s:g} s"):
+            arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
     except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
         out = dict(simulator="cpu_mujoco", error=f"{type(e).__name__}: {e}",
                    hint=f"experiments/sim_to_sim.py {policy_dir} runs it alone; delete "
@@ -776,10 +789,11 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
               key=jax.random.PRNGKey(cfg.seed))
     run.stage("analyze", lambda: _stage_analyze(run))
     run.analysis = _analysis_view(rd)
-    run.env = go2.make_env(params)
-    # Judge and final rollouts: the training model (feet-only collisions) without randomization;
-    # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
-    run.eval_env = go2.make_env(no_randomization(params))
+    with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
+        run.env = go2.make_env(params)
+        # Judge and final rollouts: the training model (feet-only collisions) without randomization;
+        # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
+        run.eval_env = go2.make_env(no_randomization(params))
     run.designer, run.judge = make_roles(vlm, run_dir=str(rd.path("design")), seed=cfg.seed,
                                          vlm_designer=cfg.design.designer == "vlm",
                                          vlm_judge=cfg.design.judge == "vlm")

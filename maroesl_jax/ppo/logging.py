@@ -11,6 +11,7 @@ from typing import TextIO
 import numpy as np
 
 from maroesl_jax.fileio import atomic_write_text, read_jsonl
+from maroesl_jax.progress import count, seconds
 
 
 def _clean(x: float) -> float | None:
@@ -77,10 +78,9 @@ class Progress:
         rets = " ".join(f"{r:.3g}" for r in last["episode_return"])
         step_r = " ".join(f"{r:.3g}" for r in last["step_reward"])
         falls = " ".join(f"{int(f)}" for f in metrics["falls"].sum(axis=0))
-        line = f"[ppo] it {iteration}/{self.total} | {env_steps / 1e6:.2f}M steps | {steps_per_s / 1e3:.1f}k steps/s"
+        line = f"[ppo] it {iteration}/{self.total} | {count(env_steps)} steps | {count(steps_per_s)} steps/s"
         if not note and 0 < iteration < self.total and steps_per_s > 0:  # a compiling chunk says nothing of speed
-            eta_s = (self.total - iteration) * (env_steps / iteration) / steps_per_s
-            line += f" | ETA {eta_s / 60:.1f} min" if eta_s >= 60 else f" | ETA {eta_s:.0f} s"
+            line += f" | ETA {seconds((self.total - iteration) * (env_steps / iteration) / steps_per_s)}"
         line += f" | ep_return {rets} | step_reward {step_r} | falls {falls}"
         if note:
             line += f" | {note}"

@@ -10,6 +10,7 @@ it are dropped, and training continues bit-identically (same keys, env states, o
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import json
@@ -21,6 +22,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
+from maroesl_jax import progress as progress_lines
 from maroesl_jax.ppo.checkpoint import Checkpointer
 from maroesl_jax.ppo.dataset import (Dataset, jsonable, concat_datasets, flatten_rows, load_dataset, save_dataset,
                                      to_numpy)
@@ -152,7 +154,10 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
             log.truncate_after(0)
             if buffer is not None:
                 buffer.resume(0)
-        state = trainer.init(key, tasks, warm_start)
+        setup = (progress_lines.waiting(f"[ppo] compiling and running the env reset ({k_count} candidates x "
+                                        f"{cfg.num_envs} envs)") if progress else contextlib.nullcontext())
+        with setup:
+            state = trainer.init(key, tasks, warm_start)
     meta["tasks"] = jsonable(jax.device_get(state.task))  # per candidate: command range and gait clock
     iteration = int(np.asarray(state.iteration)[0])
     progress_line = Progress(cfg.num_iterations, enabled=progress)
@@ -171,8 +176,12 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
 
     while iteration < cfg.num_iterations:
         t0 = time.perf_counter()
-        state, metrics, data = trainer.train_chunk(state)
-        metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
+        first = (progress_lines.waiting(f"[ppo] compiling the PPO program (K={k_count}, {cfg.num_envs} envs each) and "
+                                        f"running its first {cfg.chunk_iters} iterations")
+                 if progress and not chunks else contextlib.nullcontext())
+        with first:
+            state, metrics, data = trainer.train_chunk(state)
+            metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
         dt = time.perf_counter() - t0
         train_s += dt
         first_chunk_s = dt if first_chunk_s is None else first_chunk_s

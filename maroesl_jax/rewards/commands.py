@@ -38,6 +38,7 @@ def _print_reference_check(fn, gait: str) -> int:
     """Score the reward on kinematic reference gaits; exit 1 when another motion beats the target."""
     from maroesl_jax.evaluation.reference_rewards import reference_returns
     from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.progress import waiting
 
     try:
         spec = GaitSpec.for_gait(gait)
@@ -45,7 +46,9 @@ def _print_reference_check(fn, gait: str) -> int:
         print(str(e), file=sys.stderr)
         return 2
     try:
-        returns = reference_returns(fn, spec)
+        with waiting(f"scoring the reward on kinematic reference gaits and standing still ({spec.name} clock "
+                     f"{spec.stride_hz:g} Hz; compiling first)"):
+            returns = reference_returns(fn, spec)
     except Exception as e:  # noqa: BLE001 - the reward compiled but fails on these states
         print(f"the reward fails on kinematic reference states: {type(e).__name__}: {e}", file=sys.stderr)
         return 1

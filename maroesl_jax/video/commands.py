@@ -130,11 +130,14 @@ def run_demo_clips(args) -> int:
     from maroesl_jax.video import demo_clips
     from maroesl_jax.gait import canonical_gait
     from maroesl_jax.fileio import writable_dir
+    from maroesl_jax.progress import waiting
     try:
         gaits = [canonical_gait(g) for g in args.gaits.split(",") if g.strip()]
         writable_dir(args.out)
-        out = demo_clips.write_demo_clips(args.out, gaits=gaits, seconds=args.seconds, size=args.size,
-                                          seed=args.seed, pan=args.pan, noise=args.noise, fps=args.fps)
+        with waiting(f"rendering {len(gaits)} demo clip(s) ({', '.join(gaits)}; {args.seconds:g} s at {args.fps:g} fps, "
+                     f"{args.size[0]}x{args.size[1]}) into {args.out}"):
+            out = demo_clips.write_demo_clips(args.out, gaits=gaits, seconds=args.seconds, size=args.size,
+                                              seed=args.seed, pan=args.pan, noise=args.noise, fps=args.fps)
     except (ValueError, RuntimeError) as e:
         print(f"maroesl demo-clips: {e}", file=sys.stderr)
         return 2
