@@ -177,14 +177,25 @@ def test_garbage_body_is_a_bad_response(tmp_path):
     assert "<html>" in resp["attempts"][0]["body_text"]
 
 
-def test_refused_connection(tmp_path):
+def test_refused_connection(tmp_path, capsys):
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
     sock.close()  # nothing listens there now
-    client = _client(_config(f"http://127.0.0.1:{port}/v1", max_retries=1), str(tmp_path))
+    sleeps = []
+    client = _client(_config(f"http://127.0.0.1:{port}/v1", max_retries=1), str(tmp_path), sleeps=sleeps)
     with pytest.raises(VLMConnectionError, match="Is the server running"):
         client.chat(_msgs())
+    # Each retry is said, with its delay, before the wait.
+    err = capsys.readouterr().err
+    assert f"[vlm] attempt 1 of 2 failed (VLMConnectionError: could not reach http://127.0.0.1:{port}/v1" in err
+    assert f"retrying in {sleeps[0]:g} s" in err and "attempt 2 of 2" not in err
+    from maroesl_jax.cli import main
+
+    assert main(["vlm-check", "--base-url", f"http://127.0.0.1:{port}/v1", "--model", "m", "--retries", "0",
+                 "--run-dir", str(tmp_path / "check")]) == 1
+    err = capsys.readouterr().err
+    assert "no server replied" in err and "server's reply" not in err
 
 
 def test_server_ignoring_n_is_topped_up(tmp_path):
