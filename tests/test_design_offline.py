@@ -246,3 +246,17 @@ def test_first_candidate_uses_the_demo_gait_offsets(demo_analyses):
             wrong.append(f"{gait}: candidate 0 is a {first.spec.name} with offsets {got} (analysis: {analysis.gait}, "
                          f"p={analysis.gait_probabilities}), expected {want}")
     assert not wrong, "\n".join(wrong)
+
+
+def test_reasons_never_print_nan_and_give_the_scale():
+    from maroesl_jax.design.offline_judge import _reason
+
+    m = dict(stepping=0.0, phase_error=0.5, duty=1.0, duty_target=0.5, stride_hz=0.0, stride_hz_target=2.0,
+             falls=0.0, episodes=2.0, height_mean=0.3, height_std=0.01, height_target=0.27, roll_std=0.01,
+             pitch_std=0.01, forward_speed=0.0, speed_target=0.5)  # a policy that stands: no offsets measured
+    text = _reason(m, dict(gait=0.0, stability=90.0, similarity=10.0, total=20.0))
+    assert "nan" not in text and "foot phases not measured: no periodic stepping" in text
+    assert "gait 0/100" in text and "stability 90/100" in text and text.endswith("total 20.0/100")
+    stepping = dict(m, stepping=1.0, phase_error=0.1, offset_FR=0.5, offset_RR=0.02)
+    assert "FR/RL/RR phase 0.50/-/0.02 vs target" in _reason(stepping, dict(gait=50.0, stability=90.0,
+                                                                            similarity=10.0, total=40.0))

@@ -123,7 +123,8 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # Phase 3 shows where the fine-tune started, its training and the judge's final comparison.
     assert (f"phase 3: PPO fine-tune of {tuned.removeprefix('finetuned-')} (the best "
             f"{summary['finetune_from'].replace('phase', 'phase-')} candidate)") in html
-    assert "<th>fall rate</th>" in html and "final pick (judge: offline)" in html
+    assert "<th>falls / episodes ended in the iteration" in html and "final pick (judge: offline)" in html
+    assert "<h2>Summary</h2>" in html and "nan/nan" not in html and "judge score (0-100)" in html
     assert "capped at the phase-1 best policy&#x27;s" in html
     assert ("anchor loss" in html) == (run["config"]["finetune"]["anchor"] != "none")
     assert f"<td>{tuned}</td>" in html and f"<td>{start}</td>" in html

@@ -135,16 +135,25 @@ def score(m: dict[str, float], cfg: OfflineJudgeConfig) -> dict[str, float]:
             "phase_match": 100 * phase, "speed_match": 100 * speed}
 
 
+def _offsets(m: dict[str, float]) -> str | None:
+    """'FR/RL/RR phase a/b/c' after FL, or None: `measure` leaves them out when the feet do not step periodically."""
+    if not any(f"offset_{f}" in m for f in FEET[1:]):
+        return None
+    return "FR/RL/RR phase " + "/".join(f"{m[f'offset_{f}']:.2f}" if f"offset_{f}" in m else "-" for f in FEET[1:])
+
+
 def _reason(m: dict[str, float], s: dict[str, float]) -> str:
     dtw = f"{m['keypoint_dtw']:.3g}" if "keypoint_dtw" in m else "n/a"
-    offs = "/".join(f"{m.get(f'offset_{f}', float('nan')):.2f}" for f in FEET[1:])
-    return (f"gait {s['gait']:.0f} (FR/RL/RR phase {offs} vs target, mean error {m['phase_error']:.3f} cycles; "
+    offs = _offsets(m)
+    phase = (f"{offs} vs target, mean error {m['phase_error']:.3f} cycles" if offs and m["stepping"] > 0
+             else "foot phases not measured: no periodic stepping")
+    return (f"gait {s['gait']:.0f}/100 ({phase}; "
             f"duty {m['duty']:.2f} vs {m['duty_target']:.2f}; {m['stride_hz']:.2f} Hz vs {m['stride_hz_target']:.2f} Hz); "
-            f"stability {s['stability']:.0f} (falls {m['falls']:.0f}/{m['episodes']:.0f}; height "
+            f"stability {s['stability']:.0f}/100 (falls {m['falls']:.0f}/{m['episodes']:.0f}; height "
             f"{m['height_mean']:.3f}+-{m['height_std']:.3f} m vs {m['height_target']:.2f}; roll/pitch std "
-            f"{m['roll_std']:.3f}/{m['pitch_std']:.3f} rad); similarity {s['similarity']:.0f} (speed "
+            f"{m['roll_std']:.3f}/{m['pitch_std']:.3f} rad); similarity {s['similarity']:.0f}/100 (speed "
             f"{m['forward_speed']:.2f} vs {m['speed_target']:.2f} m/s; keypoint DTW {dtw}); "
-            f"total {s['total']:.1f}")
+            f"total {s['total']:.1f}/100")
 
 
 def _advice(m: dict[str, float], s: dict[str, float], spec: GaitSpec) -> str:
@@ -156,9 +165,9 @@ def _advice(m: dict[str, float], s: dict[str, float], spec: GaitSpec) -> str:
     else:
         if m["phase_error"] > 0.08:
             target = "/".join(f"{o:.2f}" for o in spec.relative_offsets())
-            got = "/".join(f"{m.get(f'offset_{f}', float('nan')):.2f}" for f in FEET[1:])
-            change.append(f"the feet do not follow the {spec.name} pattern (FR/RL/RR phase {got} cycles after FL, "
-                          f"target {target}): strengthen the contact-timing term")
+            got = f"{_offsets(m)} cycles after FL" if _offsets(m) else "foot phases unmeasured"
+            change.append(f"the feet do not follow the {spec.name} pattern ({got}, target {target}): strengthen the "
+                          "contact-timing term")
         else:
             keep.append(f"the {spec.name} foot pattern (phase error {m['phase_error']:.2f} cycles)")
         d_err = m["duty"] - m["duty_target"]

@@ -662,6 +662,12 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
 
 # ----------------------------------------------------------------------------------- final
 
+def _warmup_s(episode_s: float) -> float:
+    """Seconds the final statistics leave out at each episode's start: 1 s, but at most half an episode
+    (a warm-up as long as the tiny preset's 1 s episodes left the gait metrics one sample)."""
+    return min(1.0, episode_s / 2)
+
+
 def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     from maroesl_jax.env import go2
     from maroesl_jax.ppo import evaluate, qpos_from_trajectory
@@ -676,7 +682,8 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
                  "(compiling the rollout first)"):
         report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
-                                    episode_s=cfg.final_episode_s, return_trajectory=True)
+                                    episode_s=cfg.final_episode_s, warmup_s=_warmup_s(cfg.final_episode_s),
+                                    return_trajectory=True)
     dt = float(run.eval_env.params.ctrl_dt)
     # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
     # episode, as much of it as final_episode_s holds: no second rollout program to compile.
@@ -730,6 +737,7 @@ def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
     from maroesl_jax.evaluation import sim2sim as S
 
     cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed)
+    cfg = dataclasses.replace(cfg, warmup_s=_warmup_s(cfg.episode_s))
     try:
         _, policy_fn, _ = S.load_policy_any(str(policy_dir))
         with waiting(f"[sim2sim] the final policy in CPU MuJoCo (full collisions): {cfg.n_episodes} x "

@@ -15,8 +15,10 @@ from pathlib import Path
 
 from maroesl_jax.fileio import read_jsonl
 from maroesl_jax.pipeline.rundir import atomic_write_text
+from maroesl_jax.progress import count
 
 MAX_INLINE_VIDEO = 24 * 2**20
+SCORE = "judge score (0-100)"
 PHASES = (("analyze", "video analysis"), ("phase1", "phase 1: PPO candidates + dataset"),
           ("phase2", "phase 2: relabel + IQL candidates"), ("phase3", "phase 3: PPO fine-tune + final pick"),
           ("sds", "SDS loop: PPO for every candidate"), ("final", "final evaluation"))
@@ -29,9 +31,15 @@ def _img(path: Path, alt: str, width: str = "100%") -> str:
     return f"<img alt='{html.escape(alt)}' style='max-width:{width}' src='data:image/png;base64,{data}'/>"
 
 
-def _video(path: Path) -> str:
+def _video(path: Path, render_on: bool | None, note: str | None) -> str:
     if not path.exists():
-        return "<p class='missing'>(no rollout video: rendering was off or no OpenGL backend was found)</p>"
+        if render_on is False:
+            why = "rendering is off in this run's settings (render=false; the tiny preset turns it off)"
+        elif isinstance(note, str) and note.startswith("not rendered"):
+            why = f"rendering failed ({note.removeprefix('not rendered: ')})"
+        else:
+            why = "the final evaluation has not run yet" if note is None else "final/rollout.mp4 is missing"
+        return f"<p class='missing'>(no rollout video: {html.escape(why)})</p>"
     if path.stat().st_size > MAX_INLINE_VIDEO:
         return f"<p><a href='final/{html.escape(path.name)}'>rollout video</a> (too large to inline)</p>"
     data = base64.b64encode(path.read_bytes()).decode()
@@ -48,6 +56,59 @@ def _fmt(x, nd: int = 3) -> str:
     if isinstance(x, float):
         return f"{x:.{nd}f}"
     return html.escape(str(x))
+
+
+def _value(v) -> str:
+    """A small table cell: lists joined, floats rounded, nested dicts as key=value."""
+    if isinstance(v, dict):
+        return ", ".join(f"{html.escape(str(k))}={_value(x)}" for k, x in v.items())
+    if isinstance(v, (list, tuple)):
+        return " / ".join(_value(x) for x in v)
+    return _fmt(v)
+
+
+def _kv_table(d: dict, labels: dict | None = None) -> str:
+    labels = labels or {}
+    rows = "".join(f"<tr><td>{html.escape(labels.get(k, str(k)))}</td><td>{_value(v)}</td></tr>" for k, v in d.items())
+    return f"<table>{rows}</table>"
+
+
+SPEC_LABELS = {"name": "gait", "offsets": "foot phase offsets FL / FR / RL / RR (cycles)", "duty": "duty factor",
+               "stride_hz": "stride frequency (Hz)", "forward_speed": "forward speed (m/s)",
+               "base_height": "trunk height (m)", "foot_clearance": "foot clearance in swing (m)"}
+
+
+def _summary_html(root: Path, run: dict, analysis: dict, final: dict | None, summary: dict,
+                  times: dict[str, float]) -> str:
+    """The page's opening: what was learned, how it held up, what it cost, where the policy came from."""
+    cpu = _json(root / "final" / "sim2sim.json") or {}
+    video_gait = (analysis.get("gait_spec") or {}).get("name")
+    rows = []
+    if final:
+        got = (final.get("gait") or {}).get("majority_class")
+        same = "the same" if got == video_gait else "different"
+        rows.append(("gait", f"learned {_fmt(got)} (majority over the final episodes), video {_fmt(video_gait)} "
+                             f"(read with confidence {_fmt(analysis.get('gait_confidence'), 2)}): {same}"))
+        rows.append(("falls in MJX", f"{final['falls']} in {final['episodes']} episodes of {final['episode_s']:g} s "
+                                     "(training model, nominal physics)"))
+    else:
+        rows.append(("gait", f"video {_fmt(video_gait)}; no final policy yet"))
+    if "falls" in cpu:
+        rows.append(("falls in CPU MuJoCo", f"{cpu['falls']} in {cpu['episodes']} episodes of {cpu['episode_s']:g} s "
+                                            "(full collisions, training randomization and pushes)"))
+    elif cpu.get("error"):
+        rows.append(("falls in CPU MuJoCo", "not measured: the check failed (see sim-to-sim below)"))
+    else:
+        rows.append(("falls in CPU MuJoCo", "not measured in this run"))
+    if times:
+        per_phase = ", ".join(f"{label} {times[k] / 60:.2f}" for k, label in PHASES if k in times)
+        rows.append(("minutes per phase", f"{per_phase}; total {sum(times.values()) / 60:.2f}"))
+    if summary:
+        origin = summary.get("final_policy_from") or summary.get("mode")
+        rows.append(("final policy", f"from {_fmt(origin)}, candidate {_fmt(summary.get('candidate'))}: "
+                                     f"{_fmt(summary.get('final_pick_note') or 'the best judged candidate')}"))
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
+    return f"<h2>Summary</h2><table class='summary'>{body}</table>"
 
 
 def phase_of(stage: str) -> str:
@@ -99,7 +160,7 @@ def _rounds_html(root: Path) -> str:
         title = rdir.relative_to(root).as_posix()
         judge = f" (judge: {html.escape(ranking['judge'])})" if ranking else " (not judged yet)"
         parts.append(f"<h3>{html.escape(title)}{judge}</h3><table><tr><th>candidate</th><th>origin</th>"
-                     f"<th>compile</th><th>score</th><th>reason</th></tr>{''.join(rows)}</table>"
+                     f"<th>compile</th><th>{SCORE}</th><th>reason</th></tr>{''.join(rows)}</table>"
                      + _phase2_pick_html(_json(root / "stages" / f"{rdir.parent.name}_{rdir.name}_iql.json", {})))
     return "".join(parts) or "<p>No candidates yet.</p>"
 
@@ -128,8 +189,14 @@ def _curve_rows(metrics_path: Path, cols: tuple[str, ...], n_rows: int = 6) -> s
     if not recs:
         return ""
     picks = sorted({round(i * (len(recs) - 1) / max(n_rows - 1, 1)) for i in range(n_rows)})
+
+    def cell(rec: dict, col: str) -> str:
+        if col == "falls":  # a count of the episodes that ended, not a rate of a handful
+            return f"{_fmt(rec.get('falls'), 0)} / {_fmt(rec.get('episodes'), 0)}"
+        return _fmt(rec.get(col))
+
     return "".join(f"<tr><td>{int(recs[i].get('iteration') or 0)}</td>"
-                   + "".join(f"<td>{_fmt(recs[i].get(c))}</td>" for c in cols) + "</tr>" for i in picks)
+                   + "".join(f"<td>{cell(recs[i], c)}</td>" for c in cols) + "</tr>" for i in picks)
 
 
 def _handoff_text(tune: dict) -> str:
@@ -149,11 +216,12 @@ def _phase3_html(root: Path) -> str:
         return ""
     parts = [f"<h3>phase 3: PPO fine-tune of {html.escape(str(tune.get('candidate')))} "
              f"(the best {html.escape(str(tune.get('from_phase', '?')).replace('phase', 'phase-'))} candidate)</h3>"
-             f"<p>{tune.get('iterations', '?')} iterations, {_fmt((tune.get('env_steps') or 0) / 1e6, 1)}M env steps, "
+             f"<p>{tune.get('iterations', '?')} iterations, {count(tune.get('env_steps') or 0)} env steps, "
              "warm-started from that candidate's policy and trained under its reward."
              + _handoff_text(tune) + "</p>"]
     anchor = ((_json(root / "run.json", {}).get("config") or {}).get("finetune") or {}).get("anchor", "none")
-    cols = {"step_reward": "step reward", "episode_return": "episode return", "fall_rate": "fall rate",
+    cols = {"step_reward": "step reward", "episode_return": "episode return",
+            "falls": "falls / episodes ended in the iteration (training: sampled actions, randomization, pushes)",
             "action_std": "action std", **({"anchor_loss": ANCHOR_LABELS[anchor]} if anchor in ANCHOR_LABELS else {})}
     rows = _curve_rows(root / "phase3" / "ppo" / "metrics" / "candidate_0.jsonl", tuple(cols))
     if rows:
@@ -169,7 +237,7 @@ def _phase3_html(root: Path) -> str:
             f"<td>{_fmt(evals.get(cid, {}).get('forward_speed'), 2)}</td><td>{html.escape(reason)}</td></tr>"
             for cid, score, reason in zip(ranking["candidate_ids"], ranking["scores"], ranking["reasons"]))
         parts.append(f"<h3>final pick (judge: {html.escape(ranking.get('judge', '?'))})</h3><table><tr><th>policy</th>"
-                     f"<th>score</th><th>falls / episodes</th><th>speed (m/s)</th><th>reason</th></tr>{body}</table>"
+                     f"<th>{SCORE}</th><th>falls / episodes</th><th>speed (m/s)</th><th>reason</th></tr>{body}</table>"
                      f"<p>{html.escape(pick.get('note', ''))}</p>")
     return "".join(parts)
 
@@ -234,14 +302,16 @@ def render_report(root: str | Path) -> str:
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>maroesl-jax run: {html.escape(root.name)}</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}} table{{border-collapse:collapse;margin:.5em 0}}
 td,th{{border:1px solid #ccc;padding:3px 8px;vertical-align:top;font-size:14px}} pre{{font-size:12px;background:#f6f6f6;padding:6px;overflow:auto}}
-.missing{{color:#999}} h2{{border-bottom:1px solid #ddd}}</style></head><body>
+.missing{{color:#777}} h2{{border-bottom:1px solid #ddd}} .summary th{{text-align:left;background:#f3f3f3}}</style></head><body>
 <h1>maroesl-jax run: {html.escape(root.name)}</h1>
 <p>Mode: <b>{html.escape(run.get('mode', '?'))}</b>. Video: {html.escape(run.get('video', '?'))}
-(sha256 {html.escape(str(run.get('video_sha256', ''))[:12])}). Status: {status}.
-Versions: {html.escape(json.dumps(run.get('versions', {})))}</p>
+(sha256 {html.escape(str(run.get('video_sha256', ''))[:12])}). Status: {status}.</p>
+{_summary_html(root, run, analysis, final, summary, times)}
+<details><summary>versions</summary>{_kv_table(run.get('versions', {}))}</details>
 <h2>Video analysis and frame selection</h2>
 <p>Estimated gait: <b>{html.escape(str(analysis.get('gait')))}</b> (confidence {_fmt(analysis.get('gait_confidence'), 2)}),
-stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dumps(spec))}</p>
+stride {_fmt(analysis.get('stride_hz'), 2)} Hz. The gait the rewards were written for:</p>
+{_kv_table(spec, SPEC_LABELS)}
 {_img(root / 'frames' / 'selection.png', 'motion-aware vs uniform selection')}
 {_designer_frames(root, run.get('mode'))}
 <h2>Candidates per round</h2>{_rounds_html(root)}{_phase3_html(root)}
@@ -252,7 +322,7 @@ stride {_fmt(analysis.get('stride_hz'), 2)} Hz; spec used: {html.escape(json.dum
 <h3>Thigh joint positions over a stable window</h3>{_img(root / 'final' / 'thigh_joints.png', 'thigh joints')}
 <h3>Gait metrics and DTW</h3><table>{metrics_rows or '<tr><td>not evaluated yet</td></tr>'}</table>
 <h3>Sim-to-sim: the final policy in CPU MuJoCo</h3>{_sim2sim_html(root, final)}
-<h3>Rollout</h3>{_video(root / 'final' / 'rollout.mp4')}
+<h3>Rollout</h3>{_video(root / 'final' / 'rollout.mp4', (run.get('config') or {}).get('render'), (final or {}).get('video'))}
 <h2>Wall time per phase (minutes)</h2>
 <p>Sum of the stages of each phase, compiles included; a resumed stage counts its finishing attempt and the killed attempts' time up to their last checkpoint or stored evaluation.
 Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only collisions, no
