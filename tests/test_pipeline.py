@@ -616,3 +616,20 @@ def test_run_dirs_of_earlier_versions_stay_resumable():
     # The refusal names what changed, so the user can tell a typo from an intended change.
     assert sorted(config_differences(old, new, new)) == [f"design.phase2_rounds: {n + 1} -> {n}",
                                                      "phase1.gone: 3 -> (no longer a setting)"]
+
+
+@pytest.mark.slow
+def test_the_report_of_a_tiny_run_renders_in_a_browser(full_run, tmp_path):
+    import report_browser
+
+    browser = report_browser.chromium()
+    if browser is None:
+        pytest.skip("no chromium on this machine (the Debian package `chromium`; .ci/run installs it)")
+    out, _ = full_run
+    found = report_browser.inspect(browser, out / "report.html", tmp_path)
+    assert found["images"] >= 5 and found["broken"] == [], found
+    assert found["errors"] == [], found
+    assert found["sections"][:3] == ["Summary", "Video analysis and frame selection", "Candidates per round"]
+    assert {"Final policy", "Wall time per phase (minutes)"} <= set(found["sections"])
+    png = report_browser.screenshot(browser, out / "report.html", tmp_path / "report.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

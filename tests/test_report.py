@@ -47,7 +47,7 @@ def test_report_opens_with_a_summary_and_labels_its_numbers(tmp_path):
     assert "0 in 2 episodes of 1 s (training model" in summary and "1 in 2 episodes of 1 s (full collisions" in summary
     assert ("video analysis 0.50, phase 1: PPO candidates + dataset 2.00, phase 3: PPO fine-tune + final pick 1.50, "
             "final evaluation 1.00; total 5.00") in summary
-    assert "from phase1, candidate p1r0-c01: the fine-tune judged lower" in summary
+    assert "from phase 1 (PPO), candidate p1r0-c01: the fine-tune judged lower" in summary
     assert "judge score (0-100)" in page and "nan" not in page.lower().replace("nano", "")
     # Training falls are counts of the episodes that ended, not a rate of 1.000 from one episode.
     assert "<td>1 / 1</td>" in page and "<td>3 / 4</td>" in page and "fall rate" not in page

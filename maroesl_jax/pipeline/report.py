@@ -105,6 +105,7 @@ def _summary_html(root: Path, run: dict, analysis: dict, final: dict | None, sum
         rows.append(("minutes per phase", f"{per_phase}; total {sum(times.values()) / 60:.2f}"))
     if summary:
         origin = summary.get("final_policy_from") or summary.get("mode")
+        origin = {"phase1": "phase 1 (PPO)", "phase3": "phase 3 (the fine-tune)", "sds": "the SDS loop"}.get(origin, origin)
         rows.append(("final policy", f"from {_fmt(origin)}, candidate {_fmt(summary.get('candidate'))}: "
                                      f"{_fmt(summary.get('final_pick_note') or 'the best judged candidate')}"))
     body = "".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
