@@ -18,7 +18,7 @@ import threading
 import time
 from typing import TextIO
 
-HEARTBEAT_S = 5.0
+HEARTBEAT_S = 4.0
 """How often a wait written to a log says it is still going (a terminal's live line ticks every second)."""
 QUIET_S = 3.0
 """Waits shorter than this end without a 'done' line."""

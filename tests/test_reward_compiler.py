@@ -199,8 +199,9 @@ def test_cli_check_reward_and_reward_doc(tmp_path, capsys):
     bad = tmp_path / "bad.py"
     bad.write_text("import os\ndef compute_reward(s):\n    return s.base_height, {}\n")
     assert main(["check-reward", str(good)]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert "tracking" in out and "upright" in out
+    assert err.startswith("checking the reward: validating its code, then a first run in a sandboxed worker...")
     assert main(["check-reward", str(bad)]) == 1
     assert "imports are not allowed" in capsys.readouterr().err
     assert main(["check-reward", str(tmp_path / "missing.py")]) == 2

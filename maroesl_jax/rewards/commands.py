@@ -14,6 +14,7 @@ def _read_source(path: str) -> str:
 
 
 def check_reward(args: argparse.Namespace) -> int:
+    from maroesl_jax.progress import waiting
     from maroesl_jax.rewards.compiler import RewardCompileError, compile_reward
 
     try:
@@ -22,7 +23,8 @@ def check_reward(args: argparse.Namespace) -> int:
         print(f"cannot read reward file {args.file!r}: {e.strerror or e}", file=sys.stderr)
         return 2
     try:
-        fn = compile_reward(source, timeout_s=args.timeout)
+        with waiting("checking the reward: validating its code, then a first run in a sandboxed worker"):
+            fn = compile_reward(source, timeout_s=args.timeout)
     except RewardCompileError as e:
         print(str(e), file=sys.stderr)
         return 1
