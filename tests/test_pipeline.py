@@ -124,7 +124,8 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # Phase 3 shows where the fine-tune started, its training and the judge's final comparison.
     assert (f"phase 3: PPO fine-tune of {tuned.removeprefix('finetuned-')} (the best "
             f"{summary['finetune_from'].replace('phase', 'phase-')} candidate)") in html
-    assert "<th>fall rate</th>" in html and "final pick (judge: offline)" in html
+    assert "<th>falls / episodes ended in the iteration" in html and "final pick (judge: offline)" in html
+    assert "<h2>Summary</h2>" in html and "nan/nan" not in html and "judge score (0-100)" in html
     assert "capped at the phase-1 best policy&#x27;s" in html
     assert ("anchor loss" in html) == (run["config"]["finetune"]["anchor"] != "none")
     assert f"<td>{tuned}</td>" in html and f"<td>{start}</td>" in html
@@ -271,6 +272,37 @@ def test_unknown_setting_is_a_clear_error(tmp_path):
     res = _cli(["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.nume=3"])
     assert res.returncode == 2
     assert "unknown key config.phase1.nume" in res.stderr and "num_envs" in res.stderr
+
+
+def test_a_fraction_for_an_integer_setting_is_refused_up_front(tmp_path):
+    res = _cli(["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.num_envs=2.5"])
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "config.phase1.num_envs: expected an integer, got 2.5" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "run").exists()
+    from maroesl_jax.pipeline.config import resolve_config
+
+    assert resolve_config("tiny", sets=["phase1.num_envs=1e1"]).phase1.num_envs == 10  # JSON's 1e1 is whole
+    for bad in ("phase1.devices=1.5", "iql.batch_size=true"):
+        with pytest.raises(ValueError, match="expected an integer"):
+            resolve_config("tiny", sets=[bad])
+
+
+def test_a_run_dir_that_never_trained_takes_new_settings(trot_clip, tmp_path):
+    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.rundir import RunDir, RunDirError
+
+    rd = RunDir(tmp_path / "run")
+    first, second = (resolve_config("tiny", sets=[f"phase1.num_envs={n}"]) for n in (4, 8))
+    L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+    rd.run_stage("analyze", lambda: {}, log=lambda m: None)
+    rd.run_stage("phase1_round0_design", lambda: {}, log=lambda m: None)
+    L._init_run_dir(rd, trot_clip, second, "maroesl", None, "")  # crashed in training: not pinned
+    assert rd.read_json("run.json")["config"]["phase1"]["num_envs"] == 8
+    assert not rd.stage_done("analyze")  # redone under the new settings
+    rd.saved("ppo_checkpoint", iteration=2)  # trained work exists now: the settings are pinned
+    with pytest.raises(RunDirError, match="phase1.num_envs: 8 -> 4"):
+        L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
 
 
 def test_a_setting_of_the_wrong_type_names_the_setting():
@@ -598,3 +630,20 @@ def test_run_dirs_of_earlier_versions_stay_resumable():
     # The refusal names what changed, so the user can tell a typo from an intended change.
     assert sorted(config_differences(old, new, new)) == [f"design.phase2_rounds: {n + 1} -> {n}",
                                                      "phase1.gone: 3 -> (no longer a setting)"]
+
+
+@pytest.mark.slow
+def test_the_report_of_a_tiny_run_renders_in_a_browser(full_run, tmp_path):
+    import report_browser
+
+    browser = report_browser.chromium()
+    if browser is None:
+        pytest.skip("no chromium on this machine (the Debian package `chromium`; .ci/run installs it)")
+    out, _ = full_run
+    found = report_browser.inspect(browser, out / "report.html", tmp_path)
+    assert found["images"] >= 5 and found["broken"] == [], found
+    assert found["errors"] == [], found
+    assert found["sections"][:3] == ["Summary", "Video analysis and frame selection", "Candidates per round"]
+    assert {"Final policy", "Wall time per phase (minutes)"} <= set(found["sections"])
+    png = report_browser.screenshot(browser, out / "report.html", tmp_path / "report.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -34,10 +34,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.fileio import atomic_savez
+from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
+from maroesl_jax.progress import waiting
 
 NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
 
@@ -112,23 +113,37 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
     record = rd.read_json("run.json")
     wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, task_hint=task_hint,
                   config=config_to_dict(cfg))
-    started = any(rd.root.joinpath("stages").glob("*.json"))
-    if record is not None and started:
+    if record is not None:
         for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
             if k == "config":
                 changed = config_differences(record.get(k), wanted[k], config_to_dict(preset(cfg.preset)))
             else:
                 changed = [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"]
-            if changed:
+            if changed and _holds_trained_work(rd):
                 more = f" and {len(changed) - 5} more" if len(changed) > 5 else ""
                 raise RunDirError(
                     f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
                     f"({'; '.join(changed[:5])}{more}); resume it with the same "
                     f"arguments, or pass a new --out directory for the changed run")
-        return
+            if changed:  # nothing trained yet (e.g. a crash in the first training stage): start over, unpinned
+                _say(f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
+                     f"again with the new arguments ({'; '.join(changed[:3])})")
+                for marker in rd.root.joinpath("stages").glob("*.json"):
+                    marker.unlink()
+                break
+        else:
+            return
     rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
                                    versions=_versions()))
     rd.write_json("config.json", config_to_dict(cfg))
+
+
+def _holds_trained_work(rd: RunDir) -> bool:
+    """A finished stage beyond the video analysis and reward design, or a saved checkpoint or evaluation."""
+    stages = [p.stem for p in rd.root.joinpath("stages").glob("*.json")]
+    if any(s != "analyze" and not s.endswith("_design") for s in stages):
+        return True
+    return any(rec.get("event") == "saved" for rec in read_jsonl(rd.root / "events.jsonl"))
 
 
 def config_differences(old, new, default=None, prefix: str = "") -> list[str]:
@@ -180,11 +195,11 @@ def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | Non
 def _stage_analyze(run: Run) -> dict:
     from maroesl_jax.video import analysis as va
     from maroesl_jax.video import grid as vgrid
-    from maroesl_jax.video import io as vio
     from maroesl_jax.video.selection import SDS_NUM_FRAMES, uniform_indices
 
-    clip = va.read_clip(run.video)
-    result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
+    with waiting(f"[analyze] reading {run.video.name}, scoring its motion (optical flow) and estimating the gait"):
+        clip = va.read_clip(run.video)
+        result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
     scores = np.asarray(result.motion_scores, dtype=np.float64)
     if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
         raise PipelineError(f"{run.video}: the video shows no motion (largest mean optical flow "
@@ -244,7 +259,8 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
     from maroesl_jax.design.types import save_candidates
     from maroesl_jax.rewards import RewardCompileError, compile_reward
 
-    cands = run.designer.propose(run.ctx, k)
+    with waiting(f"[design] asking the designer for {k} reward candidates"):
+        cands = run.designer.propose(run.ctx, k)
     base = _candidate_dir(phase, r)
     # Candidate ids are per phase/round so that files never collide across rounds.
     short = {"phase1": "p1", "phase2": "p2", "sds": "sds"}[phase]
@@ -258,9 +274,11 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
         reference = None
         if error is None:
             try:
-                fn = compile_reward(c.source)
-                components = list(fn.component_names)
-                reference = _reference_check(fn, _spec_of(run, c), run.demo.spec)
+                with waiting(f"[design] {c.id}: compiling the reward (sandboxed) and scoring it on kinematic "
+                             "reference gaits"):
+                    fn = compile_reward(c.source)
+                    components = list(fn.component_names)
+                    reference = _reference_check(fn, _spec_of(run, c), run.demo.spec)
             except RewardCompileError as e:
                 error = f"compile error: {e}"
         checked.append(dataclasses.replace(c, error=error))
@@ -437,9 +455,12 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
         rel = f"{rel_dir}/eval/{c.id}"
         if not run.rd.path(rel + ".json").exists():
             t0 = time.perf_counter()
-            out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec, candidate_ids=[c.id],
-                                    cfg=run.cfg.eval, task=go2.task_from_gait(_spec_of(run, c)),
-                                    out_dir=str(run.rd.path(rel_dir, "eval")))
+            with waiting(f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
+                         "for the judge (the first one compiles)"):
+                out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec,
+                                        candidate_ids=[c.id], cfg=run.cfg.eval,
+                                        task=go2.task_from_gait(_spec_of(run, c)),
+                                        out_dir=str(run.rd.path(rel_dir, "eval")))
             _save_eval(run, rel, out.candidates[0])
             run.rd.saved("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
                          falls=out.candidates[0].falls, gait_match=out.candidates[0].gait_match)
@@ -643,6 +664,12 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
 
 # ----------------------------------------------------------------------------------- final
 
+def _warmup_s(episode_s: float) -> float:
+    """Seconds the final statistics leave out at each episode's start: 1 s, but at most half an episode
+    (a warm-up as long as the tiny preset's 1 s episodes left the gait metrics one sample)."""
+    return min(1.0, episode_s / 2)
+
+
 def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     from maroesl_jax.env import go2
     from maroesl_jax.ppo import evaluate, qpos_from_trajectory
@@ -654,8 +681,11 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     task = go2.task_from_gait(_spec_of(run, cand))
     cfg = run.cfg
     key = run.subkey("final")
-    report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
-                                episode_s=cfg.final_episode_s, return_trajectory=True)
+    with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
+                 "(compiling the rollout first)"):
+        report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
+                                    episode_s=cfg.final_episode_s, warmup_s=_warmup_s(cfg.final_episode_s),
+                                    return_trajectory=True)
     dt = float(run.eval_env.params.ctrl_dt)
     # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
     # episode, as much of it as final_episode_s holds: no second rollout program to compile.
@@ -689,7 +719,8 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
             from maroesl_jax.env.render import render_rollout
 
             n = int(round(cfg.video_seconds / dt))
-            render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
+            with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
+                render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
             extras["video"] = "final/rollout.mp4"
         except Exception as e:  # noqa: BLE001 - no GL on this host
             extras["video"] = f"not rendered: {e}"
@@ -708,9 +739,12 @@ def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
     from maroesl_jax.evaluation import sim2sim as S
 
     cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed)
+    cfg = dataclasses.replace(cfg, warmup_s=_warmup_s(cfg.episode_s))
     try:
         _, policy_fn, _ = S.load_policy_any(str(policy_dir))
-        arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
+        with waiting(f"[sim2sim] the final policy in CPU MuJoCo (full collisions): {cfg.n_episodes} x "
+                     f"{cfg.episode_s:g} s"):
+            arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
     except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
         out = dict(simulator="cpu_mujoco", error=f"{type(e).__name__}: {e}",
                    hint=f"experiments/sim_to_sim.py {policy_dir} runs it alone; delete "
@@ -759,16 +793,17 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
         raise VideoNotFoundError(video, "no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
                                         "clips with `maroesl demo-clips --out demos`")
     gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
-    rd = RunDir(out)
+    rd = RunDir(writable_dir(out))
     _init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
     run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
               key=jax.random.PRNGKey(cfg.seed))
     run.stage("analyze", lambda: _stage_analyze(run))
     run.analysis = _analysis_view(rd)
-    run.env = go2.make_env(params)
-    # Judge and final rollouts: the training model (feet-only collisions) without randomization;
-    # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
-    run.eval_env = go2.make_env(no_randomization(params))
+    with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
+        run.env = go2.make_env(params)
+        # Judge and final rollouts: the training model (feet-only collisions) without randomization;
+        # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
+        run.eval_env = go2.make_env(no_randomization(params))
     run.designer, run.judge = make_roles(vlm, run_dir=str(rd.path("design")), seed=cfg.seed,
                                          vlm_designer=cfg.design.designer == "vlm",
                                          vlm_judge=cfg.design.judge == "vlm")

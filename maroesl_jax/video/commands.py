@@ -60,13 +60,13 @@ def register(subparsers) -> None:
         description="Render side-view clips of the Go2 playing kinematic reference gaits, each "
                     "with a JSON ground truth (gait spec, contacts, swing phases, 2D keypoints).")
     d.add_argument("--out", required=True, help="output directory")
-    d.add_argument("--gaits", default="trot,pace,bound,pronk", help="comma-separated gaits")
-    d.add_argument("--seconds", type=float, default=5.0)
-    d.add_argument("--fps", type=float, default=30.0)
+    d.add_argument("--gaits", default="trot,pace,bound,pronk", help="comma-separated gaits (default %(default)s)")
+    d.add_argument("--seconds", type=float, default=5.0, help="clip length, s (default %(default)s)")
+    d.add_argument("--fps", type=float, default=30.0, help="frames per second (default %(default)s)")
     d.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
-    d.add_argument("--pan", action="store_true", help="pan the camera to follow the robot")
-    d.add_argument("--noise", type=float, default=2.0, help="Gaussian pixel noise (0-255 units)")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--pan", action="store_true", help="pan the camera to follow the robot (default: static)")
+    d.add_argument("--noise", type=float, default=2.0, help="Gaussian pixel noise, 0-255 units (default %(default)s)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the noise and backdrop (default %(default)s)")
     d.set_defaults(handler=run_demo_clips)
 
 
@@ -84,21 +84,26 @@ def run_analyze(args) -> int:
     except (vio.VideoError, ValueError) as e:
         print(f"maroesl analyze: {e}", file=sys.stderr)
         return 2
-    if args.grid:
-        grid.save_png(args.grid, grid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
-    if args.sds_grid:
-        sds = selection.uniform_indices(clip.n_frames, min(selection.SDS_NUM_FRAMES, clip.n_frames))
-        grid.save_png(args.sds_grid, grid.make_grid(clip.frames, sds, fps=clip.fps))
-    if args.json:
-        print(json.dumps(result.to_json_dict()))
-        return 0
-    figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
     from maroesl_jax.video.figure import gait_figure
 
-    img = grid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
-                                 result.frames_uniform, result.selection_reasons, fps=clip.fps,
-                                 title=f"{Path(args.video).name}: motion score and selected frames")
-    grid.save_png(figure, np.vstack([gait_figure(clip.frames, result, diag), img]))
+    try:  # output paths: a message, not a traceback
+        if args.grid:
+            grid.save_png(args.grid, grid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
+        if args.sds_grid:
+            sds = selection.uniform_indices(clip.n_frames, min(selection.SDS_NUM_FRAMES, clip.n_frames))
+            grid.save_png(args.sds_grid, grid.make_grid(clip.frames, sds, fps=clip.fps))
+        if args.json:
+            print(json.dumps(result.to_json_dict()))
+            return 0
+        figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
+        img = grid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
+                                     result.frames_uniform, result.selection_reasons, fps=clip.fps,
+                                     title=f"{Path(args.video).name}: motion score and selected frames")
+        grid.save_png(figure, np.vstack([gait_figure(clip.frames, result, diag), img]))
+    except OSError as e:
+        detail = f"could not write {e.filename}: {e.strerror}" if e.strerror else str(e)
+        print(f"maroesl analyze: {detail}; give a writable path (--figure, --grid, --sds-grid)", file=sys.stderr)
+        return 2
     print(summary_text(result))
     print(f"comparison figure: {figure}")
     if args.grid:
@@ -133,10 +138,15 @@ def summary_text(r) -> str:
 def run_demo_clips(args) -> int:
     from maroesl_jax.video import demo_clips
     from maroesl_jax.gait import canonical_gait
+    from maroesl_jax.fileio import writable_dir
+    from maroesl_jax.progress import waiting
     try:
         gaits = [canonical_gait(g) for g in args.gaits.split(",") if g.strip()]
-        out = demo_clips.write_demo_clips(args.out, gaits=gaits, seconds=args.seconds, size=args.size,
-                                          seed=args.seed, pan=args.pan, noise=args.noise, fps=args.fps)
+        writable_dir(args.out)
+        with waiting(f"rendering {len(gaits)} demo clip(s) ({', '.join(gaits)}; {args.seconds:g} s at {args.fps:g} fps, "
+                     f"{args.size[0]}x{args.size[1]}) into {args.out}"):
+            out = demo_clips.write_demo_clips(args.out, gaits=gaits, seconds=args.seconds, size=args.size,
+                                              seed=args.seed, pan=args.pan, noise=args.noise, fps=args.fps)
     except (ValueError, RuntimeError) as e:
         print(f"maroesl demo-clips: {e}", file=sys.stderr)
         return 2
