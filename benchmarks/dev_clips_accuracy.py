@@ -1,10 +1,12 @@
 """Gait class and stride of `maroesl analyze` on the third-party dev clips against their truth.
 
-  python benchmarks/dev_clips_accuracy.py [--clips ../shared/dev_clips] [--json OUT.json]
+  python benchmarks/dev_clips_accuracy.py [--clips ../shared/dev_clips] [--json OUT.json] [--timing]
 
 Truth: tests/data/dev_clips_truth.json (annotated by frame stepping; stride_hz on the file's own
 time base). Prints one line per clip, the confusion matrix, the stride error and the confidence
 calibration (how often a class said with confidence c is right), and the time of each analysis.
+--timing also times `analyze` on 10 s of 1080p video (a dev clip scaled up and looped: the cost
+depends on pixels and frames, not on what they show).
 """
 
 from __future__ import annotations
@@ -65,13 +67,42 @@ def report(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def time_1080p(clip_dir: Path, seconds: float = 10.0) -> dict:
+    import tempfile
+
+    import cv2
+
+    src = cv2.VideoCapture(str(clip_dir / "go1_isaac_trot.mp4"))
+    fps = src.get(cv2.CAP_PROP_FPS) or 30.0
+    frames = []
+    while True:
+        ok, f = src.read()
+        if not ok:
+            break
+        frames.append(f)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "clip_1080p.mp4"
+        out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (1920, 1080))
+        for k in range(int(seconds * fps)):
+            out.write(cv2.resize(frames[k % len(frames)], (1920, 1080), interpolation=cv2.INTER_CUBIC))
+        out.release()
+        t0 = time.perf_counter()
+        a = analysis.analyze_video(path)
+        wall = time.perf_counter() - t0
+    return dict(seconds_of_video=seconds, fps=round(fps, 3), size="1920x1080", analyze_s=round(wall, 2),
+                gait=a.gait, stride=round(a.stride_hz, 3))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--clips", default=str(ROOT.parent / "shared" / "dev_clips"))
     p.add_argument("--json", default=None)
+    p.add_argument("--timing", action="store_true", help="also time analyze on 10 s of 1080p video")
     args = p.parse_args()
     rows = run(Path(args.clips))
     print(report(rows))
+    if args.timing:
+        print("1080p timing:", json.dumps(time_1080p(Path(args.clips))))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
 
