@@ -1,7 +1,8 @@
 """Sim-to-sim: run a policy trained in MJX (feet-only collisions, soft solver) in CPU MuJoCo on
 the full-collision Go2 with a stricter solver, and summarize both the same way.
 
-    report = run_cpu(policy_fn, env_params, spec, Sim2SimConfig())     # CPU MuJoCo
+    report = run_cpu(policy_fn, env_params, spec, Sim2SimConfig())     # CPU MuJoCo, our full model
+    report = run_cpu(policy_fn, env_params, spec, Sim2SimConfig(model="menagerie"))  # Menagerie's Go2
     report = run_mjx(policy, env_params, spec, Sim2SimConfig(), key)   # the training simulator
 
 The CPU loop is the deployment loop: observations, joint targets and PD torques come from
@@ -11,6 +12,10 @@ to the joint range, the PD law tau = m * (kp (q* - q) - kd qd) clipped to the to
 every physics step, pushes as velocity kicks, the gait clock advanced after the physics, and
 falls (tilt, height, body-floor contact on the full model) ending the episode with an
 auto-reset. Domain randomization draws from the same `Randomization` ranges as training.
+
+The CPU model is a `cpu_models.Plant`: our full-collision Go2 or MuJoCo Menagerie's (a model we
+did not write). The loop reads joints, writes motors and finds feet and floor by name, and
+records states in our qpos layout, so one loop and one summary serve both.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 from maroesl_jax.env import body_clearance
 from maroesl_jax.env import constants as c
 from maroesl_jax.env.go2_model import load_mj_model
+from maroesl_jax.evaluation import cpu_models
 from maroesl_jax.evaluation import policy_numpy as pn
 from maroesl_jax.gait import majority_gait
 
@@ -38,7 +44,11 @@ LAST_ACTION_LAG = 1
 class Sim2SimConfig:
     """The evaluation protocol. Defaults: 10 episodes x 20 s, CPU MuJoCo at dt 0.002 with 100
     solver iterations and an elliptic friction cone on the full-collision model, training
-    randomization (friction, masses, COM, gains, motor strength, latency) and pushes on."""
+    randomization (friction, masses, COM, gains, motor strength, latency) and pushes on.
+
+    model: the CPU model, "ours" (env/go2_model.py, `collision` decides its geoms) or
+    "menagerie" (MuJoCo Menagerie's Go2, read from model_path, $MAROESL_MENAGERIE_GO2 or
+    ../shared/reference/menagerie_go2/; `ablate` names cpu_models.ABLATIONS to apply to it)."""
 
     n_episodes: int = 10
     episode_s: float = 20.0
@@ -52,12 +62,22 @@ class Sim2SimConfig:
     pushes: bool = True
     obs_noise: bool = True
     seed: int = 0
+    model: str = "ours"
+    model_path: str | None = None
+    ablate: tuple = ()
 
     def __post_init__(self):
         if self.n_episodes < 1 or not self.episode_s > 0:
             raise ValueError(f"need n_episodes >= 1 and episode_s > 0, got {self.n_episodes}, {self.episode_s}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
+        if self.model not in CPU_MODELS:
+            raise ValueError(f"model must be one of {CPU_MODELS}, got {self.model!r}")
+        if self.ablate and self.model == "ours":
+            raise ValueError("ablate applies to model='menagerie'")
+
+
+CPU_MODELS = ("ours", "menagerie")
 
 
 # ----------------------------------------------------------------------------- observation
@@ -91,9 +111,17 @@ def _noise_scales(env_params) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- model and randomization
 
+def cpu_plant(cfg: Sim2SimConfig = Sim2SimConfig()) -> cpu_models.Plant:
+    """The CPU model the config names, on its solver settings."""
+    if cfg.model == "menagerie":
+        return cpu_models.menagerie_plant(cfg.model_path, timestep=cfg.sim_dt, iterations=cfg.iterations,
+                                          ls_iterations=cfg.ls_iterations, cone=cfg.cone, ablate=tuple(cfg.ablate))
+    return cpu_models.our_plant(cfg.collision, timestep=cfg.sim_dt, iterations=cfg.iterations,
+                                ls_iterations=cfg.ls_iterations, cone=cfg.cone)
+
+
 def cpu_model(cfg: Sim2SimConfig = Sim2SimConfig()) -> mujoco.MjModel:
-    return load_mj_model(cfg.collision, timestep=cfg.sim_dt, iterations=cfg.iterations,
-                         ls_iterations=cfg.ls_iterations, cone=cfg.cone)
+    return cpu_plant(cfg).model
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,12 +183,12 @@ class _ContactIds:
     illegal_geoms: np.ndarray  # bool per geom: base, hip and thigh bodies
 
 
-def _contact_ids(model) -> _ContactIds:
-    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+def _contact_ids(plant: cpu_models.Plant) -> _ContactIds:
+    model = plant.model
     illegal_bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
                       for n in ["base"] + [f"{leg}_thigh" for leg in c.LEGS] + [f"{leg}_hip" for leg in c.LEGS]}
     illegal = np.array([model.geom_bodyid[g] in illegal_bodies for g in range(model.ngeom)])
-    return _ContactIds(floor=floor, feet=_foot_geoms(model), illegal_geoms=illegal)
+    return _ContactIds(floor=plant.floor, feet=plant.feet, illegal_geoms=illegal)
 
 
 def foot_forces(model, data, ids: _ContactIds) -> tuple[np.ndarray, bool]:
@@ -199,36 +227,39 @@ class RolloutArrays:
 
 
 def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, gait_spec=None,
-                    cfg: Sim2SimConfig = Sim2SimConfig(), command=None, model=None) -> RolloutArrays:
-    """n_episodes slots of episode_s seconds in CPU MuJoCo; a fall auto-resets the slot."""
+                    cfg: Sim2SimConfig = Sim2SimConfig(), command=None,
+                    plant: cpu_models.Plant | None = None) -> RolloutArrays:
+    """n_episodes slots of episode_s seconds in CPU MuJoCo (cpu_plant(cfg) unless a plant is
+    given); a fall auto-resets the slot. qpos comes back in our layout, whatever the model's."""
     from maroesl_jax.env.go2 import OBS_SIZE
 
     p = env_params
     spec = control_spec(p, gait_spec, command)
     cmd = np.asarray(spec["command"]["default"], np.float64)
     hz = float(spec["gait_clock"]["hz"])
-    m = model if model is not None else cpu_model(cfg)
+    plant = plant if plant is not None else cpu_plant(cfg)
+    m = plant.model
     ratio = p.ctrl_dt / m.opt.timestep
     if abs(ratio - round(ratio)) > 1e-6:
         raise ValueError(f"ctrl_dt {p.ctrl_dt} is not a multiple of the CPU timestep {m.opt.timestep}")
     n_sub = int(round(ratio))
     d = mujoco.MjData(m)
-    ids = _contact_ids(m)
+    ids = _contact_ids(plant)
     # Feet-only CPU runs judge body-floor contact as the feet-only training env does (from poses).
     shapes = (body_clearance.body_shapes(load_mj_model("full"), target=m)
-              if cfg.collision != "full" and getattr(p, "body_floor_fall", False) else None)
-    foot_sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS]
+              if not plant.full_collision and getattr(p, "body_floor_fall", False) else None)
     nominal = _Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
     r = p.randomization if cfg.randomize else dataclasses.replace(p.randomization, enabled=False)
     noise = _noise_scales(p) if cfg.obs_noise else np.zeros(OBS_SIZE)
     rng = np.random.default_rng(cfg.seed)
     T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
     n = cfg.n_episodes
-    out = RolloutArrays(qpos=np.zeros((T, n, m.nq)), base_lin_vel=np.zeros((T, n, 3)),
+    out = RolloutArrays(qpos=np.zeros((T, n, 7 + c.NUM_JOINTS)), base_lin_vel=np.zeros((T, n, 3)),
                         contacts=np.zeros((T, n, 4), bool), foot_height=np.zeros((T, n, 4)),
                         command=np.broadcast_to(cmd, (T, n, 3)).copy(), terminated=np.zeros((T, n), bool),
                         dt=float(p.ctrl_dt))
-    jnt_lo, jnt_hi = np.asarray(m.jnt_range[1:, 0]), np.asarray(m.jnt_range[1:, 1])
+    jnt_lo, jnt_hi = plant.joint_range[:, 0], plant.joint_range[:, 1]
+    rq, rv = plant.root_q, plant.root_v
     push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1) if (r.enabled and cfg.pushes
                                                                         and r.push_interval_s > 0) else 0
     clip = p.action_clip
@@ -236,11 +267,12 @@ def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, g
     def fresh():
         dom = sample_domain(rng, r)
         apply_domain(m, nominal, dom, ids.feet)
-        mujoco.mj_resetDataKeyframe(m, d, 0)
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = plant.home_qpos
         if r.enabled:
-            d.qpos[7:] += rng.uniform(-1, 1, 12) * r.init_joint_noise
-            d.qpos[7:] = np.clip(d.qpos[7:], jnt_lo, jnt_hi)
-            d.qvel[:6] = rng.uniform(-1, 1, 6) * r.init_base_vel_noise
+            d.qpos[plant.qadr] = np.clip(d.qpos[plant.qadr] + rng.uniform(-1, 1, 12) * r.init_joint_noise,
+                                         jnt_lo, jnt_hi)
+            d.qvel[rv:rv + 6] = rng.uniform(-1, 1, 6) * r.init_base_vel_noise
         mujoco.mj_forward(m, d)
         phase = float(rng.random()) if r.enabled else 0.0
         history = [np.zeros(c.ACTION_SIZE) for _ in range(LAST_ACTION_LAG)]  # [oldest, ..., newest]
@@ -249,28 +281,28 @@ def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, g
     for slot in range(n):
         dom, phase, history, ep_step = fresh()
         for t in range(T):
-            obs = observation(spec, d.qpos, d.qvel, history[0], cmd, phase)
+            obs = observation(spec, plant.our_qpos(d.qpos), plant.our_qvel(d.qvel), history[0], cmd, phase)
             if noise.any():
                 obs = obs + noise * rng.uniform(-1.0, 1.0, obs.shape)
             action = np.clip(np.asarray(policy_fn(obs), np.float64), -clip, clip)
             applied = history[-1] if dom.latency else action
             target = np.clip(np.asarray(spec["default_joint_pos"]) + p.action_scale * applied, jnt_lo, jnt_hi)
             if push_every and ep_step > 0 and ep_step % push_every == 0:
-                d.qvel[:2] += rng.uniform(-r.push_velocity, r.push_velocity, 2)
-            pd_physics(m, d, target, p, dom, n_sub)
+                d.qvel[rv:rv + 2] += rng.uniform(-r.push_velocity, r.push_velocity, 2)
+            pd_physics(m, d, target, p, dom, n_sub, plant)
             phase = (phase + hz * p.ctrl_dt) % 1.0
             history = history[1:] + [action]
             ep_step += 1
             force, illegal = foot_forces(m, d, ids)
-            quat = d.qpos[3:7]
+            quat = d.qpos[rq + 3:rq + 7]
             grav = pn.projected_gravity(quat)
-            out.qpos[t, slot] = d.qpos
-            out.base_lin_vel[t, slot] = _rotate_inverse(quat, d.qvel[:3])
+            out.qpos[t, slot] = plant.our_qpos(d.qpos)
+            out.base_lin_vel[t, slot] = _rotate_inverse(quat, d.qvel[rv:rv + 3])
             out.contacts[t, slot] = force > p.contact_force_threshold
-            out.foot_height[t, slot] = d.site_xpos[foot_sites, 2] - c.FOOT_RADIUS
+            out.foot_height[t, slot] = cpu_models.foot_bottom(plant, d)
             finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
-            fallen = (-grav[2] < math.cos(p.max_tilt)) or (d.qpos[2] < p.min_base_height) or not finite
-            if cfg.collision == "full":
+            fallen = (-grav[2] < math.cos(p.max_tilt)) or (d.qpos[rq + 2] < p.min_base_height) or not finite
+            if plant.full_collision:
                 fallen = fallen or illegal
             elif shapes is not None:
                 fallen = fallen or bool(body_clearance.body_on_floor(shapes, d.xpos, d.xmat.reshape(-1, 3, 3)))
@@ -282,18 +314,24 @@ def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, g
     return out
 
 
-def pd_physics(model, data, target, env_params, dom: Domain = Domain(), n_substeps: int | None = None) -> np.ndarray:
+def pd_physics(model, data, target, env_params, dom: Domain = Domain(), n_substeps: int | None = None,
+               plant: cpu_models.Plant | None = None) -> np.ndarray:
     """One control step of physics: the PD law at every physics step, as env.go2._pd_physics:
     tau = motor_strength * (kp * kp_scale * (target - q) - kd * kd_scale * qd), clipped to the
-    torque limits. Returns the last torque."""
+    torque limits (ours, and the plant's own motor limits). Without a plant, joints and motors
+    are in our order (qpos[7:], qvel[6:], ctrl). Returns the last torque."""
     p = env_params
     n_sub = n_substeps or int(round(p.ctrl_dt / model.opt.timestep))
     kp, kd = p.kp * dom.kp_scale, p.kd * dom.kd_scale
     lim = np.asarray(p.torque_limits, np.float64)
+    qadr, dadr, act = ((plant.qadr, plant.dadr, plant.actuators) if plant is not None
+                       else (slice(7, None), slice(6, None), slice(None)))
+    if plant is not None:
+        lim = np.minimum(lim, plant.torque_limits)
     tau = np.zeros(c.ACTION_SIZE)
     for _ in range(n_sub):
-        tau = np.clip(dom.motor_strength * (kp * (target - data.qpos[7:]) - kd * data.qvel[6:]), -lim, lim)
-        data.ctrl[:] = tau
+        tau = np.clip(dom.motor_strength * (kp * (target - data.qpos[qadr]) - kd * data.qvel[dadr]), -lim, lim)
+        data.ctrl[act] = tau
         mujoco.mj_step(model, data)
     return tau
 
