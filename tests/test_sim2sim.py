@@ -155,3 +155,94 @@ def test_summarize_names_the_majority_gait_of_its_slots():
     rep = S.summarize(arr, "cpu_mujoco", trot)
     assert rep.gait_class == ["pace", "trot", "trot"]
     assert rep.majority_class == "trot" and rep.to_dict()["majority_class"] == "trot"
+
+
+# ----------------------------------------------------------------------------- Menagerie's Go2 (issue 26)
+
+from maroesl_jax.evaluation import cpu_models as CM  # noqa: E402
+
+
+def _menagerie_or_skip():
+    try:
+        return CM.menagerie_path()
+    except CM.ModelNotFoundError as e:
+        pytest.skip(str(e))
+
+
+def test_menagerie_plant_maps_joints_motors_and_feet_by_name():
+    _menagerie_or_skip()
+    plant = CM.menagerie_plant()
+    m = plant.model
+    names = lambda kind, ids: [mujoco.mj_id2name(m, kind, int(i)) for i in ids]  # noqa: E731
+    joint_of_qadr = {int(m.jnt_qposadr[j]): mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)}
+    assert [joint_of_qadr[int(a)] for a in plant.qadr] == list(c.JOINT_NAMES)
+    assert names(mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[plant.actuators, 0]) == list(c.JOINT_NAMES)
+    assert names(mujoco.mjtObj.mjOBJ_GEOM, plant.feet) == list(c.LEGS)
+    np.testing.assert_allclose(plant.torque_limits, c.TORQUE_LIMITS, rtol=1e-6)
+    # the start: our standing pose, the lowest foot as far above the floor as on our model
+    np.testing.assert_allclose(plant.home_qpos[plant.qadr], c.DEFAULT_JOINT_POS, atol=1e-7)
+    ours = CM.our_plant()
+    assert abs(plant.home_qpos[2] - ours.home_qpos[2]) < 1e-3
+
+
+def _reordered_xml() -> str:
+    """Our full model with the legs written RR, RL, FR, FL and the motors in reverse order."""
+    from maroesl_jax.env.go2_model import go2_xml
+
+    xml = go2_xml("full", timestep=0.002)
+    marker = '\n      <body name="'
+    start, end = xml.index(marker), xml.index("\n    </body>\n  </worldbody>")
+    legs = [marker + b for b in xml[start:end].split(marker)[1:]]
+    lines = xml[end:].split("\n")
+    motors = [i for i, line in enumerate(lines) if "<motor " in line]
+    for i, line in zip(motors, [lines[i] for i in motors][::-1]):
+        lines[i] = line
+    return xml[:start] + "".join(legs[::-1]) + "\n".join(lines)
+
+
+def test_plant_reorders_a_model_whose_joints_and_motors_are_listed_differently():
+    """Name mapping, not index: the same robot written in another order moves the same way."""
+    m = mujoco.MjModel.from_xml_string(_reordered_xml())
+    plant = CM.plant_from_model(m, "reordered", "test", home_qpos=None)
+    assert list(plant.qadr) == [16, 17, 18, 13, 14, 15, 10, 11, 12, 7, 8, 9]
+    assert list(plant.actuators) == list(range(11, -1, -1))
+    ours = CM.our_plant("full")
+    np.testing.assert_allclose(plant.our_qpos(plant.home_qpos), ours.home_qpos, atol=1e-6)
+    cfg = S.Sim2SimConfig(n_episodes=1, episode_s=0.5, randomize=False, obs_noise=False)
+    runs = []
+    for pl in (ours, plant):
+        rng = np.random.default_rng(0)
+        runs.append(S.run_cpu_rollout(lambda obs: rng.uniform(-1, 1, 12), EnvParams(), None, cfg, plant=pl))
+    np.testing.assert_allclose(runs[1].qpos, runs[0].qpos, atol=1e-4)
+    assert np.abs(runs[0].qpos[-1, 0, 7:] - ours.home_qpos[7:]).max() > 0.05, "the actions should move the joints"
+
+
+def test_menagerie_stands_under_our_pd_for_5_s():
+    """The harness on a model we did not write: zero action holds the standing pose."""
+    _menagerie_or_skip()
+    cfg = S.Sim2SimConfig(n_episodes=1, episode_s=5.0, randomize=False, obs_noise=False, model="menagerie")
+    rep, arr = S.run_cpu(lambda obs: np.zeros(12), EnvParams(), None, cfg)
+    assert rep.falls == 0 and arr.contacts[50:].all()
+    assert 0.22 < arr.qpos[-1, 0, 2] < 0.28 and abs(rep.mean_forward_speed) < 0.05
+    # same masses, joint dynamics and feet as our full model: it settles into the same crouch
+    _, ours = S.run_cpu(lambda obs: np.zeros(12), EnvParams(), None, dataclasses.replace(cfg, model="ours"))
+    np.testing.assert_allclose(arr.qpos[-1, 0], ours.qpos[-1, 0], atol=1e-3)
+
+
+def test_missing_menagerie_model_names_the_path_and_how_to_pass_one(tmp_path, monkeypatch):
+    monkeypatch.delenv(CM.MENAGERIE_ENV, raising=False)
+    with pytest.raises(CM.ModelNotFoundError, match="--target-model PATH"):
+        CM.menagerie_path(str(tmp_path / "nowhere"))
+    monkeypatch.setenv(CM.MENAGERIE_ENV, str(tmp_path))
+    with pytest.raises(CM.ModelNotFoundError, match=str(tmp_path)):
+        CM.menagerie_path()
+
+
+def test_ablations_edit_a_copy():
+    _menagerie_or_skip()
+    plant = CM.menagerie_plant()
+    ab = CM.ablated(plant, ("no_frictionloss", "feet_condim3"))
+    assert (ab.model.dof_frictionloss[ab.dadr] == 0).all() and (ab.model.geom_condim[ab.feet] == 3).all()
+    assert (plant.model.dof_frictionloss[plant.dadr] == 0.2).all() and (plant.model.geom_condim[plant.feet] == 6).all()
+    with pytest.raises(ValueError, match="unknown ablation"):
+        CM.ablated(plant, ("no_gravity",))
