@@ -246,3 +246,31 @@ def test_ablations_edit_a_copy():
     assert (plant.model.dof_frictionloss[plant.dadr] == 0.2).all() and (plant.model.geom_condim[plant.feet] == 6).all()
     with pytest.raises(ValueError, match="unknown ablation"):
         CM.ablated(plant, ("no_gravity",))
+
+
+def _untrained_policy(path):
+    from maroesl_jax.ppo.checkpoint import save_policy
+    from maroesl_jax.ppo.networks import NetworkConfig, make_policy
+
+    pol = make_policy(NetworkConfig(actor_hidden=(32,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12)
+    save_policy(str(path), pol)
+    return str(path)
+
+
+def _script(*args, env=None):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **(env or {}))
+    return subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "sim_to_sim.py"), *args],
+                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+
+
+def test_sim_to_sim_script_runs_both_cpu_models_or_says_where_menagerie_is_missing(tmp_path):
+    _menagerie_or_skip()
+    pol = _untrained_policy(tmp_path / "pol")
+    out = _script(pol, "--tiny", "--gait", "trot", "--skip-mjx", "--model", "ours,menagerie")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["comparison"]["simulators"] == ["cpu_mujoco", "cpu_mujoco_menagerie"]
+    assert res["cpu_mujoco_menagerie"]["simulator"] == "cpu_mujoco_menagerie" and res["menagerie_model"].endswith(".xml")
+    assert res["cpu_mujoco_menagerie"]["episodes"] == 2 and "CPU / CPU Menagerie" in res["markdown_header"]
+    out = _script(pol, "--tiny", "--skip-mjx", "--model", "menagerie", env={CM.MENAGERIE_ENV: str(tmp_path / "none")})
+    assert out.returncode == 2 and str(tmp_path / "none") in out.stderr and "--target-model PATH" in out.stderr

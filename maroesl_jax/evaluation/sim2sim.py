@@ -80,6 +80,11 @@ class Sim2SimConfig:
 CPU_MODELS = ("ours", "menagerie")
 
 
+def cpu_result_key(model: str) -> str:
+    """Where a CPU model's report goes in sim_to_sim's JSON (ours keeps the older key)."""
+    return "cpu_mujoco" if model == "ours" else f"cpu_mujoco_{model}"
+
+
 # ----------------------------------------------------------------------------- observation
 
 def control_spec(env_params, gait_spec=None, command=None) -> dict:
@@ -456,9 +461,13 @@ def demo_dtw(arr: RolloutArrays, truth: dict, slot: int | None = None, band: flo
     return clip_dtw(load_mj_model("full"), qpos, fps, truth, camera=camera, features=features, band=band)
 
 
-def run_cpu(policy_fn, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), **kw) -> tuple[Sim2SimReport, RolloutArrays]:
-    arr = run_cpu_rollout(policy_fn, env_params, gait_spec, cfg, **kw)
-    return summarize(arr, "cpu_mujoco", gait_spec, cfg.warmup_s), arr
+def run_cpu(policy_fn, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(),
+            plant: cpu_models.Plant | None = None, **kw) -> tuple[Sim2SimReport, RolloutArrays]:
+    plant = plant if plant is not None else cpu_plant(cfg)
+    arr = run_cpu_rollout(policy_fn, env_params, gait_spec, cfg, plant=plant, **kw)
+    rep = summarize(arr, cpu_result_key(cfg.model), gait_spec, cfg.warmup_s)
+    rep.notes.append(f"CPU model: {plant.label} ({plant.source})")
+    return rep, arr
 
 
 def run_mjx(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), key=None,
