@@ -350,6 +350,47 @@ def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
     assert "the sim-to-sim check failed" in _sim2sim_html(tmp_path, None)
 
 
+def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path, monkeypatch):
+    """learn's final check also runs on MuJoCo Menagerie's Go2 and the report shows it beside ours."""
+    import types
+
+    import jax
+
+    from maroesl_jax.env import go2
+    from maroesl_jax.env.params import EnvParams
+    from maroesl_jax.evaluation import cpu_models
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.report import _sim2sim_html
+    from maroesl_jax.pipeline.rundir import RunDir
+    from maroesl_jax.ppo.checkpoint import save_policy
+    from maroesl_jax.ppo.networks import NetworkConfig, make_policy
+
+    try:
+        cpu_models.menagerie_path()
+    except cpu_models.ModelNotFoundError as e:
+        pytest.skip(str(e))
+    pol = make_policy(NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12)
+    save_policy(str(tmp_path / "pol"), pol)
+    cfg = dataclasses.replace(resolve_config("tiny"), final_episodes=1, final_episode_s=1.0)
+    run = types.SimpleNamespace(cfg=cfg, rd=RunDir(tmp_path / "run"), env=types.SimpleNamespace(params=EnvParams()),
+                                demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")))
+    cand = types.SimpleNamespace(spec=None)
+    ours = L._final_sim2sim(run, tmp_path / "pol", cand)
+    men = L._final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    assert men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
+    assert json.loads((tmp_path / "run/final/sim2sim_menagerie.json").read_text()) == men
+    page = _sim2sim_html(tmp_path / "run", None)
+    assert "<th>CPU MuJoCo</th><th>CPU MuJoCo, Menagerie Go2</th>" in page
+    assert f"<td>{ours['falls']}</td><td>{men['falls']}</td>" in page
+    monkeypatch.setenv(cpu_models.MENAGERIE_ENV, str(tmp_path / "nowhere"))
+    out = L._final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    assert str(tmp_path / "nowhere") in out["skipped"] and "falls" not in out
+    page = _sim2sim_html(tmp_path / "run", None)
+    assert "not run on MuJoCo Menagerie" in page and "Menagerie Go2</th>" not in page
+
+
 def test_phase2_pick_by_judge_or_by_reward_judge_agreement():
     from maroesl_jax.pipeline.config import preset
     from maroesl_jax.pipeline.learn import _phase2_best

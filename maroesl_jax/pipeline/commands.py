@@ -97,6 +97,7 @@ def _run(args, mode: str) -> int:
     print(json.dumps(dict(run_dir=summary["run_dir"], policy=summary["policy"], gait=gait, falls=final["falls"],
                           episodes=final["episodes"], forward_speed=final["mean_forward_speed"],
                           gait_score=final.get("gait_score"), sim2sim_falls=(summary.get("sim2sim") or {}).get("falls"),
+                          sim2sim_menagerie_falls=(summary.get("sim2sim_menagerie") or {}).get("falls"),
                           stage_minutes={k: round(v / 60, 3) for k, v in summary["stage_times"].items()})))
     print(f"report: {summary['run_dir']}/report.html", file=sys.stderr)
     return 0

@@ -94,8 +94,10 @@ class LearnConfig:
     """After the final evaluation, run the final policy in CPU MuJoCo on the full-collision
     model with training randomization and pushes (final_episodes x final_episode_s on the host
     CPU; about 9 s on the H100 host's): final/sim2sim.json, the summary and the
-    report. Its time counts in the final-evaluation phase; a failure is printed and recorded, not
-    raised (delete stages/final_sim2sim.json to retry it on a rerun)."""
+    report; then the same on MuJoCo Menagerie's Go2 (final/sim2sim_menagerie.json; skipped, saying
+    where it looked, without ../shared/reference/menagerie_go2/ or $MAROESL_MENAGERIE_GO2). Its time
+    counts in the final-evaluation phase; a failure is printed and recorded, not raised (delete
+    stages/final_sim2sim.json or stages/final_sim2sim_menagerie.json to retry it on a rerun)."""
 
     def __post_init__(self):
         if self.preset not in PRESETS:

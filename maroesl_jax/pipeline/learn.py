@@ -696,31 +696,54 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
     return out
 
 
-def _final_sim2sim(run: Run, policy_dir: Path, cand) -> dict:
-    """The final policy in CPU MuJoCo on the full-collision model, with the training env's
+# CPU model -> (stage, file) of the final sim-to-sim check
+SIM2SIM_STAGES = {"ours": ("final_sim2sim", "final/sim2sim.json"),
+                  "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json")}
+
+
+def _final_sim2sim(run: Run, policy_dir: Path, cand, model: str = "ours") -> dict:
+    """The final policy in CPU MuJoCo on a full-collision model, with the training env's
     randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
-    final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait."""
+    final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait.
+
+    model "ours": our full model (final/sim2sim.json); "menagerie": MuJoCo Menagerie's Go2, a
+    model we did not write (final/sim2sim_menagerie.json; skipped, saying where it looked, when
+    ../shared/reference/menagerie_go2/ or $MAROESL_MENAGERIE_GO2 does not hold it)."""
     import mujoco
 
+    from maroesl_jax.evaluation import cpu_models
     from maroesl_jax.evaluation import sim2sim as S
 
-    cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed)
+    stage, path = SIM2SIM_STAGES[model]
+    cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed,
+                          model=model)
+    sim = S.cpu_result_key(model)
+    try:
+        plant = S.cpu_plant(cfg)
+    except cpu_models.ModelNotFoundError as e:
+        out = dict(simulator=sim, skipped=str(e))
+        print(f"[sim2sim] {model}: skipped ({e})", file=sys.stderr, flush=True)
+        run.rd.write_json(path, out)
+        return out
     try:
         _, policy_fn, _ = S.load_policy_any(str(policy_dir))
-        arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg)
+        arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg, plant=plant)
     except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
-        out = dict(simulator="cpu_mujoco", error=f"{type(e).__name__}: {e}",
-                   hint=f"experiments/sim_to_sim.py {policy_dir} runs it alone; delete "
-                        f"{run.rd.root / 'stages' / 'final_sim2sim.json'} and rerun to retry it here")
+        out = dict(simulator=sim, error=f"{type(e).__name__}: {e}",
+                   hint=f"experiments/sim_to_sim.py {policy_dir} --model {model} runs it alone; delete "
+                        f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here")
         print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
-        run.rd.write_json("final/sim2sim.json", out)
+        run.rd.write_json(path, out)
         return out
-    rep = S.summarize(arr, "cpu_mujoco", run.demo.spec, cfg.warmup_s)
+    rep = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s)
     out = rep.to_dict()
-    out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, full collisions (trunk, hip or thigh on the floor is a "
-                       f"fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
+    which = ("our full-collision model" if model == "ours"
+             else f"MuJoCo Menagerie's Go2 ({plant.source}; its joint damping, armature, frictionloss, geoms and motor "
+                  "limits, our PD law)")
+    out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, {which}, full collisions (trunk, hip or thigh on the floor "
+                       f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
                        "randomization, pushes and observation noise")
-    run.rd.write_json("final/sim2sim.json", out)
+    run.rd.write_json(path, out)
     return out
 
 
@@ -786,7 +809,9 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
 def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
     final = run.stage("final_eval", lambda: _final_eval(run, policy_dir, cand))
     if run.cfg.sim2sim:
-        extra = dict(extra, sim2sim=run.stage("final_sim2sim", lambda: _final_sim2sim(run, policy_dir, cand)))
+        for model, key in (("ours", "sim2sim"), ("menagerie", "sim2sim_menagerie")):
+            extra = dict(extra, **{key: run.stage(SIM2SIM_STAGES[model][0],
+                                                  lambda m=model: _final_sim2sim(run, policy_dir, cand, m))})
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), resumed_stages=run.rd.resumed_stages(),

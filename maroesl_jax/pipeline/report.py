@@ -190,17 +190,25 @@ def _sim2sim_html(root: Path, final: dict | None) -> str:
     if "error" in cpu:
         return (f"<p class='missing'>(the sim-to-sim check failed: {html.escape(cpu['error'])}; "
                 f"{html.escape(cpu.get('hint', ''))})</p>")
+    # Menagerie's Go2 (a model we did not write) beside ours, where it ran
+    men = _json(root / "final" / "sim2sim_menagerie.json") or {}
+    ran = "falls" in men
     mjx = final or {}
-    rows = [("falls", mjx.get("falls"), cpu["falls"]),
-            ("fall-free episodes", mjx.get("fall_free_episodes"), cpu["fall_free_episodes"]),
-            ("forward speed (m/s)", mjx.get("mean_forward_speed"), cpu["mean_forward_speed"]),
-            ("gait class (majority)", (mjx.get("gait") or {}).get("majority_class"), cpu.get("majority_class")),
-            ("gait-match score (0-1)", mjx.get("gait_score"), cpu.get("gait_score"))]
-    body = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(a)}</td><td>{_fmt(b)}</td></tr>" for k, a, b in rows)
+    rows = [("falls", "falls", mjx.get("falls")),
+            ("fall-free episodes", "fall_free_episodes", mjx.get("fall_free_episodes")),
+            ("forward speed (m/s)", "mean_forward_speed", mjx.get("mean_forward_speed")),
+            ("gait class (majority)", "majority_class", (mjx.get("gait") or {}).get("majority_class")),
+            ("gait-match score (0-1)", "gait_score", mjx.get("gait_score"))]
+    body = "".join(f"<tr><td>{html.escape(label)}</td><td>{_fmt(a)}</td><td>{_fmt(cpu.get(k))}</td>"
+                   + (f"<td>{_fmt(men.get(k))}</td>" if ran else "") + "</tr>" for label, k, a in rows)
     notes = "".join(f"<li>{html.escape(n)}</li>" for n in cpu.get("notes", []))
+    why_not = men.get("skipped") or men.get("error")
+    men_note = (f"<p>CPU MuJoCo Menagerie: {html.escape(men.get('protocol', ''))}.</p>" if ran else
+                f"<p class='missing'>(not run on MuJoCo Menagerie's Go2: {html.escape(why_not)})</p>" if why_not else "")
+    head = "<th></th><th>MJX</th><th>CPU MuJoCo</th>" + ("<th>CPU MuJoCo, Menagerie Go2</th>" if ran else "")
     return (f"<p>{cpu['episodes']} x {cpu['episode_s']:.0f} s in each. MJX: the training model (feet-only "
-            f"collisions), nominal physics. CPU: {html.escape(cpu.get('protocol', ''))}.</p>"
-            f"<table><tr><th></th><th>MJX</th><th>CPU MuJoCo</th></tr>{body}</table>"
+            f"collisions), nominal physics. CPU: {html.escape(cpu.get('protocol', ''))}.</p>{men_note}"
+            f"<table><tr>{head}</tr>{body}</table>"
             + (f"<ul>{notes}</ul>" if notes else ""))
 
 
