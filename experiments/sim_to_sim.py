@@ -59,15 +59,6 @@ def _parse(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def _env_params_from_deploy(spec: dict):
-    from maroesl_jax.env.params import EnvParams
-
-    ctl = spec["control"]
-    return EnvParams(ctrl_dt=ctl["ctrl_dt"], sim_dt=ctl["pd_dt"], kp=ctl["kp"], kd=ctl["kd"],
-                     action_scale=ctl["action_scale"], action_clip=ctl["action_clip"],
-                     torque_limits=tuple(ctl["torque_limits"]), gait_hz=spec["gait_clock"]["hz"])
-
-
 def main(argv=None) -> int:
     args = _parse(argv)
     from maroesl_jax.compile_cache import enable_compilation_cache
@@ -105,12 +96,7 @@ def main(argv=None) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"sim_to_sim: {e}", file=sys.stderr)
         return 2
-    if info["kind"] == "export":
-        env_params = _env_params_from_deploy(info["deploy_spec"])
-        stored = info["deploy_spec"].get("gait_spec")
-        spec = GaitSpec.from_dict(stored) if stored else None
-    else:
-        env_params, spec = info["env_params"], info["gait_spec"]
+    env_params, spec = S.policy_setting(info)
     if args.gait:
         spec = GaitSpec.for_gait_like(args.gait, spec)
     if spec is None:

@@ -498,3 +498,23 @@ def load_policy_any(path: str) -> tuple[Any, Callable[[np.ndarray], np.ndarray],
     env_params, spec, notes = export.run_metadata(policy_dir, path)
     return policy, export.numpy_policy(policy), dict(kind="policy", path=policy_dir, env_params=env_params,
                                                      gait_spec=spec, notes=notes)
+
+
+def env_params_from_deploy(spec: dict):
+    """EnvParams for an export's deploy.json: its control law, the training randomization defaults."""
+    from maroesl_jax.env.params import EnvParams
+
+    ctl = spec["control"]
+    return EnvParams(ctrl_dt=ctl["ctrl_dt"], sim_dt=ctl["pd_dt"], kp=ctl["kp"], kd=ctl["kd"],
+                     action_scale=ctl["action_scale"], action_clip=ctl["action_clip"],
+                     torque_limits=tuple(ctl["torque_limits"]), gait_hz=spec["gait_clock"]["hz"])
+
+
+def policy_setting(info: dict):
+    """(EnvParams, GaitSpec or None) a policy from load_policy_any was trained with."""
+    from maroesl_jax.gait import GaitSpec
+
+    if info["kind"] == "export":
+        stored = info["deploy_spec"].get("gait_spec")
+        return env_params_from_deploy(info["deploy_spec"]), GaitSpec.from_dict(stored) if stored else None
+    return info["env_params"], info["gait_spec"]
