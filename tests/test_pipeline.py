@@ -52,7 +52,7 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert line["run_dir"] == str(out) and Path(line["policy"]).exists()
     for stage in ("analyze", "phase1_round0_design", "phase1_round0_train", "phase1_round0_judge",
                   "phase2_round0_design", "phase2_round0_iql", "phase3_finetune", "phase3_pick", "final_eval",
-                  "final_sim2sim"):
+                  "final_sim2sim", "final_sim2sim_menagerie"):
         assert (out / "stages" / f"{stage}.json").exists(), stage
     # The judge compared the fine-tune with the best phase-1 policy; the better one is final.
     summary = json.loads((out / "summary.json").read_text())
@@ -114,7 +114,12 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert cpu["simulator"] == "cpu_mujoco" and cpu["episodes"] == 2 and cpu["episode_s"] == pytest.approx(1.0)
     assert {k: summary["sim2sim"][k] for k in cpu} == cpu and line["sim2sim_falls"] == cpu["falls"]
     assert "full collisions" in cpu["protocol"]
+    # ... and on MuJoCo Menagerie's Go2 where ../shared holds it (else a note saying where it looked)
+    men = json.loads((out / "final/sim2sim_menagerie.json").read_text())
+    assert men["simulator"] == "cpu_mujoco_menagerie" and (men.get("episodes") == 2 or "skipped" in men)
+    assert summary["sim2sim_menagerie"] == men and line["sim2sim_menagerie_falls"] == men.get("falls")
     html = (out / "report.html").read_text()
+    assert ("CPU MuJoCo, Menagerie Go2" in html) == ("falls" in men)
     for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
                    "Sim-to-sim: the final policy in CPU MuJoCo", "<th>MJX</th><th>CPU MuJoCo</th>",
                    "phase 3", "data:image/png;base64", "trunk height mean / p10 (m)</td><td>0."):
