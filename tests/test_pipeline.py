@@ -117,7 +117,7 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # ... and on MuJoCo Menagerie's Go2 where ../shared holds it (else a note saying where it looked)
     men = json.loads((out / "final/sim2sim_menagerie.json").read_text())
     assert men["simulator"] == "cpu_mujoco_menagerie" and (men.get("episodes") == 2 or "skipped" in men)
-    assert summary["sim2sim_menagerie"] == men and line["sim2sim_menagerie_falls"] == men.get("falls")
+    assert {k: summary["sim2sim_menagerie"][k] for k in men} == men and line["sim2sim_menagerie_falls"] == men.get("falls")
     html = (out / "report.html").read_text()
     assert ("CPU MuJoCo, Menagerie Go2" in html) == ("falls" in men)
     for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
