@@ -16,6 +16,7 @@ from mujoco import mjx
 from maroesl_jax.env import constants as c
 from maroesl_jax.env import go2
 from maroesl_jax.env.params import EnvParams
+from maroesl_jax.evaluation import cpu_models as CM
 from maroesl_jax.evaluation import sim2sim as S
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -158,9 +159,6 @@ def test_summarize_names_the_majority_gait_of_its_slots():
 
 
 # ----------------------------------------------------------------------------- Menagerie's Go2 (issue 26)
-
-from maroesl_jax.evaluation import cpu_models as CM  # noqa: E402
-
 
 def _menagerie_or_skip():
     try:
