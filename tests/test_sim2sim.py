@@ -272,3 +272,23 @@ def test_sim_to_sim_script_runs_both_cpu_models_or_says_where_menagerie_is_missi
     assert res["cpu_mujoco_menagerie"]["episodes"] == 2 and "CPU / CPU Menagerie" in res["markdown_header"]
     out = _script(pol, "--tiny", "--skip-mjx", "--model", "menagerie", env={CM.MENAGERIE_ENV: str(tmp_path / "none")})
     assert out.returncode == 2 and str(tmp_path / "none") in out.stderr and "--target-model PATH" in out.stderr
+
+
+TROT_POLICY = os.path.join(ROOT, "benchmarks", "policies", "trot")
+
+
+@pytest.mark.parametrize("model", ["ours", "menagerie"])
+def test_committed_trot_policy_walks_on_both_cpu_models(model):
+    """The committed trot (benchmarks/policies/trot, a `maroesl export`) for 5 s in CPU MuJoCo,
+    nominal physics: no fall, the trot's contact pattern, and it moves forward."""
+    if not os.path.exists(os.path.join(TROT_POLICY, "deploy.json")):
+        pytest.skip(f"no committed trot policy at {TROT_POLICY} (benchmarks/policies/trot: a `maroesl export`)")
+    if model == "menagerie":
+        _menagerie_or_skip()
+    _, policy_fn, info = S.load_policy_any(TROT_POLICY)
+    params, spec = S.policy_setting(info)
+    cfg = S.Sim2SimConfig(n_episodes=1, episode_s=5.0, randomize=False, obs_noise=False, model=model)
+    rep, _ = S.run_cpu(policy_fn, params, spec, cfg)
+    assert rep.falls == 0, rep
+    assert rep.majority_class == "trot" and rep.gait_score > 0.8, rep
+    assert rep.speed_error < 0.25, rep
