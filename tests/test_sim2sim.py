@@ -16,6 +16,7 @@ from mujoco import mjx
 from maroesl_jax.env import constants as c
 from maroesl_jax.env import go2
 from maroesl_jax.env.params import EnvParams
+from maroesl_jax.evaluation import cpu_models as CM
 from maroesl_jax.evaluation import sim2sim as S
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -155,3 +156,139 @@ def test_summarize_names_the_majority_gait_of_its_slots():
     rep = S.summarize(arr, "cpu_mujoco", trot)
     assert rep.gait_class == ["pace", "trot", "trot"]
     assert rep.majority_class == "trot" and rep.to_dict()["majority_class"] == "trot"
+
+
+# ----------------------------------------------------------------------------- Menagerie's Go2 (issue 26)
+
+def _menagerie_or_skip():
+    try:
+        return CM.menagerie_path()
+    except CM.ModelNotFoundError as e:
+        pytest.skip(str(e))
+
+
+def test_menagerie_plant_maps_joints_motors_and_feet_by_name():
+    _menagerie_or_skip()
+    plant = CM.menagerie_plant()
+    m = plant.model
+    names = lambda kind, ids: [mujoco.mj_id2name(m, kind, int(i)) for i in ids]  # noqa: E731
+    joint_of_qadr = {int(m.jnt_qposadr[j]): mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)}
+    assert [joint_of_qadr[int(a)] for a in plant.qadr] == list(c.JOINT_NAMES)
+    assert names(mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[plant.actuators, 0]) == list(c.JOINT_NAMES)
+    assert names(mujoco.mjtObj.mjOBJ_GEOM, plant.feet) == list(c.LEGS)
+    np.testing.assert_allclose(plant.torque_limits, c.TORQUE_LIMITS, rtol=1e-6)
+    # the start: our standing pose, the lowest foot as far above the floor as on our model
+    np.testing.assert_allclose(plant.home_qpos[plant.qadr], c.DEFAULT_JOINT_POS, atol=1e-7)
+    ours = CM.our_plant()
+    assert abs(plant.home_qpos[2] - ours.home_qpos[2]) < 1e-3
+
+
+def _reordered_xml() -> str:
+    """Our full model with the legs written RR, RL, FR, FL and the motors in reverse order."""
+    from maroesl_jax.env.go2_model import go2_xml
+
+    xml = go2_xml("full", timestep=0.002)
+    marker = '\n      <body name="'
+    start, end = xml.index(marker), xml.index("\n    </body>\n  </worldbody>")
+    legs = [marker + b for b in xml[start:end].split(marker)[1:]]
+    lines = xml[end:].split("\n")
+    motors = [i for i, line in enumerate(lines) if "<motor " in line]
+    for i, line in zip(motors, [lines[i] for i in motors][::-1]):
+        lines[i] = line
+    return xml[:start] + "".join(legs[::-1]) + "\n".join(lines)
+
+
+def test_plant_reorders_a_model_whose_joints_and_motors_are_listed_differently():
+    """Name mapping, not index: the same robot written in another order moves the same way."""
+    m = mujoco.MjModel.from_xml_string(_reordered_xml())
+    plant = CM.plant_from_model(m, "reordered", "test", home_qpos=None)
+    assert list(plant.qadr) == [16, 17, 18, 13, 14, 15, 10, 11, 12, 7, 8, 9]
+    assert list(plant.actuators) == list(range(11, -1, -1))
+    ours = CM.our_plant("full")
+    np.testing.assert_allclose(plant.our_qpos(plant.home_qpos), ours.home_qpos, atol=1e-6)
+    cfg = S.Sim2SimConfig(n_episodes=1, episode_s=0.5, randomize=False, obs_noise=False)
+    runs = []
+    for pl in (ours, plant):
+        rng = np.random.default_rng(0)
+        runs.append(S.run_cpu_rollout(lambda obs: rng.uniform(-1, 1, 12), EnvParams(), None, cfg, plant=pl))
+    np.testing.assert_allclose(runs[1].qpos, runs[0].qpos, atol=1e-4)
+    assert np.abs(runs[0].qpos[-1, 0, 7:] - ours.home_qpos[7:]).max() > 0.05, "the actions should move the joints"
+
+
+def test_menagerie_stands_under_our_pd_for_5_s():
+    """The harness on a model we did not write: zero action holds the standing pose."""
+    _menagerie_or_skip()
+    cfg = S.Sim2SimConfig(n_episodes=1, episode_s=5.0, randomize=False, obs_noise=False, model="menagerie")
+    rep, arr = S.run_cpu(lambda obs: np.zeros(12), EnvParams(), None, cfg)
+    assert rep.falls == 0 and arr.contacts[50:].all()
+    assert 0.22 < arr.qpos[-1, 0, 2] < 0.28 and abs(rep.mean_forward_speed) < 0.05
+    # same masses, joint dynamics and feet as our full model: it settles into the same crouch
+    _, ours = S.run_cpu(lambda obs: np.zeros(12), EnvParams(), None, dataclasses.replace(cfg, model="ours"))
+    np.testing.assert_allclose(arr.qpos[-1, 0], ours.qpos[-1, 0], atol=1e-3)
+
+
+def test_missing_menagerie_model_names_the_path_and_how_to_pass_one(tmp_path, monkeypatch):
+    monkeypatch.delenv(CM.MENAGERIE_ENV, raising=False)
+    with pytest.raises(CM.ModelNotFoundError, match="--target-model PATH"):
+        CM.menagerie_path(str(tmp_path / "nowhere"))
+    monkeypatch.setenv(CM.MENAGERIE_ENV, str(tmp_path))
+    with pytest.raises(CM.ModelNotFoundError, match=str(tmp_path)):
+        CM.menagerie_path()
+
+
+def test_ablations_edit_a_copy():
+    _menagerie_or_skip()
+    plant = CM.menagerie_plant()
+    ab = CM.ablated(plant, ("no_frictionloss", "feet_condim3"))
+    assert (ab.model.dof_frictionloss[ab.dadr] == 0).all() and (ab.model.geom_condim[ab.feet] == 3).all()
+    assert (plant.model.dof_frictionloss[plant.dadr] == 0.2).all() and (plant.model.geom_condim[plant.feet] == 6).all()
+    with pytest.raises(ValueError, match="unknown ablation"):
+        CM.ablated(plant, ("no_gravity",))
+
+
+def _untrained_policy(path):
+    from maroesl_jax.ppo.checkpoint import save_policy
+    from maroesl_jax.ppo.networks import NetworkConfig, make_policy
+
+    pol = make_policy(NetworkConfig(actor_hidden=(32,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12)
+    save_policy(str(path), pol)
+    return str(path)
+
+
+def _script(*args, env=None):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **(env or {}))
+    return subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "sim_to_sim.py"), *args],
+                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+
+
+def test_sim_to_sim_script_runs_both_cpu_models_or_says_where_menagerie_is_missing(tmp_path):
+    _menagerie_or_skip()
+    pol = _untrained_policy(tmp_path / "pol")
+    out = _script(pol, "--tiny", "--gait", "trot", "--skip-mjx", "--model", "ours,menagerie")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["comparison"]["simulators"] == ["cpu_mujoco", "cpu_mujoco_menagerie"]
+    assert res["cpu_mujoco_menagerie"]["simulator"] == "cpu_mujoco_menagerie" and res["menagerie_model"].endswith(".xml")
+    assert res["cpu_mujoco_menagerie"]["episodes"] == 2 and "CPU / CPU Menagerie" in res["markdown_header"]
+    out = _script(pol, "--tiny", "--skip-mjx", "--model", "menagerie", env={CM.MENAGERIE_ENV: str(tmp_path / "none")})
+    assert out.returncode == 2 and str(tmp_path / "none") in out.stderr and "--target-model PATH" in out.stderr
+
+
+TROT_POLICY = os.path.join(ROOT, "benchmarks", "policies", "trot")
+
+
+@pytest.mark.parametrize("model", ["ours", "menagerie"])
+def test_committed_trot_policy_walks_on_both_cpu_models(model):
+    """The committed trot (benchmarks/policies/trot, a `maroesl export`) for 5 s in CPU MuJoCo,
+    nominal physics: no fall, the trot's contact pattern, and it moves forward."""
+    if not os.path.exists(os.path.join(TROT_POLICY, "deploy.json")):
+        pytest.skip(f"no committed trot policy at {TROT_POLICY} (benchmarks/policies/trot: a `maroesl export`)")
+    if model == "menagerie":
+        _menagerie_or_skip()
+    _, policy_fn, info = S.load_policy_any(TROT_POLICY)
+    params, spec = S.policy_setting(info)
+    cfg = S.Sim2SimConfig(n_episodes=1, episode_s=5.0, randomize=False, obs_noise=False, model=model)
+    rep, _ = S.run_cpu(policy_fn, params, spec, cfg)
+    assert rep.falls == 0, rep
+    assert rep.majority_class == "trot" and rep.gait_score > 0.8, rep
+    assert rep.speed_error < 0.25, rep
