@@ -93,10 +93,18 @@ def silhouette_boxes(gray: np.ndarray, flow_boxes: np.ndarray | None = None, smo
         return None, float(found.mean())
     w = float(np.percentile((boxes[:, 2] - boxes[:, 0])[found], 80))
     h = float(np.percentile((boxes[:, 3] - boxes[:, 1])[found], 80))
+    return steady_boxes((boxes[:, 0] + boxes[:, 2]) / 2, boxes[:, 3], found, w, h, smooth), float(found.mean())
+
+
+def steady_boxes(centre_x: np.ndarray, bottom: np.ndarray, found: np.ndarray, width: float, height: float,
+                 smooth: int) -> np.ndarray:
+    """[T, 4] boxes of one size whose centre and bottom follow the frames where the subject was
+    found, filled in between and median-filtered over `smooth` frames (single frames glitch)."""
+    n = len(found)
     idx = np.arange(n)
-    cx = np.interp(idx, idx[found], ((boxes[:, 0] + boxes[:, 2]) / 2)[found])
-    bottom = np.interp(idx, idx[found], boxes[:, 3][found])
+    cx = np.interp(idx, idx[found], centre_x[found])
+    bot = np.interp(idx, idx[found], bottom[found])
     win = max(1, min(smooth, n) | 1)
     cx = ndimage.median_filter(cx, win, mode="nearest")
-    bottom = ndimage.median_filter(bottom, win, mode="nearest")
-    return np.stack([cx - w / 2, bottom - h, cx + w / 2, bottom], 1), float(found.mean())
+    bot = ndimage.median_filter(bot, win, mode="nearest")
+    return np.stack([cx - width / 2, bot - height, cx + width / 2, bot], axis=1)
