@@ -26,9 +26,12 @@ def _random_pose(rng, model):
 
 
 def test_kinematic_check_equals_full_model_contacts_on_random_poses():
-    m = load_mj_model("full")
+    from maroesl_jax.evaluation import cpu_models
+
+    plant = cpu_models.our_plant("full")
+    m = plant.model
     d = mujoco.MjData(m)
-    ids = sim2sim._contact_ids(m)
+    ids = sim2sim._contact_ids(plant)
     shapes = bc.body_shapes(m)
     rng = np.random.default_rng(0)
     kinematic, contact = [], []
