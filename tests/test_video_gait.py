@@ -179,3 +179,21 @@ def test_corrupt_frames_do_not_break_the_analysis(tmp_path):
     assert res.n_corrupt == 4 and res.n_frames == truth["n_frames"] - 4
     assert res.gait == "pronk"
     assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)
+
+
+def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
+    # Issue 22: likeness for any clip, in the analysis's own feature space. Stand-ins for the
+    # rollouts: the same gaits rendered again at their default strides and another seed.
+    from maroesl_jax.video import demo_clips as dc
+    from maroesl_jax.video import likeness
+
+    gaits = ("trot", "pace", "bound", "pronk")
+    clips = {g: likeness.leg_features(clip(g)[0]) for g in gaits}
+    rollouts = {}
+    for g in gaits:
+        path = tmp_path / f"{g}_rollout.mp4"
+        dc.render_demo_clip(dc.demo_spec(g), path, render=dc.RenderConfig(seconds=3.0, fps=30.0), seed=7,
+                            write_json=False)
+        rollouts[g] = likeness.leg_features(path)
+    dist = np.array([[likeness.feature_dtw(clips[a], rollouts[b]) for b in gaits] for a in gaits])
+    assert [gaits[j] for j in dist.argmin(axis=1)] == list(gaits), dist.round(3)

@@ -722,6 +722,7 @@ def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
             with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
                 render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
             extras["video"] = "final/rollout.mp4"
+            extras.update(_video_dtw(run, rd.path("final", "rollout.mp4")))
         except Exception as e:  # noqa: BLE001 - no GL on this host
             extras["video"] = f"not rendered: {e}"
     out = dict(report.to_dict(), **extras)
@@ -799,6 +800,20 @@ def _demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
                                          "features; other gaits' rollouts score about 0.85 to 1.0)"}
     except Exception as e:  # noqa: BLE001 - informational
         return {"dtw": None, "dtw_note": f"not computed: {e}"}
+
+
+def _video_dtw(run: Run, rollout: Path) -> dict:
+    """The rollout's likeness to the clip in the video analysis's feature space (any clip)."""
+    try:
+        from maroesl_jax.video.likeness import video_dtw
+
+        with waiting("[final] comparing the rollout's video with the clip (leg motion, DTW)"):
+            dist = video_dtw(run.video, rollout)
+        return {"video_dtw": dist, "video_dtw_note": "DTW of the legs' motion relative to the trunk, read by the "
+                                                     "video analysis from the clip and from the rollout's video "
+                                                     "(lower is more alike; 0 is identical)"}
+    except Exception as e:  # noqa: BLE001 - informational
+        return {"video_dtw": None, "video_dtw_note": f"not computed: {e}"}
 
 
 # ----------------------------------------------------------------------------------- entry points

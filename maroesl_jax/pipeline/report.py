@@ -305,7 +305,9 @@ def render_report(root: str | Path) -> str:
                  ("trunk height mean / p10 (m)",
                   f"{_fmt(final.get('base_height_mean'))} / {_fmt(final.get('base_height_p10'))}"),
                  ("keypoint DTW to demo", final.get("dtw")),
-                 ("DTW note", final.get("dtw_note")), ("final policy", summary.get("final_pick_note"))]
+                 ("DTW note", final.get("dtw_note")),
+                 ("video-feature DTW to the clip", final.get("video_dtw")),
+                 ("video DTW note", final.get("video_dtw_note")), ("final policy", summary.get("final_pick_note"))]
         metrics_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
     status = "finished" if summary else "in progress (rerun the same command to continue)"
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>maroesl-jax run: {html.escape(root.name)}</title>
