@@ -26,7 +26,6 @@ MIN_FRAMES = 8
 # GIF delays under 20 ms are shown at 100 ms by browsers. We keep the file's delays: on the dev
 # clips a GIF at 10-20 ms delays matches the same footage's MP4 only at its own delays (the
 # browser's time base would make a Go1 pace at 0.6 Hz); `fps=` overrides a wrong time base.
-GIF_PLAYER_MIN_DELAY_MS = 20.0
 # A frame in which almost no pixel (a share under DUPLICATE_SHARE) differs from the one before
 # by more than DUPLICATE_LEVEL grey levels repeats it: an encoder or a frame-rate conversion
 # inserted it. Repeats are dropped and the other frames keep their times.
@@ -271,6 +270,8 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
         raise BadTrimError(p, f"--end ({end} s) must be after --start ({start} s)")
     if start is not None and start < 0:
         raise BadTrimError(p, f"--start must be >= 0 s, got {start}")
+    if fps is not None and not 0.1 <= fps <= 10000:
+        raise BadTrimError(p, f"--fps must be a frame rate between 0.1 and 10000, got {fps}")
 
     cap = cv2.VideoCapture(str(p))
     try:
@@ -344,8 +345,6 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
                               f"{n_good} frames ({n_good / fps_guess:.2f} s at {fps_guess:g} fps)")
     gif = not sequence and is_gif(p)
     if fps is not None:
-        if not 0.1 <= fps <= 10000:
-            raise BadTrimError(p, f"--fps must be a frame rate between 0.1 and 10000, got {fps}")
         times = np.arange(len(frames)) / float(fps)
     elif gif and len(raw_ms) >= 2:
         times = gif_times(raw_ms)
