@@ -90,17 +90,19 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
     k_key, e_key = jax.random.split(key)
     e_key = e_key if eval_key is None else eval_key
     t0 = time.perf_counter()
-    if rewards is None:
-        with _wait(progress, f"[iql] relabeling the dataset with {len(reward_fns)} candidate rewards"):
+    what = (f"[iql] relabeling the dataset with {len(reward_fns)} candidate rewards and putting it on the device"
+            if rewards is None else "[iql] putting the relabeled dataset on the device")
+    with _wait(progress, what):  # one wait: the device copy can take as long as the relabel
+        if rewards is None:
             rewards = relabel_rewards(dataset, reward_fns)
-    t1 = time.perf_counter()
-    rewards = np.asarray(rewards)
-    k = rewards.shape[0] if rewards.ndim == 2 else 1
-    ids = [f"c{i}" for i in range(k)] if candidate_ids is None else [str(c) for c in candidate_ids]
-    if len(ids) != k:
-        raise ValueError(f"{len(ids)} candidate ids for {k} reward rows")
-    data, stats = make_device_data(dataset, rewards, cfg)
-    jax.block_until_ready(data)
+        t1 = time.perf_counter()
+        rewards = np.asarray(rewards)
+        k = rewards.shape[0] if rewards.ndim == 2 else 1
+        ids = [f"c{i}" for i in range(k)] if candidate_ids is None else [str(c) for c in candidate_ids]
+        if len(ids) != k:
+            raise ValueError(f"{len(ids)} candidate ids for {k} reward rows")
+        data, stats = make_device_data(dataset, rewards, cfg)
+        jax.block_until_ready(data)
     t2 = time.perf_counter()
     learner = make_learner(cfg, int(np.shape(dataset.obs)[-1]), int(np.shape(dataset.privileged_obs)[-1]),
                            int(np.shape(dataset.action)[-1]))
