@@ -339,19 +339,29 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
     """
     cfg = learner.cfg
     k_init, k_sample = jax.random.split(raw_key(key))
-    data = learner.place_data(data)  # once, not per chunk
-    if states is None:
-        states = learner.init(jax.random.split(k_init, data.num_candidates))
-    start = int(np.asarray(states.step).max())
-    if start % cfg.chunk_steps:
-        raise ValueError(f"the given states have done {start} steps, not a multiple of chunk_steps={cfg.chunk_steps}")
+    # Said before the init: placing the data and compiling the init take seconds of their own.
+    wait = (progress_lines.waiting(f"[iql] compiling the IQL program (K={data.num_candidates}, batch "
+                                   f"{cfg.batch_size}) and running its first {cfg.chunk_steps} steps")
+            if progress else None)
+    try:
+        data = learner.place_data(data)  # once, not per chunk
+        if states is None:
+            states = learner.init(jax.random.split(k_init, data.num_candidates))
+        start = int(np.asarray(states.step).max())
+        if start % cfg.chunk_steps:
+            raise ValueError(f"the given states have done {start} steps, not a multiple of "
+                             f"chunk_steps={cfg.chunk_steps}")
+    except BaseException:
+        if wait is not None:
+            wait.done()
+        raise
+    if wait is not None and start >= cfg.num_steps:
+        wait.done()
+        wait = None
     history: list[dict] = []
     stopped: list[int] = []
     alive = np.asarray(states.alive).copy()
     bar = progress_lines.Bar(f"[iql] K={data.num_candidates}", cfg.num_steps, start) if progress else None
-    wait = (progress_lines.waiting(f"[iql] compiling the IQL program (K={data.num_candidates}, batch "
-                                   f"{cfg.batch_size}) and running its first {cfg.chunk_steps} steps")
-            if progress and start < cfg.num_steps else None)
     train_s, first_s, timed_s, timed_steps = 0.0, None, 0.0, 0
     steps = start
     try:
