@@ -197,3 +197,14 @@ def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
         rollouts[g] = likeness.leg_features(path)
     dist = np.array([[likeness.feature_dtw(clips[a], rollouts[b]) for b in gaits] for a in gaits])
     assert [gaits[j] for j in dist.argmin(axis=1)] == list(gaits), dist.round(3)
+
+
+def test_blur_overlay_and_compression_do_not_change_the_reading(tmp_path):
+    from maroesl_jax.video import footage
+
+    path, truth = clip("bound")
+    hz = footage.Hazards(zoom=0.0, shake_px=0.0, blur_px=5, reflection=0.0, occluder=False, overlay="REC 00:01",
+                         jpeg_quality=40)
+    res = analysis.analyze_video(footage.degrade(path, tmp_path / "bound_filmed.mp4", hz))
+    assert res.gait == "bound", (res.gait_probabilities, res.evidence)
+    assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)

@@ -1,0 +1,86 @@
+"""Make a clean rendered clip look more like footage people film: test material for the analysis.
+
+`degrade(src, dst)` rewrites a clip with the hazards of real videos, each switchable: a slow
+zoom and hand-held shake, motion blur, a shiny floor that mirrors the subject, a post that
+sweeps past in front of it, a text overlay, and strong JPEG compression. Deterministic per seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from maroesl_jax.video import io as vio
+
+
+@dataclasses.dataclass(frozen=True)
+class Hazards:
+    zoom: float = 0.12           # peak extra scale of a slow zoom in and out
+    shake_px: float = 2.0        # hand-held jitter (std, px at 320 wide)
+    blur_px: int = 5             # horizontal motion-blur kernel length
+    reflection: float = 0.3      # mirrored floor's strength (0: none)
+    floor_share: float = 0.28    # lower share of the frame that mirrors what is above it
+    occluder: bool = True        # a dark post crossing the frame in front of the subject
+    overlay: str = "REC"         # static text in a corner ("" for none)
+    jpeg_quality: int = 40       # re-encoding quality (100: none)
+    seed: int = 0
+
+
+def _zoom_shake(frame: np.ndarray, k: int, n: int, hz: Hazards, rng: np.random.Generator) -> np.ndarray:
+    h, w = frame.shape[:2]
+    scale = 1.0 + hz.zoom * 0.5 * (1 - np.cos(2 * np.pi * k / max(n, 1)))
+    dx, dy = rng.normal(0.0, hz.shake_px * w / 320, 2)
+    m = cv2.getRotationMatrix2D((w / 2, h / 2), 0.0, scale)
+    m[:, 2] += (dx, dy)
+    return cv2.warpAffine(frame, m, (w, h), borderMode=cv2.BORDER_REFLECT)
+
+
+def _reflect(frame: np.ndarray, hz: Hazards) -> np.ndarray:
+    h = frame.shape[0]
+    rows = int(round(hz.floor_share * h))
+    top = h - rows
+    mirrored = frame[top - rows:top][::-1].astype(np.float32)
+    out = frame.astype(np.float32)
+    out[top:] = (1 - hz.reflection) * out[top:] + hz.reflection * mirrored
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _occlude(frame: np.ndarray, k: int, n: int) -> np.ndarray:
+    h, w = frame.shape[:2]
+    x = int(round((0.2 + 0.6 * k / max(n - 1, 1)) * w))
+    out = frame.copy()
+    cv2.rectangle(out, (x, 0), (x + max(3, w // 40), h), (40, 38, 35), -1)
+    return out
+
+
+def degrade_frames(frames, hz: Hazards = Hazards()) -> list[np.ndarray]:
+    """The hazards applied to BGR uint8 frames (see Hazards)."""
+    rng = np.random.default_rng(hz.seed)
+    n = len(frames)
+    kernel = np.full((1, max(1, hz.blur_px)), 1.0 / max(1, hz.blur_px), np.float32)
+    out = []
+    for k, f in enumerate(frames):
+        g = _zoom_shake(f, k, n, hz, rng) if (hz.zoom or hz.shake_px) else f
+        if hz.blur_px > 1:
+            g = cv2.filter2D(g, -1, kernel)
+        if hz.reflection > 0:
+            g = _reflect(g, hz)
+        if hz.occluder:
+            g = _occlude(g, k, n)
+        if hz.overlay:
+            cv2.putText(g, hz.overlay, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (30, 30, 230), 1, cv2.LINE_AA)
+        if hz.jpeg_quality < 100:
+            ok, buf = cv2.imencode(".jpg", g, [cv2.IMWRITE_JPEG_QUALITY, hz.jpeg_quality])
+            g = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else g
+        out.append(g)
+    return out
+
+
+def degrade(src: str | os.PathLike, dst: str | os.PathLike, hz: Hazards = Hazards()) -> Path:
+    """Rewrite the clip `src` as `dst` with the hazards (same frame rate, same size)."""
+    clip = vio.read_video(src, max_side=4096, keep_repeats=True)
+    return vio.write_video(dst, degrade_frames(list(clip.frames), hz), clip.fps)
