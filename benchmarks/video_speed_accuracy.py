@@ -32,7 +32,7 @@ def measure(path: Path) -> dict:
     result, diag = va.analyze_clip(clip, k=16)
     summary = diag.summary
     track = va.track_subject(summary.small_flows)
-    sig = va.limb_signals(summary, track, 0.5 * (clip.times[1:] + clip.times[:-1]), clip.fps)
+    sig = va.body_signals(summary, track, 0.5 * (clip.times[1:] + clip.times[:-1]), clip.fps)
     speed_px = float(np.median(sig.forward))
     cells = va.body_length_cells(summary.small_flows, track, sig.direction, speed_px)
     cell_px = clip.size[0] / summary.small_flows.shape[2]

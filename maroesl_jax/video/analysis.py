@@ -127,18 +127,17 @@ def motion_pattern_features(small_flows: np.ndarray, track: SubjectTrack, size=(
 # ----------------------------------------------------------------------------- signals
 
 @dataclasses.dataclass(frozen=True)
-class LimbSignals:
-    """Per-pair motion signals of the subject, resampled to a uniform `fps` grid.
+class BodySignals:
+    """Per-pair motion of the subject's trunk against the background, resampled to a uniform
+    `fps` grid.
 
-    front / rear: mean compensated flow magnitude in the lower front / rear quarter (px/frame).
     vertical: upward velocity of the body (px/frame). pitch: upward velocity of the trunk's
-    front half minus its rear half (px/frame; a bound pitches, a trot stays level). forward: body velocity along the image
-    x axis (px/frame, + is rightwards). direction: +1 rightwards, -1 leftwards, 0 unknown.
+    front half minus its rear half (px/frame; a bound pitches, a trot stays level). forward: body
+    velocity along the image x axis (px/frame, + is rightwards). direction: +1 rightwards,
+    -1 leftwards, 0 unknown.
     """
 
     t: np.ndarray
-    front: np.ndarray
-    rear: np.ndarray
     vertical: np.ndarray
     pitch: np.ndarray
     forward: np.ndarray
@@ -154,24 +153,13 @@ def _motion_threshold(mag: np.ndarray, min_px: float) -> float:
     return max(min_px, med + 5.0 * 1.4826 * float(np.median(np.abs(mag - med))))
 
 
-def _highpass(x: np.ndarray, fps: float, seconds: float = 2.0) -> np.ndarray:
-    """Remove drifts slower than ~1 / seconds (pan-speed changes, the subject's approach)."""
-    win = max(3, int(round(seconds * fps)) | 1)
-    return x - ndimage.uniform_filter1d(x, win, mode="nearest")
-
-
-def limb_signals(summary: flowlib.FlowSummary, track: SubjectTrack, pair_times: np.ndarray,
-                 fps: float, min_px: float = 0.5) -> LimbSignals:
-    """F, R, V and body velocity per pair (see LimbSignals), from the coarse compensated flows.
-
-    Limb signals are the leg-region motion minus the residual motion of the background at
-    the same rows (what camera compensation left over), then high-passed. Body velocity is
-    the median flow of the moving cells of the upper (trunk) region.
-    """
+def body_signals(summary: flowlib.FlowSummary, track: SubjectTrack, pair_times: np.ndarray,
+                 fps: float, min_px: float = 0.5) -> BodySignals:
+    """Body velocity, rise and pitch per pair (see BodySignals), from the coarse compensated
+    flows: the median flow of the moving cells of the box above the legs, and of its halves."""
     small = summary.small_flows
     n, gh, gw = small.shape[:3]
     vert, fwd = np.full(n, np.nan), np.full(n, np.nan)
-    right, left = np.zeros(n), np.zeros(n)
     up_right, up_left = np.full(n, np.nan), np.full(n, np.nan)
     for k in range(n):
         x0, y0, x1, y1 = track.boxes[k]
@@ -180,11 +168,6 @@ def limb_signals(summary: flowlib.FlowSummary, track: SubjectTrack, pair_times: 
         xm = int(np.clip(round((x0 + x1) / 2), xa + 1, max(xa + 1, xb - 1)))
         yl = int(np.clip(round(y1 - LEG_FRACTION * (y1 - y0)), ya + 1, max(ya + 1, yb - 1)))
         mag_all = np.sqrt((small[k] ** 2).sum(-1))
-        legs = mag_all[yl:yb]
-        outside = np.concatenate([legs[:, :xa].ravel(), legs[:, xb:].ravel()])
-        floor = float(np.median(outside)) if outside.size >= 8 else 0.0
-        right[k] = float(legs[:, xm:xb].mean()) - floor if xb > xm else 0.0
-        left[k] = float(legs[:, xa:xm].mean()) - floor if xm > xa else 0.0
         body = small[k, ya:yl, xa:xb]
         moving = mag_all[ya:yl, xa:xb] > _motion_threshold(mag_all, min_px)
         if moving.sum() >= 2:
@@ -198,11 +181,9 @@ def limb_signals(summary: flowlib.FlowSummary, track: SubjectTrack, pair_times: 
     fwd, vert, up_right, up_left = (_fill_gaps(x) for x in (fwd, vert, up_right, up_left))
     speed = float(np.median(fwd))
     direction = 1 if speed > 0.15 else (-1 if speed < -0.15 else 0)
-    front_raw, rear_raw = (left, right) if direction < 0 else (right, left)
     pitch = (up_left - up_right) if direction < 0 else (up_right - up_left)
-    t, sig = vio.resample_uniform(pair_times, np.stack([front_raw, rear_raw, vert, fwd, pitch], 1), fps)
-    return LimbSignals(t=t, front=_highpass(sig[:, 0], fps), rear=_highpass(sig[:, 1], fps),
-                       vertical=sig[:, 2], pitch=sig[:, 4], forward=sig[:, 3], direction=direction, fps=fps)
+    t, sig = vio.resample_uniform(pair_times, np.stack([vert, fwd, pitch], 1), fps)
+    return BodySignals(t=t, vertical=sig[:, 0], pitch=sig[:, 2], forward=sig[:, 1], direction=direction, fps=fps)
 
 
 def _fill_gaps(x: np.ndarray) -> np.ndarray:
@@ -390,7 +371,7 @@ def find_subject(small_gray: np.ndarray, summary: flowlib.FlowSummary, track: Su
                        camera_moving=float(np.mean(summary.camera_moving)))
 
 
-def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView, sig: LimbSignals,
+def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView, sig: BodySignals,
                        body_px: float):
     """(LegEvidence, leg cells sampled uniformly, their start time) where the subject is in view."""
     a, b = view.frames
@@ -475,7 +456,7 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
             if view.frames != (0, clip.n_frames):
                 notes.append(f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
                              f"inside the picture")
-            sig = limb_signals(summary, track, pair_times, clip.fps)
+            sig = body_signals(summary, track, pair_times, clip.fps)
             body_speed = float(np.median(sig.forward))
             body_len_cells = body_length_cells(summary.small_flows, track, sig.direction, body_speed)
             body_px = (body_len_cells or 0.6 * track.width) * cell

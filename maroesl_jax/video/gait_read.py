@@ -94,11 +94,6 @@ def phase_of(front: np.ndarray, rear: np.ndarray, fps: float, f: float) -> tuple
     return phase, min(abs(a), abs(b)) / (max(abs(a), abs(b)) + 1e-12)
 
 
-def _anti(phase: float) -> float:
-    """1 for anti-phase, 0 for in phase (phase in cycles)."""
-    return 0.5 * (1.0 - math.cos(2 * math.pi * phase))
-
-
 def _sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-max(-60.0, min(60.0, x))))
 

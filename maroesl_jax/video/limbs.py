@@ -30,16 +30,11 @@ class LegMotion:
 
     cells: [T-1, rows, cols, 2] mean leg flow relative to the trunk (px of the window, per
       frame), columns ordered from the rear to the front of the body once `forward` is known.
-    trunk: [T-1, 2] trunk motion in the window (px/frame; the window follows the subject, so
-      this is what tracking left over, not the speed over ground).
     forward: +1 when the subject faces image right, -1 left (from the swing direction).
-    window_px: window width in working pixels (the window's scale).
     """
 
     cells: np.ndarray
-    trunk: np.ndarray
     forward: int
-    window_px: float
 
 
 def follow_windows(boxes_px: np.ndarray, frame_wh: tuple[int, int]) -> np.ndarray:
@@ -89,14 +84,12 @@ def leg_motion(gray_frames: np.ndarray, boxes_px: np.ndarray, params: flowlib.Fa
     xs = np.linspace(left, left + box_w, GRID[0] + 1).round().astype(int)
     ys = np.linspace(leg_y0, leg_y1, GRID[1] + 1).round().astype(int)
     cells = np.zeros((n, GRID[1], GRID[0], 2), np.float32)
-    trunk = np.zeros((n, 2), np.float32)
     for k in range(n):
         a = _cut(gray_frames[k], windows[k], out_wh)
         b = _cut(gray_frames[k + 1], windows[k], out_wh)  # same window: motion within it
         f = flowlib.dense_flow(a, b, params)
         field = _trunk_motion(f, a, trunk_rows)
         rel = f - field
-        trunk[k] = field[trunk_rows[0]:trunk_rows[1]].reshape(-1, 2).mean(0)
         for r in range(GRID[1]):
             for c in range(GRID[0]):
                 cells[k, r, c] = rel[ys[r]:ys[r + 1], xs[c]:xs[c + 1]].reshape(-1, 2).mean(0)
@@ -107,4 +100,4 @@ def leg_motion(gray_frames: np.ndarray, boxes_px: np.ndarray, params: flowlib.Fa
     if forward < 0:
         cells = cells[:, :, ::-1].copy()
         cells[..., 0] *= -1
-    return LegMotion(cells=cells, trunk=trunk, forward=forward, window_px=float(ww))
+    return LegMotion(cells=cells, forward=forward)
