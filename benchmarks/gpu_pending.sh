@@ -102,7 +102,10 @@ case "$step" in
     fi
     # Table II on a CPU: python experiments/paper_comparison.py --out runs/compare --table-only
     #   --summary summary_learn_GAIT.json --summary summary_sds_GAIT.json ...
-    cp "runs/learn_$g/summary.json" "$OUTDIR/summary_learn_$g.json" 2>/dev/null || true ;;
+    cp "runs/learn_$g/summary.json" "$OUTDIR/summary_learn_$g.json" 2>/dev/null || true
+    # Issue 23's profile: compile vs run per stage (from the stage records, finished or not).
+    python3 benchmarks/learn_profile.py "runs/learn_$g" --markdown > "$OUTDIR/profile_learn_$g.md" 2>&1 || true
+    mkdir -p "$OUTDIR/stages_learn_$g"; cp runs/learn_"$g"/stages/*.json "$OUTDIR/stages_learn_$g/" 2>/dev/null || true ;;
   phase3-*)         # issue 8: phase 3 again under other hand-off / fine-tune settings, on learn-GAIT's finished run
     # runs/ survives only while the machine stays warm: call right after `learn-GAIT`. The variants
     # share learn's compilation cache (same programs where the settings allow), so their fine-tune
@@ -125,7 +128,8 @@ case "$step" in
     use_egl; g="${step#sds-}"; [ -f "demos/$g.mp4" ] || python3 -m maroesl_jax demo-clips --out demos --gaits "$g"
     timeout 570 python3 -m maroesl_jax baseline-sds "demos/$g.mp4" --gait "$g" --out "runs/sds_$g" \
       2> >(tee -a "$OUTDIR/sds_$g.err" >&2) | tee -a "$OUTDIR/sds.jsonl"
-    cp "runs/sds_$g/summary.json" "$OUTDIR/summary_sds_$g.json" 2>/dev/null || true ;;
+    cp "runs/sds_$g/summary.json" "$OUTDIR/summary_sds_$g.json" 2>/dev/null || true
+    python3 benchmarks/learn_profile.py "runs/sds_$g" --markdown > "$OUTDIR/profile_sds_$g.md" 2>&1 || true ;;
   determinism)      # known gap: are GPU runs bit-reproducible, and what do XLA's deterministic ops cost?
     timeout 400 python3 benchmarks/gpu_determinism.py --child-timeout 120 | tee "$OUTDIR/gpu_determinism.jsonl" ;;
   dataset-read)     # issue 8: reading a default-size phase-1 dataset back (learn did so between stages until session 9)

@@ -867,7 +867,8 @@ def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
                                                   lambda m=model: _final_sim2sim(run, policy_dir, cand, m))})
     from maroesl_jax.pipeline.report import write_report
 
-    summary = dict(extra, final=final, stage_times=run.rd.stage_times(), resumed_stages=run.rd.resumed_stages(),
+    summary = dict(extra, final=final, stage_times=run.rd.stage_times(), stage_profile=run.rd.stage_profile(),
+                   resumed_stages=run.rd.resumed_stages(),
                    run_dir=str(run.rd.root),
                    policy=str(policy_dir), policy_rel=os.path.relpath(policy_dir, run.rd.root), candidate=cand.id, video=str(run.video), demo_spec=run.demo.spec.to_dict(),
                    device=str(jax.devices()[0].device_kind))

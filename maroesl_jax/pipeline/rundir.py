@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from maroesl_jax import fileio
+from maroesl_jax.compile_clock import compile_clock
 
 
 class RunDirError(RuntimeError):
@@ -95,7 +96,8 @@ class RunDir:
 
         The recorded wall time is the finishing attempt's plus, for each killed attempt, its time up
         to its last `saved` line: the work a resume kept. A killed attempt's unsaved work is redone
-        and counted once, in the attempt that redid it."""
+        and counted once, in the attempt that redid it. `compile` holds the finishing attempt's
+        JAX compile timings (compile_clock), so wall_s - compile.compile_s is its running time."""
         if self.stage_done(name):
             result = self.stage_result(name)
             log(f"[resume] {name}: already done ({result.get('wall_s', 0):.1f} s), skipping")
@@ -104,10 +106,12 @@ class RunDir:
         t0 = time.perf_counter()
         self._stage = name
         try:
-            result = dict(fn() or {})
+            with compile_clock() as clock:
+                result = dict(fn() or {})
         finally:
             self._stage = None
         this_attempt = time.perf_counter() - t0
+        result["compile"] = dict(clock.as_dict(), attempt_wall_s=this_attempt)
         earlier = self._kept_time_of_earlier_attempts(name)
         result["wall_s"] = this_attempt + earlier
         if earlier:
@@ -139,6 +143,14 @@ class RunDir:
             if rec.get("event") == "stage_start":
                 starts[rec.get("stage")] = starts.get(rec.get("stage"), 0) + 1
         return sorted(k for k, n in starts.items() if n > 1)
+
+    def stage_profile(self) -> dict[str, dict]:
+        """Per finished stage: wall_s, and its finishing attempt's compile timings."""
+        out = {}
+        for p in sorted((self.root / "stages").glob("*.json")):
+            rec = json.loads(p.read_text())
+            out[p.stem] = dict(rec.get("compile") or {}, wall_s=float(rec.get("wall_s", 0.0)))
+        return out
 
     def stage_times(self) -> dict[str, float]:
         out = {}

@@ -1,0 +1,94 @@
+"""Where a `learn` (or `baseline-sds`) run's time went: compile vs run, stage by stage.
+
+    python benchmarks/learn_profile.py RUN_DIR_OR_SUMMARY [...] [--markdown]
+
+Reads each finished stage's record (`stages/NAME.json`, or `stage_profile` in summary.json):
+its wall time and JAX's own compile timings for it (trace + lowering + backend compile, a
+persistent-cache load counted as a backend compile; maroesl_jax.compile_clock). Running time is
+wall minus compile. Stages are grouped by phase. Prints one JSON line per run, or with
+--markdown the table for benchmarks/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+GROUPS = (("video + design", r"^(analyze|.*_design)$"), ("phase 1 train", r"^phase1_.*_train$"),
+          ("judge", r"_judge$|_pick$"), ("phase 2 IQL", r"^phase2_.*_iql$"),
+          ("phase 3 fine-tune", r"^phase3_finetune$"), ("SDS rounds", r"^sds_.*_train$"),
+          ("final evaluation", r"^final_eval$"), ("CPU sim-to-sim", r"^final_sim2sim"))
+
+
+def load_profile(path: Path) -> tuple[str, dict[str, dict]]:
+    """(label, {stage: {wall_s, compile_s, ...}}) from a run dir or its summary.json."""
+    path = Path(path)
+    if path.is_dir() and (path / "stages").is_dir():
+        stages = {}
+        for p in sorted((path / "stages").glob("*.json")):
+            rec = json.loads(p.read_text())
+            stages[p.stem] = dict(rec.get("compile") or {}, wall_s=float(rec.get("wall_s", 0.0)))
+        return path.name, stages
+    summary = json.loads((path / "summary.json" if path.is_dir() else path).read_text())
+    stages = summary.get("stage_profile") or {k: {"wall_s": v} for k, v in summary["stage_times"].items()}
+    return Path(summary.get("run_dir", path)).name, stages
+
+
+def group_of(stage: str) -> str:
+    return next((g for g, rx in GROUPS if re.search(rx, stage)), "other")
+
+
+def profile_rows(stages: dict[str, dict]) -> list[dict]:
+    """One row per group (in pipeline order), then the total; None where compile was not timed."""
+    rows: dict[str, dict] = {}
+    for name, rec in stages.items():
+        row = rows.setdefault(group_of(name), dict(wall_s=0.0, compile_s=0.0, n_compiles=0, cache_hits=0,
+                                                   stages=[], timed=True))
+        row["wall_s"] += rec["wall_s"]
+        row["stages"].append(name)
+        if "compile_s" not in rec or rec.get("timed") is False:
+            row["timed"] = False
+            continue
+        # A resumed stage's wall time includes killed attempts; its compile timing is the last one's.
+        row["compile_s"] += rec["compile_s"]
+        row["n_compiles"] += rec.get("n_compiles", 0)
+        row["cache_hits"] += rec.get("cache_hits", 0)
+    order = [g for g, _ in GROUPS] + ["other"]
+    out = [dict(group=g, **rows[g]) for g in order if g in rows]
+    total = dict(group="total", wall_s=sum(r["wall_s"] for r in out), compile_s=sum(r["compile_s"] for r in out),
+                 n_compiles=sum(r["n_compiles"] for r in out), cache_hits=sum(r["cache_hits"] for r in out),
+                 stages=[], timed=all(r["timed"] for r in out))
+    for r in out + [total]:
+        r["run_s"] = r["wall_s"] - r["compile_s"] if r["timed"] else None
+        if not r["timed"]:
+            r["compile_s"] = None
+    return out + [total]
+
+
+def markdown(label: str, rows: list[dict]) -> str:
+    def s(x):
+        return "-" if x is None else f"{x:.1f}"
+
+    lines = [f"**{label}**", "", "| part | wall s | compile s | run s | compiles (cache loads) |",
+             "|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['group']} | {s(r['wall_s'])} | {s(r['compile_s'])} | {s(r['run_s'])} | "
+                     f"{r['n_compiles']} ({r['cache_hits']}) |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR_OR_SUMMARY")
+    ap.add_argument("--markdown", action="store_true")
+    args = ap.parse_args(argv)
+    for path in args.runs:
+        label, stages = load_profile(path)
+        rows = profile_rows(stages)
+        print(markdown(label, rows) + "\n" if args.markdown else json.dumps(dict(run=label, rows=rows)))
+
+
+if __name__ == "__main__":
+    main()

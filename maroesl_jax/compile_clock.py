@@ -1,0 +1,81 @@
+"""How much of a stretch of work went to building programs: JAX's own compile timings.
+
+JAX reports the time of every trace, lowering and backend compile (a persistent-cache load
+counts as a backend compile) through `jax.monitoring`. `compile_clock()` listens for the length
+of a `with` block, so a stage can say how much of its wall time was compiling and how much was
+running (issue 23's profile).
+
+    with compile_clock() as clock:
+        train(...)
+    clock.as_dict()  # {'trace_s': 3.1, 'lower_s': 1.2, 'backend_s': 41.0, 'compile_s': 45.3, ...}
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from typing import Iterator
+
+_DURATIONS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+    "/jax/core/compile/backend_compile_duration": "backend_s",
+}
+_COUNTS = {
+    "/jax/compilation_cache/cache_hits": "cache_hits",
+    "/jax/compilation_cache/cache_misses": "cache_misses",
+}
+
+
+@dataclasses.dataclass
+class CompileClock:
+    """Sums of JAX's compile timings; filled in by the listeners of `compile_clock`."""
+
+    trace_s: float = 0.0
+    lower_s: float = 0.0
+    backend_s: float = 0.0
+    n_compiles: int = 0  # backend compiles, persistent-cache loads included
+    cache_hits: int = 0
+    cache_misses: int = 0
+    timed: bool = True  # False where this JAX has no monitoring hooks
+
+    @property
+    def compile_s(self) -> float:
+        return self.trace_s + self.lower_s + self.backend_s
+
+    def on_duration(self, event: str, seconds: float, **_) -> None:
+        field = _DURATIONS.get(event)
+        if field is None:
+            return
+        setattr(self, field, getattr(self, field) + float(seconds))
+        if field == "backend_s":
+            self.n_compiles += 1
+
+    def on_event(self, event: str, **_) -> None:
+        field = _COUNTS.get(event)
+        if field is not None:
+            setattr(self, field, getattr(self, field) + 1)
+
+    def as_dict(self) -> dict:
+        return dict(dataclasses.asdict(self), compile_s=self.compile_s)
+
+
+@contextlib.contextmanager
+def compile_clock() -> Iterator[CompileClock]:
+    """Time JAX's compiles for the length of the block (every thread of the process)."""
+    from jax import monitoring
+
+    clock = CompileClock()
+    try:
+        monitoring.register_event_duration_secs_listener(clock.on_duration)
+        monitoring.register_event_listener(clock.on_event)
+        listening = True
+    except AttributeError:  # a JAX without these hooks: the timings stay unknown, the work goes on
+        clock.timed = False
+        listening = False
+    try:
+        yield clock
+    finally:
+        if listening:
+            monitoring.unregister_event_duration_listener(clock.on_duration)
+            monitoring.unregister_event_listener(clock.on_event)
