@@ -208,3 +208,27 @@ def test_blur_overlay_and_compression_do_not_change_the_reading(tmp_path):
     res = analysis.analyze_video(footage.degrade(path, tmp_path / "bound_filmed.mp4", hz))
     assert res.gait == "bound", (res.gait_probabilities, res.evidence)
     assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)
+
+
+@pytest.mark.parametrize("name,hazard", [("trot", dict(occluder=True)), ("pronk", dict(reflection=0.3))])
+def test_a_post_crossing_or_a_floor_reflection_gives_no_clear_wrong_gait(tmp_path, name, hazard):
+    # Both read a wrong class with confidence >= 0.6 over the whole clip (walk, pace), which `learn`
+    # would train; each half of the clip read alone says the true gait, so the reading is not steady.
+    from maroesl_jax.video import footage
+
+    path, truth = clip(name)
+    hz = footage.Hazards(**dict(dict(zoom=0.0, shake_px=0.0, blur_px=1, reflection=0.0, occluder=False, overlay="",
+                                     jpeg_quality=100), **hazard))
+    res = analysis.analyze_video(footage.degrade(path, tmp_path / f"{name}_hazard.mp4", hz))
+    assert res.gait == name or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.notes)
+
+
+def test_a_reading_neither_half_of_the_clip_gives_is_capped():
+    from maroesl_jax.video.gait_read import steady_confidence
+
+    walk_whole = {"trot": 0.1, "walk": 0.7}
+    halves = [{"trot": 0.8, "walk": 0.05}, {"trot": 0.7, "walk": 0.1}]
+    assert steady_confidence("walk", 0.73, halves) == (0.1, True)
+    # One half agreeing, or too short to split: the whole clip's confidence stands.
+    assert steady_confidence("trot", 0.67, [{"trot": 0.5, "pace": 0.4}, {"pace": 0.5, "trot": 0.45}]) == (0.67, False)
+    assert steady_confidence("walk", walk_whole["walk"], []) == (0.7, False)

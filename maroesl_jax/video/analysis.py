@@ -373,7 +373,8 @@ def find_subject(small_gray: np.ndarray, summary: flowlib.FlowSummary, track: Su
 
 def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView, sig: BodySignals,
                        body_px: float):
-    """(LegEvidence, leg cells sampled uniformly, their start time) where the subject is in view."""
+    """(LegEvidence, the two halves' class probabilities, leg cells sampled uniformly, their start
+    time) where the subject is in view."""
     a, b = view.frames
     legs = limbs.leg_motion(gray[a:b], view.boxes[a:b - 1])
     pair_t = 0.5 * (clip.times[a + 1:b] + clip.times[a:b - 1])
@@ -388,9 +389,13 @@ def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView,
     # camera that follows the subject over a bare floor hides them.
     body_seen = view.source == "silhouette" or view.camera_moving >= 0.5
     cells = sampled.reshape(len(t), *shape)
-    ev = gait_read.leg_evidence(cells, clip.fps, body[0] if body else None,
-                                body[1] if body else None, body_px, body_seen=body_seen)
-    return ev, cells, float(t[0])
+    vert, pitch = body if body else (None, None)
+    ev = gait_read.leg_evidence(cells, clip.fps, vert, pitch, body_px, body_seen=body_seen)
+    probs, strides = gait_read.classify(ev)
+    best = max(probs, key=probs.get) if probs else None
+    halves = gait_read.halves_readings(cells, clip.fps, vert, pitch, body_px, body_seen,
+                                       strides.get(best, float("nan")) if best else float("nan"))
+    return ev, halves, cells, float(t[0])
 
 
 def estimate(ev: "gait_read.LegEvidence", gait_hint: str | None):
@@ -460,8 +465,16 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
             body_speed = float(np.median(sig.forward))
             body_len_cells = body_length_cells(summary.small_flows, track, sig.direction, body_speed)
             body_px = (body_len_cells or 0.6 * track.width) * cell
-            ev, cells, t0 = _legs_and_evidence(clip, gray, view, sig, body_px)
+            ev, halves, cells, t0 = _legs_and_evidence(clip, gray, view, sig, body_px)
             est = estimate(ev, gait_hint)
+            if gait_hint is None and est[0] in GAIT_OFFSETS:
+                conf, capped = gait_read.steady_confidence(est[0], est[1], halves)
+                if capped:
+                    seen = " and ".join(max(h, key=h.get) for h in halves)
+                    notes.append(f"the clip's halves read {seen} on their own, not {est[0]}: the reading changes "
+                                 f"over the clip (something crossing the view, a camera bump?); confidence "
+                                 f"{est[1]:.2f} -> {conf:.2f}")
+                    est = (est[0], conf, *est[2:])
     if est is None:
         gait = gait_hint or "unknown"
         spec = GaitSpec.for_gait(gait_hint or "trot")

@@ -228,3 +228,32 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
     alt = f2 if half > 0.5 else fd
     strides = {"pronk": fd, "bound": fd, "pace": alt, "trot": alt, "walk": f2}
     return probs, strides
+
+
+HALF_MIN_STRIDES = 2.0  # each half needs this many strides of its own to be read
+
+
+def halves_readings(cells: np.ndarray, fps: float, vertical_px: np.ndarray | None, pitch_px: np.ndarray | None,
+                    body_px: float, body_seen: bool, stride_hz: float) -> list[dict]:
+    """The class probabilities of the first and the second half of the clip, each read alone;
+    [] when a half would hold fewer than HALF_MIN_STRIDES strides. A gait is a steady pattern:
+    a post or a passer-by crossing the view, or a camera bump, changes the reading of the
+    whole clip but not that of both halves."""
+    n = len(cells)
+    if not np.isfinite(stride_hz) or n / 2 / fps * stride_hz < HALF_MIN_STRIDES:
+        return []
+    out = []
+    for part in (slice(0, n // 2), slice(n // 2, n)):
+        ev = leg_evidence(cells[part], fps, None if vertical_px is None else vertical_px[part],
+                          None if pitch_px is None else pitch_px[part], body_px, body_seen)
+        out.append(classify(ev)[0])
+    return out
+
+
+def steady_confidence(gait: str, confidence: float, halves: list[dict]) -> tuple[float, bool]:
+    """(confidence, capped?): a reading that neither half of the clip gives on its own is
+    capped at the best half's probability of it."""
+    if not halves or any(h and max(h, key=h.get) == gait for h in halves):
+        return confidence, False
+    best = max((h.get(gait, 0.0) for h in halves), default=0.0)
+    return min(confidence, best), best < confidence
