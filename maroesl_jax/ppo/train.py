@@ -40,7 +40,7 @@ from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_
 from maroesl_jax.treeutil import all_finite, raw_key, where_tree
 
 RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
-StackedRewardFn = Callable[[jax.Array, RewardState], tuple[jax.Array, dict[str, jax.Array]]]
+StackedRewardFn = Callable[..., tuple[jax.Array, dict[str, jax.Array]]]  # (k, s, table=None)
 
 
 # --- rewards -----------------------------------------------------------------------------------
@@ -53,7 +53,8 @@ def reward_component_names(fn: RewardFn) -> tuple[str, ...]:
 
 
 def stack_reward_fns(fns: Sequence[RewardFn]) -> tuple[StackedRewardFn, tuple[str, ...]]:
-    """One fn (k, s) -> (total [N], components) choosing candidate k's reward with lax.switch.
+    """One fn (k, s, table=None) -> (total [N], components) choosing candidate k's reward with lax.switch
+    (table: reward_constant_table's, where compiled rewards read their constants).
 
     Components are the union of all candidates' names (first-appearance order), zero where a
     candidate lacks one. Compiled rewards (rewards.compile_reward) go through
@@ -87,12 +88,20 @@ def stack_reward_fns(fns: Sequence[RewardFn]) -> tuple[StackedRewardFn, tuple[st
 
     branches = [padded(fn) for fn in fns]
     if len(branches) == 1:
-        return (lambda k, s: branches[0](s)), names
+        return (lambda k, s, table=None: branches[0](s)), names
 
-    def stacked_fn(k, s):
+    def stacked_fn(k, s, table=None):  # plain callables have no lifted constants: `table` is unused
         return jax.lax.switch(k, branches, s)
 
     return stacked_fn, names
+
+
+def reward_constant_table(reward: StackedRewardFn, num_k: int) -> np.ndarray:
+    """[K, P] constants of compiled rewards (rewards.constants), a program input of the PPO chunk
+    so that a second skill whose rewards differ only in numbers loads the first one's program;
+    a [K, 1] placeholder for plain callables."""
+    table = getattr(reward, "constant_table", None)
+    return table() if callable(table) else np.zeros((num_k, 1), np.float32)
 
 
 # --- state -------------------------------------------------------------------------------------
@@ -205,6 +214,7 @@ class Trainer:
     action_size: int
     _init: Callable = dataclasses.field(repr=False)
     _chunk: Callable = dataclasses.field(repr=False)
+    reward_constants: Any = dataclasses.field(default=None, repr=False)  # [K, P], an input of _chunk
     mesh: Any = None
     _mesh_env: Any = dataclasses.field(default=None, repr=False)  # env replicated on the mesh, once
 
@@ -217,8 +227,8 @@ class Trainer:
 
     def train_chunk(self, state: TrainState) -> tuple[TrainState, dict, Dataset | None]:
         if self.mesh is not None:  # e.g. a state restored from a checkpoint onto one device
-            return self._chunk(self._mesh_env, shard_candidates(state, self.mesh))
-        return self._chunk(self.env, state)
+            return self._chunk(self._mesh_env, shard_candidates(state, self.mesh), self.reward_constants)
+        return self._chunk(self.env, state, self.reward_constants)
 
     def stack_tasks(self, tasks: Any) -> Any:
         k = self.num_candidates
@@ -302,6 +312,7 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
     num_k = len(reward_fns)
     mesh = candidate_mesh(cfg.devices, num_k)
     reward, names = stack_reward_fns(reward_fns)
+    constants = jnp.asarray(reward_constant_table(reward, num_k))
     n_obs, n_priv, n_act = int(spec.obs_size(env)), int(spec.privileged_obs_size(env)), spec.action_size
     net = cfg.network
     actor, critic = make_actor(net, n_act), make_critic(net)
@@ -346,7 +357,7 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
         return _strong(jax.vmap(init_one, in_axes=(None, 0, 0, 0, None))(env, keys, jnp.arange(num_k), tasks, warm))
 
     # ---- one iteration of one candidate ----
-    def iteration(env, s: TrainState):
+    def iteration(env, s: TrainState, table):
         key, k_roll, k_sgd = jax.random.split(s.key, 3)
         actor_params = s.params["actor"]
 
@@ -356,7 +367,7 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
             action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
             env_action = action if cfg.action_clip is None else jnp.clip(action, -cfg.action_clip, cfg.action_clip)
             nxt = v_step(env, env_state, env_action)
-            total, comps = reward(s.candidate, nxt.reward_state)
+            total, comps = reward(s.candidate, nxt.reward_state, table)
             done, term = nxt.done.astype(jnp.float32), nxt.terminated.astype(jnp.float32)
             ret, length = ep.ret + total, ep.length + 1.0
             comp_sums = {n: ep.components[n] + comps[n] for n in names}
@@ -468,24 +479,24 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
                        iteration=(s.iteration + 1).astype(jnp.float32))
         return out, metrics, data
 
-    pop_iteration = jax.vmap(iteration, in_axes=(None, 0))
+    pop_iteration = jax.vmap(iteration, in_axes=(None, 0, None))
 
     # ---- chunk of iterations ----
-    def chunk(env, state):
+    def chunk(env, state, table):
         if not collect:
             def body(st, _):
-                st, m, _ = pop_iteration(env, st)
+                st, m, _ = pop_iteration(env, st, table)
                 return st, m
             state, metrics = jax.lax.scan(body, _strong(state), None, length=cfg.chunk_iters)
             return _strong(state), metrics, None
 
         every = cfg.dataset.every
-        data_shape = jax.eval_shape(pop_iteration, env, state)[2]
+        data_shape = jax.eval_shape(pop_iteration, env, state, table)[2]
         empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), data_shape)
 
         def inner(carry, _):
             st, _last = carry
-            st, m, data = pop_iteration(env, st)
+            st, m, data = pop_iteration(env, st, table)
             return (st, data), m
 
         def group(st, _):
@@ -503,17 +514,18 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
                  action_size=n_act)
     if mesh is None:
         return Trainer(cfg=cfg, env=env, spec=spec, **sizes, _init=jax.jit(init),
-                       _chunk=jax.jit(chunk, donate_argnums=donate))
+                       _chunk=jax.jit(chunk, donate_argnums=donate), reward_constants=constants)
 
     # Several devices: each runs `chunk` on its K / n candidates (no communication); the small
     # metrics are gathered to every device so any process can read them.
     k_spec, data_spec = candidate_spec(0), candidate_spec(1)
-    local_chunk = map_candidates(chunk, mesh, in_specs=(P(), k_spec), out_specs=(k_spec, data_spec, data_spec))
+    local_chunk = map_candidates(chunk, mesh, in_specs=(P(), k_spec, P()), out_specs=(k_spec, data_spec, data_spec))
 
-    def mesh_chunk(env, state):
-        state, metrics, data = local_chunk(env, state)
+    def mesh_chunk(env, state, table):
+        state, metrics, data = local_chunk(env, state, table)
         return state, jax.lax.with_sharding_constraint(metrics, replicated(mesh)), data
 
     return Trainer(cfg=cfg, env=env, spec=spec, **sizes, mesh=mesh, _mesh_env=replicate(env, mesh),
+                   reward_constants=replicate(constants, mesh),
                    _init=jax.jit(init, out_shardings=candidate_sharding(mesh)),
                    _chunk=jax.jit(mesh_chunk, donate_argnums=donate))

@@ -42,6 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from maroesl_jax.env.reward_state import RewardState, random_reward_state, reward_state_doc
+from maroesl_jax.rewards.constants import NONE as NO_CONSTANTS, LiftedConstants, rebind
+from maroesl_jax.rewards.constants import lift as lift_constants
 from maroesl_jax.rewards.helpers import helpers_doc
 from maroesl_jax.rewards.sandbox import (ARRAY_ATTRIBUTES, JNP_PATHS, MAX_LOOP_ITERATIONS, SAFE_BUILTINS,
                                          CheckedSource, Problem, RewardCompileError, check_code,
@@ -285,6 +287,8 @@ class RewardFn:
     digest: str
     component_names: tuple[str, ...]
     fn: Callable = dataclasses.field(repr=False)
+    constants: LiftedConstants = dataclasses.field(default=NO_CONSTANTS, repr=False)
+    """The module-level floats that `call_with` takes as an argument (rewards.constants)."""
 
     @property
     def name(self) -> str:
@@ -297,8 +301,18 @@ class RewardFn:
         return isinstance(other, RewardFn) and other.digest == self.digest
 
     def __call__(self, s: RewardState):
+        return self._shaped(self.fn, s)
+
+    def call_with(self, constants, s: RewardState):
+        """As __call__, with the module floats read from `constants` [>= len(self.constants)]
+        (e.g. a traced row of rewards.constants.constant_table) instead of baked in."""
+        if not len(self.constants):
+            return self(s)
+        return self._shaped(rebind(self.fn, self.constants.values(constants)), s)
+
+    def _shaped(self, fn: Callable, s: RewardState):
         flat, lead = flatten_batch(s)
-        total, comps = self.fn(flat)
+        total, comps = fn(flat)
         total = jnp.asarray(total, jnp.float32).reshape(lead)
         comps = {k: jnp.asarray(comps[k], jnp.float32).reshape(lead) for k in self.component_names}
         return total, comps
@@ -354,7 +368,8 @@ def _compile_uncached(code: str, *, isolate: bool, timeout_s: float | None) -> R
             validate_in_this_process(checked)
     fn = load_compute_reward(checked)
     names = trace_reward(fn, checked, CHECK_BATCH_SIZES[0])
-    return RewardFn(source=checked.code, digest=checked.digest, component_names=names, fn=fn)
+    lifted = lift_constants(fn, _abstract_batch(CHECK_BATCH_SIZES[0]))
+    return RewardFn(source=checked.code, digest=checked.digest, component_names=names, fn=fn, constants=lifted)
 
 
 class _alarm:

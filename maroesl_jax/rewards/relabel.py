@@ -37,6 +37,7 @@ from flax import struct
 
 from maroesl_jax.env.reward_state import RewardState, random_reward_state
 from maroesl_jax.rewards.compiler import RewardFn, batch_shape
+from maroesl_jax.rewards.constants import constant_table
 
 DEFAULT_MAX_TEMP_BYTES = 2 * 2**30
 MIN_CHUNK = 1024
@@ -61,18 +62,26 @@ class StackedReward:
         """[K, C] bool: True where candidate k really has component c (False = zero padding)."""
         return np.array([[n in fn.component_names for n in self.component_names] for fn in self.fns], dtype=bool)
 
-    def _padded(self, i: int, s: RewardState):
-        total, comps = self.fns[i](s)
+    def constant_table(self) -> np.ndarray:
+        """[K, P] float32: each candidate's module-level floats (rewards.constants), the `table`
+        argument below. Passed as a program input, rewards that differ only in these numbers
+        (two skills from one template) share one compiled program."""
+        return constant_table([fn.constants for fn in self.fns])
+
+    def _padded(self, i: int, s: RewardState, table=None):
+        fn = self.fns[i]
+        total, comps = fn(s) if table is None else fn.call_with(table[i], s)
         return total, {n: comps[n] if n in comps else jnp.zeros_like(total) for n in self.component_names}
 
-    def __call__(self, k, s: RewardState):
-        """Reward of candidate k (an int or int32 scalar) on the batch s (any leading shape)."""
-        branches = [functools.partial(self._padded, i) for i in range(len(self.fns))]
+    def __call__(self, k, s: RewardState, table=None):
+        """Reward of candidate k (an int or int32 scalar) on the batch s (any leading shape);
+        with `table` (constant_table(), possibly traced) the constants are read from it."""
+        branches = [functools.partial(self._padded, i, table=table) for i in range(len(self.fns))]
         return jax.lax.switch(jnp.asarray(k, jnp.int32), branches, s)
 
-    def all(self, s: RewardState):
+    def all(self, s: RewardState, table=None):
         """Every candidate on the same batch: totals [K, ...], {name: [K, ...]}."""
-        outs = [self._padded(i, s) for i in range(len(self.fns))]
+        outs = [self._padded(i, s, table) for i in range(len(self.fns))]
         totals = jnp.stack([t for t, _ in outs])
         comps = {n: jnp.stack([c[n] for _, c in outs]) for n in self.component_names}
         return totals, comps
@@ -105,17 +114,18 @@ class Relabeled:
     components: dict
 
 
-def _evaluate(stacked: StackedReward, s: RewardState, with_components: bool):
-    totals, comps = stacked.all(s)
+def _evaluate(stacked: StackedReward, s: RewardState, with_components: bool, table=None):
+    totals, comps = stacked.all(s, table)
     return totals, (comps if with_components else {})
 
 
 @functools.partial(jax.jit, static_argnames=("stacked", "chunk", "with_components"))
-def _relabel_flat(flat: RewardState, stacked: StackedReward, chunk: int, with_components: bool):
-    """flat: a RewardState with one leading axis T. Returns totals [K, T], {name: [K, T]}."""
+def _relabel_flat(flat: RewardState, table: jax.Array, stacked: StackedReward, chunk: int, with_components: bool):
+    """flat: a RewardState with one leading axis T; table: stacked.constant_table(). Returns
+    totals [K, T], {name: [K, T]}."""
     t = flat.base_height.shape[0]
     if chunk >= t:
-        return _evaluate(stacked, flat, with_components)
+        return _evaluate(stacked, flat, with_components, table)
     k = len(stacked)
     n_full = t // chunk
     names = stacked.component_names if with_components else ()
@@ -131,12 +141,12 @@ def _relabel_flat(flat: RewardState, stacked: StackedReward, chunk: int, with_co
     def body(i, outs):
         start = i * chunk
         piece = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, chunk, axis=0), flat)
-        return write(outs, start, *_evaluate(stacked, piece, with_components))
+        return write(outs, start, *_evaluate(stacked, piece, with_components, table))
 
     outs = jax.lax.fori_loop(0, n_full, body, (out_totals, out_comps))
     if n_full * chunk < t:  # the tail, with a static shape of its own
         tail = jax.tree.map(lambda x: x[n_full * chunk:], flat)
-        outs = write(outs, n_full * chunk, *_evaluate(stacked, tail, with_components))
+        outs = write(outs, n_full * chunk, *_evaluate(stacked, tail, with_components, table))
     return outs
 
 
@@ -211,7 +221,8 @@ def relabel(states: RewardState, fns: Sequence[RewardFn] | StackedReward | Rewar
         chunk_size = choose_chunk_size(stacked, t, with_components, max_temp_bytes)
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    totals, comps = _relabel_flat(flat, stacked, int(min(chunk_size, t)), with_components)
+    totals, comps = _relabel_flat(flat, jnp.asarray(stacked.constant_table()), stacked, int(min(chunk_size, t)),
+                                  with_components)
     shape = (len(stacked), *lead)
     return Relabeled(totals=totals.reshape(shape), components={n: v.reshape(shape) for n, v in comps.items()})
 
