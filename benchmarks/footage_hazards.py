@@ -19,7 +19,8 @@ from maroesl_jax.video import demo_clips as dc
 
 STRIDES = {"trot": 2.8, "pace": 2.2, "bound": 2.5, "pronk": 2.1}
 NONE = footage.Hazards(zoom=0.0, shake_px=0.0, blur_px=1, reflection=0.0, occluder=False, overlay="", jpeg_quality=100)
-ALONE = {"none": {}, "zoom + shake": dict(zoom=0.12, shake_px=2.0), "motion blur": dict(blur_px=5),
+ALONE = {"none": {}, "zoom + shake": dict(zoom=0.12, shake_px=2.0),
+         "zoom + hand sway": dict(zoom=0.12, shake_px=6.0, shake_smooth=5.0), "motion blur": dict(blur_px=5),
          "floor reflection": dict(reflection=0.3), "occluding post": dict(occluder=True),
          "overlay + JPEG 40": dict(overlay="REC", jpeg_quality=40)}
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from maroesl_jax.video import io as vio
 
@@ -21,6 +22,8 @@ from maroesl_jax.video import io as vio
 class Hazards:
     zoom: float = 0.12           # peak extra scale of a slow zoom in and out
     shake_px: float = 2.0        # hand-held jitter (std, px at 320 wide)
+    shake_smooth: float = 0.0    # frames of Gaussian smoothing of the jitter: 0 is white (a jolt every
+                                 # frame), ~5 at 30 fps a hand's sway of a few Hz
     blur_px: int = 5             # horizontal motion-blur kernel length
     reflection: float = 0.3      # mirrored floor's strength (0: none)
     floor_share: float = 0.28    # lower share of the frame that mirrors what is above it
@@ -30,10 +33,19 @@ class Hazards:
     seed: int = 0
 
 
-def _zoom_shake(frame: np.ndarray, k: int, n: int, hz: Hazards, rng: np.random.Generator) -> np.ndarray:
+def _shake_path(n: int, hz: Hazards, rng: np.random.Generator) -> np.ndarray:
+    """[n, 2] camera offsets (px at 320 wide) with std shake_px, white or smoothed."""
+    jitter = rng.normal(0.0, 1.0, (n, 2))
+    if hz.shake_smooth > 0:
+        jitter = ndimage.gaussian_filter1d(jitter, hz.shake_smooth, axis=0, mode="reflect")
+        jitter /= max(float(jitter.std()), 1e-9)
+    return hz.shake_px * jitter
+
+
+def _zoom_shake(frame: np.ndarray, k: int, n: int, hz: Hazards, offset: np.ndarray) -> np.ndarray:
     h, w = frame.shape[:2]
     scale = 1.0 + hz.zoom * 0.5 * (1 - np.cos(2 * np.pi * k / max(n, 1)))
-    dx, dy = rng.normal(0.0, hz.shake_px * w / 320, 2)
+    dx, dy = offset * w / 320
     m = cv2.getRotationMatrix2D((w / 2, h / 2), 0.0, scale)
     m[:, 2] += (dx, dy)
     return cv2.warpAffine(frame, m, (w, h), borderMode=cv2.BORDER_REFLECT)
@@ -61,10 +73,11 @@ def degrade_frames(frames, hz: Hazards = Hazards()) -> list[np.ndarray]:
     """The hazards applied to BGR uint8 frames (see Hazards)."""
     rng = np.random.default_rng(hz.seed)
     n = len(frames)
+    path = _shake_path(n, hz, rng)
     kernel = np.full((1, max(1, hz.blur_px)), 1.0 / max(1, hz.blur_px), np.float32)
     out = []
     for k, f in enumerate(frames):
-        g = _zoom_shake(f, k, n, hz, rng) if (hz.zoom or hz.shake_px) else f
+        g = _zoom_shake(f, k, n, hz, path[k]) if (hz.zoom or hz.shake_px) else f
         if hz.blur_px > 1:
             g = cv2.filter2D(g, -1, kernel)
         if hz.reflection > 0:
