@@ -232,3 +232,35 @@ def test_a_reading_neither_half_of_the_clip_gives_is_capped():
     # One half agreeing, or too short to split: the whole clip's confidence stands.
     assert steady_confidence("trot", 0.67, [{"trot": 0.5, "pace": 0.4}, {"pace": 0.5, "trot": 0.45}]) == (0.67, False)
     assert steady_confidence("walk", walk_whole["walk"], []) == (0.7, False)
+
+
+def test_a_hand_held_camera_is_stabilized_and_the_legs_read(tmp_path):
+    # A hand's sway (6 px, smoothed over 5 frames) and a slow zoom: no pixel keeps its background,
+    # so the silhouettes come from frames warped onto one canvas (video.stabilize). Before, the
+    # flow boxes spanned a textureless floor band and this clip read bound at 0.25, stride 5.6 Hz.
+    from maroesl_jax.video import footage
+
+    path, truth = clip("trot")
+    hz = footage.Hazards(zoom=0.12, shake_px=6.0, shake_smooth=5.0, blur_px=1, reflection=0.0, occluder=False,
+                         overlay="", jpeg_quality=100)
+    res = analysis.analyze_video(footage.degrade(path, tmp_path / "trot_handheld.mp4", hz))
+    assert res.subject == "stabilized silhouette"
+    assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10), res.evidence
+    assert res.gait in SYMMETRIC_OK, (res.gait, res.gait_probabilities)
+
+
+def test_stabilized_canvas_maps_frames_onto_the_middle_one():
+    from maroesl_jax.video import stabilize
+
+    # Frame k -> k+1 shifts the picture 2 px right: frame k's pixel x sits at x + 2 (ref - k) in
+    # the middle frame.
+    shift = np.float32([[1, 0, 2.0], [0, 1, 0.0]])
+    maps = stabilize.to_reference(np.stack([shift] * 10))
+    assert np.allclose(maps[5], np.eye(3)) and np.allclose(maps[0][0, 2], 10.0) and np.allclose(maps[10][0, 2], -10.0)
+    placed = stabilize.canvas(maps, 320, 240)
+    assert placed is not None and placed[1] == (340, 240)
+    box = np.array([10.0, 20.0, 50.0, 60.0])
+    back = stabilize.box_to_frame(stabilize.box_to_canvas(box, placed[0][3]), placed[0][3])
+    assert np.allclose(back, box)
+    # A camera that travels a frame's width and more is not stabilized (the floor's perspective).
+    assert stabilize.canvas(stabilize.to_reference(np.stack([shift] * 80)), 320, 240) is None

@@ -206,6 +206,7 @@ INSIDE_SHARE = 0.8
 LEG_SECONDS = 8.0
 # The gait is clear enough to train on without asking: class probability at least this.
 CLEAR_CONFIDENCE = 0.6
+STABILIZED_FOUND = 0.6  # share of frames with a silhouette on the stabilized canvas to trust it
 GO2_BODY_LENGTH_M = 0.553     # tail of the trunk to the nose (go2_facts: trunk box + head)
 # Forward speeds (m/s) the Go2 can be asked for in each gait: the templates' tracking rewards
 # and the trained policies of benchmarks/RESULTS.md cover these; a bound or a pronk much faster
@@ -359,6 +360,11 @@ def find_subject(small_gray: np.ndarray, summary: flowlib.FlowSummary, track: Su
             sil, _ = subject.silhouette_boxes(small_gray, flow_boxes)
             if sil is not None:
                 source, boxes = "silhouette", 0.5 * (sil[1:] + sil[:-1])
+    elif np.isfinite(track.width) and summary.camera_transforms is not None:
+        # A moving camera: the same background model on frames stabilized onto one canvas.
+        sil, found = subject.stabilized_boxes(small_gray, summary.camera_transforms, flow_boxes)
+        if sil is not None and found >= STABILIZED_FOUND:
+            source, boxes = "stabilized silhouette", 0.5 * (sil[1:] + sil[:-1])
     boxes = boxes / to_work
     width = boxes[:, 2] - boxes[:, 0]
     inside = (np.minimum(boxes[:, 2], work_w) - np.maximum(boxes[:, 0], 0)) >= INSIDE_SHARE * width
@@ -387,7 +393,7 @@ def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView,
         body = (vert, pitch)
     # The body's own rise and pitch show against a still background or a compensated pan; a
     # camera that follows the subject over a bare floor hides them.
-    body_seen = view.source == "silhouette" or view.camera_moving >= 0.5
+    body_seen = view.source != "flow" or view.camera_moving >= 0.5
     cells = sampled.reshape(len(t), *shape)
     vert, pitch = body if body else (None, None)
     ev = gait_read.leg_evidence(cells, clip.fps, vert, pitch, body_px, body_seen=body_seen)

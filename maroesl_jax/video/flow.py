@@ -124,35 +124,42 @@ def motion_field(m: np.ndarray, w: int, h: int) -> np.ndarray:
     return np.stack([fx, fy], -1).astype(np.float32)
 
 
+IDENTITY = np.float32([[1, 0, 0], [0, 1, 0]])
+
+
 def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
     """The dominant (camera) motion of one flow field.
 
-    Returns (field, shift): field is None for a static camera (nothing to subtract), else an
-    [H, W, 2] (similarity, affine) or [2] (median) array to subtract; shift is the camera's
-    translation at the frame centre in px/frame (the median flow for "median" and "none").
+    Returns (field, shift, transform): field is None for a static camera (nothing to subtract),
+    else an [H, W, 2] (similarity, affine) or [2] (median) array to subtract; shift is the
+    camera's translation at the frame centre in px/frame (the median flow for "median" and
+    "none"); transform is the 2x3 map from this frame's pixels to the next one's (IDENTITY for a
+    static camera).
     """
     shift = np.median(flow.reshape(-1, 2), axis=0).astype(np.float32)
     if cfg.method == "none":
-        return None, shift
+        return None, shift, IDENTITY
     if cfg.method == "median":
-        return (shift if float(np.hypot(*shift)) >= cfg.min_shift_px else None), shift
+        if float(np.hypot(*shift)) < cfg.min_shift_px:
+            return None, shift, IDENTITY
+        return shift, shift, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
     m, _ = fit_camera_motion(flow, gray, cfg.method)
     if m is None:
-        return None, shift
+        return None, shift, IDENTITY
     h, w = flow.shape[:2]
     field = motion_field(m, w, h)
     centre = field[h // 2, w // 2]
     if float(np.median(np.sqrt((field ** 2).sum(-1)))) < cfg.min_shift_px:
-        return None, centre.astype(np.float32)
-    return field, centre.astype(np.float32)
+        return None, centre.astype(np.float32), IDENTITY
+    return field, centre.astype(np.float32), np.asarray(m, np.float32)
 
 
 def compensate(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
-    """(compensated flow, shift, camera_moving). Returns `flow` itself on a static camera."""
-    field, shift = camera_motion(flow, cfg, gray)
+    """(compensated flow, shift, camera_moving, transform). Returns `flow` itself on a static camera."""
+    field, shift, transform = camera_motion(flow, cfg, gray)
     if field is None:
-        return flow, shift, False
-    return flow - field, shift, True
+        return flow, shift, False, transform
+    return flow - field, shift, True, transform
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,6 +170,8 @@ class FlowSummary:
     raw_scores: [T-1] sigma_k of the raw flow. camera_shift: [T-1, 2] median flow, px/frame.
     camera_moving: [T-1] whether compensation was applied. small_flows: [T-1, h, w, 2]
     compensated flow averaged onto a coarse grid (area average, in working-size pixels).
+    camera_transforms: [T-1, 2, 3] the camera's map from frame k's pixels to frame k+1's
+    (identity where the camera stood still), at the size of the flow fields.
     camera_shift is the camera's translation at the frame centre.
     flow_size: (W, H) of the full flow fields. All flows are per nominal frame interval.
     """
@@ -173,6 +182,7 @@ class FlowSummary:
     camera_moving: np.ndarray
     small_flows: np.ndarray
     flow_size: tuple[int, int]
+    camera_transforms: np.ndarray | None = None
 
 
 def small_grid_size(width: int, height: int, small_side: int) -> tuple[int, int]:
@@ -201,12 +211,14 @@ def summarize_flow(gray_frames: np.ndarray, intervals: np.ndarray | None = None,
     pair, raw, shift, moving = (np.zeros(n - 1), np.zeros(n - 1), np.zeros((n - 1, 2), np.float32),
                                 np.zeros(n - 1, bool))
     small = np.zeros((n - 1, sh, sw, 2), np.float32)
+    transforms = np.zeros((n - 1, 2, 3), np.float32)
     for k, flow in enumerate(iter_flows(gray_frames, params)):
         if ratio[k] != 1.0:
             flow = flow / np.float32(ratio[k])
         raw[k] = motion_score(flow)
-        comp, shift[k], moving[k] = compensate(flow, camera, gray_frames[k])
+        comp, shift[k], moving[k], fitted = compensate(flow, camera, gray_frames[k])
+        transforms[k] = IDENTITY + np.float32(ratio[k]) * (fitted - IDENTITY)  # the gap's own motion
         pair[k] = raw[k] if not moving[k] else motion_score(comp)
         small[k] = cv2.resize(comp, (sw, sh), interpolation=cv2.INTER_AREA)
     return FlowSummary(pair_scores=pair, raw_scores=raw, camera_shift=shift, camera_moving=moving,
-                       small_flows=small, flow_size=(w, h))
+                       small_flows=small, flow_size=(w, h), camera_transforms=transforms)

@@ -13,9 +13,13 @@ A camera that moves (pan, tracking shot) has no single background; there the flo
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 from scipy import ndimage
+
+from maroesl_jax.video import stabilize
 
 BACKGROUND_SAMPLES = 61
 MIN_CONTRAST = 15.0   # grey levels: sensor noise and compression stay under this
@@ -23,14 +27,20 @@ STATIC_SHARE = 0.3    # camera compensated in fewer pairs than this: a static ca
 
 
 def background(gray: np.ndarray) -> np.ndarray:
-    """[H, W] float32 median of up to BACKGROUND_SAMPLES frames spread over the clip."""
+    """[H, W] float32 median of up to BACKGROUND_SAMPLES frames spread over the clip (NaN pixels,
+    off a stabilized frame, are left out; NaN where no frame has the pixel)."""
     idx = np.linspace(0, len(gray) - 1, min(len(gray), BACKGROUND_SAMPLES)).round().astype(int)
-    return np.median(gray[idx].astype(np.float32), axis=0)
+    sample = gray[idx].astype(np.float32)
+    if not np.isnan(sample).any():
+        return np.median(sample, axis=0)
+    with warnings.catch_warnings():  # all-NaN pixels: nobody saw them, and they stay NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(sample, axis=0)
 
 
 def foreground_masks(gray: np.ndarray, bg: np.ndarray) -> np.ndarray:
-    """[T, H, W] uint8 masks of what differs from the background."""
-    diff = np.abs(gray.astype(np.float32) - bg[None])
+    """[T, H, W] uint8 masks of what differs from the background (nothing where either is NaN)."""
+    diff = np.nan_to_num(np.abs(gray.astype(np.float32) - bg[None]), nan=0.0)
     diff = np.stack([cv2.GaussianBlur(d, (0, 0), 1.0) for d in diff])
     med = float(np.median(diff))
     thr = max(MIN_CONTRAST, med + 6.0 * 1.4826 * float(np.median(np.abs(diff - med))))
@@ -70,6 +80,20 @@ def _subject_component(mask: np.ndarray, near: np.ndarray | None):
     return np.asarray(box, np.float64)
 
 
+def _component_boxes(masks: np.ndarray, near_boxes: np.ndarray | None) -> np.ndarray:
+    """[T, 4] subject boxes of each mask (NaN where none), near the given boxes if any."""
+    n = len(masks)
+    boxes = np.full((n, 4), np.nan)
+    for k in range(n):
+        near = None
+        if near_boxes is not None and len(near_boxes):
+            near = near_boxes[min(k, len(near_boxes) - 1)]
+        b = _subject_component(masks[k], near)
+        if b is not None:
+            boxes[k] = b
+    return boxes
+
+
 def silhouette_boxes(gray: np.ndarray, flow_boxes: np.ndarray | None = None, smooth: int = 5):
     """([T, 4] boxes (x0, y0, x1, y1) in `gray` pixels, found share) from the background model.
 
@@ -78,16 +102,34 @@ def silhouette_boxes(gray: np.ndarray, flow_boxes: np.ndarray | None = None, smo
     in a side view barely changes); the centre follows the silhouette. None if fewer than a
     fifth of the frames show a subject.
     """
-    masks = foreground_masks(gray, background(gray))
-    n = len(gray)
-    boxes = np.full((n, 4), np.nan)
-    for k in range(n):
-        near = None
-        if flow_boxes is not None and len(flow_boxes):
-            near = flow_boxes[min(k, len(flow_boxes) - 1)]
-        b = _subject_component(masks[k], near)
-        if b is not None:
-            boxes[k] = b
+    boxes = _component_boxes(foreground_masks(gray, background(gray)), flow_boxes)
+    return _steady(boxes, smooth)
+
+
+def stabilized_boxes(gray: np.ndarray, transforms: np.ndarray, flow_boxes: np.ndarray, smooth: int = 5):
+    """silhouette_boxes for a moving camera: the background model on the stabilized canvas
+    (video.stabilize), boxes mapped back to each frame. (None, 0.0) when the camera travels too
+    far for one canvas, or the subject does not move over the background there."""
+    h, w = gray.shape[1:3]
+    placed = stabilize.canvas(stabilize.to_reference(transforms), w, h)
+    if placed is None:
+        return None, 0.0
+    maps, size = placed
+    near = np.array([stabilize.box_to_canvas(b, maps[min(k, len(maps) - 1)]) if np.all(np.isfinite(b)) else b
+                     for k, b in enumerate(flow_boxes)])
+    warped = stabilize.warp_frames(gray, maps, size)
+    on_canvas = _component_boxes(foreground_masks(warped, background(warped)), near)
+    # A subject that stays in one place over the background is part of the median: no model.
+    centre = 0.5 * (on_canvas[:, 0] + on_canvas[:, 2])
+    if not np.isfinite(centre).any() or not np.nanstd(centre) > 0.3 * np.nanmedian(on_canvas[:, 2] - on_canvas[:, 0]):
+        return None, 0.0
+    boxes = np.array([stabilize.box_to_frame(b, m) if np.all(np.isfinite(b)) else b
+                      for b, m in zip(on_canvas, maps)])
+    return _steady(boxes, smooth)
+
+
+def _steady(boxes: np.ndarray, smooth: int):
+    n = len(boxes)
     found = np.isfinite(boxes[:, 0])
     if found.sum() < max(3, n // 5):
         return None, float(found.mean())
