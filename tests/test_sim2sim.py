@@ -61,7 +61,7 @@ def test_control_loop_bookkeeping_matches_env_steps(go2_env, go2_batched):
     hz = float(go2_env.params.gait_hz)
     state = reset(jax.random.split(jax.random.PRNGKey(3), 1))
     rng = np.random.default_rng(1)
-    history = [np.zeros(12) for _ in range(S.LAST_ACTION_LAG)]
+    history = [np.zeros(12) for _ in range(go2.LAST_ACTION_LAG)]
     phase = 0.0
     for k in range(5):
         qpos, qvel = np.asarray(state.data.qpos[0], np.float64), np.asarray(state.data.qvel[0], np.float64)

@@ -51,6 +51,10 @@ POLICY_OBS_LAYOUT = (("projected_gravity", 3), ("base_ang_vel", 3), ("joint_pos_
 PRIVILEGED_EXTRA_LAYOUT = (("base_lin_vel", 3), ("base_height", 1), ("foot_contact", 4), ("foot_height", 4),
                            ("air_time", 4), ("foot_vel_xy", 8), ("dr_params", 10))
 OBS_SIZE = sum(n for _, n in POLICY_OBS_LAYOUT)
+# step shows the policy the action it just applied (RewardState.action): the observation at
+# control step k holds a_{k-1}. The deploy spec and the CPU loop follow this; tests/test_sim2sim.py
+# checks it against the env.
+LAST_ACTION_LAG = 1
 PRIVILEGED_OBS_SIZE = OBS_SIZE + sum(n for _, n in PRIVILEGED_EXTRA_LAYOUT)
 
 

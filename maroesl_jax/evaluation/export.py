@@ -114,9 +114,8 @@ def deploy_spec(env_params, *, obs_size: int, action_size: int, activation: str,
                 source: dict | None = None) -> dict:
     """The JSON a robot-side loop follows (policy_numpy.Go2Controller reads it)."""
     from maroesl_jax.env import constants as c
-    from maroesl_jax.env.go2 import POLICY_OBS_LAYOUT
+    from maroesl_jax.env.go2 import LAST_ACTION_LAG, POLICY_OBS_LAYOUT
     from maroesl_jax.env.go2_model import load_mj_model
-    from maroesl_jax.evaluation.sim2sim import LAST_ACTION_LAG
 
     layout, start = [], 0
     for name, size in POLICY_OBS_LAYOUT:

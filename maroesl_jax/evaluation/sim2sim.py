@@ -34,12 +34,6 @@ from maroesl_jax.evaluation import cpu_models
 from maroesl_jax.evaluation import policy_numpy as pn
 from maroesl_jax.gait import majority_gait
 
-# env.go2.step shows the policy the action it just applied (RewardState.action): the
-# observation at control step k holds a_{k-1}. tests/test_sim2sim.py checks this against the
-# env, so a change there shows up here.
-LAST_ACTION_LAG = 1
-
-
 @dataclasses.dataclass(frozen=True)
 class Sim2SimConfig:
     """The evaluation protocol. Defaults: 10 episodes x 20 s, CPU MuJoCo at dt 0.002 with 100
@@ -236,7 +230,7 @@ def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, g
                     plant: cpu_models.Plant | None = None) -> RolloutArrays:
     """n_episodes slots of episode_s seconds in CPU MuJoCo (cpu_plant(cfg) unless a plant is
     given); a fall auto-resets the slot. qpos comes back in our layout, whatever the model's."""
-    from maroesl_jax.env.go2 import OBS_SIZE
+    from maroesl_jax.env.go2 import LAST_ACTION_LAG, OBS_SIZE
 
     p = env_params
     spec = control_spec(p, gait_spec, command)
