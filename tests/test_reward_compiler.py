@@ -12,7 +12,7 @@ import pytest
 
 from maroesl_jax.env.reward_state import FIELD_NAMES, random_reward_state
 from maroesl_jax.rewards.compiler import RewardFn, compile_reward, extract_code, reward_prompt_doc
-from maroesl_jax.rewards.sandbox import RewardCompileError, check_code
+from maroesl_jax.rewards.checker import RewardCompileError, check_code
 
 GOOD = """
 def compute_reward(s):

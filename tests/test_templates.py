@@ -7,7 +7,8 @@ import pytest
 
 from maroesl_jax.env.reward_state import random_reward_state
 from maroesl_jax.gait import GAIT_NAMES, GaitSpec
-from maroesl_jax.rewards.compiler import compile_reward, standing_reward_state
+from maroesl_jax.rewards.compiler import compile_reward
+from maroesl_jax.rewards.dynamic_checks import standing_reward_state
 from maroesl_jax.rewards.gait_metrics import contacts_from_spec
 from maroesl_jax.rewards.helpers import phase_contact_target, swing_height_target
 from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, TERM_NAMES, RewardWeights, reward_source

@@ -4,7 +4,7 @@ relabeling, the built-in gait templates, and gait metrics from contacts.
 Submodules load lazily, so `from maroesl_jax.rewards.gait_metrics import gait_metrics` does not
 import JAX. Main entry points:
 
-- compile_reward(source) -> RewardFn; RewardCompileError (compiler.py, sandbox.py)
+- compile_reward(source) -> RewardFn; RewardCompileError (compiler.py, checker.py)
 - stack_rewards(fns) -> StackedReward; relabel(states, fns) -> Relabeled (relabel.py)
 - reward_source(spec, weights), RewardWeights, DEFAULT_WEIGHTS, default_weights(spec) (templates.py)
 - gait_metrics(contacts, dt), gait_match(metrics, spec), gait_match_score (gait_metrics.py)
@@ -17,8 +17,8 @@ import importlib
 
 _EXPORTS = {
     "compile_reward": "compiler", "RewardFn": "compiler", "reward_prompt_doc": "compiler",
-    "reward_format_doc": "compiler", "extract_code": "compiler", "standing_reward_state": "compiler",
-    "RewardCompileError": "sandbox", "Problem": "sandbox", "check_code": "sandbox",
+    "reward_format_doc": "compiler", "extract_code": "compiler", "standing_reward_state": "dynamic_checks",
+    "RewardCompileError": "checker", "Problem": "checker", "check_code": "checker",
     "stack_rewards": "relabel", "StackedReward": "relabel", "relabel": "relabel", "Relabeled": "relabel",
     "reward_source": "templates", "RewardWeights": "templates", "DEFAULT_WEIGHTS": "templates", "default_weights": "templates",
     "gait_metrics": "gait_metrics", "gait_match": "gait_metrics", "gait_match_score": "gait_metrics",
