@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 
 from maroesl_jax.video import analysis, footage
-from maroesl_jax.video import demo_clips as dc
+from maroesl_jax.evaluation import demo_clips as dc
 
 STRIDES = {"trot": 2.8, "pace": 2.2, "bound": 2.5, "pronk": 2.1}
 NONE = footage.Hazards(zoom=0.0, shake_px=0.0, blur_px=1, reflection=0.0, occluder=False, overlay="", jpeg_quality=100)

@@ -41,7 +41,7 @@ def measure(path: Path) -> dict:
 
 
 def main() -> int:
-    from maroesl_jax.video import demo_clips as dc
+    from maroesl_jax.evaluation import demo_clips as dc
 
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -56,7 +56,8 @@ def bench_flow(width: int, height: int, pairs: int) -> dict:
 
 
 def bench_analysis(seconds: float, size: tuple[int, int], fps: float, k: int, workdir: Path) -> dict:
-    from maroesl_jax.video import analysis, demo_clips
+    from maroesl_jax.evaluation import demo_clips
+    from maroesl_jax.video import analysis
 
     spec = demo_clips.demo_spec("trot", stride_hz=2.6)
     video = workdir / "bench_trot.mp4"

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from maroesl_jax.env import constants as go2
+from maroesl_jax.env import reference_motion as rm
 from maroesl_jax.gait import GAIT_OFFSETS, GaitSpec
-from maroesl_jax.video import demo_clips as dc
+from maroesl_jax.evaluation import demo_clips as dc
 from video_fixtures import clip
 
 LEFT = np.array([True, False, True, False])
@@ -17,14 +18,14 @@ def test_leg_ik_inverts_leg_fk():
     rng = np.random.default_rng(0)
     q = np.stack([rng.uniform(-0.4, 0.4, 200), rng.uniform(0.2, 1.6, 200), rng.uniform(-2.5, -0.9, 200)], 1)
     for left in (True, False):
-        p = dc.leg_fk(q, left)
-        assert np.allclose(dc.leg_fk(dc.leg_ik(p, left), left), p, atol=1e-9)
-        assert np.allclose(dc.leg_ik(p, left), q, atol=1e-7)
+        p = rm.leg_fk(q, left)
+        assert np.allclose(rm.leg_fk(rm.leg_ik(p, left), left), p, atol=1e-9)
+        assert np.allclose(rm.leg_ik(p, left), q, atol=1e-7)
 
 
 def test_home_pose_foot_matches_facts():
     # go2_facts: at (0, 0.9, -1.8) the FL foot is (+0.19216, +0.142, -0.26637) from the base.
-    foot = dc.leg_fk(np.array([0.0, 0.9, -1.8]), True) + np.array([go2.HIP_OFFSET_X, go2.HIP_OFFSET_Y, 0.0])
+    foot = rm.leg_fk(np.array([0.0, 0.9, -1.8]), True) + np.array([go2.HIP_OFFSET_X, go2.HIP_OFFSET_Y, 0.0])
     assert np.allclose(foot, [0.19216, 0.142, -0.26637], atol=2e-4)
 
 
@@ -32,7 +33,7 @@ def test_home_pose_foot_matches_facts():
 def test_reference_motion_matches_the_spec(gait):
     spec = dc.demo_spec(gait, stride_hz=2.3)
     t = np.linspace(0, 4 / spec.stride_hz, 2000, endpoint=False)   # four whole strides
-    m = dc.reference_motion(spec, t)
+    m = rm.reference_motion(spec, t)
     # Contact pattern: duty factor and the spec's phase offsets.
     assert np.allclose(m.contact.mean(0), spec.duty, atol=0.02)
     for a in range(4):
@@ -62,9 +63,9 @@ def test_reference_motion_matches_the_spec(gait):
 
 def test_body_motion_follows_the_load_pattern():
     t = np.arange(0, 2.0, 1 / 200.0)
-    trot = dc.reference_motion(dc.demo_spec("trot"), t)
-    bound = dc.reference_motion(dc.demo_spec("bound"), t)
-    pronk = dc.reference_motion(dc.demo_spec("pronk"), t)
+    trot = rm.reference_motion(dc.demo_spec("trot"), t)
+    bound = rm.reference_motion(dc.demo_spec("bound"), t)
+    pronk = rm.reference_motion(dc.demo_spec("pronk"), t)
     assert np.abs(trot.base_rpy[:, 1]).max() < 1e-9                  # a trot stays level
     assert np.ptp(bound.base_rpy[:, 1]) > 0.15                       # a bound pitches
     assert np.ptp(pronk.base_pos[:, 2]) > 3 * np.ptp(trot.base_pos[:, 2])  # a pronk flies
@@ -79,7 +80,7 @@ def test_ik_agrees_with_mujoco_forward_kinematics():
     data = mujoco.MjData(model)
     feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in ("FL", "FR", "RL", "RR")]
     for gait in ("trot", "bound", "pronk"):
-        m = dc.reference_motion(dc.demo_spec(gait), np.arange(0, 0.6, 1 / 30))
+        m = rm.reference_motion(dc.demo_spec(gait), np.arange(0, 0.6, 1 / 30))
         for i in range(len(m.t)):
             data.qpos[:3], data.qpos[3:7], data.qpos[7:19] = m.base_pos[i], m.base_quat[i], m.joint_angles[i]
             mujoco.mj_forward(model, data)

@@ -224,7 +224,7 @@ def test_offline_loop_two_rounds(no_network):
 @pytest.fixture(scope="module")
 def demo_analyses(tmp_path_factory):
     from maroesl_jax.video.analysis import analyze_video
-    from maroesl_jax.video.demo_clips import DEMO_GAITS, write_demo_clips
+    from maroesl_jax.evaluation.demo_clips import DEMO_GAITS, write_demo_clips
     out = tmp_path_factory.mktemp("demo_clips")
     clips = write_demo_clips(out, gaits=DEMO_GAITS, seconds=3.0, size=(160, 120))
     return {gait: analyze_video(paths["video"], k=16) for gait, paths in clips.items()}

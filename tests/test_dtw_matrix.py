@@ -28,7 +28,7 @@ def _fake_clip(gait: str, seconds: float = 3.0, fps: float = 30.0, size=(320, 24
     from maroesl_jax.env.go2_model import load_mj_model
     from maroesl_jax.evaluation.keypoints import (KEYPOINT_NAMES, free_camera, keypoint_sites, keypoint_world,
                                                   reference_qpos)
-    from maroesl_jax.video.demo_clips import demo_spec
+    from maroesl_jax.evaluation.demo_clips import demo_spec
 
     model = load_mj_model("full")
     spec = demo_spec(gait)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from maroesl_jax.env.go2_model import load_mj_model
+from maroesl_jax.env.reference_motion import reference_motion
 from maroesl_jax.evaluation import dtw as D
 from maroesl_jax.evaluation import keypoints as K
-from maroesl_jax.video import demo_clips as dc
+from maroesl_jax.evaluation import demo_clips as dc
 
 GAITS = ("trot", "pace", "bound", "pronk")
 
@@ -61,7 +62,7 @@ def test_free_camera_projection_matches_demo_ground_truth(trot_clip):
     _, truth = trot_clip
     spec = dc.demo_spec("trot")
     t = np.asarray(truth["time"])
-    motion = dc.reference_motion(spec, t, x0=-0.5 * spec.forward_speed * t[-1])
+    motion = reference_motion(spec, t, x0=-0.5 * spec.forward_speed * t[-1])
     qpos = np.concatenate([motion.base_pos, motion.base_quat, motion.joint_angles], axis=1)
     m = load_mj_model("full")
     path = dc.camera_path(dc.CameraConfig(mode="static"), qpos[:, 0], t, 320 / 240, float(m.vis.global_.fovy))

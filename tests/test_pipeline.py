@@ -28,7 +28,7 @@ def _cli(args, **kw):
 
 @pytest.fixture(scope="module")
 def trot_clip(tmp_path_factory):
-    from maroesl_jax.video.demo_clips import write_demo_clips
+    from maroesl_jax.evaluation.demo_clips import write_demo_clips
 
     out = tmp_path_factory.mktemp("demos")
     try:

@@ -184,7 +184,7 @@ def test_corrupt_frames_do_not_break_the_analysis(tmp_path):
 def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
     # Issue 22: likeness for any clip, in the analysis's own feature space. Stand-ins for the
     # rollouts: the same gaits rendered again at their default strides and another seed.
-    from maroesl_jax.video import demo_clips as dc
+    from maroesl_jax.evaluation import demo_clips as dc
     from maroesl_jax.video import likeness
 
     gaits = ("trot", "pace", "bound", "pronk")

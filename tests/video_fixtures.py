@@ -44,7 +44,7 @@ def clip_dir() -> Path:
 
 @functools.lru_cache(maxsize=None)
 def clip(name: str) -> tuple[Path, dict]:
-    from maroesl_jax.video import demo_clips as dc
+    from maroesl_jax.evaluation import demo_clips as dc
 
     gait, hz, mode = CLIPS[name]
     path = clip_dir() / f"{name}.mp4"

@@ -107,7 +107,7 @@ class KeypointTrack:
 
     @classmethod
     def from_ground_truth(cls, truth: dict, names=KEYPOINT_NAMES) -> "KeypointTrack":
-        """From a demo clip's ground-truth dict (maroesl_jax.video.demo_clips)."""
+        """From a demo clip's ground-truth dict (maroesl_jax.evaluation.demo_clips)."""
         try:
             kp = truth["keypoints_px"]
             pts = np.stack([np.asarray(kp[n], dtype=np.float64) for n in names], axis=1)
@@ -229,7 +229,7 @@ def render_clip(model, qpos, fps: float, *, size: tuple[int, int] = (320, 240), 
     path, "pan" turns to follow), and project the keypoints through the same camera."""
     import mujoco
 
-    from maroesl_jax.video.demo_clips import CameraConfig, camera_path
+    from maroesl_jax.evaluation.demo_clips import CameraConfig, camera_path
 
     qpos = np.asarray(qpos, dtype=np.float64)
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
@@ -267,7 +267,7 @@ def render_clip(model, qpos, fps: float, *, size: tuple[int, int] = (320, 240), 
 def reference_qpos(spec, seconds: float, fps: float, phase0: float = 0.0) -> np.ndarray:
     """Kinematic playback of a GaitSpec's reference gait as qpos [T, 19] (no dynamics): the
     stand-in for a rollout where no trained policy exists yet."""
-    from maroesl_jax.video.demo_clips import reference_motion
+    from maroesl_jax.env.reference_motion import reference_motion
 
     t = np.arange(int(round(seconds * fps))) / fps + phase0 / spec.stride_hz
     motion = reference_motion(spec, t, x0=-0.5 * spec.forward_speed * seconds)

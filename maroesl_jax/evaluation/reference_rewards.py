@@ -1,7 +1,7 @@
 """Rewards on kinematic reference gaits: does a reward prefer the gait it is written for?
 
 A check that costs no training. `reference_reward_states(spec)` turns the demo clips'
-kinematic reference motion (video/demo_clips.reference_motion) into a RewardState batch, one
+kinematic reference motion (env/reference_motion.py) into a RewardState batch, one
 entry per control step: velocities by finite differences, actions as the joint offsets a PD
 target would need, foot forces from the base's vertical acceleration shared over the stance
 feet, torques zero (kinematics gives none). `reference_returns(fn, spec)` scores a reward on
@@ -85,7 +85,7 @@ def reference_reward_states(spec: GaitSpec, seconds: float = 2.0, dt: float = 0.
     One stride is simulated before the kept window so that timers and differences are settled.
     command: (vx, vy, yaw rate), default (spec.forward_speed, 0, 0).
     """
-    from maroesl_jax.video.demo_clips import reference_motion, rpy_to_matrix
+    from maroesl_jax.env.reference_motion import reference_motion, rpy_to_matrix
 
     skip = int(math.ceil(1.0 / (spec.stride_hz * dt)))
     n = skip + int(round(seconds / dt))
@@ -101,7 +101,7 @@ def reference_reward_states(spec: GaitSpec, seconds: float = 2.0, dt: float = 0.
 def standing_reward_states(spec: GaitSpec, seconds: float = 2.0, dt: float = 0.02, command=None,
                            action_scale: float = 0.3) -> RewardState:
     """The robot standing still at spec.base_height in the default pose, the clock running."""
-    from maroesl_jax.video.demo_clips import reference_motion
+    from maroesl_jax.env.reference_motion import reference_motion
 
     n = int(round(seconds / dt))
     t = np.arange(n) * dt
