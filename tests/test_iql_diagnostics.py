@@ -6,7 +6,7 @@ import types
 import jax
 import numpy as np
 
-from maroesl_jax.evaluation.reference_rewards import reference_reward_states, standing_reward_states
+from maroesl_jax.rewards.reference_rewards import reference_reward_states, standing_reward_states
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.iql.diagnostics import judge_proxy, reward_judge_agreement
 from maroesl_jax.rewards import compile_reward, reward_source

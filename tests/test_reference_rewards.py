@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from maroesl_jax.evaluation.reference_rewards import (STAND, reference_returns, reference_reward_states,
-                                                      standing_reward_states)
 from maroesl_jax.gait import GaitSpec
+from maroesl_jax.rewards.reference_rewards import (STAND, reference_returns, reference_reward_states,
+                                                   standing_reward_states)
 from maroesl_jax.rewards import compile_reward, reward_source
 from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS
 

@@ -304,7 +304,7 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
 def _reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
     """The candidate's reward per second on kinematic reference gaits, under its own clock and
     command, with the video's gait as the target. Advice for the reader: nothing is dropped."""
-    from maroesl_jax.evaluation.reference_rewards import reference_returns
+    from maroesl_jax.rewards.reference_rewards import reference_returns
 
     target = dataclasses.replace(cand_spec, name=video_spec.name, offsets=video_spec.offsets)
     try:

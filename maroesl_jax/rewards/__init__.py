@@ -1,5 +1,6 @@
 """Rewards as code: the reward format and its sandboxed compiler, K-candidate evaluation and
-relabeling, the built-in gait templates, and gait metrics from contacts.
+relabeling, the built-in gait templates, gait metrics from contacts, and rewards scored on
+kinematic reference gaits (reference_rewards.py).
 
 Submodules load lazily, so `from maroesl_jax.rewards.gait_metrics import gait_metrics` does not
 import JAX. Main entry points:

@@ -38,7 +38,7 @@ def check_reward(args: argparse.Namespace) -> int:
 
 def _print_reference_check(fn, gait: str) -> int:
     """Score the reward on kinematic reference gaits; exit 1 when another motion beats the target."""
-    from maroesl_jax.evaluation.reference_rewards import reference_returns
+    from maroesl_jax.rewards.reference_rewards import reference_returns
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.progress import waiting
 
