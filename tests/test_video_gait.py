@@ -185,7 +185,7 @@ def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
     # Issue 22: likeness for any clip, in the analysis's own feature space. Stand-ins for the
     # rollouts: the same gaits rendered again at their default strides and another seed.
     from maroesl_jax.evaluation import demo_clips as dc
-    from maroesl_jax.video import likeness
+    from maroesl_jax.evaluation import likeness
 
     gaits = ("trot", "pace", "bound", "pronk")
     clips = {g: likeness.leg_features(clip(g)[0]) for g in gaits}

@@ -7,6 +7,7 @@
   pushes) and the same protocol in MJX, summarized identically.
 - `export` / `policy_numpy`: `maroesl export RUN_DIR` (NumPy module + npz + deploy.json + ONNX).
 - `plots`: thigh-joint traces, DTW bar chart, contact patterns (OpenCV, no matplotlib).
+- `likeness`: a rollout's rendering vs the user's clip, through the video analysis (any clip).
 - `demo_clips`: synthetic side-view clips of the Go2 with ground truth (`maroesl demo-clips`).
 
 Submodules import lazily (MuJoCo, JAX and OpenCV load only when used).

@@ -805,7 +805,7 @@ def _demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
 def _video_dtw(run: Run, rollout: Path) -> dict:
     """The rollout's likeness to the clip in the video analysis's feature space (any clip)."""
     try:
-        from maroesl_jax.video.likeness import video_dtw
+        from maroesl_jax.evaluation.likeness import video_dtw
 
         with waiting("[final] comparing the rollout's video with the clip (leg motion, DTW)"):
             dist = video_dtw(run.video, rollout)
