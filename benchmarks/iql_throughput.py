@@ -112,6 +112,7 @@ def bench_phase2(k: int, cfg, n: int, eval_cfg, episode_length: int, obs: int, p
     """Phase 2 as `learn` runs it (`run_phase2`: relabel, device data, IQL, rollouts + judge, the
     reward-judge agreement), timed end to end on a synthetic dataset of n transitions. The
     reward compiles belong to the design step and are done before the clock starts."""
+    from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams
     from maroesl_jax.gait import GaitSpec
@@ -121,8 +122,8 @@ def bench_phase2(k: int, cfg, n: int, eval_cfg, episode_length: int, obs: int, p
     ds = synthetic_dataset(n, obs, priv, act)
     env = go2.make_env(EnvParams(episode_length=episode_length))
     t0 = time.perf_counter()
-    p2 = run_phase2(ds, fns, env, jax.random.PRNGKey(0), GaitSpec.for_gait("trot"), cfg=cfg, eval_cfg=eval_cfg,
-                    progress=False)
+    p2 = run_phase2(ds, fns, env, jax.random.PRNGKey(0), GaitSpec.for_gait("trot"), judge=OfflineJudge(), cfg=cfg,
+                    eval_cfg=eval_cfg, progress=False)
     total = time.perf_counter() - t0
     per = [c.wall_s for c in p2.evaluation.candidates]
     return dict(bench="iql_throughput", part="phase2", device=_device(), K=k, transitions=n, num_steps=cfg.num_steps,

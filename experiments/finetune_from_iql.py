@@ -32,6 +32,7 @@ import time
 import jax
 
 from maroesl_jax import iql, ppo
+from maroesl_jax.design.offline_judge import OfflineJudge
 from maroesl_jax.fileio import append_jsonl, atomic_write_text, read_jsonl
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.logging import read_metrics
@@ -76,7 +77,8 @@ def run_one(name: str, args, cfg: ppo.PPOConfig, env, spec, reward_fn, warm, eva
     steps_per_iter = cfg.num_envs * cfg.unroll_length
 
     def evaluate(iteration, state):
-        ev = iql.evaluate_policies([trainer.policy(state, 0)], env, eval_key, spec, candidate_ids=[name], cfg=eval_cfg)
+        ev = iql.evaluate_policies([trainer.policy(state, 0)], env, eval_key, spec, judge=OfflineJudge(),
+                                   candidate_ids=[name], cfg=eval_cfg)
         c = ev.candidates[0]
         rec = dict(iteration=int(iteration), env_steps=int(iteration) * steps_per_iter, score=c.score,
                    gait_match=c.gait_match, gait_class_fraction=c.gait_class_fraction, fall_rate=c.fall_rate,

@@ -39,6 +39,7 @@ import time
 import jax
 
 from maroesl_jax import iql, ppo
+from maroesl_jax.design.offline_judge import OfflineJudge
 from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.dataset import dataset_counts
@@ -197,8 +198,8 @@ def stage_phase1(args, s: Settings, env, spec, out: str) -> dict:
 
 def _evaluate_ppo(trainer, state, env, spec, s: Settings, ids, out_dir, seed):
     policies = [trainer.policy(state, k) for k in range(trainer.num_candidates)]
-    return iql.evaluate_policies(policies, env, jax.random.PRNGKey(seed + 7), spec, candidate_ids=ids, cfg=s.eval,
-                                 out_dir=out_dir)
+    return iql.evaluate_policies(policies, env, jax.random.PRNGKey(seed + 7), spec, judge=OfflineJudge(),
+                                 candidate_ids=ids, cfg=s.eval, out_dir=out_dir)
 
 
 def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
@@ -209,8 +210,8 @@ def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
     fns = compile_candidates(cands)
     ids = [c["id"] for c in cands]
     offline_dir = os.path.join(out, _tagged("offline", args.tag))
-    p2 = iql.run_phase2(ds, fns, env, jax.random.PRNGKey(args.seed + 1), spec, candidate_ids=ids, cfg=s.iql,
-                        eval_cfg=s.eval, out_dir=offline_dir, progress=True,
+    p2 = iql.run_phase2(ds, fns, env, jax.random.PRNGKey(args.seed + 1), spec, judge=OfflineJudge(),
+                        candidate_ids=ids, cfg=s.iql, eval_cfg=s.eval, out_dir=offline_dir, progress=True,
                         eval_key=jax.random.PRNGKey(args.seed + 7))  # the online stage's evaluation key
     best = p2.best_index
     iql.export_candidate(os.path.join(offline_dir, "warm_start"), p2.learner, p2.result.states, p2.stats, best,

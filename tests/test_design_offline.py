@@ -14,9 +14,9 @@ from maroesl_jax.design import DemoReference, RolloutSummary, context_from_analy
 from maroesl_jax.design.offline_designer import OfflineDesigner, OfflineDesignerConfig, spec_from_hint
 from maroesl_jax.design.offline_judge import OfflineJudge
 from maroesl_jax.design.prompts import default_env_description
-from maroesl_jax.design.types import CandidateReward, DesignContext, Ranking, RoundFeedback, load_candidates, save_candidates
 from maroesl_jax.env.reward_state import reward_state_doc
 from maroesl_jax.gait import GAIT_OFFSETS, GaitSpec
+from maroesl_jax.roles import CandidateReward, DesignContext, Ranking, RoundFeedback, load_candidates, save_candidates
 
 HAVE_GAIT_METRICS = importlib.util.find_spec("maroesl_jax.rewards.gait_metrics") is not None
 HAVE_ANALYSIS = importlib.util.find_spec("maroesl_jax.video.analysis") is not None

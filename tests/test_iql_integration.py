@@ -16,6 +16,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import ppo_toy_env as toy  # noqa: E402
 
 from maroesl_jax import iql, ppo  # noqa: E402
+from maroesl_jax.design.offline_judge import OfflineJudge  # noqa: E402
 from maroesl_jax.gait import GaitSpec  # noqa: E402
 from maroesl_jax.ppo.networks import make_critic, policy_action  # noqa: E402
 from maroesl_jax.ppo.normalizer import normalize  # noqa: E402
@@ -66,7 +67,7 @@ def test_relabel_train_and_rank(phase2, env, tmp_path):
     assert data.num_candidates == 2 and stats.reward_scale.shape == (2,)
     assert result.history["q_loss"].shape == (2, 2) and result.stopped == []
     policies = [learner.policy(result.states, stats, k) for k in range(2)]
-    ev = iql.evaluate_policies(policies, env, jax.random.PRNGKey(2), GaitSpec.for_gait("trot"),
+    ev = iql.evaluate_policies(policies, env, jax.random.PRNGKey(2), GaitSpec.for_gait("trot"), judge=OfflineJudge(),
                                candidate_ids=["fwd", "still"], cfg=EVAL_CFG, env_spec=toy, out_dir=str(tmp_path))
     assert sorted(ev.order) == ["fwd", "still"] and ev.ranking.candidate_ids == ("fwd", "still")
     assert [c.rank for c in ev.candidates] != [-1, -1] and sorted(c.rank for c in ev.candidates) == [0, 1]

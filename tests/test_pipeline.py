@@ -321,7 +321,7 @@ def test_a_setting_of_the_wrong_type_names_the_setting():
 
 class _BadDesigner:
     def propose(self, ctx, k):
-        from maroesl_jax.design.types import CandidateReward
+        from maroesl_jax.roles import CandidateReward
 
         return [CandidateReward(id=f"c{i}", source="import os\ndef compute_reward(s):\n    return 0, {}\n")
                 for i in range(k)]

@@ -27,11 +27,11 @@ except ImportError:
 
 from maroesl_jax.design import prompts
 from maroesl_jax.design.parsing import extract_code, extract_gait_spec, parse_judge_reply, JudgeReplyError
-from maroesl_jax.design.types import DesignContext, RoundFeedback, CandidateReward
 from maroesl_jax.design.vlm_client import VLMAuthError, VLMClient, VLMConfig, VLMTimeout
 from maroesl_jax.design.vlm_designer import VLMDesigner, designer_messages
 from maroesl_jax.env.reward_state import reward_state_doc
 from maroesl_jax.gait import GaitSpec
+from maroesl_jax.roles import DesignContext, RoundFeedback, CandidateReward
 
 HAVE_TEMPLATES = importlib.util.find_spec("maroesl_jax.rewards.templates") is not None
 HAVE_GAIT_METRICS = importlib.util.find_spec("maroesl_jax.rewards.gait_metrics") is not None
@@ -269,7 +269,7 @@ def test_replayed_round_is_free_and_identical(tmp_path):
 
 # --------------------------------------------------------------------------- judge scenarios
 def _rollouts():
-    from maroesl_jax.design.types import RolloutSummary
+    from maroesl_jax.roles import RolloutSummary
     dt, T = 0.02, 300
     t = np.arange(T) * dt
     out = []
@@ -284,7 +284,7 @@ def _rollouts():
 @pytest.mark.skipif(not HAVE_GAIT_METRICS, reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
 def test_judge_uses_vlm_scores(tmp_path):
     from maroesl_jax.design.offline_judge import OfflineJudge
-    from maroesl_jax.design.types import DemoReference
+    from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
     reply = ('```json\n{"candidates": [{"id": "r00-c00", "gait_pattern": 40, "stability": 50, "similarity": 45, '
              '"total": 44, "reason": "hops"}, {"id": "r00-c01", "gait_pattern": 90, "stability": 80, '
@@ -308,7 +308,7 @@ def test_judge_uses_vlm_scores(tmp_path):
 ])
 def test_judge_bad_reply_falls_back_to_offline(tmp_path, reply):
     from maroesl_jax.design.offline_judge import OfflineJudge
-    from maroesl_jax.design.types import DemoReference
+    from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
     demo = DemoReference(GaitSpec.for_gait("trot"))
     rollouts = _rollouts()
@@ -327,7 +327,7 @@ def test_judge_bad_reply_falls_back_to_offline(tmp_path, reply):
 @pytest.mark.skipif(not HAVE_GAIT_METRICS, reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
 def test_judge_can_tile_contact_plots(tmp_path):
     from maroesl_jax.design.offline_judge import OfflineJudge
-    from maroesl_jax.design.types import DemoReference
+    from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
     reply = '{"candidates": [{"id": "r00-c00", "total": 80}, {"id": "r00-c01", "total": 20}], "feedback": "ok"}'
     demo = DemoReference(GaitSpec.for_gait("trot"), grid=np.zeros((60, 80, 3), np.uint8))
@@ -378,7 +378,7 @@ def test_vlm_config_needs_a_run_dir():
 @pytest.mark.skipif(not HAVE_GAIT_METRICS, reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
 def test_judge_falls_back_when_the_server_keeps_failing(tmp_path):
     from maroesl_jax.design.offline_judge import OfflineJudge
-    from maroesl_jax.design.types import DemoReference
+    from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
     with FakeVLMServer([error(503, "busy"), error(503, "busy")]) as srv:
         ranking = VLMJudge(_client(srv, str(tmp_path)), OfflineJudge()).rank(DemoReference(GaitSpec()), _rollouts())

@@ -1,6 +1,6 @@
 """The designer (writes candidate rewards) and the judge (ranks trained candidates).
 
-Two implementations of each role behind one interface (types.Designer / types.Judge):
+Two implementations of each role behind one interface (roles.Designer / roles.Judge):
 - offline (default, no configuration, no network): OfflineDesigner builds rewards from the
   reward templates and the video's gait analysis; OfflineJudge scores rollouts by numbers.
 - VLM: VLMDesigner / VLMJudge talk to any OpenAI-compatible chat-completions server (hosted,
@@ -15,13 +15,13 @@ from __future__ import annotations
 import os
 
 from maroesl_jax.design.offline_judge import OfflineJudge, OfflineJudgeConfig
-from maroesl_jax.design.types import (
-    CandidateReward, DemoReference, DesignContext, Designer, Judge, Ranking, RolloutSummary, RoundFeedback,
-    load_candidates, save_candidates,
-)
 from maroesl_jax.design.vlm_client import (
     VLMAuthError, VLMBadResponse, VLMClient, VLMConfig, VLMConfigError, VLMConnectionError, VLMError,
     VLMModelNotFound, VLMRateLimited, VLMReplayMiss, VLMRequestError, VLMServerError, VLMTimeout,
+)
+from maroesl_jax.roles import (
+    CandidateReward, DemoReference, DesignContext, Designer, Judge, Ranking, RolloutSummary, RoundFeedback,
+    load_candidates, save_candidates,
 )
 
 __all__ = [

@@ -28,9 +28,9 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from maroesl_jax.design.types import CandidateReward, DesignContext
 from maroesl_jax.gait import GAIT_NAMES, GaitSpec, canonical_gait, GAIT_ALIASES
 from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, RewardWeights, default_weights, reward_source
+from maroesl_jax.roles import CandidateReward, DesignContext
 
 # Which template terms each kind of change scales (magnitudes scale, signs stay).
 TERM_GROUPS: dict[str, tuple[str, ...]] = {

@@ -21,8 +21,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from maroesl_jax.design.types import DemoReference, Ranking, RolloutSummary
 from maroesl_jax.gait import FEET, GaitSpec
+from maroesl_jax.roles import DemoReference, Ranking, RolloutSummary
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,7 +23,7 @@ import threading
 import time
 from typing import Any, Mapping
 
-from maroesl_jax.design.types import atomic_write_bytes, atomic_write_json
+from maroesl_jax.roles import atomic_write_bytes, atomic_write_json
 
 _SEQ_RE = re.compile(r"^(\d{5,})-")
 _DATA_URL_RE = re.compile(r"^data:(image/[a-z]+);base64,(.*)$", re.S)

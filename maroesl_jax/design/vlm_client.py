@@ -36,8 +36,8 @@ import cv2
 import numpy as np
 
 from maroesl_jax.design.replay import ExchangeLog, ReplayCache, request_identity, request_key
-from maroesl_jax.design.types import ImageLike
 from maroesl_jax.progress import say
+from maroesl_jax.roles import ImageLike
 
 
 # --------------------------------------------------------------------------- errors

@@ -20,10 +20,10 @@ from typing import Callable
 
 from maroesl_jax.design import prompts
 from maroesl_jax.design.parsing import extract_code, extract_gait_spec, extract_rationale, strip_thinking
-from maroesl_jax.design.types import CandidateReward, DesignContext, Designer, RoundFeedback
 from maroesl_jax.design.vlm_client import (
     ImagePart, Message, VLMAuthError, VLMClient, VLMConfigError, VLMError, VLMModelNotFound, VLMReplayMiss,
 )
+from maroesl_jax.roles import CandidateReward, DesignContext, Designer, RoundFeedback
 
 log = logging.getLogger(__name__)
 

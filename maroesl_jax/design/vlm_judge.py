@@ -18,9 +18,9 @@ import numpy as np
 
 from maroesl_jax.design import prompts
 from maroesl_jax.design.parsing import JudgeReplyError, parse_judge_reply
-from maroesl_jax.design.types import DemoReference, Judge, Ranking, RolloutSummary, atomic_write_json
 from maroesl_jax.design.vlm_client import ImagePart, Message, VLMClient, VLMError, load_image_bgr
 from maroesl_jax.design.vlm_designer import FATAL_ERRORS
+from maroesl_jax.roles import DemoReference, Judge, Ranking, RolloutSummary, atomic_write_json
 
 log = logging.getLogger(__name__)
 

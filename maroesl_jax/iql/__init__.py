@@ -4,10 +4,11 @@
     data, stats = make_device_data(dataset, rewards, cfg)          # shared dataset on device
     learner = make_learner(cfg, obs_size, privileged_obs_size, action_size)
     result = train(learner, data, key)                             # one vmapped, scanned program
-    ev = evaluate_policies([learner.policy(result.states, stats, k) for k in range(K)], env, key, spec)
+    ev = evaluate_policies([learner.policy(result.states, stats, k) for k in range(K)], env, key, spec,
+                           judge=OfflineJudge())                   # any roles.Judge
     export_candidate(path, learner, result.states, stats, k=ev.ranking.best_index)   # phase-3 warm start
 
-or all of it at once: `run_phase2(dataset, reward_fns, env, key, spec)`.
+or all of it at once: `run_phase2(dataset, reward_fns, env, key, spec, judge=OfflineJudge())`.
 """
 
 from maroesl_jax.iql.config import IQLConfig

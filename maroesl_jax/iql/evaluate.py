@@ -1,6 +1,7 @@
 """Phase-2 evaluation: roll out each candidate's IQL policy in MJX, measure it, judge it.
 
-    ev = evaluate_policies(policies, env, key, spec, candidate_ids=ids, out_dir="runs/p2/eval")
+    ev = evaluate_policies(policies, env, key, spec, judge=OfflineJudge(), candidate_ids=ids,
+                           out_dir="runs/p2/eval")
     ev.ranking.best_id, ev.order, ev.candidates[i].wall_s
 
 For every candidate (one after the other, so its wall time is its own): a deterministic
@@ -8,8 +9,8 @@ rollout of `n_envs` envs for `episode_s` seconds with the env's auto-reset (a fa
 episode and counts), gait metrics of every env (`maroesl_jax.rewards.gait_metrics`) and their
 match to the demo's GaitSpec, falls, forward speed, and a frame grid of env 0 over one stride
 for the judge. All candidates start from the same reset keys (common random numbers), so the
-comparison is not decided by which one got the easier pushes. The judge (default: the offline
-judge) ranks the `RolloutSummary`s; the VLM judge takes the same input.
+comparison is not decided by which one got the easier pushes. The judge the caller passes in
+(design's offline or VLM judge) ranks the `RolloutSummary`s.
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.design.types import DemoReference, Judge, Ranking, RolloutSummary
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
 from maroesl_jax.ppo.networks import Policy
 from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout
+from maroesl_jax.roles import DemoReference, Judge, Ranking, RolloutSummary
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,14 +223,14 @@ def _task_for(spec_env: EnvSpec, env: Any, spec: GaitSpec):
 
 
 def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec: GaitSpec, *,
-                      candidate_ids: Sequence[str] | None = None, judge: Judge | None = None,
+                      judge: Judge, candidate_ids: Sequence[str] | None = None,
                       cfg: EvalConfig = EvalConfig(), env_spec: EnvSpec | Any = None, task: Any = None,
                       out_dir: str | None = None, demo: DemoReference | None = None) -> OfflineEvaluation:
     """Roll out, measure, render and rank K policies (see the module docstring).
 
     spec: the demo's GaitSpec (metrics target and, without `task`, the env task: its command
-    and gait clock). judge: any design.Judge (default OfflineJudge). out_dir: where frame
-    grids are written (<out_dir>/<id>_grid.png); without it grids stay in memory.
+    and gait clock). judge: any roles.Judge (design.OfflineJudge() ranks by numbers). out_dir:
+    where frame grids are written (<out_dir>/<id>_grid.png); without it grids stay in memory.
     """
     if not policies:
         raise ValueError("evaluate_policies needs at least one policy")
@@ -238,10 +239,6 @@ def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec
     ids = [f"c{k}" for k in range(len(policies))] if candidate_ids is None else [str(c) for c in candidate_ids]
     if len(ids) != len(policies) or len(set(ids)) != len(ids):
         raise ValueError(f"need one unique candidate id per policy: {len(policies)} policies, ids {ids}")
-    if judge is None:
-        from maroesl_jax.design.offline_judge import OfflineJudge
-
-        judge = OfflineJudge()
     spec_env = _env_spec(env_spec)
     task = _task_for(spec_env, env, spec) if task is None else task
     key = jnp.asarray(key)

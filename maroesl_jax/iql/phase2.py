@@ -1,6 +1,7 @@
 """Phase 2 in one call: relabel -> device data -> K vmapped IQL learners -> evaluate -> rank.
 
-    p2 = run_phase2(dataset, reward_fns, env, key, spec, candidate_ids=ids, out_dir="runs/x/phase2")
+    p2 = run_phase2(dataset, reward_fns, env, key, spec, judge=OfflineJudge(), candidate_ids=ids,
+                    out_dir="runs/x/phase2")
     p2.best_id, p2.evaluation.order, p2.timings, p2.per_candidate_s
     export_candidate(path, p2.learner, p2.result.states, p2.stats, p2.best_index)
 
@@ -23,7 +24,6 @@ import jax
 import numpy as np
 
 from maroesl_jax import progress as progress_lines
-from maroesl_jax.design.types import Judge
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import DataStats, make_device_data, relabel_rewards
@@ -31,6 +31,7 @@ from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, s
 from maroesl_jax.iql.evaluate import EvalConfig, OfflineEvaluation, evaluate_policies
 from maroesl_jax.iql.learner import IQLLearner, IQLResult, make_learner, train
 from maroesl_jax.ppo.dataset import Dataset
+from maroesl_jax.roles import Judge
 
 
 @dataclasses.dataclass
@@ -73,15 +74,15 @@ def _wait(show: bool, what: str):
 
 
 def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any, key: jax.Array, spec: GaitSpec, *,
-               candidate_ids: Sequence[str] | None = None, rewards: np.ndarray | None = None,
-               cfg: IQLConfig = IQLConfig(), eval_cfg: EvalConfig = EvalConfig(), judge: Judge | None = None,
+               judge: Judge, candidate_ids: Sequence[str] | None = None, rewards: np.ndarray | None = None,
+               cfg: IQLConfig = IQLConfig(), eval_cfg: EvalConfig = EvalConfig(),
                env_spec: Any = None, task: Any = None, out_dir: str | None = None, eval_key: jax.Array | None = None,
                progress: bool = True, demo: Any = None) -> Phase2Result:
     """Train and judge K candidate rewards offline on one phase-1 dataset.
 
     reward_fns: K reward functions (compiled RewardFns, or callables s -> (total, comps)), or
     None when `rewards` [K, N] are given already. spec: the demo's GaitSpec (evaluation target
-    and task). demo: what the judge compares against (DemoReference with the video's grid; default:
+    and task). judge: ranks the candidates (design.OfflineJudge() or a VLM judge). demo: what the judge compares against (DemoReference with the video's grid; default:
     the spec alone). out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default:
     split from key); pass the same one to compare with other policies on the same starts.
     """

@@ -256,7 +256,7 @@ def _policy_dir(run: Run, phase: str, r: int, cid: str) -> Path:
 
 
 def _propose(run: Run, phase: str, r: int, k: int) -> dict:
-    from maroesl_jax.design.types import save_candidates
+    from maroesl_jax.roles import save_candidates
     from maroesl_jax.rewards import RewardCompileError, compile_reward
 
     with waiting(f"[design] asking the designer for {k} reward candidates"):
@@ -316,7 +316,7 @@ def _reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
 
 
 def _load_candidates(run: Run, phase: str, r: int, only_ok: bool = True):
-    from maroesl_jax.design.types import load_candidates
+    from maroesl_jax.roles import load_candidates
 
     cands = load_candidates(run.rd.path(f"{_candidate_dir(phase, r)}/candidates.json"))
     return [c for c in cands if c.ok] if only_ok else cands
@@ -434,7 +434,7 @@ def _save_eval(run: Run, rel: str, ce) -> None:
 
 
 def _load_summary(run: Run, rel: str, candidate_id: str):
-    from maroesl_jax.design.types import RolloutSummary
+    from maroesl_jax.roles import RolloutSummary
 
     meta = run.rd.read_json(rel + ".json")
     arr = np.load(run.rd.path(rel + ".npz"))
@@ -447,6 +447,7 @@ def _load_summary(run: Run, rel: str, candidate_id: str):
 
 def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, key) -> dict:
     """Roll out every candidate (each stored on its own, so a resumed run skips finished ones) and rank."""
+    from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.env import go2
     from maroesl_jax.iql.evaluate import evaluate_policies
 
@@ -458,7 +459,7 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
             with waiting(f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
                          "for the judge (the first one compiles)"):
                 out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec,
-                                        candidate_ids=[c.id], cfg=run.cfg.eval,
+                                        judge=OfflineJudge(), candidate_ids=[c.id], cfg=run.cfg.eval,
                                         task=go2.task_from_gait(_spec_of(run, c)),
                                         out_dir=str(run.rd.path(rel_dir, "eval")))
             _save_eval(run, rel, out.candidates[0])
@@ -483,7 +484,7 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
 
 def _feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None) -> None:
     """Fold the round's verdict into the designer's context for the next round."""
-    from maroesl_jax.design.types import Ranking
+    from maroesl_jax.roles import Ranking
 
     best = _candidate(run, phase, r, judged["best_id"])
     ranking = Ranking.from_dict(run.rd.read_json(f"{_candidate_dir(phase, r)}/ranking.json"))
@@ -847,7 +848,7 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
                                          vlm_judge=cfg.design.judge == "vlm")
     from maroesl_jax.design import context_from_analysis
     from maroesl_jax.design.prompts import env_description_from_params
-    from maroesl_jax.design.types import DemoReference
+    from maroesl_jax.roles import DemoReference
 
     # SDS shows its designer 64 uniformly sampled frames; MA-ROESL the motion-aware selection.
     # (With the offline designer the frames are not read, only the gait analysis.)

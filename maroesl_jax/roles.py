@@ -3,8 +3,10 @@
 A `Designer` turns a `DesignContext` (video frames, the gait analysis, the `RewardState`
 documentation, last round's best candidate and its feedback) into `CandidateReward`s. A
 `Judge` turns the demo and one `RolloutSummary` per trained candidate into a `Ranking`.
-Both roles have a VLM implementation and an offline one with the same interface, so the
-pipeline never knows which it holds.
+Both roles have a VLM implementation and an offline one with the same interface (in
+maroesl_jax/design/), so the pipeline never knows which it holds. This vocabulary sits below
+every package, design included: the phase-2 evaluator (iql) fills RolloutSummaries and takes a
+Judge without knowing design.
 
 Images travel as file paths (preferred: the run directory keeps them) or as uint8 arrays
 [H, W, 3] in OpenCV's BGR order, as maroesl_jax.video.grid and maroesl_jax.rewards.plots make them.
