@@ -57,7 +57,8 @@ def report(rows: list[dict]) -> str:
     said = sorted({r["gait"] for r in rows} | set(CLASSES) - {"walk"})
     lines.append("confusion (rows truth, columns read): " + " ".join(f"{g:>7s}" for g in said))
     for t in ("trot", "pace", "bound", "pronk"):
-        lines.append(f"  {t:6s} " + " ".join(f"{sum(r['truth'] == t and r['gait'] == g for r in rows):7d}" for g in said))
+        lines.append(f"  {t:6s} " + " ".join(f"{sum(r['truth'] == t and r['gait'] == g for r in rows):7d}"
+                                             for g in said))
     for lo, hi in ((0.0, 0.5), (0.5, 0.7), (0.7, 0.9), (0.9, 1.01)):
         sel = [r for r in rows if lo <= r["confidence"] < hi and r["gait"] != "refused"]
         if sel:

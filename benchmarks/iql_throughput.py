@@ -127,7 +127,8 @@ def bench_phase2(k: int, cfg, n: int, eval_cfg, episode_length: int, obs: int, p
     total = time.perf_counter() - t0
     per = [c.wall_s for c in p2.evaluation.candidates]
     return dict(bench="iql_throughput", part="phase2", device=_device(), K=k, transitions=n, num_steps=cfg.num_steps,
-                scan_unroll=cfg.scan_unroll, phase2_s=total, timings=p2.timings, iql_first_chunk_s=p2.result.first_chunk_s,
+                scan_unroll=cfg.scan_unroll, phase2_s=total, timings=p2.timings,
+                iql_first_chunk_s=p2.result.first_chunk_s,
                 iql_steps_per_s=p2.result.steps_per_s, eval_first_candidate_s=per[0],
                 eval_later_candidate_s=float(np.mean(per[1:])) if k > 1 else None, render=eval_cfg.render,
                 n_envs=eval_cfg.n_envs, episode_s=eval_cfg.episode_s, peak_gpu_bytes=_peak_bytes())

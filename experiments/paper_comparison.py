@@ -138,7 +138,8 @@ def tables(runs: dict[tuple[str, str], dict]) -> str:
             + time_table(runs)
             + "\n\nMinutes per design round (design + training + judge, compiles included; the later rounds "
               "are what one more round costs):\n\n" + round_cost_table(runs)
-            + "\n\nGait fidelity of the final policies (final evaluation in MJX, nominal physics):\n\n" + fidelity_table(runs))
+            + "\n\nGait fidelity of the final policies (final evaluation in MJX, nominal physics):\n\n"
+            + fidelity_table(runs))
     resumed = [f"{clip} / {m}: {', '.join(r['resumed_stages'])}" for (clip, m), r in sorted(runs.items())
                if r.get("resumed_stages")]
     if resumed:

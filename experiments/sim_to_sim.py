@@ -7,8 +7,9 @@ strict solver), same protocol, one JSON line on stdout.
     python experiments/sim_to_sim.py POLICY --model ours,menagerie   # also on MuJoCo Menagerie's Go2
     python experiments/sim_to_sim.py POLICY --model menagerie --ablate no_frictionloss --skip-mjx
 
-POLICY: a save_policy folder, a run folder (a finished run's final policy, or the one policy in it), an export folder (deploy.json +
-policy_weights.npz) or its policy_weights.npz. Protocol (defaults): 10 episodes x 20 s with
+POLICY: a save_policy folder, a run folder (a finished run's final policy, or the one policy in
+it), an export folder (deploy.json + policy_weights.npz) or its policy_weights.npz. Protocol
+(defaults): 10 episodes x 20 s with
 the training randomization (friction, masses, COM, gains, motor strength, latency) and
 pushes in both simulators; CPU MuJoCo at dt 0.002, 100 solver iterations, elliptic cone, on
 the full-collision Go2 (trunk/hip/thigh-floor contact counts as a fall). Reported per
@@ -112,7 +113,8 @@ def main(argv=None) -> int:
 
     results: dict = dict(policy=os.path.abspath(args.policy), gait=spec.name if spec else None,
                          protocol=dataclasses.asdict(cfg), env_params=dict(kp=env_params.kp, kd=env_params.kd,
-                         action_scale=env_params.action_scale, ctrl_dt=env_params.ctrl_dt, train_sim_dt=env_params.sim_dt),
+                         action_scale=env_params.action_scale, ctrl_dt=env_params.ctrl_dt,
+                         train_sim_dt=env_params.sim_dt),
                          device=str(jax.devices()[0]))
     rollouts = {}
     cpu_cfgs = {S.cpu_result_key("ours"): cfg} if "ours" in models else {}
@@ -148,7 +150,8 @@ def main(argv=None) -> int:
         j = lambda vals: " / ".join(vals)  # noqa: E731
         names = j(SIM_NAMES.get(sim, sim) for sim in runs)
         results["markdown_row"] = (
-            f"| {results['gait'] or '?'} | {j(str(r['falls']) for r in rs)} | {j(str(r['majority_class']) for r in rs)} | "
+            f"| {results['gait'] or '?'} | {j(str(r['falls']) for r in rs)} | "
+            f"{j(str(r['majority_class']) for r in rs)} | "
             f"{j(f(r['gait_score']) for r in rs)} | {j(f(r['mean_forward_speed']) for r in rs)} "
             f"(cmd {f(rs[0]['commanded_speed'])}) | {j(f(r['dtw_to_demo'], 3) for r in rs)} |")
         results["markdown_header"] = (f"| skill | falls per {rs[0]['episodes']} x {rs[0]['episode_s']:g} s ({names}) | "

@@ -114,7 +114,8 @@ class FakeVLMServer:
             def do_GET(self):
                 outer.received.append(Received(self.path, dict(self.headers), None))
                 if self.path.rstrip("/").endswith("/models"):
-                    self._send(Reply(200, {"object": "list", "data": [{"id": m, "object": "model"} for m in outer.models]}))
+                    self._send(Reply(200, {"object": "list",
+                                           "data": [{"id": m, "object": "model"} for m in outer.models]}))
                 else:
                     self._send(error(404, f"no route {self.path}"))
 

@@ -14,7 +14,8 @@ from pathlib import Path
 
 PROBE = """<script>
 window.__errors = [];
-window.addEventListener('error', e => __errors.push(String(e.message || (e.target && e.target.alt) || 'load error')), true);
+window.addEventListener('error',
+                        e => __errors.push(String(e.message || (e.target && e.target.alt) || 'load error')), true);
 const __consoleError = console.error;
 console.error = (...a) => { __errors.push(a.join(' ')); __consoleError(...a); };
 window.addEventListener('load', () => {

@@ -76,7 +76,8 @@ def test_version_and_help_texts(capsys):
     with pytest.raises(SystemExit):
         main(["demo-clips", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    for default in ("(default 5.0)", "(default 30.0)", "(default 2.0)", "(default 0)", "(default trot,pace,bound,pronk)"):
+    for default in ("(default 5.0)", "(default 30.0)", "(default 2.0)", "(default 0)",
+                    "(default trot,pace,bound,pronk)"):
         assert default in out, default
 
 

@@ -20,7 +20,8 @@ from maroesl_jax.roles import CandidateReward, DesignContext, Ranking, RoundFeed
 
 HAVE_GAIT_METRICS = importlib.util.find_spec("maroesl_jax.rewards.gait_metrics") is not None
 HAVE_ANALYSIS = importlib.util.find_spec("maroesl_jax.video.analysis") is not None
-needs_gait_metrics = pytest.mark.skipif(not HAVE_GAIT_METRICS, reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
+needs_gait_metrics = pytest.mark.skipif(not HAVE_GAIT_METRICS,
+                                        reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
 
 
 @pytest.fixture
@@ -52,7 +53,8 @@ def rollout(cid, offsets=GAIT_OFFSETS["trot"], stride_hz=2.5, duty=0.5, seconds=
         contacts = phase < duty
     return RolloutSummary(candidate_id=cid, contacts=contacts, dt=dt,
                           base_height=height + wobble * 0.3 * np.sin(2 * np.pi * stride_hz * t),
-                          roll=wobble * np.sin(2 * np.pi * stride_hz * t + 1.0), pitch=wobble * np.cos(2 * np.pi * stride_hz * t),
+                          roll=wobble * np.sin(2 * np.pi * stride_hz * t + 1.0),
+                          pitch=wobble * np.cos(2 * np.pi * stride_hz * t),
                           falls=falls, episodes=episodes, forward_speed=0.0 if still else speed)
 
 

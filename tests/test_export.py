@@ -80,7 +80,8 @@ def test_deploy_json_has_what_a_robot_loop_needs(tmp_path):
     assert [(e["name"], e["size"]) for e in layout] == list(POLICY_OBS_LAYOUT)
     assert [e["start"] for e in layout] == list(np.cumsum([0] + [s for _, s in POLICY_OBS_LAYOUT])[:-1])
     assert spec["observation"]["size"] == OBS_SIZE
-    assert spec["gait_clock"]["hz"] == spec_g.stride_hz and spec["command"]["default"] == [spec_g.forward_speed, 0.0, 0.0]
+    assert spec["gait_clock"]["hz"] == spec_g.stride_hz
+    assert spec["command"]["default"] == [spec_g.forward_speed, 0.0, 0.0]
     # The helpers follow it: targets are clipped to the joint range, torques to the limits.
     tgt = pn.joint_targets(spec, np.full(12, 100.0))
     assert np.all(tgt <= np.asarray(c["joint_upper"]) + 1e-12)
@@ -93,7 +94,8 @@ def test_controller_feeds_back_the_lagged_action():
     spec = E.deploy_spec(EnvParams(), obs_size=OBS_SIZE, action_size=12, activation="elu", obs_clip=10.0,
                          hidden=(64, 32), last_action_lag=2)
     ctrl = pn.Go2Controller(E.numpy_policy(pol), spec)
-    state = dict(quat_wxyz=[1, 0, 0, 0], gyro_body=np.zeros(3), q=np.asarray(spec["default_joint_pos"]), qd=np.zeros(12))
+    state = dict(quat_wxyz=[1, 0, 0, 0], gyro_body=np.zeros(3), q=np.asarray(spec["default_joint_pos"]),
+                 qd=np.zeros(12))
     la = slice(30, 42)  # last_action's place in the layout
     o0 = ctrl.observation(**state)
     ctrl.step(**state)
@@ -170,9 +172,11 @@ def test_a_finished_run_dir_stands_for_its_final_policy_even_when_moved(tmp_path
         E.find_policy_dir(str(run))
     # The guard kept phase 1's policy; summaries before policy_rel named it relative to the old cwd.
     (run / "final").mkdir()
-    (run / "summary.json").write_text(json.dumps(dict(run_dir="runs/old", policy="runs/old/phase1/round0/policies/c02")))
+    (run / "summary.json").write_text(json.dumps(dict(run_dir="runs/old",
+                                                      policy="runs/old/phase1/round0/policies/c02")))
     assert E.find_policy_dir(str(run)) == E.find_policy_dir(str(run / "final")) == str(kept)
-    (run / "summary.json").write_text(json.dumps(dict(run_dir="elsewhere", policy="x", policy_rel="phase3/policies/c05")))
+    (run / "summary.json").write_text(json.dumps(dict(run_dir="elsewhere", policy="x",
+                                                      policy_rel="phase3/policies/c05")))
     assert E.find_policy_dir(str(run)) == str(tuned)
     # A summary naming a policy outside the run folder, or not a path at all, is not followed.
     save_policy(str(tmp_path / "outside"), pol)

@@ -118,7 +118,8 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # ... and on MuJoCo Menagerie's Go2 where ../shared holds it (else a note saying where it looked)
     men = json.loads((out / "final/sim2sim_menagerie.json").read_text())
     assert men["simulator"] == "cpu_mujoco_menagerie" and (men.get("episodes") == 2 or "skipped" in men)
-    assert {k: summary["sim2sim_menagerie"][k] for k in men} == men and line["sim2sim_menagerie_falls"] == men.get("falls")
+    assert {k: summary["sim2sim_menagerie"][k] for k in men} == men
+    assert line["sim2sim_menagerie_falls"] == men.get("falls")
     html = (out / "report.html").read_text()
     assert ("CPU MuJoCo, Menagerie Go2" in html) == ("falls" in men)
     for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
@@ -521,7 +522,8 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
         (cmp2 / d).mkdir(parents=True)
         (cmp2 / d / "summary.json").write_text(json.dumps(dict(ours, stage_times=times)))
     paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only"])
-    row = next(line for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines() if line.startswith("| trot | "))
+    row = next(line for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines()
+               if line.startswith("| trot | "))
     assert f"| {minutes:.2f} | - |" in row and "60.00" not in row, row
     found = str(cmp2 / "maroesl" / "summary.json")  # naming a file the folder holds anyway is no duplicate
     assert paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", found]) == 0

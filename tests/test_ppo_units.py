@@ -144,7 +144,8 @@ def test_config_validation_messages():
     with pytest.raises(ValueError, match="dataset.every"):
         PPOConfig.tiny(chunk_iters=4, num_iterations=4, dataset=DatasetConfig(collect=True, every=3))
     cfg = PPOConfig()
-    assert (cfg.num_envs, cfg.gamma, cfg.gae_lambda, cfg.entropy_coef, cfg.learning_rate) == (4096, 0.99, 0.95, 0.01, 1e-3)
+    assert ((cfg.num_envs, cfg.gamma, cfg.gae_lambda, cfg.entropy_coef, cfg.learning_rate)
+            == (4096, 0.99, 0.95, 0.01, 1e-3))
     assert cfg.network.actor_hidden == (512, 256, 128) and cfg.network.activation == "elu"
 
 

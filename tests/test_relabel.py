@@ -14,8 +14,10 @@ from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, reward_source
 SMALL = [
     "def compute_reward(s):\n    h = -jnp.square(s.base_height - 0.3)\n    return h, {'height': h}\n",
     "def compute_reward(s):\n    v = exp_kernel(jnp.square(s.command[:, 0] - s.base_lin_vel[:, 0]), 0.25)\n"
-    "    r = -0.01 * jnp.sum(jnp.square(s.action - s.last_action), axis=-1)\n    return v + r, {'vel': v, 'rate': r}\n",
-    "def compute_reward(s):\n    c = jnp.mean(s.foot_contact.astype(jnp.float32), axis=-1)\n    return 2.0 * c, {'height': c}\n",
+    "    r = -0.01 * jnp.sum(jnp.square(s.action - s.last_action), axis=-1)\n"
+    "    return v + r, {'vel': v, 'rate': r}\n",
+    "def compute_reward(s):\n    c = jnp.mean(s.foot_contact.astype(jnp.float32), axis=-1)\n"
+    "    return 2.0 * c, {'height': c}\n",
 ]
 
 
@@ -102,7 +104,8 @@ def test_relabel_of_a_scanned_rollout_reproduces_the_online_rewards(small_fns):
         online = jnp.stack([fn(nxt)[0] for fn in fns])
         return nxt, (nxt, online)
 
-    _, (stored, online) = jax.jit(lambda s: jax.lax.scan(step, s, jax.random.split(jax.random.PRNGKey(2), t_steps)))(start)
+    _, (stored, online) = jax.jit(
+        lambda s: jax.lax.scan(step, s, jax.random.split(jax.random.PRNGKey(2), t_steps)))(start)
     out = relabel(stored, fns)
     assert out.totals.shape == (3, t_steps, n_envs)
     np.testing.assert_allclose(out.totals, jnp.moveaxis(online, 1, 0), rtol=1e-5, atol=1e-6)
@@ -115,7 +118,8 @@ def test_relabel_reproduces_online_rewards_of_a_go2_rollout(go2_env):
     from maroesl_jax.env import go2
 
     specs = [GaitSpec.for_gait("trot"), GaitSpec.for_gait("bound"), GaitSpec.for_gait("walk")]
-    weights = [DEFAULT_WEIGHTS, DEFAULT_WEIGHTS.replace(clip_at_zero=True), DEFAULT_WEIGHTS.replace(feet_clearance=-40.0)]
+    weights = [DEFAULT_WEIGHTS, DEFAULT_WEIGHTS.replace(clip_at_zero=True),
+               DEFAULT_WEIGHTS.replace(feet_clearance=-40.0)]
     fns = [compile_reward(reward_source(s, w)) for s, w in zip(specs, weights)]
     stacked = stack_rewards(fns)
     n_envs, t_steps = 4, 50

@@ -268,7 +268,8 @@ def test_sim_to_sim_script_runs_both_cpu_models_or_says_where_menagerie_is_missi
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["comparison"]["simulators"] == ["cpu_mujoco", "cpu_mujoco_menagerie"]
-    assert res["cpu_mujoco_menagerie"]["simulator"] == "cpu_mujoco_menagerie" and res["menagerie_model"].endswith(".xml")
+    assert res["cpu_mujoco_menagerie"]["simulator"] == "cpu_mujoco_menagerie"
+    assert res["menagerie_model"].endswith(".xml")
     assert res["cpu_mujoco_menagerie"]["episodes"] == 2 and "CPU / CPU Menagerie" in res["markdown_header"]
     out = _script(pol, "--tiny", "--skip-mjx", "--model", "menagerie", env={CM.MENAGERIE_ENV: str(tmp_path / "none")})
     assert out.returncode == 2 and str(tmp_path / "none") in out.stderr and "--target-model PATH" in out.stderr

@@ -87,7 +87,8 @@ def assert_run_dir_complete(run_dir: str, http_requests: int) -> None:
 def test_extract_code_variants():
     assert extract_code("```python\ndef compute_reward(s):\n    return 1\n```") .startswith("def compute_reward")
     assert extract_code("```\ndef compute_reward(s):\n    return 1\n```").startswith("def compute_reward")
-    assert extract_code("Sure.\n```python\ndef compute_reward(s):\n    return 1").startswith("def compute_reward")  # cut off
+    cut_off = "Sure.\n```python\ndef compute_reward(s):\n    return 1"
+    assert extract_code(cut_off).startswith("def compute_reward")
     assert extract_code("def compute_reward(s):\n    return 1").startswith("def compute_reward")
     assert extract_code("<think>```python\ndef nope(): pass\n```</think>no code here") is None
     assert extract_code("I cannot help with that.") is None

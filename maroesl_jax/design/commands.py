@@ -86,7 +86,8 @@ def register(subparsers) -> None:
     p.add_argument("--config", help="JSON file with VLMConfig fields (see docs/vlm.md); flags override it")
     p.add_argument("--base-url", help="API root that has /chat/completions, e.g. http://localhost:11434/v1")
     p.add_argument("--model", help="model name as the server knows it")
-    p.add_argument("--api-key-env", help="name of the environment variable holding the API key (default OPENAI_API_KEY)")
+    p.add_argument("--api-key-env",
+                   help="name of the environment variable holding the API key (default OPENAI_API_KEY)")
     p.add_argument("--image", help="ask about this image file instead of the built-in test image")
     p.add_argument("--image-format", choices=("png", "jpeg"), help="image encoding (default png)")
     p.add_argument("--image-size", type=int, help="longest image side in pixels")

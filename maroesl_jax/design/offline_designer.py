@@ -152,8 +152,9 @@ def failures(d: _Design, video: GaitSpec, m: Mapping[str, float], cfg: OfflineDe
         return all(k in m for k in keys)
 
     if has("stepping") and m["stepping"] <= 0:
-        out.append(("no strides", lambda x: _clearance(+1)(_heavier("velocity")(_heavier("gait")(x, 1.0, cfg), 1.0, cfg),
-                                                          1.0, cfg).with_note("(no strides: step, and lift the feet)")))
+        out.append(("no strides", lambda x: _clearance(+1)(
+            _heavier("velocity")(_heavier("gait")(x, 1.0, cfg), 1.0, cfg), 1.0, cfg
+        ).with_note("(no strides: step, and lift the feet)")))
     if (has("fall_rate") and m["fall_rate"] > 0.1) or (has("score_stability") and m["score_stability"] < 60):
         what = f"falls {m.get('fall_rate', 0.0):.0%} of episodes" if m.get("fall_rate", 0.0) > 0.1 else "wobbly torso"
         out.append((what, lambda x: _heavier("smoothness")(_heavier("stability")(x, 1.0, cfg), 0.5, cfg
@@ -211,7 +212,8 @@ class OfflineDesigner:
         rng = np.random.default_rng([cfg.seed, context.round_index])
         video = context.gait_spec or spec_from_hint(context.task_hint) or GaitSpec()
         source_of_video = ("the video's gait estimate" if context.gait_spec is not None else
-                           "the task hint" if spec_from_hint(context.task_hint) else "the default trot (no gait estimate)")
+                           "the task hint" if spec_from_hint(context.task_hint) else
+                           "the default trot (no gait estimate)")
         prev = context.previous
         if prev is None or prev.compile_error or (prev.candidate.spec is None and prev.candidate.weights is None):
             anchor = _Design(video, default_weights(video),
@@ -221,7 +223,8 @@ class OfflineDesigner:
             step = 1.0
         else:
             base = _Design(prev.candidate.spec or video, weights_from_mapping(prev.candidate.weights),
-                           (f"around {prev.candidate.id}" + (f" (score {prev.score:.0f})" if prev.score is not None else ""),))
+                           (f"around {prev.candidate.id}"
+                            + (f" (score {prev.score:.0f})" if prev.score is not None else ""),))
             todo = failures(base, video, prev.metrics, cfg)
             anchor = move_from_feedback(base, video, prev.metrics, cfg)
             if not todo:

@@ -148,7 +148,8 @@ def _reason(m: dict[str, float], s: dict[str, float]) -> str:
     phase = (f"{offs} vs target, mean error {m['phase_error']:.3f} cycles" if offs and m["stepping"] > 0
              else "foot phases not measured: no periodic stepping")
     return (f"gait {s['gait']:.0f}/100 ({phase}; "
-            f"duty {m['duty']:.2f} vs {m['duty_target']:.2f}; {m['stride_hz']:.2f} Hz vs {m['stride_hz_target']:.2f} Hz); "
+            f"duty {m['duty']:.2f} vs {m['duty_target']:.2f}; "
+            f"{m['stride_hz']:.2f} Hz vs {m['stride_hz_target']:.2f} Hz); "
             f"stability {s['stability']:.0f}/100 (falls {m['falls']:.0f}/{m['episodes']:.0f}; height "
             f"{m['height_mean']:.3f}+-{m['height_std']:.3f} m vs {m['height_target']:.2f}; roll/pitch std "
             f"{m['roll_std']:.3f}/{m['pitch_std']:.3f} rad); similarity {s['similarity']:.0f}/100 (speed "
@@ -193,7 +194,8 @@ def _advice(m: dict[str, float], s: dict[str, float], spec: GaitSpec) -> str:
         change.append(f"forward speed is {m['forward_speed']:.2f} m/s, target {m['speed_target']:.2f} m/s")
     elif m["stepping"] > 0:
         keep.append(f"the forward speed ({m['forward_speed']:.2f} m/s)")
-    text = f"Score {s['total']:.0f}/100 (gait {s['gait']:.0f}, stability {s['stability']:.0f}, similarity {s['similarity']:.0f})."
+    text = (f"Score {s['total']:.0f}/100 (gait {s['gait']:.0f}, stability {s['stability']:.0f}, "
+            f"similarity {s['similarity']:.0f}).")
     if keep:
         text += " Keep: " + "; ".join(keep) + "."
     if change:

@@ -172,7 +172,8 @@ class ReplayCache:
             return None  # a damaged entry is a miss; the live reply will overwrite it
         return entry.get("response")
 
-    def put(self, key: str, occurrence: int, response: Mapping[str, Any], note: Mapping[str, Any] | None = None) -> None:
+    def put(self, key: str, occurrence: int, response: Mapping[str, Any],
+            note: Mapping[str, Any] | None = None) -> None:
         if self.mode != "readwrite":
             return
         atomic_write_json(self._path(key, occurrence),

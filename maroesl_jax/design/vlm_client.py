@@ -156,9 +156,11 @@ class VLMConfig:
             (self.max_retries >= 0, f"max_retries must be >= 0, got {self.max_retries}"),
             (self.backoff_s >= 0 and self.backoff_max_s >= 0, "backoff_s and backoff_max_s must be >= 0"),
             (self.image_size >= 64, f"image_size must be >= 64 px, got {self.image_size}"),
-            (self.image_format in ("png", "jpeg", "jpg"), f"image_format must be 'png' or 'jpeg', got {self.image_format!r}"),
+            (self.image_format in ("png", "jpeg", "jpg"),
+             f"image_format must be 'png' or 'jpeg', got {self.image_format!r}"),
             (1 <= self.jpeg_quality <= 100, f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}"),
-            (self.cache_mode in ReplayCache.MODES, f"cache_mode must be one of {ReplayCache.MODES}, got {self.cache_mode!r}"),
+            (self.cache_mode in ReplayCache.MODES,
+             f"cache_mode must be one of {ReplayCache.MODES}, got {self.cache_mode!r}"),
             (self.cache_mode != "replay" or self.replay_dir, "cache_mode='replay' needs replay_dir"),
             (self.price_per_1k_input >= 0 and self.price_per_1k_output >= 0, "prices must be >= 0"),
         ]
@@ -295,7 +297,8 @@ def _server_message(body: bytes) -> str:
 
 def _looks_like_unknown_model(status: int, message: str) -> bool:
     m = message.lower()
-    return status == 404 or ("model" in m and any(w in m for w in ("not found", "does not exist", "unknown", "not exist", "no such")))
+    return status == 404 or ("model" in m and any(w in m for w in ("not found", "does not exist", "unknown",
+                                                                   "not exist", "no such")))
 
 
 # --------------------------------------------------------------------------- client
@@ -376,8 +379,8 @@ class VLMClient:
                 texts.append(_choice_text(choice))
                 finishes.append(choice.get("finish_reason"))
         if len(texts) < want:
-            raise VLMBadResponse(f"asked for {want} replies but the server gave {len(texts)} over {len(seqs)} requests; "
-                                 "set supports_n=False or lower n_samples")
+            raise VLMBadResponse(f"asked for {want} replies but the server gave {len(texts)} over {len(seqs)} "
+                                 "requests; set supports_n=False or lower n_samples")
         return ChatResult(tuple(texts), tuple(finishes), tuple(seqs), usage, replayed)
 
     # ---- one exchange: cache, HTTP with retries, record
@@ -507,7 +510,8 @@ class VLMClient:
                 "to the variable that holds it; local servers (vLLM, Ollama) usually need none."), False
         if status == 429:
             return VLMRateLimited(f"{cfg.base_url} kept answering HTTP 429 (rate limited: {message}) after "
-                                  f"{cfg.max_retries + 1} attempts; lower n_samples or raise max_retries/backoff_s"), True
+                                  f"{cfg.max_retries + 1} attempts; lower n_samples or raise "
+                                  "max_retries/backoff_s"), True
         if status >= 500:
             return VLMServerError(f"{cfg.base_url} kept answering HTTP {status} ({message}) after "
                                   f"{cfg.max_retries + 1} attempts"), True
@@ -515,7 +519,8 @@ class VLMClient:
             return VLMModelNotFound(
                 f"model {cfg.model!r} not found at {cfg.base_url} (HTTP {status}: {message}). Check the model "
                 f"name (GET {cfg.base_url.rstrip('/')}/models lists what the server serves; for Ollama, "
-                "`ollama pull <model>` first) and that base_url ends where /chat/completions lives (usually /v1)."), False
+                "`ollama pull <model>` first) and that base_url ends where /chat/completions lives "
+                "(usually /v1)."), False
         hint = ""
         if status == 413 or any(w in message.lower() for w in ("image", "context", "token", "too long", "too large")):
             hint = (f"; the prompt may be too large for this server: lower image_size (now {cfg.image_size}), use "

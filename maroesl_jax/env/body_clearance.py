@@ -49,8 +49,9 @@ def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoc
     """The colliding geoms of `bodies` in the full-collision model, with body ids of `target`
     (the model whose poses will be checked; default: full_model), matched by body name."""
     ids = {mujoco.mj_name2id(full_model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies}
-    box_t, capsule_t, sphere_t, cylinder_t = (int(t) for t in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE,
-                                                               mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CYLINDER))
+    box_t, capsule_t, sphere_t, cylinder_t = (
+        int(t) for t in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE,
+                         mujoco.mjtGeom.mjGEOM_CYLINDER))
     rows = []
     for g in range(full_model.ngeom):
         collides = full_model.geom_contype[g] or full_model.geom_conaffinity[g]

@@ -66,7 +66,8 @@ def _leg_xml(leg: str, collision: str) -> str:
         col = {
             "hip": f'<geom name="{leg}_hip_col" class="col" type="capsule" size="0.046" '
                    f'fromto="0 {sy * 0.06:.4f} 0 0 {sy * 0.10:.4f} 0"/>',
-            "thigh": f'<geom name="{leg}_thigh_col" class="col" type="box" size="0.017 0.01225 0.1065" pos="0 0 -0.1065"/>',
+            "thigh": f'<geom name="{leg}_thigh_col" class="col" type="box" size="0.017 0.01225 0.1065" '
+                     f'pos="0 0 -0.1065"/>',
             "calf": (f'<geom name="{leg}_calf_upper_col" class="col" type="capsule" size="{calf_upper_r} 0.06" '
                      f'pos="{_v(calf_upper_pos)}" axisangle="0 1 0 {calf_upper_angle}"/>'
                      f'<geom name="{leg}_calf_lower_col" class="col" type="capsule" size="0.011 0.0325" '
@@ -79,7 +80,8 @@ def _leg_xml(leg: str, collision: str) -> str:
       <body name="{leg}_hip" pos="{_v(hip_pos)}">
         {_inertial(_HIP['mass'], _HIP['com'][leg], _HIP['quat'][leg], _HIP['diag'])}
         <joint name="{leg}_hip_joint" class="leg" axis="1 0 0" range="{_v(c.HIP_RANGE)}"/>
-        <geom class="vis" type="cylinder" size="0.046 0.02" pos="0 {sy * 0.08:.4f} 0" quat="0.7071068 0.7071068 0 0" rgba="{rgba}"/>
+        <geom class="vis" type="cylinder" size="0.046 0.02" pos="0 {sy * 0.08:.4f} 0" quat="0.7071068 0.7071068 0 0"
+              rgba="{rgba}"/>
         {col['hip']}
         <body name="{leg}_thigh" pos="0 {sy * c.THIGH_OFFSET_Y:.4f} 0">
           {_inertial(_THIGH['mass'], _THIGH['com'][side], _THIGH['quat'][side], _THIGH['diag'])}
@@ -93,7 +95,8 @@ def _leg_xml(leg: str, collision: str) -> str:
             <site name="{leg}_knee_site" pos="0 0 0" size="0.01"/>
             <geom class="vis" type="capsule" size="0.013" fromto="0 0 0 {_v(foot)}" rgba="{rgba}"/>
             {col['calf']}
-            <geom name="{leg}_foot" class="foot" size="{c.FOOT_RADIUS}" pos="{_v(foot)}" condim="{foot_condim}" rgba="{rgba}"/>
+            <geom name="{leg}_foot" class="foot" size="{c.FOOT_RADIUS}" pos="{_v(foot)}" condim="{foot_condim}"
+                  rgba="{rgba}"/>
             <site name="{leg}_foot_site" pos="{_v(foot)}" size="0.01"/>
           </body>
         </body>
@@ -120,7 +123,8 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
     base_col = "" if feet else """
       <geom name="base_col" class="col" type="box" size="{}"/>
       <geom name="head_col" class="col" type="capsule" size="0.05 0.045" pos="0.285 0 0.01"/>
-      <geom name="chin_col" class="col" type="sphere" size="0.047" pos="0.293 0 -0.06"/>""".format(_v(c.BASE_HALF_EXTENTS))
+      <geom name="chin_col" class="col" type="sphere" size="0.047" pos="0.293 0 -0.06"/>""".format(
+        _v(c.BASE_HALF_EXTENTS))
     legs = "".join(_leg_xml(leg, collision) for leg in c.LEGS)
     motors = "\n".join(
         f'    <motor name="{leg}_{j}" joint="{leg}_{j}_joint" ctrlrange="{-lim} {lim}"/>'
@@ -128,7 +132,8 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
     home_q = _v(c.DEFAULT_POSE_PER_LEG * 4)
     return f"""<mujoco model="go2_{collision}">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{timestep}" iterations="{iterations}" ls_iterations="{ls_iterations}" cone="{cone}" impratio="{impratio}">
+  <option timestep="{timestep}" iterations="{iterations}" ls_iterations="{ls_iterations}" cone="{cone}"
+          impratio="{impratio}">
     {flag}
   </option>
   <visual>
@@ -136,9 +141,11 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
     <headlight diffuse="0.6 0.6 0.6" ambient="0.35 0.35 0.35"/>
   </visual>
   <asset>
-    <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.80" rgb2="0.68 0.68 0.66" width="512" height="512"/>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.80" rgb2="0.68 0.68 0.66"
+             width="512" height="512"/>
     <material name="grid" texture="grid" texrepeat="8 8" texuniform="true" reflectance="0.05"/>
-    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.82 0.90" rgb2="0.95 0.95 0.97" width="256" height="256"/>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.82 0.90" rgb2="0.95 0.95 0.97"
+             width="256" height="256"/>
   </asset>
   <default>
     <default class="leg">
@@ -148,7 +155,8 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
       <geom contype="0" conaffinity="0" group="1" density="0"/>
     </default>
     <default class="col">
-      <geom contype="0" conaffinity="1" group="3" condim="3" friction="0.6" margin="0.001" rgba="0.8 0.3 0.3 0.4" density="0"/>
+      <geom contype="0" conaffinity="1" group="3" condim="3" friction="0.6" margin="0.001" rgba="0.8 0.3 0.3 0.4"
+            density="0"/>
     </default>
     <default class="foot">
       <geom type="sphere" contype="0" conaffinity="1" group="1" priority="1" friction="0.8 0.02 0.01"
@@ -157,7 +165,8 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
   </default>
   <worldbody>
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true" diffuse="0.5 0.5 0.5"/>
-    <geom name="floor" type="plane" size="0 0 0.05" material="grid" contype="1" conaffinity="0" condim="3" friction="1 0.005 0.0001"/>
+    <geom name="floor" type="plane" size="0 0 0.05" material="grid" contype="1" conaffinity="0" condim="3"
+          friction="1 0.005 0.0001"/>
     <camera name="side_fixed" pos="0 -2.2 0.35" xyaxes="1 0 0 0 0 1"/>
     <body name="base" pos="0 0 {c.INIT_BASE_HEIGHT}">
       <camera name="side" mode="trackcom" pos="0 -1.6 0.1" xyaxes="1 0 0 0 0 1"/>

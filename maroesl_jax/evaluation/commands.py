@@ -74,8 +74,8 @@ def run_demo_clips(args) -> int:
     try:
         gaits = [canonical_gait(g) for g in args.gaits.split(",") if g.strip()]
         writable_dir(args.out)
-        with waiting(f"rendering {len(gaits)} demo clip(s) ({', '.join(gaits)}; {args.seconds:g} s at {args.fps:g} fps, "
-                     f"{args.size[0]}x{args.size[1]}) into {args.out}"):
+        with waiting(f"rendering {len(gaits)} demo clip(s) ({', '.join(gaits)}; {args.seconds:g} s at "
+                     f"{args.fps:g} fps, {args.size[0]}x{args.size[1]}) into {args.out}"):
             out = demo_clips.write_demo_clips(args.out, gaits=gaits, seconds=args.seconds, size=args.size,
                                               seed=args.seed, pan=args.pan, noise=args.noise, fps=args.fps)
     except (ValueError, RuntimeError) as e:

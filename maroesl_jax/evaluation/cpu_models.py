@@ -210,7 +210,8 @@ def menagerie_plant(path: str | None = None, timestep: float = 0.002, iterations
 
 def _robot_geoms(plant: Plant) -> np.ndarray:
     m = plant.model
-    return np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and (m.geom_contype[g] or m.geom_conaffinity[g])])
+    return np.array([g for g in range(m.ngeom)
+                     if m.geom_bodyid[g] != 0 and (m.geom_contype[g] or m.geom_conaffinity[g])])
 
 
 def _set(plant: Plant, field: str, index, value) -> None:

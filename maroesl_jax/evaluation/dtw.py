@@ -333,7 +333,8 @@ def keypoint_dtw(points_a, fps_a: float, points_b, fps_b: float, *, band: float 
                         fps_a=fps_a, fps_b=fps_b, fps=fps, return_path=return_path)
 
 
-def dtw_matrix(demos: dict, rollouts: dict, *, band: float | None = 0.1, center: str = "mean") -> tuple[np.ndarray, list, list]:
+def dtw_matrix(demos: dict, rollouts: dict, *, band: float | None = 0.1,
+               center: str = "mean") -> tuple[np.ndarray, list, list]:
     """Keypoint DTW of every demo against every rollout: ([len(demos), len(rollouts)], demo
     names, rollout names). demos / rollouts: {skill: track} with `.points` [T, K, 2] and
     `.fps` (keypoints.KeypointTrack). A skill whose own rollout is nearest along its row is

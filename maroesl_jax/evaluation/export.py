@@ -266,7 +266,8 @@ def export_policy(policy, out_dir: str, env_params=None, *, gait_spec=None, comm
     shutil.copyfile(policy_numpy.__file__, module)
     hidden = tuple(int(arrays[f"hidden_{i}_bias"].shape[0])
                    for i in range(sum(1 for k in arrays if k.startswith("hidden_") and k.endswith("_bias"))))
-    spec = deploy_spec(env_params, obs_size=int(arrays["obs_mean"].shape[0]), action_size=int(arrays["mean_bias"].shape[0]),
+    spec = deploy_spec(env_params, obs_size=int(arrays["obs_mean"].shape[0]),
+                       action_size=int(arrays["mean_bias"].shape[0]),
                        activation=policy.net.activation, obs_clip=policy.net.obs_clip, hidden=hidden,
                        gait_spec=gait_spec, command=command, source=source)
     onnx_path, note = None, "not written (onnx=no)"

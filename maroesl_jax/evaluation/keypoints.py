@@ -372,7 +372,8 @@ def masked_frames(frames, masks) -> np.ndarray:
 def _lk(prev, cur, pts, win, levels, guess=None):
     flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
     nxt, st, err = cv2.calcOpticalFlowPyrLK(prev, cur, pts.reshape(-1, 1, 2).astype(np.float32),
-                                            None if guess is None else guess.reshape(-1, 1, 2).astype(np.float32).copy(),
+                                            None if guess is None
+                                            else guess.reshape(-1, 1, 2).astype(np.float32).copy(),
                                             winSize=(win, win), maxLevel=levels, criteria=_LK_CRITERIA, flags=flags)
     return nxt.reshape(-1, 2).astype(np.float64), st.ravel() == 1
 

@@ -82,9 +82,10 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
 
     reward_fns: K reward functions (compiled RewardFns, or callables s -> (total, comps)), or
     None when `rewards` [K, N] are given already. spec: the demo's GaitSpec (evaluation target
-    and task). judge: ranks the candidates (design.OfflineJudge() or a VLM judge). demo: what the judge compares against (DemoReference with the video's grid; default:
-    the spec alone). out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default:
-    split from key); pass the same one to compare with other policies on the same starts.
+    and task). judge: ranks the candidates (design.OfflineJudge() or a VLM judge). demo: what
+    the judge compares against (DemoReference with the video's grid; default: the spec alone).
+    out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default: split
+    from key); pass the same one to compare with other policies on the same starts.
     """
     if (reward_fns is None) == (rewards is None):
         raise ValueError("run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)")

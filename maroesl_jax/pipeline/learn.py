@@ -206,7 +206,8 @@ def _stage_analyze(run: Run) -> dict:
                             f"{float(np.nanmax(scores)) if scores.size else 0.0:.3f} px/frame); give a clip in which "
                             f"the animal or robot moves, or trim it to the moving part with a shorter clip")
     rd = run.rd
-    vgrid.save_png(rd.path("frames", "grid_motion.png"), vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
+    vgrid.save_png(rd.path("frames", "grid_motion.png"),
+                   vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
     vgrid.save_png(rd.path("frames", "grid_uniform.png"),
                    vgrid.make_grid(clip.frames, result.frames_uniform, fps=clip.fps))
     sds = uniform_indices(len(clip.frames), min(SDS_NUM_FRAMES, len(clip.frames)))
@@ -871,7 +872,8 @@ def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), stage_profile=run.rd.stage_profile(),
                    resumed_stages=run.rd.resumed_stages(),
                    run_dir=str(run.rd.root),
-                   policy=str(policy_dir), policy_rel=os.path.relpath(policy_dir, run.rd.root), candidate=cand.id, video=str(run.video), demo_spec=run.demo.spec.to_dict(),
+                   policy=str(policy_dir), policy_rel=os.path.relpath(policy_dir, run.rd.root), candidate=cand.id,
+                   video=str(run.video), demo_spec=run.demo.spec.to_dict(),
                    device=str(jax.devices()[0].device_kind))
     run.rd.write_json("summary.json", summary)
     write_report(run.rd.root)

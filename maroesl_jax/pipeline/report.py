@@ -105,7 +105,8 @@ def _summary_html(root: Path, run: dict, analysis: dict, final: dict | None, sum
         rows.append(("minutes per phase", f"{per_phase}; total {sum(times.values()) / 60:.2f}"))
     if summary:
         origin = summary.get("final_policy_from") or summary.get("mode")
-        origin = {"phase1": "phase 1 (PPO)", "phase3": "phase 3 (the fine-tune)", "sds": "the SDS loop"}.get(origin, origin)
+        origin = {"phase1": "phase 1 (PPO)", "phase3": "phase 3 (the fine-tune)",
+                  "sds": "the SDS loop"}.get(origin, origin)
         rows.append(("final policy", f"from {_fmt(origin)}, candidate {_fmt(summary.get('candidate'))}: "
                                      f"{_fmt(summary.get('final_pick_note') or 'the best judged candidate')}"))
     body = "".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
@@ -273,12 +274,25 @@ def _sim2sim_html(root: Path, final: dict | None) -> str:
     notes = "".join(f"<li>{html.escape(n)}</li>" for n in cpu.get("notes", []))
     why_not = men.get("skipped") or men.get("error")
     men_note = (f"<p>CPU MuJoCo Menagerie: {html.escape(men.get('protocol', ''))}.</p>" if ran else
-                f"<p class='missing'>(not run on MuJoCo Menagerie's Go2: {html.escape(why_not)})</p>" if why_not else "")
+                f"<p class='missing'>(not run on MuJoCo Menagerie's Go2: {html.escape(why_not)})</p>" if why_not
+                else "")
     head = "<th></th><th>MJX</th><th>CPU MuJoCo</th>" + ("<th>CPU MuJoCo, Menagerie Go2</th>" if ran else "")
     return (f"<p>{cpu['episodes']} x {cpu['episode_s']:.0f} s in each. MJX: the training model (feet-only "
             f"collisions), nominal physics. CPU: {html.escape(cpu.get('protocol', ''))}.</p>{men_note}"
             f"<table><tr>{head}</tr>{body}</table>"
             + (f"<ul>{notes}</ul>" if notes else ""))
+
+
+# The page's stylesheet and the note under the wall times, verbatim (line breaks included).
+_STYLE = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222} "
+          "table{border-collapse:collapse;margin:.5em 0}\n"
+          "td,th{border:1px solid #ccc;padding:3px 8px;vertical-align:top;font-size:14px} "
+          "pre{font-size:12px;background:#f6f6f6;padding:6px;overflow:auto}\n"
+          ".missing{color:#777} h2{border-bottom:1px solid #ddd} .summary th{text-align:left;background:#f3f3f3}")
+_TIME_NOTE = ("Sum of the stages of each phase, compiles included; a resumed stage counts its finishing attempt and "
+              "the killed attempts' time up to their last checkpoint or stored evaluation.\n"
+              "Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only "
+              "collisions, no\nrandomization); the sim-to-sim section above has the stricter CPU MuJoCo check.")
 
 
 def render_report(root: str | Path) -> str:
@@ -297,7 +311,8 @@ def render_report(root: str | Path) -> str:
     if final:
         items = [("episodes x seconds", f"{final['episodes']} x {final['episode_s']:.0f}"),
                  ("falls", final["falls"]), ("fall-free episodes", final["fall_free_episodes"]),
-                 ("forward speed (m/s)", final["mean_forward_speed"]), ("commanded speed (m/s)", final["commanded_speed"]),
+                 ("forward speed (m/s)", final["mean_forward_speed"]),
+                 ("commanded speed (m/s)", final["commanded_speed"]),
                  ("gait class (majority)", gait.get("majority_class")), ("demo gait", spec.get("name")),
                  ("stride frequency (Hz)", gait.get("stride_hz")), ("demo stride (Hz)", spec.get("stride_hz")),
                  ("duty factor", gait.get("duty")), ("phase-offset error (cycles)", final.get("phase_offset_error")),
@@ -310,36 +325,41 @@ def render_report(root: str | Path) -> str:
                  ("video DTW note", final.get("video_dtw_note")), ("final policy", summary.get("final_pick_note"))]
         metrics_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
     status = "finished" if summary else "in progress (rerun the same command to continue)"
+    gait_read = (f"<b>{html.escape(str(analysis.get('gait')))}</b> "
+                 f"(confidence {_fmt(analysis.get('gait_confidence'), 2)})")
+    policy_at = html.escape(str(summary.get('policy_rel') or summary.get('policy', '-')))
+    policy_at += ' (in this run folder)' if summary.get('policy_rel') else ''
+    contacts = _img(root / 'final' / 'contacts_policy.png', 'policy contacts') + _img(
+        root / 'final' / 'contacts_demo.png', 'demo contacts')
+    rollout = _video(root / 'final' / 'rollout.mp4', (run.get('config') or {}).get('render'),
+                     (final or {}).get('video'))
+    device = html.escape(str(run.get('versions', {}).get('device', '?')))
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>maroesl-jax run: {html.escape(root.name)}</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}} table{{border-collapse:collapse;margin:.5em 0}}
-td,th{{border:1px solid #ccc;padding:3px 8px;vertical-align:top;font-size:14px}} pre{{font-size:12px;background:#f6f6f6;padding:6px;overflow:auto}}
-.missing{{color:#777}} h2{{border-bottom:1px solid #ddd}} .summary th{{text-align:left;background:#f3f3f3}}</style></head><body>
+<style>{_STYLE}</style></head><body>
 <h1>maroesl-jax run: {html.escape(root.name)}</h1>
 <p>Mode: <b>{html.escape(run.get('mode', '?'))}</b>. Video: {html.escape(run.get('video', '?'))}
 (sha256 {html.escape(str(run.get('video_sha256', ''))[:12])}). Status: {status}.</p>
 {_summary_html(root, run, analysis, final, summary, times)}
 <details><summary>versions</summary>{_kv_table(run.get('versions', {}))}</details>
 <h2>Video analysis and frame selection</h2>
-<p>Estimated gait: <b>{html.escape(str(analysis.get('gait')))}</b> (confidence {_fmt(analysis.get('gait_confidence'), 2)}),
+<p>Estimated gait: {gait_read},
 stride {_fmt(analysis.get('stride_hz'), 2)} Hz. The gait the rewards were written for:</p>
 {_kv_table(spec, SPEC_LABELS)}
 {_img(root / 'frames' / 'selection.png', 'motion-aware vs uniform selection')}
 {_designer_frames(root, run.get('mode'))}
 <h2>Candidates per round</h2>{_rounds_html(root)}{_phase3_html(root)}
 <h2>Final policy</h2>
-<p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {html.escape(str(summary.get('policy_rel') or summary.get('policy', '-')))}{' (in this run folder)' if summary.get('policy_rel') else ''}</p>
+<p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {policy_at}</p>
 <h3>Contact pattern (policy vs demo estimate; blue = stance; rows FL, FR, RL, RR)</h3>
-{_img(root / 'final' / 'contacts_policy.png', 'policy contacts')}{_img(root / 'final' / 'contacts_demo.png', 'demo contacts')}
+{contacts}
 <h3>Thigh joint positions over a stable window</h3>{_img(root / 'final' / 'thigh_joints.png', 'thigh joints')}
 <h3>Gait metrics and DTW</h3><table>{metrics_rows or '<tr><td>not evaluated yet</td></tr>'}</table>
 <h3>Sim-to-sim: the final policy in CPU MuJoCo</h3>{_sim2sim_html(root, final)}
-<h3>Rollout</h3>{_video(root / 'final' / 'rollout.mp4', (run.get('config') or {}).get('render'), (final or {}).get('video'))}
+<h3>Rollout</h3>{rollout}
 <h2>Wall time per phase (minutes)</h2>
-<p>Sum of the stages of each phase, compiles included; a resumed stage counts its finishing attempt and the killed attempts' time up to their last checkpoint or stored evaluation.
-Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only collisions, no
-randomization); the sim-to-sim section above has the stricter CPU MuJoCo check.</p><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
+<p>{_TIME_NOTE}</p><table><tr><th>phase</th><th>minutes</th></tr>{time_rows}
 <tr><td><b>total</b></td><td><b>{total / 60:.2f}</b></td></tr></table>
-<p>Device: {html.escape(str(run.get('versions', {}).get('device', '?')))}. Stage details are in stages/*.json; events in events.jsonl.</p>
+<p>Device: {device}. Stage details are in stages/*.json; events in events.jsonl.</p>
 </body></html>"""
 
 

@@ -145,4 +145,5 @@ def load_policy(path: str) -> tuple[Policy, dict]:
     tree = restore_tree(os.path.join(path, "params"))
     norm = NormalizerState(**{k: np.asarray(v) for k, v in tree["obs_norm"].items()})
     actor = jax.tree.map(np.asarray, tree["actor_params"])
-    return Policy(actor_params=actor, obs_norm=norm, net=net, action_size=int(info["action_size"])), info.get("user", {})
+    policy = Policy(actor_params=actor, obs_norm=norm, net=net, action_size=int(info["action_size"]))
+    return policy, info.get("user", {})

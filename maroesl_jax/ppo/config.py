@@ -144,8 +144,9 @@ class PPOConfig:
         if self.anchor not in ANCHORS:
             raise ValueError(f"PPOConfig.anchor={self.anchor!r}; choose one of {', '.join(ANCHORS)}")
         if self.num_iterations % self.chunk_iters:
+            rounded = math.ceil(self.num_iterations / self.chunk_iters) * self.chunk_iters
             raise ValueError(f"num_iterations={self.num_iterations} is not a multiple of chunk_iters="
-                             f"{self.chunk_iters}; round it to {math.ceil(self.num_iterations / self.chunk_iters) * self.chunk_iters}")
+                             f"{self.chunk_iters}; round it to {rounded}")
         d = self.dataset
         if d.collect:
             if d.every < 1 or self.chunk_iters % d.every:

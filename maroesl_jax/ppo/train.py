@@ -226,7 +226,8 @@ class Trainer:
             tasks = self.spec.default_task(self.env)
         if isinstance(tasks, (list, tuple)):
             if len(tasks) != k:
-                raise ValueError(f"got {len(tasks)} tasks for {k} reward candidates; pass one task or one per candidate")
+                raise ValueError(f"got {len(tasks)} tasks for {k} reward candidates; "
+                                 "pass one task or one per candidate")
             return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *tasks)
         single = jax.tree.map(jnp.asarray, tasks)
         ref = jax.tree.map(jnp.asarray, self.spec.default_task(self.env))
@@ -418,7 +419,8 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
         warm_up = s.iteration < cfg.value_warmup_iters
         actor_weight = jnp.where(warm_up, 0.0, 1.0)
         if cfg.lr_schedule == "linear":
-            lr0 = cfg.learning_rate * jnp.maximum(1.0 - s.iteration / cfg.num_iterations, cfg.lr_min / cfg.learning_rate)
+            lr0 = cfg.learning_rate * jnp.maximum(1.0 - s.iteration / cfg.num_iterations,
+                                                  cfg.lr_min / cfg.learning_rate)
         else:
             lr0 = s.lr
 

@@ -199,7 +199,8 @@ _EXPRESSIONS = (ast.BoolOp, ast.NamedExpr, ast.BinOp, ast.UnaryOp, ast.Lambda, a
 _OTHER = (ast.Module, ast.arguments, ast.arg, ast.keyword, ast.comprehension, ast.Load, ast.Store,
           ast.operator, ast.unaryop, ast.cmpop, ast.boolop)
 _DISALLOWED_NODE_REASONS = {
-    ast.While: ("while loops are not allowed", "loop with `for i in range(4):` (a constant bound of at most 64), or use jnp array operations"),
+    ast.While: ("while loops are not allowed",
+                "loop with `for i in range(4):` (a constant bound of at most 64), or use jnp array operations"),
     ast.With: ("`with` blocks are not allowed", "remove the `with` block"),
     ast.Try: ("try/except is not allowed", "remove it; guard numerics with jnp.where / jnp.maximum instead"),
     ast.ClassDef: ("classes are not allowed", "write plain functions"),
@@ -268,7 +269,8 @@ class _Checker(ast.NodeVisitor):
         if key in self.reported:
             return
         self.reported.add(key)
-        self.problems.append(Problem(reason=reason, line=line, code=self.code_at(node) if code is None else code, hint=hint))
+        self.problems.append(Problem(reason=reason, line=line, code=self.code_at(node) if code is None else code,
+                                     hint=hint))
 
     @staticmethod
     def _bound_names(tree) -> set[str]:
@@ -313,7 +315,8 @@ class _Checker(ast.NodeVisitor):
             v = self.const_value(node.operand, consts)
             if isinstance(v, (int, float)):
                 return -v if isinstance(node.op, ast.USub) else v
-        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv, ast.Mod, ast.Pow)):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv,
+                                                                ast.Mod, ast.Pow)):
             a, b = self.const_value(node.left, consts), self.const_value(node.right, consts)
             if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (a, b)):
                 raise _NotConstant
@@ -334,7 +337,8 @@ class _Checker(ast.NodeVisitor):
     def generic_visit(self, node):
         if isinstance(node, (_STATEMENTS + _EXPRESSIONS + _OTHER)):
             return super().generic_visit(node)
-        reason, hint = _DISALLOWED_NODE_REASONS.get(type(node), (f"`{type(node).__name__}` syntax is not allowed in reward code", ""))
+        reason, hint = _DISALLOWED_NODE_REASONS.get(
+            type(node), (f"`{type(node).__name__}` syntax is not allowed in reward code", ""))
         self.fail(node, reason, hint)
 
     def check(self) -> list[Problem]:
@@ -351,15 +355,18 @@ class _Checker(ast.NodeVisitor):
                 continue
             if isinstance(stmt, (ast.Import, ast.ImportFrom)):
                 continue  # reported by visit_Import*
-            if isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant) and isinstance(stmt.value.value, str):
+            if (isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant)
+                    and isinstance(stmt.value.value, str)):
                 continue  # docstring / comment string
             if isinstance(stmt, ast.Pass):
                 continue
-            if isinstance(stmt, (ast.Assign, ast.AnnAssign)) and stmt.value is not None and self.is_module_constant_expr(stmt.value):
+            if (isinstance(stmt, (ast.Assign, ast.AnnAssign)) and stmt.value is not None
+                    and self.is_module_constant_expr(stmt.value)):
                 continue
             if isinstance(stmt, tuple(_DISALLOWED_NODE_REASONS)):
                 continue  # reported by generic_visit with a specific reason
-            self.fail(stmt, "at module level only constants, function definitions and `import jax.numpy as jnp` are allowed",
+            self.fail(stmt, "at module level only constants, function definitions and `import jax.numpy as jnp` "
+                            "are allowed",
                       "move computations into compute_reward(s); module constants may be numbers, strings, "
                       "tuples/lists/dicts of them, or jnp.array(<literal>)")
 
@@ -377,8 +384,9 @@ class _Checker(ast.NodeVisitor):
             return self.is_module_constant_expr(node.operand)
         if isinstance(node, ast.BinOp):
             return self.is_module_constant_expr(node.left) and self.is_module_constant_expr(node.right)
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and isinstance(node.func.value, ast.Name) \
-                and node.func.value.id == "jnp" and node.func.attr in ("array", "asarray", "float32", "int32"):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                and isinstance(node.func.value, ast.Name) and node.func.value.id == "jnp" \
+                and node.func.attr in ("array", "asarray", "float32", "int32"):
             return all(self.is_module_constant_expr(a) for a in node.args) and all(
                 self.is_module_constant_expr(k.value) for k in node.keywords)
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "jnp":
@@ -422,7 +430,8 @@ class _Checker(ast.NodeVisitor):
         if node.name in PROTECTED_NAMES:
             self.fail(node, f"`{node.name}` is a built-in name and cannot be redefined", "pick another name")
         if node.decorator_list:
-            self.fail(node.decorator_list[0], "decorators are not allowed", "remove it: the system jits the reward itself")
+            self.fail(node.decorator_list[0], "decorators are not allowed",
+                      "remove it: the system jits the reward itself")
         self.visit(node.args)
         for stmt in node.body:
             self.visit(stmt)
@@ -486,7 +495,8 @@ class _Checker(ast.NodeVisitor):
                 return 1
             self.ok_range_calls.add(id(it))
             if n > MAX_LOOP_ITERATIONS:
-                self.fail(it, f"this loop runs {n} iterations (limit {MAX_LOOP_ITERATIONS})", "vectorise with jnp instead")
+                self.fail(it, f"this loop runs {n} iterations (limit {MAX_LOOP_ITERATIONS})",
+                          "vectorise with jnp instead")
             return n
         if isinstance(it, (ast.Tuple, ast.List)):
             self.visit(it)
@@ -502,8 +512,8 @@ class _Checker(ast.NodeVisitor):
                 and it.args and not it.keywords:
             counts = [self.loop_iterations(a) for a in it.args]
             return min(counts) if it.func.id == "zip" else counts[0]
-        if isinstance(it, ast.Call) and isinstance(it.func, ast.Attribute) and it.func.attr in ("items", "keys", "values") \
-                and not it.args and not it.keywords:
+        if isinstance(it, ast.Call) and isinstance(it.func, ast.Attribute) \
+                and it.func.attr in ("items", "keys", "values") and not it.args and not it.keywords:
             self.visit(it.func.value)
             return MAX_LOOP_ITERATIONS  # a dict is bounded by the (bounded) code that built it
         self.fail(it, "loops may only run over constant, small iterables", _LOOP_HINT)
@@ -528,24 +538,28 @@ class _Checker(ast.NodeVisitor):
         hint = _NAME_HINTS.get(name)
         if hint is None:
             close = difflib.get_close_matches(name, [*PROTECTED_NAMES, *self.bound], n=1)
-            hint = f"did you mean `{close[0]}`?" if close else "define it first, or use jnp / the helpers / the fields of s"
+            hint = (f"did you mean `{close[0]}`?" if close
+                    else "define it first, or use jnp / the helpers / the fields of s")
         self.fail(node, f"unknown name `{name}`", hint)
 
     def visit_Attribute(self, node):
         attr = node.attr
         if attr.startswith("_"):
             self.fail(node, f"attributes starting with `_` are not allowed (`.{attr}`)",
-                      "only RewardState fields (s.<field>), jnp functions and array methods like .shape/.astype are allowed")
+                      "only RewardState fields (s.<field>), jnp functions and array methods like .shape/.astype "
+                      "are allowed")
             return
         if isinstance(node.ctx, ast.Store):
-            self.fail(node, "assigning to attributes is not allowed", "RewardState and jnp are read-only; use local variables")
+            self.fail(node, "assigning to attributes is not allowed",
+                      "RewardState and jnp are read-only; use local variables")
             return
         path = self.jnp_path(node)
         if path is not None:
             if path not in JNP_PATHS:
                 close = difflib.get_close_matches(path, sorted(JNP_PATHS), n=1)
                 hint = f"did you mean `jnp.{close[0]}`?" if close else "use another jnp function"
-                self.fail(node, f"`jnp.{path}` is not in the allowed jnp subset", hint + f"; allowed: {', '.join(sorted(JNP_PATHS))}")
+                self.fail(node, f"`jnp.{path}` is not in the allowed jnp subset",
+                          hint + f"; allowed: {', '.join(sorted(JNP_PATHS))}")
             return
         if attr in _FIELDS or attr in ARRAY_ATTRIBUTES:
             self.visit(node.value)
@@ -590,7 +604,8 @@ class _Checker(ast.NodeVisitor):
             self.check_repetition(node, node.left, node.right)
         if isinstance(node.op, ast.Mod) and isinstance(node.left, ast.Constant) and isinstance(node.left.value, str) \
                 and self.big_format_number(node.left.value):
-            self.fail(node, "%-format strings may not use `*` or widths above 100", "use a plain string or f\"{x:.3f}\"")
+            self.fail(node, "%-format strings may not use `*` or widths above 100",
+                      "use a plain string or f\"{x:.3f}\"")
         self.generic_visit(node)
 
     def visit_AugAssign(self, node):
@@ -630,7 +645,8 @@ class _Checker(ast.NodeVisitor):
         if node.format_spec is not None:
             for part in node.format_spec.values:
                 if not isinstance(part, ast.Constant) or self.big_format_number(str(part.value)):
-                    self.fail(node, "f-string format specs must be short constants", "e.g. f\"{x:.3f}\" or f\"foot_{i}\"")
+                    self.fail(node, "f-string format specs must be short constants",
+                              "e.g. f\"{x:.3f}\" or f\"foot_{i}\"")
         self.visit(node.value)
 
     @staticmethod
@@ -708,11 +724,13 @@ def check_code(code: str) -> CheckedSource:
         raise RewardCompileError(Problem(f"syntax error: {e.msg}", e.lineno, (e.text or "").strip()[:80],
                                          "fix the Python syntax")) from None
     except (ValueError, RecursionError, MemoryError) as e:
-        raise RewardCompileError(Problem(f"the code cannot be parsed ({type(e).__name__})", hint="simplify it")) from None
+        raise RewardCompileError(Problem(f"the code cannot be parsed ({type(e).__name__})",
+                                         hint="simplify it")) from None
     try:
         problems = _Checker(code, tree).check()
     except RecursionError:
-        raise RewardCompileError(Problem("the code is nested too deeply to check", hint="write flatter expressions")) from None
+        raise RewardCompileError(Problem("the code is nested too deeply to check",
+                                         hint="write flatter expressions")) from None
     if problems:
         raise RewardCompileError(problems)
     tree = ast.fix_missing_locations(_Rewriter().visit(tree))

@@ -154,10 +154,11 @@ def check_outputs(out, n: int) -> tuple[str, ...]:
                                          hint="return total, {'tracking': tracking, ...}"))
     for name, value in comps.items():
         if not isinstance(name, str) or not name or len(name) > 64:
-            raise RewardCompileError(Problem(f"component names must be non-empty strings of at most 64 characters, got {name!r}"))
+            raise RewardCompileError(Problem(f"component names must be non-empty strings of at most 64 characters, "
+                                             f"got {name!r}"))
         if not isinstance(value, jax.ShapeDtypeStruct) or tuple(value.shape) != (n,):
-            raise RewardCompileError(Problem(f"component '{name}' must be a float array of shape [N] = ({n},), got {_describe(value)}",
-                                             hint=shape_hint))
+            raise RewardCompileError(Problem(f"component '{name}' must be a float array of shape [N] = ({n},), "
+                                             f"got {_describe(value)}", hint=shape_hint))
         if not jnp.issubdtype(value.dtype, jnp.floating):
             raise RewardCompileError(Problem(f"component '{name}' must be a float array, got dtype {value.dtype}",
                                              hint="cast with .astype(jnp.float32)"))
@@ -171,7 +172,8 @@ def trace_reward(fn: Callable, checked: CheckedSource, n: int):
     except RewardCompileError:
         raise
     except Exception as e:  # noqa: BLE001
-        raise RewardCompileError(_runtime_problem(e, checked, f"while tracing compute_reward on a batch of {n} envs")) from None
+        raise RewardCompileError(_runtime_problem(e, checked,
+                                                  f"while tracing compute_reward on a batch of {n} envs")) from None
     check_program_size(closed, n, checked)
     return check_outputs(out, n)
 

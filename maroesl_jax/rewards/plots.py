@@ -61,8 +61,8 @@ def plot_contact_pattern(contacts, dt: float, path: str | None = None, title: st
         col = c[:, row]
         edges = np.flatnonzero(np.diff(np.concatenate([[0], col.astype(np.int8), [0]])))
         for a, b in zip(edges[0::2], edges[1::2]):  # stance runs [a, b)
-            cv2.rectangle(img, (x_of(t0 + a * dt), y0), (max(x_of(t0 + b * dt) - 1, x_of(t0 + a * dt)), y0 + row_height),
-                          STANCE_BGR, -1)
+            cv2.rectangle(img, (x_of(t0 + a * dt), y0),
+                          (max(x_of(t0 + b * dt) - 1, x_of(t0 + a * dt)), y0 + row_height), STANCE_BGR, -1)
         cv2.putText(img, foot, (12, y0 + row_height // 2 + 6), _FONT, 0.55, TEXT_BGR, 1, cv2.LINE_AA)
 
     axis_y = top + 4 * row_height + 3 * gap + 6

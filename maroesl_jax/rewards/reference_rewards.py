@@ -26,7 +26,8 @@ STAND = "stand"
 
 
 def _joint_limits() -> tuple[np.ndarray, np.ndarray]:
-    ranges = [(C.HIP_RANGE, C.FRONT_THIGH_RANGE, C.CALF_RANGE)] * 2 + [(C.HIP_RANGE, C.REAR_THIGH_RANGE, C.CALF_RANGE)] * 2
+    ranges = ([(C.HIP_RANGE, C.FRONT_THIGH_RANGE, C.CALF_RANGE)] * 2
+              + [(C.HIP_RANGE, C.REAR_THIGH_RANGE, C.CALF_RANGE)] * 2)
     flat = np.array([r for leg in ranges for r in leg], dtype=np.float32)
     return flat[:, 0], flat[:, 1]
 

@@ -100,7 +100,8 @@ class SandboxWorker:
                 self.proc.stdin.flush()
             except (BrokenPipeError, OSError):
                 self.kill()
-                raise RewardCompileError(Problem("the sandbox worker was not running; try again"), cacheable=False) from None
+                raise RewardCompileError(Problem("the sandbox worker was not running; try again"),
+                                         cacheable=False) from None
             line = self._read_line(timeout_s)
             if line is None:
                 died = self.proc.poll() is not None

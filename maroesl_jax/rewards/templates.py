@@ -121,7 +121,8 @@ _TERM_CODE = {
     "tracking_ang_vel": "exp_kernel(jnp.square(s.command[:, 2] - s.base_ang_vel[:, 2]), TRACKING_SIGMA)",
     "gait_contact": "jnp.mean(desired * contact + (1.0 - desired) * (1.0 - contact), axis=-1)",
     "gait_swing_force": "jnp.mean((1.0 - desired) * (1.0 - jnp.exp(-jnp.square(s.foot_force) / FORCE_SIGMA)), axis=-1)",
-    "gait_stance_vel": "jnp.mean(desired * (1.0 - jnp.exp(-jnp.sum(jnp.square(s.foot_vel), axis=-1) / FOOT_VEL_SIGMA)), axis=-1)",
+    "gait_stance_vel": "jnp.mean(desired * (1.0 - jnp.exp(-jnp.sum(jnp.square(s.foot_vel), axis=-1) "
+                       "/ FOOT_VEL_SIGMA)), axis=-1)",
     "feet_clearance": "jnp.sum((1.0 - desired) * jnp.square(s.foot_height - swing_height), axis=-1)",
     "feet_slip": "jnp.sum(contact * jnp.sum(jnp.square(s.foot_vel[:, :, :2]), axis=-1), axis=-1)",
     "base_height": "jnp.square(s.base_height - TARGET_HEIGHT)",

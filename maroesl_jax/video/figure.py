@@ -91,7 +91,8 @@ def gait_figure(frames: np.ndarray, analysis, diag) -> np.ndarray:
         (front_v, rear_v), _ = gait_read._end_signals(cells)
         strides = [(diag.t0 + k / analysis.stride_hz, (120, 120, 120), "") for k in
                    range(int((t[-1] - t[0]) * analysis.stride_hz) + 1)] if analysis.stride_hz > 0 else []
-        parts.append(_plot([(front_v, (200, 60, 0), "front legs (blue)"), (rear_v, (0, 120, 220), "rear legs (orange)")],
+        parts.append(_plot([(front_v, (200, 60, 0), "front legs (blue)"),
+                            (rear_v, (0, 120, 220), "rear legs (orange)")],
                            t, "legs' vertical motion relative to the trunk, px/frame; grey lines: one per stride",
                            marks=strides, xlabel="s"))
         pattern = cells.reshape(len(cells), -1)

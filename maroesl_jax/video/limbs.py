@@ -66,7 +66,8 @@ def _trunk_motion(flow: np.ndarray, gray: np.ndarray, rows: tuple[int, int]) -> 
     return flowlib.motion_field(m, flow.shape[1], flow.shape[0])
 
 
-def leg_motion(gray_frames: np.ndarray, boxes_px: np.ndarray, params: flowlib.FarnebackParams = flowlib.FarnebackParams(),
+def leg_motion(gray_frames: np.ndarray, boxes_px: np.ndarray,
+               params: flowlib.FarnebackParams = flowlib.FarnebackParams(),
                out_width: int = WINDOW_OUT_WIDTH) -> LegMotion:
     """Measure the legs of the subject in `gray_frames` [T, H, W] inside the boxes [T-1, 4]."""
     n = len(gray_frames) - 1
