@@ -14,13 +14,14 @@ from maroesl_jax.design import DemoReference, RolloutSummary, context_from_analy
 from maroesl_jax.design.offline_designer import OfflineDesigner, OfflineDesignerConfig, spec_from_hint
 from maroesl_jax.design.offline_judge import OfflineJudge
 from maroesl_jax.design.prompts import default_env_description
-from maroesl_jax.design.types import CandidateReward, DesignContext, Ranking, RoundFeedback, load_candidates, save_candidates
 from maroesl_jax.env.reward_state import reward_state_doc
 from maroesl_jax.gait import GAIT_OFFSETS, GaitSpec
+from maroesl_jax.roles import CandidateReward, DesignContext, Ranking, RoundFeedback, load_candidates, save_candidates
 
 HAVE_GAIT_METRICS = importlib.util.find_spec("maroesl_jax.rewards.gait_metrics") is not None
 HAVE_ANALYSIS = importlib.util.find_spec("maroesl_jax.video.analysis") is not None
-needs_gait_metrics = pytest.mark.skipif(not HAVE_GAIT_METRICS, reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
+needs_gait_metrics = pytest.mark.skipif(not HAVE_GAIT_METRICS,
+                                        reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
 
 
 @pytest.fixture
@@ -52,7 +53,8 @@ def rollout(cid, offsets=GAIT_OFFSETS["trot"], stride_hz=2.5, duty=0.5, seconds=
         contacts = phase < duty
     return RolloutSummary(candidate_id=cid, contacts=contacts, dt=dt,
                           base_height=height + wobble * 0.3 * np.sin(2 * np.pi * stride_hz * t),
-                          roll=wobble * np.sin(2 * np.pi * stride_hz * t + 1.0), pitch=wobble * np.cos(2 * np.pi * stride_hz * t),
+                          roll=wobble * np.sin(2 * np.pi * stride_hz * t + 1.0),
+                          pitch=wobble * np.cos(2 * np.pi * stride_hz * t),
                           falls=falls, episodes=episodes, forward_speed=0.0 if still else speed)
 
 
@@ -224,7 +226,7 @@ def test_offline_loop_two_rounds(no_network):
 @pytest.fixture(scope="module")
 def demo_analyses(tmp_path_factory):
     from maroesl_jax.video.analysis import analyze_video
-    from maroesl_jax.video.demo_clips import DEMO_GAITS, write_demo_clips
+    from maroesl_jax.evaluation.demo_clips import DEMO_GAITS, write_demo_clips
     out = tmp_path_factory.mktemp("demo_clips")
     clips = write_demo_clips(out, gaits=DEMO_GAITS, seconds=3.0, size=(160, 120))
     return {gait: analyze_video(paths["video"], k=16) for gait, paths in clips.items()}

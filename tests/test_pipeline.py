@@ -28,7 +28,7 @@ def _cli(args, **kw):
 
 @pytest.fixture(scope="module")
 def trot_clip(tmp_path_factory):
-    from maroesl_jax.video.demo_clips import write_demo_clips
+    from maroesl_jax.evaluation.demo_clips import write_demo_clips
 
     out = tmp_path_factory.mktemp("demos")
     try:
@@ -118,7 +118,8 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # ... and on MuJoCo Menagerie's Go2 where ../shared holds it (else a note saying where it looked)
     men = json.loads((out / "final/sim2sim_menagerie.json").read_text())
     assert men["simulator"] == "cpu_mujoco_menagerie" and (men.get("episodes") == 2 or "skipped" in men)
-    assert {k: summary["sim2sim_menagerie"][k] for k in men} == men and line["sim2sim_menagerie_falls"] == men.get("falls")
+    assert {k: summary["sim2sim_menagerie"][k] for k in men} == men
+    assert line["sim2sim_menagerie_falls"] == men.get("falls")
     html = (out / "report.html").read_text()
     assert ("CPU MuJoCo, Menagerie Go2" in html) == ("falls" in men)
     for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
@@ -321,7 +322,7 @@ def test_a_setting_of_the_wrong_type_names_the_setting():
 
 class _BadDesigner:
     def propose(self, ctx, k):
-        from maroesl_jax.design.types import CandidateReward
+        from maroesl_jax.roles import CandidateReward
 
         return [CandidateReward(id=f"c{i}", source="import os\ndef compute_reward(s):\n    return 0, {}\n")
                 for i in range(k)]
@@ -521,7 +522,8 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
         (cmp2 / d).mkdir(parents=True)
         (cmp2 / d / "summary.json").write_text(json.dumps(dict(ours, stage_times=times)))
     paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only"])
-    row = next(line for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines() if line.startswith("| trot | "))
+    row = next(line for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines()
+               if line.startswith("| trot | "))
     assert f"| {minutes:.2f} | - |" in row and "60.00" not in row, row
     found = str(cmp2 / "maroesl" / "summary.json")  # naming a file the folder holds anyway is no duplicate
     assert paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", found]) == 0

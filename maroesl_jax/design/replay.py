@@ -23,7 +23,7 @@ import threading
 import time
 from typing import Any, Mapping
 
-from maroesl_jax.design.types import atomic_write_bytes, atomic_write_json
+from maroesl_jax.roles import atomic_write_bytes, atomic_write_json
 
 _SEQ_RE = re.compile(r"^(\d{5,})-")
 _DATA_URL_RE = re.compile(r"^data:(image/[a-z]+);base64,(.*)$", re.S)
@@ -172,7 +172,8 @@ class ReplayCache:
             return None  # a damaged entry is a miss; the live reply will overwrite it
         return entry.get("response")
 
-    def put(self, key: str, occurrence: int, response: Mapping[str, Any], note: Mapping[str, Any] | None = None) -> None:
+    def put(self, key: str, occurrence: int, response: Mapping[str, Any],
+            note: Mapping[str, Any] | None = None) -> None:
         if self.mode != "readwrite":
             return
         atomic_write_json(self._path(key, occurrence),
