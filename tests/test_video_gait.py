@@ -264,3 +264,18 @@ def test_stabilized_canvas_maps_frames_onto_the_middle_one():
     assert np.allclose(back, box)
     # A camera that travels a frame's width and more is not stabilized (the floor's perspective).
     assert stabilize.canvas(stabilize.to_reference(np.stack([shift] * 80)), 320, 240) is None
+
+
+def test_a_tracking_shot_of_a_pronk_gives_no_clear_alternating_gait(tmp_path):
+    # The camera follows the robot: its legs' pattern fit best at half the dominant frequency (the
+    # near/far legs differ), which read pace at 1.0; a body rising 0.2 body lengths each stride is
+    # beyond any pace's or trot's bob, and now says the legs move together.
+    from maroesl_jax.evaluation import demo_clips as dc
+
+    path = tmp_path / "pronk_track.mp4"
+    dc.render_demo_clip(dc.demo_spec("pronk", stride_hz=2.1), path, render=dc.RenderConfig(seconds=4.0, fps=30.0),
+                        camera=dc.CameraConfig(mode="track"), seed=5, write_json=False)
+    res = analysis.analyze_video(path)
+    assert res.gait == "pronk" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)
+    if res.gait == "pronk":
+        assert res.stride_hz == pytest.approx(2.1, rel=0.10), res.evidence

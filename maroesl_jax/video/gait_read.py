@@ -204,6 +204,16 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
     fly = _sigmoid((ev.vertical_bl - FLIGHT_BL) / 0.015) if np.isfinite(ev.vertical_bl) else 0.0
     pitch = _sigmoid((ev.pitch_bl - PITCH_BL) / 0.012) if np.isfinite(ev.pitch_bl) else 0.0
     body = max(fly, pitch)
+    if ev.body_seen:
+        # Twice the scale of a flight or a pitch is beyond what any alternating gait's body does
+        # (a trot bobs ~0.02 body lengths): the legs' pattern then repeats once per stride, whatever
+        # a near/far leg asymmetry makes of the half-stride fit (a tracking shot of a pronk).
+        strong = max(_sigmoid((ev.vertical_bl - 2 * FLIGHT_BL) / 0.02) if np.isfinite(ev.vertical_bl) else 0.0,
+                     _sigmoid((ev.pitch_bl - 2 * PITCH_BL) / 0.015) if np.isfinite(ev.pitch_bl) else 0.0)
+        repeats_every_2 = half > 0.5
+        half = min(half, 1.0 - strong)
+    else:
+        repeats_every_2 = False
     # At f_d = stride: both ends' legs together (pronk, bound) or alternating with the near leg
     # showing (pace, trot). A body that flies or pitches says together; a level body leans to
     # alternating, weakly (a small robot's hop lifts it little), and not at all where the camera
@@ -226,7 +236,9 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
     probs = {k: v / total for k, v in scores.items()} if total > 0 else {k: 0.2 for k in scores}
     fd, f2 = ev.dominant_hz, ev.dominant_hz / 2
     alt = f2 if half > 0.5 else fd
-    strides = {"pronk": fd, "bound": fd, "pace": alt, "trot": alt, "walk": f2}
+    # A pattern that repeats every 2 / f_d under a body that says "together": one stride per repeat.
+    together_hz = f2 if repeats_every_2 else fd
+    strides = {"pronk": together_hz, "bound": together_hz, "pace": alt, "trot": alt, "walk": f2}
     return probs, strides
 
 
