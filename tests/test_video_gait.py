@@ -221,6 +221,8 @@ def test_a_post_crossing_or_a_floor_reflection_gives_no_clear_wrong_gait(tmp_pat
                                      jpeg_quality=100), **hazard))
     res = analysis.analyze_video(footage.degrade(path, tmp_path / f"{name}_hazard.mp4", hz))
     assert res.gait == name or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.notes)
+    if res.gait_is_clear():  # and what learn would train runs at the clip's stride
+        assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10), res.evidence
 
 
 def test_a_reading_neither_half_of_the_clip_gives_is_capped():

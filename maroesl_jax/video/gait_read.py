@@ -113,6 +113,8 @@ class LegEvidence:
       lengths (nan where unknown); body_seen: whether the camera stood still, so that the body's
       own motion is what the clip shows (a tracking camera hides it).
     periodic: share of the legs' motion that the stride's harmonics explain.
+    body_at_half: how much more of the body's rise (and pitch) a sinusoid at f_d / 2 explains than
+      one at f_d (> 0: the body repeats every 2 / f_d; 0 where unknown).
     """
 
     dominant_hz: float
@@ -124,6 +126,7 @@ class LegEvidence:
     pitch_bl: float
     body_seen: bool
     periodic: float
+    body_at_half: float = 0.0
 
     def to_dict(self) -> dict:
         out = {}
@@ -181,8 +184,13 @@ def leg_evidence(cells: np.ndarray, fps: float, vertical_px: np.ndarray | None, 
     pairs = _end_signals(cells)
     vert = _excursion(vertical_px, fps, fd) / body_px if vertical_px is not None else nan
     pitch = _excursion(pitch_px, fps, fd) / body_px if pitch_px is not None else nan
+    body = [x for x in (vertical_px, pitch_px) if x is not None]
+    body_at_half = 0.0
+    if body and fd / 2 >= 1.0 * fps / len(pattern):
+        signal = np.stack(body, 1)
+        body_at_half = explained(signal, fps, fd / 2) - explained(signal, fps, fd)
     return LegEvidence(fd, share, half_gain, in_phase(pairs, fps, fd), in_phase(pairs, fps, fd / 2), vert, pitch,
-                       body_seen, max(one, half_fit))
+                       body_seen, max(one, half_fit), body_at_half)
 
 
 def _excursion(velocity: np.ndarray, fps: float, f: float) -> float:
@@ -210,7 +218,9 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
         # a near/far leg asymmetry makes of the half-stride fit (a tracking shot of a pronk).
         strong = max(_sigmoid((ev.vertical_bl - 2 * FLIGHT_BL) / 0.02) if np.isfinite(ev.vertical_bl) else 0.0,
                      _sigmoid((ev.pitch_bl - 2 * PITCH_BL) / 0.015) if np.isfinite(ev.pitch_bl) else 0.0)
-        repeats_every_2 = half > 0.5
+        # Overridden, the stride is whichever of f_d and f_d / 2 the body's own rise and pitch
+        # repeat at (once per stride in these gaits).
+        repeats_every_2 = half > 0.5 and strong > 0.5 and ev.body_at_half > 0.0
         half = min(half, 1.0 - strong)
     else:
         repeats_every_2 = False
