@@ -116,7 +116,7 @@ def bench_phase2(k: int, cfg, n: int, eval_cfg, episode_length: int, obs: int, p
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams
     from maroesl_jax.gait import GaitSpec
-    from maroesl_jax.iql.phase2 import run_phase2
+    from maroesl_jax.pipeline.phase2 import run_phase2
 
     fns = template_rewards(k)
     ds = synthetic_dataset(n, obs, priv, act)

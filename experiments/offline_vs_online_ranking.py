@@ -11,7 +11,7 @@ resume from their newest checkpoint, so a run cut off by a time limit continues 
 2. offline: 6-8 NEW candidates (template variants of differing quality: good ones, a weak gait
    term, no gait terms, a wrong gait's phase offsets, no velocity tracking, over-regularised)
    relabeled on that dataset, K IQL learners in one program, each policy rolled out in MJX,
-   measured and ranked by the offline judge (`maroesl_jax.iql.run_phase2`). The best
+   measured and ranked by the offline judge (`maroesl_jax.pipeline.phase2.run_phase2`). The best
    candidate's warm start is exported to <out>/offline/warm_start for finetune_from_iql.py.
 3. online: the same candidates trained from scratch with full PPO (one vmapped program), each
    final policy evaluated with the same evaluation loop, judge and seeds.
@@ -42,6 +42,7 @@ from maroesl_jax import iql, ppo
 from maroesl_jax.design.offline_judge import OfflineJudge
 from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.gait import GaitSpec
+from maroesl_jax.pipeline.phase2 import run_phase2
 from maroesl_jax.ppo.dataset import dataset_counts
 from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, RewardWeights, reward_source
 
@@ -210,9 +211,9 @@ def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
     fns = compile_candidates(cands)
     ids = [c["id"] for c in cands]
     offline_dir = os.path.join(out, _tagged("offline", args.tag))
-    p2 = iql.run_phase2(ds, fns, env, jax.random.PRNGKey(args.seed + 1), spec, judge=OfflineJudge(),
-                        candidate_ids=ids, cfg=s.iql, eval_cfg=s.eval, out_dir=offline_dir, progress=True,
-                        eval_key=jax.random.PRNGKey(args.seed + 7))  # the online stage's evaluation key
+    p2 = run_phase2(ds, fns, env, jax.random.PRNGKey(args.seed + 1), spec, judge=OfflineJudge(),
+                    candidate_ids=ids, cfg=s.iql, eval_cfg=s.eval, out_dir=offline_dir, progress=True,
+                    eval_key=jax.random.PRNGKey(args.seed + 7))  # the online stage's evaluation key
     best = p2.best_index
     iql.export_candidate(os.path.join(offline_dir, "warm_start"), p2.learner, p2.result.states, p2.stats, best,
                          metadata=dict(candidate_id=ids[best], source=cands[best]["source"],

@@ -8,7 +8,8 @@
                            judge=OfflineJudge())                   # any roles.Judge
     export_candidate(path, learner, result.states, stats, k=ev.ranking.best_index)   # phase-3 warm start
 
-or all of it at once: `run_phase2(dataset, reward_fns, env, key, spec, judge=OfflineJudge())`.
+or all of it at once, with the timings and phase2.json that `learn` records:
+`maroesl_jax.pipeline.phase2.run_phase2(dataset, reward_fns, env, key, spec, judge=OfflineJudge())`.
 """
 
 from maroesl_jax.iql.config import IQLConfig
@@ -22,7 +23,6 @@ from maroesl_jax.iql.export import (export_candidate, load_warm_start, policy_st
 from maroesl_jax.iql.learner import (Batch, IQLLearner, IQLResult, IQLState, make_learner, select_states,
                                      stack_states, train, unstack_state)
 from maroesl_jax.iql.networks import IQLNetworks, TwinQ, make_networks
-from maroesl_jax.iql.phase2 import Phase2Result, run_phase2
 
 __all__ = [
     "IQLConfig", "DataStats", "DeviceData", "dataset_normalizers", "make_device_data", "prepare_rewards",
@@ -31,5 +31,5 @@ __all__ = [
     "export_candidate", "load_warm_start", "save_warm_start", "value_in_reward_units", "warm_start_from_iql",
     "with_min_std", "with_max_std", "policy_std",
     "Batch", "IQLLearner", "IQLResult", "IQLState", "make_learner", "select_states", "stack_states", "train",
-    "unstack_state", "IQLNetworks", "TwinQ", "make_networks", "Phase2Result", "run_phase2",
+    "unstack_state", "IQLNetworks", "TwinQ", "make_networks",
 ]

@@ -541,7 +541,7 @@ def _phase1_dataset(run: Run):
 
 def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     from maroesl_jax.iql.export import export_candidate
-    from maroesl_jax.iql.phase2 import run_phase2
+    from maroesl_jax.pipeline.phase2 import run_phase2
     from maroesl_jax.rewards import compile_reward
 
     d = f"phase2/round{r}"

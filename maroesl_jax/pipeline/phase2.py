@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -24,6 +23,7 @@ import jax
 import numpy as np
 
 from maroesl_jax import progress as progress_lines
+from maroesl_jax.fileio import atomic_write_json
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import DataStats, make_device_data, relabel_rewards
@@ -134,7 +134,5 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
         if note:
             print(f"[iql] note: {note}", file=sys.stderr, flush=True)
     if out_dir:
-        os.makedirs(out_dir, exist_ok=True)
-        with open(os.path.join(out_dir, "phase2.json"), "w") as f:
-            json.dump(p2.to_dict(), f, indent=1, default=repr)
+        atomic_write_json(os.path.join(out_dir, "phase2.json"), p2.to_dict())
     return p2
