@@ -217,8 +217,10 @@ def test_missing_video_is_a_clear_error(tmp_path):
 def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     import types
 
+    from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline import learn as L
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.run import candidate_gait_spec
     from maroesl_jax.pipeline.rundir import RunDir
 
     def analyze(sets):
@@ -233,8 +235,8 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     assert analysis["forward_speed_from_video"] == from_video["gait_spec"]["forward_speed"] != 0.42
     # A VLM candidate's own spec does not override it either.
     run = types.SimpleNamespace(cfg=resolve_config("tiny", None, ["design.forward_speed=0.42"]), demo=None)
-    cand = types.SimpleNamespace(spec=L.GaitSpec.for_gait("bound", forward_speed=0.9))
-    assert L._spec_of(run, cand).forward_speed == 0.42 and L._spec_of(run, cand).name == "bound"
+    cand = types.SimpleNamespace(spec=GaitSpec.for_gait("bound", forward_speed=0.9))
+    assert candidate_gait_spec(run, cand).forward_speed == 0.42 and candidate_gait_spec(run, cand).name == "bound"
 
 
 def test_corrupt_video_is_a_clear_error(tmp_path):

@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import os
 import sys
 import time
 import types
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +36,8 @@ import numpy as np
 from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
+from maroesl_jax.pipeline.run import (Run, candidate, candidate_dir, candidate_gait_spec, load_candidates, policy_dir,
+                                      say, with_set_speed)
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 from maroesl_jax.progress import waiting
 
@@ -45,10 +46,6 @@ NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable mot
 
 class PipelineError(RuntimeError):
     """A problem of the input or of the run that the user has to act on (exit code 1)."""
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
 
 
 def _versions() -> dict:
@@ -64,47 +61,6 @@ def _versions() -> dict:
         except Exception:  # noqa: BLE001 - versions are informational
             pass
     return out
-
-
-# ----------------------------------------------------------------------------------- context
-
-@dataclasses.dataclass
-class Run:
-    """What every stage needs; built once per process."""
-
-    rd: RunDir
-    cfg: LearnConfig
-    video: Path
-    mode: str  # "maroesl" or "sds"
-    gait_hint: str | None
-    task_hint: str
-    key: jax.Array
-    env: Any = None
-    eval_env: Any = None
-    designer: Any = None
-    judge: Any = None
-    analysis: Any = None
-    demo: Any = None
-    ctx: Any = None
-    best: tuple | None = None
-    """(candidate id, judge score) of the best candidate judged so far, for the live view."""
-    datasets: dict = dataclasses.field(default_factory=dict)
-    """Phase-1 datasets this process trained (PPO dir -> Dataset): phase 2 takes them from memory
-    instead of reading gigabytes back from disk; a resumed run reads the files."""
-
-    def stage(self, name: str, fn: Callable[[], dict]) -> dict:
-        so_far = f" | best so far {self.best[0]} ({self.best[1]:.1f})" if self.best else ""
-        _say(f"[{self.mode}] {name}{so_far}")
-        result = self.rd.run_stage(name, fn, log=_say)
-        score = result.get("best_score")
-        if isinstance(score, (int, float)) and (self.best is None or score > self.best[1]):
-            self.best = (result.get("best_id"), float(score))
-        return result
-
-    def subkey(self, name: str) -> jax.Array:
-        """A key per stage name: stages stay reproducible whichever of them a resumed run redoes."""
-        salt = int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little") & 0x7FFFFFFF
-        return jax.random.fold_in(self.key, salt)
 
 
 def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None,
@@ -126,7 +82,7 @@ def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hin
                     f"({'; '.join(changed[:5])}{more}); resume it with the same "
                     f"arguments, or pass a new --out directory for the changed run")
             if changed:  # nothing trained yet (e.g. a crash in the first training stage): start over, unpinned
-                _say(f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
+                say(f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
                      f"again with the new arguments ({'; '.join(changed[:3])})")
                 for marker in rd.root.joinpath("stages").glob("*.json"):
                     marker.unlink()
@@ -222,7 +178,7 @@ def _stage_analyze(run: Run) -> dict:
                                  else "video" if measured else f"{spec.name} default (the video gave no speed)")
     if speed is not None:
         d["forward_speed_from_video"] = spec.forward_speed if measured else None
-        spec = _with_set_speed(run, spec)
+        spec = with_set_speed(run, spec)
     d["gait_spec"] = spec.to_dict()
     rd.write_json("analysis.json", d)
     warn = None
@@ -232,7 +188,7 @@ def _stage_analyze(run: Run) -> dict:
         warn = (f"the gait could not be read from the video ({result.gait}, confidence "
                 f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
                 f"say which gait the clip shows")
-        _say(f"[analyze] warning: {warn}")
+        say(f"[analyze] warning: {warn}")
     return dict(gait=result.gait, gait_spec=spec.to_dict(), gait_confidence=result.gait_confidence,
                 stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
                 warning=warn)
@@ -247,22 +203,13 @@ def _analysis_view(rd: RunDir) -> Any:
 
 # ----------------------------------------------------------------------------------- candidates
 
-def _candidate_dir(phase: str, r: int) -> str:
-    return f"{phase}/round{r}"
-
-
-def _policy_dir(run: Run, phase: str, r: int, cid: str) -> Path:
-    """Where round r of a phase saved candidate cid's trained policy."""
-    return run.rd.path(_candidate_dir(phase, r), "policies", cid)
-
-
 def _propose(run: Run, phase: str, r: int, k: int) -> dict:
     from maroesl_jax.roles import save_candidates
     from maroesl_jax.rewards import RewardCompileError, compile_reward
 
     with waiting(f"[design] asking the designer for {k} reward candidates"):
         cands = run.designer.propose(run.ctx, k)
-    base = _candidate_dir(phase, r)
+    base = candidate_dir(phase, r)
     # Candidate ids are per phase/round so that files never collide across rounds.
     short = {"phase1": "p1", "phase2": "p2", "sds": "sds"}[phase]
     cands = [dataclasses.replace(c, id=f"{short}r{r}-{c.id}") for c in cands]
@@ -279,7 +226,7 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
                              "reference gaits"):
                     fn = compile_reward(c.source)
                     components = list(fn.component_names)
-                    reference = _reference_check(fn, _spec_of(run, c), run.demo.spec)
+                    reference = _reference_check(fn, candidate_gait_spec(run, c), run.demo.spec)
             except RewardCompileError as e:
                 error = f"compile error: {e}"
         checked.append(dataclasses.replace(c, error=error))
@@ -289,7 +236,7 @@ def _propose(run: Run, phase: str, r: int, k: int) -> dict:
         if reference and reference.get("prefers") not in (None, reference["target"]):
             run.rd.event("reference_warning", phase=phase, round=r, id=c.id, prefers=reference["prefers"],
                          target=reference["target"])
-            _say(f"[design] warning: {c.id} rewards a kinematic {reference['prefers']} more than the video's "
+            say(f"[design] warning: {c.id} rewards a kinematic {reference['prefers']} more than the video's "
                  f"{reference['target']}; it is trained anyway, the judge decides")
     save_candidates(run.rd.path(f"{base}/candidates.json"), checked)
     run.rd.write_json(f"{base}/compile_status.json", status)
@@ -316,45 +263,23 @@ def _reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
                 prefers=max(returns, key=returns.get))
 
 
-def _load_candidates(run: Run, phase: str, r: int, only_ok: bool = True):
-    from maroesl_jax.roles import load_candidates
-
-    cands = load_candidates(run.rd.path(f"{_candidate_dir(phase, r)}/candidates.json"))
-    return [c for c in cands if c.ok] if only_ok else cands
-
-
-def _candidate(run: Run, phase: str, r: int, cid: str):
-    """Candidate `cid` of a phase's round r, as saved by its design stage."""
-    return {c.id: c for c in _load_candidates(run, phase, r)}[cid]
-
-
 def _phase1_best(run: Run, p1: list[dict]) -> tuple[int, Any]:
     """(round, candidate) of the best-judged phase-1 candidate (the first round of equal scores)."""
     r, judged = max(enumerate(p1), key=lambda t: t[1]["best_score"])
-    return r, _candidate(run, "phase1", r, judged["best_id"])
-
-
-def _with_set_speed(run: Run, spec: GaitSpec) -> GaitSpec:
-    speed = run.cfg.design.forward_speed
-    return spec if speed is None else dataclasses.replace(spec, forward_speed=float(speed))
-
-
-def _spec_of(run: Run, cand) -> GaitSpec:
-    # A set speed holds for a VLM candidate's own spec too.
-    return run.demo.spec if cand.spec is None else _with_set_speed(run, cand.spec)
+    return r, candidate(run, "phase1", r, judged["best_id"])
 
 
 def _tasks(cands, run: Run):
     from maroesl_jax.env import go2
 
-    tasks = [go2.task_from_gait(_spec_of(run, c)) for c in cands]
+    tasks = [go2.task_from_gait(candidate_gait_spec(run, c)) for c in cands]
     return jax.tree.map(lambda *x: jnp.stack(x), *tasks)
 
 
 def _policy_meta(run: Run, cand, phase: str) -> dict:
     from maroesl_jax.env import go2
 
-    spec = _spec_of(run, cand)
+    spec = candidate_gait_spec(run, cand)
     return dict(candidate_id=cand.id, phase=phase, gait_spec=spec.to_dict(),
                 env_params=dataclasses.asdict(go2.params_for_gait(run.env.params, spec)), reward_source=cand.source)
 
@@ -461,7 +386,7 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
                          "for the judge (the first one compiles)"):
                 out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec,
                                         judge=OfflineJudge(), candidate_ids=[c.id], cfg=run.cfg.eval,
-                                        task=go2.task_from_gait(_spec_of(run, c)),
+                                        task=go2.task_from_gait(candidate_gait_spec(run, c)),
                                         out_dir=str(run.rd.path(rel_dir, "eval")))
             _save_eval(run, rel, out.candidates[0])
             run.rd.saved("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
@@ -475,7 +400,7 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
     n_envs = run.cfg.eval.n_envs  # `episodes` counts each env's unfinished last episode too
     fell_everywhere = all(e["falls"] >= max(n_envs, e["episodes"] - n_envs) for e in evals)
     scores = [float(x) for x in ranking.scores]
-    _say(f"[judge] {rel_dir}: " + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
+    say(f"[judge] {rel_dir}: " + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
          + f" -> best {cands[best].id}")
     return dict(best_id=cands[best].id, best_score=scores[best], scores=dict(zip([c.id for c in cands], scores)),
                 fell_everywhere=fell_everywhere,
@@ -487,11 +412,11 @@ def _feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None
     """Fold the round's verdict into the designer's context for the next round."""
     from maroesl_jax.roles import Ranking
 
-    best = _candidate(run, phase, r, judged["best_id"])
-    ranking = Ranking.from_dict(run.rd.read_json(f"{_candidate_dir(phase, r)}/ranking.json"))
+    best = candidate(run, phase, r, judged["best_id"])
+    ranking = Ranking.from_dict(run.rd.read_json(f"{candidate_dir(phase, r)}/ranking.json"))
     traces = run.rd.read_json(f"{traces_dir}/{best.id}.json", {}) if traces_dir else {}
     feedback = ranking.round_feedback(best, traces)
-    status = {st["id"]: st for st in run.rd.read_json(f"{_candidate_dir(phase, r)}/compile_status.json", [])}
+    status = {st["id"]: st for st in run.rd.read_json(f"{candidate_dir(phase, r)}/compile_status.json", [])}
     note = _reference_note((status.get(best.id) or {}).get("reference"))
     if note:
         feedback = dataclasses.replace(feedback, feedback=(feedback.feedback + "\n" + note).strip())
@@ -514,14 +439,14 @@ def _phase1(run: Run) -> list[dict]:
     cfg = run.cfg
     results = []
     for r in range(cfg.design.phase1_rounds):
-        d = _candidate_dir("phase1", r)
+        d = candidate_dir("phase1", r)
         run.stage(f"phase1_round{r}_design", lambda: _propose(run, "phase1", r, cfg.design.phase1_candidates))
-        cands = _load_candidates(run, "phase1", r)
+        cands = load_candidates(run, "phase1", r)
         train = run.stage(f"phase1_round{r}_train",
                           lambda: _train_population(run, cands, cfg.phase1, d, "phase1", run.subkey(f"p1r{r}")))
         alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
         judged = run.stage(f"phase1_round{r}_judge", lambda: _evaluate_and_judge(
-            run, alive, [_policy_dir(run, "phase1", r, c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
+            run, alive, [policy_dir(run, "phase1", r, c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
         check_falls(judged, f"phase-1 round {r}", run.rd.root / d / "policies", run.rd.root / "analysis.json")
         _feedback(run, "phase1", r, judged, f"{d}/traces")
         results.append(judged)
@@ -531,7 +456,7 @@ def _phase1(run: Run) -> list[dict]:
 def _phase1_dataset(run: Run):
     from maroesl_jax.ppo import concat_datasets, load_run_dataset
 
-    rounds = [_candidate_dir("phase1", r) for r in range(run.cfg.design.phase1_rounds)]
+    rounds = [candidate_dir("phase1", r) for r in range(run.cfg.design.phase1_rounds)]
     parts = [run.datasets.pop(d) if d in run.datasets else load_run_dataset(str(run.rd.path(d, "ppo"))) for d in rounds]
     parts = [p for p in parts if p is not None]
     if not parts:
@@ -544,8 +469,8 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     from maroesl_jax.pipeline.phase2 import run_phase2
     from maroesl_jax.rewards import compile_reward
 
-    d = f"phase2/round{r}"
-    cands = _load_candidates(run, "phase2", r)
+    d = candidate_dir("phase2", r)
+    cands = load_candidates(run, "phase2", r)
     fns = [compile_reward(c.source) for c in cands]
     iql_cfg = run.cfg.iql
     if iql_cfg.devices:
@@ -567,7 +492,7 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     run.rd.write_json(f"{d}/ranking.json", p2.evaluation.ranking.to_dict())
     scores = p2.evaluation.scores()
     best, picked_by = _phase2_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
-    _say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
+    say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
     return dict(best_id=best, best_score=float(scores[best]), picked_by=picked_by, scores=scores, timings=p2.timings,
                 iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
                 action_spread_ratio=p2.action_spread["ratio"], near_copies=p2.action_spread["same_policy"],
@@ -594,7 +519,7 @@ def _phase2(run: Run, p1: list[dict]) -> list[dict]:
     dataset = functools.cache(lambda: _phase1_dataset(run))
 
     _, c1 = _phase1_best(run, p1)
-    task_spec = _spec_of(run, c1)
+    task_spec = candidate_gait_spec(run, c1)
     run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the clock and command of the data
     results = []
     for r in range(cfg.design.phase2_rounds):
@@ -609,9 +534,9 @@ def _best_overall(run: Run, p1: list[dict], p2: list[dict]) -> tuple[Any, str, s
     """(candidate, phase, round dir, task spec) of the final candidate: phase 2's best, else phase 1's."""
     pool = [("phase2", r, j) for r, j in enumerate(p2)] or [("phase1", r, j) for r, j in enumerate(p1)]
     phase, r, judged = max(pool, key=lambda t: t[2]["best_score"])
-    cand = _candidate(run, phase, r, judged["best_id"])
-    spec = GaitSpec.from_dict(judged["task_spec"]) if "task_spec" in judged else _spec_of(run, cand)
-    return cand, phase, f"{phase}/round{r}", spec
+    cand = candidate(run, phase, r, judged["best_id"])
+    spec = GaitSpec.from_dict(judged["task_spec"]) if "task_spec" in judged else candidate_gait_spec(run, cand)
+    return cand, phase, candidate_dir(phase, r), spec
 
 
 def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
@@ -622,7 +547,7 @@ def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
     iql_std = policy_std(warm.policy)
     if mode == "phase1":
         r1, c1 = _phase1_best(run, p1)
-        warm = with_max_std(warm, policy_std(_load_policy(_policy_dir(run, "phase1", r1, c1.id))))
+        warm = with_max_std(warm, policy_std(_load_policy(policy_dir(run, "phase1", r1, c1.id))))
     elif mode != "iql":
         warm = with_max_std(warm, float(mode))
     return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=policy_std(warm.policy).tolist())
@@ -652,14 +577,14 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
     tuned = dataclasses.replace(cand, id=f"finetuned-{cand.id}", spec=task_spec)
     start = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=task_spec)
     dirs = {tuned.id: run.rd.path("phase3", "policies", cand.id),
-            start.id: _policy_dir(run, "phase1", r1, c1.id)}
+            start.id: policy_dir(run, "phase1", r1, c1.id)}
     judged = _evaluate_and_judge(run, [tuned, start], list(dirs.values()), "phase3/pick", run.subkey("pick"))
     keep_tuned = judged["scores"][tuned.id] >= judged["scores"][start.id]
     kept, other = (tuned, start) if keep_tuned else (start, tuned)
     a, b = judged["scores"][tuned.id], judged["scores"][start.id]
     note = (f"fine-tuned policy kept (judge {a:.2f} against {b:.2f} for the phase-1 best)" if keep_tuned else
             f"the fine-tune judged lower ({a:.2f}) than the phase-1 best {c1.id} ({b:.2f}): keeping the phase-1 policy")
-    _say(f"[maroesl] phase 3: {note}")
+    say(f"[maroesl] phase 3: {note}")
     return dict(judged, final_policy_from="phase3" if keep_tuned else "phase1", policy=str(dirs[kept.id]),
                 candidate=cand.id if keep_tuned else c1.id, phase1_round=r1, note=note, compared_with=other.id)
 
@@ -672,15 +597,15 @@ def _warmup_s(episode_s: float) -> float:
     return min(1.0, episode_s / 2)
 
 
-def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
+def _final_eval(run: Run, final_dir: Path, cand) -> dict:
     from maroesl_jax.env import go2
     from maroesl_jax.ppo import evaluate, qpos_from_trajectory
     from maroesl_jax.rewards.gait_metrics import contacts_from_spec
     from maroesl_jax.rewards.plots import plot_contact_pattern
 
-    policy = _load_policy(policy_dir)
+    policy = _load_policy(final_dir)
     spec = run.demo.spec
-    task = go2.task_from_gait(_spec_of(run, cand))
+    task = go2.task_from_gait(candidate_gait_spec(run, cand))
     cfg = run.cfg
     key = run.subkey("final")
     with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
@@ -738,7 +663,7 @@ SIM2SIM_STAGES = {"ours": ("final_sim2sim", "final/sim2sim.json"),
                   "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json")}
 
 
-def _final_sim2sim(run: Run, policy_dir: Path, cand, model: str = "ours") -> dict:
+def _final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> dict:
     """The final policy in CPU MuJoCo on a full-collision model, with the training env's
     randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
     final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait.
@@ -764,13 +689,13 @@ def _final_sim2sim(run: Run, policy_dir: Path, cand, model: str = "ours") -> dic
         run.rd.write_json(path, out)
         return out
     try:
-        _, policy_fn, _ = S.load_policy_any(str(policy_dir))
+        _, policy_fn, _ = S.load_policy_any(str(final_dir))
         with waiting(f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
                      f"{cfg.episode_s:g} s"):
-            arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg, plant=plant)
+            arr = S.run_cpu_rollout(policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant)
     except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
         out = dict(simulator=sim, error=f"{type(e).__name__}: {e}",
-                   hint=f"experiments/sim_to_sim.py {policy_dir} --model {model} runs it alone; delete "
+                   hint=f"experiments/sim_to_sim.py {final_dir} --model {model} runs it alone; delete "
                         f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here")
         print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
         run.rd.write_json(path, out)
@@ -861,18 +786,18 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
     return run
 
 
-def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
-    final = run.stage("final_eval", lambda: _final_eval(run, policy_dir, cand))
+def _finish(run: Run, final_dir: Path, cand, extra: dict) -> dict:
+    final = run.stage("final_eval", lambda: _final_eval(run, final_dir, cand))
     if run.cfg.sim2sim:
         for model, key in (("ours", "sim2sim"), ("menagerie", "sim2sim_menagerie")):
             extra = dict(extra, **{key: run.stage(SIM2SIM_STAGES[model][0],
-                                                  lambda m=model: _final_sim2sim(run, policy_dir, cand, m))})
+                                                  lambda m=model: _final_sim2sim(run, final_dir, cand, m))})
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), stage_profile=run.rd.stage_profile(),
                    resumed_stages=run.rd.resumed_stages(),
                    run_dir=str(run.rd.root),
-                   policy=str(policy_dir), policy_rel=os.path.relpath(policy_dir, run.rd.root), candidate=cand.id,
+                   policy=str(final_dir), policy_rel=os.path.relpath(final_dir, run.rd.root), candidate=cand.id,
                    video=str(run.video), demo_spec=run.demo.spec.to_dict(),
                    device=str(jax.devices()[0].device_kind))
     run.rd.write_json("summary.json", summary)
@@ -893,8 +818,8 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     if run.cfg.design.final_guard:
         pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))
         if pick["final_policy_from"] == "phase1":  # rebuilt, not read: the run dir may have moved
-            final_dir = _policy_dir(run, "phase1", pick["phase1_round"], pick["candidate"])
-            final_cand = _candidate(run, "phase1", pick["phase1_round"], pick["candidate"])
+            final_dir = policy_dir(run, "phase1", pick["phase1_round"], pick["candidate"])
+            final_cand = candidate(run, "phase1", pick["phase1_round"], pick["candidate"])
     return _finish(run, final_dir, dataclasses.replace(final_cand, spec=task_spec),
                    dict(mode="maroesl", phase1=p1, phase2=p2, finetune_from=phase,
                         handoff={k: tuned[k] for k in ("handoff_std", "iql_std", "start_std") if k in tuned},
@@ -914,17 +839,17 @@ def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnCon
     cfg_ppo = dataclasses.replace(cfg.phase1, dataset=dataclasses.replace(cfg.phase1.dataset, collect=False))
     rounds = []
     for r, k in enumerate(counts):
-        rel = _candidate_dir("sds", r)
+        rel = candidate_dir("sds", r)
         run.stage(f"sds_round{r}_design", lambda: _propose(run, "sds", r, k))
-        cands = _load_candidates(run, "sds", r)
+        cands = load_candidates(run, "sds", r)
         train = run.stage(f"sds_round{r}_train",
                           lambda: _train_population(run, cands, cfg_ppo, rel, "sds", run.subkey(f"sds{r}")))
         alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
         judged = run.stage(f"sds_round{r}_judge", lambda: _evaluate_and_judge(
-            run, alive, [_policy_dir(run, "sds", r, c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
+            run, alive, [policy_dir(run, "sds", r, c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
         _feedback(run, "sds", r, judged, f"{rel}/traces")
         rounds.append(judged)
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1]["best_score"])
-    cand = _candidate(run, "sds", r_best, judged["best_id"])
-    return _finish(run, _policy_dir(run, "sds", r_best, cand.id), cand,
+    cand = candidate(run, "sds", r_best, judged["best_id"])
+    return _finish(run, policy_dir(run, "sds", r_best, cand.id), cand,
                    dict(mode="sds", rounds=rounds))
