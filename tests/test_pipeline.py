@@ -333,12 +333,13 @@ class _BadDesigner:
 def test_every_candidate_failing_to_compile_stops_with_the_errors_kept(tmp_path):
     import types
 
-    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.candidates import propose
+    from maroesl_jax.pipeline.run import PipelineError
     from maroesl_jax.pipeline.rundir import RunDir
 
     run = types.SimpleNamespace(designer=_BadDesigner(), ctx=None, rd=RunDir(tmp_path))
-    with pytest.raises(L.PipelineError, match="every candidate of phase1 round 0 failed") as e:
-        L._propose(run, "phase1", 0, 3)
+    with pytest.raises(PipelineError, match="every candidate of phase1 round 0 failed") as e:
+        propose(run, "phase1", 0, 3)
     assert "import" in str(e.value)
     status = json.loads((tmp_path / "phase1/round0/compile_status.json").read_text())
     assert len(status) == 3 and not any(s["ok"] for s in status)
@@ -447,13 +448,13 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
 
 def test_phase2_pick_by_judge_or_by_reward_judge_agreement():
     from maroesl_jax.pipeline.config import preset
-    from maroesl_jax.pipeline.learn import _phase2_best
+    from maroesl_jax.pipeline.phase2 import pick_round_best
 
     scores = {"a": 90.0, "b": 80.0, "c": 85.0}
-    assert _phase2_best("judge", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5}) == ("a", "judge")
-    assert _phase2_best("agreement", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5})[0] == "b"
-    assert _phase2_best("agreement", "a", scores, {"a": 0.5, "b": 0.5, "c": None})[0] == "a"  # tie: judge's score
-    best, why = _phase2_best("agreement", "a", scores, {"a": None, "b": None, "c": None})
+    assert pick_round_best("judge", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5}) == ("a", "judge")
+    assert pick_round_best("agreement", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5})[0] == "b"
+    assert pick_round_best("agreement", "a", scores, {"a": 0.5, "b": 0.5, "c": None})[0] == "a"  # tie: judge's score
+    best, why = pick_round_best("agreement", "a", scores, {"a": None, "b": None, "c": None})
     assert best == "a" and "could not be measured" in why
     with pytest.raises(ValueError, match="phase2_pick"):
         dataclasses.replace(preset("tiny"), design=dataclasses.replace(preset("tiny").design, phase2_pick="vote"))

@@ -70,11 +70,11 @@ def test_a_custom_pattern_is_its_own_target():
 
 
 def test_designer_note_only_when_another_gait_wins():
-    from maroesl_jax.pipeline.learn import _reference_note
+    from maroesl_jax.pipeline.candidates import reference_note
 
-    assert _reference_note(None) == ""
-    assert _reference_note(dict(target="trot", prefers="trot", returns={"trot": 2.0, "pace": 1.0})) == ""
-    note = _reference_note(dict(target="trot", prefers="pace", returns={"trot": 1.0, "pace": 2.0}))
+    assert reference_note(None) == ""
+    assert reference_note(dict(target="trot", prefers="trot", returns={"trot": 2.0, "pace": 1.0})) == ""
+    note = reference_note(dict(target="trot", prefers="pace", returns={"trot": 1.0, "pace": 2.0}))
     assert "pace" in note and "1.00/s to the target trot" in note
 
 

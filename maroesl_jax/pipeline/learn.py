@@ -35,17 +35,14 @@ import numpy as np
 
 from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
 from maroesl_jax.gait import GaitSpec
+from maroesl_jax.pipeline.candidates import propose, send_feedback
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
-from maroesl_jax.pipeline.run import (Run, candidate, candidate_dir, candidate_gait_spec, load_candidates, policy_dir,
-                                      say, with_set_speed)
+from maroesl_jax.pipeline.run import (PipelineError, Run, candidate, candidate_dir, candidate_gait_spec,
+                                      load_candidates, policy_dir, say, with_set_speed)
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 from maroesl_jax.progress import waiting
 
 NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
-
-
-class PipelineError(RuntimeError):
-    """A problem of the input or of the run that the user has to act on (exit code 1)."""
 
 
 def _versions() -> dict:
@@ -203,64 +200,6 @@ def _analysis_view(rd: RunDir) -> Any:
 
 # ----------------------------------------------------------------------------------- candidates
 
-def _propose(run: Run, phase: str, r: int, k: int) -> dict:
-    from maroesl_jax.roles import save_candidates
-    from maroesl_jax.rewards import RewardCompileError, compile_reward
-
-    with waiting(f"[design] asking the designer for {k} reward candidates"):
-        cands = run.designer.propose(run.ctx, k)
-    base = candidate_dir(phase, r)
-    # Candidate ids are per phase/round so that files never collide across rounds.
-    short = {"phase1": "p1", "phase2": "p2", "sds": "sds"}[phase]
-    cands = [dataclasses.replace(c, id=f"{short}r{r}-{c.id}") for c in cands]
-    status = []
-    checked = []
-    for c in cands:
-        run.rd.write_text(f"{base}/{c.id}.py", c.source)
-        error = c.error
-        components: list = []
-        reference = None
-        if error is None:
-            try:
-                with waiting(f"[design] {c.id}: compiling the reward (sandboxed) and scoring it on kinematic "
-                             "reference gaits"):
-                    fn = compile_reward(c.source)
-                    components = list(fn.component_names)
-                    reference = _reference_check(fn, candidate_gait_spec(run, c), run.demo.spec)
-            except RewardCompileError as e:
-                error = f"compile error: {e}"
-        checked.append(dataclasses.replace(c, error=error))
-        status.append(dict(id=c.id, ok=error is None, error=error, components=components, origin=c.origin,
-                           rationale=c.rationale, spec=None if c.spec is None else c.spec.to_dict(),
-                           reference=reference))
-        if reference and reference.get("prefers") not in (None, reference["target"]):
-            run.rd.event("reference_warning", phase=phase, round=r, id=c.id, prefers=reference["prefers"],
-                         target=reference["target"])
-            say(f"[design] warning: {c.id} rewards a kinematic {reference['prefers']} more than the video's "
-                 f"{reference['target']}; it is trained anyway, the judge decides")
-    save_candidates(run.rd.path(f"{base}/candidates.json"), checked)
-    run.rd.write_json(f"{base}/compile_status.json", status)
-    ok = [s for s in status if s["ok"]]
-    run.rd.event("candidates", phase=phase, round=r, proposed=len(status), compiled=len(ok))
-    if not ok:
-        reasons = "; ".join(f"{s['id']}: {s['error']}" for s in status)[:2000]
-        raise PipelineError(f"every candidate of {phase} round {r} failed ({reasons}). The sources and errors are in "
-                            f"{run.rd.root / base}; check the VLM settings (docs/vlm.md) or use --designer offline")
-    return dict(proposed=len(status), compiled=len(ok), ids=[s["id"] for s in ok])
-
-
-def _reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
-    """The candidate's reward per second on kinematic reference gaits, under its own clock and
-    command, with the video's gait as the target. Advice for the reader: nothing is dropped."""
-    from maroesl_jax.rewards.reference_rewards import reference_returns
-
-    target = dataclasses.replace(cand_spec, name=video_spec.name, offsets=video_spec.offsets)
-    try:
-        returns = reference_returns(fn, target)
-    except Exception as e:  # noqa: BLE001 - a reward that fails here will fail in training too; say so there
-        return dict(target=video_spec.name, error=f"{type(e).__name__}: {e}"[:300])
-    return dict(target=video_spec.name, returns={k: round(v, 4) for k, v in returns.items()},
-                prefers=max(returns, key=returns.get))
 
 
 def _phase1_best(run: Run, p1: list[dict]) -> tuple[int, Any]:
@@ -408,31 +347,6 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
                                                               "gait_class_fraction", "wall_s")} for e in evals})
 
 
-def _feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None) -> None:
-    """Fold the round's verdict into the designer's context for the next round."""
-    from maroesl_jax.roles import Ranking
-
-    best = candidate(run, phase, r, judged["best_id"])
-    ranking = Ranking.from_dict(run.rd.read_json(f"{candidate_dir(phase, r)}/ranking.json"))
-    traces = run.rd.read_json(f"{traces_dir}/{best.id}.json", {}) if traces_dir else {}
-    feedback = ranking.round_feedback(best, traces)
-    status = {st["id"]: st for st in run.rd.read_json(f"{candidate_dir(phase, r)}/compile_status.json", [])}
-    note = _reference_note((status.get(best.id) or {}).get("reference"))
-    if note:
-        feedback = dataclasses.replace(feedback, feedback=(feedback.feedback + "\n" + note).strip())
-    run.ctx = run.ctx.next_round(feedback)
-
-
-def _reference_note(reference: dict | None) -> str:
-    """One sentence for the designer when the best reward prefers another kinematic gait."""
-    if not reference or not reference.get("returns") or reference.get("prefers") == reference.get("target"):
-        return ""
-    r = reference["returns"]
-    return (f"Check on kinematic reference motions: this reward gives {r[reference['prefers']]:.2f}/s to a "
-            f"{reference['prefers']} but {r.get(reference['target'], float('nan')):.2f}/s to the target "
-            f"{reference['target']}; change the terms that favour the {reference['prefers']}.")
-
-
 # ----------------------------------------------------------------------------------- phases
 
 def _phase1(run: Run) -> list[dict]:
@@ -440,7 +354,7 @@ def _phase1(run: Run) -> list[dict]:
     results = []
     for r in range(cfg.design.phase1_rounds):
         d = candidate_dir("phase1", r)
-        run.stage(f"phase1_round{r}_design", lambda: _propose(run, "phase1", r, cfg.design.phase1_candidates))
+        run.stage(f"phase1_round{r}_design", lambda: propose(run, "phase1", r, cfg.design.phase1_candidates))
         cands = load_candidates(run, "phase1", r)
         train = run.stage(f"phase1_round{r}_train",
                           lambda: _train_population(run, cands, cfg.phase1, d, "phase1", run.subkey(f"p1r{r}")))
@@ -448,7 +362,7 @@ def _phase1(run: Run) -> list[dict]:
         judged = run.stage(f"phase1_round{r}_judge", lambda: _evaluate_and_judge(
             run, alive, [policy_dir(run, "phase1", r, c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
         check_falls(judged, f"phase-1 round {r}", run.rd.root / d / "policies", run.rd.root / "analysis.json")
-        _feedback(run, "phase1", r, judged, f"{d}/traces")
+        send_feedback(run, "phase1", r, judged, f"{d}/traces")
         results.append(judged)
     return results
 
@@ -466,7 +380,7 @@ def _phase1_dataset(run: Run):
 
 def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     from maroesl_jax.iql.export import export_candidate
-    from maroesl_jax.pipeline.phase2 import run_phase2
+    from maroesl_jax.pipeline.phase2 import pick_round_best, run_phase2
     from maroesl_jax.rewards import compile_reward
 
     d = candidate_dir("phase2", r)
@@ -491,24 +405,13 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     run.rd.write_json(f"{d}/phase2.json", summary)
     run.rd.write_json(f"{d}/ranking.json", p2.evaluation.ranking.to_dict())
     scores = p2.evaluation.scores()
-    best, picked_by = _phase2_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
+    best, picked_by = pick_round_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
     say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
     return dict(best_id=best, best_score=float(scores[best]), picked_by=picked_by, scores=scores, timings=p2.timings,
                 iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
                 action_spread_ratio=p2.action_spread["ratio"], near_copies=p2.action_spread["same_policy"],
                 reward_agreement=p2.reward_agreement["rho"],
                 task_spec=task_spec.to_dict())
-
-
-def _phase2_best(pick: str, judge_best: str, scores: dict, agreement: dict) -> tuple[str, str]:
-    """(best id, how it was picked) of a phase-2 round; see DesignConfig.phase2_pick."""
-    if pick != "agreement":
-        return judge_best, "judge"
-    measured = {c: r for c, r in agreement.items() if r is not None and c in scores}
-    if not measured:
-        return judge_best, "judge: the reward-judge agreement could not be measured on this dataset"
-    # ties in agreement go to the judge's score
-    return max(measured, key=lambda c: (measured[c], scores[c])), "reward-judge agreement"
 
 
 def _phase2(run: Run, p1: list[dict]) -> list[dict]:
@@ -523,9 +426,9 @@ def _phase2(run: Run, p1: list[dict]) -> list[dict]:
     run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the clock and command of the data
     results = []
     for r in range(cfg.design.phase2_rounds):
-        run.stage(f"phase2_round{r}_design", lambda: _propose(run, "phase2", r, cfg.design.phase2_candidates))
+        run.stage(f"phase2_round{r}_design", lambda: propose(run, "phase2", r, cfg.design.phase2_candidates))
         judged = run.stage(f"phase2_round{r}_iql", lambda: _phase2_round(run, r, dataset(), task_spec))
-        _feedback(run, "phase2", r, judged, None)
+        send_feedback(run, "phase2", r, judged, None)
         results.append(judged)
     return results
 
@@ -840,14 +743,14 @@ def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnCon
     rounds = []
     for r, k in enumerate(counts):
         rel = candidate_dir("sds", r)
-        run.stage(f"sds_round{r}_design", lambda: _propose(run, "sds", r, k))
+        run.stage(f"sds_round{r}_design", lambda: propose(run, "sds", r, k))
         cands = load_candidates(run, "sds", r)
         train = run.stage(f"sds_round{r}_train",
                           lambda: _train_population(run, cands, cfg_ppo, rel, "sds", run.subkey(f"sds{r}")))
         alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
         judged = run.stage(f"sds_round{r}_judge", lambda: _evaluate_and_judge(
             run, alive, [policy_dir(run, "sds", r, c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
-        _feedback(run, "sds", r, judged, f"{rel}/traces")
+        send_feedback(run, "sds", r, judged, f"{rel}/traces")
         rounds.append(judged)
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1]["best_score"])
     cand = candidate(run, "sds", r_best, judged["best_id"])

@@ -136,3 +136,14 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
     if out_dir:
         atomic_write_json(os.path.join(out_dir, "phase2.json"), p2.to_dict())
     return p2
+
+
+def pick_round_best(pick: str, judge_best: str, scores: dict, agreement: dict) -> tuple[str, str]:
+    """(best id, how it was picked) of a phase-2 round; see DesignConfig.phase2_pick."""
+    if pick != "agreement":
+        return judge_best, "judge"
+    measured = {c: r for c, r in agreement.items() if r is not None and c in scores}
+    if not measured:
+        return judge_best, "judge: the reward-judge agreement could not be measured on this dataset"
+    # ties in agreement go to the judge's score
+    return max(measured, key=lambda c: (measured[c], scores[c])), "reward-judge agreement"

@@ -25,6 +25,10 @@ if TYPE_CHECKING:  # for the annotations only: importing them would load the env
     from maroesl_jax.roles import CandidateReward, DemoReference, DesignContext, Designer, Judge
 
 
+class PipelineError(RuntimeError):
+    """A problem of the input or of the run that the user has to act on (exit code 1)."""
+
+
 def say(msg: str) -> None:
     """A progress line of the pipeline (stderr: stdout is left to the summary)."""
     print(msg, file=sys.stderr, flush=True)
