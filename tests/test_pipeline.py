@@ -218,7 +218,7 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     import types
 
     from maroesl_jax.gait import GaitSpec
-    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.analyze import analyze_video
     from maroesl_jax.pipeline.config import resolve_config
     from maroesl_jax.pipeline.run import candidate_gait_spec
     from maroesl_jax.pipeline.rundir import RunDir
@@ -226,7 +226,7 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     def analyze(sets):
         run = types.SimpleNamespace(video=trot_clip, cfg=resolve_config("tiny", None, sets), gait_hint="trot",
                                     rd=RunDir(tmp_path / str(len(sets))))
-        return L._stage_analyze(run), json.loads((run.rd.root / "analysis.json").read_text())
+        return analyze_video(run), json.loads((run.rd.root / "analysis.json").read_text())
 
     _, from_video = analyze([])
     stage, analysis = analyze(["design.forward_speed=0.42"])
@@ -393,13 +393,13 @@ def test_out_of_memory_names_the_problem_and_the_settings_to_lower(tmp_path, mon
 def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
     import types
 
-    from maroesl_jax.pipeline import learn as L
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.final import final_sim2sim
     from maroesl_jax.pipeline.report import _sim2sim_html
     from maroesl_jax.pipeline.rundir import RunDir
 
     run = types.SimpleNamespace(cfg=resolve_config("tiny"), rd=RunDir(tmp_path))
-    out = L._final_sim2sim(run, tmp_path / "no_policy_here", cand=None)
+    out = final_sim2sim(run, tmp_path / "no_policy_here", cand=None)
     assert out["simulator"] == "cpu_mujoco" and "no_policy_here" in out["error"]
     assert json.loads((tmp_path / "final/sim2sim.json").read_text()) == out
     assert "the sim-to-sim check failed" in _sim2sim_html(tmp_path, None)
@@ -415,8 +415,8 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     from maroesl_jax.env.params import EnvParams
     from maroesl_jax.evaluation import cpu_models
     from maroesl_jax.gait import GaitSpec
-    from maroesl_jax.pipeline import learn as L
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.final import final_sim2sim
     from maroesl_jax.pipeline.report import _sim2sim_html
     from maroesl_jax.pipeline.rundir import RunDir
     from maroesl_jax.ppo.checkpoint import save_policy
@@ -432,15 +432,15 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     run = types.SimpleNamespace(cfg=cfg, rd=RunDir(tmp_path / "run"), env=types.SimpleNamespace(params=EnvParams()),
                                 demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")))
     cand = types.SimpleNamespace(spec=None)
-    ours = L._final_sim2sim(run, tmp_path / "pol", cand)
-    men = L._final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    ours = final_sim2sim(run, tmp_path / "pol", cand)
+    men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
     assert men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
     assert json.loads((tmp_path / "run/final/sim2sim_menagerie.json").read_text()) == men
     page = _sim2sim_html(tmp_path / "run", None)
     assert "<th>CPU MuJoCo</th><th>CPU MuJoCo, Menagerie Go2</th>" in page
     assert f"<td>{ours['falls']}</td><td>{men['falls']}</td>" in page
     monkeypatch.setenv(cpu_models.MENAGERIE_ENV, str(tmp_path / "nowhere"))
-    out = L._final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    out = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
     assert str(tmp_path / "nowhere") in out["skipped"] and "falls" not in out
     page = _sim2sim_html(tmp_path / "run", None)
     assert "not run on MuJoCo Menagerie" in page and "Menagerie Go2</th>" not in page

@@ -25,7 +25,6 @@ import json
 import os
 import sys
 import time
-import types
 from pathlib import Path
 from typing import Any
 
@@ -35,14 +34,15 @@ import numpy as np
 
 from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
 from maroesl_jax.gait import GaitSpec
+from maroesl_jax.pipeline.analyze import analysis_view, analyze_video
 from maroesl_jax.pipeline.candidates import propose, send_feedback
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
+from maroesl_jax.pipeline.final import SIM2SIM_STAGES, final_eval, final_sim2sim
 from maroesl_jax.pipeline.run import (PipelineError, Run, candidate, candidate_dir, candidate_gait_spec,
-                                      load_candidates, policy_dir, say, with_set_speed)
+                                      load_candidates, load_trained_policy, policy_dir, say)
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 from maroesl_jax.progress import waiting
 
-NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
 
 
 def _versions() -> dict:
@@ -145,57 +145,6 @@ def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | Non
 
 # ----------------------------------------------------------------------------------- analyze
 
-def _stage_analyze(run: Run) -> dict:
-    from maroesl_jax.video import analysis as va
-    from maroesl_jax.video import grid as vgrid
-    from maroesl_jax.video.selection import SDS_NUM_FRAMES, uniform_indices
-
-    with waiting(f"[analyze] reading {run.video.name}, scoring its motion (optical flow) and estimating the gait"):
-        clip = va.read_clip(run.video)
-        result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
-    scores = np.asarray(result.motion_scores, dtype=np.float64)
-    if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
-        raise PipelineError(f"{run.video}: the video shows no motion (largest mean optical flow "
-                            f"{float(np.nanmax(scores)) if scores.size else 0.0:.3f} px/frame); give a clip in which "
-                            f"the animal or robot moves, or trim it to the moving part with a shorter clip")
-    rd = run.rd
-    vgrid.save_png(rd.path("frames", "grid_motion.png"),
-                   vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
-    vgrid.save_png(rd.path("frames", "grid_uniform.png"),
-                   vgrid.make_grid(clip.frames, result.frames_uniform, fps=clip.fps))
-    sds = uniform_indices(len(clip.frames), min(SDS_NUM_FRAMES, len(clip.frames)))
-    vgrid.save_png(rd.path("frames", "grid_sds64.png"), vgrid.make_grid(clip.frames, sds, fps=clip.fps))
-    vgrid.save_png(rd.path("frames", "selection.png"),
-                   vgrid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
-                                           result.frames_uniform, result.selection_reasons, fps=clip.fps))
-    d = result.to_json_dict()
-    spec, speed = result.gait_spec, run.cfg.design.forward_speed
-    measured = result.speed_body_lengths_per_s is not None
-    d["forward_speed_source"] = ("design.forward_speed" if speed is not None
-                                 else "video" if measured else f"{spec.name} default (the video gave no speed)")
-    if speed is not None:
-        d["forward_speed_from_video"] = spec.forward_speed if measured else None
-        spec = with_set_speed(run, spec)
-    d["gait_spec"] = spec.to_dict()
-    rd.write_json("analysis.json", d)
-    warn = None
-    if not run.gait_hint and not result.gait_is_clear():
-        if run.cfg.design.designer == "offline":  # it trains what the analysis read: no guessing
-            raise va.GaitUnclearError(run.video, va.unclear_gait_message(result))
-        warn = (f"the gait could not be read from the video ({result.gait}, confidence "
-                f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
-                f"say which gait the clip shows")
-        say(f"[analyze] warning: {warn}")
-    return dict(gait=result.gait, gait_spec=spec.to_dict(), gait_confidence=result.gait_confidence,
-                stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
-                warning=warn)
-
-
-def _analysis_view(rd: RunDir) -> Any:
-    d = rd.read_json("analysis.json")
-    spec = GaitSpec.from_dict(d["gait_spec"])
-    return types.SimpleNamespace(gait_spec=spec, gait_confidence=d.get("gait_confidence"), gait=d.get("gait"),
-                                 stride_hz=d.get("stride_hz"), raw=d)
 
 
 # ----------------------------------------------------------------------------------- candidates
@@ -278,12 +227,6 @@ def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, w
                 first_chunk_s=res.first_chunk_s, candidates=per_cand, stopped=list(stopped.values()))
 
 
-def _load_policy(path: Path):
-    from maroesl_jax.ppo import load_policy
-
-    return load_policy(str(path))[0]
-
-
 # ----------------------------------------------------------------------------------- evaluation
 
 def _summary_arrays(summary) -> dict:
@@ -323,7 +266,7 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
             t0 = time.perf_counter()
             with waiting(f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
                          "for the judge (the first one compiles)"):
-                out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec,
+                out = evaluate_policies([load_trained_policy(pdir)], run.eval_env, key, run.demo.spec,
                                         judge=OfflineJudge(), candidate_ids=[c.id], cfg=run.cfg.eval,
                                         task=go2.task_from_gait(candidate_gait_spec(run, c)),
                                         out_dir=str(run.rd.path(rel_dir, "eval")))
@@ -450,7 +393,7 @@ def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
     iql_std = policy_std(warm.policy)
     if mode == "phase1":
         r1, c1 = _phase1_best(run, p1)
-        warm = with_max_std(warm, policy_std(_load_policy(policy_dir(run, "phase1", r1, c1.id))))
+        warm = with_max_std(warm, policy_std(load_trained_policy(policy_dir(run, "phase1", r1, c1.id))))
     elif mode != "iql":
         warm = with_max_std(warm, float(mode))
     return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=policy_std(warm.policy).tolist())
@@ -465,7 +408,7 @@ def _phase3(run: Run, cand, phase: str, rdir: str, task_spec: GaitSpec, p1: list
         warm, _ = load_warm_start(str(run.rd.path(rdir, "warm", cand.id)))
         warm, handoff = _handoff(run, warm, p1)
     else:
-        warm = WarmStart(policy=_load_policy(run.rd.path(rdir, "policies", cand.id)))
+        warm = WarmStart(policy=load_trained_policy(run.rd.path(rdir, "policies", cand.id)))
     out = _train_population(run, [dataclasses.replace(cand, spec=task_spec)], run.cfg.finetune, "phase3", "phase3",
                             run.subkey("p3"), warm_start=warm)
     return dict(out, candidate=cand.id, from_phase=phase, **handoff)
@@ -494,156 +437,6 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
 
 # ----------------------------------------------------------------------------------- final
 
-def _warmup_s(episode_s: float) -> float:
-    """Seconds the final statistics leave out at each episode's start: 1 s, but at most half an episode
-    (a warm-up as long as the tiny preset's 1 s episodes left the gait metrics one sample)."""
-    return min(1.0, episode_s / 2)
-
-
-def _final_eval(run: Run, final_dir: Path, cand) -> dict:
-    from maroesl_jax.env import go2
-    from maroesl_jax.ppo import evaluate, qpos_from_trajectory
-    from maroesl_jax.rewards.gait_metrics import contacts_from_spec
-    from maroesl_jax.rewards.plots import plot_contact_pattern
-
-    policy = _load_policy(final_dir)
-    spec = run.demo.spec
-    task = go2.task_from_gait(candidate_gait_spec(run, cand))
-    cfg = run.cfg
-    key = run.subkey("final")
-    with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
-                 "(compiling the rollout first)"):
-        report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
-                                    episode_s=cfg.final_episode_s, warmup_s=_warmup_s(cfg.final_episode_s),
-                                    return_trajectory=True)
-    dt = float(run.eval_env.params.ctrl_dt)
-    # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
-    # episode, as much of it as final_episode_s holds: no second rollout program to compile.
-    steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 400)
-    traj = jax.tree.map(lambda x: x[:steps, :1], episodes)
-    rs = traj.reward_state
-    contacts = np.asarray(rs.foot_contact)[:, 0]
-    qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
-    rd = run.rd
-    atomic_savez(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos,
-                 joint_pos=np.asarray(rs.joint_pos)[:, 0], terminated=np.asarray(traj.terminated)[:, 0])
-    show = min(len(contacts) * dt, 4.0)
-    skip = min(1.0, len(contacts) * dt / 4)
-    plot_contact_pattern(contacts, dt, str(rd.path("final", "contacts_policy.png")), title="policy (sim)",
-                         start_s=skip, duration_s=min(show, len(contacts) * dt - skip))
-    plot_contact_pattern(contacts_from_spec(spec, show, dt), dt, str(rd.path("final", "contacts_demo.png")),
-                         title=f"demo estimate: {spec.name} {spec.stride_hz:.2f} Hz, duty {spec.duty:.2f}")
-    extras: dict = {}
-    try:
-        from maroesl_jax.evaluation.plots import plot_thigh_joints, stable_window
-
-        window = min(300, len(contacts) - 1)
-        start = stable_window(np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, len(contacts) - window))
-        plot_thigh_joints(np.asarray(rs.joint_pos)[:, 0], dt, str(rd.path("final", "thigh_joints.png")),
-                          start=start, window=window)
-    except Exception as e:  # noqa: BLE001 - a fall inside the window: say so in the report
-        extras["thigh_plot"] = f"not drawn: {e}"
-    extras.update(_demo_dtw(run, qpos, dt))
-    if cfg.render:
-        try:
-            from maroesl_jax.env.render import render_rollout
-
-            n = int(round(cfg.video_seconds / dt))
-            with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
-                render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
-            extras["video"] = "final/rollout.mp4"
-            extras.update(_video_dtw(run, rd.path("final", "rollout.mp4")))
-        except Exception as e:  # noqa: BLE001 - no GL on this host
-            extras["video"] = f"not rendered: {e}"
-    out = dict(report.to_dict(), **extras)
-    out.pop("gait_per_episode", None)
-    rd.write_json("final/eval.json", out)
-    return out
-
-
-# CPU model -> (stage, file) of the final sim-to-sim check
-SIM2SIM_STAGES = {"ours": ("final_sim2sim", "final/sim2sim.json"),
-                  "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json")}
-
-
-def _final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> dict:
-    """The final policy in CPU MuJoCo on a full-collision model, with the training env's
-    randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
-    final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait.
-
-    model "ours": our full model (final/sim2sim.json); "menagerie": MuJoCo Menagerie's Go2, a
-    model we did not write (final/sim2sim_menagerie.json; skipped, saying where it looked, when
-    ../shared/reference/menagerie_go2/ or $MAROESL_MENAGERIE_GO2 does not hold it)."""
-    import mujoco
-
-    from maroesl_jax.evaluation import cpu_models
-    from maroesl_jax.evaluation import sim2sim as S
-
-    stage, path = SIM2SIM_STAGES[model]
-    cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed,
-                          model=model)
-    cfg = dataclasses.replace(cfg, warmup_s=_warmup_s(cfg.episode_s))
-    sim = S.cpu_result_key(model)
-    try:
-        plant = S.cpu_plant(cfg)
-    except cpu_models.ModelNotFoundError as e:
-        out = dict(simulator=sim, skipped=str(e))
-        print(f"[sim2sim] {model}: skipped ({e})", file=sys.stderr, flush=True)
-        run.rd.write_json(path, out)
-        return out
-    try:
-        _, policy_fn, _ = S.load_policy_any(str(final_dir))
-        with waiting(f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
-                     f"{cfg.episode_s:g} s"):
-            arr = S.run_cpu_rollout(policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant)
-    except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
-        out = dict(simulator=sim, error=f"{type(e).__name__}: {e}",
-                   hint=f"experiments/sim_to_sim.py {final_dir} --model {model} runs it alone; delete "
-                        f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here")
-        print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
-        run.rd.write_json(path, out)
-        return out
-    rep = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s)
-    out = rep.to_dict()
-    which = ("our full-collision model" if model == "ours"
-             else f"MuJoCo Menagerie's Go2 ({plant.source}; its joint damping, armature, frictionloss, geoms and motor "
-                  "limits, our PD law)")
-    out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, {which}, full collisions (trunk, hip or thigh on the floor "
-                       f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
-                       "randomization, pushes and observation noise")
-    run.rd.write_json(path, out)
-    return out
-
-
-def _demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
-    """Keypoint DTW to the demo, where the demo has keypoint ground truth (our generated clips)."""
-    truth_path = run.video.with_suffix(".json")
-    if not truth_path.exists():
-        return {"dtw": None, "dtw_note": "no keypoint track for this video (only generated demo clips carry one)"}
-    try:
-        from maroesl_jax.env.go2_model import load_mj_model
-        from maroesl_jax.evaluation.keypoints import clip_dtw
-
-        truth = json.loads(truth_path.read_text())
-        dist = clip_dtw(load_mj_model("full"), qpos, 1.0 / dt, truth)
-        return {"dtw": dist, "dtw_note": "keypoint DTW to the demo's ground-truth track (clip camera, motion "
-                                         "features; other gaits' rollouts score about 0.85 to 1.0)"}
-    except Exception as e:  # noqa: BLE001 - informational
-        return {"dtw": None, "dtw_note": f"not computed: {e}"}
-
-
-def _video_dtw(run: Run, rollout: Path) -> dict:
-    """The rollout's likeness to the clip in the video analysis's feature space (any clip)."""
-    try:
-        from maroesl_jax.evaluation.likeness import video_dtw
-
-        with waiting("[final] comparing the rollout's video with the clip (leg motion, DTW)"):
-            dist = video_dtw(run.video, rollout)
-        return {"video_dtw": dist, "video_dtw_note": "DTW of the legs' motion relative to the trunk, read by the "
-                                                     "video analysis from the clip and from the rollout's video "
-                                                     "(lower is more alike; 0 is identical)"}
-    except Exception as e:  # noqa: BLE001 - informational
-        return {"video_dtw": None, "video_dtw_note": f"not computed: {e}"}
 
 
 # ----------------------------------------------------------------------------------- entry points
@@ -665,8 +458,8 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
     _init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
     run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
               key=jax.random.PRNGKey(cfg.seed))
-    run.stage("analyze", lambda: _stage_analyze(run))
-    run.analysis = _analysis_view(rd)
+    run.stage("analyze", lambda: analyze_video(run))
+    run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
         run.env = go2.make_env(params)
         # Judge and final rollouts: the training model (feet-only collisions) without randomization;
@@ -690,11 +483,11 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
 
 
 def _finish(run: Run, final_dir: Path, cand, extra: dict) -> dict:
-    final = run.stage("final_eval", lambda: _final_eval(run, final_dir, cand))
+    final = run.stage("final_eval", lambda: final_eval(run, final_dir, cand))
     if run.cfg.sim2sim:
         for model, key in (("ours", "sim2sim"), ("menagerie", "sim2sim_menagerie")):
             extra = dict(extra, **{key: run.stage(SIM2SIM_STAGES[model][0],
-                                                  lambda m=model: _final_sim2sim(run, final_dir, cand, m))})
+                                                  lambda m=model: final_sim2sim(run, final_dir, cand, m))})
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), stage_profile=run.rd.stage_profile(),

@@ -49,7 +49,7 @@ class Run:
     eval_env: Go2Env | None = None  # judge and final rollouts: no randomization
     designer: Designer | None = None
     judge: Judge | None = None
-    analysis: types.SimpleNamespace | None = None  # analysis.json's gait fields (learn's _analysis_view)
+    analysis: types.SimpleNamespace | None = None  # analyze.analysis_view: the gait fields of analysis.json
     demo: DemoReference | None = None
     ctx: DesignContext | None = None  # the designer's context; each round's feedback extends it
     best: tuple[str, float] | None = None
@@ -106,3 +106,10 @@ def candidate_gait_spec(run: Run, cand: CandidateReward) -> GaitSpec:
     """The gait a candidate is trained and rolled out under: its own spec, else the demo's."""
     # A set speed holds for a VLM candidate's own spec too.
     return run.demo.spec if cand.spec is None else with_set_speed(run, cand.spec)
+
+
+def load_trained_policy(path: Path):
+    """The policy saved in `path` (a PPO policy directory), without its metadata."""
+    from maroesl_jax.ppo import load_policy
+
+    return load_policy(str(path))[0]

@@ -1,0 +1,169 @@
+"""The final stages: the final policy's evaluation in MJX (contact pattern, thigh plot, DTW, video)
+and its sim-to-sim checks in CPU MuJoCo. They write final/.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from maroesl_jax.fileio import atomic_savez
+from maroesl_jax.pipeline.run import Run, candidate_gait_spec, load_trained_policy
+from maroesl_jax.progress import waiting
+
+
+def warmup_s(episode_s: float) -> float:
+    """Seconds the final statistics leave out at each episode's start: 1 s, but at most half an episode
+    (a warm-up as long as the tiny preset's 1 s episodes left the gait metrics one sample)."""
+    return min(1.0, episode_s / 2)
+
+
+def final_eval(run: Run, final_dir: Path, cand) -> dict:
+    from maroesl_jax.env import go2
+    from maroesl_jax.ppo import evaluate, qpos_from_trajectory
+    from maroesl_jax.rewards.gait_metrics import contacts_from_spec
+    from maroesl_jax.rewards.plots import plot_contact_pattern
+
+    policy = load_trained_policy(final_dir)
+    spec = run.demo.spec
+    task = go2.task_from_gait(candidate_gait_spec(run, cand))
+    cfg = run.cfg
+    key = run.subkey("final")
+    with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
+                 "(compiling the rollout first)"):
+        report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
+                                    episode_s=cfg.final_episode_s, warmup_s=warmup_s(cfg.final_episode_s),
+                                    return_trajectory=True)
+    dt = float(run.eval_env.params.ctrl_dt)
+    # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
+    # episode, as much of it as final_episode_s holds: no second rollout program to compile.
+    steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 400)
+    traj = jax.tree.map(lambda x: x[:steps, :1], episodes)
+    rs = traj.reward_state
+    contacts = np.asarray(rs.foot_contact)[:, 0]
+    qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
+    rd = run.rd
+    atomic_savez(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos,
+                 joint_pos=np.asarray(rs.joint_pos)[:, 0], terminated=np.asarray(traj.terminated)[:, 0])
+    show = min(len(contacts) * dt, 4.0)
+    skip = min(1.0, len(contacts) * dt / 4)
+    plot_contact_pattern(contacts, dt, str(rd.path("final", "contacts_policy.png")), title="policy (sim)",
+                         start_s=skip, duration_s=min(show, len(contacts) * dt - skip))
+    plot_contact_pattern(contacts_from_spec(spec, show, dt), dt, str(rd.path("final", "contacts_demo.png")),
+                         title=f"demo estimate: {spec.name} {spec.stride_hz:.2f} Hz, duty {spec.duty:.2f}")
+    extras: dict = {}
+    try:
+        from maroesl_jax.evaluation.plots import plot_thigh_joints, stable_window
+
+        window = min(300, len(contacts) - 1)
+        start = stable_window(np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, len(contacts) - window))
+        plot_thigh_joints(np.asarray(rs.joint_pos)[:, 0], dt, str(rd.path("final", "thigh_joints.png")),
+                          start=start, window=window)
+    except Exception as e:  # noqa: BLE001 - a fall inside the window: say so in the report
+        extras["thigh_plot"] = f"not drawn: {e}"
+    extras.update(demo_dtw(run, qpos, dt))
+    if cfg.render:
+        try:
+            from maroesl_jax.env.render import render_rollout
+
+            n = int(round(cfg.video_seconds / dt))
+            with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
+                render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
+            extras["video"] = "final/rollout.mp4"
+            extras.update(video_dtw(run, rd.path("final", "rollout.mp4")))
+        except Exception as e:  # noqa: BLE001 - no GL on this host
+            extras["video"] = f"not rendered: {e}"
+    out = dict(report.to_dict(), **extras)
+    out.pop("gait_per_episode", None)
+    rd.write_json("final/eval.json", out)
+    return out
+
+
+# CPU model -> (stage, file) of the final sim-to-sim check
+SIM2SIM_STAGES = {"ours": ("final_sim2sim", "final/sim2sim.json"),
+                  "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json")}
+
+
+def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> dict:
+    """The final policy in CPU MuJoCo on a full-collision model, with the training env's
+    randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
+    final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait.
+
+    model "ours": our full model (final/sim2sim.json); "menagerie": MuJoCo Menagerie's Go2, a
+    model we did not write (final/sim2sim_menagerie.json; skipped, saying where it looked, when
+    ../shared/reference/menagerie_go2/ or $MAROESL_MENAGERIE_GO2 does not hold it)."""
+    import mujoco
+
+    from maroesl_jax.evaluation import cpu_models
+    from maroesl_jax.evaluation import sim2sim as S
+
+    stage, path = SIM2SIM_STAGES[model]
+    cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed,
+                          model=model)
+    cfg = dataclasses.replace(cfg, warmup_s=warmup_s(cfg.episode_s))
+    sim = S.cpu_result_key(model)
+    try:
+        plant = S.cpu_plant(cfg)
+    except cpu_models.ModelNotFoundError as e:
+        out = dict(simulator=sim, skipped=str(e))
+        print(f"[sim2sim] {model}: skipped ({e})", file=sys.stderr, flush=True)
+        run.rd.write_json(path, out)
+        return out
+    try:
+        _, policy_fn, _ = S.load_policy_any(str(final_dir))
+        with waiting(f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
+                     f"{cfg.episode_s:g} s"):
+            arr = S.run_cpu_rollout(policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant)
+    except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
+        out = dict(simulator=sim, error=f"{type(e).__name__}: {e}",
+                   hint=f"experiments/sim_to_sim.py {final_dir} --model {model} runs it alone; delete "
+                        f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here")
+        print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
+        run.rd.write_json(path, out)
+        return out
+    rep = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s)
+    out = rep.to_dict()
+    which = ("our full-collision model" if model == "ours"
+             else f"MuJoCo Menagerie's Go2 ({plant.source}; its joint damping, armature, frictionloss, geoms and motor "
+                  "limits, our PD law)")
+    out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, {which}, full collisions (trunk, hip or thigh on the floor "
+                       f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
+                       "randomization, pushes and observation noise")
+    run.rd.write_json(path, out)
+    return out
+
+
+def demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
+    """Keypoint DTW to the demo, where the demo has keypoint ground truth (our generated clips)."""
+    truth_path = run.video.with_suffix(".json")
+    if not truth_path.exists():
+        return {"dtw": None, "dtw_note": "no keypoint track for this video (only generated demo clips carry one)"}
+    try:
+        from maroesl_jax.env.go2_model import load_mj_model
+        from maroesl_jax.evaluation.keypoints import clip_dtw
+
+        truth = json.loads(truth_path.read_text())
+        dist = clip_dtw(load_mj_model("full"), qpos, 1.0 / dt, truth)
+        return {"dtw": dist, "dtw_note": "keypoint DTW to the demo's ground-truth track (clip camera, motion "
+                                         "features; other gaits' rollouts score about 0.85 to 1.0)"}
+    except Exception as e:  # noqa: BLE001 - informational
+        return {"dtw": None, "dtw_note": f"not computed: {e}"}
+
+
+def video_dtw(run: Run, rollout: Path) -> dict:
+    """The rollout's likeness to the clip in the video analysis's feature space (any clip)."""
+    try:
+        from maroesl_jax.evaluation.likeness import video_dtw
+
+        with waiting("[final] comparing the rollout's video with the clip (leg motion, DTW)"):
+            dist = video_dtw(run.video, rollout)
+        return {"video_dtw": dist, "video_dtw_note": "DTW of the legs' motion relative to the trunk, read by the "
+                                                     "video analysis from the clip and from the rollout's video "
+                                                     "(lower is more alike; 0 is identical)"}
+    except Exception as e:  # noqa: BLE001 - informational
+        return {"video_dtw": None, "video_dtw_note": f"not computed: {e}"}
