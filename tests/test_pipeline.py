@@ -296,21 +296,21 @@ def test_a_fraction_for_an_integer_setting_is_refused_up_front(tmp_path):
 
 
 def test_a_run_dir_that_never_trained_takes_new_settings(trot_clip, tmp_path):
-    from maroesl_jax.pipeline import learn as L
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.run_record import init_run_dir
     from maroesl_jax.pipeline.rundir import RunDir, RunDirError
 
     rd = RunDir(tmp_path / "run")
     first, second = (resolve_config("tiny", sets=[f"phase1.num_envs={n}"]) for n in (4, 8))
-    L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+    init_run_dir(rd, trot_clip, first, "maroesl", None, "")
     rd.run_stage("analyze", lambda: {}, log=lambda m: None)
     rd.run_stage("phase1_round0_design", lambda: {}, log=lambda m: None)
-    L._init_run_dir(rd, trot_clip, second, "maroesl", None, "")  # crashed in training: not pinned
+    init_run_dir(rd, trot_clip, second, "maroesl", None, "")  # crashed in training: not pinned
     assert rd.read_json("run.json")["config"]["phase1"]["num_envs"] == 8
     assert not rd.stage_done("analyze")  # redone under the new settings
     rd.saved("ppo_checkpoint", iteration=2)  # trained work exists now: the settings are pinned
     with pytest.raises(RunDirError, match="phase1.num_envs: 8 -> 4"):
-        L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+        init_run_dir(rd, trot_clip, first, "maroesl", None, "")
 
 
 def test_a_setting_of_the_wrong_type_names_the_setting():
@@ -663,7 +663,7 @@ def test_handoff_noise_experiment_on_a_learn_warm_start(full_run, capsys):
 
 def test_run_dirs_of_earlier_versions_stay_resumable():
     from maroesl_jax.pipeline.config import config_to_dict, resolve_config
-    from maroesl_jax.pipeline.learn import config_differences
+    from maroesl_jax.pipeline.run_record import config_differences
 
     new = config_to_dict(resolve_config("tiny", None, []))
     old = json.loads(json.dumps(new))

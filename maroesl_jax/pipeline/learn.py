@@ -15,6 +15,10 @@ round trained online with PPO.
 Every step is a stage of the run directory (pipeline/rundir.py): rerunning on the same
 directory skips finished stages, PPO resumes from its newest checkpoint, and candidate
 evaluations are stored one by one, so a killed run continues where it stopped.
+
+The stages read one context, pipeline/run.py's `Run`. Some live in their own modules: analyze.py,
+candidates.py (propose, feedback), phase2.py (IQL over K candidates), final.py; run_record.py pins
+a run directory's arguments.
 """
 
 from __future__ import annotations
@@ -23,7 +27,6 @@ import dataclasses
 import functools
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -32,88 +35,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
+from maroesl_jax.fileio import atomic_savez, writable_dir
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.analyze import analysis_view, analyze_video
 from maroesl_jax.pipeline.candidates import propose, send_feedback
-from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
+from maroesl_jax.pipeline.config import LearnConfig
 from maroesl_jax.pipeline.final import SIM2SIM_STAGES, final_eval, final_sim2sim
 from maroesl_jax.pipeline.run import (PipelineError, Run, candidate, candidate_dir, candidate_gait_spec,
                                       load_candidates, load_trained_policy, policy_dir, say)
-from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
+from maroesl_jax.pipeline.run_record import init_run_dir
+from maroesl_jax.pipeline.rundir import RunDir
 from maroesl_jax.progress import waiting
 
-
-
-def _versions() -> dict:
-    import mujoco
-
-    import maroesl_jax
-
-    out = {"maroesl_jax": maroesl_jax.__version__, "jax": jax.__version__, "mujoco": mujoco.__version__,
-           "python": sys.version.split()[0], "device": str(jax.devices()[0].device_kind)}
-    for name in ("flax", "optax", "orbax.checkpoint", "cv2"):
-        try:
-            out[name] = __import__(name, fromlist=["__version__"]).__version__
-        except Exception:  # noqa: BLE001 - versions are informational
-            pass
-    return out
-
-
-def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None,
-                  task_hint: str) -> None:
-    digest = file_sha256(video)
-    record = rd.read_json("run.json")
-    wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, task_hint=task_hint,
-                  config=config_to_dict(cfg))
-    if record is not None:
-        for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
-            if k == "config":
-                changed = config_differences(record.get(k), wanted[k], config_to_dict(preset(cfg.preset)))
-            else:
-                changed = [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"]
-            if changed and _holds_trained_work(rd):
-                more = f" and {len(changed) - 5} more" if len(changed) > 5 else ""
-                raise RunDirError(
-                    f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
-                    f"({'; '.join(changed[:5])}{more}); resume it with the same "
-                    f"arguments, or pass a new --out directory for the changed run")
-            if changed:  # nothing trained yet (e.g. a crash in the first training stage): start over, unpinned
-                say(f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
-                     f"again with the new arguments ({'; '.join(changed[:3])})")
-                for marker in rd.root.joinpath("stages").glob("*.json"):
-                    marker.unlink()
-                break
-        else:
-            return
-    rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
-                                   versions=_versions()))
-    rd.write_json("config.json", config_to_dict(cfg))
-
-
-def _holds_trained_work(rd: RunDir) -> bool:
-    """A finished stage beyond the video analysis and reward design, or a saved checkpoint or evaluation."""
-    stages = [p.stem for p in rd.root.joinpath("stages").glob("*.json")]
-    if any(s != "analyze" and not s.endswith("_design") for s in stages):
-        return True
-    return any(rec.get("event") == "saved" for rec in read_jsonl(rd.root / "events.jsonl"))
-
-
-def config_differences(old, new, default=None, prefix: str = "") -> list[str]:
-    """'section.field: old -> new' for each setting that differs. A setting that a newer version
-    added (absent from the old record) differs only when set away from `default` (the preset's
-    value, what the older version did): older run directories stay resumable, and a new setting
-    asked of one is refused rather than silently ignored."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        default = default if isinstance(default, dict) else {}
-        out = [d for k, v in old.items()
-               for d in (config_differences(v, new[k], default.get(k), f"{prefix}{k}.") if k in new
-                         else [f"{prefix}{k}: {v!r} -> (no longer a setting)"])]
-        # Absent from the old record: a newer setting (a difference when set away from the preset)
-        # or an entry of a free dict such as env (always one).
-        return out + [f"{prefix}{k}: (not set when the run started) -> {v!r}" for k, v in new.items()
-                      if k not in old and (k not in default or v != default[k])]
-    return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
 
 
 def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | None, Any, Any]:
@@ -141,10 +74,6 @@ def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | Non
         raise ValueError("with design.phase2_rounds=0 phase 3 starts from a phase-1 policy: phase1.network and "
                          "finetune.network must be equal")
     return gait, params, vlm
-
-
-# ----------------------------------------------------------------------------------- analyze
-
 
 
 # ----------------------------------------------------------------------------------- candidates
@@ -435,10 +364,6 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
                 candidate=cand.id if keep_tuned else c1.id, phase1_round=r1, note=note, compared_with=other.id)
 
 
-# ----------------------------------------------------------------------------------- final
-
-
-
 # ----------------------------------------------------------------------------------- entry points
 
 def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, mode: str, gait_hint: str | None,
@@ -455,7 +380,7 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
                                         "clips with `maroesl demo-clips --out demos`")
     gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
     rd = RunDir(writable_dir(out))
-    _init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
+    init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
     run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
               key=jax.random.PRNGKey(cfg.seed))
     run.stage("analyze", lambda: analyze_video(run))
