@@ -217,14 +217,16 @@ def test_missing_video_is_a_clear_error(tmp_path):
 def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     import types
 
-    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.pipeline.analyze import analyze_video
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.run import candidate_gait_spec
     from maroesl_jax.pipeline.rundir import RunDir
 
     def analyze(sets):
         run = types.SimpleNamespace(video=trot_clip, cfg=resolve_config("tiny", None, sets), gait_hint="trot",
                                     rd=RunDir(tmp_path / str(len(sets))))
-        return L._stage_analyze(run), json.loads((run.rd.root / "analysis.json").read_text())
+        return analyze_video(run), json.loads((run.rd.root / "analysis.json").read_text())
 
     _, from_video = analyze([])
     stage, analysis = analyze(["design.forward_speed=0.42"])
@@ -233,8 +235,8 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     assert analysis["forward_speed_from_video"] == from_video["gait_spec"]["forward_speed"] != 0.42
     # A VLM candidate's own spec does not override it either.
     run = types.SimpleNamespace(cfg=resolve_config("tiny", None, ["design.forward_speed=0.42"]), demo=None)
-    cand = types.SimpleNamespace(spec=L.GaitSpec.for_gait("bound", forward_speed=0.9))
-    assert L._spec_of(run, cand).forward_speed == 0.42 and L._spec_of(run, cand).name == "bound"
+    cand = types.SimpleNamespace(spec=GaitSpec.for_gait("bound", forward_speed=0.9))
+    assert candidate_gait_spec(run, cand).forward_speed == 0.42 and candidate_gait_spec(run, cand).name == "bound"
 
 
 def test_corrupt_video_is_a_clear_error(tmp_path):
@@ -294,21 +296,21 @@ def test_a_fraction_for_an_integer_setting_is_refused_up_front(tmp_path):
 
 
 def test_a_run_dir_that_never_trained_takes_new_settings(trot_clip, tmp_path):
-    from maroesl_jax.pipeline import learn as L
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.run_record import init_run_dir
     from maroesl_jax.pipeline.rundir import RunDir, RunDirError
 
     rd = RunDir(tmp_path / "run")
     first, second = (resolve_config("tiny", sets=[f"phase1.num_envs={n}"]) for n in (4, 8))
-    L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+    init_run_dir(rd, trot_clip, first, "maroesl", None, "")
     rd.run_stage("analyze", lambda: {}, log=lambda m: None)
     rd.run_stage("phase1_round0_design", lambda: {}, log=lambda m: None)
-    L._init_run_dir(rd, trot_clip, second, "maroesl", None, "")  # crashed in training: not pinned
+    init_run_dir(rd, trot_clip, second, "maroesl", None, "")  # crashed in training: not pinned
     assert rd.read_json("run.json")["config"]["phase1"]["num_envs"] == 8
     assert not rd.stage_done("analyze")  # redone under the new settings
     rd.saved("ppo_checkpoint", iteration=2)  # trained work exists now: the settings are pinned
     with pytest.raises(RunDirError, match="phase1.num_envs: 8 -> 4"):
-        L._init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+        init_run_dir(rd, trot_clip, first, "maroesl", None, "")
 
 
 def test_a_setting_of_the_wrong_type_names_the_setting():
@@ -331,12 +333,13 @@ class _BadDesigner:
 def test_every_candidate_failing_to_compile_stops_with_the_errors_kept(tmp_path):
     import types
 
-    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.candidates import propose
+    from maroesl_jax.pipeline.run import PipelineError
     from maroesl_jax.pipeline.rundir import RunDir
 
     run = types.SimpleNamespace(designer=_BadDesigner(), ctx=None, rd=RunDir(tmp_path))
-    with pytest.raises(L.PipelineError, match="every candidate of phase1 round 0 failed") as e:
-        L._propose(run, "phase1", 0, 3)
+    with pytest.raises(PipelineError, match="every candidate of phase1 round 0 failed") as e:
+        propose(run, "phase1", 0, 3)
     assert "import" in str(e.value)
     status = json.loads((tmp_path / "phase1/round0/compile_status.json").read_text())
     assert len(status) == 3 and not any(s["ok"] for s in status)
@@ -390,13 +393,13 @@ def test_out_of_memory_names_the_problem_and_the_settings_to_lower(tmp_path, mon
 def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
     import types
 
-    from maroesl_jax.pipeline import learn as L
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.final import final_sim2sim
     from maroesl_jax.pipeline.report import _sim2sim_html
     from maroesl_jax.pipeline.rundir import RunDir
 
     run = types.SimpleNamespace(cfg=resolve_config("tiny"), rd=RunDir(tmp_path))
-    out = L._final_sim2sim(run, tmp_path / "no_policy_here", cand=None)
+    out = final_sim2sim(run, tmp_path / "no_policy_here", cand=None)
     assert out["simulator"] == "cpu_mujoco" and "no_policy_here" in out["error"]
     assert json.loads((tmp_path / "final/sim2sim.json").read_text()) == out
     assert "the sim-to-sim check failed" in _sim2sim_html(tmp_path, None)
@@ -412,8 +415,8 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     from maroesl_jax.env.params import EnvParams
     from maroesl_jax.evaluation import cpu_models
     from maroesl_jax.gait import GaitSpec
-    from maroesl_jax.pipeline import learn as L
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.final import final_sim2sim
     from maroesl_jax.pipeline.report import _sim2sim_html
     from maroesl_jax.pipeline.rundir import RunDir
     from maroesl_jax.ppo.checkpoint import save_policy
@@ -429,15 +432,15 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     run = types.SimpleNamespace(cfg=cfg, rd=RunDir(tmp_path / "run"), env=types.SimpleNamespace(params=EnvParams()),
                                 demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")))
     cand = types.SimpleNamespace(spec=None)
-    ours = L._final_sim2sim(run, tmp_path / "pol", cand)
-    men = L._final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    ours = final_sim2sim(run, tmp_path / "pol", cand)
+    men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
     assert men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
     assert json.loads((tmp_path / "run/final/sim2sim_menagerie.json").read_text()) == men
     page = _sim2sim_html(tmp_path / "run", None)
     assert "<th>CPU MuJoCo</th><th>CPU MuJoCo, Menagerie Go2</th>" in page
     assert f"<td>{ours['falls']}</td><td>{men['falls']}</td>" in page
     monkeypatch.setenv(cpu_models.MENAGERIE_ENV, str(tmp_path / "nowhere"))
-    out = L._final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    out = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
     assert str(tmp_path / "nowhere") in out["skipped"] and "falls" not in out
     page = _sim2sim_html(tmp_path / "run", None)
     assert "not run on MuJoCo Menagerie" in page and "Menagerie Go2</th>" not in page
@@ -445,13 +448,13 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
 
 def test_phase2_pick_by_judge_or_by_reward_judge_agreement():
     from maroesl_jax.pipeline.config import preset
-    from maroesl_jax.pipeline.learn import _phase2_best
+    from maroesl_jax.pipeline.phase2 import pick_round_best
 
     scores = {"a": 90.0, "b": 80.0, "c": 85.0}
-    assert _phase2_best("judge", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5}) == ("a", "judge")
-    assert _phase2_best("agreement", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5})[0] == "b"
-    assert _phase2_best("agreement", "a", scores, {"a": 0.5, "b": 0.5, "c": None})[0] == "a"  # tie: judge's score
-    best, why = _phase2_best("agreement", "a", scores, {"a": None, "b": None, "c": None})
+    assert pick_round_best("judge", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5}) == ("a", "judge")
+    assert pick_round_best("agreement", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5})[0] == "b"
+    assert pick_round_best("agreement", "a", scores, {"a": 0.5, "b": 0.5, "c": None})[0] == "a"  # tie: judge's score
+    best, why = pick_round_best("agreement", "a", scores, {"a": None, "b": None, "c": None})
     assert best == "a" and "could not be measured" in why
     with pytest.raises(ValueError, match="phase2_pick"):
         dataclasses.replace(preset("tiny"), design=dataclasses.replace(preset("tiny").design, phase2_pick="vote"))
@@ -660,7 +663,7 @@ def test_handoff_noise_experiment_on_a_learn_warm_start(full_run, capsys):
 
 def test_run_dirs_of_earlier_versions_stay_resumable():
     from maroesl_jax.pipeline.config import config_to_dict, resolve_config
-    from maroesl_jax.pipeline.learn import config_differences
+    from maroesl_jax.pipeline.run_record import config_differences
 
     new = config_to_dict(resolve_config("tiny", None, []))
     old = json.loads(json.dumps(new))

@@ -15,152 +15,38 @@ round trained online with PPO.
 Every step is a stage of the run directory (pipeline/rundir.py): rerunning on the same
 directory skips finished stages, PPO resumes from its newest checkpoint, and candidate
 evaluations are stored one by one, so a killed run continues where it stopped.
+
+The stages read one context, pipeline/run.py's `Run`. Some live in their own modules: analyze.py,
+candidates.py (propose, feedback), phase2.py (IQL over K candidates), final.py; run_record.py pins
+a run directory's arguments.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import os
-import sys
 import time
-import types
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from maroesl_jax.fileio import atomic_savez, read_jsonl, writable_dir
+from maroesl_jax.fileio import atomic_savez, writable_dir
 from maroesl_jax.gait import GaitSpec
-from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
-from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
+from maroesl_jax.pipeline.analyze import analysis_view, analyze_video
+from maroesl_jax.pipeline.candidates import propose, send_feedback
+from maroesl_jax.pipeline.config import LearnConfig
+from maroesl_jax.pipeline.final import SIM2SIM_STAGES, final_eval, final_sim2sim
+from maroesl_jax.pipeline.run import (PipelineError, Run, candidate, candidate_dir, candidate_gait_spec,
+                                      load_candidates, load_trained_policy, policy_dir, say)
+from maroesl_jax.pipeline.run_record import init_run_dir
+from maroesl_jax.pipeline.rundir import RunDir
 from maroesl_jax.progress import waiting
 
-NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
-
-
-class PipelineError(RuntimeError):
-    """A problem of the input or of the run that the user has to act on (exit code 1)."""
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def _versions() -> dict:
-    import mujoco
-
-    import maroesl_jax
-
-    out = {"maroesl_jax": maroesl_jax.__version__, "jax": jax.__version__, "mujoco": mujoco.__version__,
-           "python": sys.version.split()[0], "device": str(jax.devices()[0].device_kind)}
-    for name in ("flax", "optax", "orbax.checkpoint", "cv2"):
-        try:
-            out[name] = __import__(name, fromlist=["__version__"]).__version__
-        except Exception:  # noqa: BLE001 - versions are informational
-            pass
-    return out
-
-
-# ----------------------------------------------------------------------------------- context
-
-@dataclasses.dataclass
-class Run:
-    """What every stage needs; built once per process."""
-
-    rd: RunDir
-    cfg: LearnConfig
-    video: Path
-    mode: str  # "maroesl" or "sds"
-    gait_hint: str | None
-    task_hint: str
-    key: jax.Array
-    env: Any = None
-    eval_env: Any = None
-    designer: Any = None
-    judge: Any = None
-    analysis: Any = None
-    demo: Any = None
-    ctx: Any = None
-    best: tuple | None = None
-    """(candidate id, judge score) of the best candidate judged so far, for the live view."""
-    datasets: dict = dataclasses.field(default_factory=dict)
-    """Phase-1 datasets this process trained (PPO dir -> Dataset): phase 2 takes them from memory
-    instead of reading gigabytes back from disk; a resumed run reads the files."""
-
-    def stage(self, name: str, fn: Callable[[], dict]) -> dict:
-        so_far = f" | best so far {self.best[0]} ({self.best[1]:.1f})" if self.best else ""
-        _say(f"[{self.mode}] {name}{so_far}")
-        result = self.rd.run_stage(name, fn, log=_say)
-        score = result.get("best_score")
-        if isinstance(score, (int, float)) and (self.best is None or score > self.best[1]):
-            self.best = (result.get("best_id"), float(score))
-        return result
-
-    def subkey(self, name: str) -> jax.Array:
-        """A key per stage name: stages stay reproducible whichever of them a resumed run redoes."""
-        salt = int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little") & 0x7FFFFFFF
-        return jax.random.fold_in(self.key, salt)
-
-
-def _init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None,
-                  task_hint: str) -> None:
-    digest = file_sha256(video)
-    record = rd.read_json("run.json")
-    wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, task_hint=task_hint,
-                  config=config_to_dict(cfg))
-    if record is not None:
-        for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
-            if k == "config":
-                changed = config_differences(record.get(k), wanted[k], config_to_dict(preset(cfg.preset)))
-            else:
-                changed = [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"]
-            if changed and _holds_trained_work(rd):
-                more = f" and {len(changed) - 5} more" if len(changed) > 5 else ""
-                raise RunDirError(
-                    f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
-                    f"({'; '.join(changed[:5])}{more}); resume it with the same "
-                    f"arguments, or pass a new --out directory for the changed run")
-            if changed:  # nothing trained yet (e.g. a crash in the first training stage): start over, unpinned
-                _say(f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
-                     f"again with the new arguments ({'; '.join(changed[:3])})")
-                for marker in rd.root.joinpath("stages").glob("*.json"):
-                    marker.unlink()
-                break
-        else:
-            return
-    rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
-                                   versions=_versions()))
-    rd.write_json("config.json", config_to_dict(cfg))
-
-
-def _holds_trained_work(rd: RunDir) -> bool:
-    """A finished stage beyond the video analysis and reward design, or a saved checkpoint or evaluation."""
-    stages = [p.stem for p in rd.root.joinpath("stages").glob("*.json")]
-    if any(s != "analyze" and not s.endswith("_design") for s in stages):
-        return True
-    return any(rec.get("event") == "saved" for rec in read_jsonl(rd.root / "events.jsonl"))
-
-
-def config_differences(old, new, default=None, prefix: str = "") -> list[str]:
-    """'section.field: old -> new' for each setting that differs. A setting that a newer version
-    added (absent from the old record) differs only when set away from `default` (the preset's
-    value, what the older version did): older run directories stay resumable, and a new setting
-    asked of one is refused rather than silently ignored."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        default = default if isinstance(default, dict) else {}
-        out = [d for k, v in old.items()
-               for d in (config_differences(v, new[k], default.get(k), f"{prefix}{k}.") if k in new
-                         else [f"{prefix}{k}: {v!r} -> (no longer a setting)"])]
-        # Absent from the old record: a newer setting (a difference when set away from the preset)
-        # or an entry of a free dict such as env (always one).
-        return out + [f"{prefix}{k}: (not set when the run started) -> {v!r}" for k, v in new.items()
-                      if k not in old and (k not in default or v != default[k])]
-    return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]
 
 
 def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | None, Any, Any]:
@@ -190,171 +76,27 @@ def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | Non
     return gait, params, vlm
 
 
-# ----------------------------------------------------------------------------------- analyze
-
-def _stage_analyze(run: Run) -> dict:
-    from maroesl_jax.video import analysis as va
-    from maroesl_jax.video import grid as vgrid
-    from maroesl_jax.video.selection import SDS_NUM_FRAMES, uniform_indices
-
-    with waiting(f"[analyze] reading {run.video.name}, scoring its motion (optical flow) and estimating the gait"):
-        clip = va.read_clip(run.video)
-        result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
-    scores = np.asarray(result.motion_scores, dtype=np.float64)
-    if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
-        raise PipelineError(f"{run.video}: the video shows no motion (largest mean optical flow "
-                            f"{float(np.nanmax(scores)) if scores.size else 0.0:.3f} px/frame); give a clip in which "
-                            f"the animal or robot moves, or trim it to the moving part with a shorter clip")
-    rd = run.rd
-    vgrid.save_png(rd.path("frames", "grid_motion.png"),
-                   vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
-    vgrid.save_png(rd.path("frames", "grid_uniform.png"),
-                   vgrid.make_grid(clip.frames, result.frames_uniform, fps=clip.fps))
-    sds = uniform_indices(len(clip.frames), min(SDS_NUM_FRAMES, len(clip.frames)))
-    vgrid.save_png(rd.path("frames", "grid_sds64.png"), vgrid.make_grid(clip.frames, sds, fps=clip.fps))
-    vgrid.save_png(rd.path("frames", "selection.png"),
-                   vgrid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
-                                           result.frames_uniform, result.selection_reasons, fps=clip.fps))
-    d = result.to_json_dict()
-    spec, speed = result.gait_spec, run.cfg.design.forward_speed
-    measured = result.speed_body_lengths_per_s is not None
-    d["forward_speed_source"] = ("design.forward_speed" if speed is not None
-                                 else "video" if measured else f"{spec.name} default (the video gave no speed)")
-    if speed is not None:
-        d["forward_speed_from_video"] = spec.forward_speed if measured else None
-        spec = _with_set_speed(run, spec)
-    d["gait_spec"] = spec.to_dict()
-    rd.write_json("analysis.json", d)
-    warn = None
-    if not run.gait_hint and not result.gait_is_clear():
-        if run.cfg.design.designer == "offline":  # it trains what the analysis read: no guessing
-            raise va.GaitUnclearError(run.video, va.unclear_gait_message(result))
-        warn = (f"the gait could not be read from the video ({result.gait}, confidence "
-                f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
-                f"say which gait the clip shows")
-        _say(f"[analyze] warning: {warn}")
-    return dict(gait=result.gait, gait_spec=spec.to_dict(), gait_confidence=result.gait_confidence,
-                stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
-                warning=warn)
-
-
-def _analysis_view(rd: RunDir) -> Any:
-    d = rd.read_json("analysis.json")
-    spec = GaitSpec.from_dict(d["gait_spec"])
-    return types.SimpleNamespace(gait_spec=spec, gait_confidence=d.get("gait_confidence"), gait=d.get("gait"),
-                                 stride_hz=d.get("stride_hz"), raw=d)
-
-
 # ----------------------------------------------------------------------------------- candidates
 
-def _candidate_dir(phase: str, r: int) -> str:
-    return f"{phase}/round{r}"
-
-
-def _policy_dir(run: Run, phase: str, r: int, cid: str) -> Path:
-    """Where round r of a phase saved candidate cid's trained policy."""
-    return run.rd.path(_candidate_dir(phase, r), "policies", cid)
-
-
-def _propose(run: Run, phase: str, r: int, k: int) -> dict:
-    from maroesl_jax.roles import save_candidates
-    from maroesl_jax.rewards import RewardCompileError, compile_reward
-
-    with waiting(f"[design] asking the designer for {k} reward candidates"):
-        cands = run.designer.propose(run.ctx, k)
-    base = _candidate_dir(phase, r)
-    # Candidate ids are per phase/round so that files never collide across rounds.
-    short = {"phase1": "p1", "phase2": "p2", "sds": "sds"}[phase]
-    cands = [dataclasses.replace(c, id=f"{short}r{r}-{c.id}") for c in cands]
-    status = []
-    checked = []
-    for c in cands:
-        run.rd.write_text(f"{base}/{c.id}.py", c.source)
-        error = c.error
-        components: list = []
-        reference = None
-        if error is None:
-            try:
-                with waiting(f"[design] {c.id}: compiling the reward (sandboxed) and scoring it on kinematic "
-                             "reference gaits"):
-                    fn = compile_reward(c.source)
-                    components = list(fn.component_names)
-                    reference = _reference_check(fn, _spec_of(run, c), run.demo.spec)
-            except RewardCompileError as e:
-                error = f"compile error: {e}"
-        checked.append(dataclasses.replace(c, error=error))
-        status.append(dict(id=c.id, ok=error is None, error=error, components=components, origin=c.origin,
-                           rationale=c.rationale, spec=None if c.spec is None else c.spec.to_dict(),
-                           reference=reference))
-        if reference and reference.get("prefers") not in (None, reference["target"]):
-            run.rd.event("reference_warning", phase=phase, round=r, id=c.id, prefers=reference["prefers"],
-                         target=reference["target"])
-            _say(f"[design] warning: {c.id} rewards a kinematic {reference['prefers']} more than the video's "
-                 f"{reference['target']}; it is trained anyway, the judge decides")
-    save_candidates(run.rd.path(f"{base}/candidates.json"), checked)
-    run.rd.write_json(f"{base}/compile_status.json", status)
-    ok = [s for s in status if s["ok"]]
-    run.rd.event("candidates", phase=phase, round=r, proposed=len(status), compiled=len(ok))
-    if not ok:
-        reasons = "; ".join(f"{s['id']}: {s['error']}" for s in status)[:2000]
-        raise PipelineError(f"every candidate of {phase} round {r} failed ({reasons}). The sources and errors are in "
-                            f"{run.rd.root / base}; check the VLM settings (docs/vlm.md) or use --designer offline")
-    return dict(proposed=len(status), compiled=len(ok), ids=[s["id"] for s in ok])
-
-
-def _reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
-    """The candidate's reward per second on kinematic reference gaits, under its own clock and
-    command, with the video's gait as the target. Advice for the reader: nothing is dropped."""
-    from maroesl_jax.rewards.reference_rewards import reference_returns
-
-    target = dataclasses.replace(cand_spec, name=video_spec.name, offsets=video_spec.offsets)
-    try:
-        returns = reference_returns(fn, target)
-    except Exception as e:  # noqa: BLE001 - a reward that fails here will fail in training too; say so there
-        return dict(target=video_spec.name, error=f"{type(e).__name__}: {e}"[:300])
-    return dict(target=video_spec.name, returns={k: round(v, 4) for k, v in returns.items()},
-                prefers=max(returns, key=returns.get))
-
-
-def _load_candidates(run: Run, phase: str, r: int, only_ok: bool = True):
-    from maroesl_jax.roles import load_candidates
-
-    cands = load_candidates(run.rd.path(f"{_candidate_dir(phase, r)}/candidates.json"))
-    return [c for c in cands if c.ok] if only_ok else cands
-
-
-def _candidate(run: Run, phase: str, r: int, cid: str):
-    """Candidate `cid` of a phase's round r, as saved by its design stage."""
-    return {c.id: c for c in _load_candidates(run, phase, r)}[cid]
 
 
 def _phase1_best(run: Run, p1: list[dict]) -> tuple[int, Any]:
     """(round, candidate) of the best-judged phase-1 candidate (the first round of equal scores)."""
     r, judged = max(enumerate(p1), key=lambda t: t[1]["best_score"])
-    return r, _candidate(run, "phase1", r, judged["best_id"])
-
-
-def _with_set_speed(run: Run, spec: GaitSpec) -> GaitSpec:
-    speed = run.cfg.design.forward_speed
-    return spec if speed is None else dataclasses.replace(spec, forward_speed=float(speed))
-
-
-def _spec_of(run: Run, cand) -> GaitSpec:
-    # A set speed holds for a VLM candidate's own spec too.
-    return run.demo.spec if cand.spec is None else _with_set_speed(run, cand.spec)
+    return r, candidate(run, "phase1", r, judged["best_id"])
 
 
 def _tasks(cands, run: Run):
     from maroesl_jax.env import go2
 
-    tasks = [go2.task_from_gait(_spec_of(run, c)) for c in cands]
+    tasks = [go2.task_from_gait(candidate_gait_spec(run, c)) for c in cands]
     return jax.tree.map(lambda *x: jnp.stack(x), *tasks)
 
 
 def _policy_meta(run: Run, cand, phase: str) -> dict:
     from maroesl_jax.env import go2
 
-    spec = _spec_of(run, cand)
+    spec = candidate_gait_spec(run, cand)
     return dict(candidate_id=cand.id, phase=phase, gait_spec=spec.to_dict(),
                 env_params=dataclasses.asdict(go2.params_for_gait(run.env.params, spec)), reward_source=cand.source)
 
@@ -414,12 +156,6 @@ def _train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, w
                 first_chunk_s=res.first_chunk_s, candidates=per_cand, stopped=list(stopped.values()))
 
 
-def _load_policy(path: Path):
-    from maroesl_jax.ppo import load_policy
-
-    return load_policy(str(path))[0]
-
-
 # ----------------------------------------------------------------------------------- evaluation
 
 def _summary_arrays(summary) -> dict:
@@ -459,9 +195,9 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
             t0 = time.perf_counter()
             with waiting(f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
                          "for the judge (the first one compiles)"):
-                out = evaluate_policies([_load_policy(pdir)], run.eval_env, key, run.demo.spec,
+                out = evaluate_policies([load_trained_policy(pdir)], run.eval_env, key, run.demo.spec,
                                         judge=OfflineJudge(), candidate_ids=[c.id], cfg=run.cfg.eval,
-                                        task=go2.task_from_gait(_spec_of(run, c)),
+                                        task=go2.task_from_gait(candidate_gait_spec(run, c)),
                                         out_dir=str(run.rd.path(rel_dir, "eval")))
             _save_eval(run, rel, out.candidates[0])
             run.rd.saved("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
@@ -475,37 +211,12 @@ def _evaluate_and_judge(run: Run, cands, policy_dirs: list[Path], rel_dir: str, 
     n_envs = run.cfg.eval.n_envs  # `episodes` counts each env's unfinished last episode too
     fell_everywhere = all(e["falls"] >= max(n_envs, e["episodes"] - n_envs) for e in evals)
     scores = [float(x) for x in ranking.scores]
-    _say(f"[judge] {rel_dir}: " + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
+    say(f"[judge] {rel_dir}: " + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
          + f" -> best {cands[best].id}")
     return dict(best_id=cands[best].id, best_score=scores[best], scores=dict(zip([c.id for c in cands], scores)),
                 fell_everywhere=fell_everywhere,
                 evals={e["candidate_id"]: {k: e[k] for k in ("falls", "episodes", "forward_speed", "gait_match",
                                                               "gait_class_fraction", "wall_s")} for e in evals})
-
-
-def _feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None) -> None:
-    """Fold the round's verdict into the designer's context for the next round."""
-    from maroesl_jax.roles import Ranking
-
-    best = _candidate(run, phase, r, judged["best_id"])
-    ranking = Ranking.from_dict(run.rd.read_json(f"{_candidate_dir(phase, r)}/ranking.json"))
-    traces = run.rd.read_json(f"{traces_dir}/{best.id}.json", {}) if traces_dir else {}
-    feedback = ranking.round_feedback(best, traces)
-    status = {st["id"]: st for st in run.rd.read_json(f"{_candidate_dir(phase, r)}/compile_status.json", [])}
-    note = _reference_note((status.get(best.id) or {}).get("reference"))
-    if note:
-        feedback = dataclasses.replace(feedback, feedback=(feedback.feedback + "\n" + note).strip())
-    run.ctx = run.ctx.next_round(feedback)
-
-
-def _reference_note(reference: dict | None) -> str:
-    """One sentence for the designer when the best reward prefers another kinematic gait."""
-    if not reference or not reference.get("returns") or reference.get("prefers") == reference.get("target"):
-        return ""
-    r = reference["returns"]
-    return (f"Check on kinematic reference motions: this reward gives {r[reference['prefers']]:.2f}/s to a "
-            f"{reference['prefers']} but {r.get(reference['target'], float('nan')):.2f}/s to the target "
-            f"{reference['target']}; change the terms that favour the {reference['prefers']}.")
 
 
 # ----------------------------------------------------------------------------------- phases
@@ -514,16 +225,16 @@ def _phase1(run: Run) -> list[dict]:
     cfg = run.cfg
     results = []
     for r in range(cfg.design.phase1_rounds):
-        d = _candidate_dir("phase1", r)
-        run.stage(f"phase1_round{r}_design", lambda: _propose(run, "phase1", r, cfg.design.phase1_candidates))
-        cands = _load_candidates(run, "phase1", r)
+        d = candidate_dir("phase1", r)
+        run.stage(f"phase1_round{r}_design", lambda: propose(run, "phase1", r, cfg.design.phase1_candidates))
+        cands = load_candidates(run, "phase1", r)
         train = run.stage(f"phase1_round{r}_train",
                           lambda: _train_population(run, cands, cfg.phase1, d, "phase1", run.subkey(f"p1r{r}")))
         alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
         judged = run.stage(f"phase1_round{r}_judge", lambda: _evaluate_and_judge(
-            run, alive, [_policy_dir(run, "phase1", r, c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
+            run, alive, [policy_dir(run, "phase1", r, c.id) for c in alive], d, run.subkey(f"eval-p1r{r}")))
         check_falls(judged, f"phase-1 round {r}", run.rd.root / d / "policies", run.rd.root / "analysis.json")
-        _feedback(run, "phase1", r, judged, f"{d}/traces")
+        send_feedback(run, "phase1", r, judged, f"{d}/traces")
         results.append(judged)
     return results
 
@@ -531,7 +242,7 @@ def _phase1(run: Run) -> list[dict]:
 def _phase1_dataset(run: Run):
     from maroesl_jax.ppo import concat_datasets, load_run_dataset
 
-    rounds = [_candidate_dir("phase1", r) for r in range(run.cfg.design.phase1_rounds)]
+    rounds = [candidate_dir("phase1", r) for r in range(run.cfg.design.phase1_rounds)]
     parts = [run.datasets.pop(d) if d in run.datasets else load_run_dataset(str(run.rd.path(d, "ppo"))) for d in rounds]
     parts = [p for p in parts if p is not None]
     if not parts:
@@ -541,11 +252,11 @@ def _phase1_dataset(run: Run):
 
 def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     from maroesl_jax.iql.export import export_candidate
-    from maroesl_jax.iql.phase2 import run_phase2
+    from maroesl_jax.pipeline.phase2 import pick_round_best, run_phase2
     from maroesl_jax.rewards import compile_reward
 
-    d = f"phase2/round{r}"
-    cands = _load_candidates(run, "phase2", r)
+    d = candidate_dir("phase2", r)
+    cands = load_candidates(run, "phase2", r)
     fns = [compile_reward(c.source) for c in cands]
     iql_cfg = run.cfg.iql
     if iql_cfg.devices:
@@ -566,24 +277,13 @@ def _phase2_round(run: Run, r: int, dataset, task_spec: GaitSpec) -> dict:
     run.rd.write_json(f"{d}/phase2.json", summary)
     run.rd.write_json(f"{d}/ranking.json", p2.evaluation.ranking.to_dict())
     scores = p2.evaluation.scores()
-    best, picked_by = _phase2_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
-    _say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
+    best, picked_by = pick_round_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
+    say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
     return dict(best_id=best, best_score=float(scores[best]), picked_by=picked_by, scores=scores, timings=p2.timings,
                 iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
                 action_spread_ratio=p2.action_spread["ratio"], near_copies=p2.action_spread["same_policy"],
                 reward_agreement=p2.reward_agreement["rho"],
                 task_spec=task_spec.to_dict())
-
-
-def _phase2_best(pick: str, judge_best: str, scores: dict, agreement: dict) -> tuple[str, str]:
-    """(best id, how it was picked) of a phase-2 round; see DesignConfig.phase2_pick."""
-    if pick != "agreement":
-        return judge_best, "judge"
-    measured = {c: r for c, r in agreement.items() if r is not None and c in scores}
-    if not measured:
-        return judge_best, "judge: the reward-judge agreement could not be measured on this dataset"
-    # ties in agreement go to the judge's score
-    return max(measured, key=lambda c: (measured[c], scores[c])), "reward-judge agreement"
 
 
 def _phase2(run: Run, p1: list[dict]) -> list[dict]:
@@ -594,13 +294,13 @@ def _phase2(run: Run, p1: list[dict]) -> list[dict]:
     dataset = functools.cache(lambda: _phase1_dataset(run))
 
     _, c1 = _phase1_best(run, p1)
-    task_spec = _spec_of(run, c1)
+    task_spec = candidate_gait_spec(run, c1)
     run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the clock and command of the data
     results = []
     for r in range(cfg.design.phase2_rounds):
-        run.stage(f"phase2_round{r}_design", lambda: _propose(run, "phase2", r, cfg.design.phase2_candidates))
+        run.stage(f"phase2_round{r}_design", lambda: propose(run, "phase2", r, cfg.design.phase2_candidates))
         judged = run.stage(f"phase2_round{r}_iql", lambda: _phase2_round(run, r, dataset(), task_spec))
-        _feedback(run, "phase2", r, judged, None)
+        send_feedback(run, "phase2", r, judged, None)
         results.append(judged)
     return results
 
@@ -609,9 +309,9 @@ def _best_overall(run: Run, p1: list[dict], p2: list[dict]) -> tuple[Any, str, s
     """(candidate, phase, round dir, task spec) of the final candidate: phase 2's best, else phase 1's."""
     pool = [("phase2", r, j) for r, j in enumerate(p2)] or [("phase1", r, j) for r, j in enumerate(p1)]
     phase, r, judged = max(pool, key=lambda t: t[2]["best_score"])
-    cand = _candidate(run, phase, r, judged["best_id"])
-    spec = GaitSpec.from_dict(judged["task_spec"]) if "task_spec" in judged else _spec_of(run, cand)
-    return cand, phase, f"{phase}/round{r}", spec
+    cand = candidate(run, phase, r, judged["best_id"])
+    spec = GaitSpec.from_dict(judged["task_spec"]) if "task_spec" in judged else candidate_gait_spec(run, cand)
+    return cand, phase, candidate_dir(phase, r), spec
 
 
 def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
@@ -622,7 +322,7 @@ def _handoff(run: Run, warm, p1: list[dict]) -> tuple[Any, dict]:
     iql_std = policy_std(warm.policy)
     if mode == "phase1":
         r1, c1 = _phase1_best(run, p1)
-        warm = with_max_std(warm, policy_std(_load_policy(_policy_dir(run, "phase1", r1, c1.id))))
+        warm = with_max_std(warm, policy_std(load_trained_policy(policy_dir(run, "phase1", r1, c1.id))))
     elif mode != "iql":
         warm = with_max_std(warm, float(mode))
     return warm, dict(handoff_std=mode, iql_std=iql_std.tolist(), start_std=policy_std(warm.policy).tolist())
@@ -637,7 +337,7 @@ def _phase3(run: Run, cand, phase: str, rdir: str, task_spec: GaitSpec, p1: list
         warm, _ = load_warm_start(str(run.rd.path(rdir, "warm", cand.id)))
         warm, handoff = _handoff(run, warm, p1)
     else:
-        warm = WarmStart(policy=_load_policy(run.rd.path(rdir, "policies", cand.id)))
+        warm = WarmStart(policy=load_trained_policy(run.rd.path(rdir, "policies", cand.id)))
     out = _train_population(run, [dataclasses.replace(cand, spec=task_spec)], run.cfg.finetune, "phase3", "phase3",
                             run.subkey("p3"), warm_start=warm)
     return dict(out, candidate=cand.id, from_phase=phase, **handoff)
@@ -652,170 +352,16 @@ def _phase3_pick(run: Run, cand, task_spec: GaitSpec, p1: list[dict]) -> dict:
     tuned = dataclasses.replace(cand, id=f"finetuned-{cand.id}", spec=task_spec)
     start = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=task_spec)
     dirs = {tuned.id: run.rd.path("phase3", "policies", cand.id),
-            start.id: _policy_dir(run, "phase1", r1, c1.id)}
+            start.id: policy_dir(run, "phase1", r1, c1.id)}
     judged = _evaluate_and_judge(run, [tuned, start], list(dirs.values()), "phase3/pick", run.subkey("pick"))
     keep_tuned = judged["scores"][tuned.id] >= judged["scores"][start.id]
     kept, other = (tuned, start) if keep_tuned else (start, tuned)
     a, b = judged["scores"][tuned.id], judged["scores"][start.id]
     note = (f"fine-tuned policy kept (judge {a:.2f} against {b:.2f} for the phase-1 best)" if keep_tuned else
             f"the fine-tune judged lower ({a:.2f}) than the phase-1 best {c1.id} ({b:.2f}): keeping the phase-1 policy")
-    _say(f"[maroesl] phase 3: {note}")
+    say(f"[maroesl] phase 3: {note}")
     return dict(judged, final_policy_from="phase3" if keep_tuned else "phase1", policy=str(dirs[kept.id]),
                 candidate=cand.id if keep_tuned else c1.id, phase1_round=r1, note=note, compared_with=other.id)
-
-
-# ----------------------------------------------------------------------------------- final
-
-def _warmup_s(episode_s: float) -> float:
-    """Seconds the final statistics leave out at each episode's start: 1 s, but at most half an episode
-    (a warm-up as long as the tiny preset's 1 s episodes left the gait metrics one sample)."""
-    return min(1.0, episode_s / 2)
-
-
-def _final_eval(run: Run, policy_dir: Path, cand) -> dict:
-    from maroesl_jax.env import go2
-    from maroesl_jax.ppo import evaluate, qpos_from_trajectory
-    from maroesl_jax.rewards.gait_metrics import contacts_from_spec
-    from maroesl_jax.rewards.plots import plot_contact_pattern
-
-    policy = _load_policy(policy_dir)
-    spec = run.demo.spec
-    task = go2.task_from_gait(_spec_of(run, cand))
-    cfg = run.cfg
-    key = run.subkey("final")
-    with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
-                 "(compiling the rollout first)"):
-        report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
-                                    episode_s=cfg.final_episode_s, warmup_s=_warmup_s(cfg.final_episode_s),
-                                    return_trajectory=True)
-    dt = float(run.eval_env.params.ctrl_dt)
-    # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
-    # episode, as much of it as final_episode_s holds: no second rollout program to compile.
-    steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 400)
-    traj = jax.tree.map(lambda x: x[:steps, :1], episodes)
-    rs = traj.reward_state
-    contacts = np.asarray(rs.foot_contact)[:, 0]
-    qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
-    rd = run.rd
-    atomic_savez(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos,
-                 joint_pos=np.asarray(rs.joint_pos)[:, 0], terminated=np.asarray(traj.terminated)[:, 0])
-    show = min(len(contacts) * dt, 4.0)
-    skip = min(1.0, len(contacts) * dt / 4)
-    plot_contact_pattern(contacts, dt, str(rd.path("final", "contacts_policy.png")), title="policy (sim)",
-                         start_s=skip, duration_s=min(show, len(contacts) * dt - skip))
-    plot_contact_pattern(contacts_from_spec(spec, show, dt), dt, str(rd.path("final", "contacts_demo.png")),
-                         title=f"demo estimate: {spec.name} {spec.stride_hz:.2f} Hz, duty {spec.duty:.2f}")
-    extras: dict = {}
-    try:
-        from maroesl_jax.evaluation.plots import plot_thigh_joints, stable_window
-
-        window = min(300, len(contacts) - 1)
-        start = stable_window(np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, len(contacts) - window))
-        plot_thigh_joints(np.asarray(rs.joint_pos)[:, 0], dt, str(rd.path("final", "thigh_joints.png")),
-                          start=start, window=window)
-    except Exception as e:  # noqa: BLE001 - a fall inside the window: say so in the report
-        extras["thigh_plot"] = f"not drawn: {e}"
-    extras.update(_demo_dtw(run, qpos, dt))
-    if cfg.render:
-        try:
-            from maroesl_jax.env.render import render_rollout
-
-            n = int(round(cfg.video_seconds / dt))
-            with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
-                render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
-            extras["video"] = "final/rollout.mp4"
-            extras.update(_video_dtw(run, rd.path("final", "rollout.mp4")))
-        except Exception as e:  # noqa: BLE001 - no GL on this host
-            extras["video"] = f"not rendered: {e}"
-    out = dict(report.to_dict(), **extras)
-    out.pop("gait_per_episode", None)
-    rd.write_json("final/eval.json", out)
-    return out
-
-
-# CPU model -> (stage, file) of the final sim-to-sim check
-SIM2SIM_STAGES = {"ours": ("final_sim2sim", "final/sim2sim.json"),
-                  "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json")}
-
-
-def _final_sim2sim(run: Run, policy_dir: Path, cand, model: str = "ours") -> dict:
-    """The final policy in CPU MuJoCo on a full-collision model, with the training env's
-    randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
-    final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait.
-
-    model "ours": our full model (final/sim2sim.json); "menagerie": MuJoCo Menagerie's Go2, a
-    model we did not write (final/sim2sim_menagerie.json; skipped, saying where it looked, when
-    ../shared/reference/menagerie_go2/ or $MAROESL_MENAGERIE_GO2 does not hold it)."""
-    import mujoco
-
-    from maroesl_jax.evaluation import cpu_models
-    from maroesl_jax.evaluation import sim2sim as S
-
-    stage, path = SIM2SIM_STAGES[model]
-    cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed,
-                          model=model)
-    cfg = dataclasses.replace(cfg, warmup_s=_warmup_s(cfg.episode_s))
-    sim = S.cpu_result_key(model)
-    try:
-        plant = S.cpu_plant(cfg)
-    except cpu_models.ModelNotFoundError as e:
-        out = dict(simulator=sim, skipped=str(e))
-        print(f"[sim2sim] {model}: skipped ({e})", file=sys.stderr, flush=True)
-        run.rd.write_json(path, out)
-        return out
-    try:
-        _, policy_fn, _ = S.load_policy_any(str(policy_dir))
-        with waiting(f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
-                     f"{cfg.episode_s:g} s"):
-            arr = S.run_cpu_rollout(policy_fn, run.env.params, _spec_of(run, cand), cfg, plant=plant)
-    except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
-        out = dict(simulator=sim, error=f"{type(e).__name__}: {e}",
-                   hint=f"experiments/sim_to_sim.py {policy_dir} --model {model} runs it alone; delete "
-                        f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here")
-        print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
-        run.rd.write_json(path, out)
-        return out
-    rep = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s)
-    out = rep.to_dict()
-    which = ("our full-collision model" if model == "ours"
-             else f"MuJoCo Menagerie's Go2 ({plant.source}; its joint damping, armature, frictionloss, geoms and motor "
-                  "limits, our PD law)")
-    out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, {which}, full collisions (trunk, hip or thigh on the floor "
-                       f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
-                       "randomization, pushes and observation noise")
-    run.rd.write_json(path, out)
-    return out
-
-
-def _demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
-    """Keypoint DTW to the demo, where the demo has keypoint ground truth (our generated clips)."""
-    truth_path = run.video.with_suffix(".json")
-    if not truth_path.exists():
-        return {"dtw": None, "dtw_note": "no keypoint track for this video (only generated demo clips carry one)"}
-    try:
-        from maroesl_jax.env.go2_model import load_mj_model
-        from maroesl_jax.evaluation.keypoints import clip_dtw
-
-        truth = json.loads(truth_path.read_text())
-        dist = clip_dtw(load_mj_model("full"), qpos, 1.0 / dt, truth)
-        return {"dtw": dist, "dtw_note": "keypoint DTW to the demo's ground-truth track (clip camera, motion "
-                                         "features; other gaits' rollouts score about 0.85 to 1.0)"}
-    except Exception as e:  # noqa: BLE001 - informational
-        return {"dtw": None, "dtw_note": f"not computed: {e}"}
-
-
-def _video_dtw(run: Run, rollout: Path) -> dict:
-    """The rollout's likeness to the clip in the video analysis's feature space (any clip)."""
-    try:
-        from maroesl_jax.evaluation.likeness import video_dtw
-
-        with waiting("[final] comparing the rollout's video with the clip (leg motion, DTW)"):
-            dist = video_dtw(run.video, rollout)
-        return {"video_dtw": dist, "video_dtw_note": "DTW of the legs' motion relative to the trunk, read by the "
-                                                     "video analysis from the clip and from the rollout's video "
-                                                     "(lower is more alike; 0 is identical)"}
-    except Exception as e:  # noqa: BLE001 - informational
-        return {"video_dtw": None, "video_dtw_note": f"not computed: {e}"}
 
 
 # ----------------------------------------------------------------------------------- entry points
@@ -834,11 +380,11 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
                                         "clips with `maroesl demo-clips --out demos`")
     gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
     rd = RunDir(writable_dir(out))
-    _init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
+    init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
     run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
               key=jax.random.PRNGKey(cfg.seed))
-    run.stage("analyze", lambda: _stage_analyze(run))
-    run.analysis = _analysis_view(rd)
+    run.stage("analyze", lambda: analyze_video(run))
+    run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
         run.env = go2.make_env(params)
         # Judge and final rollouts: the training model (feet-only collisions) without randomization;
@@ -861,18 +407,18 @@ def _setup(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, m
     return run
 
 
-def _finish(run: Run, policy_dir: Path, cand, extra: dict) -> dict:
-    final = run.stage("final_eval", lambda: _final_eval(run, policy_dir, cand))
+def _finish(run: Run, final_dir: Path, cand, extra: dict) -> dict:
+    final = run.stage("final_eval", lambda: final_eval(run, final_dir, cand))
     if run.cfg.sim2sim:
         for model, key in (("ours", "sim2sim"), ("menagerie", "sim2sim_menagerie")):
             extra = dict(extra, **{key: run.stage(SIM2SIM_STAGES[model][0],
-                                                  lambda m=model: _final_sim2sim(run, policy_dir, cand, m))})
+                                                  lambda m=model: final_sim2sim(run, final_dir, cand, m))})
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(extra, final=final, stage_times=run.rd.stage_times(), stage_profile=run.rd.stage_profile(),
                    resumed_stages=run.rd.resumed_stages(),
                    run_dir=str(run.rd.root),
-                   policy=str(policy_dir), policy_rel=os.path.relpath(policy_dir, run.rd.root), candidate=cand.id,
+                   policy=str(final_dir), policy_rel=os.path.relpath(final_dir, run.rd.root), candidate=cand.id,
                    video=str(run.video), demo_spec=run.demo.spec.to_dict(),
                    device=str(jax.devices()[0].device_kind))
     run.rd.write_json("summary.json", summary)
@@ -893,8 +439,8 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     if run.cfg.design.final_guard:
         pick = run.stage("phase3_pick", lambda: _phase3_pick(run, cand, task_spec, p1))
         if pick["final_policy_from"] == "phase1":  # rebuilt, not read: the run dir may have moved
-            final_dir = _policy_dir(run, "phase1", pick["phase1_round"], pick["candidate"])
-            final_cand = _candidate(run, "phase1", pick["phase1_round"], pick["candidate"])
+            final_dir = policy_dir(run, "phase1", pick["phase1_round"], pick["candidate"])
+            final_cand = candidate(run, "phase1", pick["phase1_round"], pick["candidate"])
     return _finish(run, final_dir, dataclasses.replace(final_cand, spec=task_spec),
                    dict(mode="maroesl", phase1=p1, phase2=p2, finetune_from=phase,
                         handoff={k: tuned[k] for k in ("handoff_std", "iql_std", "start_std") if k in tuned},
@@ -914,17 +460,17 @@ def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnCon
     cfg_ppo = dataclasses.replace(cfg.phase1, dataset=dataclasses.replace(cfg.phase1.dataset, collect=False))
     rounds = []
     for r, k in enumerate(counts):
-        rel = _candidate_dir("sds", r)
-        run.stage(f"sds_round{r}_design", lambda: _propose(run, "sds", r, k))
-        cands = _load_candidates(run, "sds", r)
+        rel = candidate_dir("sds", r)
+        run.stage(f"sds_round{r}_design", lambda: propose(run, "sds", r, k))
+        cands = load_candidates(run, "sds", r)
         train = run.stage(f"sds_round{r}_train",
                           lambda: _train_population(run, cands, cfg_ppo, rel, "sds", run.subkey(f"sds{r}")))
         alive = [c for c, pc in zip(cands, train["candidates"]) if pc["stopped"] is None]
         judged = run.stage(f"sds_round{r}_judge", lambda: _evaluate_and_judge(
-            run, alive, [_policy_dir(run, "sds", r, c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
-        _feedback(run, "sds", r, judged, f"{rel}/traces")
+            run, alive, [policy_dir(run, "sds", r, c.id) for c in alive], rel, run.subkey(f"eval-sds{r}")))
+        send_feedback(run, "sds", r, judged, f"{rel}/traces")
         rounds.append(judged)
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1]["best_score"])
-    cand = _candidate(run, "sds", r_best, judged["best_id"])
-    return _finish(run, _policy_dir(run, "sds", r_best, cand.id), cand,
+    cand = candidate(run, "sds", r_best, judged["best_id"])
+    return _finish(run, policy_dir(run, "sds", r_best, cand.id), cand,
                    dict(mode="sds", rounds=rounds))
