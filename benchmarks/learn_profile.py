@@ -44,24 +44,27 @@ def profile_rows(stages: dict[str, dict]) -> list[dict]:
     """One row per group (in pipeline order), then the total; None where compile was not timed."""
     rows: dict[str, dict] = {}
     for name, rec in stages.items():
-        row = rows.setdefault(group_of(name), dict(wall_s=0.0, compile_s=0.0, n_compiles=0, cache_hits=0,
-                                                   stages=[], timed=True))
+        row = rows.setdefault(group_of(name), dict(wall_s=0.0, compile_s=0.0, earlier_s=0.0, n_compiles=0,
+                                                   cache_hits=0, stages=[], timed=True))
         row["wall_s"] += rec["wall_s"]
         row["stages"].append(name)
         if "compile_s" not in rec or rec.get("timed") is False:
             row["timed"] = False
             continue
-        # A resumed stage's wall time includes killed attempts; its compile timing is the last one's.
+        # A resumed stage's wall time includes killed attempts; its compile timing is the last
+        # attempt's, so its running time is that attempt's wall minus its compile.
         row["compile_s"] += rec["compile_s"]
+        row["earlier_s"] += rec["wall_s"] - rec.get("attempt_wall_s", rec["wall_s"])
         row["n_compiles"] += rec.get("n_compiles", 0)
         row["cache_hits"] += rec.get("cache_hits", 0)
     order = [g for g, _ in GROUPS] + ["other"]
     out = [dict(group=g, **rows[g]) for g in order if g in rows]
     total = dict(group="total", wall_s=sum(r["wall_s"] for r in out), compile_s=sum(r["compile_s"] for r in out),
+                 earlier_s=sum(r["earlier_s"] for r in out),
                  n_compiles=sum(r["n_compiles"] for r in out), cache_hits=sum(r["cache_hits"] for r in out),
                  stages=[], timed=all(r["timed"] for r in out))
     for r in out + [total]:
-        r["run_s"] = r["wall_s"] - r["compile_s"] if r["timed"] else None
+        r["run_s"] = r["wall_s"] - r["earlier_s"] - r["compile_s"] if r["timed"] else None
         if not r["timed"]:
             r["compile_s"] = None
     return out + [total]

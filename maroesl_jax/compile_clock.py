@@ -66,16 +66,17 @@ def compile_clock() -> Iterator[CompileClock]:
     from jax import monitoring
 
     clock = CompileClock()
-    try:
-        monitoring.register_event_duration_secs_listener(clock.on_duration)
-        monitoring.register_event_listener(clock.on_event)
-        listening = True
-    except AttributeError:  # a JAX without these hooks: the timings stay unknown, the work goes on
-        clock.timed = False
-        listening = False
+    hooks = (("event_duration_secs_listener", "event_duration_listener", clock.on_duration),
+             ("event_listener", "event_listener", clock.on_event))
+    registered = []
+    for register, unregister, callback in hooks:
+        try:
+            getattr(monitoring, f"register_{register}")(callback)
+            registered.append((getattr(monitoring, f"unregister_{unregister}"), callback))
+        except AttributeError:  # a JAX without these hooks: the timings stay unknown, the work goes on
+            clock.timed = False
     try:
         yield clock
     finally:
-        if listening:
-            monitoring.unregister_event_duration_listener(clock.on_duration)
-            monitoring.unregister_event_listener(clock.on_event)
+        for unregister, callback in registered:
+            unregister(callback)

@@ -81,3 +81,20 @@ def compute_reward(s):
     r = compile_reward(src)
     assert len(r.constants) == 0
     np.testing.assert_allclose(r.call_with(jnp.zeros(1), batch)[0], batch.base_height)
+
+
+def test_a_dict_keeps_its_order_when_lifted(batch):
+    # jax.tree would sort the keys; reward code may weight terms by W.values() in written order.
+    src = """
+W = {"z_height": 2.0, "a_speed": 0.01}
+
+
+def compute_reward(s):
+    terms = jnp.stack([s.base_height, s.base_lin_vel[:, 0]], axis=-1)
+    weights = jnp.stack(list(W.values()))
+    total = jnp.sum(terms * weights, axis=-1)
+    return total, {"weighted": total}
+"""
+    r = compile_reward(src)
+    assert r.constants.names == ("W",)
+    np.testing.assert_allclose(r.call_with(jnp.asarray(r.constants.vector), batch)[0], r(batch)[0], rtol=1e-6)

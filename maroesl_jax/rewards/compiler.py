@@ -37,7 +37,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from maroesl_jax.env.reward_state import RewardState, reward_state_doc
+from maroesl_jax.env.reward_state import RewardState, random_reward_state, reward_state_doc
 from maroesl_jax.rewards import sandbox
 from maroesl_jax.rewards.constants import NONE as NO_CONSTANTS
 from maroesl_jax.rewards.constants import LiftedConstants, rebind
@@ -177,7 +177,8 @@ def _compile_uncached(code: str, *, isolate: bool, timeout_s: float | None) -> R
             validate_in_this_process(checked)
     fn = load_compute_reward(checked)
     names = trace_reward(fn, checked, CHECK_BATCH_SIZES[0])
-    lifted = lift_constants(fn, abstract_batch(CHECK_BATCH_SIZES[0]))
+    n = CHECK_BATCH_SIZES[0]
+    lifted = lift_constants(fn, abstract_batch(n), check=random_reward_state(jax.random.PRNGKey(0), n))
     return RewardFn(source=checked.code, digest=checked.digest, component_names=names, fn=fn, constants=lifted)
 
 

@@ -41,43 +41,82 @@ def rebind(fn: Callable, values: dict[str, Any]) -> Callable:
     same values. The original module is left alone."""
     module = fn.__globals__
     scope = dict(module, **values)
+
+    def rebuild(f: types.FunctionType) -> types.FunctionType:
+        g = types.FunctionType(f.__code__, scope, f.__name__, f.__defaults__, f.__closure__)
+        g.__kwdefaults__ = f.__kwdefaults__
+        return g
+
     for name, obj in module.items():
         if isinstance(obj, types.FunctionType) and obj.__globals__ is module:
-            scope[name] = types.FunctionType(obj.__code__, scope, obj.__name__, obj.__defaults__, obj.__closure__)
+            scope[name] = rebuild(obj)
     rebuilt = scope.get(fn.__name__)
     if not (isinstance(rebuilt, types.FunctionType) and rebuilt.__code__ is fn.__code__):
-        rebuilt = types.FunctionType(fn.__code__, scope, fn.__name__, fn.__defaults__, fn.__closure__)
+        rebuilt = rebuild(fn)
     return rebuilt
 
 
 class LiftedConstants:
-    """The floats of one reward, flattened: `vector` [P] float32 and how to put them back."""
+    """The floats of one reward, flattened: `vector` [P] float32 and how to put them back.
+
+    Groups keep their own order (a dict's insertion order, which reward code may rely on through
+    .values() or .items()), not a sorted one."""
 
     def __init__(self, values: dict[str, Any]):
-        leaves, self.treedef = jax.tree.flatten(values)
-        self.vector = np.asarray(leaves, np.float32).reshape(-1)
         self.names = tuple(values)
+        self._layout = [(name, _group_layout(v)) for name, v in values.items()]
+        leaves = [x for v in values.values() for x in _group_leaves(v)]
+        self.vector = np.asarray(leaves, np.float32).reshape(-1)
 
     def __len__(self) -> int:
         return int(self.vector.size)
 
     def values(self, vector) -> dict[str, Any]:
         """The dict of values with the (traced) entries of `vector` [>= P] in place."""
-        return jax.tree.unflatten(self.treedef, [vector[i] for i in range(len(self))])
+        out, i = {}, 0
+        for name, (kind, keys) in self._layout:
+            n = 1 if kind == "float" else len(keys)
+            leaves = [vector[j] for j in range(i, i + n)]
+            i += n
+            out[name] = (leaves[0] if kind == "float" else tuple(leaves) if kind == "tuple"
+                         else list(leaves) if kind == "list" else dict(zip(keys, leaves)))
+        return out
+
+
+def _group_layout(v: Any) -> tuple[str, tuple]:
+    if isinstance(v, float):
+        return "float", ()
+    if isinstance(v, dict):
+        return "dict", tuple(v)
+    return ("tuple" if isinstance(v, tuple) else "list"), tuple(range(len(v)))
+
+
+def _group_leaves(v: Any) -> list[float]:
+    return [v] if isinstance(v, float) else list(v.values()) if isinstance(v, dict) else list(v)
 
 
 NONE = LiftedConstants({})
 
 
-def lift(fn: Callable, probe: Any) -> LiftedConstants:
+def lift(fn: Callable, probe: Any, check: Any = None) -> LiftedConstants:
     """The constants of `fn` that can be program inputs: its module floats if `fn` traces on
-    `probe` with them as traced values, else none."""
+    `probe` with them as traced values and, on the concrete batch `check` (if given), gives the
+    same outputs as with them baked in; else none."""
     values = module_floats(fn)
     if not values:
         return NONE
     lifted = LiftedConstants(values)
     try:
         jax.eval_shape(lambda v, s: rebind(fn, lifted.values(v))(s), lifted.vector, probe)
+        if check is not None:
+            baked = fn(check)
+            rebound = jax.jit(lambda v, s: rebind(fn, lifted.values(v))(s))(lifted.vector, check)
+            if jax.tree.structure(baked) != jax.tree.structure(rebound):
+                return NONE
+            for a, b in zip(jax.tree.leaves(baked), jax.tree.leaves(rebound)):
+                if not np.allclose(np.asarray(a, np.float32), np.asarray(b, np.float32), rtol=1e-4, atol=1e-5,
+                                   equal_nan=True):
+                    return NONE
     except Exception:  # noqa: BLE001 - any failure means the code needs them concrete: keep them baked
         return NONE
     return lifted

@@ -476,7 +476,7 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
             if gait_hint is None and est[0] in GAIT_OFFSETS:
                 conf, capped = gait_read.steady_confidence(est[0], est[1], halves)
                 if capped:
-                    seen = " and ".join(max(h, key=h.get) for h in halves)
+                    seen = " and ".join(max(h, key=h.get) for h in halves if h)
                     notes.append(f"the clip's halves read {seen} on their own, not {est[0]}: the reading changes "
                                  f"over the clip (something crossing the view, a camera bump?); confidence "
                                  f"{est[1]:.2f} -> {conf:.2f}")

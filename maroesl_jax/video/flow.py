@@ -134,7 +134,7 @@ def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig
     else an [H, W, 2] (similarity, affine) or [2] (median) array to subtract; shift is the
     camera's translation at the frame centre in px/frame (the median flow for "median" and
     "none"); transform is the 2x3 map from this frame's pixels to the next one's (IDENTITY for a
-    static camera).
+    still camera, NaN where the fit failed).
     """
     shift = np.median(flow.reshape(-1, 2), axis=0).astype(np.float32)
     if cfg.method == "none":
@@ -144,11 +144,13 @@ def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig
             return None, shift, IDENTITY
         return shift, shift, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
     m, _ = fit_camera_motion(flow, gray, cfg.method)
-    if m is None:
-        return None, shift, IDENTITY
+    if m is None:  # unknown: NaN, so that a chain of these maps (video.stabilize) is refused
+        return None, shift, np.full((2, 3), np.nan, np.float32)
     h, w = flow.shape[:2]
     field = motion_field(m, w, h)
     centre = field[h // 2, w // 2]
+    # Below min_shift_px the fit is mostly noise; chained (video.stabilize) its sum drifts more
+    # than a slow sway would (measured: a hand-held trot read 0.55 instead of 0.63), so it is 0.
     if float(np.median(np.sqrt((field ** 2).sum(-1)))) < cfg.min_shift_px:
         return None, centre.astype(np.float32), IDENTITY
     return field, centre.astype(np.float32), np.asarray(m, np.float32)

@@ -275,7 +275,8 @@ def halves_readings(cells: np.ndarray, fps: float, vertical_px: np.ndarray | Non
 def steady_confidence(gait: str, confidence: float, halves: list[dict]) -> tuple[float, bool]:
     """(confidence, capped?): a reading that neither half of the clip gives on its own is
     capped at the best half's probability of it."""
-    if not halves or any(h and max(h, key=h.get) == gait for h in halves):
+    halves = [h for h in halves if h]  # a half without a reading says nothing either way
+    if not halves or any(max(h, key=h.get) == gait for h in halves):
         return confidence, False
     best = max((h.get(gait, 0.0) for h in halves), default=0.0)
     return min(confidence, best), best < confidence

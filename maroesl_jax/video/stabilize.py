@@ -28,9 +28,11 @@ def _h(m: np.ndarray) -> np.ndarray:
 
 def to_reference(transforms: np.ndarray, ref: int | None = None) -> np.ndarray:
     """[T, 3, 3] maps from each frame's pixels to frame `ref`'s (default: the middle one), given
-    the [T-1, 2, 3] maps from frame k to frame k+1."""
+    the [T-1, 2, 3] maps from frame k to frame k+1 (all NaN if one of those is)."""
     n = len(transforms) + 1
     ref = n // 2 if ref is None else ref
+    if not np.all(np.isfinite(transforms)):  # a pair without a camera fit breaks the chain
+        return np.full((n, 3, 3), np.nan)
     out = np.zeros((n, 3, 3))
     out[ref] = np.eye(3)
     for k in range(ref - 1, -1, -1):          # k -> k+1 -> ... -> ref
