@@ -595,11 +595,15 @@ class _Checker(ast.NodeVisitor):
                 self.fail(node, f"keyword `{kw.arg}` starts with `__`")
         self.generic_visit(node)
 
-    def visit_BinOp(self, node):
-        if isinstance(node.op, (ast.LShift, ast.RShift)):
+    def check_operator(self, node, op, right):
+        """The checks that `a OP b` and `a OP= b` share."""
+        if isinstance(op, (ast.LShift, ast.RShift)):
             self.fail(node, "bit shifts are not allowed", "use arithmetic with jnp")
-        if isinstance(node.op, ast.Pow):
-            self.check_exponent(node, node.right)
+        if isinstance(op, ast.Pow):
+            self.check_exponent(node, right)
+
+    def visit_BinOp(self, node):
+        self.check_operator(node, node.op, node.right)
         if isinstance(node.op, ast.Mult):
             self.check_repetition(node, node.left, node.right)
         if isinstance(node.op, ast.Mod) and isinstance(node.left, ast.Constant) and isinstance(node.left.value, str) \
@@ -609,10 +613,7 @@ class _Checker(ast.NodeVisitor):
         self.generic_visit(node)
 
     def visit_AugAssign(self, node):
-        if isinstance(node.op, (ast.LShift, ast.RShift)):
-            self.fail(node, "bit shifts are not allowed", "use arithmetic with jnp")
-        if isinstance(node.op, ast.Pow):
-            self.check_exponent(node, node.value)
+        self.check_operator(node, node.op, node.value)
         self.generic_visit(node)
 
     def check_exponent(self, node, exponent):

@@ -17,6 +17,7 @@ import types
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -110,7 +111,7 @@ def lift(fn: Callable, probe: Any, check: Any = None) -> LiftedConstants:
         jax.eval_shape(lambda v, s: rebind(fn, lifted.values(v))(s), lifted.vector, probe)
         if check is not None:
             baked = fn(check)
-            rebound = jax.jit(lambda v, s: rebind(fn, lifted.values(v))(s))(lifted.vector, check)
+            rebound = rebind(fn, lifted.values(jnp.asarray(lifted.vector)))(check)  # eager: no extra compile
             if jax.tree.structure(baked) != jax.tree.structure(rebound):
                 return NONE
             for a, b in zip(jax.tree.leaves(baked), jax.tree.leaves(rebound)):
