@@ -16,6 +16,8 @@ import json
 import re
 from pathlib import Path
 
+from maroesl_jax.pipeline.rundir import RunDir
+
 GROUPS = (("video + design", r"^(analyze|.*_design)$"), ("phase 1 train", r"^phase1_.*_train$"),
           ("judge", r"_judge$|_pick$"), ("phase 2 IQL", r"^phase2_.*_iql$"),
           ("phase 3 fine-tune", r"^phase3_finetune$"), ("SDS rounds", r"^sds_.*_train$"),
@@ -26,11 +28,7 @@ def load_profile(path: Path) -> tuple[str, dict[str, dict]]:
     """(label, {stage: {wall_s, compile_s, ...}}) from a run dir or its summary.json."""
     path = Path(path)
     if path.is_dir() and (path / "stages").is_dir():
-        stages = {}
-        for p in sorted((path / "stages").glob("*.json")):
-            rec = json.loads(p.read_text())
-            stages[p.stem] = dict(rec.get("compile") or {}, wall_s=float(rec.get("wall_s", 0.0)))
-        return path.name, stages
+        return path.name, RunDir(path).stage_profile()
     summary = json.loads((path / "summary.json" if path.is_dir() else path).read_text())
     stages = summary.get("stage_profile") or {k: {"wall_s": v} for k, v in summary["stage_times"].items()}
     return Path(summary.get("run_dir", path)).name, stages
@@ -48,7 +46,7 @@ def profile_rows(stages: dict[str, dict]) -> list[dict]:
                                                    cache_hits=0, stages=[], timed=True))
         row["wall_s"] += rec["wall_s"]
         row["stages"].append(name)
-        if "compile_s" not in rec or rec.get("timed") is False:
+        if "compile_s" not in rec:  # a record from before compile timings
             row["timed"] = False
             continue
         # A resumed stage's wall time includes killed attempts; its compile timing is the last

@@ -37,7 +37,6 @@ class CompileClock:
     n_compiles: int = 0  # backend compiles, persistent-cache loads included
     cache_hits: int = 0
     cache_misses: int = 0
-    timed: bool = True  # False where this JAX has no monitoring hooks
 
     @property
     def compile_s(self) -> float:
@@ -66,17 +65,12 @@ def compile_clock() -> Iterator[CompileClock]:
     from jax import monitoring
 
     clock = CompileClock()
-    hooks = (("event_duration_secs_listener", "event_duration_listener", clock.on_duration),
-             ("event_listener", "event_listener", clock.on_event))
-    registered = []
-    for register, unregister, callback in hooks:
-        try:
-            getattr(monitoring, f"register_{register}")(callback)
-            registered.append((getattr(monitoring, f"unregister_{unregister}"), callback))
-        except AttributeError:  # a JAX without these hooks: the timings stay unknown, the work goes on
-            clock.timed = False
+    monitoring.register_event_duration_secs_listener(clock.on_duration)
     try:
-        yield clock
+        monitoring.register_event_listener(clock.on_event)
+        try:
+            yield clock
+        finally:
+            monitoring.unregister_event_listener(clock.on_event)
     finally:
-        for unregister, callback in registered:
-            unregister(callback)
+        monitoring.unregister_event_duration_listener(clock.on_duration)

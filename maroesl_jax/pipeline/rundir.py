@@ -153,7 +153,4 @@ class RunDir:
         return out
 
     def stage_times(self) -> dict[str, float]:
-        out = {}
-        for p in sorted((self.root / "stages").glob("*.json")):
-            out[p.stem] = float(json.loads(p.read_text()).get("wall_s", 0.0))
-        return out
+        return {name: rec["wall_s"] for name, rec in self.stage_profile().items()}

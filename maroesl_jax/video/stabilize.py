@@ -80,3 +80,11 @@ def box_to_frame(box: np.ndarray, frame_to_canvas: np.ndarray) -> np.ndarray:
 
 def box_to_canvas(box: np.ndarray, frame_to_canvas: np.ndarray) -> np.ndarray:
     return box_to_frame(box, np.linalg.inv(frame_to_canvas))
+
+
+def map_boxes(boxes: np.ndarray, maps: np.ndarray, to_canvas: bool) -> np.ndarray:
+    """[N, 4] boxes of frames 0..N-1 onto the canvas or back (box k by map min(k, T-1), so the
+    T-1 boxes of frame pairs go by their first frame); NaN boxes stay NaN."""
+    move = box_to_canvas if to_canvas else box_to_frame
+    return np.array([move(b, maps[min(k, len(maps) - 1)]) if np.all(np.isfinite(b)) else b
+                     for k, b in enumerate(boxes)])

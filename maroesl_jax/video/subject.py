@@ -115,16 +115,14 @@ def stabilized_boxes(gray: np.ndarray, transforms: np.ndarray, flow_boxes: np.nd
     if placed is None:
         return None, 0.0
     maps, size = placed
-    near = np.array([stabilize.box_to_canvas(b, maps[min(k, len(maps) - 1)]) if np.all(np.isfinite(b)) else b
-                     for k, b in enumerate(flow_boxes)])
+    near = stabilize.map_boxes(flow_boxes, maps, to_canvas=True)
     warped = stabilize.warp_frames(gray, maps, size)
     on_canvas = _component_boxes(foreground_masks(warped, background(warped)), near)
     # A subject that stays in one place over the background is part of the median: no model.
     centre = 0.5 * (on_canvas[:, 0] + on_canvas[:, 2])
     if not np.isfinite(centre).any() or not np.nanstd(centre) > 0.3 * np.nanmedian(on_canvas[:, 2] - on_canvas[:, 0]):
         return None, 0.0
-    boxes = np.array([stabilize.box_to_frame(b, m) if np.all(np.isfinite(b)) else b
-                      for b, m in zip(on_canvas, maps)])
+    boxes = stabilize.map_boxes(on_canvas, maps, to_canvas=False)
     return _steady(boxes, smooth)
 
 
