@@ -204,6 +204,41 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
         assert got_eval[k] == ref_eval[k], k
 
 
+FINGERPRINT = ROOT / "tests" / "data" / "tiny_learn_fingerprint.json"
+
+
+def _policy_fingerprint(run_dir: Path) -> dict:
+    """{policy dir relative to the run: {array path: [shape, sum, sum of squares]}} for every policy
+    the run saved (phase-1 candidates, phase-2 warm starts, the fine-tune), and which one is final."""
+    sums = {}
+    for manifest in sorted(run_dir.rglob("policy.json")):
+        arrays = _policy_arrays(manifest.parent)
+        sums[str(manifest.parent.relative_to(run_dir))] = {
+            k: [list(x.shape), float(np.sum(x, dtype=np.float64)), float(np.sum(np.square(x, dtype=np.float64)))]
+            for k, x in sorted(arrays.items())}
+    return dict(policies=sums, final=json.loads((run_dir / "summary.json").read_text())["policy_rel"])
+
+
+@pytest.mark.slow
+def test_tiny_learn_trains_the_same_policies_as_the_checked_in_fingerprint(full_run):
+    """A refactor of the pipeline keeps every trained array (CPU JAX is deterministic). The
+    fingerprint was made by the code before the stages became dataclasses (commit 4861b86);
+    MAROESL_WRITE_FINGERPRINT=1 rewrites it, for a change that means to train differently."""
+    import jax
+
+    out, _ = full_run
+    got = dict(_policy_fingerprint(out), jax=jax.__version__, platform=jax.devices()[0].platform)
+    if os.environ.get("MAROESL_WRITE_FINGERPRINT"):
+        FINGERPRINT.write_text(json.dumps(got, indent=1) + "\n")
+    want = json.loads(FINGERPRINT.read_text())
+    if (want["jax"], want["platform"]) != (got["jax"], got["platform"]):
+        pytest.skip(f"the fingerprint was made with jax {want['jax']} on {want['platform']}")
+    assert got["final"] == want["final"]
+    assert got["policies"].keys() == want["policies"].keys()
+    for rel, arrays in want["policies"].items():
+        assert got["policies"][rel] == arrays, rel
+
+
 # ------------------------------------------------------------------ bad input (no MJX needed)
 
 def test_missing_video_is_a_clear_error(tmp_path):
