@@ -265,7 +265,7 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
 
     _, from_video = analyze([])
     stage, analysis = analyze(["design.forward_speed=0.42"])
-    assert stage["gait_spec"]["forward_speed"] == analysis["gait_spec"]["forward_speed"] == 0.42
+    assert stage.gait_spec.forward_speed == analysis["gait_spec"]["forward_speed"] == 0.42
     assert analysis["forward_speed_source"] == "design.forward_speed"
     assert analysis["forward_speed_from_video"] == from_video["gait_spec"]["forward_speed"] != 0.42
     # A VLM candidate's own spec does not override it either.
@@ -382,14 +382,20 @@ def test_every_candidate_failing_to_compile_stops_with_the_errors_kept(tmp_path)
 
 
 def test_all_candidates_nan_or_fallen_give_clear_errors(tmp_path):
-    from maroesl_jax.pipeline import learn as L
+    from maroesl_jax.pipeline.judging import Judgement, check_falls
+    from maroesl_jax.pipeline.phases import check_training
+    from maroesl_jax.pipeline.run import PipelineError
 
-    L.check_training("phase1", [{"candidate": 0}], 2, tmp_path)  # one of two stopped: the run goes on
-    with pytest.raises(L.PipelineError, match="NaN/inf for every candidate"):
-        L.check_training("phase1", [{"candidate": 0}, {"candidate": 1}], 2, tmp_path / "ckpt")
-    L.check_falls({"fell_everywhere": False}, "phase-1 round 0", tmp_path, tmp_path)
-    with pytest.raises(L.PipelineError, match="fell in every evaluation episode"):
-        L.check_falls({"fell_everywhere": True}, "phase-1 round 0", tmp_path / "policies", tmp_path / "a.json")
+    check_training("phase1", [{"candidate": 0}], 2, tmp_path)  # one of two stopped: the run goes on
+    with pytest.raises(PipelineError, match="NaN/inf for every candidate"):
+        check_training("phase1", [{"candidate": 0}, {"candidate": 1}], 2, tmp_path / "ckpt")
+
+    def judged(fell):
+        return Judgement(best_id="a", best_score=1.0, scores={"a": 1.0}, fell_everywhere=fell, evals={})
+
+    check_falls(judged(False), "phase-1 round 0", tmp_path, tmp_path)
+    with pytest.raises(PipelineError, match="fell in every evaluation episode"):
+        check_falls(judged(True), "phase-1 round 0", tmp_path / "policies", tmp_path / "a.json")
 
 
 def test_full_disk_names_the_problem_and_the_way_forward(tmp_path, monkeypatch):
@@ -434,7 +440,7 @@ def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
     from maroesl_jax.pipeline.rundir import RunDir
 
     run = types.SimpleNamespace(cfg=resolve_config("tiny"), rd=RunDir(tmp_path))
-    out = final_sim2sim(run, tmp_path / "no_policy_here", cand=None)
+    out = final_sim2sim(run, tmp_path / "no_policy_here", cand=None).report
     assert out["simulator"] == "cpu_mujoco" and "no_policy_here" in out["error"]
     assert json.loads((tmp_path / "final/sim2sim.json").read_text()) == out
     assert "the sim-to-sim check failed" in _sim2sim_html(tmp_path, None)
@@ -467,15 +473,15 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     run = types.SimpleNamespace(cfg=cfg, rd=RunDir(tmp_path / "run"), env=types.SimpleNamespace(params=EnvParams()),
                                 demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")))
     cand = types.SimpleNamespace(spec=None)
-    ours = final_sim2sim(run, tmp_path / "pol", cand)
-    men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    ours = final_sim2sim(run, tmp_path / "pol", cand).report
+    men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie").report
     assert men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
     assert json.loads((tmp_path / "run/final/sim2sim_menagerie.json").read_text()) == men
     page = _sim2sim_html(tmp_path / "run", None)
     assert "<th>CPU MuJoCo</th><th>CPU MuJoCo, Menagerie Go2</th>" in page
     assert f"<td>{ours['falls']}</td><td>{men['falls']}</td>" in page
     monkeypatch.setenv(cpu_models.MENAGERIE_ENV, str(tmp_path / "nowhere"))
-    out = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
+    out = final_sim2sim(run, tmp_path / "pol", cand, "menagerie").report
     assert str(tmp_path / "nowhere") in out["skipped"] and "falls" not in out
     page = _sim2sim_html(tmp_path / "run", None)
     assert "not run on MuJoCo Menagerie" in page and "Menagerie Go2</th>" not in page

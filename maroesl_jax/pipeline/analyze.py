@@ -5,19 +5,36 @@ Writes analysis.json and frames/*.png; `analysis_view` reads the gait fields bac
 
 from __future__ import annotations
 
+import dataclasses
 import types
 
 import numpy as np
 
 from maroesl_jax.gait import GaitSpec
-from maroesl_jax.pipeline.run import PipelineError, Run, say, with_set_speed
+from maroesl_jax.pipeline.run import PipelineError, Run, StageRecord, say, with_set_speed
 from maroesl_jax.pipeline.rundir import RunDir
 from maroesl_jax.progress import waiting
 
 NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
 
 
-def analyze_video(run: Run) -> dict:
+@dataclasses.dataclass(frozen=True)
+class Analysis(StageRecord):
+    """The analyze stage's record: the gait read from the clip (analysis.json holds the whole analysis)."""
+
+    gait: str
+    gait_spec: GaitSpec  # what the rewards are written for: the video's gait, at design.forward_speed if set
+    gait_confidence: float
+    stride_hz: float | None
+    n_frames: int
+    fps: float
+    n_corrupt: int  # frames that could not be decoded
+    warning: str | None  # the gait could not be read (the VLM designer reads it from the frames)
+
+    DECODE = dict(gait_spec=GaitSpec.from_dict)
+
+
+def analyze_video(run: Run) -> Analysis:
     """The analyze stage: its files, and the summary its stage marker keeps."""
     from maroesl_jax.video import analysis as va
     from maroesl_jax.video import grid as vgrid
@@ -59,9 +76,9 @@ def analyze_video(run: Run) -> dict:
                 f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
                 f"say which gait the clip shows")
         say(f"[analyze] warning: {warn}")
-    return dict(gait=result.gait, gait_spec=spec.to_dict(), gait_confidence=result.gait_confidence,
-                stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
-                warning=warn)
+    return Analysis(gait=result.gait, gait_spec=spec, gait_confidence=result.gait_confidence,
+                    stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
+                    warning=warn)
 
 
 def analysis_view(rd: RunDir) -> types.SimpleNamespace:

@@ -9,11 +9,22 @@ from __future__ import annotations
 import dataclasses
 
 from maroesl_jax.gait import GaitSpec
-from maroesl_jax.pipeline.run import PipelineError, Run, candidate, candidate_dir, candidate_gait_spec, say
+from maroesl_jax.pipeline.run import PipelineError, Run, StageRecord, candidate, candidate_dir, candidate_gait_spec, say
 from maroesl_jax.progress import waiting
 
 
-def propose(run: Run, phase: str, r: int, k: int) -> dict:
+@dataclasses.dataclass(frozen=True)
+class Proposal(StageRecord):
+    """A design stage's record: how many candidates the designer proposed and which of them compiled."""
+
+    proposed: int
+    compiled: int
+    ids: tuple[str, ...]
+
+    DECODE = dict(ids=tuple)
+
+
+def propose(run: Run, phase: str, r: int, k: int) -> Proposal:
     """Round r's candidates from the designer, compiled and checked; raises when none compiles."""
     from maroesl_jax.roles import save_candidates
     from maroesl_jax.rewards import RewardCompileError, compile_reward
@@ -57,7 +68,7 @@ def propose(run: Run, phase: str, r: int, k: int) -> dict:
         reasons = "; ".join(f"{s['id']}: {s['error']}" for s in status)[:2000]
         raise PipelineError(f"every candidate of {phase} round {r} failed ({reasons}). The sources and errors are in "
                             f"{run.rd.root / base}; check the VLM settings (docs/vlm.md) or use --designer offline")
-    return dict(proposed=len(status), compiled=len(ok), ids=[s["id"] for s in ok])
+    return Proposal(proposed=len(status), compiled=len(ok), ids=tuple(s["id"] for s in ok))
 
 
 def reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
@@ -74,11 +85,12 @@ def reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
                 prefers=max(returns, key=returns.get))
 
 
-def send_feedback(run: Run, phase: str, r: int, judged: dict, traces_dir: str | None) -> None:
-    """Fold the round's verdict into the designer's context for the next round."""
+def send_feedback(run: Run, phase: str, r: int, best_id: str, traces_dir: str | None) -> None:
+    """Fold the round's verdict (its ranking.json, best candidate `best_id`) into the designer's context
+    for the next round."""
     from maroesl_jax.roles import Ranking
 
-    best = candidate(run, phase, r, judged["best_id"])
+    best = candidate(run, phase, r, best_id)
     ranking = Ranking.from_dict(run.rd.read_json(f"{candidate_dir(phase, r)}/ranking.json"))
     traces = run.rd.read_json(f"{traces_dir}/{best.id}.json", {}) if traces_dir else {}
     feedback = ranking.round_feedback(best, traces)

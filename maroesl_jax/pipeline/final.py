@@ -1,11 +1,13 @@
 """The final stages: the final policy's evaluation in MJX (contact pattern, thigh plot, DTW, video)
-and its sim-to-sim checks in CPU MuJoCo. They write final/.
+and its sim-to-sim checks in CPU MuJoCo, which write final/; then `finish` writes summary.json and
+report.html.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -13,8 +15,25 @@ import jax
 import numpy as np
 
 from maroesl_jax.fileio import atomic_savez
-from maroesl_jax.pipeline.run import Run, candidate_gait_spec, load_trained_policy
+from maroesl_jax.pipeline.run import (CLOCK_KEYS, Run, StageClock, StageRecord, candidate_gait_spec,
+                                      load_trained_policy)
 from maroesl_jax.progress import waiting
+
+
+@dataclasses.dataclass(frozen=True)
+class FinalEvaluation(StageRecord):
+    """The record of a final stage: its report, as final/eval.json (or final/sim2sim*.json) holds it.
+    The keys are the evaluation's (ppo.rollout.EvalReport, evaluation.sim2sim.Sim2SimReport, and
+    the plots, DTW and video notes of final_eval), or why a check was skipped or failed."""
+
+    report: dict
+
+    def to_dict(self) -> dict:
+        return dict(self.report, **(self.clock.to_dict() if self.clock else {}))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FinalEvaluation:
+        return cls({k: v for k, v in d.items() if k not in CLOCK_KEYS}, clock=StageClock.from_dict(d))
 
 
 def warmup_s(episode_s: float) -> float:
@@ -23,7 +42,7 @@ def warmup_s(episode_s: float) -> float:
     return min(1.0, episode_s / 2)
 
 
-def final_eval(run: Run, final_dir: Path, cand) -> dict:
+def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
     from maroesl_jax.env import go2
     from maroesl_jax.ppo import evaluate, qpos_from_trajectory
     from maroesl_jax.rewards.gait_metrics import contacts_from_spec
@@ -81,7 +100,7 @@ def final_eval(run: Run, final_dir: Path, cand) -> dict:
     out = dict(report.to_dict(), **extras)
     out.pop("gait_per_episode", None)
     rd.write_json("final/eval.json", out)
-    return out
+    return FinalEvaluation(out)
 
 
 # CPU model -> (stage, file) of the final sim-to-sim check
@@ -89,7 +108,7 @@ SIM2SIM_STAGES = {"ours": ("final_sim2sim", "final/sim2sim.json"),
                   "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json")}
 
 
-def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> dict:
+def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> FinalEvaluation:
     """The final policy in CPU MuJoCo on a full-collision model, with the training env's
     randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
     final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait.
@@ -113,7 +132,7 @@ def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> dict:
         out = dict(simulator=sim, skipped=str(e))
         print(f"[sim2sim] {model}: skipped ({e})", file=sys.stderr, flush=True)
         run.rd.write_json(path, out)
-        return out
+        return FinalEvaluation(out)
     try:
         _, policy_fn, _ = S.load_policy_any(str(final_dir))
         with waiting(f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
@@ -125,7 +144,7 @@ def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> dict:
                         f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here")
         print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
         run.rd.write_json(path, out)
-        return out
+        return FinalEvaluation(out)
     rep = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s)
     out = rep.to_dict()
     which = ("our full-collision model" if model == "ours"
@@ -135,7 +154,7 @@ def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> dict:
                        f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
                        "randomization, pushes and observation noise")
     run.rd.write_json(path, out)
-    return out
+    return FinalEvaluation(out)
 
 
 def demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
@@ -167,3 +186,26 @@ def video_dtw(run: Run, rollout: Path) -> dict:
                                                      "(lower is more alike; 0 is identical)"}
     except Exception as e:  # noqa: BLE001 - informational
         return {"video_dtw": None, "video_dtw_note": f"not computed: {e}"}
+
+
+def finish(run: Run, final_dir: Path, cand, extra: dict) -> dict:
+    """The final stages for the policy in `final_dir`, then summary.json (`extra`, the final
+    records, the stage times and where the policy is) and report.html; returns the summary."""
+    final = run.stage("final_eval", FinalEvaluation, lambda: final_eval(run, final_dir, cand))
+    if run.cfg.sim2sim:
+        for model, key in (("ours", "sim2sim"), ("menagerie", "sim2sim_menagerie")):
+            check = run.stage(SIM2SIM_STAGES[model][0], FinalEvaluation,
+                              lambda m=model: final_sim2sim(run, final_dir, cand, m))
+            extra = dict(extra, **{key: check.to_dict()})
+    from maroesl_jax.pipeline.report import write_report
+
+    summary = dict(extra, final=final.to_dict(), stage_times=run.rd.stage_times(),
+                   stage_profile=run.rd.stage_profile(), resumed_stages=run.rd.resumed_stages(),
+                   run_dir=str(run.rd.root),
+                   policy=str(final_dir), policy_rel=os.path.relpath(final_dir, run.rd.root), candidate=cand.id,
+                   video=str(run.video), demo_spec=run.demo.spec.to_dict(),
+                   device=str(jax.devices()[0].device_kind))
+    run.rd.write_json("summary.json", summary)
+    write_report(run.rd.root)
+    run.rd.event("done")
+    return summary

@@ -8,12 +8,17 @@
 Timings are wall seconds of each stage (compiles included, as a user waits for them). The
 IQL training is one program for all K, so a candidate's share of it is train_s / K; its
 evaluation time is its own (`CandidateEval.wall_s`).
+
+`iql_rounds` runs learn's phase 2 on it: per round, the designer proposes K2 rewards and one
+`iql_round` stage relabels the phase-1 dataset with them, trains, judges and exports the K2
+warm starts (`phase2/round<r>/warm/<candidate id>/`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import sys
 import time
@@ -30,6 +35,10 @@ from maroesl_jax.iql.data import DataStats, make_device_data, relabel_rewards
 from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
 from maroesl_jax.iql.evaluate import EvalConfig, OfflineEvaluation, evaluate_policies
 from maroesl_jax.iql.learner import IQLLearner, IQLResult, make_learner, train
+from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
+from maroesl_jax.pipeline.judging import Judgement, phase1_best
+from maroesl_jax.pipeline.run import (PipelineError, Run, StageRecord, candidate_dir, candidate_gait_spec,
+                                      load_candidates, optional, policy_meta, say)
 from maroesl_jax.ppo.dataset import Dataset
 from maroesl_jax.roles import Judge
 
@@ -147,3 +156,91 @@ def pick_round_best(pick: str, judge_best: str, scores: dict, agreement: dict) -
         return judge_best, "judge: the reward-judge agreement could not be measured on this dataset"
     # ties in agreement go to the judge's score
     return max(measured, key=lambda c: (measured[c], scores[c])), "reward-judge agreement"
+
+
+# ----------------------------------------------------------------------------------- learn's phase 2
+
+@dataclasses.dataclass(frozen=True)
+class IQLRound(StageRecord):
+    """A phase2_round<r>_iql record: the judge's scores of the round's IQL policies, the one picked, and
+    the diagnostics of the offline ranking."""
+
+    best_id: str
+    best_score: float
+    picked_by: str  # "judge", or "reward-judge agreement" (design.phase2_pick)
+    scores: dict  # candidate id -> judge score
+    timings: dict  # Phase2Result.timings
+    iql_steps_per_s: float
+    per_candidate_s: dict
+    action_spread_ratio: float | None  # near 0: the K policies act alike (diagnostics.action_spread)
+    near_copies: bool
+    reward_agreement: dict  # candidate id -> Spearman rho of its reward with the judge on the dataset
+    task_spec: GaitSpec | None = optional()  # the task it was judged under: the phase-1 best's clock and command
+
+    DECODE = dict(task_spec=GaitSpec.from_dict)
+
+
+def phase1_dataset(run: Run) -> Dataset:
+    """The transitions every phase-1 round collected: from memory when this process trained them, else from disk."""
+    from maroesl_jax.ppo import concat_datasets, load_run_dataset
+
+    rounds = [candidate_dir("phase1", r) for r in range(run.cfg.design.phase1_rounds)]
+    parts = [run.datasets.pop(d) if d in run.datasets else load_run_dataset(str(run.rd.path(d, "ppo"))) for d in rounds]
+    parts = [p for p in parts if p is not None]
+    if not parts:
+        raise PipelineError("phase 1 collected no transitions; set phase1.dataset.collect=true")
+    return concat_datasets(parts, tag_sources=True) if len(parts) > 1 else parts[0]
+
+
+def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec) -> IQLRound:
+    """Round r's candidates relabel `dataset`, K IQL learners train in one program, the judge ranks them
+    under `task_spec`, and each one's warm start for phase 3 is exported."""
+    from maroesl_jax.env import go2
+    from maroesl_jax.iql.export import export_candidate
+    from maroesl_jax.rewards import compile_reward
+
+    d = candidate_dir("phase2", r)
+    cands = load_candidates(run, "phase2", r)
+    fns = [compile_reward(c.source) for c in cands]
+    iql_cfg = run.cfg.iql
+    if iql_cfg.devices:
+        from maroesl_jax.sharding import usable_devices
+
+        iql_cfg = dataclasses.replace(iql_cfg, devices=usable_devices(len(cands), iql_cfg.devices))
+    # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all
+    # an offline policy can have learned; phase 3 and the final evaluation keep it.
+    p2 = run_phase2(dataset, fns, run.eval_env, run.subkey(f"p2r{r}"), run.demo.spec,
+                    candidate_ids=[c.id for c in cands], cfg=iql_cfg, eval_cfg=run.cfg.eval, judge=run.judge,
+                    task=go2.task_from_gait(task_spec), out_dir=str(run.rd.path(d, "eval")), demo=run.demo)
+    for k, c in enumerate(cands):
+        export_candidate(str(run.rd.path(d, "warm", c.id)), p2.learner, p2.result.states, p2.stats, k,
+                         metadata=policy_meta(run, c, "phase2"))
+    run.rd.write_json(f"{d}/phase2.json", p2.to_dict())
+    run.rd.write_json(f"{d}/ranking.json", p2.evaluation.ranking.to_dict())
+    scores = p2.evaluation.scores()
+    best, picked_by = pick_round_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
+    say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
+    return IQLRound(best_id=best, best_score=float(scores[best]), picked_by=picked_by, scores=scores,
+                    timings=p2.timings, iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
+                    action_spread_ratio=p2.action_spread["ratio"], near_copies=p2.action_spread["same_policy"],
+                    reward_agreement=p2.reward_agreement["rho"], task_spec=task_spec)
+
+
+def iql_rounds(run: Run, p1: list[Judgement]) -> list[IQLRound]:
+    """Phase 2: design.phase2_rounds rounds of propose -> relabel + IQL + judge -> feedback, every one on
+    the phase-1 dataset, under the best phase-1 candidate's task (the data's clock and command)."""
+    cfg = run.cfg
+    if cfg.design.phase2_rounds == 0:
+        return []
+    # Read once, inside the first IQL stage that runs, so its time is counted.
+    dataset = functools.cache(lambda: phase1_dataset(run))
+    _, c1 = phase1_best(run, p1)
+    task_spec = candidate_gait_spec(run, c1)
+    run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the designer is told the clock and command
+    results = []
+    for r in range(cfg.design.phase2_rounds):
+        run.stage(f"phase2_round{r}_design", Proposal, lambda: propose(run, "phase2", r, cfg.design.phase2_candidates))
+        judged = run.stage(f"phase2_round{r}_iql", IQLRound, lambda: iql_round(run, r, dataset(), task_spec))
+        send_feedback(run, "phase2", r, judged.best_id, None)
+        results.append(judged)
+    return results

@@ -1,4 +1,8 @@
-"""The run context that every stage of `learn` reads, and where a run directory keeps candidates.
+"""The run context that every stage of `learn` reads, what a stage returns, and where a run
+directory keeps candidates.
+
+A stage returns a StageRecord, a frozen dataclass whose to_dict is the stage's marker
+stages/<name>.json; a rerun reads the marker back with from_dict instead of running the stage.
 
 A phase's round r lives under `<phase>/round<r>/`: the designer's candidates.json and sources,
 the trained policies in `policies/<candidate id>/`, the evaluations and the judge's ranking.
@@ -11,7 +15,7 @@ import hashlib
 import sys
 import types
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, TypeVar
 
 import jax
 
@@ -25,6 +29,9 @@ if TYPE_CHECKING:  # for the annotations only: importing them would load the env
     from maroesl_jax.roles import CandidateReward, DemoReference, DesignContext, Designer, Judge
 
 
+R = TypeVar("R", bound="StageRecord")
+
+
 class PipelineError(RuntimeError):
     """A problem of the input or of the run that the user has to act on (exit code 1)."""
 
@@ -34,9 +41,96 @@ def say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+# ----------------------------------------------------------------------------------- stage records
+
+CLOCK_KEYS = ("compile", "wall_s", "wall_s_earlier_attempts", "finished_at")
+
+
+@dataclasses.dataclass(frozen=True)
+class StageClock:
+    """What RunDir.run_stage adds to a stage's record: the wall time (with the kept work of killed
+    attempts), the finishing attempt's compile timings (compile_clock) and when it finished."""
+
+    wall_s: float
+    compile: dict | None = None
+    wall_s_earlier_attempts: float | None = None
+    finished_at: str | None = None
+
+    def to_dict(self) -> dict:
+        d = dict(compile=self.compile, wall_s=self.wall_s, wall_s_earlier_attempts=self.wall_s_earlier_attempts,
+                 finished_at=self.finished_at)
+        return {k: v for k, v in d.items() if v is not None or k == "wall_s"}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> StageClock | None:
+        """The clock in a stage's record; None for a result that is not a stage's record."""
+        return cls(**{k: d[k] for k in CLOCK_KEYS if k in d}) if "wall_s" in d else None
+
+
+def optional() -> Any:
+    """A field that records of older versions lack: to_dict leaves it out while it is None."""
+    return dataclasses.field(default=None, metadata={"optional": True})
+
+
+def plain(x: Any) -> Any:
+    """`x` as json.loads gives it back: records and GaitSpecs as dicts, tuples as lists."""
+    if hasattr(x, "to_dict"):
+        return plain(x.to_dict())
+    if isinstance(x, (list, tuple)):
+        return [plain(v) for v in x]
+    if isinstance(x, dict):
+        return {k: plain(v) for k, v in x.items()}
+    return x
+
+
+def fields_of(record: Any) -> dict:
+    """A dataclass's fields by name, unconverted: a record of a subclass built from one of its base."""
+    return {f.name: getattr(record, f.name) for f in dataclasses.fields(record)}
+
+
+@dataclasses.dataclass(frozen=True)
+class StageRecord:
+    """What a stage returns. to_dict is its record, flat: the fields in order, then the clock;
+    from_dict(to_dict(x)) == x. Sequences are tuples; DECODE names how a subclass reads a nested
+    field back (a GaitSpec, records in a tuple).
+
+    clock: what RunDir.run_stage added (None for a result not run as a stage).
+    extra: the keys of a record that are no field (one written by another version), kept as read,
+    so that the summary of a resumed run carries them as before. A field that such a record
+    lacks reads as its default, else None."""
+
+    DECODE: ClassVar[dict[str, Callable[[Any], Any]]] = {}
+    clock: StageClock | None = dataclasses.field(default=None, kw_only=True)
+    extra: dict = dataclasses.field(default_factory=dict, kw_only=True)
+
+    @classmethod
+    def record_fields(cls) -> list[dataclasses.Field]:
+        return [f for f in dataclasses.fields(cls) if f.name not in ("clock", "extra")]
+
+    def to_dict(self) -> dict:
+        d = {f.name: plain(getattr(self, f.name)) for f in self.record_fields()
+             if not (f.metadata.get("optional") and getattr(self, f.name) is None)}
+        return dict(d, **self.extra, **(self.clock.to_dict() if self.clock else {}))
+
+    @classmethod
+    def from_dict(cls: type[R], d: dict) -> R:
+        fields = cls.record_fields()
+        kw = {}
+        for f in fields:
+            if f.name in d:
+                v = d[f.name]
+                kw[f.name] = cls.DECODE[f.name](v) if v is not None and f.name in cls.DECODE else v
+            elif f.default is dataclasses.MISSING:
+                kw[f.name] = None
+        known = {f.name for f in fields} | set(CLOCK_KEYS)
+        return cls(**kw, clock=StageClock.from_dict(d), extra={k: v for k, v in d.items() if k not in known})
+
+
+# ----------------------------------------------------------------------------------- the run context
+
 @dataclasses.dataclass
 class Run:
-    """What every stage needs; built once per process (the fields after `key` by `learn`'s setup)."""
+    """What every stage needs; built once per process (the fields after `key` by run_record.start_run)."""
 
     rd: RunDir
     cfg: LearnConfig
@@ -58,13 +152,14 @@ class Run:
     """Phase-1 datasets this process trained (PPO dir -> Dataset): phase 2 takes them from memory
     instead of reading gigabytes back from disk; a resumed run reads the files."""
 
-    def stage(self, name: str, fn: Callable[[], dict]) -> dict:
+    def stage(self, name: str, record: type[R], fn: Callable[[], R]) -> R:
+        """Stage `name`: fn() as a `record`, or, when a rerun finds the stage finished, its record read back."""
         so_far = f" | best so far {self.best[0]} ({self.best[1]:.1f})" if self.best else ""
         say(f"[{self.mode}] {name}{so_far}")
-        result = self.rd.run_stage(name, fn, log=say)
-        score = result.get("best_score")
+        result = record.from_dict(self.rd.run_stage(name, lambda: fn().to_dict(), log=say))
+        score = getattr(result, "best_score", None)
         if isinstance(score, (int, float)) and (self.best is None or score > self.best[1]):
-            self.best = (result.get("best_id"), float(score))
+            self.best = (result.best_id, float(score))
         return result
 
     def subkey(self, name: str) -> jax.Array:
@@ -106,6 +201,15 @@ def candidate_gait_spec(run: Run, cand: CandidateReward) -> GaitSpec:
     """The gait a candidate is trained and rolled out under: its own spec, else the demo's."""
     # A set speed holds for a VLM candidate's own spec too.
     return run.demo.spec if cand.spec is None else with_set_speed(run, cand.spec)
+
+
+def policy_meta(run: Run, cand: CandidateReward, phase: str) -> dict:
+    """What a trained policy records of its candidate: the gait and env it was trained under, its reward."""
+    from maroesl_jax.env import go2
+
+    spec = candidate_gait_spec(run, cand)
+    return dict(candidate_id=cand.id, phase=phase, gait_spec=spec.to_dict(),
+                env_params=dataclasses.asdict(go2.params_for_gait(run.env.params, spec)), reward_source=cand.source)
 
 
 def load_trained_policy(path: Path):

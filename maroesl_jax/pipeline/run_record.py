@@ -1,19 +1,92 @@
-"""run.json: what a run directory was started with (video, mode, hints, settings, versions), and
-whether a rerun with other arguments may resume it.
+"""Starting a run: the inputs checked, run.json (what a run directory was started with: video, mode,
+hints, settings, versions, and whether a rerun with other arguments may resume it), the analyze
+stage, and the run context the later stages read.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 
-from maroesl_jax.fileio import read_jsonl
+from maroesl_jax.fileio import read_jsonl, writable_dir
+from maroesl_jax.pipeline.analyze import Analysis, analysis_view, analyze_video
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
-from maroesl_jax.pipeline.run import say
+from maroesl_jax.pipeline.run import Run, say
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
+from maroesl_jax.progress import waiting
+
+
+def start_run(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, mode: str, gait_hint: str | None,
+              task_hint: str) -> Run:
+    """Check the inputs, start (or resume) the run directory `out`, run the analyze stage, and build
+    the envs, the designer and the judge, and the designer's context from the analysis."""
+    from maroesl_jax.design import context_from_analysis, make_roles
+    from maroesl_jax.design.prompts import env_description_from_params
+    from maroesl_jax.env import go2
+    from maroesl_jax.env.params import no_randomization
+    from maroesl_jax.roles import DemoReference
+    from maroesl_jax.video.io import VideoNotFoundError
+
+    video = Path(video)
+    if not video.exists():  # before the run dir is made: nothing to keep or resume
+        raise VideoNotFoundError(video, "no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
+                                        "clips with `maroesl demo-clips --out demos`")
+    gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
+    rd = RunDir(writable_dir(out))
+    init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
+    run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
+              key=jax.random.PRNGKey(cfg.seed))
+    run.stage("analyze", Analysis, lambda: analyze_video(run))
+    run.analysis = analysis_view(rd)
+    with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
+        run.env = go2.make_env(params)
+        # Judge and final rollouts: the training model (feet-only collisions) without randomization;
+        # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
+        run.eval_env = go2.make_env(no_randomization(params))
+    run.designer, run.judge = make_roles(vlm, run_dir=str(rd.path("design")), seed=cfg.seed,
+                                         vlm_designer=cfg.design.designer == "vlm",
+                                         vlm_judge=cfg.design.judge == "vlm")
+    # SDS shows its designer 64 uniformly sampled frames; MA-ROESL the motion-aware selection.
+    # (With the offline designer the frames are not read, only the gait analysis.)
+    grid = rd.path("frames", "grid_sds64.png" if mode == "sds" else "grid_motion.png")
+    run.ctx = context_from_analysis(run.analysis, grid=str(grid), task_hint=task_hint,
+                                    env_description=env_description_from_params(params))
+    run.demo = DemoReference(spec=run.analysis.gait_spec, grid=str(grid),
+                             gait_confidence=run.analysis.gait_confidence)
+    return run
+
+
+def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | None, Any, Any]:
+    """Everything that can be checked before the run directory is touched: (gait, EnvParams, VLMConfig)."""
+    from maroesl_jax.env.params import make_params
+    from maroesl_jax.gait import canonical_gait
+
+    gait = canonical_gait(gait_hint) if gait_hint else None
+    params = make_params(cfg.env)
+    vlm = None
+    if cfg.design.designer == "vlm" or cfg.design.judge == "vlm":
+        from maroesl_jax.design.vlm_client import VLMConfig
+
+        path = Path(cfg.design.vlm_config)
+        if not path.exists():
+            raise ValueError(f"VLM config {path} does not exist; see docs/vlm.md for its fields")
+        try:
+            vlm = VLMConfig.from_dict(json.loads(path.read_text()))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"VLM config {path} is not valid JSON: {e}") from e
+    if cfg.design.phase2_rounds > 0 and not cfg.phase1.dataset.collect:
+        raise ValueError("phase 2 relabels the phase-1 dataset: set phase1.dataset.collect=true, or "
+                         "design.phase2_rounds=0")
+    if cfg.design.phase2_rounds == 0 and cfg.phase1.network != cfg.finetune.network:
+        raise ValueError("with design.phase2_rounds=0 phase 3 starts from a phase-1 policy: phase1.network and "
+                         "finetune.network must be equal")
+    return gait, params, vlm
 
 
 def _versions() -> dict:
