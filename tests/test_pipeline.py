@@ -416,19 +416,22 @@ def test_out_of_memory_names_the_problem_and_the_settings_to_lower(tmp_path, mon
     from maroesl_jax import cli
     from maroesl_jax.pipeline import learn as L
 
-    def oom(*a, **k):
-        raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.\nmore detail")
+    def learn_failing_with(message):
+        def fail(*a, **k):
+            raise RuntimeError(message)
 
-    monkeypatch.setattr(L, "learn", oom)
-    code = cli.main(["learn", str(tmp_path / "x.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
-    err = capsys.readouterr().err
+        monkeypatch.setattr(L, "learn", fail)
+        code = cli.main(["learn", str(tmp_path / "x.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+        return code, capsys.readouterr().err
+
+    code, err = learn_failing_with("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.\nmore detail")
     assert code == 1
     assert "ran out of memory (RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.)" in err
     assert "phase1.num_envs=" in err and "new --out" in err and "more detail" not in err
-    from maroesl_jax.pipeline.commands import _out_of_memory
-
-    assert _out_of_memory(RuntimeError("INTERNAL: CUDA_ERROR_OUT_OF_MEMORY"))
-    assert not _out_of_memory(RuntimeError("checkpoint does not fit"))
+    code, err = learn_failing_with("INTERNAL: CUDA_ERROR_OUT_OF_MEMORY")
+    assert code == 1 and "ran out of memory (INTERNAL: CUDA_ERROR_OUT_OF_MEMORY)" in err
+    code, err = learn_failing_with("checkpoint does not fit")  # another runtime error: said as it is
+    assert code == 1 and "error: checkpoint does not fit" in err and "out of memory" not in err
 
 
 def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
@@ -436,14 +439,14 @@ def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
 
     from maroesl_jax.pipeline.config import resolve_config
     from maroesl_jax.pipeline.final import final_sim2sim
-    from maroesl_jax.pipeline.report import _sim2sim_html
+    from maroesl_jax.pipeline.report import render_report
     from maroesl_jax.pipeline.rundir import RunDir
 
     run = types.SimpleNamespace(cfg=resolve_config("tiny"), rd=RunDir(tmp_path))
     out = final_sim2sim(run, tmp_path / "no_policy_here", cand=None).report
     assert out["simulator"] == "cpu_mujoco" and "no_policy_here" in out["error"]
     assert json.loads((tmp_path / "final/sim2sim.json").read_text()) == out
-    assert "the sim-to-sim check failed" in _sim2sim_html(tmp_path, None)
+    assert "the sim-to-sim check failed" in render_report(tmp_path)
 
 
 def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path, monkeypatch):
@@ -458,7 +461,7 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline.config import resolve_config
     from maroesl_jax.pipeline.final import final_sim2sim
-    from maroesl_jax.pipeline.report import _sim2sim_html
+    from maroesl_jax.pipeline.report import render_report
     from maroesl_jax.pipeline.rundir import RunDir
     from maroesl_jax.ppo.checkpoint import save_policy
     from maroesl_jax.ppo.networks import NetworkConfig, make_policy
@@ -477,13 +480,13 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie").report
     assert men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
     assert json.loads((tmp_path / "run/final/sim2sim_menagerie.json").read_text()) == men
-    page = _sim2sim_html(tmp_path / "run", None)
+    page = render_report(tmp_path / "run")
     assert "<th>CPU MuJoCo</th><th>CPU MuJoCo, Menagerie Go2</th>" in page
     assert f"<td>{ours['falls']}</td><td>{men['falls']}</td>" in page
     monkeypatch.setenv(cpu_models.MENAGERIE_ENV, str(tmp_path / "nowhere"))
     out = final_sim2sim(run, tmp_path / "pol", cand, "menagerie").report
     assert str(tmp_path / "nowhere") in out["skipped"] and "falls" not in out
-    page = _sim2sim_html(tmp_path / "run", None)
+    page = render_report(tmp_path / "run")
     assert "not run on MuJoCo Menagerie" in page and "Menagerie Go2</th>" not in page
 
 
