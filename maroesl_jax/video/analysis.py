@@ -448,7 +448,6 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
     summary = flowlib.summarize_flow(small, clip.frame_intervals(), config.flow, config.camera, config.small_side)
     frame_scores = sel.frame_scores_from_pairs(summary.pair_scores)
     k_eff = min(k, clip.n_frames)
-    pair_times = 0.5 * (clip.times[1:] + clip.times[:-1])
     track = track_subject(summary.small_flows)
     features = motion_pattern_features(summary.small_flows, track) if np.isfinite(track.width) else None
     motion = sel.select_motion_frames(frame_scores, k_eff, config.selection, features)
@@ -456,61 +455,9 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
     notes = []
     if clip.n_repeats:
         notes.append(f"{clip.n_repeats} repeated frames dropped (the file repeats pictures; times kept)")
-
-    cell = clip.size[0] / summary.small_flows.shape[2]          # working px per small-grid cell
-    view, est, ev, sig, body_len_cells, cells, t0 = None, None, None, None, None, None, 0.0
-    if np.isfinite(track.width):
-        view = find_subject(small, summary, track, to_work, clip.size[0], pair_times)
-        if view.frames[1] - view.frames[0] < vio.MIN_FRAMES:
-            notes.append("the subject is never wholly in the picture for long enough to read its legs")
-        else:
-            if view.frames != (0, clip.n_frames):
-                notes.append(f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
-                             f"inside the picture")
-            sig = body_signals(summary, track, pair_times, clip.fps)
-            body_speed = float(np.median(sig.forward))
-            body_len_cells = body_length_cells(summary.small_flows, track, sig.direction, body_speed)
-            body_px = (body_len_cells or 0.6 * track.width) * cell
-            ev, halves, cells, t0 = _legs_and_evidence(clip, gray, view, sig, body_px)
-            est = estimate(ev, gait_hint)
-            if gait_hint is None and est[0] in GAIT_OFFSETS:
-                conf, capped = gait_read.steady_confidence(est[0], est[1], halves)
-                if capped:
-                    seen = " and ".join(max(h, key=h.get) for h in halves if h)
-                    notes.append(f"the clip's halves read {seen} on their own, not {est[0]}: the reading changes "
-                                 f"over the clip (something crossing the view, a camera bump?); confidence "
-                                 f"{est[1]:.2f} -> {conf:.2f}")
-                    est = (est[0], conf, *est[2:])
-    if est is None:
-        gait = gait_hint or "unknown"
-        spec = GaitSpec.for_gait(gait_hint or "trot")
-        analysis_fields = dict(gait=gait, gait_confidence=1.0 if gait_hint else 0.0, gait_probabilities={},
-                               stride_hz=spec.stride_hz, stride_confidence=0.0,
-                               speed_body_lengths_per_s=None, direction="unknown", evidence={})
-    else:
-        gait, conf, probs, stride, stride_conf = est
-        a, b = view.frames
-        seen_s = float(clip.times[b - 1] - clip.times[a]) + 1.0 / clip.fps
-        if np.isfinite(stride) and gait != "unknown" and seen_s * stride < vio.MIN_STRIDES:
-            raise vio.ClipTooShortError(
-                clip.path, f"too short: the subject is in the picture for {seen_s:.2f} s, {seen_s * stride:.1f} "
-                           f"strides at the {stride:.2f} Hz found, and reading a gait needs {vio.MIN_STRIDES:g}. "
-                           f"Use a longer clip in which the whole animal or robot stays in view")
-        spec_name = gait if gait in GAIT_OFFSETS else (max(probs, key=probs.get) if probs else "trot")
-        stride = float(np.clip(stride if np.isfinite(stride) else GaitSpec.for_gait(spec_name).stride_hz, 0.1, 10.0))
-        direction = {1: "left_to_right", -1: "right_to_left", 0: "unknown"}[sig.direction]
-        speed_bl = None
-        overrides = {"stride_hz": stride}
-        if body_len_cells is not None:
-            speed_bl = abs(float(np.median(sig.forward))) * clip.fps / (body_len_cells * cell)
-            overrides["forward_speed"], clamped = go2_speed(spec_name, speed_bl)
-            if clamped:
-                notes.append(f"speed {speed_bl:.2f} body lengths/s is {speed_bl * GO2_BODY_LENGTH_M:.2f} m/s on the "
-                             f"Go2, clamped to {overrides['forward_speed']} m/s for a {spec_name}")
-        spec = GaitSpec.for_gait(spec_name, **overrides)
-        analysis_fields = dict(gait=gait, gait_confidence=conf, gait_probabilities=probs, stride_hz=stride,
-                               stride_confidence=stride_conf, speed_body_lengths_per_s=speed_bl,
-                               direction=direction, evidence=ev.to_dict())
+    reading = _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes)
+    spec, analysis_fields = _gait_fields(clip, reading, gait_hint, notes)
+    view = reading.view
     analysis = VideoAnalysis(
         path=clip.path, gait_spec=spec, gait_from_hint=gait_hint is not None,
         frames_motion=tuple(int(i) for i in motion.indices),
@@ -522,7 +469,86 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
         frame_size=clip.size, subject=view.source if view else "none",
         subject_frames=view.frames if view else (0, 0), n_repeats=clip.n_repeats, notes=tuple(notes),
         **analysis_fields)
-    return analysis, ClipDiagnostics(summary=summary, view=view, leg_cells=cells, fps=clip.fps, t0=t0)
+    return analysis, ClipDiagnostics(summary=summary, view=view, leg_cells=reading.cells, fps=clip.fps,
+                                     t0=reading.t0)
+
+
+@dataclasses.dataclass(frozen=True)
+class _GaitReading:
+    """What the legs and the body said, where a subject was found (fields None where not)."""
+
+    view: "SubjectView | None" = None
+    estimate: tuple | None = None        # (gait, confidence, probabilities, stride_hz, stride_confidence)
+    evidence: "gait_read.LegEvidence | None" = None
+    body: BodySignals | None = None
+    body_len_cells: float | None = None
+    cell: float = 1.0                    # working px per small-grid cell
+    cells: np.ndarray | None = None
+    t0: float = 0.0
+
+
+def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: list) -> _GaitReading:
+    """Find the subject, measure its legs and body and read the gait (notes: what the reader
+    should know, appended)."""
+    cell = clip.size[0] / summary.small_flows.shape[2]
+    if not np.isfinite(track.width):
+        return _GaitReading(cell=cell)
+    pair_times = 0.5 * (clip.times[1:] + clip.times[:-1])
+    view = find_subject(small, summary, track, to_work, clip.size[0], pair_times)
+    if view.frames[1] - view.frames[0] < vio.MIN_FRAMES:
+        notes.append("the subject is never wholly in the picture for long enough to read its legs")
+        return _GaitReading(view=view, cell=cell)
+    if view.frames != (0, clip.n_frames):
+        notes.append(f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
+                     f"inside the picture")
+    sig = body_signals(summary, track, pair_times, clip.fps)
+    body_len_cells = body_length_cells(summary.small_flows, track, sig.direction, float(np.median(sig.forward)))
+    body_px = (body_len_cells or 0.6 * track.width) * cell
+    ev, halves, cells, t0 = _legs_and_evidence(clip, gray, view, sig, body_px)
+    est = estimate(ev, gait_hint)
+    if gait_hint is None and est[0] in GAIT_OFFSETS:
+        conf, capped = gait_read.steady_confidence(est[0], est[1], halves)
+        if capped:
+            seen = " and ".join(max(h, key=h.get) for h in halves if h)
+            notes.append(f"the clip's halves read {seen} on their own, not {est[0]}: the reading changes "
+                         f"over the clip (something crossing the view, a camera bump?); confidence "
+                         f"{est[1]:.2f} -> {conf:.2f}")
+            est = (est[0], conf, *est[2:])
+    return _GaitReading(view=view, estimate=est, evidence=ev, body=sig, body_len_cells=body_len_cells, cell=cell,
+                        cells=cells, t0=t0)
+
+
+def _gait_fields(clip: vio.VideoClip, r: _GaitReading, gait_hint: str | None, notes: list) -> tuple[GaitSpec, dict]:
+    """(the GaitSpec to train, VideoAnalysis's gait fields) from a reading; the spec of the hint
+    (or a trot) with nothing measured where there is no reading."""
+    if r.estimate is None:
+        gait = gait_hint or "unknown"
+        spec = GaitSpec.for_gait(gait_hint or "trot")
+        return spec, dict(gait=gait, gait_confidence=1.0 if gait_hint else 0.0, gait_probabilities={},
+                          stride_hz=spec.stride_hz, stride_confidence=0.0,
+                          speed_body_lengths_per_s=None, direction="unknown", evidence={})
+    gait, conf, probs, stride, stride_conf = r.estimate
+    a, b = r.view.frames
+    seen_s = float(clip.times[b - 1] - clip.times[a]) + 1.0 / clip.fps
+    if np.isfinite(stride) and gait != "unknown" and seen_s * stride < vio.MIN_STRIDES:
+        raise vio.ClipTooShortError(
+            clip.path, f"too short: the subject is in the picture for {seen_s:.2f} s, {seen_s * stride:.1f} "
+                       f"strides at the {stride:.2f} Hz found, and reading a gait needs {vio.MIN_STRIDES:g}. "
+                       f"Use a longer clip in which the whole animal or robot stays in view")
+    spec_name = gait if gait in GAIT_OFFSETS else (max(probs, key=probs.get) if probs else "trot")
+    stride = float(np.clip(stride if np.isfinite(stride) else GaitSpec.for_gait(spec_name).stride_hz, 0.1, 10.0))
+    speed_bl = None
+    overrides = {"stride_hz": stride}
+    if r.body_len_cells is not None:
+        speed_bl = abs(float(np.median(r.body.forward))) * clip.fps / (r.body_len_cells * r.cell)
+        overrides["forward_speed"], clamped = go2_speed(spec_name, speed_bl)
+        if clamped:
+            notes.append(f"speed {speed_bl:.2f} body lengths/s is {speed_bl * GO2_BODY_LENGTH_M:.2f} m/s on the "
+                         f"Go2, clamped to {overrides['forward_speed']} m/s for a {spec_name}")
+    direction = {1: "left_to_right", -1: "right_to_left", 0: "unknown"}[r.body.direction]
+    return GaitSpec.for_gait(spec_name, **overrides), dict(
+        gait=gait, gait_confidence=conf, gait_probabilities=probs, stride_hz=stride, stride_confidence=stride_conf,
+        speed_body_lengths_per_s=speed_bl, direction=direction, evidence=r.evidence.to_dict())
 
 
 def body_length_cells(small_flows: np.ndarray, track: SubjectTrack, direction: int,

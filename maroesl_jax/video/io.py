@@ -255,6 +255,55 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
     """
     p = Path(path)
     sequence = "%" in p.name  # an image sequence pattern such as frames_%04d.png
+    _check_request(p, sequence, start, end, fps)
+    d = _decode(p, start, end, crop, max_side, max_frames)
+    if d.n_good == 0:
+        raise NoFramesError(p, f"the file opens but no frame decodes ({d.failures} failed reads, "
+                               f"{d.n_declared} frames declared by the container); the video stream is "
+                               f"empty or its codec is missing. Re-encode it with ffmpeg")
+    if not d.frames:
+        raise BadTrimError(p, f"no frames between --start {start} s and --end {end} s; the clip holds "
+                              f"{d.n_good} frames ({d.n_good / d.fps_guess:.2f} s at {d.fps_guess:g} fps)")
+    if fps is not None:
+        times = np.arange(len(d.frames)) / float(fps)
+    elif not sequence and is_gif(p) and len(d.raw_ms) >= 2:
+        times = gif_times(d.raw_ms)
+    else:
+        times = _clean_times(d.raw_ms, d.good_idx, d.fps_guess)
+    frames, times, good_idx, n_repeats = d.frames, times, d.good_idx, 0
+    if not keep_repeats and len(frames) > MIN_FRAMES:
+        repeats = repeated_frames(frames)
+        if repeats.sum() < 0.8 * len(frames):  # a still clip stays as it is (no motion to read)
+            keep = ~repeats
+            n_repeats = int(repeats.sum())
+            frames = [f for f, k in zip(frames, keep) if k]
+            times, good_idx = times[keep], [i for i, k in zip(good_idx, keep) if k]
+    start_s = float(times[0])
+    times = times - times[0]
+    dt = np.diff(times)
+    # Repeats removed, the median interval can be a multiple of the frame time: the rate is
+    # that of the frames kept.
+    rate = float(1.0 / np.median(dt)) if len(dt) else d.fps_guess
+    n = len(frames)
+    duration = float(times[-1]) + 1.0 / rate if n else 0.0
+    if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
+        raise ClipTooShortError(
+            p, f"too short: {n} frames = {duration:.2f} s at {rate:.3g} fps; reading a gait needs at least "
+               f"{MIN_FRAMES} frames and {min_seconds:.2f} s ({MIN_STRIDES:g} strides of a fast gait). "
+               f"Use a longer clip (or widen --start/--end)")
+    stack, crop_box, size = np.stack(frames), d.crop_box, d.size
+    if crop is None:
+        stack, crop_box, size = _cut_letterbox(stack, d.src_size, size)
+    scale = size[0] / (crop_box[2] if crop_box else d.src_size[0])
+    return VideoClip(path=str(p), frames=stack, times=times,
+                     source_indices=np.asarray(good_idx), fps=rate, source_fps=d.source_fps,
+                     n_corrupt=int(d.failures), source_size=d.src_size, scale=float(scale),
+                     crop=crop_box, start_s=start_s,
+                     variable_fps=bool(len(dt) > 2 and np.std(dt) > 0.1 * np.median(dt)), n_repeats=n_repeats)
+
+
+def _check_request(p: Path, sequence: bool, start: float | None, end: float | None, fps: float | None) -> None:
+    """Refuse a missing or empty file and a trim or frame rate that cannot be meant, before decoding."""
     if sequence:
         if not any(_sequence_file(p, i).exists() for i in (0, 1)):
             raise VideoNotFoundError(p, f"image sequence pattern matches no file (looked for "
@@ -273,6 +322,26 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
     if fps is not None and not 0.1 <= fps <= 10000:
         raise BadTrimError(p, f"--fps must be a frame rate between 0.1 and 10000, got {fps}")
 
+
+@dataclasses.dataclass
+class _Decoded:
+    """What the decoding loop found: the kept frames at the working size with their container
+    timestamps (ms) and indices among the decodable frames, and the counts behind the errors."""
+
+    source_fps: float
+    fps_guess: float
+    n_declared: int
+    frames: list = dataclasses.field(default_factory=list)
+    raw_ms: list = dataclasses.field(default_factory=list)
+    good_idx: list = dataclasses.field(default_factory=list)
+    n_good: int = 0
+    failures: int = 0   # reads that failed inside the stream (corrupt frames)
+    src_size: tuple[int, int] | None = None
+    size: tuple[int, int] | None = None
+    crop_box: tuple[int, int, int, int] | None = None
+
+
+def _decode(p: Path, start, end, crop, max_side: int, max_frames: int | None) -> _Decoded:
     cap = cv2.VideoCapture(str(p))
     try:
         if not cap.isOpened():
@@ -280,106 +349,64 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
                                       "codec is not supported or the file is damaged. Re-encode it, e.g. "
                                       "`ffmpeg -i IN -c:v libx264 -pix_fmt yuv420p OUT.mp4`")
         source_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        fps_guess = source_fps if 1.0 <= source_fps <= 1000.0 else FALLBACK_FPS
-        n_declared = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        frames, raw_ms, good_idx = [], [], []
-        interior_failures = 0
-        pending_failures = 0
-        n_good = 0
-        size = None
-        src_size = None
-        crop_box = None
+        d = _Decoded(source_fps=source_fps, fps_guess=source_fps if 1.0 <= source_fps <= 1000.0 else FALLBACK_FPS,
+                     n_declared=int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0))
+        pending = 0
         while True:
             ok = cap.grab()
             if not ok:
-                pending_failures += 1
-                if pending_failures >= MAX_CONSECUTIVE_FAILURES:
+                pending += 1
+                if pending >= MAX_CONSECUTIVE_FAILURES:
                     break
                 continue
             ok, frame = cap.retrieve()
             if not ok or frame is None or frame.size == 0:
-                pending_failures += 1
+                pending += 1
                 continue
             t_ms = float(cap.get(cv2.CAP_PROP_POS_MSEC))
-            interior_failures += pending_failures
-            pending_failures = 0
-            t_s = t_ms / 1000.0 if t_ms > 0 or n_good == 0 else n_good / fps_guess
-            index = n_good
-            n_good += 1
+            d.failures += pending
+            pending = 0
+            t_s = t_ms / 1000.0 if t_ms > 0 or d.n_good == 0 else d.n_good / d.fps_guess
+            index = d.n_good
+            d.n_good += 1
             if start is not None and t_s + 1e-9 < start:
                 continue
             if end is not None and t_s >= end:
                 break
-            bgr = to_bgr(frame)
-            if src_size is None:
-                src_size = (bgr.shape[1], bgr.shape[0])
-                if crop is not None:
-                    crop_box = _check_crop(p, crop, *src_size)
-                w0, h0 = (crop_box[2], crop_box[3]) if crop_box else src_size
-                size = working_size(w0, h0, max_side)
-            elif (bgr.shape[1], bgr.shape[0]) != src_size:
-                interior_failures += 1   # a frame of another size is a decoding glitch
+            bgr = _working_frame(p, to_bgr(frame), d, crop, max_side)
+            if bgr is None:
                 continue
-            if crop_box is not None:
-                x, y, w, h = crop_box
-                bgr = bgr[y:y + h, x:x + w]
-            if (bgr.shape[1], bgr.shape[0]) != size:
-                bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
-            frames.append(bgr)
-            raw_ms.append(t_ms)
-            good_idx.append(index)
-            if max_frames is not None and len(frames) >= max_frames:
+            d.frames.append(bgr)
+            d.raw_ms.append(t_ms)
+            d.good_idx.append(index)
+            if max_frames is not None and len(d.frames) >= max_frames:
                 break
         # Failures at the very end count as corrupt only where the container says frames remain.
-        if pending_failures and n_declared > 0:
-            interior_failures += min(pending_failures, max(0, n_declared - n_good - interior_failures))
+        if pending and d.n_declared > 0:
+            d.failures += min(pending, max(0, d.n_declared - d.n_good - d.failures))
     finally:
         cap.release()
+    return d
 
-    if n_good == 0:
-        raise NoFramesError(p, f"the file opens but no frame decodes ({interior_failures} failed reads, "
-                               f"{n_declared} frames declared by the container); the video stream is "
-                               f"empty or its codec is missing. Re-encode it with ffmpeg")
-    if not frames:
-        raise BadTrimError(p, f"no frames between --start {start} s and --end {end} s; the clip holds "
-                              f"{n_good} frames ({n_good / fps_guess:.2f} s at {fps_guess:g} fps)")
-    gif = not sequence and is_gif(p)
-    if fps is not None:
-        times = np.arange(len(frames)) / float(fps)
-    elif gif and len(raw_ms) >= 2:
-        times = gif_times(raw_ms)
-    else:
-        times = _clean_times(raw_ms, good_idx, fps_guess)
-    n_repeats = 0
-    if not keep_repeats and len(frames) > MIN_FRAMES:
-        repeats = repeated_frames(frames)
-        if repeats.sum() < 0.8 * len(frames):  # a still clip stays as it is (no motion to read)
-            keep = ~repeats
-            n_repeats = int(repeats.sum())
-            frames = [f for f, k in zip(frames, keep) if k]
-            times, good_idx = times[keep], [i for i, k in zip(good_idx, keep) if k]
-    start_s = float(times[0])
-    times = times - times[0]
-    dt = np.diff(times)
-    # Repeats removed, the median interval can be a multiple of the frame time: the rate is
-    # that of the frames kept.
-    rate = float(1.0 / np.median(dt)) if len(dt) else fps_guess
-    variable = bool(len(dt) > 2 and np.std(dt) > 0.1 * np.median(dt))
-    n = len(frames)
-    duration = float(times[-1]) + 1.0 / rate if n else 0.0
-    if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
-        raise ClipTooShortError(
-            p, f"too short: {n} frames = {duration:.2f} s at {rate:.3g} fps; reading a gait needs at least "
-               f"{MIN_FRAMES} frames and {min_seconds:.2f} s ({MIN_STRIDES:g} strides of a fast gait). "
-               f"Use a longer clip (or widen --start/--end)")
-    stack = np.stack(frames)
-    if crop is None:
-        stack, crop_box, size = _cut_letterbox(stack, src_size, size)
-    scale = size[0] / (crop_box[2] if crop_box else src_size[0])
-    return VideoClip(path=str(p), frames=stack, times=times,
-                     source_indices=np.asarray(good_idx), fps=rate, source_fps=source_fps,
-                     n_corrupt=int(interior_failures), source_size=src_size, scale=float(scale),
-                     crop=crop_box, start_s=start_s, variable_fps=variable, n_repeats=n_repeats)
+
+def _working_frame(p: Path, bgr: np.ndarray, d: _Decoded, crop, max_side: int) -> np.ndarray | None:
+    """The frame cropped and resized to the working size (fixed by the first frame); None for a
+    frame of another size, a decoding glitch (counted as a failure)."""
+    if d.src_size is None:
+        d.src_size = (bgr.shape[1], bgr.shape[0])
+        if crop is not None:
+            d.crop_box = _check_crop(p, crop, *d.src_size)
+        w0, h0 = (d.crop_box[2], d.crop_box[3]) if d.crop_box else d.src_size
+        d.size = working_size(w0, h0, max_side)
+    elif (bgr.shape[1], bgr.shape[0]) != d.src_size:
+        d.failures += 1
+        return None
+    if d.crop_box is not None:
+        x, y, w, h = d.crop_box
+        bgr = bgr[y:y + h, x:x + w]
+    if (bgr.shape[1], bgr.shape[0]) != d.size:
+        bgr = cv2.resize(bgr, d.size, interpolation=cv2.INTER_AREA)
+    return bgr
 
 
 def _cut_letterbox(frames: np.ndarray, src_size, size):
