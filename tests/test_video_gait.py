@@ -48,6 +48,8 @@ def test_pan_is_detected_and_compensated(results):
     for name, (res, _) in results.items():
         moving = res.camera_moving_fraction
         assert (moving > 0.5) if name.endswith("_pan") else (moving == 0.0), (name, moving)
+        # A pan turns the camera in place: one 2-D motion, no parallax, so it does not travel.
+        assert not res.camera_travels, (name, res.notes)
 
 
 @pytest.mark.parametrize("name", ["trot", "bound", "trot_pan"])
@@ -281,3 +283,19 @@ def test_a_tracking_shot_of_a_pronk_gives_no_clear_alternating_gait(tmp_path):
     assert res.gait == "pronk" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)
     if res.gait == "pronk":
         assert res.stride_hz == pytest.approx(2.1, rel=0.10), res.evidence
+
+
+def test_a_camera_that_travels_with_the_subject_gives_no_clear_gait(tmp_path):
+    # A dolly shot that keeps pace with a bound: the floor's parallax leaves the camera's fit at
+    # ~0.5 of the background, the body's measured rise is inflated 3-8x, and this clip read pronk
+    # 0.66, clear, before the analysis knew that the camera travels.
+    from maroesl_jax.evaluation import demo_clips as dc
+
+    path = tmp_path / "bound_track.mp4"
+    dc.render_demo_clip(dc.demo_spec("bound", stride_hz=2.3), path, render=dc.RenderConfig(seconds=4.0, fps=30.0),
+                        camera=dc.CameraConfig(mode="track", follow=1.0), seed=18, write_json=False)
+    res = analysis.analyze_video(path)
+    assert res.camera_travels, (res.camera_moving_fraction, res.notes)
+    assert res.gait == "bound" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)
+    assert any("camera travels" in n for n in res.notes), res.notes
+    assert res.to_json_dict()["camera_travels"] is True

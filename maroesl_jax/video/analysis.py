@@ -256,10 +256,15 @@ class VideoAnalysis:
     subject_frames: tuple[int, int] = (0, 0)
     n_repeats: int = 0
     notes: tuple[str, ...] = ()
+    camera_travels: bool = False
 
     def gait_is_clear(self) -> bool:
-        """A concrete gait at CLEAR_CONFIDENCE or more (a --gait hint always is)."""
-        return self.gait_from_hint or (self.gait in GAIT_OFFSETS and self.gait_confidence >= CLEAR_CONFIDENCE)
+        """A concrete gait at CLEAR_CONFIDENCE or more, from a camera that does not travel with
+        the subject (a --gait hint always is). Through a travelling camera's parallax the body's
+        rise and pitch, which tell a pronk from a pace and a bound from a trot, are the
+        camera's as much as the body's (our tracking renders: a bound read pronk 0.66)."""
+        return self.gait_from_hint or (self.gait in GAIT_OFFSETS and self.gait_confidence >= CLEAR_CONFIDENCE
+                                       and not self.camera_travels)
 
     def to_json_dict(self) -> dict:
         """JSON-ready dict. `gait` is one of trot, pace, bound, pronk, walk, gallop, unknown."""
@@ -276,6 +281,7 @@ class VideoAnalysis:
             selection_reasons=list(self.selection_reasons),
             n_frames=self.n_frames, fps=round(self.fps, 4), n_corrupt=self.n_corrupt, n_repeats=self.n_repeats,
             duration_s=round(self.duration_s, 4), camera_moving_fraction=round(self.camera_moving_fraction, 4),
+            camera_travels=self.camera_travels,
             frame_size=list(self.frame_size), subject=self.subject, subject_frames=list(self.subject_frames),
             notes=list(self.notes), evidence=self.evidence)
 
@@ -285,6 +291,9 @@ def unclear_gait_message(a: VideoAnalysis) -> str:
     best = max(a.gait_probabilities, key=a.gait_probabilities.get) if a.gait_probabilities else None
     read = (f"it reads '{a.gait}' with confidence {a.gait_confidence:.2f}" if a.gait in GAIT_OFFSETS
             else f"it found no steady gait ({a.gait}" + (f"; likeliest {best}" if best else "") + ")")
+    if a.camera_travels and a.gait in GAIT_OFFSETS and a.gait_confidence >= CLEAR_CONFIDENCE:
+        read += (", but the camera travels with the subject, and through its parallax the body's rise and pitch "
+                 "that tell the gaits apart are not the body's alone")
     return (f"the offline designer trains the gait the video analysis reads, and {read}, below the "
             f"{CLEAR_CONFIDENCE:.2f} needed to train without asking; nothing was trained. Say which gait the clip "
             f"shows with --gait GAIT (trot, pace, bound, pronk, walk; the stride and speed stay measured), or let "
@@ -456,6 +465,12 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
     if clip.n_repeats:
         notes.append(f"{clip.n_repeats} repeated frames dropped (the file repeats pictures; times kept)")
     reading = _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes)
+    travels = summary.camera_travels()
+    if travels:
+        notes.append(f"the camera travels with the subject: one 2-D motion explains "
+                     f"{float(np.nanmedian(summary.camera_fit[summary.camera_moving])):.0%} of the background "
+                     f"(parallax), so the body's own rise and pitch are uncertain and no gait reading is taken as "
+                     f"clear without --gait")
     spec, analysis_fields = _gait_fields(clip, reading, gait_hint, notes)
     view = reading.view
     analysis = VideoAnalysis(
@@ -468,7 +483,7 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
         camera_moving_fraction=float(np.mean(summary.camera_moving)),
         frame_size=clip.size, subject=view.source if view else "none",
         subject_frames=view.frames if view else (0, 0), n_repeats=clip.n_repeats, notes=tuple(notes),
-        **analysis_fields)
+        camera_travels=travels, **analysis_fields)
     return analysis, ClipDiagnostics(summary=summary, view=view, leg_cells=reading.cells, fps=clip.fps,
                                      t0=reading.t0)
 

@@ -130,38 +130,41 @@ IDENTITY = np.float32([[1, 0, 0], [0, 1, 0]])
 def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
     """The dominant (camera) motion of one flow field.
 
-    Returns (field, shift, transform): field is None for a static camera (nothing to subtract),
-    else an [H, W, 2] (similarity, affine) or [2] (median) array to subtract; shift is the
-    camera's translation at the frame centre in px/frame (the median flow for "median" and
+    Returns (field, shift, transform, fit): field is None for a static camera (nothing to
+    subtract), else an [H, W, 2] (similarity, affine) or [2] (median) array to subtract; shift is
+    the camera's translation at the frame centre in px/frame (the median flow for "median" and
     "none"); transform is the 2x3 map from this frame's pixels to the next one's (IDENTITY for a
-    still camera, NaN where the fit failed).
+    still camera, NaN where the fit failed); fit is the share of tracked points that the fitted
+    transform explains within 1 px (NaN where nothing was fitted): a camera that travels past
+    things at several depths (parallax) is no single 2-D motion and explains fewer.
     """
     shift = np.median(flow.reshape(-1, 2), axis=0).astype(np.float32)
     if cfg.method == "none":
-        return None, shift, IDENTITY
+        return None, shift, IDENTITY, float("nan")
     if cfg.method == "median":
         if float(np.hypot(*shift)) < cfg.min_shift_px:
-            return None, shift, IDENTITY
-        return shift, shift, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
-    m, _ = fit_camera_motion(flow, gray, cfg.method)
+            return None, shift, IDENTITY, float("nan")
+        return shift, shift, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), float("nan")
+    m, fit = fit_camera_motion(flow, gray, cfg.method)
     if m is None:  # unknown: NaN, so that a chain of these maps (video.stabilize) is refused
-        return None, shift, np.full((2, 3), np.nan, np.float32)
+        return None, shift, np.full((2, 3), np.nan, np.float32), float("nan")
     h, w = flow.shape[:2]
     field = motion_field(m, w, h)
     centre = field[h // 2, w // 2]
     # Below min_shift_px the fit is mostly noise; chained (video.stabilize) its sum drifts more
     # than a slow sway would (measured: a hand-held trot read 0.55 instead of 0.63), so it is 0.
     if float(np.median(np.sqrt((field ** 2).sum(-1)))) < cfg.min_shift_px:
-        return None, centre.astype(np.float32), IDENTITY
-    return field, centre.astype(np.float32), np.asarray(m, np.float32)
+        return None, centre.astype(np.float32), IDENTITY, float("nan")
+    return field, centre.astype(np.float32), np.asarray(m, np.float32), fit
 
 
 def compensate(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
-    """(compensated flow, shift, camera_moving, transform). Returns `flow` itself on a static camera."""
-    field, shift, transform = camera_motion(flow, cfg, gray)
+    """(compensated flow, shift, camera_moving, transform, fit) (see camera_motion). Returns
+    `flow` itself on a static camera."""
+    field, shift, transform, fit = camera_motion(flow, cfg, gray)
     if field is None:
-        return flow, shift, False, transform
-    return flow - field, shift, True, transform
+        return flow, shift, False, transform, fit
+    return flow - field, shift, True, transform, fit
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +177,8 @@ class FlowSummary:
     compensated flow averaged onto a coarse grid (area average, in working-size pixels).
     camera_transforms: [T-1, 2, 3] the camera's map from frame k's pixels to frame k+1's
     (identity where the camera stood still), at the size of the flow fields.
-    camera_shift is the camera's translation at the frame centre.
+    camera_shift is the camera's translation at the frame centre. camera_fit: [T-1] share of
+    tracked points the camera's transform explains (NaN where the camera stood still).
     flow_size: (W, H) of the full flow fields. All flows are per nominal frame interval.
     """
 
@@ -185,6 +189,16 @@ class FlowSummary:
     small_flows: np.ndarray
     flow_size: tuple[int, int]
     camera_transforms: np.ndarray | None = None
+    camera_fit: np.ndarray | None = None
+
+    def camera_travels(self, moving_share: float = 0.5, min_fit: float = 0.75) -> bool:
+        """Whether the camera moves in most pairs and one 2-D motion explains less than
+        `min_fit` of the background there: a dolly or tracking shot past things at several
+        depths, whose parallax no compensation removes (a pan or a zoom is one 2-D motion)."""
+        if self.camera_fit is None or float(np.mean(self.camera_moving)) < moving_share:
+            return False
+        fits = self.camera_fit[self.camera_moving]
+        return bool(np.isfinite(fits).any() and float(np.nanmedian(fits)) < min_fit)
 
 
 def small_grid_size(width: int, height: int, small_side: int) -> tuple[int, int]:
@@ -214,13 +228,14 @@ def summarize_flow(gray_frames: np.ndarray, intervals: np.ndarray | None = None,
                                 np.zeros(n - 1, bool))
     small = np.zeros((n - 1, sh, sw, 2), np.float32)
     transforms = np.zeros((n - 1, 2, 3), np.float32)
+    fits = np.full(n - 1, np.nan)
     for k, flow in enumerate(iter_flows(gray_frames, params)):
         if ratio[k] != 1.0:
             flow = flow / np.float32(ratio[k])
         raw[k] = motion_score(flow)
-        comp, shift[k], moving[k], fitted = compensate(flow, camera, gray_frames[k])
+        comp, shift[k], moving[k], fitted, fits[k] = compensate(flow, camera, gray_frames[k])
         transforms[k] = IDENTITY + np.float32(ratio[k]) * (fitted - IDENTITY)  # the gap's own motion
         pair[k] = raw[k] if not moving[k] else motion_score(comp)
         small[k] = cv2.resize(comp, (sw, sh), interpolation=cv2.INTER_AREA)
     return FlowSummary(pair_scores=pair, raw_scores=raw, camera_shift=shift, camera_moving=moving,
-                       small_flows=small, flow_size=(w, h), camera_transforms=transforms)
+                       small_flows=small, flow_size=(w, h), camera_transforms=transforms, camera_fit=fits)
