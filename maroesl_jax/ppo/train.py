@@ -5,12 +5,14 @@
     state, metrics, data = trainer.train_chunk(state)            # cfg.chunk_iters iterations
     metrics[name]: [chunk_iters, K];  data: Dataset [G, K, T, M] or None
 
-One iteration per candidate (vmapped over K, envs vmapped inside): roll out unroll_length steps
-with the sampled policy, reward = candidate's reward fn (chosen by index) - termination penalty,
-update the observation normalizers, GAE with truncation bootstrapping, num_epochs x
-num_minibatches Adam steps with an adaptive learning rate, then a NaN check that freezes a
-broken candidate (state kept at its last good values) while the others go on. The Python loop
-(checkpoints, logs, dataset files) lives in `maroesl_jax.ppo.runner.run`.
+One iteration per candidate (`iteration`, vmapped over K by `chunk`, envs vmapped inside) is
+five pure functions of a static `Setup`: `collect` rolls out unroll_length steps with the sampled
+policy (reward = candidate's reward fn, chosen by index, - termination penalty); `normalizers`
+updates the observation statistics; `advantages` computes GAE with truncation bootstrapping and
+the flat batch; `update` runs num_epochs x num_minibatches Adam steps with an adaptive learning
+rate; `metrics` reduces the iteration's numbers; and `nan_guard` freezes a broken candidate
+(state kept at its last good values) while the others go on. The Python loop (checkpoints, logs,
+dataset files) lives in `maroesl_jax.ppo.runner.run`.
 """
 
 from __future__ import annotations
@@ -295,6 +297,305 @@ def _check_tree(got, want, what: str, fix: str) -> None:
         raise ValueError(f"{what} do not match the configured network (differences: {diff}); {fix}")
 
 
+# --- one iteration of one candidate, as named pieces -------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """The static pieces of one PPO setup that the iteration functions close over (never traced):
+    the config, the stacked reward and its component names, the networks and the optimizer, and
+    the env functions vmapped over the N envs of a candidate."""
+
+    cfg: PPOConfig
+    reward: StackedRewardFn  # (k, reward_state [N], table) -> (total [N], {name: [N]})
+    names: tuple[str, ...]
+    actor: Any
+    critic: Any
+    tx: Any  # optax transformation; the learning rate is applied outside it
+    reset: Callable  # (env, keys [N], task) -> EnvState [N]
+    step: Callable  # (env, EnvState [N], action [N, A]) -> EnvState [N]
+    num_candidates: int
+    obs_size: int
+    privileged_obs_size: int
+    action_size: int
+
+    def norm(self, stats: NormalizerState, x: jax.Array) -> jax.Array:
+        return normalize(stats, x, clip=self.cfg.network.obs_clip)
+
+
+@struct.dataclass
+class Rollout:
+    """What `collect` gives back for one candidate."""
+
+    env_state: Any  # EnvState [N] after the unroll
+    episode: EpisodeAccumulator  # episodes still in progress
+    sums: dict  # {statistic: []} per-env statistics summed over envs and steps (see _env_step)
+    traj: _Step  # [T, N, ...]
+    data: Dataset | None  # [T, M, ...] rows for the offline dataset, None unless collecting
+
+
+@struct.dataclass
+class SGDBatch:
+    """What `advantages` gives to `update` and `metrics`."""
+
+    samples: PPOBatch  # [T * N, ...] flat, inputs normalized
+    old_log_std: jax.Array  # [A] the rollout policy's
+    anchor_log_std: jax.Array  # [A] the anchor policy's (zeros without an anchor)
+    values: jax.Array  # [T, N] V(s_t)
+    advantage: jax.Array  # [T, N] GAE
+
+
+def init_candidate(setup: Setup, env, key, k_index, task, warm: WarmStart | None) -> TrainState:
+    """Candidate k_index's fresh state: networks (or the warm start), N env resets, zero sums."""
+    cfg, names = setup.cfg, setup.names
+    k_actor, k_critic, k_env, k_next = jax.random.split(key, 4)
+    if warm is None:
+        actor_params = init_actor_params(cfg.network, k_actor, setup.obs_size, setup.action_size)
+        obs_norm = init_normalizer(setup.obs_size)
+    else:
+        actor_params, obs_norm = warm.policy.actor_params, warm.policy.obs_norm
+    critic_params = init_critic_params(cfg.network, k_critic, setup.privileged_obs_size)
+    priv_norm = init_normalizer(setup.privileged_obs_size)
+    if warm is not None and warm.critic_params is not None:
+        critic_params = warm.critic_params
+    if warm is not None and warm.privileged_norm is not None:
+        priv_norm = warm.privileged_norm
+    params = {"actor": actor_params, "critic": critic_params}
+    env_state = setup.reset(env, jax.random.split(k_env, cfg.num_envs), task)
+    zeros = jnp.zeros((cfg.num_envs,), jnp.float32)
+    episode = EpisodeAccumulator(ret=zeros, length=zeros, components={n: zeros for n in names})
+    anchor = Anchor(actor_params=actor_params, obs_norm=obs_norm) if cfg.anchor != "none" else None
+    freeze = warm is not None and warm.freeze_normalizer
+    freeze_priv = freeze and warm.privileged_norm is not None
+    return TrainState(params=params, opt_state=setup.tx.init(params), lr=jnp.asarray(cfg.learning_rate, jnp.float32),
+                      obs_norm=obs_norm, priv_norm=priv_norm, env_state=env_state, task=task, episode=episode,
+                      anchor=anchor, key=k_next, iteration=jnp.zeros((), jnp.int32),
+                      candidate=jnp.asarray(k_index, jnp.int32), alive=jnp.asarray(True),
+                      freeze_obs_norm=jnp.asarray(freeze), freeze_priv_norm=jnp.asarray(freeze_priv))
+
+
+def init_population(setup: Setup, env, key, tasks, warm: WarmStart | None) -> TrainState:
+    """All K candidates' states (tasks with a leading K axis, one warm start shared)."""
+    keys = jax.random.split(key, setup.num_candidates)
+    init = jax.vmap(functools.partial(init_candidate, setup), in_axes=(None, 0, 0, 0, None))
+    return _strong(init(env, keys, jnp.arange(setup.num_candidates), tasks, warm))
+
+
+def _dataset_rows(cfg: PPOConfig, s: TrainState, env_state, env_action, nxt, total, done, term) -> Dataset:
+    """The first cfg.collect_envs envs' transitions of one step, as dataset rows [M, ...]."""
+    n_collect = cfg.collect_envs
+    sl = lambda x: x[:n_collect]  # noqa: E731
+    return Dataset(obs=sl(env_state.obs), privileged_obs=sl(env_state.privileged_obs),
+                   action=sl(env_action), next_obs=sl(nxt.final_obs),
+                   next_privileged_obs=sl(nxt.final_privileged_obs), reward=sl(total),
+                   done=sl(done), terminated=sl(term), truncated=sl(nxt.truncated.astype(jnp.float32)),
+                   reward_state=jax.tree.map(sl, nxt.reward_state),
+                   candidate_id=jnp.full((n_collect,), s.candidate, jnp.int32),
+                   iteration=jnp.full((n_collect,), s.iteration, jnp.int32),
+                   source_id=jnp.zeros((n_collect,), jnp.int32))
+
+
+def _env_step(setup: Setup, env, s: TrainState, table, carry, key):
+    """One step of candidate s's N envs with its sampled policy: the scan body of `collect`."""
+    cfg, names = setup.cfg, setup.names
+    env_state, ep, acc = carry
+    mean, log_std = setup.actor.apply(s.params["actor"], setup.norm(s.obs_norm, env_state.obs))
+    action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    env_action = action if cfg.action_clip is None else jnp.clip(action, -cfg.action_clip, cfg.action_clip)
+    nxt = setup.step(env, env_state, env_action)
+    total, comps = setup.reward(s.candidate, nxt.reward_state, table)
+    done, term = nxt.done.astype(jnp.float32), nxt.terminated.astype(jnp.float32)
+    ret, length = ep.ret + total, ep.length + 1.0
+    comp_sums = {n: ep.components[n] + comps[n] for n in names}
+    # Per-env sums (elementwise, fused); reduced over envs once after the unroll.
+    step_stats = dict(episodes=done, falls=term * done, ret=done * ret, length=done * length,
+                      **{f"c/{n}": done * comp_sums[n] for n in names},
+                      step_reward=total, **{f"s/{n}": comps[n] for n in names})
+    acc = {name: acc[name] + value for name, value in step_stats.items()}
+    keep = 1.0 - done
+    ep = EpisodeAccumulator(ret=ret * keep, length=length * keep, components={n: comp_sums[n] * keep for n in names})
+    rec = _Step(obs=env_state.obs, privileged_obs=env_state.privileged_obs, action=action,
+                reward=total - cfg.termination_penalty * term, terminated=term, done=done,
+                next_privileged_obs=nxt.final_privileged_obs)
+    data = _dataset_rows(cfg, s, env_state, env_action, nxt, total, done, term) if cfg.dataset.collect else None
+    return (nxt, ep, acc), (rec, data)
+
+
+def collect(setup: Setup, env, s: TrainState, table, key) -> Rollout:
+    """Roll out cfg.unroll_length steps of candidate s's envs (reward: its reward fn)."""
+    cfg, names = setup.cfg, setup.names
+    zeros = jnp.zeros((cfg.num_envs,), jnp.float32)
+    acc0 = {name: zeros for name in ("episodes", "falls", "ret", "length", "step_reward",
+                                     *(f"c/{n}" for n in names), *(f"s/{n}" for n in names))}
+    step = functools.partial(_env_step, setup, env, s, table)
+    (env_state, episode, acc), (traj, data) = jax.lax.scan(
+        step, (s.env_state, s.episode, acc0), jax.random.split(key, cfg.unroll_length))
+    return Rollout(env_state=env_state, episode=episode, sums={name: value.sum() for name, value in acc.items()},
+                   traj=traj, data=data)
+
+
+def normalizers(setup: Setup, s: TrainState, traj: _Step) -> tuple[NormalizerState, NormalizerState]:
+    """The actor's and the critic's input statistics with this rollout's observations (kept where frozen)."""
+    cfg = setup.cfg
+    obs_norm, priv_norm = s.obs_norm, s.priv_norm
+    if cfg.normalize_obs:
+        obs_norm = where_tree(s.freeze_obs_norm, obs_norm,
+                              update_normalizer(obs_norm, traj.obs, cfg.normalizer_max_count))
+        priv_norm = where_tree(s.freeze_priv_norm, priv_norm,
+                               update_normalizer(priv_norm, traj.privileged_obs, cfg.normalizer_max_count))
+    return obs_norm, priv_norm
+
+
+def advantages(setup: Setup, s: TrainState, traj: _Step, obs_norm: NormalizerState,
+               priv_norm: NormalizerState) -> SGDBatch:
+    """GAE (truncations bootstrap from the pre-reset successor) and the flat PPO batch.
+
+    Old log-probs use the updated statistics (`normalizers`), so the first ratio is 1.
+    """
+    cfg = setup.cfg
+    actor, critic, norm = setup.actor, setup.critic, setup.norm
+    obs_n = norm(obs_norm, traj.obs)
+    priv_n = norm(priv_norm, traj.privileged_obs)
+    old_mean, old_log_std = actor.apply(s.params["actor"], obs_n)
+    old_log_prob = gaussian_log_prob(old_mean, old_log_std, traj.action)
+    values = critic.apply(s.params["critic"], priv_n)
+    next_values = critic.apply(s.params["critic"], norm(priv_norm, traj.next_privileged_obs))
+    adv, target = compute_gae(traj.reward, values, next_values, traj.terminated, traj.done,
+                              cfg.gamma, cfg.gae_lambda)
+    if cfg.anchor != "none":
+        anchor_mean, anchor_log_std = actor.apply(s.anchor.actor_params, norm(s.anchor.obs_norm, traj.obs))
+    else:
+        anchor_mean, anchor_log_std = jnp.zeros_like(old_mean), jnp.zeros_like(old_log_std)
+    flat = lambda x: x.reshape(cfg.batch_size, *x.shape[2:])  # noqa: E731
+    samples = PPOBatch(obs=flat(obs_n), privileged_obs=flat(priv_n), action=flat(traj.action),
+                       old_log_prob=flat(old_log_prob), old_mean=flat(old_mean), old_value=flat(values),
+                       advantage=flat(adv), target=flat(target), anchor_mean=flat(anchor_mean))
+    return SGDBatch(samples=samples, old_log_std=old_log_std, anchor_log_std=anchor_log_std, values=values,
+                    advantage=adv)
+
+
+def _start_lr(cfg: PPOConfig, s: TrainState) -> jax.Array:
+    """The learning rate this iteration starts from (the linear schedule's, else the carried one)."""
+    if cfg.lr_schedule == "linear":
+        return cfg.learning_rate * jnp.maximum(1.0 - s.iteration / cfg.num_iterations,
+                                               cfg.lr_min / cfg.learning_rate)
+    return s.lr
+
+
+def _minibatch_step(setup: Setup, sgd: SGDBatch, warm_up, actor_weight, carry, mb: PPOBatch):
+    """One Adam step on a minibatch; the adaptive schedule moves the lr by the step's KL."""
+    cfg = setup.cfg
+    params, opt_state, lr = carry
+    (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
+        params, mb, setup.actor, setup.critic, cfg, sgd.old_log_std, sgd.anchor_log_std, actor_weight)
+    if cfg.lr_schedule == "adaptive":
+        kl = aux["kl"]
+        adapted = jnp.where(kl > 2.0 * cfg.desired_kl, lr / 1.5,
+                            jnp.where(kl < 0.5 * cfg.desired_kl, lr * 1.5, lr))
+        lr = jnp.where(warm_up, lr, jnp.clip(adapted, cfg.lr_min, cfg.lr_max))
+    updates, opt_state = setup.tx.update(grads, opt_state, params)
+    params = optax.apply_updates(params, jax.tree.map(lambda u: -lr * u, updates))
+    aux = dict(aux, grad_norm=optax.tree.norm(grads))
+    return (params, opt_state, lr), aux
+
+
+def update(setup: Setup, s: TrainState, sgd: SGDBatch, key) -> tuple[dict, Any, jax.Array, dict]:
+    """cfg.num_epochs passes of cfg.num_minibatches Adam steps over the batch, from s's params;
+    during the value warm-up only the critic learns and the lr stays.
+
+    Returns (params, opt_state, lr, loss diagnostics averaged over all minibatches).
+    """
+    cfg = setup.cfg
+    warm_up = s.iteration < cfg.value_warmup_iters
+    actor_weight = jnp.where(warm_up, 0.0, 1.0)
+    lr0 = _start_lr(cfg, s)
+    step = functools.partial(_minibatch_step, setup, sgd, warm_up, actor_weight)
+
+    def epoch(carry, k):
+        perm = jax.random.permutation(k, cfg.batch_size)
+        mbs = jax.tree.map(lambda x: x[perm].reshape(cfg.num_minibatches, -1, *x.shape[1:]), sgd.samples)
+        return jax.lax.scan(step, carry, mbs)
+
+    (params, opt_state, lr), aux = jax.lax.scan(
+        epoch, (s.params, s.opt_state, lr0), jax.random.split(key, cfg.num_epochs))
+    return params, opt_state, lr, jax.tree.map(jnp.mean, aux)
+
+
+def metrics(setup: Setup, sums: dict, sgd: SGDBatch, lr, aux: dict) -> dict:
+    """This iteration's numbers: per finished episode, per env step, and the loss diagnostics."""
+    names = setup.names
+    n_ep = sums["episodes"].sum()
+    per_ep = lambda x: x.sum() / jnp.maximum(n_ep, 1.0)  # noqa: E731
+    n_steps = float(setup.cfg.batch_size)
+    return dict(episode_return=per_ep(sums["ret"]), episode_length=per_ep(sums["length"]), episodes=n_ep,
+                falls=sums["falls"].sum(), fall_rate=sums["falls"].sum() / jnp.maximum(n_ep, 1.0),
+                step_reward=sums["step_reward"].sum() / n_steps,
+                **{f"episode_reward/{n}": per_ep(sums[f"c/{n}"]) for n in names},
+                **{f"reward/{n}": sums[f"s/{n}"].sum() / n_steps for n in names},
+                value_mean=sgd.values.mean(), advantage_std=sgd.advantage.std(), lr=lr, **aux)
+
+
+def nan_guard(s: TrainState, new: TrainState, sums: dict, aux: dict) -> tuple[TrainState, dict]:
+    """Keep `new` only while the candidate is alive and its reward, loss and params are finite;
+    otherwise freeze it at `s` (its last good values) for good. Counts the iteration either way."""
+    bad_reward = ~jnp.isfinite(sums["step_reward"].sum())
+    bad_loss = ~(jnp.isfinite(aux["loss"]) & all_finite(new.params))
+    ok = ~bad_reward & ~bad_loss
+    keep = s.alive & ok
+    out = where_tree(keep, new, s).replace(iteration=s.iteration + 1, alive=keep)
+    return out, dict(alive=keep.astype(jnp.float32), nan_reward=(s.alive & bad_reward).astype(jnp.float32),
+                     nan_loss=(s.alive & bad_loss).astype(jnp.float32), iteration=(s.iteration + 1).astype(jnp.float32))
+
+
+def iteration(setup: Setup, env, s: TrainState, table) -> tuple[TrainState, dict, Dataset | None]:
+    """One PPO iteration of one candidate: collect, normalizers, advantages, update, metrics, NaN guard."""
+    key, k_roll, k_sgd = jax.random.split(s.key, 3)
+    roll = collect(setup, env, s, table, k_roll)
+    obs_norm, priv_norm = normalizers(setup, s, roll.traj)
+    sgd = advantages(setup, s, roll.traj, obs_norm, priv_norm)
+    params, opt_state, lr, aux = update(setup, s, sgd, k_sgd)
+    stats = metrics(setup, roll.sums, sgd, lr, aux)
+    new = s.replace(params=params, opt_state=opt_state, lr=lr, obs_norm=obs_norm, priv_norm=priv_norm,
+                    env_state=roll.env_state, episode=roll.episode, key=key)
+    out, health = nan_guard(s, new, roll.sums, aux)
+    return out, {**stats, **health}, roll.data
+
+
+def chunk(setup: Setup, env, state: TrainState, table) -> tuple[TrainState, dict, Dataset | None]:
+    """cfg.chunk_iters iterations of the whole population (vmapped over K): (state, metrics
+    {name: [chunk_iters, K]}, the dataset rows of every cfg.dataset.every-th iteration [G, K, T, M] or None)."""
+    cfg = setup.cfg
+    pop_iteration = jax.vmap(functools.partial(iteration, setup), in_axes=(None, 0, None))
+    if not cfg.dataset.collect:
+        def body(st, _):
+            st, m, _ = pop_iteration(env, st, table)
+            return st, m
+        state, stats = jax.lax.scan(body, _strong(state), None, length=cfg.chunk_iters)
+        return _strong(state), stats, None
+
+    every = cfg.dataset.every
+    data_shape = jax.eval_shape(pop_iteration, env, state, table)[2]
+    empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), data_shape)
+
+    def inner(carry, _):
+        st, _last = carry
+        st, m, data = pop_iteration(env, st, table)
+        return (st, data), m
+
+    def group(st, _):
+        (st, data), m = jax.lax.scan(inner, (st, empty), None, length=every)
+        return st, (m, data)
+
+    state, (stats, data) = jax.lax.scan(group, _strong(state), None, length=cfg.chunk_iters // every)
+    state = _strong(state)
+    # metrics [G, every, K] -> [chunk_iters, K]; data is already [G, K, T, M, ...].
+    stats = jax.tree.map(lambda x: x.reshape(cfg.chunk_iters, *x.shape[2:]), stats)
+    return state, stats, data
+
+
+# --- make_train: the pieces composed -----------------------------------------------------------
+
+
 def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | RewardFn,
                spec: EnvSpec | Any = None) -> Trainer:
     """Build the population trainer for K = len(reward_fns) candidates (one reward fn each).
@@ -314,218 +615,31 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
     mesh = candidate_mesh(cfg.devices, num_k)
     reward, names = stack_reward_fns(reward_fns)
     constants = jnp.asarray(reward_constant_table(reward, num_k))
-    n_obs, n_priv, n_act = int(spec.obs_size(env)), int(spec.privileged_obs_size(env)), spec.action_size
-    net = cfg.network
-    actor, critic = make_actor(net, n_act), make_critic(net)
-    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam())
-    n_envs, horizon = cfg.num_envs, cfg.unroll_length
-    collect = cfg.dataset.collect
-    n_collect = cfg.collect_envs
-    use_anchor = cfg.anchor != "none"
-    v_reset = jax.vmap(spec.reset, in_axes=(None, 0, None))
-    v_step = jax.vmap(spec.step, in_axes=(None, 0, 0))
-    norm = functools.partial(normalize, clip=net.obs_clip)
-
-    # ---- init ----
-    def init_one(env, key, k_index, task, warm):
-        k_actor, k_critic, k_env, k_next = jax.random.split(key, 4)
-        if warm is None:
-            actor_params = init_actor_params(net, k_actor, n_obs, n_act)
-            obs_norm = init_normalizer(n_obs)
-        else:
-            actor_params, obs_norm = warm.policy.actor_params, warm.policy.obs_norm
-        critic_params = init_critic_params(net, k_critic, n_priv)
-        priv_norm = init_normalizer(n_priv)
-        if warm is not None and warm.critic_params is not None:
-            critic_params = warm.critic_params
-        if warm is not None and warm.privileged_norm is not None:
-            priv_norm = warm.privileged_norm
-        params = {"actor": actor_params, "critic": critic_params}
-        env_state = v_reset(env, jax.random.split(k_env, n_envs), task)
-        zeros = jnp.zeros((n_envs,), jnp.float32)
-        episode = EpisodeAccumulator(ret=zeros, length=zeros, components={n: zeros for n in names})
-        anchor = Anchor(actor_params=actor_params, obs_norm=obs_norm) if use_anchor else None
-        freeze = warm is not None and warm.freeze_normalizer
-        freeze_priv = freeze and warm.privileged_norm is not None
-        return TrainState(params=params, opt_state=tx.init(params), lr=jnp.asarray(cfg.learning_rate, jnp.float32),
-                          obs_norm=obs_norm, priv_norm=priv_norm, env_state=env_state, task=task, episode=episode,
-                          anchor=anchor, key=k_next, iteration=jnp.zeros((), jnp.int32),
-                          candidate=jnp.asarray(k_index, jnp.int32), alive=jnp.asarray(True),
-                          freeze_obs_norm=jnp.asarray(freeze), freeze_priv_norm=jnp.asarray(freeze_priv))
-
-    def init(env, key, tasks, warm):
-        keys = jax.random.split(key, num_k)
-        return _strong(jax.vmap(init_one, in_axes=(None, 0, 0, 0, None))(env, keys, jnp.arange(num_k), tasks, warm))
-
-    # ---- one iteration of one candidate ----
-    def iteration(env, s: TrainState, table):
-        key, k_roll, k_sgd = jax.random.split(s.key, 3)
-        actor_params = s.params["actor"]
-
-        def env_step(carry, k):
-            env_state, ep, acc = carry
-            mean, log_std = actor.apply(actor_params, norm(s.obs_norm, env_state.obs))
-            action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
-            env_action = action if cfg.action_clip is None else jnp.clip(action, -cfg.action_clip, cfg.action_clip)
-            nxt = v_step(env, env_state, env_action)
-            total, comps = reward(s.candidate, nxt.reward_state, table)
-            done, term = nxt.done.astype(jnp.float32), nxt.terminated.astype(jnp.float32)
-            ret, length = ep.ret + total, ep.length + 1.0
-            comp_sums = {n: ep.components[n] + comps[n] for n in names}
-            # Per-env sums (elementwise, fused); reduced over envs once after the unroll.
-            step_stats = dict(episodes=done, falls=term * done, ret=done * ret, length=done * length,
-                              **{f"c/{n}": done * comp_sums[n] for n in names},
-                              step_reward=total, **{f"s/{n}": comps[n] for n in names})
-            acc = {name: acc[name] + value for name, value in step_stats.items()}
-            keep = 1.0 - done
-            ep = EpisodeAccumulator(ret=ret * keep, length=length * keep,
-                                    components={n: comp_sums[n] * keep for n in names})
-            rec = _Step(obs=env_state.obs, privileged_obs=env_state.privileged_obs, action=action,
-                        reward=total - cfg.termination_penalty * term, terminated=term, done=done,
-                        next_privileged_obs=nxt.final_privileged_obs)
-            data = None
-            if collect:
-                sl = lambda x: x[:n_collect]  # noqa: E731
-                data = Dataset(obs=sl(env_state.obs), privileged_obs=sl(env_state.privileged_obs),
-                               action=sl(env_action), next_obs=sl(nxt.final_obs),
-                               next_privileged_obs=sl(nxt.final_privileged_obs), reward=sl(total),
-                               done=sl(done), terminated=sl(term), truncated=sl(nxt.truncated.astype(jnp.float32)),
-                               reward_state=jax.tree.map(sl, nxt.reward_state),
-                               candidate_id=jnp.full((n_collect,), s.candidate, jnp.int32),
-                               iteration=jnp.full((n_collect,), s.iteration, jnp.int32),
-                               source_id=jnp.zeros((n_collect,), jnp.int32))
-            return (nxt, ep, acc), (rec, data)
-
-        zeros = jnp.zeros((n_envs,), jnp.float32)
-        acc0 = {name: zeros for name in ("episodes", "falls", "ret", "length", "step_reward",
-                                         *(f"c/{n}" for n in names), *(f"s/{n}" for n in names))}
-        (env_state, episode, acc), (traj, data) = jax.lax.scan(
-            env_step, (s.env_state, s.episode, acc0), jax.random.split(k_roll, horizon))
-        fin = {name: value.sum() for name, value in acc.items()}
-
-        # Normalizers first, then old log-probs with the new statistics, so the first ratio is 1.
-        obs_norm, priv_norm = s.obs_norm, s.priv_norm
-        if cfg.normalize_obs:
-            obs_norm = where_tree(s.freeze_obs_norm, obs_norm,
-                                   update_normalizer(obs_norm, traj.obs, cfg.normalizer_max_count))
-            priv_norm = where_tree(s.freeze_priv_norm, priv_norm,
-                                    update_normalizer(priv_norm, traj.privileged_obs, cfg.normalizer_max_count))
-        obs_n = norm(obs_norm, traj.obs)
-        priv_n = norm(priv_norm, traj.privileged_obs)
-        old_mean, old_log_std = actor.apply(actor_params, obs_n)
-        old_log_prob = gaussian_log_prob(old_mean, old_log_std, traj.action)
-        values = critic.apply(s.params["critic"], priv_n)
-        next_values = critic.apply(s.params["critic"], norm(priv_norm, traj.next_privileged_obs))
-        adv, target = compute_gae(traj.reward, values, next_values, traj.terminated, traj.done,
-                                  cfg.gamma, cfg.gae_lambda)
-        if use_anchor:
-            anchor_mean, anchor_log_std = actor.apply(s.anchor.actor_params, norm(s.anchor.obs_norm, traj.obs))
-        else:
-            anchor_mean, anchor_log_std = jnp.zeros_like(old_mean), jnp.zeros_like(old_log_std)
-        flat = lambda x: x.reshape(n_envs * horizon, *x.shape[2:])  # noqa: E731
-        batch = PPOBatch(obs=flat(obs_n), privileged_obs=flat(priv_n), action=flat(traj.action),
-                         old_log_prob=flat(old_log_prob), old_mean=flat(old_mean), old_value=flat(values),
-                         advantage=flat(adv), target=flat(target), anchor_mean=flat(anchor_mean))
-
-        warm_up = s.iteration < cfg.value_warmup_iters
-        actor_weight = jnp.where(warm_up, 0.0, 1.0)
-        if cfg.lr_schedule == "linear":
-            lr0 = cfg.learning_rate * jnp.maximum(1.0 - s.iteration / cfg.num_iterations,
-                                                  cfg.lr_min / cfg.learning_rate)
-        else:
-            lr0 = s.lr
-
-        def minibatch_step(carry, mb):
-            params, opt_state, lr = carry
-            (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-                params, mb, actor, critic, cfg, old_log_std, anchor_log_std, actor_weight)
-            if cfg.lr_schedule == "adaptive":
-                kl = aux["kl"]
-                adapted = jnp.where(kl > 2.0 * cfg.desired_kl, lr / 1.5,
-                                    jnp.where(kl < 0.5 * cfg.desired_kl, lr * 1.5, lr))
-                lr = jnp.where(warm_up, lr, jnp.clip(adapted, cfg.lr_min, cfg.lr_max))
-            updates, opt_state = tx.update(grads, opt_state, params)
-            params = optax.apply_updates(params, jax.tree.map(lambda u: -lr * u, updates))
-            aux = dict(aux, grad_norm=optax.tree.norm(grads))
-            return (params, opt_state, lr), aux
-
-        def epoch(carry, k):
-            perm = jax.random.permutation(k, n_envs * horizon)
-            mbs = jax.tree.map(lambda x: x[perm].reshape(cfg.num_minibatches, -1, *x.shape[1:]), batch)
-            return jax.lax.scan(minibatch_step, carry, mbs)
-
-        (params, opt_state, lr), aux = jax.lax.scan(
-            epoch, (s.params, s.opt_state, lr0), jax.random.split(k_sgd, cfg.num_epochs))
-        aux = jax.tree.map(jnp.mean, aux)
-
-        # Metrics of this iteration.
-        n_ep = fin["episodes"].sum()
-        per_ep = lambda x: x.sum() / jnp.maximum(n_ep, 1.0)  # noqa: E731
-        n_steps = float(n_envs * horizon)
-        metrics = dict(episode_return=per_ep(fin["ret"]), episode_length=per_ep(fin["length"]), episodes=n_ep,
-                       falls=fin["falls"].sum(), fall_rate=fin["falls"].sum() / jnp.maximum(n_ep, 1.0),
-                       step_reward=fin["step_reward"].sum() / n_steps,
-                       **{f"episode_reward/{n}": per_ep(fin[f"c/{n}"]) for n in names},
-                       **{f"reward/{n}": fin[f"s/{n}"].sum() / n_steps for n in names},
-                       value_mean=values.mean(), advantage_std=adv.std(), lr=lr, **aux)
-
-        bad_reward = ~jnp.isfinite(fin["step_reward"].sum())
-        bad_loss = ~(jnp.isfinite(aux["loss"]) & all_finite(params))
-        ok = ~bad_reward & ~bad_loss
-        new = s.replace(params=params, opt_state=opt_state, lr=lr, obs_norm=obs_norm, priv_norm=priv_norm,
-                        env_state=env_state, episode=episode, key=key)
-        keep = s.alive & ok
-        out = where_tree(keep, new, s).replace(iteration=s.iteration + 1, alive=keep)
-        metrics.update(alive=keep.astype(jnp.float32), nan_reward=(s.alive & bad_reward).astype(jnp.float32),
-                       nan_loss=(s.alive & bad_loss).astype(jnp.float32),
-                       iteration=(s.iteration + 1).astype(jnp.float32))
-        return out, metrics, data
-
-    pop_iteration = jax.vmap(iteration, in_axes=(None, 0, None))
-
-    # ---- chunk of iterations ----
-    def chunk(env, state, table):
-        if not collect:
-            def body(st, _):
-                st, m, _ = pop_iteration(env, st, table)
-                return st, m
-            state, metrics = jax.lax.scan(body, _strong(state), None, length=cfg.chunk_iters)
-            return _strong(state), metrics, None
-
-        every = cfg.dataset.every
-        data_shape = jax.eval_shape(pop_iteration, env, state, table)[2]
-        empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), data_shape)
-
-        def inner(carry, _):
-            st, _last = carry
-            st, m, data = pop_iteration(env, st, table)
-            return (st, data), m
-
-        def group(st, _):
-            (st, data), m = jax.lax.scan(inner, (st, empty), None, length=every)
-            return st, (m, data)
-
-        state, (metrics, data) = jax.lax.scan(group, _strong(state), None, length=cfg.chunk_iters // every)
-        state = _strong(state)
-        # metrics [G, every, K] -> [chunk_iters, K]; data is already [G, K, T, M, ...].
-        metrics = jax.tree.map(lambda x: x.reshape(cfg.chunk_iters, *x.shape[2:]), metrics)
-        return state, metrics, data
-
+    n_act = spec.action_size
+    setup = Setup(cfg=cfg, reward=reward, names=names, actor=make_actor(cfg.network, n_act),
+                  critic=make_critic(cfg.network),
+                  tx=optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam()),
+                  reset=jax.vmap(spec.reset, in_axes=(None, 0, None)), step=jax.vmap(spec.step, in_axes=(None, 0, 0)),
+                  num_candidates=num_k, obs_size=int(spec.obs_size(env)),
+                  privileged_obs_size=int(spec.privileged_obs_size(env)), action_size=n_act)
+    init = functools.partial(init_population, setup)
+    run_chunk = functools.partial(chunk, setup)
     donate = (1,) if cfg.donate_state else ()
-    sizes = dict(num_candidates=num_k, component_names=names, obs_size=n_obs, privileged_obs_size=n_priv,
-                 action_size=n_act)
+    sizes = dict(num_candidates=num_k, component_names=names, obs_size=setup.obs_size,
+                 privileged_obs_size=setup.privileged_obs_size, action_size=n_act)
     if mesh is None:
         return Trainer(cfg=cfg, env=env, spec=spec, **sizes, _init=jax.jit(init),
-                       _chunk=jax.jit(chunk, donate_argnums=donate), reward_constants=constants)
+                       _chunk=jax.jit(run_chunk, donate_argnums=donate), reward_constants=constants)
 
     # Several devices: each runs `chunk` on its K / n candidates (no communication); the small
     # metrics are gathered to every device so any process can read them.
     k_spec, data_spec = candidate_spec(0), candidate_spec(1)
-    local_chunk = map_candidates(chunk, mesh, in_specs=(P(), k_spec, P()), out_specs=(k_spec, data_spec, data_spec))
+    local_chunk = map_candidates(run_chunk, mesh, in_specs=(P(), k_spec, P()),
+                                 out_specs=(k_spec, data_spec, data_spec))
 
     def mesh_chunk(env, state, table):
-        state, metrics, data = local_chunk(env, state, table)
-        return state, jax.lax.with_sharding_constraint(metrics, replicated(mesh)), data
+        state, stats, data = local_chunk(env, state, table)
+        return state, jax.lax.with_sharding_constraint(stats, replicated(mesh)), data
 
     return Trainer(cfg=cfg, env=env, spec=spec, **sizes, mesh=mesh, _mesh_env=replicate(env, mesh),
                    reward_constants=replicate(constants, mesh),
