@@ -107,6 +107,102 @@ class _DatasetBuffer:
         return concat_datasets(parts) if parts else None
 
 
+@dataclasses.dataclass
+class _Outputs:
+    """Where a run's results go: checkpoints and metric lines (with a run_dir), the dataset buffer
+    (when collecting), and the metadata stored with checkpoints and dataset files."""
+
+    ckpt: Checkpointer | None
+    log: MetricsLog | None
+    buffer: _DatasetBuffer | None
+    meta: dict
+    steps_per_iter: int
+    on_save: Callable[[int], None] | None
+
+    @classmethod
+    def open(cls, trainer: Trainer, run_dir: str | None, metadata: dict | None,
+             on_save: Callable[[int], None] | None) -> "_Outputs":
+        cfg, k_count = trainer.cfg, trainer.num_candidates
+        meta = dict(metadata or {}, component_names=list(trainer.component_names), num_candidates=k_count,
+                    env=trainer.spec.name, env_params=jsonable(getattr(trainer.env, "params", None)))
+        ckpt = log = None
+        if run_dir:
+            os.makedirs(run_dir, exist_ok=True)
+            with open(os.path.join(run_dir, "config.json"), "w") as f:
+                json.dump(dict(ppo=_config_dict(trainer), metadata=meta), f, indent=1, default=repr)
+            ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=cfg.keep_checkpoints)
+            log = MetricsLog(run_dir, k_count)
+        buffer = _DatasetBuffer(trainer, run_dir, meta) if cfg.dataset.collect else None
+        return cls(ckpt=ckpt, log=log, buffer=buffer, meta=meta, steps_per_iter=trainer.env_steps_per_iteration(),
+                   on_save=on_save)
+
+    def save(self, it: int, state: TrainState, stopped: list[Stopped]) -> None:
+        if self.buffer is not None:
+            self.buffer.flush(it)
+        if self.ckpt is not None:
+            self.ckpt.save(it, state, dict(iteration=it, env_steps=it * self.steps_per_iter,
+                                           stopped=[dataclasses.asdict(s) for s in stopped], metadata=self.meta))
+            if self.on_save is not None:
+                self.on_save(it)
+
+
+def _restore_or_init(trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any, warm_start: Any, resume: bool,
+                     progress: bool) -> tuple[TrainState, list[Stopped]]:
+    """The newest checkpoint's state (and its stopped candidates) when resuming, else a fresh one;
+    starting over drops what an earlier attempt left in the run dir."""
+    ckpt, log, buffer = out.ckpt, out.log, out.buffer
+    if ckpt is not None and resume and ckpt.latest_step() is not None:
+        step = ckpt.latest_step()
+        try:
+            state, saved_meta = ckpt.restore(trainer.abstract_state(tasks, warm_start), step)
+        except Exception as e:  # orbax raises assorted errors on a structure/shape mismatch
+            raise RuntimeError(f"checkpoint {ckpt.directory}/{step} does not fit this PPO setup ({e}); "
+                               "use another run_dir, or resume=False to start over") from e
+        log.truncate_after(step)
+        if buffer is not None:
+            buffer.resume(step)
+        print(f"[ppo] resumed from {ckpt.directory}/{step}", file=sys.stderr, flush=True)
+        return state, [Stopped(**s) for s in saved_meta.get("stopped", [])]
+    # Starting over: drop what an earlier attempt wrote (one killed before its first
+    # checkpoint, or any with resume=False), or its lines and parts would join this run's.
+    if log is not None:
+        ckpt.clear()
+        log.truncate_after(0)
+        if buffer is not None:
+            buffer.resume(0)
+    cfg = trainer.cfg
+    waiting = (progress_lines.waiting(f"[ppo] compiling and running the env reset ({trainer.num_candidates} "
+                                      f"candidates x {cfg.num_envs} envs)") if progress else contextlib.nullcontext())
+    with waiting:
+        return trainer.init(key, tasks, warm_start), []
+
+
+def _timed_chunk(trainer: Trainer, state: TrainState, announce: bool) -> tuple[TrainState, dict, Any, float]:
+    """One train_chunk with its metrics on the host, and its wall time (announced: the first, with its compile)."""
+    cfg = trainer.cfg
+    t0 = time.perf_counter()
+    first = (progress_lines.waiting(f"[ppo] compiling the PPO program (K={trainer.num_candidates}, {cfg.num_envs} "
+                                    f"envs each) and running its first {cfg.chunk_iters} iterations")
+             if announce else contextlib.nullcontext())
+    with first:
+        state, metrics, data = trainer.train_chunk(state)
+        metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
+    return state, metrics, data, time.perf_counter() - t0
+
+
+def _note_stopped(metrics: dict, alive: np.ndarray, start: int, stopped: list[Stopped]) -> np.ndarray:
+    """Record (in `stopped`) and report the candidates this chunk stopped on NaN; their new alive flags."""
+    for k in np.flatnonzero(alive & (metrics["alive"][-1] == 0)):
+        i = int(np.flatnonzero(metrics["alive"][:, k] == 0)[0])
+        reason = "nan_reward" if metrics["nan_reward"][i, k] else "nan_loss"
+        stopped.append(Stopped(candidate=int(k), iteration=start + i + 1, reason=reason))
+        print(f"[ppo] candidate {k}: {'reward' if reason == 'nan_reward' else 'loss or parameters'} became "
+              f"NaN/inf at iteration {start + i + 1}; the candidate is stopped and keeps its last good state "
+              f"(iteration {start + i}), in memory and in every later checkpoint. The other candidates go on.",
+              file=sys.stderr, flush=True)
+    return metrics["alive"][-1] > 0
+
+
 def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any = None, warm_start: Any = None,
         resume: bool = True, progress: bool = True, metadata: dict | None = None,
         on_chunk: Callable[[int, dict, TrainState], None] | None = None,
@@ -119,103 +215,43 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
     on_save(iteration) is called after each checkpoint (with run_dir) is written.
     """
     cfg = trainer.cfg
-    k_count = trainer.num_candidates
-    steps_per_iter = trainer.env_steps_per_iteration()
-    meta = dict(metadata or {}, component_names=list(trainer.component_names), num_candidates=k_count,
-                env=trainer.spec.name, env_params=jsonable(getattr(trainer.env, "params", None)))
-    ckpt = log = None
-    if run_dir:
-        os.makedirs(run_dir, exist_ok=True)
-        with open(os.path.join(run_dir, "config.json"), "w") as f:
-            json.dump(dict(ppo=_config_dict(trainer), metadata=meta), f, indent=1, default=repr)
-        ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=cfg.keep_checkpoints)
-        log = MetricsLog(run_dir, k_count)
-    buffer = _DatasetBuffer(trainer, run_dir, meta) if cfg.dataset.collect else None
-    stopped: list[Stopped] = []
-
-    state = None
-    if ckpt is not None and resume and ckpt.latest_step() is not None:
-        step = ckpt.latest_step()
-        try:
-            state, saved_meta = ckpt.restore(trainer.abstract_state(tasks, warm_start), step)
-        except Exception as e:  # orbax raises assorted errors on a structure/shape mismatch
-            raise RuntimeError(f"checkpoint {ckpt.directory}/{step} does not fit this PPO setup ({e}); "
-                               "use another run_dir, or resume=False to start over") from e
-        stopped = [Stopped(**s) for s in saved_meta.get("stopped", [])]
-        log.truncate_after(step)
-        if buffer is not None:
-            buffer.resume(step)
-        print(f"[ppo] resumed from {ckpt.directory}/{step}", file=sys.stderr, flush=True)
-    if state is None:
-        # Starting over: drop what an earlier attempt wrote (one killed before its first
-        # checkpoint, or any with resume=False), or its lines and parts would join this run's.
-        if log is not None:
-            ckpt.clear()
-            log.truncate_after(0)
-            if buffer is not None:
-                buffer.resume(0)
-        setup = (progress_lines.waiting(f"[ppo] compiling and running the env reset ({k_count} candidates x "
-                                        f"{cfg.num_envs} envs)") if progress else contextlib.nullcontext())
-        with setup:
-            state = trainer.init(key, tasks, warm_start)
-    meta["tasks"] = jsonable(jax.device_get(state.task))  # per candidate: command range and gait clock
+    out = _Outputs.open(trainer, run_dir, metadata, on_save)
+    steps_per_iter = out.steps_per_iter
+    state, stopped = _restore_or_init(trainer, out, key, tasks, warm_start, resume, progress)
+    out.meta["tasks"] = jsonable(jax.device_get(state.task))  # per candidate: command range and gait clock
     iteration = int(np.asarray(state.iteration)[0])
     progress_line = Progress(cfg.num_iterations, enabled=progress)
     chunks: list[dict] = []
     train_s, first_chunk_s = 0.0, None
     alive = np.asarray(state.alive).copy()
 
-    def save(it: int) -> None:
-        if buffer is not None:
-            buffer.flush(it)
-        if ckpt is not None:
-            ckpt.save(it, state, dict(iteration=it, env_steps=it * steps_per_iter,
-                                      stopped=[dataclasses.asdict(s) for s in stopped], metadata=meta))
-            if on_save is not None:
-                on_save(it)
-
     while iteration < cfg.num_iterations:
-        t0 = time.perf_counter()
-        first = (progress_lines.waiting(f"[ppo] compiling the PPO program (K={k_count}, {cfg.num_envs} envs each) and "
-                                        f"running its first {cfg.chunk_iters} iterations")
-                 if progress and not chunks else contextlib.nullcontext())
-        with first:
-            state, metrics, data = trainer.train_chunk(state)
-            metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
-        dt = time.perf_counter() - t0
+        state, metrics, data, dt = _timed_chunk(trainer, state, announce=progress and not chunks)
         train_s += dt
         first_chunk_s = dt if first_chunk_s is None else first_chunk_s
         start = iteration
         iteration += cfg.chunk_iters
         chunks.append(metrics)
-        if buffer is not None and data is not None:
-            buffer.add(data)
-        for k in np.flatnonzero(alive & (metrics["alive"][-1] == 0)):
-            i = int(np.flatnonzero(metrics["alive"][:, k] == 0)[0])
-            reason = "nan_reward" if metrics["nan_reward"][i, k] else "nan_loss"
-            stopped.append(Stopped(candidate=int(k), iteration=start + i + 1, reason=reason))
-            print(f"[ppo] candidate {k}: {'reward' if reason == 'nan_reward' else 'loss or parameters'} became "
-                  f"NaN/inf at iteration {start + i + 1}; the candidate is stopped and keeps its last good state "
-                  f"(iteration {start + i}), in memory and in every later checkpoint. The other candidates go on.",
-                  file=sys.stderr, flush=True)
-        alive = metrics["alive"][-1] > 0
-        if log is not None:
-            log.write(metrics, start, cfg.num_envs * cfg.unroll_length, train_s)
+        if out.buffer is not None and data is not None:
+            out.buffer.add(data)
+        alive = _note_stopped(metrics, alive, start, stopped)
+        if out.log is not None:
+            out.log.write(metrics, start, cfg.num_envs * cfg.unroll_length, train_s)
         stop = bool(on_chunk(iteration, metrics, state)) if on_chunk is not None else False
         progress_line.update(iteration, iteration * steps_per_iter, cfg.chunk_iters * steps_per_iter / dt, metrics,
                              note="incl. compile" if len(chunks) == 1 else "")
         if not alive.any():
             print("[ppo] every candidate stopped on NaN; saving and ending the run", file=sys.stderr, flush=True)
-            save(iteration)
+            out.save(iteration, state, stopped)
             break
         if stop or iteration // cfg.checkpoint_every > start // cfg.checkpoint_every or iteration >= cfg.num_iterations:
-            save(iteration)
+            out.save(iteration, state, stopped)
         if stop:
             break
 
-    if ckpt is not None:
-        ckpt.close()
+    if out.ckpt is not None:
+        out.ckpt.close()
     merged = {n: np.concatenate([c[n] for c in chunks]) for n in chunks[0]} if chunks else {}
-    return RunResult(state=state, metrics=merged, dataset=buffer.result() if buffer else None, stopped=stopped,
-                     iterations=iteration, env_steps=iteration * steps_per_iter, train_s=train_s,
+    return RunResult(state=state, metrics=merged, dataset=out.buffer.result() if out.buffer else None,
+                     stopped=stopped, iterations=iteration, env_steps=iteration * steps_per_iter, train_s=train_s,
                      first_chunk_s=first_chunk_s)
