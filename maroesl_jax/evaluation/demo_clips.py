@@ -262,52 +262,68 @@ def _tint_floor(model, rgb) -> None:
     model.geom_rgba[gid, :3] = rgb
 
 
-def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
-                     render: RenderConfig = RenderConfig(), camera: CameraConfig = CameraConfig(),
-                     backdrop: Backdrop = Backdrop(), body: BodyMotionConfig = BodyMotionConfig(),
-                     seed: int = 0, write_json: bool = True) -> dict:
-    """Render `spec` as a side-view clip at `path` and return its ground truth.
-
-    model: a mujoco.MjModel with the Go2 tree (defaults to go2_model.load_mj_model("full")).
-    The ground truth dict holds the GaitSpec, fps, n_frames, size, camera per frame, foot
-    contacts [T, 4], foot clocks and swing progress [T, 4], and pixel positions of the base,
-    hips, knees and feet [T, 2]. It is also written to `<path stem>.json` unless write_json
-    is False.
-    """
-    import mujoco
-    if model is None:
-        from maroesl_jax.env import go2_model
-        model = go2_model.load_mj_model(collision="full")
-    else:
-        model = _copy_model(model)
+def _clip_frames(render: RenderConfig) -> int:
+    """The number of frames of a clip, after checking its size and length."""
     width, height = render.size
     if width < 16 or height < 16:
         raise ValueError(f"clip size must be at least 16x16 pixels, got {render.size}")
     n = int(round(render.seconds * render.fps))
     if n < 2:
         raise ValueError(f"a clip needs at least 2 frames; got seconds={render.seconds}, fps={render.fps}")
-    t = np.arange(n) / render.fps
-    motion = reference_motion(spec, t, x0=-0.5 * spec.forward_speed * t[-1], body=body)
-    fovy = float(model.vis.global_.fovy)
-    cam_path = camera_path(camera, motion.base_pos[:, 0], t, width / height, fovy)
-    if backdrop.floor_rgb is not None:
-        _tint_floor(model, backdrop.floor_rgb)
+    return n
 
+
+def _open_writer(path: Path, render: RenderConfig):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    width, height = render.size
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*render.codec), render.fps, (width, height))
+    if not writer.isOpened():
+        raise RuntimeError(f"OpenCV cannot write {path} with codec {render.codec!r}; try a .avi path "
+                           f"with codec 'MJPG'")
+    return writer
+
+
+def _shoot(renderer, data, free_cam, render: RenderConfig, backdrop: Backdrop, wall, sky_rgb):
+    """One frame as float BGR (the model's sky replaced by the backdrop unless backdrop.sky is
+    "model") and the camera's pinhole model."""
+    import mujoco
+    width, height = render.size
+    renderer.disable_segmentation_rendering()
+    renderer.update_scene(data, camera=free_cam)
+    if not render.shadows:
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    rgb = renderer.render()
+    pin = _gl_pinhole(renderer.scene, width, height)
+    bgr = rgb[:, :, ::-1].astype(np.float32)
+    if backdrop.sky != "model":
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(data, camera=free_cam)
+        seg = renderer.render()
+        sky = seg[:, :, 0] < 0
+        if wall is not None:
+            back = _wall_view(wall, pin, width, height, backdrop.wall_distance).astype(np.float32)
+        else:
+            back = np.broadcast_to(sky_rgb, bgr.shape)
+        bgr = np.where(sky[:, :, None], back, bgr)
+    return bgr, pin
+
+
+def _render_frames(model, motion, cam_path: "CameraPath", render: RenderConfig, backdrop: Backdrop, seed: int,
+                   path: Path) -> tuple[dict, list]:
+    """Pose the model frame by frame (kinematically), render and write the clip at `path`; the
+    keypoints' pixel positions {name: [T, 2]} and the cameras per frame."""
+    import mujoco
+    width, height = render.size
+    n = len(cam_path.distance)
     rng = np.random.default_rng(seed)
     data = mujoco.MjData(model)
     free_cam = mujoco.MjvCamera()
     free_cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     sources = _keypoint_sources(model)
-    composite = backdrop.sky != "model"
     wall = _wall_texture(backdrop.texture_seed) if backdrop.sky == "texture" else None
     sky_rgb = None if isinstance(backdrop.sky, str) else np.array(backdrop.sky[::-1]) * 255.0
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*render.codec), render.fps, (width, height))
-    if not writer.isOpened():
-        raise RuntimeError(f"OpenCV cannot write {path} with codec {render.codec!r}; try a .avi path "
-                           f"with codec 'MJPG'")
+    writer = _open_writer(path, render)
     keypoints = {name: np.zeros((n, 2)) for name, _, _ in sources}
     cams = []
     renderer = _make_renderer(model, height, width)
@@ -321,24 +337,7 @@ def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
             free_cam.distance = cam_path.distance[i]
             free_cam.azimuth = cam_path.azimuth[i]
             free_cam.elevation = cam_path.elevation[i]
-            renderer.disable_segmentation_rendering()
-            renderer.update_scene(data, camera=free_cam)
-            if not render.shadows:
-                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-            rgb = renderer.render()
-            pin = _gl_pinhole(renderer.scene, width, height)
-            bgr = rgb[:, :, ::-1].astype(np.float32)
-            if composite:
-                renderer.enable_segmentation_rendering()
-                renderer.update_scene(data, camera=free_cam)
-                seg = renderer.render()
-                sky = seg[:, :, 0] < 0
-                if wall is not None:
-                    back = _wall_view(wall, pin, width, height, backdrop.wall_distance).astype(np.float32)
-                else:
-                    back = np.broadcast_to(sky_rgb, bgr.shape)
-                bgr = np.where(sky[:, :, None], back, bgr)
+            bgr, pin = _shoot(renderer, data, free_cam, render, backdrop, wall, sky_rgb)
             if render.noise_std > 0:
                 bgr = bgr + rng.normal(0.0, render.noise_std, bgr.shape)
             writer.write(np.clip(bgr, 0, 255).astype(np.uint8))
@@ -349,10 +348,15 @@ def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
     finally:
         renderer.close()
         writer.release()
+    return keypoints, cams
 
-    truth = dict(
+
+def _ground_truth(spec: GaitSpec, render: RenderConfig, camera: CameraConfig, cam_path: "CameraPath", motion,
+                  t: np.ndarray, keypoints: dict, cams: list, seed: int, path: Path) -> dict:
+    n = len(t)
+    return dict(
         gait=spec.name, gait_spec=spec.to_dict(), fps=render.fps, n_frames=n,
-        size=[width, height], seconds=n / render.fps, camera_mode=camera.mode,
+        size=list(render.size), seconds=n / render.fps, camera_mode=camera.mode,
         camera_distance=float(cam_path.distance.mean()), direction="left_to_right",
         body_length_m=BODY_LENGTH_M,
         speed_body_lengths_per_s=spec.forward_speed / BODY_LENGTH_M,
@@ -372,6 +376,36 @@ def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
         cameras=cams,
         feet=list(FEET),
     )
+
+
+def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
+                     render: RenderConfig = RenderConfig(), camera: CameraConfig = CameraConfig(),
+                     backdrop: Backdrop = Backdrop(), body: BodyMotionConfig = BodyMotionConfig(),
+                     seed: int = 0, write_json: bool = True) -> dict:
+    """Render `spec` as a side-view clip at `path` and return its ground truth.
+
+    model: a mujoco.MjModel with the Go2 tree (defaults to go2_model.load_mj_model("full")).
+    The ground truth dict holds the GaitSpec, fps, n_frames, size, camera per frame, foot
+    contacts [T, 4], foot clocks and swing progress [T, 4], and pixel positions of the base,
+    hips, knees and feet [T, 2]. It is also written to `<path stem>.json` unless write_json
+    is False.
+    """
+    if model is None:
+        from maroesl_jax.env import go2_model
+        model = go2_model.load_mj_model(collision="full")
+    else:
+        model = _copy_model(model)
+    width, height = render.size
+    n = _clip_frames(render)
+    t = np.arange(n) / render.fps
+    motion = reference_motion(spec, t, x0=-0.5 * spec.forward_speed * t[-1], body=body)
+    fovy = float(model.vis.global_.fovy)
+    cam_path = camera_path(camera, motion.base_pos[:, 0], t, width / height, fovy)
+    if backdrop.floor_rgb is not None:
+        _tint_floor(model, backdrop.floor_rgb)
+    path = Path(path)
+    keypoints, cams = _render_frames(model, motion, cam_path, render, backdrop, seed, path)
+    truth = _ground_truth(spec, render, camera, cam_path, motion, t, keypoints, cams, seed, path)
     if write_json:
         path.with_suffix(".json").write_text(json.dumps(truth))
     return truth
