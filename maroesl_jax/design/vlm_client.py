@@ -401,91 +401,13 @@ class VLMClient:
         headers = self._headers()
         self.log.save_request(seq, tag, url=cfg.endpoint, headers=headers, body=body, key=key,
                               meta={"occurrence": occurrence, "model": cfg.model})
-
-        cached = self.cache.get(key, occurrence)
+        cached = self._replayed(seq, tag, key, occurrence)
         if cached is not None:
-            usage = self._account(cached, replayed=True)
-            self.log.save_response(seq, tag, {"replayed": True, "status": 200, "body": cached,
-                                              "usage": usage.to_dict()})
-            return cached, seq, usage, True
-        if self.cache.mode == "replay":
-            msg = (f"cache_mode='replay' but request {seq} ({tag}, key {key[:12]}, occurrence {occurrence}) "
-                   f"is not in {cfg.replay_dir}; the inputs differ from the recorded run. Rerun with "
-                   "cache_mode='readwrite' to call the server and record the reply.")
-            self.log.save_response(seq, tag, {"replayed": False, "error": "VLMReplayMiss", "message": msg})
-            miss = VLMReplayMiss(msg)
-            miss.seq = seq
-            raise miss
-
+            return cached
         # A placeholder first, so even a run killed mid-request leaves a response record.
         self.log.save_response(seq, tag, {"replayed": False, "attempts": [], "done": False, "pending": True})
-        attempts: list[dict] = []
-        data = json.dumps(body).encode("utf-8")
-        http_requests = 0
-        error: VLMError | None = None
-        reply: dict | None = None
-        for attempt in range(cfg.max_retries + 1):
-            t0 = time.monotonic()
-            record: dict[str, Any] = {"attempt": attempt}
-            retry_after: float | None = None
-            http_requests += 1
-            try:
-                req = urllib.request.Request(cfg.endpoint, data=data, headers=headers, method="POST")
-                with self._opener.open(req, timeout=cfg.timeout_s) as resp:
-                    raw = resp.read()
-                    record.update(status=resp.status, body_text=raw.decode("utf-8", "replace"))
-                reply = _parse_completion(raw)
-                record.pop("body_text")  # parsed fine: the response record keeps the parsed body
-                error = None
-            except urllib.error.HTTPError as e:
-                raw = e.read() if e.fp is not None else b""
-                message = _server_message(raw)
-                record.update(status=e.code, body_text=raw.decode("utf-8", "replace"))
-                error, retryable = self._http_error(e.code, message)
-                if e.code == 429:
-                    retry_after = _retry_after(e.headers.get("Retry-After") if e.headers else None)
-                if not retryable:
-                    record.update(error=type(error).__name__, message=str(error), elapsed_s=time.monotonic() - t0)
-                    attempts.append(record)
-                    break
-            except (socket.timeout, TimeoutError) as e:
-                error = VLMTimeout(f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
-                                   f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s")
-                record.update(exception=repr(e))
-            except urllib.error.URLError as e:
-                if isinstance(e.reason, (socket.timeout, TimeoutError)):
-                    error = VLMTimeout(f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
-                                       f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s")
-                else:
-                    error = VLMConnectionError(f"could not reach {cfg.endpoint}: {e.reason}. Is the server running "
-                                               "and is base_url right (it usually ends in /v1)?")
-                record.update(exception=repr(e))
-            except (ConnectionError, OSError, http.client.HTTPException) as e:  # reset or cut off mid-reply
-                error = VLMConnectionError(f"connection to {cfg.endpoint} failed: {e!r}")
-                record.update(exception=repr(e))
-            except VLMBadResponse as e:
-                error = e
-                record.update(error="VLMBadResponse", message=str(e), elapsed_s=time.monotonic() - t0)
-                attempts.append(record)
-                break
-            record["elapsed_s"] = time.monotonic() - t0
-            if error is not None:
-                record.setdefault("error", type(error).__name__)
-                record.setdefault("message", str(error))
-            attempts.append(record)
-            # Saved after every attempt, so an interrupted run still shows what happened.
-            self.log.save_response(seq, tag, {"replayed": False, "attempts": attempts, "done": error is None})
-            if error is None:
-                break
-            if attempt < cfg.max_retries:
-                wait = min(cfg.backoff_max_s, cfg.backoff_s * (2 ** attempt))
-                if retry_after is not None:
-                    wait = min(cfg.backoff_max_s, max(wait, retry_after))
-                attempts[-1]["retry_in_s"] = wait
-                say(f"[vlm] attempt {attempt + 1} of {cfg.max_retries + 1} failed ({type(error).__name__}: "
-                    f"{str(error).split('; ')[0][:160]}); retrying in {wait:g} s")
-                self._sleep(wait)
-
+        reply, error, attempts, http_requests = self._post_with_retries(json.dumps(body).encode("utf-8"), headers,
+                                                                        seq, tag)
         if error is not None or reply is None:
             err = error or VLMBadResponse("no reply")
             self._add_usage(Usage(requests=http_requests))
@@ -499,6 +421,104 @@ class VLMClient:
         self.log.save_response(seq, tag, {"replayed": False, "attempts": attempts, "done": True,
                                           "status": 200, "body": reply, "usage": usage.to_dict()})
         return reply, seq, usage, False
+
+    def _replayed(self, seq: int, tag: str, key: str, occurrence: int) -> tuple[dict, int, Usage, bool] | None:
+        """The cached reply as _exchange returns it (recorded as replayed), None when the server
+        must be asked; raises VLMReplayMiss when it may not (cache_mode='replay')."""
+        cached = self.cache.get(key, occurrence)
+        if cached is not None:
+            usage = self._account(cached, replayed=True)
+            self.log.save_response(seq, tag, {"replayed": True, "status": 200, "body": cached,
+                                              "usage": usage.to_dict()})
+            return cached, seq, usage, True
+        if self.cache.mode == "replay":
+            msg = (f"cache_mode='replay' but request {seq} ({tag}, key {key[:12]}, occurrence {occurrence}) "
+                   f"is not in {self.config.replay_dir}; the inputs differ from the recorded run. Rerun with "
+                   "cache_mode='readwrite' to call the server and record the reply.")
+            self.log.save_response(seq, tag, {"replayed": False, "error": "VLMReplayMiss", "message": msg})
+            miss = VLMReplayMiss(msg)
+            miss.seq = seq
+            raise miss
+        return None
+
+    def _post_with_retries(self, data: bytes, headers: dict[str, str], seq: int,
+                           tag: str) -> tuple[dict | None, VLMError | None, list[dict], int]:
+        """POST until a reply parses, a non-retryable error, or max_retries retries (backing off,
+        at least Retry-After on HTTP 429); (reply, last error, attempt records, HTTP requests)."""
+        cfg = self.config
+        attempts: list[dict] = []
+        http_requests = 0
+        error: VLMError | None = None
+        reply: dict | None = None
+        for attempt in range(cfg.max_retries + 1):
+            http_requests += 1
+            reply, error, record, retry_after, final = self._attempt(attempt, data, headers)
+            attempts.append(record)
+            if final:
+                break
+            # Saved after every attempt, so an interrupted run still shows what happened.
+            self.log.save_response(seq, tag, {"replayed": False, "attempts": attempts, "done": error is None})
+            if error is None:
+                break
+            if attempt < cfg.max_retries:
+                wait = min(cfg.backoff_max_s, cfg.backoff_s * (2 ** attempt))
+                if retry_after is not None:
+                    wait = min(cfg.backoff_max_s, max(wait, retry_after))
+                attempts[-1]["retry_in_s"] = wait
+                say(f"[vlm] attempt {attempt + 1} of {cfg.max_retries + 1} failed ({type(error).__name__}: "
+                    f"{str(error).split('; ')[0][:160]}); retrying in {wait:g} s")
+                self._sleep(wait)
+        return reply, error, attempts, http_requests
+
+    def _attempt(self, attempt: int, data: bytes,
+                 headers: dict[str, str]) -> tuple[dict | None, VLMError | None, dict, float | None, bool]:
+        """One POST: (parsed reply, error, attempt record, Retry-After s, final: an error no retry can fix)."""
+        cfg = self.config
+        t0 = time.monotonic()
+        record: dict[str, Any] = {"attempt": attempt}
+        retry_after: float | None = None
+        reply: dict | None = None
+        try:
+            req = urllib.request.Request(cfg.endpoint, data=data, headers=headers, method="POST")
+            with self._opener.open(req, timeout=cfg.timeout_s) as resp:
+                raw = resp.read()
+                record.update(status=resp.status, body_text=raw.decode("utf-8", "replace"))
+            reply = _parse_completion(raw)
+            record.pop("body_text")  # parsed fine: the response record keeps the parsed body
+            error = None
+        except urllib.error.HTTPError as e:
+            raw = e.read() if e.fp is not None else b""
+            message = _server_message(raw)
+            record.update(status=e.code, body_text=raw.decode("utf-8", "replace"))
+            error, retryable = self._http_error(e.code, message)
+            if e.code == 429:
+                retry_after = _retry_after(e.headers.get("Retry-After") if e.headers else None)
+            if not retryable:
+                record.update(error=type(error).__name__, message=str(error), elapsed_s=time.monotonic() - t0)
+                return reply, error, record, retry_after, True
+        except (socket.timeout, TimeoutError) as e:
+            error = VLMTimeout(f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
+                               f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s")
+            record.update(exception=repr(e))
+        except urllib.error.URLError as e:
+            if isinstance(e.reason, (socket.timeout, TimeoutError)):
+                error = VLMTimeout(f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
+                                   f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s")
+            else:
+                error = VLMConnectionError(f"could not reach {cfg.endpoint}: {e.reason}. Is the server running "
+                                           "and is base_url right (it usually ends in /v1)?")
+            record.update(exception=repr(e))
+        except (ConnectionError, OSError, http.client.HTTPException) as e:  # reset or cut off mid-reply
+            error = VLMConnectionError(f"connection to {cfg.endpoint} failed: {e!r}")
+            record.update(exception=repr(e))
+        except VLMBadResponse as e:
+            record.update(error="VLMBadResponse", message=str(e), elapsed_s=time.monotonic() - t0)
+            return reply, e, record, retry_after, True
+        record["elapsed_s"] = time.monotonic() - t0
+        if error is not None:
+            record.setdefault("error", type(error).__name__)
+            record.setdefault("message", str(error))
+        return reply, error, record, retry_after, False
 
     def _http_error(self, status: int, message: str) -> tuple[VLMError, bool]:
         cfg = self.config
