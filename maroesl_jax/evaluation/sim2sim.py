@@ -225,91 +225,141 @@ class RolloutArrays:
     dt: float
 
 
+@dataclasses.dataclass
+class _Episode:
+    """The running episode of one CPU slot."""
+
+    dom: Domain
+    phase: float
+    history: list  # the last LAST_ACTION_LAG actions [oldest, ..., newest]
+    step: int = 0
+
+
+@dataclasses.dataclass
+class _CpuLoop:
+    """The CPU deployment loop's fixed parts (plant, spec, randomization) and its one MjData and rng."""
+
+    plant: cpu_models.Plant
+    data: Any  # mujoco.MjData
+    p: Any  # env params
+    r: Any  # Randomization (disabled unless cfg.randomize)
+    spec: dict  # control_spec
+    cmd: np.ndarray  # [3]
+    hz: float
+    n_sub: int
+    ids: _ContactIds
+    shapes: Any  # body_clearance shapes (feet-only plants judging body-floor contact), else None
+    nominal: _Nominal
+    noise: np.ndarray  # [OBS_SIZE] uniform observation-noise amplitudes
+    push_every: int  # control steps between pushes; 0: none
+    rng: np.random.Generator
+
+    @classmethod
+    def build(cls, env_params, gait_spec, cfg: Sim2SimConfig, command, plant: cpu_models.Plant | None) -> "_CpuLoop":
+        from maroesl_jax.env.go2 import OBS_SIZE
+
+        p = env_params
+        spec = control_spec(p, gait_spec, command)
+        plant = plant if plant is not None else cpu_plant(cfg)
+        m = plant.model
+        ratio = p.ctrl_dt / m.opt.timestep
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(f"ctrl_dt {p.ctrl_dt} is not a multiple of the CPU timestep {m.opt.timestep}")
+        data = mujoco.MjData(m)
+        ids = _contact_ids(plant)
+        # Feet-only CPU runs judge body-floor contact as the feet-only training env does (from poses).
+        shapes = (body_clearance.body_shapes(load_mj_model("full"), target=m)
+                  if not plant.full_collision and getattr(p, "body_floor_fall", False) else None)
+        nominal = _Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
+        r = p.randomization if cfg.randomize else dataclasses.replace(p.randomization, enabled=False)
+        noise = _noise_scales(p) if cfg.obs_noise else np.zeros(OBS_SIZE)
+        push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1) if (r.enabled and cfg.pushes
+                                                                            and r.push_interval_s > 0) else 0
+        return cls(plant=plant, data=data, p=p, r=r, spec=spec, cmd=np.asarray(spec["command"]["default"], np.float64),
+                   hz=float(spec["gait_clock"]["hz"]), n_sub=int(round(ratio)), ids=ids, shapes=shapes,
+                   nominal=nominal, noise=noise, push_every=push_every, rng=np.random.default_rng(cfg.seed))
+
+    def fresh(self) -> _Episode:
+        """A new episode: a domain draw, the home pose (with noise under randomization), a clock phase."""
+        from maroesl_jax.env.go2 import LAST_ACTION_LAG
+
+        plant, m, d, r, rng = self.plant, self.plant.model, self.data, self.r, self.rng
+        dom = sample_domain(rng, r)
+        apply_domain(m, self.nominal, dom, self.ids.feet)
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = plant.home_qpos
+        if r.enabled:
+            d.qpos[plant.qadr] = np.clip(d.qpos[plant.qadr] + rng.uniform(-1, 1, 12) * r.init_joint_noise,
+                                         plant.joint_range[:, 0], plant.joint_range[:, 1])
+            d.qvel[plant.root_v:plant.root_v + 6] = rng.uniform(-1, 1, 6) * r.init_base_vel_noise
+        mujoco.mj_forward(m, d)
+        phase = float(rng.random()) if r.enabled else 0.0
+        history = [np.zeros(c.ACTION_SIZE) for _ in range(LAST_ACTION_LAG)]
+        return _Episode(dom, phase, history, 0)
+
+    def control_step(self, policy_fn: Callable[[np.ndarray], np.ndarray], ep: _Episode) -> None:
+        """Observe, act (with the episode's latency), push when due, run the PD physics, advance the clock."""
+        plant, d, p, r = self.plant, self.data, self.p, self.r
+        rv = plant.root_v
+        obs = observation(self.spec, plant.our_qpos(d.qpos), plant.our_qvel(d.qvel), ep.history[0], self.cmd,
+                          ep.phase)
+        if self.noise.any():
+            obs = obs + self.noise * self.rng.uniform(-1.0, 1.0, obs.shape)
+        action = np.clip(np.asarray(policy_fn(obs), np.float64), -p.action_clip, p.action_clip)
+        applied = ep.history[-1] if ep.dom.latency else action
+        target = np.clip(np.asarray(self.spec["default_joint_pos"]) + p.action_scale * applied,
+                         plant.joint_range[:, 0], plant.joint_range[:, 1])
+        if self.push_every and ep.step > 0 and ep.step % self.push_every == 0:
+            d.qvel[rv:rv + 2] += self.rng.uniform(-r.push_velocity, r.push_velocity, 2)
+        pd_physics(plant.model, d, target, p, ep.dom, self.n_sub, plant)
+        ep.phase = (ep.phase + self.hz * p.ctrl_dt) % 1.0
+        ep.history = ep.history[1:] + [action]
+        ep.step += 1
+
+    def record(self, out: RolloutArrays, t: int, slot: int) -> bool:
+        """Write the state after step t into `out`; whether the robot has fallen."""
+        plant, m, d, p = self.plant, self.plant.model, self.data, self.p
+        rq, rv = plant.root_q, plant.root_v
+        force, illegal = foot_forces(m, d, self.ids)
+        quat = d.qpos[rq + 3:rq + 7]
+        grav = pn.projected_gravity(quat)
+        out.qpos[t, slot] = plant.our_qpos(d.qpos)
+        out.base_lin_vel[t, slot] = _rotate_inverse(quat, d.qvel[rv:rv + 3])
+        out.contacts[t, slot] = force > p.contact_force_threshold
+        out.foot_height[t, slot] = cpu_models.foot_bottom(plant, d)
+        finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+        fallen = (-grav[2] < math.cos(p.max_tilt)) or (d.qpos[rq + 2] < p.min_base_height) or not finite
+        if plant.full_collision:
+            fallen = fallen or illegal
+        elif self.shapes is not None:
+            fallen = fallen or bool(body_clearance.body_on_floor(self.shapes, d.xpos, d.xmat.reshape(-1, 3, 3)))
+        return fallen
+
+
 def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, gait_spec=None,
                     cfg: Sim2SimConfig = Sim2SimConfig(), command=None,
                     plant: cpu_models.Plant | None = None) -> RolloutArrays:
     """n_episodes slots of episode_s seconds in CPU MuJoCo (cpu_plant(cfg) unless a plant is
     given); a fall auto-resets the slot. qpos comes back in our layout, whatever the model's."""
-    from maroesl_jax.env.go2 import LAST_ACTION_LAG, OBS_SIZE
-
+    loop = _CpuLoop.build(env_params, gait_spec, cfg, command, plant)
     p = env_params
-    spec = control_spec(p, gait_spec, command)
-    cmd = np.asarray(spec["command"]["default"], np.float64)
-    hz = float(spec["gait_clock"]["hz"])
-    plant = plant if plant is not None else cpu_plant(cfg)
-    m = plant.model
-    ratio = p.ctrl_dt / m.opt.timestep
-    if abs(ratio - round(ratio)) > 1e-6:
-        raise ValueError(f"ctrl_dt {p.ctrl_dt} is not a multiple of the CPU timestep {m.opt.timestep}")
-    n_sub = int(round(ratio))
-    d = mujoco.MjData(m)
-    ids = _contact_ids(plant)
-    # Feet-only CPU runs judge body-floor contact as the feet-only training env does (from poses).
-    shapes = (body_clearance.body_shapes(load_mj_model("full"), target=m)
-              if not plant.full_collision and getattr(p, "body_floor_fall", False) else None)
-    nominal = _Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
-    r = p.randomization if cfg.randomize else dataclasses.replace(p.randomization, enabled=False)
-    noise = _noise_scales(p) if cfg.obs_noise else np.zeros(OBS_SIZE)
-    rng = np.random.default_rng(cfg.seed)
     T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
     n = cfg.n_episodes
     out = RolloutArrays(qpos=np.zeros((T, n, 7 + c.NUM_JOINTS)), base_lin_vel=np.zeros((T, n, 3)),
                         contacts=np.zeros((T, n, 4), bool), foot_height=np.zeros((T, n, 4)),
-                        command=np.broadcast_to(cmd, (T, n, 3)).copy(), terminated=np.zeros((T, n), bool),
+                        command=np.broadcast_to(loop.cmd, (T, n, 3)).copy(), terminated=np.zeros((T, n), bool),
                         dt=float(p.ctrl_dt))
-    jnt_lo, jnt_hi = plant.joint_range[:, 0], plant.joint_range[:, 1]
-    rq, rv = plant.root_q, plant.root_v
-    push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1) if (r.enabled and cfg.pushes
-                                                                        and r.push_interval_s > 0) else 0
-    clip = p.action_clip
-
-    def fresh():
-        dom = sample_domain(rng, r)
-        apply_domain(m, nominal, dom, ids.feet)
-        mujoco.mj_resetData(m, d)
-        d.qpos[:] = plant.home_qpos
-        if r.enabled:
-            d.qpos[plant.qadr] = np.clip(d.qpos[plant.qadr] + rng.uniform(-1, 1, 12) * r.init_joint_noise,
-                                         jnt_lo, jnt_hi)
-            d.qvel[rv:rv + 6] = rng.uniform(-1, 1, 6) * r.init_base_vel_noise
-        mujoco.mj_forward(m, d)
-        phase = float(rng.random()) if r.enabled else 0.0
-        history = [np.zeros(c.ACTION_SIZE) for _ in range(LAST_ACTION_LAG)]  # [oldest, ..., newest]
-        return dom, phase, history, 0
-
     for slot in range(n):
-        dom, phase, history, ep_step = fresh()
+        ep = loop.fresh()
         for t in range(T):
-            obs = observation(spec, plant.our_qpos(d.qpos), plant.our_qvel(d.qvel), history[0], cmd, phase)
-            if noise.any():
-                obs = obs + noise * rng.uniform(-1.0, 1.0, obs.shape)
-            action = np.clip(np.asarray(policy_fn(obs), np.float64), -clip, clip)
-            applied = history[-1] if dom.latency else action
-            target = np.clip(np.asarray(spec["default_joint_pos"]) + p.action_scale * applied, jnt_lo, jnt_hi)
-            if push_every and ep_step > 0 and ep_step % push_every == 0:
-                d.qvel[rv:rv + 2] += rng.uniform(-r.push_velocity, r.push_velocity, 2)
-            pd_physics(m, d, target, p, dom, n_sub, plant)
-            phase = (phase + hz * p.ctrl_dt) % 1.0
-            history = history[1:] + [action]
-            ep_step += 1
-            force, illegal = foot_forces(m, d, ids)
-            quat = d.qpos[rq + 3:rq + 7]
-            grav = pn.projected_gravity(quat)
-            out.qpos[t, slot] = plant.our_qpos(d.qpos)
-            out.base_lin_vel[t, slot] = _rotate_inverse(quat, d.qvel[rv:rv + 3])
-            out.contacts[t, slot] = force > p.contact_force_threshold
-            out.foot_height[t, slot] = cpu_models.foot_bottom(plant, d)
-            finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
-            fallen = (-grav[2] < math.cos(p.max_tilt)) or (d.qpos[rq + 2] < p.min_base_height) or not finite
-            if plant.full_collision:
-                fallen = fallen or illegal
-            elif shapes is not None:
-                fallen = fallen or bool(body_clearance.body_on_floor(shapes, d.xpos, d.xmat.reshape(-1, 3, 3)))
+            loop.control_step(policy_fn, ep)
+            fallen = loop.record(out, t, slot)
             if fallen:
                 out.terminated[t, slot] = True
-            if fallen or ep_step >= p.episode_length:
-                dom, phase, history, ep_step = fresh()
-    apply_domain(m, nominal, Domain(friction=float(nominal.friction[ids.feet[0], 0])), ids.feet)
+            if fallen or ep.step >= p.episode_length:
+                ep = loop.fresh()
+    nominal, feet = loop.nominal, loop.ids.feet
+    apply_domain(loop.plant.model, nominal, Domain(friction=float(nominal.friction[feet[0], 0])), feet)
     return out
 
 
