@@ -103,40 +103,23 @@ def _leg_xml(leg: str, collision: str) -> str:
       </body>"""
 
 
-def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | None = None,
-            ls_iterations: int | None = None, cone: str | None = None) -> str:
-    """The Go2 scene (robot + floor + lights + cameras) as an MJCF string.
-
-    Solver defaults follow the variant: MJX training ("feet") uses Newton with 1 iteration,
-    pyramidal cone and no Euler damping (as menagerie go2_mjx / Playground); "full" uses a
-    stricter CPU setting (100 iterations, elliptic cone, impratio 100, as go2.xml).
-    """
-    if collision not in COLLISIONS:
-        raise ValueError(f"collision must be one of {COLLISIONS}, got {collision!r}")
-    feet = collision == "feet"
+def _option_xml(feet: bool, timestep: float, iterations: int | None, ls_iterations: int | None,
+                cone: str | None) -> str:
+    """The solver: MJX training ("feet") Newton with 1 iteration, pyramidal cone, no Euler damping;
+    "full" 100 iterations, elliptic cone, impratio 100."""
     iterations = iterations if iterations is not None else (1 if feet else 100)
     ls_iterations = ls_iterations if ls_iterations is not None else (5 if feet else 50)
     cone = cone or ("pyramidal" if feet else "elliptic")
     flag = '<flag eulerdamp="disable"/>' if feet else ""
-    frictionloss = 0.0 if feet else c.JOINT_FRICTIONLOSS
     impratio = 1 if feet else 100
-    base_col = "" if feet else """
-      <geom name="base_col" class="col" type="box" size="{}"/>
-      <geom name="head_col" class="col" type="capsule" size="0.05 0.045" pos="0.285 0 0.01"/>
-      <geom name="chin_col" class="col" type="sphere" size="0.047" pos="0.293 0 -0.06"/>""".format(
-        _v(c.BASE_HALF_EXTENTS))
-    legs = "".join(_leg_xml(leg, collision) for leg in c.LEGS)
-    motors = "\n".join(
-        f'    <motor name="{leg}_{j}" joint="{leg}_{j}_joint" ctrlrange="{-lim} {lim}"/>'
-        for leg in c.LEGS for j, lim in zip(c.JOINTS_PER_LEG, c.TORQUE_LIMITS_PER_LEG))
-    home_q = _v(c.DEFAULT_POSE_PER_LEG * 4)
-    return f"""<mujoco model="go2_{collision}">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{timestep}" iterations="{iterations}" ls_iterations="{ls_iterations}" cone="{cone}"
+    return f"""  <option timestep="{timestep}" iterations="{iterations}" ls_iterations="{ls_iterations}" cone="{cone}"
           impratio="{impratio}">
     {flag}
   </option>
-  <visual>
+"""
+
+
+_VISUAL_AND_ASSETS = """  <visual>
     <global offwidth="1280" offheight="960"/>
     <headlight diffuse="0.6 0.6 0.6" ambient="0.35 0.35 0.35"/>
   </visual>
@@ -147,7 +130,12 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
     <texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.82 0.90" rgb2="0.95 0.95 0.97"
              width="256" height="256"/>
   </asset>
-  <default>
+"""
+
+
+def _defaults_xml(frictionloss: float) -> str:
+    """Default classes: leg joints, visual geoms, collision geoms and feet."""
+    return f"""  <default>
     <default class="leg">
       <joint damping="{c.JOINT_DAMPING}" armature="{c.JOINT_ARMATURE}" frictionloss="{frictionloss}"/>
     </default>
@@ -163,7 +151,18 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
             solimp="0.015 1 0.022" margin="0.001" density="0"/>
     </default>
   </default>
-  <worldbody>
+"""
+
+
+def _worldbody_xml(collision: str) -> str:
+    """Floor, light, cameras and the robot: the trunk (with its collision geoms on "full") and the legs."""
+    base_col = "" if collision == "feet" else """
+      <geom name="base_col" class="col" type="box" size="{}"/>
+      <geom name="head_col" class="col" type="capsule" size="0.05 0.045" pos="0.285 0 0.01"/>
+      <geom name="chin_col" class="col" type="sphere" size="0.047" pos="0.293 0 -0.06"/>""".format(
+        _v(c.BASE_HALF_EXTENTS))
+    legs = "".join(_leg_xml(leg, collision) for leg in c.LEGS)
+    return f"""  <worldbody>
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true" diffuse="0.5 0.5 0.5"/>
     <geom name="floor" type="plane" size="0 0 0.05" material="grid" contype="1" conaffinity="0" condim="3"
           friction="1 0.005 0.0001"/>
@@ -179,14 +178,39 @@ def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | 
       <geom class="vis" type="sphere" size="0.03" pos="0.335 0 0.03" rgba="0.95 0.95 0.95 1"/>{base_col}{legs}
     </body>
   </worldbody>
-  <actuator>
+"""
+
+
+def _actuators_xml() -> str:
+    """One torque motor per joint (ctrlrange = the torque limit) and the home keyframe."""
+    motors = "\n".join(
+        f'    <motor name="{leg}_{j}" joint="{leg}_{j}_joint" ctrlrange="{-lim} {lim}"/>'
+        for leg in c.LEGS for j, lim in zip(c.JOINTS_PER_LEG, c.TORQUE_LIMITS_PER_LEG))
+    home_q = _v(c.DEFAULT_POSE_PER_LEG * 4)
+    return f"""  <actuator>
 {motors}
   </actuator>
   <keyframe>
     <key name="home" qpos="0 0 {c.INIT_BASE_HEIGHT} 1 0 0 0 {home_q}" ctrl="{_v([0.0] * 12)}"/>
   </keyframe>
-</mujoco>
 """
+
+
+def go2_xml(collision: str = "feet", timestep: float = 0.004, iterations: int | None = None,
+            ls_iterations: int | None = None, cone: str | None = None) -> str:
+    """The Go2 scene (robot + floor + lights + cameras) as an MJCF string.
+
+    Solver defaults follow the variant: MJX training ("feet") uses Newton with 1 iteration,
+    pyramidal cone and no Euler damping (as menagerie go2_mjx / Playground); "full" uses a
+    stricter CPU setting (100 iterations, elliptic cone, impratio 100, as go2.xml).
+    """
+    if collision not in COLLISIONS:
+        raise ValueError(f"collision must be one of {COLLISIONS}, got {collision!r}")
+    feet = collision == "feet"
+    frictionloss = 0.0 if feet else c.JOINT_FRICTIONLOSS
+    return (f'<mujoco model="go2_{collision}">\n  <compiler angle="radian" autolimits="true"/>\n'
+            + _option_xml(feet, timestep, iterations, ls_iterations, cone) + _VISUAL_AND_ASSETS
+            + _defaults_xml(frictionloss) + _worldbody_xml(collision) + _actuators_xml() + "</mujoco>\n")
 
 
 @functools.lru_cache(maxsize=8)
