@@ -35,7 +35,8 @@ with contextlib.redirect_stdout(_mjx_notes):
 for _line in _mjx_notes.getvalue().splitlines():
     if not _line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
         print(_line, file=sys.stderr)
-from mujoco.mjx._src import support as mjx_support
+# mjx 3.16 has no public reader of contact forces (its public API exports jac, not support.contact_force*).
+from mujoco.mjx._src.support import contact_force_dim
 
 from maroesl_jax.env import constants as c
 from maroesl_jax.env.body_clearance import BodyShapes, body_on_floor, body_shapes
@@ -221,7 +222,7 @@ def _foot_kinematics(env: Go2Env, data: mjx.Data):
     pos = data.site_xpos[np.array(env.foot_site_ids)]  # [4, 3]
 
     def point_vel(site_pos, body_id):
-        jacp, _ = mjx_support.jac(env.model, data, site_pos, body_id)
+        jacp, _ = mjx.jac(env.model, data, site_pos, body_id)
         return jacp.T @ data.qvel
 
     vel = jnp.stack([point_vel(pos[i], env.foot_body_ids[i]) for i in range(4)])
@@ -233,7 +234,7 @@ def _foot_forces(env: Go2Env, data: mjx.Data):
     ncon = env.contact_foot_mask.shape[0]
     normal = jnp.zeros(ncon)
     for dim in env.contact_dims:
-        force, idx = mjx_support.contact_force_dim(env.model, data, dim)
+        force, idx = contact_force_dim(env.model, data, dim)
         normal = normal.at[idx].set(force[:, 0])
     normal = jnp.maximum(normal, 0.0)
     foot_force = normal @ env.contact_foot_mask.array
