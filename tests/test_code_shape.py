@@ -8,8 +8,6 @@ from pathlib import Path
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / "maroesl_jax"
 MAX_FUNCTION_LINES = 80
-# Subpackages not held to the length rule yet (being split elsewhere); empty it when they are.
-LENGTH_EXEMPT = ("video", "pipeline")
 # file: private mjx names it may import, each with a comment there saying why.
 PRIVATE_MJX_ALLOWED = {"env/go2.py": {"mujoco.mjx._src.support.contact_force_dim"}}
 
@@ -20,11 +18,9 @@ def _sources():
 
 
 def function_lengths() -> list[tuple[int, str]]:
-    """(lines, "file:line name") of every function and method outside LENGTH_EXEMPT."""
+    """(lines, "file:line name") of every function and method."""
     out = []
     for rel, tree in _sources():
-        if rel.parts[0] in LENGTH_EXEMPT:
-            continue
         for node in ast.walk(tree):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 out.append((node.end_lineno - node.lineno + 1, f"{rel}:{node.lineno} {node.name}"))
