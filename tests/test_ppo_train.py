@@ -168,6 +168,22 @@ def test_killed_run_resumes_from_checkpoint(trainer, tmp_path):
         assert json.load(f)["ppo"]["num_envs"] == 16
 
 
+def test_a_run_stopped_by_on_chunk_stays_stopped_when_stop_is_final(trainer, tmp_path):
+    key = jax.random.PRNGKey(2)
+    run_dir = str(tmp_path / "early")
+    stop_at_10 = lambda it, metrics, state: it == 10  # noqa: E731 - "the bar is met after the first chunk"
+    first = ppo.run(trainer, key, run_dir=run_dir, progress=False, on_chunk=stop_at_10, stop_is_final=True)
+    assert first.iterations == 10 and first.ended_early
+    assert ppo.Checkpointer(os.path.join(run_dir, "checkpoints")).latest_step() == 10
+    again = ppo.run(trainer, key, run_dir=run_dir, progress=False, stop_is_final=True)
+    assert again.iterations == 10 and again.ended_early and again.metrics == {}  # nothing trained
+    for x, y in zip(jax.tree.leaves(first.state.params), jax.tree.leaves(again.state.params)):
+        np.testing.assert_array_equal(x, y)
+    # Without stop_is_final (a wall-clock budget), the same run dir goes on to its budget.
+    rest = ppo.run(trainer, key, run_dir=run_dir, progress=False)
+    assert rest.iterations == 30 and not rest.ended_early and rest.metrics["loss"].shape[0] == 20
+
+
 def test_warm_start_reproduces_saved_policy(trainer, trained, env, tmp_path):
     saved = trainer.policy(trained.state, 0)
     path = ppo.save_policy(str(tmp_path / "pol"), saved, metadata={"from": "test"})

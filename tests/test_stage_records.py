@@ -20,7 +20,7 @@ CLOCK = StageClock(wall_s=12.5, compile=dict(compile_s=3.0, n_compiles=2, attemp
 TRAINED = dict(iterations=4, env_steps=512, train_s_this_call=18.6, first_chunk_s=18.5,
                candidates=(CandidateTraining("p1r0-c00", None, dict(iteration=4.0, step_reward=0.1)),
                            CandidateTraining("p1r0-c01", dict(candidate=1, iteration=3, reason="nan"), {})),
-               stopped=(dict(candidate=1, iteration=3, reason="nan"),))
+               stopped=(dict(candidate=1, iteration=3, reason="nan"),), met_bar=False)
 JUDGED = dict(best_id="a", best_score=71.5, scores=dict(a=71.5, b=60.0), fell_everywhere=False,
               evals=dict(a=dict(falls=0, episodes=2, forward_speed=0.3, gait_match=0.8, gait_class_fraction=1.0,
                                 wall_s=5.7)))
@@ -58,7 +58,7 @@ def test_a_stage_record_reads_back_as_itself(record, clock):
 def test_records_keep_the_keys_and_order_of_the_stage_markers():
     d = RECORDS[5].to_dict()
     assert list(d) == ["iterations", "env_steps", "train_s_this_call", "first_chunk_s", "candidates", "stopped",
-                       "candidate", "from_phase", "handoff_std", "iql_std", "start_std"]
+                       "met_bar", "candidate", "from_phase", "handoff_std", "iql_std", "start_std"]
     assert "handoff_std" not in RECORDS[6].to_dict() and RECORDS[6].handoff() == {}
     assert RECORDS[5].handoff() == dict(handoff_std="phase1", iql_std=[1.0, 0.9], start_std=[0.8, 0.9])
     assert list(RECORDS[7].to_dict())[:6] == ["best_id", "best_score", "scores", "fell_everywhere", "evals",

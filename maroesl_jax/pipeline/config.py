@@ -14,6 +14,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.evaluate import EvalConfig
 from maroesl_jax.ppo.config import DatasetConfig, PPOConfig
@@ -60,6 +62,54 @@ class DesignConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class StopAtBar:
+    """When a PPO population may stop before its iteration budget (phases 1 and 3, and every
+    round of the SDS-style baseline alike, so that Table II stays a fair comparison)."""
+
+    enabled: bool = True
+    every: int = 100
+    """Iterations between checks (rounded up to whole chunks)."""
+    after: float = 0.4
+    """Share of the iteration budget trained before the first check."""
+    max_fall_rate: float = 0.0
+    """Falls per episode allowed (the final evaluation's bar is none)."""
+    min_gait_match: float = 0.93
+    """Mean gait match to the clip's GaitSpec over the rollout envs."""
+    min_gait_class: float = 0.9
+    """Share of rollout envs whose measured gait class is the clip's."""
+    max_speed_error: float = 0.2
+    """|forward speed - command| / command."""
+
+    def __post_init__(self):
+        if self.every < 1 or not 0.0 <= self.after <= 1.0:
+            raise ValueError(f"stop_at_bar needs every >= 1 and 0 <= after <= 1, got every={self.every}, "
+                             f"after={self.after}")
+
+    def first_check(self, num_iterations: int, chunk_iters: int) -> int:
+        return max(chunk_iters, int(np.ceil(self.after * num_iterations / chunk_iters)) * chunk_iters)
+
+    def is_check(self, iteration: int, num_iterations: int, chunk_iters: int) -> bool:
+        """Whether to check after `iteration` (not at the end: the judge sees that anyway)."""
+        first = self.first_check(num_iterations, chunk_iters)
+        every = int(np.ceil(self.every / chunk_iters)) * chunk_iters
+        return first <= iteration < num_iterations and (iteration - first) % every == 0
+
+    def unmet(self, measured: dict) -> list[str]:
+        """What of the bar a rollout's measurements miss ([] when it meets it)."""
+        out = []
+        if measured["fall_rate"] > self.max_fall_rate:
+            out.append(f"falls {measured['falls']}")
+        if measured["gait_match"] < self.min_gait_match:
+            out.append(f"gait match {measured['gait_match']:.2f}")
+        if measured["gait_class_fraction"] < self.min_gait_class:
+            out.append(f"gait class {measured['gait_class_fraction']:.2f}")
+        if measured["speed_error"] > self.max_speed_error:
+            out.append(f"speed error {measured['speed_error']:.2f}")
+        return out
+
+
+
+@dataclasses.dataclass(frozen=True)
 class LearnConfig:
     """Everything `learn` needs besides the video."""
 
@@ -82,6 +132,8 @@ class LearnConfig:
     itself and this is not used."""
     eval: EvalConfig = EvalConfig()
     """Rollouts shown to the judge (phases 1 and 2)."""
+    stop_at_bar: StopAtBar = StopAtBar()
+    """Stop a PPO population (phase 1, phase 3, SDS rounds) once every candidate meets the bar."""
     final_episodes: int = 10
     """Final evaluation: episodes of final_episode_s each (the issue's 10 x 20 s)."""
     final_episode_s: float = 20.0

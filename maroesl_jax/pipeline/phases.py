@@ -20,6 +20,7 @@ from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
 from maroesl_jax.pipeline.judging import Judgement, check_falls, judge_candidates, phase1_best
 from maroesl_jax.pipeline.phase2 import IQLRound
+from maroesl_jax.pipeline.stop_at_bar import bar_check
 from maroesl_jax.pipeline.run import (PipelineError, Run, StageRecord, candidate, candidate_dir, candidate_gait_spec,
                                       fields_of, load_candidates, load_trained_policy, optional, plain, policy_dir,
                                       policy_meta, say)
@@ -54,6 +55,7 @@ class Training(StageRecord):
     first_chunk_s: float | None  # its first chunk, compile included
     candidates: tuple[CandidateTraining, ...]
     stopped: tuple[dict, ...]  # the candidates that stopped early
+    met_bar: bool | None  # every candidate met run.cfg.stop_at_bar before the budget (bar_checks.json); None: older run
 
     DECODE = dict(candidates=lambda v: tuple(CandidateTraining.from_dict(c) for c in v), stopped=tuple)
 
@@ -91,9 +93,12 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
 
         cfg_ppo = dataclasses.replace(cfg_ppo, devices=usable_devices(len(cands), cfg_ppo.devices))
     trainer = make_train(cfg_ppo, run.env, fns)
+    bar = run.cfg.stop_at_bar
     res = ppo_run(trainer, key, run_dir=str(run.rd.path(rel_dir, "ppo")), tasks=_tasks(cands, run),
                   warm_start=warm_start, metadata=dict(candidates=[c.id for c in cands], phase=phase),
-                  on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it))
+                  on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
+                  on_chunk=bar_check(run, trainer, cands, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
+                  if bar.enabled else None, stop_is_final=True)
     if phase == "phase1" and res.dataset is not None and run.cfg.design.phase2_rounds > 0:
         run.datasets[rel_dir] = res.dataset
     stopped = {s.candidate: dataclasses.asdict(s) for s in res.stopped}
@@ -110,7 +115,8 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
         per_cand.append(CandidateTraining(id=c.id, stopped=stopped.get(k), final=last))
     check_training(phase, list(stopped.values()), len(cands), run.rd.root / rel_dir / "ppo" / "checkpoints")
     return Training(iterations=res.iterations, env_steps=res.env_steps, train_s_this_call=res.train_s,
-                    first_chunk_s=res.first_chunk_s, candidates=tuple(per_cand), stopped=tuple(stopped.values()))
+                    first_chunk_s=res.first_chunk_s, candidates=tuple(per_cand), stopped=tuple(stopped.values()),
+                    met_bar=res.ended_early)
 
 
 def ppo_round(run: Run, phase: str, r: int, k: int, cfg_ppo, tag: str) -> Judgement:

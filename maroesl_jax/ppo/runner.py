@@ -47,6 +47,7 @@ class RunResult:
     env_steps: int  # env steps of all candidates in total
     train_s: float  # wall time of this call's chunks (compile included)
     first_chunk_s: float | None  # wall time of the first chunk (holds the compile)
+    ended_early: bool = False  # on_chunk stopped the run before its iteration budget
 
 
 def _config_dict(trainer: Trainer) -> dict:
@@ -136,20 +137,22 @@ class _Outputs:
         return cls(ckpt=ckpt, log=log, buffer=buffer, meta=meta, steps_per_iter=trainer.env_steps_per_iteration(),
                    on_save=on_save)
 
-    def save(self, it: int, state: TrainState, stopped: list[Stopped]) -> None:
+    def save(self, it: int, state: TrainState, stopped: list[Stopped], ended_early: bool = False) -> None:
         if self.buffer is not None:
             self.buffer.flush(it)
         if self.ckpt is not None:
             self.ckpt.save(it, state, dict(iteration=it, env_steps=it * self.steps_per_iter,
-                                           stopped=[dataclasses.asdict(s) for s in stopped], metadata=self.meta))
+                                           stopped=[dataclasses.asdict(s) for s in stopped], metadata=self.meta,
+                                           ended_early=ended_early))
             if self.on_save is not None:
                 self.on_save(it)
 
 
 def _restore_or_init(trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any, warm_start: Any, resume: bool,
-                     progress: bool) -> tuple[TrainState, list[Stopped]]:
-    """The newest checkpoint's state (and its stopped candidates) when resuming, else a fresh one;
-    starting over drops what an earlier attempt left in the run dir."""
+                     progress: bool) -> tuple[TrainState, list[Stopped], bool]:
+    """The newest checkpoint's state, its stopped candidates and whether on_chunk ended the run
+    there, when resuming; else a fresh state. Starting over drops what an earlier attempt left
+    in the run dir."""
     ckpt, log, buffer = out.ckpt, out.log, out.buffer
     if ckpt is not None and resume and ckpt.latest_step() is not None:
         step = ckpt.latest_step()
@@ -162,7 +165,7 @@ def _restore_or_init(trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any
         if buffer is not None:
             buffer.resume(step)
         print(f"[ppo] resumed from {ckpt.directory}/{step}", file=sys.stderr, flush=True)
-        return state, [Stopped(**s) for s in saved_meta.get("stopped", [])]
+        return state, [Stopped(**s) for s in saved_meta.get("stopped", [])], bool(saved_meta.get("ended_early"))
     # Starting over: drop what an earlier attempt wrote (one killed before its first
     # checkpoint, or any with resume=False), or its lines and parts would join this run's.
     if log is not None:
@@ -174,7 +177,7 @@ def _restore_or_init(trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any
     waiting = (progress_lines.waiting(f"[ppo] compiling and running the env reset ({trainer.num_candidates} "
                                       f"candidates x {cfg.num_envs} envs)") if progress else contextlib.nullcontext())
     with waiting:
-        return trainer.init(key, tasks, warm_start), []
+        return trainer.init(key, tasks, warm_start), [], False
 
 
 def _timed_chunk(trainer: Trainer, state: TrainState, announce: bool) -> tuple[TrainState, dict, Any, float]:
@@ -206,26 +209,29 @@ def _note_stopped(metrics: dict, alive: np.ndarray, start: int, stopped: list[St
 def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any = None, warm_start: Any = None,
         resume: bool = True, progress: bool = True, metadata: dict | None = None,
         on_chunk: Callable[[int, dict, TrainState], None] | None = None,
-        on_save: Callable[[int], None] | None = None) -> RunResult:
+        on_save: Callable[[int], None] | None = None, stop_is_final: bool = False) -> RunResult:
     """Train for trainer.cfg.num_iterations (resuming from run_dir's newest checkpoint if any).
 
     metadata: JSON-able facts stored with checkpoints and dataset files (env params, gait spec,
     reward sources). on_chunk(iteration, metrics, state) is called after every chunk; when it
-    returns True the run stops there (after a checkpoint), e.g. for a wall-clock budget.
-    on_save(iteration) is called after each checkpoint (with run_dir) is written.
+    returns True the run stops there (after a checkpoint), e.g. for a wall-clock budget. With
+    stop_is_final, a run that on_chunk stopped stays stopped when it is resumed (a bar met is met;
+    a wall-clock budget would rather go on). on_save(iteration) is called after each checkpoint
+    (with run_dir) is written.
     """
     cfg = trainer.cfg
     out = _Outputs.open(trainer, run_dir, metadata, on_save)
     steps_per_iter = out.steps_per_iter
-    state, stopped = _restore_or_init(trainer, out, key, tasks, warm_start, resume, progress)
+    state, stopped, ended_early = _restore_or_init(trainer, out, key, tasks, warm_start, resume, progress)
     out.meta["tasks"] = jsonable(jax.device_get(state.task))  # per candidate: command range and gait clock
     iteration = int(np.asarray(state.iteration)[0])
     progress_line = Progress(cfg.num_iterations, enabled=progress)
     chunks: list[dict] = []
     train_s, first_chunk_s = 0.0, None
     alive = np.asarray(state.alive).copy()
+    stop = stop_is_final and ended_early
 
-    while iteration < cfg.num_iterations:
+    while iteration < cfg.num_iterations and not stop:
         state, metrics, data, dt = _timed_chunk(trainer, state, announce=progress and not chunks)
         train_s += dt
         first_chunk_s = dt if first_chunk_s is None else first_chunk_s
@@ -245,7 +251,7 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
             out.save(iteration, state, stopped)
             break
         if stop or iteration // cfg.checkpoint_every > start // cfg.checkpoint_every or iteration >= cfg.num_iterations:
-            out.save(iteration, state, stopped)
+            out.save(iteration, state, stopped, ended_early=stop)
         if stop:
             break
 
@@ -254,4 +260,4 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
     merged = {n: np.concatenate([c[n] for c in chunks]) for n in chunks[0]} if chunks else {}
     return RunResult(state=state, metrics=merged, dataset=out.buffer.result() if out.buffer else None,
                      stopped=stopped, iterations=iteration, env_steps=iteration * steps_per_iter, train_s=train_s,
-                     first_chunk_s=first_chunk_s)
+                     first_chunk_s=first_chunk_s, ended_early=stop)

@@ -1,0 +1,59 @@
+"""Train a PPO population only as long as needed: stop it once every candidate meets the bar.
+
+Every `StopAtBar.every` iterations (after `after` of the budget), each candidate still training
+is rolled out the way the judge will see it (run.cfg.eval's envs and length, the evaluation env
+without randomization, the candidate's own task and the same keys; the judge's program, so its
+compile is not paid twice) and measured: falls, gait match, gait class and speed. When all of
+them meet the bar, `ppo.run` stops there after a checkpoint. The checks are kept in
+`<round>/bar_checks.json` (appended as they happen, so a resumed run keeps the earlier ones).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import numpy as np
+
+from maroesl_jax.pipeline.config import StopAtBar
+from maroesl_jax.pipeline.run import Run, candidate_gait_spec, say
+
+
+def bar_check(run: Run, trainer, cands, rel_dir: str, key, bar: StopAtBar):
+    """An `on_chunk` for ppo.run: True (stop) once every candidate still training meets `bar`."""
+    from maroesl_jax.design.offline_judge import OfflineJudge
+    from maroesl_jax.env import go2
+    from maroesl_jax.iql.evaluate import evaluate_policies
+
+    cfg = trainer.cfg
+    log_path = f"{rel_dir}/bar_checks.json"
+    eval_cfg = dataclasses.replace(run.cfg.eval, render=False)
+    tasks = [go2.task_from_gait(candidate_gait_spec(run, c)) for c in cands]
+
+    def on_chunk(iteration: int, metrics: dict, state) -> bool:
+        if not bar.is_check(iteration, cfg.num_iterations, cfg.chunk_iters):
+            return False
+        t0 = time.perf_counter()
+        alive = np.asarray(jax.device_get(state.alive))
+        misses = {}
+        for k, c in enumerate(cands):
+            if not alive[k]:
+                continue  # stopped on NaN: keeps its last good state, nothing left to wait for
+            out = evaluate_policies([trainer.policy(state, k)], run.eval_env, key, run.demo.spec,
+                                    judge=OfflineJudge(), candidate_ids=[c.id], cfg=eval_cfg, task=tasks[k])
+            e = out.candidates[0]
+            misses[c.id] = bar.unmet(dict(fall_rate=e.fall_rate, falls=e.falls, gait_match=e.gait_match,
+                                          gait_class_fraction=e.gait_class_fraction, speed_error=e.speed_error))
+        met = bool(misses) and not any(misses.values())
+        checks = run.rd.read_json(log_path, default=[])
+        checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
+        checks.append(dict(iteration=iteration, met=met, misses=misses, wall_s=round(time.perf_counter() - t0, 3)))
+        run.rd.write_json(log_path, checks)
+        short = "; ".join(f"{cid}: {', '.join(m)}" for cid, m in misses.items() if m)
+        say(f"[ppo] bar check at iteration {iteration}/{cfg.num_iterations}: "
+            + ("every candidate meets it, training stops here" if met else f"not yet ({short})")
+            + f" [{time.perf_counter() - t0:.1f} s]")
+        return met
+
+    return on_chunk

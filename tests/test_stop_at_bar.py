@@ -1,0 +1,83 @@
+"""Stopping a PPO population at the quality bar: when it checks, what counts as met, and the
+check itself (candidates rolled out one by one, stopped ones skipped, the log kept across a
+resume). The rollouts are stubbed: what they measure is what this tests against."""
+
+import types
+
+import numpy as np
+import pytest
+
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.iql import evaluate
+from maroesl_jax.pipeline import stop_at_bar
+from maroesl_jax.pipeline.config import LearnConfig, StopAtBar, preset
+from maroesl_jax.pipeline.rundir import RunDir
+
+GOOD = dict(fall_rate=0.0, falls=0, gait_match=0.96, gait_class_fraction=1.0, speed_error=0.05)
+
+
+def test_checks_run_after_the_first_share_every_so_often_and_never_at_the_end():
+    bar = StopAtBar(every=100, after=0.4)
+    assert [i for i in range(0, 501, 10) if bar.is_check(i, 500, 10)] == [200, 300, 400]
+    assert [i for i in range(0, 301, 10) if StopAtBar(every=25, after=0.0).is_check(i, 300, 10)] == \
+        [10, 40, 70, 100, 130, 160, 190, 220, 250, 280]
+    # The tiny preset's 2-iteration runs are never checked (its fingerprint stays as it is).
+    tiny = preset("tiny")
+    assert not any(tiny.stop_at_bar.is_check(i, tiny.phase1.num_iterations, tiny.phase1.chunk_iters)
+                   for i in range(0, 3))
+    with pytest.raises(ValueError, match="every >= 1"):
+        StopAtBar(every=0)
+
+
+def test_the_bar_is_the_final_evaluations():
+    bar = LearnConfig().stop_at_bar
+    assert bar.unmet(GOOD) == []
+    assert bar.unmet(dict(GOOD, falls=1, fall_rate=0.05)) == ["falls 1"]
+    assert bar.unmet(dict(GOOD, gait_match=0.9, speed_error=0.3)) == ["gait match 0.90", "speed error 0.30"]
+    assert bar.unmet(dict(GOOD, gait_class_fraction=0.5)) == ["gait class 0.50"]
+
+
+class _Trainer:
+    cfg = types.SimpleNamespace(num_iterations=40, chunk_iters=10)
+
+    def policy(self, state, k):
+        return f"policy{k}"
+
+
+def _run(tmp_path):
+    return types.SimpleNamespace(rd=RunDir(tmp_path), cfg=LearnConfig(), eval_env=None,
+                                 demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")))
+
+
+def test_the_population_stops_once_every_candidate_still_training_meets_it(tmp_path, monkeypatch):
+    measured = {}  # candidate id -> what its rollout measures at this check
+    calls = []
+
+    def fake_evaluate(policies, env, key, spec, *, judge, candidate_ids, cfg, task):
+        calls.append((candidate_ids[0], cfg.render))
+        m = measured[candidate_ids[0]]
+        e = types.SimpleNamespace(**m)
+        return types.SimpleNamespace(candidates=[e])
+
+    monkeypatch.setattr(evaluate, "evaluate_policies", fake_evaluate)
+    monkeypatch.setattr(stop_at_bar, "candidate_gait_spec", lambda run, c: GaitSpec.for_gait("trot"))
+    run = _run(tmp_path)
+    cands = [types.SimpleNamespace(id="a"), types.SimpleNamespace(id="b"), types.SimpleNamespace(id="c")]
+    bar = StopAtBar(every=10, after=0.25)
+    on_chunk = stop_at_bar.bar_check(run, _Trainer(), cands, "phase1/round0", None, bar)
+    state = types.SimpleNamespace(alive=np.array([True, True, False]))  # c stopped on NaN
+
+    measured.update(a=GOOD, b=dict(GOOD, gait_match=0.5))
+    assert on_chunk(10, {}, state) is False
+    assert [c for c, _ in calls] == ["a", "b"] and not any(r for _, r in calls)  # no frames rendered
+    measured.update(b=GOOD)
+    assert on_chunk(20, {}, state) is True
+    assert on_chunk(40, {}, state) is False and len(calls) == 4  # the end: the judge sees it anyway
+    log = run.rd.read_json("phase1/round0/bar_checks.json")
+    assert [(c["iteration"], c["met"]) for c in log] == [(10, False), (20, True)]
+    assert log[0]["misses"] == {"a": [], "b": ["gait match 0.50"]}
+    # A resumed run that redoes iteration 20 replaces that check rather than adding a second.
+    measured.update(a=dict(GOOD, falls=2, fall_rate=0.1))
+    assert on_chunk(20, {}, state) is False
+    log = run.rd.read_json("phase1/round0/bar_checks.json")
+    assert [(c["iteration"], c["met"]) for c in log] == [(10, False), (20, False)]
