@@ -1,5 +1,7 @@
 """Small pytree and PRNG-key helpers shared by the PPO and IQL programs."""
 
+from typing import Callable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +19,16 @@ def all_finite(tree) -> jax.Array:
     """True when no float leaf of `tree` holds a NaN or inf."""
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def checked(assertion: Callable, *args, message: str, **kwargs) -> None:
+    """Run a chex assertion (chex.assert_shape, assert_tree_all_finite, ...) on args; when it fails,
+    raise ValueError(message) with chex's finding appended, so a user reads what to fix first."""
+    try:
+        assertion(*args, **kwargs)
+    except AssertionError as e:
+        detail = str(e).replace("[Chex] ", "", 1)
+        raise ValueError(f"{message} ({detail})") from None
 
 
 def where_tree(pred, new, old):

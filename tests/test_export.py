@@ -48,6 +48,17 @@ def test_numpy_policy_matches_jax_to_1e5(activation):
     np.testing.assert_allclose(E.numpy_policy(pol)(obs[0]), jax_a[0], atol=1e-5, rtol=0)
 
 
+def test_export_refuses_a_stacked_population_and_non_finite_weights(tmp_path):
+    pol = _trained_looking_policy()
+    stacked = jax.tree.map(lambda x: np.stack([x, x]), pol)
+    with pytest.raises(ValueError, match="one candidate's policy"):
+        E.export_policy(stacked, str(tmp_path / "a"), onnx="no")
+    broken = pol.replace(obs_norm=pol.obs_norm.replace(var=pol.obs_norm.var.at[3].set(np.nan)))
+    with pytest.raises(ValueError, match="NaN or inf .* stayed alive"):
+        E.export_policy(broken, str(tmp_path / "b"), onnx="no")
+    assert not os.path.exists(tmp_path / "b")
+
+
 def test_export_dir_runs_without_jax_and_matches(tmp_path):
     pol = _trained_looking_policy("elu", hidden=(512, 256, 128))
     res = E.export_policy(pol, str(tmp_path / "exp"), EnvParams(), gait_spec=GaitSpec.for_gait("bound"), onnx="no")

@@ -197,6 +197,30 @@ def test_dataset_concat_save_load_roundtrip(tmp_path):
         concat_datasets([a, a.replace(obs=np.zeros((6, 9), np.float32))])
 
 
+def test_load_dataset_says_which_rows_or_widths_disagree(tmp_path):
+    a = _fake_dataset(6, 0)
+    short = save_dataset(str(tmp_path / "short"), a.replace(reward=a.reward[:5]))
+    with pytest.raises(ValueError, match=r"every array must have 5 rows.*'obs'"):
+        load_dataset(short)
+    path = save_dataset(str(tmp_path / "wide"), a)
+    with np.load(path) as z:
+        arrays = dict(z)
+    arrays["next_obs"] = np.zeros((6, 4), np.float32)
+    np.savez(path, **arrays)
+    with pytest.raises(ValueError, match=r"obs and next_obs must be \[6, 5\] as the file's metadata obs_size says"):
+        load_dataset(path)
+
+
+def test_stack_reward_fns_rejects_outputs_of_another_shape():
+    def per_foot(s):  # forgot to reduce the feet axis
+        return s.base_height, {"clearance": s.foot_height}
+
+    f, _ = stack_reward_fns([per_foot])
+    s = random_reward_state(jax.random.PRNGKey(0), 6)
+    with pytest.raises(ValueError, match=r"'per_foot': its component 'clearance' must have the batch shape \(6,\)"):
+        jax.jit(f)(0, s)
+
+
 def test_stack_reward_fns_uses_compiled_rewards():
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.rewards import compile_reward, reward_source

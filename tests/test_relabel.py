@@ -56,6 +56,12 @@ def test_stacked_reward_vmaps_over_a_candidate_axis(small_fns, dataset):
         np.testing.assert_allclose(total[m], small_fns[k](member)[0], rtol=1e-6)
 
 
+def test_relabel_names_a_field_whose_leading_shape_differs(small_fns, dataset):
+    uneven = dataset.replace(base_lin_vel=dataset.base_lin_vel[:999])
+    with pytest.raises(ValueError, match=r"leading shape \(1000,\) of base_height.*'base_lin_vel'"):
+        relabel(uneven, small_fns)
+
+
 def test_relabel_k_candidates_in_one_call_matches_each_candidate(small_fns, dataset):
     out = relabel(dataset, small_fns)
     assert out.totals.shape == (3, 1000) and set(out.components) == {"height", "rate", "vel"}

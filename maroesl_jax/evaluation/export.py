@@ -65,10 +65,28 @@ def policy_arrays(policy) -> dict[str, np.ndarray]:
         out["log_std"] = np.asarray(tree["log_std"], np.float32)
     out["obs_mean"] = np.asarray(policy.obs_norm.mean, np.float32)
     out["obs_var"] = np.asarray(policy.obs_norm.var, np.float32)
+    _check_arrays(out)
     if out["obs_mean"].shape[-1] != out["hidden_0_kernel"].shape[0]:
         raise ValueError(f"normalizer size {out['obs_mean'].shape[-1]} does not match the actor input "
                          f"{out['hidden_0_kernel'].shape[0]}")
     return out
+
+
+def _check_arrays(out: dict[str, np.ndarray]) -> None:
+    """One candidate's policy (rank-2 kernels, rank-1 biases and statistics), with finite numbers."""
+    import chex
+
+    from maroesl_jax.treeutil import checked
+
+    kernels = [k for k in out if k.endswith("_kernel")]
+    vectors = [k for k in out if k not in kernels]
+    checked(chex.assert_rank, [out[k] for k in kernels] + [out[k] for k in vectors],
+            [2] * len(kernels) + [1] * len(vectors),
+            message="export takes one candidate's policy, e.g. Trainer.policy(state, k), not the stacked population "
+                    "of Trainer.policies(state)")
+    checked(chex.assert_tree_all_finite, out,
+            message="the policy holds NaN or inf weights or normalizer statistics; export a candidate that stayed "
+                    "alive (alive = 1 in its run's metrics)")
 
 
 def numpy_policy(policy) -> policy_numpy.NumpyPolicy:

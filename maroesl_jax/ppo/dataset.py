@@ -12,12 +12,14 @@ import json
 import os
 from typing import Any, Sequence
 
+import chex
 import jax
 import numpy as np
 from flax import struct
 
 from maroesl_jax.env.reward_state import FIELD_NAMES, RewardState
 from maroesl_jax.fileio import atomic_savez, jsonable
+from maroesl_jax.treeutil import checked
 
 FORMAT_VERSION = 1
 _ARRAY_FIELDS = ("obs", "privileged_obs", "action", "next_obs", "next_privileged_obs", "reward", "done",
@@ -143,4 +145,20 @@ def load_dataset(path: str) -> tuple[Dataset, dict]:
                              "Recollect the dataset or relabel it with the fields it has.")
         rs = RewardState(**{n: z[f"reward_state/{n}"] for n in FIELD_NAMES})
         ds = Dataset(reward_state=rs, **{n: z[n] for n in _ARRAY_FIELDS})
+    _check_rows(path, ds, meta)
     return ds, meta
+
+
+def _check_rows(path: str, ds: Dataset, meta: dict) -> None:
+    """Every array holds one row per transition, and the widths are the metadata's."""
+    n = len(ds)
+    checked(chex.assert_tree_shape_prefix, ds, (n,),
+            message=f"{path}: every array must have {n} rows (one per transition); the file is damaged or "
+                    "was not written by save_dataset")
+    for fields, key in ((("obs", "next_obs"), "obs_size"), (("privileged_obs", "next_privileged_obs"),
+                                                             "privileged_obs_size"), (("action",), "action_size")):
+        width = meta.get(key)
+        if width is not None:
+            checked(chex.assert_shape, [getattr(ds, f) for f in fields], (n, int(width)),
+                    message=f"{path}: {' and '.join(fields)} must be [{n}, {width}] as the file's metadata "
+                            f"{key} says; the file is damaged or was not written by save_dataset")

@@ -21,6 +21,7 @@ import dataclasses
 import functools
 from typing import Any, Callable, Sequence
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -39,7 +40,7 @@ from maroesl_jax.ppo.networks import (Policy, gaussian_log_prob, init_actor_para
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
 from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_spec, map_candidates, replicate,
                                   replicated, shard_candidates)
-from maroesl_jax.treeutil import all_finite, raw_key, where_tree
+from maroesl_jax.treeutil import all_finite, checked, raw_key, where_tree
 
 RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
 StackedRewardFn = Callable[..., tuple[jax.Array, dict[str, jax.Array]]]  # (k, s, table=None)
@@ -84,6 +85,10 @@ def stack_reward_fns(fns: Sequence[RewardFn]) -> tuple[StackedRewardFn, tuple[st
     def padded(fn):
         def f(s):
             total, comps = fn(s)
+            for what, x in {"total": total, **{f"component {n!r}": c for n, c in comps.items()}}.items():
+                checked(chex.assert_shape, x, s.base_height.shape,
+                        message=f"reward function {getattr(fn, '__name__', fn)!r}: its {what} must have the batch "
+                                f"shape {s.base_height.shape}, one value per env (reduce feet/joint axes)")
             zero = jnp.zeros_like(total)
             return total, {n: comps.get(n, zero).astype(total.dtype) for n in names}
         return f

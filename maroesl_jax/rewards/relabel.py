@@ -30,6 +30,7 @@ import functools
 import math
 from typing import Sequence
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,6 +39,7 @@ from flax import struct
 from maroesl_jax.env.reward_state import RewardState, random_reward_state
 from maroesl_jax.rewards.compiler import RewardFn, batch_shape
 from maroesl_jax.rewards.constants import constant_table
+from maroesl_jax.treeutil import checked
 
 DEFAULT_MAX_TEMP_BYTES = 2 * 2**30
 MIN_CHUNK = 1024
@@ -213,6 +215,9 @@ def relabel(states: RewardState, fns: Sequence[RewardFn] | StackedReward | Rewar
         raise TypeError(f"relabel needs a RewardState (with leading [T, ...] axes), got {type(states).__name__}")
     stacked = stack_rewards(fns)
     lead = batch_shape(states)
+    checked(chex.assert_tree_shape_prefix, states, lead,
+            message=f"relabel: every RewardState field needs the leading shape {lead} of base_height "
+                    "(one entry per stored transition); the states were stacked or sliced unevenly")
     t = math.prod(lead)
     if t == 0:
         raise ValueError("relabel got an empty dataset (0 transitions)")
