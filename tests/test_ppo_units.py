@@ -2,6 +2,7 @@
 
 import math
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -165,7 +166,8 @@ def test_stack_reward_fns_pads_components_and_switches():
     np.testing.assert_allclose(t0, s.base_height)
     np.testing.assert_allclose(t1, 2.0 * s.base_lin_vel[:, 0])
     np.testing.assert_array_equal(c0["v"], 0.0)
-    tv, _ = jax.vmap(f, in_axes=(0, None))(jnp.arange(2), s)
+    tv, cv = jax.vmap(f, in_axes=(0, None))(jnp.arange(2), s)
+    chex.assert_shape([tv, *cv.values()], (2, 6))
     np.testing.assert_allclose(tv[1], t1)
 
 

@@ -1,5 +1,6 @@
 """K candidates in one call: stack_rewards (PPO) and relabel (datasets), against online rewards."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -50,7 +51,7 @@ def test_stacked_reward_vmaps_over_a_candidate_axis(small_fns, dataset):
     members = jnp.array([2, 0, 1, 1])
     s = jax.tree.map(lambda x: x[:20].reshape((4, 5, *x.shape[1:])), dataset)  # [members, envs]
     total, comps = jax.jit(jax.vmap(stacked))(members, s)
-    assert total.shape == (4, 5) and comps["vel"].shape == (4, 5)
+    chex.assert_shape([total, *comps.values()], (4, 5))
     for m, k in enumerate(np.asarray(members)):
         member = jax.tree.map(lambda x: x[m], s)
         np.testing.assert_allclose(total[m], small_fns[k](member)[0], rtol=1e-6)
@@ -64,7 +65,8 @@ def test_relabel_names_a_field_whose_leading_shape_differs(small_fns, dataset):
 
 def test_relabel_k_candidates_in_one_call_matches_each_candidate(small_fns, dataset):
     out = relabel(dataset, small_fns)
-    assert out.totals.shape == (3, 1000) and set(out.components) == {"height", "rate", "vel"}
+    chex.assert_shape([out.totals, *out.components.values()], (3, 1000))
+    assert set(out.components) == {"height", "rate", "vel"}
     for k, fn in enumerate(small_fns):
         total, comps = fn(dataset)
         np.testing.assert_allclose(out.totals[k], total, rtol=1e-5, atol=1e-7)
@@ -76,9 +78,7 @@ def test_relabel_k_candidates_in_one_call_matches_each_candidate(small_fns, data
 def test_chunked_relabel_equals_unchunked_including_the_tail(small_fns, dataset):
     whole = relabel(dataset, small_fns)
     chunked = relabel(dataset, small_fns, chunk_size=300)  # 3 chunks and a tail of 100
-    np.testing.assert_allclose(chunked.totals, whole.totals, rtol=1e-6, atol=1e-7)
-    for name in whole.components:
-        np.testing.assert_allclose(chunked.components[name], whole.components[name], rtol=1e-6, atol=1e-7)
+    chex.assert_trees_all_close(chunked, whole, rtol=1e-6, atol=1e-7)
     totals_only = relabel(dataset, small_fns, with_components=False, chunk_size=256)
     assert totals_only.components == {}
     np.testing.assert_allclose(totals_only.totals, whole.totals, rtol=1e-6, atol=1e-7)
