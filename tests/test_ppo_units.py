@@ -2,6 +2,7 @@
 
 import math
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -165,7 +166,8 @@ def test_stack_reward_fns_pads_components_and_switches():
     np.testing.assert_allclose(t0, s.base_height)
     np.testing.assert_allclose(t1, 2.0 * s.base_lin_vel[:, 0])
     np.testing.assert_array_equal(c0["v"], 0.0)
-    tv, _ = jax.vmap(f, in_axes=(0, None))(jnp.arange(2), s)
+    tv, cv = jax.vmap(f, in_axes=(0, None))(jnp.arange(2), s)
+    chex.assert_shape([tv, *cv.values()], (2, 6))
     np.testing.assert_allclose(tv[1], t1)
 
 
@@ -195,6 +197,30 @@ def test_dataset_concat_save_load_roundtrip(tmp_path):
     assert len(ab.for_candidate(1)) == 4
     with pytest.raises(ValueError, match="different obs"):
         concat_datasets([a, a.replace(obs=np.zeros((6, 9), np.float32))])
+
+
+def test_load_dataset_says_which_rows_or_widths_disagree(tmp_path):
+    a = _fake_dataset(6, 0)
+    short = save_dataset(str(tmp_path / "short"), a.replace(reward=a.reward[:5]))
+    with pytest.raises(ValueError, match=r"every array must have 5 rows.*'obs'"):
+        load_dataset(short)
+    path = save_dataset(str(tmp_path / "wide"), a)
+    with np.load(path) as z:
+        arrays = dict(z)
+    arrays["next_obs"] = np.zeros((6, 4), np.float32)
+    np.savez(path, **arrays)
+    with pytest.raises(ValueError, match=r"obs and next_obs must be \[6, 5\] as the file's metadata obs_size says"):
+        load_dataset(path)
+
+
+def test_stack_reward_fns_rejects_outputs_of_another_shape():
+    def per_foot(s):  # forgot to reduce the feet axis
+        return s.base_height, {"clearance": s.foot_height}
+
+    f, _ = stack_reward_fns([per_foot])
+    s = random_reward_state(jax.random.PRNGKey(0), 6)
+    with pytest.raises(ValueError, match=r"'per_foot': its component 'clearance' must have the batch shape \(6,\)"):
+        jax.jit(f)(0, s)
 
 
 def test_stack_reward_fns_uses_compiled_rewards():
