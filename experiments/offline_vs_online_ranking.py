@@ -44,6 +44,7 @@ from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.phase2 import run_phase2
 from maroesl_jax.ppo.dataset import dataset_counts
+from maroesl_jax.ranks import rank_agreement
 from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS, RewardWeights, reward_source
 
 STAGES = ("phase1", "offline", "online", "report")
@@ -256,11 +257,11 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
         raise SystemExit("offline and online stages used different candidates; rerun one of them with --force")
     a = [off["scores"][i] for i in ids]
     b = [on["scores"][i] for i in ids]
-    agree = iql.rank_agreement(ids, a, b)
+    agree = rank_agreement(ids, a, b)
     p2_off = off.get("phase2") or {}
     # A second offline predictor that needs no IQL: each reward's agreement with the judge on the data.
     rho = (p2_off.get("reward_agreement") or {}).get("rho") or {}
-    by_agreement = (iql.rank_agreement(ids, [rho[i] for i in ids], b)
+    by_agreement = (rank_agreement(ids, [rho[i] for i in ids], b)
                     if ids and all(rho.get(i) is not None for i in ids) else None)
     p2 = off["phase2"]["timings"]
     return dict(experiment="offline_vs_online_ranking", device=str(jax.devices()[0].device_kind), gait=spec.name,

@@ -16,7 +16,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / PACKAGE
 
 # Small helpers at the bottom: any module may import them, and they import no other part of the
 # package except each other.
-HELPERS = {"fileio", "treeutil", "progress", "compile_cache", "compile_clock", "gait", "sharding"}
+HELPERS = {"fileio", "treeutil", "progress", "compile_cache", "compile_clock", "gait", "sharding", "ranks"}
 
 # The layers, bottom up: which other packages (or top-level modules) each may import, besides
 # HELPERS and itself. A module's package is the first name after `maroesl_jax.`.

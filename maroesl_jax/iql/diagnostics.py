@@ -15,8 +15,8 @@ from typing import Sequence
 
 import numpy as np
 
-from maroesl_jax.iql.evaluate import spearman_rho
 from maroesl_jax.ppo.networks import Policy, policy_action
+from maroesl_jax.ranks import spearman_rho
 
 # Below this ratio of candidate spread to dataset spread the ranking compares near copies.
 SAME_POLICY_RATIO = 0.1
