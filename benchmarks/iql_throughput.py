@@ -182,7 +182,7 @@ def main():
 
     from maroesl_jax.env import go2
     from maroesl_jax.iql.config import IQLConfig
-    from maroesl_jax.iql.evaluate import EvalConfig
+    from maroesl_jax.evaluation.judge_rollouts import EvalConfig
     from maroesl_jax.ppo.config import PPOConfig
 
     obs, priv, act = go2.OBS_SIZE, go2.PRIVILEGED_OBS_SIZE, go2.ACTION_SIZE

@@ -33,6 +33,7 @@ import jax
 
 from maroesl_jax import iql, ppo
 from maroesl_jax.design.offline_judge import OfflineJudge
+from maroesl_jax.evaluation.judge_rollouts import EvalConfig, evaluate_policies
 from maroesl_jax.fileio import append_jsonl, atomic_write_text, read_jsonl
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.logging import read_metrics
@@ -77,8 +78,8 @@ def run_one(name: str, args, cfg: ppo.PPOConfig, env, spec, reward_fn, warm, eva
     steps_per_iter = cfg.num_envs * cfg.unroll_length
 
     def evaluate(iteration, state):
-        ev = iql.evaluate_policies([trainer.policy(state, 0)], env, eval_key, spec, judge=OfflineJudge(),
-                                   candidate_ids=[name], cfg=eval_cfg)
+        ev = evaluate_policies([trainer.policy(state, 0)], env, eval_key, spec, judge=OfflineJudge(),
+                               candidate_ids=[name], cfg=eval_cfg)
         c = ev.candidates[0]
         rec = dict(iteration=int(iteration), env_steps=int(iteration) * steps_per_iter, score=c.score,
                    gait_match=c.gait_match, gait_class_fraction=c.gait_class_fraction, fall_rate=c.fall_rate,
@@ -153,13 +154,13 @@ def main(argv=None) -> int:
     if args.tiny:
         base = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2)
         env_params = EnvParams(episode_length=50)
-        eval_cfg = iql.EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False)
+        eval_cfg = EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False)
         args.eval_every, args.value_warmup = 2, 1
     else:
         base = dataclasses.replace(ppo.PPOConfig(), num_envs=args.num_envs, num_iterations=args.iterations,
                                    chunk_iters=10, checkpoint_every=50)
         env_params = EnvParams()
-        eval_cfg = iql.EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=False)
+        eval_cfg = EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=False)
     if args.eval_every % base.chunk_iters:
         raise SystemExit(f"--eval-every must be a multiple of {base.chunk_iters} (iterations per chunk)")
     iql_net = ppo.NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v

@@ -40,6 +40,7 @@ import jax
 
 from maroesl_jax import iql, ppo
 from maroesl_jax.design.offline_judge import OfflineJudge
+from maroesl_jax.evaluation.judge_rollouts import EvalConfig, evaluate_policies
 from maroesl_jax.fileio import atomic_write_text
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.phase2 import run_phase2
@@ -132,7 +133,7 @@ class Settings:
     phase1_ppo: ppo.PPOConfig
     online_ppo: ppo.PPOConfig
     iql: iql.IQLConfig
-    eval: iql.EvalConfig
+    eval: EvalConfig
     n_phase1: int
     n_candidates: int
 
@@ -149,7 +150,7 @@ def settings(args) -> Settings:
                         iql=iql.IQLConfig.tiny(num_steps=100, chunk_steps=50, network=p1.network,
                                                termination_penalty=p1.termination_penalty,
                                                **({} if args.iql_beta is None else dict(beta=args.iql_beta))),
-                        eval=iql.EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False),
+                        eval=EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False),
                         n_phase1=min(args.phase1_candidates, 2), n_candidates=min(args.candidates, 3))
     base = ppo.PPOConfig()
     collect = ppo.DatasetConfig(collect=True, every=args.collect_every, env_fraction=args.collect_fraction)
@@ -162,7 +163,7 @@ def settings(args) -> Settings:
     cfg = iql.IQLConfig(num_steps=steps, beta=beta, network=base.network, gamma=base.gamma,
                         termination_penalty=base.termination_penalty)
     return Settings(env_params=EnvParams(), phase1_ppo=p1, online_ppo=on, iql=cfg,
-                    eval=iql.EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=not args.no_render),
+                    eval=EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=not args.no_render),
                     n_phase1=args.phase1_candidates, n_candidates=args.candidates)
 
 
@@ -200,8 +201,8 @@ def stage_phase1(args, s: Settings, env, spec, out: str) -> dict:
 
 def _evaluate_ppo(trainer, state, env, spec, s: Settings, ids, out_dir, seed):
     policies = [trainer.policy(state, k) for k in range(trainer.num_candidates)]
-    return iql.evaluate_policies(policies, env, jax.random.PRNGKey(seed + 7), spec, judge=OfflineJudge(),
-                                 candidate_ids=ids, cfg=s.eval, out_dir=out_dir)
+    return evaluate_policies(policies, env, jax.random.PRNGKey(seed + 7), spec, judge=OfflineJudge(),
+                             candidate_ids=ids, cfg=s.eval, out_dir=out_dir)
 
 
 def stage_offline(args, s: Settings, env, spec, out: str) -> dict:

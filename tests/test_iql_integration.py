@@ -17,6 +17,7 @@ import ppo_toy_env as toy  # noqa: E402
 
 from maroesl_jax import iql, ppo  # noqa: E402
 from maroesl_jax.design.offline_judge import OfflineJudge  # noqa: E402
+from maroesl_jax.evaluation.judge_rollouts import EvalConfig, evaluate_policies  # noqa: E402
 from maroesl_jax.gait import GaitSpec  # noqa: E402
 from maroesl_jax.ppo.networks import make_critic, policy_action  # noqa: E402
 from maroesl_jax.ppo.normalizer import normalize  # noqa: E402
@@ -35,8 +36,8 @@ def still_reward(s):
 PPO_CFG = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=4,
                              dataset=ppo.DatasetConfig(collect=True, every=1))
 IQL_CFG = iql.IQLConfig.tiny(num_steps=100, chunk_steps=50, termination_penalty=PPO_CFG.termination_penalty)
-EVAL_CFG = iql.EvalConfig(n_envs=4, episode_s=2.0, warmup_s=0.5, grid_frames=4, grid_cols=2, frame_width=64,
-                          frame_height=48)
+EVAL_CFG = EvalConfig(n_envs=4, episode_s=2.0, warmup_s=0.5, grid_frames=4, grid_cols=2, frame_width=64,
+                      frame_height=48)
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +68,8 @@ def test_relabel_train_and_rank(phase2, env, tmp_path):
     assert data.num_candidates == 2 and stats.reward_scale.shape == (2,)
     assert result.history["q_loss"].shape == (2, 2) and result.stopped == []
     policies = [learner.policy(result.states, stats, k) for k in range(2)]
-    ev = iql.evaluate_policies(policies, env, jax.random.PRNGKey(2), GaitSpec.for_gait("trot"), judge=OfflineJudge(),
-                               candidate_ids=["fwd", "still"], cfg=EVAL_CFG, env_spec=toy, out_dir=str(tmp_path))
+    ev = evaluate_policies(policies, env, jax.random.PRNGKey(2), GaitSpec.for_gait("trot"), judge=OfflineJudge(),
+                           candidate_ids=["fwd", "still"], cfg=EVAL_CFG, env_spec=toy, out_dir=str(tmp_path))
     assert sorted(ev.order) == ["fwd", "still"] and ev.ranking.candidate_ids == ("fwd", "still")
     assert [c.rank for c in ev.candidates] != [-1, -1] and sorted(c.rank for c in ev.candidates) == [0, 1]
     for c in ev.candidates:

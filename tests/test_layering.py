@@ -27,9 +27,9 @@ MAY_IMPORT = {
     "env": set(),  # the Go2 model, its MJX env, its kinematic reference gait
     "rewards": {"env"},
     "ppo": {"env", "rewards"},
-    "iql": {"env", "rewards", "ppo", "roles"},
+    "iql": {"rewards", "ppo"},
     "design": {"env", "rewards", "roles"},
-    "evaluation": {"env", "rewards", "ppo", "video"},
+    "evaluation": {"roles", "env", "rewards", "ppo", "video"},
     "pipeline": {PACKAGE, "roles", "video", "env", "rewards", "ppo", "iql", "design", "evaluation"},
     "cli": {PACKAGE},  # and every package's `commands` module, by name
     "__main__": {"cli"},

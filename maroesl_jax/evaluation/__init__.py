@@ -1,5 +1,10 @@
-"""Skill fidelity and deployability: keypoint tracks and DTW, sim-to-sim in CPU MuJoCo, export.
+"""Judging and evaluating policies: judge rollouts, keypoint tracks and DTW, sim-to-sim, export.
 
+- `rollouts`: what a rollout measures (falls, episodes, speed vs command, gait match), the
+  judge's view of it (`rollout_summary`), and the one `task_for` (GaitSpec -> env task) and
+  `control_dt` every evaluation uses.
+- `judge_rollouts`: `evaluate_policies`, the judge's rollouts of K policies for every phase
+  (`EvalConfig`, `CandidateEval`, `OfflineEvaluation`, frame grids).
 - `keypoints`: exact 2D projections of base/hips/knees/feet through a MuJoCo camera, side-view
   rendering of rollouts, and an OpenCV Lucas-Kanade point tracker for videos.
 - `dtw`: exact DTW under a Sakoe-Chiba band (NumPy and JAX), frame normalization, resampling.

@@ -4,11 +4,11 @@
     data, stats = make_device_data(dataset, rewards, cfg)          # shared dataset on device
     learner = make_learner(cfg, obs_size, privileged_obs_size, action_size)
     result = train(learner, data, key)                             # one vmapped, scanned program
-    ev = evaluate_policies([learner.policy(result.states, stats, k) for k in range(K)], env, key, spec,
-                           judge=OfflineJudge())                   # any roles.Judge
-    export_candidate(path, learner, result.states, stats, k=ev.ranking.best_index)   # phase-3 warm start
+    policies = [learner.policy(result.states, stats, k) for k in range(K)]
+    export_candidate(path, learner, result.states, stats, k=best)  # phase-3 warm start
 
-or all of it at once, with the timings and phase2.json that `learn` records:
+The judge's rollouts of the K policies are `maroesl_jax.evaluation.judge_rollouts.evaluate_policies`;
+all of it at once, with the timings and phase2.json that `learn` records, is
 `maroesl_jax.pipeline.phase2.run_phase2(dataset, reward_fns, env, key, spec, judge=OfflineJudge())`.
 """
 
@@ -16,7 +16,6 @@ from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import (DataStats, DeviceData, dataset_normalizers, make_device_data, prepare_rewards,
                                   relabel_rewards, reward_scale)
 from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
-from maroesl_jax.iql.evaluate import CandidateEval, EvalConfig, OfflineEvaluation, evaluate_policies
 from maroesl_jax.iql.export import (export_candidate, load_warm_start, policy_std, save_warm_start,
                                     value_in_reward_units, warm_start_from_iql, with_max_std, with_min_std)
 from maroesl_jax.iql.learner import (Batch, IQLLearner, IQLResult, IQLState, make_learner, select_states,
@@ -25,8 +24,7 @@ from maroesl_jax.iql.networks import IQLNetworks, TwinQ, make_networks
 
 __all__ = [
     "IQLConfig", "DataStats", "DeviceData", "dataset_normalizers", "make_device_data", "prepare_rewards",
-    "relabel_rewards", "reward_scale", "CandidateEval", "EvalConfig", "OfflineEvaluation", "evaluate_policies",
-    "action_spread", "spread_note", "reward_judge_agreement",
+    "relabel_rewards", "reward_scale", "action_spread", "spread_note", "reward_judge_agreement",
     "export_candidate", "load_warm_start", "save_warm_start", "value_in_reward_units", "warm_start_from_iql",
     "with_min_std", "with_max_std", "policy_std",
     "Batch", "IQLLearner", "IQLResult", "IQLState", "make_learner", "select_states", "stack_states", "train",

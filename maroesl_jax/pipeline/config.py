@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from maroesl_jax.iql.config import IQLConfig
-from maroesl_jax.iql.evaluate import EvalConfig
+from maroesl_jax.evaluation.judge_rollouts import EvalConfig
 from maroesl_jax.ppo.config import DatasetConfig, PPOConfig
 from maroesl_jax.ppo.networks import NetworkConfig
 

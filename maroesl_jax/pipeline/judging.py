@@ -35,7 +35,7 @@ def judge_candidates(run: Run, cands, policy_dirs: list[Path], rel_dir: str, key
     """Roll out every candidate (each stored on its own, so a resumed run skips finished ones) and rank."""
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.env import go2
-    from maroesl_jax.iql.evaluate import evaluate_policies
+    from maroesl_jax.evaluation.judge_rollouts import evaluate_policies
 
     summaries, evals = [], []
     for c, pdir in zip(cands, policy_dirs):

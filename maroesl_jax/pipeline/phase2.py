@@ -33,7 +33,7 @@ from maroesl_jax.gait import GaitSpec
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import DataStats, make_device_data, relabel_rewards
 from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
-from maroesl_jax.iql.evaluate import EvalConfig, OfflineEvaluation, evaluate_policies
+from maroesl_jax.evaluation.judge_rollouts import EvalConfig, OfflineEvaluation, evaluate_policies
 from maroesl_jax.iql.learner import IQLLearner, IQLResult, make_learner, train
 from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
 from maroesl_jax.pipeline.judging import Judgement, phase1_best

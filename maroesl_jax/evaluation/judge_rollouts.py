@@ -1,4 +1,4 @@
-"""Phase-2 evaluation: roll out each candidate's IQL policy in MJX, measure it, judge it.
+"""The judge's rollouts, for every phase: roll out each candidate's policy in MJX, measure it, rank.
 
     ev = evaluate_policies(policies, env, key, spec, judge=OfflineJudge(), candidate_ids=ids,
                            out_dir="runs/p2/eval")
@@ -16,21 +16,21 @@ comparison is not decided by which one got the easier pushes. The judge the call
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 import os
 import time
 from typing import Any, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from maroesl_jax.evaluation.rollouts import control_dt, measure_trajectory, rollout_summary, task_for
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
 from maroesl_jax.ppo.networks import Policy
 from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout
 from maroesl_jax.roles import DemoReference, Judge, Ranking, RolloutSummary
+from maroesl_jax.treeutil import raw_key
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,65 +113,6 @@ class OfflineEvaluation:
                     order=list(self.order), wall_s=self.wall_s)
 
 
-# --- measurements ------------------------------------------------------------------------------------
-
-
-def roll_pitch(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Roll and pitch (rad) of (w, x, y, z) quaternions [..., 4]."""
-    w, x, y, z = (np.asarray(quat, dtype=np.float64)[..., i] for i in range(4))
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    return roll, pitch
-
-
-def _gait_per_env(contacts: np.ndarray, heights: np.ndarray, dt: float, spec: GaitSpec, discard_s: float):
-    from maroesl_jax.rewards.gait_metrics import gait_match, gait_metrics
-
-    out = []
-    for i in range(contacts.shape[1]):
-        try:
-            m = gait_metrics(contacts[:, i], dt, foot_heights=heights[:, i], discard_s=discard_s)
-        except ValueError:
-            out.append(None)
-            continue
-        out.append((m, gait_match(m, spec)))
-    return out
-
-
-def measure_trajectory(traj: Trajectory, spec: GaitSpec, warmup_s: float) -> dict:
-    """Falls, episodes, speed and gait numbers of a rollout [T, n] (host side)."""
-    rs = traj.reward_state
-    dt = float(np.asarray(rs.dt).reshape(-1)[0])
-    term = np.asarray(traj.terminated, dtype=np.float64)
-    done = np.asarray(traj.done, dtype=np.float64)
-    t_len, n = term.shape
-    skip = min(int(round(warmup_s / dt)), t_len - 1)
-    vel = np.asarray(rs.base_lin_vel)[skip:]
-    cmd = np.asarray(rs.command)[skip:]
-    mean_v, cmd_v = float(vel[..., 0].mean()), float(cmd[..., 0].mean())
-    err = abs(mean_v - cmd_v) / abs(cmd_v) if abs(cmd_v) > 1e-6 else abs(mean_v - cmd_v)
-    falls = int(term.sum())
-    episodes = int(n + done[:-1].sum())  # every env starts one; each end but the last step starts another
-    per_env = _gait_per_env(np.asarray(rs.foot_contact), np.asarray(rs.foot_height), dt, spec, warmup_s)
-    matches = [pe[1] for pe in per_env if pe is not None]
-    return dict(dt=dt, falls=falls, episodes=episodes, fall_rate=falls / episodes, forward_speed=mean_v,
-                commanded_speed=cmd_v, speed_error=float(err),
-                gait_match=float(np.mean([m.score for m in matches])) if matches else 0.0,
-                gait_class_fraction=float(np.mean([m.class_match for m in matches])) if matches else 0.0,
-                gait=per_env[0][0].to_dict() if per_env[0] is not None else {})
-
-
-def rollout_summary(traj: Trajectory, candidate_id: str, measured: dict, grid: Any = None, env_index: int = 0
-                    ) -> RolloutSummary:
-    """The judge's view of a rollout: env `env_index`'s traces, falls over all envs."""
-    rs = traj.reward_state
-    roll, pitch = roll_pitch(np.asarray(rs.base_quat)[:, env_index])
-    return RolloutSummary(candidate_id=candidate_id, contacts=np.asarray(rs.foot_contact)[:, env_index],
-                          dt=measured["dt"], base_height=np.asarray(rs.base_height)[:, env_index], roll=roll,
-                          pitch=pitch, falls=measured["falls"], episodes=measured["episodes"],
-                          forward_speed=measured["forward_speed"], grid=grid)
-
-
 # --- frames ------------------------------------------------------------------------------------------
 
 
@@ -194,6 +135,18 @@ def grid_frame_indices(n_steps: int, dt: float, stride_hz: float, n_frames: int)
     return np.unique(np.linspace(start, min(n_steps - 1, start + span - 1), n_frames).round().astype(int))
 
 
+def _render_model(cfg: EvalConfig) -> Any:
+    """The full Go2 model for the grids; None without rendering; the exception when it failed to load."""
+    if not cfg.render:
+        return None
+    try:
+        from maroesl_jax.env.go2_model import load_mj_model
+
+        return load_mj_model("full")
+    except Exception as e:  # noqa: BLE001 - rendering is optional
+        return e
+
+
 def _render_grid(traj: Trajectory, cfg: EvalConfig, spec: GaitSpec, dt: float, mj_model) -> np.ndarray:
     from maroesl_jax.env.render import render_qpos
 
@@ -204,22 +157,76 @@ def _render_grid(traj: Trajectory, cfg: EvalConfig, spec: GaitSpec, dt: float, m
     return tile_frames(frames, cfg.grid_cols)
 
 
+def _judge_frames(traj: Trajectory, cfg: EvalConfig, spec: GaitSpec, dt: float, mj_model, out_dir: str | None,
+                  cid: str) -> tuple[list[str], np.ndarray | None, str | None]:
+    """(notes, grid, grid_path): the frame grid for the judge, written to out_dir when there is one, or
+    a note saying why there are no frames."""
+    notes, grid, grid_path = [], None, None
+    if not cfg.render:
+        return notes, grid, grid_path
+    if isinstance(mj_model, Exception):
+        notes.append(f"no frames: the render model failed to load ({mj_model})")
+        return notes, grid, grid_path
+    try:
+        grid = _render_grid(traj, cfg, spec, dt, mj_model)
+    except Exception as e:  # noqa: BLE001 - e.g. RenderError without GL; the judge copes
+        notes.append(f"no frames: {e}")
+    if grid is not None and out_dir:
+        import cv2
+
+        grid_path = os.path.join(out_dir, f"{cid}_grid.png")
+        cv2.imwrite(grid_path, cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+    return notes, grid, grid_path
+
+
 # --- the loop ----------------------------------------------------------------------------------------
 
 
-def _control_dt(env: Any, spec_env: EnvSpec, key: jax.Array, task: Any) -> float:
-    params = getattr(env, "params", None)
-    for name in ("ctrl_dt", "dt"):
-        if isinstance(getattr(params, name, None), (int, float)):
-            return float(getattr(params, name))
-    return float(np.asarray(jax.jit(spec_env.reset)(env, key, task).reward_state.dt))
+@dataclasses.dataclass(frozen=True)
+class _Setting:
+    """What every candidate's evaluation shares."""
+
+    env: Any
+    key: jax.Array
+    spec: GaitSpec
+    task: Any
+    cfg: EvalConfig
+    spec_env: EnvSpec
+    mj_model: Any
+    out_dir: str | None
 
 
-def _task_for(spec_env: EnvSpec, env: Any, spec: GaitSpec):
-    module = importlib.import_module(spec_env.reset.__module__)
-    if hasattr(module, "task_from_gait"):
-        return module.task_from_gait(spec)
-    return spec_env.default_task(env)
+def _evaluate_one(s: _Setting, i: int, cid: str, policy: Policy, dt: float, t0: float) -> CandidateEval:
+    """Candidate i's rollout, measurements and frames; t0: when its work began (for the first, before
+    the control step was found)."""
+    cfg = s.cfg
+    steps = int(math.ceil(cfg.episode_s / dt))
+    traj = rollout(policy, s.env, cfg.n_envs, steps, s.key, task=s.task, deterministic=cfg.deterministic,
+                   spec=s.spec_env)
+    traj = jax.device_get(traj)
+    t1 = time.perf_counter()
+    measured = measure_trajectory(traj, s.spec, cfg.warmup_s)
+    t2 = time.perf_counter()
+    notes, grid, grid_path = _judge_frames(traj, cfg, s.spec, dt, s.mj_model, s.out_dir, cid)
+    t3 = time.perf_counter()
+    summary = rollout_summary(traj, cid, measured, grid=grid_path or grid)
+    return CandidateEval(candidate_id=cid, index=i, falls=measured["falls"], episodes=measured["episodes"],
+                         fall_rate=measured["fall_rate"], forward_speed=measured["forward_speed"],
+                         commanded_speed=measured["commanded_speed"], speed_error=measured["speed_error"],
+                         gait_match=measured["gait_match"], gait_class_fraction=measured["gait_class_fraction"],
+                         gait=measured["gait"], grid_path=grid_path, rollout_s=t1 - t0, metrics_s=t2 - t1,
+                         render_s=t3 - t2, wall_s=t3 - t0, includes_compile=i == 0, notes=notes, summary=summary)
+
+
+def _candidate_ids(policies: Sequence[Policy], candidate_ids: Sequence[str] | None, spec: Any) -> list[str]:
+    if not policies:
+        raise ValueError("evaluate_policies needs at least one policy")
+    if not isinstance(spec, GaitSpec):
+        raise TypeError(f"spec must be the demo's GaitSpec, got {type(spec).__name__}")
+    ids = [f"c{k}" for k in range(len(policies))] if candidate_ids is None else [str(c) for c in candidate_ids]
+    if len(ids) != len(policies) or len(set(ids)) != len(ids):
+        raise ValueError(f"need one unique candidate id per policy: {len(policies)} policies, ids {ids}")
+    return ids
 
 
 def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec: GaitSpec, *,
@@ -232,26 +239,11 @@ def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec
     and gait clock). judge: any roles.Judge (design.OfflineJudge() ranks by numbers). out_dir:
     where frame grids are written (<out_dir>/<id>_grid.png); without it grids stay in memory.
     """
-    if not policies:
-        raise ValueError("evaluate_policies needs at least one policy")
-    if not isinstance(spec, GaitSpec):
-        raise TypeError(f"spec must be the demo's GaitSpec, got {type(spec).__name__}")
-    ids = [f"c{k}" for k in range(len(policies))] if candidate_ids is None else [str(c) for c in candidate_ids]
-    if len(ids) != len(policies) or len(set(ids)) != len(ids):
-        raise ValueError(f"need one unique candidate id per policy: {len(policies)} policies, ids {ids}")
+    ids = _candidate_ids(policies, candidate_ids, spec)
     spec_env = _env_spec(env_spec)
-    task = _task_for(spec_env, env, spec) if task is None else task
-    key = jnp.asarray(key)
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    mj_model = None
-    if cfg.render:
-        try:
-            from maroesl_jax.env.go2_model import load_mj_model
-
-            mj_model = load_mj_model("full")
-        except Exception as e:  # noqa: BLE001 - rendering is optional
-            mj_model = e
+    task = task_for(spec_env, env, spec) if task is None else task
+    s = _Setting(env=env, key=raw_key(key), spec=spec, task=task, cfg=cfg, spec_env=spec_env,
+                 mj_model=_render_model(cfg), out_dir=out_dir)
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
 
@@ -260,37 +252,8 @@ def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec
     for i, (cid, policy) in enumerate(zip(ids, policies)):
         t0 = time.perf_counter()
         if i == 0:
-            dt = _control_dt(env, spec_env, key, task)
-        steps = int(math.ceil(cfg.episode_s / dt))
-        traj = rollout(policy, env, cfg.n_envs, steps, key, task=task, deterministic=cfg.deterministic,
-                       spec=spec_env)
-        traj = jax.device_get(traj)
-        t1 = time.perf_counter()
-        measured = measure_trajectory(traj, spec, cfg.warmup_s)
-        t2 = time.perf_counter()
-        notes, grid, grid_path = [], None, None
-        if cfg.render:
-            if isinstance(mj_model, Exception):
-                notes.append(f"no frames: the render model failed to load ({mj_model})")
-            else:
-                try:
-                    grid = _render_grid(traj, cfg, spec, dt, mj_model)
-                except Exception as e:  # noqa: BLE001 - e.g. RenderError without GL; the judge copes
-                    notes.append(f"no frames: {e}")
-                if grid is not None and out_dir:
-                    import cv2
-
-                    grid_path = os.path.join(out_dir, f"{cid}_grid.png")
-                    cv2.imwrite(grid_path, cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
-        t3 = time.perf_counter()
-        summary = rollout_summary(traj, cid, measured, grid=grid_path or grid)
-        evals.append(CandidateEval(candidate_id=cid, index=i, falls=measured["falls"], episodes=measured["episodes"],
-                                   fall_rate=measured["fall_rate"], forward_speed=measured["forward_speed"],
-                                   commanded_speed=measured["commanded_speed"], speed_error=measured["speed_error"],
-                                   gait_match=measured["gait_match"],
-                                   gait_class_fraction=measured["gait_class_fraction"], gait=measured["gait"],
-                                   grid_path=grid_path, rollout_s=t1 - t0, metrics_s=t2 - t1, render_s=t3 - t2,
-                                   wall_s=t3 - t0, includes_compile=i == 0, notes=notes, summary=summary))
+            dt = control_dt(env, spec_env, s.key, task)
+        evals.append(_evaluate_one(s, i, cid, policy, dt, t0))
 
     demo = demo if demo is not None else DemoReference(spec=spec)
     ranking = judge.rank(demo, [e.summary for e in evals])
