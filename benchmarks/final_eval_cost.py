@@ -38,7 +38,8 @@ def main(argv=None) -> int:
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import no_randomization
     from maroesl_jax.evaluation import sim2sim as S
-    from maroesl_jax.ppo import evaluate, rollout
+    from maroesl_jax.evaluation.final_eval import evaluate
+    from maroesl_jax.ppo import rollout
 
     policy, policy_fn, info = S.load_policy_any(args.policy)
     params, spec = info["env_params"], info["gait_spec"]

@@ -71,7 +71,8 @@ def main(argv=None) -> int:
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams, no_randomization
     from maroesl_jax.gait import GaitSpec
-    from maroesl_jax.ppo import NetworkConfig, PPOConfig, evaluate, make_train, run, save_policy
+    from maroesl_jax.evaluation.final_eval import evaluate
+    from maroesl_jax.ppo import NetworkConfig, PPOConfig, make_train, run, save_policy
     from maroesl_jax.ppo.checkpoint import load_policy
     from maroesl_jax.rewards import compile_reward, reward_source
 

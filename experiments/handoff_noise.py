@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     from maroesl_jax.env.params import make_params
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.iql import load_warm_start, policy_std, with_max_std
-    from maroesl_jax.ppo import evaluate
+    from maroesl_jax.evaluation.final_eval import evaluate
 
     warm, meta = load_warm_start(args.warm_start)
     if args.gait:

@@ -17,6 +17,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import ppo_toy_env as toy  # noqa: E402
 
 from maroesl_jax import ppo  # noqa: E402
+from maroesl_jax.evaluation.final_eval import evaluate  # noqa: E402
 from maroesl_jax.gait import GaitSpec  # noqa: E402
 from maroesl_jax.ppo.logging import read_metrics  # noqa: E402
 
@@ -231,8 +232,8 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     np.testing.assert_allclose(traj.reward, forward_reward(traj.reward_state)[0], rtol=1e-6)
     assert ppo.qpos_from_trajectory(traj).shape == (40, 8, 19)
     # 8 x 2 s at dt 0.05 is the same rollout program as test_population_policies_diverge's.
-    report = ppo.evaluate(pol, env, jax.random.PRNGKey(1), spec=GaitSpec.for_gait("trot"), env_spec=toy,
-                          n_episodes=8, episode_s=2.0, warmup_s=0.5)
+    report = evaluate(pol, env, jax.random.PRNGKey(1), spec=GaitSpec.for_gait("trot"), env_spec=toy,
+                      n_episodes=8, episode_s=2.0, warmup_s=0.5)
     assert report.episodes == 8 and report.episode_s == pytest.approx(2.0)
     assert report.gait is not None and 0.0 <= report.gait_score <= 1.0
     assert report.commanded_speed == pytest.approx(0.6)
@@ -245,8 +246,8 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     assert report.base_height_mean == pytest.approx(float(heights.mean()), rel=1e-5)
     assert report.base_height_p10 == pytest.approx(float(np.percentile(heights, 10)), rel=1e-5)
     json.dumps(report.to_dict())
-    again, episodes = ppo.evaluate(pol, env, jax.random.PRNGKey(1), spec=GaitSpec.for_gait("trot"), env_spec=toy,
-                                   n_episodes=8, episode_s=2.0, warmup_s=0.5, return_trajectory=True)
+    again, episodes = evaluate(pol, env, jax.random.PRNGKey(1), spec=GaitSpec.for_gait("trot"), env_spec=toy,
+                               n_episodes=8, episode_s=2.0, warmup_s=0.5, return_trajectory=True)
     assert again.to_dict() == report.to_dict()
     assert isinstance(episodes.obs, np.ndarray)  # on the host
     assert episodes.obs.shape == (40, 8, trainer.obs_size)

@@ -5,6 +5,8 @@
   `control_dt` every evaluation uses.
 - `judge_rollouts`: `evaluate_policies`, the judge's rollouts of K policies for every phase
   (`EvalConfig`, `CandidateEval`, `OfflineEvaluation`, frame grids).
+- `final_eval`: `evaluate` and its `EvalReport`, one policy's final evaluation in MJX (falls,
+  speed vs command, trunk height, gait), also `maroesl eval`'s.
 - `keypoints`: exact 2D projections of base/hips/knees/feet through a MuJoCo camera, side-view
   rendering of rollouts, and an OpenCV Lucas-Kanade point tracker for videos.
 - `dtw`: exact DTW under a Sakoe-Chiba band (NumPy and JAX), frame normalization, resampling.

@@ -402,6 +402,8 @@ def run_mjx_rollout(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim
     import jax
 
     from maroesl_jax.env import go2
+    from maroesl_jax.evaluation.rollouts import task_for
+    from maroesl_jax.ppo.envspec import env_spec
     from maroesl_jax.ppo.rollout import qpos_from_trajectory, rollout
 
     p = env_params if cfg.randomize else dataclasses.replace(
@@ -413,7 +415,7 @@ def run_mjx_rollout(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim
 
         p = dataclasses.replace(p, obs_noise=ObsNoise(0.0, 0.0, 0.0, 0.0))
     env = env if env is not None else go2.make_env(p)
-    task = go2.task_from_gait(gait_spec) if gait_spec is not None else go2.default_task(env)
+    task = task_for(env_spec(go2), env, gait_spec)
     key = jax.random.PRNGKey(cfg.seed) if key is None else key
     T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
     traj = rollout(policy, env, cfg.n_episodes, T, key, task=task)

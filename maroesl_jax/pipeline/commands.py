@@ -127,7 +127,8 @@ def _eval(args) -> int:
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams, make_params, no_randomization
     from maroesl_jax.gait import GaitSpec
-    from maroesl_jax.ppo import evaluate, load_policy
+    from maroesl_jax.evaluation.final_eval import evaluate
+    from maroesl_jax.ppo import load_policy
     from maroesl_jax.progress import waiting
 
     from maroesl_jax.evaluation.export import find_policy_dir

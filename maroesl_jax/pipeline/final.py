@@ -23,7 +23,7 @@ from maroesl_jax.progress import waiting
 @dataclasses.dataclass(frozen=True)
 class FinalEvaluation(StageRecord):
     """The record of a final stage: its report, as final/eval.json (or final/sim2sim*.json) holds it.
-    The keys are the evaluation's (ppo.rollout.EvalReport, evaluation.sim2sim.Sim2SimReport, and
+    The keys are the evaluation's (evaluation.final_eval.EvalReport, evaluation.sim2sim.Sim2SimReport, and
     the plots, DTW and video notes of final_eval), or why a check was skipped or failed."""
 
     report: dict
@@ -44,7 +44,8 @@ def warmup_s(episode_s: float) -> float:
 
 def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
     from maroesl_jax.env import go2
-    from maroesl_jax.ppo import evaluate, qpos_from_trajectory
+    from maroesl_jax.evaluation.final_eval import evaluate
+    from maroesl_jax.ppo import qpos_from_trajectory
     from maroesl_jax.rewards.gait_metrics import contacts_from_spec
     from maroesl_jax.rewards.plots import plot_contact_pattern
 

@@ -1,7 +1,7 @@
 """PPO in JAX for a population of reward candidates (MA-ROESL phases 1 and 3, SDS baseline).
 
 Entry points: `make_train` (jitted init/train_chunk), `run` (checkpointed Python loop),
-`rollout`/`evaluate`, the `Policy` struct and its files (`save_policy`/`load_policy`), and the
+`rollout`, the `Policy` struct and its files (`save_policy`/`load_policy`), and the
 offline `Dataset` (`save_dataset`/`load_dataset`/`concat_datasets`).
 """
 
@@ -12,7 +12,7 @@ from maroesl_jax.ppo.envspec import EnvSpec, env_spec
 from maroesl_jax.ppo.networks import (NetworkConfig, Policy, make_actor, make_critic, make_policy, policy_action,
                                       policy_distribution)
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
-from maroesl_jax.ppo.rollout import EvalReport, Trajectory, evaluate, qpos_from_trajectory, rollout
+from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout
 from maroesl_jax.ppo.runner import RunResult, load_run_dataset, run
 from maroesl_jax.ppo.train import Trainer, TrainState, WarmStart, make_train, stack_reward_fns
 
@@ -20,6 +20,6 @@ __all__ = [
     "Checkpointer", "load_policy", "save_policy", "DatasetConfig", "PPOConfig", "Dataset", "concat_datasets",
     "load_dataset", "save_dataset", "EnvSpec", "env_spec", "NetworkConfig", "Policy", "make_actor", "make_critic",
     "make_policy", "policy_action", "policy_distribution", "NormalizerState", "init_normalizer", "normalize",
-    "update_normalizer", "EvalReport", "Trajectory", "evaluate", "qpos_from_trajectory", "rollout", "RunResult",
+    "update_normalizer", "Trajectory", "qpos_from_trajectory", "rollout", "RunResult",
     "load_run_dataset", "run", "Trainer", "TrainState", "WarmStart", "make_train", "stack_reward_fns",
 ]

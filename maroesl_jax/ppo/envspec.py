@@ -6,7 +6,7 @@ An env "module" (maroesl_jax.env.go2, or tests/ppo_toy_env.py) exposes single-en
   default_task(env) -> Task
   obs_size(env), privileged_obs_size(env) -> int
   ACTION_SIZE: int
-  task_from_gait(spec) -> Task   (optional; used by evaluate)
+  task_from_gait(spec) -> Task   (optional; evaluation.rollouts.task_for uses it)
 EnvState must carry obs, privileged_obs, reward_state, done, terminated, truncated,
 final_obs, final_privileged_obs and episode_step. PPO vmaps over envs and candidates itself.
 """
