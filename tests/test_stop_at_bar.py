@@ -7,8 +7,8 @@ import types
 import numpy as np
 import pytest
 
+from maroesl_jax.evaluation import judge_rollouts
 from maroesl_jax.gait import GaitSpec
-from maroesl_jax.iql import evaluate
 from maroesl_jax.pipeline import stop_at_bar
 from maroesl_jax.pipeline.config import LearnConfig, StopAtBar, preset
 from maroesl_jax.pipeline.rundir import RunDir
@@ -59,7 +59,7 @@ def test_the_population_stops_once_every_candidate_still_training_meets_it(tmp_p
         e = types.SimpleNamespace(**m)
         return types.SimpleNamespace(candidates=[e])
 
-    monkeypatch.setattr(evaluate, "evaluate_policies", fake_evaluate)
+    monkeypatch.setattr(judge_rollouts, "evaluate_policies", fake_evaluate)
     monkeypatch.setattr(stop_at_bar, "candidate_gait_spec", lambda run, c: GaitSpec.for_gait("trot"))
     run = _run(tmp_path)
     cands = [types.SimpleNamespace(id="a"), types.SimpleNamespace(id="b"), types.SimpleNamespace(id="c")]

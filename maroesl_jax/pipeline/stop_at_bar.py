@@ -24,7 +24,7 @@ def bar_check(run: Run, trainer, cands, rel_dir: str, key, bar: StopAtBar):
     """An `on_chunk` for ppo.run: True (stop) once every candidate still training meets `bar`."""
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.env import go2
-    from maroesl_jax.iql.evaluate import evaluate_policies
+    from maroesl_jax.evaluation.judge_rollouts import evaluate_policies
 
     cfg = trainer.cfg
     log_path = f"{rel_dir}/bar_checks.json"
