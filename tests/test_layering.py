@@ -16,7 +16,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / PACKAGE
 
 # Small helpers at the bottom: any module may import them, and they import no other part of the
 # package except each other.
-HELPERS = {"fileio", "treeutil", "progress", "compile_cache", "compile_clock", "gait", "sharding"}
+HELPERS = {"fileio", "treeutil", "progress", "compile_cache", "compile_clock", "gait", "sharding", "ranks"}
 
 # The layers, bottom up: which other packages (or top-level modules) each may import, besides
 # HELPERS and itself. A module's package is the first name after `maroesl_jax.`.
@@ -27,9 +27,9 @@ MAY_IMPORT = {
     "env": set(),  # the Go2 model, its MJX env, its kinematic reference gait
     "rewards": {"env"},
     "ppo": {"env", "rewards"},
-    "iql": {"env", "rewards", "ppo", "roles"},
+    "iql": {"rewards", "ppo"},
     "design": {"env", "rewards", "roles"},
-    "evaluation": {"env", "rewards", "ppo", "video"},
+    "evaluation": {"roles", "env", "rewards", "ppo", "video"},
     "pipeline": {PACKAGE, "roles", "video", "env", "rewards", "ppo", "iql", "design", "evaluation"},
     "cli": {PACKAGE},  # and every package's `commands` module, by name
     "__main__": {"cli"},

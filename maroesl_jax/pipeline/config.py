@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from maroesl_jax.iql.config import IQLConfig
-from maroesl_jax.iql.evaluate import EvalConfig
+from maroesl_jax.evaluation.judge_rollouts import EvalConfig
 from maroesl_jax.ppo.config import DatasetConfig, PPOConfig
 from maroesl_jax.ppo.networks import NetworkConfig
 
