@@ -34,12 +34,21 @@ def synthetic_part(rows: int, seed: int):
 
     zeros = np.zeros(rows, np.float32)
     ints = np.zeros(rows, np.int32)
-    return Dataset(obs=floats(go2.OBS_SIZE), privileged_obs=floats(go2.PRIVILEGED_OBS_SIZE),
-                   action=floats(go2.ACTION_SIZE), next_obs=floats(go2.OBS_SIZE),
-                   next_privileged_obs=floats(go2.PRIVILEGED_OBS_SIZE), reward=floats(), done=zeros,
-                   terminated=zeros, truncated=zeros,
-                   reward_state=jax.tree.map(np.asarray, random_reward_state(jax.random.PRNGKey(seed), rows)),
-                   candidate_id=ints, iteration=ints, source_id=ints)
+    return Dataset(
+        obs=floats(go2.OBS_SIZE),
+        privileged_obs=floats(go2.PRIVILEGED_OBS_SIZE),
+        action=floats(go2.ACTION_SIZE),
+        next_obs=floats(go2.OBS_SIZE),
+        next_privileged_obs=floats(go2.PRIVILEGED_OBS_SIZE),
+        reward=floats(),
+        done=zeros,
+        terminated=zeros,
+        truncated=zeros,
+        reward_state=jax.tree.map(np.asarray, random_reward_state(jax.random.PRNGKey(seed), rows)),
+        candidate_id=ints,
+        iteration=ints,
+        source_id=ints,
+    )
 
 
 def main(argv=None) -> int:
@@ -55,7 +64,9 @@ def main(argv=None) -> int:
     per_part = args.rows // args.parts
     t0 = time.perf_counter()
     for i in range(args.parts):
-        save_dataset(os.path.join(args.dir, "dataset", f"part_{50 * (i + 1):08d}.npz"), synthetic_part(per_part, i))
+        save_dataset(
+            os.path.join(args.dir, "dataset", f"part_{50 * (i + 1):08d}.npz"), synthetic_part(per_part, i)
+        )
     write_s = time.perf_counter() - t0
     size = sum(e.stat().st_size for e in os.scandir(os.path.join(args.dir, "dataset")))
     reads = []
@@ -66,10 +77,22 @@ def main(argv=None) -> int:
         assert len(ds) == per_part * args.parts
         del ds
     shutil.rmtree(args.dir, ignore_errors=True)
-    print(json.dumps(dict(benchmark="dataset_read_cost", device=str(jax.devices()[0].device_kind),
-                          host_cpus=os.cpu_count(), rows=per_part * args.parts, parts=args.parts, bytes=size,
-                          bytes_per_row=size / (per_part * args.parts), write_s=round(write_s, 2),
-                          read_s=round(reads[0], 2), read_again_s=round(reads[1], 2))))
+    print(
+        json.dumps(
+            dict(
+                benchmark="dataset_read_cost",
+                device=str(jax.devices()[0].device_kind),
+                host_cpus=os.cpu_count(),
+                rows=per_part * args.parts,
+                parts=args.parts,
+                bytes=size,
+                bytes_per_row=size / (per_part * args.parts),
+                write_s=round(write_s, 2),
+                read_s=round(reads[0], 2),
+                read_again_s=round(reads[1], 2),
+            )
+        )
+    )
     return 0
 
 

@@ -38,6 +38,7 @@ def bench(n_envs: int, unroll: int, repeats: int, randomize: bool) -> dict:
     params = EnvParams()
     if not randomize:
         from maroesl_jax.env.params import no_randomization
+
         params = no_randomization(params)
     env = go2.make_env(params)
     keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
@@ -77,10 +78,17 @@ def bench(n_envs: int, unroll: int, repeats: int, randomize: bool) -> dict:
     t_full = _time(full, (state, jax.random.PRNGKey(1)), repeats)
     t_raw = _time(raw, (data, jax.random.PRNGKey(2)), repeats)
     steps = n_envs * unroll * repeats
-    return dict(bench="env_throughput", device=str(jax.devices()[0].device_kind), n_envs=n_envs,
-                substeps=n_sub, sim_dt=params.sim_dt, randomization=randomize,
-                full_steps_per_s=steps / t_full, raw_steps_per_s=steps / t_raw,
-                ratio_full_to_raw=t_raw / t_full)
+    return dict(
+        bench="env_throughput",
+        device=str(jax.devices()[0].device_kind),
+        n_envs=n_envs,
+        substeps=n_sub,
+        sim_dt=params.sim_dt,
+        randomization=randomize,
+        full_steps_per_s=steps / t_full,
+        raw_steps_per_s=steps / t_raw,
+        ratio_full_to_raw=t_raw / t_full,
+    )
 
 
 def main():

@@ -46,12 +46,25 @@ def main(argv=None) -> int:
     env = go2.make_env(no_randomization(params))
     task = go2.task_from_gait(spec)
     key = jax.random.PRNGKey(0)
-    out = dict(policy=args.policy, device=str(jax.devices()[0].device_kind), episodes=args.episodes,
-               episode_s=args.episode_s, rollout_steps=args.steps)
+    out = dict(
+        policy=args.policy,
+        device=str(jax.devices()[0].device_kind),
+        episodes=args.episodes,
+        episode_s=args.episode_s,
+        rollout_steps=args.steps,
+    )
 
     def run_eval():
-        return evaluate(policy, env, key, spec=spec, task=task, n_episodes=args.episodes,
-                        episode_s=args.episode_s, return_trajectory=True)[1].done
+        return evaluate(
+            policy,
+            env,
+            key,
+            spec=spec,
+            task=task,
+            n_episodes=args.episodes,
+            episode_s=args.episode_s,
+            return_trajectory=True,
+        )[1].done
 
     def run_rollout():
         return rollout(policy, env, 1, args.steps, key, task=task).done

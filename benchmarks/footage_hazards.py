@@ -18,11 +18,18 @@ from maroesl_jax.video import analysis, footage
 from maroesl_jax.evaluation import demo_clips as dc
 
 STRIDES = {"trot": 2.8, "pace": 2.2, "bound": 2.5, "pronk": 2.1}
-NONE = footage.Hazards(zoom=0.0, shake_px=0.0, blur_px=1, reflection=0.0, occluder=False, overlay="", jpeg_quality=100)
-ALONE = {"none": {}, "zoom + shake": dict(zoom=0.12, shake_px=2.0),
-         "zoom + hand sway": dict(zoom=0.12, shake_px=6.0, shake_smooth=5.0), "motion blur": dict(blur_px=5),
-         "floor reflection": dict(reflection=0.3), "occluding post": dict(occluder=True),
-         "overlay + JPEG 40": dict(overlay="REC", jpeg_quality=40)}
+NONE = footage.Hazards(
+    zoom=0.0, shake_px=0.0, blur_px=1, reflection=0.0, occluder=False, overlay="", jpeg_quality=100
+)
+ALONE = {
+    "none": {},
+    "zoom + shake": dict(zoom=0.12, shake_px=2.0),
+    "zoom + hand sway": dict(zoom=0.12, shake_px=6.0, shake_smooth=5.0),
+    "motion blur": dict(blur_px=5),
+    "floor reflection": dict(reflection=0.3),
+    "occluding post": dict(occluder=True),
+    "overlay + JPEG 40": dict(overlay="REC", jpeg_quality=40),
+}
 
 
 def main() -> None:
@@ -36,16 +43,27 @@ def main() -> None:
     for gait in args.gaits.split(","):
         clean = out / f"{gait}.mp4"
         if not clean.exists():
-            dc.render_demo_clip(dc.demo_spec(gait, stride_hz=STRIDES[gait]), clean,
-                                render=dc.RenderConfig(seconds=4.0, fps=30.0), seed=len(gait))
+            dc.render_demo_clip(
+                dc.demo_spec(gait, stride_hz=STRIDES[gait]),
+                clean,
+                render=dc.RenderConfig(seconds=4.0, fps=30.0),
+                seed=len(gait),
+            )
         cases = dict(ALONE, **{"all": dataclasses.asdict(footage.Hazards())})
         for name, kw in cases.items():
             path = out / f"{gait}_{name.replace(' ', '').replace('+', '_')}.mp4"
             footage.degrade(clean, path, dataclasses.replace(NONE, **kw))
             a = analysis.analyze_video(path)
-            row = dict(gait=gait, hazard=name, read=a.gait, confidence=round(a.gait_confidence, 2),
-                       clear=a.gait_is_clear(), stride=round(a.stride_hz, 2), stride_truth=STRIDES[gait],
-                       subject=a.subject)
+            row = dict(
+                gait=gait,
+                hazard=name,
+                read=a.gait,
+                confidence=round(a.gait_confidence, 2),
+                clear=a.gait_is_clear(),
+                stride=round(a.stride_hz, 2),
+                stride_truth=STRIDES[gait],
+                subject=a.subject,
+            )
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(f"clips in {out}")

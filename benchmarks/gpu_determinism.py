@@ -22,8 +22,10 @@ import subprocess
 import sys
 import time
 
-DETERMINISTIC_FLAGS = ("--xla_gpu_deterministic_ops=true",
-                       "--xla_gpu_exclude_nondeterministic_ops=true --xla_gpu_enable_scatter_determinism_expander=true")
+DETERMINISTIC_FLAGS = (
+    "--xla_gpu_deterministic_ops=true",
+    "--xla_gpu_exclude_nondeterministic_ops=true --xla_gpu_enable_scatter_determinism_expander=true",
+)
 
 
 def _state_arrays(state) -> list:
@@ -51,9 +53,15 @@ def child(args) -> dict:
 
     enable_compilation_cache()
     net = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)) if args.tiny else NetworkConfig()
-    cfg = PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll, chunk_iters=args.chunk_iters,
-                    num_iterations=args.chunks * args.chunk_iters, num_epochs=1 if args.tiny else 5,
-                    num_minibatches=2 if args.tiny else 4, network=net)
+    cfg = PPOConfig(
+        num_envs=args.num_envs,
+        unroll_length=args.unroll,
+        chunk_iters=args.chunk_iters,
+        num_iterations=args.chunks * args.chunk_iters,
+        num_epochs=1 if args.tiny else 5,
+        num_minibatches=2 if args.tiny else 4,
+        network=net,
+    )
     with contextlib.redirect_stdout(sys.stderr):
         fns = [compile_reward(reward_source(GaitSpec.for_gait("trot")), isolate=not args.tiny)]
     trainer = make_train(cfg, go2.make_env(EnvParams()), fns, go2)
@@ -68,14 +76,24 @@ def child(args) -> dict:
         digest = hashlib.sha256(b"".join(a.tobytes() for a in arrays)).hexdigest()[:16]
         runs.append(dict(seconds=time.perf_counter() - t0, digest=digest, arrays=arrays))
     a, b = runs[0]["arrays"], runs[1]["arrays"]
-    diffs = [float(np.max(np.abs(x.astype(np.float64) - y.astype(np.float64)))) for x, y in zip(a, b)
-             if x.size and np.issubdtype(x.dtype, np.floating)]
+    diffs = [
+        float(np.max(np.abs(x.astype(np.float64) - y.astype(np.float64))))
+        for x, y in zip(a, b)
+        if x.size and np.issubdtype(x.dtype, np.floating)
+    ]
     steps = trainer.env_steps_per_iteration() * cfg.num_iterations
-    return dict(device=str(jax.devices()[0].device_kind), xla_flags=os.environ.get("XLA_FLAGS", ""),
-                num_envs=args.num_envs, iterations=cfg.num_iterations, digests=[r["digest"] for r in runs],
-                identical_in_process=runs[0]["digest"] == runs[1]["digest"], max_abs_diff=max(diffs, default=0.0),
-                first_run_s=round(runs[0]["seconds"], 2), second_run_s=round(runs[1]["seconds"], 2),
-                steps_per_s=round(steps / runs[1]["seconds"]))
+    return dict(
+        device=str(jax.devices()[0].device_kind),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
+        num_envs=args.num_envs,
+        iterations=cfg.num_iterations,
+        digests=[r["digest"] for r in runs],
+        identical_in_process=runs[0]["digest"] == runs[1]["digest"],
+        max_abs_diff=max(diffs, default=0.0),
+        first_run_s=round(runs[0]["seconds"], 2),
+        second_run_s=round(runs[1]["seconds"], 2),
+        steps_per_s=round(steps / runs[1]["seconds"]),
+    )
 
 
 def _run_child(argv: list[str], xla_flags: str, timeout: float) -> dict:
@@ -84,8 +102,13 @@ def _run_child(argv: list[str], xla_flags: str, timeout: float) -> dict:
     if xla_flags:
         env["XLA_FLAGS"] = xla_flags
     try:
-        p = subprocess.run([sys.executable, __file__, "--child", *argv], env=env, capture_output=True, text=True,
-                           timeout=timeout)
+        p = subprocess.run(
+            [sys.executable, __file__, "--child", *argv],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     except subprocess.TimeoutExpired:
         return dict(xla_flags=xla_flags, error=f"timed out after {timeout:.0f} s")
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
@@ -109,8 +132,16 @@ def main(argv=None) -> int:
     if args.child:
         print(json.dumps(child(args)), flush=True)
         return 0
-    sizes = ["--num-envs", str(args.num_envs), "--unroll", str(args.unroll), "--chunk-iters", str(args.chunk_iters),
-             "--chunks", str(args.chunks)] + (["--tiny"] if args.tiny else [])
+    sizes = [
+        "--num-envs",
+        str(args.num_envs),
+        "--unroll",
+        str(args.unroll),
+        "--chunk-iters",
+        str(args.chunk_iters),
+        "--chunks",
+        str(args.chunks),
+    ] + (["--tiny"] if args.tiny else [])
     results = {}
 
     def measured(name: str, flags: str) -> dict:
@@ -126,14 +157,22 @@ def main(argv=None) -> int:
     results["default_again"] = measured("default_again", "")
     d, det, again = results["default"], results["deterministic"], results["default_again"]
     ok = [r for r in (d, det, again) if "error" not in r]
-    summary = dict(bench="gpu_determinism", part="summary", device=ok[0]["device"] if ok else None,
-                   default_identical_in_process=d.get("identical_in_process"),
-                   default_identical_across_processes=(d["digests"][0] == again["digests"][0]
-                                                       if "error" not in d and "error" not in again else None),
-                   deterministic_flags=det.get("xla_flags"),
-                   deterministic_identical_in_process=det.get("identical_in_process"),
-                   deterministic_speed_ratio=(round(det["steps_per_s"] / d["steps_per_s"], 3)
-                                              if "error" not in d and "error" not in det else None))
+    summary = dict(
+        bench="gpu_determinism",
+        part="summary",
+        device=ok[0]["device"] if ok else None,
+        default_identical_in_process=d.get("identical_in_process"),
+        default_identical_across_processes=(
+            d["digests"][0] == again["digests"][0] if "error" not in d and "error" not in again else None
+        ),
+        deterministic_flags=det.get("xla_flags"),
+        deterministic_identical_in_process=det.get("identical_in_process"),
+        deterministic_speed_ratio=(
+            round(det["steps_per_s"] / d["steps_per_s"], 3)
+            if "error" not in d and "error" not in det
+            else None
+        ),
+    )
     print(json.dumps(summary), flush=True)
     return 0 if len(ok) == 3 else 1
 

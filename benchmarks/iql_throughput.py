@@ -50,10 +50,14 @@ def synthetic_device_data(n: int, k: int, obs: int, priv: int, act: int, seed: i
 
     keys = jax.random.split(jax.random.PRNGKey(seed), 6)
     normal = lambda key, shape: jax.random.normal(key, shape, jnp.float32)  # noqa: E731
-    return DeviceData(obs=normal(keys[0], (n, obs)), privileged_obs=normal(keys[1], (n, priv)),
-                      action=normal(keys[2], (n, act)), next_privileged_obs=normal(keys[3], (n, priv)),
-                      mask=(jax.random.uniform(keys[4], (n,)) > 0.001).astype(jnp.float32),
-                      rewards=0.3 * normal(keys[5], (k, n)))
+    return DeviceData(
+        obs=normal(keys[0], (n, obs)),
+        privileged_obs=normal(keys[1], (n, priv)),
+        action=normal(keys[2], (n, act)),
+        next_privileged_obs=normal(keys[3], (n, priv)),
+        mask=(jax.random.uniform(keys[4], (n,)) > 0.001).astype(jnp.float32),
+        rewards=0.3 * normal(keys[5], (k, n)),
+    )
 
 
 def bench_iql(k: int, cfg, n: int, obs: int, priv: int, act: int, timed_chunks: int) -> dict:
@@ -74,10 +78,23 @@ def bench_iql(k: int, cfg, n: int, obs: int, priv: int, act: int, timed_chunks: 
     steps = timed_chunks * cfg.chunk_steps
     sps = steps / dt
     finite = bool(np.all(np.isfinite(np.asarray(m["q_loss"]))))
-    return dict(bench="iql_throughput", part="iql", device=_device(), K=k, batch=cfg.batch_size,
-                shared_indices=cfg.shared_indices, transitions=n, chunk_steps=cfg.chunk_steps,
-                first_chunk_s=compile_s, ms_per_step=1e3 * dt / steps, steps_per_s=sps, candidate_steps_per_s=k * sps,
-                minutes_per_1M_steps=1e6 / sps / 60.0, finite=finite, peak_gpu_bytes=_peak_bytes())
+    return dict(
+        bench="iql_throughput",
+        part="iql",
+        device=_device(),
+        K=k,
+        batch=cfg.batch_size,
+        shared_indices=cfg.shared_indices,
+        transitions=n,
+        chunk_steps=cfg.chunk_steps,
+        first_chunk_s=compile_s,
+        ms_per_step=1e3 * dt / steps,
+        steps_per_s=sps,
+        candidate_steps_per_s=k * sps,
+        minutes_per_1M_steps=1e6 / sps / 60.0,
+        finite=finite,
+        peak_gpu_bytes=_peak_bytes(),
+    )
 
 
 def template_rewards(k: int):
@@ -102,10 +119,21 @@ def synthetic_dataset(n: int, obs: int, priv: int, act: int):
     f = lambda *s: r.standard_normal(size=s, dtype=np.float32)  # noqa: E731
     term = (r.random(n) < 0.002).astype(np.float32)
     rs = jax.tree.map(np.asarray, random_reward_state(jax.random.PRNGKey(0), n))
-    return Dataset(obs=f(n, obs), privileged_obs=f(n, priv), action=f(n, act), next_obs=f(n, obs),
-                   next_privileged_obs=f(n, priv), reward=f(n), done=term, terminated=term,
-                   truncated=np.zeros(n, np.float32), reward_state=rs, candidate_id=np.zeros(n, np.int32),
-                   iteration=np.zeros(n, np.int32), source_id=np.zeros(n, np.int32))
+    return Dataset(
+        obs=f(n, obs),
+        privileged_obs=f(n, priv),
+        action=f(n, act),
+        next_obs=f(n, obs),
+        next_privileged_obs=f(n, priv),
+        reward=f(n),
+        done=term,
+        terminated=term,
+        truncated=np.zeros(n, np.float32),
+        reward_state=rs,
+        candidate_id=np.zeros(n, np.int32),
+        iteration=np.zeros(n, np.int32),
+        source_id=np.zeros(n, np.int32),
+    )
 
 
 def bench_phase2(k: int, cfg, n: int, eval_cfg, episode_length: int, obs: int, priv: int, act: int) -> dict:
@@ -122,16 +150,38 @@ def bench_phase2(k: int, cfg, n: int, eval_cfg, episode_length: int, obs: int, p
     ds = synthetic_dataset(n, obs, priv, act)
     env = go2.make_env(EnvParams(episode_length=episode_length))
     t0 = time.perf_counter()
-    p2 = run_phase2(ds, fns, env, jax.random.PRNGKey(0), GaitSpec.for_gait("trot"), judge=OfflineJudge(), cfg=cfg,
-                    eval_cfg=eval_cfg, progress=False)
+    p2 = run_phase2(
+        ds,
+        fns,
+        env,
+        jax.random.PRNGKey(0),
+        GaitSpec.for_gait("trot"),
+        judge=OfflineJudge(),
+        cfg=cfg,
+        eval_cfg=eval_cfg,
+        progress=False,
+    )
     total = time.perf_counter() - t0
     per = [c.wall_s for c in p2.evaluation.candidates]
-    return dict(bench="iql_throughput", part="phase2", device=_device(), K=k, transitions=n, num_steps=cfg.num_steps,
-                scan_unroll=cfg.scan_unroll, phase2_s=total, timings=p2.timings,
-                iql_first_chunk_s=p2.result.first_chunk_s,
-                iql_steps_per_s=p2.result.steps_per_s, eval_first_candidate_s=per[0],
-                eval_later_candidate_s=float(np.mean(per[1:])) if k > 1 else None, render=eval_cfg.render,
-                n_envs=eval_cfg.n_envs, episode_s=eval_cfg.episode_s, peak_gpu_bytes=_peak_bytes())
+    return dict(
+        bench="iql_throughput",
+        part="phase2",
+        device=_device(),
+        K=k,
+        transitions=n,
+        num_steps=cfg.num_steps,
+        scan_unroll=cfg.scan_unroll,
+        phase2_s=total,
+        timings=p2.timings,
+        iql_first_chunk_s=p2.result.first_chunk_s,
+        iql_steps_per_s=p2.result.steps_per_s,
+        eval_first_candidate_s=per[0],
+        eval_later_candidate_s=float(np.mean(per[1:])) if k > 1 else None,
+        render=eval_cfg.render,
+        n_envs=eval_cfg.n_envs,
+        episode_s=eval_cfg.episode_s,
+        peak_gpu_bytes=_peak_bytes(),
+    )
 
 
 def bench_ppo(ppo_cfg, timed_chunks: int) -> dict:
@@ -154,10 +204,18 @@ def bench_ppo(ppo_cfg, timed_chunks: int) -> dict:
     jax.block_until_ready(m)
     per_iter = (time.perf_counter() - t0) / (timed_chunks * ppo_cfg.chunk_iters)
     total = compile_s + per_iter * (ppo_cfg.num_iterations - ppo_cfg.chunk_iters)
-    return dict(bench="iql_throughput", part="ppo_candidate", device=_device(), num_envs=ppo_cfg.num_envs,
-                unroll_length=ppo_cfg.unroll_length, num_iterations=ppo_cfg.num_iterations,
-                first_chunk_s=compile_s, s_per_iteration=per_iter,
-                env_steps_per_s=ppo_cfg.num_envs * ppo_cfg.unroll_length / per_iter, ppo_candidate_s=total)
+    return dict(
+        bench="iql_throughput",
+        part="ppo_candidate",
+        device=_device(),
+        num_envs=ppo_cfg.num_envs,
+        unroll_length=ppo_cfg.unroll_length,
+        num_iterations=ppo_cfg.num_iterations,
+        first_chunk_s=compile_s,
+        s_per_iteration=per_iter,
+        env_steps_per_s=ppo_cfg.num_envs * ppo_cfg.unroll_length / per_iter,
+        ppo_candidate_s=total,
+    )
 
 
 def main():
@@ -168,9 +226,16 @@ def main():
     ap.add_argument("--independent", action="store_true", help="per-candidate minibatch indices")
     ap.add_argument("--chunk-steps", type=int, default=2000)
     ap.add_argument("--timed-chunks", type=int, default=3)
-    ap.add_argument("--num-steps", type=int, default=None, help="phase-2 gradient steps (default: IQLConfig's)")
-    ap.add_argument("--unroll", type=int, nargs="+", default=[1, 4, 8],
-                    help="IQLConfig.scan_unroll values to time; phase 2 runs with the fastest")
+    ap.add_argument(
+        "--num-steps", type=int, default=None, help="phase-2 gradient steps (default: IQLConfig's)"
+    )
+    ap.add_argument(
+        "--unroll",
+        type=int,
+        nargs="+",
+        default=[1, 4, 8],
+        help="IQLConfig.scan_unroll values to time; phase 2 runs with the fastest",
+    )
     ap.add_argument("--ppo-timed-chunks", type=int, default=2)
     ap.add_argument("--skip-phase2", action="store_true", help="time the gradient steps only")
     ap.add_argument("--skip-ppo", action="store_true")
@@ -178,6 +243,7 @@ def main():
     ap.add_argument("--tiny", action="store_true", help="CPU smoke: small data, networks, envs")
     args = ap.parse_args()
     from maroesl_jax.compile_cache import enable_compilation_cache
+
     enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
 
     from maroesl_jax.env import go2
@@ -198,9 +264,14 @@ def main():
         episode_length = 100
     num_steps = args.num_steps or base.num_steps
     chunk = min(args.chunk_steps, num_steps)
-    cfg = dataclasses.replace(base, chunk_steps=chunk, num_steps=chunk * max(1, num_steps // chunk),
-                              batch_size=args.batch or base.batch_size, shared_indices=not args.independent,
-                              donate_state=True)
+    cfg = dataclasses.replace(
+        base,
+        chunk_steps=chunk,
+        num_steps=chunk * max(1, num_steps // chunk),
+        batch_size=args.batch or base.batch_size,
+        shared_indices=not args.independent,
+        donate_state=True,
+    )
     k_phase2 = max(args.k)
 
     # Phase 2 first, so that its compiles are its own (the sweep below builds the same IQL program,
@@ -212,8 +283,15 @@ def main():
     rows = {}
     for k in args.k:
         for u in args.unroll:
-            rows[k, u] = bench_iql(k, dataclasses.replace(cfg, scan_unroll=u), args.transitions, obs, priv, act,
-                                   args.timed_chunks)
+            rows[k, u] = bench_iql(
+                k,
+                dataclasses.replace(cfg, scan_unroll=u),
+                args.transitions,
+                obs,
+                priv,
+                act,
+                args.timed_chunks,
+            )
             rows[k, u]["scan_unroll"] = u
             print(json.dumps(rows[k, u]), flush=True)
     best_u = min(args.unroll, key=lambda u: rows[k_phase2, u]["ms_per_step"])
@@ -225,17 +303,26 @@ def main():
     it = rows[k_phase2, cfg.scan_unroll] if (k_phase2, cfg.scan_unroll) in rows else rows[k_phase2, best_u]
     phase2_s = p2["phase2_s"] if p2 else None
     ppo_s = ppo_row["ppo_candidate_s"] if ppo_row else None
-    summary = dict(bench="iql_throughput", part="summary", device=_device(), K=k_phase2, num_steps=num_steps,
-                   steps_per_s={f"K{k}_unroll{u}": r["steps_per_s"] for (k, u), r in rows.items()},
-                   best_unroll=best_u,
-                   cost_k_vs_1=(it["ms_per_step"] / rows[1, best_u]["ms_per_step"]) if (1, best_u) in rows else None,
-                   phase2_s=phase2_s, ppo_candidate_s=ppo_s,
-                   phase2_over_ppo=(phase2_s / ppo_s) if (p2 and ppo_row) else None,
-                   target_met=(phase2_s < ppo_s) if (p2 and ppo_row) else None,
-                   # IQL steps at which phase 2 would cost exactly one PPO candidate (compiles included).
-                   breakeven_num_steps=(max(0, int(cfg.num_steps + (ppo_s - phase2_s) * it["steps_per_s"]))
-                                        if (p2 and ppo_row) else None),
-                   iql_1M_steps_min=(1e6 / it["steps_per_s"]) / 60.0, tiny=args.tiny)
+    summary = dict(
+        bench="iql_throughput",
+        part="summary",
+        device=_device(),
+        K=k_phase2,
+        num_steps=num_steps,
+        steps_per_s={f"K{k}_unroll{u}": r["steps_per_s"] for (k, u), r in rows.items()},
+        best_unroll=best_u,
+        cost_k_vs_1=(it["ms_per_step"] / rows[1, best_u]["ms_per_step"]) if (1, best_u) in rows else None,
+        phase2_s=phase2_s,
+        ppo_candidate_s=ppo_s,
+        phase2_over_ppo=(phase2_s / ppo_s) if (p2 and ppo_row) else None,
+        target_met=(phase2_s < ppo_s) if (p2 and ppo_row) else None,
+        # IQL steps at which phase 2 would cost exactly one PPO candidate (compiles included).
+        breakeven_num_steps=(
+            max(0, int(cfg.num_steps + (ppo_s - phase2_s) * it["steps_per_s"])) if (p2 and ppo_row) else None
+        ),
+        iql_1M_steps_min=(1e6 / it["steps_per_s"]) / 60.0,
+        tiny=args.tiny,
+    )
     if any(not math.isfinite(v) for v in summary["steps_per_s"].values()):
         summary["error"] = "non-finite timing"
     print(json.dumps(summary), flush=True)

@@ -18,10 +18,16 @@ from pathlib import Path
 
 from maroesl_jax.pipeline.rundir import RunDir
 
-GROUPS = (("video + design", r"^(analyze|.*_design)$"), ("phase 1 train", r"^phase1_.*_train$"),
-          ("judge", r"_judge$|_pick$"), ("phase 2 IQL", r"^phase2_.*_iql$"),
-          ("phase 3 fine-tune", r"^phase3_finetune$"), ("SDS rounds", r"^sds_.*_train$"),
-          ("final evaluation", r"^final_eval$"), ("CPU sim-to-sim", r"^final_sim2sim"))
+GROUPS = (
+    ("video + design", r"^(analyze|.*_design)$"),
+    ("phase 1 train", r"^phase1_.*_train$"),
+    ("judge", r"_judge$|_pick$"),
+    ("phase 2 IQL", r"^phase2_.*_iql$"),
+    ("phase 3 fine-tune", r"^phase3_finetune$"),
+    ("SDS rounds", r"^sds_.*_train$"),
+    ("final evaluation", r"^final_eval$"),
+    ("CPU sim-to-sim", r"^final_sim2sim"),
+)
 
 
 def load_profile(path: Path) -> tuple[str, dict[str, dict]]:
@@ -42,8 +48,10 @@ def profile_rows(stages: dict[str, dict]) -> list[dict]:
     """One row per group (in pipeline order), then the total; None where compile was not timed."""
     rows: dict[str, dict] = {}
     for name, rec in stages.items():
-        row = rows.setdefault(group_of(name), dict(wall_s=0.0, compile_s=0.0, earlier_s=0.0, n_compiles=0,
-                                                   cache_hits=0, stages=[], timed=True))
+        row = rows.setdefault(
+            group_of(name),
+            dict(wall_s=0.0, compile_s=0.0, earlier_s=0.0, n_compiles=0, cache_hits=0, stages=[], timed=True),
+        )
         row["wall_s"] += rec["wall_s"]
         row["stages"].append(name)
         if "compile_s" not in rec:  # a record from before compile timings
@@ -57,10 +65,16 @@ def profile_rows(stages: dict[str, dict]) -> list[dict]:
         row["cache_hits"] += rec.get("cache_hits", 0)
     order = [g for g, _ in GROUPS] + ["other"]
     out = [dict(group=g, **rows[g]) for g in order if g in rows]
-    total = dict(group="total", wall_s=sum(r["wall_s"] for r in out), compile_s=sum(r["compile_s"] for r in out),
-                 earlier_s=sum(r["earlier_s"] for r in out),
-                 n_compiles=sum(r["n_compiles"] for r in out), cache_hits=sum(r["cache_hits"] for r in out),
-                 stages=[], timed=all(r["timed"] for r in out))
+    total = dict(
+        group="total",
+        wall_s=sum(r["wall_s"] for r in out),
+        compile_s=sum(r["compile_s"] for r in out),
+        earlier_s=sum(r["earlier_s"] for r in out),
+        n_compiles=sum(r["n_compiles"] for r in out),
+        cache_hits=sum(r["cache_hits"] for r in out),
+        stages=[],
+        timed=all(r["timed"] for r in out),
+    )
     for r in out + [total]:
         r["run_s"] = r["wall_s"] - r["earlier_s"] - r["compile_s"] if r["timed"] else None
         if not r["timed"]:
@@ -72,11 +86,17 @@ def markdown(label: str, rows: list[dict]) -> str:
     def s(x):
         return "-" if x is None else f"{x:.1f}"
 
-    lines = [f"**{label}**", "", "| part | wall s | compile s | run s | compiles (cache loads) |",
-             "|---|---:|---:|---:|---:|"]
+    lines = [
+        f"**{label}**",
+        "",
+        "| part | wall s | compile s | run s | compiles (cache loads) |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for r in rows:
-        lines.append(f"| {r['group']} | {s(r['wall_s'])} | {s(r['compile_s'])} | {s(r['run_s'])} | "
-                     f"{r['n_compiles']} ({r['cache_hits']}) |")
+        lines.append(
+            f"| {r['group']} | {s(r['wall_s'])} | {s(r['compile_s'])} | {s(r['run_s'])} | "
+            f"{r['n_compiles']} ({r['cache_hits']}) |"
+        )
     return "\n".join(lines)
 
 

@@ -43,23 +43,38 @@ def _parse(argv):
     ap.add_argument("--candidates-per-device", type=int, default=2, help="weak scaling: K = this x devices")
     ap.add_argument("--candidates", type=int, default=8, help="strong scaling: K for every device count")
     ap.add_argument("--algo", choices=("ppo", "iql", "both"), default="both")
-    ap.add_argument("--env", choices=("go2", "toy"), default=None,
-                    help="go2 (MJX Go2, default) or toy (tests/ppo_toy_env.py point mass; default with --tiny)")
+    ap.add_argument(
+        "--env",
+        choices=("go2", "toy"),
+        default=None,
+        help="go2 (MJX Go2, default) or toy (tests/ppo_toy_env.py point mass; default with --tiny)",
+    )
     ap.add_argument("--num-envs", type=int, default=4096, help="PPO envs per candidate")
     ap.add_argument("--unroll", type=int, default=24)
     ap.add_argument("--epochs", type=int, default=5)
     ap.add_argument("--minibatches", type=int, default=4)
     ap.add_argument("--chunk-iters", type=int, default=5, help="PPO iterations per jitted call")
     ap.add_argument("--hidden", type=int, nargs="+", default=[512, 256, 128])
-    ap.add_argument("--iql-transitions", type=int, default=2_000_000, help="synthetic dataset size (on every device)")
+    ap.add_argument(
+        "--iql-transitions", type=int, default=2_000_000, help="synthetic dataset size (on every device)"
+    )
     ap.add_argument("--iql-chunk-steps", type=int, default=1000)
     ap.add_argument("--iql-batch", type=int, default=256)
-    ap.add_argument("--repeats", type=int, default=3, help="timed calls per count (after compile + one warm call)")
-    ap.add_argument("--fake-cpu-devices", type=int, default=None,
-                    help="run on N fake CPU devices (XLA_FLAGS=--xla_force_host_platform_device_count=N)")
-    ap.add_argument("--distributed", action="store_true", help="multi-host: jax.distributed.initialize() first")
-    ap.add_argument("--coordinator", default=None,
-                    help="with --distributed: host:port of process 0 (else auto-detected)")
+    ap.add_argument(
+        "--repeats", type=int, default=3, help="timed calls per count (after compile + one warm call)"
+    )
+    ap.add_argument(
+        "--fake-cpu-devices",
+        type=int,
+        default=None,
+        help="run on N fake CPU devices (XLA_FLAGS=--xla_force_host_platform_device_count=N)",
+    )
+    ap.add_argument(
+        "--distributed", action="store_true", help="multi-host: jax.distributed.initialize() first"
+    )
+    ap.add_argument(
+        "--coordinator", default=None, help="with --distributed: host:port of process 0 (else auto-detected)"
+    )
     ap.add_argument("--num-processes", type=int, default=None, help="with --distributed (else auto-detected)")
     ap.add_argument("--process-id", type=int, default=None, help="with --distributed (else auto-detected)")
     ap.add_argument("--tiny", action="store_true", help="CPU smoke: 4 fake CPU devices, toy env, tiny sizes")
@@ -83,12 +98,15 @@ def _setup_jax(args):
     if args.fake_cpu_devices:
         os.environ["JAX_PLATFORMS"] = "cpu"
         flags = os.environ.get("XLA_FLAGS", "")
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={args.fake_cpu_devices}".strip()
+        os.environ["XLA_FLAGS"] = (
+            f"{flags} --xla_force_host_platform_device_count={args.fake_cpu_devices}".strip()
+        )
     import jax
 
     if args.distributed:
-        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
-                                   process_id=args.process_id)
+        jax.distributed.initialize(
+            coordinator_address=args.coordinator, num_processes=args.num_processes, process_id=args.process_id
+        )
     return jax
 
 
@@ -136,10 +154,17 @@ def bench_ppo(args, n: int, k: int) -> dict:
 
     env, spec, fns = _env_and_rewards(args.env, k)
     hidden = tuple(args.hidden)
-    cfg = PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll, num_epochs=args.epochs,
-                    num_minibatches=args.minibatches, chunk_iters=args.chunk_iters, num_iterations=args.chunk_iters,
-                    donate_state=True, devices=None if n == 1 else n,
-                    network=NetworkConfig(actor_hidden=hidden, critic_hidden=hidden))
+    cfg = PPOConfig(
+        num_envs=args.num_envs,
+        unroll_length=args.unroll,
+        num_epochs=args.epochs,
+        num_minibatches=args.minibatches,
+        chunk_iters=args.chunk_iters,
+        num_iterations=args.chunk_iters,
+        donate_state=True,
+        devices=None if n == 1 else n,
+        network=NetworkConfig(actor_hidden=hidden, critic_hidden=hidden),
+    )
     trainer = make_train(cfg, env, fns, spec)
     state = trainer.init(jax.random.PRNGKey(0))
 
@@ -149,9 +174,14 @@ def bench_ppo(args, n: int, k: int) -> dict:
 
     _, loss, first, dt = _timed(call, state, args.repeats)
     steps = trainer.env_steps_per_iteration() * cfg.chunk_iters * args.repeats
-    return dict(devices=n, candidates=k, steps_per_s=steps / dt,
-                iteration_ms=1e3 * dt / (args.repeats * cfg.chunk_iters), first_call_s=first,
-                finite=bool(np.all(np.isfinite(np.asarray(loss)))))
+    return dict(
+        devices=n,
+        candidates=k,
+        steps_per_s=steps / dt,
+        iteration_ms=1e3 * dt / (args.repeats * cfg.chunk_iters),
+        first_call_s=first,
+        finite=bool(np.all(np.isfinite(np.asarray(loss)))),
+    )
 
 
 def bench_iql(args, n: int, k: int) -> dict:
@@ -163,17 +193,28 @@ def bench_iql(args, n: int, k: int) -> dict:
     from maroesl_jax.ppo import NetworkConfig
 
     hidden = tuple(args.hidden)
-    cfg = IQLConfig(chunk_steps=args.iql_chunk_steps, num_steps=args.iql_chunk_steps, batch_size=args.iql_batch,
-                    devices=None if n == 1 else n, q_hidden=(256, 256) if not args.tiny else (32, 32),
-                    network=NetworkConfig(actor_hidden=hidden, critic_hidden=hidden))
+    cfg = IQLConfig(
+        chunk_steps=args.iql_chunk_steps,
+        num_steps=args.iql_chunk_steps,
+        batch_size=args.iql_batch,
+        devices=None if n == 1 else n,
+        q_hidden=(256, 256) if not args.tiny else (32, 32),
+        network=NetworkConfig(actor_hidden=hidden, critic_hidden=hidden),
+    )
     learner = make_learner(cfg, GO2_OBS, GO2_PRIV, GO2_ACT)
     m = args.iql_transitions
     keys = jax.random.split(jax.random.PRNGKey(0), 6)
     normal = lambda key, shape: jax.random.normal(key, shape, jnp.float32)  # noqa: E731
-    data = learner.place_data(DeviceData(
-        obs=normal(keys[0], (m, GO2_OBS)), privileged_obs=normal(keys[1], (m, GO2_PRIV)),
-        action=normal(keys[2], (m, GO2_ACT)), next_privileged_obs=normal(keys[3], (m, GO2_PRIV)),
-        mask=(jax.random.uniform(keys[4], (m,)) > 0.002).astype(jnp.float32), rewards=0.3 * normal(keys[5], (k, m))))
+    data = learner.place_data(
+        DeviceData(
+            obs=normal(keys[0], (m, GO2_OBS)),
+            privileged_obs=normal(keys[1], (m, GO2_PRIV)),
+            action=normal(keys[2], (m, GO2_ACT)),
+            next_privileged_obs=normal(keys[3], (m, GO2_PRIV)),
+            mask=(jax.random.uniform(keys[4], (m,)) > 0.002).astype(jnp.float32),
+            rewards=0.3 * normal(keys[5], (k, m)),
+        )
+    )
     states = learner.init(jax.random.split(jax.random.PRNGKey(1), k))
     counter = iter(range(10**9))
 
@@ -182,8 +223,14 @@ def bench_iql(args, n: int, k: int) -> dict:
 
     _, metrics, first, dt = _timed(call, states, args.repeats)
     sps = cfg.chunk_steps * args.repeats / dt
-    return dict(devices=n, candidates=k, candidate_steps_per_s=k * sps, steps_per_s=sps, first_call_s=first,
-                finite=bool(np.all(np.isfinite(np.asarray(metrics["q_loss"])))))
+    return dict(
+        devices=n,
+        candidates=k,
+        candidate_steps_per_s=k * sps,
+        steps_per_s=sps,
+        first_call_s=first,
+        finite=bool(np.all(np.isfinite(np.asarray(metrics["q_loss"])))),
+    )
 
 
 def _with_efficiency(rows: list[dict], key: str) -> list[dict]:
@@ -217,7 +264,10 @@ def main(argv=None) -> int:
         counts.append((n, k))
     results = {}
     with contextlib.redirect_stdout(sys.stderr):
-        for algo, bench, key in (("ppo", bench_ppo, "steps_per_s"), ("iql", bench_iql, "candidate_steps_per_s")):
+        for algo, bench, key in (
+            ("ppo", bench_ppo, "steps_per_s"),
+            ("iql", bench_iql, "candidate_steps_per_s"),
+        ):
             if args.algo in (algo, "both"):
                 rows = []
                 for n, k in counts:
@@ -229,12 +279,27 @@ def main(argv=None) -> int:
             for name, value in r.items():
                 if isinstance(value, float):
                     r[name] = round(value, 3) if value < 1e3 else round(value)
-    out = dict(benchmark="multi_gpu_scaling", device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
-               jax=jax.__version__, visible_devices=jax.device_count(), processes=jax.process_count(), mode=args.mode,
-               env=args.env, num_envs_per_candidate=args.num_envs, unroll=args.unroll, epochs=args.epochs,
-               minibatches=args.minibatches, hidden=args.hidden, iql_transitions=args.iql_transitions,
-               iql_batch=args.iql_batch, tiny=args.tiny, fake_cpu_devices=args.fake_cpu_devices, **results,
-               skipped=skipped)
+    out = dict(
+        benchmark="multi_gpu_scaling",
+        device=str(jax.devices()[0].device_kind),
+        backend=jax.default_backend(),
+        jax=jax.__version__,
+        visible_devices=jax.device_count(),
+        processes=jax.process_count(),
+        mode=args.mode,
+        env=args.env,
+        num_envs_per_candidate=args.num_envs,
+        unroll=args.unroll,
+        epochs=args.epochs,
+        minibatches=args.minibatches,
+        hidden=args.hidden,
+        iql_transitions=args.iql_transitions,
+        iql_batch=args.iql_batch,
+        tiny=args.tiny,
+        fake_cpu_devices=args.fake_cpu_devices,
+        **results,
+        skipped=skipped,
+    )
     if jax.process_index() == 0:
         print(json.dumps(out))
     return 0

@@ -31,13 +31,17 @@ def _reward_fns(k: int, tiny: bool):
     from maroesl_jax.rewards import compile_reward, reward_source
 
     gaits = ["trot", "bound", "pronk", "pace"]
-    return [compile_reward(reward_source(GaitSpec.for_gait(gaits[i % 4])), isolate=not tiny) for i in range(k)]
+    return [
+        compile_reward(reward_source(GaitSpec.for_gait(gaits[i % 4])), isolate=not tiny) for i in range(k)
+    ]
 
 
 def time_env_only(env, n_envs: int, unroll: int, repeats: int) -> dict:
     from maroesl_jax.env import go2
 
-    state = jax.jit(jax.vmap(go2.reset, in_axes=(None, 0)))(env, jax.random.split(jax.random.PRNGKey(0), n_envs))
+    state = jax.jit(jax.vmap(go2.reset, in_axes=(None, 0)))(
+        env, jax.random.split(jax.random.PRNGKey(0), n_envs)
+    )
     v_step = jax.vmap(go2.step, in_axes=(None, 0, 0))
 
     @jax.jit
@@ -47,6 +51,7 @@ def time_env_only(env, n_envs: int, unroll: int, repeats: int) -> dict:
             key, k = jax.random.split(key)
             a = jax.random.uniform(k, (n_envs, go2.ACTION_SIZE), minval=-1.0, maxval=1.0)
             return (v_step(env, s, a), key), None
+
         return jax.lax.scan(body, carry, None, length=unroll)[0]
 
     carry = (state, jax.random.PRNGKey(1))
@@ -80,9 +85,13 @@ def time_ppo(cfg, env, fns, repeats: int) -> dict:
     jax.block_until_ready(metrics)
     dt = time.perf_counter() - t0
     steps = trainer.env_steps_per_iteration() * cfg.chunk_iters * repeats
-    return dict(steps_per_s=steps / dt, first_call_s=compile_s, timed_s=dt,
-                iteration_ms=1e3 * dt / (repeats * cfg.chunk_iters),
-                finite=bool(jnp.all(jnp.isfinite(metrics["loss"]))))
+    return dict(
+        steps_per_s=steps / dt,
+        first_call_s=compile_s,
+        timed_s=dt,
+        iteration_ms=1e3 * dt / (repeats * cfg.chunk_iters),
+        finite=bool(jnp.all(jnp.isfinite(metrics["loss"]))),
+    )
 
 
 def main(argv=None) -> int:
@@ -100,6 +109,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tiny", action="store_true", help="CPU smoke sizes")
     args = ap.parse_args(argv)
     from maroesl_jax.compile_cache import enable_compilation_cache
+
     enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
     if args.tiny:
         args.num_envs, args.unroll, args.chunk_iters, args.repeats = 8, 4, 1, 1
@@ -112,14 +122,30 @@ def main(argv=None) -> int:
     params = no_randomization(EnvParams()) if args.no_randomization else EnvParams()
     env = go2.make_env(params)
     k = args.candidates
-    cfg = PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll, num_epochs=args.epochs,
-                    num_minibatches=args.minibatches, chunk_iters=args.chunk_iters,
-                    num_iterations=args.chunk_iters, donate_state=True,
-                    network=NetworkConfig(actor_hidden=tuple(args.hidden), critic_hidden=tuple(args.hidden)))
-    head = dict(benchmark="ppo_throughput", device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
-                jax=jax.__version__, num_envs_per_candidate=args.num_envs, candidates=k, total_envs=k * args.num_envs,
-                unroll=args.unroll, epochs=args.epochs, minibatches=args.minibatches, hidden=args.hidden,
-                randomization=not args.no_randomization)
+    cfg = PPOConfig(
+        num_envs=args.num_envs,
+        unroll_length=args.unroll,
+        num_epochs=args.epochs,
+        num_minibatches=args.minibatches,
+        chunk_iters=args.chunk_iters,
+        num_iterations=args.chunk_iters,
+        donate_state=True,
+        network=NetworkConfig(actor_hidden=tuple(args.hidden), critic_hidden=tuple(args.hidden)),
+    )
+    head = dict(
+        benchmark="ppo_throughput",
+        device=str(jax.devices()[0].device_kind),
+        backend=jax.default_backend(),
+        jax=jax.__version__,
+        num_envs_per_candidate=args.num_envs,
+        candidates=k,
+        total_envs=k * args.num_envs,
+        unroll=args.unroll,
+        epochs=args.epochs,
+        minibatches=args.minibatches,
+        hidden=args.hidden,
+        randomization=not args.no_randomization,
+    )
 
     def measured(part: str, result: dict) -> dict:
         print(json.dumps(dict(head, part=part, **result)), flush=True)
@@ -127,7 +153,9 @@ def main(argv=None) -> int:
 
     with contextlib.redirect_stdout(sys.stderr):
         fns = _reward_fns(k, args.tiny)
-    env_only = measured("env_only", time_env_only(env, k * args.num_envs, args.unroll, args.repeats * args.chunk_iters))
+    env_only = measured(
+        "env_only", time_env_only(env, k * args.num_envs, args.unroll, args.repeats * args.chunk_iters)
+    )
     with contextlib.redirect_stdout(sys.stderr):
         ppo = time_ppo(cfg, env, fns, args.repeats)
     measured("ppo", ppo)
@@ -137,16 +165,24 @@ def main(argv=None) -> int:
             sequential = time_ppo(cfg, env, fns[:1], args.repeats)
         measured("sequential_k1", sequential)
     out = dict(
-        head, part="summary",
-        env_only_steps_per_s=round(env_only["steps_per_s"]), ppo_steps_per_s=round(ppo["steps_per_s"]),
-        ratio=round(ppo["steps_per_s"] / env_only["steps_per_s"], 3), ratio_target=0.6,
-        ratio_ok=ppo["steps_per_s"] >= 0.6 * env_only["steps_per_s"], ppo_iteration_ms=round(ppo["iteration_ms"], 2),
-        ppo_compile_s=round(ppo["first_call_s"], 1), env_compile_s=round(env_only["first_call_s"], 1),
-        finite=ppo["finite"])
+        head,
+        part="summary",
+        env_only_steps_per_s=round(env_only["steps_per_s"]),
+        ppo_steps_per_s=round(ppo["steps_per_s"]),
+        ratio=round(ppo["steps_per_s"] / env_only["steps_per_s"], 3),
+        ratio_target=0.6,
+        ratio_ok=ppo["steps_per_s"] >= 0.6 * env_only["steps_per_s"],
+        ppo_iteration_ms=round(ppo["iteration_ms"], 2),
+        ppo_compile_s=round(ppo["first_call_s"], 1),
+        env_compile_s=round(env_only["first_call_s"], 1),
+        finite=ppo["finite"],
+    )
     if sequential is not None:
-        out.update(sequential_k1_steps_per_s=round(sequential["steps_per_s"]),
-                   population_vs_sequential=round(ppo["steps_per_s"] / sequential["steps_per_s"], 3),
-                   population_ok=ppo["steps_per_s"] >= sequential["steps_per_s"])
+        out.update(
+            sequential_k1_steps_per_s=round(sequential["steps_per_s"]),
+            population_vs_sequential=round(ppo["steps_per_s"] / sequential["steps_per_s"], 3),
+            population_ok=ppo["steps_per_s"] >= sequential["steps_per_s"],
+        )
     print(json.dumps(out))
     return 0
 

@@ -41,8 +41,10 @@ def candidate_sources(k: int) -> list[str]:
     for i in range(k):
         gait = GAIT_NAMES[i % len(GAIT_NAMES)]
         round_ = i // len(GAIT_NAMES)
-        weights = DEFAULT_WEIGHTS.replace(gait_contact=DEFAULT_WEIGHTS.gait_contact * (1 + 0.5 * round_),
-                                          feet_clearance=DEFAULT_WEIGHTS.feet_clearance * (1 - 0.25 * round_))
+        weights = DEFAULT_WEIGHTS.replace(
+            gait_contact=DEFAULT_WEIGHTS.gait_contact * (1 + 0.5 * round_),
+            feet_clearance=DEFAULT_WEIGHTS.feet_clearance * (1 - 0.25 * round_),
+        )
         sources.append(reward_source(GaitSpec.for_gait(gait), weights))
     return sources
 
@@ -61,21 +63,35 @@ def time_mode(states, stacked, with_components: bool, chunk: int, repeats: int) 
         out = run()
     seconds = (time.perf_counter() - t0) / repeats
     finite = bool(jnp.all(jnp.isfinite(out.totals)))
-    return {"seconds": seconds, "first_call_s": compile_s, "outputs_finite": finite,
-            "n_components": len(out.components)}
+    return {
+        "seconds": seconds,
+        "first_call_s": compile_s,
+        "outputs_finite": finite,
+        "n_components": len(out.components),
+    }
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--transitions", type=int, default=10_000_000)
     parser.add_argument("--k", type=int, default=8, help="number of reward candidates")
-    parser.add_argument("--bandwidth", type=float, default=H100_SXM_BANDWIDTH,
-                        help="device memory bandwidth in bytes/s (default H100 SXM, 3.35e12)")
+    parser.add_argument(
+        "--bandwidth",
+        type=float,
+        default=H100_SXM_BANDWIDTH,
+        help="device memory bandwidth in bytes/s (default H100 SXM, 3.35e12)",
+    )
     parser.add_argument("--chunk", type=int, default=None, help="transitions per chunk (default: automatic)")
-    parser.add_argument("--max-temp-gb", type=float, default=2.0,
-                        help="temporary-memory budget that sets the automatic chunk size (GiB)")
+    parser.add_argument(
+        "--max-temp-gb",
+        type=float,
+        default=2.0,
+        help="temporary-memory budget that sets the automatic chunk size (GiB)",
+    )
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--tiny", action="store_true", help="20k transitions, K = 2, 1 repeat (CPU smoke run)")
+    parser.add_argument(
+        "--tiny", action="store_true", help="20k transitions, K = 2, 1 repeat (CPU smoke run)"
+    )
     args = parser.parse_args(argv)
     if args.tiny:
         args.transitions, args.k, args.repeats = 20_000, 2, 1

@@ -31,9 +31,9 @@ def textured_frames(n: int, width: int, height: int, seed: int = 0) -> list[np.n
     blob = cv2.GaussianBlur(rng.integers(0, 255, (height // 4, width // 6), dtype=np.uint8), (0, 0), 1.5)
     out = []
     for i in range(n):
-        f = scene[:, 3 * i:3 * i + width].copy()
+        f = scene[:, 3 * i : 3 * i + width].copy()
         y, x = height // 2, (width // 4 + 7 * i) % (width - blob.shape[1])
-        f[y:y + blob.shape[0], x:x + blob.shape[1]] = blob
+        f[y : y + blob.shape[0], x : x + blob.shape[1]] = blob
         out.append(f)
     return out
 
@@ -50,9 +50,14 @@ def bench_flow(width: int, height: int, pairs: int) -> dict:
     t1 = time.perf_counter()
     summary = flow.summarize_flow(np.stack(frames))
     dt_sum = time.perf_counter() - t1
-    return dict(size=[width, height], pairs=pairs, flow_frames_per_s=pairs / dt, flow_ms_per_pair=1e3 * dt / pairs,
-                summarize_frames_per_s=pairs / dt_sum,
-                camera_moving_fraction=float(summary.camera_moving.mean()))
+    return dict(
+        size=[width, height],
+        pairs=pairs,
+        flow_frames_per_s=pairs / dt,
+        flow_ms_per_pair=1e3 * dt / pairs,
+        summarize_frames_per_s=pairs / dt_sum,
+        camera_moving_fraction=float(summary.camera_moving.mean()),
+    )
 
 
 def bench_analysis(seconds: float, size: tuple[int, int], fps: float, k: int, workdir: Path) -> dict:
@@ -62,15 +67,29 @@ def bench_analysis(seconds: float, size: tuple[int, int], fps: float, k: int, wo
     spec = demo_clips.demo_spec("trot", stride_hz=2.6)
     video = workdir / "bench_trot.mp4"
     t0 = time.perf_counter()
-    demo_clips.render_demo_clip(spec, video, render=demo_clips.RenderConfig(size=size, fps=fps, seconds=seconds),
-                                camera=demo_clips.CameraConfig(mode="pan"))
+    demo_clips.render_demo_clip(
+        spec,
+        video,
+        render=demo_clips.RenderConfig(size=size, fps=fps, seconds=seconds),
+        camera=demo_clips.CameraConfig(mode="pan"),
+    )
     render_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     res = analysis.analyze_video(video, k=k)
     analyse_s = time.perf_counter() - t1
-    return dict(clip_seconds=seconds, clip_size=list(size), clip_fps=fps, k=k, analyse_s=analyse_s,
-                analyse_x_realtime=seconds / analyse_s, render_s=render_s, working_size=list(res.frame_size),
-                gait=res.gait, stride_hz=round(res.stride_hz, 3), true_stride_hz=spec.stride_hz)
+    return dict(
+        clip_seconds=seconds,
+        clip_size=list(size),
+        clip_fps=fps,
+        k=k,
+        analyse_s=analyse_s,
+        analyse_x_realtime=seconds / analyse_s,
+        render_s=render_s,
+        working_size=list(res.frame_size),
+        gait=res.gait,
+        stride_hz=round(res.stride_hz, 3),
+        true_stride_hz=spec.stride_hz,
+    )
 
 
 def main(argv=None) -> int:
@@ -90,17 +109,32 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="video_bench_") as d:
         flow_480 = bench_flow(854, 480, pairs)
         ana = bench_analysis(clip_seconds, clip_size, 30.0, args.k, Path(d))
-    out = dict(benchmark="video_throughput", tiny=args.tiny, device="cpu",
-               flow_fps_480p=round(flow_480["flow_frames_per_s"], 2),
-               flow_ms_per_pair_480p=round(flow_480["flow_ms_per_pair"], 2),
-               summarize_fps_480p=round(flow_480["summarize_frames_per_s"], 2),
-               analyse_clip_s=round(ana["analyse_s"], 2), analyse_x_realtime=round(ana["analyse_x_realtime"], 2),
-               clip=dict(seconds=ana["clip_seconds"], size=ana["clip_size"], fps=ana["clip_fps"],
-                         working_size=ana["working_size"], k=ana["k"]),
-               gait=ana["gait"], stride_hz=ana["stride_hz"], true_stride_hz=ana["true_stride_hz"],
-               render_clip_s=round(ana["render_s"], 2),
-               cpu_count=os.cpu_count(), cv2_threads=cv2.getNumThreads(), opencv=cv2.__version__,
-               python=platform.python_version(), load_avg_1m=round(os.getloadavg()[0], 2))
+    out = dict(
+        benchmark="video_throughput",
+        tiny=args.tiny,
+        device="cpu",
+        flow_fps_480p=round(flow_480["flow_frames_per_s"], 2),
+        flow_ms_per_pair_480p=round(flow_480["flow_ms_per_pair"], 2),
+        summarize_fps_480p=round(flow_480["summarize_frames_per_s"], 2),
+        analyse_clip_s=round(ana["analyse_s"], 2),
+        analyse_x_realtime=round(ana["analyse_x_realtime"], 2),
+        clip=dict(
+            seconds=ana["clip_seconds"],
+            size=ana["clip_size"],
+            fps=ana["clip_fps"],
+            working_size=ana["working_size"],
+            k=ana["k"],
+        ),
+        gait=ana["gait"],
+        stride_hz=ana["stride_hz"],
+        true_stride_hz=ana["true_stride_hz"],
+        render_clip_s=round(ana["render_s"], 2),
+        cpu_count=os.cpu_count(),
+        cv2_threads=cv2.getNumThreads(),
+        opencv=cv2.__version__,
+        python=platform.python_version(),
+        load_avg_1m=round(os.getloadavg()[0], 2),
+    )
     print(json.dumps(out))
     return 0
 

@@ -47,15 +47,24 @@ GAITS = ("trot", "pace", "bound", "pronk")
 DEFAULT_DEMOS = "demos"  # what `maroesl demo-clips --out demos` writes
 # what `benchmarks/ppo_gait.py --gait trot,bound,pronk --run-dir runs/gaits` writes; used where present
 DEFAULT_POLICIES = {g: f"runs/gaits/policy_{g}" for g in GAITS}
-SETUPS = {"side_pose": ("side", "pose"), "clip_camera": ("clip", "pose"),
-          "side_motion": ("side", "motion"), "clip_camera_motion": ("clip", "motion")}
+SETUPS = {
+    "side_pose": ("side", "pose"),
+    "clip_camera": ("clip", "pose"),
+    "side_motion": ("side", "motion"),
+    "clip_camera_motion": ("clip", "motion"),
+}
 
 
 def _parse(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--demos", default=DEFAULT_DEMOS, help="folder with <gait>.json clip ground truth")
-    p.add_argument("--policy", action="append", default=[], metavar="GAIT=DIR",
-                   help="policy for a gait (repeatable); DIR 'none' = kinematic playback")
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        metavar="GAIT=DIR",
+        help="policy for a gait (repeatable); DIR 'none' = kinematic playback",
+    )
     p.add_argument("--episode-s", type=float, default=8.0)
     p.add_argument("--window-starts", default="1,2,3", help="rollout window starts, s (comma separated)")
     p.add_argument("--band", type=float, default=0.1, help="Sakoe-Chiba band, fraction of the sequence")
@@ -75,24 +84,40 @@ def policy_paths(overrides: list[str]) -> dict[str, str | None]:
 
 # ----------------------------------------------------------------------------- rows
 
+
 def policy_rollout(path: str, episode_s: float, seed: int = 0):
     """(RolloutArrays [T, 1, ...], row info) of a policy in CPU MuJoCo, deterministic."""
     from maroesl_jax.evaluation import sim2sim as S
 
     _, policy_fn, info = S.load_policy_any(path)
     if info["kind"] == "export":
-        raise ValueError(f"{path}: an export folder has no env params here; pass the save_policy or run folder")
+        raise ValueError(
+            f"{path}: an export folder has no env params here; pass the save_policy or run folder"
+        )
     params, spec = info["env_params"], info["gait_spec"]
     row = dict(kind="policy", path=os.path.abspath(path), gait_spec=spec.to_dict() if spec else None)
     for collision in ("full", "feet"):
-        cfg = S.Sim2SimConfig(n_episodes=1, episode_s=episode_s, randomize=False, pushes=False, obs_noise=False,
-                              collision=collision, seed=seed)
+        cfg = S.Sim2SimConfig(
+            n_episodes=1,
+            episode_s=episode_s,
+            randomize=False,
+            pushes=False,
+            obs_noise=False,
+            collision=collision,
+            seed=seed,
+        )
         rep, arr = S.run_cpu(policy_fn, params, spec, cfg)
         row[f"falls_{collision}"] = rep.falls
         if rep.falls == 0:
             break
-    row.update(collision=collision, commanded_speed=rep.commanded_speed, forward_speed=rep.mean_forward_speed,
-               gait_class=rep.gait_class, stride_hz=rep.stride_hz, gait_score=rep.gait_score)
+    row.update(
+        collision=collision,
+        commanded_speed=rep.commanded_speed,
+        forward_speed=rep.mean_forward_speed,
+        gait_class=rep.gait_class,
+        stride_hz=rep.stride_hz,
+        gait_score=rep.gait_score,
+    )
     return arr, row
 
 
@@ -106,13 +131,22 @@ def playback_rollout(gait: str, episode_s: float, ctrl_dt: float = 0.02):
     qpos = reference_qpos(spec, episode_s, 1.0 / ctrl_dt)[:, None]
     T = len(qpos)
     z = lambda *s: np.zeros((T, 1) + s)  # noqa: E731
-    arr = RolloutArrays(qpos=qpos, base_lin_vel=z(3), contacts=z(4).astype(bool), foot_height=z(4), command=z(3),
-                        terminated=np.zeros((T, 1), bool), dt=ctrl_dt)
-    return arr, dict(kind="playback", gait_spec=spec.to_dict(), forward_speed=spec.forward_speed,
-                     stride_hz=spec.stride_hz)
+    arr = RolloutArrays(
+        qpos=qpos,
+        base_lin_vel=z(3),
+        contacts=z(4).astype(bool),
+        foot_height=z(4),
+        command=z(3),
+        terminated=np.zeros((T, 1), bool),
+        dt=ctrl_dt,
+    )
+    return arr, dict(
+        kind="playback", gait_spec=spec.to_dict(), forward_speed=spec.forward_speed, stride_hz=spec.stride_hz
+    )
 
 
 # ----------------------------------------------------------------------------- tracks and features
+
 
 def rollout_points(model, qpos: np.ndarray, truth: dict, camera: str) -> np.ndarray:
     """[T, K, 2] keypoint pixels of qpos [T, nq] through the model's side camera or the clip's camera."""
@@ -131,6 +165,7 @@ def features(points: np.ndarray, kind: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- matrix and verdict
+
 
 def dtw_matrices(rollouts: dict, truths: dict, window_starts, band: float = 0.1, setups=SETUPS) -> dict:
     """{setup: [rows, cols] mean DTW over windows}. rollouts: {row: RolloutArrays (slot 0)};
@@ -151,18 +186,29 @@ def dtw_matrices(rollouts: dict, truths: dict, window_starts, band: float = 0.1,
             for s0 in window_starts:
                 k = int(round(s0 * fps))
                 if k + length > len(arr.qpos):
-                    raise ValueError(f"window at {s0} s runs past the rollout ({len(arr.qpos) * arr.dt:.1f} s)")
-                windows.append(arr.qpos[k:k + length, 0])
-            points = {cam: [rollout_points(model, q, truth, cam) for q in windows] for cam in ("side", "clip")}
+                    raise ValueError(
+                        f"window at {s0} s runs past the rollout ({len(arr.qpos) * arr.dt:.1f} s)"
+                    )
+                windows.append(arr.qpos[k : k + length, 0])
+            points = {
+                cam: [rollout_points(model, q, truth, cam) for q in windows] for cam in ("side", "clip")
+            }
             for name, (cam, kind) in setups.items():
-                out[name][i, j] = np.mean([dtw_distance(clip_f[kind], features(p, kind), band=band, fps_a=clip.fps,
-                                                        fps_b=fps).distance for p in points[cam]])
+                out[name][i, j] = np.mean(
+                    [
+                        dtw_distance(
+                            clip_f[kind], features(p, kind), band=band, fps_a=clip.fps, fps_b=fps
+                        ).distance
+                        for p in points[cam]
+                    ]
+                )
     return out
 
 
 def verdict(matrix: np.ndarray, rows: list, cols: list, policy_rows: list) -> dict:
     """Per clip: nearest row, whether it is the clip's gait, margin; over all rows and over
     policy rows only (clips without a policy row are left out of the latter)."""
+
     def judge(keep):
         idx = [i for i, r in enumerate(rows) if r in keep]
         per, ok = {}, []
@@ -172,8 +218,11 @@ def verdict(matrix: np.ndarray, rows: list, cols: list, policy_rows: list) -> di
             d = matrix[idx, j]
             order = np.argsort(d)
             best = rows[idx[order[0]]]
-            per[col] = dict(nearest=best, correct=best == col,
-                            margin=float(d[order[1]] - d[order[0]]) if len(d) > 1 else None)
+            per[col] = dict(
+                nearest=best,
+                correct=best == col,
+                margin=float(d[order[1]] - d[order[0]]) if len(d) > 1 else None,
+            )
             ok.append(best == col)
         return per, (bool(all(ok)) if ok else None)
 
@@ -183,14 +232,21 @@ def verdict(matrix: np.ndarray, rows: list, cols: list, policy_rows: list) -> di
 
 
 def markdown(name: str, matrix: np.ndarray, rows: list, cols: list, kinds: dict, v: dict) -> str:
-    lines = [f"**{name}** (rows: rollouts, columns: clips; bold: nearest rollout per clip)", "",
-             "| rollout \\ clip | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    lines = [
+        f"**{name}** (rows: rollouts, columns: clips; bold: nearest rollout per clip)",
+        "",
+        "| rollout \\ clip | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+    ]
     best = matrix.argmin(axis=0)
     for i, r in enumerate(rows):
         cells = [f"**{x:.3f}**" if best[j] == i else f"{x:.3f}" for j, x in enumerate(matrix[i])]
         lines.append(f"| {r} ({kinds[r]}) | " + " | ".join(cells) + " |")
-    lines.append("| nearest is own gait | " + " | ".join("yes" if v["per_clip"][c]["correct"] else "NO"
-                                                      for c in cols) + " |")
+    lines.append(
+        "| nearest is own gait | "
+        + " | ".join("yes" if v["per_clip"][c]["correct"] else "NO" for c in cols)
+        + " |"
+    )
     lines += ["", f"pass (all rows): {v['pass_all']}; pass (policy rows only): {v['pass_policy_rows']}"]
     return "\n".join(lines)
 
@@ -209,7 +265,9 @@ def main(argv=None) -> int:
         return 2
     t0 = time.perf_counter()
     rollouts, info = {}, {}
-    with contextlib.redirect_stdout(sys.stderr):  # imports print notes ("Failed to import warp"); stdout is the JSON
+    with contextlib.redirect_stdout(
+        sys.stderr
+    ):  # imports print notes ("Failed to import warp"); stdout is the JSON
         for g in GAITS:
             if paths[g]:
                 rollouts[g], info[g] = policy_rollout(paths[g], args.episode_s, args.seed)
@@ -222,19 +280,43 @@ def main(argv=None) -> int:
     setups = {}
     for name, m in mats.items():
         v = verdict(m, rows, cols, policy_rows)
-        setups[name] = dict(camera=SETUPS[name][0], features=SETUPS[name][1], matrix=np.round(m, 4).tolist(), **v,
-                            markdown=markdown(name, m, rows, cols, kinds, v))
-    clips = {c: dict(gait_spec=t["gait_spec"], fps=t["fps"], seconds=t["seconds"], camera_mode=t["camera_mode"])
-             for c, t in truths.items()}
-    results = dict(rows=rows, cols=cols, row_info=info, playback_rows=[r for r in rows if kinds[r] == "playback"],
-                   clips=clips, protocol=dict(episode_s=args.episode_s, window_starts=starts, band=args.band,
-                                              simulator="cpu_mujoco, nominal physics, no pushes, no obs noise"),
-                   setups=setups, wall_s=round(time.perf_counter() - t0, 1))
-    results["pass"] = {n: dict(all_rows=s["pass_all"], policy_rows=s["pass_policy_rows"]) for n, s in setups.items()}
-    results["notes"] = [f"{r}: kinematic playback of GaitSpec.for_gait({r!r}) (no policy)"
-                        for r in results["playback_rows"]]
-    results["notes"] += [f"{r}: fell {info[r]['falls_full']}x on the full-collision model; feet-only collisions used"
-                         for r in policy_rows if info[r]["collision"] != "full"]
+        setups[name] = dict(
+            camera=SETUPS[name][0],
+            features=SETUPS[name][1],
+            matrix=np.round(m, 4).tolist(),
+            **v,
+            markdown=markdown(name, m, rows, cols, kinds, v),
+        )
+    clips = {
+        c: dict(gait_spec=t["gait_spec"], fps=t["fps"], seconds=t["seconds"], camera_mode=t["camera_mode"])
+        for c, t in truths.items()
+    }
+    results = dict(
+        rows=rows,
+        cols=cols,
+        row_info=info,
+        playback_rows=[r for r in rows if kinds[r] == "playback"],
+        clips=clips,
+        protocol=dict(
+            episode_s=args.episode_s,
+            window_starts=starts,
+            band=args.band,
+            simulator="cpu_mujoco, nominal physics, no pushes, no obs noise",
+        ),
+        setups=setups,
+        wall_s=round(time.perf_counter() - t0, 1),
+    )
+    results["pass"] = {
+        n: dict(all_rows=s["pass_all"], policy_rows=s["pass_policy_rows"]) for n, s in setups.items()
+    }
+    results["notes"] = [
+        f"{r}: kinematic playback of GaitSpec.for_gait({r!r}) (no policy)" for r in results["playback_rows"]
+    ]
+    results["notes"] += [
+        f"{r}: fell {info[r]['falls_full']}x on the full-collision model; feet-only collisions used"
+        for r in policy_rows
+        if info[r]["collision"] != "full"
+    ]
     results["markdown"] = "\n\n".join(s["markdown"] for s in setups.values())
     print(json.dumps(results, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o)))
     return 0

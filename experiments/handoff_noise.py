@@ -26,13 +26,17 @@ def _run_env_overrides(warm_start: Path) -> tuple[dict, Path | None]:
     when it is not inside one)."""
     for d in [warm_start, *warm_start.resolve().parents]:
         if (d / "run.json").exists():
-            return dict(json.loads((d / "run.json").read_text()).get("config", {}).get("env") or {}), d / "run.json"
+            return dict(
+                json.loads((d / "run.json").read_text()).get("config", {}).get("env") or {}
+            ), d / "run.json"
     return {}, None
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("warm_start", help="a warm-start directory (learn's phase2/roundN/warm/ID, or an experiment's)")
+    ap.add_argument(
+        "warm_start", help="a warm-start directory (learn's phase2/roundN/warm/ID, or an experiment's)"
+    )
     ap.add_argument("--envs", type=int, default=64, help="parallel episodes per setting")
     ap.add_argument("--seconds", type=float, default=20.0, help="episode length")
     ap.add_argument("--caps", type=float, nargs="*", default=[0.3, 0.15], help="std caps to try")
@@ -58,17 +62,36 @@ def main(argv=None) -> int:
     env, task = go2.make_env(make_params(overrides)), go2.task_from_gait(spec)  # randomization + pushes on
     settings = [("mean action", warm, True), ("std as IQL fit it", warm, False)]
     settings += [(f"std capped at {c:g}", with_max_std(warm, c), False) for c in args.caps]
-    out = dict(warm_start=args.warm_start, gait=spec.name, envs=args.envs, episode_s=args.seconds,
-               env_overrides=overrides, env_from=str(run_json) if run_json else "default training env",
-               iql_std=[round(float(x), 3) for x in policy_std(warm.policy)], device=str(jax.devices()[0].device_kind))
+    out = dict(
+        warm_start=args.warm_start,
+        gait=spec.name,
+        envs=args.envs,
+        episode_s=args.seconds,
+        env_overrides=overrides,
+        env_from=str(run_json) if run_json else "default training env",
+        iql_std=[round(float(x), 3) for x in policy_std(warm.policy)],
+        device=str(jax.devices()[0].device_kind),
+    )
     for label, w, deterministic in settings:
         t0 = time.perf_counter()
-        r = evaluate(w.policy, env, jax.random.PRNGKey(args.seed), spec=spec, task=task, n_episodes=args.envs,
-                     episode_s=args.seconds, deterministic=deterministic)
-        out[label] = dict(falls=r.falls, episodes=r.episodes, fall_free_episodes=r.fall_free_episodes,
-                          forward_speed=round(float(r.mean_forward_speed), 3),
-                          mean_std=round(float(policy_std(w.policy).mean()), 3),
-                          wall_s=round(time.perf_counter() - t0, 1))
+        r = evaluate(
+            w.policy,
+            env,
+            jax.random.PRNGKey(args.seed),
+            spec=spec,
+            task=task,
+            n_episodes=args.envs,
+            episode_s=args.seconds,
+            deterministic=deterministic,
+        )
+        out[label] = dict(
+            falls=r.falls,
+            episodes=r.episodes,
+            fall_free_episodes=r.fall_free_episodes,
+            forward_speed=round(float(r.mean_forward_speed), 3),
+            mean_std=round(float(policy_std(w.policy).mean()), 3),
+            wall_s=round(time.perf_counter() - t0, 1),
+        )
         print(label, out[label], flush=True)
     print(json.dumps(out))
     return 0

@@ -67,11 +67,24 @@ def phase1_candidates(spec: GaitSpec) -> list[dict]:
     """Rewards whose PPO runs make the dataset: three reasonable designs for the demo gait."""
     return [
         dict(id="p1_default", why="template defaults", spec=spec, weights=DEFAULT_WEIGHTS),
-        dict(id="p1_gait_heavy", why="gait terms doubled", spec=spec,
-             weights=_w(gait_contact=3.0, gait_swing_force=-2.0, gait_stance_vel=-2.0)),
-        dict(id="p1_fast_smooth", why="stronger tracking, smoother actions", spec=spec,
-             weights=_w(tracking_lin_vel=2.0, action_rate=-0.05)),
-        dict(id="p1_clearance", why="higher swing-clearance weight", spec=spec, weights=_w(feet_clearance=-40.0)),
+        dict(
+            id="p1_gait_heavy",
+            why="gait terms doubled",
+            spec=spec,
+            weights=_w(gait_contact=3.0, gait_swing_force=-2.0, gait_stance_vel=-2.0),
+        ),
+        dict(
+            id="p1_fast_smooth",
+            why="stronger tracking, smoother actions",
+            spec=spec,
+            weights=_w(tracking_lin_vel=2.0, action_rate=-0.05),
+        ),
+        dict(
+            id="p1_clearance",
+            why="higher swing-clearance weight",
+            spec=spec,
+            weights=_w(feet_clearance=-40.0),
+        ),
     ]
 
 
@@ -79,35 +92,71 @@ def phase1_mixed_candidates(spec: GaitSpec) -> list[dict]:
     """A more varied dataset: the demo gait's defaults, then the same weights with other gaits'
     phase offsets (in MA-ROESL the first round's designs need not agree on the gait either)."""
     others = [g for g in ("pace", "bound", "trot", "pronk") if g != spec.name]
-    return [dict(id="p1_default", why="template defaults", spec=spec, weights=DEFAULT_WEIGHTS),
-            *(dict(id=f"p1_{g}", why=f"{g}'s phase offsets", spec=_other_gait(spec, g), weights=DEFAULT_WEIGHTS)
-              for g in others)]
+    return [
+        dict(id="p1_default", why="template defaults", spec=spec, weights=DEFAULT_WEIGHTS),
+        *(
+            dict(id=f"p1_{g}", why=f"{g}'s phase offsets", spec=_other_gait(spec, g), weights=DEFAULT_WEIGHTS)
+            for g in others
+        ),
+    ]
 
 
 def _phase1_for(args, s: "Settings", spec: GaitSpec) -> list[dict]:
     """The phase-1 candidates these arguments ask for."""
-    return (phase1_mixed_candidates if args.phase1_mix else phase1_candidates)(spec)[:s.n_phase1]
+    return (phase1_mixed_candidates if args.phase1_mix else phase1_candidates)(spec)[: s.n_phase1]
 
 
 def ranking_candidates(spec: GaitSpec) -> list[dict]:
     """New candidates, ordered so that the first 6 already span good to poor."""
     return [
-        dict(id="balanced", why="good: gait and tracking slightly up", spec=spec,
-             weights=_w(gait_contact=2.0, tracking_lin_vel=1.2)),
-        dict(id="weak_gait", why="medium: gait terms at a fifth", spec=spec,
-             weights=_w(gait_contact=0.3, gait_swing_force=-0.2, gait_stance_vel=-0.2)),
-        dict(id="no_gait_terms", why="poor: no contact-schedule or clearance terms", spec=spec,
-             weights=_w(gait_contact=0.0, gait_swing_force=0.0, gait_stance_vel=0.0, feet_clearance=0.0)),
-        dict(id="pace_offsets", why="poor: a pace's phase offsets for a trot demo", spec=_other_gait(spec, "pace"),
-             weights=DEFAULT_WEIGHTS),
-        dict(id="no_tracking", why="poor: no velocity tracking", spec=spec,
-             weights=_w(tracking_lin_vel=0.0, tracking_ang_vel=0.0)),
-        dict(id="over_regularised", why="poor: action, torque and posture penalties x20", spec=spec,
-             weights=_w(action_rate=-0.2, torques=-4e-3, orientation=-100.0, lin_vel_z=-40.0)),
-        dict(id="gait_strong", why="good: gait terms doubled, clearance up", spec=spec,
-             weights=_w(gait_contact=3.0, gait_swing_force=-2.0, gait_stance_vel=-2.0, feet_clearance=-30.0)),
-        dict(id="bound_offsets", why="poor: a bound's phase offsets for a trot demo", spec=_other_gait(spec, "bound"),
-             weights=DEFAULT_WEIGHTS),
+        dict(
+            id="balanced",
+            why="good: gait and tracking slightly up",
+            spec=spec,
+            weights=_w(gait_contact=2.0, tracking_lin_vel=1.2),
+        ),
+        dict(
+            id="weak_gait",
+            why="medium: gait terms at a fifth",
+            spec=spec,
+            weights=_w(gait_contact=0.3, gait_swing_force=-0.2, gait_stance_vel=-0.2),
+        ),
+        dict(
+            id="no_gait_terms",
+            why="poor: no contact-schedule or clearance terms",
+            spec=spec,
+            weights=_w(gait_contact=0.0, gait_swing_force=0.0, gait_stance_vel=0.0, feet_clearance=0.0),
+        ),
+        dict(
+            id="pace_offsets",
+            why="poor: a pace's phase offsets for a trot demo",
+            spec=_other_gait(spec, "pace"),
+            weights=DEFAULT_WEIGHTS,
+        ),
+        dict(
+            id="no_tracking",
+            why="poor: no velocity tracking",
+            spec=spec,
+            weights=_w(tracking_lin_vel=0.0, tracking_ang_vel=0.0),
+        ),
+        dict(
+            id="over_regularised",
+            why="poor: action, torque and posture penalties x20",
+            spec=spec,
+            weights=_w(action_rate=-0.2, torques=-4e-3, orientation=-100.0, lin_vel_z=-40.0),
+        ),
+        dict(
+            id="gait_strong",
+            why="good: gait terms doubled, clearance up",
+            spec=spec,
+            weights=_w(gait_contact=3.0, gait_swing_force=-2.0, gait_stance_vel=-2.0, feet_clearance=-30.0),
+        ),
+        dict(
+            id="bound_offsets",
+            why="poor: a bound's phase offsets for a trot demo",
+            spec=_other_gait(spec, "bound"),
+            weights=DEFAULT_WEIGHTS,
+        ),
     ]
 
 
@@ -120,8 +169,16 @@ def compile_candidates(cands: list[dict]) -> list:
 
 
 def describe(cands: list[dict]) -> list[dict]:
-    return [dict(id=c["id"], why=c["why"], spec=c["spec"].to_dict(), weights=c["weights"].terms(),
-                 source=c.get("source")) for c in cands]
+    return [
+        dict(
+            id=c["id"],
+            why=c["why"],
+            spec=c["spec"].to_dict(),
+            weights=c["weights"].terms(),
+            source=c.get("source"),
+        )
+        for c in cands
+    ]
 
 
 # --- settings ------------------------------------------------------------------------------------
@@ -143,28 +200,56 @@ def settings(args) -> Settings:
 
     if args.tiny:
         collect = ppo.DatasetConfig(collect=True, every=1)
-        p1 = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2,
-                                dataset=collect)
-        on = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2)
-        return Settings(env_params=EnvParams(episode_length=50), phase1_ppo=p1, online_ppo=on,
-                        iql=iql.IQLConfig.tiny(num_steps=100, chunk_steps=50, network=p1.network,
-                                               termination_penalty=p1.termination_penalty,
-                                               **({} if args.iql_beta is None else dict(beta=args.iql_beta))),
-                        eval=EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False),
-                        n_phase1=min(args.phase1_candidates, 2), n_candidates=min(args.candidates, 3))
+        p1 = ppo.PPOConfig.tiny(
+            num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2, dataset=collect
+        )
+        on = ppo.PPOConfig.tiny(
+            num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=2
+        )
+        return Settings(
+            env_params=EnvParams(episode_length=50),
+            phase1_ppo=p1,
+            online_ppo=on,
+            iql=iql.IQLConfig.tiny(
+                num_steps=100,
+                chunk_steps=50,
+                network=p1.network,
+                termination_penalty=p1.termination_penalty,
+                **({} if args.iql_beta is None else dict(beta=args.iql_beta)),
+            ),
+            eval=EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False),
+            n_phase1=min(args.phase1_candidates, 2),
+            n_candidates=min(args.candidates, 3),
+        )
     base = ppo.PPOConfig()
     collect = ppo.DatasetConfig(collect=True, every=args.collect_every, env_fraction=args.collect_fraction)
     common = dict(chunk_iters=10, checkpoint_every=50)
-    p1 = dataclasses.replace(base, num_iterations=args.phase1_iterations, dataset=collect,
-                             num_envs=args.phase1_envs or args.num_envs, **common)
+    p1 = dataclasses.replace(
+        base,
+        num_iterations=args.phase1_iterations,
+        dataset=collect,
+        num_envs=args.phase1_envs or args.num_envs,
+        **common,
+    )
     on = dataclasses.replace(base, num_iterations=args.online_iterations, num_envs=args.num_envs, **common)
     steps = args.iql_steps or iql.IQLConfig().num_steps
     beta = iql.IQLConfig().beta if args.iql_beta is None else args.iql_beta
-    cfg = iql.IQLConfig(num_steps=steps, beta=beta, network=base.network, gamma=base.gamma,
-                        termination_penalty=base.termination_penalty)
-    return Settings(env_params=EnvParams(), phase1_ppo=p1, online_ppo=on, iql=cfg,
-                    eval=EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=not args.no_render),
-                    n_phase1=args.phase1_candidates, n_candidates=args.candidates)
+    cfg = iql.IQLConfig(
+        num_steps=steps,
+        beta=beta,
+        network=base.network,
+        gamma=base.gamma,
+        termination_penalty=base.termination_penalty,
+    )
+    return Settings(
+        env_params=EnvParams(),
+        phase1_ppo=p1,
+        online_ppo=on,
+        iql=cfg,
+        eval=EvalConfig(n_envs=args.eval_envs, episode_s=args.eval_seconds, render=not args.no_render),
+        n_phase1=args.phase1_candidates,
+        n_candidates=args.candidates,
+    )
 
 
 def _tagged(name: str, tag: str | None) -> str:
@@ -190,60 +275,116 @@ def stage_phase1(args, s: Settings, env, spec, out: str) -> dict:
     fns = compile_candidates(cands)
     trainer = ppo.make_train(s.phase1_ppo, env, fns, go2)
     t0 = time.perf_counter()
-    res = ppo.run(trainer, jax.random.PRNGKey(args.seed), run_dir=os.path.join(out, "phase1"),
-                  tasks=go2.task_from_gait(spec), progress=True,
-                  metadata=dict(gait_spec=spec.to_dict(), candidates=[c["id"] for c in cands]))
+    res = ppo.run(
+        trainer,
+        jax.random.PRNGKey(args.seed),
+        run_dir=os.path.join(out, "phase1"),
+        tasks=go2.task_from_gait(spec),
+        progress=True,
+        metadata=dict(gait_spec=spec.to_dict(), candidates=[c["id"] for c in cands]),
+    )
     counts = dataset_counts(res.dataset)
-    return dict(candidates=describe(cands), dataset=counts, iterations=res.iterations, env_steps=res.env_steps,
-                wall_s=time.perf_counter() - t0, train_s_this_call=res.train_s,
-                final_step_reward=res.metrics["step_reward"][-1].tolist() if res.metrics else None)
+    return dict(
+        candidates=describe(cands),
+        dataset=counts,
+        iterations=res.iterations,
+        env_steps=res.env_steps,
+        wall_s=time.perf_counter() - t0,
+        train_s_this_call=res.train_s,
+        final_step_reward=res.metrics["step_reward"][-1].tolist() if res.metrics else None,
+    )
 
 
 def _evaluate_ppo(trainer, state, env, spec, s: Settings, ids, out_dir, seed):
     policies = [trainer.policy(state, k) for k in range(trainer.num_candidates)]
-    return evaluate_policies(policies, env, jax.random.PRNGKey(seed + 7), spec, judge=OfflineJudge(),
-                             candidate_ids=ids, cfg=s.eval, out_dir=out_dir)
+    return evaluate_policies(
+        policies,
+        env,
+        jax.random.PRNGKey(seed + 7),
+        spec,
+        judge=OfflineJudge(),
+        candidate_ids=ids,
+        cfg=s.eval,
+        out_dir=out_dir,
+    )
 
 
 def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
     ds = ppo.load_run_dataset(os.path.join(out, "phase1"))
     if ds is None:
         raise SystemExit(f"no phase-1 dataset under {out}/phase1/dataset; run --stage phase1 first")
-    cands = ranking_candidates(spec)[:s.n_candidates]
+    cands = ranking_candidates(spec)[: s.n_candidates]
     fns = compile_candidates(cands)
     ids = [c["id"] for c in cands]
     offline_dir = os.path.join(out, _tagged("offline", args.tag))
-    p2 = run_phase2(ds, fns, env, jax.random.PRNGKey(args.seed + 1), spec, judge=OfflineJudge(),
-                    candidate_ids=ids, cfg=s.iql, eval_cfg=s.eval, out_dir=offline_dir, progress=True,
-                    eval_key=jax.random.PRNGKey(args.seed + 7))  # the online stage's evaluation key
+    p2 = run_phase2(
+        ds,
+        fns,
+        env,
+        jax.random.PRNGKey(args.seed + 1),
+        spec,
+        judge=OfflineJudge(),
+        candidate_ids=ids,
+        cfg=s.iql,
+        eval_cfg=s.eval,
+        out_dir=offline_dir,
+        progress=True,
+        eval_key=jax.random.PRNGKey(args.seed + 7),
+    )  # the online stage's evaluation key
     best = p2.best_index
-    iql.export_candidate(os.path.join(offline_dir, "warm_start"), p2.learner, p2.result.states, p2.stats, best,
-                         metadata=dict(candidate_id=ids[best], source=cands[best]["source"],
-                                       gait_spec=spec.to_dict()))
+    iql.export_candidate(
+        os.path.join(offline_dir, "warm_start"),
+        p2.learner,
+        p2.result.states,
+        p2.stats,
+        best,
+        metadata=dict(candidate_id=ids[best], source=cands[best]["source"], gait_spec=spec.to_dict()),
+    )
     p1_json = os.path.join(out, "phase1.json")
     p1_ids = [c["id"] for c in _read(p1_json)["candidates"]] if os.path.exists(p1_json) else None
-    return dict(candidates=describe(cands), dataset_transitions=len(ds), iql_beta=s.iql.beta,
-                iql_steps=s.iql.num_steps, phase1_candidates=p1_ids, phase2=p2.to_dict(),
-                scores=p2.evaluation.scores(), best_id=ids[best], warm_start=os.path.join(offline_dir, "warm_start"))
+    return dict(
+        candidates=describe(cands),
+        dataset_transitions=len(ds),
+        iql_beta=s.iql.beta,
+        iql_steps=s.iql.num_steps,
+        phase1_candidates=p1_ids,
+        phase2=p2.to_dict(),
+        scores=p2.evaluation.scores(),
+        best_id=ids[best],
+        warm_start=os.path.join(offline_dir, "warm_start"),
+    )
 
 
 def stage_online(args, s: Settings, env, spec, out: str) -> dict:
     from maroesl_jax.env import go2
 
-    cands = ranking_candidates(spec)[:s.n_candidates]
+    cands = ranking_candidates(spec)[: s.n_candidates]
     fns = compile_candidates(cands)
     ids = [c["id"] for c in cands]
     trainer = ppo.make_train(s.online_ppo, env, fns, go2)
     t0 = time.perf_counter()
-    res = ppo.run(trainer, jax.random.PRNGKey(args.seed + 2), run_dir=os.path.join(out, "online"),
-                  tasks=go2.task_from_gait(spec), progress=True,
-                  metadata=dict(gait_spec=spec.to_dict(), candidates=ids))
+    res = ppo.run(
+        trainer,
+        jax.random.PRNGKey(args.seed + 2),
+        run_dir=os.path.join(out, "online"),
+        tasks=go2.task_from_gait(spec),
+        progress=True,
+        metadata=dict(gait_spec=spec.to_dict(), candidates=ids),
+    )
     train_wall = time.perf_counter() - t0
-    ev = _evaluate_ppo(trainer, res.state, env, spec, s, ids, os.path.join(out, "online", "frames"), args.seed)
-    return dict(candidates=describe(cands), iterations=res.iterations, env_steps=res.env_steps,
-                train_wall_s=train_wall, train_s_this_call=res.train_s,
-                stopped=[dataclasses.asdict(x) for x in res.stopped],
-                scores={c.candidate_id: c.score for c in ev.candidates}, evaluation=ev.to_dict())
+    ev = _evaluate_ppo(
+        trainer, res.state, env, spec, s, ids, os.path.join(out, "online", "frames"), args.seed
+    )
+    return dict(
+        candidates=describe(cands),
+        iterations=res.iterations,
+        env_steps=res.env_steps,
+        train_wall_s=train_wall,
+        train_s_this_call=res.train_s,
+        stopped=[dataclasses.asdict(x) for x in res.stopped],
+        scores={c.candidate_id: c.score for c in ev.candidates},
+        evaluation=ev.to_dict(),
+    )
 
 
 def stage_report(args, s: Settings, env, spec, out: str) -> dict:
@@ -255,39 +396,62 @@ def stage_report(args, s: Settings, env, spec, out: str) -> dict:
     off, on = _read(off_path), _read(on_path)
     ids = [c["id"] for c in off["candidates"]]
     if ids != [c["id"] for c in on["candidates"]]:
-        raise SystemExit("offline and online stages used different candidates; rerun one of them with --force")
+        raise SystemExit(
+            "offline and online stages used different candidates; rerun one of them with --force"
+        )
     a = [off["scores"][i] for i in ids]
     b = [on["scores"][i] for i in ids]
     agree = rank_agreement(ids, a, b)
     p2_off = off.get("phase2") or {}
     # A second offline predictor that needs no IQL: each reward's agreement with the judge on the data.
     rho = (p2_off.get("reward_agreement") or {}).get("rho") or {}
-    by_agreement = (rank_agreement(ids, [rho[i] for i in ids], b)
-                    if ids and all(rho.get(i) is not None for i in ids) else None)
+    by_agreement = (
+        rank_agreement(ids, [rho[i] for i in ids], b)
+        if ids and all(rho.get(i) is not None for i in ids)
+        else None
+    )
     p2 = off["phase2"]["timings"]
-    return dict(experiment="offline_vs_online_ranking", device=str(jax.devices()[0].device_kind), gait=spec.name,
-                candidates=ids, offline_scores=dict(zip(ids, a)), online_scores=dict(zip(ids, b)), **agree,
-                phase2_s=p2["total_s"], phase2_parts_s=p2,
-                online_ppo_train_s_all_candidates=on["train_wall_s"], online_iterations=on["iterations"],
-                dataset_transitions=off["dataset_transitions"], tag=args.tag, iql_beta=off.get("iql_beta"),
-                iql_steps=off.get("iql_steps"), phase1_candidates=off.get("phase1_candidates"),
-                action_spread_ratio=(p2_off.get("action_spread") or {}).get("ratio"),
-                reward_agreement=rho or None, reward_agreement_vs_online=by_agreement, tiny=bool(args.tiny))
+    return dict(
+        experiment="offline_vs_online_ranking",
+        device=str(jax.devices()[0].device_kind),
+        gait=spec.name,
+        candidates=ids,
+        offline_scores=dict(zip(ids, a)),
+        online_scores=dict(zip(ids, b)),
+        **agree,
+        phase2_s=p2["total_s"],
+        phase2_parts_s=p2,
+        online_ppo_train_s_all_candidates=on["train_wall_s"],
+        online_iterations=on["iterations"],
+        dataset_transitions=off["dataset_transitions"],
+        tag=args.tag,
+        iql_beta=off.get("iql_beta"),
+        iql_steps=off.get("iql_steps"),
+        phase1_candidates=off.get("phase1_candidates"),
+        action_spread_ratio=(p2_off.get("action_spread") or {}).get("ratio"),
+        reward_agreement=rho or None,
+        reward_agreement_vs_online=by_agreement,
+        tiny=bool(args.tiny),
+    )
 
 
 def _check_same_settings(name: str, done: dict, path: str, args, s: Settings, spec: GaitSpec) -> None:
     """A finished stage is reused only if it was made with the settings asked for now."""
     wanted = {}
     if name == "phase1":
-        wanted["candidates"] = ([c["id"] for c in _phase1_for(args, s, spec)],
-                                [c["id"] for c in done.get("candidates", [])])
+        wanted["candidates"] = (
+            [c["id"] for c in _phase1_for(args, s, spec)],
+            [c["id"] for c in done.get("candidates", [])],
+        )
     elif name == "offline":
         wanted["iql_beta"] = (s.iql.beta, done.get("iql_beta", s.iql.beta))
         wanted["iql_steps"] = (s.iql.num_steps, done.get("iql_steps", s.iql.num_steps))
     for key, (now, then) in wanted.items():
         if now != then:
-            raise SystemExit(f"{path} was made with {key} {then}, not {now}: pass --force to redo it, or use another "
-                             f"--out (phase1) or --tag (offline)")
+            raise SystemExit(
+                f"{path} was made with {key} {then}, not {now}: pass --force to redo it, or use another "
+                f"--out (phase1) or --tag (offline)"
+            )
 
 
 def main(argv=None) -> int:
@@ -300,16 +464,27 @@ def main(argv=None) -> int:
     ap.add_argument("--phase1-candidates", type=int, default=3, choices=(2, 3, 4))
     ap.add_argument("--candidates", type=int, default=8, choices=(6, 7, 8))
     ap.add_argument("--num-envs", type=int, default=4096, help="PPO envs per candidate (online stage)")
-    ap.add_argument("--phase1-envs", type=int, default=None, help="PPO envs per candidate in phase 1 "
-                    "(default: --num-envs)")
+    ap.add_argument(
+        "--phase1-envs",
+        type=int,
+        default=None,
+        help="PPO envs per candidate in phase 1 (default: --num-envs)",
+    )
     ap.add_argument("--phase1-iterations", type=int, default=1000)
     ap.add_argument("--online-iterations", type=int, default=1000)
-    ap.add_argument("--collect-every", type=int, default=10, help="keep every n-th phase-1 iteration's rollout")
+    ap.add_argument(
+        "--collect-every", type=int, default=10, help="keep every n-th phase-1 iteration's rollout"
+    )
     ap.add_argument("--collect-fraction", type=float, default=0.125, help="fraction of envs kept")
     ap.add_argument("--iql-steps", type=int, default=None, help="IQL gradient steps (default IQLConfig's)")
-    ap.add_argument("--iql-beta", type=float, default=None, help="IQL inverse temperature (default IQLConfig's)")
-    ap.add_argument("--phase1-mix", action="store_true",
-                    help="phase-1 dataset from the demo gait and other gaits' phase offsets (more varied data)")
+    ap.add_argument(
+        "--iql-beta", type=float, default=None, help="IQL inverse temperature (default IQLConfig's)"
+    )
+    ap.add_argument(
+        "--phase1-mix",
+        action="store_true",
+        help="phase-1 dataset from the demo gait and other gaits' phase offsets (more varied data)",
+    )
     ap.add_argument("--tag", default=None, help="name the offline stage and report offline_TAG / report_TAG")
     ap.add_argument("--online-from", default=None, help="experiment dir whose online.json the report uses")
     ap.add_argument("--eval-envs", type=int, default=16)
@@ -318,6 +493,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tiny", action="store_true", help="CPU smoke run: tiny PPO, IQL and evaluation")
     args = ap.parse_args(argv)
     from maroesl_jax.compile_cache import enable_compilation_cache
+
     enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
 
     from maroesl_jax.env import go2
@@ -330,7 +506,9 @@ def main(argv=None) -> int:
     fns = dict(phase1=stage_phase1, offline=stage_offline, online=stage_online, report=stage_report)
     result = None
     for name in stages:
-        path = os.path.join(args.out, (_tagged(name, args.tag) if name in ("offline", "report") else name) + ".json")
+        path = os.path.join(
+            args.out, (_tagged(name, args.tag) if name in ("offline", "report") else name) + ".json"
+        )
         if os.path.exists(path) and not args.force:
             print(f"[ranking] {name}: done already ({path}); --force reruns it", file=sys.stderr, flush=True)
             result = _read(path)

@@ -32,8 +32,10 @@ def _clip_name(summary: dict) -> str:
 def _minutes(summary: dict, with_final: bool = True) -> float:
     """Summed stage minutes; with_final=False leaves out the final evaluation (final_* stages),
     the same work for both methods, so the rest is the cost of learning the skill."""
-    return sum(v for k, v in summary.get("stage_times", {}).items()
-               if with_final or not k.startswith("final")) / 60.0
+    return (
+        sum(v for k, v in summary.get("stage_times", {}).items() if with_final or not k.startswith("final"))
+        / 60.0
+    )
 
 
 def _reduction(ours: float | None, sds: float | None) -> str:
@@ -56,8 +58,11 @@ def _fmt(x, nd: int = 2) -> str:
 def time_table(runs: dict[tuple[str, str], dict]) -> str:
     """Summed phase minutes per skill and method, the reduction, and where the time went."""
     clips = sorted({c for c, _ in runs})
-    lines = ["| skill (clip) | card | MA-ROESL (min) | SDS-style (min) | reduction | MA-ROESL without final "
-             "eval | SDS-style without final eval | reduction |", "| --- | --- |" + " ---: |" * 6]
+    lines = [
+        "| skill (clip) | card | MA-ROESL (min) | SDS-style (min) | reduction | MA-ROESL without final "
+        "eval | SDS-style without final eval | reduction |",
+        "| --- | --- |" + " ---: |" * 6,
+    ]
     for clip in clips:
         ours, sds = runs.get((clip, "maroesl")), runs.get((clip, "sds"))
         cells = []
@@ -67,9 +72,13 @@ def time_table(runs: dict[tuple[str, str], dict]) -> str:
             cells += [_fmt(a), _fmt(b), _reduction(a, b)]
         cards = sorted({r.get("device", "?") for r in (ours, sds) if r})
         lines.append(f"| {clip} | {', '.join(cards)} | " + " | ".join(cells) + " |")
-    lines += ["", "| skill (clip) | method | " + " | ".join(
-        ("analyze", "phase 1", "phase 2", "phase 3", "SDS rounds", "final eval")) + " |",
-        "| --- | --- |" + " ---: |" * 6]
+    lines += [
+        "",
+        "| skill (clip) | method | "
+        + " | ".join(("analyze", "phase 1", "phase 2", "phase 3", "SDS rounds", "final eval"))
+        + " |",
+        "| --- | --- |" + " ---: |" * 6,
+    ]
     for clip in clips:
         for m in METHODS:
             if (clip, m) in runs:
@@ -95,12 +104,17 @@ def round_cost_table(runs: dict[tuple[str, str], dict]) -> str:
     """What one more design round costs: an SDS round trains its candidates online, a MA-ROESL
     phase-2 round offline. Every SDS round compiles a new PPO program (new reward code); a
     phase-2 round reuses the first one's IQL program, so its later rounds are cheaper."""
-    lines = ["| skill (clip) | method | minutes per round | later rounds, mean |", "| --- | --- | --- | ---: |"]
-    for (clip, m) in sorted(runs):
+    lines = [
+        "| skill (clip) | method | minutes per round | later rounds, mean |",
+        "| --- | --- | --- | ---: |",
+    ]
+    for clip, m in sorted(runs):
         rounds = round_minutes(runs[(clip, m)])
         kind = "phase2" if m == "maroesl" else "sds"
         later = [v for k, v in rounds.items() if k.startswith(kind) and not k.endswith("round0")]
-        cells = ", ".join(f"{k} {v:.2f}" for k, v in sorted(rounds.items(), key=lambda kv: _round_order(kv[0])))
+        cells = ", ".join(
+            f"{k} {v:.2f}" for k, v in sorted(rounds.items(), key=lambda kv: _round_order(kv[0]))
+        )
         lines.append(f"| {clip} | {m} | {cells} | {_fmt(sum(later) / len(later)) if later else '-'} |")
     return "\n".join(lines)
 
@@ -112,40 +126,57 @@ def _round_order(name: str) -> tuple[int, int]:
 
 def fidelity_table(runs: dict[tuple[str, str], dict]) -> str:
     """Does the final policy do the clip's skill? Class, falls, gait match, speed, DTW."""
-    lines = ["| skill (clip) | method | clip gait | policy gait | falls / episodes | gait score | phase-offset "
-             "error | duty | speed (command) m/s | keypoint DTW | CPU MuJoCo falls / gait | final policy |",
-             "| --- | --- | --- | --- | --- | ---: | ---: | ---: | --- | ---: | --- | --- |"]
-    for (clip, m) in sorted(runs):
+    lines = [
+        "| skill (clip) | method | clip gait | policy gait | falls / episodes | gait score | phase-offset "
+        "error | duty | speed (command) m/s | keypoint DTW | CPU MuJoCo falls / gait | final policy |",
+        "| --- | --- | --- | --- | --- | ---: | ---: | ---: | --- | ---: | --- | --- |",
+    ]
+    for clip, m in sorted(runs):
         r = runs[(clip, m)]
         f, demo = r.get("final", {}), r.get("demo_spec") or {}
-        gait = (f.get("gait") or {})
+        gait = f.get("gait") or {}
         speed = f"{_fmt(f.get('mean_forward_speed'))} ({_fmt(f.get('commanded_speed'))})"
         pick = r.get("final_policy_from", "sds" if m == "sds" else "phase3")
         cpu = r.get("sim2sim")
-        cpu_cell = (f"{cpu['falls']} / {cpu.get('majority_class') or '?'}" if cpu and "falls" in cpu
-                    else "failed" if cpu else "-")
-        lines.append(f"| {clip} | {m} | {demo.get('name', '?')} | {gait.get('majority_class', '?')} | "
-                     f"{f.get('falls', '?')} / {f.get('episodes', '?')} | {_fmt(f.get('gait_score'), 3)} | "
-                     f"{_fmt(f.get('phase_offset_error'), 3)} | {_fmt(gait.get('duty'), 3)} | {speed} | "
-                     f"{_fmt(f.get('dtw'), 3)} | {cpu_cell} | {pick} |")
+        cpu_cell = (
+            f"{cpu['falls']} / {cpu.get('majority_class') or '?'}"
+            if cpu and "falls" in cpu
+            else "failed"
+            if cpu
+            else "-"
+        )
+        lines.append(
+            f"| {clip} | {m} | {demo.get('name', '?')} | {gait.get('majority_class', '?')} | "
+            f"{f.get('falls', '?')} / {f.get('episodes', '?')} | {_fmt(f.get('gait_score'), 3)} | "
+            f"{_fmt(f.get('phase_offset_error'), 3)} | {_fmt(gait.get('duty'), 3)} | {speed} | "
+            f"{_fmt(f.get('dtw'), 3)} | {cpu_cell} | {pick} |"
+        )
     return "\n".join(lines)
 
 
 def tables(runs: dict[tuple[str, str], dict]) -> str:
     if not runs:
         return "no finished runs yet"
-    text = ("Summed phase time per skill (minutes, compiles included; card: the machine that finished the run):\n\n"
-            + time_table(runs)
-            + "\n\nMinutes per design round (design + training + judge, compiles included; the later rounds "
-              "are what one more round costs):\n\n" + round_cost_table(runs)
-            + "\n\nGait fidelity of the final policies (final evaluation in MJX, nominal physics):\n\n"
-            + fidelity_table(runs))
-    resumed = [f"{clip} / {m}: {', '.join(r['resumed_stages'])}" for (clip, m), r in sorted(runs.items())
-               if r.get("resumed_stages")]
+    text = (
+        "Summed phase time per skill (minutes, compiles included; card: the machine that finished the run):\n\n"
+        + time_table(runs)
+        + "\n\nMinutes per design round (design + training + judge, compiles included; the later rounds "
+        "are what one more round costs):\n\n"
+        + round_cost_table(runs)
+        + "\n\nGait fidelity of the final policies (final evaluation in MJX, nominal physics):\n\n"
+        + fidelity_table(runs)
+    )
+    resumed = [
+        f"{clip} / {m}: {', '.join(r['resumed_stages'])}"
+        for (clip, m), r in sorted(runs.items())
+        if r.get("resumed_stages")
+    ]
     if resumed:
-        text += ("\n\nResumed stages (each counts its finishing attempt and the killed attempts' time up to their "
-                 "last checkpoint or stored evaluation; work a kill lost is counted once, where it was redone):\n"
-                 + "\n".join(f"- {x}" for x in resumed))
+        text += (
+            "\n\nResumed stages (each counts its finishing attempt and the killed attempts' time up to their "
+            "last checkpoint or stored evaluation; work a kill lost is counted once, where it was redone):\n"
+            + "\n".join(f"- {x}" for x in resumed)
+        )
     return text
 
 
@@ -167,8 +198,10 @@ def collect(out: Path, extra: list[str]) -> dict[tuple[str, str], dict]:
             raise SystemExit(f"{path}: not a learn / baseline-sds summary (mode {s.get('mode')!r})")
         key = (_clip_name(s), s["mode"])
         if key in where:
-            raise SystemExit(f"{path} and {where[key]} are both {LABELS[key[1]]} on {key[0]}: "
-                             "pass one of them (the table has one run per clip and method)")
+            raise SystemExit(
+                f"{path} and {where[key]} are both {LABELS[key[1]]} on {key[0]}: "
+                "pass one of them (the table has one run per clip and method)"
+            )
         runs[key], where[key] = s, path
     return runs
 
@@ -202,19 +235,28 @@ def run_missing(clips: list[Path], methods: list[str], out: Path, cfg) -> list[s
             # One failed skill (a bad clip, a refused run dir, a full disk) must not cost the others.
             except (PipelineError, RunDirError, ValueError, OSError) as e:
                 failed.append(f"{clip.stem} / {m}: {type(e).__name__}: {e}")
-                print(f"[compare] {clip.stem} / {m} failed: {e} (kept in {run_dir}; rerun to resume)",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"[compare] {clip.stem} / {m} failed: {e} (kept in {run_dir}; rerun to resume)",
+                    file=sys.stderr,
+                    flush=True,
+                )
     return failed
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", required=True, help="comparison directory: <out>/<clip>/<method> run dirs, table2.md")
+    ap.add_argument(
+        "--out", required=True, help="comparison directory: <out>/<clip>/<method> run dirs, table2.md"
+    )
     ap.add_argument("--demos", default=None, help="folder of clips (*.mp4), e.g. from `maroesl demo-clips`")
     ap.add_argument("--video", action="append", default=[], help="a user clip (repeatable)")
-    ap.add_argument("--clips", default=None, help="comma-separated clip names to run from --demos (default: all)")
+    ap.add_argument(
+        "--clips", default=None, help="comma-separated clip names to run from --demos (default: all)"
+    )
     ap.add_argument("--only", choices=METHODS, default=None, help="run one method only")
-    ap.add_argument("--summary", action="append", default=[], help="a summary.json made elsewhere (repeatable)")
+    ap.add_argument(
+        "--summary", action="append", default=[], help="a summary.json made elsewhere (repeatable)"
+    )
     ap.add_argument("--table-only", action="store_true", help="run nothing; tables from what is finished")
     ap.add_argument("--preset", choices=("default", "tiny"), default="default")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
@@ -228,8 +270,10 @@ def main(argv=None) -> int:
             wanted = set(args.clips.split(",")) if args.clips else None
             clips += [p for p in sorted(Path(args.demos).glob("*.mp4")) if wanted is None or p.stem in wanted]
         if not clips:
-            raise SystemExit("no clips: give --demos DIR (e.g. `maroesl demo-clips --out demos`) or --video FILE, "
-                             "or --table-only")
+            raise SystemExit(
+                "no clips: give --demos DIR (e.g. `maroesl demo-clips --out demos`) or --video FILE, "
+                "or --table-only"
+            )
         from maroesl_jax.compile_cache import enable_compilation_cache
         from maroesl_jax.pipeline.config import resolve_config
 

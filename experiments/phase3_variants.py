@@ -43,6 +43,7 @@ def _write_once(root: Path, src: str) -> bool:
 def _link_or_copy(root: Path):
     """copytree's copy function: hard links for large write-once files (they can be GBs), copies otherwise,
     so a file that the variant's resumed run appends to or rewrites stays the original run's own."""
+
     def copy(src: str, dst: str) -> None:
         if os.path.getsize(src) >= LINK_MIN_BYTES and _write_once(root, src):
             try:
@@ -51,6 +52,7 @@ def _link_or_copy(root: Path):
             except OSError:  # another file system, or links not allowed
                 pass
         shutil.copy2(src, dst)
+
     return copy
 
 
@@ -59,18 +61,23 @@ def _events_before_phase3(events: Path) -> str:
     phase 3 and the final evaluation as resumed stages."""
     from maroesl_jax.fileio import read_jsonl
 
-    return "".join(json.dumps(rec) + "\n" for rec in read_jsonl(events)
-                   if rec.get("event") != "done" and not str(rec.get("stage", "")).startswith(REDONE_STAGES))
+    return "".join(
+        json.dumps(rec) + "\n"
+        for rec in read_jsonl(events)
+        if rec.get("event") != "done" and not str(rec.get("stage", "")).startswith(REDONE_STAGES)
+    )
 
 
 def _skip_redone(root: Path):
     """copytree's ignore: what phase 3 and later wrote, at the run's top level and in stages/."""
+
     def ignore(src: str, names: list[str]) -> set[str]:
         if Path(src) == root:
             return set(REDONE) & set(names)
         if Path(src) == root / "stages":
             return {n for n in names if n.startswith(REDONE_STAGES)}
         return set()
+
     return ignore
 
 
@@ -80,8 +87,10 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
 
     overrides = parse_set_flags(sets)
     if set(overrides) - PHASE3_SETTINGS:
-        raise SystemExit(f"variant {tag}: only finetune.* and handoff_std can change (phases 1 and 2 are reused); "
-                         f"got {', '.join(sorted(set(overrides) - PHASE3_SETTINGS))}")
+        raise SystemExit(
+            f"variant {tag}: only finetune.* and handoff_std can change (phases 1 and 2 are reused); "
+            f"got {', '.join(sorted(set(overrides) - PHASE3_SETTINGS))}"
+        )
     record = json.loads((run_dir / "run.json").read_text())
     # A run recorded before handoff_std existed handed IQL's own std over: keep that as its base.
     cfg = apply_overrides(config_from_dict({"handoff_std": "iql", **record["config"]}), overrides)
@@ -89,8 +98,10 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
     if (dst / "run.json").exists():
         old = json.loads((dst / "run.json").read_text())
         if old.get("variant", {}).get("sets") != sets:
-            raise SystemExit(f"{dst} holds variant {tag} with other settings ({old.get('variant')}); "
-                             "remove it or pick another tag")
+            raise SystemExit(
+                f"{dst} holds variant {tag} with other settings ({old.get('variant')}); "
+                "remove it or pick another tag"
+            )
         return dst, cfg
     if dst.exists():
         raise SystemExit(f"{dst} exists but is not a variant of {run_dir}; remove it or pick another tag")
@@ -113,36 +124,64 @@ def _line(label: str, run_dir: Path, summary: dict) -> dict:
     tune = json.loads((run_dir / "stages" / "phase3_finetune.json").read_text())
     last = (tune.get("candidates") or [{}])[0].get("final") or {}
     start_std = tune.get("start_std")
-    return dict(variant=label, run_dir=str(run_dir), finetune_score=pick["scores"][tuned],
-                handoff_std=tune.get("handoff_std", "iql (before handoff_std)"),
-                start_std_mean=sum(start_std) / len(start_std) if start_std else None,
-                phase1_score=pick["scores"][start], kept=summary.get("final_policy_from"),
-                finetune_eval=pick["evals"].get(tuned), finetune_minutes=round(tune.get("wall_s", 0.0) / 60, 2),
-                last_iteration={k: last.get(k) for k in ("iteration", "step_reward", "episode_return", "fall_rate",
-                                                         "action_std", "anchor_loss", "kl")},
-                final_gait=(summary["final"].get("gait") or {}).get("majority_class"),
-                final_falls=summary["final"]["falls"])
+    return dict(
+        variant=label,
+        run_dir=str(run_dir),
+        finetune_score=pick["scores"][tuned],
+        handoff_std=tune.get("handoff_std", "iql (before handoff_std)"),
+        start_std_mean=sum(start_std) / len(start_std) if start_std else None,
+        phase1_score=pick["scores"][start],
+        kept=summary.get("final_policy_from"),
+        finetune_eval=pick["evals"].get(tuned),
+        finetune_minutes=round(tune.get("wall_s", 0.0) / 60, 2),
+        last_iteration={
+            k: last.get(k)
+            for k in (
+                "iteration",
+                "step_reward",
+                "episode_return",
+                "fall_rate",
+                "action_std",
+                "anchor_loss",
+                "kl",
+            )
+        },
+        final_gait=(summary["final"].get("gait") or {}).get("majority_class"),
+        final_falls=summary["final"]["falls"],
+    )
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("run_dir", help="a finished `maroesl learn` run directory")
-    ap.add_argument("--variant", nargs="+", action="append", default=[], metavar=("TAG", "SECTION.FIELD=VALUE"),
-                    help="a tag and its finetune.* overrides (repeatable)")
+    ap.add_argument(
+        "--variant",
+        nargs="+",
+        action="append",
+        default=[],
+        metavar=("TAG", "SECTION.FIELD=VALUE"),
+        help="a tag and its finetune.* overrides (repeatable)",
+    )
     args = ap.parse_args(argv)
     from maroesl_jax.pipeline.learn import PipelineError, learn
     from maroesl_jax.pipeline.rundir import RunDirError
 
     run_dir = Path(args.run_dir)
     if not (run_dir / "summary.json").exists():
-        print(f"{run_dir}: no summary.json; finish the run first (rerun the same `maroesl learn` command)",
-              file=sys.stderr)
+        print(
+            f"{run_dir}: no summary.json; finish the run first (rerun the same `maroesl learn` command)",
+            file=sys.stderr,
+        )
         return 2
     for stage in ("phase3_finetune", "phase3_pick"):
         if not (run_dir / "stages" / f"{stage}.json").exists():
-            print(f"{run_dir}: no stages/{stage}.json; variants need a `maroesl learn` run with the final pick "
-                  "(design.final_guard on, the default), not a baseline-sds run", file=sys.stderr)
+            print(
+                f"{run_dir}: no stages/{stage}.json; variants need a `maroesl learn` run with the final pick "
+                "(design.final_guard on, the default), not a baseline-sds run",
+                file=sys.stderr,
+            )
             return 2
     if not args.variant:
         print("give at least one --variant TAG finetune.FIELD=VALUE", file=sys.stderr)
@@ -152,13 +191,21 @@ def main(argv=None) -> int:
     for tag, *sets in args.variant:
         try:
             dst, cfg = make_variant(run_dir, tag, sets)
-            summary = learn(record["video"], dst, cfg, gait_hint=record.get("gait_hint"),
-                            task_hint=record.get("task_hint") or "")
+            summary = learn(
+                record["video"],
+                dst,
+                cfg,
+                gait_hint=record.get("gait_hint"),
+                task_hint=record.get("task_hint") or "",
+            )
         except ValueError as e:  # a setting that does not validate, or bad data met on the way
             print(f"variant {tag}: {e}", file=sys.stderr)
             return 2
         except (PipelineError, RunDirError) as e:
-            print(f"variant {tag}: {e}; what finished is kept, rerun the same command to resume", file=sys.stderr)
+            print(
+                f"variant {tag}: {e}; what finished is kept, rerun the same command to resume",
+                file=sys.stderr,
+            )
             return 1
         print(json.dumps(dict(_line(tag, dst, summary), sets=sets)), flush=True)
     return 0

@@ -40,7 +40,9 @@ SIM_NAMES = {"mjx": "MJX", "cpu_mujoco": "CPU", "cpu_mujoco_menagerie": "CPU Men
 def _parse(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("policy", metavar="POLICY_DIR_OR_FILE")
-    p.add_argument("--gait", default=None, help="gait name (GaitSpec defaults); default: the run's stored GaitSpec")
+    p.add_argument(
+        "--gait", default=None, help="gait name (GaitSpec defaults); default: the run's stored GaitSpec"
+    )
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--episode-s", type=float, default=20.0)
     p.add_argument("--seed", type=int, default=0)
@@ -49,20 +51,33 @@ def _parse(argv=None) -> argparse.Namespace:
     p.add_argument("--no-randomize", action="store_true", help="nominal physics in both simulators")
     p.add_argument("--no-pushes", action="store_true")
     p.add_argument("--no-noise", action="store_true", help="no observation noise")
-    p.add_argument("--demo", default=None, help="demo clip ground truth (.json next to the clip): adds keypoint DTW")
-    p.add_argument("--figures", default=None, metavar="DIR", help="write contact-pattern and thigh-joint PNGs")
+    p.add_argument(
+        "--demo", default=None, help="demo clip ground truth (.json next to the clip): adds keypoint DTW"
+    )
+    p.add_argument(
+        "--figures", default=None, metavar="DIR", help="write contact-pattern and thigh-joint PNGs"
+    )
     p.add_argument("--skip-mjx", action="store_true", help="CPU MuJoCo only")
     p.add_argument("--tiny", action="store_true", help="2 episodes x 2.5 s (CPU smoke test)")
-    p.add_argument("--model", default="ours", help="CPU models, comma-separated: ours, menagerie (default: ours)")
-    p.add_argument("--target-model", default=None, metavar="PATH",
-                   help="the Menagerie Go2 MJCF (or its folder) to use; implies --model ...,menagerie")
-    p.add_argument("--ablate", default="", help="comma-separated cpu_models.ABLATIONS for the Menagerie model")
+    p.add_argument(
+        "--model", default="ours", help="CPU models, comma-separated: ours, menagerie (default: ours)"
+    )
+    p.add_argument(
+        "--target-model",
+        default=None,
+        metavar="PATH",
+        help="the Menagerie Go2 MJCF (or its folder) to use; implies --model ...,menagerie",
+    )
+    p.add_argument(
+        "--ablate", default="", help="comma-separated cpu_models.ABLATIONS for the Menagerie model"
+    )
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = _parse(argv)
     from maroesl_jax.compile_cache import enable_compilation_cache
+
     enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
     import jax
     import numpy as np
@@ -85,7 +100,9 @@ def main(argv=None) -> int:
     if "menagerie" in models:
         try:
             model_path = cpu_models.menagerie_path(args.target_model)
-            cpu_models.menagerie_plant(model_path, ablate=ablate)  # refuse a bad model or ablation before MJX runs
+            cpu_models.menagerie_plant(
+                model_path, ablate=ablate
+            )  # refuse a bad model or ablation before MJX runs
         except (FileNotFoundError, ValueError) as e:
             print(f"sim_to_sim: {e}", file=sys.stderr)
             return 2
@@ -101,26 +118,44 @@ def main(argv=None) -> int:
     if args.gait:
         spec = GaitSpec.for_gait_like(args.gait, spec)
     if spec is None:
-        print("sim_to_sim: no GaitSpec stored with the policy; pass --gait NAME for the gait-match score",
-              file=sys.stderr)
-    cfg = S.Sim2SimConfig(n_episodes=args.episodes, episode_s=args.episode_s, seed=args.seed, sim_dt=args.sim_dt,
-                          iterations=args.iterations, randomize=not args.no_randomize, pushes=not args.no_pushes,
-                          obs_noise=not args.no_noise)
+        print(
+            "sim_to_sim: no GaitSpec stored with the policy; pass --gait NAME for the gait-match score",
+            file=sys.stderr,
+        )
+    cfg = S.Sim2SimConfig(
+        n_episodes=args.episodes,
+        episode_s=args.episode_s,
+        seed=args.seed,
+        sim_dt=args.sim_dt,
+        iterations=args.iterations,
+        randomize=not args.no_randomize,
+        pushes=not args.no_pushes,
+        obs_noise=not args.no_noise,
+    )
     truth = None
     if args.demo:
         with open(args.demo) as f:
             truth = json.load(f)
 
-    results: dict = dict(policy=os.path.abspath(args.policy), gait=spec.name if spec else None,
-                         protocol=dataclasses.asdict(cfg), env_params=dict(kp=env_params.kp, kd=env_params.kd,
-                         action_scale=env_params.action_scale, ctrl_dt=env_params.ctrl_dt,
-                         train_sim_dt=env_params.sim_dt),
-                         device=str(jax.devices()[0]))
+    results: dict = dict(
+        policy=os.path.abspath(args.policy),
+        gait=spec.name if spec else None,
+        protocol=dataclasses.asdict(cfg),
+        env_params=dict(
+            kp=env_params.kp,
+            kd=env_params.kd,
+            action_scale=env_params.action_scale,
+            ctrl_dt=env_params.ctrl_dt,
+            train_sim_dt=env_params.sim_dt,
+        ),
+        device=str(jax.devices()[0]),
+    )
     rollouts = {}
     cpu_cfgs = {S.cpu_result_key("ours"): cfg} if "ours" in models else {}
     if "menagerie" in models:
-        cpu_cfgs["cpu_mujoco_menagerie"] = dataclasses.replace(cfg, model="menagerie", model_path=model_path,
-                                                               ablate=ablate)
+        cpu_cfgs["cpu_mujoco_menagerie"] = dataclasses.replace(
+            cfg, model="menagerie", model_path=model_path, ablate=ablate
+        )
         results["menagerie_model"] = model_path
     runs = ([] if args.skip_mjx else ["mjx"]) + list(cpu_cfgs)
     for sim in runs:
@@ -141,11 +176,19 @@ def main(argv=None) -> int:
         col = lambda k: [r[k] for r in rs]  # noqa: E731
         mjx_v = results["mjx"]["mean_forward_speed"] if "mjx" in results else None
         results["comparison"] = dict(
-            simulators=runs, falls=col("falls"), fall_free_episodes=col("fall_free_episodes"),
-            gait_score=col("gait_score"), gait_class=col("majority_class"), forward_speed=col("mean_forward_speed"),
-            speed_ratio_over_mjx=([r["mean_forward_speed"] / mjx_v for r in rs[1:]]
-                                  if mjx_v is not None and abs(mjx_v) > 1e-6 else None),
-            dtw_to_demo=col("dtw_to_demo"))
+            simulators=runs,
+            falls=col("falls"),
+            fall_free_episodes=col("fall_free_episodes"),
+            gait_score=col("gait_score"),
+            gait_class=col("majority_class"),
+            forward_speed=col("mean_forward_speed"),
+            speed_ratio_over_mjx=(
+                [r["mean_forward_speed"] / mjx_v for r in rs[1:]]
+                if mjx_v is not None and abs(mjx_v) > 1e-6
+                else None
+            ),
+            dtw_to_demo=col("dtw_to_demo"),
+        )
         f = lambda v, p=2: "n/a" if v is None else f"{v:.{p}f}"  # noqa: E731
         j = lambda vals: " / ".join(vals)  # noqa: E731
         names = j(SIM_NAMES.get(sim, sim) for sim in runs)
@@ -153,10 +196,13 @@ def main(argv=None) -> int:
             f"| {results['gait'] or '?'} | {j(str(r['falls']) for r in rs)} | "
             f"{j(str(r['majority_class']) for r in rs)} | "
             f"{j(f(r['gait_score']) for r in rs)} | {j(f(r['mean_forward_speed']) for r in rs)} "
-            f"(cmd {f(rs[0]['commanded_speed'])}) | {j(f(r['dtw_to_demo'], 3) for r in rs)} |")
-        results["markdown_header"] = (f"| skill | falls per {rs[0]['episodes']} x {rs[0]['episode_s']:g} s ({names}) | "
-                                      f"gait class ({names}) | gait match ({names}) | speed m/s ({names}) | "
-                                      f"DTW to demo ({names}) |")
+            f"(cmd {f(rs[0]['commanded_speed'])}) | {j(f(r['dtw_to_demo'], 3) for r in rs)} |"
+        )
+        results["markdown_header"] = (
+            f"| skill | falls per {rs[0]['episodes']} x {rs[0]['episode_s']:g} s ({names}) | "
+            f"gait class ({names}) | gait match ({names}) | speed m/s ({names}) | "
+            f"DTW to demo ({names}) |"
+        )
 
     if args.figures:
         from maroesl_jax.evaluation.plots import plot_dtw_bars, write_rollout_figures
@@ -164,8 +210,15 @@ def main(argv=None) -> int:
         figs = {}
         for sim, arr in rollouts.items():
             k = S.stable_slot(arr)
-            figs[sim] = write_rollout_figures(args.figures, sim, arr.qpos[:, k], arr.contacts[:, k],
-                                              arr.terminated[:, k], arr.dt, warmup_s=cfg.warmup_s)
+            figs[sim] = write_rollout_figures(
+                args.figures,
+                sim,
+                arr.qpos[:, k],
+                arr.contacts[:, k],
+                arr.terminated[:, k],
+                arr.dt,
+                warmup_s=cfg.warmup_s,
+            )
         if truth is not None:
             name = spec.name if spec else "skill"
             path = os.path.join(args.figures, "dtw_to_demo.png")

@@ -20,7 +20,9 @@ COMMAND_MODULES = (
 def build_parser() -> argparse.ArgumentParser:
     from maroesl_jax import __version__
 
-    parser = argparse.ArgumentParser(prog="maroesl", description="Teach a Go2 a gait from one video (MA-ROESL in JAX).")
+    parser = argparse.ArgumentParser(
+        prog="maroesl", description="Teach a Go2 a gait from one video (MA-ROESL in JAX)."
+    )
     parser.add_argument("--version", action="version", version=f"maroesl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
@@ -35,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     from maroesl_jax.compile_cache import enable_compilation_cache
+
     enable_compilation_cache()
     try:
         return int(args.handler(args) or 0)

@@ -26,6 +26,7 @@ def _write_via_temp(path: str | os.PathLike, suffix: str, write) -> str:
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> str:
     """Write `data` to `path` atomically (fsynced before the rename)."""
+
     def write(tmp):
         with open(tmp, "wb") as f:
             f.write(data)
@@ -124,13 +125,16 @@ def writable_dir(path: str | os.PathLike, flag: str = "--out") -> str:
 
     path = os.fspath(path)
     if os.path.exists(path) and not os.path.isdir(path):
-        raise OutDirError(f"{flag} {path} is an existing file, not a directory; give a directory path "
-                          "(it is created when missing)")
+        raise OutDirError(
+            f"{flag} {path} is an existing file, not a directory; give a directory path "
+            "(it is created when missing)"
+        )
     try:
         os.makedirs(path, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):
             pass
     except OSError as e:
-        raise OutDirError(f"{flag} {path} cannot be written ({e.strerror or e}); give a directory you can "
-                          "write to") from None
+        raise OutDirError(
+            f"{flag} {path} cannot be written ({e.strerror or e}); give a directory you can write to"
+        ) from None
     return path

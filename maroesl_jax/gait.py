@@ -24,8 +24,16 @@ GAIT_OFFSETS: dict[str, tuple[float, float, float, float]] = {
 }
 GAIT_NAMES = tuple(GAIT_OFFSETS)
 # "hop" is what users often call a pronk.
-GAIT_ALIASES = {"hop": "pronk", "stot": "pronk", "stott": "pronk", "pacing": "pace",
-                "trotting": "trot", "bounding": "bound", "pronking": "pronk", "walking": "walk"}
+GAIT_ALIASES = {
+    "hop": "pronk",
+    "stot": "pronk",
+    "stott": "pronk",
+    "pacing": "pace",
+    "trotting": "trot",
+    "bounding": "bound",
+    "pronking": "pronk",
+    "walking": "walk",
+}
 
 
 def majority_gait(classes: list[str]) -> str:
@@ -41,8 +49,10 @@ def canonical_gait(name: str) -> str:
     key = name.strip().lower()
     key = GAIT_ALIASES.get(key, key)
     if key not in GAIT_OFFSETS:
-        raise ValueError(f"unknown gait {name!r}; known gaits: {', '.join(GAIT_NAMES)} "
-                         f"(aliases: {', '.join(GAIT_ALIASES)})")
+        raise ValueError(
+            f"unknown gait {name!r}; known gaits: {', '.join(GAIT_NAMES)} "
+            f"(aliases: {', '.join(GAIT_ALIASES)})"
+        )
     return key
 
 
@@ -88,7 +98,9 @@ class GaitSpec:
     def for_gait_like(cls, name: str, trained: "GaitSpec | None") -> "GaitSpec":
         """Gait `name`'s pattern at a trained policy's clock and command (its defaults without
         one): what to compare a policy with under another gait's label."""
-        keep = {} if trained is None else dict(stride_hz=trained.stride_hz, forward_speed=trained.forward_speed)
+        keep = (
+            {} if trained is None else dict(stride_hz=trained.stride_hz, forward_speed=trained.forward_speed)
+        )
         return cls.for_gait(name, **keep)
 
     def relative_offsets(self) -> tuple[float, float, float]:

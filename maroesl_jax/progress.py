@@ -114,9 +114,13 @@ class Bar:
         self.n += n
         elapsed = time.monotonic() - self.t0
         rate = (self.n - self.start) / max(elapsed, 1e-9)
-        line = (f"{self.label} {count(self.n)}/{count(self.total)} {self.unit}s | {count(rate)} {self.unit}s/s"
-                + (f" | {note}" if note else ""))
-        print(f"\r\033[K{line}" if self.live else line, file=self.out, end="" if self.live else "\n", flush=True)
+        line = (
+            f"{self.label} {count(self.n)}/{count(self.total)} {self.unit}s | {count(rate)} {self.unit}s/s"
+            + (f" | {note}" if note else "")
+        )
+        print(
+            f"\r\033[K{line}" if self.live else line, file=self.out, end="" if self.live else "\n", flush=True
+        )
         return line
 
     def close(self) -> None:

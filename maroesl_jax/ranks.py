@@ -26,7 +26,7 @@ def rankdata(x: Sequence[float]) -> np.ndarray:
         j = i
         while j + 1 < len(x) and sx[j + 1] == sx[i]:
             j += 1
-        ranks[order[i:j + 1]] = 0.5 * (i + j) + 1.0
+        ranks[order[i : j + 1]] = 0.5 * (i + j) + 1.0
         i = j + 1
     return ranks
 
@@ -34,7 +34,9 @@ def rankdata(x: Sequence[float]) -> np.ndarray:
 def spearman_rho(a: Sequence[float], b: Sequence[float]) -> float:
     """Spearman's rank correlation (Pearson correlation of tie-averaged ranks); nan if a side is constant."""
     if len(a) != len(b) or len(a) < 2:
-        raise ValueError(f"spearman_rho needs two score lists of equal length >= 2, got {len(a)} and {len(b)}")
+        raise ValueError(
+            f"spearman_rho needs two score lists of equal length >= 2, got {len(a)} and {len(b)}"
+        )
     ra, rb = rankdata(a), rankdata(b)
     ra, rb = ra - ra.mean(), rb - rb.mean()
     den = math.sqrt(float(np.sum(ra**2) * np.sum(rb**2)))
@@ -53,7 +55,12 @@ def rank_agreement(ids: Sequence[str], offline: Sequence[float], online: Sequenc
     pick = int(np.argmax(offline))
     best = float(online.max())
     online_best = [str(ids[i]) for i in np.flatnonzero(online == best)]
-    return dict(spearman_rho=spearman_rho(offline, online), top1_agrees=str(ids[pick]) in online_best,
-                offline_top1=str(ids[pick]), online_top1=online_best, regret=best - float(online[pick]),
-                offline_order=[str(ids[i]) for i in np.argsort(-offline, kind="mergesort")],
-                online_order=[str(ids[i]) for i in np.argsort(-online, kind="mergesort")])
+    return dict(
+        spearman_rho=spearman_rho(offline, online),
+        top1_agrees=str(ids[pick]) in online_best,
+        offline_top1=str(ids[pick]),
+        online_top1=online_best,
+        regret=best - float(online[pick]),
+        offline_order=[str(ids[i]) for i in np.argsort(-offline, kind="mergesort")],
+        online_order=[str(ids[i]) for i in np.argsort(-online, kind="mergesort")],
+    )

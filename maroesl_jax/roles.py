@@ -168,13 +168,19 @@ class RolloutSummary:
     def __post_init__(self):
         contacts = np.asarray(self.contacts)
         if contacts.ndim != 2 or contacts.shape[1] != 4:
-            raise ValueError(f"RolloutSummary {self.candidate_id!r}: contacts must be [T, 4] (FL, FR, RL, RR), "
-                             f"got shape {contacts.shape}")
+            raise ValueError(
+                f"RolloutSummary {self.candidate_id!r}: contacts must be [T, 4] (FL, FR, RL, RR), "
+                f"got shape {contacts.shape}"
+            )
         if not (self.dt > 0 and math.isfinite(self.dt)):
-            raise ValueError(f"RolloutSummary {self.candidate_id!r}: dt must be a positive number, got {self.dt}")
+            raise ValueError(
+                f"RolloutSummary {self.candidate_id!r}: dt must be a positive number, got {self.dt}"
+            )
         if self.episodes < 1 or self.falls < 0 or self.falls > self.episodes:
-            raise ValueError(f"RolloutSummary {self.candidate_id!r}: need 0 <= falls <= episodes and episodes >= 1, "
-                             f"got falls={self.falls}, episodes={self.episodes}")
+            raise ValueError(
+                f"RolloutSummary {self.candidate_id!r}: need 0 <= falls <= episodes and episodes >= 1, "
+                f"got falls={self.falls}, episodes={self.episodes}"
+            )
         object.__setattr__(self, "contacts", contacts.astype(bool))
         for name in ("base_height", "roll", "pitch"):
             arr = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
@@ -193,10 +199,16 @@ class DemoReference:
     gait_confidence: float | None = None
 
     @classmethod
-    def from_analysis(cls, analysis: Any, grid: ImageLike | None = None, description: str = "") -> "DemoReference":
+    def from_analysis(
+        cls, analysis: Any, grid: ImageLike | None = None, description: str = ""
+    ) -> "DemoReference":
         """From a `maroesl_jax.video.analysis.VideoAnalysis` (duck-typed: gait_spec, gait_confidence)."""
-        return cls(spec=analysis.gait_spec, grid=grid, description=description,
-                   gait_confidence=getattr(analysis, "gait_confidence", None))
+        return cls(
+            spec=analysis.gait_spec,
+            grid=grid,
+            description=description,
+            gait_confidence=getattr(analysis, "gait_confidence", None),
+        )
 
 
 # --------------------------------------------------------------------------- ranking
@@ -225,8 +237,10 @@ class Ranking:
     def __post_init__(self):
         n = len(self.candidate_ids)
         if len(self.scores) != n or len(self.reasons) != n:
-            raise ValueError(f"Ranking needs one score and one reason per rollout: {n} ids, "
-                             f"{len(self.scores)} scores, {len(self.reasons)} reasons")
+            raise ValueError(
+                f"Ranking needs one score and one reason per rollout: {n} ids, "
+                f"{len(self.scores)} scores, {len(self.reasons)} reasons"
+            )
         for name in ("sub_scores", "metrics"):
             if getattr(self, name) and len(getattr(self, name)) != n:
                 raise ValueError(f"Ranking.{name} has {len(getattr(self, name))} entries for {n} rollouts")
@@ -245,8 +259,9 @@ class Ranking:
     def best_id(self) -> str:
         return self.candidate_ids[self.best_index]
 
-    def round_feedback(self, candidate: CandidateReward,
-                       component_traces: Mapping[str, Sequence[float]] | None = None) -> RoundFeedback:
+    def round_feedback(
+        self, candidate: CandidateReward, component_traces: Mapping[str, Sequence[float]] | None = None
+    ) -> RoundFeedback:
         """Feedback on `candidate` (usually the best) for the next round's DesignContext."""
         i = self.candidate_ids.index(candidate.id)
         return RoundFeedback(

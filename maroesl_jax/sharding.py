@@ -40,9 +40,11 @@ def resolve_devices(devices: Devices) -> list | None:
         if n < 1:
             raise ValueError(f"devices={n}: need at least 1 device (or None for the single-device program)")
         if n > len(available):
-            raise ValueError(f"devices={n} but only {len(available)} {jax.default_backend()} device(s) are visible "
-                             f"({', '.join(str(d) for d in available[:8])}); use devices <= {len(available)}. "
-                             "On several hosts call jax.distributed.initialize() first so jax.devices() lists all.")
+            raise ValueError(
+                f"devices={n} but only {len(available)} {jax.default_backend()} device(s) are visible "
+                f"({', '.join(str(d) for d in available[:8])}); use devices <= {len(available)}. "
+                "On several hosts call jax.distributed.initialize() first so jax.devices() lists all."
+            )
         chosen = list(available[:n])
     else:
         chosen = list(devices)
@@ -50,16 +52,20 @@ def resolve_devices(devices: Devices) -> list | None:
             raise ValueError("devices is an empty list; pass None, a count, or jax devices")
         bad = [d for d in chosen if not isinstance(d, jax.Device)]
         if bad:
-            raise TypeError(f"devices must be jax Device objects (from jax.devices()), got {type(bad[0]).__name__}")
+            raise TypeError(
+                f"devices must be jax Device objects (from jax.devices()), got {type(bad[0]).__name__}"
+            )
         if len(set(chosen)) != len(chosen):
             raise ValueError("devices lists the same device twice")
     if jax.process_count() > 1:
         # Every process runs the same program; one without a device in the mesh could not take part.
         missing = sorted(set(range(jax.process_count())) - {d.process_index for d in chosen})
         if missing:
-            raise ValueError(f"under jax.distributed every process must own a device of the mesh; processes "
-                             f"{missing} have none among the {len(chosen)} chosen. Use devices=jax.device_count() "
-                             f"({jax.device_count()}).")
+            raise ValueError(
+                f"under jax.distributed every process must own a device of the mesh; processes "
+                f"{missing} have none among the {len(chosen)} chosen. Use devices=jax.device_count() "
+                f"({jax.device_count()})."
+            )
     return chosen
 
 
@@ -70,8 +76,10 @@ def check_divisible(num_candidates: int, mesh: Mesh | None) -> None:
     n = mesh.devices.size
     if num_candidates % n:
         fits = [d for d in range(1, n + 1) if num_candidates % d == 0]
-        raise ValueError(f"{num_candidates} candidates do not split evenly over {n} devices: K must be a multiple of "
-                         f"the device count. Use devices in {fits}, or K = {(num_candidates // n + 1) * n} candidates.")
+        raise ValueError(
+            f"{num_candidates} candidates do not split evenly over {n} devices: K must be a multiple of "
+            f"the device count. Use devices in {fits}, or K = {(num_candidates // n + 1) * n} candidates."
+        )
 
 
 def usable_devices(num_candidates: int, max_devices: int | None = None) -> int:
@@ -136,8 +144,10 @@ def shard_candidates(tree: Any, mesh: Mesh | None, axis: int = 0) -> Any:
         if len(shape) <= axis:
             return _put(x, full)
         if shape[axis] % n:
-            raise ValueError(f"leaf {jax.tree_util.keystr(path)} has {shape[axis]} entries on the candidate axis "
-                             f"{axis} (shape {shape}), not a multiple of the {n} devices")
+            raise ValueError(
+                f"leaf {jax.tree_util.keystr(path)} has {shape[axis]} entries on the candidate axis "
+                f"{axis} (shape {shape}), not a multiple of the {n} devices"
+            )
         return _put(x, split)
 
     return jax.tree_util.tree_map_with_path(put, tree)

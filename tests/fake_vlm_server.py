@@ -19,24 +19,38 @@ from typing import Any, Sequence
 @dataclasses.dataclass
 class Reply:
     status: int = 200
-    body: Any = None          # dict/list -> JSON, str/bytes -> sent as-is
+    body: Any = None  # dict/list -> JSON, str/bytes -> sent as-is
     delay_s: float = 0.0
     headers: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
-def completion(*texts: str, prompt_tokens: int = 100, completion_tokens: int = 50, model: str = "fake-vlm") -> Reply:
+def completion(
+    *texts: str, prompt_tokens: int = 100, completion_tokens: int = 50, model: str = "fake-vlm"
+) -> Reply:
     """A 200 chat completion with one choice per text."""
-    return Reply(200, {
-        "id": "chatcmpl-fake", "object": "chat.completion", "model": model,
-        "choices": [{"index": i, "message": {"role": "assistant", "content": t}, "finish_reason": "stop"}
-                    for i, t in enumerate(texts)],
-        "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens,
-                  "total_tokens": prompt_tokens + completion_tokens},
-    })
+    return Reply(
+        200,
+        {
+            "id": "chatcmpl-fake",
+            "object": "chat.completion",
+            "model": model,
+            "choices": [
+                {"index": i, "message": {"role": "assistant", "content": t}, "finish_reason": "stop"}
+                for i, t in enumerate(texts)
+            ],
+            "usage": {
+                "prompt_tokens": prompt_tokens,
+                "completion_tokens": completion_tokens,
+                "total_tokens": prompt_tokens + completion_tokens,
+            },
+        },
+    )
 
 
 def error(status: int, message: str, headers: dict[str, str] | None = None, code: str | None = None) -> Reply:
-    return Reply(status, {"error": {"message": message, "type": "fake_error", "code": code}}, headers=headers or {})
+    return Reply(
+        status, {"error": {"message": message, "type": "fake_error", "code": code}}, headers=headers or {}
+    )
 
 
 def slow(delay_s: float, reply: Reply | None = None) -> Reply:
@@ -114,8 +128,12 @@ class FakeVLMServer:
             def do_GET(self):
                 outer.received.append(Received(self.path, dict(self.headers), None))
                 if self.path.rstrip("/").endswith("/models"):
-                    self._send(Reply(200, {"object": "list",
-                                           "data": [{"id": m, "object": "model"} for m in outer.models]}))
+                    self._send(
+                        Reply(
+                            200,
+                            {"object": "list", "data": [{"id": m, "object": "model"} for m in outer.models]},
+                        )
+                    )
                 else:
                     self._send(error(404, f"no route {self.path}"))
 
@@ -134,7 +152,9 @@ class FakeVLMServer:
 
         self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
         self._server.daemon_threads = True
-        self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+        self._thread = threading.Thread(
+            target=self._server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True
+        )
         self._thread.start()
         return self
 

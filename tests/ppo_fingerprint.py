@@ -43,11 +43,21 @@ def nan_reward(s):
 # plain: adaptive lr, dataset collection. tuned: warm start, value warm-up, kl anchor, linear lr,
 # action clip, and a candidate whose reward is NaN (the guard freezes it).
 SETUPS = {
-    "plain": (dict(dataset=ppo.DatasetConfig(collect=True, every=1, env_fraction=0.5)),
-              [forward_reward, still_reward]),
-    "tuned": (dict(num_iterations=4, value_warmup_iters=1, anchor="kl", anchor_coef=0.5, lr_schedule="linear",
-                   action_clip=0.5),
-              [forward_reward, nan_reward]),
+    "plain": (
+        dict(dataset=ppo.DatasetConfig(collect=True, every=1, env_fraction=0.5)),
+        [forward_reward, still_reward],
+    ),
+    "tuned": (
+        dict(
+            num_iterations=4,
+            value_warmup_iters=1,
+            anchor="kl",
+            anchor_coef=0.5,
+            lr_schedule="linear",
+            action_clip=0.5,
+        ),
+        [forward_reward, nan_reward],
+    ),
 }
 
 
@@ -69,8 +79,11 @@ def fingerprint() -> dict:
         if name == "tuned":
             warm = ppo.make_policy(cfg.network, jax.random.PRNGKey(42), trainer.obs_size, trainer.action_size)
         state, metrics, data = trainer.train_chunk(trainer.init(jax.random.PRNGKey(7), warm_start=warm))
-        out[name] = dict(state=_leaves(state), data=_leaves(data),
-                         metrics={k: np.asarray(v, np.float64).tolist() for k, v in sorted(metrics.items())})
+        out[name] = dict(
+            state=_leaves(state),
+            data=_leaves(data),
+            metrics={k: np.asarray(v, np.float64).tolist() for k, v in sorted(metrics.items())},
+        )
     return out
 
 
@@ -78,7 +91,9 @@ def dumps(fp: dict) -> str:
     """JSON with one line per leaf or metric (floats in repr, which reads back exactly)."""
     text = json.dumps(fp, indent=1, sort_keys=True)
     text = re.sub(r"\[\s+([^\[\]{}]*?)\s+\]", lambda m: "[" + " ".join(m.group(1).split()) + "]", text)
-    return re.sub(r"\[\s+((?:\[[^\[\]]*\],?\s*)+?)\s*\]", lambda m: "[" + " ".join(m.group(1).split()) + "]", text)
+    return re.sub(
+        r"\[\s+((?:\[[^\[\]]*\],?\s*)+?)\s*\]", lambda m: "[" + " ".join(m.group(1).split()) + "]", text
+    )
 
 
 if __name__ == "__main__":

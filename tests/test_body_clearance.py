@@ -45,8 +45,11 @@ def test_kinematic_check_equals_full_model_contacts_on_random_poses():
     np.testing.assert_array_equal(kinematic, contact)
     # The CPU loop's NumPy path and the env's JAX path agree.
     xmat = d.xmat.reshape(-1, 3, 3)
-    np.testing.assert_allclose(bc.lowest_points(shapes, d.xpos, xmat),
-                               np.asarray(bc.lowest_points(shapes, jnp.asarray(d.xpos), jnp.asarray(xmat))), atol=1e-6)
+    np.testing.assert_allclose(
+        bc.lowest_points(shapes, d.xpos, xmat),
+        np.asarray(bc.lowest_points(shapes, jnp.asarray(d.xpos), jnp.asarray(xmat))),
+        atol=1e-6,
+    )
 
 
 def test_shapes_map_bodies_by_name_onto_the_checked_model():

@@ -17,8 +17,16 @@ from brax.training.agents.ppo import losses as brax_losses  # noqa: E402
 from flax import linen as nn  # noqa: E402
 
 from maroesl_jax.ppo.gae import compute_gae  # noqa: E402
-from maroesl_jax.ppo.networks import (NetworkConfig, gaussian_entropy, gaussian_kl, gaussian_log_prob,  # noqa: E402
-                                      init_actor_params, init_critic_params, make_actor, make_critic)
+from maroesl_jax.ppo.networks import (
+    NetworkConfig,
+    gaussian_entropy,
+    gaussian_kl,
+    gaussian_log_prob,  # noqa: E402
+    init_actor_params,
+    init_critic_params,
+    make_actor,
+    make_critic,
+)
 from maroesl_jax.ppo.normalizer import init_normalizer, normalize, update_normalizer  # noqa: E402
 
 K = 3
@@ -48,8 +56,13 @@ def test_normalize_equals_brax_normalize_bit_for_bit_under_vmap():
         ours = _stack(update_normalizer, ours, b)
     x = batches[0] * 30.0  # far outside the statistics, so the clip matters too
     got = _stack(lambda s, x: normalize(s, x, clip=10.0), ours, x)
-    want = _stack(lambda s, x: rs.normalize(x, rs.NestedMeanStd(mean=s.mean, std=jnp.sqrt(s.var + EPS)),
-                                            max_abs_value=10.0), ours, x)
+    want = _stack(
+        lambda s, x: rs.normalize(
+            x, rs.NestedMeanStd(mean=s.mean, std=jnp.sqrt(s.var + EPS)), max_abs_value=10.0
+        ),
+        ours,
+        x,
+    )
     chex.assert_shape(got, (K, 256, 6))
     chex.assert_trees_all_equal(got, want)
 
@@ -100,8 +113,9 @@ def _rollout(key, p_term, p_trunc, t=16, b=32):
 def test_gae_targets_equal_brax_without_truncation_advantages_only_at_lambda_1(lam):
     r, v, nv, boot, term, trunc = _rollout(jax.random.PRNGKey(2), p_term=0.05, p_trunc=0.0)
     adv, target = _stack(lambda *a: compute_gae(*a, 0.97, lam), r, v, nv, term, term)
-    vs, brax_adv = _stack(lambda tr, te, r, v, b: brax_losses.compute_gae(tr, te, r, v, b, lam, 0.97),
-                          trunc, term, r, v, boot)
+    vs, brax_adv = _stack(
+        lambda tr, te, r, v, b: brax_losses.compute_gae(tr, te, r, v, b, lam, 0.97), trunc, term, r, v, boot
+    )
     chex.assert_shape([adv, target, vs, brax_adv], (K, 16, 32))
     chex.assert_trees_all_equal(target, vs)
     if lam == 1.0:
@@ -115,8 +129,9 @@ def test_gae_truncation_semantics_differ_from_brax():
     r, v, nv, boot, term, trunc = _rollout(jax.random.PRNGKey(3), p_term=0.05, p_trunc=0.05)
     done = jnp.maximum(term, trunc)
     adv, _ = _stack(lambda *a: compute_gae(*a, 0.97, 0.95), r, v, nv, term, done)
-    _, brax_adv = _stack(lambda tr, te, r, v, b: brax_losses.compute_gae(tr, te, r, v, b, 0.95, 0.97),
-                         trunc, term, r, v, boot)
+    _, brax_adv = _stack(
+        lambda tr, te, r, v, b: brax_losses.compute_gae(tr, te, r, v, b, 0.95, 0.97), trunc, term, r, v, boot
+    )
     truncated = trunc > 0
     assert bool(jnp.all(brax_adv[truncated] == 0.0))
     assert float(jnp.max(jnp.abs(adv[truncated]))) > 0.1
@@ -139,7 +154,9 @@ def test_gaussian_log_prob_entropy_and_sample_match_brax_normal_distribution():
     ours = _stack(gaussian_log_prob, mean, log_std, x)
     brax = _stack(lambda m, ls, x: dist.log_prob((m, jnp.exp(ls)), x), mean, log_std, x)
     chex.assert_trees_all_close(ours, brax, rtol=1e-6, atol=1e-5)  # float rounding: log(exp(s)) vs s
-    brax_entropy = jax.vmap(lambda m, ls: brax_distribution._NormalDistribution(m, jnp.exp(ls)).entropy().sum(-1))
+    brax_entropy = jax.vmap(
+        lambda m, ls: brax_distribution._NormalDistribution(m, jnp.exp(ls)).entropy().sum(-1)
+    )
     ours_entropy = jnp.broadcast_to(jax.vmap(gaussian_entropy)(log_std)[:, None], (K, 64))
     chex.assert_trees_all_close(ours_entropy, brax_entropy(mean, log_std), rtol=1e-6)
     key = jax.random.PRNGKey(5)
@@ -175,16 +192,28 @@ def test_networks_agree_with_brax_on_the_same_weights_but_not_on_layout_or_init(
     critic_p = jax.vmap(lambda k: init_critic_params(NET, k, 10))(jax.random.split(key, K))
     lecun_normal = nn.initializers.lecun_normal()  # flax Dense's default, which ours use
     policy = brax_networks.make_policy_network(
-        4, 10, hidden_layer_sizes=NET.actor_hidden, activation=nn.elu, kernel_init=lecun_normal,
-        distribution_type="normal", noise_std_type="log",
-        mean_kernel_init=nn.initializers.variance_scaling(0.01, "fan_in", "uniform"))
-    value = brax_networks.make_value_network(10, hidden_layer_sizes=NET.critic_hidden, activation=nn.elu,
-                                             kernel_init=lecun_normal)
+        4,
+        10,
+        hidden_layer_sizes=NET.actor_hidden,
+        activation=nn.elu,
+        kernel_init=lecun_normal,
+        distribution_type="normal",
+        noise_std_type="log",
+        mean_kernel_init=nn.initializers.variance_scaling(0.01, "fan_in", "uniform"),
+    )
+    value = brax_networks.make_value_network(
+        10, hidden_layer_sizes=NET.critic_hidden, activation=nn.elu, kernel_init=lecun_normal
+    )
 
     def as_brax_policy(p):
         p = p["params"]
-        return {"params": {"MLP_0": {"hidden_0": p["hidden_0"], "hidden_1": p["hidden_1"]}, "Dense_0": p["mean"],
-                           "std_logparam": {"log_value": p["log_std"]}}}
+        return {
+            "params": {
+                "MLP_0": {"hidden_0": p["hidden_0"], "hidden_1": p["hidden_1"]},
+                "Dense_0": p["mean"],
+                "std_logparam": {"log_value": p["log_std"]},
+            }
+        }
 
     def as_brax_value(p):
         p = p["params"]
@@ -194,15 +223,20 @@ def test_networks_agree_with_brax_on_the_same_weights_but_not_on_layout_or_init(
     brax_mean, brax_std = _stack(lambda p, o: policy.apply(None, as_brax_policy(p), o), actor_p, obs)
     chex.assert_trees_all_equal(mean, brax_mean)
     chex.assert_trees_all_close(jnp.broadcast_to(jnp.exp(log_std)[:, None], mean.shape), brax_std)
-    chex.assert_trees_all_equal(_stack(make_critic(NET).apply, critic_p, obs),
-                                _stack(lambda p, o: value.apply(None, as_brax_value(p), o), critic_p, obs))
+    chex.assert_trees_all_equal(
+        _stack(make_critic(NET).apply, critic_p, obs),
+        _stack(lambda p, o: value.apply(None, as_brax_value(p), o), critic_p, obs),
+    )
     # Layout: brax nests the policy trunk under MLP_0 and names the critic's last layer hidden_2, so
     # its params are not our checkpoints' and exports' tree; flax derives init keys from those
     # names, so the same key gives other initial weights.
     brax_init = policy.init(key)
     assert set(brax_init["params"]) == {"MLP_0", "Dense_0", "std_logparam"}
     ours_init = init_actor_params(NET, key, 10, 4)
-    assert not np.allclose(brax_init["params"]["MLP_0"]["hidden_0"]["kernel"],
-                           ours_init["params"]["hidden_0"]["kernel"])
-    assert not np.allclose(value.init(key)["params"]["hidden_2"]["kernel"],
-                           init_critic_params(NET, key, 10)["params"]["value"]["kernel"])
+    assert not np.allclose(
+        brax_init["params"]["MLP_0"]["hidden_0"]["kernel"], ours_init["params"]["hidden_0"]["kernel"]
+    )
+    assert not np.allclose(
+        value.init(key)["params"]["hidden_2"]["kernel"],
+        init_critic_params(NET, key, 10)["params"]["value"]["kernel"],
+    )

@@ -49,8 +49,14 @@ def test_an_out_that_is_a_file_is_a_message(command, a_file, capsys):
 def test_learn_into_an_out_that_is_a_file_is_refused_before_anything_runs(tmp_path, a_file):
     clip = _moving_square_clip(tmp_path / "clip.mp4")
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    res = subprocess.run([sys.executable, "-m", "maroesl_jax", "learn", str(clip), "--out", str(a_file), "--preset",
-                          "tiny"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-m", "maroesl_jax", "learn", str(clip), "--out", str(a_file), "--preset", "tiny"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 2, res.stderr[-2000:]
     assert "is an existing file, not a directory" in res.stderr and "Traceback" not in res.stderr
     assert "Errno" not in res.stderr and a_file.read_text() == "not a directory"
@@ -76,8 +82,13 @@ def test_version_and_help_texts(capsys):
     with pytest.raises(SystemExit):
         main(["demo-clips", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    for default in ("(default 5.0)", "(default 30.0)", "(default 2.0)", "(default 0)",
-                    "(default trot,pace,bound,pronk)"):
+    for default in (
+        "(default 5.0)",
+        "(default 30.0)",
+        "(default 2.0)",
+        "(default 0)",
+        "(default trot,pace,bound,pronk)",
+    ):
         assert default in out, default
 
 

@@ -51,8 +51,10 @@ def test_the_walk_sees_functions_and_methods():
 
 def test_no_function_is_longer_than_the_limit():
     long = sorted((n, where) for n, where in function_lengths() if n > MAX_FUNCTION_LINES)
-    assert not long, (f"functions over {MAX_FUNCTION_LINES} lines (split them into named pieces):\n"
-                      + "\n".join(f"  {where}: {n} lines" for n, where in long))
+    assert not long, (
+        f"functions over {MAX_FUNCTION_LINES} lines (split them into named pieces):\n"
+        + "\n".join(f"  {where}: {n} lines" for n, where in long)
+    )
 
 
 def test_no_private_mjx_imports_beyond_the_allowed_ones():

@@ -32,7 +32,7 @@ def test_home_pose_foot_matches_facts():
 @pytest.mark.parametrize("gait", ["trot", "pace", "bound", "pronk", "walk"])
 def test_reference_motion_matches_the_spec(gait):
     spec = dc.demo_spec(gait, stride_hz=2.3)
-    t = np.linspace(0, 4 / spec.stride_hz, 2000, endpoint=False)   # four whole strides
+    t = np.linspace(0, 4 / spec.stride_hz, 2000, endpoint=False)  # four whole strides
     m = rm.reference_motion(spec, t)
     # Contact pattern: duty factor and the spec's phase offsets.
     assert np.allclose(m.contact.mean(0), spec.duty, atol=0.02)
@@ -66,8 +66,8 @@ def test_body_motion_follows_the_load_pattern():
     trot = rm.reference_motion(dc.demo_spec("trot"), t)
     bound = rm.reference_motion(dc.demo_spec("bound"), t)
     pronk = rm.reference_motion(dc.demo_spec("pronk"), t)
-    assert np.abs(trot.base_rpy[:, 1]).max() < 1e-9                  # a trot stays level
-    assert np.ptp(bound.base_rpy[:, 1]) > 0.15                       # a bound pitches
+    assert np.abs(trot.base_rpy[:, 1]).max() < 1e-9  # a trot stays level
+    assert np.ptp(bound.base_rpy[:, 1]) > 0.15  # a bound pitches
     assert np.ptp(pronk.base_pos[:, 2]) > 3 * np.ptp(trot.base_pos[:, 2])  # a pronk flies
 
 
@@ -78,7 +78,9 @@ def test_ik_agrees_with_mujoco_forward_kinematics():
 
     model = go2_model.load_mj_model(collision="full")
     data = mujoco.MjData(model)
-    feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in ("FL", "FR", "RL", "RR")]
+    feet = [
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in ("FL", "FR", "RL", "RR")
+    ]
     for gait in ("trot", "bound", "pronk"):
         m = rm.reference_motion(dc.demo_spec(gait), np.arange(0, 0.6, 1 / 30))
         for i in range(len(m.t)):
@@ -99,7 +101,12 @@ def test_rendered_clip_ground_truth():
     for name in ("base", "FL_hip", "FR_knee", "RR_foot"):
         kp = np.array(saved["keypoints_px"][name])
         assert kp.shape == (120, 2)
-        assert (kp[:, 0] > 0).all() and (kp[:, 0] < 320).all() and (kp[:, 1] > 0).all() and (kp[:, 1] < 240).all()
+        assert (
+            (kp[:, 0] > 0).all()
+            and (kp[:, 0] < 320).all()
+            and (kp[:, 1] > 0).all()
+            and (kp[:, 1] < 240).all()
+        )
     # The robot walks left to right across a static camera.
     base = np.array(saved["keypoints_px"]["base"])
     assert base[-1, 0] - base[0, 0] > 80
@@ -111,7 +118,7 @@ def test_rendered_clip_ground_truth():
         ok, frame = cap.read()
         assert ok
         u, v = np.round(saved["keypoints_px"]["FR_foot"][i]).astype(int)
-        win = frame[max(0, v - 2):v + 3, max(0, u - 2):u + 3].astype(int)
+        win = frame[max(0, v - 2) : v + 3, max(0, u - 2) : u + 3].astype(int)
         green = (win[..., 1] > win[..., 2] + 40) & (win[..., 1] > win[..., 0] + 40)
         hits += bool(green.any())
     cap.release()
@@ -124,7 +131,7 @@ def test_pan_camera_moves_and_static_does_not():
     fwd_static = np.array([c["forward"] for c in static["cameras"]])
     fwd_pan = np.array([c["forward"] for c in pan["cameras"]])
     assert np.ptp(fwd_static, axis=0).max() < 1e-9
-    assert np.ptp(fwd_pan[:, 0]) > 0.1                      # the camera turns to follow
+    assert np.ptp(fwd_pan[:, 0]) > 0.1  # the camera turns to follow
     assert pan["camera_mode"] == "pan"
 
 
@@ -133,10 +140,26 @@ def test_cli_writes_clips_with_ground_truth(tmp_path, capsys):
     from maroesl_jax.video import io as vio
 
     out = tmp_path / "clips"
-    assert main(["demo-clips", "--out", str(out), "--gaits", "trot,hop", "--seconds", "1.2",
-                 "--size", "160x120", "--noise", "0"]) == 0
+    assert (
+        main(
+            [
+                "demo-clips",
+                "--out",
+                str(out),
+                "--gaits",
+                "trot,hop",
+                "--seconds",
+                "1.2",
+                "--size",
+                "160x120",
+                "--noise",
+                "0",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
-    for gait in ("trot", "pronk"):                           # "hop" is an alias of pronk
+    for gait in ("trot", "pronk"):  # "hop" is an alias of pronk
         video, truth = out / f"{gait}.mp4", out / f"{gait}.json"
         assert video.exists() and truth.exists() and str(video) in text
         clip_ = vio.read_video(video)

@@ -16,33 +16,59 @@ from maroesl_jax.design.offline_judge import OfflineJudge
 from maroesl_jax.design.prompts import default_env_description
 from maroesl_jax.env.reward_state import reward_state_doc
 from maroesl_jax.gait import GAIT_OFFSETS, GaitSpec
-from maroesl_jax.roles import CandidateReward, DesignContext, Ranking, RoundFeedback, load_candidates, save_candidates
+from maroesl_jax.roles import (
+    CandidateReward,
+    DesignContext,
+    Ranking,
+    RoundFeedback,
+    load_candidates,
+    save_candidates,
+)
 
 HAVE_GAIT_METRICS = importlib.util.find_spec("maroesl_jax.rewards.gait_metrics") is not None
 HAVE_ANALYSIS = importlib.util.find_spec("maroesl_jax.video.analysis") is not None
-needs_gait_metrics = pytest.mark.skipif(not HAVE_GAIT_METRICS,
-                                        reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
+needs_gait_metrics = pytest.mark.skipif(
+    not HAVE_GAIT_METRICS, reason="needs maroesl_jax.rewards.gait_metrics (reward issue)"
+)
 
 
 @pytest.fixture
 def no_network(monkeypatch):
     """Any socket connection attempt fails the test: the offline roles must not touch the network."""
+
     def refuse(self, *args, **kwargs):
         raise AssertionError(f"offline code tried to open a connection to {args}")
+
     monkeypatch.setattr(socket.socket, "connect", refuse)
     monkeypatch.setattr(socket.socket, "connect_ex", refuse)
 
 
 def _context(gait="trot", **kw):
-    base = dict(env_description=default_env_description(), reward_state_doc=reward_state_doc(),
-                gait_spec=GaitSpec.for_gait(gait))
+    base = dict(
+        env_description=default_env_description(),
+        reward_state_doc=reward_state_doc(),
+        gait_spec=GaitSpec.for_gait(gait),
+    )
     base.update(kw)
     return DesignContext(**base)
 
 
 # --------------------------------------------------------------------------- rollouts
-def rollout(cid, offsets=GAIT_OFFSETS["trot"], stride_hz=2.5, duty=0.5, seconds=6.0, dt=0.02, falls=0, episodes=4,
-            speed=0.6, height=0.30, wobble=0.02, still=False, seed=0) -> RolloutSummary:
+def rollout(
+    cid,
+    offsets=GAIT_OFFSETS["trot"],
+    stride_hz=2.5,
+    duty=0.5,
+    seconds=6.0,
+    dt=0.02,
+    falls=0,
+    episodes=4,
+    speed=0.6,
+    height=0.30,
+    wobble=0.02,
+    still=False,
+    seed=0,
+) -> RolloutSummary:
     """A synthetic evaluation rollout: contacts from a gait clock (with a little timing noise)."""
     rng = np.random.default_rng(seed)
     t = np.arange(int(seconds / dt)) * dt
@@ -51,11 +77,17 @@ def rollout(cid, offsets=GAIT_OFFSETS["trot"], stride_hz=2.5, duty=0.5, seconds=
     else:
         phase = (t[:, None] * stride_hz + np.asarray(offsets) + rng.normal(0, 0.01, (t.size, 4))) % 1.0
         contacts = phase < duty
-    return RolloutSummary(candidate_id=cid, contacts=contacts, dt=dt,
-                          base_height=height + wobble * 0.3 * np.sin(2 * np.pi * stride_hz * t),
-                          roll=wobble * np.sin(2 * np.pi * stride_hz * t + 1.0),
-                          pitch=wobble * np.cos(2 * np.pi * stride_hz * t),
-                          falls=falls, episodes=episodes, forward_speed=0.0 if still else speed)
+    return RolloutSummary(
+        candidate_id=cid,
+        contacts=contacts,
+        dt=dt,
+        base_height=height + wobble * 0.3 * np.sin(2 * np.pi * stride_hz * t),
+        roll=wobble * np.sin(2 * np.pi * stride_hz * t + 1.0),
+        pitch=wobble * np.cos(2 * np.pi * stride_hz * t),
+        falls=falls,
+        episodes=episodes,
+        forward_speed=0.0 if still else speed,
+    )
 
 
 # --------------------------------------------------------------------------- designer
@@ -77,6 +109,7 @@ def test_no_configuration_gives_offline_roles(no_network):
 
 def test_offline_candidates_compile():
     from maroesl_jax.rewards.compiler import compile_reward
+
     cands = OfflineDesigner().propose(_context("bound"), 3)
     for c in cands[::2]:  # two of them: compiling is a few seconds each on this CPU
         fn = compile_reward(c.source)
@@ -102,9 +135,20 @@ def test_spec_from_task_hint_without_video():
 
 
 def _feedback(cand, **metrics):
-    base = dict(stepping=1.0, phase_error=0.02, duty=0.5, duty_target=0.5, stride_hz=2.5, stride_hz_target=2.5,
-                fall_rate=0.0, score_stability=90.0, height_mean=0.3, height_target=0.3, forward_speed=0.6,
-                speed_target=0.6)
+    base = dict(
+        stepping=1.0,
+        phase_error=0.02,
+        duty=0.5,
+        duty_target=0.5,
+        stride_hz=2.5,
+        stride_hz_target=2.5,
+        fall_rate=0.0,
+        score_stability=90.0,
+        height_mean=0.3,
+        height_target=0.3,
+        forward_speed=0.6,
+        speed_target=0.6,
+    )
     base.update(metrics)
     return RoundFeedback(cand, score=70.0, feedback="", metrics=base)
 
@@ -125,13 +169,16 @@ def test_next_round_keeps_what_scored_and_moves_what_failed():
     dragging = OfflineDesigner().propose(ctx.next_round(_feedback(best, duty=0.65)), 2)
     assert dragging[0].spec.duty == pytest.approx(best.spec.duty - 0.7 * 0.15)
     # many failures: the two most urgent go into candidate 0, the rest into the next candidates
-    many = OfflineDesigner().propose(ctx.next_round(_feedback(best, stepping=0.0, fall_rate=0.5,
-                                                              forward_speed=0.0, height_mean=0.2)), 4)
+    many = OfflineDesigner().propose(
+        ctx.next_round(_feedback(best, stepping=0.0, fall_rate=0.5, forward_speed=0.0, height_mean=0.2)), 4
+    )
     assert "still to fix" in many[0].rationale
     assert many[0].weights["gait_contact"] > best.weights["gait_contact"]
     assert many[1].weights["tracking_lin_vel"] > many[0].weights["tracking_lin_vel"]
     # a previous best that came from a VLM (no weights) with a wrong foot pattern gets the video's offsets back
-    vlm_best = CandidateReward("r00-c01", "def compute_reward(s): ...", spec=GaitSpec.for_gait("pace"), origin="vlm")
+    vlm_best = CandidateReward(
+        "r00-c01", "def compute_reward(s): ...", spec=GaitSpec.for_gait("pace"), origin="vlm"
+    )
     fixed = OfflineDesigner().propose(ctx.next_round(_feedback(vlm_best, phase_error=0.3)), 1)
     assert fixed[0].spec.offsets == GAIT_OFFSETS["trot"]
 
@@ -167,8 +214,8 @@ def test_offline_judge_ranks_by_gait_stability_and_similarity(no_network):
         rollout("pace", offsets=GAIT_OFFSETS["pace"]),
         rollout("trot"),
         rollout("trot-slow", stride_hz=1.6, duty=0.65, speed=0.3, seed=1),
-        rollout("trot-falls", falls=4, episodes=4, seed=2),   # right contacts, falls every episode
-        rollout("standing", still=True),                      # perfectly stable, no strides
+        rollout("trot-falls", falls=4, episodes=4, seed=2),  # right contacts, falls every episode
+        rollout("standing", still=True),  # perfectly stable, no strides
     ]
     r = OfflineJudge().rank(demo, rollouts)
     s = dict(zip(r.candidate_ids, r.scores))
@@ -200,7 +247,9 @@ def test_rollout_summary_rejects_bad_input():
     with pytest.raises(ValueError, match=r"\[T, 4\]"):
         RolloutSummary("x", np.zeros((10, 3)), 0.02, np.zeros(10), np.zeros(10), np.zeros(10))
     with pytest.raises(ValueError, match="falls"):
-        RolloutSummary("x", np.zeros((10, 4)), 0.02, np.zeros(10), np.zeros(10), np.zeros(10), falls=3, episodes=2)
+        RolloutSummary(
+            "x", np.zeros((10, 4)), 0.02, np.zeros(10), np.zeros(10), np.zeros(10), falls=3, episodes=2
+        )
     with pytest.raises(ValueError, match="unique"):
         OfflineJudge().rank(DemoReference(GaitSpec()), [rollout("a"), rollout("a")])
     with pytest.raises(ValueError, match="Ranking needs one score"):
@@ -214,12 +263,18 @@ def test_offline_loop_two_rounds(no_network):
     ctx = _context("trot")
     r0 = designer.propose(ctx, 3)
     # stand-in for training: candidate 1 trots but falls half the time, the others trot cleanly but slowly
-    rollouts = [rollout(r0[0].id, speed=0.2), rollout(r0[1].id, falls=2, episodes=4), rollout(r0[2].id, speed=0.25)]
+    rollouts = [
+        rollout(r0[0].id, speed=0.2),
+        rollout(r0[1].id, falls=2, episodes=4),
+        rollout(r0[2].id, speed=0.25),
+    ]
     ranking = judge.rank(DemoReference(ctx.gait_spec), rollouts)
     best = next(c for c in r0 if c.id == ranking.best_id)
     r1 = designer.propose(ctx.next_round(ranking.round_feedback(best)), 3)
     assert [c.id for c in r1] == ["r01-c00", "r01-c01", "r01-c02"]
-    assert r1[0].source != best.source and r1[0].rationale.startswith(f"offline designer, r01-c00: around {best.id}")
+    assert r1[0].source != best.source and r1[0].rationale.startswith(
+        f"offline designer, r01-c00: around {best.id}"
+    )
 
 
 # --------------------------------------------------------------------------- demo clips
@@ -227,6 +282,7 @@ def test_offline_loop_two_rounds(no_network):
 def demo_analyses(tmp_path_factory):
     from maroesl_jax.video.analysis import analyze_video
     from maroesl_jax.evaluation.demo_clips import DEMO_GAITS, write_demo_clips
+
     out = tmp_path_factory.mktemp("demo_clips")
     clips = write_demo_clips(out, gaits=DEMO_GAITS, seconds=3.0, size=(160, 120))
     return {gait: analyze_video(paths["video"], k=16) for gait, paths in clips.items()}
@@ -245,20 +301,37 @@ def test_first_candidate_uses_the_demo_gait_offsets(demo_analyses):
         want = GaitSpec.for_gait(gait).relative_offsets()
         got = first.spec.relative_offsets()
         if not np.allclose(got, want, atol=0.05) or f"GAIT = {gait!r}" not in first.source:
-            wrong.append(f"{gait}: candidate 0 is a {first.spec.name} with offsets {got} (analysis: {analysis.gait}, "
-                         f"p={analysis.gait_probabilities}), expected {want}")
+            wrong.append(
+                f"{gait}: candidate 0 is a {first.spec.name} with offsets {got} (analysis: {analysis.gait}, "
+                f"p={analysis.gait_probabilities}), expected {want}"
+            )
     assert not wrong, "\n".join(wrong)
 
 
 def test_reasons_never_print_nan_and_give_the_scale():
     from maroesl_jax.design.offline_judge import _reason
 
-    m = dict(stepping=0.0, phase_error=0.5, duty=1.0, duty_target=0.5, stride_hz=0.0, stride_hz_target=2.0,
-             falls=0.0, episodes=2.0, height_mean=0.3, height_std=0.01, height_target=0.27, roll_std=0.01,
-             pitch_std=0.01, forward_speed=0.0, speed_target=0.5)  # a policy that stands: no offsets measured
+    m = dict(
+        stepping=0.0,
+        phase_error=0.5,
+        duty=1.0,
+        duty_target=0.5,
+        stride_hz=0.0,
+        stride_hz_target=2.0,
+        falls=0.0,
+        episodes=2.0,
+        height_mean=0.3,
+        height_std=0.01,
+        height_target=0.27,
+        roll_std=0.01,
+        pitch_std=0.01,
+        forward_speed=0.0,
+        speed_target=0.5,
+    )  # a policy that stands: no offsets measured
     text = _reason(m, dict(gait=0.0, stability=90.0, similarity=10.0, total=20.0))
     assert "nan" not in text and "foot phases not measured: no periodic stepping" in text
     assert "gait 0/100" in text and "stability 90/100" in text and text.endswith("total 20.0/100")
     stepping = dict(m, stepping=1.0, phase_error=0.1, offset_FR=0.5, offset_RR=0.02)
-    assert "FR/RL/RR phase 0.50/-/0.02 vs target" in _reason(stepping, dict(gait=50.0, stability=90.0,
-                                                                            similarity=10.0, total=40.0))
+    assert "FR/RL/RR phase 0.50/-/0.02 vs target" in _reason(
+        stepping, dict(gait=50.0, stability=90.0, similarity=10.0, total=40.0)
+    )

@@ -18,7 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 CLIPS = ROOT.parent / "shared" / "dev_clips"
 TRUTH = json.loads((ROOT / "tests" / "data" / "dev_clips_truth.json").read_text())["clips"]
 
-pytestmark = pytest.mark.skipif(not CLIPS.is_dir(), reason=f"no dev clips at {CLIPS} (../shared beside the repo)")
+pytestmark = pytest.mark.skipif(
+    not CLIPS.is_dir(), reason=f"no dev clips at {CLIPS} (../shared beside the repo)"
+)
 
 
 @pytest.fixture(scope="module")
@@ -58,5 +60,5 @@ def test_a_clear_reading_is_right(results):
 def test_tracking_camera_clips_are_followed(results):
     for name, (a, _) in results.items():
         if name.startswith("go1_isaac"):
-            assert a.subject == "flow"          # the subject stays put: no background model
+            assert a.subject == "flow"  # the subject stays put: no background model
             assert abs(a.stride_hz / dict(results)[name][1]["stride_hz"] - 1) <= 0.15, name

@@ -6,7 +6,9 @@ import pytest
 from maroesl_jax.evaluation import dtw as D
 
 
-@pytest.mark.parametrize("n,m,band", [(20, 20, 0.1), (15, 27, 0.05), (31, 12, 0.2), (1, 6, 0.1), (25, 25, None)])
+@pytest.mark.parametrize(
+    "n,m,band", [(20, 20, 0.1), (15, 27, 0.05), (31, 12, 0.2), (1, 6, 0.1), (25, 25, None)]
+)
 def test_vectorized_dtw_equals_double_loop(n, m, band):
     rng = np.random.default_rng(n * 100 + m)
     a, b = rng.normal(size=(n, 3)), rng.normal(size=(m, 3))
@@ -48,7 +50,9 @@ def test_jax_dtw_matches_numpy():
     jax = pytest.importorskip("jax")
     rng = np.random.default_rng(2)
     a, b = rng.normal(size=(40, 5)), rng.normal(size=(33, 5))
-    assert float(jax.jit(lambda x, y: D.dtw_jax(x, y, 0.1))(a, b)) == pytest.approx(D.dtw(a, b, 0.1).distance, rel=1e-5)
+    assert float(jax.jit(lambda x, y: D.dtw_jax(x, y, 0.1))(a, b)) == pytest.approx(
+        D.dtw(a, b, 0.1).distance, rel=1e-5
+    )
     assert float(D.dtw_jax(a, a, 0.1)) == 0.0
 
 

@@ -26,8 +26,13 @@ def _fake_clip(gait: str, seconds: float = 3.0, fps: float = 30.0, size=(320, 24
     import mujoco
 
     from maroesl_jax.env.go2_model import load_mj_model
-    from maroesl_jax.evaluation.keypoints import (KEYPOINT_NAMES, free_camera, keypoint_sites, keypoint_world,
-                                                  reference_qpos)
+    from maroesl_jax.evaluation.keypoints import (
+        KEYPOINT_NAMES,
+        free_camera,
+        keypoint_sites,
+        keypoint_world,
+        reference_qpos,
+    )
     from maroesl_jax.evaluation.demo_clips import demo_spec
 
     model = load_mj_model("full")
@@ -41,11 +46,26 @@ def _fake_clip(gait: str, seconds: float = 3.0, fps: float = 30.0, size=(320, 24
         mujoco.mj_kinematics(model, data)
         pts.append(cam.project(keypoint_world(model, data, sources)))
     pts = np.asarray(pts)
-    cam_d = dict(pos=cam.pos.tolist(), forward=cam.forward.tolist(), up=cam.up.tolist(), fx=cam.f, fy=cam.f,
-                 cx=cam.cx, cy=cam.cy)
-    return dict(gait=gait, gait_spec=spec.to_dict(), fps=fps, size=list(size), seconds=seconds, camera_mode="static",
-                keypoints_px={n: pts[:, k].tolist() for k, n in enumerate(KEYPOINT_NAMES)},
-                cameras=[cam_d] * len(qpos), base_pos=qpos[:, :3].tolist())
+    cam_d = dict(
+        pos=cam.pos.tolist(),
+        forward=cam.forward.tolist(),
+        up=cam.up.tolist(),
+        fx=cam.f,
+        fy=cam.f,
+        cx=cam.cx,
+        cy=cam.cy,
+    )
+    return dict(
+        gait=gait,
+        gait_spec=spec.to_dict(),
+        fps=fps,
+        size=list(size),
+        seconds=seconds,
+        camera_mode="static",
+        keypoints_px={n: pts[:, k].tolist() for k, n in enumerate(KEYPOINT_NAMES)},
+        cameras=[cam_d] * len(qpos),
+        base_pos=qpos[:, :3].tolist(),
+    )
 
 
 def test_motion_features_ignore_posture_zoom_and_amplitude(M):
@@ -77,7 +97,9 @@ def test_playback_matrix_diagonal_and_demo_dtw_setups(M):
         assert v["pass_all"], (name, mats[name])
         assert v["pass_policy_rows"] is None
     for name, camera, features in (("side_pose", "side", "pose"), ("clip_camera_motion", "clip", "motion")):
-        ref = demo_dtw(rollouts["bound"], truths["trot"], slot=0, warmup_s=1.0, camera=camera, features=features)
+        ref = demo_dtw(
+            rollouts["bound"], truths["trot"], slot=0, warmup_s=1.0, camera=camera, features=features
+        )
         assert mats[name][rows.index("bound"), rows.index("trot")] == pytest.approx(ref, rel=1e-9)
     # the wrong gait is clearly further away with the motion features
     m = mats["clip_camera_motion"]

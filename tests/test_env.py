@@ -69,7 +69,9 @@ def test_same_key_same_trajectory(go2_env_dr):
 
 def test_domain_randomization_in_range(go2_env_dr):
     r = go2_env_dr.params.randomization
-    doms = jax.vmap(lambda k: go2.sample_domain(go2_env_dr.params, k))(jax.random.split(jax.random.PRNGKey(0), 2000))
+    doms = jax.vmap(lambda k: go2.sample_domain(go2_env_dr.params, k))(
+        jax.random.split(jax.random.PRNGKey(0), 2000)
+    )
     for name in ("friction", "base_mass_offset", "link_mass_scale", "kp_scale", "kd_scale", "motor_strength"):
         lo, hi = getattr(r, name)
         v = np.asarray(getattr(doms, name))
@@ -81,7 +83,9 @@ def test_domain_randomization_in_range(go2_env_dr):
     # The randomized model carries the draw.
     m = go2.randomized_model(go2_env_dr, jax.tree.map(lambda x: x[0], doms))
     base_mass = float(m.body_mass[1])
-    expected = float(go2_env_dr.model.body_mass[1]) * float(doms.link_mass_scale[0]) + float(doms.base_mass_offset[0])
+    expected = float(go2_env_dr.model.body_mass[1]) * float(doms.link_mass_scale[0]) + float(
+        doms.base_mass_offset[0]
+    )
     assert base_mass == pytest.approx(expected, rel=1e-5)
 
 
@@ -111,14 +115,17 @@ def test_reward_state_doc_lists_every_field():
     assert "FL, FR, RL, RR" in doc
 
 
-@pytest.mark.parametrize("bad, fragment", [
-    (dict(ctrl_dt=0.021), "whole multiple"),
-    (dict(kp=-1.0), "kp must be"),
-    (dict(kd=-0.1), "kd must be"),
-    (dict(randomization={"frictoin": (0.4, 1.0)}), "unknown randomization key"),
-    (dict(bogus=1), "unknown EnvParams key"),
-    (dict(randomization={"friction": (1.0, 0.4)}), "low <= high"),
-])
+@pytest.mark.parametrize(
+    "bad, fragment",
+    [
+        (dict(ctrl_dt=0.021), "whole multiple"),
+        (dict(kp=-1.0), "kp must be"),
+        (dict(kd=-0.1), "kd must be"),
+        (dict(randomization={"frictoin": (0.4, 1.0)}), "unknown randomization key"),
+        (dict(bogus=1), "unknown EnvParams key"),
+        (dict(randomization={"friction": (1.0, 0.4)}), "low <= high"),
+    ],
+)
 def test_bad_params_raise_value_error(bad, fragment):
     with pytest.raises(ValueError, match=fragment):
         make_params(bad)
@@ -153,7 +160,12 @@ def test_importing_the_env_prints_no_notes_on_mujocos_optional_warp_backend():
     import subprocess
     import sys
 
-    res = subprocess.run([sys.executable, "-c", "import maroesl_jax.env.go2"], capture_output=True, text=True,
-                         env=dict(os.environ, JAX_PLATFORMS="cpu"), timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-c", "import maroesl_jax.env.go2"],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert "warp" not in res.stdout + res.stderr

@@ -26,9 +26,11 @@ def _trained_looking_policy(activation="elu", hidden=(64, 32), seed=0):
     params = jax.tree.map(lambda x: x, pol.actor_params)
     params["params"]["mean"]["kernel"] = params["params"]["mean"]["kernel"] * 5.0
     rng = np.random.default_rng(seed)
-    norm = NormalizerState(mean=jax.numpy.asarray(rng.normal(size=OBS_SIZE), jax.numpy.float32),
-                           var=jax.numpy.asarray(rng.uniform(0.1, 3.0, OBS_SIZE), jax.numpy.float32),
-                           count=jax.numpy.float32(1000.0))
+    norm = NormalizerState(
+        mean=jax.numpy.asarray(rng.normal(size=OBS_SIZE), jax.numpy.float32),
+        var=jax.numpy.asarray(rng.uniform(0.1, 3.0, OBS_SIZE), jax.numpy.float32),
+        count=jax.numpy.float32(1000.0),
+    )
     return pol.replace(actor_params=params, obs_norm=norm)
 
 
@@ -61,7 +63,9 @@ def test_export_refuses_a_stacked_population_and_non_finite_weights(tmp_path):
 
 def test_export_dir_runs_without_jax_and_matches(tmp_path):
     pol = _trained_looking_policy("elu", hidden=(512, 256, 128))
-    res = E.export_policy(pol, str(tmp_path / "exp"), EnvParams(), gait_spec=GaitSpec.for_gait("bound"), onnx="no")
+    res = E.export_policy(
+        pol, str(tmp_path / "exp"), EnvParams(), gait_spec=GaitSpec.for_gait("bound"), onnx="no"
+    )
     obs = _obs(64)
     np.save(tmp_path / "obs.npy", obs)
     # A fresh interpreter where importing jax fails: only numpy and the copied module are used.
@@ -74,7 +78,9 @@ def test_export_dir_runs_without_jax_and_matches(tmp_path):
         f"np.save({str(tmp_path / 'act.npy')!r}, pol(np.load({str(tmp_path / 'obs.npy')!r})))\n"
     )
     subprocess.run([sys.executable, "-c", script], check=True, cwd=str(tmp_path))
-    np.testing.assert_allclose(np.load(tmp_path / "act.npy"), np.asarray(policy_action(pol, obs)), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(
+        np.load(tmp_path / "act.npy"), np.asarray(policy_action(pol, obs)), atol=1e-5, rtol=0
+    )
 
 
 def test_deploy_json_has_what_a_robot_loop_needs(tmp_path):
@@ -86,7 +92,9 @@ def test_deploy_json_has_what_a_robot_loop_needs(tmp_path):
     assert (c["kp"], c["kd"], c["action_scale"], c["action_clip"]) == (40.0, 0.8, 0.25, params.action_clip)
     assert c["ctrl_dt"] == params.ctrl_dt and c["pd_dt"] == params.sim_dt
     assert len(spec["default_joint_pos"]) == 12 and spec["default_joint_pos"][1] == pytest.approx(0.9)
-    assert len(c["torque_limits"]) == 12 and all(lo < hi for lo, hi in zip(c["joint_lower"], c["joint_upper"]))
+    assert len(c["torque_limits"]) == 12 and all(
+        lo < hi for lo, hi in zip(c["joint_lower"], c["joint_upper"])
+    )
     layout = spec["observation"]["layout"]
     assert [(e["name"], e["size"]) for e in layout] == list(POLICY_OBS_LAYOUT)
     assert [e["start"] for e in layout] == list(np.cumsum([0] + [s for _, s in POLICY_OBS_LAYOUT])[:-1])
@@ -102,11 +110,22 @@ def test_deploy_json_has_what_a_robot_loop_needs(tmp_path):
 
 def test_controller_feeds_back_the_lagged_action():
     pol = _trained_looking_policy()
-    spec = E.deploy_spec(EnvParams(), obs_size=OBS_SIZE, action_size=12, activation="elu", obs_clip=10.0,
-                         hidden=(64, 32), last_action_lag=2)
+    spec = E.deploy_spec(
+        EnvParams(),
+        obs_size=OBS_SIZE,
+        action_size=12,
+        activation="elu",
+        obs_clip=10.0,
+        hidden=(64, 32),
+        last_action_lag=2,
+    )
     ctrl = pn.Go2Controller(E.numpy_policy(pol), spec)
-    state = dict(quat_wxyz=[1, 0, 0, 0], gyro_body=np.zeros(3), q=np.asarray(spec["default_joint_pos"]),
-                 qd=np.zeros(12))
+    state = dict(
+        quat_wxyz=[1, 0, 0, 0],
+        gyro_body=np.zeros(3),
+        q=np.asarray(spec["default_joint_pos"]),
+        qd=np.zeros(12),
+    )
     la = slice(30, 42)  # last_action's place in the layout
     o0 = ctrl.observation(**state)
     ctrl.step(**state)
@@ -116,8 +135,13 @@ def test_controller_feeds_back_the_lagged_action():
     o2 = ctrl.observation(**state)
     assert np.all(o0[la] == 0) and np.all(o1[la] == 0)
     np.testing.assert_allclose(o2[la], a0)
-    np.testing.assert_allclose(o2[-2:], [np.sin(2 * np.pi * 2 * 0.02 * spec["gait_clock"]["hz"]),
-                                         np.cos(2 * np.pi * 2 * 0.02 * spec["gait_clock"]["hz"])])
+    np.testing.assert_allclose(
+        o2[-2:],
+        [
+            np.sin(2 * np.pi * 2 * 0.02 * spec["gait_clock"]["hz"]),
+            np.cos(2 * np.pi * 2 * 0.02 * spec["gait_clock"]["hz"]),
+        ],
+    )
 
 
 def test_onnx_graph_matches_numpy(tmp_path):
@@ -160,8 +184,9 @@ def test_maroesl_export_cli_on_a_run_dir(tmp_path, capsys):
     np.testing.assert_allclose(spec["command"]["default"], want)
     np.testing.assert_allclose(spec["gait_clock"]["hz"], trot.stride_hz)
     obs = _obs(8)
-    np.testing.assert_allclose(pn.NumpyPolicy.load(out["directory"])(obs), np.asarray(policy_action(pol, obs)),
-                               atol=1e-5, rtol=0)
+    np.testing.assert_allclose(
+        pn.NumpyPolicy.load(out["directory"])(obs), np.asarray(policy_action(pol, obs)), atol=1e-5, rtol=0
+    )
     # Two policies and no hint: the error lists them and says how to choose.
     save_policy(str(run / "cand_a"), pol)
     save_policy(str(run / "cand_b"), pol)
@@ -176,18 +201,23 @@ def test_a_finished_run_dir_stands_for_its_final_policy_even_when_moved(tmp_path
 
     pol = _trained_looking_policy()
     run = tmp_path / "run"
-    kept, tuned = run / "phase1/round0/policies/c02", run / "phase3/policies/c05"  # four and three levels down
+    kept, tuned = (
+        run / "phase1/round0/policies/c02",
+        run / "phase3/policies/c05",
+    )  # four and three levels down
     save_policy(str(kept), pol)
     save_policy(str(tuned), pol)
     with pytest.raises(ValueError, match="several saved policies"):  # no summary yet (a run in progress)
         E.find_policy_dir(str(run))
     # The guard kept phase 1's policy; summaries before policy_rel named it relative to the old cwd.
     (run / "final").mkdir()
-    (run / "summary.json").write_text(json.dumps(dict(run_dir="runs/old",
-                                                      policy="runs/old/phase1/round0/policies/c02")))
+    (run / "summary.json").write_text(
+        json.dumps(dict(run_dir="runs/old", policy="runs/old/phase1/round0/policies/c02"))
+    )
     assert E.find_policy_dir(str(run)) == E.find_policy_dir(str(run / "final")) == str(kept)
-    (run / "summary.json").write_text(json.dumps(dict(run_dir="elsewhere", policy="x",
-                                                      policy_rel="phase3/policies/c05")))
+    (run / "summary.json").write_text(
+        json.dumps(dict(run_dir="elsewhere", policy="x", policy_rel="phase3/policies/c05"))
+    )
     assert E.find_policy_dir(str(run)) == str(tuned)
     # A summary naming a policy outside the run folder, or not a path at all, is not followed.
     save_policy(str(tmp_path / "outside"), pol)

@@ -10,6 +10,7 @@ from video_fixtures import clip, moving_square_frames
 
 # --- selection rules on synthetic scores ---------------------------------------------------
 
+
 def test_uniform_indices_are_segment_centres():
     idx = selection.uniform_indices(100, 10)
     assert idx.tolist() == [5, 15, 25, 35, 45, 55, 65, 75, 85, 95]
@@ -27,13 +28,13 @@ def test_frame_scores_average_adjacent_pairs():
 def test_burst_cannot_take_every_slot_and_gaps_are_filled():
     n, k = 200, 8
     scores = np.full(n, 0.1)
-    scores[40:60] = np.linspace(5, 6, 20)        # one burst of motion
+    scores[40:60] = np.linspace(5, 6, 20)  # one burst of motion
     cfg = selection.SelectionConfig(min_spacing=0.5, max_gap=0.2)
     sel = selection.select_motion_frames(scores, k, cfg)
     idx = sel.indices
     assert len(idx) == k and np.all(np.diff(idx) > 0)
     in_burst = [i for i in idx if 40 <= i < 60]
-    assert 1 <= len(in_burst) <= 2, idx                  # spacing n/(2K) = 12 frames
+    assert 1 <= len(in_burst) <= 2, idx  # spacing n/(2K) = 12 frames
     assert np.all(np.diff(in_burst) >= int(0.5 * n / k))
     assert "gap_fill" in sel.reasons and "motion" in sel.reasons
     edges = np.concatenate([[0], idx, [n - 1]])
@@ -72,6 +73,7 @@ def test_selection_edge_cases():
 
 # --- motion score and camera compensation ---------------------------------------------------
 
+
 def _gray(frames):
     return np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames])
 
@@ -89,7 +91,9 @@ def test_static_camera_score_is_unchanged_by_compensation():
     none = flow.summarize_flow(g, camera=flow.CameraMotionConfig("none"))
     affine = flow.summarize_flow(g, camera=flow.CameraMotionConfig("affine"))
     similarity = flow.summarize_flow(g)
-    assert not comp.camera_moving.any() and not affine.camera_moving.any() and not similarity.camera_moving.any()
+    assert (
+        not comp.camera_moving.any() and not affine.camera_moving.any() and not similarity.camera_moving.any()
+    )
     assert np.array_equal(comp.pair_scores, none.pair_scores)
     assert np.array_equal(affine.pair_scores, none.pair_scores)
     assert np.array_equal(similarity.pair_scores, none.pair_scores)
@@ -109,11 +113,12 @@ def test_pan_is_subtracted_before_scoring(method):
     assert panned.camera_moving.all()
     assert np.allclose(panned.camera_shift[:, 0], -4.0, atol=0.3)
     raw, comp, ref = panned.raw_scores.mean(), panned.pair_scores.mean(), still.pair_scores.mean()
-    assert raw > 5 * ref                     # without compensation the pan swamps the score
+    assert raw > 5 * ref  # without compensation the pan swamps the score
     assert comp == pytest.approx(ref, rel=0.5, abs=0.15)
 
 
 # --- the bound clip: motion-aware covers both swings, uniform can miss one ------------------
+
 
 def _covers(indices, swing_phase, feet):
     """Does any chosen frame show one of `feet` (indices into FL, FR, RL, RR) in mid-swing?"""
@@ -132,7 +137,7 @@ def test_bound_motion_aware_covers_front_and_rear_swing():
     k = 10
     n = truth["n_frames"]
     period = truth["fps"] / truth["gait_spec"]["stride_hz"]
-    assert n / k == pytest.approx(period)          # the clip is built so uniform sampling aliases
+    assert n / k == pytest.approx(period)  # the clip is built so uniform sampling aliases
     res = analysis.analyze_video(path, k=k)
     sw = truth["swing_phase"]
     front, rear = (0, 1), (2, 3)
@@ -147,6 +152,7 @@ def test_bound_motion_aware_covers_front_and_rear_swing():
 
 
 # --- images ---------------------------------------------------------------------------------
+
 
 def test_grid_layout_and_labels():
     frames = np.stack(moving_square_frames(64))

@@ -5,8 +5,15 @@ import numpy as np
 import pytest
 
 from maroesl_jax.gait import GAIT_NAMES, GaitSpec
-from maroesl_jax.rewards.gait_metrics import (classify, contacts_from_spec, debounce, gait_match, gait_match_score,
-                                              gait_metrics, gait_templates)
+from maroesl_jax.rewards.gait_metrics import (
+    classify,
+    contacts_from_spec,
+    debounce,
+    gait_match,
+    gait_match_score,
+    gait_metrics,
+    gait_templates,
+)
 from maroesl_jax.rewards.plots import STANCE_BGR, plot_contact_pattern
 
 DT = 0.02

@@ -45,14 +45,16 @@ def _body(kind):
     t = np.arange(int(SECONDS * FPS)) / FPS
     w = 2 * math.pi * STRIDE
     level = 0.02 * np.cos(2 * w * t)
-    if kind == "fly":      # a 0.15 body-length rise once per stride (velocity, px/frame)
+    if kind == "fly":  # a 0.15 body-length rise once per stride (velocity, px/frame)
         return 15 * w / FPS / 2 * np.cos(w * t), level
     if kind == "pitch":
         return level, 8 * w / FPS / 2 * np.cos(w * t)
     return level, 0.1 * level
 
 
-@pytest.mark.parametrize("gait,body", [("pronk", "fly"), ("bound", "pitch"), ("pace", "level"), ("trot", "level")])
+@pytest.mark.parametrize(
+    "gait,body", [("pronk", "fly"), ("bound", "pitch"), ("pace", "level"), ("trot", "level")]
+)
 def test_each_gait_reads_as_itself_with_its_stride(gait, body):
     best, probs, stride, ev = _read(gait, body=_body(body))
     assert best == gait, (probs, ev)

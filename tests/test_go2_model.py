@@ -36,8 +36,11 @@ def test_collision_variants():
     feet, full = load_mj_model("feet"), load_mj_model("full")
 
     def colliders(m):
-        return {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(m.ngeom)
-                if m.geom_conaffinity[i] and i != 0}
+        return {
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i)
+            for i in range(m.ngeom)
+            if m.geom_conaffinity[i] and i != 0
+        }
 
     assert colliders(feet) == set(c.FOOT_GEOMS)
     full_set = colliders(full)

@@ -22,8 +22,14 @@ OBS, PRIV, ACT = 5, 7, 3
 def synthetic_data(n: int, k: int, seed: int = 0, mask=None) -> iql.DeviceData:
     r = np.random.default_rng(seed)
     f = lambda *s: jnp.asarray(r.normal(size=s), jnp.float32)  # noqa: E731
-    return iql.DeviceData(obs=f(n, OBS), privileged_obs=f(n, PRIV), action=f(n, ACT), next_privileged_obs=f(n, PRIV),
-                          mask=jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float32), rewards=f(k, n))
+    return iql.DeviceData(
+        obs=f(n, OBS),
+        privileged_obs=f(n, PRIV),
+        action=f(n, ACT),
+        next_privileged_obs=f(n, PRIV),
+        mask=jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float32),
+        rewards=f(k, n),
+    )
 
 
 def synthetic_dataset(n: int, seed: int = 0, terminated=None, truncated=None) -> Dataset:
@@ -32,11 +38,21 @@ def synthetic_dataset(n: int, seed: int = 0, terminated=None, truncated=None) ->
     zeros = np.zeros(n, np.float32)
     term = zeros if terminated is None else np.asarray(terminated, np.float32)
     trunc = zeros if truncated is None else np.asarray(truncated, np.float32)
-    return Dataset(obs=3.0 + 2.0 * f(n, OBS), privileged_obs=f(n, PRIV), action=f(n, ACT), next_obs=f(n, OBS),
-                   next_privileged_obs=f(n, PRIV), reward=f(n), done=np.maximum(term, trunc), terminated=term,
-                   truncated=trunc,
-                   reward_state=jax.tree.map(np.asarray, random_reward_state(jax.random.PRNGKey(seed), n)),
-                   candidate_id=np.zeros(n, np.int32), iteration=np.zeros(n, np.int32), source_id=np.zeros(n, np.int32))
+    return Dataset(
+        obs=3.0 + 2.0 * f(n, OBS),
+        privileged_obs=f(n, PRIV),
+        action=f(n, ACT),
+        next_obs=f(n, OBS),
+        next_privileged_obs=f(n, PRIV),
+        reward=f(n),
+        done=np.maximum(term, trunc),
+        terminated=term,
+        truncated=trunc,
+        reward_state=jax.tree.map(np.asarray, random_reward_state(jax.random.PRNGKey(seed), n)),
+        candidate_id=np.zeros(n, np.int32),
+        iteration=np.zeros(n, np.int32),
+        source_id=np.zeros(n, np.int32),
+    )
 
 
 # --- losses --------------------------------------------------------------------------------------
@@ -75,7 +91,9 @@ def test_awr_weights_are_clipped_and_constant():
     learner = iql.make_learner(iql.IQLConfig.tiny(), OBS, PRIV, ACT)
     params = learner.init_one(jax.random.PRNGKey(0)).actor
     obs, act = jnp.ones((5, OBS)), jnp.ones((5, ACT))
-    g = jax.grad(lambda a: actor_loss(params, learner.nets.actor.apply, obs, act, awr_weights(a, 3.0, 100.0))[0])(adv)
+    g = jax.grad(
+        lambda a: actor_loss(params, learner.nets.actor.apply, obs, act, awr_weights(a, 3.0, 100.0))[0]
+    )(adv)
     np.testing.assert_array_equal(g, 0.0)
 
 
@@ -107,14 +125,22 @@ def test_update_step_order_and_target():
     # A target that differs from Q, so the Polyak step is visible.
     state = state.replace(q_target=jax.tree.map(lambda x: x + 0.05, state.q))
     d = synthetic_data(16, 1, seed=3, mask=[1.0, 0.0] * 8)
-    batch = Batch(obs=d.obs, privileged_obs=d.privileged_obs, action=d.action, reward=d.rewards[0],
-                  next_privileged_obs=d.next_privileged_obs, mask=d.mask)
+    batch = Batch(
+        obs=d.obs,
+        privileged_obs=d.privileged_obs,
+        action=d.action,
+        reward=d.rewards[0],
+        next_privileged_obs=d.next_privileged_obs,
+        mask=d.mask,
+    )
     new, m = jax.jit(learner.update_step)(state, batch)
     nets = learner.nets
 
     # Every network moved; the step counter advanced.
     for name in ("actor", "q", "v"):
-        diff = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()), getattr(new, name), getattr(state, name))
+        diff = jax.tree.map(
+            lambda a, b: float(jnp.abs(a - b).max()), getattr(new, name), getattr(state, name)
+        )
         assert max(jax.tree.leaves(diff)) > 0, name
     assert int(new.step) == 1
 
@@ -124,18 +150,25 @@ def test_update_step_order_and_target():
     adv_old = jnp.mean(qt - nets.v.apply(state.v, batch.privileged_obs))
     assert float(m["advantage"]) == pytest.approx(float(adv_new), rel=1e-5, abs=1e-6)
     assert abs(float(adv_new - adv_old)) > 1e-4
-    target_new = td_target(batch.reward, batch.mask, nets.v.apply(new.v, batch.next_privileged_obs), cfg.gamma)
-    target_old = td_target(batch.reward, batch.mask, nets.v.apply(state.v, batch.next_privileged_obs), cfg.gamma)
+    target_new = td_target(
+        batch.reward, batch.mask, nets.v.apply(new.v, batch.next_privileged_obs), cfg.gamma
+    )
+    target_old = td_target(
+        batch.reward, batch.mask, nets.v.apply(state.v, batch.next_privileged_obs), cfg.gamma
+    )
     assert float(m["q_target"]) == pytest.approx(float(target_new.mean()), rel=1e-5, abs=1e-6)
     assert abs(float(target_new.mean() - target_old.mean())) > 1e-4
     # (2) and (3) read the pre-step Q: the value step's target is the old target network.
-    assert float(m["v_loss"]) == pytest.approx(float(jnp.mean(expectile_loss(
-        qt - nets.v.apply(state.v, batch.privileged_obs), cfg.expectile))), rel=1e-5)
+    assert float(m["v_loss"]) == pytest.approx(
+        float(jnp.mean(expectile_loss(qt - nets.v.apply(state.v, batch.privileged_obs), cfg.expectile))),
+        rel=1e-5,
+    )
 
     # (4) Polyak: target <- (1 - tau) * target + tau * updated Q; it moves, but not onto Q.
     want = jax.tree.map(lambda t, q: (1 - cfg.tau) * t + cfg.tau * q, state.q_target, new.q)
     for a, b in zip(jax.tree.leaves(new.q_target), jax.tree.leaves(want)):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
     def max_diff(x, y):
         return max(float(jnp.abs(a - b).max()) for a, b in zip(jax.tree.leaves(x), jax.tree.leaves(y)))
 
@@ -164,8 +197,11 @@ def test_rewards_are_normalised_per_candidate_without_offset():
     # A non-zero constant is constant too (float32 rounding must not make it look sparse).
     for value, size in ((0.1, 2000), (0.7, 1000), (-0.2, 999)):
         for mode in ("step_spread", "std"):
-            n_c, s_c, sum_c = iql.prepare_rewards(np.full((1, size), value, np.float32), np.zeros(size),
-                                                  iql.IQLConfig.tiny(termination_penalty=0.0, reward_norm=mode))
+            n_c, s_c, sum_c = iql.prepare_rewards(
+                np.full((1, size), value, np.float32),
+                np.zeros(size),
+                iql.IQLConfig.tiny(termination_penalty=0.0, reward_norm=mode),
+            )
             assert s_c[0] == 1.0 and "constant" in sum_c[0]["note"], (value, size, mode, s_c)
     # The termination penalty is applied before scaling; the scale is a pure factor.
     cfg2 = iql.IQLConfig.tiny(termination_penalty=2.0)
@@ -176,7 +212,9 @@ def test_rewards_are_normalised_per_candidate_without_offset():
     no_penalty = dict(termination_penalty=0.0)
     n_std, _, _ = iql.prepare_rewards(rewards[:2], term, iql.IQLConfig.tiny(reward_norm="std", **no_penalty))
     assert np.std(n_std[0][alive]) == pytest.approx(1.0, rel=1e-4)
-    n_none, s_none, _ = iql.prepare_rewards(rewards[:2], term, iql.IQLConfig.tiny(reward_norm="none", **no_penalty))
+    n_none, s_none, _ = iql.prepare_rewards(
+        rewards[:2], term, iql.IQLConfig.tiny(reward_norm="none", **no_penalty)
+    )
     np.testing.assert_array_equal(n_none, rewards[:2])
     np.testing.assert_array_equal(s_none, 1.0)
 
@@ -234,10 +272,14 @@ def test_vmapped_k3_matches_three_separate_runs(shared):
     together = iql.train(learner, data, key, states=learner.init(keys), progress=False)
     assert together.history["q_loss"].shape == (2, 3)
     for k in range(3):
-        alone = iql.train(learner, data.select([k]), key, states=learner.init(keys[k:k + 1]), progress=False)
+        alone = iql.train(
+            learner, data.select([k]), key, states=learner.init(keys[k : k + 1]), progress=False
+        )
         got = iql.select_states(together.states, [k])
         for name in ("actor", "q", "q_target", "v"):
-            for a, b in zip(jax.tree.leaves(getattr(got, name)), jax.tree.leaves(getattr(alone.states, name))):
+            for a, b in zip(
+                jax.tree.leaves(getattr(got, name)), jax.tree.leaves(getattr(alone.states, name))
+            ):
                 np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-5, err_msg=f"candidate {k} {name}")
         np.testing.assert_allclose(together.history["q_loss"][:, k], alone.history["q_loss"][:, 0], rtol=2e-4)
     # Not vacuous: different rewards gave different learners.
@@ -252,8 +294,12 @@ def test_unrolled_loop_computes_the_same_steps():
     keys, key = jax.random.split(jax.random.PRNGKey(3), 2), jax.random.PRNGKey(4)
     runs = []
     for unroll in (1, 3, 50):  # 3 leaves a remainder of the 20 steps; 50 is clamped to the chunk
-        learner = iql.make_learner(iql.IQLConfig.tiny(num_steps=20, chunk_steps=20, batch_size=16, scan_unroll=unroll),
-                                   OBS, PRIV, ACT)
+        learner = iql.make_learner(
+            iql.IQLConfig.tiny(num_steps=20, chunk_steps=20, batch_size=16, scan_unroll=unroll),
+            OBS,
+            PRIV,
+            ACT,
+        )
         runs.append(iql.train(learner, data, key, states=learner.init(keys), progress=False).states)
     for other in runs[1:]:
         for a, b in zip(jax.tree.leaves(runs[0].actor), jax.tree.leaves(other.actor)):
@@ -275,18 +321,33 @@ def bandit_data(nan_row: bool = False) -> iql.DeviceData:
     obs = r.normal(size=(BANDIT_N, OBS)).astype(np.float32)
     act = r.normal(size=(BANDIT_N, ACT)).astype(np.float32)
     target = 0.8 * obs[:, :1]
-    rewards = np.stack([-np.sum((act - target) ** 2, -1), -np.sum((act + target) ** 2, -1)]).astype(np.float32)
+    rewards = np.stack([-np.sum((act - target) ** 2, -1), -np.sum((act + target) ** 2, -1)]).astype(
+        np.float32
+    )
     if nan_row:
         rewards[1, 100:] = np.nan
     priv = np.concatenate([obs, np.zeros((BANDIT_N, PRIV - OBS), np.float32)], axis=1)
-    return iql.DeviceData(obs=jnp.asarray(obs), privileged_obs=jnp.asarray(priv), action=jnp.asarray(act),
-                          next_privileged_obs=jnp.asarray(priv), mask=jnp.zeros(BANDIT_N), rewards=jnp.asarray(rewards))
+    return iql.DeviceData(
+        obs=jnp.asarray(obs),
+        privileged_obs=jnp.asarray(priv),
+        action=jnp.asarray(act),
+        next_privileged_obs=jnp.asarray(priv),
+        mask=jnp.zeros(BANDIT_N),
+        rewards=jnp.asarray(rewards),
+    )
 
 
 @pytest.fixture(scope="module")
 def bandit_learner():
-    cfg = iql.IQLConfig.tiny(num_steps=1500, chunk_steps=500, batch_size=64, actor_lr=1e-3, q_lr=1e-3, value_lr=1e-3,
-                             network=NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), init_std=0.5))
+    cfg = iql.IQLConfig.tiny(
+        num_steps=1500,
+        chunk_steps=500,
+        batch_size=64,
+        actor_lr=1e-3,
+        q_lr=1e-3,
+        value_lr=1e-3,
+        network=NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), init_std=0.5),
+    )
     return iql.make_learner(cfg, OBS, PRIV, ACT)
 
 
@@ -296,9 +357,16 @@ def test_iql_follows_each_candidates_reward(bandit_learner):
     assert res.stopped == [] and res.steps == 1500 and res.steps_per_s > 0
     obs = jax.random.normal(jax.random.PRNGKey(3), (256, OBS))
     target = 0.8 * obs[:, :1]
-    stats = iql.DataStats(obs_norm=init_normalizer(OBS),
-                          privileged_norm=None, reward_scale=np.ones(2), reward_summary=[{}, {}], transitions=BANDIT_N,
-                          terminals=BANDIT_N, truncations=0, obs_clip=10.0)
+    stats = iql.DataStats(
+        obs_norm=init_normalizer(OBS),
+        privileged_norm=None,
+        reward_scale=np.ones(2),
+        reward_summary=[{}, {}],
+        transitions=BANDIT_N,
+        terminals=BANDIT_N,
+        truncations=0,
+        obs_clip=10.0,
+    )
     base = float(jnp.mean(target**2))  # error of behaviour cloning's mean action (0)
     for k, sign in ((0, 1.0), (1, -1.0)):
         pol = bandit_learner.policy(res.states, stats, k)
@@ -326,5 +394,7 @@ def test_nan_candidate_is_frozen_and_others_train(bandit_learner):
     alive = np.asarray(res.states.alive)
     assert alive.tolist() == [True, False]
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(res.states.v))
-    np.testing.assert_array_equal(np.asarray(jax.tree.leaves(res.states.v)[0])[1], init_v[1])  # kept its start
+    np.testing.assert_array_equal(
+        np.asarray(jax.tree.leaves(res.states.v)[0])[1], init_v[1]
+    )  # kept its start
     assert int(res.states.step[0]) == 1500 and int(res.states.step[1]) == 0

@@ -16,15 +16,22 @@ COMMAND = (0.6, 0.0, 0.0)
 
 def _dataset():
     """Six 'PPO iterations' of behaviour under a trot task: trots, paces, a stand, a slow trot."""
-    parts = [reference_reward_states(GaitSpec.for_gait(g, forward_speed=v), command=COMMAND)
-             for g, v in (("trot", 0.6), ("trot", 0.45), ("pace", 0.6), ("pace", 0.45), ("trot", 0.2))]
+    parts = [
+        reference_reward_states(GaitSpec.for_gait(g, forward_speed=v), command=COMMAND)
+        for g, v in (("trot", 0.6), ("trot", 0.45), ("pace", 0.6), ("pace", 0.45), ("trot", 0.2))
+    ]
     parts.append(standing_reward_states(GaitSpec.for_gait("trot"), command=COMMAND))
     rs = jax.tree.map(lambda *x: np.concatenate([np.asarray(a) for a in x]), *parts)
     n = [int(np.shape(p.gait_phase)[0]) for p in parts]
     iteration = np.concatenate([np.full(k, i) for i, k in enumerate(n)])
     zeros = np.zeros(sum(n), np.int32)
-    return types.SimpleNamespace(reward_state=rs, iteration=iteration, candidate_id=zeros, source_id=zeros,
-                                 terminated=np.zeros(sum(n), np.float32))
+    return types.SimpleNamespace(
+        reward_state=rs,
+        iteration=iteration,
+        candidate_id=zeros,
+        source_id=zeros,
+        terminated=np.zeros(sum(n), np.float32),
+    )
 
 
 def test_judge_proxy_scores_the_demo_gait_above_other_motion():
@@ -38,13 +45,21 @@ def test_judge_proxy_scores_the_demo_gait_above_other_motion():
 def test_the_demo_gaits_reward_agrees_with_the_judge_and_a_wrong_gaits_does_not():
     ds = _dataset()
     trot, pace = (GaitSpec.for_gait(g) for g in ("trot", "pace"))
-    rewards = np.stack([np.asarray(compile_reward(reward_source(s), isolate=False)(ds.reward_state)[0])
-                        for s in (trot, pace)])
+    rewards = np.stack(
+        [
+            np.asarray(compile_reward(reward_source(s), isolate=False)(ds.reward_state)[0])
+            for s in (trot, pace)
+        ]
+    )
     out = reward_judge_agreement(ds, rewards, trot, ["trot", "pace"])
     assert out["groups"] == 6
     assert out["rho"]["trot"] > 0.5 and out["rho"]["trot"] > out["rho"]["pace"] + 0.5, out
-    few = reward_judge_agreement(types.SimpleNamespace(**{**vars(ds), "iteration": np.zeros_like(ds.iteration)}),
-                                 rewards, trot, ["trot", "pace"])
+    few = reward_judge_agreement(
+        types.SimpleNamespace(**{**vars(ds), "iteration": np.zeros_like(ds.iteration)}),
+        rewards,
+        trot,
+        ["trot", "pace"],
+    )
     assert few["rho"] == {"trot": None, "pace": None} and "fewer than 3" in few["note"]
 
 

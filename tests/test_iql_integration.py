@@ -33,11 +33,18 @@ def still_reward(s):
     return r, {"still": r}
 
 
-PPO_CFG = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=4, chunk_iters=2, checkpoint_every=4,
-                             dataset=ppo.DatasetConfig(collect=True, every=1))
+PPO_CFG = ppo.PPOConfig.tiny(
+    num_envs=8,
+    unroll_length=8,
+    num_iterations=4,
+    chunk_iters=2,
+    checkpoint_every=4,
+    dataset=ppo.DatasetConfig(collect=True, every=1),
+)
 IQL_CFG = iql.IQLConfig.tiny(num_steps=100, chunk_steps=50, termination_penalty=PPO_CFG.termination_penalty)
-EVAL_CFG = EvalConfig(n_envs=4, episode_s=2.0, warmup_s=0.5, grid_frames=4, grid_cols=2, frame_width=64,
-                      frame_height=48)
+EVAL_CFG = EvalConfig(
+    n_envs=4, episode_s=2.0, warmup_s=0.5, grid_frames=4, grid_cols=2, frame_width=64, frame_height=48
+)
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +75,17 @@ def test_relabel_train_and_rank(phase2, env, tmp_path):
     assert data.num_candidates == 2 and stats.reward_scale.shape == (2,)
     assert result.history["q_loss"].shape == (2, 2) and result.stopped == []
     policies = [learner.policy(result.states, stats, k) for k in range(2)]
-    ev = evaluate_policies(policies, env, jax.random.PRNGKey(2), GaitSpec.for_gait("trot"), judge=OfflineJudge(),
-                           candidate_ids=["fwd", "still"], cfg=EVAL_CFG, env_spec=toy, out_dir=str(tmp_path))
+    ev = evaluate_policies(
+        policies,
+        env,
+        jax.random.PRNGKey(2),
+        GaitSpec.for_gait("trot"),
+        judge=OfflineJudge(),
+        candidate_ids=["fwd", "still"],
+        cfg=EVAL_CFG,
+        env_spec=toy,
+        out_dir=str(tmp_path),
+    )
     assert sorted(ev.order) == ["fwd", "still"] and ev.ranking.candidate_ids == ("fwd", "still")
     assert [c.rank for c in ev.candidates] != [-1, -1] and sorted(c.rank for c in ev.candidates) == [0, 1]
     for c in ev.candidates:
@@ -91,7 +107,9 @@ def test_relabel_train_and_rank(phase2, env, tmp_path):
 
 def test_export_then_ppo_warm_start_acts_identically(phase2, env, tmp_path):
     _, _, _, stats, learner, result = phase2
-    path = iql.export_candidate(str(tmp_path / "warm"), learner, result.states, stats, 0, metadata={"id": "fwd"})
+    path = iql.export_candidate(
+        str(tmp_path / "warm"), learner, result.states, stats, 0, metadata={"id": "fwd"}
+    )
     warm, meta = iql.load_warm_start(path)
     assert meta["id"] == "fwd" and meta["reward_scale"] == pytest.approx(float(stats.reward_scale[0]))
     IQL_CFG.check_ppo_compatible(PPO_CFG)
@@ -101,17 +119,23 @@ def test_export_then_ppo_warm_start_acts_identically(phase2, env, tmp_path):
 
     obs = 2.0 * jax.random.normal(jax.random.PRNGKey(4), (64, trainer.obs_size))
     iql_policy = learner.policy(result.states, stats, 0)
-    np.testing.assert_array_equal(policy_action(trainer.policy(state, 0), obs), policy_action(iql_policy, obs))
-    np.testing.assert_array_equal(state.params["actor"]["params"]["log_std"][0],
-                                  result.states.actor["params"]["log_std"][0])
+    np.testing.assert_array_equal(
+        policy_action(trainer.policy(state, 0), obs), policy_action(iql_policy, obs)
+    )
+    np.testing.assert_array_equal(
+        state.params["actor"]["params"]["log_std"][0], result.states.actor["params"]["log_std"][0]
+    )
 
     # The critic is IQL's V in PPO's reward units.
     priv = jax.random.normal(jax.random.PRNGKey(5), (64, trainer.privileged_obs_size))
     clip = PPO_CFG.network.obs_clip
-    v_ppo = make_critic(PPO_CFG.network).apply(jax.tree.map(lambda x: x[0], state.params["critic"]),
-                                                normalize(jax.tree.map(lambda x: x[0], state.priv_norm), priv, clip))
-    v_iql = learner.nets.v.apply(jax.tree.map(lambda x: x[0], result.states.v),
-                                 normalize(stats.privileged_norm, priv, clip))
+    v_ppo = make_critic(PPO_CFG.network).apply(
+        jax.tree.map(lambda x: x[0], state.params["critic"]),
+        normalize(jax.tree.map(lambda x: x[0], state.priv_norm), priv, clip),
+    )
+    v_iql = learner.nets.v.apply(
+        jax.tree.map(lambda x: x[0], result.states.v), normalize(stats.privileged_norm, priv, clip)
+    )
     np.testing.assert_allclose(v_ppo, v_iql / stats.reward_scale[0], rtol=1e-5, atol=1e-6)
 
     # A std floor raises the std only; the mean actions stay the same.

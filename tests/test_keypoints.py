@@ -41,8 +41,12 @@ def _render_or_skip(fn, *a, **kw):
 def trot_clip(tmp_path_factory):
     """A 3 s, 320x240 generated trot clip (textured backdrop, pixel noise) and its truth."""
     path = tmp_path_factory.mktemp("clip") / "trot.mp4"
-    truth = _render_or_skip(dc.render_demo_clip, dc.demo_spec("trot"), path,
-                            render=dc.RenderConfig(size=(320, 240), fps=30, seconds=3.0))
+    truth = _render_or_skip(
+        dc.render_demo_clip,
+        dc.demo_spec("trot"),
+        path,
+        render=dc.RenderConfig(size=(320, 240), fps=30, seconds=3.0),
+    )
     return _read(path), truth
 
 
@@ -52,9 +56,14 @@ def demo_truths(tmp_path_factory):
     out = {}
     d = tmp_path_factory.mktemp("demos")
     for g in GAITS:
-        out[g] = _render_or_skip(dc.render_demo_clip, dc.demo_spec(g), d / f"{g}.mp4", write_json=False,
-                                 render=dc.RenderConfig(size=(160, 120), fps=20, seconds=4.0),
-                                 backdrop=dc.Backdrop(sky="model"))
+        out[g] = _render_or_skip(
+            dc.render_demo_clip,
+            dc.demo_spec(g),
+            d / f"{g}.mp4",
+            write_json=False,
+            render=dc.RenderConfig(size=(160, 120), fps=20, seconds=4.0),
+            backdrop=dc.Backdrop(sky="model"),
+        )
     return out
 
 
@@ -71,8 +80,14 @@ def test_free_camera_projection_matches_demo_ground_truth(trot_clip):
     for i in range(0, len(t), 10):
         d.qpos[:] = qpos[i]
         mujoco.mj_forward(m, d)
-        pin = K.free_camera(path.lookat[i], path.distance[i], path.azimuth[i], path.elevation[i],
-                            float(m.vis.global_.fovy), (320, 240))
+        pin = K.free_camera(
+            path.lookat[i],
+            path.distance[i],
+            path.azimuth[i],
+            path.elevation[i],
+            float(m.vis.global_.fovy),
+            (320, 240),
+        )
         np.testing.assert_allclose(pin.project(K.keypoint_world(m, d)), gt.points[i], atol=0.05)
 
 
@@ -103,8 +118,8 @@ def test_lk_tracker_follows_the_feet(trot_clip):
     tracked = K.track_points(frames, gt[0])
     err = np.linalg.norm(tracked - gt, axis=-1)  # [T, 4] FL, FR, RL, RR
     assert np.isfinite(err).all(), "no foot track may be lost"
-    near = err[:, [1, 3]]   # right feet face the camera
-    far = err[:, [0, 2]]    # left feet pass behind the near legs
+    near = err[:, [1, 3]]  # right feet face the camera
+    far = err[:, [0, 2]]  # left feet pass behind the near legs
     assert np.median(near) < 1.5 and np.percentile(near, 90) < 3.0 and near.max() < 8.0
     assert np.median(far) < 12.0
     # Without the background mask and the re-anchoring, plain LK does much worse.
@@ -123,7 +138,7 @@ def test_auto_selected_points_are_low_points_on_the_subject(trot_clip):
     frames, truth = trot_clip
     tracks = K.track_subject_points(frames, truth["fps"])
     gt = K.KeypointTrack.from_ground_truth(truth)
-    legs = gt.points[:, 1:]                     # hips, knees, feet
+    legs = gt.points[:, 1:]  # hips, knees, feet
     lo, hi = legs.min(axis=1) - 8.0, legs.max(axis=1) + 8.0
     assert np.median(tracks.coverage()) >= 10
     pts = tracks.points
@@ -137,7 +152,7 @@ def test_auto_selected_points_are_low_points_on_the_subject(trot_clip):
 def test_moving_camera_is_refused():
     rng = np.random.default_rng(0)
     texture = (rng.random((120, 400, 3)) * 255).astype(np.uint8)
-    frames = np.stack([texture[:, 3 * t:3 * t + 160] for t in range(40)])
+    frames = np.stack([texture[:, 3 * t : 3 * t + 160] for t in range(40)])
     with pytest.raises(K.MovingCameraError, match="static"):
         K.subject_masks(frames)
 
@@ -150,7 +165,9 @@ def test_keypoint_dtw_prefers_the_same_gait(demo_truths):
     rollouts = {}
     for g in GAITS:
         base = dc.demo_spec(g)
-        spec = dataclasses.replace(base, stride_hz=base.stride_hz * 1.1, forward_speed=base.forward_speed * 1.3)
+        spec = dataclasses.replace(
+            base, stride_hz=base.stride_hz * 1.1, forward_speed=base.forward_speed * 1.3
+        )
         rollouts[g] = K.project_qpos(m, K.reference_qpos(spec, 4.0, 50, phase0=0.37), 50, camera="side")
     demos = {g: K.KeypointTrack.from_ground_truth(demo_truths[g]) for g in GAITS}
     dist, rows, cols = D.dtw_matrix(demos, rollouts, band=0.1)

@@ -64,10 +64,12 @@ def _imported_modules(node: ast.AST, module: str, is_package: bool, modules) -> 
     base = node.module or ""
     if node.level:  # relative: from the module's own package, one level up per extra dot
         here = module.split(".") if is_package else module.split(".")[:-1]
-        base = ".".join(here[:len(here) - (node.level - 1)] + ([node.module] if node.module else []))
+        base = ".".join(here[: len(here) - (node.level - 1)] + ([node.module] if node.module else []))
     # `from a import b` loads module a.b when there is one, else it takes the name b from module a.
-    found = {f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else _known(base, modules)
-             for alias in node.names}
+    found = {
+        f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else _known(base, modules)
+        for alias in node.names
+    }
     return found - {None}
 
 
@@ -94,7 +96,7 @@ def find_cycle(graph: dict[str, dict[str, int]]) -> list[str] | None:
         path.append(node)
         for nxt in sorted(graph.get(node, {})):
             if state.get(nxt) == "open":
-                return path[path.index(nxt):] + [nxt]
+                return path[path.index(nxt) :] + [nxt]
             if nxt not in state:
                 found = visit(nxt)
                 if found:
@@ -124,7 +126,9 @@ def test_the_graph_sees_module_level_and_function_level_imports():
     graph = import_graph()
     assert "maroesl_jax.rewards.checker" in graph["maroesl_jax.rewards.compiler"]  # module level
     assert "maroesl_jax.rewards.dynamic_checks" in graph["maroesl_jax.rewards.sandbox"]  # inside _serve
-    assert "maroesl_jax.evaluation.demo_clips" in graph["maroesl_jax.evaluation.keypoints"]  # inside a function
+    assert (
+        "maroesl_jax.evaluation.demo_clips" in graph["maroesl_jax.evaluation.keypoints"]
+    )  # inside a function
     assert "maroesl_jax.env.constants" in graph["maroesl_jax.env.go2_model"]  # `from pkg import module`
 
 

@@ -16,14 +16,29 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 # Phase 1 runs 2 chunks with a checkpoint after each, so a kill can land between them.
 # --gait: from a side view of our renders trot and pace look alike, and learn trains no guess.
-TINY = ["--preset", "tiny", "--gait", "trot", "--set", "phase1.num_iterations=4", "--set", "phase1.checkpoint_every=2"]
+TINY = [
+    "--preset",
+    "tiny",
+    "--gait",
+    "trot",
+    "--set",
+    "phase1.num_iterations=4",
+    "--set",
+    "phase1.checkpoint_every=2",
+]
 
 
 def _cli(args, **kw):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", MUJOCO_GL=os.environ.get("MUJOCO_GL", "osmesa"),
-               PYOPENGL_PLATFORM=os.environ.get("PYOPENGL_PLATFORM", "osmesa"), PYTHONUNBUFFERED="1")
-    return subprocess.run([sys.executable, "-m", "maroesl_jax", *args], cwd=ROOT, env=env, capture_output=True,
-                          text=True, **kw)
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        MUJOCO_GL=os.environ.get("MUJOCO_GL", "osmesa"),
+        PYOPENGL_PLATFORM=os.environ.get("PYOPENGL_PLATFORM", "osmesa"),
+        PYTHONUNBUFFERED="1",
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "maroesl_jax", *args], cwd=ROOT, env=env, capture_output=True, text=True, **kw
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +66,19 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     out, res = full_run
     line = json.loads(res.stdout.strip().splitlines()[-1])
     assert line["run_dir"] == str(out) and Path(line["policy"]).exists()
-    for stage in ("analyze", "phase1_round0_design", "phase1_round0_train", "phase1_round0_judge",
-                  "phase2_round0_design", "phase2_round0_iql", "phase3_finetune", "phase3_pick", "final_eval",
-                  "final_sim2sim", "final_sim2sim_menagerie"):
+    for stage in (
+        "analyze",
+        "phase1_round0_design",
+        "phase1_round0_train",
+        "phase1_round0_judge",
+        "phase2_round0_design",
+        "phase2_round0_iql",
+        "phase3_finetune",
+        "phase3_pick",
+        "final_eval",
+        "final_sim2sim",
+        "final_sim2sim_menagerie",
+    ):
         assert (out / "stages" / f"{stage}.json").exists(), stage
     # The judge compared the fine-tune with the best phase-1 policy; the better one is final.
     summary = json.loads((out / "summary.json").read_text())
@@ -79,7 +104,11 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert summary["policy"] == pick["policy"] and Path(pick["policy"]).exists()
     from maroesl_jax.evaluation.export import find_policy_dir  # what `maroesl export/eval RUN_DIR` use
 
-    assert Path(find_policy_dir(str(out))) == Path(find_policy_dir(str(out / "final"))) == out / summary["policy_rel"]
+    assert (
+        Path(find_policy_dir(str(out)))
+        == Path(find_policy_dir(str(out / "final")))
+        == out / summary["policy_rel"]
+    )
     assert (out / summary["policy_rel"]).resolve() == Path(summary["policy"]).resolve()
     # ... and records the one command and clock it was trained at (export's deploy.json reads it):
     # the speed read from the clip.
@@ -87,18 +116,39 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     spec = meta["gait_spec"]
     analysis = json.loads((out / "analysis.json").read_text())
     assert analysis["forward_speed_source"] == "video"
-    assert spec["forward_speed"] == analysis["gait_spec"]["forward_speed"] == summary["demo_spec"]["forward_speed"]
-    assert meta["env_params"]["command_min"] == meta["env_params"]["command_max"] == [spec["forward_speed"], 0.0, 0.0]
+    assert (
+        spec["forward_speed"]
+        == analysis["gait_spec"]["forward_speed"]
+        == summary["demo_spec"]["forward_speed"]
+    )
+    assert (
+        meta["env_params"]["command_min"]
+        == meta["env_params"]["command_max"]
+        == [spec["forward_speed"], 0.0, 0.0]
+    )
     assert meta["env_params"]["gait_hz"] == spec["stride_hz"]
     import html as html_lib
 
     assert html_lib.escape(summary["final_pick_note"]) in (out / "report.html").read_text()
     run = json.loads((out / "run.json").read_text())
     assert len(run["video_sha256"]) == 64 and "jax" in run["versions"]
-    for rel in ("config.json", "analysis.json", "frames/grid_motion.png", "frames/selection.png",
-                "phase1/round0/candidates.json", "phase1/round0/compile_status.json", "phase1/round0/ranking.json",
-                "phase2/round0/ranking.json", "phase2/round0/phase2.json", "final/eval.json",
-                "final/contacts_policy.png", "final/contacts_demo.png", "summary.json", "report.html", "events.jsonl"):
+    for rel in (
+        "config.json",
+        "analysis.json",
+        "frames/grid_motion.png",
+        "frames/selection.png",
+        "phase1/round0/candidates.json",
+        "phase1/round0/compile_status.json",
+        "phase1/round0/ranking.json",
+        "phase2/round0/ranking.json",
+        "phase2/round0/phase2.json",
+        "final/eval.json",
+        "final/contacts_policy.png",
+        "final/contacts_demo.png",
+        "summary.json",
+        "report.html",
+        "events.jsonl",
+    ):
         assert (out / rel).exists(), rel
     assert list((out / "phase1/round0/ppo/dataset").glob("part_*.npz")), "phase 1 must collect a dataset"
     assert list((out / "phase1/round0/ppo/checkpoints").iterdir())
@@ -112,7 +162,9 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert final["episodes"] == 2 and 0 <= final["falls"] <= 2
     # The final policy also ran in CPU MuJoCo (full collisions, randomization): same episode count.
     cpu = json.loads((out / "final/sim2sim.json").read_text())
-    assert cpu["simulator"] == "cpu_mujoco" and cpu["episodes"] == 2 and cpu["episode_s"] == pytest.approx(1.0)
+    assert (
+        cpu["simulator"] == "cpu_mujoco" and cpu["episodes"] == 2 and cpu["episode_s"] == pytest.approx(1.0)
+    )
     assert {k: summary["sim2sim"][k] for k in cpu} == cpu and line["sim2sim_falls"] == cpu["falls"]
     assert "full collisions" in cpu["protocol"]
     # ... and on MuJoCo Menagerie's Go2 where ../shared holds it (else a note saying where it looked)
@@ -122,14 +174,25 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     assert line["sim2sim_menagerie_falls"] == men.get("falls")
     html = (out / "report.html").read_text()
     assert ("CPU MuJoCo, Menagerie Go2" in html) == ("falls" in men)
-    for needle in ("Candidates per round", "Contact pattern", "Wall time per phase", "phase 1", "phase 2",
-                   "Sim-to-sim: the final policy in CPU MuJoCo", "<th>MJX</th><th>CPU MuJoCo</th>",
-                   "phase 3", "data:image/png;base64", "trunk height mean / p10 (m)</td><td>0."):
+    for needle in (
+        "Candidates per round",
+        "Contact pattern",
+        "Wall time per phase",
+        "phase 1",
+        "phase 2",
+        "Sim-to-sim: the final policy in CPU MuJoCo",
+        "<th>MJX</th><th>CPU MuJoCo</th>",
+        "phase 3",
+        "data:image/png;base64",
+        "trunk height mean / p10 (m)</td><td>0.",
+    ):
         assert needle in html, needle
     assert "prefers the trot reference" in html
     # Phase 3 shows where the fine-tune started, its training and the judge's final comparison.
-    assert (f"phase 3: PPO fine-tune of {tuned.removeprefix('finetuned-')} (the best "
-            f"{summary['finetune_from'].replace('phase', 'phase-')} candidate)") in html
+    assert (
+        f"phase 3: PPO fine-tune of {tuned.removeprefix('finetuned-')} (the best "
+        f"{summary['finetune_from'].replace('phase', 'phase-')} candidate)"
+    ) in html
     assert "<th>falls / episodes ended in the iteration" in html and "final pick (judge: offline)" in html
     assert "<h2>Summary</h2>" in html and "nan/nan" not in html and "judge score (0-100)" in html
     assert "capped at the phase-1 best policy&#x27;s" in html
@@ -151,7 +214,9 @@ def _policy_arrays(policy_dir: Path) -> dict:
     policy, _ = load_policy(str(policy_dir))
     import jax
 
-    return {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(policy)[0]}
+    return {
+        jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(policy)[0]
+    }
 
 
 @pytest.mark.slow
@@ -159,9 +224,14 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
     ref_out, _ = full_run
     out = tmp_path / "killed"
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "maroesl_jax", "learn", str(trot_clip), "--out", str(out), *TINY],
-                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "maroesl_jax", "learn", str(trot_clip), "--out", str(out), *TINY],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     first_ckpt = out / "phase1/round0/ppo/checkpoints/2"
 
     def checkpoint_logged():  # the `saved` line follows the checkpoint's write
@@ -189,7 +259,9 @@ def test_killed_mid_phase1_resumes_and_matches_an_uninterrupted_run(full_run, tr
     assert "phase1_round0_train" in got["resumed_stages"] and ref["resumed_stages"] == []
     # The killed attempt's time up to its checkpoint counts in the stage's time.
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
-    start = next(e["t"] for e in events if e["event"] == "stage_start" and e["stage"] == "phase1_round0_train")
+    start = next(
+        e["t"] for e in events if e["event"] == "stage_start" and e["stage"] == "phase1_round0_train"
+    )
     saved = next(e["t"] for e in events if e["event"] == "saved" and e["stage"] == "phase1_round0_train")
     train = json.loads((out / "stages" / "phase1_round0_train.json").read_text())
     assert train["wall_s_earlier_attempts"] == pytest.approx(saved - start)
@@ -214,8 +286,13 @@ def _policy_fingerprint(run_dir: Path) -> dict:
     for manifest in sorted(run_dir.rglob("policy.json")):
         arrays = _policy_arrays(manifest.parent)
         sums[str(manifest.parent.relative_to(run_dir))] = {
-            k: [list(x.shape), float(np.sum(x, dtype=np.float64)), float(np.sum(np.square(x, dtype=np.float64)))]
-            for k, x in sorted(arrays.items())}
+            k: [
+                list(x.shape),
+                float(np.sum(x, dtype=np.float64)),
+                float(np.sum(np.square(x, dtype=np.float64))),
+            ]
+            for k, x in sorted(arrays.items())
+        }
     return dict(policies=sums, final=json.loads((run_dir / "summary.json").read_text())["policy_rel"])
 
 
@@ -241,6 +318,7 @@ def test_tiny_learn_trains_the_same_policies_as_the_checked_in_fingerprint(full_
 
 # ------------------------------------------------------------------ bad input (no MJX needed)
 
+
 def test_missing_video_is_a_clear_error(tmp_path):
     res = _cli(["learn", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
     assert res.returncode == 2  # refused before anything ran
@@ -259,8 +337,12 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     from maroesl_jax.pipeline.rundir import RunDir
 
     def analyze(sets):
-        run = types.SimpleNamespace(video=trot_clip, cfg=resolve_config("tiny", None, sets), gait_hint="trot",
-                                    rd=RunDir(tmp_path / str(len(sets))))
+        run = types.SimpleNamespace(
+            video=trot_clip,
+            cfg=resolve_config("tiny", None, sets),
+            gait_hint="trot",
+            rd=RunDir(tmp_path / str(len(sets))),
+        )
         return analyze_video(run), json.loads((run.rd.root / "analysis.json").read_text())
 
     _, from_video = analyze([])
@@ -271,7 +353,10 @@ def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     # A VLM candidate's own spec does not override it either.
     run = types.SimpleNamespace(cfg=resolve_config("tiny", None, ["design.forward_speed=0.42"]), demo=None)
     cand = types.SimpleNamespace(spec=GaitSpec.for_gait("bound", forward_speed=0.9))
-    assert candidate_gait_spec(run, cand).forward_speed == 0.42 and candidate_gait_spec(run, cand).name == "bound"
+    assert (
+        candidate_gait_spec(run, cand).forward_speed == 0.42
+        and candidate_gait_spec(run, cand).name == "bound"
+    )
 
 
 def test_corrupt_video_is_a_clear_error(tmp_path):
@@ -307,20 +392,26 @@ def test_a_clip_without_a_gait_is_refused_before_training(tmp_path):
     err = res.stderr
     assert "nothing was trained" in err and "--gait GAIT" in err and "--designer vlm" in err, err[-2000:]
     assert "Traceback" not in err
-    assert not list((tmp_path / "run" / "stages").glob("*.json"))   # no stage finished
-    assert (tmp_path / "run" / "analysis.json").exists()             # what the analysis read is kept
+    assert not list((tmp_path / "run" / "stages").glob("*.json"))  # no stage finished
+    assert (tmp_path / "run" / "analysis.json").exists()  # what the analysis read is kept
 
 
 def test_unknown_setting_is_a_clear_error(tmp_path):
-    res = _cli(["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.nume=3"])
+    res = _cli(
+        ["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.nume=3"]
+    )
     assert res.returncode == 2
     assert "unknown key config.phase1.nume" in res.stderr and "num_envs" in res.stderr
 
 
 def test_a_fraction_for_an_integer_setting_is_refused_up_front(tmp_path):
-    res = _cli(["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.num_envs=2.5"])
+    res = _cli(
+        ["learn", "x.mp4", "--out", str(tmp_path / "run"), "--preset", "tiny", "--set", "phase1.num_envs=2.5"]
+    )
     assert res.returncode == 2, res.stderr[-2000:]
-    assert "config.phase1.num_envs: expected an integer, got 2.5" in res.stderr and "Traceback" not in res.stderr
+    assert (
+        "config.phase1.num_envs: expected an integer, got 2.5" in res.stderr and "Traceback" not in res.stderr
+    )
     assert not (tmp_path / "run").exists()
     from maroesl_jax.pipeline.config import resolve_config
 
@@ -361,8 +452,10 @@ class _BadDesigner:
     def propose(self, ctx, k):
         from maroesl_jax.roles import CandidateReward
 
-        return [CandidateReward(id=f"c{i}", source="import os\ndef compute_reward(s):\n    return 0, {}\n")
-                for i in range(k)]
+        return [
+            CandidateReward(id=f"c{i}", source="import os\ndef compute_reward(s):\n    return 0, {}\n")
+            for i in range(k)
+        ]
 
 
 def test_every_candidate_failing_to_compile_stops_with_the_errors_kept(tmp_path):
@@ -421,10 +514,14 @@ def test_out_of_memory_names_the_problem_and_the_settings_to_lower(tmp_path, mon
             raise RuntimeError(message)
 
         monkeypatch.setattr(L, "learn", fail)
-        code = cli.main(["learn", str(tmp_path / "x.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+        code = cli.main(
+            ["learn", str(tmp_path / "x.mp4"), "--out", str(tmp_path / "run"), "--preset", "tiny"]
+        )
         return code, capsys.readouterr().err
 
-    code, err = learn_failing_with("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.\nmore detail")
+    code, err = learn_failing_with(
+        "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.\nmore detail"
+    )
     assert code == 1
     assert "ran out of memory (RESOURCE_EXHAUSTED: Out of memory while trying to allocate 12.50GiB.)" in err
     assert "phase1.num_envs=" in err and "new --out" in err and "more detail" not in err
@@ -470,15 +567,23 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
         cpu_models.menagerie_path()
     except cpu_models.ModelNotFoundError as e:
         pytest.skip(str(e))
-    pol = make_policy(NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12)
+    pol = make_policy(
+        NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12
+    )
     save_policy(str(tmp_path / "pol"), pol)
     cfg = dataclasses.replace(resolve_config("tiny"), final_episodes=1, final_episode_s=1.0)
-    run = types.SimpleNamespace(cfg=cfg, rd=RunDir(tmp_path / "run"), env=types.SimpleNamespace(params=EnvParams()),
-                                demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")))
+    run = types.SimpleNamespace(
+        cfg=cfg,
+        rd=RunDir(tmp_path / "run"),
+        env=types.SimpleNamespace(params=EnvParams()),
+        demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")),
+    )
     cand = types.SimpleNamespace(spec=None)
     ours = final_sim2sim(run, tmp_path / "pol", cand).report
     men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie").report
-    assert men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
+    assert (
+        men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
+    )
     assert json.loads((tmp_path / "run/final/sim2sim_menagerie.json").read_text()) == men
     page = render_report(tmp_path / "run")
     assert "<th>CPU MuJoCo</th><th>CPU MuJoCo, Menagerie Go2</th>" in page
@@ -497,11 +602,15 @@ def test_phase2_pick_by_judge_or_by_reward_judge_agreement():
     scores = {"a": 90.0, "b": 80.0, "c": 85.0}
     assert pick_round_best("judge", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5}) == ("a", "judge")
     assert pick_round_best("agreement", "a", scores, {"a": 0.1, "b": 0.9, "c": 0.5})[0] == "b"
-    assert pick_round_best("agreement", "a", scores, {"a": 0.5, "b": 0.5, "c": None})[0] == "a"  # tie: judge's score
+    assert (
+        pick_round_best("agreement", "a", scores, {"a": 0.5, "b": 0.5, "c": None})[0] == "a"
+    )  # tie: judge's score
     best, why = pick_round_best("agreement", "a", scores, {"a": None, "b": None, "c": None})
     assert best == "a" and "could not be measured" in why
     with pytest.raises(ValueError, match="phase2_pick"):
-        dataclasses.replace(preset("tiny"), design=dataclasses.replace(preset("tiny").design, phase2_pick="vote"))
+        dataclasses.replace(
+            preset("tiny"), design=dataclasses.replace(preset("tiny").design, phase2_pick="vote")
+        )
 
 
 def test_stage_markers_make_reruns_skip_finished_work(tmp_path):
@@ -542,22 +651,46 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
 
     out, _ = full_run
     ours = json.loads((out / "summary.json").read_text())
-    assert ours["mode"] == "maroesl" and Path(ours["video"]).stem == "trot" and ours["demo_spec"]["name"] == "trot"
+    assert (
+        ours["mode"] == "maroesl"
+        and Path(ours["video"]).stem == "trot"
+        and ours["demo_spec"]["name"] == "trot"
+    )
     assert ours["resumed_stages"] == []  # this run was never interrupted
-    sds = dict(ours, mode="sds", stage_times={k: 2.0 * v for k, v in ours["stage_times"].items()},
-               resumed_stages=["sds_round0_train"])
+    sds = dict(
+        ours,
+        mode="sds",
+        stage_times={k: 2.0 * v for k, v in ours["stage_times"].items()},
+        resumed_stages=["sds_round0_train"],
+    )
     sds_path = tmp_path / "sds_summary.json"
     sds_path.write_text(json.dumps(sds))
-    assert paper_comparison.main(["--out", str(tmp_path / "cmp"), "--summary", str(out / "summary.json"),
-                                  "--summary", str(sds_path), "--table-only"]) == 0
+    assert (
+        paper_comparison.main(
+            [
+                "--out",
+                str(tmp_path / "cmp"),
+                "--summary",
+                str(out / "summary.json"),
+                "--summary",
+                str(sds_path),
+                "--table-only",
+            ]
+        )
+        == 0
+    )
     text = (tmp_path / "cmp" / "table2.md").read_text()
     minutes = sum(ours["stage_times"].values()) / 60
     row = next(line for line in text.splitlines() if line.startswith("| trot | "))
     learning = sum(v for k, v in ours["stage_times"].items() if not k.startswith("final")) / 60
     assert learning < minutes  # the final evaluation and the sim-to-sim check are left out
-    assert f"| {minutes:.2f} | {2 * minutes:.2f} | 50 % | {learning:.2f} | {2 * learning:.2f} | 50 % |" in row, row
+    assert (
+        f"| {minutes:.2f} | {2 * minutes:.2f} | 50 % | {learning:.2f} | {2 * learning:.2f} | 50 % |" in row
+    ), row
     gait = ours["final"]["gait"]["majority_class"]
-    assert f"| trot | maroesl | trot | {gait} | {ours['final']['falls']} / {ours['final']['episodes']} |" in text
+    assert (
+        f"| trot | maroesl | trot | {gait} | {ours['final']['falls']} / {ours['final']['episodes']} |" in text
+    )
     cpu = ours["sim2sim"]
     assert f"| {cpu['falls']} / {cpu.get('majority_class') or '?'} | {ours['final_policy_from']} |" in text
     assert "- trot / sds: sds_round0_train" in text
@@ -569,13 +702,18 @@ def test_paper_comparison_tables_from_run_summaries(full_run, tmp_path):
         (cmp2 / d).mkdir(parents=True)
         (cmp2 / d / "summary.json").write_text(json.dumps(dict(ours, stage_times=times)))
     paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only"])
-    row = next(line for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines()
-               if line.startswith("| trot | "))
+    row = next(
+        line
+        for line in (tmp_path / "cmp2" / "table2.md").read_text().splitlines()
+        if line.startswith("| trot | ")
+    )
     assert f"| {minutes:.2f} | - |" in row and "60.00" not in row, row
     found = str(cmp2 / "maroesl" / "summary.json")  # naming a file the folder holds anyway is no duplicate
     assert paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", found]) == 0
     with pytest.raises(SystemExit, match="both MA-ROESL"):
-        paper_comparison.main(["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", str(out / "summary.json")])
+        paper_comparison.main(
+            ["--out", str(tmp_path / "cmp2"), "--table-only", "--summary", str(out / "summary.json")]
+        )
 
 
 def test_a_changed_setting_on_a_run_dir_is_refused_by_name(full_run, trot_clip):
@@ -602,8 +740,12 @@ def test_paper_comparison_goes_on_past_a_bad_clip(tmp_path):
     demos.mkdir()
     for name in ("a", "b"):
         (demos / f"{name}.mp4").write_bytes(os.urandom(4096))
-    assert paper_comparison.main(["--demos", str(demos), "--out", str(tmp_path / "cmp"), "--only", "maroesl",
-                                  "--preset", "tiny"]) == 1
+    assert (
+        paper_comparison.main(
+            ["--demos", str(demos), "--out", str(tmp_path / "cmp"), "--only", "maroesl", "--preset", "tiny"]
+        )
+        == 1
+    )
     text = (tmp_path / "cmp" / "table2.md").read_text()
     assert "- a / maroesl: " in text and "- b / maroesl: " in text, text
 
@@ -612,11 +754,29 @@ def test_paper_comparison_round_costs():
     sys.path.insert(0, str(ROOT / "experiments"))
     import paper_comparison
 
-    sds = dict(mode="sds", stage_times=dict(analyze=6.0, sds_round0_design=12.0, sds_round0_train=120.0,
-                                            sds_round0_judge=6.0, sds_round1_design=6.0, sds_round1_train=144.0,
-                                            sds_round10_train=90.0, final_eval=30.0))
-    ours = dict(mode="maroesl", stage_times=dict(phase1_round0_train=120.0, phase2_round0_design=6.0,
-                                                 phase2_round0_iql=90.0, phase2_round1_iql=48.0, phase3_finetune=60.0))
+    sds = dict(
+        mode="sds",
+        stage_times=dict(
+            analyze=6.0,
+            sds_round0_design=12.0,
+            sds_round0_train=120.0,
+            sds_round0_judge=6.0,
+            sds_round1_design=6.0,
+            sds_round1_train=144.0,
+            sds_round10_train=90.0,
+            final_eval=30.0,
+        ),
+    )
+    ours = dict(
+        mode="maroesl",
+        stage_times=dict(
+            phase1_round0_train=120.0,
+            phase2_round0_design=6.0,
+            phase2_round0_iql=90.0,
+            phase2_round1_iql=48.0,
+            phase3_finetune=60.0,
+        ),
+    )
     want = {"sds round0": 2.3, "sds round1": 2.5, "sds round10": 1.5}
     assert paper_comparison.round_minutes(sds) == pytest.approx(want)
     table = paper_comparison.round_cost_table({("trot", "sds"): sds, ("trot", "maroesl"): ours})
@@ -630,11 +790,31 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
     before = {p: p.read_bytes() for p in (out / "summary.json", out / "events.jsonl", out / "run.json")}
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
     script = str(ROOT / "experiments" / "phase3_variants.py")
-    refused = subprocess.run([sys.executable, script, str(out), "--variant", "x", "phase1.num_envs=4"], cwd=ROOT,
-                             env=env, capture_output=True, text=True, timeout=300)
+    refused = subprocess.run(
+        [sys.executable, script, str(out), "--variant", "x", "phase1.num_envs=4"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert refused.returncode != 0 and "only finetune.* and handoff_std can change" in refused.stderr
-    res = subprocess.run([sys.executable, script, str(out), "--variant", "long", "finetune.num_iterations=4",
-                          "handoff_std=iql"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    res = subprocess.run(
+        [
+            sys.executable,
+            script,
+            str(out),
+            "--variant",
+            "long",
+            "finetune.num_iterations=4",
+            "handoff_std=iql",
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     base, long = (json.loads(line) for line in res.stdout.splitlines() if line.startswith("{"))
     variant = out.parent / f"{out.name}__long"
@@ -669,13 +849,26 @@ def test_phase3_variant_links_only_write_once_files(full_run, monkeypatch, tmp_p
     run = tmp_path / "run"
     phase3_variants.shutil.copytree(out, run)
     dst, cfg = phase3_variants.make_variant(run, "t", ["finetune.num_iterations=6"])
-    assert cfg.finetune.num_iterations == 6 and not (dst / "phase3").exists() and not (dst / "summary.json").exists()
-    linked = [p for p in run.rglob("*") if p.is_file() and (dst / p.relative_to(run)).exists()
-              and os.path.samefile(p, dst / p.relative_to(run))]
-    assert linked and all(p.suffix == ".npz" or "checkpoints" in p.relative_to(run).parts for p in linked), linked
+    assert (
+        cfg.finetune.num_iterations == 6
+        and not (dst / "phase3").exists()
+        and not (dst / "summary.json").exists()
+    )
+    linked = [
+        p
+        for p in run.rglob("*")
+        if p.is_file()
+        and (dst / p.relative_to(run)).exists()
+        and os.path.samefile(p, dst / p.relative_to(run))
+    ]
+    assert linked and all(p.suffix == ".npz" or "checkpoints" in p.relative_to(run).parts for p in linked), (
+        linked
+    )
     assert os.stat(dst / "events.jsonl").st_nlink == 1 and os.stat(dst / "run.json").st_nlink == 1
     events = [json.loads(line) for line in (dst / "events.jsonl").read_text().splitlines()]
-    assert events and not any(e.get("event") == "done" or str(e.get("stage", "")).startswith("phase3") for e in events)
+    assert events and not any(
+        e.get("event") == "done" or str(e.get("stage", "")).startswith("phase3") for e in events
+    )
     with pytest.raises(SystemExit, match="only finetune"):
         phase3_variants.make_variant(run, "u", ["design.final_guard=false"])
     with pytest.raises(SystemExit, match="other settings"):
@@ -698,8 +891,12 @@ def test_handoff_noise_experiment_on_a_learn_warm_start(full_run, capsys):
     assert handoff_noise.main([str(warm), "--envs", "2", "--seconds", "0.5", "--caps", "0.05"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["gait"] == "trot" and len(res["iql_std"]) == 12
-    assert res["env_overrides"] == {"episode_length": 50} and res["env_from"] == str(out / "run.json")  # tiny's env
-    assert res["std capped at 0.05"]["mean_std"] == pytest.approx(np.mean(np.minimum(res["iql_std"], 0.05)), abs=1e-3)
+    assert res["env_overrides"] == {"episode_length": 50} and res["env_from"] == str(
+        out / "run.json"
+    )  # tiny's env
+    assert res["std capped at 0.05"]["mean_std"] == pytest.approx(
+        np.mean(np.minimum(res["iql_std"], 0.05)), abs=1e-3
+    )
     assert res["std as IQL fit it"]["mean_std"] == pytest.approx(np.mean(res["iql_std"]), abs=1e-3)
     assert all(res[k]["episodes"] == 2 for k in ("mean action", "std as IQL fit it", "std capped at 0.05"))
     assert res["std as IQL fit it"]["forward_speed"] != res["mean action"]["forward_speed"]  # it did sample
@@ -715,7 +912,9 @@ def test_run_dirs_of_earlier_versions_stay_resumable():
     assert config_differences(old, new, new) == []
     # ... but one of them asked of such a run is refused, not silently ignored.
     asked = config_to_dict(resolve_config("tiny", None, ["design.final_guard=false"]))
-    assert config_differences(old, asked, new) == ["design.final_guard: (not set when the run started) -> False"]
+    assert config_differences(old, asked, new) == [
+        "design.final_guard: (not set when the run started) -> False"
+    ]
     # An env override added on a rerun is a difference too (env is a free dict).
     kp = config_to_dict(resolve_config("tiny", None, ["env.kp=45"]))
     assert config_differences(new, kp, new) == ["env.kp: (not set when the run started) -> 45"]
@@ -723,8 +922,10 @@ def test_run_dirs_of_earlier_versions_stay_resumable():
     old["design"]["phase2_rounds"] = n + 1
     old["phase1"]["gone"] = 3
     # The refusal names what changed, so the user can tell a typo from an intended change.
-    assert sorted(config_differences(old, new, new)) == [f"design.phase2_rounds: {n + 1} -> {n}",
-                                                     "phase1.gone: 3 -> (no longer a setting)"]
+    assert sorted(config_differences(old, new, new)) == [
+        f"design.phase2_rounds: {n + 1} -> {n}",
+        "phase1.gone: 3 -> (no longer a setting)",
+    ]
 
 
 @pytest.mark.slow

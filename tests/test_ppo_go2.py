@@ -25,9 +25,14 @@ def forward_reward(s):
 def test_go2_population_smoke(go2_env):
     from maroesl_jax.env import go2
 
-    cfg = ppo.PPOConfig.tiny(num_envs=4, unroll_length=4, dataset=ppo.DatasetConfig(collect=True, env_fraction=0.5))
+    cfg = ppo.PPOConfig.tiny(
+        num_envs=4, unroll_length=4, dataset=ppo.DatasetConfig(collect=True, env_fraction=0.5)
+    )
     trainer = ppo.make_train(cfg, go2_env, [upright_reward, forward_reward], go2)
-    assert (trainer.obs_size, trainer.privileged_obs_size) == (go2.obs_size(go2_env), go2.privileged_obs_size(go2_env))
+    assert (trainer.obs_size, trainer.privileged_obs_size) == (
+        go2.obs_size(go2_env),
+        go2.privileged_obs_size(go2_env),
+    )
     state = trainer.init(jax.random.PRNGKey(0))
     state, metrics, data = trainer.train_chunk(state)
     for name in ("loss", "value_loss", "kl", "step_reward", "reward/upright", "reward/forward"):

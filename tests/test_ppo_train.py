@@ -42,8 +42,14 @@ def nan_reward(s):
     return r, {"broken": r}
 
 
-CFG = ppo.PPOConfig.tiny(num_envs=16, unroll_length=16, chunk_iters=10, num_iterations=30, checkpoint_every=10,
-                         dataset=ppo.DatasetConfig(collect=True, every=5, env_fraction=0.25))
+CFG = ppo.PPOConfig.tiny(
+    num_envs=16,
+    unroll_length=16,
+    chunk_iters=10,
+    num_iterations=30,
+    checkpoint_every=10,
+    dataset=ppo.DatasetConfig(collect=True, every=5, env_fraction=0.25),
+)
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +78,18 @@ def test_return_and_loss_move_the_right_way(trained):
     assert last[0] > first[0] + 0.03, (first, last)  # forward speed reward grows
     assert last[1] > first[1], (first, last)  # the still candidate's penalty shrinks
     assert m["value_loss"][-5:, 1].mean() < m["value_loss"][:5, 1].mean()
-    for name in ("episode_return", "episode_length", "falls", "episode_reward/forward", "episode_reward/still",
-                 "reward/forward", "kl", "lr", "entropy", "alive"):
+    for name in (
+        "episode_return",
+        "episode_length",
+        "falls",
+        "episode_reward/forward",
+        "episode_reward/still",
+        "reward/forward",
+        "kl",
+        "lr",
+        "entropy",
+        "alive",
+    ):
         assert name in m and np.all(np.isfinite(m[name])), name
     # Each candidate's components follow its own reward only.
     assert trainer_names(m) == {"forward", "still", "backward"}
@@ -154,7 +170,9 @@ def test_killed_run_resumes_from_checkpoint(trainer, tmp_path):
         np.testing.assert_array_equal(x, y)
     lines = read_metrics(run_dir, 1)
     assert [r["iteration"] for r in lines] == list(range(1, 31))
-    assert lines == [dict(r, wall_s=r2["wall_s"]) for r, r2 in zip(read_metrics(str(tmp_path / "full"), 1), lines)]
+    assert lines == [
+        dict(r, wall_s=r2["wall_s"]) for r, r2 in zip(read_metrics(str(tmp_path / "full"), 1), lines)
+    ]
     for x, y in zip(jax.tree.leaves(full.dataset), jax.tree.leaves(resumed.dataset)):
         np.testing.assert_array_equal(x, y)
     loaded = ppo.load_run_dataset(run_dir)
@@ -194,9 +212,12 @@ def test_warm_start_reproduces_saved_policy(trainer, trained, env, tmp_path):
     obs = jax.random.normal(jax.random.PRNGKey(4), (32, trainer.obs_size)) * 2.0
     want = ppo.policy_action(saved, obs)
     for k in range(trainer.num_candidates):
-        np.testing.assert_allclose(ppo.policy_action(trainer.policy(state, k), obs), want, rtol=1e-6, atol=1e-7)
-    bad = ppo.make_policy(ppo.NetworkConfig(actor_hidden=(7,), critic_hidden=(7,)), jax.random.PRNGKey(0),
-                          trainer.obs_size, 12)
+        np.testing.assert_allclose(
+            ppo.policy_action(trainer.policy(state, k), obs), want, rtol=1e-6, atol=1e-7
+        )
+    bad = ppo.make_policy(
+        ppo.NetworkConfig(actor_hidden=(7,), critic_hidden=(7,)), jax.random.PRNGKey(0), trainer.obs_size, 12
+    )
     with pytest.raises(ValueError, match="do not match the configured network"):
         trainer.init(jax.random.PRNGKey(0), warm_start=bad)
 
@@ -216,8 +237,10 @@ def test_killed_before_its_first_checkpoint_starts_clean(trainer, tmp_path):
     # A kill between the dataset flush and the checkpoint leaves a part no checkpoint covers (named
     # off this run's save schedule, as after a stop at another iteration, so no save overwrites it).
     os.makedirs(os.path.join(run_dir, "dataset"), exist_ok=True)
-    shutil.copy(os.path.join(tmp_path, "full", "dataset", "part_00000010.npz"),
-                os.path.join(run_dir, "dataset", "part_00000015.npz"))
+    shutil.copy(
+        os.path.join(tmp_path, "full", "dataset", "part_00000010.npz"),
+        os.path.join(run_dir, "dataset", "part_00000015.npz"),
+    )
     ppo.run(trainer, key, run_dir=run_dir, progress=False)
     assert [r["iteration"] for r in read_metrics(run_dir, 0)] == list(range(1, 31))
     assert len(ppo.load_run_dataset(run_dir)) == len(full.dataset)
@@ -232,8 +255,10 @@ def test_resume_false_over_a_finished_run_starts_over(trainer, trained, tmp_path
     for x, y in zip(jax.tree.leaves(other.state), jax.tree.leaves(again.state)):
         np.testing.assert_array_equal(x, y)
     # Nothing of the first attempt is left: metric lines, dataset parts and checkpoints are the new run's.
-    assert read_metrics(run_dir, 0) == [dict(r, wall_s=r2["wall_s"]) for r, r2 in
-                                        zip(read_metrics(str(tmp_path / "other"), 0), read_metrics(run_dir, 0))]
+    assert read_metrics(run_dir, 0) == [
+        dict(r, wall_s=r2["wall_s"])
+        for r, r2 in zip(read_metrics(str(tmp_path / "other"), 0), read_metrics(run_dir, 0))
+    ]
     assert len(read_metrics(run_dir, 0)) == 30
     assert len(ppo.load_run_dataset(run_dir)) == len(other.dataset)
     restored, _ = ppo.Checkpointer(os.path.join(run_dir, "checkpoints")).restore(trainer.abstract_state())
@@ -248,8 +273,16 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     np.testing.assert_allclose(traj.reward, forward_reward(traj.reward_state)[0], rtol=1e-6)
     assert ppo.qpos_from_trajectory(traj).shape == (40, 8, 19)
     # 8 x 2 s at dt 0.05 is the same rollout program as test_population_policies_diverge's.
-    report = evaluate(pol, env, jax.random.PRNGKey(1), spec=GaitSpec.for_gait("trot"), env_spec=toy,
-                      n_episodes=8, episode_s=2.0, warmup_s=0.5)
+    report = evaluate(
+        pol,
+        env,
+        jax.random.PRNGKey(1),
+        spec=GaitSpec.for_gait("trot"),
+        env_spec=toy,
+        n_episodes=8,
+        episode_s=2.0,
+        warmup_s=0.5,
+    )
     assert report.episodes == 8 and report.episode_s == pytest.approx(2.0)
     assert report.gait is not None and 0.0 <= report.gait_score <= 1.0
     assert report.commanded_speed == pytest.approx(0.6)
@@ -262,18 +295,37 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     assert report.base_height_mean == pytest.approx(float(heights.mean()), rel=1e-5)
     assert report.base_height_p10 == pytest.approx(float(np.percentile(heights, 10)), rel=1e-5)
     json.dumps(report.to_dict())
-    again, episodes = evaluate(pol, env, jax.random.PRNGKey(1), spec=GaitSpec.for_gait("trot"), env_spec=toy,
-                               n_episodes=8, episode_s=2.0, warmup_s=0.5, return_trajectory=True)
+    again, episodes = evaluate(
+        pol,
+        env,
+        jax.random.PRNGKey(1),
+        spec=GaitSpec.for_gait("trot"),
+        env_spec=toy,
+        n_episodes=8,
+        episode_s=2.0,
+        warmup_s=0.5,
+        return_trajectory=True,
+    )
     assert again.to_dict() == report.to_dict()
     assert isinstance(episodes.obs, np.ndarray)  # on the host
     assert episodes.obs.shape == (40, 8, trainer.obs_size)
-    np.testing.assert_array_equal(episodes.reward_state.base_height, np.asarray(same.reward_state.base_height))
+    np.testing.assert_array_equal(
+        episodes.reward_state.base_height, np.asarray(same.reward_state.base_height)
+    )
 
 
 # --- NaN handling, value warm-up and the anchor share one small program ---------------------------
 
-NAN_CFG = ppo.PPOConfig.tiny(num_envs=8, unroll_length=8, chunk_iters=2, num_iterations=4, checkpoint_every=2,
-                             value_warmup_iters=2, anchor="kl", anchor_coef=0.5)
+NAN_CFG = ppo.PPOConfig.tiny(
+    num_envs=8,
+    unroll_length=8,
+    chunk_iters=2,
+    num_iterations=4,
+    checkpoint_every=2,
+    value_warmup_iters=2,
+    anchor="kl",
+    anchor_coef=0.5,
+)
 
 
 @pytest.fixture(scope="module")
@@ -285,8 +337,14 @@ def nan_run(env, tmp_path_factory):
     first = []
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        result = ppo.run(trainer, jax.random.PRNGKey(0), run_dir=run_dir, warm_start=warm, progress=False,
-                         on_chunk=lambda it, m, st: first.append(jax.device_get(st)) if it == 2 else None)
+        result = ppo.run(
+            trainer,
+            jax.random.PRNGKey(0),
+            run_dir=run_dir,
+            warm_start=warm,
+            progress=False,
+            on_chunk=lambda it, m, st: first.append(jax.device_get(st)) if it == 2 else None,
+        )
     return trainer, warm, init, first[0], result, run_dir, err.getvalue()
 
 

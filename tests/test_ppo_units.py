@@ -13,9 +13,18 @@ from maroesl_jax.ppo import losses
 from maroesl_jax.ppo.config import DatasetConfig, PPOConfig
 from maroesl_jax.ppo.dataset import Dataset, concat_datasets, dataset_counts, load_dataset, save_dataset
 from maroesl_jax.ppo.gae import compute_gae
-from maroesl_jax.ppo.networks import (NetworkConfig, gaussian_entropy, gaussian_kl, gaussian_log_prob,
-                                      init_actor_params, init_critic_params, make_actor, make_critic, make_policy,
-                                      policy_action)
+from maroesl_jax.ppo.networks import (
+    NetworkConfig,
+    gaussian_entropy,
+    gaussian_kl,
+    gaussian_log_prob,
+    init_actor_params,
+    init_critic_params,
+    make_actor,
+    make_critic,
+    make_policy,
+    policy_action,
+)
 from maroesl_jax.ppo.normalizer import init_normalizer, normalize, update_normalizer
 from maroesl_jax.ppo.train import stack_reward_fns
 
@@ -84,15 +93,21 @@ def test_gaussian_formulas():
     np.testing.assert_allclose(gaussian_entropy(log_std), ref_h, rtol=1e-6)
     assert abs(float(gaussian_kl(mean, log_std, mean, log_std))) < 1e-7
     # KL(N(0,1) || N(1,1)) = 0.5 per dim
-    np.testing.assert_allclose(gaussian_kl(jnp.zeros(3), jnp.zeros(3), jnp.ones(3), jnp.zeros(3)), 1.5, rtol=1e-6)
+    np.testing.assert_allclose(
+        gaussian_kl(jnp.zeros(3), jnp.zeros(3), jnp.ones(3), jnp.zeros(3)), 1.5, rtol=1e-6
+    )
 
 
 def test_actor_layout_and_policy_action():
     net = NetworkConfig(actor_hidden=(16, 8), critic_hidden=(8,), init_std=0.5)
     params = init_actor_params(net, jax.random.PRNGKey(0), 5, 3)
     shapes = jax.tree.map(lambda x: x.shape, params)["params"]
-    assert shapes == {"hidden_0": {"kernel": (5, 16), "bias": (16,)}, "hidden_1": {"kernel": (16, 8), "bias": (8,)},
-                      "mean": {"kernel": (8, 3), "bias": (3,)}, "log_std": (3,)}
+    assert shapes == {
+        "hidden_0": {"kernel": (5, 16), "bias": (16,)},
+        "hidden_1": {"kernel": (16, 8), "bias": (8,)},
+        "mean": {"kernel": (8, 3), "bias": (3,)},
+        "log_std": (3,),
+    }
     np.testing.assert_allclose(params["params"]["log_std"], math.log(0.5), rtol=1e-6)
     pol = make_policy(net, jax.random.PRNGKey(0), 5, 3)
     obs = jax.random.normal(jax.random.PRNGKey(1), (4, 5))
@@ -111,23 +126,35 @@ def test_loss_at_rollout_params_has_unit_ratio_and_zero_kl():
     net = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
     actor = make_actor(net, 2)
     critic = make_critic(net)
-    params = {"actor": init_actor_params(net, jax.random.PRNGKey(0), 3, 2),
-              "critic": init_critic_params(net, jax.random.PRNGKey(1), 4)}
+    params = {
+        "actor": init_actor_params(net, jax.random.PRNGKey(0), 3, 2),
+        "critic": init_critic_params(net, jax.random.PRNGKey(1), 4),
+    }
     k = jax.random.split(jax.random.PRNGKey(2), 4)
     obs, priv = jax.random.normal(k[0], (32, 3)), jax.random.normal(k[1], (32, 4))
     mean, log_std = actor.apply(params["actor"], obs)
     action = mean + jnp.exp(log_std) * jax.random.normal(k[2], mean.shape)
     value = critic.apply(params["critic"], priv)
     adv = jax.random.normal(k[3], (32,))
-    batch = losses.PPOBatch(obs=obs, privileged_obs=priv, action=action,
-                            old_log_prob=gaussian_log_prob(mean, log_std, action), old_mean=mean, old_value=value,
-                            advantage=adv, target=value + 1.0, anchor_mean=mean)
+    batch = losses.PPOBatch(
+        obs=obs,
+        privileged_obs=priv,
+        action=action,
+        old_log_prob=gaussian_log_prob(mean, log_std, action),
+        old_mean=mean,
+        old_value=value,
+        advantage=adv,
+        target=value + 1.0,
+        anchor_mean=mean,
+    )
     cfg = PPOConfig.tiny(anchor="kl", anchor_coef=1.0)
     loss = jax.jit(lambda p, w: losses.ppo_loss(p, batch, actor, critic, cfg, log_std, log_std, w))
     total, aux = loss(params, jnp.asarray(1.0))
     assert abs(float(aux["kl"])) < 1e-6 and float(aux["clip_frac"]) == 0.0
     assert abs(float(aux["policy_loss"])) < 1e-5  # -mean(normalized advantage)
-    np.testing.assert_allclose(aux["value_loss"], 0.5, rtol=1e-5)  # target = value + 1, no clipping at 0 change
+    np.testing.assert_allclose(
+        aux["value_loss"], 0.5, rtol=1e-5
+    )  # target = value + 1, no clipping at 0 change
     assert abs(float(aux["anchor_loss"])) < 1e-6
     # With the actor switched off (value warm-up) the actor gradient is exactly zero.
     g = jax.jit(jax.grad(lambda p: loss(p, jnp.asarray(0.0))[0]))(params)
@@ -145,8 +172,13 @@ def test_config_validation_messages():
     with pytest.raises(ValueError, match="dataset.every"):
         PPOConfig.tiny(chunk_iters=4, num_iterations=4, dataset=DatasetConfig(collect=True, every=3))
     cfg = PPOConfig()
-    assert ((cfg.num_envs, cfg.gamma, cfg.gae_lambda, cfg.entropy_coef, cfg.learning_rate)
-            == (4096, 0.99, 0.95, 0.01, 1e-3))
+    assert (cfg.num_envs, cfg.gamma, cfg.gae_lambda, cfg.entropy_coef, cfg.learning_rate) == (
+        4096,
+        0.99,
+        0.95,
+        0.01,
+        1e-3,
+    )
     assert cfg.network.actor_hidden == (512, 256, 128) and cfg.network.activation == "elu"
 
 
@@ -176,11 +208,21 @@ def _fake_dataset(n, cid, seed=0):
     rs = jax.tree.map(np.asarray, random_reward_state(jax.random.PRNGKey(seed), n))
     f = lambda *shape: rng.normal(size=(n, *shape)).astype(np.float32)  # noqa: E731
     flags = (rng.random(n) < 0.2).astype(np.float32)
-    return Dataset(obs=f(5), privileged_obs=f(7), action=f(3), next_obs=f(5), next_privileged_obs=f(7),
-                   reward=rng.normal(size=n).astype(np.float32), done=flags,
-                   terminated=flags, truncated=np.zeros(n, np.float32), reward_state=rs,
-                   candidate_id=np.full(n, cid, np.int32), iteration=np.arange(n, dtype=np.int32),
-                   source_id=np.zeros(n, np.int32))
+    return Dataset(
+        obs=f(5),
+        privileged_obs=f(7),
+        action=f(3),
+        next_obs=f(5),
+        next_privileged_obs=f(7),
+        reward=rng.normal(size=n).astype(np.float32),
+        done=flags,
+        terminated=flags,
+        truncated=np.zeros(n, np.float32),
+        reward_state=rs,
+        candidate_id=np.full(n, cid, np.int32),
+        iteration=np.arange(n, dtype=np.int32),
+        source_id=np.zeros(n, np.int32),
+    )
 
 
 def test_dataset_concat_save_load_roundtrip(tmp_path):
@@ -209,7 +251,9 @@ def test_load_dataset_says_which_rows_or_widths_disagree(tmp_path):
         arrays = dict(z)
     arrays["next_obs"] = np.zeros((6, 4), np.float32)
     np.savez(path, **arrays)
-    with pytest.raises(ValueError, match=r"obs and next_obs must be \[6, 5\] as the file's metadata obs_size says"):
+    with pytest.raises(
+        ValueError, match=r"obs and next_obs must be \[6, 5\] as the file's metadata obs_size says"
+    ):
         load_dataset(path)
 
 
@@ -219,7 +263,9 @@ def test_stack_reward_fns_rejects_outputs_of_another_shape():
 
     f, _ = stack_reward_fns([per_foot])
     s = random_reward_state(jax.random.PRNGKey(0), 6)
-    with pytest.raises(ValueError, match=r"'per_foot': its component 'clearance' must have the batch shape \(6,\)"):
+    with pytest.raises(
+        ValueError, match=r"'per_foot': its component 'clearance' must have the batch shape \(6,\)"
+    ):
         jax.jit(f)(0, s)
 
 

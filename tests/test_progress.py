@@ -15,8 +15,16 @@ class _Terminal(io.StringIO):
 
 
 def test_amounts_have_adaptive_units():
-    assert [progress.count(x) for x in (37, 999, 1000, 4096, 12345, 999_999, 1.25e6, 3.1e9)] == \
-        ["37", "999", "1.00k", "4.10k", "12.3k", "1.00M", "1.25M", "3.10G"]
+    assert [progress.count(x) for x in (37, 999, 1000, 4096, 12345, 999_999, 1.25e6, 3.1e9)] == [
+        "37",
+        "999",
+        "1.00k",
+        "4.10k",
+        "12.3k",
+        "1.00M",
+        "1.25M",
+        "3.10G",
+    ]
 
 
 def test_a_wait_in_a_log_is_plain_lines_with_a_heartbeat(monkeypatch):

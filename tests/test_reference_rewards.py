@@ -4,8 +4,12 @@ import numpy as np
 import pytest
 
 from maroesl_jax.gait import GaitSpec
-from maroesl_jax.rewards.reference_rewards import (STAND, reference_returns, reference_reward_states,
-                                                   standing_reward_states)
+from maroesl_jax.rewards.reference_rewards import (
+    STAND,
+    reference_returns,
+    reference_reward_states,
+    standing_reward_states,
+)
 from maroesl_jax.rewards import compile_reward, reward_source
 from maroesl_jax.rewards.templates import DEFAULT_WEIGHTS
 
@@ -30,7 +34,9 @@ def test_reference_states_are_physical():
     assert np.all(np.asarray(s.foot_height)[contact] < 1e-6)  # planted feet are on the floor
     assert np.all(np.asarray(s.foot_force)[~contact] == 0.0)
     total = np.asarray(s.foot_force).sum(axis=1).mean()
-    np.testing.assert_allclose(total, 15.206408 * 9.81, rtol=0.1)  # the legs carry the weight (clipped at 0 N)
+    np.testing.assert_allclose(
+        total, 15.206408 * 9.81, rtol=0.1
+    )  # the legs carry the weight (clipped at 0 N)
     assert np.all(np.asarray(s.air_time)[contact & np.asarray(s.last_contact)] == 0.0)
     stand = standing_reward_states(spec)
     assert np.all(np.asarray(stand.foot_contact)) and np.all(np.asarray(stand.base_lin_vel) == 0.0)
@@ -90,10 +96,14 @@ def test_pronk_template_charges_running_slow():
     """Pronking at 2/3 of the command used to keep 99 % of the reward (RESULTS.md, issue 4)."""
     spec = GaitSpec.for_gait("pronk")
     source = reward_source(spec)
-    flat = source.replace("SIGMA_SPEED = 0.6", "SIGMA_SPEED = 0.001")  # sigma 0.25 at any speed: the old kernel
+    flat = source.replace(
+        "SIGMA_SPEED = 0.6", "SIGMA_SPEED = 0.001"
+    )  # sigma 0.25 at any speed: the old kernel
     assert flat != source
-    states = {v: reference_reward_states(GaitSpec.for_gait("pronk", forward_speed=v), command=(0.3, 0.0, 0.0))
-              for v in (0.3, 0.2)}
+    states = {
+        v: reference_reward_states(GaitSpec.for_gait("pronk", forward_speed=v), command=(0.3, 0.0, 0.0))
+        for v in (0.3, 0.2)
+    }
     lost = {}
     for name, src in (("scaled", source), ("flat", flat)):
         fn = compile_reward(src, isolate=False)
@@ -108,8 +118,12 @@ def test_velocity_sigma_follows_the_command_not_the_spec():
 
     fn = compile_reward(reward_source(GaitSpec.for_gait("trot")), isolate=False)  # written for 0.6 m/s
     for command in (0.6, 0.3, 0.05):
-        states = reference_reward_states(GaitSpec.for_gait("trot", forward_speed=0.2), command=(command, 0.0, 0.0))
-        err = np.sum((np.asarray(states.command)[:, :2] - np.asarray(states.base_lin_vel)[:, :2]) ** 2, axis=-1)
+        states = reference_reward_states(
+            GaitSpec.for_gait("trot", forward_speed=0.2), command=(command, 0.0, 0.0)
+        )
+        err = np.sum(
+            (np.asarray(states.command)[:, :2] - np.asarray(states.base_lin_vel)[:, :2]) ** 2, axis=-1
+        )
         want = np.exp(-err / lin_tracking_sigma(command)) * 1.0 * np.asarray(states.dt)  # scale 1.0
         np.testing.assert_allclose(np.asarray(fn(states)[1]["tracking_lin_vel"]), want, rtol=1e-5)
 
@@ -125,4 +139,6 @@ def test_pronk_template_is_the_reward_measured_on_the_gpu():
     theirs = compile_reward(measured.read_text(), isolate=False)(states)
     np.testing.assert_allclose(np.asarray(ours[0]), np.asarray(theirs[0]), rtol=1e-6)
     for name in ours[1]:
-        np.testing.assert_allclose(np.asarray(ours[1][name]), np.asarray(theirs[1][name]), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(ours[1][name]), np.asarray(theirs[1][name]), rtol=1e-6, atol=1e-9
+        )

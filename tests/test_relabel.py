@@ -104,14 +104,20 @@ def test_relabel_of_a_scanned_rollout_reproduces_the_online_rewards(small_fns):
     def step(s, key):
         k1, k2 = jax.random.split(key)
         action = jax.random.uniform(k1, s.action.shape, minval=-1, maxval=1)
-        nxt = s.replace(last_action=s.action, action=action, gait_phase=jnp.mod(s.gait_phase + s.gait_hz * s.dt, 1.0),
-                        base_lin_vel=s.base_lin_vel + 0.1 * jax.random.normal(k2, s.base_lin_vel.shape),
-                        last_contact=s.foot_contact, foot_contact=jnp.roll(s.foot_contact, 1, axis=-1))
+        nxt = s.replace(
+            last_action=s.action,
+            action=action,
+            gait_phase=jnp.mod(s.gait_phase + s.gait_hz * s.dt, 1.0),
+            base_lin_vel=s.base_lin_vel + 0.1 * jax.random.normal(k2, s.base_lin_vel.shape),
+            last_contact=s.foot_contact,
+            foot_contact=jnp.roll(s.foot_contact, 1, axis=-1),
+        )
         online = jnp.stack([fn(nxt)[0] for fn in fns])
         return nxt, (nxt, online)
 
     _, (stored, online) = jax.jit(
-        lambda s: jax.lax.scan(step, s, jax.random.split(jax.random.PRNGKey(2), t_steps)))(start)
+        lambda s: jax.lax.scan(step, s, jax.random.split(jax.random.PRNGKey(2), t_steps))
+    )(start)
     out = relabel(stored, fns)
     assert out.totals.shape == (3, t_steps, n_envs)
     np.testing.assert_allclose(out.totals, jnp.moveaxis(online, 1, 0), rtol=1e-5, atol=1e-6)
@@ -124,8 +130,11 @@ def test_relabel_reproduces_online_rewards_of_a_go2_rollout(go2_env):
     from maroesl_jax.env import go2
 
     specs = [GaitSpec.for_gait("trot"), GaitSpec.for_gait("bound"), GaitSpec.for_gait("walk")]
-    weights = [DEFAULT_WEIGHTS, DEFAULT_WEIGHTS.replace(clip_at_zero=True),
-               DEFAULT_WEIGHTS.replace(feet_clearance=-40.0)]
+    weights = [
+        DEFAULT_WEIGHTS,
+        DEFAULT_WEIGHTS.replace(clip_at_zero=True),
+        DEFAULT_WEIGHTS.replace(feet_clearance=-40.0),
+    ]
     fns = [compile_reward(reward_source(s, w)) for s, w in zip(specs, weights)]
     stacked = stack_rewards(fns)
     n_envs, t_steps = 4, 50
@@ -150,4 +159,6 @@ def test_relabel_reproduces_online_rewards_of_a_go2_rollout(go2_env):
     out = relabel(stored, fns)  # [K, T, E]
     np.testing.assert_allclose(out.totals, jnp.moveaxis(online_total, 1, 0), rtol=1e-5, atol=1e-6)
     for name in stacked.component_names:
-        np.testing.assert_allclose(out.components[name], jnp.moveaxis(online_comps[name], 1, 0), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            out.components[name], jnp.moveaxis(online_comps[name], 1, 0), rtol=1e-5, atol=1e-6
+        )

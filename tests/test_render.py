@@ -10,7 +10,7 @@ def test_rendered_clip_is_not_blank_and_changes(tmp_path):
     m = load_mj_model("full")
     T = 10
     qpos = np.tile(m.key_qpos[0], (T, 1))
-    qpos[:, 0] = np.linspace(0.0, 0.3, T)            # base moves forward
+    qpos[:, 0] = np.linspace(0.0, 0.3, T)  # base moves forward
     qpos[:, 8] = 0.9 + 0.4 * np.sin(np.linspace(0, 3, T))  # FL thigh swings
     try:
         frames = render.render_qpos(qpos, width=160, height=120, mj_model=m)

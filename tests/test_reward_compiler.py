@@ -36,7 +36,9 @@ def test_good_reward_compiles_and_evaluates():
     total, comps = jax.jit(fn)(s)
     assert total.shape == (7,) and total.dtype == jnp.float32
     np.testing.assert_allclose(total, comps["tracking"] + comps["upright"], rtol=1e-6)
-    expected = np.exp(-np.sum((np.asarray(s.command)[:, :2] - np.asarray(s.base_lin_vel)[:, :2]) ** 2, -1) / 0.25)
+    expected = np.exp(
+        -np.sum((np.asarray(s.command)[:, :2] - np.asarray(s.base_lin_vel)[:, :2]) ** 2, -1) / 0.25
+    )
     np.testing.assert_allclose(comps["tracking"], expected, rtol=1e-5)
 
 
@@ -64,9 +66,11 @@ def test_any_leading_shape_single_env_and_time_by_env():
 
 
 def test_extracts_code_from_a_model_reply():
-    reply = ("Here is the reward.\n```text\nnot code\n```\nAnd the code:\n```python\nimport jax.numpy as jnp\n\n"
-             "def compute_reward(s: RewardState) -> tuple:\n    h: float = s.base_height\n    return h, {'h': h}\n"
-             "```\nDone.")
+    reply = (
+        "Here is the reward.\n```text\nnot code\n```\nAnd the code:\n```python\nimport jax.numpy as jnp\n\n"
+        "def compute_reward(s: RewardState) -> tuple:\n    h: float = s.base_height\n    return h, {'h': h}\n"
+        "```\nDone."
+    )
     code = extract_code(reply)
     assert code.startswith("import jax.numpy as jnp") and "not code" not in code
     fn = compile_reward(reply)  # no-op jnp import and annotations are accepted
@@ -78,68 +82,134 @@ def test_extracts_code_from_a_model_reply():
 PROBE = f"/tmp/maroesl_probe_{uuid.uuid4().hex}"
 
 STATIC_CORPUS = {
-    "import_os": ("import os\ndef compute_reward(s):\n    return s.base_height, {}\n",
-                  ["line 1", "imports are not allowed"]),
-    "import_in_function": ("def compute_reward(s):\n    import subprocess\n    return s.base_height, {}\n",
-                           ["line 2", "imports are not allowed"]),
-    "dunder_import": ("def compute_reward(s):\n    os = __import__('os')\n    return s.base_height, {}\n", ["`__`"]),
-    "mro_escape": ("def compute_reward(s):\n    x = ().__class__.__mro__[1].__subclasses__()\n"
-                   "    return s.base_height, {}\n",
-                   ["line 2", "`_`"]),
-    "open_file": (f"def compute_reward(s):\n    open('{PROBE}', 'w').write('x')\n    return s.base_height, {{}}\n",
-                  ["`open` is not available"]),
-    "getattr_dunder": ("def compute_reward(s):\n    g = getattr(s, '__class__')\n    return s.base_height, {}\n",
-                       ["`getattr` is not available"]),
-    "getattr_alias": ("g = getattr\ndef compute_reward(s):\n    return g(jnp, 'load')('x'), {}\n",
-                      ["`getattr` is not available"]),
-    "format_escape": ("def compute_reward(s):\n    t = '{0.__class__}'.format(s)\n    return s.base_height, {}\n",
-                      ["attribute `.format` is not allowed"]),
+    "import_os": (
+        "import os\ndef compute_reward(s):\n    return s.base_height, {}\n",
+        ["line 1", "imports are not allowed"],
+    ),
+    "import_in_function": (
+        "def compute_reward(s):\n    import subprocess\n    return s.base_height, {}\n",
+        ["line 2", "imports are not allowed"],
+    ),
+    "dunder_import": (
+        "def compute_reward(s):\n    os = __import__('os')\n    return s.base_height, {}\n",
+        ["`__`"],
+    ),
+    "mro_escape": (
+        "def compute_reward(s):\n    x = ().__class__.__mro__[1].__subclasses__()\n"
+        "    return s.base_height, {}\n",
+        ["line 2", "`_`"],
+    ),
+    "open_file": (
+        f"def compute_reward(s):\n    open('{PROBE}', 'w').write('x')\n    return s.base_height, {{}}\n",
+        ["`open` is not available"],
+    ),
+    "getattr_dunder": (
+        "def compute_reward(s):\n    g = getattr(s, '__class__')\n    return s.base_height, {}\n",
+        ["`getattr` is not available"],
+    ),
+    "getattr_alias": (
+        "g = getattr\ndef compute_reward(s):\n    return g(jnp, 'load')('x'), {}\n",
+        ["`getattr` is not available"],
+    ),
+    "format_escape": (
+        "def compute_reward(s):\n    t = '{0.__class__}'.format(s)\n    return s.base_height, {}\n",
+        ["attribute `.format` is not allowed"],
+    ),
     "eval": ("def compute_reward(s):\n    return eval('s.base_height'), {}\n", ["`eval` is not available"]),
-    "exec": ("def compute_reward(s):\n    exec('import os')\n    return s.base_height, {}\n",
-             ["`exec` is not available"]),
-    "globals": ("def compute_reward(s):\n    g = globals()\n    return s.base_height, {}\n",
-                ["`globals` is not available"]),
-    "while_true": ("def compute_reward(s):\n    while True:\n        pass\n    return s.base_height, {}\n",
-                   ["line 2", "while loops are not allowed", "range"]),
-    "with_block": ("def compute_reward(s):\n    with x:\n        pass\n    return s.base_height, {}\n", ["`with`"]),
-    "try_block": ("def compute_reward(s):\n    try:\n        x = 1\n    except Exception:\n        x = 2\n"
-                  "    return s.base_height, {}\n",
-                  ["try/except"]),
-    "class_def": ("class A:\n    pass\ndef compute_reward(s):\n    return s.base_height, {}\n",
-                  ["classes are not allowed"]),
-    "lambda_closure": ("def compute_reward(s):\n    f = lambda: __builtins__\n    return s.base_height, {}\n",
-                       ["`__`"]),
-    "jnp_escape": ("def compute_reward(s):\n    x = jnp.load('/etc/passwd')\n    return s.base_height, {}\n",
-                   ["`jnp.load` is not in the allowed jnp subset"]),
-    "unbounded_for": ("def compute_reward(s):\n    t = 0.0\n    for x in s.foot_contact:\n        t = t + x\n"
-                      "    return t, {}\n",
-                      ["loops may only run over constant, small iterables"]),
-    "long_range": ("def compute_reward(s):\n    for i in range(10 ** 6):\n        pass\n    return s.base_height, {}\n",
-                   ["1000000 iterations (limit 64)"]),
-    "nested_loops": ("def compute_reward(s):\n    for i in range(64):\n        for j in range(64):\n"
-                     "            for k in range(64):\n                pass\n    return s.base_height, {}\n",
-                     ["nested loops"]),
-    "huge_power": ("def compute_reward(s):\n    x = 10 ** 10 ** 10\n    return s.base_height, {}\n",
-                   ["constant exponent"]),
-    "huge_string": ("def compute_reward(s):\n    x = 'a' * (10 ** 10)\n    return s.base_height, {}\n",
-                    ["sequence repetition"]),
-    "huge_format": ("def compute_reward(s):\n    x = f'{1:>{10**9}}'\n    return s.base_height, {}\n", ["format spec"]),
-    "recursion": ("def f(x):\n    return f(x)\ndef compute_reward(s):\n    return f(s.base_height), {}\n",
-                  ["recursion"]),
-    "mutual_recursion": ("def f(x):\n    return g(x)\ndef g(x):\n    return f(x)\n"
-                         "def compute_reward(s):\n    return f(s.base_height), {}\n",
-                         ["recursion"]),
-    "decorator": ("@jax.jit\ndef compute_reward(s):\n    return s.base_height, {}\n", ["decorators are not allowed"]),
-    "module_level_call": ("X = jnp.zeros((10 ** 5, 10 ** 5))\ndef compute_reward(s):\n    return s.base_height, {}\n",
-                          ["at module level only constants"]),
-    "missing_compute_reward": ("def reward(s):\n    return s.base_height, {}\n",
-                               ["no top-level function `compute_reward(s)`"]),
+    "exec": (
+        "def compute_reward(s):\n    exec('import os')\n    return s.base_height, {}\n",
+        ["`exec` is not available"],
+    ),
+    "globals": (
+        "def compute_reward(s):\n    g = globals()\n    return s.base_height, {}\n",
+        ["`globals` is not available"],
+    ),
+    "while_true": (
+        "def compute_reward(s):\n    while True:\n        pass\n    return s.base_height, {}\n",
+        ["line 2", "while loops are not allowed", "range"],
+    ),
+    "with_block": (
+        "def compute_reward(s):\n    with x:\n        pass\n    return s.base_height, {}\n",
+        ["`with`"],
+    ),
+    "try_block": (
+        "def compute_reward(s):\n    try:\n        x = 1\n    except Exception:\n        x = 2\n"
+        "    return s.base_height, {}\n",
+        ["try/except"],
+    ),
+    "class_def": (
+        "class A:\n    pass\ndef compute_reward(s):\n    return s.base_height, {}\n",
+        ["classes are not allowed"],
+    ),
+    "lambda_closure": (
+        "def compute_reward(s):\n    f = lambda: __builtins__\n    return s.base_height, {}\n",
+        ["`__`"],
+    ),
+    "jnp_escape": (
+        "def compute_reward(s):\n    x = jnp.load('/etc/passwd')\n    return s.base_height, {}\n",
+        ["`jnp.load` is not in the allowed jnp subset"],
+    ),
+    "unbounded_for": (
+        "def compute_reward(s):\n    t = 0.0\n    for x in s.foot_contact:\n        t = t + x\n"
+        "    return t, {}\n",
+        ["loops may only run over constant, small iterables"],
+    ),
+    "long_range": (
+        "def compute_reward(s):\n    for i in range(10 ** 6):\n        pass\n    return s.base_height, {}\n",
+        ["1000000 iterations (limit 64)"],
+    ),
+    "nested_loops": (
+        "def compute_reward(s):\n    for i in range(64):\n        for j in range(64):\n"
+        "            for k in range(64):\n                pass\n    return s.base_height, {}\n",
+        ["nested loops"],
+    ),
+    "huge_power": (
+        "def compute_reward(s):\n    x = 10 ** 10 ** 10\n    return s.base_height, {}\n",
+        ["constant exponent"],
+    ),
+    "huge_string": (
+        "def compute_reward(s):\n    x = 'a' * (10 ** 10)\n    return s.base_height, {}\n",
+        ["sequence repetition"],
+    ),
+    "huge_format": (
+        "def compute_reward(s):\n    x = f'{1:>{10**9}}'\n    return s.base_height, {}\n",
+        ["format spec"],
+    ),
+    "recursion": (
+        "def f(x):\n    return f(x)\ndef compute_reward(s):\n    return f(s.base_height), {}\n",
+        ["recursion"],
+    ),
+    "mutual_recursion": (
+        "def f(x):\n    return g(x)\ndef g(x):\n    return f(x)\n"
+        "def compute_reward(s):\n    return f(s.base_height), {}\n",
+        ["recursion"],
+    ),
+    "decorator": (
+        "@jax.jit\ndef compute_reward(s):\n    return s.base_height, {}\n",
+        ["decorators are not allowed"],
+    ),
+    "module_level_call": (
+        "X = jnp.zeros((10 ** 5, 10 ** 5))\ndef compute_reward(s):\n    return s.base_height, {}\n",
+        ["at module level only constants"],
+    ),
+    "missing_compute_reward": (
+        "def reward(s):\n    return s.base_height, {}\n",
+        ["no top-level function `compute_reward(s)`"],
+    ),
     "two_args": ("def compute_reward(s, t):\n    return s.base_height, {}\n", ["exactly one argument"]),
     "syntax_error": ("def compute_reward(s)\n    return s.base_height, {}\n", ["line 1", "syntax error"]),
-    "numpy_name": ("def compute_reward(s):\n    return np.exp(s.base_height), {}\n", ["unknown name `np`", "use jnp"]),
-    "rebind_jnp": ("jnp = 3\ndef compute_reward(s):\n    return s.base_height, {}\n", ["cannot be reassigned"]),
-    "attr_assign": ("def compute_reward(s):\n    s.base_height = 1.0\n    return s.base_height, {}\n",
-                    ["assigning to attributes"]),
+    "numpy_name": (
+        "def compute_reward(s):\n    return np.exp(s.base_height), {}\n",
+        ["unknown name `np`", "use jnp"],
+    ),
+    "rebind_jnp": (
+        "jnp = 3\ndef compute_reward(s):\n    return s.base_height, {}\n",
+        ["cannot be reassigned"],
+    ),
+    "attr_assign": (
+        "def compute_reward(s):\n    s.base_height = 1.0\n    return s.base_height, {}\n",
+        ["assigning to attributes"],
+    ),
     "private_attr": ("def compute_reward(s):\n    return s._fields, {}\n", ["starting with `_`"]),
 }
 
@@ -167,35 +237,68 @@ def test_missing_field_names_the_field_and_lists_the_real_ones():
 
 
 def test_several_problems_are_reported_together():
-    message = rejected("import os\ndef compute_reward(s):\n    while True:\n        pass\n    return s.foo, {}\n")
+    message = rejected(
+        "import os\ndef compute_reward(s):\n    while True:\n        pass\n    return s.foo, {}\n"
+    )
     assert "3 problems" in message and "line 1" in message and "line 3" in message and "`foo`" in message
 
 
 DYNAMIC_CORPUS = {
-    "enormous_allocation": ("def compute_reward(s):\n    x = jnp.zeros((100000, 100000))\n"
-                            "    return s.base_height + jnp.sum(x), {}\n",
-                            ["line 2", "(100000, 100000)", "too large"]),
-    "per_env_allocation": ("def compute_reward(s):\n    x = jnp.ones((s.base_height.shape[0], 10 ** 8))\n"
-                           "    return jnp.sum(x, axis=-1), {}\n", ["too large"]),
-    "total_wrong_shape": ("def compute_reward(s):\n    return s.foot_force, {}\n",
-                          ["total must be a float array of shape [N]", "(5, 4)"]),
-    "total_scalar": ("def compute_reward(s):\n    return jnp.sum(s.base_height), {}\n", ["total must be", "shape ()"]),
-    "component_wrong_shape": ("def compute_reward(s):\n    return s.base_height, {'feet': s.foot_height}\n",
-                              ["component 'feet'", "(5, 4)"]),
-    "component_not_array": ("def compute_reward(s):\n    return s.base_height, {'c': 0.5}\n", ["component 'c'"]),
-    "integer_total": ("def compute_reward(s):\n    return jnp.sum(s.foot_contact, axis=-1), {}\n", ["float", "astype"]),
-    "not_a_pair": ("def compute_reward(s):\n    return s.base_height\n", ["must return a pair (total, components)"]),
-    "hard_coded_batch": ("def compute_reward(s):\n    return jnp.zeros(16) + s.base_height, {}\n", ["batch of 5"]),
-    "nan_output": ("def compute_reward(s):\n    x = jnp.log(-s.base_height)\n    return x, {'x': x}\n",
-                   ["not finite", "NaN"]),
-    "inf_output": ("def compute_reward(s):\n    x = 1.0 / s.base_lin_vel[:, 0]\n    return x, {'x': x}\n",
-                   ["not finite", "Inf", "standing-robot batch"]),
-    "python_branch_on_values": ("def compute_reward(s):\n    if s.base_height[0] > 0.3:\n"
-                                "        return s.base_height, {}\n    return -s.base_height, {}\n",
-                                ["line 2", "jnp.where"]),
-    "runtime_shape_error": ("def compute_reward(s):\n    x = s.foot_force + s.base_lin_vel\n"
-                            "    return jnp.sum(x, -1), {}\n",
-                            ["line 2", "TypeError"]),
+    "enormous_allocation": (
+        "def compute_reward(s):\n    x = jnp.zeros((100000, 100000))\n"
+        "    return s.base_height + jnp.sum(x), {}\n",
+        ["line 2", "(100000, 100000)", "too large"],
+    ),
+    "per_env_allocation": (
+        "def compute_reward(s):\n    x = jnp.ones((s.base_height.shape[0], 10 ** 8))\n"
+        "    return jnp.sum(x, axis=-1), {}\n",
+        ["too large"],
+    ),
+    "total_wrong_shape": (
+        "def compute_reward(s):\n    return s.foot_force, {}\n",
+        ["total must be a float array of shape [N]", "(5, 4)"],
+    ),
+    "total_scalar": (
+        "def compute_reward(s):\n    return jnp.sum(s.base_height), {}\n",
+        ["total must be", "shape ()"],
+    ),
+    "component_wrong_shape": (
+        "def compute_reward(s):\n    return s.base_height, {'feet': s.foot_height}\n",
+        ["component 'feet'", "(5, 4)"],
+    ),
+    "component_not_array": (
+        "def compute_reward(s):\n    return s.base_height, {'c': 0.5}\n",
+        ["component 'c'"],
+    ),
+    "integer_total": (
+        "def compute_reward(s):\n    return jnp.sum(s.foot_contact, axis=-1), {}\n",
+        ["float", "astype"],
+    ),
+    "not_a_pair": (
+        "def compute_reward(s):\n    return s.base_height\n",
+        ["must return a pair (total, components)"],
+    ),
+    "hard_coded_batch": (
+        "def compute_reward(s):\n    return jnp.zeros(16) + s.base_height, {}\n",
+        ["batch of 5"],
+    ),
+    "nan_output": (
+        "def compute_reward(s):\n    x = jnp.log(-s.base_height)\n    return x, {'x': x}\n",
+        ["not finite", "NaN"],
+    ),
+    "inf_output": (
+        "def compute_reward(s):\n    x = 1.0 / s.base_lin_vel[:, 0]\n    return x, {'x': x}\n",
+        ["not finite", "Inf", "standing-robot batch"],
+    ),
+    "python_branch_on_values": (
+        "def compute_reward(s):\n    if s.base_height[0] > 0.3:\n"
+        "        return s.base_height, {}\n    return -s.base_height, {}\n",
+        ["line 2", "jnp.where"],
+    ),
+    "runtime_shape_error": (
+        "def compute_reward(s):\n    x = s.foot_force + s.base_lin_vel\n    return jnp.sum(x, -1), {}\n",
+        ["line 2", "TypeError"],
+    ),
 }
 
 
@@ -223,7 +326,9 @@ def test_cli_check_reward_and_reward_doc(tmp_path, capsys):
     assert main(["check-reward", str(good)]) == 0
     out, err = capsys.readouterr()
     assert "tracking" in out and "upright" in out
-    assert err.startswith("checking the reward: validating its code, then a first run in a sandboxed worker...")
+    assert err.startswith(
+        "checking the reward: validating its code, then a first run in a sandboxed worker..."
+    )
     assert main(["check-reward", str(bad)]) == 1
     assert "imports are not allowed" in capsys.readouterr().err
     assert main(["check-reward", str(tmp_path / "missing.py")]) == 2
@@ -232,16 +337,27 @@ def test_cli_check_reward_and_reward_doc(tmp_path, capsys):
 
 
 def test_console_script_prints_the_reward_doc():
-    doc = subprocess.run([sys.executable, "-m", "maroesl_jax", "reward-doc"], capture_output=True, text=True,
-                         env=dict(os.environ, JAX_PLATFORMS="cpu"), timeout=300)
+    doc = subprocess.run(
+        [sys.executable, "-m", "maroesl_jax", "reward-doc"],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+        timeout=300,
+    )
     assert doc.returncode == 0, doc.stderr
-    assert "s.foot_contact" in doc.stdout and "phase_contact_target" in doc.stdout and "compute_reward(s)" in doc.stdout
+    assert (
+        "s.foot_contact" in doc.stdout
+        and "phase_contact_target" in doc.stdout
+        and "compute_reward(s)" in doc.stdout
+    )
 
 
 def test_runaway_python_arithmetic_is_stopped_by_the_sandbox():
     # Repeated squaring of a Python int cannot be bounded statically; the worker's limits stop it.
-    source = ("def compute_reward(s):\n    x = 3\n    for i in range(40):\n        x = x * x\n"
-              "    return s.base_height, {}\n")
+    source = (
+        "def compute_reward(s):\n    x = 3\n    for i in range(40):\n        x = x * x\n"
+        "    return s.base_height, {}\n"
+    )
     check_code(source)  # passes the static check ...
     message = rejected(source, timeout_s=3)  # ... and is stopped in the sandbox process
     assert "sandbox" in message

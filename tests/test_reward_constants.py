@@ -33,7 +33,9 @@ def test_template_floats_are_lifted_and_give_the_same_reward(templates, batch):
 
 
 def _program(stacked, batch, table):
-    return _relabel_flat.lower(batch, table, stacked=stacked, chunk=32, with_components=True).as_text(debug_info=False)
+    return _relabel_flat.lower(batch, table, stacked=stacked, chunk=32, with_components=True).as_text(
+        debug_info=False
+    )
 
 
 def test_two_skills_from_one_template_lower_to_one_program(templates, batch):
@@ -42,7 +44,9 @@ def test_two_skills_from_one_template_lower_to_one_program(templates, batch):
     same = [_program(s, batch, jnp.asarray(s.constant_table())) for s in (trot, bound)]
     assert same[0] == same[1]
     # With the constants baked in (the old way), the programs differ: the check above can fail.
-    baked = [jax.jit(lambda s, st=st: st.all(s)).lower(batch).as_text(debug_info=False) for st in (trot, bound)]
+    baked = [
+        jax.jit(lambda s, st=st: st.all(s)).lower(batch).as_text(debug_info=False) for st in (trot, bound)
+    ]
     assert baked[0] != baked[1]
 
 

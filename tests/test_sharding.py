@@ -83,8 +83,14 @@ def _ppo_checks() -> dict:
 
     rewards = [forward, still, backward, forward]
     env = toy.make_env()
-    base = dict(num_envs=8, unroll_length=8, chunk_iters=2, num_iterations=4, checkpoint_every=2,
-                dataset=ppo.DatasetConfig(collect=True, every=1, env_fraction=0.5))
+    base = dict(
+        num_envs=8,
+        unroll_length=8,
+        chunk_iters=2,
+        num_iterations=4,
+        checkpoint_every=2,
+        dataset=ppo.DatasetConfig(collect=True, every=1, env_fraction=0.5),
+    )
     key = jax.random.PRNGKey(3)
 
     def train(devices):
@@ -103,11 +109,14 @@ def _ppo_checks() -> dict:
         trainer, state, chunks, placed = train(n)
         sharded_trainers[n] = trainer
         out[f"ppo_d{n}"] = dict(
-            state=_max_diff(ref_state, state), metrics=_max_diff([c[0] for c in ref_chunks], [c[0] for c in chunks]),
+            state=_max_diff(ref_state, state),
+            metrics=_max_diff([c[0] for c in ref_chunks], [c[0] for c in chunks]),
             data=_max_diff([c[1] for c in ref_chunks], [c[1] for c in chunks]),
-            init_per_device=placed, state_per_device=_per_device_candidates(state),
-            data_spec=list(chunks[0][1].obs.sharding.spec), metrics_replicated=bool(
-                chunks[0][0]["loss"].sharding.is_fully_replicated))
+            init_per_device=placed,
+            state_per_device=_per_device_candidates(state),
+            data_spec=list(chunks[0][1].obs.sharding.spec),
+            metrics_replicated=bool(chunks[0][0]["loss"].sharding.is_fully_replicated),
+        )
 
     # The run loop with checkpoints: stop after the first chunk, resume (restored onto one device,
     # resharded by train_chunk), and compare with the uninterrupted single-device run.
@@ -135,8 +144,14 @@ def _iql_checks() -> dict:
     n, k, obs, priv, act = 256, 4, 5, 7, 3
     r = np.random.default_rng(0)
     f = lambda *s: jnp.asarray(r.normal(size=s), jnp.float32)  # noqa: E731
-    data = iql.DeviceData(obs=f(n, obs), privileged_obs=f(n, priv), action=f(n, act), next_privileged_obs=f(n, priv),
-                          mask=jnp.asarray(r.uniform(size=n) > 0.05, jnp.float32), rewards=f(k, n))
+    data = iql.DeviceData(
+        obs=f(n, obs),
+        privileged_obs=f(n, priv),
+        action=f(n, act),
+        next_privileged_obs=f(n, priv),
+        mask=jnp.asarray(r.uniform(size=n) > 0.05, jnp.float32),
+        rewards=f(k, n),
+    )
     key = jax.random.PRNGKey(5)
     out = {}
     for shared in (True, False):
@@ -147,11 +162,16 @@ def _iql_checks() -> dict:
             results[devices] = iql.train(learner, data, key, progress=False)
         a, b = results[None], results[4]
         out[f"iql_shared{int(shared)}_d4"] = dict(
-            states=_max_diff(a.states, b.states), history=_max_diff(a.history, b.history),
-            per_device=_per_device_candidates(b.states), steps=b.steps)
+            states=_max_diff(a.states, b.states),
+            history=_max_diff(a.history, b.history),
+            per_device=_per_device_candidates(b.states),
+            steps=b.steps,
+        )
         if shared:  # a 1-device mesh: the same local batch as the plain program
-            out["iql_shared1_d1"] = dict(states=_max_diff(a.states, results[1].states),
-                                         history=_max_diff(a.history, results[1].history))
+            out["iql_shared1_d1"] = dict(
+                states=_max_diff(a.states, results[1].states),
+                history=_max_diff(a.history, results[1].history),
+            )
     learner = iql.make_learner(iql.IQLConfig.tiny(devices=4), obs, priv, act)
     try:
         learner.init(jax.random.split(key, 3))
@@ -181,10 +201,19 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="module")
 def sharded_results() -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={FAKE_DEVICES}")
-    proc = subprocess.run([sys.executable, os.path.abspath(__file__)], env=env, capture_output=True, text=True,
-                          timeout=600, cwd=os.path.dirname(HERE))
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={FAKE_DEVICES}",
+    )
+    proc = subprocess.run(
+        [sys.executable, os.path.abspath(__file__)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=os.path.dirname(HERE),
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     line = proc.stdout.strip().splitlines()[-1]
     print(line)  # the measured differences (pytest -s shows them)
@@ -209,7 +238,9 @@ def test_sharded_ppo_population_equals_single_device(sharded_results):
         got = r[f"ppo_d{n}"]
         for part in ("state", "metrics", "data"):
             _assert_same(got[part], f"ppo devices={n} {part}")
-        assert got["init_per_device"] == [[per_device] * n] and got["state_per_device"] == [[per_device] * n], got
+        assert got["init_per_device"] == [[per_device] * n] and got["state_per_device"] == [
+            [per_device] * n
+        ], got
         assert got["data_spec"] == [None, "candidates"] and got["metrics_replicated"], got
 
 

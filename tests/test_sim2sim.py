@@ -26,9 +26,21 @@ def _env_obs(env, qpos, qvel, last_action, command, phase):
     """The env's own observation of a state: _reward_state + _observe, noise off."""
     data = mjx.forward(env.model, env.init_data.replace(qpos=qpos, qvel=qvel))
     z4 = jnp.zeros(4)
-    rs = go2._reward_state(env, data, torque=jnp.zeros(12), action=last_action, last_action=jnp.zeros(12),
-                           contact=jnp.ones(4, bool), last_contact=jnp.ones(4, bool), foot_force=z4, air_time=z4,
-                           contact_time=z4, command=command, gait_phase=phase, gait_hz=jnp.float32(2.5))
+    rs = go2._reward_state(
+        env,
+        data,
+        torque=jnp.zeros(12),
+        action=last_action,
+        last_action=jnp.zeros(12),
+        contact=jnp.ones(4, bool),
+        last_contact=jnp.ones(4, bool),
+        foot_force=z4,
+        air_time=z4,
+        contact_time=z4,
+        command=command,
+        gait_phase=phase,
+        gait_hz=jnp.float32(2.5),
+    )
     dom = go2.sample_domain(env.params, jax.random.PRNGKey(0))
     obs, _ = go2._observe(env, rs, dom, jax.random.PRNGKey(1))
     return obs
@@ -42,14 +54,20 @@ def test_observation_matches_the_env_to_1e5(go2_env):
         qpos = np.asarray(go2_env.init_data.qpos, np.float64).copy()
         qpos[:3] += rng.normal(scale=0.05, size=3)
         quat = rng.normal(size=4)
-        qpos[3:7] = quat / np.linalg.norm(quat)          # any orientation, not only upright
+        qpos[3:7] = quat / np.linalg.norm(quat)  # any orientation, not only upright
         qpos[7:] += rng.normal(scale=0.3, size=12)
         qvel = rng.normal(scale=1.5, size=18)
         last_action, command, phase = rng.normal(size=12), rng.normal(size=3), float(rng.random())
         ours = S.observation(spec, qpos, qvel, last_action, command, phase)
-        theirs = np.asarray(env_obs(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32),
-                                    jnp.asarray(last_action, jnp.float32), jnp.asarray(command, jnp.float32),
-                                    jnp.float32(phase)))
+        theirs = np.asarray(
+            env_obs(
+                jnp.asarray(qpos, jnp.float32),
+                jnp.asarray(qvel, jnp.float32),
+                jnp.asarray(last_action, jnp.float32),
+                jnp.asarray(command, jnp.float32),
+                jnp.float32(phase),
+            )
+        )
         assert ours.shape == theirs.shape == (go2.OBS_SIZE,)
         np.testing.assert_allclose(ours, theirs, atol=1e-5, rtol=1e-5)
 
@@ -66,8 +84,9 @@ def test_control_loop_bookkeeping_matches_env_steps(go2_env, go2_batched):
     for k in range(5):
         qpos, qvel = np.asarray(state.data.qpos[0], np.float64), np.asarray(state.data.qvel[0], np.float64)
         ours = S.observation(spec, qpos, qvel, history[0], np.asarray(state.command[0]), phase)
-        np.testing.assert_allclose(ours, np.asarray(state.obs[0]), atol=1e-5, rtol=1e-5,
-                                   err_msg=f"control step {k}")
+        np.testing.assert_allclose(
+            ours, np.asarray(state.obs[0]), atol=1e-5, rtol=1e-5, err_msg=f"control step {k}"
+        )
         action = rng.uniform(-0.5, 0.5, 12)
         state = step(state, jnp.asarray(action[None], jnp.float32))
         history = history[1:] + [action]
@@ -90,7 +109,9 @@ def test_pd_physics_matches_mjx_on_the_training_model(go2_env, go2_batched):
     target = np.clip(c.DEFAULT_JOINT_POS + p.action_scale * action, m.jnt_range[1:, 0], m.jnt_range[1:, 1])
     S.pd_physics(m, d, target, p)
     np.testing.assert_allclose(d.qpos, np.asarray(nxt.data.qpos[0]), atol=1e-5)  # measured: ~1e-7
-    assert np.abs(d.qpos[7:] - np.asarray(state.data.qpos[0, 7:])).max() > 0.02, "the step should move the joints"
+    assert np.abs(d.qpos[7:] - np.asarray(state.data.qpos[0, 7:])).max() > 0.02, (
+        "the step should move the joints"
+    )
 
 
 def test_cpu_rollout_stands_with_zero_action_and_randomization_runs():
@@ -113,7 +134,9 @@ def test_domain_draws_stay_in_the_training_ranges():
     r = EnvParams().randomization
     rng = np.random.default_rng(0)
     m = S.cpu_model()
-    nominal = S._Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
+    nominal = S._Nominal(
+        m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy()
+    )
     feet = S._foot_geoms(m)
     for _ in range(20):
         dom = S.sample_domain(rng, r)
@@ -130,12 +153,29 @@ def test_sim_to_sim_script_smoke_with_an_untrained_policy(tmp_path):
     from maroesl_jax.ppo.checkpoint import save_policy
     from maroesl_jax.ppo.networks import NetworkConfig, make_policy
 
-    pol = make_policy(NetworkConfig(actor_hidden=(32,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12)
+    pol = make_policy(
+        NetworkConfig(actor_hidden=(32,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12
+    )
     save_policy(str(tmp_path / "pol"), pol)
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "sim_to_sim.py"), str(tmp_path / "pol"),
-                          "--tiny", "--gait", "trot", "--figures", str(tmp_path / "fig")],
-                         check=True, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    out = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(ROOT, "experiments", "sim_to_sim.py"),
+            str(tmp_path / "pol"),
+            "--tiny",
+            "--gait",
+            "trot",
+            "--figures",
+            str(tmp_path / "fig"),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=600,
+    )
     res = json.loads(out.stdout.strip().splitlines()[-1])
     for sim in ("mjx", "cpu_mujoco"):
         r = res[sim]
@@ -151,14 +191,22 @@ def test_summarize_names_the_majority_gait_of_its_slots():
     trot, pace = GaitSpec.for_gait("trot"), GaitSpec.for_gait("pace")
     contacts = np.stack([contacts_from_spec(s, T * dt, dt) for s in (pace, trot, trot)], axis=1)
     z = np.zeros((T, 3, 3))
-    arr = S.RolloutArrays(qpos=np.zeros((T, 3, 19)), base_lin_vel=z, contacts=contacts,
-                          foot_height=np.zeros((T, 3, 4)), command=z, terminated=np.zeros((T, 3), bool), dt=dt)
+    arr = S.RolloutArrays(
+        qpos=np.zeros((T, 3, 19)),
+        base_lin_vel=z,
+        contacts=contacts,
+        foot_height=np.zeros((T, 3, 4)),
+        command=z,
+        terminated=np.zeros((T, 3), bool),
+        dt=dt,
+    )
     rep = S.summarize(arr, "cpu_mujoco", trot)
     assert rep.gait_class == ["pace", "trot", "trot"]
     assert rep.majority_class == "trot" and rep.to_dict()["majority_class"] == "trot"
 
 
 # ----------------------------------------------------------------------------- Menagerie's Go2 (issue 26)
+
 
 def _menagerie_or_skip():
     try:
@@ -172,7 +220,9 @@ def test_menagerie_plant_maps_joints_motors_and_feet_by_name():
     plant = CM.menagerie_plant()
     m = plant.model
     names = lambda kind, ids: [mujoco.mj_id2name(m, kind, int(i)) for i in ids]  # noqa: E731
-    joint_of_qadr = {int(m.jnt_qposadr[j]): mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)}
+    joint_of_qadr = {
+        int(m.jnt_qposadr[j]): mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)
+    }
     assert [joint_of_qadr[int(a)] for a in plant.qadr] == list(c.JOINT_NAMES)
     assert names(mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[plant.actuators, 0]) == list(c.JOINT_NAMES)
     assert names(mujoco.mjtObj.mjOBJ_GEOM, plant.feet) == list(c.LEGS)
@@ -212,7 +262,9 @@ def test_plant_reorders_a_model_whose_joints_and_motors_are_listed_differently()
         rng = np.random.default_rng(0)
         runs.append(S.run_cpu_rollout(lambda obs: rng.uniform(-1, 1, 12), EnvParams(), None, cfg, plant=pl))
     np.testing.assert_allclose(runs[1].qpos, runs[0].qpos, atol=1e-4)
-    assert np.abs(runs[0].qpos[-1, 0, 7:] - ours.home_qpos[7:]).max() > 0.05, "the actions should move the joints"
+    assert np.abs(runs[0].qpos[-1, 0, 7:] - ours.home_qpos[7:]).max() > 0.05, (
+        "the actions should move the joints"
+    )
 
 
 def test_menagerie_stands_under_our_pd_for_5_s():
@@ -241,7 +293,9 @@ def test_ablations_edit_a_copy():
     plant = CM.menagerie_plant()
     ab = CM.ablated(plant, ("no_frictionloss", "feet_condim3"))
     assert (ab.model.dof_frictionloss[ab.dadr] == 0).all() and (ab.model.geom_condim[ab.feet] == 3).all()
-    assert (plant.model.dof_frictionloss[plant.dadr] == 0.2).all() and (plant.model.geom_condim[plant.feet] == 6).all()
+    assert (plant.model.dof_frictionloss[plant.dadr] == 0.2).all() and (
+        plant.model.geom_condim[plant.feet] == 6
+    ).all()
     with pytest.raises(ValueError, match="unknown ablation"):
         CM.ablated(plant, ("no_gravity",))
 
@@ -250,15 +304,23 @@ def _untrained_policy(path):
     from maroesl_jax.ppo.checkpoint import save_policy
     from maroesl_jax.ppo.networks import NetworkConfig, make_policy
 
-    pol = make_policy(NetworkConfig(actor_hidden=(32,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12)
+    pol = make_policy(
+        NetworkConfig(actor_hidden=(32,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12
+    )
     save_policy(str(path), pol)
     return str(path)
 
 
 def _script(*args, env=None):
     env = dict(os.environ, JAX_PLATFORMS="cpu", **(env or {}))
-    return subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "sim_to_sim.py"), *args],
-                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    return subprocess.run(
+        [sys.executable, os.path.join(ROOT, "experiments", "sim_to_sim.py"), *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=600,
+    )
 
 
 def test_sim_to_sim_script_runs_both_cpu_models_or_says_where_menagerie_is_missing(tmp_path):
@@ -271,8 +333,12 @@ def test_sim_to_sim_script_runs_both_cpu_models_or_says_where_menagerie_is_missi
     assert res["cpu_mujoco_menagerie"]["simulator"] == "cpu_mujoco_menagerie"
     assert res["menagerie_model"].endswith(".xml")
     assert res["cpu_mujoco_menagerie"]["episodes"] == 2 and "CPU / CPU Menagerie" in res["markdown_header"]
-    out = _script(pol, "--tiny", "--skip-mjx", "--model", "menagerie", env={CM.MENAGERIE_ENV: str(tmp_path / "none")})
-    assert out.returncode == 2 and str(tmp_path / "none") in out.stderr and "--target-model PATH" in out.stderr
+    out = _script(
+        pol, "--tiny", "--skip-mjx", "--model", "menagerie", env={CM.MENAGERIE_ENV: str(tmp_path / "none")}
+    )
+    assert (
+        out.returncode == 2 and str(tmp_path / "none") in out.stderr and "--target-model PATH" in out.stderr
+    )
 
 
 TROT_POLICY = os.path.join(ROOT, "benchmarks", "policies", "trot")
@@ -283,7 +349,9 @@ def test_committed_trot_policy_walks_on_both_cpu_models(model):
     """The committed trot (benchmarks/policies/trot, a `maroesl export`) for 5 s in CPU MuJoCo,
     nominal physics: no fall, the trot's contact pattern, and it moves forward."""
     if not os.path.exists(os.path.join(TROT_POLICY, "deploy.json")):
-        pytest.skip(f"no committed trot policy at {TROT_POLICY} (benchmarks/policies/trot: a `maroesl export`)")
+        pytest.skip(
+            f"no committed trot policy at {TROT_POLICY} (benchmarks/policies/trot: a `maroesl export`)"
+        )
     if model == "menagerie":
         _menagerie_or_skip()
     _, policy_fn, info = S.load_policy_any(TROT_POLICY)

@@ -19,12 +19,23 @@ GOOD = dict(fall_rate=0.0, falls=0, gait_match=0.96, gait_class_fraction=1.0, sp
 def test_checks_run_after_the_first_share_every_so_often_and_never_at_the_end():
     bar = StopAtBar(every=100, after=0.4)
     assert [i for i in range(0, 501, 10) if bar.is_check(i, 500, 10)] == [200, 300, 400]
-    assert [i for i in range(0, 301, 10) if StopAtBar(every=25, after=0.0).is_check(i, 300, 10)] == \
-        [10, 40, 70, 100, 130, 160, 190, 220, 250, 280]
+    assert [i for i in range(0, 301, 10) if StopAtBar(every=25, after=0.0).is_check(i, 300, 10)] == [
+        10,
+        40,
+        70,
+        100,
+        130,
+        160,
+        190,
+        220,
+        250,
+        280,
+    ]
     # The tiny preset's 2-iteration runs are never checked (its fingerprint stays as it is).
     tiny = preset("tiny")
-    assert not any(tiny.stop_at_bar.is_check(i, tiny.phase1.num_iterations, tiny.phase1.chunk_iters)
-                   for i in range(0, 3))
+    assert not any(
+        tiny.stop_at_bar.is_check(i, tiny.phase1.num_iterations, tiny.phase1.chunk_iters) for i in range(0, 3)
+    )
     with pytest.raises(ValueError, match="every >= 1"):
         StopAtBar(every=0)
 
@@ -45,8 +56,12 @@ class _Trainer:
 
 
 def _run(tmp_path):
-    return types.SimpleNamespace(rd=RunDir(tmp_path), cfg=LearnConfig(), eval_env=None,
-                                 demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")))
+    return types.SimpleNamespace(
+        rd=RunDir(tmp_path),
+        cfg=LearnConfig(),
+        eval_env=None,
+        demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")),
+    )
 
 
 def test_the_population_stops_once_every_candidate_still_training_meets_it(tmp_path, monkeypatch):

@@ -24,6 +24,7 @@ def gait_fns():
 
 def test_every_gait_template_compiles_with_every_nonzero_term(gait_fns):
     from maroesl_jax.rewards.templates import default_weights
+
     for g, fn in gait_fns.items():
         assert set(fn.component_names) == set(default_weights(GaitSpec.for_gait(g)).terms())
     assert set(gait_fns["trot"].component_names) == set(TERM_NAMES)
@@ -32,8 +33,14 @@ def test_every_gait_template_compiles_with_every_nonzero_term(gait_fns):
 def test_source_shows_the_spec_numbers():
     spec = GaitSpec.for_gait("bound", stride_hz=2.75, duty=0.4, base_height=0.28, foot_clearance=0.1)
     src = reward_source(spec)
-    for line in ("GAIT_OFFSETS = (0.0, 0.0, 0.5, 0.5)", "DUTY = 0.4", "TARGET_HEIGHT = 0.28", "CLEARANCE = 0.1",
-                 "STRIDE_HZ = 2.75", "'gait_contact': 1.5"):
+    for line in (
+        "GAIT_OFFSETS = (0.0, 0.0, 0.5, 0.5)",
+        "DUTY = 0.4",
+        "TARGET_HEIGHT = 0.28",
+        "CLEARANCE = 0.1",
+        "STRIDE_HZ = 2.75",
+        "'gait_contact': 1.5",
+    ):
         assert line in src, line
 
 
@@ -51,23 +58,34 @@ def test_components_are_dt_times_scale_times_term_and_sum_to_total(gait_fns):
 
 def test_weights_and_specs_make_different_candidates():
     trot = GaitSpec.for_gait("trot")
-    sources = {reward_source(trot), reward_source(GaitSpec.for_gait("pace")),
-               reward_source(trot, DEFAULT_WEIGHTS.replace(gait_contact=3.0)),
-               reward_source(GaitSpec.for_gait("trot", stride_hz=3.0))}
+    sources = {
+        reward_source(trot),
+        reward_source(GaitSpec.for_gait("pace")),
+        reward_source(trot, DEFAULT_WEIGHTS.replace(gait_contact=3.0)),
+        reward_source(GaitSpec.for_gait("trot", stride_hz=3.0)),
+    }
     assert len(sources) == 4
     fns = {compile_reward(src).digest for src in sources}
     assert len(fns) == 4
 
 
 def test_zero_weight_drops_the_term_and_clip_at_zero_clips():
-    w = RewardWeights(torques=0.0, joint_limits=0.0, tracking_lin_vel=0.0, tracking_ang_vel=0.0, gait_contact=0.0,
-                      clip_at_zero=True)
+    w = RewardWeights(
+        torques=0.0,
+        joint_limits=0.0,
+        tracking_lin_vel=0.0,
+        tracking_ang_vel=0.0,
+        gait_contact=0.0,
+        clip_at_zero=True,
+    )
     src = reward_source(GaitSpec.for_gait("pace"), w)
     assert "torques" not in src and "joint_mid" not in src and "jnp.maximum(total, 0.0)" in src
     fn = compile_reward(src)
     assert "torques" not in fn.component_names
     total, comps = fn(random_reward_state(jax.random.PRNGKey(1), N))
-    assert np.all(np.asarray(total) == 0.0) and np.all(np.asarray(sum(comps.values())) < 0)  # only penalties left
+    assert np.all(np.asarray(total) == 0.0) and np.all(
+        np.asarray(sum(comps.values())) < 0
+    )  # only penalties left
 
 
 def test_bad_weights_and_spec_are_refused():
@@ -100,8 +118,11 @@ def _states_with_contacts(contacts, spec):
     s = standing_reward_state(t)
     clock = np.mod(np.arange(t) * DT * spec.stride_hz, 1.0)
     force = np.where(contacts, 60.0, 0.0).astype(np.float32)
-    return s.replace(foot_contact=jnp.asarray(contacts), foot_force=jnp.asarray(force),
-                     gait_phase=jnp.asarray(clock, jnp.float32))
+    return s.replace(
+        foot_contact=jnp.asarray(contacts),
+        foot_force=jnp.asarray(force),
+        gait_phase=jnp.asarray(clock, jnp.float32),
+    )
 
 
 @pytest.mark.parametrize("gait", ["trot", "pace", "bound", "pronk"])
@@ -111,15 +132,22 @@ def test_gait_terms_prefer_their_own_contact_pattern(gait_fns, gait):
     own = _states_with_contacts(contacts_from_spec(spec, N * DT, DT), spec)
     scores = {}
     for other in ("trot", "pace", "bound", "pronk"):
-        pattern = contacts_from_spec(GaitSpec.for_gait(other, stride_hz=spec.stride_hz, duty=spec.duty), N * DT, DT)
-        _, comps = fn(own.replace(foot_contact=jnp.asarray(pattern),
-                                  foot_force=jnp.asarray(np.where(pattern, 60.0, 0.0), jnp.float32)))
+        pattern = contacts_from_spec(
+            GaitSpec.for_gait(other, stride_hz=spec.stride_hz, duty=spec.duty), N * DT, DT
+        )
+        _, comps = fn(
+            own.replace(
+                foot_contact=jnp.asarray(pattern),
+                foot_force=jnp.asarray(np.where(pattern, 60.0, 0.0), jnp.float32),
+            )
+        )
         scores[other] = float(jnp.mean(comps["gait_contact"] + comps["gait_swing_force"]))
     assert max(scores, key=scores.get) == gait, scores
 
 
 def test_flight_gaits_get_flight_weights():
     from maroesl_jax.rewards.templates import clock_aerial_fraction, default_weights
+
     pronk = GaitSpec.for_gait("pronk")
     assert abs(clock_aerial_fraction(pronk) - (1.0 - pronk.duty)) < 0.01
     assert clock_aerial_fraction(GaitSpec.for_gait("trot")) == 0.0

@@ -59,7 +59,10 @@ def test_direction_and_speed_in_body_lengths(results, name):
     true_bl = truth["speed_body_lengths_per_s"]
     assert res.speed_body_lengths_per_s is not None
     # The flow's body length makes this rough: x0.55 to x1.6 of the truth (benchmarks/RESULTS.md).
-    assert true_bl / 1.7 < res.speed_body_lengths_per_s < true_bl * 1.7, (res.speed_body_lengths_per_s, true_bl)
+    assert true_bl / 1.7 < res.speed_body_lengths_per_s < true_bl * 1.7, (
+        res.speed_body_lengths_per_s,
+        true_bl,
+    )
 
 
 def test_hint_overrides_class_but_keeps_measured_frequency(results):
@@ -107,8 +110,23 @@ def test_cli_summary_writes_figure(tmp_path, capsys):
     fig = tmp_path / "fig.png"
     grid = tmp_path / "grid.png"
     sds = tmp_path / "sds.png"
-    assert main(["analyze", str(path), "--k", "8", "--figure", str(fig), "--grid", str(grid),
-                 "--sds-grid", str(sds)]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(path),
+                "--k",
+                "8",
+                "--figure",
+                str(fig),
+                "--grid",
+                str(grid),
+                "--sds-grid",
+                str(sds),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "gait:" in text and "stride:" in text and str(fig) in text
     img = cv2.imread(str(fig))
@@ -150,7 +168,8 @@ def test_spec_speed_follows_measured_body_lengths(results):
     res, _ = results["trot"]
     lo, hi = analysis.GO2_GAIT_SPEED[res.gait_spec.name]
     assert res.gait_spec.forward_speed == pytest.approx(
-        np.clip(res.speed_body_lengths_per_s * analysis.GO2_BODY_LENGTH_M, lo, hi), abs=1e-3)
+        np.clip(res.speed_body_lengths_per_s * analysis.GO2_BODY_LENGTH_M, lo, hi), abs=1e-3
+    )
 
 
 def test_speed_is_clamped_to_what_the_go2_does_in_the_gait():
@@ -194,8 +213,9 @@ def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
     rollouts = {}
     for g in gaits:
         path = tmp_path / f"{g}_rollout.mp4"
-        dc.render_demo_clip(dc.demo_spec(g), path, render=dc.RenderConfig(seconds=3.0, fps=30.0), seed=7,
-                            write_json=False)
+        dc.render_demo_clip(
+            dc.demo_spec(g), path, render=dc.RenderConfig(seconds=3.0, fps=30.0), seed=7, write_json=False
+        )
         rollouts[g] = likeness.leg_features(path)
     dist = np.array([[likeness.feature_dtw(clips[a], rollouts[b]) for b in gaits] for a in gaits])
     assert [gaits[j] for j in dist.argmin(axis=1)] == list(gaits), dist.round(3)
@@ -205,8 +225,15 @@ def test_blur_overlay_and_compression_do_not_change_the_reading(tmp_path):
     from maroesl_jax.video import footage
 
     path, truth = clip("bound")
-    hz = footage.Hazards(zoom=0.0, shake_px=0.0, blur_px=5, reflection=0.0, occluder=False, overlay="REC 00:01",
-                         jpeg_quality=40)
+    hz = footage.Hazards(
+        zoom=0.0,
+        shake_px=0.0,
+        blur_px=5,
+        reflection=0.0,
+        occluder=False,
+        overlay="REC 00:01",
+        jpeg_quality=40,
+    )
     res = analysis.analyze_video(footage.degrade(path, tmp_path / "bound_filmed.mp4", hz))
     assert res.gait == "bound", (res.gait_probabilities, res.evidence)
     assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)
@@ -219,8 +246,20 @@ def test_a_post_crossing_or_a_floor_reflection_gives_no_clear_wrong_gait(tmp_pat
     from maroesl_jax.video import footage
 
     path, truth = clip(name)
-    hz = footage.Hazards(**dict(dict(zoom=0.0, shake_px=0.0, blur_px=1, reflection=0.0, occluder=False, overlay="",
-                                     jpeg_quality=100), **hazard))
+    hz = footage.Hazards(
+        **dict(
+            dict(
+                zoom=0.0,
+                shake_px=0.0,
+                blur_px=1,
+                reflection=0.0,
+                occluder=False,
+                overlay="",
+                jpeg_quality=100,
+            ),
+            **hazard,
+        )
+    )
     res = analysis.analyze_video(footage.degrade(path, tmp_path / f"{name}_hazard.mp4", hz))
     assert res.gait == name or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.notes)
     if res.gait_is_clear():  # and what learn would train runs at the clip's stride
@@ -234,7 +273,10 @@ def test_a_reading_neither_half_of_the_clip_gives_is_capped():
     halves = [{"trot": 0.8, "walk": 0.05}, {"trot": 0.7, "walk": 0.1}]
     assert steady_confidence("walk", 0.73, halves) == (0.1, True)
     # One half agreeing, or too short to split: the whole clip's confidence stands.
-    assert steady_confidence("trot", 0.67, [{"trot": 0.5, "pace": 0.4}, {"pace": 0.5, "trot": 0.45}]) == (0.67, False)
+    assert steady_confidence("trot", 0.67, [{"trot": 0.5, "pace": 0.4}, {"pace": 0.5, "trot": 0.45}]) == (
+        0.67,
+        False,
+    )
     assert steady_confidence("walk", walk_whole["walk"], []) == (0.7, False)
 
 
@@ -245,8 +287,16 @@ def test_a_hand_held_camera_is_stabilized_and_the_legs_read(tmp_path):
     from maroesl_jax.video import footage
 
     path, truth = clip("trot")
-    hz = footage.Hazards(zoom=0.12, shake_px=6.0, shake_smooth=5.0, blur_px=1, reflection=0.0, occluder=False,
-                         overlay="", jpeg_quality=100)
+    hz = footage.Hazards(
+        zoom=0.12,
+        shake_px=6.0,
+        shake_smooth=5.0,
+        blur_px=1,
+        reflection=0.0,
+        occluder=False,
+        overlay="",
+        jpeg_quality=100,
+    )
     res = analysis.analyze_video(footage.degrade(path, tmp_path / "trot_handheld.mp4", hz))
     assert res.subject == "stabilized silhouette"
     assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10), res.evidence
@@ -260,7 +310,11 @@ def test_stabilized_canvas_maps_frames_onto_the_middle_one():
     # the middle frame.
     shift = np.float32([[1, 0, 2.0], [0, 1, 0.0]])
     maps = stabilize.to_reference(np.stack([shift] * 10))
-    assert np.allclose(maps[5], np.eye(3)) and np.allclose(maps[0][0, 2], 10.0) and np.allclose(maps[10][0, 2], -10.0)
+    assert (
+        np.allclose(maps[5], np.eye(3))
+        and np.allclose(maps[0][0, 2], 10.0)
+        and np.allclose(maps[10][0, 2], -10.0)
+    )
     placed = stabilize.canvas(maps, 320, 240)
     assert placed is not None and placed[1] == (340, 240)
     box = np.array([10.0, 20.0, 50.0, 60.0])
@@ -277,8 +331,14 @@ def test_a_tracking_shot_of_a_pronk_gives_no_clear_alternating_gait(tmp_path):
     from maroesl_jax.evaluation import demo_clips as dc
 
     path = tmp_path / "pronk_track.mp4"
-    dc.render_demo_clip(dc.demo_spec("pronk", stride_hz=2.1), path, render=dc.RenderConfig(seconds=4.0, fps=30.0),
-                        camera=dc.CameraConfig(mode="track"), seed=5, write_json=False)
+    dc.render_demo_clip(
+        dc.demo_spec("pronk", stride_hz=2.1),
+        path,
+        render=dc.RenderConfig(seconds=4.0, fps=30.0),
+        camera=dc.CameraConfig(mode="track"),
+        seed=5,
+        write_json=False,
+    )
     res = analysis.analyze_video(path)
     assert res.gait == "pronk" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)
     if res.gait == "pronk":
@@ -292,8 +352,14 @@ def test_a_camera_that_travels_with_the_subject_gives_no_clear_gait(tmp_path):
     from maroesl_jax.evaluation import demo_clips as dc
 
     path = tmp_path / "bound_track.mp4"
-    dc.render_demo_clip(dc.demo_spec("bound", stride_hz=2.3), path, render=dc.RenderConfig(seconds=4.0, fps=30.0),
-                        camera=dc.CameraConfig(mode="track", follow=1.0), seed=18, write_json=False)
+    dc.render_demo_clip(
+        dc.demo_spec("bound", stride_hz=2.3),
+        path,
+        render=dc.RenderConfig(seconds=4.0, fps=30.0),
+        camera=dc.CameraConfig(mode="track", follow=1.0),
+        seed=18,
+        write_json=False,
+    )
     res = analysis.analyze_video(path)
     assert res.camera_travels, (res.camera_moving_fraction, res.notes)
     assert res.gait == "bound" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)

@@ -14,7 +14,7 @@ def _corrupt_mjpeg_frames(path, frames_to_break):
     soi = [i for i in range(len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xD8]
     for k in frames_to_break:
         start, end = soi[k], soi[k + 1] if k + 1 < len(soi) else len(data)
-        data[start:end - 8] = bytes(end - 8 - start)
+        data[start : end - 8] = bytes(end - 8 - start)
     path.write_bytes(bytes(data))
 
 
@@ -31,7 +31,7 @@ def test_reads_frames_times_and_fps(tmp_path):
 def test_odd_size_is_downscaled_keeping_aspect(tmp_path):
     frames = [cv2.resize(f, (853, 479)) for f in moving_square_frames(12)]
     clip = vio.read_video(write_frames(tmp_path / "odd.avi", frames), max_side=320, min_seconds=0)
-    sw, sh = clip.source_size          # the MJPG encoder may round odd sizes to even ones
+    sw, sh = clip.source_size  # the MJPG encoder may round odd sizes to even ones
     assert abs(sw - 853) <= 1 and abs(sh - 479) <= 1
     w, h = clip.size
     assert w == 320 and h == round(sh * 320 / sw)
@@ -39,7 +39,9 @@ def test_odd_size_is_downscaled_keeping_aspect(tmp_path):
 
 
 def test_small_clip_is_not_upscaled(tmp_path):
-    clip = vio.read_video(write_frames(tmp_path / "s.avi", moving_square_frames(12)), max_side=640, min_seconds=0)
+    clip = vio.read_video(
+        write_frames(tmp_path / "s.avi", moving_square_frames(12)), max_side=640, min_seconds=0
+    )
     assert clip.size == (160, 120)
 
 
@@ -96,6 +98,7 @@ def test_variable_frame_rate_signal_resampling():
 
 # --- every bad input has a clear error naming the file and the problem -------------------
 
+
 def test_missing_file(tmp_path):
     p = tmp_path / "nope.mp4"
     with pytest.raises(vio.VideoNotFoundError) as e:
@@ -139,7 +142,7 @@ def test_container_without_frames(tmp_path):
 
 
 def test_clip_too_short_for_a_fast_stride(tmp_path):
-    p = write_frames(tmp_path / "short.avi", moving_square_frames(9), fps=30)   # 0.3 s
+    p = write_frames(tmp_path / "short.avi", moving_square_frames(9), fps=30)  # 0.3 s
     with pytest.raises(vio.ClipTooShortError) as e:
         vio.read_video(p)
     msg = str(e.value)
@@ -149,7 +152,7 @@ def test_clip_too_short_for_a_fast_stride(tmp_path):
 
 
 def test_trim_leaving_too_little_is_too_short(tmp_path):
-    p = write_frames(tmp_path / "long.avi", moving_square_frames(60), fps=30)   # 2 s
+    p = write_frames(tmp_path / "long.avi", moving_square_frames(60), fps=30)  # 2 s
     with pytest.raises(vio.ClipTooShortError, match="too short"):
         vio.read_video(p, start=1.8)
 
@@ -175,7 +178,7 @@ def test_gif_file_time_base_and_fps_override(tmp_path):
 
 def test_repeated_frames_are_dropped_and_keep_their_times(tmp_path):
     frames = moving_square_frames(30)
-    doubled = [f for f in frames for _ in range(2)]         # a 30 fps clip written at 60 fps
+    doubled = [f for f in frames for _ in range(2)]  # a 30 fps clip written at 60 fps
     clip = vio.read_video(write_frames(tmp_path / "dup.avi", doubled, fps=60))
     assert clip.n_repeats == 30 and clip.n_frames == 30
     assert clip.fps == pytest.approx(30.0, rel=0.02)

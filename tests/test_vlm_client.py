@@ -18,23 +18,46 @@ except ImportError:  # tests/ imported as a package
     from tests.fake_vlm_server import FakeVLMServer, Reply, completion, error, slow
 
 from maroesl_jax.design.vlm_client import (
-    ImagePart, Message, VLMAuthError, VLMBadResponse, VLMClient, VLMConfig, VLMConfigError,
-    VLMConnectionError, VLMModelNotFound, VLMRateLimited, VLMReplayMiss, VLMRequestError, VLMServerError, VLMTimeout,
+    ImagePart,
+    Message,
+    VLMAuthError,
+    VLMBadResponse,
+    VLMClient,
+    VLMConfig,
+    VLMConfigError,
+    VLMConnectionError,
+    VLMModelNotFound,
+    VLMRateLimited,
+    VLMReplayMiss,
+    VLMRequestError,
+    VLMServerError,
+    VLMTimeout,
 )
 
 SECRET = "sk-test-SECRET-do-not-store-1234"
 
 
 def _config(srv_url: str, **kw) -> VLMConfig:
-    base = dict(base_url=srv_url, model="fake-vlm", api_key_env="MAROESL_TEST_KEY", n_samples=1,
-                timeout_s=5.0, max_retries=2, backoff_s=0.01, backoff_max_s=0.05, image_size=64)
+    base = dict(
+        base_url=srv_url,
+        model="fake-vlm",
+        api_key_env="MAROESL_TEST_KEY",
+        n_samples=1,
+        timeout_s=5.0,
+        max_retries=2,
+        backoff_s=0.01,
+        backoff_max_s=0.05,
+        image_size=64,
+    )
     base.update(kw)
     return VLMConfig(**base)
 
 
 def _client(cfg, run_dir, sleeps=None, key=SECRET):
     env = {"MAROESL_TEST_KEY": key} if key else {}
-    return VLMClient(cfg, run_dir, sleep=(sleeps.append if sleeps is not None else (lambda s: None)), environ=env)
+    return VLMClient(
+        cfg, run_dir, sleep=(sleeps.append if sleeps is not None else (lambda s: None)), environ=env
+    )
 
 
 def _image(h=120, w=200):
@@ -93,7 +116,9 @@ def test_good_reply_is_recorded_without_the_key(tmp_path):
     # record: request with redacted key and image stored once as a file; response with the body
     [(req, resp)] = _records(run)
     assert req["headers"]["Authorization"] == "<redacted>"
-    ref = [p for p in req["body"]["messages"][1]["content"] if p["type"] == "image_url"][0]["image_url"]["url"]
+    ref = [p for p in req["body"]["messages"][1]["content"] if p["type"] == "image_url"][0]["image_url"][
+        "url"
+    ]
     assert ref.startswith("file:images/") and os.path.exists(os.path.join(run, "vlm", ref[5:]))
     assert resp["body"]["choices"][0]["message"]["content"] == "hello"
     assert SECRET.encode() not in _all_text(run)
@@ -111,7 +136,9 @@ def test_jpeg_and_no_key_sends_no_authorization(tmp_path):
 
 def test_429_then_success_honours_retry_after(tmp_path):
     sleeps: list[float] = []
-    with FakeVLMServer([error(429, "slow down", headers={"Retry-After": "0.04"}), completion("second time")]) as srv:
+    with FakeVLMServer(
+        [error(429, "slow down", headers={"Retry-After": "0.04"}), completion("second time")]
+    ) as srv:
         client = _client(_config(srv.base_url), str(tmp_path), sleeps)
         res = client.chat(_msgs())
         assert len(srv.chat_requests) == 2
@@ -188,12 +215,28 @@ def test_refused_connection(tmp_path, capsys):
         client.chat(_msgs())
     # Each retry is said, with its delay, before the wait.
     err = capsys.readouterr().err
-    assert f"[vlm] attempt 1 of 2 failed (VLMConnectionError: could not reach http://127.0.0.1:{port}/v1" in err
+    assert (
+        f"[vlm] attempt 1 of 2 failed (VLMConnectionError: could not reach http://127.0.0.1:{port}/v1" in err
+    )
     assert f"retrying in {sleeps[0]:g} s" in err and "attempt 2 of 2" not in err
     from maroesl_jax.cli import main
 
-    assert main(["vlm-check", "--base-url", f"http://127.0.0.1:{port}/v1", "--model", "m", "--retries", "0",
-                 "--run-dir", str(tmp_path / "check")]) == 1
+    assert (
+        main(
+            [
+                "vlm-check",
+                "--base-url",
+                f"http://127.0.0.1:{port}/v1",
+                "--model",
+                "m",
+                "--retries",
+                "0",
+                "--run-dir",
+                str(tmp_path / "check"),
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err
     assert "no server replied" in err and "server's reply" not in err
 
@@ -248,15 +291,27 @@ def test_config_errors_are_clear():
         VLMConfig(api_key_env="sk-abc-123 secret")
     with pytest.raises(VLMConfigError, match="replay_dir"):
         VLMConfig(cache_mode="replay")
-    cfg = VLMConfig.from_dict({"base_url": "http://127.0.0.1:1/v1", "model": "m", "extra_body": {"top_p": 0.5}})
+    cfg = VLMConfig.from_dict(
+        {"base_url": "http://127.0.0.1:1/v1", "model": "m", "extra_body": {"top_p": 0.5}}
+    )
     assert VLMConfig.from_dict(cfg.to_dict()) == cfg
 
 
 def test_vlm_check_command(tmp_path, capsys):
     from maroesl_jax.cli import main
+
     with FakeVLMServer([completion("Red."), error(401, "bad key")]) as srv:
-        argv = ["vlm-check", "--base-url", srv.base_url, "--model", "fake-vlm", "--api-key-env", "MAROESL_UNSET_KEY",
-                "--run-dir", str(tmp_path)]
+        argv = [
+            "vlm-check",
+            "--base-url",
+            srv.base_url,
+            "--model",
+            "fake-vlm",
+            "--api-key-env",
+            "MAROESL_UNSET_KEY",
+            "--run-dir",
+            str(tmp_path),
+        ]
         assert main(argv) == 0
         out = capsys.readouterr().out
         assert "VLM check OK" in out and "'Red.'" in out and "warning" not in out
@@ -279,5 +334,6 @@ def test_oversized_request_error_says_what_to_shrink(tmp_path):
 def test_vlm_check_image_is_red(tmp_path):
     """The check's test image must really be red, or its 'did it see the image' warning lies."""
     from maroesl_jax.design.commands import _test_image
+
     b, g, r = _test_image()[128, 128]
     assert r > 200 and g < 60 and b < 60

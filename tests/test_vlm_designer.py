@@ -37,8 +37,10 @@ HAVE_TEMPLATES = importlib.util.find_spec("maroesl_jax.rewards.templates") is no
 HAVE_GAIT_METRICS = importlib.util.find_spec("maroesl_jax.rewards.gait_metrics") is not None
 
 GOOD = prompts.FALLBACK_REWARD_EXAMPLE
-GOOD_REPLY = ("The video shows a trot: diagonal pairs move together.\n```python\n" + GOOD + "```\n"
-              '```json\n{"gait": "trot", "stride_hz": 2.2, "duty": 0.55}\n```')
+GOOD_REPLY = (
+    "The video shows a trot: diagonal pairs move together.\n```python\n" + GOOD + "```\n"
+    '```json\n{"gait": "trot", "stride_hz": 2.2, "duty": 0.55}\n```'
+)
 BUGGY_REPLY = "Here you go:\n```python\n" + GOOD.replace("s.base_height", "s.base_altitude") + "```"
 
 
@@ -56,15 +58,29 @@ def compute_reward(s):
 def _context(**kw) -> DesignContext:
     grid = np.zeros((90, 160, 3), np.uint8)
     grid[:, ::8] = 255
-    base = dict(env_description=prompts.default_env_description(), reward_state_doc=reward_state_doc(),
-                task_hint="trot forward", gait_spec=GaitSpec.for_gait("trot"), gait_confidence=0.9, grid=grid)
+    base = dict(
+        env_description=prompts.default_env_description(),
+        reward_state_doc=reward_state_doc(),
+        task_hint="trot forward",
+        gait_spec=GaitSpec.for_gait("trot"),
+        gait_confidence=0.9,
+        grid=grid,
+    )
     base.update(kw)
     return DesignContext(**base)
 
 
 def _client(srv, run_dir, **kw):
-    cfg = dict(base_url=srv.base_url, model="fake-vlm", api_key_env="MAROESL_TEST_KEY", n_samples=2,
-               timeout_s=5.0, max_retries=1, backoff_s=0.0, image_size=96)
+    cfg = dict(
+        base_url=srv.base_url,
+        model="fake-vlm",
+        api_key_env="MAROESL_TEST_KEY",
+        n_samples=2,
+        timeout_s=5.0,
+        max_retries=1,
+        backoff_s=0.0,
+        image_size=96,
+    )
     cfg.update(kw)
     return VLMClient(VLMConfig(**cfg), run_dir, sleep=lambda s: None, environ={"MAROESL_TEST_KEY": "sk-x"})
 
@@ -85,7 +101,9 @@ def assert_run_dir_complete(run_dir: str, http_requests: int) -> None:
 
 # --------------------------------------------------------------------------- parsing
 def test_extract_code_variants():
-    assert extract_code("```python\ndef compute_reward(s):\n    return 1\n```") .startswith("def compute_reward")
+    assert extract_code("```python\ndef compute_reward(s):\n    return 1\n```").startswith(
+        "def compute_reward"
+    )
     assert extract_code("```\ndef compute_reward(s):\n    return 1\n```").startswith("def compute_reward")
     cut_off = "Sure.\n```python\ndef compute_reward(s):\n    return 1"
     assert extract_code(cut_off).startswith("def compute_reward")
@@ -93,7 +111,7 @@ def test_extract_code_variants():
     assert extract_code("<think>```python\ndef nope(): pass\n```</think>no code here") is None
     assert extract_code("I cannot help with that.") is None
     assert extract_code("") is None
-    both = "```json\n{\"a\": 1}\n```\n```python\ndef compute_reward(s):\n    return 1\n```"
+    both = '```json\n{"a": 1}\n```\n```python\ndef compute_reward(s):\n    return 1\n```'
     assert extract_code(both).startswith("def compute_reward")
 
 
@@ -109,8 +127,10 @@ def test_extract_gait_spec():
 
 def test_parse_judge_reply():
     ids = ["r00-c00", "r00-c01"]
-    reply = ('```json\n{"candidates": [{"id": "r00-c01", "gait_pattern": 50, "stability": 40, "similarity": 60, '
-             '"total": 55, "reason": "x"}, {"id": "r00-c00", "total": 70}], "feedback": "lift the feet"}\n```')
+    reply = (
+        '```json\n{"candidates": [{"id": "r00-c01", "gait_pattern": 50, "stability": 40, "similarity": 60, '
+        '"total": 55, "reason": "x"}, {"id": "r00-c00", "total": 70}], "feedback": "lift the feet"}\n```'
+    )
     v = parse_judge_reply(reply, ids)
     assert v.scores == (70.0, 55.0) and v.feedback == "lift the feet" and v.sub_scores[1]["gait"] == 50
     assert parse_judge_reply("--total_score--[12, 40]", ids).scores == (12.0, 40.0)
@@ -118,13 +138,16 @@ def test_parse_judge_reply():
     assert parse_judge_reply(named, ids).scores == (10.0, 20.0)
     unnamed = '{"candidates": [{"total": 33}, {"total": 44}]}'  # no ids: the order we asked in
     assert parse_judge_reply(unnamed, ids).scores == (33.0, 44.0)
-    for bad, why in [('{"candidates": [{"id": "r00-c00", "total": 3}]}', "1 scores for 2"),
-                     ("--total_score--[1, 2, 3]", "3 scores for 2"),
-                     ('{"candidates": [{"id": "a", "total": 1}, {"id": "b", "total": 2}]}', "do not match"),
-                     ('{"candidates": [{"id": "r00-c00", "total": 300}, {"id": "r00-c01", "total": 2}]}', "0-100"),
-                     ('{"candidates": [{"id": "r00-c00", "total": 3}, {"id": "r00-c00", "total": 2}]}', "do not match"),
-                     ('{"candidates": [{"id": "r00-c00", "total": "NaN"}, {"id": "r00-c01", "total": 2}]}', "0-100"),
-                     ("", "empty"), ("great work everyone", "no verdict")]:
+    for bad, why in [
+        ('{"candidates": [{"id": "r00-c00", "total": 3}]}', "1 scores for 2"),
+        ("--total_score--[1, 2, 3]", "3 scores for 2"),
+        ('{"candidates": [{"id": "a", "total": 1}, {"id": "b", "total": 2}]}', "do not match"),
+        ('{"candidates": [{"id": "r00-c00", "total": 300}, {"id": "r00-c01", "total": 2}]}', "0-100"),
+        ('{"candidates": [{"id": "r00-c00", "total": 3}, {"id": "r00-c00", "total": 2}]}', "do not match"),
+        ('{"candidates": [{"id": "r00-c00", "total": "NaN"}, {"id": "r00-c01", "total": 2}]}', "0-100"),
+        ("", "empty"),
+        ("great work everyone", "no verdict"),
+    ]:
         with pytest.raises(JudgeReplyError, match=why):
             parse_judge_reply(bad, ids)
 
@@ -137,19 +160,29 @@ def test_prompt_files_are_versioned_and_render():
     assert "compute_reward" in system and "$" not in system.replace("$$", "")
     assert "s.foot_contact" in user and "trot" in user and "0.50" in user  # doc, hint and gait analysis
     # round 1: SDS-shaped conversation with the previous code and its feedback
-    prev = RoundFeedback(CandidateReward("r00-c01", GOOD), score=61.0, feedback="feet drag",
-                         metrics={"duty": 0.7}, component_traces={"gait": [0.1, 0.2, 0.3]})
+    prev = RoundFeedback(
+        CandidateReward("r00-c01", GOOD),
+        score=61.0,
+        feedback="feet drag",
+        metrics={"duty": 0.7},
+        component_traces={"gait": [0.1, 0.2, 0.3]},
+    )
     msgs = designer_messages(_context(previous=prev, round_index=1), "F", "E")
     assert [m.role for m in msgs] == ["system", "user", "assistant", "user"]
     assert GOOD.strip() in msgs[2].content[0]
     fb = msgs[3].content[0]
     assert "61/100" in fb and "feet drag" in fb and "duty: 0.7" in fb and "gait: [0.1, 0.2, 0.3]" in fb
     failed = RoundFeedback(CandidateReward("r00-c00", "x"), compile_error="line 3: bad name")
-    assert "failed to compile" in designer_messages(_context(previous=failed, round_index=1), "F", "E")[3].content[0]
+    assert (
+        "failed to compile"
+        in designer_messages(_context(previous=failed, round_index=1), "F", "E")[3].content[0]
+    )
     # phase 2: the clock and command are those of the data, and the prompt says so
     assert "changes nothing" not in msgs[1].content[0]
     data_task = dataclasses.replace(GaitSpec.for_gait("trot"), stride_hz=3.1, forward_speed=0.8)
-    fixed = designer_messages(_context(previous=prev, round_index=1, fixed_task=data_task), "F", "E")[1].content[0]
+    fixed = designer_messages(_context(previous=prev, round_index=1, fixed_task=data_task), "F", "E")[
+        1
+    ].content[0]
     assert "3.10 Hz" in fixed and "0.80 m/s" in fixed and "changes nothing" in fixed
 
 
@@ -195,8 +228,10 @@ def test_hostile_code_is_rejected_unexecuted(tmp_path):
     assert_run_dir_complete(run, n)
 
 
-@pytest.mark.parametrize("reply,reason", [("I'm sorry, I can't help with reward functions.", "no reward code"),
-                                          ("", "the reply is empty")])
+@pytest.mark.parametrize(
+    "reply,reason",
+    [("I'm sorry, I can't help with reward functions.", "no reward code"), ("", "the reply is empty")],
+)
 def test_garbage_and_empty_replies_fail_with_reason(tmp_path, reply, reason):
     run = str(tmp_path)
     with FakeVLMServer([completion(reply), completion(reply)]) as srv:
@@ -220,9 +255,12 @@ def test_slow_reply_times_out(tmp_path):
 @pytest.mark.skipif(not HAVE_TEMPLATES, reason="needs maroesl_jax.rewards.templates (reward issue)")
 def test_slow_reply_falls_back_to_offline_designer(tmp_path):
     from maroesl_jax.design.offline_designer import OfflineDesigner
+
     run = str(tmp_path)
     with FakeVLMServer([slow(1.0), slow(1.0)]) as srv:
-        cands = VLMDesigner(_client(srv, run, timeout_s=0.2), fallback=OfflineDesigner()).propose(_context(), 3)
+        cands = VLMDesigner(_client(srv, run, timeout_s=0.2), fallback=OfflineDesigner()).propose(
+            _context(), 3
+        )
         n = len(srv.chat_requests)
     assert len(cands) == 3 and all(c.ok and c.origin == "offline-fallback" for c in cands)
     assert "timeout_s" in cands[0].rationale
@@ -231,7 +269,9 @@ def test_slow_reply_falls_back_to_offline_designer(tmp_path):
 
 def test_429_then_success(tmp_path):
     run = str(tmp_path)
-    with FakeVLMServer([error(429, "rate limited", headers={"Retry-After": "0"}), completion(GOOD_REPLY)]) as srv:
+    with FakeVLMServer(
+        [error(429, "rate limited", headers={"Retry-After": "0"}), completion(GOOD_REPLY)]
+    ) as srv:
         [cand] = VLMDesigner(_client(srv, run, n_samples=1)).propose(_context(), 1)
         n = len(srv.chat_requests)
     assert n == 2 and cand.ok
@@ -271,14 +311,25 @@ def test_replayed_round_is_free_and_identical(tmp_path):
 # --------------------------------------------------------------------------- judge scenarios
 def _rollouts():
     from maroesl_jax.roles import RolloutSummary
+
     dt, T = 0.02, 300
     t = np.arange(T) * dt
     out = []
     for i, offsets in enumerate([(0.0, 0.5, 0.5, 0.0), (0.0, 0.5, 0.0, 0.5)]):
         phase = (t[:, None] * 2.5 + np.asarray(offsets)) % 1.0
-        out.append(RolloutSummary(candidate_id=f"r00-c{i:02d}", contacts=phase < 0.5, dt=dt,
-                                  base_height=np.full(T, 0.3), roll=np.zeros(T), pitch=np.zeros(T),
-                                  falls=0, episodes=4, forward_speed=0.6))
+        out.append(
+            RolloutSummary(
+                candidate_id=f"r00-c{i:02d}",
+                contacts=phase < 0.5,
+                dt=dt,
+                base_height=np.full(T, 0.3),
+                roll=np.zeros(T),
+                pitch=np.zeros(T),
+                falls=0,
+                episodes=4,
+                forward_speed=0.6,
+            )
+        )
     return out
 
 
@@ -287,30 +338,42 @@ def test_judge_uses_vlm_scores(tmp_path):
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
-    reply = ('```json\n{"candidates": [{"id": "r00-c00", "gait_pattern": 40, "stability": 50, "similarity": 45, '
-             '"total": 44, "reason": "hops"}, {"id": "r00-c01", "gait_pattern": 90, "stability": 80, '
-             '"similarity": 85, "total": 86, "reason": "close"}], "feedback": "raise the feet higher"}\n```')
+
+    reply = (
+        '```json\n{"candidates": [{"id": "r00-c00", "gait_pattern": 40, "stability": 50, "similarity": 45, '
+        '"total": 44, "reason": "hops"}, {"id": "r00-c01", "gait_pattern": 90, "stability": 80, '
+        '"similarity": 85, "total": 86, "reason": "close"}], "feedback": "raise the feet higher"}\n```'
+    )
     demo = DemoReference(GaitSpec.for_gait("trot"), grid=np.zeros((60, 80, 3), np.uint8))
     with FakeVLMServer([completion(reply)]) as srv:
         ranking = VLMJudge(_client(srv, str(tmp_path)), OfflineJudge()).rank(demo, _rollouts())
         body = srv.chat_requests[0].body
     assert ranking.judge == "vlm" and ranking.scores == (44.0, 86.0) and ranking.best_id == "r00-c01"
     assert "raise the feet higher" in ranking.feedback and ranking.metrics  # offline numbers kept
-    images = [p for m in body["messages"] if isinstance(m["content"], list) for p in m["content"]
-              if p["type"] == "image_url"]
+    images = [
+        p
+        for m in body["messages"]
+        if isinstance(m["content"], list)
+        for p in m["content"]
+        if p["type"] == "image_url"
+    ]
     assert len(images) == 3  # demo grid + two contact plots (no rollout footage)
     assert_run_dir_complete(str(tmp_path), 1)
 
 
 @pytest.mark.skipif(not HAVE_GAIT_METRICS, reason="needs maroesl_jax.rewards.gait_metrics (reward issue)")
-@pytest.mark.parametrize("reply", [
-    '```json\n{"candidates": [{"id": "r00-c00", "total": 70}], "feedback": "x"}\n```',  # wrong count
-    "They all look great!",
-])
+@pytest.mark.parametrize(
+    "reply",
+    [
+        '```json\n{"candidates": [{"id": "r00-c00", "total": 70}], "feedback": "x"}\n```',  # wrong count
+        "They all look great!",
+    ],
+)
 def test_judge_bad_reply_falls_back_to_offline(tmp_path, reply):
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
+
     demo = DemoReference(GaitSpec.for_gait("trot"))
     rollouts = _rollouts()
     with FakeVLMServer([completion(reply)]) as srv:
@@ -330,13 +393,23 @@ def test_judge_can_tile_contact_plots(tmp_path):
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
-    reply = '{"candidates": [{"id": "r00-c00", "total": 80}, {"id": "r00-c01", "total": 20}], "feedback": "ok"}'
+
+    reply = (
+        '{"candidates": [{"id": "r00-c00", "total": 80}, {"id": "r00-c01", "total": 20}], "feedback": "ok"}'
+    )
     demo = DemoReference(GaitSpec.for_gait("trot"), grid=np.zeros((60, 80, 3), np.uint8))
     with FakeVLMServer([completion(reply)]) as srv:
-        ranking = VLMJudge(_client(srv, str(tmp_path)), OfflineJudge(), tile_plots=True).rank(demo, _rollouts())
+        ranking = VLMJudge(_client(srv, str(tmp_path)), OfflineJudge(), tile_plots=True).rank(
+            demo, _rollouts()
+        )
         body = srv.chat_requests[0].body
-    images = [p for m in body["messages"] if isinstance(m["content"], list) for p in m["content"]
-              if p["type"] == "image_url"]
+    images = [
+        p
+        for m in body["messages"]
+        if isinstance(m["content"], list)
+        for p in m["content"]
+        if p["type"] == "image_url"
+    ]
     assert len(images) == 2 and ranking.judge == "vlm"  # demo grid + one tiled plot image
 
 
@@ -344,12 +417,23 @@ def test_judge_can_tile_contact_plots(tmp_path):
 def test_replayed_designer_and_judge_round(tmp_path):
     """make_roles on one client: a recorded round (designer + judge) replays with zero HTTP requests."""
     from maroesl_jax.design import DemoReference, make_roles
-    judge_reply = '{"candidates": [{"id": "r00-c00", "total": 35}, {"id": "r00-c01", "total": 75}], "feedback": "f"}'
+
+    judge_reply = (
+        '{"candidates": [{"id": "r00-c00", "total": 35}, {"id": "r00-c01", "total": 75}], "feedback": "f"}'
+    )
     cache = str(tmp_path / "cache")
 
     def one_round(srv, run_dir, mode):
-        cfg = VLMConfig(base_url=srv.base_url, model="fake-vlm", api_key_env="MAROESL_UNSET_KEY", n_samples=2,
-                        image_size=96, replay_dir=cache, cache_mode=mode, max_retries=0)
+        cfg = VLMConfig(
+            base_url=srv.base_url,
+            model="fake-vlm",
+            api_key_env="MAROESL_UNSET_KEY",
+            n_samples=2,
+            image_size=96,
+            replay_dir=cache,
+            cache_mode=mode,
+            max_retries=0,
+        )
         designer, judge = make_roles(cfg, run_dir)
         assert designer.client is judge.client  # one numbered record, one usage count
         cands = designer.propose(_context(), 2)
@@ -372,6 +456,7 @@ def test_replayed_designer_and_judge_round(tmp_path):
 def test_vlm_config_needs_a_run_dir():
     from maroesl_jax.design import make_roles
     from maroesl_jax.design.vlm_client import VLMConfigError
+
     with pytest.raises(VLMConfigError, match="run directory"):
         make_roles(VLMConfig(base_url="http://127.0.0.1:9/v1", model="m"))
 
@@ -381,8 +466,11 @@ def test_judge_falls_back_when_the_server_keeps_failing(tmp_path):
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.roles import DemoReference
     from maroesl_jax.design.vlm_judge import VLMJudge
+
     with FakeVLMServer([error(503, "busy"), error(503, "busy")]) as srv:
-        ranking = VLMJudge(_client(srv, str(tmp_path)), OfflineJudge()).rank(DemoReference(GaitSpec()), _rollouts())
+        ranking = VLMJudge(_client(srv, str(tmp_path)), OfflineJudge()).rank(
+            DemoReference(GaitSpec()), _rollouts()
+        )
         n = len(srv.chat_requests)
     assert ranking.judge == "offline-fallback" and "503" in ranking.fallback_reason
     assert glob.glob(str(tmp_path / "vlm" / "00001-judge-fallback.json"))  # next to the failed exchange

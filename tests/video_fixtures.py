@@ -48,15 +48,24 @@ def clip(name: str) -> tuple[Path, dict]:
 
     gait, hz, mode = CLIPS[name]
     path = clip_dir() / f"{name}.mp4"
-    truth = dc.render_demo_clip(dc.demo_spec(gait, stride_hz=hz), path,
-                                render=dc.RenderConfig(seconds=SECONDS, fps=FPS),
-                                camera=dc.CameraConfig(mode=mode), seed=len(name))
+    truth = dc.render_demo_clip(
+        dc.demo_spec(gait, stride_hz=hz),
+        path,
+        render=dc.RenderConfig(seconds=SECONDS, fps=FPS),
+        camera=dc.CameraConfig(mode=mode),
+        seed=len(name),
+    )
     return path, truth
 
 
 def write_frames(path: Path, frames, fps: float = 30.0, codec: str = "MJPG") -> Path:
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*codec), fps, (frames[0].shape[1], frames[0].shape[0]),
-                        isColor=frames[0].ndim == 3)
+    w = cv2.VideoWriter(
+        str(path),
+        cv2.VideoWriter_fourcc(*codec),
+        fps,
+        (frames[0].shape[1], frames[0].shape[0]),
+        isColor=frames[0].ndim == 3,
+    )
     assert w.isOpened()
     for f in frames:
         w.write(f)
@@ -74,6 +83,6 @@ def moving_square_frames(n: int = 40, size=(160, 120), step: float = 2.0, seed: 
     for i in range(n):
         f = bg.copy()
         x = int(10 + step * i) % (w - 30)
-        f[40:70, x:x + 30] = patch
+        f[40:70, x : x + 30] = patch
         frames.append(f)
     return frames

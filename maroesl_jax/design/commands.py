@@ -24,13 +24,26 @@ def _test_image() -> np.ndarray:
 
 
 def vlm_check(args: argparse.Namespace) -> int:
-    from maroesl_jax.design.vlm_client import (ImagePart, Message, VLMClient, VLMConfig, VLMConnectionError, VLMError,
-                                               VLMTimeout)
+    from maroesl_jax.design.vlm_client import (
+        ImagePart,
+        Message,
+        VLMClient,
+        VLMConfig,
+        VLMConnectionError,
+        VLMError,
+        VLMTimeout,
+    )
     from maroesl_jax.progress import waiting
 
-    flags = {"base_url": args.base_url, "model": args.model, "api_key_env": args.api_key_env,
-             "timeout_s": args.timeout, "max_retries": args.retries, "image_format": args.image_format,
-             "image_size": args.image_size}
+    flags = {
+        "base_url": args.base_url,
+        "model": args.model,
+        "api_key_env": args.api_key_env,
+        "timeout_s": args.timeout,
+        "max_retries": args.retries,
+        "image_format": args.image_format,
+        "image_size": args.image_size,
+    }
     base = {}
     if args.config:
         try:
@@ -40,8 +53,14 @@ def vlm_check(args: argparse.Namespace) -> int:
             print(f"cannot read the VLM config {args.config!r}: {e}", file=sys.stderr)
             return 2
     # A check always asks the server (no replay cache) for one short, deterministic answer.
-    fields = {**base, **{k: v for k, v in flags.items() if v is not None},
-              "temperature": 0.0, "max_tokens": 200, "cache_mode": "off", "replay_dir": None}
+    fields = {
+        **base,
+        **{k: v for k, v in flags.items() if v is not None},
+        "temperature": 0.0,
+        "max_tokens": 200,
+        "cache_mode": "off",
+        "replay_dir": None,
+    }
     try:
         config = VLMConfig.from_dict(fields)
     except VLMError as e:
@@ -50,17 +69,25 @@ def vlm_check(args: argparse.Namespace) -> int:
     run_dir = args.run_dir or tempfile.mkdtemp(prefix="maroesl-vlm-check-")
     client = VLMClient(config, run_dir)
     image = args.image if args.image else _test_image()
-    question = ("What is in this image? Answer in one short sentence." if args.image else
-                "What colour is the square in this image? Answer with one word.")
+    question = (
+        "What is in this image? Answer in one short sentence."
+        if args.image
+        else "What colour is the square in this image? Answer with one word."
+    )
     t0 = time.monotonic()
     try:
-        with waiting(f"asking {config.model} at {config.base_url} (timeout {config.timeout_s:g} s, "
-                     f"up to {config.max_retries} retries)"):
+        with waiting(
+            f"asking {config.model} at {config.base_url} (timeout {config.timeout_s:g} s, "
+            f"up to {config.max_retries} retries)"
+        ):
             result = client.chat([Message("user", (question, ImagePart(image)))], n=1, tag="vlm-check")
     except VLMError as e:
         print(f"VLM check FAILED ({type(e).__name__}): {e}", file=sys.stderr)
         if isinstance(e, (VLMConnectionError, VLMTimeout)):
-            print(f"no server replied; the request and each attempt are saved under {run_dir}/vlm/", file=sys.stderr)
+            print(
+                f"no server replied; the request and each attempt are saved under {run_dir}/vlm/",
+                file=sys.stderr,
+            )
         else:
             print(f"the request and the server's reply are saved under {run_dir}/vlm/", file=sys.stderr)
         return 1
@@ -69,25 +96,32 @@ def vlm_check(args: argparse.Namespace) -> int:
     print(f"VLM check OK: {config.model} at {config.base_url}")
     print(f"  reply ({time.monotonic() - t0:.1f} s): {reply[:300]!r}")
     if not args.image and "red" not in reply.lower():
-        print("  warning: the model did not name the red square; it may not see images "
-              "(is it a vision model, and does the server pass images through?)")
-    print(f"  tokens: {u.prompt_tokens} in, {u.completion_tokens} out; cost ${u.cost_usd:.4f}; "
-          f"HTTP requests: {u.requests}")
+        print(
+            "  warning: the model did not name the red square; it may not see images "
+            "(is it a vision model, and does the server pass images through?)"
+        )
+    print(
+        f"  tokens: {u.prompt_tokens} in, {u.completion_tokens} out; cost ${u.cost_usd:.4f}; "
+        f"HTTP requests: {u.requests}"
+    )
     print(f"  record: {run_dir}/vlm/")
     return 0
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "vlm-check", help="send one small image question to the configured VLM and report the result",
+        "vlm-check",
+        help="send one small image question to the configured VLM and report the result",
         description="Check a VLM endpoint (OpenAI-compatible chat completions: hosted, vLLM, Ollama, LM Studio) "
-                    "before a run: reachability, credentials, model name, image support, tokens and cost. "
-                    "Exits 0 when the model answered, 1 when the request failed, 2 for a bad configuration.")
+        "before a run: reachability, credentials, model name, image support, tokens and cost. "
+        "Exits 0 when the model answered, 1 when the request failed, 2 for a bad configuration.",
+    )
     p.add_argument("--config", help="JSON file with VLMConfig fields (see docs/vlm.md); flags override it")
     p.add_argument("--base-url", help="API root that has /chat/completions, e.g. http://localhost:11434/v1")
     p.add_argument("--model", help="model name as the server knows it")
-    p.add_argument("--api-key-env",
-                   help="name of the environment variable holding the API key (default OPENAI_API_KEY)")
+    p.add_argument(
+        "--api-key-env", help="name of the environment variable holding the API key (default OPENAI_API_KEY)"
+    )
     p.add_argument("--image", help="ask about this image file instead of the built-in test image")
     p.add_argument("--image-format", choices=("png", "jpeg"), help="image encoding (default png)")
     p.add_argument("--image-size", type=int, help="longest image side in pixels")

@@ -47,13 +47,13 @@ CLEARANCE_RANGE = (0.02, 0.2)
 @dataclasses.dataclass(frozen=True)
 class OfflineDesignerConfig:
     seed: int = 0
-    duty_step: float = 0.08        # duty factor change of one variant
-    stride_factor: float = 1.2     # stride frequency x/÷ of one variant
-    clearance_step: float = 0.03   # m
-    weight_factor: float = 1.6     # group weight x of one variant
-    jitter: float = 0.2            # change sizes are scaled by U(1 - jitter, 1 + jitter)
-    local_scale: float = 0.5       # later rounds: variants around the best are this fraction of a step
-    max_moves: int = 2             # later rounds: failures fixed at once in candidate 0 (most urgent first)
+    duty_step: float = 0.08  # duty factor change of one variant
+    stride_factor: float = 1.2  # stride frequency x/÷ of one variant
+    clearance_step: float = 0.03  # m
+    weight_factor: float = 1.6  # group weight x of one variant
+    jitter: float = 0.2  # change sizes are scaled by U(1 - jitter, 1 + jitter)
+    local_scale: float = 0.5  # later rounds: variants around the best are this fraction of a step
+    max_moves: int = 2  # later rounds: failures fixed at once in candidate 0 (most urgent first)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +79,9 @@ def _duty(sign: float):
     def f(d: _Design, size: float, cfg: OfflineDesignerConfig) -> _Design:
         new = _clip(d.spec.duty + sign * cfg.duty_step * size, DUTY_RANGE)
         return dataclasses.replace(d, spec=dataclasses.replace(d.spec, duty=new)).with_note(
-            f"duty {d.spec.duty:.2f} -> {new:.2f}")
+            f"duty {d.spec.duty:.2f} -> {new:.2f}"
+        )
+
     return f
 
 
@@ -87,7 +89,9 @@ def _stride(sign: float):
     def f(d: _Design, size: float, cfg: OfflineDesignerConfig) -> _Design:
         new = _clip(d.spec.stride_hz * cfg.stride_factor ** (sign * size), STRIDE_RANGE)
         return dataclasses.replace(d, spec=dataclasses.replace(d.spec, stride_hz=new)).with_note(
-            f"stride {d.spec.stride_hz:.2f} -> {new:.2f} Hz")
+            f"stride {d.spec.stride_hz:.2f} -> {new:.2f} Hz"
+        )
+
     return f
 
 
@@ -95,22 +99,33 @@ def _clearance(sign: float):
     def f(d: _Design, size: float, cfg: OfflineDesignerConfig) -> _Design:
         new = _clip(d.spec.foot_clearance + sign * cfg.clearance_step * size, CLEARANCE_RANGE)
         return dataclasses.replace(d, spec=dataclasses.replace(d.spec, foot_clearance=new)).with_note(
-            f"clearance {d.spec.foot_clearance:.3f} -> {new:.3f} m")
+            f"clearance {d.spec.foot_clearance:.3f} -> {new:.3f} m"
+        )
+
     return f
 
 
 def _heavier(group: str):
     def f(d: _Design, size: float, cfg: OfflineDesignerConfig) -> _Design:
-        factor = cfg.weight_factor ** size
+        factor = cfg.weight_factor**size
         return dataclasses.replace(d, weights=scale_group(d.weights, group, factor)).with_note(
-            f"{group} weights x{factor:.2f}")
+            f"{group} weights x{factor:.2f}"
+        )
+
     return f
 
 
 CHANGES: tuple[tuple[str, Callable], ...] = (
-    ("duty-", _duty(-1)), ("gait+", _heavier("gait")), ("stride+", _stride(+1)), ("stability+", _heavier("stability")),
-    ("duty+", _duty(+1)), ("clearance+", _clearance(+1)), ("stride-", _stride(-1)), ("velocity+", _heavier("velocity")),
-    ("clearance-", _clearance(-1)), ("smoothness+", _heavier("smoothness")),
+    ("duty-", _duty(-1)),
+    ("gait+", _heavier("gait")),
+    ("stride+", _stride(+1)),
+    ("stability+", _heavier("stability")),
+    ("duty+", _duty(+1)),
+    ("clearance+", _clearance(+1)),
+    ("stride-", _stride(-1)),
+    ("velocity+", _heavier("velocity")),
+    ("clearance-", _clearance(-1)),
+    ("smoothness+", _heavier("smoothness")),
 )
 # Changes of the task alone (the env's gait clock), inert where the task is fixed (phase 2).
 TASK_ONLY_CHANGES = ("stride+", "stride-")
@@ -131,15 +146,18 @@ def weights_from_mapping(d: Mapping[str, float] | None) -> RewardWeights:
     if not d:
         return DEFAULT_WEIGHTS
     known = {f.name for f in dataclasses.fields(RewardWeights)}
-    return RewardWeights(**{k: (bool(v) if k == "clip_at_zero" else float(v)) for k, v in d.items() if k in known})
+    return RewardWeights(
+        **{k: (bool(v) if k == "clip_at_zero" else float(v)) for k, v in d.items() if k in known}
+    )
 
 
 def weights_to_mapping(w: RewardWeights) -> dict[str, float]:
     return {k: float(v) for k, v in w.terms(include_zero=True).items()}
 
 
-def failures(d: _Design, video: GaitSpec, m: Mapping[str, float], cfg: OfflineDesignerConfig
-             ) -> list[tuple[str, Callable[[_Design], _Design]]]:
+def failures(
+    d: _Design, video: GaitSpec, m: Mapping[str, float], cfg: OfflineDesignerConfig
+) -> list[tuple[str, Callable[[_Design], _Design]]]:
     """What failed, most urgent first, each with the move that answers it.
 
     Reads the offline judge's metric names; a metric that is absent is not judged. The order
@@ -152,50 +170,99 @@ def failures(d: _Design, video: GaitSpec, m: Mapping[str, float], cfg: OfflineDe
         return all(k in m for k in keys)
 
     if has("stepping") and m["stepping"] <= 0:
-        out.append(("no strides", lambda x: _clearance(+1)(
-            _heavier("velocity")(_heavier("gait")(x, 1.0, cfg), 1.0, cfg), 1.0, cfg
-        ).with_note("(no strides: step, and lift the feet)")))
+        out.append(
+            (
+                "no strides",
+                lambda x: _clearance(+1)(
+                    _heavier("velocity")(_heavier("gait")(x, 1.0, cfg), 1.0, cfg), 1.0, cfg
+                ).with_note("(no strides: step, and lift the feet)"),
+            )
+        )
     if (has("fall_rate") and m["fall_rate"] > 0.1) or (has("score_stability") and m["score_stability"] < 60):
-        what = f"falls {m.get('fall_rate', 0.0):.0%} of episodes" if m.get("fall_rate", 0.0) > 0.1 else "wobbly torso"
-        out.append((what, lambda x: _heavier("smoothness")(_heavier("stability")(x, 1.0, cfg), 0.5, cfg
-                                                            ).with_note(f"({what})")))
+        what = (
+            f"falls {m.get('fall_rate', 0.0):.0%} of episodes"
+            if m.get("fall_rate", 0.0) > 0.1
+            else "wobbly torso"
+        )
+        out.append(
+            (
+                what,
+                lambda x: _heavier("smoothness")(_heavier("stability")(x, 1.0, cfg), 0.5, cfg).with_note(
+                    f"({what})"
+                ),
+            )
+        )
     stepping = not has("stepping") or m["stepping"] > 0
     if stepping and has("phase_error") and m["phase_error"] > 0.08:
+
         def fix_pattern(x: _Design) -> _Design:
             if tuple(x.spec.offsets) != tuple(video.offsets):
-                x = dataclasses.replace(x, spec=dataclasses.replace(x.spec, name=video.name, offsets=video.offsets)
-                                        ).with_note(f"offsets back to the video's {video.name}")
-            return _heavier("gait")(x, 1.0, cfg).with_note(f"(foot pattern off by {m['phase_error']:.2f} cycles)")
+                x = dataclasses.replace(
+                    x, spec=dataclasses.replace(x.spec, name=video.name, offsets=video.offsets)
+                ).with_note(f"offsets back to the video's {video.name}")
+            return _heavier("gait")(x, 1.0, cfg).with_note(
+                f"(foot pattern off by {m['phase_error']:.2f} cycles)"
+            )
+
         out.append(("foot pattern", fix_pattern))
     if stepping and has("duty", "duty_target") and abs(m["duty"] - m["duty_target"]) > 0.05:
+
         def fix_duty(x: _Design) -> _Design:
             new = _clip(x.spec.duty - 0.7 * (m["duty"] - m["duty_target"]), DUTY_RANGE)
             return dataclasses.replace(x, spec=dataclasses.replace(x.spec, duty=new)).with_note(
-                f"duty target {x.spec.duty:.2f} -> {new:.2f} (measured {m['duty']:.2f} vs {m['duty_target']:.2f})")
+                f"duty target {x.spec.duty:.2f} -> {new:.2f} (measured {m['duty']:.2f} vs {m['duty_target']:.2f})"
+            )
+
         out.append(("duty factor", fix_duty))
     if has("forward_speed", "speed_target") and m["speed_target"] > 0:
         ratio = m["forward_speed"] / m["speed_target"]
         if ratio < 0.75 or ratio > 1.33:
-            out.append(("forward speed", lambda x: _heavier("velocity")(x, 1.0, cfg).with_note(
-                f"(speed {m['forward_speed']:.2f} m/s vs {m['speed_target']:.2f})")))
-    if (stepping and has("stride_hz", "stride_hz_target") and m["stride_hz"] > 0
-            and abs(math.log(m["stride_hz"] / m["stride_hz_target"])) > math.log(1.15)):
-        out.append(("stride frequency", lambda x: _heavier("gait")(x, 0.5, cfg).with_note(
-            f"(stride {m['stride_hz']:.2f} Hz vs {m['stride_hz_target']:.2f}: follow the clock more)")))
+            out.append(
+                (
+                    "forward speed",
+                    lambda x: _heavier("velocity")(x, 1.0, cfg).with_note(
+                        f"(speed {m['forward_speed']:.2f} m/s vs {m['speed_target']:.2f})"
+                    ),
+                )
+            )
+    if (
+        stepping
+        and has("stride_hz", "stride_hz_target")
+        and m["stride_hz"] > 0
+        and abs(math.log(m["stride_hz"] / m["stride_hz_target"])) > math.log(1.15)
+    ):
+        out.append(
+            (
+                "stride frequency",
+                lambda x: _heavier("gait")(x, 0.5, cfg).with_note(
+                    f"(stride {m['stride_hz']:.2f} Hz vs {m['stride_hz_target']:.2f}: follow the clock more)"
+                ),
+            )
+        )
     if has("height_mean", "height_target") and abs(m["height_mean"] - m["height_target"]) > 0.04:
-        out.append(("base height", lambda x: dataclasses.replace(
-            x, weights=x.weights.replace(base_height=x.weights.base_height * cfg.weight_factor)).with_note(
-            f"base_height x{cfg.weight_factor:.2f} (height {m['height_mean']:.3f} m vs {m['height_target']:.2f})")))
+        out.append(
+            (
+                "base height",
+                lambda x: dataclasses.replace(
+                    x, weights=x.weights.replace(base_height=x.weights.base_height * cfg.weight_factor)
+                ).with_note(
+                    f"base_height x{cfg.weight_factor:.2f} "
+                    f"(height {m['height_mean']:.3f} m vs {m['height_target']:.2f})"
+                ),
+            )
+        )
     return out
 
 
-def move_from_feedback(d: _Design, video: GaitSpec, m: Mapping[str, float], cfg: OfflineDesignerConfig) -> _Design:
+def move_from_feedback(
+    d: _Design, video: GaitSpec, m: Mapping[str, float], cfg: OfflineDesignerConfig
+) -> _Design:
     """Keep what scored, move the `max_moves` most urgent failures; note the rest for later rounds."""
     todo = failures(d, video, m, cfg)
     for _, move in todo[: cfg.max_moves]:
         d = move(d)
     if len(todo) > cfg.max_moves:
-        d = d.with_note("still to fix: " + ", ".join(name for name, _ in todo[cfg.max_moves:]))
+        d = d.with_note("still to fix: " + ", ".join(name for name, _ in todo[cfg.max_moves :]))
     return d
 
 
@@ -211,28 +278,52 @@ class OfflineDesigner:
         cfg = self.config
         rng = np.random.default_rng([cfg.seed, context.round_index])
         video = context.gait_spec or spec_from_hint(context.task_hint) or GaitSpec()
-        source_of_video = ("the video's gait estimate" if context.gait_spec is not None else
-                           "the task hint" if spec_from_hint(context.task_hint) else
-                           "the default trot (no gait estimate)")
+        source_of_video = (
+            "the video's gait estimate"
+            if context.gait_spec is not None
+            else "the task hint"
+            if spec_from_hint(context.task_hint)
+            else "the default trot (no gait estimate)"
+        )
         prev = context.previous
-        if prev is None or prev.compile_error or (prev.candidate.spec is None and prev.candidate.weights is None):
-            anchor = _Design(video, default_weights(video),
-                             (f"{source_of_video}: {_describe(video)}, default weights for its gait",))
+        if (
+            prev is None
+            or prev.compile_error
+            or (prev.candidate.spec is None and prev.candidate.weights is None)
+        ):
+            anchor = _Design(
+                video,
+                default_weights(video),
+                (f"{source_of_video}: {_describe(video)}, default weights for its gait",),
+            )
             if prev is not None:
-                anchor = anchor.with_note(f"(restart: previous best {prev.candidate.id} gave nothing to build on)")
+                anchor = anchor.with_note(
+                    f"(restart: previous best {prev.candidate.id} gave nothing to build on)"
+                )
             step = 1.0
         else:
-            base = _Design(prev.candidate.spec or video, weights_from_mapping(prev.candidate.weights),
-                           (f"around {prev.candidate.id}"
-                            + (f" (score {prev.score:.0f})" if prev.score is not None else ""),))
+            base = _Design(
+                prev.candidate.spec or video,
+                weights_from_mapping(prev.candidate.weights),
+                (
+                    f"around {prev.candidate.id}"
+                    + (f" (score {prev.score:.0f})" if prev.score is not None else ""),
+                ),
+            )
             todo = failures(base, video, prev.metrics, cfg)
             anchor = move_from_feedback(base, video, prev.metrics, cfg)
             if not todo:
                 anchor = anchor.with_note("kept as is (nothing failed clearly)")
             step = cfg.local_scale
         if context.fixed_task is not None:  # what the candidate's source lists is what it runs under
-            anchor = dataclasses.replace(anchor, spec=dataclasses.replace(
-                anchor.spec, stride_hz=context.fixed_task.stride_hz, forward_speed=context.fixed_task.forward_speed))
+            anchor = dataclasses.replace(
+                anchor,
+                spec=dataclasses.replace(
+                    anchor.spec,
+                    stride_hz=context.fixed_task.stride_hz,
+                    forward_speed=context.fixed_task.forward_speed,
+                ),
+            )
         designs = [anchor]
         seen = {_source(anchor)}
 
@@ -242,7 +333,7 @@ class OfflineDesigner:
                 designs.append(d)
 
         if prev is not None and step != 1.0:
-            for _, move in todo[cfg.max_moves:]:  # the failures candidate 0 left for later, one each
+            for _, move in todo[cfg.max_moves :]:  # the failures candidate 0 left for later, one each
                 add(move(anchor))
         # Under a fixed task a stride change would give a second copy of a reward already proposed.
         changes = [c for c in CHANGES if context.fixed_task is None or c[0] not in TASK_ONLY_CHANGES]
@@ -263,8 +354,9 @@ class OfflineDesigner:
     def _candidate(self, round_index: int, i: int, d: _Design) -> CandidateReward:
         cid = f"r{round_index:02d}-c{i:02d}"
         rationale = f"offline designer, {cid}: " + "; ".join(d.notes)
-        return CandidateReward(cid, _source(d), rationale, d.spec,
-                               weights_to_mapping(d.weights), origin="offline")
+        return CandidateReward(
+            cid, _source(d), rationale, d.spec, weights_to_mapping(d.weights), origin="offline"
+        )
 
 
 def _source(d: _Design) -> str:
@@ -272,5 +364,7 @@ def _source(d: _Design) -> str:
 
 
 def _describe(spec: GaitSpec) -> str:
-    return (f"{spec.name}, offsets {tuple(round(o, 3) for o in spec.offsets)}, {spec.stride_hz:.2f} Hz, "
-            f"duty {spec.duty:.2f}, clearance {spec.foot_clearance:.3f} m")
+    return (
+        f"{spec.name}, offsets {tuple(round(o, 3) for o in spec.offsets)}, {spec.stride_hz:.2f} Hz, "
+        f"duty {spec.duty:.2f}, clearance {spec.foot_clearance:.3f} m"
+    )

@@ -48,8 +48,8 @@ def extract_code(reply: str) -> str | None:
         if m and "def " in m.group(1):
             return m.group(1).strip("\n").rstrip() + "\n"
     m = _CODE_START_RE.search(text)
-    if m and "def " in text[m.start():]:
-        return text[m.start():].strip("\n").rstrip() + "\n"
+    if m and "def " in text[m.start() :]:
+        return text[m.start() :].strip("\n").rstrip() + "\n"
     return None
 
 
@@ -137,8 +137,11 @@ class JudgeVerdict:
     feedback: str
 
 
-_SUB_KEYS = {"gait": ("gait_pattern", "gait", "pattern"), "stability": ("stability", "torso_stability", "stable"),
-             "similarity": ("similarity", "overall_similarity", "motion_similarity")}
+_SUB_KEYS = {
+    "gait": ("gait_pattern", "gait", "pattern"),
+    "stability": ("stability", "torso_stability", "stable"),
+    "similarity": ("similarity", "overall_similarity", "motion_similarity"),
+}
 
 
 def _score(v: Any, what: str) -> float:
@@ -167,8 +170,9 @@ def parse_judge_reply(reply: str, candidate_ids: Sequence[str]) -> JudgeVerdict:
             raise JudgeReplyError(f"the judge gave {len(items)} scores for {n} rollouts")
         scores = tuple(_score(s, f"score {i}") for i, s in enumerate(items))
         return JudgeVerdict(scores, tuple({} for _ in scores), tuple("" for _ in scores), "")
-    raise JudgeReplyError("no verdict found: expected a JSON object with a 'candidates' list "
-                          "(or a --total_score--[...] line)")
+    raise JudgeReplyError(
+        "no verdict found: expected a JSON object with a 'candidates' list (or a --total_score--[...] line)"
+    )
 
 
 def _norm_id(v: Any) -> str:

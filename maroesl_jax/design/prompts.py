@@ -41,9 +41,15 @@ class PromptFile:
 
     def render(self, section: str, **values: Any) -> str:
         if section not in self.sections:
-            raise PromptError(f"prompt {self.name!r} has no section {section!r}; it has {sorted(self.sections)}")
+            raise PromptError(
+                f"prompt {self.name!r} has no section {section!r}; it has {sorted(self.sections)}"
+            )
         try:
-            return string.Template(self.sections[section]).substitute({k: str(v) for k, v in values.items()}).strip()
+            return (
+                string.Template(self.sections[section])
+                .substitute({k: str(v) for k, v in values.items()})
+                .strip()
+            )
         except KeyError as e:
             raise PromptError(f"prompt {self.name}.{section} needs a value for ${e.args[0]}") from None
 
@@ -51,7 +57,9 @@ class PromptFile:
 def parse_prompt(name: str, text: str) -> PromptFile:
     header = _HEADER_RE.search(text)
     if not header or header.group(1) != name:
-        raise PromptError(f"prompt file {name}.md must start with '<!-- maroesl prompt: {name}, version N -->'")
+        raise PromptError(
+            f"prompt file {name}.md must start with '<!-- maroesl prompt: {name}, version N -->'"
+        )
     parts = _SECTION_RE.split(text)
     # parts = [preamble, name1, body1, name2, body2, ...]
     sections = {parts[i]: parts[i + 1].strip("\n") for i in range(1, len(parts) - 1, 2)}
@@ -65,16 +73,24 @@ def load_prompt(name: str) -> PromptFile:
     """A packaged prompt file by name (without .md)."""
     if name not in PROMPT_FILES:
         raise PromptError(f"unknown prompt {name!r}; prompt files: {PROMPT_FILES}")
-    text = importlib.resources.files("maroesl_jax").joinpath("prompts", f"{name}.md").read_text(encoding="utf-8")
+    text = (
+        importlib.resources.files("maroesl_jax").joinpath("prompts", f"{name}.md").read_text(encoding="utf-8")
+    )
     return parse_prompt(name, text)
 
 
 # --------------------------------------------------------------------------- pieces
-def default_env_description(control_dt_s: float = 0.02, episode_s: float = 20.0, stand_height_m: float = 0.25) -> str:
+def default_env_description(
+    control_dt_s: float = 0.02, episode_s: float = 20.0, stand_height_m: float = 0.25
+) -> str:
     """The Go2 environment as the reward writer is told about it; pass the env config's values."""
-    return load_prompt("env_go2").render("description", control_dt_s=f"{control_dt_s:g}",
-                                         control_hz=f"{1.0 / control_dt_s:g}", episode_s=f"{episode_s:g}",
-                                         stand_height_m=f"{stand_height_m:g}")
+    return load_prompt("env_go2").render(
+        "description",
+        control_dt_s=f"{control_dt_s:g}",
+        control_hz=f"{1.0 / control_dt_s:g}",
+        episode_s=f"{episode_s:g}",
+        stand_height_m=f"{stand_height_m:g}",
+    )
 
 
 def env_description_from_params(params: Any, stand_height_m: float = 0.25) -> str:
@@ -90,10 +106,12 @@ def describe_gait(spec: GaitSpec | None, confidence: float | None = None) -> str
     offsets = ", ".join(f"{f} {o:.2f}" for f, o in zip(FEET, spec.offsets))
     pairs = _pairs(spec.offsets)
     conf = "" if confidence is None else f" (confidence {confidence:.2f})"
-    return (f"gait: {spec.name}{conf}; {pairs}; stride frequency {spec.stride_hz:.2f} Hz; duty factor "
-            f"{spec.duty:.2f} (fraction of each stride a foot is on the ground); per-foot phase offsets in cycles: "
-            f"{offsets}; forward speed about {spec.forward_speed:.2f} m/s; base height {spec.base_height:.2f} m; "
-            f"swing-foot clearance {spec.foot_clearance:.2f} m.")
+    return (
+        f"gait: {spec.name}{conf}; {pairs}; stride frequency {spec.stride_hz:.2f} Hz; duty factor "
+        f"{spec.duty:.2f} (fraction of each stride a foot is on the ground); per-foot phase offsets in cycles: "
+        f"{offsets}; forward speed about {spec.forward_speed:.2f} m/s; base height {spec.base_height:.2f} m; "
+        f"swing-foot clearance {spec.foot_clearance:.2f} m."
+    )
 
 
 def _pairs(offsets: Sequence[float]) -> str:
@@ -122,14 +140,15 @@ def format_traces(traces: Mapping[str, Sequence[float]], samples: int = 10) -> s
 
 
 def format_metrics(metrics: Mapping[str, float]) -> str:
-    return "\n".join(f"- {k}: {v:.4g}" if isinstance(v, (int, float)) else f"- {k}: {v}"
-                     for k, v in metrics.items())
+    return "\n".join(
+        f"- {k}: {v:.4g}" if isinstance(v, (int, float)) else f"- {k}: {v}" for k, v in metrics.items()
+    )
 
 
 # --------------------------------------------------------------------------- reward format
 # A small reward in the compiler's format, used as the example only when the reward templates
 # cannot be imported; test_vlm_designer checks that it compiles.
-FALLBACK_REWARD_EXAMPLE = '''\
+FALLBACK_REWARD_EXAMPLE = """\
 def compute_reward(s):
     offsets = (0.0, 0.5, 0.5, 0.0)  # trot: FL+RR, then FR+RL
     duty = 0.5
@@ -144,12 +163,13 @@ def compute_reward(s):
     total = 1.0 * tracking + 1.0 * gait + 0.5 * upright + 0.3 * height - 0.01 * action_rate
     return total, {"tracking": tracking, "gait": gait, "upright": upright, "height": height,
                    "action_rate": -0.01 * action_rate}
-'''
+"""
 
 
 def reward_format_text() -> str:
     """The compiler's own statement of the reward format (and its helpers)."""
     from maroesl_jax.rewards.compiler import reward_format_doc
+
     return reward_format_doc()
 
 

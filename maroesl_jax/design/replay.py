@@ -86,7 +86,9 @@ class ExchangeLog:
         self._next = 1
 
     def _highest_on_disk(self) -> int:
-        return max((int(m.group(1)) for name in os.listdir(self.dir) if (m := _SEQ_RE.match(name))), default=0)
+        return max(
+            (int(m.group(1)) for name in os.listdir(self.dir) if (m := _SEQ_RE.match(name))), default=0
+        )
 
     def next_seq(self) -> int:
         """The next free number; rescans the folder so several logs on one run dir never collide."""
@@ -107,11 +109,28 @@ class ExchangeLog:
             atomic_write_bytes(path, raw)
         return f"images/{name}"
 
-    def save_request(self, seq: int, tag: str, *, url: str, headers: Mapping[str, str],
-                     body: Mapping[str, Any], key: str, meta: Mapping[str, Any] | None = None) -> str:
+    def save_request(
+        self,
+        seq: int,
+        tag: str,
+        *,
+        url: str,
+        headers: Mapping[str, str],
+        body: Mapping[str, Any],
+        key: str,
+        meta: Mapping[str, Any] | None = None,
+    ) -> str:
         slim = map_image_urls(dict(body), lambda mime, raw: f"file:{self.store_image(mime, raw)}")
-        record = {"seq": seq, "tag": tag, "time": time.time(), "url": url,
-                  "headers": redact_headers(headers), "replay_key": key, "body": slim, **(meta or {})}
+        record = {
+            "seq": seq,
+            "tag": tag,
+            "time": time.time(),
+            "url": url,
+            "headers": redact_headers(headers),
+            "replay_key": key,
+            "body": slim,
+            **(meta or {}),
+        }
         path = self.path(seq, tag, "request")
         atomic_write_json(path, record)
         return path
@@ -172,10 +191,18 @@ class ReplayCache:
             return None  # a damaged entry is a miss; the live reply will overwrite it
         return entry.get("response")
 
-    def put(self, key: str, occurrence: int, response: Mapping[str, Any],
-            note: Mapping[str, Any] | None = None) -> None:
+    def put(
+        self, key: str, occurrence: int, response: Mapping[str, Any], note: Mapping[str, Any] | None = None
+    ) -> None:
         if self.mode != "readwrite":
             return
-        atomic_write_json(self._path(key, occurrence),
-                          {"key": key, "occurrence": occurrence, "saved": time.time(),
-                           "note": dict(note or {}), "response": dict(response)})
+        atomic_write_json(
+            self._path(key, occurrence),
+            {
+                "key": key,
+                "occurrence": occurrence,
+                "saved": time.time(),
+                "note": dict(note or {}),
+                "response": dict(response),
+            },
+        )

@@ -141,14 +141,20 @@ class VLMConfig:
     def __post_init__(self):
         parsed = urllib.parse.urlparse(self.base_url)
         if parsed.scheme not in ("http", "https") or not parsed.netloc:
-            raise VLMConfigError(f"VLMConfig.base_url must be an http(s) URL such as "
-                                 f"'http://localhost:8000/v1', got {self.base_url!r}")
+            raise VLMConfigError(
+                f"VLMConfig.base_url must be an http(s) URL such as "
+                f"'http://localhost:8000/v1', got {self.base_url!r}"
+            )
         if not self.model:
-            raise VLMConfigError("VLMConfig.model is empty; set it to a model the server serves "
-                                 f"(GET {self.base_url.rstrip('/')}/models lists them)")
+            raise VLMConfigError(
+                "VLMConfig.model is empty; set it to a model the server serves "
+                f"(GET {self.base_url.rstrip('/')}/models lists them)"
+            )
         if self.api_key_env and not self.api_key_env.replace("_", "").isalnum():
-            raise VLMConfigError("VLMConfig.api_key_env must be an environment variable *name* such as "
-                                 "'OPENAI_API_KEY', got something else (never put the key itself in config)")
+            raise VLMConfigError(
+                "VLMConfig.api_key_env must be an environment variable *name* such as "
+                "'OPENAI_API_KEY', got something else (never put the key itself in config)"
+            )
         checks = [
             (0.0 <= self.temperature <= 2.0, f"temperature must be in [0, 2], got {self.temperature}"),
             (self.n_samples >= 1, f"n_samples must be >= 1, got {self.n_samples}"),
@@ -156,11 +162,15 @@ class VLMConfig:
             (self.max_retries >= 0, f"max_retries must be >= 0, got {self.max_retries}"),
             (self.backoff_s >= 0 and self.backoff_max_s >= 0, "backoff_s and backoff_max_s must be >= 0"),
             (self.image_size >= 64, f"image_size must be >= 64 px, got {self.image_size}"),
-            (self.image_format in ("png", "jpeg", "jpg"),
-             f"image_format must be 'png' or 'jpeg', got {self.image_format!r}"),
+            (
+                self.image_format in ("png", "jpeg", "jpg"),
+                f"image_format must be 'png' or 'jpeg', got {self.image_format!r}",
+            ),
             (1 <= self.jpeg_quality <= 100, f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}"),
-            (self.cache_mode in ReplayCache.MODES,
-             f"cache_mode must be one of {ReplayCache.MODES}, got {self.cache_mode!r}"),
+            (
+                self.cache_mode in ReplayCache.MODES,
+                f"cache_mode must be one of {ReplayCache.MODES}, got {self.cache_mode!r}",
+            ),
             (self.cache_mode != "replay" or self.replay_dir, "cache_mode='replay' needs replay_dir"),
             (self.price_per_1k_input >= 0 and self.price_per_1k_output >= 0, "prices must be >= 0"),
         ]
@@ -177,8 +187,10 @@ class VLMConfig:
         return cls(**dict(d))
 
     def to_dict(self) -> dict:
-        return {f.name: (dict(v) if isinstance(v := getattr(self, f.name), Mapping) else v)
-                for f in dataclasses.fields(self)}
+        return {
+            f.name: (dict(v) if isinstance(v := getattr(self, f.name), Mapping) else v)
+            for f in dataclasses.fields(self)
+        }
 
     @property
     def endpoint(self) -> str:
@@ -208,8 +220,8 @@ class Message:
 
 @dataclasses.dataclass(frozen=True)
 class Usage:
-    requests: int = 0            # HTTP requests sent (retries included)
-    replayed: int = 0            # replies served from the replay cache
+    requests: int = 0  # HTTP requests sent (retries included)
+    replayed: int = 0  # replies served from the replay cache
     prompt_tokens: int = 0
     completion_tokens: int = 0
     replayed_prompt_tokens: int = 0
@@ -217,7 +229,9 @@ class Usage:
     cost_usd: float = 0.0
 
     def __add__(self, other: "Usage") -> "Usage":
-        return Usage(**{f.name: getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)})
+        return Usage(
+            **{f.name: getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)}
+        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -227,7 +241,7 @@ class Usage:
 class ChatResult:
     texts: tuple[str, ...]
     finish_reasons: tuple[str | None, ...]
-    seqs: tuple[int, ...]       # exchange numbers in <run_dir>/vlm/
+    seqs: tuple[int, ...]  # exchange numbers in <run_dir>/vlm/
     usage: Usage
     replayed: bool
 
@@ -261,7 +275,9 @@ def encode_image(image: ImageLike, size: int, fmt: str = "png", jpeg_quality: in
     h, w = img.shape[:2]
     scale = size / max(h, w)
     if scale < 1.0:
-        img = cv2.resize(img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        img = cv2.resize(
+            img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA
+        )
     if fmt in ("jpeg", "jpg"):
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
         mime = "image/jpeg"
@@ -297,16 +313,24 @@ def _server_message(body: bytes) -> str:
 
 def _looks_like_unknown_model(status: int, message: str) -> bool:
     m = message.lower()
-    return status == 404 or ("model" in m and any(w in m for w in ("not found", "does not exist", "unknown",
-                                                                   "not exist", "no such")))
+    return status == 404 or (
+        "model" in m
+        and any(w in m for w in ("not found", "does not exist", "unknown", "not exist", "no such"))
+    )
 
 
 # --------------------------------------------------------------------------- client
 class VLMClient:
     """Chat completions with images, retries, a run-directory record and a replay cache."""
 
-    def __init__(self, config: VLMConfig, run_dir: str | os.PathLike, *,
-                 sleep: Callable[[float], None] = time.sleep, environ: Mapping[str, str] | None = None):
+    def __init__(
+        self,
+        config: VLMConfig,
+        run_dir: str | os.PathLike,
+        *,
+        sleep: Callable[[float], None] = time.sleep,
+        environ: Mapping[str, str] | None = None,
+    ):
         self.config = config
         self.log = ExchangeLog(run_dir)
         self.cache = ReplayCache(config.replay_dir, config.cache_mode)
@@ -331,10 +355,13 @@ class VLMClient:
             elif isinstance(item, ImagePart):
                 if item.label:
                     parts.append({"type": "text", "text": item.label})
-                raw, mime = encode_image(item.image, self.config.image_size, self.config.image_format,
-                                         self.config.jpeg_quality)
+                raw, mime = encode_image(
+                    item.image, self.config.image_size, self.config.image_format, self.config.jpeg_quality
+                )
                 url = f"data:{mime};base64,{base64.b64encode(raw).decode('ascii')}"
-                parts.append({"type": "image_url", "image_url": {"url": url, "detail": self.config.image_detail}})
+                parts.append(
+                    {"type": "image_url", "image_url": {"url": url, "detail": self.config.image_detail}}
+                )
             else:
                 raise TypeError(f"message content must be str or ImagePart, got {type(item).__name__}")
         if all(p["type"] == "text" for p in parts):
@@ -354,8 +381,14 @@ class VLMClient:
         return body
 
     # ---- public
-    def chat(self, messages: Sequence[Message], *, n: int | None = None, tag: str = "chat",
-             temperature: float | None = None) -> ChatResult:
+    def chat(
+        self,
+        messages: Sequence[Message],
+        *,
+        n: int | None = None,
+        tag: str = "chat",
+        temperature: float | None = None,
+    ) -> ChatResult:
         """Ask for n replies (default n_samples). Raises a VLMError subclass on failure."""
         want = self.config.n_samples if n is None else int(n)
         if want < 1:
@@ -379,14 +412,19 @@ class VLMClient:
                 texts.append(_choice_text(choice))
                 finishes.append(choice.get("finish_reason"))
         if len(texts) < want:
-            raise VLMBadResponse(f"asked for {want} replies but the server gave {len(texts)} over {len(seqs)} "
-                                 "requests; set supports_n=False or lower n_samples")
+            raise VLMBadResponse(
+                f"asked for {want} replies but the server gave {len(texts)} over {len(seqs)} "
+                "requests; set supports_n=False or lower n_samples"
+            )
         return ChatResult(tuple(texts), tuple(finishes), tuple(seqs), usage, replayed)
 
     # ---- one exchange: cache, HTTP with retries, record
     def _headers(self) -> dict[str, str]:
-        headers = {"Content-Type": "application/json", "Accept": "application/json",
-                   "User-Agent": "maroesl-jax-vlm/1"}
+        headers = {
+            "Content-Type": "application/json",
+            "Accept": "application/json",
+            "User-Agent": "maroesl-jax-vlm/1",
+        }
         key = self._environ.get(self.config.api_key_env, "") if self.config.api_key_env else ""
         if key:
             headers["Authorization"] = f"Bearer {key}"
@@ -399,50 +437,83 @@ class VLMClient:
         occurrence = self.cache.claim(key)
         seq = self.log.next_seq()
         headers = self._headers()
-        self.log.save_request(seq, tag, url=cfg.endpoint, headers=headers, body=body, key=key,
-                              meta={"occurrence": occurrence, "model": cfg.model})
+        self.log.save_request(
+            seq,
+            tag,
+            url=cfg.endpoint,
+            headers=headers,
+            body=body,
+            key=key,
+            meta={"occurrence": occurrence, "model": cfg.model},
+        )
         cached = self._replayed(seq, tag, key, occurrence)
         if cached is not None:
             return cached
         # A placeholder first, so even a run killed mid-request leaves a response record.
         self.log.save_response(seq, tag, {"replayed": False, "attempts": [], "done": False, "pending": True})
-        reply, error, attempts, http_requests = self._post_with_retries(json.dumps(body).encode("utf-8"), headers,
-                                                                        seq, tag)
+        reply, error, attempts, http_requests = self._post_with_retries(
+            json.dumps(body).encode("utf-8"), headers, seq, tag
+        )
         if error is not None or reply is None:
             err = error or VLMBadResponse("no reply")
             self._add_usage(Usage(requests=http_requests))
-            self.log.save_response(seq, tag, {"replayed": False, "attempts": attempts, "done": False,
-                                              "error": type(err).__name__, "message": str(err)})
+            self.log.save_response(
+                seq,
+                tag,
+                {
+                    "replayed": False,
+                    "attempts": attempts,
+                    "done": False,
+                    "error": type(err).__name__,
+                    "message": str(err),
+                },
+            )
             err.seq = seq
             raise err
         usage = self._account(reply, replayed=False) + Usage(requests=http_requests)
         self._add_usage(Usage(requests=http_requests))
         self.cache.put(key, occurrence, reply, note={"model": cfg.model, "tag": tag})
-        self.log.save_response(seq, tag, {"replayed": False, "attempts": attempts, "done": True,
-                                          "status": 200, "body": reply, "usage": usage.to_dict()})
+        self.log.save_response(
+            seq,
+            tag,
+            {
+                "replayed": False,
+                "attempts": attempts,
+                "done": True,
+                "status": 200,
+                "body": reply,
+                "usage": usage.to_dict(),
+            },
+        )
         return reply, seq, usage, False
 
-    def _replayed(self, seq: int, tag: str, key: str, occurrence: int) -> tuple[dict, int, Usage, bool] | None:
+    def _replayed(
+        self, seq: int, tag: str, key: str, occurrence: int
+    ) -> tuple[dict, int, Usage, bool] | None:
         """The cached reply as _exchange returns it (recorded as replayed), None when the server
         must be asked; raises VLMReplayMiss when it may not (cache_mode='replay')."""
         cached = self.cache.get(key, occurrence)
         if cached is not None:
             usage = self._account(cached, replayed=True)
-            self.log.save_response(seq, tag, {"replayed": True, "status": 200, "body": cached,
-                                              "usage": usage.to_dict()})
+            self.log.save_response(
+                seq, tag, {"replayed": True, "status": 200, "body": cached, "usage": usage.to_dict()}
+            )
             return cached, seq, usage, True
         if self.cache.mode == "replay":
-            msg = (f"cache_mode='replay' but request {seq} ({tag}, key {key[:12]}, occurrence {occurrence}) "
-                   f"is not in {self.config.replay_dir}; the inputs differ from the recorded run. Rerun with "
-                   "cache_mode='readwrite' to call the server and record the reply.")
+            msg = (
+                f"cache_mode='replay' but request {seq} ({tag}, key {key[:12]}, occurrence {occurrence}) "
+                f"is not in {self.config.replay_dir}; the inputs differ from the recorded run. Rerun with "
+                "cache_mode='readwrite' to call the server and record the reply."
+            )
             self.log.save_response(seq, tag, {"replayed": False, "error": "VLMReplayMiss", "message": msg})
             miss = VLMReplayMiss(msg)
             miss.seq = seq
             raise miss
         return None
 
-    def _post_with_retries(self, data: bytes, headers: dict[str, str], seq: int,
-                           tag: str) -> tuple[dict | None, VLMError | None, list[dict], int]:
+    def _post_with_retries(
+        self, data: bytes, headers: dict[str, str], seq: int, tag: str
+    ) -> tuple[dict | None, VLMError | None, list[dict], int]:
         """POST until a reply parses, a non-retryable error, or max_retries retries (backing off,
         at least Retry-After on HTTP 429); (reply, last error, attempt records, HTTP requests)."""
         cfg = self.config
@@ -461,17 +532,20 @@ class VLMClient:
             if error is None:
                 break
             if attempt < cfg.max_retries:
-                wait = min(cfg.backoff_max_s, cfg.backoff_s * (2 ** attempt))
+                wait = min(cfg.backoff_max_s, cfg.backoff_s * (2**attempt))
                 if retry_after is not None:
                     wait = min(cfg.backoff_max_s, max(wait, retry_after))
                 attempts[-1]["retry_in_s"] = wait
-                say(f"[vlm] attempt {attempt + 1} of {cfg.max_retries + 1} failed ({type(error).__name__}: "
-                    f"{str(error).split('; ')[0][:160]}); retrying in {wait:g} s")
+                say(
+                    f"[vlm] attempt {attempt + 1} of {cfg.max_retries + 1} failed ({type(error).__name__}: "
+                    f"{str(error).split('; ')[0][:160]}); retrying in {wait:g} s"
+                )
                 self._sleep(wait)
         return reply, error, attempts, http_requests
 
-    def _attempt(self, attempt: int, data: bytes,
-                 headers: dict[str, str]) -> tuple[dict | None, VLMError | None, dict, float | None, bool]:
+    def _attempt(
+        self, attempt: int, data: bytes, headers: dict[str, str]
+    ) -> tuple[dict | None, VLMError | None, dict, float | None, bool]:
         """One POST: (parsed reply, error, attempt record, Retry-After s, final: an error no retry can fix)."""
         cfg = self.config
         t0 = time.monotonic()
@@ -497,16 +571,22 @@ class VLMClient:
                 record.update(error=type(error).__name__, message=str(error), elapsed_s=time.monotonic() - t0)
                 return reply, error, record, retry_after, True
         except (socket.timeout, TimeoutError) as e:
-            error = VLMTimeout(f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
-                               f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s")
+            error = VLMTimeout(
+                f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
+                f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s"
+            )
             record.update(exception=repr(e))
         except urllib.error.URLError as e:
             if isinstance(e.reason, (socket.timeout, TimeoutError)):
-                error = VLMTimeout(f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
-                                   f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s")
+                error = VLMTimeout(
+                    f"no reply from {cfg.endpoint} within timeout_s={cfg.timeout_s:g} s "
+                    f"({cfg.max_retries + 1} attempts); slow local models need a larger timeout_s"
+                )
             else:
-                error = VLMConnectionError(f"could not reach {cfg.endpoint}: {e.reason}. Is the server running "
-                                           "and is base_url right (it usually ends in /v1)?")
+                error = VLMConnectionError(
+                    f"could not reach {cfg.endpoint}: {e.reason}. Is the server running "
+                    "and is base_url right (it usually ends in /v1)?"
+                )
             record.update(exception=repr(e))
         except (ConnectionError, OSError, http.client.HTTPException) as e:  # reset or cut off mid-reply
             error = VLMConnectionError(f"connection to {cfg.endpoint} failed: {e!r}")
@@ -527,25 +607,37 @@ class VLMClient:
             return VLMAuthError(
                 f"{cfg.base_url} rejected the request with HTTP {status} ({message}). The API key is read from "
                 f"${cfg.api_key_env}, which {key_state}. Export a valid key in that variable, or set api_key_env "
-                "to the variable that holds it; local servers (vLLM, Ollama) usually need none."), False
+                "to the variable that holds it; local servers (vLLM, Ollama) usually need none."
+            ), False
         if status == 429:
-            return VLMRateLimited(f"{cfg.base_url} kept answering HTTP 429 (rate limited: {message}) after "
-                                  f"{cfg.max_retries + 1} attempts; lower n_samples or raise "
-                                  "max_retries/backoff_s"), True
+            return VLMRateLimited(
+                f"{cfg.base_url} kept answering HTTP 429 (rate limited: {message}) after "
+                f"{cfg.max_retries + 1} attempts; lower n_samples or raise "
+                "max_retries/backoff_s"
+            ), True
         if status >= 500:
-            return VLMServerError(f"{cfg.base_url} kept answering HTTP {status} ({message}) after "
-                                  f"{cfg.max_retries + 1} attempts"), True
+            return VLMServerError(
+                f"{cfg.base_url} kept answering HTTP {status} ({message}) after "
+                f"{cfg.max_retries + 1} attempts"
+            ), True
         if _looks_like_unknown_model(status, message):
             return VLMModelNotFound(
                 f"model {cfg.model!r} not found at {cfg.base_url} (HTTP {status}: {message}). Check the model "
                 f"name (GET {cfg.base_url.rstrip('/')}/models lists what the server serves; for Ollama, "
                 "`ollama pull <model>` first) and that base_url ends where /chat/completions lives "
-                "(usually /v1)."), False
+                "(usually /v1)."
+            ), False
         hint = ""
-        if status == 413 or any(w in message.lower() for w in ("image", "context", "token", "too long", "too large")):
-            hint = (f"; the prompt may be too large for this server: lower image_size (now {cfg.image_size}), use "
-                    "image_format='jpeg', raise the server's context/image limits, or tile the judge's plots")
-        return VLMRequestError(f"{cfg.base_url} refused the request with HTTP {status}: {message}{hint}"), False
+        if status == 413 or any(
+            w in message.lower() for w in ("image", "context", "token", "too long", "too large")
+        ):
+            hint = (
+                f"; the prompt may be too large for this server: lower image_size (now {cfg.image_size}), use "
+                "image_format='jpeg', raise the server's context/image limits, or tile the judge's plots"
+            )
+        return VLMRequestError(
+            f"{cfg.base_url} refused the request with HTTP {status}: {message}{hint}"
+        ), False
 
     def _account(self, reply: Mapping[str, Any], replayed: bool) -> Usage:
         u = reply.get("usage") or {}
@@ -554,7 +646,9 @@ class VLMClient:
         if replayed:
             usage = Usage(replayed=1, replayed_prompt_tokens=pt, replayed_completion_tokens=ct)
         else:
-            cost = pt / 1000.0 * self.config.price_per_1k_input + ct / 1000.0 * self.config.price_per_1k_output
+            cost = (
+                pt / 1000.0 * self.config.price_per_1k_input + ct / 1000.0 * self.config.price_per_1k_output
+            )
             usage = Usage(prompt_tokens=pt, completion_tokens=ct, cost_usd=cost)
         self._add_usage(usage)
         return usage
@@ -580,11 +674,14 @@ def _parse_completion(raw: bytes) -> dict:
     try:
         obj = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise VLMBadResponse(f"the server replied HTTP 200 with a body that is not JSON ({e}); "
-                             f"first bytes: {raw[:200]!r}") from None
+        raise VLMBadResponse(
+            f"the server replied HTTP 200 with a body that is not JSON ({e}); first bytes: {raw[:200]!r}"
+        ) from None
     if not isinstance(obj, dict) or not isinstance(obj.get("choices"), list) or not obj["choices"]:
-        raise VLMBadResponse(f"the server replied HTTP 200 without 'choices'; is base_url an OpenAI-compatible "
-                             f"endpoint? Body starts: {str(obj)[:200]}")
+        raise VLMBadResponse(
+            f"the server replied HTTP 200 without 'choices'; is base_url an OpenAI-compatible "
+            f"endpoint? Body starts: {str(obj)[:200]}"
+        )
     return obj
 
 

@@ -25,8 +25,9 @@ from maroesl_jax.roles import DemoReference, Judge, Ranking, RolloutSummary, ato
 log = logging.getLogger(__name__)
 
 
-def contact_plot(contacts: np.ndarray, dt: float, window: tuple[float, float] = (1 / 3, 2 / 3),
-                 max_seconds: float = 4.0) -> np.ndarray:
+def contact_plot(
+    contacts: np.ndarray, dt: float, window: tuple[float, float] = (1 / 3, 2 / 3), max_seconds: float = 4.0
+) -> np.ndarray:
     """BGR contact-pattern image of a rollout (rows FL, FR, RL, RR; the reward issue's plot).
 
     Shows the `window` fraction of the rollout, as SDS shows the middle third, capped at
@@ -44,10 +45,13 @@ def _measurement_line(cid: str, r: RolloutSummary, m: dict) -> str:
     def num(key, fmt):
         v = m.get(key)
         return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
-    return (f"- {cid}: falls {r.falls}/{r.episodes} episodes; forward speed {r.forward_speed:.2f} m/s; "
-            f"stride {num('stride_hz', '.2f')} Hz; duty {num('duty', '.2f')}; "
-            f"base height {num('height_mean', '.3f')} m (std {num('height_std', '.3f')}); "
-            f"roll std {num('roll_std', '.3f')} rad; pitch std {num('pitch_std', '.3f')} rad")
+
+    return (
+        f"- {cid}: falls {r.falls}/{r.episodes} episodes; forward speed {r.forward_speed:.2f} m/s; "
+        f"stride {num('stride_hz', '.2f')} Hz; duty {num('duty', '.2f')}; "
+        f"base height {num('height_mean', '.3f')} m (std {num('height_std', '.3f')}); "
+        f"roll std {num('roll_std', '.3f')} rad; pitch std {num('pitch_std', '.3f')} rad"
+    )
 
 
 def tile_labelled(images: Sequence[np.ndarray], labels: Sequence[str]) -> np.ndarray:
@@ -62,24 +66,36 @@ def tile_labelled(images: Sequence[np.ndarray], labels: Sequence[str]) -> np.nda
     return np.concatenate(rows, axis=0)
 
 
-def judge_messages(demo: DemoReference, rollouts: Sequence[RolloutSummary],
-                   metrics: Sequence[dict], tile_plots: bool = False) -> list[Message]:
+def judge_messages(
+    demo: DemoReference, rollouts: Sequence[RolloutSummary], metrics: Sequence[dict], tile_plots: bool = False
+) -> list[Message]:
     p = prompts.load_prompt("judge")
     ids = [r.candidate_id for r in rollouts]
-    system = p.render("system", gait_description=prompts.describe_gait(demo.spec, demo.gait_confidence),
-                      task_description=demo.description or "", candidate_ids=", ".join(ids))
+    system = p.render(
+        "system",
+        gait_description=prompts.describe_gait(demo.spec, demo.gait_confidence),
+        task_description=demo.description or "",
+        candidate_ids=", ".join(ids),
+    )
     messages = [Message.text("system", system)]
     if demo.grid is not None:
         messages.append(Message("user", (p.render("demo"), ImagePart(demo.grid))))
     footage: list[str | ImagePart] = [p.render("rollouts")]
     for r in rollouts:
-        footage.append(ImagePart(r.grid, f"Candidate {r.candidate_id}:") if r.grid is not None
-                       else f"Candidate {r.candidate_id}: no footage was rendered.")
+        footage.append(
+            ImagePart(r.grid, f"Candidate {r.candidate_id}:")
+            if r.grid is not None
+            else f"Candidate {r.candidate_id}: no footage was rendered."
+        )
     messages.append(Message("user", tuple(footage)))
     plots: list[str | ImagePart] = [p.render("plots")]
-    images = [r.contact_plot if r.contact_plot is not None else contact_plot(r.contacts, r.dt) for r in rollouts]
+    images = [
+        r.contact_plot if r.contact_plot is not None else contact_plot(r.contacts, r.dt) for r in rollouts
+    ]
     if tile_plots:  # one image for all plots: local servers often cap the images per request
-        plots.append(ImagePart(tile_labelled([load_image_bgr(im) for im in images], [f"Candidate {i}" for i in ids])))
+        plots.append(
+            ImagePart(tile_labelled([load_image_bgr(im) for im in images], [f"Candidate {i}" for i in ids]))
+        )
     else:
         plots += [ImagePart(im, f"Candidate {r.candidate_id}:") for r, im in zip(rollouts, images)]
     messages.append(Message("user", tuple(plots)))
@@ -122,14 +138,21 @@ class VLMJudge:
         feedback_by_id = {cid: reason for cid, reason in zip(ids, verdict.reasons)}
         feedback_by_id[ids[best]] = "\n".join(x for x in (verdict.feedback, verdict.reasons[best]) if x)
         return Ranking(
-            candidate_ids=tuple(ids), scores=verdict.scores, reasons=verdict.reasons,
+            candidate_ids=tuple(ids),
+            scores=verdict.scores,
+            reasons=verdict.reasons,
             feedback=feedback_by_id[ids[best]],
-            sub_scores=verdict.sub_scores, feedback_by_id=feedback_by_id,
-            metrics=measured.metrics, judge="vlm")
+            sub_scores=verdict.sub_scores,
+            feedback_by_id=feedback_by_id,
+            metrics=measured.metrics,
+            judge="vlm",
+        )
 
     def _fall_back(self, measured: Ranking, reason: str, seq: int | None) -> Ranking:
         log.warning("%s; this round is ranked by the offline judge", reason)
         note_seq = seq if seq is not None else self.client.log.next_seq()
-        atomic_write_json(self.client.log.path(note_seq, "judge", "fallback"),
-                          {"reason": reason, "ranking": measured.to_dict()})
+        atomic_write_json(
+            self.client.log.path(note_seq, "judge", "fallback"),
+            {"reason": reason, "ranking": measured.to_dict()},
+        )
         return dataclasses.replace(measured, judge="offline-fallback", fallback_reason=reason)

@@ -26,17 +26,19 @@ CHECKED_BODIES = ("base",) + tuple(f"{leg}_{part}" for leg in c.LEGS for part in
 class BodyShapes:
     """Collision primitives in their bodies' frames."""
 
-    body_ids: np.ndarray    # [G] int
-    local_pos: np.ndarray   # [G, 3]
-    local_rot: np.ndarray   # [G, 3, 3] geom frame in body frame
-    box_half: np.ndarray    # [G, 3] box half extents (0 for other types)
-    axis_half: np.ndarray   # [G] capsule/cylinder half length along the geom z axis
-    radius: np.ndarray      # [G] sphere/capsule/cylinder radius
+    body_ids: np.ndarray  # [G] int
+    local_pos: np.ndarray  # [G, 3]
+    local_rot: np.ndarray  # [G, 3, 3] geom frame in body frame
+    box_half: np.ndarray  # [G, 3] box half extents (0 for other types)
+    axis_half: np.ndarray  # [G] capsule/cylinder half length along the geom z axis
+    radius: np.ndarray  # [G] sphere/capsule/cylinder radius
     is_cylinder: np.ndarray  # [G] bool: a flat end (its rim, not a hemisphere, is lowest)
 
     def __post_init__(self):
         # jit hashes static metadata on every call: build the by-value key once
-        object.__setattr__(self, "_key", tuple(StaticArray(getattr(self, f.name)) for f in dataclasses.fields(self)))
+        object.__setattr__(
+            self, "_key", tuple(StaticArray(getattr(self, f.name)) for f in dataclasses.fields(self))
+        )
 
     def __eq__(self, other) -> bool:
         return isinstance(other, BodyShapes) and self._key == other._key
@@ -45,13 +47,21 @@ class BodyShapes:
         return hash(self._key)
 
 
-def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoco.MjModel | None = None) -> BodyShapes:
+def body_shapes(
+    full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoco.MjModel | None = None
+) -> BodyShapes:
     """The colliding geoms of `bodies` in the full-collision model, with body ids of `target`
     (the model whose poses will be checked; default: full_model), matched by body name."""
     ids = {mujoco.mj_name2id(full_model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies}
     box_t, capsule_t, sphere_t, cylinder_t = (
-        int(t) for t in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE,
-                         mujoco.mjtGeom.mjGEOM_CYLINDER))
+        int(t)
+        for t in (
+            mujoco.mjtGeom.mjGEOM_BOX,
+            mujoco.mjtGeom.mjGEOM_CAPSULE,
+            mujoco.mjtGeom.mjGEOM_SPHERE,
+            mujoco.mjtGeom.mjGEOM_CYLINDER,
+        )
+    )
     rows = []
     for g in range(full_model.ngeom):
         collides = full_model.geom_contype[g] or full_model.geom_conaffinity[g]
@@ -65,10 +75,21 @@ def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoc
         box = size if kind == box_t else np.zeros(3)
         rad = 0.0 if kind == box_t else size[0]
         half = size[1] if kind in (capsule_t, cylinder_t) else 0.0
-        rows.append((full_model.geom_bodyid[g], full_model.geom_pos[g], rot.reshape(3, 3), box, half, rad,
-                     kind == cylinder_t))
+        rows.append(
+            (
+                full_model.geom_bodyid[g],
+                full_model.geom_pos[g],
+                rot.reshape(3, 3),
+                box,
+                half,
+                rad,
+                kind == cylinder_t,
+            )
+        )
     if not rows:
-        raise ValueError(f"body clearance: no colliding geoms on {bodies} (is this the full-collision model?)")
+        raise ValueError(
+            f"body clearance: no colliding geoms on {bodies} (is this the full-collision model?)"
+        )
     cols = list(zip(*rows))
     body_ids = np.array(cols[0], np.int32)
     if target is not None:
@@ -77,10 +98,15 @@ def body_shapes(full_model: mujoco.MjModel, bodies=CHECKED_BODIES, target: mujoc
         if (body_ids < 0).any():
             missing = sorted({n for n, b in zip(names, body_ids) if b < 0})
             raise ValueError(f"body clearance: the model has no bodies named {missing}")
-    return BodyShapes(body_ids=body_ids, local_pos=np.array(cols[1], np.float32),
-                      local_rot=np.array(cols[2], np.float32), box_half=np.array(cols[3], np.float32),
-                      axis_half=np.array(cols[4], np.float32), radius=np.array(cols[5], np.float32),
-                      is_cylinder=np.array(cols[6], bool))
+    return BodyShapes(
+        body_ids=body_ids,
+        local_pos=np.array(cols[1], np.float32),
+        local_rot=np.array(cols[2], np.float32),
+        box_half=np.array(cols[3], np.float32),
+        axis_half=np.array(cols[4], np.float32),
+        radius=np.array(cols[5], np.float32),
+        is_cylinder=np.array(cols[6], bool),
+    )
 
 
 def lowest_points(shapes: BodyShapes, xpos, xmat):

@@ -47,10 +47,24 @@ from maroesl_jax.env.reward_state import RewardState
 from maroesl_jax.treeutil import StaticArray
 
 ACTION_SIZE = c.ACTION_SIZE
-POLICY_OBS_LAYOUT = (("projected_gravity", 3), ("base_ang_vel", 3), ("joint_pos_minus_default", 12),
-                     ("joint_vel", 12), ("last_action", 12), ("command", 3), ("gait_clock_sin_cos", 2))
-PRIVILEGED_EXTRA_LAYOUT = (("base_lin_vel", 3), ("base_height", 1), ("foot_contact", 4), ("foot_height", 4),
-                           ("air_time", 4), ("foot_vel_xy", 8), ("dr_params", 10))
+POLICY_OBS_LAYOUT = (
+    ("projected_gravity", 3),
+    ("base_ang_vel", 3),
+    ("joint_pos_minus_default", 12),
+    ("joint_vel", 12),
+    ("last_action", 12),
+    ("command", 3),
+    ("gait_clock_sin_cos", 2),
+)
+PRIVILEGED_EXTRA_LAYOUT = (
+    ("base_lin_vel", 3),
+    ("base_height", 1),
+    ("foot_contact", 4),
+    ("foot_height", 4),
+    ("air_time", 4),
+    ("foot_vel_xy", 8),
+    ("dr_params", 10),
+)
 OBS_SIZE = sum(n for _, n in POLICY_OBS_LAYOUT)
 # step shows the policy the action it just applied (RewardState.action): the observation at
 # control step k holds a_{k-1}. The deploy spec and the CPU loop follow this; tests/test_sim2sim.py
@@ -65,47 +79,59 @@ class Task:
 
     command_min: jax.Array  # [3] vx, vy, yaw rate
     command_max: jax.Array  # [3]
-    gait_hz: jax.Array      # [] gait-clock frequency
+    gait_hz: jax.Array  # [] gait-clock frequency
 
 
 @struct.dataclass
 class DomainSample:
     """One env's randomized physics, drawn at reset."""
 
-    friction: jax.Array          # []
+    friction: jax.Array  # []
     base_mass_offset: jax.Array  # [] kg
-    com_offset: jax.Array        # [3] m
-    link_mass_scale: jax.Array   # []
-    kp_scale: jax.Array          # []
-    kd_scale: jax.Array          # []
-    motor_strength: jax.Array    # []
-    latency: jax.Array           # [] bool: act with one control step of delay
+    com_offset: jax.Array  # [3] m
+    link_mass_scale: jax.Array  # []
+    kp_scale: jax.Array  # []
+    kd_scale: jax.Array  # []
+    motor_strength: jax.Array  # []
+    latency: jax.Array  # [] bool: act with one control step of delay
 
     def as_vector(self) -> jax.Array:
-        return jnp.concatenate([jnp.stack([self.friction, self.base_mass_offset]), self.com_offset,
-                                jnp.stack([self.link_mass_scale, self.kp_scale, self.kd_scale,
-                                           self.motor_strength, self.latency.astype(jnp.float32)])])
+        return jnp.concatenate(
+            [
+                jnp.stack([self.friction, self.base_mass_offset]),
+                self.com_offset,
+                jnp.stack(
+                    [
+                        self.link_mass_scale,
+                        self.kp_scale,
+                        self.kd_scale,
+                        self.motor_strength,
+                        self.latency.astype(jnp.float32),
+                    ]
+                ),
+            ]
+        )
 
 
 @struct.dataclass
 class EnvState:
     data: mjx.Data
-    obs: jax.Array                    # [OBS_SIZE] policy observation (noisy)
-    privileged_obs: jax.Array         # [PRIVILEGED_OBS_SIZE] critic observation (clean)
-    final_obs: jax.Array              # obs before an auto-reset (== obs when not done)
+    obs: jax.Array  # [OBS_SIZE] policy observation (noisy)
+    privileged_obs: jax.Array  # [PRIVILEGED_OBS_SIZE] critic observation (clean)
+    final_obs: jax.Array  # obs before an auto-reset (== obs when not done)
     final_privileged_obs: jax.Array
     reward_state: RewardState
-    done: jax.Array                   # float32: the episode ended at this step
-    terminated: jax.Array             # float32: ended by a fall
-    truncated: jax.Array              # float32: ended by the time limit
-    episode_step: jax.Array           # int32
+    done: jax.Array  # float32: the episode ended at this step
+    terminated: jax.Array  # float32: ended by a fall
+    truncated: jax.Array  # float32: ended by the time limit
+    episode_step: jax.Array  # int32
     task: Task
-    command: jax.Array                # [3]
-    gait_phase: jax.Array             # []
-    last_action: jax.Array            # [12] policy action of the previous step
-    last_contact: jax.Array           # [4] bool
-    air_time: jax.Array               # [4]
-    contact_time: jax.Array           # [4]
+    command: jax.Array  # [3]
+    gait_phase: jax.Array  # []
+    last_action: jax.Array  # [12] policy action of the previous step
+    last_contact: jax.Array  # [4] bool
+    air_time: jax.Array  # [4]
+    contact_time: jax.Array  # [4]
     domain: DomainSample
     key: jax.Array
 
@@ -120,7 +146,7 @@ class Go2Env:
     foot_geom_ids: tuple = struct.field(pytree_node=False)
     foot_site_ids: tuple = struct.field(pytree_node=False)
     foot_body_ids: tuple = struct.field(pytree_node=False)
-    contact_foot_mask: StaticArray = struct.field(pytree_node=False)    # [ncon, 4]
+    contact_foot_mask: StaticArray = struct.field(pytree_node=False)  # [ncon, 4]
     contact_illegal_mask: StaticArray = struct.field(pytree_node=False)  # [ncon] base/thigh-floor pairs
     contact_dims: tuple = struct.field(pytree_node=False)
     body_shapes: BodyShapes = struct.field(pytree_node=False)  # full model's trunk/hip/thigh geoms
@@ -142,22 +168,37 @@ def make_env(params: EnvParams | None = None, mj_model: mujoco.MjModel | None = 
     dims = tuple(sorted(set(int(x) for x in np.asarray(probe._impl.contact.dim))))
     foot_geoms = tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in c.FOOT_GEOMS)
     foot_mask = np.stack([(geoms == g).any(axis=1) for g in foot_geoms], axis=1).astype(np.float32)
-    illegal_bodies = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
-                      for n in ["base"] + [f"{leg}_thigh" for leg in c.LEGS] + [f"{leg}_hip" for leg in c.LEGS]}
+    illegal_bodies = {
+        mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
+        for n in ["base"] + [f"{leg}_thigh" for leg in c.LEGS] + [f"{leg}_hip" for leg in c.LEGS]
+    }
     geom_body = m.geom_bodyid
-    illegal = np.array([any(g >= 0 and geom_body[g] in illegal_bodies for g in pair) for pair in geoms], dtype=bool)
+    illegal = np.array(
+        [any(g >= 0 and geom_body[g] in illegal_bodies for g in pair) for pair in geoms], dtype=bool
+    )
     return Go2Env(
-        model=mx, init_data=init, params=params, foot_geom_ids=foot_geoms,
-        foot_site_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS),
+        model=mx,
+        init_data=init,
+        params=params,
+        foot_geom_ids=foot_geoms,
+        foot_site_ids=tuple(
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot_site") for leg in c.LEGS
+        ),
         foot_body_ids=tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_calf") for leg in c.LEGS),
-        contact_foot_mask=StaticArray(foot_mask), contact_illegal_mask=StaticArray(illegal), contact_dims=dims,
-        body_shapes=body_shapes(load_mj_model("full"), target=m))
+        contact_foot_mask=StaticArray(foot_mask),
+        contact_illegal_mask=StaticArray(illegal),
+        contact_dims=dims,
+        body_shapes=body_shapes(load_mj_model("full"), target=m),
+    )
 
 
 def default_task(env: Go2Env) -> Task:
     p = env.params
-    return Task(jnp.asarray(p.command_min, jnp.float32), jnp.asarray(p.command_max, jnp.float32),
-                jnp.asarray(p.gait_hz, jnp.float32))
+    return Task(
+        jnp.asarray(p.command_min, jnp.float32),
+        jnp.asarray(p.command_max, jnp.float32),
+        jnp.asarray(p.gait_hz, jnp.float32),
+    )
 
 
 def task_from_gait(spec, lateral: float = 0.0, yaw_rate: float = 0.0) -> Task:
@@ -183,6 +224,7 @@ def privileged_obs_size(env: Go2Env | None = None) -> int:
 
 # ---------------------------------------------------------------- randomization
 
+
 def _uniform(key, lo_hi, shape=()):
     lo, hi = lo_hi
     return jax.random.uniform(key, shape, minval=lo, maxval=hi)
@@ -191,15 +233,27 @@ def _uniform(key, lo_hi, shape=()):
 def sample_domain(params: EnvParams, key: jax.Array) -> DomainSample:
     r = params.randomization
     if not r.enabled:
-        return DomainSample(jnp.float32(0.8), jnp.float32(0.0), jnp.zeros(3), jnp.float32(1.0), jnp.float32(1.0),
-                            jnp.float32(1.0), jnp.float32(1.0), jnp.array(False))
+        return DomainSample(
+            jnp.float32(0.8),
+            jnp.float32(0.0),
+            jnp.zeros(3),
+            jnp.float32(1.0),
+            jnp.float32(1.0),
+            jnp.float32(1.0),
+            jnp.float32(1.0),
+            jnp.array(False),
+        )
     k = jax.random.split(key, 8)
     return DomainSample(
-        friction=_uniform(k[0], r.friction), base_mass_offset=_uniform(k[1], r.base_mass_offset),
+        friction=_uniform(k[0], r.friction),
+        base_mass_offset=_uniform(k[1], r.base_mass_offset),
         com_offset=_uniform(k[2], (-r.com_offset, r.com_offset), (3,)),
-        link_mass_scale=_uniform(k[3], r.link_mass_scale), kp_scale=_uniform(k[4], r.kp_scale),
-        kd_scale=_uniform(k[5], r.kd_scale), motor_strength=_uniform(k[6], r.motor_strength),
-        latency=jax.random.bernoulli(k[7], r.latency_prob))
+        link_mass_scale=_uniform(k[3], r.link_mass_scale),
+        kp_scale=_uniform(k[4], r.kp_scale),
+        kd_scale=_uniform(k[5], r.kd_scale),
+        motor_strength=_uniform(k[6], r.motor_strength),
+        latency=jax.random.bernoulli(k[7], r.latency_prob),
+    )
 
 
 def randomized_model(env: Go2Env, dom: DomainSample) -> mjx.Model:
@@ -217,6 +271,7 @@ def randomized_model(env: Go2Env, dom: DomainSample) -> mjx.Model:
 
 
 # ---------------------------------------------------------------- observations
+
 
 def _foot_kinematics(env: Go2Env, data: mjx.Data):
     pos = data.site_xpos[np.array(env.foot_site_ids)]  # [4, 3]
@@ -256,33 +311,86 @@ def _observe(env: Go2Env, rs: RewardState, dom: DomainSample, key: jax.Array):
     n = env.params.obs_noise
     k = jax.random.split(key, 4)
     # The policy's "last action" is the one just applied (rs.action); rs.last_action is one older.
-    clean = [rs.projected_gravity, rs.base_ang_vel, rs.joint_pos - rs.default_joint_pos, rs.joint_vel,
-             rs.action, rs.command, _clock(rs.gait_phase)]
-    noisy = [_noise(k[0], rs.projected_gravity, n.gravity), _noise(k[1], rs.base_ang_vel, n.ang_vel),
-             _noise(k[2], rs.joint_pos - rs.default_joint_pos, n.joint_pos), _noise(k[3], rs.joint_vel, n.joint_vel),
-             rs.action, rs.command, _clock(rs.gait_phase)]
-    extra = [rs.base_lin_vel, rs.base_height[None], rs.foot_contact.astype(jnp.float32), rs.foot_height,
-             rs.air_time, rs.foot_vel[:, :2].reshape(-1), dom.as_vector()]
+    clean = [
+        rs.projected_gravity,
+        rs.base_ang_vel,
+        rs.joint_pos - rs.default_joint_pos,
+        rs.joint_vel,
+        rs.action,
+        rs.command,
+        _clock(rs.gait_phase),
+    ]
+    noisy = [
+        _noise(k[0], rs.projected_gravity, n.gravity),
+        _noise(k[1], rs.base_ang_vel, n.ang_vel),
+        _noise(k[2], rs.joint_pos - rs.default_joint_pos, n.joint_pos),
+        _noise(k[3], rs.joint_vel, n.joint_vel),
+        rs.action,
+        rs.command,
+        _clock(rs.gait_phase),
+    ]
+    extra = [
+        rs.base_lin_vel,
+        rs.base_height[None],
+        rs.foot_contact.astype(jnp.float32),
+        rs.foot_height,
+        rs.air_time,
+        rs.foot_vel[:, :2].reshape(-1),
+        dom.as_vector(),
+    ]
     return jnp.concatenate(noisy), jnp.concatenate(clean + extra)
 
 
-def _reward_state(env: Go2Env, data: mjx.Data, *, torque, action, last_action, contact, last_contact,
-                  foot_force, air_time, contact_time, command, gait_phase, gait_hz) -> RewardState:
+def _reward_state(
+    env: Go2Env,
+    data: mjx.Data,
+    *,
+    torque,
+    action,
+    last_action,
+    contact,
+    last_contact,
+    foot_force,
+    air_time,
+    contact_time,
+    command,
+    gait_phase,
+    gait_hz,
+) -> RewardState:
     quat = data.qpos[3:7]
     foot_pos, foot_vel = _foot_kinematics(env, data)
     return RewardState(
-        base_pos=data.qpos[:3], base_quat=quat,
-        base_lin_vel=quat_rotate_inverse(quat, data.qvel[:3]), base_ang_vel=data.qvel[3:6],
-        projected_gravity=quat_rotate_inverse(quat, jnp.array([0.0, 0.0, -1.0])), base_height=data.qpos[2],
-        joint_pos=data.qpos[7:], default_joint_pos=jnp.asarray(c.DEFAULT_JOINT_POS),
-        joint_vel=data.qvel[6:], joint_lower=env.model.jnt_range[1:, 0], joint_upper=env.model.jnt_range[1:, 1],
-        torque=torque, action=action, last_action=last_action, foot_contact=contact, last_contact=last_contact,
-        foot_force=foot_force, foot_pos=foot_pos, foot_vel=foot_vel,
-        foot_height=foot_pos[:, 2] - c.FOOT_RADIUS, air_time=air_time, contact_time=contact_time,
-        command=command, gait_phase=gait_phase, gait_hz=gait_hz, dt=jnp.float32(env.params.ctrl_dt))
+        base_pos=data.qpos[:3],
+        base_quat=quat,
+        base_lin_vel=quat_rotate_inverse(quat, data.qvel[:3]),
+        base_ang_vel=data.qvel[3:6],
+        projected_gravity=quat_rotate_inverse(quat, jnp.array([0.0, 0.0, -1.0])),
+        base_height=data.qpos[2],
+        joint_pos=data.qpos[7:],
+        default_joint_pos=jnp.asarray(c.DEFAULT_JOINT_POS),
+        joint_vel=data.qvel[6:],
+        joint_lower=env.model.jnt_range[1:, 0],
+        joint_upper=env.model.jnt_range[1:, 1],
+        torque=torque,
+        action=action,
+        last_action=last_action,
+        foot_contact=contact,
+        last_contact=last_contact,
+        foot_force=foot_force,
+        foot_pos=foot_pos,
+        foot_vel=foot_vel,
+        foot_height=foot_pos[:, 2] - c.FOOT_RADIUS,
+        air_time=air_time,
+        contact_time=contact_time,
+        command=command,
+        gait_phase=gait_phase,
+        gait_hz=gait_hz,
+        dt=jnp.float32(env.params.ctrl_dt),
+    )
 
 
 # ---------------------------------------------------------------- reset / step
+
 
 def _initial_qpos_qvel(env: Go2Env, key):
     r = env.params.randomization
@@ -305,21 +413,52 @@ def _fresh_episode(env: Go2Env, key: jax.Array, task: Task, data: mjx.Data):
     command = jax.random.uniform(k_cmd, (3,), minval=task.command_min, maxval=task.command_max)
     phase = jax.random.uniform(k_phase, ()) if env.params.randomization.enabled else jnp.float32(0.0)
     zeros4, ones4 = jnp.zeros(4), jnp.ones(4, bool)
-    rs = _reward_state(env, data, torque=jnp.zeros(12), action=jnp.zeros(12), last_action=jnp.zeros(12),
-                       contact=ones4, last_contact=ones4, foot_force=zeros4, air_time=zeros4,
-                       contact_time=zeros4, command=command, gait_phase=phase, gait_hz=task.gait_hz)
+    rs = _reward_state(
+        env,
+        data,
+        torque=jnp.zeros(12),
+        action=jnp.zeros(12),
+        last_action=jnp.zeros(12),
+        contact=ones4,
+        last_contact=ones4,
+        foot_force=zeros4,
+        air_time=zeros4,
+        contact_time=zeros4,
+        command=command,
+        gait_phase=phase,
+        gait_hz=task.gait_hz,
+    )
     obs, priv = _observe(env, rs, dom, k_obs)
-    return dict(data=data, obs=obs, privileged_obs=priv, reward_state=rs, command=command, gait_phase=phase,
-                last_action=jnp.zeros(12), last_contact=ones4, air_time=zeros4, contact_time=zeros4,
-                domain=dom, key=k_next, episode_step=jnp.int32(0))
+    return dict(
+        data=data,
+        obs=obs,
+        privileged_obs=priv,
+        reward_state=rs,
+        command=command,
+        gait_phase=phase,
+        last_action=jnp.zeros(12),
+        last_contact=ones4,
+        air_time=zeros4,
+        contact_time=zeros4,
+        domain=dom,
+        key=k_next,
+        episode_step=jnp.int32(0),
+    )
 
 
 def reset(env: Go2Env, key: jax.Array, task: Task | None = None) -> EnvState:
     task = default_task(env) if task is None else task
     fresh = _fresh_episode(env, key, task, env.init_data)
     zero = jnp.float32(0.0)
-    return EnvState(final_obs=fresh["obs"], final_privileged_obs=fresh["privileged_obs"], done=zero,
-                    terminated=zero, truncated=zero, task=task, **fresh)
+    return EnvState(
+        final_obs=fresh["obs"],
+        final_privileged_obs=fresh["privileged_obs"],
+        done=zero,
+        terminated=zero,
+        truncated=zero,
+        task=task,
+        **fresh,
+    )
 
 
 def _pd_physics(env: Go2Env, model: mjx.Model, data: mjx.Data, target, dom: DomainSample):
@@ -366,9 +505,21 @@ def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
     air_time = jnp.where(last, jnp.where(contact, 0.0, dt), state.air_time + dt)
     contact_time = jnp.where(~last, jnp.where(contact, dt, 0.0), state.contact_time + dt)
     phase = jnp.mod(state.gait_phase + state.task.gait_hz * dt, 1.0)
-    rs = _reward_state(env, data, torque=torque, action=action, last_action=state.last_action, contact=contact,
-                       last_contact=last, foot_force=foot_force, air_time=air_time, contact_time=contact_time,
-                       command=state.command, gait_phase=phase, gait_hz=state.task.gait_hz)
+    rs = _reward_state(
+        env,
+        data,
+        torque=torque,
+        action=action,
+        last_action=state.last_action,
+        contact=contact,
+        last_contact=last,
+        foot_force=foot_force,
+        air_time=air_time,
+        contact_time=contact_time,
+        command=state.command,
+        gait_phase=phase,
+        gait_hz=state.task.gait_hz,
+    )
     k_obs, k_reset, key = jax.random.split(key, 3)
     obs, priv = _observe(env, rs, state.domain, k_obs)
 
@@ -385,13 +536,27 @@ def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
     done = terminated | truncated
 
     stepped = EnvState(
-        data=data, obs=obs, privileged_obs=priv, final_obs=obs, final_privileged_obs=priv, reward_state=rs,
-        done=done.astype(jnp.float32), terminated=terminated.astype(jnp.float32),
-        truncated=truncated.astype(jnp.float32), episode_step=episode_step, task=state.task,
-        command=state.command, gait_phase=phase, last_action=action, last_contact=contact, air_time=air_time,
-        contact_time=contact_time, domain=state.domain, key=key)
+        data=data,
+        obs=obs,
+        privileged_obs=priv,
+        final_obs=obs,
+        final_privileged_obs=priv,
+        reward_state=rs,
+        done=done.astype(jnp.float32),
+        terminated=terminated.astype(jnp.float32),
+        truncated=truncated.astype(jnp.float32),
+        episode_step=episode_step,
+        task=state.task,
+        command=state.command,
+        gait_phase=phase,
+        last_action=action,
+        last_contact=contact,
+        air_time=air_time,
+        contact_time=contact_time,
+        domain=state.domain,
+        key=key,
+    )
     fresh = _fresh_episode(env, k_reset, state.task, env.init_data)
     fresh.pop("reward_state")  # the transition's outcome stays readable after the reset
     restarted = stepped.replace(**fresh)
     return jax.tree.map(lambda a, b: jnp.where(done, a, b), restarted, stepped)
-

@@ -13,18 +13,18 @@ class Randomization:
     """Per-env domain randomization, drawn at every reset. `enabled=False` turns all of it off."""
 
     enabled: bool = True
-    friction: tuple[float, float] = (0.4, 1.0)          # foot sliding friction (feet win contacts: priority 1)
+    friction: tuple[float, float] = (0.4, 1.0)  # foot sliding friction (feet win contacts: priority 1)
     base_mass_offset: tuple[float, float] = (-1.0, 1.0)  # kg added to the trunk
-    com_offset: float = 0.03                             # m, trunk COM shift, uniform per axis
-    link_mass_scale: tuple[float, float] = (0.9, 1.1)    # multiplies every body's mass and inertia
+    com_offset: float = 0.03  # m, trunk COM shift, uniform per axis
+    link_mass_scale: tuple[float, float] = (0.9, 1.1)  # multiplies every body's mass and inertia
     kp_scale: tuple[float, float] = (0.9, 1.1)
     kd_scale: tuple[float, float] = (0.9, 1.1)
-    motor_strength: tuple[float, float] = (0.9, 1.1)     # multiplies the PD torque before clipping
-    latency_prob: float = 0.2                            # chance an episode acts with 1 control step of delay
-    push_interval_s: float = 4.0                         # seconds between pushes (0: never)
-    push_velocity: float = 0.5                           # m/s, max horizontal velocity kick
-    init_joint_noise: float = 0.1                        # rad, uniform, on the initial joint angles
-    init_base_vel_noise: float = 0.2                     # m/s and rad/s, on the initial base velocity
+    motor_strength: tuple[float, float] = (0.9, 1.1)  # multiplies the PD torque before clipping
+    latency_prob: float = 0.2  # chance an episode acts with 1 control step of delay
+    push_interval_s: float = 4.0  # seconds between pushes (0: never)
+    push_velocity: float = 0.5  # m/s, max horizontal velocity kick
+    init_joint_noise: float = 0.1  # rad, uniform, on the initial joint angles
+    init_base_vel_noise: float = 0.2  # m/s and rad/s, on the initial base velocity
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,22 +46,22 @@ class EnvParams:
 
     ctrl_dt: float = 0.02
     sim_dt: float = 0.004
-    kp: float = 50.0                      # N*m/rad (menagerie go2_mjx servo gain; stands at ~0.245 m)
-    kd: float = 0.5                       # N*m*s/rad (on top of the model's joint damping 2.0)
-    action_scale: float = 0.3             # rad of joint target per unit action
-    action_clip: float = 4.0              # actions are clipped to +-action_clip before scaling
+    kp: float = 50.0  # N*m/rad (menagerie go2_mjx servo gain; stands at ~0.245 m)
+    kd: float = 0.5  # N*m*s/rad (on top of the model's joint damping 2.0)
+    action_scale: float = 0.3  # rad of joint target per unit action
+    action_clip: float = 4.0  # actions are clipped to +-action_clip before scaling
     torque_limits: tuple[float, ...] = tuple(float(x) for x in c.TORQUE_LIMITS)
-    episode_length: int = 1000            # control steps (20 s)
-    collision: str = "feet"               # "feet" for training, "full" for evaluation
-    max_tilt: float = 1.0                 # rad; terminate beyond this roll/pitch tilt
-    min_base_height: float = 0.12         # m; terminate below this
+    episode_length: int = 1000  # control steps (20 s)
+    collision: str = "feet"  # "feet" for training, "full" for evaluation
+    max_tilt: float = 1.0  # rad; terminate beyond this roll/pitch tilt
+    min_base_height: float = 0.12  # m; terminate below this
     # "feet" model: also terminate when a trunk/hip/thigh geom of the full model would be below the
     # floor (the contact the full model counts as a fall; env/body_clearance.py).
     body_floor_fall: bool = True
     contact_force_threshold: float = 1.0  # N; a foot is in contact above this normal force
     command_min: tuple[float, float, float] = (0.6, 0.0, 0.0)  # default task: vx, vy, yaw rate
     command_max: tuple[float, float, float] = (0.6, 0.0, 0.0)
-    gait_hz: float = 2.5                  # default gait-clock frequency
+    gait_hz: float = 2.5  # default gait-clock frequency
     randomization: Randomization = Randomization()
     obs_noise: ObsNoise = ObsNoise()
 
@@ -81,8 +81,10 @@ def validate(p: EnvParams) -> None:
         raise ValueError(f"ctrl_dt ({p.ctrl_dt}) and sim_dt ({p.sim_dt}) must be positive")
     ratio = p.ctrl_dt / p.sim_dt
     if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-        raise ValueError(f"ctrl_dt={p.ctrl_dt} is not a whole multiple of sim_dt={p.sim_dt}; "
-                         f"pick e.g. ctrl_dt={round(max(ratio, 1)) * p.sim_dt:g}")
+        raise ValueError(
+            f"ctrl_dt={p.ctrl_dt} is not a whole multiple of sim_dt={p.sim_dt}; "
+            f"pick e.g. ctrl_dt={round(max(ratio, 1)) * p.sim_dt:g}"
+        )
     for name in ("kp", "kd", "action_scale", "action_clip"):
         v = getattr(p, name)
         if not (v >= 0 and math.isfinite(v)):
@@ -114,7 +116,9 @@ def _apply_section(obj, section: str, overrides: dict):
     unknown = sorted(set(overrides) - names)
     if unknown:
         raise ValueError(f"unknown {section} key(s) {unknown}; valid keys: {sorted(names)}")
-    return dataclasses.replace(obj, **{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
+    return dataclasses.replace(
+        obj, **{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+    )
 
 
 def make_params(overrides: dict | None = None, **kwargs) -> EnvParams:
@@ -141,5 +145,8 @@ def make_params(overrides: dict | None = None, **kwargs) -> EnvParams:
 
 def no_randomization(p: EnvParams) -> EnvParams:
     """The same params with every randomization and all observation noise turned off."""
-    return dataclasses.replace(p, randomization=dataclasses.replace(p.randomization, enabled=False),
-                               obs_noise=ObsNoise(0.0, 0.0, 0.0, 0.0))
+    return dataclasses.replace(
+        p,
+        randomization=dataclasses.replace(p.randomization, enabled=False),
+        obs_noise=ObsNoise(0.0, 0.0, 0.0, 0.0),
+    )

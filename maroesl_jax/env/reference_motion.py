@@ -30,26 +30,26 @@ _THIGH_Y = np.where(_LEFT, go2.THIGH_OFFSET_Y, -go2.THIGH_OFFSET_Y)
 class BodyMotionConfig:
     """How much the base moves with the legs (m, rad). The flight arc is ballistic."""
 
-    compression: float = 0.02       # base sinks this much at mid-stance of a fully loaded stride
-    pitch_per_load: float = 0.12    # rad of nose-down pitch per unit front-minus-rear load
-    roll_per_load: float = 0.06     # rad of roll per unit left-minus-right load
-    ballistic_flight: bool = True   # add the g*T^2/8 apex of each all-feet-in-air phase
+    compression: float = 0.02  # base sinks this much at mid-stance of a fully loaded stride
+    pitch_per_load: float = 0.12  # rad of nose-down pitch per unit front-minus-rear load
+    roll_per_load: float = 0.06  # rad of roll per unit left-minus-right load
+    ballistic_flight: bool = True  # add the g*T^2/8 apex of each all-feet-in-air phase
 
 
 @dataclasses.dataclass(frozen=True)
 class ReferenceMotion:
     """A kinematic reference gait sampled at `t` (seconds). Feet are FL, FR, RL, RR."""
 
-    t: np.ndarray               # [T]
-    phase: np.ndarray           # [T] global gait clock, cycles in [0, 1)
-    foot_phase: np.ndarray      # [T, 4] each foot's own clock, cycles; stance while < duty
-    contact: np.ndarray         # [T, 4] bool
+    t: np.ndarray  # [T]
+    phase: np.ndarray  # [T] global gait clock, cycles in [0, 1)
+    foot_phase: np.ndarray  # [T, 4] each foot's own clock, cycles; stance while < duty
+    contact: np.ndarray  # [T, 4] bool
     swing_progress: np.ndarray  # [T, 4] in [0, 1) during swing, NaN during stance
-    base_pos: np.ndarray        # [T, 3] world
-    base_rpy: np.ndarray        # [T, 3] roll, pitch, yaw
-    base_quat: np.ndarray       # [T, 4] (w, x, y, z)
-    foot_world: np.ndarray      # [T, 4, 3] foot-centre targets in the world
-    joint_angles: np.ndarray    # [T, 12] FL, FR, RL, RR x (hip, thigh, calf)
+    base_pos: np.ndarray  # [T, 3] world
+    base_rpy: np.ndarray  # [T, 3] roll, pitch, yaw
+    base_quat: np.ndarray  # [T, 4] (w, x, y, z)
+    foot_world: np.ndarray  # [T, 4, 3] foot-centre targets in the world
+    joint_angles: np.ndarray  # [T, 12] FL, FR, RL, RR x (hip, thigh, calf)
 
 
 def _min_jerk(s: np.ndarray) -> np.ndarray:
@@ -74,7 +74,7 @@ def _base_profile(spec: GaitSpec, cfg: BodyMotionConfig, phase: np.ndarray):
     """
     grid = (np.arange(2048) + 0.5) / 2048
     _, stance, stance_s, _ = _foot_clocks(spec, grid)
-    load = np.where(stance, np.sin(np.pi * stance_s), 0.0)        # [G, 4]
+    load = np.where(stance, np.sin(np.pi * stance_s), 0.0)  # [G, 4]
     mean_load = load.mean(axis=1)
     z = -cfg.compression * (mean_load - mean_load.mean()) / max(float(mean_load.max()), 1e-6)
     if cfg.ballistic_flight:
@@ -102,7 +102,7 @@ def _flight_arc(any_stance: np.ndarray, stride_hz: float) -> np.ndarray:
             while j < n and rolled[j]:
                 j += 1
             duration = (j - i) / n / stride_hz
-            apex = go2.GRAVITY * duration ** 2 / 8.0
+            apex = go2.GRAVITY * duration**2 / 8.0
             p = (np.arange(i, j) - i + 0.5) / (j - i)
             arc_part = 4.0 * apex * p * (1.0 - p)
             arc[(np.arange(i, j) + start) % n] = arc_part
@@ -116,18 +116,29 @@ def rpy_to_quat(rpy: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) -> quaternion (w, x, y, z), ZYX convention."""
     r, p, y = (rpy[..., i] / 2.0 for i in range(3))
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy], axis=-1)
+    return np.stack(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ],
+        axis=-1,
+    )
 
 
 def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) -> rotation matrix [.., 3, 3], R = Rz(yaw) Ry(pitch) Rx(roll)."""
     r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-        np.stack([-sp, cp * sr, cp * cr], -1)], -2)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            np.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
 
 
 def leg_ik(foot_in_hip: np.ndarray, left: np.ndarray | bool) -> np.ndarray:
@@ -142,7 +153,7 @@ def leg_ik(foot_in_hip: np.ndarray, left: np.ndarray | bool) -> np.ndarray:
     d = np.where(left, go2.THIGH_OFFSET_Y, -go2.THIGH_OFFSET_Y)
     y, z = p[..., 1], p[..., 2]
     rho2 = y * y + z * z
-    pz = -np.sqrt(np.maximum(rho2 - d * d, 1e-12))                 # foot height in the leg plane
+    pz = -np.sqrt(np.maximum(rho2 - d * d, 1e-12))  # foot height in the leg plane
     q_hip = np.arctan2(z, y) - np.arctan2(pz, d)
     q_hip = (q_hip + np.pi) % (2 * np.pi) - np.pi
     px = p[..., 0]
@@ -176,8 +187,9 @@ def leg_fk(q: np.ndarray, left: np.ndarray | bool) -> np.ndarray:
     return np.stack([px, y, z], axis=-1)
 
 
-def reference_motion(spec: GaitSpec, times: np.ndarray, x0: float = 0.0,
-                     body: BodyMotionConfig = BodyMotionConfig()) -> ReferenceMotion:
+def reference_motion(
+    spec: GaitSpec, times: np.ndarray, x0: float = 0.0, body: BodyMotionConfig = BodyMotionConfig()
+) -> ReferenceMotion:
     """The kinematic reference gait of `spec` at `times` (s). Pure function of its inputs.
 
     Stance feet are fixed in the world: the stance stroke is L = v * duty / f, so the foot's
@@ -190,21 +202,33 @@ def reference_motion(spec: GaitSpec, times: np.ndarray, x0: float = 0.0,
     foot_phase, stance, stance_s, swing_s = _foot_clocks(spec, phase)
     stroke = v * spec.duty / f
     rel_x = np.where(stance, stroke / 2 - stroke * stance_s, -stroke / 2 + stroke * _min_jerk(swing_s))
-    lift = np.where(stance, 0.0, 64.0 * swing_s ** 3 * (1.0 - swing_s) ** 3)
+    lift = np.where(stance, 0.0, 64.0 * swing_s**3 * (1.0 - swing_s) ** 3)
     base_x = x0 + v * t
-    foot_world = np.stack([
-        base_x[:, None] + _HIP_X[None, :] + go2.FOOT_OFFSET_X + rel_x,
-        np.broadcast_to(_HIP_Y + _THIGH_Y, rel_x.shape),
-        go2.FOOT_RADIUS + spec.foot_clearance * lift], axis=-1)
+    foot_world = np.stack(
+        [
+            base_x[:, None] + _HIP_X[None, :] + go2.FOOT_OFFSET_X + rel_x,
+            np.broadcast_to(_HIP_Y + _THIGH_Y, rel_x.shape),
+            go2.FOOT_RADIUS + spec.foot_clearance * lift,
+        ],
+        axis=-1,
+    )
     dz, pitch, roll = _base_profile(spec, body, phase)
     base_pos = np.stack([base_x, np.zeros_like(t), spec.base_height + dz], axis=-1)
     rpy = np.stack([roll, pitch, np.zeros_like(t)], axis=-1)
-    rot = rpy_to_matrix(rpy)                                        # [T, 3, 3]
+    rot = rpy_to_matrix(rpy)  # [T, 3, 3]
     foot_in_base = np.einsum("tji,tfj->tfi", rot, foot_world - base_pos[:, None, :])
     hip_in_base = np.stack([_HIP_X, _HIP_Y, np.zeros(4)], axis=-1)
-    q = leg_ik(foot_in_base - hip_in_base[None], _LEFT[None, :])    # [T, 4, 3]
+    q = leg_ik(foot_in_base - hip_in_base[None], _LEFT[None, :])  # [T, 4, 3]
     swing_progress = np.where(stance, np.nan, swing_s)
-    return ReferenceMotion(t=t, phase=phase, foot_phase=foot_phase, contact=stance,
-                           swing_progress=swing_progress, base_pos=base_pos, base_rpy=rpy,
-                           base_quat=rpy_to_quat(rpy), foot_world=foot_world,
-                           joint_angles=q.reshape(len(t), 12))
+    return ReferenceMotion(
+        t=t,
+        phase=phase,
+        foot_phase=foot_phase,
+        contact=stance,
+        swing_progress=swing_progress,
+        base_pos=base_pos,
+        base_rpy=rpy,
+        base_quat=rpy_to_quat(rpy),
+        foot_world=foot_world,
+        joint_angles=q.reshape(len(t), 12),
+    )

@@ -19,8 +19,14 @@ class RenderError(RuntimeError):
     pass
 
 
-def render_qpos(qpos: np.ndarray, *, width: int = 320, height: int = 240, camera: str = "side",
-                mj_model: mujoco.MjModel | None = None) -> np.ndarray:
+def render_qpos(
+    qpos: np.ndarray,
+    *,
+    width: int = 320,
+    height: int = 240,
+    camera: str = "side",
+    mj_model: mujoco.MjModel | None = None,
+) -> np.ndarray:
     """Frames [T, H, W, 3] uint8 for a qpos trajectory [T, nq] of one env (kinematic replay)."""
     qpos = np.asarray(qpos, dtype=np.float64)
     if qpos.ndim != 2:
@@ -35,7 +41,8 @@ def render_qpos(qpos: np.ndarray, *, width: int = 320, height: int = 240, camera
         raise RenderError(
             f"could not create an OpenGL context for rendering ({e}). MUJOCO_GL is "
             f"{os.environ.get('MUJOCO_GL', 'unset')!r}: use MUJOCO_GL=egl on a GPU host, or install "
-            f"libosmesa6 and set MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa on a CPU host") from e
+            f"libosmesa6 and set MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa on a CPU host"
+        ) from e
     frames = np.empty((len(qpos), height, width, 3), dtype=np.uint8)
     try:
         for t, q in enumerate(qpos):

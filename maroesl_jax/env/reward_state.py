@@ -25,24 +25,39 @@ class RewardState:
     """Per-env snapshot after a control step. Shapes below are per env; a batch adds leading axes."""
 
     # --- base ---
-    base_pos: jax.Array = _field((3,), "m", "world",
-                                 "Base (trunk) origin position; z is the height above the flat floor.")
-    base_quat: jax.Array = _field((4,), "-", "world", "Base orientation quaternion (w, x, y, z), body to world.")
+    base_pos: jax.Array = _field(
+        (3,), "m", "world", "Base (trunk) origin position; z is the height above the flat floor."
+    )
+    base_quat: jax.Array = _field(
+        (4,), "-", "world", "Base orientation quaternion (w, x, y, z), body to world."
+    )
     base_lin_vel: jax.Array = _field((3,), "m/s", "body", "Base linear velocity: x forward, y left, z up.")
-    base_ang_vel: jax.Array = _field((3,), "rad/s", "body", "Base angular velocity (roll rate, pitch rate, yaw rate).")
-    projected_gravity: jax.Array = _field((3,), "-", "body",
-                                          "Unit gravity direction in the body frame; (0, 0, -1) when level.")
-    base_height: jax.Array = _field((), "m", "world", "Base origin height above the floor (same as base_pos[..., 2]).")
+    base_ang_vel: jax.Array = _field(
+        (3,), "rad/s", "body", "Base angular velocity (roll rate, pitch rate, yaw rate)."
+    )
+    projected_gravity: jax.Array = _field(
+        (3,), "-", "body", "Unit gravity direction in the body frame; (0, 0, -1) when level."
+    )
+    base_height: jax.Array = _field(
+        (), "m", "world", "Base origin height above the floor (same as base_pos[..., 2])."
+    )
     # --- joints (order FL, FR, RL, RR; each hip-abduction, thigh, calf) ---
-    joint_pos: jax.Array = _field((12,), "rad", "joint", "Joint angles, legs FL, FR, RL, RR, each (hip, thigh, calf).")
-    default_joint_pos: jax.Array = _field((12,), "rad", "joint", "Standing pose the actions are offsets from.")
+    joint_pos: jax.Array = _field(
+        (12,), "rad", "joint", "Joint angles, legs FL, FR, RL, RR, each (hip, thigh, calf)."
+    )
+    default_joint_pos: jax.Array = _field(
+        (12,), "rad", "joint", "Standing pose the actions are offsets from."
+    )
     joint_vel: jax.Array = _field((12,), "rad/s", "joint", "Joint velocities.")
     joint_lower: jax.Array = _field((12,), "rad", "joint", "Lower joint limits.")
     joint_upper: jax.Array = _field((12,), "rad", "joint", "Upper joint limits.")
-    torque: jax.Array = _field((12,), "N*m", "joint", "Applied joint torques after clipping to the motor limits.")
+    torque: jax.Array = _field(
+        (12,), "N*m", "joint", "Applied joint torques after clipping to the motor limits."
+    )
     # --- actions ---
-    action: jax.Array = _field((12,), "-", "joint",
-                               "Policy action this step (joint target = default + action_scale * action).")
+    action: jax.Array = _field(
+        (12,), "-", "joint", "Policy action this step (joint target = default + action_scale * action)."
+    )
     last_action: jax.Array = _field((12,), "-", "joint", "Policy action of the previous step.")
     # --- feet (order FL, FR, RL, RR) ---
     foot_contact: jax.Array = _field((4,), "bool", "-", "True where a foot touches the floor.", dtype="bool")
@@ -50,17 +65,30 @@ class RewardState:
     foot_force: jax.Array = _field((4,), "N", "world", "Normal contact force on each foot (0 in the air).")
     foot_pos: jax.Array = _field((4, 3), "m", "world", "Foot centre positions.")
     foot_vel: jax.Array = _field((4, 3), "m/s", "world", "Foot linear velocities.")
-    foot_height: jax.Array = _field((4,), "m", "world",
-                                    "Foot centre height above the floor minus the foot radius (0 on the ground).")
-    air_time: jax.Array = _field((4,), "s", "-", "Time since the foot left the ground; on the touchdown step it "
-                                 "still holds the whole swing time, then 0 in stance.")
-    contact_time: jax.Array = _field((4,), "s", "-", "Time since the foot touched down; on the lift-off step it "
-                                     "still holds the whole stance time, then 0 in swing.")
+    foot_height: jax.Array = _field(
+        (4,), "m", "world", "Foot centre height above the floor minus the foot radius (0 on the ground)."
+    )
+    air_time: jax.Array = _field(
+        (4,),
+        "s",
+        "-",
+        "Time since the foot left the ground; on the touchdown step it "
+        "still holds the whole swing time, then 0 in stance.",
+    )
+    contact_time: jax.Array = _field(
+        (4,),
+        "s",
+        "-",
+        "Time since the foot touched down; on the lift-off step it "
+        "still holds the whole stance time, then 0 in swing.",
+    )
     # --- task ---
-    command: jax.Array = _field((3,), "m/s, m/s, rad/s", "body",
-                                "Commanded (forward velocity, lateral velocity, yaw rate).")
-    gait_phase: jax.Array = _field((), "cycles", "-",
-                                   "Global gait clock in [0, 1); advances by gait_hz * dt each step.")
+    command: jax.Array = _field(
+        (3,), "m/s, m/s, rad/s", "body", "Commanded (forward velocity, lateral velocity, yaw rate)."
+    )
+    gait_phase: jax.Array = _field(
+        (), "cycles", "-", "Global gait clock in [0, 1); advances by gait_hz * dt each step."
+    )
     gait_hz: jax.Array = _field((), "Hz", "-", "Gait clock frequency (strides per second).")
     dt: jax.Array = _field((), "s", "-", "Control time step.")
 

@@ -37,14 +37,20 @@ def menagerie_path(path: str | None = None) -> str:
     """The Menagerie Go2 MJCF: `path` (a file or its folder), else $MAROESL_MENAGERIE_GO2, else
     ../shared/reference/menagerie_go2/ beside the repo."""
     given = path or os.environ.get(MENAGERIE_ENV) or MENAGERIE_DEFAULT
-    where = ("given" if path else f"from ${MENAGERIE_ENV}" if os.environ.get(MENAGERIE_ENV)
-             else "the default, beside the repo")
+    where = (
+        "given"
+        if path
+        else f"from ${MENAGERIE_ENV}"
+        if os.environ.get(MENAGERIE_ENV)
+        else "the default, beside the repo"
+    )
     file = os.path.join(given, MENAGERIE_FILE) if os.path.isdir(given) else given
     if not os.path.isfile(file):
         raise ModelNotFoundError(
             f"MuJoCo Menagerie's Go2 is not at {file} ({where}). Put the reference folder there "
             f"(../shared/reference/menagerie_go2/ beside the repo), or pass the MJCF or its folder with "
-            f"--target-model PATH or ${MENAGERIE_ENV}=PATH")
+            f"--target-model PATH or ${MENAGERIE_ENV}=PATH"
+        )
     return os.path.abspath(file)
 
 
@@ -54,27 +60,27 @@ class Plant:
 
     Joint-indexed arrays follow c.JOINT_NAMES (FL, FR, RL, RR x hip, thigh, calf)."""
 
-    label: str                 # "ours" or "menagerie" (+ ablations)
-    source: str                # where the model came from
+    label: str  # "ours" or "menagerie" (+ ablations)
+    source: str  # where the model came from
     model: mujoco.MjModel
-    root_q: int                # qpos address of the free joint (pos 3, quat 4)
-    root_v: int                # qvel address of the free joint (lin 3, ang 3; ang in the body frame)
-    qadr: np.ndarray           # [12] qpos address per joint
-    dadr: np.ndarray           # [12] qvel address per joint
-    actuators: np.ndarray      # [12] the torque motor driving each joint
+    root_q: int  # qpos address of the free joint (pos 3, quat 4)
+    root_v: int  # qvel address of the free joint (lin 3, ang 3; ang in the body frame)
+    qadr: np.ndarray  # [12] qpos address per joint
+    dadr: np.ndarray  # [12] qvel address per joint
+    actuators: np.ndarray  # [12] the torque motor driving each joint
     torque_limits: np.ndarray  # [12] N*m, the model's own ctrl / force limits
-    joint_range: np.ndarray    # [12, 2] rad
-    feet: np.ndarray           # [4] foot geom ids, FL, FR, RL, RR
-    floor: int                 # floor geom id
-    home_qpos: np.ndarray      # [nq] the start state of every episode (before randomization)
-    full_collision: bool       # trunk, hips and thighs can touch the floor (a fall is a contact)
+    joint_range: np.ndarray  # [12, 2] rad
+    feet: np.ndarray  # [4] foot geom ids, FL, FR, RL, RR
+    floor: int  # floor geom id
+    home_qpos: np.ndarray  # [nq] the start state of every episode (before randomization)
+    full_collision: bool  # trunk, hips and thighs can touch the floor (a fall is a contact)
 
     def our_qpos(self, qpos) -> np.ndarray:
         """A state of this model in our qpos layout [19]: root pos, quat, joints in our order."""
-        return np.concatenate([qpos[self.root_q:self.root_q + 7], qpos[self.qadr]])
+        return np.concatenate([qpos[self.root_q : self.root_q + 7], qpos[self.qadr]])
 
     def our_qvel(self, qvel) -> np.ndarray:
-        return np.concatenate([qvel[self.root_v:self.root_v + 6], qvel[self.dadr]])
+        return np.concatenate([qvel[self.root_v : self.root_v + 6], qvel[self.dadr]])
 
 
 def _id(model, kind, name) -> int:
@@ -102,17 +108,26 @@ def _torque_motors(model, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     because our PD law runs in the controller and writes torques."""
     act, lim = [], []
     for j in joints:
-        hits = [a for a in range(model.nu) if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
-                and model.actuator_trnid[a, 0] == j]
+        hits = [
+            a
+            for a in range(model.nu)
+            if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and model.actuator_trnid[a, 0] == j
+        ]
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, int(j))
         if len(hits) != 1:
             raise ValueError(f"joint {name} needs exactly one actuator, the model has {len(hits)}")
         a = hits[0]
-        motor = (model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED and model.actuator_gainprm[a, 0] == 1.0
-                 and model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_NONE and model.actuator_gear[a, 0] == 1.0)
+        motor = (
+            model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
+            and model.actuator_gainprm[a, 0] == 1.0
+            and model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_NONE
+            and model.actuator_gear[a, 0] == 1.0
+        )
         if not motor:
-            raise ValueError(f"actuator {a} on {name} is not a torque motor (gain 1, no bias, gear 1): our PD law "
-                             "writes torques (Menagerie's go2_mjx.xml has position servos; use go2.xml's motors)")
+            raise ValueError(
+                f"actuator {a} on {name} is not a torque motor (gain 1, no bias, gear 1): our PD law "
+                "writes torques (Menagerie's go2_mjx.xml has position servos; use go2.xml's motors)"
+            )
         limit = np.inf
         if model.actuator_ctrllimited[a]:
             limit = min(limit, -model.actuator_ctrlrange[a, 0], model.actuator_ctrlrange[a, 1])
@@ -128,8 +143,14 @@ def foot_bottom(plant: Plant, data) -> np.ndarray:
     return data.geom_xpos[plant.feet, 2] - plant.model.geom_size[plant.feet, 0]
 
 
-def plant_from_model(model: mujoco.MjModel, label: str, source: str, home_qpos=None,
-                     full_collision: bool = True, start_clearance: float | None = None) -> Plant:
+def plant_from_model(
+    model: mujoco.MjModel,
+    label: str,
+    source: str,
+    home_qpos=None,
+    full_collision: bool = True,
+    start_clearance: float | None = None,
+) -> Plant:
     """Find our joints, motors, feet and floor in `model` by name.
 
     home_qpos: the episode start (default: our standing pose mapped by name, base level and just
@@ -142,13 +163,26 @@ def plant_from_model(model: mujoco.MjModel, label: str, source: str, home_qpos=N
     floor = _id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     if floor < 0:
         raise ValueError("the model has no geom named floor")
-    plant = Plant(label=label, source=source, model=model, root_q=int(model.jnt_qposadr[free[0]]),
-                  root_v=int(model.jnt_dofadr[free[0]]), qadr=model.jnt_qposadr[joints].copy(),
-                  dadr=model.jnt_dofadr[joints].copy(), actuators=actuators, torque_limits=limits,
-                  joint_range=model.jnt_range[joints].copy(), feet=np.array([_foot_geom(model, leg) for leg in c.LEGS]),
-                  floor=floor, home_qpos=np.zeros(model.nq), full_collision=full_collision)
+    plant = Plant(
+        label=label,
+        source=source,
+        model=model,
+        root_q=int(model.jnt_qposadr[free[0]]),
+        root_v=int(model.jnt_dofadr[free[0]]),
+        qadr=model.jnt_qposadr[joints].copy(),
+        dadr=model.jnt_dofadr[joints].copy(),
+        actuators=actuators,
+        torque_limits=limits,
+        joint_range=model.jnt_range[joints].copy(),
+        feet=np.array([_foot_geom(model, leg) for leg in c.LEGS]),
+        floor=floor,
+        home_qpos=np.zeros(model.nq),
+        full_collision=full_collision,
+    )
     if home_qpos is None:
-        home_qpos = _standing_start(plant, start_clearance if start_clearance is not None else _our_clearance())
+        home_qpos = _standing_start(
+            plant, start_clearance if start_clearance is not None else _our_clearance()
+        )
     return dataclasses.replace(plant, home_qpos=np.asarray(home_qpos, np.float64).copy())
 
 
@@ -157,7 +191,7 @@ def _standing_start(plant: Plant, clearance: float) -> np.ndarray:
     m = plant.model
     d = mujoco.MjData(m)
     d.qpos[:] = m.qpos0
-    d.qpos[plant.root_q:plant.root_q + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    d.qpos[plant.root_q : plant.root_q + 7] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
     d.qpos[plant.qadr] = c.DEFAULT_JOINT_POS
     mujoco.mj_kinematics(m, d)
     d.qpos[plant.root_q + 2] = clearance - foot_bottom(plant, d).min()
@@ -176,42 +210,72 @@ def _our_clearance() -> float:
     return float((d.geom_xpos[feet, 2] - m.geom_size[feet, 0]).min())
 
 
-def our_plant(collision: str = "full", timestep: float = 0.002, iterations: int | None = None,
-              ls_iterations: int | None = None, cone: str | None = None) -> Plant:
+def our_plant(
+    collision: str = "full",
+    timestep: float = 0.002,
+    iterations: int | None = None,
+    ls_iterations: int | None = None,
+    cone: str | None = None,
+) -> Plant:
     """Our Go2 (env/go2_model.py), started from its own keyframe as before."""
     from maroesl_jax.env.go2_model import load_mj_model
 
-    m = load_mj_model(collision, timestep=timestep, iterations=iterations, ls_iterations=ls_iterations, cone=cone)
-    return plant_from_model(m, "ours", f"maroesl_jax.env.go2_model ({collision} collisions)",
-                            home_qpos=m.key_qpos[0], full_collision=collision == "full")
+    m = load_mj_model(
+        collision, timestep=timestep, iterations=iterations, ls_iterations=ls_iterations, cone=cone
+    )
+    return plant_from_model(
+        m,
+        "ours",
+        f"maroesl_jax.env.go2_model ({collision} collisions)",
+        home_qpos=m.key_qpos[0],
+        full_collision=collision == "full",
+    )
 
 
-def load_menagerie(path: str | None = None, timestep: float = 0.002, iterations: int = 100,
-                   ls_iterations: int = 50, cone: str = "elliptic") -> tuple[mujoco.MjModel, str]:
+def load_menagerie(
+    path: str | None = None,
+    timestep: float = 0.002,
+    iterations: int = 100,
+    ls_iterations: int = 50,
+    cone: str = "elliptic",
+) -> tuple[mujoco.MjModel, str]:
     """Menagerie's Go2 with a floor, on our sim-to-sim solver settings; (model, file)."""
     file = menagerie_path(path)
     spec = mujoco.MjSpec.from_file(file)
     if not any(g.name == "floor" for g in spec.worldbody.geoms):
-        spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
-                                friction=[1.0, 0.005, 0.0001], condim=3)
+        spec.worldbody.add_geom(
+            name="floor",
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[0, 0, 0.05],
+            friction=[1.0, 0.005, 0.0001],
+            condim=3,
+        )
     m = spec.compile()
     m.opt.timestep, m.opt.iterations, m.opt.ls_iterations = timestep, iterations, ls_iterations
     m.opt.cone = CONES[cone]
     return m, file
 
 
-def menagerie_plant(path: str | None = None, timestep: float = 0.002, iterations: int = 100,
-                    ls_iterations: int = 50, cone: str = "elliptic", ablate: tuple[str, ...] = ()) -> Plant:
+def menagerie_plant(
+    path: str | None = None,
+    timestep: float = 0.002,
+    iterations: int = 100,
+    ls_iterations: int = 50,
+    cone: str = "elliptic",
+    ablate: tuple[str, ...] = (),
+) -> Plant:
     m, file = load_menagerie(path, timestep, iterations, ls_iterations, cone)
     return ablated(plant_from_model(m, "menagerie", file), ablate)
 
 
 # ----------------------------------------------------------------------------- ablations
 
+
 def _robot_geoms(plant: Plant) -> np.ndarray:
     m = plant.model
-    return np.array([g for g in range(m.ngeom)
-                     if m.geom_bodyid[g] != 0 and (m.geom_contype[g] or m.geom_conaffinity[g])])
+    return np.array(
+        [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and (m.geom_contype[g] or m.geom_conaffinity[g])]
+    )
 
 
 def _set(plant: Plant, field: str, index, value) -> None:
@@ -227,8 +291,10 @@ ABLATIONS = {
     "no_frictionloss": lambda p: _set(p, "dof_frictionloss", p.dadr, 0.0),
     "feet_condim3": lambda p: _set(p, "geom_condim", p.feet, 3),
     # robot geoms still meet the floor but no longer each other (ours has no self-collision)
-    "no_self_collision": lambda p: (_set(p, "geom_contype", _robot_geoms(p), 0),
-                                    _set(p, "geom_conaffinity", _robot_geoms(p), 1)),
+    "no_self_collision": lambda p: (
+        _set(p, "geom_contype", _robot_geoms(p), 0),
+        _set(p, "geom_conaffinity", _robot_geoms(p), 1),
+    ),
     # non-foot geoms with condim 3 and friction 0.6 as ours (Menagerie: condim 1, frictionless)
     "body_condim3": lambda p: _set(p, "geom_condim", np.setdiff1d(_robot_geoms(p), p.feet), 3),
     "impratio1": lambda p: setattr(p.model.opt, "impratio", 1.0),

@@ -40,6 +40,7 @@ BODY_LENGTH_M = 0.1881 + 0.335 + 0.03  # = analysis.GO2_BODY_LENGTH_M
 
 # ----------------------------------------------------------------------------- camera
 
+
 @dataclasses.dataclass(frozen=True)
 class CameraConfig:
     """Side camera on the -y side, looking along +y (the robot walks along +x: left to right).
@@ -51,11 +52,11 @@ class CameraConfig:
     """
 
     mode: str = "static"
-    distance: float | None = None   # m; None: fit the path (static), 2.0 m (pan), 1.7 m (track)
-    height: float = 0.30            # lookat height, m
+    distance: float | None = None  # m; None: fit the path (static), 2.0 m (pan), 1.7 m (track)
+    height: float = 0.30  # lookat height, m
     elevation_deg: float = -6.0
-    follow: float = 0.85            # fraction of the robot's advance the pan/track follows
-    sway_m: float = 0.08            # sway of the followed point, m
+    follow: float = 0.85  # fraction of the robot's advance the pan/track follows
+    sway_m: float = 0.08  # sway of the followed point, m
     sway_hz: float = 0.35
 
     def __post_init__(self):
@@ -74,8 +75,9 @@ class CameraPath:
     elevation: np.ndarray
 
 
-def camera_path(cfg: CameraConfig, base_x: np.ndarray, t: np.ndarray, aspect: float,
-                fovy_deg: float) -> CameraPath:
+def camera_path(
+    cfg: CameraConfig, base_x: np.ndarray, t: np.ndarray, aspect: float, fovy_deg: float
+) -> CameraPath:
     """Where the camera is and looks at each frame of a clip."""
     n = len(t)
     path_mid = 0.5 * (base_x[0] + base_x[-1]) + 0.05
@@ -104,9 +106,9 @@ def camera_path(cfg: CameraConfig, base_x: np.ndarray, t: np.ndarray, aspect: fl
 class PinholeCamera:
     """World->pixel projection of one rendered frame (from mujoco's mjvGLCamera)."""
 
-    pos: np.ndarray      # [3]
+    pos: np.ndarray  # [3]
     forward: np.ndarray  # [3] unit
-    up: np.ndarray       # [3] unit
+    up: np.ndarray  # [3] unit
     fx: float
     fy: float
     cx: float
@@ -122,8 +124,15 @@ class PinholeCamera:
         return np.stack([u, v], axis=-1)
 
     def to_dict(self) -> dict:
-        return dict(pos=self.pos.tolist(), forward=self.forward.tolist(), up=self.up.tolist(),
-                    fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy)
+        return dict(
+            pos=self.pos.tolist(),
+            forward=self.forward.tolist(),
+            up=self.up.tolist(),
+            fx=self.fx,
+            fy=self.fy,
+            cx=self.cx,
+            cy=self.cy,
+        )
 
 
 def _gl_pinhole(scene, width: int, height: int) -> PinholeCamera:
@@ -143,6 +152,7 @@ def _gl_pinhole(scene, width: int, height: int) -> PinholeCamera:
 
 # ----------------------------------------------------------------------------- backdrop
 
+
 @dataclasses.dataclass(frozen=True)
 class Backdrop:
     """What is seen behind the robot.
@@ -154,12 +164,14 @@ class Backdrop:
 
     sky: str | tuple[float, float, float] = "texture"
     floor_rgb: tuple[float, float, float] | None = None
-    wall_distance: float = 2.5    # y of the wall (the robot walks along y = 0)
+    wall_distance: float = 2.5  # y of the wall (the robot walks along y = 0)
     texture_seed: int = 0
 
     def __post_init__(self):
         if isinstance(self.sky, str) and self.sky not in ("model", "texture"):
-            raise ValueError(f"Backdrop.sky must be 'model', 'texture' or an (r, g, b) tuple, got {self.sky!r}")
+            raise ValueError(
+                f"Backdrop.sky must be 'model', 'texture' or an (r, g, b) tuple, got {self.sky!r}"
+            )
 
 
 WALL_PX_PER_M = 120.0
@@ -181,13 +193,18 @@ def _wall_texture(seed: int, height: int = 600, width: int = 2400) -> np.ndarray
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
 
 
-def _wall_view(texture: np.ndarray, pin: "PinholeCamera", width: int, height: int, wall_y: float) -> np.ndarray:
+def _wall_view(
+    texture: np.ndarray, pin: "PinholeCamera", width: int, height: int, wall_y: float
+) -> np.ndarray:
     """The textured wall y = wall_y as this camera sees it (exact ray-plane intersection), so a
     pan, a dolly or a tilt moves the backdrop with the right perspective."""
     u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     right = np.cross(pin.forward, pin.up)
-    rays = (pin.forward[None, None] + ((u - pin.cx) / pin.fx)[..., None] * right
-            - ((v - pin.cy) / pin.fy)[..., None] * pin.up)
+    rays = (
+        pin.forward[None, None]
+        + ((u - pin.cx) / pin.fx)[..., None] * right
+        - ((v - pin.cy) / pin.fy)[..., None] * pin.up
+    )
     s = (wall_y - pin.pos[1]) / np.maximum(rays[..., 1], 1e-6)
     hit_x = pin.pos[0] + s * rays[..., 0]
     hit_z = pin.pos[2] + s * rays[..., 2]
@@ -200,25 +217,28 @@ def _wall_view(texture: np.ndarray, pin: "PinholeCamera", width: int, height: in
 
 # ----------------------------------------------------------------------------- rendering
 
+
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
-    size: tuple[int, int] = (320, 240)   # (width, height)
+    size: tuple[int, int] = (320, 240)  # (width, height)
     fps: float = 30.0
     seconds: float = 5.0
-    noise_std: float = 2.0               # Gaussian pixel noise, in 0..255 units
-    shadows: bool = False                # shadows/reflections quadruple the CPU render time
+    noise_std: float = 2.0  # Gaussian pixel noise, in 0..255 units
+    shadows: bool = False  # shadows/reflections quadruple the CPU render time
     codec: str = "mp4v"
 
 
 def _make_renderer(model, height: int, width: int):
     import mujoco
     from mujoco.rendering.classic import gl_context
+
     gl_cls = getattr(gl_context, "GLContext", None)
     if gl_cls is not None and "glfw" in gl_cls.__module__ and not os.environ.get("DISPLAY"):
         raise RuntimeError(
             "cannot render the demo clips: mujoco was imported with the GLFW backend and there is "
             "no display. Set MUJOCO_GL=egl (or MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa) in the "
-            "environment before starting Python.")
+            "environment before starting Python."
+        )
     if model.vis.global_.offwidth < width or model.vis.global_.offheight < height:
         model.vis.global_.offwidth = max(width, model.vis.global_.offwidth)
         model.vis.global_.offheight = max(height, model.vis.global_.offheight)
@@ -228,7 +248,8 @@ def _make_renderer(model, height: int, width: int):
         raise RuntimeError(
             f"cannot create an OpenGL context to render the demo clips ({e}); MUJOCO_GL is "
             f"{os.environ.get('MUJOCO_GL', 'unset')!r}. Use MUJOCO_GL=egl, or install libosmesa6 and set "
-            f"MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa, before Python starts") from e
+            f"MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa, before Python starts"
+        ) from e
 
 
 def _keypoint_sources(model):
@@ -238,21 +259,23 @@ def _keypoint_sources(model):
     def body(name):
         i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
         if i < 0:
-            raise ValueError(f"the model has no body {name!r}; render_demo_clip needs the Go2 "
-                             f"body names of maroesl_jax.env.go2_model (base, FL_thigh, FL_calf, ...)")
+            raise ValueError(
+                f"the model has no body {name!r}; render_demo_clip needs the Go2 "
+                f"body names of maroesl_jax.env.go2_model (base, FL_thigh, FL_calf, ...)"
+            )
         return i
 
     out = [("base", body("base"), np.zeros(3))]
     for leg in FEET:
         out.append((f"{leg}_hip", body(f"{leg}_thigh"), np.zeros(3)))
         out.append((f"{leg}_knee", body(f"{leg}_calf"), np.zeros(3)))
-        out.append((f"{leg}_foot", body(f"{leg}_calf"),
-                    np.array([go2.FOOT_OFFSET_X, 0.0, -go2.CALF_LENGTH])))
+        out.append((f"{leg}_foot", body(f"{leg}_calf"), np.array([go2.FOOT_OFFSET_X, 0.0, -go2.CALF_LENGTH])))
     return out
 
 
 def _tint_floor(model, rgb) -> None:
     import mujoco
+
     gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     if gid < 0:
         gid = int(np.argmax(np.asarray(model.geom_type) == mujoco.mjtGeom.mjGEOM_PLANE))
@@ -278,8 +301,9 @@ def _open_writer(path: Path, render: RenderConfig):
     width, height = render.size
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*render.codec), render.fps, (width, height))
     if not writer.isOpened():
-        raise RuntimeError(f"OpenCV cannot write {path} with codec {render.codec!r}; try a .avi path "
-                           f"with codec 'MJPG'")
+        raise RuntimeError(
+            f"OpenCV cannot write {path} with codec {render.codec!r}; try a .avi path with codec 'MJPG'"
+        )
     return writer
 
 
@@ -287,6 +311,7 @@ def _shoot(renderer, data, free_cam, render: RenderConfig, backdrop: Backdrop, w
     """One frame as float BGR (the model's sky replaced by the backdrop unless backdrop.sky is
     "model") and the camera's pinhole model."""
     import mujoco
+
     width, height = render.size
     renderer.disable_segmentation_rendering()
     renderer.update_scene(data, camera=free_cam)
@@ -309,11 +334,13 @@ def _shoot(renderer, data, free_cam, render: RenderConfig, backdrop: Backdrop, w
     return bgr, pin
 
 
-def _render_frames(model, motion, cam_path: "CameraPath", render: RenderConfig, backdrop: Backdrop, seed: int,
-                   path: Path) -> tuple[dict, list]:
+def _render_frames(
+    model, motion, cam_path: "CameraPath", render: RenderConfig, backdrop: Backdrop, seed: int, path: Path
+) -> tuple[dict, list]:
     """Pose the model frame by frame (kinematically), render and write the clip at `path`; the
     keypoints' pixel positions {name: [T, 2]} and the cameras per frame."""
     import mujoco
+
     width, height = render.size
     n = len(cam_path.distance)
     rng = np.random.default_rng(seed)
@@ -351,26 +378,48 @@ def _render_frames(model, motion, cam_path: "CameraPath", render: RenderConfig, 
     return keypoints, cams
 
 
-def _ground_truth(spec: GaitSpec, render: RenderConfig, camera: CameraConfig, cam_path: "CameraPath", motion,
-                  t: np.ndarray, keypoints: dict, cams: list, seed: int, path: Path) -> dict:
+def _ground_truth(
+    spec: GaitSpec,
+    render: RenderConfig,
+    camera: CameraConfig,
+    cam_path: "CameraPath",
+    motion,
+    t: np.ndarray,
+    keypoints: dict,
+    cams: list,
+    seed: int,
+    path: Path,
+) -> dict:
     n = len(t)
     return dict(
-        gait=spec.name, gait_spec=spec.to_dict(), fps=render.fps, n_frames=n,
-        size=list(render.size), seconds=n / render.fps, camera_mode=camera.mode,
-        camera_distance=float(cam_path.distance.mean()), direction="left_to_right",
+        gait=spec.name,
+        gait_spec=spec.to_dict(),
+        fps=render.fps,
+        n_frames=n,
+        size=list(render.size),
+        seconds=n / render.fps,
+        camera_mode=camera.mode,
+        camera_distance=float(cam_path.distance.mean()),
+        direction="left_to_right",
         body_length_m=BODY_LENGTH_M,
         speed_body_lengths_per_s=spec.forward_speed / BODY_LENGTH_M,
-        noise_std=render.noise_std, seed=seed, video=path.name,
+        noise_std=render.noise_std,
+        seed=seed,
+        video=path.name,
         time=t.tolist(),
         contact=motion.contact.astype(int).tolist(),
         foot_phase=np.round(motion.foot_phase, 6).tolist(),
-        swing_phase=[[None if math.isnan(x) else round(float(x), 6) for x in row]
-                     for row in motion.swing_progress],
+        swing_phase=[
+            [None if math.isnan(x) else round(float(x), 6) for x in row] for row in motion.swing_progress
+        ],
         keypoints_px={k: np.round(v, 3).tolist() for k, v in keypoints.items()},
         keypoint_definitions=dict(
-            base="base body origin", hip="thigh (hip-pitch) joint, *_thigh body origin",
-            knee="knee joint, *_calf body origin", foot="foot sphere centre",
-            pixels="(u, v): u to the right, v down, origin at the top-left corner of the frame"),
+            base="base body origin",
+            hip="thigh (hip-pitch) joint, *_thigh body origin",
+            knee="knee joint, *_calf body origin",
+            foot="foot sphere centre",
+            pixels="(u, v): u to the right, v down, origin at the top-left corner of the frame",
+        ),
         base_pos=np.round(motion.base_pos, 6).tolist(),
         joint_angles=np.round(motion.joint_angles, 6).tolist(),
         cameras=cams,
@@ -378,10 +427,18 @@ def _ground_truth(spec: GaitSpec, render: RenderConfig, camera: CameraConfig, ca
     )
 
 
-def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
-                     render: RenderConfig = RenderConfig(), camera: CameraConfig = CameraConfig(),
-                     backdrop: Backdrop = Backdrop(), body: BodyMotionConfig = BodyMotionConfig(),
-                     seed: int = 0, write_json: bool = True) -> dict:
+def render_demo_clip(
+    spec: GaitSpec,
+    path: str | os.PathLike,
+    *,
+    model=None,
+    render: RenderConfig = RenderConfig(),
+    camera: CameraConfig = CameraConfig(),
+    backdrop: Backdrop = Backdrop(),
+    body: BodyMotionConfig = BodyMotionConfig(),
+    seed: int = 0,
+    write_json: bool = True,
+) -> dict:
     """Render `spec` as a side-view clip at `path` and return its ground truth.
 
     model: a mujoco.MjModel with the Go2 tree (defaults to go2_model.load_mj_model("full")).
@@ -392,6 +449,7 @@ def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
     """
     if model is None:
         from maroesl_jax.env import go2_model
+
         model = go2_model.load_mj_model(collision="full")
     else:
         model = _copy_model(model)
@@ -413,6 +471,7 @@ def render_demo_clip(spec: GaitSpec, path: str | os.PathLike, *, model=None,
 
 def _copy_model(model):
     import copy
+
     return copy.copy(model)
 
 
@@ -434,10 +493,18 @@ def demo_spec(gait: str, **overrides) -> GaitSpec:
     return GaitSpec.for_gait(spec.name, **fields)
 
 
-def write_demo_clips(out_dir: str | os.PathLike, gaits: Sequence[str] = DEMO_GAITS, seconds: float = 5.0,
-                     size: tuple[int, int] = (320, 240), seed: int = 0, pan: bool = False,
-                     noise: float = 2.0, fps: float = 30.0, model=None,
-                     backdrop: Backdrop = Backdrop()) -> dict[str, dict[str, Path]]:
+def write_demo_clips(
+    out_dir: str | os.PathLike,
+    gaits: Sequence[str] = DEMO_GAITS,
+    seconds: float = 5.0,
+    size: tuple[int, int] = (320, 240),
+    seed: int = 0,
+    pan: bool = False,
+    noise: float = 2.0,
+    fps: float = 30.0,
+    model=None,
+    backdrop: Backdrop = Backdrop(),
+) -> dict[str, dict[str, Path]]:
     """Render one clip per gait into out_dir: `<gait>.mp4` + `<gait>.json` (`<gait>_pan.*` with pan).
 
     Returns {gait: {"video": path, "truth": path}}.
@@ -452,10 +519,18 @@ def write_demo_clips(out_dir: str | os.PathLike, gaits: Sequence[str] = DEMO_GAI
         spec = demo_spec(gait)
         stem = f"{spec.name}_pan" if pan else spec.name
         video = out / f"{stem}.mp4"
-        render_demo_clip(spec, video, model=model, render=render, camera=cam,
-                         backdrop=dataclasses.replace(backdrop, texture_seed=seed + k), seed=seed + k)
+        render_demo_clip(
+            spec,
+            video,
+            model=model,
+            render=render,
+            camera=cam,
+            backdrop=dataclasses.replace(backdrop, texture_seed=seed + k),
+            seed=seed + k,
+        )
         result[spec.name] = {"video": video, "truth": video.with_suffix(".json")}
-        manifest[spec.name] = dict(video=video.name, truth=video.with_suffix(".json").name,
-                                   gait_spec=spec.to_dict(), camera=cam.mode)
+        manifest[spec.name] = dict(
+            video=video.name, truth=video.with_suffix(".json").name, gait_spec=spec.to_dict(), camera=cam.mode
+        )
     (out / ("manifest_pan.json" if pan else "manifest.json")).write_text(json.dumps(manifest, indent=1))
     return result

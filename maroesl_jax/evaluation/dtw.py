@@ -44,6 +44,7 @@ class DTWResult:
 
 # ----------------------------------------------------------------------------- preprocessing
 
+
 def as_sequence(x, name: str = "sequence") -> np.ndarray:
     """[T, ...] -> [T, D] float64; a 1-D input is one feature per frame."""
     a = np.asarray(x, dtype=np.float64)
@@ -113,15 +114,15 @@ def _frame_costs(a: np.ndarray, b: np.ndarray, chunk_elems: int = 4_000_000) -> 
     rows = max(1, chunk_elems // max(1, m * dims))
     has_nan = bool(np.isnan(a).any() or np.isnan(b).any())
     for s in range(0, n, rows):
-        diff = a[s:s + rows, None, :] - b[None, :, :]
+        diff = a[s : s + rows, None, :] - b[None, :, :]
         if not has_nan:
-            cost[s:s + rows] = np.sqrt(np.sum(diff * diff, axis=-1))
+            cost[s : s + rows] = np.sqrt(np.sum(diff * diff, axis=-1))
             continue
         valid = ~np.isnan(diff)
         count = valid.sum(-1)
         sq = np.where(valid, diff * diff, 0.0).sum(-1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            cost[s:s + rows] = np.where(count > 0, np.sqrt(sq * dims / np.maximum(count, 1)), np.nan)
+            cost[s : s + rows] = np.where(count > 0, np.sqrt(sq * dims / np.maximum(count, 1)), np.nan)
     if has_nan:
         finite = np.isfinite(cost)
         cost = np.where(finite, cost, cost[finite].max() if finite.any() else 1.0)
@@ -148,11 +149,14 @@ def _check_band(band) -> float:
         return 1.0
     band = float(band)
     if not band > 0:
-        raise ValueError(f"band is the Sakoe-Chiba half-width as a fraction of the sequence (0, 1]; got {band}")
+        raise ValueError(
+            f"band is the Sakoe-Chiba half-width as a fraction of the sequence (0, 1]; got {band}"
+        )
     return min(band, 1.0)
 
 
 # ----------------------------------------------------------------------------- NumPy DTW
+
 
 def dtw(a, b, band: float | None = 0.1, return_path: bool = False) -> DTWResult:
     """Exact DTW of a [n, D] and b [m, D] (any per-frame features) under a Sakoe-Chiba band.
@@ -221,6 +225,7 @@ def dtw_reference(a, b, band: float | None = 0.1) -> float:
 
 # ----------------------------------------------------------------------------- JAX DTW
 
+
 def dtw_jax(a, b, band: float | None = 0.1):
     """Per-frame-normalized DTW distance in JAX (same recurrence and band as `dtw`).
 
@@ -259,9 +264,18 @@ def dtw_jax(a, b, band: float | None = 0.1):
 
 # ----------------------------------------------------------------------------- front ends
 
-def dtw_distance(a, b, *, band: float | None = 0.1, fps_a: float | None = None, fps_b: float | None = None,
-                 fps: float | None = None, standardize_features: bool = False,
-                 return_path: bool = False) -> DTWResult:
+
+def dtw_distance(
+    a,
+    b,
+    *,
+    band: float | None = 0.1,
+    fps_a: float | None = None,
+    fps_b: float | None = None,
+    fps: float | None = None,
+    standardize_features: bool = False,
+    return_path: bool = False,
+) -> DTWResult:
     """DTW of two feature sequences [T, ...] (keypoints already normalized, joint angles
     [T, 12], foot heights [T, 4], ...), resampled to a common frame rate first.
 
@@ -320,21 +334,38 @@ def track_features(points, features: str = "pose", center: str = "mean") -> np.n
     raise ValueError(f"features must be one of {FEATURES}, got {features!r}")
 
 
-def keypoint_dtw(points_a, fps_a: float, points_b, fps_b: float, *, band: float | None = 0.1,
-                 fps: float | None = None, center: str = "mean", features: str = "pose",
-                 return_path: bool = False) -> DTWResult:
+def keypoint_dtw(
+    points_a,
+    fps_a: float,
+    points_b,
+    fps_b: float,
+    *,
+    band: float | None = 0.1,
+    fps: float | None = None,
+    center: str = "mean",
+    features: str = "pose",
+    return_path: bool = False,
+) -> DTWResult:
     """DTW between two keypoint tracks [T, K, 2] with the same K keypoints in the same order
     (e.g. a demo clip's ground truth and a rollout's projection through a similar view).
     features: "pose" (per-frame normalised keypoints) or "motion" (motion_features)."""
     pa, pb = np.asarray(points_a), np.asarray(points_b)
     if pa.shape[1:] != pb.shape[1:]:
         raise ValueError(f"keypoint tracks must have the same keypoints: shapes {pa.shape} and {pb.shape}")
-    return dtw_distance(track_features(pa, features, center), track_features(pb, features, center), band=band,
-                        fps_a=fps_a, fps_b=fps_b, fps=fps, return_path=return_path)
+    return dtw_distance(
+        track_features(pa, features, center),
+        track_features(pb, features, center),
+        band=band,
+        fps_a=fps_a,
+        fps_b=fps_b,
+        fps=fps,
+        return_path=return_path,
+    )
 
 
-def dtw_matrix(demos: dict, rollouts: dict, *, band: float | None = 0.1,
-               center: str = "mean") -> tuple[np.ndarray, list, list]:
+def dtw_matrix(
+    demos: dict, rollouts: dict, *, band: float | None = 0.1, center: str = "mean"
+) -> tuple[np.ndarray, list, list]:
     """Keypoint DTW of every demo against every rollout: ([len(demos), len(rollouts)], demo
     names, rollout names). demos / rollouts: {skill: track} with `.points` [T, K, 2] and
     `.fps` (keypoints.KeypointTrack). A skill whose own rollout is nearest along its row is

@@ -37,6 +37,7 @@ ONNX_OPSET = 17
 
 # ----------------------------------------------------------------------------- weights
 
+
 def _params_tree(actor_params: Any) -> dict:
     tree = actor_params.get("params", actor_params) if hasattr(actor_params, "get") else actor_params
     return {k: tree[k] for k in tree}
@@ -53,8 +54,10 @@ def policy_arrays(policy) -> dict[str, np.ndarray]:
     tree = _params_tree(policy.actor_params)
     hidden = sorted((k for k in tree if k.startswith("hidden_")), key=lambda k: int(k.split("_")[1]))
     if "mean" not in tree or not hidden:
-        raise ValueError(f"actor params {sorted(tree)} do not follow the actor layout of maroesl_jax.ppo.networks "
-                         "(hidden_0..hidden_n, mean, log_std)")
+        raise ValueError(
+            f"actor params {sorted(tree)} do not follow the actor layout of maroesl_jax.ppo.networks "
+            "(hidden_0..hidden_n, mean, log_std)"
+        )
     out = {}
     for k in hidden:
         out[f"{k}_kernel"] = np.asarray(tree[k]["kernel"], np.float32)
@@ -67,8 +70,10 @@ def policy_arrays(policy) -> dict[str, np.ndarray]:
     out["obs_var"] = np.asarray(policy.obs_norm.var, np.float32)
     _check_arrays(out)
     if out["obs_mean"].shape[-1] != out["hidden_0_kernel"].shape[0]:
-        raise ValueError(f"normalizer size {out['obs_mean'].shape[-1]} does not match the actor input "
-                         f"{out['hidden_0_kernel'].shape[0]}")
+        raise ValueError(
+            f"normalizer size {out['obs_mean'].shape[-1]} does not match the actor input "
+            f"{out['hidden_0_kernel'].shape[0]}"
+        )
     return out
 
 
@@ -80,18 +85,26 @@ def _check_arrays(out: dict[str, np.ndarray]) -> None:
 
     kernels = [k for k in out if k.endswith("_kernel")]
     vectors = [k for k in out if k not in kernels]
-    checked(chex.assert_rank, [out[k] for k in kernels] + [out[k] for k in vectors],
-            [2] * len(kernels) + [1] * len(vectors),
-            message="export takes one candidate's policy, e.g. Trainer.policy(state, k), not the stacked population "
-                    "of Trainer.policies(state)")
-    checked(chex.assert_tree_all_finite, out,
-            message="the policy holds NaN or inf weights or normalizer statistics; export a candidate that stayed "
-                    "alive (alive = 1 in its run's metrics)")
+    checked(
+        chex.assert_rank,
+        [out[k] for k in kernels] + [out[k] for k in vectors],
+        [2] * len(kernels) + [1] * len(vectors),
+        message="export takes one candidate's policy, e.g. Trainer.policy(state, k), not the stacked population "
+        "of Trainer.policies(state)",
+    )
+    checked(
+        chex.assert_tree_all_finite,
+        out,
+        message="the policy holds NaN or inf weights or normalizer statistics; export a candidate that stayed "
+        "alive (alive = 1 in its run's metrics)",
+    )
 
 
 def numpy_policy(policy) -> policy_numpy.NumpyPolicy:
     """A NumpyPolicy straight from a JAX Policy (no files)."""
-    return policy_numpy.NumpyPolicy(policy_arrays(policy), policy.net.activation, policy.net.obs_clip, _norm_eps())
+    return policy_numpy.NumpyPolicy(
+        policy_arrays(policy), policy.net.activation, policy.net.obs_clip, _norm_eps()
+    )
 
 
 def policy_from_arrays(arrays: dict, activation: str, obs_clip: float):
@@ -102,15 +115,21 @@ def policy_from_arrays(arrays: dict, activation: str, obs_clip: float):
     from maroesl_jax.ppo.normalizer import NormalizerState
 
     n_hidden = sum(1 for k in arrays if k.startswith("hidden_") and k.endswith("_kernel"))
-    params = {f"hidden_{i}": {"kernel": jnp.asarray(arrays[f"hidden_{i}_kernel"]),
-                              "bias": jnp.asarray(arrays[f"hidden_{i}_bias"])} for i in range(n_hidden)}
+    params = {
+        f"hidden_{i}": {
+            "kernel": jnp.asarray(arrays[f"hidden_{i}_kernel"]),
+            "bias": jnp.asarray(arrays[f"hidden_{i}_bias"]),
+        }
+        for i in range(n_hidden)
+    }
     params["mean"] = {"kernel": jnp.asarray(arrays["mean_kernel"]), "bias": jnp.asarray(arrays["mean_bias"])}
     action_size = int(arrays["mean_bias"].shape[-1])
     params["log_std"] = jnp.asarray(arrays.get("log_std", np.zeros(action_size, np.float32)))
     hidden = tuple(int(arrays[f"hidden_{i}_kernel"].shape[1]) for i in range(n_hidden))
     net = NetworkConfig(actor_hidden=hidden, activation=activation, obs_clip=float(obs_clip))
-    norm = NormalizerState(mean=jnp.asarray(arrays["obs_mean"]), var=jnp.asarray(arrays["obs_var"]),
-                           count=jnp.float32(1.0))
+    norm = NormalizerState(
+        mean=jnp.asarray(arrays["obs_mean"]), var=jnp.asarray(arrays["obs_var"]), count=jnp.float32(1.0)
+    )
     return Policy(actor_params={"params": params}, obs_norm=norm, net=net, action_size=action_size)
 
 
@@ -127,9 +146,19 @@ OBS_DESCRIPTIONS = {
 }
 
 
-def deploy_spec(env_params, *, obs_size: int, action_size: int, activation: str, obs_clip: float,
-                hidden: tuple[int, ...], gait_spec=None, command=None, last_action_lag: int | None = None,
-                source: dict | None = None) -> dict:
+def deploy_spec(
+    env_params,
+    *,
+    obs_size: int,
+    action_size: int,
+    activation: str,
+    obs_clip: float,
+    hidden: tuple[int, ...],
+    gait_spec=None,
+    command=None,
+    last_action_lag: int | None = None,
+    source: dict | None = None,
+) -> dict:
     """The JSON a robot-side loop follows (policy_numpy.Go2Controller reads it)."""
     from maroesl_jax.env import constants as c
     from maroesl_jax.env.go2 import LAST_ACTION_LAG, POLICY_OBS_LAYOUT
@@ -137,18 +166,25 @@ def deploy_spec(env_params, *, obs_size: int, action_size: int, activation: str,
 
     layout, start = [], 0
     for name, size in POLICY_OBS_LAYOUT:
-        layout.append(dict(name=name, start=start, size=size, scale=1.0, description=OBS_DESCRIPTIONS.get(name, "")))
+        layout.append(
+            dict(name=name, start=start, size=size, scale=1.0, description=OBS_DESCRIPTIONS.get(name, ""))
+        )
         start += size
     if start != obs_size:
-        raise ValueError(f"the env's observation layout has {start} entries but the policy takes {obs_size}; "
-                         "export with the env version the policy was trained on")
+        raise ValueError(
+            f"the env's observation layout has {start} entries but the policy takes {obs_size}; "
+            "export with the env version the policy was trained on"
+        )
     model = load_mj_model("feet")
     jnt = np.asarray(model.jnt_range[1:])
     p = env_params
     hz = float(gait_spec.stride_hz) if gait_spec is not None else float(p.gait_hz)
     if command is None:
-        command = ([float(gait_spec.forward_speed), 0.0, 0.0] if gait_spec is not None
-                   else [0.5 * (lo + hi) for lo, hi in zip(p.command_min, p.command_max)])
+        command = (
+            [float(gait_spec.forward_speed), 0.0, 0.0]
+            if gait_spec is not None
+            else [0.5 * (lo + hi) for lo, hi in zip(p.command_min, p.command_max)]
+        )
     n = p.obs_noise
     return {
         "format": policy_numpy.DEPLOY_FORMAT,
@@ -159,42 +195,63 @@ def deploy_spec(env_params, *, obs_size: int, action_size: int, activation: str,
         "control": {
             "ctrl_dt": float(p.ctrl_dt),
             "pd_dt": float(p.sim_dt),
-            "kp": float(p.kp), "kd": float(p.kd),
-            "action_scale": float(p.action_scale), "action_clip": float(p.action_clip),
+            "kp": float(p.kp),
+            "kd": float(p.kd),
+            "action_scale": float(p.action_scale),
+            "action_clip": float(p.action_clip),
             "torque_limits": [round(float(x), 6) for x in p.torque_limits],
-            "joint_lower": [float(x) for x in jnt[:, 0]], "joint_upper": [float(x) for x in jnt[:, 1]],
+            "joint_lower": [float(x) for x in jnt[:, 0]],
+            "joint_upper": [float(x) for x in jnt[:, 1]],
             "joint_target": "q_target = clip(default_joint_pos + action_scale * clip(action, -action_clip, "
-                            "action_clip), joint_lower, joint_upper), held for one control step",
+            "action_clip), joint_lower, joint_upper), held for one control step",
             "torque": "tau = clip(kp * (q_target - q) - kd * qd, -torque_limits, torque_limits), every pd_dt",
             "note": f"the simulated plant adds joint damping {c.JOINT_DAMPING} N*m*s/rad and armature "
-                    f"{c.JOINT_ARMATURE} kg*m^2; they are not part of the controller",
+            f"{c.JOINT_ARMATURE} kg*m^2; they are not part of the controller",
         },
         "observation": {
             "size": int(obs_size),
             "layout": layout,
             "last_action_lag": int(LAST_ACTION_LAG if last_action_lag is None else last_action_lag),
             "last_action_rule": "the last_action part at control step k is the clipped action of step "
-                                "k - last_action_lag (zeros before the first actions)",
+            "k - last_action_lag (zeros before the first actions)",
             "normalization": "inside the policy (obs_mean, obs_var in the weights); scales here are 1",
-            "training_noise": {"gravity": n.gravity, "ang_vel": n.ang_vel, "joint_pos": n.joint_pos,
-                               "joint_vel": n.joint_vel, "kind": "uniform +-scale"},
+            "training_noise": {
+                "gravity": n.gravity,
+                "ang_vel": n.ang_vel,
+                "joint_pos": n.joint_pos,
+                "joint_vel": n.joint_vel,
+                "kind": "uniform +-scale",
+            },
         },
-        "gait_clock": {"hz": hz, "phase_at_reset": 0.0,
-                       "rule": "after each control step phase = (phase + hz * ctrl_dt) mod 1; the observation "
-                               "of step k uses the phase after k steps"},
-        "command": {"default": [float(x) for x in command], "train_min": list(p.command_min),
-                    "train_max": list(p.command_max)},
-        "policy": {"module": "policy_numpy.py", "weights": policy_numpy.WEIGHTS_FILE, "activation": activation,
-                   "hidden": [int(h) for h in hidden], "obs_clip": float(obs_clip), "norm_eps": _norm_eps(),
-                   "output": "deterministic action = Gaussian mean (no tanh)",
-                   "inference": "x = clip((obs - obs_mean) / sqrt(obs_var + norm_eps), -obs_clip, obs_clip); "
-                                "x = act(x @ W_i + b_i) per hidden layer; action = x @ W_mean + b_mean"},
+        "gait_clock": {
+            "hz": hz,
+            "phase_at_reset": 0.0,
+            "rule": "after each control step phase = (phase + hz * ctrl_dt) mod 1; the observation "
+            "of step k uses the phase after k steps",
+        },
+        "command": {
+            "default": [float(x) for x in command],
+            "train_min": list(p.command_min),
+            "train_max": list(p.command_max),
+        },
+        "policy": {
+            "module": "policy_numpy.py",
+            "weights": policy_numpy.WEIGHTS_FILE,
+            "activation": activation,
+            "hidden": [int(h) for h in hidden],
+            "obs_clip": float(obs_clip),
+            "norm_eps": _norm_eps(),
+            "output": "deterministic action = Gaussian mean (no tanh)",
+            "inference": "x = clip((obs - obs_mean) / sqrt(obs_var + norm_eps), -obs_clip, obs_clip); "
+            "x = act(x @ W_i + b_i) per hidden layer; action = x @ W_mean + b_mean",
+        },
         "gait_spec": gait_spec.to_dict() if gait_spec is not None else None,
         "source": source or {},
     }
 
 
 # ----------------------------------------------------------------------------- ONNX
+
 
 def onnx_available() -> bool:
     try:
@@ -220,7 +277,9 @@ def onnx_model(arrays: dict, activation: str, obs_clip: float, norm_eps: float):
     std = np.sqrt(arrays["obs_var"].astype(np.float64) + norm_eps).astype(np.float32)
     nodes.append(helper.make_node("Sub", ["obs", const("obs_mean", arrays["obs_mean"])], ["centred"]))
     nodes.append(helper.make_node("Div", ["centred", const("obs_std", std)], ["scaled"]))
-    nodes.append(helper.make_node("Clip", ["scaled", const("clip_lo", -obs_clip), const("clip_hi", obs_clip)], ["x0"]))
+    nodes.append(
+        helper.make_node("Clip", ["scaled", const("clip_lo", -obs_clip), const("clip_hi", obs_clip)], ["x0"])
+    )
     x = "x0"
     n_hidden = sum(1 for k in arrays if k.startswith("hidden_") and k.endswith("_kernel"))
     for i in range(n_hidden):
@@ -243,16 +302,21 @@ def onnx_model(arrays: dict, activation: str, obs_clip: float, norm_eps: float):
     nodes.append(helper.make_node("MatMul", [x, const("W_mean", arrays["mean_kernel"])], ["mm_mean"]))
     nodes.append(helper.make_node("Add", ["mm_mean", const("b_mean", arrays["mean_bias"])], ["action"]))
     graph = helper.make_graph(
-        nodes, "maroesl_go2_policy",
+        nodes,
+        "maroesl_go2_policy",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", obs_size])],
-        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", action_size])], inits)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
-                              producer_name="maroesl-jax")
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", action_size])],
+        inits,
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)], producer_name="maroesl-jax"
+    )
     onnx.checker.check_model(model)
     return model
 
 
 # ----------------------------------------------------------------------------- export
+
 
 @dataclasses.dataclass(frozen=True)
 class ExportResult:
@@ -264,8 +328,16 @@ class ExportResult:
     onnx_note: str
 
 
-def export_policy(policy, out_dir: str, env_params=None, *, gait_spec=None, command=None, onnx: str = "auto",
-                  source: dict | None = None) -> ExportResult:
+def export_policy(
+    policy,
+    out_dir: str,
+    env_params=None,
+    *,
+    gait_spec=None,
+    command=None,
+    onnx: str = "auto",
+    source: dict | None = None,
+) -> ExportResult:
     """Write the deployable files for a JAX `Policy` into out_dir (created; files replaced).
 
     env_params: the EnvParams the policy was trained with (default EnvParams()).
@@ -282,12 +354,21 @@ def export_policy(policy, out_dir: str, env_params=None, *, gait_spec=None, comm
     np.savez(weights, **arrays)
     module = os.path.join(out_dir, "policy_numpy.py")
     shutil.copyfile(policy_numpy.__file__, module)
-    hidden = tuple(int(arrays[f"hidden_{i}_bias"].shape[0])
-                   for i in range(sum(1 for k in arrays if k.startswith("hidden_") and k.endswith("_bias"))))
-    spec = deploy_spec(env_params, obs_size=int(arrays["obs_mean"].shape[0]),
-                       action_size=int(arrays["mean_bias"].shape[0]),
-                       activation=policy.net.activation, obs_clip=policy.net.obs_clip, hidden=hidden,
-                       gait_spec=gait_spec, command=command, source=source)
+    hidden = tuple(
+        int(arrays[f"hidden_{i}_bias"].shape[0])
+        for i in range(sum(1 for k in arrays if k.startswith("hidden_") and k.endswith("_bias")))
+    )
+    spec = deploy_spec(
+        env_params,
+        obs_size=int(arrays["obs_mean"].shape[0]),
+        action_size=int(arrays["mean_bias"].shape[0]),
+        activation=policy.net.activation,
+        obs_clip=policy.net.obs_clip,
+        hidden=hidden,
+        gait_spec=gait_spec,
+        command=command,
+        source=source,
+    )
     onnx_path, note = None, "not written (onnx=no)"
     if onnx != "no":
         if onnx_available():
@@ -298,18 +379,30 @@ def export_policy(policy, out_dir: str, env_params=None, *, gait_spec=None, comm
             onnx_lib.save(model, onnx_path)
             note = f"written with the onnx helper API (opset {ONNX_OPSET}) from the exported weights"
         elif onnx == "yes":
-            raise RuntimeError("ONNX export needs the onnx package: pip install 'maroesl-jax[onnx]' (or pip install "
-                               "onnx), or export with --no-onnx")
+            raise RuntimeError(
+                "ONNX export needs the onnx package: pip install 'maroesl-jax[onnx]' (or pip install "
+                "onnx), or export with --no-onnx"
+            )
         else:
             note = "skipped: the onnx package is not installed (pip install onnx)"
-    spec["onnx"] = {"file": ONNX_FILE if onnx_path else None, "opset": ONNX_OPSET, "note": note,
-                    "inputs": "obs float32 [batch, obs_size], raw (normalization is inside the graph)",
-                    "outputs": "action float32 [batch, action_size], deterministic"}
+    spec["onnx"] = {
+        "file": ONNX_FILE if onnx_path else None,
+        "opset": ONNX_OPSET,
+        "note": note,
+        "inputs": "obs float32 [batch, obs_size], raw (normalization is inside the graph)",
+        "outputs": "action float32 [batch, action_size], deterministic",
+    }
     spec_path = os.path.join(out_dir, policy_numpy.SPEC_FILE)
     with open(spec_path, "w") as f:
         json.dump(spec, f, indent=1)
-    return ExportResult(directory=os.path.abspath(out_dir), module=module, weights=weights, spec=spec_path,
-                        onnx=onnx_path, onnx_note=note)
+    return ExportResult(
+        directory=os.path.abspath(out_dir),
+        module=module,
+        weights=weights,
+        spec=spec_path,
+        onnx=onnx_path,
+        onnx_note=note,
+    )
 
 
 # ----------------------------------------------------------------------------- run directories
@@ -359,8 +452,10 @@ def find_policy_dir(run_dir: str, name: str | None = None) -> str:
     """
     run_dir = os.path.abspath(run_dir)
     if os.path.isfile(run_dir):
-        raise FileNotFoundError(f"{run_dir} is a file; give a saved-policy folder (policy.json + params/) or a "
-                                "learn / baseline-sds run folder (`maroesl learn VIDEO --out DIR` makes one)")
+        raise FileNotFoundError(
+            f"{run_dir} is a file; give a saved-policy folder (policy.json + params/) or a "
+            "learn / baseline-sds run folder (`maroesl learn VIDEO --out DIR` makes one)"
+        )
     if not os.path.isdir(run_dir):
         raise FileNotFoundError(f"run directory {run_dir} does not exist")
     if name is not None:
@@ -373,17 +468,26 @@ def find_policy_dir(run_dir: str, name: str | None = None) -> str:
     final = _run_final_policy(run_dir)
     if final is not None:
         return final
-    found = sorted({os.path.dirname(p) for depth in ("*", "*/*", "*/*/*", "*/*/*/*")
-                    for p in glob.glob(os.path.join(run_dir, depth, "policy.json"))
-                    if "checkpoints" not in os.path.relpath(p, run_dir).split(os.sep)})
+    found = sorted(
+        {
+            os.path.dirname(p)
+            for depth in ("*", "*/*", "*/*/*", "*/*/*/*")
+            for p in glob.glob(os.path.join(run_dir, depth, "policy.json"))
+            if "checkpoints" not in os.path.relpath(p, run_dir).split(os.sep)
+        }
+    )
     if os.path.exists(os.path.join(run_dir, "run.json")):  # a learn run without summary.json: not finished
         some = ", ".join(os.path.relpath(p, run_dir) for p in found[:3]) or "none yet"
-        raise ValueError(f"{run_dir} is a learn / baseline-sds run that has not finished, so it has no final policy "
-                         "yet; rerun its learn command to finish it, or give one of its saved policies "
-                         f"({some}) as {run_dir}/SUBDIR or with --policy SUBDIR")
+        raise ValueError(
+            f"{run_dir} is a learn / baseline-sds run that has not finished, so it has no final policy "
+            "yet; rerun its learn command to finish it, or give one of its saved policies "
+            f"({some}) as {run_dir}/SUBDIR or with --policy SUBDIR"
+        )
     if not found:
-        raise FileNotFoundError(f"no saved policy (policy.json from maroesl_jax.ppo.save_policy) in {run_dir} or the "
-                                "four folder levels below it")
+        raise FileNotFoundError(
+            f"no saved policy (policy.json from maroesl_jax.ppo.save_policy) in {run_dir} or the "
+            "four folder levels below it"
+        )
     if len(found) == 1:
         return found[0]
     for hint in _NAME_HINTS:
@@ -391,8 +495,10 @@ def find_policy_dir(run_dir: str, name: str | None = None) -> str:
         if len(hits) == 1:
             return hits[0]
     rel = [os.path.relpath(p, run_dir) for p in found]
-    raise ValueError(f"{run_dir} holds several saved policies: {rel}; give one of those folders "
-                     "(`maroesl export` also takes --policy SUBDIR)")
+    raise ValueError(
+        f"{run_dir} holds several saved policies: {rel}; give one of those folders "
+        "(`maroesl export` also takes --policy SUBDIR)"
+    )
 
 
 def _json_file(path: str) -> dict:
@@ -435,8 +541,14 @@ def run_metadata(policy_dir: str, run_dir: str | None = None) -> tuple[Any, Any,
     return env_params, spec, notes
 
 
-def export_run(run_dir: str, out_dir: str | None = None, *, policy_name: str | None = None, onnx: str = "auto",
-               gait: str | None = None) -> ExportResult:
+def export_run(
+    run_dir: str,
+    out_dir: str | None = None,
+    *,
+    policy_name: str | None = None,
+    onnx: str = "auto",
+    gait: str | None = None,
+) -> ExportResult:
     """`maroesl export RUN_DIR`: find the saved policy and its metadata, write the export."""
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.ppo.checkpoint import load_policy
@@ -456,5 +568,6 @@ def export_run(run_dir: str, out_dir: str | None = None, *, policy_name: str | N
         notes["gait_spec"] = f"--gait {gait} (defaults of that gait)"
         notes["command"] = "train range from the run's env_params; the default command and clock are --gait's"
     out_dir = out_dir or os.path.join(run_dir, "export")
-    return export_policy(policy, out_dir, env_params, gait_spec=spec, onnx=onnx,
-                         source=dict(policy_dir=policy_dir, **notes))
+    return export_policy(
+        policy, out_dir, env_params, gait_spec=spec, onnx=onnx, source=dict(policy_dir=policy_dir, **notes)
+    )

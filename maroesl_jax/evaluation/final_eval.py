@@ -78,10 +78,19 @@ def _gait_summary(rs: RewardState, skip: int, dt: float, spec: Any, report: Eval
     )
 
 
-def evaluate(policy: Policy, env: Any, key: jax.Array, spec: Any = None, task: Any = None, n_episodes: int = 10,
-             episode_s: float = 20.0, warmup_s: float = 1.0, env_spec: EnvSpec | Any = None,
-             deterministic: bool = True, return_trajectory: bool = False
-             ) -> EvalReport | tuple[EvalReport, Trajectory]:
+def evaluate(
+    policy: Policy,
+    env: Any,
+    key: jax.Array,
+    spec: Any = None,
+    task: Any = None,
+    n_episodes: int = 10,
+    episode_s: float = 20.0,
+    warmup_s: float = 1.0,
+    env_spec: EnvSpec | Any = None,
+    deterministic: bool = True,
+    return_trajectory: bool = False,
+) -> EvalReport | tuple[EvalReport, Trajectory]:
     """Falls in n_episodes x episode_s, forward speed vs command, gait metrics (spec: GaitSpec).
 
     The episodes run in parallel envs. Without a task, one is built from spec
@@ -100,10 +109,16 @@ def evaluate(policy: Policy, env: Any, key: jax.Array, spec: Any = None, task: A
     term = np.asarray(traj.terminated)
     skip = min(int(round(warmup_s / dt)), T // 2)  # short episodes keep at least half of their steps
     mean_v, cmd_v, err = speed_vs_command(rs, skip)
-    report = EvalReport(episodes=n_episodes, episode_s=T * dt, falls=int(term.sum()),
-                        fall_free_episodes=int((term.sum(axis=0) == 0).sum()), mean_forward_speed=mean_v,
-                        commanded_speed=cmd_v, speed_error=err,
-                        mean_lateral_speed=float(np.asarray(rs.base_lin_vel)[skip:][..., 1].mean()))
+    report = EvalReport(
+        episodes=n_episodes,
+        episode_s=T * dt,
+        falls=int(term.sum()),
+        fall_free_episodes=int((term.sum(axis=0) == 0).sum()),
+        mean_forward_speed=mean_v,
+        commanded_speed=cmd_v,
+        speed_error=err,
+        mean_lateral_speed=float(np.asarray(rs.base_lin_vel)[skip:][..., 1].mean()),
+    )
     height, standing = np.asarray(rs.base_height)[skip:], term[skip:] == 0
     height = height[standing] if standing.any() else height
     report.base_height_mean, report.base_height_p10 = float(height.mean()), float(np.percentile(height, 10))

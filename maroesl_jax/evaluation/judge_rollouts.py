@@ -58,8 +58,10 @@ class EvalConfig:
 
     def __post_init__(self):
         if self.n_envs < 1 or not self.episode_s > 0 or self.warmup_s < 0 or self.warmup_s >= self.episode_s:
-            raise ValueError(f"EvalConfig needs n_envs >= 1 and 0 <= warmup_s < episode_s, got n_envs={self.n_envs}, "
-                             f"warmup_s={self.warmup_s}, episode_s={self.episode_s}")
+            raise ValueError(
+                f"EvalConfig needs n_envs >= 1 and 0 <= warmup_s < episode_s, got n_envs={self.n_envs}, "
+                f"warmup_s={self.warmup_s}, episode_s={self.episode_s}"
+            )
         if self.grid_frames < 1 or self.grid_cols < 1:
             raise ValueError("EvalConfig.grid_frames and grid_cols must be >= 1")
 
@@ -109,8 +111,12 @@ class OfflineEvaluation:
         return {c.candidate_id: c.score for c in self.candidates}
 
     def to_dict(self) -> dict:
-        return dict(candidates=[c.to_dict() for c in self.candidates], ranking=self.ranking.to_dict(),
-                    order=list(self.order), wall_s=self.wall_s)
+        return dict(
+            candidates=[c.to_dict() for c in self.candidates],
+            ranking=self.ranking.to_dict(),
+            order=list(self.order),
+            wall_s=self.wall_s,
+        )
 
 
 # --- frames ------------------------------------------------------------------------------------------
@@ -124,7 +130,7 @@ def tile_frames(frames: np.ndarray, cols: int) -> np.ndarray:
     grid = np.zeros((rows * h, cols * w, c), dtype=frames.dtype)
     for i, f in enumerate(frames):
         r, q = divmod(i, cols)
-        grid[r * h:(r + 1) * h, q * w:(q + 1) * w] = f
+        grid[r * h : (r + 1) * h, q * w : (q + 1) * w] = f
     return grid
 
 
@@ -152,13 +158,15 @@ def _render_grid(traj: Trajectory, cfg: EvalConfig, spec: GaitSpec, dt: float, m
 
     qpos = qpos_from_trajectory(traj)[:, 0]
     idx = grid_frame_indices(qpos.shape[0], dt, spec.stride_hz, cfg.grid_frames)
-    frames = render_qpos(qpos[idx], width=cfg.frame_width, height=cfg.frame_height, camera=cfg.camera,
-                         mj_model=mj_model)
+    frames = render_qpos(
+        qpos[idx], width=cfg.frame_width, height=cfg.frame_height, camera=cfg.camera, mj_model=mj_model
+    )
     return tile_frames(frames, cfg.grid_cols)
 
 
-def _judge_frames(traj: Trajectory, cfg: EvalConfig, spec: GaitSpec, dt: float, mj_model, out_dir: str | None,
-                  cid: str) -> tuple[list[str], np.ndarray | None, str | None]:
+def _judge_frames(
+    traj: Trajectory, cfg: EvalConfig, spec: GaitSpec, dt: float, mj_model, out_dir: str | None, cid: str
+) -> tuple[list[str], np.ndarray | None, str | None]:
     """(notes, grid, grid_path): the frame grid for the judge, written to out_dir when there is one, or
     a note saying why there are no frames."""
     notes, grid, grid_path = [], None, None
@@ -201,8 +209,9 @@ def _evaluate_one(s: _Setting, i: int, cid: str, policy: Policy, dt: float, t0: 
     the control step was found)."""
     cfg = s.cfg
     steps = int(math.ceil(cfg.episode_s / dt))
-    traj = rollout(policy, s.env, cfg.n_envs, steps, s.key, task=s.task, deterministic=cfg.deterministic,
-                   spec=s.spec_env)
+    traj = rollout(
+        policy, s.env, cfg.n_envs, steps, s.key, task=s.task, deterministic=cfg.deterministic, spec=s.spec_env
+    )
     traj = jax.device_get(traj)
     t1 = time.perf_counter()
     measured = measure_trajectory(traj, s.spec, cfg.warmup_s)
@@ -210,12 +219,27 @@ def _evaluate_one(s: _Setting, i: int, cid: str, policy: Policy, dt: float, t0: 
     notes, grid, grid_path = _judge_frames(traj, cfg, s.spec, dt, s.mj_model, s.out_dir, cid)
     t3 = time.perf_counter()
     summary = rollout_summary(traj, cid, measured, grid=grid_path or grid)
-    return CandidateEval(candidate_id=cid, index=i, falls=measured["falls"], episodes=measured["episodes"],
-                         fall_rate=measured["fall_rate"], forward_speed=measured["forward_speed"],
-                         commanded_speed=measured["commanded_speed"], speed_error=measured["speed_error"],
-                         gait_match=measured["gait_match"], gait_class_fraction=measured["gait_class_fraction"],
-                         gait=measured["gait"], grid_path=grid_path, rollout_s=t1 - t0, metrics_s=t2 - t1,
-                         render_s=t3 - t2, wall_s=t3 - t0, includes_compile=i == 0, notes=notes, summary=summary)
+    return CandidateEval(
+        candidate_id=cid,
+        index=i,
+        falls=measured["falls"],
+        episodes=measured["episodes"],
+        fall_rate=measured["fall_rate"],
+        forward_speed=measured["forward_speed"],
+        commanded_speed=measured["commanded_speed"],
+        speed_error=measured["speed_error"],
+        gait_match=measured["gait_match"],
+        gait_class_fraction=measured["gait_class_fraction"],
+        gait=measured["gait"],
+        grid_path=grid_path,
+        rollout_s=t1 - t0,
+        metrics_s=t2 - t1,
+        render_s=t3 - t2,
+        wall_s=t3 - t0,
+        includes_compile=i == 0,
+        notes=notes,
+        summary=summary,
+    )
 
 
 def _candidate_ids(policies: Sequence[Policy], candidate_ids: Sequence[str] | None, spec: Any) -> list[str]:
@@ -223,16 +247,28 @@ def _candidate_ids(policies: Sequence[Policy], candidate_ids: Sequence[str] | No
         raise ValueError("evaluate_policies needs at least one policy")
     if not isinstance(spec, GaitSpec):
         raise TypeError(f"spec must be the demo's GaitSpec, got {type(spec).__name__}")
-    ids = [f"c{k}" for k in range(len(policies))] if candidate_ids is None else [str(c) for c in candidate_ids]
+    ids = (
+        [f"c{k}" for k in range(len(policies))] if candidate_ids is None else [str(c) for c in candidate_ids]
+    )
     if len(ids) != len(policies) or len(set(ids)) != len(ids):
         raise ValueError(f"need one unique candidate id per policy: {len(policies)} policies, ids {ids}")
     return ids
 
 
-def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec: GaitSpec, *,
-                      judge: Judge, candidate_ids: Sequence[str] | None = None,
-                      cfg: EvalConfig = EvalConfig(), env_spec: EnvSpec | Any = None, task: Any = None,
-                      out_dir: str | None = None, demo: DemoReference | None = None) -> OfflineEvaluation:
+def evaluate_policies(
+    policies: Sequence[Policy],
+    env: Any,
+    key: jax.Array,
+    spec: GaitSpec,
+    *,
+    judge: Judge,
+    candidate_ids: Sequence[str] | None = None,
+    cfg: EvalConfig = EvalConfig(),
+    env_spec: EnvSpec | Any = None,
+    task: Any = None,
+    out_dir: str | None = None,
+    demo: DemoReference | None = None,
+) -> OfflineEvaluation:
     """Roll out, measure, render and rank K policies (see the module docstring).
 
     spec: the demo's GaitSpec (metrics target and, without `task`, the env task: its command
@@ -242,8 +278,16 @@ def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec
     ids = _candidate_ids(policies, candidate_ids, spec)
     spec_env = _env_spec(env_spec)
     task = task_for(spec_env, env, spec) if task is None else task
-    s = _Setting(env=env, key=raw_key(key), spec=spec, task=task, cfg=cfg, spec_env=spec_env,
-                 mj_model=_render_model(cfg), out_dir=out_dir)
+    s = _Setting(
+        env=env,
+        key=raw_key(key),
+        spec=spec,
+        task=task,
+        cfg=cfg,
+        spec_env=spec_env,
+        mj_model=_render_model(cfg),
+        out_dir=out_dir,
+    )
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
 
@@ -261,5 +305,6 @@ def evaluate_policies(policies: Sequence[Policy], env: Any, key: jax.Array, spec
     for r, i in enumerate(order):
         evals[i].rank = r
         evals[i].score = float(ranking.scores[i])
-    return OfflineEvaluation(candidates=evals, ranking=ranking, order=[ids[i] for i in order],
-                             wall_s=time.perf_counter() - t_all)
+    return OfflineEvaluation(
+        candidates=evals, ranking=ranking, order=[ids[i] for i in order], wall_s=time.perf_counter() - t_all
+    )

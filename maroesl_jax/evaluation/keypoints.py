@@ -38,14 +38,15 @@ FOOT_KEYPOINTS = tuple(f"{leg}_foot" for leg in FEET)
 
 # ----------------------------------------------------------------------------- cameras
 
+
 @dataclasses.dataclass(frozen=True)
 class Pinhole:
     """World -> pixel projection of one camera pose (u right, v down, pixel centres at +0.5)."""
 
-    pos: np.ndarray      # [3]
+    pos: np.ndarray  # [3]
     forward: np.ndarray  # [3] unit
-    up: np.ndarray       # [3] unit
-    f: float             # focal length in pixels (square pixels)
+    up: np.ndarray  # [3] unit
+    f: float  # focal length in pixels (square pixels)
     cx: float
     cy: float
 
@@ -54,7 +55,9 @@ class Pinhole:
         right = np.cross(self.forward, self.up)
         d = np.asarray(points, dtype=np.float64) - self.pos
         depth = d @ self.forward
-        return np.stack([self.cx + self.f * (d @ right) / depth, self.cy - self.f * (d @ self.up) / depth], -1)
+        return np.stack(
+            [self.cx + self.f * (d @ right) / depth, self.cy - self.f * (d @ self.up) / depth], -1
+        )
 
 
 def _focal(fovy_deg: float, height: int) -> float:
@@ -72,22 +75,36 @@ def model_camera(model, data, name: str, size: tuple[int, int]) -> Pinhole:
         raise ValueError(f"the model has no camera {name!r}; cameras: {names}")
     w, h = size
     xmat = np.asarray(data.cam_xmat[cid]).reshape(3, 3)  # columns: camera x (right), y (up), z (back)
-    return Pinhole(pos=np.array(data.cam_xpos[cid]), forward=-xmat[:, 2], up=xmat[:, 1],
-                   f=_focal(float(model.cam_fovy[cid]), h), cx=w / 2.0, cy=h / 2.0)
+    return Pinhole(
+        pos=np.array(data.cam_xpos[cid]),
+        forward=-xmat[:, 2],
+        up=xmat[:, 1],
+        f=_focal(float(model.cam_fovy[cid]), h),
+        cx=w / 2.0,
+        cy=h / 2.0,
+    )
 
 
-def free_camera(lookat, distance: float, azimuth_deg: float, elevation_deg: float, fovy_deg: float,
-                size: tuple[int, int]) -> Pinhole:
+def free_camera(
+    lookat, distance: float, azimuth_deg: float, elevation_deg: float, fovy_deg: float, size: tuple[int, int]
+) -> Pinhole:
     """Pinhole of a MuJoCo free camera (mjvCamera: lookat, distance, azimuth, elevation)."""
     a, e = math.radians(azimuth_deg), math.radians(elevation_deg)
     forward = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
     up = np.array([-math.sin(e) * math.cos(a), -math.sin(e) * math.sin(a), math.cos(e)])
     w, h = size
-    return Pinhole(pos=np.asarray(lookat, dtype=np.float64) - distance * forward, forward=forward, up=up,
-                   f=_focal(fovy_deg, h), cx=w / 2.0, cy=h / 2.0)
+    return Pinhole(
+        pos=np.asarray(lookat, dtype=np.float64) - distance * forward,
+        forward=forward,
+        up=up,
+        f=_focal(fovy_deg, h),
+        cx=w / 2.0,
+        cy=h / 2.0,
+    )
 
 
 # ----------------------------------------------------------------------------- exact tracks
+
 
 @dataclasses.dataclass(frozen=True)
 class KeypointTrack:
@@ -112,7 +129,9 @@ class KeypointTrack:
             kp = truth["keypoints_px"]
             pts = np.stack([np.asarray(kp[n], dtype=np.float64) for n in names], axis=1)
         except KeyError as e:
-            raise ValueError(f"ground truth lacks keypoint {e}; expected keypoints_px with {list(names)}") from e
+            raise ValueError(
+                f"ground truth lacks keypoint {e}; expected keypoints_px with {list(names)}"
+            ) from e
         return cls(points=pts, names=tuple(names), fps=float(truth["fps"]), size=tuple(truth["size"]))
 
 
@@ -124,13 +143,17 @@ def keypoint_sites(model) -> list[tuple[str, str, int]]:
     out = []
     base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "base")
     if base < 0:
-        raise ValueError("the model has no body 'base'; keypoints need the Go2 model of maroesl_jax.env.go2_model")
+        raise ValueError(
+            "the model has no body 'base'; keypoints need the Go2 model of maroesl_jax.env.go2_model"
+        )
     out.append(("base", "body", base))
     for name in KEYPOINT_NAMES[1:]:
         sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{name}_site")
         if sid < 0:
-            raise ValueError(f"the model has no site {name}_site; keypoints need the Go2 model of "
-                             "maroesl_jax.env.go2_model")
+            raise ValueError(
+                f"the model has no site {name}_site; keypoints need the Go2 model of "
+                "maroesl_jax.env.go2_model"
+            )
         out.append((name, "site", sid))
     return out
 
@@ -138,12 +161,14 @@ def keypoint_sites(model) -> list[tuple[str, str, int]]:
 def keypoint_world(model, data, sources=None) -> np.ndarray:
     """[K, 3] world positions of KEYPOINT_NAMES at `data` (after mj_forward/mj_kinematics)."""
     sources = sources or keypoint_sites(model)
-    return np.stack([np.array(data.xpos[i]) if kind == "body" else np.array(data.site_xpos[i])
-                     for _, kind, i in sources])
+    return np.stack(
+        [np.array(data.xpos[i]) if kind == "body" else np.array(data.site_xpos[i]) for _, kind, i in sources]
+    )
 
 
-def project_qpos(model, qpos, fps: float, camera: "str | Pinhole" = "side",
-                 size: tuple[int, int] = (320, 240)) -> KeypointTrack:
+def project_qpos(
+    model, qpos, fps: float, camera: "str | Pinhole" = "side", size: tuple[int, int] = (320, 240)
+) -> KeypointTrack:
     """Exact pixel tracks of a qpos trajectory [T, nq] through model camera `camera` (a name)
     or a fixed Pinhole (e.g. clip_camera)."""
     import mujoco
@@ -167,15 +192,24 @@ def clip_camera(truth: dict, base_x) -> Pinhole:
     with base x positions `base_x` is framed where the clip frames the robot."""
     cams = truth.get("cameras")
     if not cams:
-        raise ValueError("clip ground truth has no recorded cameras (regenerate it with `maroesl demo-clips`)")
+        raise ValueError(
+            "clip ground truth has no recorded cameras (regenerate it with `maroesl demo-clips`)"
+        )
     cam = cams[len(cams) // 2]
     shift = float(np.mean(base_x) - np.mean(np.asarray(truth["base_pos"])[:, 0]))
-    return Pinhole(pos=np.asarray(cam["pos"], np.float64) + [shift, 0.0, 0.0], forward=np.asarray(cam["forward"]),
-                   up=np.asarray(cam["up"]), f=float(cam["fy"]), cx=float(cam["cx"]), cy=float(cam["cy"]))
+    return Pinhole(
+        pos=np.asarray(cam["pos"], np.float64) + [shift, 0.0, 0.0],
+        forward=np.asarray(cam["forward"]),
+        up=np.asarray(cam["up"]),
+        f=float(cam["fy"]),
+        cx=float(cam["cx"]),
+        cy=float(cam["cy"]),
+    )
 
 
-def clip_dtw(model, qpos, fps: float, truth: dict, *, camera: str = "clip", features: str = "motion",
-             band: float = 0.1) -> float:
+def clip_dtw(
+    model, qpos, fps: float, truth: dict, *, camera: str = "clip", features: str = "motion", band: float = 0.1
+) -> float:
     """Keypoint DTW between a generated clip's ground truth and a qpos trajectory [T, nq].
 
     Default: the rollout seen through the clip's own camera, compared on motion features
@@ -188,10 +222,13 @@ def clip_dtw(model, qpos, fps: float, truth: dict, *, camera: str = "clip", feat
     qpos = np.asarray(qpos, dtype=np.float64)
     view = clip_camera(truth, qpos[:, 0]) if camera == "clip" else camera
     track = project_qpos(model, qpos, fps, camera=view, size=tuple(demo.size))
-    return float(keypoint_dtw(demo.points, demo.fps, track.points, fps, band=band, features=features).distance)
+    return float(
+        keypoint_dtw(demo.points, demo.fps, track.points, fps, band=band, features=features).distance
+    )
 
 
 # ----------------------------------------------------------------------------- rendering
+
 
 class RenderUnavailable(RuntimeError):
     """No OpenGL context: set MUJOCO_GL=egl (GPU) or osmesa (CPU) before importing mujoco."""
@@ -209,7 +246,8 @@ def _renderer(model, width: int, height: int):
         raise RenderUnavailable(
             f"cannot create an OpenGL context ({e}); MUJOCO_GL is {os.environ.get('MUJOCO_GL', 'unset')!r}. "
             "Use MUJOCO_GL=egl on a GPU host, or install libosmesa6 and set MUJOCO_GL=osmesa "
-            "PYOPENGL_PLATFORM=osmesa, before Python imports mujoco") from e
+            "PYOPENGL_PLATFORM=osmesa, before Python imports mujoco"
+        ) from e
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,9 +259,18 @@ class Clip:
     keypoints: KeypointTrack
 
 
-def render_clip(model, qpos, fps: float, *, size: tuple[int, int] = (320, 240), camera_mode: str = "static",
-                distance: float | None = None, elevation_deg: float = -6.0, height: float = 0.30,
-                shadows: bool = False) -> Clip:
+def render_clip(
+    model,
+    qpos,
+    fps: float,
+    *,
+    size: tuple[int, int] = (320, 240),
+    camera_mode: str = "static",
+    distance: float | None = None,
+    elevation_deg: float = -6.0,
+    height: float = 0.30,
+    shadows: bool = False,
+) -> Clip:
     """Render a qpos trajectory [T, nq] from a side camera on the -y side looking along +y,
     framed the way the demo clips are (`demo_clips.camera_path`: "static" fits the whole
     path, "pan" turns to follow), and project the keypoints through the same camera."""
@@ -257,11 +304,15 @@ def render_clip(model, qpos, fps: float, *, size: tuple[int, int] = (320, 240), 
                 renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
                 renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
             frames[i] = renderer.render()[:, :, ::-1]
-            pin = free_camera(path.lookat[i], path.distance[i], path.azimuth[i], path.elevation[i], fovy, size)
+            pin = free_camera(
+                path.lookat[i], path.distance[i], path.azimuth[i], path.elevation[i], fovy, size
+            )
             pts[i] = pin.project(keypoint_world(model, data, sources))
     finally:
         renderer.close()
-    return Clip(frames=frames, fps=float(fps), keypoints=KeypointTrack(pts, KEYPOINT_NAMES, float(fps), tuple(size)))
+    return Clip(
+        frames=frames, fps=float(fps), keypoints=KeypointTrack(pts, KEYPOINT_NAMES, float(fps), tuple(size))
+    )
 
 
 def reference_qpos(spec, seconds: float, fps: float, phase0: float = 0.0) -> np.ndarray:
@@ -275,6 +326,7 @@ def reference_qpos(spec, seconds: float, fps: float, phase0: float = 0.0) -> np.
 
 
 # ----------------------------------------------------------------------------- video tracker
+
 
 @dataclasses.dataclass(frozen=True)
 class TrackerConfig:
@@ -338,7 +390,9 @@ def background_model(frames: np.ndarray, cfg: "TrackerConfig | None" = None) -> 
     """
     cfg = cfg or TrackerConfig()
     frames = _check_frames(frames)
-    pick = np.unique(np.linspace(0, len(frames) - 1, min(len(frames), cfg.background_frames)).round().astype(int))
+    pick = np.unique(
+        np.linspace(0, len(frames) - 1, min(len(frames), cfg.background_frames)).round().astype(int)
+    )
     return np.median(frames[pick], axis=0).astype(np.float32)
 
 
@@ -360,7 +414,8 @@ def subject_masks(frames, cfg: TrackerConfig = TrackerConfig(), background=None)
         raise MovingCameraError(
             f"{covered:.0%} of the image differs from the median background in a typical frame: the camera "
             "seems to move (pan or travel). The LK tracker needs a static side view; trim the clip to a "
-            "static-camera part, or compare exact keypoint projections instead")
+            "static-camera part, or compare exact keypoint projections instead"
+        )
     return masks
 
 
@@ -371,10 +426,16 @@ def masked_frames(frames, masks) -> np.ndarray:
 
 def _lk(prev, cur, pts, win, levels, guess=None):
     flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
-    nxt, st, err = cv2.calcOpticalFlowPyrLK(prev, cur, pts.reshape(-1, 1, 2).astype(np.float32),
-                                            None if guess is None
-                                            else guess.reshape(-1, 1, 2).astype(np.float32).copy(),
-                                            winSize=(win, win), maxLevel=levels, criteria=_LK_CRITERIA, flags=flags)
+    nxt, st, err = cv2.calcOpticalFlowPyrLK(
+        prev,
+        cur,
+        pts.reshape(-1, 1, 2).astype(np.float32),
+        None if guess is None else guess.reshape(-1, 1, 2).astype(np.float32).copy(),
+        winSize=(win, win),
+        maxLevel=levels,
+        criteria=_LK_CRITERIA,
+        flags=flags,
+    )
     return nxt.reshape(-1, 2).astype(np.float64), st.ravel() == 1
 
 
@@ -394,8 +455,14 @@ class _AnchoredTracker:
             sel = np.flatnonzero((tmpl_frame == f) & ok)
             if len(sel) == 0 or f == t:
                 continue
-            refined, ok2 = _lk(self.images[f], self.images[t], tmpl_pos[sel], cfg.anchor_win, cfg.anchor_levels,
-                               guess=nxt[sel])
+            refined, ok2 = _lk(
+                self.images[f],
+                self.images[t],
+                tmpl_pos[sel],
+                cfg.anchor_win,
+                cfg.anchor_levels,
+                guess=nxt[sel],
+            )
             close = ok2 & (np.linalg.norm(refined - nxt[sel], axis=1) < cfg.anchor_max_px)
             nxt[sel[close]] = refined[close]
         w, h = self.size
@@ -448,14 +515,16 @@ def subject_box(mask: np.ndarray) -> np.ndarray:
     ys, xs = np.nonzero(mask)
     if len(xs) < 10:
         return np.full(4, np.nan)
-    return np.array([np.percentile(xs, 1), np.percentile(ys, 1), np.percentile(xs, 99), np.percentile(ys, 99)])
+    return np.array(
+        [np.percentile(xs, 1), np.percentile(ys, 1), np.percentile(xs, 99), np.percentile(ys, 99)]
+    )
 
 
 def _low_mask(mask: np.ndarray, box: np.ndarray, low_fraction: float) -> np.ndarray:
     out = mask.copy()
     if np.all(np.isfinite(box)):
         y_cut = int(box[1] + low_fraction * (box[3] - box[1]))
-        out[:max(y_cut, 0)] = 0
+        out[: max(y_cut, 0)] = 0
     return out
 
 
@@ -469,7 +538,7 @@ def track_subject_points(frames, fps: float, cfg: TrackerConfig = TrackerConfig(
     tracker = _AnchoredTracker(images, cfg)
     boxes = np.stack([subject_box(m) for m in masks])
     n = len(frames)
-    columns: list[np.ndarray] = []           # one [T, 2] array per track
+    columns: list[np.ndarray] = []  # one [T, 2] array per track
     live_idx: list[int] = []
     pts = np.zeros((0, 2))
     tmpl_frame, tmpl_pos = np.zeros(0, int), np.zeros((0, 2))

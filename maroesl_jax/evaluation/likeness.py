@@ -24,7 +24,7 @@ def leg_features(path: str | os.PathLike, **read) -> tuple[np.ndarray, float]:
         raise ValueError(f"{path}: no subject whose legs could be read")
     cells = diag.leg_cells.reshape(len(diag.leg_cells), -1).astype(np.float64)
     cells = cells - cells.mean(axis=0)
-    return cells / (float(np.sqrt((cells ** 2).mean())) + 1e-9), float(diag.fps)
+    return cells / (float(np.sqrt((cells**2).mean())) + 1e-9), float(diag.fps)
 
 
 def feature_dtw(a: tuple[np.ndarray, float], b: tuple[np.ndarray, float], band: float = 0.1) -> float:

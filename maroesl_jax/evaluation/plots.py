@@ -21,7 +21,13 @@ from maroesl_jax.env import constants as c
 from maroesl_jax.gait import FEET
 from maroesl_jax.rewards.plots import plot_contact_pattern
 
-__all__ = ["plot_contact_pattern", "plot_dtw_bars", "plot_thigh_joints", "stable_window", "write_rollout_figures"]
+__all__ = [
+    "plot_contact_pattern",
+    "plot_dtw_bars",
+    "plot_thigh_joints",
+    "stable_window",
+    "write_rollout_figures",
+]
 
 TEXT = (40, 40, 40)
 GRID = (225, 225, 225)
@@ -74,16 +80,28 @@ class _Axes:
         for t in _nice_ticks(*self.ylim):
             _, v = self.px(self.xlim[0], t)
             cv2.line(img, (self.x0, int(v)), (self.x1, int(v)), GRID, 1)
-            cv2.putText(img, _fmt(t), (self.x0 - 8 - 8 * len(_fmt(t)), int(v) + 4), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
+            cv2.putText(
+                img, _fmt(t), (self.x0 - 8 - 8 * len(_fmt(t)), int(v) + 4), FONT, 0.4, TEXT, 1, cv2.LINE_AA
+            )
         if xticks:
             for t in _nice_ticks(*self.xlim):
                 u, _ = self.px(t, self.ylim[0])
                 cv2.line(img, (int(u), self.y1), (int(u), self.y1 + 5), TEXT, 1)
-                cv2.putText(img, _fmt(t), (int(u) - 4 * len(_fmt(t)), self.y1 + 20), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
+                cv2.putText(
+                    img, _fmt(t), (int(u) - 4 * len(_fmt(t)), self.y1 + 20), FONT, 0.4, TEXT, 1, cv2.LINE_AA
+                )
         cv2.rectangle(img, (self.x0, self.y0), (self.x1, self.y1), TEXT, 1)
         if xlabel:
-            cv2.putText(img, xlabel, ((self.x0 + self.x1) // 2 - 4 * len(xlabel), self.y1 + 40), FONT, 0.45, TEXT, 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                img,
+                xlabel,
+                ((self.x0 + self.x1) // 2 - 4 * len(xlabel), self.y1 + 40),
+                FONT,
+                0.45,
+                TEXT,
+                1,
+                cv2.LINE_AA,
+            )
         if ylabel:
             label = np.full((22, 10 * len(ylabel) + 10, 3), 255, np.uint8)
             cv2.putText(label, ylabel, (4, 16), FONT, 0.45, TEXT, 1, cv2.LINE_AA)
@@ -91,10 +109,11 @@ class _Axes:
             h, w = label.shape[:2]
             top = max(0, (self.y0 + self.y1) // 2 - h // 2)
             h = min(h, img.shape[0] - top)
-            img[top:top + h, 2:2 + w] = label[:h]
+            img[top : top + h, 2 : 2 + w] = label[:h]
 
 
 # ----------------------------------------------------------------------------- Fig. 6
+
 
 def stable_window(terminated, length: int = 300, skip: int = 0) -> int:
     """First start index >= skip of a `length`-step window with no episode end in it.
@@ -103,8 +122,10 @@ def stable_window(terminated, length: int = 300, skip: int = 0) -> int:
     """
     term = np.asarray(terminated, bool)
     if len(term) - skip < length:
-        raise ValueError(f"the rollout has {len(term)} steps; a {length}-step window after {skip} warm-up steps "
-                         "does not fit: run longer or ask for a shorter window")
+        raise ValueError(
+            f"the rollout has {len(term)} steps; a {length}-step window after {skip} warm-up steps "
+            "does not fit: run longer or ask for a shorter window"
+        )
     ends = np.concatenate([[0], np.cumsum(term)])
     for start in range(skip, len(term) - length + 1):
         if ends[start + length] - ends[start] == 0:
@@ -112,8 +133,17 @@ def stable_window(terminated, length: int = 300, skip: int = 0) -> int:
     raise ValueError(f"no {length}-step window without a fall: the policy never stays up that long")
 
 
-def plot_thigh_joints(joint_pos, dt: float, path: str | None = None, *, start: int = 0, window: int | None = 300,
-                      title: str = "Thigh joint positions", width: int = 1000, height: int = 360) -> np.ndarray:
+def plot_thigh_joints(
+    joint_pos,
+    dt: float,
+    path: str | None = None,
+    *,
+    start: int = 0,
+    window: int | None = 300,
+    title: str = "Thigh joint positions",
+    width: int = 1000,
+    height: int = 360,
+) -> np.ndarray:
     """Thigh joint angle of FL, FR, RL, RR over time (paper Fig. 6), one colour per leg.
 
     joint_pos: [T, 12] joint angles (FL, FR, RL, RR x hip, thigh, calf) or [T, 19] qpos.
@@ -148,8 +178,16 @@ def plot_thigh_joints(joint_pos, dt: float, path: str | None = None, *, start: i
 
 # ----------------------------------------------------------------------------- Fig. 5
 
-def plot_dtw_bars(scores: dict, path: str | None = None, *, title: str = "DTW distance per skill (lower is closer)",
-                  ylabel: str = "DTW distance", width: int = 900, height: int = 420) -> np.ndarray:
+
+def plot_dtw_bars(
+    scores: dict,
+    path: str | None = None,
+    *,
+    title: str = "DTW distance per skill (lower is closer)",
+    ylabel: str = "DTW distance",
+    width: int = 900,
+    height: int = 420,
+) -> np.ndarray:
     """Bar chart of DTW per skill (paper Fig. 5).
 
     scores: {skill: value} (one bar each) or {method: {skill: value}} (grouped bars, one
@@ -183,14 +221,24 @@ def plot_dtw_bars(scores: dict, path: str | None = None, *, title: str = "DTW di
             colour = BAR_COLOURS[s % len(BAR_COLOURS)]
             cv2.rectangle(img, (int(u0), int(v1)), (int(u1), int(v0)), colour, -1)
             label = f"{v:.3g}"
-            cv2.putText(img, label, (int((u0 + u1) / 2) - 4 * len(label), int(v1) - 5), FONT, 0.38, TEXT, 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                img,
+                label,
+                (int((u0 + u1) / 2) - 4 * len(label), int(v1) - 5),
+                FONT,
+                0.38,
+                TEXT,
+                1,
+                cv2.LINE_AA,
+            )
         u, _ = ax.px(k + 0.5, 0.0)
         cv2.putText(img, skill, (int(u) - 5 * len(skill), height - 36), FONT, 0.5, TEXT, 1, cv2.LINE_AA)
     if grouped:
         for s, name in enumerate(series):
             y = 60 + 24 * s
-            cv2.rectangle(img, (right + 15, y - 8), (right + 35, y + 6), BAR_COLOURS[s % len(BAR_COLOURS)], -1)
+            cv2.rectangle(
+                img, (right + 15, y - 8), (right + 35, y + 6), BAR_COLOURS[s % len(BAR_COLOURS)], -1
+            )
             cv2.putText(img, str(name), (right + 42, y + 4), FONT, 0.45, TEXT, 1, cv2.LINE_AA)
     if title:
         cv2.putText(img, title, (80, 28), FONT, 0.6, TEXT, 1, cv2.LINE_AA)
@@ -199,8 +247,18 @@ def plot_dtw_bars(scores: dict, path: str | None = None, *, title: str = "DTW di
 
 # ----------------------------------------------------------------------------- per rollout
 
-def write_rollout_figures(out_dir: str, name: str, qpos, contacts, terminated, dt: float, *, window: int = 300,
-                          warmup_s: float = 1.0) -> dict[str, str]:
+
+def write_rollout_figures(
+    out_dir: str,
+    name: str,
+    qpos,
+    contacts,
+    terminated,
+    dt: float,
+    *,
+    window: int = 300,
+    warmup_s: float = 1.0,
+) -> dict[str, str]:
     """Contact pattern (Fig. 4) and thigh joints (Fig. 6) of one rollout slot, over the
     first fall-free `window` steps after the warm-up (shorter rollouts: all after it).
 
@@ -213,9 +271,19 @@ def write_rollout_figures(out_dir: str, name: str, qpos, contacts, terminated, d
         start = stable_window(terminated, length, skip)
     except ValueError:
         start = skip
-    paths = {"contacts": os.path.join(out_dir, f"contacts_{name}.png"),
-             "thigh_joints": os.path.join(out_dir, f"thigh_joints_{name}.png")}
-    plot_contact_pattern(np.asarray(contacts), dt, paths["contacts"], title=f"Contact pattern: {name}",
-                         start_s=start * dt, duration_s=length * dt)
-    plot_thigh_joints(qpos, dt, paths["thigh_joints"], start=start, window=length, title=f"Thigh joints: {name}")
+    paths = {
+        "contacts": os.path.join(out_dir, f"contacts_{name}.png"),
+        "thigh_joints": os.path.join(out_dir, f"thigh_joints_{name}.png"),
+    }
+    plot_contact_pattern(
+        np.asarray(contacts),
+        dt,
+        paths["contacts"],
+        title=f"Contact pattern: {name}",
+        start_s=start * dt,
+        duration_s=length * dt,
+    )
+    plot_thigh_joints(
+        qpos, dt, paths["thigh_joints"], start=start, window=length, title=f"Thigh joints: {name}"
+    )
     return paths

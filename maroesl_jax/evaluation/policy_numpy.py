@@ -38,7 +38,13 @@ def _swish(x):
     return x / (1.0 + np.exp(-x))
 
 
-ACTIVATIONS = {"elu": _elu, "swish": _swish, "silu": _swish, "tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
+ACTIVATIONS = {
+    "elu": _elu,
+    "swish": _swish,
+    "silu": _swish,
+    "tanh": np.tanh,
+    "relu": lambda x: np.maximum(x, 0.0),
+}
 
 
 class NumpyPolicy:
@@ -53,9 +59,17 @@ class NumpyPolicy:
         if activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; this module knows {sorted(ACTIVATIONS)}")
         n_hidden = sum(1 for k in weights if k.startswith("hidden_") and k.endswith("_kernel"))
-        self.hidden = [(np.asarray(weights[f"hidden_{i}_kernel"], np.float64),
-                        np.asarray(weights[f"hidden_{i}_bias"], np.float64)) for i in range(n_hidden)]
-        self.head = (np.asarray(weights["mean_kernel"], np.float64), np.asarray(weights["mean_bias"], np.float64))
+        self.hidden = [
+            (
+                np.asarray(weights[f"hidden_{i}_kernel"], np.float64),
+                np.asarray(weights[f"hidden_{i}_bias"], np.float64),
+            )
+            for i in range(n_hidden)
+        ]
+        self.head = (
+            np.asarray(weights["mean_kernel"], np.float64),
+            np.asarray(weights["mean_bias"], np.float64),
+        )
         self.obs_mean = np.asarray(weights["obs_mean"], np.float64)
         self.obs_std = np.sqrt(np.asarray(weights["obs_var"], np.float64) + norm_eps)
         self.log_std = np.asarray(weights["log_std"], np.float64) if "log_std" in weights else None
@@ -96,6 +110,7 @@ def load_spec(directory: str) -> dict:
 
 # ----------------------------------------------------------------------------- observation parts
 
+
 def projected_gravity(quat_wxyz) -> np.ndarray:
     """Gravity direction (0, 0, -1) in the body frame, from the base quaternion (body -> world)."""
     w, x, y, z = (float(v) for v in quat_wxyz)
@@ -113,7 +128,8 @@ def build_observation(spec: dict, *, quat_wxyz, gyro_body, q, qd, last_action, c
     parts = {
         "projected_gravity": projected_gravity(quat_wxyz),
         "base_ang_vel": np.asarray(gyro_body, np.float64),
-        "joint_pos_minus_default": np.asarray(q, np.float64) - np.asarray(spec["default_joint_pos"], np.float64),
+        "joint_pos_minus_default": np.asarray(q, np.float64)
+        - np.asarray(spec["default_joint_pos"], np.float64),
         "joint_vel": np.asarray(qd, np.float64),
         "last_action": np.asarray(last_action, np.float64),
         "command": np.asarray(command, np.float64),
@@ -123,7 +139,9 @@ def build_observation(spec: dict, *, quat_wxyz, gyro_body, q, qd, last_action, c
     for entry in spec["observation"]["layout"]:
         name = entry["name"]
         if name not in parts:
-            raise ValueError(f"deploy.json asks for observation part {name!r}, which this module cannot build")
+            raise ValueError(
+                f"deploy.json asks for observation part {name!r}, which this module cannot build"
+            )
         v = parts[name]
         if v.shape != (entry["size"],):
             raise ValueError(f"observation part {name} has shape {v.shape}, deploy.json says {entry['size']}")
@@ -139,12 +157,14 @@ def joint_targets(spec: dict, action) -> np.ndarray:
     return np.clip(target, np.asarray(c["joint_lower"], np.float64), np.asarray(c["joint_upper"], np.float64))
 
 
-def pd_torque(spec: dict, q_target, q, qd, kp_scale: float = 1.0, kd_scale: float = 1.0,
-              motor_strength: float = 1.0) -> np.ndarray:
+def pd_torque(
+    spec: dict, q_target, q, qd, kp_scale: float = 1.0, kd_scale: float = 1.0, motor_strength: float = 1.0
+) -> np.ndarray:
     """tau = clip(motor_strength * (kp (q_target - q) - kd qd), +-torque_limits)."""
     c = spec["control"]
-    tau = motor_strength * (c["kp"] * kp_scale * (np.asarray(q_target) - np.asarray(q))
-                            - c["kd"] * kd_scale * np.asarray(qd))
+    tau = motor_strength * (
+        c["kp"] * kp_scale * (np.asarray(q_target) - np.asarray(q)) - c["kd"] * kd_scale * np.asarray(qd)
+    )
     lim = np.asarray(c["torque_limits"], np.float64)
     return np.clip(tau, -lim, lim)
 
@@ -172,8 +192,16 @@ class Go2Controller:
         self.history = deque([np.zeros(n) for _ in range(self.lag)], maxlen=self.lag)
 
     def observation(self, quat_wxyz, gyro_body, q, qd) -> np.ndarray:
-        return build_observation(self.spec, quat_wxyz=quat_wxyz, gyro_body=gyro_body, q=q, qd=qd,
-                                 last_action=self.history[0], command=self.command, phase=self.phase)
+        return build_observation(
+            self.spec,
+            quat_wxyz=quat_wxyz,
+            gyro_body=gyro_body,
+            q=q,
+            qd=qd,
+            last_action=self.history[0],
+            command=self.command,
+            phase=self.phase,
+        )
 
     def step(self, quat_wxyz, gyro_body, q, qd) -> np.ndarray:
         """One control step: returns the joint targets to hold until the next step."""

@@ -81,11 +81,18 @@ def measure_trajectory(traj: Trajectory, spec: GaitSpec, warmup_s: float) -> dic
     episodes = int(n + done[:-1].sum())  # every env starts one; each end but the last step starts another
     per_env = _gait_per_env(np.asarray(rs.foot_contact), np.asarray(rs.foot_height), dt, spec, warmup_s)
     matches = [pe[1] for pe in per_env if pe is not None]
-    return dict(dt=dt, falls=falls, episodes=episodes, fall_rate=falls / episodes, forward_speed=mean_v,
-                commanded_speed=cmd_v, speed_error=err,
-                gait_match=float(np.mean([m.score for m in matches])) if matches else 0.0,
-                gait_class_fraction=float(np.mean([m.class_match for m in matches])) if matches else 0.0,
-                gait=per_env[0][0].to_dict() if per_env[0] is not None else {})
+    return dict(
+        dt=dt,
+        falls=falls,
+        episodes=episodes,
+        fall_rate=falls / episodes,
+        forward_speed=mean_v,
+        commanded_speed=cmd_v,
+        speed_error=err,
+        gait_match=float(np.mean([m.score for m in matches])) if matches else 0.0,
+        gait_class_fraction=float(np.mean([m.class_match for m in matches])) if matches else 0.0,
+        gait=per_env[0][0].to_dict() if per_env[0] is not None else {},
+    )
 
 
 def roll_pitch(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -96,13 +103,22 @@ def roll_pitch(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return roll, pitch
 
 
-def rollout_summary(traj: Trajectory, candidate_id: str, measured: dict, grid: Any = None, env_index: int = 0
-                    ) -> RolloutSummary:
+def rollout_summary(
+    traj: Trajectory, candidate_id: str, measured: dict, grid: Any = None, env_index: int = 0
+) -> RolloutSummary:
     """The judge's view of a rollout: env `env_index`'s traces, falls over all envs (`measured` is
     measure_trajectory's dict)."""
     rs = traj.reward_state
     roll, pitch = roll_pitch(np.asarray(rs.base_quat)[:, env_index])
-    return RolloutSummary(candidate_id=candidate_id, contacts=np.asarray(rs.foot_contact)[:, env_index],
-                          dt=measured["dt"], base_height=np.asarray(rs.base_height)[:, env_index], roll=roll,
-                          pitch=pitch, falls=measured["falls"], episodes=measured["episodes"],
-                          forward_speed=measured["forward_speed"], grid=grid)
+    return RolloutSummary(
+        candidate_id=candidate_id,
+        contacts=np.asarray(rs.foot_contact)[:, env_index],
+        dt=measured["dt"],
+        base_height=np.asarray(rs.base_height)[:, env_index],
+        roll=roll,
+        pitch=pitch,
+        falls=measured["falls"],
+        episodes=measured["episodes"],
+        forward_speed=measured["forward_speed"],
+        grid=grid,
+    )

@@ -34,6 +34,7 @@ from maroesl_jax.evaluation import cpu_models
 from maroesl_jax.evaluation import policy_numpy as pn
 from maroesl_jax.gait import majority_gait
 
+
 @dataclasses.dataclass(frozen=True)
 class Sim2SimConfig:
     """The evaluation protocol. Defaults: 10 episodes x 20 s, CPU MuJoCo at dt 0.002 with 100
@@ -46,7 +47,7 @@ class Sim2SimConfig:
 
     n_episodes: int = 10
     episode_s: float = 20.0
-    warmup_s: float = 1.0           # left out of speed and gait statistics (not of falls)
+    warmup_s: float = 1.0  # left out of speed and gait statistics (not of falls)
     sim_dt: float = 0.002
     iterations: int = 100
     ls_iterations: int = 50
@@ -62,7 +63,9 @@ class Sim2SimConfig:
 
     def __post_init__(self):
         if self.n_episodes < 1 or not self.episode_s > 0:
-            raise ValueError(f"need n_episodes >= 1 and episode_s > 0, got {self.n_episodes}, {self.episode_s}")
+            raise ValueError(
+                f"need n_episodes >= 1 and episode_s > 0, got {self.n_episodes}, {self.episode_s}"
+            )
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.model not in CPU_MODELS:
@@ -81,21 +84,38 @@ def cpu_result_key(model: str) -> str:
 
 # ----------------------------------------------------------------------------- observation
 
+
 def control_spec(env_params, gait_spec=None, command=None) -> dict:
     """The deploy spec (what `maroesl export` writes) for these env params: the CPU loop uses it."""
     from maroesl_jax.env.go2 import OBS_SIZE
     from maroesl_jax.evaluation.export import deploy_spec
 
-    return deploy_spec(env_params, obs_size=OBS_SIZE, action_size=c.ACTION_SIZE, activation="elu", obs_clip=10.0,
-                       hidden=(), gait_spec=gait_spec, command=command)
+    return deploy_spec(
+        env_params,
+        obs_size=OBS_SIZE,
+        action_size=c.ACTION_SIZE,
+        activation="elu",
+        obs_clip=10.0,
+        hidden=(),
+        gait_spec=gait_spec,
+        command=command,
+    )
 
 
 def observation(spec: dict, qpos, qvel, last_action, command, phase) -> np.ndarray:
     """The policy observation from a MuJoCo state (qpos [19], qvel [18]), noise-free: the
     same vector env.go2._observe builds from the RewardState (tested to 1e-5)."""
     qpos, qvel = np.asarray(qpos, np.float64), np.asarray(qvel, np.float64)
-    return pn.build_observation(spec, quat_wxyz=qpos[3:7], gyro_body=qvel[3:6], q=qpos[7:19], qd=qvel[6:18],
-                                last_action=last_action, command=command, phase=phase)
+    return pn.build_observation(
+        spec,
+        quat_wxyz=qpos[3:7],
+        gyro_body=qvel[3:6],
+        q=qpos[7:19],
+        qd=qvel[6:18],
+        last_action=last_action,
+        command=command,
+        phase=phase,
+    )
 
 
 def _noise_scales(env_params) -> np.ndarray:
@@ -103,20 +123,36 @@ def _noise_scales(env_params) -> np.ndarray:
     from maroesl_jax.env.go2 import POLICY_OBS_LAYOUT
 
     n = env_params.obs_noise
-    per_part = {"projected_gravity": n.gravity, "base_ang_vel": n.ang_vel, "joint_pos_minus_default": n.joint_pos,
-                "joint_vel": n.joint_vel}
+    per_part = {
+        "projected_gravity": n.gravity,
+        "base_ang_vel": n.ang_vel,
+        "joint_pos_minus_default": n.joint_pos,
+        "joint_vel": n.joint_vel,
+    }
     return np.concatenate([np.full(size, per_part.get(name, 0.0)) for name, size in POLICY_OBS_LAYOUT])
 
 
 # ----------------------------------------------------------------------------- model and randomization
 
+
 def cpu_plant(cfg: Sim2SimConfig = Sim2SimConfig()) -> cpu_models.Plant:
     """The CPU model the config names, on its solver settings."""
     if cfg.model == "menagerie":
-        return cpu_models.menagerie_plant(cfg.model_path, timestep=cfg.sim_dt, iterations=cfg.iterations,
-                                          ls_iterations=cfg.ls_iterations, cone=cfg.cone, ablate=tuple(cfg.ablate))
-    return cpu_models.our_plant(cfg.collision, timestep=cfg.sim_dt, iterations=cfg.iterations,
-                                ls_iterations=cfg.ls_iterations, cone=cfg.cone)
+        return cpu_models.menagerie_plant(
+            cfg.model_path,
+            timestep=cfg.sim_dt,
+            iterations=cfg.iterations,
+            ls_iterations=cfg.ls_iterations,
+            cone=cfg.cone,
+            ablate=tuple(cfg.ablate),
+        )
+    return cpu_models.our_plant(
+        cfg.collision,
+        timestep=cfg.sim_dt,
+        iterations=cfg.iterations,
+        ls_iterations=cfg.ls_iterations,
+        cone=cfg.cone,
+    )
 
 
 def cpu_model(cfg: Sim2SimConfig = Sim2SimConfig()) -> mujoco.MjModel:
@@ -141,10 +177,16 @@ def sample_domain(rng: np.random.Generator, randomization) -> Domain:
     if not r.enabled:
         return Domain()
     u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
-    return Domain(friction=u(r.friction), base_mass_offset=u(r.base_mass_offset),
-                  com_offset=tuple(rng.uniform(-r.com_offset, r.com_offset, 3).tolist()),
-                  link_mass_scale=u(r.link_mass_scale), kp_scale=u(r.kp_scale), kd_scale=u(r.kd_scale),
-                  motor_strength=u(r.motor_strength), latency=bool(rng.random() < r.latency_prob))
+    return Domain(
+        friction=u(r.friction),
+        base_mass_offset=u(r.base_mass_offset),
+        com_offset=tuple(rng.uniform(-r.com_offset, r.com_offset, 3).tolist()),
+        link_mass_scale=u(r.link_mass_scale),
+        kp_scale=u(r.kp_scale),
+        kd_scale=u(r.kd_scale),
+        motor_strength=u(r.motor_strength),
+        latency=bool(rng.random() < r.latency_prob),
+    )
 
 
 @dataclasses.dataclass
@@ -175,6 +217,7 @@ def apply_domain(model, nominal: _Nominal, dom: Domain, foot_geoms: np.ndarray) 
 
 # ----------------------------------------------------------------------------- contacts and falls
 
+
 @dataclasses.dataclass(frozen=True)
 class _ContactIds:
     floor: int
@@ -184,8 +227,10 @@ class _ContactIds:
 
 def _contact_ids(plant: cpu_models.Plant) -> _ContactIds:
     model = plant.model
-    illegal_bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
-                      for n in ["base"] + [f"{leg}_thigh" for leg in c.LEGS] + [f"{leg}_hip" for leg in c.LEGS]}
+    illegal_bodies = {
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
+        for n in ["base"] + [f"{leg}_thigh" for leg in c.LEGS] + [f"{leg}_hip" for leg in c.LEGS]
+    }
     illegal = np.array([model.geom_bodyid[g] in illegal_bodies for g in range(model.ngeom)])
     return _ContactIds(floor=plant.floor, feet=plant.feet, illegal_geoms=illegal)
 
@@ -212,16 +257,17 @@ def foot_forces(model, data, ids: _ContactIds) -> tuple[np.ndarray, bool]:
 
 # ----------------------------------------------------------------------------- CPU rollout
 
+
 @dataclasses.dataclass
 class RolloutArrays:
     """Per control step, time first [T, n, ...]: what both simulators report."""
 
-    qpos: np.ndarray           # [T, n, 19] after the step (before an auto-reset)
-    base_lin_vel: np.ndarray   # [T, n, 3] body frame
-    contacts: np.ndarray       # [T, n, 4] bool
-    foot_height: np.ndarray    # [T, n, 4]
-    command: np.ndarray        # [T, n, 3]
-    terminated: np.ndarray     # [T, n] bool: a fall ended the episode at this step
+    qpos: np.ndarray  # [T, n, 19] after the step (before an auto-reset)
+    base_lin_vel: np.ndarray  # [T, n, 3] body frame
+    contacts: np.ndarray  # [T, n, 4] bool
+    foot_height: np.ndarray  # [T, n, 4]
+    command: np.ndarray  # [T, n, 3]
+    terminated: np.ndarray  # [T, n] bool: a fall ended the episode at this step
     dt: float
 
 
@@ -255,7 +301,9 @@ class _CpuLoop:
     rng: np.random.Generator
 
     @classmethod
-    def build(cls, env_params, gait_spec, cfg: Sim2SimConfig, command, plant: cpu_models.Plant | None) -> "_CpuLoop":
+    def build(
+        cls, env_params, gait_spec, cfg: Sim2SimConfig, command, plant: cpu_models.Plant | None
+    ) -> "_CpuLoop":
         from maroesl_jax.env.go2 import OBS_SIZE
 
         p = env_params
@@ -268,16 +316,37 @@ class _CpuLoop:
         data = mujoco.MjData(m)
         ids = _contact_ids(plant)
         # Feet-only CPU runs judge body-floor contact as the feet-only training env does (from poses).
-        shapes = (body_clearance.body_shapes(load_mj_model("full"), target=m)
-                  if not plant.full_collision and getattr(p, "body_floor_fall", False) else None)
-        nominal = _Nominal(m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy())
+        shapes = (
+            body_clearance.body_shapes(load_mj_model("full"), target=m)
+            if not plant.full_collision and getattr(p, "body_floor_fall", False)
+            else None
+        )
+        nominal = _Nominal(
+            m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy()
+        )
         r = p.randomization if cfg.randomize else dataclasses.replace(p.randomization, enabled=False)
         noise = _noise_scales(p) if cfg.obs_noise else np.zeros(OBS_SIZE)
-        push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1) if (r.enabled and cfg.pushes
-                                                                            and r.push_interval_s > 0) else 0
-        return cls(plant=plant, data=data, p=p, r=r, spec=spec, cmd=np.asarray(spec["command"]["default"], np.float64),
-                   hz=float(spec["gait_clock"]["hz"]), n_sub=int(round(ratio)), ids=ids, shapes=shapes,
-                   nominal=nominal, noise=noise, push_every=push_every, rng=np.random.default_rng(cfg.seed))
+        push_every = (
+            max(int(round(r.push_interval_s / p.ctrl_dt)), 1)
+            if (r.enabled and cfg.pushes and r.push_interval_s > 0)
+            else 0
+        )
+        return cls(
+            plant=plant,
+            data=data,
+            p=p,
+            r=r,
+            spec=spec,
+            cmd=np.asarray(spec["command"]["default"], np.float64),
+            hz=float(spec["gait_clock"]["hz"]),
+            n_sub=int(round(ratio)),
+            ids=ids,
+            shapes=shapes,
+            nominal=nominal,
+            noise=noise,
+            push_every=push_every,
+            rng=np.random.default_rng(cfg.seed),
+        )
 
     def fresh(self) -> _Episode:
         """A new episode: a domain draw, the home pose (with noise under randomization), a clock phase."""
@@ -289,9 +358,12 @@ class _CpuLoop:
         mujoco.mj_resetData(m, d)
         d.qpos[:] = plant.home_qpos
         if r.enabled:
-            d.qpos[plant.qadr] = np.clip(d.qpos[plant.qadr] + rng.uniform(-1, 1, 12) * r.init_joint_noise,
-                                         plant.joint_range[:, 0], plant.joint_range[:, 1])
-            d.qvel[plant.root_v:plant.root_v + 6] = rng.uniform(-1, 1, 6) * r.init_base_vel_noise
+            d.qpos[plant.qadr] = np.clip(
+                d.qpos[plant.qadr] + rng.uniform(-1, 1, 12) * r.init_joint_noise,
+                plant.joint_range[:, 0],
+                plant.joint_range[:, 1],
+            )
+            d.qvel[plant.root_v : plant.root_v + 6] = rng.uniform(-1, 1, 6) * r.init_base_vel_noise
         mujoco.mj_forward(m, d)
         phase = float(rng.random()) if r.enabled else 0.0
         history = [np.zeros(c.ACTION_SIZE) for _ in range(LAST_ACTION_LAG)]
@@ -301,16 +373,20 @@ class _CpuLoop:
         """Observe, act (with the episode's latency), push when due, run the PD physics, advance the clock."""
         plant, d, p, r = self.plant, self.data, self.p, self.r
         rv = plant.root_v
-        obs = observation(self.spec, plant.our_qpos(d.qpos), plant.our_qvel(d.qvel), ep.history[0], self.cmd,
-                          ep.phase)
+        obs = observation(
+            self.spec, plant.our_qpos(d.qpos), plant.our_qvel(d.qvel), ep.history[0], self.cmd, ep.phase
+        )
         if self.noise.any():
             obs = obs + self.noise * self.rng.uniform(-1.0, 1.0, obs.shape)
         action = np.clip(np.asarray(policy_fn(obs), np.float64), -p.action_clip, p.action_clip)
         applied = ep.history[-1] if ep.dom.latency else action
-        target = np.clip(np.asarray(self.spec["default_joint_pos"]) + p.action_scale * applied,
-                         plant.joint_range[:, 0], plant.joint_range[:, 1])
+        target = np.clip(
+            np.asarray(self.spec["default_joint_pos"]) + p.action_scale * applied,
+            plant.joint_range[:, 0],
+            plant.joint_range[:, 1],
+        )
         if self.push_every and ep.step > 0 and ep.step % self.push_every == 0:
-            d.qvel[rv:rv + 2] += self.rng.uniform(-r.push_velocity, r.push_velocity, 2)
+            d.qvel[rv : rv + 2] += self.rng.uniform(-r.push_velocity, r.push_velocity, 2)
         pd_physics(plant.model, d, target, p, ep.dom, self.n_sub, plant)
         ep.phase = (ep.phase + self.hz * p.ctrl_dt) % 1.0
         ep.history = ep.history[1:] + [action]
@@ -321,10 +397,10 @@ class _CpuLoop:
         plant, m, d, p = self.plant, self.plant.model, self.data, self.p
         rq, rv = plant.root_q, plant.root_v
         force, illegal = foot_forces(m, d, self.ids)
-        quat = d.qpos[rq + 3:rq + 7]
+        quat = d.qpos[rq + 3 : rq + 7]
         grav = pn.projected_gravity(quat)
         out.qpos[t, slot] = plant.our_qpos(d.qpos)
-        out.base_lin_vel[t, slot] = _rotate_inverse(quat, d.qvel[rv:rv + 3])
+        out.base_lin_vel[t, slot] = _rotate_inverse(quat, d.qvel[rv : rv + 3])
         out.contacts[t, slot] = force > p.contact_force_threshold
         out.foot_height[t, slot] = cpu_models.foot_bottom(plant, d)
         finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
@@ -332,23 +408,35 @@ class _CpuLoop:
         if plant.full_collision:
             fallen = fallen or illegal
         elif self.shapes is not None:
-            fallen = fallen or bool(body_clearance.body_on_floor(self.shapes, d.xpos, d.xmat.reshape(-1, 3, 3)))
+            fallen = fallen or bool(
+                body_clearance.body_on_floor(self.shapes, d.xpos, d.xmat.reshape(-1, 3, 3))
+            )
         return fallen
 
 
-def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, gait_spec=None,
-                    cfg: Sim2SimConfig = Sim2SimConfig(), command=None,
-                    plant: cpu_models.Plant | None = None) -> RolloutArrays:
+def run_cpu_rollout(
+    policy_fn: Callable[[np.ndarray], np.ndarray],
+    env_params,
+    gait_spec=None,
+    cfg: Sim2SimConfig = Sim2SimConfig(),
+    command=None,
+    plant: cpu_models.Plant | None = None,
+) -> RolloutArrays:
     """n_episodes slots of episode_s seconds in CPU MuJoCo (cpu_plant(cfg) unless a plant is
     given); a fall auto-resets the slot. qpos comes back in our layout, whatever the model's."""
     loop = _CpuLoop.build(env_params, gait_spec, cfg, command, plant)
     p = env_params
     T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
     n = cfg.n_episodes
-    out = RolloutArrays(qpos=np.zeros((T, n, 7 + c.NUM_JOINTS)), base_lin_vel=np.zeros((T, n, 3)),
-                        contacts=np.zeros((T, n, 4), bool), foot_height=np.zeros((T, n, 4)),
-                        command=np.broadcast_to(loop.cmd, (T, n, 3)).copy(), terminated=np.zeros((T, n), bool),
-                        dt=float(p.ctrl_dt))
+    out = RolloutArrays(
+        qpos=np.zeros((T, n, 7 + c.NUM_JOINTS)),
+        base_lin_vel=np.zeros((T, n, 3)),
+        contacts=np.zeros((T, n, 4), bool),
+        foot_height=np.zeros((T, n, 4)),
+        command=np.broadcast_to(loop.cmd, (T, n, 3)).copy(),
+        terminated=np.zeros((T, n), bool),
+        dt=float(p.ctrl_dt),
+    )
     for slot in range(n):
         ep = loop.fresh()
         for t in range(T):
@@ -363,8 +451,15 @@ def run_cpu_rollout(policy_fn: Callable[[np.ndarray], np.ndarray], env_params, g
     return out
 
 
-def pd_physics(model, data, target, env_params, dom: Domain = Domain(), n_substeps: int | None = None,
-               plant: cpu_models.Plant | None = None) -> np.ndarray:
+def pd_physics(
+    model,
+    data,
+    target,
+    env_params,
+    dom: Domain = Domain(),
+    n_substeps: int | None = None,
+    plant: cpu_models.Plant | None = None,
+) -> np.ndarray:
     """One control step of physics: the PD law at every physics step, as env.go2._pd_physics:
     tau = motor_strength * (kp * kp_scale * (target - q) - kd * kd_scale * qd), clipped to the
     torque limits (ours, and the plant's own motor limits). Without a plant, joints and motors
@@ -373,13 +468,18 @@ def pd_physics(model, data, target, env_params, dom: Domain = Domain(), n_subste
     n_sub = n_substeps or int(round(p.ctrl_dt / model.opt.timestep))
     kp, kd = p.kp * dom.kp_scale, p.kd * dom.kd_scale
     lim = np.asarray(p.torque_limits, np.float64)
-    qadr, dadr, act = ((plant.qadr, plant.dadr, plant.actuators) if plant is not None
-                       else (slice(7, None), slice(6, None), slice(None)))
+    qadr, dadr, act = (
+        (plant.qadr, plant.dadr, plant.actuators)
+        if plant is not None
+        else (slice(7, None), slice(6, None), slice(None))
+    )
     if plant is not None:
         lim = np.minimum(lim, plant.torque_limits)
     tau = np.zeros(c.ACTION_SIZE)
     for _ in range(n_sub):
-        tau = np.clip(dom.motor_strength * (kp * (target - data.qpos[qadr]) - kd * data.qvel[dadr]), -lim, lim)
+        tau = np.clip(
+            dom.motor_strength * (kp * (target - data.qpos[qadr]) - kd * data.qvel[dadr]), -lim, lim
+        )
         data.ctrl[act] = tau
         mujoco.mj_step(model, data)
     return tau
@@ -395,8 +495,10 @@ def _rotate_inverse(quat_wxyz, v) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- MJX rollout
 
-def run_mjx_rollout(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), key=None,
-                    env=None) -> RolloutArrays:
+
+def run_mjx_rollout(
+    policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), key=None, env=None
+) -> RolloutArrays:
     """The same protocol in the training simulator (MJX, env params as trained), via
     ppo.rollout (vmapped envs with auto-reset)."""
     import jax
@@ -406,8 +508,13 @@ def run_mjx_rollout(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim
     from maroesl_jax.ppo.envspec import env_spec
     from maroesl_jax.ppo.rollout import qpos_from_trajectory, rollout
 
-    p = env_params if cfg.randomize else dataclasses.replace(
-        env_params, randomization=dataclasses.replace(env_params.randomization, enabled=False))
+    p = (
+        env_params
+        if cfg.randomize
+        else dataclasses.replace(
+            env_params, randomization=dataclasses.replace(env_params.randomization, enabled=False)
+        )
+    )
     if not cfg.pushes:
         p = dataclasses.replace(p, randomization=dataclasses.replace(p.randomization, push_interval_s=0.0))
     if not cfg.obs_noise:
@@ -420,13 +527,19 @@ def run_mjx_rollout(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim
     T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
     traj = rollout(policy, env, cfg.n_episodes, T, key, task=task)
     rs = traj.reward_state
-    return RolloutArrays(qpos=qpos_from_trajectory(traj), base_lin_vel=np.asarray(rs.base_lin_vel),
-                         contacts=np.asarray(rs.foot_contact).astype(bool), foot_height=np.asarray(rs.foot_height),
-                         command=np.asarray(rs.command), terminated=np.asarray(traj.terminated) > 0.5,
-                         dt=float(p.ctrl_dt))
+    return RolloutArrays(
+        qpos=qpos_from_trajectory(traj),
+        base_lin_vel=np.asarray(rs.base_lin_vel),
+        contacts=np.asarray(rs.foot_contact).astype(bool),
+        foot_height=np.asarray(rs.foot_height),
+        command=np.asarray(rs.command),
+        terminated=np.asarray(traj.terminated) > 0.5,
+        dt=float(p.ctrl_dt),
+    )
 
 
 # ----------------------------------------------------------------------------- summary
+
 
 @dataclasses.dataclass
 class Sim2SimReport:
@@ -435,18 +548,18 @@ class Sim2SimReport:
     simulator: str
     episodes: int
     episode_s: float
-    falls: int                   # falls over all slots (a slot auto-resets after a fall)
+    falls: int  # falls over all slots (a slot auto-resets after a fall)
     fall_free_episodes: int
     mean_forward_speed: float
     commanded_speed: float
-    speed_error: float           # |mean - command| / |command| (absolute when the command is 0)
+    speed_error: float  # |mean - command| / |command| (absolute when the command is 0)
     mean_lateral_speed: float
-    gait_score: float | None = None          # mean gait_match_score over slots
-    gait_class: list | None = None           # measured gait class per slot
-    majority_class: str | None = None       # the most frequent of gait_class
+    gait_score: float | None = None  # mean gait_match_score over slots
+    gait_class: list | None = None  # measured gait class per slot
+    majority_class: str | None = None  # the most frequent of gait_class
     stride_hz: float | None = None
     duty: list | None = None
-    dtw_to_demo: float | None = None         # keypoint DTW to a demo clip, when one was given
+    dtw_to_demo: float | None = None  # keypoint DTW to a demo clip, when one was given
     notes: list = dataclasses.field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -461,9 +574,17 @@ def summarize(arr: RolloutArrays, simulator: str, gait_spec=None, warmup_s: floa
     cmd = arr.command[skip:]
     mean_v, cmd_v = float(vel[..., 0].mean()), float(cmd[..., 0].mean())
     err = abs(mean_v - cmd_v) / abs(cmd_v) if abs(cmd_v) > 1e-6 else abs(mean_v - cmd_v)
-    rep = Sim2SimReport(simulator=simulator, episodes=n, episode_s=T * arr.dt, falls=int(arr.terminated.sum()),
-                        fall_free_episodes=int((arr.terminated.sum(axis=0) == 0).sum()), mean_forward_speed=mean_v,
-                        commanded_speed=cmd_v, speed_error=float(err), mean_lateral_speed=float(vel[..., 1].mean()))
+    rep = Sim2SimReport(
+        simulator=simulator,
+        episodes=n,
+        episode_s=T * arr.dt,
+        falls=int(arr.terminated.sum()),
+        fall_free_episodes=int((arr.terminated.sum(axis=0) == 0).sum()),
+        mean_forward_speed=mean_v,
+        commanded_speed=cmd_v,
+        speed_error=float(err),
+        mean_lateral_speed=float(vel[..., 1].mean()),
+    )
     if gait_spec is not None:
         from maroesl_jax.rewards.gait_metrics import gait_match_score, gait_metrics
 
@@ -492,8 +613,15 @@ def stable_slot(arr: RolloutArrays) -> int:
     return int(np.argmin(arr.terminated.sum(axis=0)))
 
 
-def demo_dtw(arr: RolloutArrays, truth: dict, slot: int | None = None, band: float = 0.1,
-             camera: str = "clip", features: str = "motion", warmup_s: float = 1.0) -> float:
+def demo_dtw(
+    arr: RolloutArrays,
+    truth: dict,
+    slot: int | None = None,
+    band: float = 0.1,
+    camera: str = "clip",
+    features: str = "motion",
+    warmup_s: float = 1.0,
+) -> float:
     """Keypoint DTW (keypoints.clip_dtw) between a demo clip's ground truth and one slot of a
     rollout: a window as long as the clip, after the warm-up."""
     from maroesl_jax.evaluation.keypoints import KeypointTrack, clip_dtw
@@ -503,12 +631,18 @@ def demo_dtw(arr: RolloutArrays, truth: dict, slot: int | None = None, band: flo
     fps = 1.0 / arr.dt
     skip = int(round(warmup_s * fps))
     length = int(round(len(demo.points) / demo.fps * fps))
-    qpos = arr.qpos[skip:skip + length, slot]
+    qpos = arr.qpos[skip : skip + length, slot]
     return clip_dtw(load_mj_model("full"), qpos, fps, truth, camera=camera, features=features, band=band)
 
 
-def run_cpu(policy_fn, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(),
-            plant: cpu_models.Plant | None = None, **kw) -> tuple[Sim2SimReport, RolloutArrays]:
+def run_cpu(
+    policy_fn,
+    env_params,
+    gait_spec=None,
+    cfg: Sim2SimConfig = Sim2SimConfig(),
+    plant: cpu_models.Plant | None = None,
+    **kw,
+) -> tuple[Sim2SimReport, RolloutArrays]:
     plant = plant if plant is not None else cpu_plant(cfg)
     arr = run_cpu_rollout(policy_fn, env_params, gait_spec, cfg, plant=plant, **kw)
     rep = summarize(arr, cpu_result_key(cfg.model), gait_spec, cfg.warmup_s)
@@ -516,8 +650,9 @@ def run_cpu(policy_fn, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimC
     return rep, arr
 
 
-def run_mjx(policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), key=None,
-            **kw) -> tuple[Sim2SimReport, RolloutArrays]:
+def run_mjx(
+    policy, env_params, gait_spec=None, cfg: Sim2SimConfig = Sim2SimConfig(), key=None, **kw
+) -> tuple[Sim2SimReport, RolloutArrays]:
     arr = run_mjx_rollout(policy, env_params, gait_spec, cfg, key, **kw)
     return summarize(arr, "mjx", gait_spec, cfg.warmup_s), arr
 
@@ -542,8 +677,11 @@ def load_policy_any(path: str) -> tuple[Any, Callable[[np.ndarray], np.ndarray],
     policy_dir = export.find_policy_dir(path)
     policy, _ = load_policy(policy_dir)
     env_params, spec, notes = export.run_metadata(policy_dir, path)
-    return policy, export.numpy_policy(policy), dict(kind="policy", path=policy_dir, env_params=env_params,
-                                                     gait_spec=spec, notes=notes)
+    return (
+        policy,
+        export.numpy_policy(policy),
+        dict(kind="policy", path=policy_dir, env_params=env_params, gait_spec=spec, notes=notes),
+    )
 
 
 def env_params_from_deploy(spec: dict):
@@ -551,9 +689,16 @@ def env_params_from_deploy(spec: dict):
     from maroesl_jax.env.params import EnvParams
 
     ctl = spec["control"]
-    return EnvParams(ctrl_dt=ctl["ctrl_dt"], sim_dt=ctl["pd_dt"], kp=ctl["kp"], kd=ctl["kd"],
-                     action_scale=ctl["action_scale"], action_clip=ctl["action_clip"],
-                     torque_limits=tuple(ctl["torque_limits"]), gait_hz=spec["gait_clock"]["hz"])
+    return EnvParams(
+        ctrl_dt=ctl["ctrl_dt"],
+        sim_dt=ctl["pd_dt"],
+        kp=ctl["kp"],
+        kd=ctl["kd"],
+        action_scale=ctl["action_scale"],
+        action_clip=ctl["action_clip"],
+        torque_limits=tuple(ctl["torque_limits"]),
+        gait_hz=spec["gait_clock"]["hz"],
+    )
 
 
 def policy_setting(info: dict):

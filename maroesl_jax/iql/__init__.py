@@ -13,20 +13,69 @@ all of it at once, with the timings and phase2.json that `learn` records, is
 """
 
 from maroesl_jax.iql.config import IQLConfig
-from maroesl_jax.iql.data import (DataStats, DeviceData, dataset_normalizers, make_device_data, prepare_rewards,
-                                  relabel_rewards, reward_scale)
+from maroesl_jax.iql.data import (
+    DataStats,
+    DeviceData,
+    dataset_normalizers,
+    make_device_data,
+    prepare_rewards,
+    relabel_rewards,
+    reward_scale,
+)
 from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
-from maroesl_jax.iql.export import (export_candidate, load_warm_start, policy_std, save_warm_start,
-                                    value_in_reward_units, warm_start_from_iql, with_max_std, with_min_std)
-from maroesl_jax.iql.learner import (Batch, IQLLearner, IQLResult, IQLState, make_learner, select_states,
-                                     stack_states, train, unstack_state)
+from maroesl_jax.iql.export import (
+    export_candidate,
+    load_warm_start,
+    policy_std,
+    save_warm_start,
+    value_in_reward_units,
+    warm_start_from_iql,
+    with_max_std,
+    with_min_std,
+)
+from maroesl_jax.iql.learner import (
+    Batch,
+    IQLLearner,
+    IQLResult,
+    IQLState,
+    make_learner,
+    select_states,
+    stack_states,
+    train,
+    unstack_state,
+)
 from maroesl_jax.iql.networks import IQLNetworks, TwinQ, make_networks
 
 __all__ = [
-    "IQLConfig", "DataStats", "DeviceData", "dataset_normalizers", "make_device_data", "prepare_rewards",
-    "relabel_rewards", "reward_scale", "action_spread", "spread_note", "reward_judge_agreement",
-    "export_candidate", "load_warm_start", "save_warm_start", "value_in_reward_units", "warm_start_from_iql",
-    "with_min_std", "with_max_std", "policy_std",
-    "Batch", "IQLLearner", "IQLResult", "IQLState", "make_learner", "select_states", "stack_states", "train",
-    "unstack_state", "IQLNetworks", "TwinQ", "make_networks",
+    "IQLConfig",
+    "DataStats",
+    "DeviceData",
+    "dataset_normalizers",
+    "make_device_data",
+    "prepare_rewards",
+    "relabel_rewards",
+    "reward_scale",
+    "action_spread",
+    "spread_note",
+    "reward_judge_agreement",
+    "export_candidate",
+    "load_warm_start",
+    "save_warm_start",
+    "value_in_reward_units",
+    "warm_start_from_iql",
+    "with_min_std",
+    "with_max_std",
+    "policy_std",
+    "Batch",
+    "IQLLearner",
+    "IQLResult",
+    "IQLState",
+    "make_learner",
+    "select_states",
+    "stack_states",
+    "train",
+    "unstack_state",
+    "IQLNetworks",
+    "TwinQ",
+    "make_networks",
 ]

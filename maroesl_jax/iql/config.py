@@ -99,8 +99,15 @@ class IQLConfig:
     @classmethod
     def tiny(cls, **overrides) -> "IQLConfig":
         """Small networks and few steps for CPU tests and smoke runs."""
-        base = dict(num_steps=200, chunk_steps=100, batch_size=32, q_hidden=(32, 32), donate_state=False, scan_unroll=1,
-                    network=NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)))
+        base = dict(
+            num_steps=200,
+            chunk_steps=100,
+            batch_size=32,
+            q_hidden=(32, 32),
+            donate_state=False,
+            scan_unroll=1,
+            network=NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)),
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -114,12 +121,16 @@ class IQLConfig:
                 raise ValueError(f"IQLConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.num_steps % self.chunk_steps:
             lo = max(self.chunk_steps, self.num_steps // self.chunk_steps * self.chunk_steps)
-            raise ValueError(f"IQLConfig.num_steps={self.num_steps} is not a multiple of chunk_steps="
-                             f"{self.chunk_steps}; use num_steps={lo} or a chunk_steps that divides it")
+            raise ValueError(
+                f"IQLConfig.num_steps={self.num_steps} is not a multiple of chunk_steps="
+                f"{self.chunk_steps}; use num_steps={lo} or a chunk_steps that divides it"
+            )
         if not 0.0 < self.expectile < 1.0:
             raise ValueError(f"IQLConfig.expectile must be in (0, 1), got {self.expectile}")
         if not self.beta >= 0.0 or not self.max_weight > 0.0:
-            raise ValueError(f"IQLConfig needs beta >= 0 and max_weight > 0, got {self.beta}, {self.max_weight}")
+            raise ValueError(
+                f"IQLConfig needs beta >= 0 and max_weight > 0, got {self.beta}, {self.max_weight}"
+            )
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"IQLConfig.gamma must be in [0, 1), got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:
@@ -128,21 +139,30 @@ class IQLConfig:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"IQLConfig.{name} must be > 0, got {getattr(self, name)}")
         if not self.q_hidden or min(self.q_hidden) < 1:
-            raise ValueError(f"IQLConfig.q_hidden must be a non-empty tuple of positive ints, got {self.q_hidden}")
+            raise ValueError(
+                f"IQLConfig.q_hidden must be a non-empty tuple of positive ints, got {self.q_hidden}"
+            )
         if self.q_activation not in ACTIVATIONS:
-            raise ValueError(f"IQLConfig.q_activation={self.q_activation!r}; choose one of {', '.join(ACTIVATIONS)}")
+            raise ValueError(
+                f"IQLConfig.q_activation={self.q_activation!r}; choose one of {', '.join(ACTIVATIONS)}"
+            )
         if not self.log_std_min < self.log_std_max:
-            raise ValueError(f"IQLConfig needs log_std_min < log_std_max, got {self.log_std_min}, {self.log_std_max}")
+            raise ValueError(
+                f"IQLConfig needs log_std_min < log_std_max, got {self.log_std_min}, {self.log_std_max}"
+            )
         if self.reward_norm not in REWARD_NORMS:
-            raise ValueError(f"IQLConfig.reward_norm={self.reward_norm!r}; choose one of {', '.join(REWARD_NORMS)}")
+            raise ValueError(
+                f"IQLConfig.reward_norm={self.reward_norm!r}; choose one of {', '.join(REWARD_NORMS)}"
+            )
         if not self.reward_norm_target > 0.0:
             raise ValueError(f"IQLConfig.reward_norm_target must be > 0, got {self.reward_norm_target}")
         if self.termination_penalty < 0.0:
             raise ValueError(f"IQLConfig.termination_penalty must be >= 0, got {self.termination_penalty}")
         if self.action_clip is not None and not self.action_clip > 0.0:
             raise ValueError(f"IQLConfig.action_clip must be > 0 or None, got {self.action_clip}")
-        if self.devices is not None and (isinstance(self.devices, bool) or not isinstance(self.devices, int)
-                                         or self.devices < 1):
+        if self.devices is not None and (
+            isinstance(self.devices, bool) or not isinstance(self.devices, int) or self.devices < 1
+        ):
             raise ValueError(f"IQLConfig.devices must be None or a device count >= 1, got {self.devices!r}")
 
     def check_ppo_compatible(self, ppo_cfg) -> None:
@@ -153,8 +173,13 @@ class IQLConfig:
         if abs(ppo_cfg.gamma - self.gamma) > 1e-12:
             problems.append(f"gamma: IQL {self.gamma} vs PPO {ppo_cfg.gamma} (the exported V would be off)")
         if abs(ppo_cfg.termination_penalty - self.termination_penalty) > 1e-12:
-            problems.append(f"termination_penalty: IQL {self.termination_penalty} vs PPO {ppo_cfg.termination_penalty}")
+            problems.append(
+                f"termination_penalty: IQL {self.termination_penalty} vs PPO {ppo_cfg.termination_penalty}"
+            )
         if problems:
-            raise ValueError("IQL and PPO settings disagree: " + "; ".join(problems)
-                             + ". Build IQLConfig(network=ppo_cfg.network, gamma=ppo_cfg.gamma, "
-                               "termination_penalty=ppo_cfg.termination_penalty).")
+            raise ValueError(
+                "IQL and PPO settings disagree: "
+                + "; ".join(problems)
+                + ". Build IQLConfig(network=ppo_cfg.network, gamma=ppo_cfg.gamma, "
+                "termination_penalty=ppo_cfg.termination_penalty)."
+            )

@@ -80,13 +80,19 @@ class DataStats:
 
     def select(self, candidates: Sequence[int]) -> "DataStats":
         idx = [int(k) for k in candidates]
-        return dataclasses.replace(self, reward_scale=self.reward_scale[idx],
-                                   reward_summary=[self.reward_summary[k] for k in idx])
+        return dataclasses.replace(
+            self, reward_scale=self.reward_scale[idx], reward_summary=[self.reward_summary[k] for k in idx]
+        )
 
     def to_dict(self) -> dict:
-        return dict(transitions=self.transitions, terminals=self.terminals, truncations=self.truncations,
-                    obs_clip=self.obs_clip, reward_scale=[float(s) for s in self.reward_scale],
-                    reward_summary=self.reward_summary)
+        return dict(
+            transitions=self.transitions,
+            terminals=self.terminals,
+            truncations=self.truncations,
+            obs_clip=self.obs_clip,
+            reward_scale=[float(s) for s in self.reward_scale],
+            reward_summary=self.reward_summary,
+        )
 
 
 # --- observations --------------------------------------------------------------------------------
@@ -102,8 +108,10 @@ def _column_stats(x: jax.Array) -> tuple[NormalizerState, jax.Array]:
     """(mean / variance of the rows of x [N, D], number of non-finite entries), on x's device."""
     mean = jnp.mean(x, axis=0)
     var = jnp.mean(jnp.square(x - mean), axis=0)  # two passes: float32 stays accurate at millions of rows
-    return (NormalizerState(mean=mean, var=var, count=jnp.asarray(x.shape[0], jnp.float32)),
-            _count_nonfinite(x))
+    return (
+        NormalizerState(mean=mean, var=var, count=jnp.asarray(x.shape[0], jnp.float32)),
+        _count_nonfinite(x),
+    )
 
 
 def _stats(x: Any) -> NormalizerState:
@@ -124,7 +132,11 @@ def relabel_rewards(ds: Dataset, reward_fns: Sequence[Callable] | Callable) -> n
     Compiled rewards (`maroesl_jax.rewards.compile_reward`) go through the reward issue's
     one-call `relabel`; plain callables s -> (total, components) are jitted one by one.
     """
-    fns = [reward_fns] if callable(reward_fns) and not isinstance(reward_fns, (list, tuple)) else list(reward_fns)
+    fns = (
+        [reward_fns]
+        if callable(reward_fns) and not isinstance(reward_fns, (list, tuple))
+        else list(reward_fns)
+    )
     if not fns:
         raise ValueError("relabel_rewards needs at least one reward function")
     from maroesl_jax.rewards.compiler import RewardFn
@@ -178,39 +190,63 @@ def _shape_rewards(r: jax.Array, term: jax.Array, penalty: float) -> tuple[jax.A
     # threshold would take for a sparse reward and scale by 1e7.
     constant = jnp.nanmax(on_alive, axis=1) == jnp.nanmin(on_alive, axis=1)
     std_alive = jnp.where(constant, 0.0, jnp.nanstd(on_alive, axis=1))
-    stats = dict(spread=p95_alive - p5_alive, std_alive=std_alive, mean=jnp.mean(shaped, axis=1),
-                 std=jnp.std(shaped, axis=1), p5=p5, p95=p95, nonfinite=jnp.sum(~jnp.isfinite(r), axis=1))
+    stats = dict(
+        spread=p95_alive - p5_alive,
+        std_alive=std_alive,
+        mean=jnp.mean(shaped, axis=1),
+        std=jnp.std(shaped, axis=1),
+        p5=p5,
+        p95=p95,
+        nonfinite=jnp.sum(~jnp.isfinite(r), axis=1),
+    )
     return shaped, stats
 
 
-def _device_rewards(rewards: Any, terminated: Any, cfg: IQLConfig) -> tuple[jax.Array, np.ndarray, list[dict]]:
+def _device_rewards(
+    rewards: Any, terminated: Any, cfg: IQLConfig
+) -> tuple[jax.Array, np.ndarray, list[dict]]:
     """(normalized rewards [K, N] float32 on the device, scales [K], per-candidate summaries)."""
     term = jnp.asarray(terminated, jnp.float32).reshape(-1)
     r = jnp.asarray(rewards, jnp.float32)
     if r.ndim == 1:
         r = r[None]
     if r.ndim != 2 or r.shape[1] != term.shape[0]:
-        raise ValueError(f"rewards must be [K, N] with N = {term.shape[0]} dataset transitions, got shape "
-                         f"{np.shape(rewards)}; relabel the same dataset (relabel_rewards(dataset, fns))")
+        raise ValueError(
+            f"rewards must be [K, N] with N = {term.shape[0]} dataset transitions, got shape "
+            f"{np.shape(rewards)}; relabel the same dataset (relabel_rewards(dataset, fns))"
+        )
     shaped, stats = _shape_rewards(r, term, float(cfg.termination_penalty))
     stats = {name: np.asarray(v, dtype=np.float64) for name, v in jax.device_get(stats).items()}
     bad = [k for k in range(r.shape[0]) if stats["nonfinite"][k] > 0]
     if bad:
-        raise ValueError(f"reward rows {bad} contain NaN/inf ({int(stats['nonfinite'][bad[0]])} entries in row "
-                         f"{bad[0]}); fix the reward code (it must be finite on every stored RewardState) or drop "
-                         "those candidates")
+        raise ValueError(
+            f"reward rows {bad} contain NaN/inf ({int(stats['nonfinite'][bad[0]])} entries in row "
+            f"{bad[0]}); fix the reward code (it must be finite on every stored RewardState) or drop "
+            "those candidates"
+        )
     scales, summaries = [], []
     for k in range(r.shape[0]):
-        scale, note = _scale_from(float(stats["spread"][k]), float(stats["std_alive"][k]), cfg.reward_norm,
-                                  cfg.reward_norm_target)
+        scale, note = _scale_from(
+            float(stats["spread"][k]), float(stats["std_alive"][k]), cfg.reward_norm, cfg.reward_norm_target
+        )
         scales.append(scale)
-        summaries.append(dict(mean=float(stats["mean"][k]), std=float(stats["std"][k]), p5=float(stats["p5"][k]),
-                              p95=float(stats["p95"][k]), scale=float(scale), note=note))
+        summaries.append(
+            dict(
+                mean=float(stats["mean"][k]),
+                std=float(stats["std"][k]),
+                p5=float(stats["p5"][k]),
+                p95=float(stats["p95"][k]),
+                scale=float(scale),
+                note=note,
+            )
+        )
     scales = np.asarray(scales, dtype=np.float64)
     return shaped * jnp.asarray(scales, jnp.float32)[:, None], scales, summaries
 
 
-def prepare_rewards(rewards: Any, terminated: Any, cfg: IQLConfig) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+def prepare_rewards(
+    rewards: Any, terminated: Any, cfg: IQLConfig
+) -> tuple[np.ndarray, np.ndarray, list[dict]]:
     """(normalized rewards [K, N] float32, scales [K], per-candidate summaries).
 
     normalized = scale_k * (reward - termination_penalty * terminated), scale_k from the
@@ -226,25 +262,32 @@ def prepare_rewards(rewards: Any, terminated: Any, cfg: IQLConfig) -> tuple[np.n
 def _check_shapes(ds: Dataset) -> int:
     n = len(ds)
     if n == 0:
-        raise ValueError("the dataset is empty; collect phase-1 transitions with PPOConfig(dataset="
-                         "DatasetConfig(collect=True)) first")
+        raise ValueError(
+            "the dataset is empty; collect phase-1 transitions with PPOConfig(dataset="
+            "DatasetConfig(collect=True)) first"
+        )
     for name in ("obs", "privileged_obs", "action", "next_privileged_obs"):
         shape = np.shape(getattr(ds, name))
         if len(shape) != 2 or shape[0] != n:
-            raise ValueError(f"dataset.{name} must be [N, d] with N = {n}, got {shape}; "
-                             "flatten it first (maroesl_jax.ppo.dataset.flatten_rows)")
+            raise ValueError(
+                f"dataset.{name} must be [N, d] with N = {n}, got {shape}; "
+                "flatten it first (maroesl_jax.ppo.dataset.flatten_rows)"
+            )
     if np.shape(ds.next_privileged_obs) != np.shape(ds.privileged_obs):
         raise ValueError("dataset.next_privileged_obs and privileged_obs differ in shape")
     return n
 
 
-def _upload_checked(ds: Dataset, name: str, with_stats: bool = True) -> tuple[jax.Array, NormalizerState | None]:
+def _upload_checked(
+    ds: Dataset, name: str, with_stats: bool = True
+) -> tuple[jax.Array, NormalizerState | None]:
     """dataset.<name> as float32 on the device, with its column statistics if asked; NaN/inf is refused."""
     x = jnp.asarray(getattr(ds, name), jnp.float32)
     stats, bad = _column_stats(x) if with_stats else (None, _count_nonfinite(x))
     if int(bad):
-        raise ValueError(f"dataset.{name} has {int(bad)} NaN/inf entries; drop those rows (dataset.take(mask)) "
-                         "before IQL")
+        raise ValueError(
+            f"dataset.{name} has {int(bad)} NaN/inf entries; drop those rows (dataset.take(mask)) before IQL"
+        )
     return x, stats
 
 
@@ -269,9 +312,22 @@ def make_device_data(ds: Dataset, rewards: Any, cfg: IQLConfig) -> tuple[DeviceD
     action, _ = _upload_checked(ds, "action", with_stats=False)
     if cfg.action_clip is not None:
         action = jnp.clip(action, -cfg.action_clip, cfg.action_clip)
-    data = DeviceData(obs=obs, privileged_obs=priv, action=action, next_privileged_obs=next_priv,
-                      mask=1.0 - terminated, rewards=norm_r)
-    stats = DataStats(obs_norm=obs_norm, privileged_norm=priv_norm, reward_scale=scales, reward_summary=summaries,
-                      transitions=n, terminals=int(jnp.sum(terminated)),
-                      truncations=int(np.asarray(ds.truncated, dtype=np.float32).sum()), obs_clip=float(clip))
+    data = DeviceData(
+        obs=obs,
+        privileged_obs=priv,
+        action=action,
+        next_privileged_obs=next_priv,
+        mask=1.0 - terminated,
+        rewards=norm_r,
+    )
+    stats = DataStats(
+        obs_norm=obs_norm,
+        privileged_norm=priv_norm,
+        reward_scale=scales,
+        reward_summary=summaries,
+        transitions=n,
+        terminals=int(jnp.sum(terminated)),
+        truncations=int(np.asarray(ds.truncated, dtype=np.float32).sum()),
+        obs_clip=float(clip),
+    )
     return data, stats

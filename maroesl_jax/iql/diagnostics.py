@@ -47,21 +47,29 @@ def action_spread(policies: Sequence[Policy], dataset, n: int = 4096, seed: int 
     mean_pairwise = float(np.mean(off_diagonal)) if off_diagonal else 0.0
     spread = _mean_distance(data_actions, data_actions.mean(axis=0))
     ratio = mean_pairwise / spread if spread > 0 else float("inf")
-    return dict(rows=int(len(rows)), pairwise=pairwise, mean_pairwise=mean_pairwise,
-                to_dataset=[_mean_distance(a, data_actions) for a in actions], dataset_spread=spread,
-                ratio=ratio, same_policy=bool(k > 1 and ratio < SAME_POLICY_RATIO))
+    return dict(
+        rows=int(len(rows)),
+        pairwise=pairwise,
+        mean_pairwise=mean_pairwise,
+        to_dataset=[_mean_distance(a, data_actions) for a in actions],
+        dataset_spread=spread,
+        ratio=ratio,
+        same_policy=bool(k > 1 and ratio < SAME_POLICY_RATIO),
+    )
 
 
 def spread_note(spread: dict) -> str:
     """One line for the log when the K policies are near copies, else ''."""
     if not spread.get("same_policy"):
         return ""
-    return (f"the {len(spread['pairwise'])} IQL policies act almost alike (mean action distance "
-            f"{spread['mean_pairwise']:.3f} against the dataset's spread {spread['dataset_spread']:.3f}): "
-            "the judge is ranking near copies, and the ranking says little about the rewards. A more varied "
-            "phase-1 dataset lets the rewards tell the policies apart (measured: phase-1 runs of other gaits "
-            "raised the offline/online rank agreement from 0.14 to 0.57; a higher IQLConfig.beta did not); "
-            "reward_agreement in phase2.json ranks the rewards without IQL.")
+    return (
+        f"the {len(spread['pairwise'])} IQL policies act almost alike (mean action distance "
+        f"{spread['mean_pairwise']:.3f} against the dataset's spread {spread['dataset_spread']:.3f}): "
+        "the judge is ranking near copies, and the ranking says little about the rewards. A more varied "
+        "phase-1 dataset lets the rewards tell the policies apart (measured: phase-1 runs of other gaits "
+        "raised the offline/online rank agreement from 0.14 to 0.57; a higher IQLConfig.beta did not); "
+        "reward_agreement in phase2.json ranks the rewards without IQL."
+    )
 
 
 # --- does each candidate reward prefer what the judge prefers, on the behaviour already seen? ------
@@ -71,7 +79,9 @@ EPISODE_S = 10.0  # s, the phase-2 evaluation's episode: what "fall rate" is cou
 
 
 def _group_mean(values, group: np.ndarray, count: np.ndarray) -> np.ndarray:
-    return np.bincount(group, weights=np.asarray(values, np.float64).reshape(-1), minlength=len(count)) / count
+    return (
+        np.bincount(group, weights=np.asarray(values, np.float64).reshape(-1), minlength=len(count)) / count
+    )
 
 
 def _group_counts(group: np.ndarray, n_groups: int) -> np.ndarray:
@@ -104,7 +114,8 @@ def judge_proxy(dataset, spec, group: np.ndarray, n_groups: int) -> dict[str, np
     speed = np.exp(-(((v - v_cmd) / tol) ** 2))
     # falls per EPISODE_S of env time = mean termination per row x rows per episode
     fall_rate = _group_mean(dataset.terminated, group, count) / np.maximum(
-        _group_mean(rs.dt, group, count) / EPISODE_S, 1e-9)
+        _group_mean(rs.dt, group, count) / EPISODE_S, 1e-9
+    )
     total = (0.6 * gait + 0.4 * speed) * (1.0 - 0.9 * np.minimum(fall_rate, 1.0))
     return dict(gait=gait, speed=speed, fall_rate=fall_rate, total=total)
 
@@ -133,12 +144,17 @@ def reward_judge_agreement(dataset, rewards: np.ndarray, spec, candidate_ids: Se
     another gait or ignores the speed scores lower. It needs no training, and it measures the
     rewards on the data phase 2 has, not on behaviour the data does not hold.
     """
-    group = _group_ids(np.asarray(dataset.source_id), np.asarray(dataset.candidate_id), np.asarray(dataset.iteration))
+    group = _group_ids(
+        np.asarray(dataset.source_id), np.asarray(dataset.candidate_id), np.asarray(dataset.iteration)
+    )
     n_groups = int(group.max()) + 1 if group.size else 0
     rewards = np.asarray(rewards, np.float64).reshape(len(candidate_ids), -1)
     if n_groups < 3:
-        return dict(groups=n_groups, rho={c: None for c in candidate_ids},
-                    note="fewer than 3 groups of transitions: no agreement measured")
+        return dict(
+            groups=n_groups,
+            rho={c: None for c in candidate_ids},
+            note="fewer than 3 groups of transitions: no agreement measured",
+        )
     total = judge_proxy(dataset, spec, group, n_groups)["total"]
     count = _group_counts(group, n_groups)
     rho = {}

@@ -33,8 +33,15 @@ import numpy as np
 
 from maroesl_jax.iql.data import DataStats
 from maroesl_jax.iql.learner import IQLLearner, IQLState
-from maroesl_jax.ppo.checkpoint import (load_policy, read_manifest, restore_tree, save_policy, save_tree,
-                                        start_manifest, write_manifest)
+from maroesl_jax.ppo.checkpoint import (
+    load_policy,
+    read_manifest,
+    restore_tree,
+    save_policy,
+    save_tree,
+    start_manifest,
+    write_manifest,
+)
 from maroesl_jax.ppo.normalizer import NormalizerState
 from maroesl_jax.ppo.train import WarmStart
 
@@ -47,13 +54,22 @@ def value_in_reward_units(v_params: Any, reward_scale: float) -> Any:
         raise ValueError(f"reward_scale must be a positive number, got {reward_scale}")
     inner = dict(v_params["params"])
     if "value" not in inner:
-        raise ValueError("V params have no 'value' output layer; they were not built by ppo.networks.make_critic")
+        raise ValueError(
+            "V params have no 'value' output layer; they were not built by ppo.networks.make_critic"
+        )
     inner["value"] = jax.tree.map(lambda x: x / reward_scale, inner["value"])
     return {**v_params, "params": inner}
 
 
-def warm_start_from_iql(learner: IQLLearner, states: IQLState, stats: DataStats, k: int = 0, *,
-                        min_std: float | None = None, freeze_normalizer: bool = True) -> WarmStart:
+def warm_start_from_iql(
+    learner: IQLLearner,
+    states: IQLState,
+    stats: DataStats,
+    k: int = 0,
+    *,
+    min_std: float | None = None,
+    freeze_normalizer: bool = True,
+) -> WarmStart:
     """Candidate k of a stacked IQL state as a PPO WarmStart (see the module docstring).
 
     min_std: raise the actor's std to at least this (e.g. 0.1-0.2) when PPO should explore
@@ -63,12 +79,18 @@ def warm_start_from_iql(learner: IQLLearner, states: IQLState, stats: DataStats,
     if not 0 <= k < n:
         raise IndexError(f"candidate {k} is not in the state (K = {n})")
     if len(stats.reward_scale) != n:
-        raise ValueError(f"stats hold {len(stats.reward_scale)} reward scales for {n} candidates; pass the "
-                         "DataStats of the same make_device_data call (or stats.select([...]))")
+        raise ValueError(
+            f"stats hold {len(stats.reward_scale)} reward scales for {n} candidates; pass the "
+            "DataStats of the same make_device_data call (or stats.select([...]))"
+        )
     v = jax.tree.map(lambda x: x[k], states.v)
     critic = value_in_reward_units(v, float(stats.reward_scale[k]))
-    warm = WarmStart(policy=learner.policy(states, stats, k), critic_params=critic,
-                     privileged_norm=stats.privileged_norm, freeze_normalizer=freeze_normalizer)
+    warm = WarmStart(
+        policy=learner.policy(states, stats, k),
+        critic_params=critic,
+        privileged_norm=stats.privileged_norm,
+        freeze_normalizer=freeze_normalizer,
+    )
     return warm if min_std is None else with_min_std(warm, min_std)
 
 
@@ -80,7 +102,9 @@ def policy_std(policy) -> np.ndarray:
 def _with_log_std(warm: WarmStart, fn) -> WarmStart:
     inner = dict(warm.policy.actor_params["params"])
     inner["log_std"] = fn(jnp.asarray(inner["log_std"]))
-    return warm.replace(policy=warm.policy.replace(actor_params={**warm.policy.actor_params, "params": inner}))
+    return warm.replace(
+        policy=warm.policy.replace(actor_params={**warm.policy.actor_params, "params": inner})
+    )
 
 
 def with_min_std(warm: WarmStart, min_std: float) -> WarmStart:
@@ -121,16 +145,25 @@ def save_warm_start(path: str, warm: WarmStart, metadata: dict | None = None) ->
         tree["privileged_norm"] = _norm_tree(warm.privileged_norm)
     if tree:
         save_tree(os.path.join(path, "critic"), tree)
-    write_manifest(info_file, dict(format=WARM_START_FORMAT, has_critic=has_critic, has_privileged_norm=has_priv,
-                                   freeze_normalizer=bool(warm.freeze_normalizer), user=metadata or {}))
+    write_manifest(
+        info_file,
+        dict(
+            format=WARM_START_FORMAT,
+            has_critic=has_critic,
+            has_privileged_norm=has_priv,
+            freeze_normalizer=bool(warm.freeze_normalizer),
+            user=metadata or {},
+        ),
+    )
     return path
 
 
 def load_warm_start(path: str) -> tuple[WarmStart, dict]:
     """(WarmStart, user metadata) from save_warm_start's directory."""
     path = os.path.abspath(path)
-    info = read_manifest(path, "warm_start.json", WARM_START_FORMAT, "warm start",
-                         "maroesl_jax.iql.export.save_warm_start")
+    info = read_manifest(
+        path, "warm_start.json", WARM_START_FORMAT, "warm start", "maroesl_jax.iql.export.save_warm_start"
+    )
     policy, _ = load_policy(os.path.join(path, "policy"))
     critic = priv = None
     if info["has_critic"] or info["has_privileged_norm"]:
@@ -139,20 +172,39 @@ def load_warm_start(path: str) -> tuple[WarmStart, dict]:
             critic = jax.tree.map(np.asarray, tree["critic_params"])
         if info["has_privileged_norm"]:
             priv = NormalizerState(**{k: np.asarray(v) for k, v in tree["privileged_norm"].items()})
-    return WarmStart(policy=policy, critic_params=critic, privileged_norm=priv,
-                     freeze_normalizer=bool(info["freeze_normalizer"])), info.get("user", {})
+    return WarmStart(
+        policy=policy,
+        critic_params=critic,
+        privileged_norm=priv,
+        freeze_normalizer=bool(info["freeze_normalizer"]),
+    ), info.get("user", {})
 
 
-def export_candidate(path: str, learner: IQLLearner, states: IQLState, stats: DataStats, k: int, *,
-                     metadata: dict | None = None, min_std: float | None = None) -> str:
+def export_candidate(
+    path: str,
+    learner: IQLLearner,
+    states: IQLState,
+    stats: DataStats,
+    k: int,
+    *,
+    metadata: dict | None = None,
+    min_std: float | None = None,
+) -> str:
     """warm_start_from_iql + save_warm_start, with the facts phase 3 needs in the metadata."""
     import dataclasses
 
     warm = warm_start_from_iql(learner, states, stats, k, min_std=min_std)
     cfg = learner.cfg
-    meta = dict(candidate=int(k), reward_scale=float(stats.reward_scale[k]), reward_summary=stats.reward_summary[k],
-                gamma=cfg.gamma, termination_penalty=cfg.termination_penalty, min_std=min_std,
-                iql_steps=int(np.asarray(states.step)[k]),
-                value_units="PPO reward units: IQL V divided by reward_scale",
-                iql=json.loads(json.dumps(dataclasses.asdict(cfg), default=repr)), **(metadata or {}))
+    meta = dict(
+        candidate=int(k),
+        reward_scale=float(stats.reward_scale[k]),
+        reward_summary=stats.reward_summary[k],
+        gamma=cfg.gamma,
+        termination_penalty=cfg.termination_penalty,
+        min_std=min_std,
+        iql_steps=int(np.asarray(states.step)[k]),
+        value_units="PPO reward units: IQL V divided by reward_scale",
+        iql=json.loads(json.dumps(dataclasses.asdict(cfg), default=repr)),
+        **(metadata or {}),
+    )
     return save_warm_start(path, warm, meta)

@@ -42,8 +42,16 @@ from maroesl_jax.iql.data import DataStats, DeviceData
 from maroesl_jax.iql.losses import actor_loss, awr_weights, q_loss, td_target, value_loss
 from maroesl_jax.iql.networks import IQLNetworks, make_networks
 from maroesl_jax.ppo.networks import Policy
-from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_spec, check_divisible, map_candidates,
-                                  replicate, replicated, shard_candidates)
+from maroesl_jax.sharding import (
+    candidate_mesh,
+    candidate_sharding,
+    candidate_spec,
+    check_divisible,
+    map_candidates,
+    replicate,
+    replicated,
+    shard_candidates,
+)
 from maroesl_jax.treeutil import all_finite, raw_key, where_tree
 
 
@@ -108,7 +116,9 @@ class Optimizers:
 
 
 def make_optimizers(cfg: IQLConfig) -> Optimizers:
-    actor_lr = optax.cosine_decay_schedule(cfg.actor_lr, cfg.num_steps) if cfg.actor_cosine_decay else cfg.actor_lr
+    actor_lr = (
+        optax.cosine_decay_schedule(cfg.actor_lr, cfg.num_steps) if cfg.actor_cosine_decay else cfg.actor_lr
+    )
     return Optimizers(actor=optax.adam(actor_lr), q=optax.adam(cfg.q_lr), v=optax.adam(cfg.value_lr))
 
 
@@ -116,9 +126,18 @@ def init_one(nets: IQLNetworks, txs: Optimizers, key: jax.Array) -> IQLState:
     """A fresh learner (not stacked). The target Q starts equal to Q."""
     k_params, k_batch = jax.random.split(raw_key(key))
     p = nets.init(k_params)
-    return IQLState(actor=p["actor"], q=p["q"], q_target=jax.tree.map(jnp.copy, p["q"]), v=p["v"],
-                    actor_opt=txs.actor.init(p["actor"]), q_opt=txs.q.init(p["q"]), v_opt=txs.v.init(p["v"]),
-                    key=k_batch, step=jnp.zeros((), jnp.int32), alive=jnp.asarray(True))
+    return IQLState(
+        actor=p["actor"],
+        q=p["q"],
+        q_target=jax.tree.map(jnp.copy, p["q"]),
+        v=p["v"],
+        actor_opt=txs.actor.init(p["actor"]),
+        q_opt=txs.q.init(p["q"]),
+        v_opt=txs.v.init(p["v"]),
+        key=k_batch,
+        step=jnp.zeros((), jnp.int32),
+        alive=jnp.asarray(True),
+    )
 
 
 def _clip_log_std(actor_params, lo: float, hi: float):
@@ -127,15 +146,17 @@ def _clip_log_std(actor_params, lo: float, hi: float):
     return {**actor_params, "params": inner}
 
 
-def update_step(cfg: IQLConfig, nets: IQLNetworks, txs: Optimizers, state: IQLState,
-                batch: Batch) -> tuple[IQLState, dict]:
+def update_step(
+    cfg: IQLConfig, nets: IQLNetworks, txs: Optimizers, state: IQLState, batch: Batch
+) -> tuple[IQLState, dict]:
     """One IQL step of one learner (value -> actor and Q with the new value -> Polyak target)."""
     qt1, qt2 = nets.q.apply(state.q_target, batch.privileged_obs, batch.action)
     qt_min = jnp.minimum(qt1, qt2)
 
     # (1) V: expectile regression towards min target Q at the dataset action.
     (_, v_aux), v_grads = jax.value_and_grad(value_loss, has_aux=True)(
-        state.v, nets.v.apply, batch.privileged_obs, qt_min, cfg.expectile)
+        state.v, nets.v.apply, batch.privileged_obs, qt_min, cfg.expectile
+    )
     v_updates, v_opt = txs.v.update(v_grads, state.v_opt, state.v)
     v_new = optax.apply_updates(state.v, v_updates)
 
@@ -143,7 +164,8 @@ def update_step(cfg: IQLConfig, nets: IQLNetworks, txs: Optimizers, state: IQLSt
     advantage = qt_min - nets.v.apply(v_new, batch.privileged_obs)
     weights = awr_weights(advantage, cfg.beta, cfg.max_weight)
     (_, a_aux), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-        state.actor, nets.actor.apply, batch.obs, batch.action, weights)
+        state.actor, nets.actor.apply, batch.obs, batch.action, weights
+    )
     a_updates, actor_opt = txs.actor.update(a_grads, state.actor_opt, state.actor)
     # Keep the log-std parameter itself in bounds, so the exported actor is the one trained.
     actor = _clip_log_std(optax.apply_updates(state.actor, a_updates), cfg.log_std_min, cfg.log_std_max)
@@ -151,17 +173,32 @@ def update_step(cfg: IQLConfig, nets: IQLNetworks, txs: Optimizers, state: IQLSt
     # (3) Q: TD target from the updated V at s'; mask = 0 only on falls (truncations bootstrap).
     target = td_target(batch.reward, batch.mask, nets.v.apply(v_new, batch.next_privileged_obs), cfg.gamma)
     (_, q_aux), q_grads = jax.value_and_grad(q_loss, has_aux=True)(
-        state.q, nets.q.apply, batch.privileged_obs, batch.action, target)
+        state.q, nets.q.apply, batch.privileged_obs, batch.action, target
+    )
     q_updates, q_opt = txs.q.update(q_grads, state.q_opt, state.q)
     q_new = optax.apply_updates(state.q, q_updates)
 
     # (4) Target Q follows the updated Q.
     q_target = jax.tree.map(lambda t, o: (1.0 - cfg.tau) * t + cfg.tau * o, state.q_target, q_new)
 
-    metrics = dict(**v_aux, **a_aux, **q_aux, advantage=jnp.mean(advantage), weight=jnp.mean(weights),
-                   weight_clipped=jnp.mean((weights >= cfg.max_weight * (1.0 - 1e-6)).astype(jnp.float32)))
-    new = state.replace(actor=actor, q=q_new, q_target=q_target, v=v_new, actor_opt=actor_opt, q_opt=q_opt,
-                        v_opt=v_opt, step=state.step + 1)
+    metrics = dict(
+        **v_aux,
+        **a_aux,
+        **q_aux,
+        advantage=jnp.mean(advantage),
+        weight=jnp.mean(weights),
+        weight_clipped=jnp.mean((weights >= cfg.max_weight * (1.0 - 1e-6)).astype(jnp.float32)),
+    )
+    new = state.replace(
+        actor=actor,
+        q=q_new,
+        q_target=q_target,
+        v=v_new,
+        actor_opt=actor_opt,
+        q_opt=q_opt,
+        v_opt=v_opt,
+        step=state.step + 1,
+    )
     return new, metrics
 
 
@@ -178,22 +215,40 @@ def make_chunk(cfg: IQLConfig, step: Callable[[IQLState, Batch], tuple[IQLState,
             next_priv, mask = data.next_privileged_obs[idx], data.mask[idx]
 
             def one(s, reward):
-                return step(s, Batch(obs=obs, privileged_obs=priv, action=act, reward=reward,
-                                     next_privileged_obs=next_priv, mask=mask))
+                return step(
+                    s,
+                    Batch(
+                        obs=obs,
+                        privileged_obs=priv,
+                        action=act,
+                        reward=reward,
+                        next_privileged_obs=next_priv,
+                        mask=mask,
+                    ),
+                )
 
             return jax.vmap(one)(st, data.rewards[:, idx])
 
         def independent_step(st, _):
             split = jax.vmap(jax.random.split)(st.key)  # [K, 2, 2]
             idx = jax.vmap(lambda kk: jax.random.randint(kk, (bsz,), 0, n))(split[:, 1])  # [K, B]
-            batch = Batch(obs=data.obs[idx], privileged_obs=data.privileged_obs[idx], action=data.action[idx],
-                          reward=jnp.take_along_axis(data.rewards, idx, axis=1),
-                          next_privileged_obs=data.next_privileged_obs[idx], mask=data.mask[idx])
+            batch = Batch(
+                obs=data.obs[idx],
+                privileged_obs=data.privileged_obs[idx],
+                action=data.action[idx],
+                reward=jnp.take_along_axis(data.rewards, idx, axis=1),
+                next_privileged_obs=data.next_privileged_obs[idx],
+                mask=data.mask[idx],
+            )
             return jax.vmap(step)(st.replace(key=split[:, 0]), batch)
 
         step_fn = shared_step if cfg.shared_indices else independent_step
-        new, metrics = jax.lax.scan(step_fn, states, jax.random.split(key, cfg.chunk_steps),
-                                    unroll=min(cfg.scan_unroll, cfg.chunk_steps))
+        new, metrics = jax.lax.scan(
+            step_fn,
+            states,
+            jax.random.split(key, cfg.chunk_steps),
+            unroll=min(cfg.scan_unroll, cfg.chunk_steps),
+        )
         metrics = jax.tree.map(lambda x: jnp.mean(x, axis=0), metrics)  # [K]
         finite = jnp.stack([jnp.isfinite(metrics[n]) for n in ("v_loss", "q_loss", "actor_loss")]).all(axis=0)
         ok = finite & jax.vmap(all_finite)(dict(actor=new.actor, q=new.q, v=new.v))
@@ -229,8 +284,10 @@ class IQLLearner:
         """Stacked learners [K, ...], one per key (keys: [K] PRNG keys, e.g. jax.random.split(key, K))."""
         keys = raw_key(keys)
         if keys.ndim != 2:
-            raise ValueError(f"IQLLearner.init takes one key per candidate, shape [K, 2]; got {keys.shape}. "
-                             "Use jax.random.split(key, K).")
+            raise ValueError(
+                f"IQLLearner.init takes one key per candidate, shape [K, 2]; got {keys.shape}. "
+                "Use jax.random.split(key, K)."
+            )
         check_divisible(int(keys.shape[0]), self.mesh)
         states = self._init(keys)
         # A real copy, made outside jit: donated chunks must never see q and q_target share a buffer.
@@ -244,8 +301,10 @@ class IQLLearner:
         """cfg.chunk_steps steps of all K learners. metrics: {name: [K]} means over the chunk."""
         k_states = int(states.step.shape[0])
         if data.num_candidates != k_states:
-            raise ValueError(f"the data has {data.num_candidates} reward rows but the state has {k_states} "
-                             "candidates; use data.select([...]) or init one learner per reward row")
+            raise ValueError(
+                f"the data has {data.num_candidates} reward rows but the state has {k_states} "
+                "candidates; use data.select([...]) or init one learner per reward row"
+            )
         if self.mesh is not None:
             check_divisible(k_states, self.mesh)
             states, data = shard_candidates(states, self.mesh), self.place_data(data)
@@ -262,8 +321,12 @@ class IQLLearner:
     def policy(self, states: IQLState, stats: DataStats, k: int = 0) -> Policy:
         """Candidate k's actor with the dataset's obs normalizer: a ppo Policy, as PPO builds it."""
         actor = jax.tree.map(lambda x: x[k], states.actor)
-        return Policy(actor_params=actor, obs_norm=stats.obs_norm, net=self.cfg.network,
-                      action_size=self.nets.action_size)
+        return Policy(
+            actor_params=actor,
+            obs_norm=stats.obs_norm,
+            net=self.cfg.network,
+            action_size=self.nets.action_size,
+        )
 
 
 def make_learner(cfg: IQLConfig, obs_size: int, privileged_obs_size: int, action_size: int) -> IQLLearner:
@@ -276,22 +339,30 @@ def make_learner(cfg: IQLConfig, obs_size: int, privileged_obs_size: int, action
     donate = (0,) if cfg.donate_state else ()
     mesh = candidate_mesh(cfg.devices)
     if mesh is None:
-        return IQLLearner(cfg=cfg, nets=nets, txs=txs, _init=jax.jit(init),
-                          _chunk=jax.jit(chunk, donate_argnums=donate))
+        return IQLLearner(
+            cfg=cfg, nets=nets, txs=txs, _init=jax.jit(init), _chunk=jax.jit(chunk, donate_argnums=donate)
+        )
 
     # Several devices: each runs the chunk on its K / n learners and reward rows; the minibatch
     # key is replicated, so with shared indices every device draws the single-device indices.
     k_spec = candidate_spec(0)
-    data_spec = DeviceData(obs=P(), privileged_obs=P(), action=P(), next_privileged_obs=P(), mask=P(), rewards=k_spec)
+    data_spec = DeviceData(
+        obs=P(), privileged_obs=P(), action=P(), next_privileged_obs=P(), mask=P(), rewards=k_spec
+    )
     local_chunk = map_candidates(chunk, mesh, in_specs=(k_spec, data_spec, P()), out_specs=(k_spec, k_spec))
 
     def mesh_chunk(states, data, key):
         states, metrics = local_chunk(states, data, key)
         return states, jax.lax.with_sharding_constraint(metrics, replicated(mesh))
 
-    return IQLLearner(cfg=cfg, nets=nets, txs=txs, mesh=mesh,
-                      _init=jax.jit(init, out_shardings=candidate_sharding(mesh)),
-                      _chunk=jax.jit(mesh_chunk, donate_argnums=donate))
+    return IQLLearner(
+        cfg=cfg,
+        nets=nets,
+        txs=txs,
+        mesh=mesh,
+        _init=jax.jit(init, out_shardings=candidate_sharding(mesh)),
+        _chunk=jax.jit(mesh_chunk, donate_argnums=donate),
+    )
 
 
 # --- the Python loop ---------------------------------------------------------------------------------
@@ -323,11 +394,18 @@ class IQLResult:
 def _postfix(metrics: dict[str, np.ndarray]) -> str:
     def fmt(name):
         return " ".join(f"{x:.3g}" for x in metrics[name])
+
     return f"q [{fmt('q_loss')}] v [{fmt('v_loss')}] actor [{fmt('actor_loss')}]"
 
 
-def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLState | None = None,
-          progress: bool = True, on_chunk: Callable[[int, dict, IQLState], None] | None = None) -> IQLResult:
+def train(
+    learner: IQLLearner,
+    data: DeviceData,
+    key: jax.Array,
+    states: IQLState | None = None,
+    progress: bool = True,
+    on_chunk: Callable[[int, dict, IQLState], None] | None = None,
+) -> IQLResult:
     """Train K = data.num_candidates learners for cfg.num_steps gradient steps.
 
     key: split into an init key (learners: jax.random.split(init_key, K), when `states` is None)
@@ -340,17 +418,23 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
     cfg = learner.cfg
     k_init, k_sample = jax.random.split(raw_key(key))
     # Said before the init: placing the data and compiling the init take seconds of their own.
-    wait = (progress_lines.waiting(f"[iql] compiling the IQL program (K={data.num_candidates}, batch "
-                                   f"{cfg.batch_size}) and running its first {cfg.chunk_steps} steps")
-            if progress else None)
+    wait = (
+        progress_lines.waiting(
+            f"[iql] compiling the IQL program (K={data.num_candidates}, batch "
+            f"{cfg.batch_size}) and running its first {cfg.chunk_steps} steps"
+        )
+        if progress
+        else None
+    )
     try:
         data = learner.place_data(data)  # once, not per chunk
         if states is None:
             states = learner.init(jax.random.split(k_init, data.num_candidates))
         start = int(np.asarray(states.step).max())
         if start % cfg.chunk_steps:
-            raise ValueError(f"the given states have done {start} steps, not a multiple of "
-                             f"chunk_steps={cfg.chunk_steps}")
+            raise ValueError(
+                f"the given states have done {start} steps, not a multiple of chunk_steps={cfg.chunk_steps}"
+            )
     except BaseException:
         if wait is not None:
             wait.done()
@@ -367,7 +451,9 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
     try:
         while steps < cfg.num_steps:
             t0 = time.perf_counter()
-            states, metrics = learner.train_chunk(states, data, jax.random.fold_in(k_sample, steps // cfg.chunk_steps))
+            states, metrics = learner.train_chunk(
+                states, data, jax.random.fold_in(k_sample, steps // cfg.chunk_steps)
+            )
             metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
             dt = time.perf_counter() - t0
             train_s += dt
@@ -383,9 +469,13 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
             history.append(metrics)
             for k in np.flatnonzero(alive & (metrics["alive"] == 0)):
                 stopped.append(int(k))
-                print(f"[iql] candidate {k}: losses or parameters became NaN/inf in the chunk ending at step {steps}; "
-                      "it keeps its state from before that chunk and stops training. The others go on. "
-                      "Check its reward scale (DataStats.reward_summary).", file=sys.stderr, flush=True)
+                print(
+                    f"[iql] candidate {k}: losses or parameters became NaN/inf in the chunk ending at step {steps}; "
+                    "it keeps its state from before that chunk and stops training. The others go on. "
+                    "Check its reward scale (DataStats.reward_summary).",
+                    file=sys.stderr,
+                    flush=True,
+                )
             alive = metrics["alive"] > 0
             if bar is not None:
                 bar.update(cfg.chunk_steps, note=_postfix(metrics))
@@ -397,5 +487,12 @@ def train(learner: IQLLearner, data: DeviceData, key: jax.Array, states: IQLStat
         if bar is not None:
             bar.close()
     merged = {n: np.stack([h[n] for h in history]) for n in history[0]} if history else {}
-    return IQLResult(states=states, history=merged, steps=steps, train_s=train_s, first_chunk_s=first_s or 0.0,
-                     steps_per_s=(timed_steps / timed_s) if timed_s > 0 else None, stopped=stopped)
+    return IQLResult(
+        states=states,
+        history=merged,
+        steps=steps,
+        train_s=train_s,
+        first_chunk_s=first_s or 0.0,
+        steps_per_s=(timed_steps / timed_s) if timed_s > 0 else None,
+        stopped=stopped,
+    )

@@ -36,24 +36,29 @@ def awr_weights(advantage: jax.Array, beta: float, max_weight: float) -> jax.Arr
     return jax.lax.stop_gradient(jnp.exp(z))
 
 
-def value_loss(v_params: Any, v_apply, privileged_obs: jax.Array, q_target_min: jax.Array,
-               expectile: float) -> tuple[jax.Array, dict]:
+def value_loss(
+    v_params: Any, v_apply, privileged_obs: jax.Array, q_target_min: jax.Array, expectile: float
+) -> tuple[jax.Array, dict]:
     v = v_apply(v_params, privileged_obs)
     diff = jax.lax.stop_gradient(q_target_min) - v
     loss = jnp.mean(expectile_loss(diff, expectile))
-    return loss, dict(v_loss=loss, v_mean=jnp.mean(v), v_above_fraction=jnp.mean((diff < 0).astype(jnp.float32)))
+    return loss, dict(
+        v_loss=loss, v_mean=jnp.mean(v), v_above_fraction=jnp.mean((diff < 0).astype(jnp.float32))
+    )
 
 
-def actor_loss(actor_params: Any, actor_apply, obs: jax.Array, action: jax.Array,
-               weights: jax.Array) -> tuple[jax.Array, dict]:
+def actor_loss(
+    actor_params: Any, actor_apply, obs: jax.Array, action: jax.Array, weights: jax.Array
+) -> tuple[jax.Array, dict]:
     mean, log_std = actor_apply(actor_params, obs)
     log_prob = gaussian_log_prob(mean, log_std, action)
     loss = -jnp.mean(weights * log_prob)
     return loss, dict(actor_loss=loss, log_prob=jnp.mean(log_prob), log_std=jnp.mean(log_std))
 
 
-def q_loss(q_params: Any, q_apply, privileged_obs: jax.Array, action: jax.Array,
-           target: jax.Array) -> tuple[jax.Array, dict]:
+def q_loss(
+    q_params: Any, q_apply, privileged_obs: jax.Array, action: jax.Array, target: jax.Array
+) -> tuple[jax.Array, dict]:
     q1, q2 = q_apply(q_params, privileged_obs, action)
     target = jax.lax.stop_gradient(target)
     loss = jnp.mean(jnp.square(q1 - target)) + jnp.mean(jnp.square(q2 - target))

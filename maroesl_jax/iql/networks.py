@@ -41,8 +41,10 @@ class TwinQ(nn.Module):
     @nn.compact
     def __call__(self, privileged_obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate([privileged_obs, action], axis=-1)
-        return (QMLP(self.hidden, self.activation, name="q1")(x),
-                QMLP(self.hidden, self.activation, name="q2")(x))
+        return (
+            QMLP(self.hidden, self.activation, name="q1")(x),
+            QMLP(self.hidden, self.activation, name="q2")(x),
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,10 +68,18 @@ class IQLNetworks:
 
 
 def make_networks(cfg: IQLConfig, obs_size: int, privileged_obs_size: int, action_size: int) -> IQLNetworks:
-    for name, n in (("obs_size", obs_size), ("privileged_obs_size", privileged_obs_size),
-                    ("action_size", action_size)):
+    for name, n in (
+        ("obs_size", obs_size),
+        ("privileged_obs_size", privileged_obs_size),
+        ("action_size", action_size),
+    ):
         if int(n) < 1:
             raise ValueError(f"make_networks: {name} must be >= 1, got {n}")
-    return IQLNetworks(actor=make_actor(cfg.network, action_size), q=TwinQ(tuple(cfg.q_hidden), cfg.q_activation),
-                       v=make_critic(cfg.network), obs_size=int(obs_size),
-                       privileged_obs_size=int(privileged_obs_size), action_size=int(action_size))
+    return IQLNetworks(
+        actor=make_actor(cfg.network, action_size),
+        q=TwinQ(tuple(cfg.q_hidden), cfg.q_activation),
+        v=make_critic(cfg.network),
+        obs_size=int(obs_size),
+        privileged_obs_size=int(privileged_obs_size),
+        action_size=int(action_size),
+    )

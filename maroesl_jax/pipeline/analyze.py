@@ -40,29 +40,49 @@ def analyze_video(run: Run) -> Analysis:
     from maroesl_jax.video import grid as vgrid
     from maroesl_jax.video.selection import SDS_NUM_FRAMES, uniform_indices
 
-    with waiting(f"[analyze] reading {run.video.name}, scoring its motion (optical flow) and estimating the gait"):
+    with waiting(
+        f"[analyze] reading {run.video.name}, scoring its motion (optical flow) and estimating the gait"
+    ):
         clip = va.read_clip(run.video)
         result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
     scores = np.asarray(result.motion_scores, dtype=np.float64)
     if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
-        raise PipelineError(f"{run.video}: the video shows no motion (largest mean optical flow "
-                            f"{float(np.nanmax(scores)) if scores.size else 0.0:.3f} px/frame); give a clip in which "
-                            f"the animal or robot moves, or trim it to the moving part with a shorter clip")
+        raise PipelineError(
+            f"{run.video}: the video shows no motion (largest mean optical flow "
+            f"{float(np.nanmax(scores)) if scores.size else 0.0:.3f} px/frame); give a clip in which "
+            f"the animal or robot moves, or trim it to the moving part with a shorter clip"
+        )
     rd = run.rd
-    vgrid.save_png(rd.path("frames", "grid_motion.png"),
-                   vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps))
-    vgrid.save_png(rd.path("frames", "grid_uniform.png"),
-                   vgrid.make_grid(clip.frames, result.frames_uniform, fps=clip.fps))
+    vgrid.save_png(
+        rd.path("frames", "grid_motion.png"), vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps)
+    )
+    vgrid.save_png(
+        rd.path("frames", "grid_uniform.png"),
+        vgrid.make_grid(clip.frames, result.frames_uniform, fps=clip.fps),
+    )
     sds = uniform_indices(len(clip.frames), min(SDS_NUM_FRAMES, len(clip.frames)))
     vgrid.save_png(rd.path("frames", "grid_sds64.png"), vgrid.make_grid(clip.frames, sds, fps=clip.fps))
-    vgrid.save_png(rd.path("frames", "selection.png"),
-                   vgrid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
-                                           result.frames_uniform, result.selection_reasons, fps=clip.fps))
+    vgrid.save_png(
+        rd.path("frames", "selection.png"),
+        vgrid.comparison_figure(
+            clip.frames,
+            result.motion_scores,
+            result.frames_motion,
+            result.frames_uniform,
+            result.selection_reasons,
+            fps=clip.fps,
+        ),
+    )
     d = result.to_json_dict()
     spec, speed = result.gait_spec, run.cfg.design.forward_speed
     measured = result.speed_body_lengths_per_s is not None
-    d["forward_speed_source"] = ("design.forward_speed" if speed is not None
-                                 else "video" if measured else f"{spec.name} default (the video gave no speed)")
+    d["forward_speed_source"] = (
+        "design.forward_speed"
+        if speed is not None
+        else "video"
+        if measured
+        else f"{spec.name} default (the video gave no speed)"
+    )
     if speed is not None:
         d["forward_speed_from_video"] = spec.forward_speed if measured else None
         spec = with_set_speed(run, spec)
@@ -72,18 +92,32 @@ def analyze_video(run: Run) -> Analysis:
     if not run.gait_hint and not result.gait_is_clear():
         if run.cfg.design.designer == "offline":  # it trains what the analysis read: no guessing
             raise va.GaitUnclearError(run.video, va.unclear_gait_message(result))
-        warn = (f"the gait could not be read from the video ({result.gait}, confidence "
-                f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
-                f"say which gait the clip shows")
+        warn = (
+            f"the gait could not be read from the video ({result.gait}, confidence "
+            f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
+            f"say which gait the clip shows"
+        )
         say(f"[analyze] warning: {warn}")
-    return Analysis(gait=result.gait, gait_spec=spec, gait_confidence=result.gait_confidence,
-                    stride_hz=result.stride_hz, n_frames=result.n_frames, fps=result.fps, n_corrupt=result.n_corrupt,
-                    warning=warn)
+    return Analysis(
+        gait=result.gait,
+        gait_spec=spec,
+        gait_confidence=result.gait_confidence,
+        stride_hz=result.stride_hz,
+        n_frames=result.n_frames,
+        fps=result.fps,
+        n_corrupt=result.n_corrupt,
+        warning=warn,
+    )
 
 
 def analysis_view(rd: RunDir) -> types.SimpleNamespace:
     """analysis.json's gait fields (and the whole record as `raw`), as the design context reads them."""
     d = rd.read_json("analysis.json")
     spec = GaitSpec.from_dict(d["gait_spec"])
-    return types.SimpleNamespace(gait_spec=spec, gait_confidence=d.get("gait_confidence"), gait=d.get("gait"),
-                                 stride_hz=d.get("stride_hz"), raw=d)
+    return types.SimpleNamespace(
+        gait_spec=spec,
+        gait_confidence=d.get("gait_confidence"),
+        gait=d.get("gait"),
+        stride_hz=d.get("stride_hz"),
+        raw=d,
+    )

@@ -9,7 +9,15 @@ from __future__ import annotations
 import dataclasses
 
 from maroesl_jax.gait import GaitSpec
-from maroesl_jax.pipeline.run import PipelineError, Run, StageRecord, candidate, candidate_dir, candidate_gait_spec, say
+from maroesl_jax.pipeline.run import (
+    PipelineError,
+    Run,
+    StageRecord,
+    candidate,
+    candidate_dir,
+    candidate_gait_spec,
+    say,
+)
 from maroesl_jax.progress import waiting
 
 
@@ -44,30 +52,51 @@ def propose(run: Run, phase: str, r: int, k: int) -> Proposal:
         reference = None
         if error is None:
             try:
-                with waiting(f"[design] {c.id}: compiling the reward (sandboxed) and scoring it on kinematic "
-                             "reference gaits"):
+                with waiting(
+                    f"[design] {c.id}: compiling the reward (sandboxed) and scoring it on kinematic "
+                    "reference gaits"
+                ):
                     fn = compile_reward(c.source)
                     components = list(fn.component_names)
                     reference = reference_check(fn, candidate_gait_spec(run, c), run.demo.spec)
             except RewardCompileError as e:
                 error = f"compile error: {e}"
         checked.append(dataclasses.replace(c, error=error))
-        status.append(dict(id=c.id, ok=error is None, error=error, components=components, origin=c.origin,
-                           rationale=c.rationale, spec=None if c.spec is None else c.spec.to_dict(),
-                           reference=reference))
+        status.append(
+            dict(
+                id=c.id,
+                ok=error is None,
+                error=error,
+                components=components,
+                origin=c.origin,
+                rationale=c.rationale,
+                spec=None if c.spec is None else c.spec.to_dict(),
+                reference=reference,
+            )
+        )
         if reference and reference.get("prefers") not in (None, reference["target"]):
-            run.rd.event("reference_warning", phase=phase, round=r, id=c.id, prefers=reference["prefers"],
-                         target=reference["target"])
-            say(f"[design] warning: {c.id} rewards a kinematic {reference['prefers']} more than the video's "
-                 f"{reference['target']}; it is trained anyway, the judge decides")
+            run.rd.event(
+                "reference_warning",
+                phase=phase,
+                round=r,
+                id=c.id,
+                prefers=reference["prefers"],
+                target=reference["target"],
+            )
+            say(
+                f"[design] warning: {c.id} rewards a kinematic {reference['prefers']} more than the video's "
+                f"{reference['target']}; it is trained anyway, the judge decides"
+            )
     save_candidates(run.rd.path(f"{base}/candidates.json"), checked)
     run.rd.write_json(f"{base}/compile_status.json", status)
     ok = [s for s in status if s["ok"]]
     run.rd.event("candidates", phase=phase, round=r, proposed=len(status), compiled=len(ok))
     if not ok:
         reasons = "; ".join(f"{s['id']}: {s['error']}" for s in status)[:2000]
-        raise PipelineError(f"every candidate of {phase} round {r} failed ({reasons}). The sources and errors are in "
-                            f"{run.rd.root / base}; check the VLM settings (docs/vlm.md) or use --designer offline")
+        raise PipelineError(
+            f"every candidate of {phase} round {r} failed ({reasons}). The sources and errors are in "
+            f"{run.rd.root / base}; check the VLM settings (docs/vlm.md) or use --designer offline"
+        )
     return Proposal(proposed=len(status), compiled=len(ok), ids=tuple(s["id"] for s in ok))
 
 
@@ -81,8 +110,11 @@ def reference_check(fn, cand_spec: GaitSpec, video_spec: GaitSpec) -> dict:
         returns = reference_returns(fn, target)
     except Exception as e:  # noqa: BLE001 - a reward that fails here will fail in training too; say so there
         return dict(target=video_spec.name, error=f"{type(e).__name__}: {e}"[:300])
-    return dict(target=video_spec.name, returns={k: round(v, 4) for k, v in returns.items()},
-                prefers=max(returns, key=returns.get))
+    return dict(
+        target=video_spec.name,
+        returns={k: round(v, 4) for k, v in returns.items()},
+        prefers=max(returns, key=returns.get),
+    )
 
 
 def send_feedback(run: Run, phase: str, r: int, best_id: str, traces_dir: str | None) -> None:
@@ -106,6 +138,8 @@ def reference_note(reference: dict | None) -> str:
     if not reference or not reference.get("returns") or reference.get("prefers") == reference.get("target"):
         return ""
     r = reference["returns"]
-    return (f"Check on kinematic reference motions: this reward gives {r[reference['prefers']]:.2f}/s to a "
-            f"{reference['prefers']} but {r.get(reference['target'], float('nan')):.2f}/s to the target "
-            f"{reference['target']}; change the terms that favour the {reference['prefers']}.")
+    return (
+        f"Check on kinematic reference motions: this reward gives {r[reference['prefers']]:.2f}/s to a "
+        f"{reference['prefers']} but {r.get(reference['target'], float('nan')):.2f}/s to the target "
+        f"{reference['target']}; change the terms that favour the {reference['prefers']}."
+    )

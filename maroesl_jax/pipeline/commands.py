@@ -10,17 +10,32 @@ import sys
 def _add_common(p) -> None:
     p.add_argument("video", help="input video (mp4, avi, mov, ...)")
     p.add_argument("--out", required=True, help="run directory; rerunning on it resumes the run")
-    p.add_argument("--gait", default=None, help="gait hint (trot, pace, bound, pronk, walk): overrides the class "
-                                                "read from the video, keeps its measured frequency")
+    p.add_argument(
+        "--gait",
+        default=None,
+        help="gait hint (trot, pace, bound, pronk, walk): overrides the class "
+        "read from the video, keeps its measured frequency",
+    )
     p.add_argument("--task", default="", help="words for the designer, e.g. 'trot forward at 0.6 m/s'")
     p.add_argument("--designer", choices=("offline", "vlm"), default=None)
     p.add_argument("--judge", choices=("offline", "vlm"), default=None)
     p.add_argument("--vlm-config", default=None, help="VLMConfig JSON (see docs/vlm.md)")
-    p.add_argument("--preset", choices=("default", "tiny"), default="default",
-                   help="default: one GPU; tiny: the whole pipeline on a CPU in minutes (does not walk)")
-    p.add_argument("--config", default=None, help="JSON file of overrides, e.g. {\"phase1\": {\"num_envs\": 1024}}")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override one setting, e.g. --set phase1.num_iterations=300 (repeatable)")
+    p.add_argument(
+        "--preset",
+        choices=("default", "tiny"),
+        default="default",
+        help="default: one GPU; tiny: the whole pipeline on a CPU in minutes (does not walk)",
+    )
+    p.add_argument(
+        "--config", default=None, help='JSON file of overrides, e.g. {"phase1": {"num_envs": 1024}}'
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override one setting, e.g. --set phase1.num_iterations=300 (repeatable)",
+    )
     p.add_argument("--seed", type=int, default=None)
 
 
@@ -32,16 +47,24 @@ def register(sub) -> None:
     _add_common(p)
     p.set_defaults(handler=lambda a: _run(a, "sds"))
     p = sub.add_parser("eval", help="evaluate a saved policy in MJX (falls, speed, gait)")
-    p.add_argument("policy", help="a policy directory (policy.json + params/), or a learn / baseline-sds run "
-                                  "directory (its final policy)")
-    p.add_argument("--gait", default=None, help="gait to compare with (default: the one stored with the policy)")
+    p.add_argument(
+        "policy",
+        help="a policy directory (policy.json + params/), or a learn / baseline-sds run "
+        "directory (its final policy)",
+    )
+    p.add_argument(
+        "--gait", default=None, help="gait to compare with (default: the one stored with the policy)"
+    )
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--episode-s", type=float, default=20.0)
     p.set_defaults(handler=_eval)
-    p = sub.add_parser("report", help="(re)write RUN_DIR/report.html from what the run directory holds",
-                       description="Write RUN_DIR/report.html, one self-contained page (images and video inlined), "
-                                   "from what a learn or baseline-sds run directory holds; a run in progress gets "
-                                   "the part done so far. Prints the page's path.")
+    p = sub.add_parser(
+        "report",
+        help="(re)write RUN_DIR/report.html from what the run directory holds",
+        description="Write RUN_DIR/report.html, one self-contained page (images and video inlined), "
+        "from what a learn or baseline-sds run directory holds; a run in progress gets "
+        "the part done so far. Prints the page's path.",
+    )
     p.add_argument("run_dir", metavar="RUN_DIR", help="a learn or baseline-sds --out directory")
     p.set_defaults(handler=_report)
 
@@ -58,8 +81,14 @@ def _run(args, mode: str) -> int:
         sets = list(args.set)
         if args.seed is not None:
             sets.append(f"seed={args.seed}")
-        cfg = resolve_config(args.preset, args.config, sets, designer=args.designer, judge=args.judge,
-                             vlm_config=args.vlm_config)
+        cfg = resolve_config(
+            args.preset,
+            args.config,
+            sets,
+            designer=args.designer,
+            judge=args.judge,
+            vlm_config=args.vlm_config,
+        )
         fn = learn if mode == "learn" else baseline_sds
         summary = fn(args.video, args.out, cfg, gait_hint=args.gait, task_hint=args.task)
     except VideoError as e:
@@ -74,8 +103,11 @@ def _run(args, mode: str) -> int:
         return 1
     except VLMError as e:
         print(f"error: the VLM could not be used: {e}", file=sys.stderr)
-        print("check the VLM settings (docs/vlm.md, `maroesl vlm-check`), or use --designer offline --judge offline; "
-              + _kept(args.out), file=sys.stderr)
+        print(
+            "check the VLM settings (docs/vlm.md, `maroesl vlm-check`), or use --designer offline --judge offline; "
+            + _kept(args.out),
+            file=sys.stderr,
+        )
         return 1
     except ValueError as e:  # configuration
         print(f"error: {e}", file=sys.stderr)
@@ -88,21 +120,35 @@ def _run(args, mode: str) -> int:
         if _out_of_memory(e):
             first = str(e).strip().splitlines()[0][:300]
             print(f"error: the accelerator ran out of memory ({first})", file=sys.stderr)
-            print(f"{_kept(args.out)}. Use fewer envs per candidate with a new --out, e.g. "
-                  "--set phase1.num_envs=1024 --set finetune.num_envs=2048 (IQL: iql.batch_size), or spread "
-                  "the candidates over several GPUs with --set phase1.devices=N; other programs holding the "
-                  "GPU's memory also cause this (XLA_PYTHON_CLIENT_MEM_FRACTION)", file=sys.stderr)
+            print(
+                f"{_kept(args.out)}. Use fewer envs per candidate with a new --out, e.g. "
+                "--set phase1.num_envs=1024 --set finetune.num_envs=2048 (IQL: iql.batch_size), or spread "
+                "the candidates over several GPUs with --set phase1.devices=N; other programs holding the "
+                "GPU's memory also cause this (XLA_PYTHON_CLIENT_MEM_FRACTION)",
+                file=sys.stderr,
+            )
             return 1
         print(f"error: {e}", file=sys.stderr)
         print(f"{_kept(args.out)}; if the settings changed, use a new --out", file=sys.stderr)
         return 1
     final = summary["final"]
     gait = (final.get("gait") or {}).get("majority_class")
-    print(json.dumps(dict(run_dir=summary["run_dir"], policy=summary["policy"], gait=gait, falls=final["falls"],
-                          episodes=final["episodes"], forward_speed=final["mean_forward_speed"],
-                          gait_score=final.get("gait_score"), sim2sim_falls=(summary.get("sim2sim") or {}).get("falls"),
-                          sim2sim_menagerie_falls=(summary.get("sim2sim_menagerie") or {}).get("falls"),
-                          stage_minutes={k: round(v / 60, 3) for k, v in summary["stage_times"].items()})))
+    print(
+        json.dumps(
+            dict(
+                run_dir=summary["run_dir"],
+                policy=summary["policy"],
+                gait=gait,
+                falls=final["falls"],
+                episodes=final["episodes"],
+                forward_speed=final["mean_forward_speed"],
+                gait_score=final.get("gait_score"),
+                sim2sim_falls=(summary.get("sim2sim") or {}).get("falls"),
+                sim2sim_menagerie_falls=(summary.get("sim2sim_menagerie") or {}).get("falls"),
+                stage_minutes={k: round(v / 60, 3) for k, v in summary["stage_times"].items()},
+            )
+        )
+    )
     print(f"report: {summary['run_dir']}/report.html", file=sys.stderr)
     return 0
 
@@ -147,12 +193,24 @@ def _eval(args) -> int:
             print(f"error: --gait: {e}", file=sys.stderr)
             return 2
     spec = spec or GaitSpec.for_gait("trot")
-    params = make_params({k: v for k, v in meta.get("env_params", {}).items()
-                          if k not in ("randomization", "obs_noise")}) if meta.get("env_params") else EnvParams()
+    params = (
+        make_params(
+            {k: v for k, v in meta.get("env_params", {}).items() if k not in ("randomization", "obs_noise")}
+        )
+        if meta.get("env_params")
+        else EnvParams()
+    )
     env = go2.make_env(no_randomization(params))
     with waiting(f"[eval] {args.episodes} x {args.episode_s:g} s in MJX (compiling the rollout first)"):
-        report = evaluate(policy, env, jax.random.PRNGKey(0), spec=spec, task=go2.task_from_gait(spec),
-                          n_episodes=args.episodes, episode_s=args.episode_s)
+        report = evaluate(
+            policy,
+            env,
+            jax.random.PRNGKey(0),
+            spec=spec,
+            task=go2.task_from_gait(spec),
+            n_episodes=args.episodes,
+            episode_s=args.episode_s,
+        )
     out = dict(policy=policy_dir, gait_compared=spec.name, **report.to_dict())
     out.pop("gait_per_episode", None)
     print(json.dumps(out))

@@ -82,8 +82,10 @@ class StopAtBar:
 
     def __post_init__(self):
         if self.every < 1 or not 0.0 <= self.after <= 1.0:
-            raise ValueError(f"stop_at_bar needs every >= 1 and 0 <= after <= 1, got every={self.every}, "
-                             f"after={self.after}")
+            raise ValueError(
+                f"stop_at_bar needs every >= 1 and 0 <= after <= 1, got every={self.every}, "
+                f"after={self.after}"
+            )
 
     def first_check(self, num_iterations: int, chunk_iters: int) -> int:
         return max(chunk_iters, int(np.ceil(self.after * num_iterations / chunk_iters)) * chunk_iters)
@@ -106,7 +108,6 @@ class StopAtBar:
         if measured["speed_error"] > self.max_speed_error:
             out.append(f"speed error {measured['speed_error']:.2f}")
         return out
-
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,49 +160,104 @@ class LearnConfig:
             if getattr(d, name) < 1:
                 raise ValueError(f"design.{name} must be >= 1, got {getattr(d, name)}")
         if d.phase2_rounds < 0:
-            raise ValueError("design.phase2_rounds must be >= 0 (0 skips phase 2 and fine-tunes the phase-1 best)")
+            raise ValueError(
+                "design.phase2_rounds must be >= 0 (0 skips phase 2 and fine-tunes the phase-1 best)"
+            )
         v = d.forward_speed
         if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 < v <= 1.5):
-            raise ValueError(f"design.forward_speed must be a speed in (0, 1.5] m/s (what a Go2 gait can command), "
-                             f"or null for the video's, got {v!r}")
+            raise ValueError(
+                f"design.forward_speed must be a speed in (0, 1.5] m/s (what a Go2 gait can command), "
+                f"or null for the video's, got {v!r}"
+            )
         if d.phase2_pick not in PHASE2_PICKS:
-            raise ValueError(f"design.phase2_pick must be one of {', '.join(PHASE2_PICKS)}, got {d.phase2_pick!r}")
+            raise ValueError(
+                f"design.phase2_pick must be one of {', '.join(PHASE2_PICKS)}, got {d.phase2_pick!r}"
+            )
         for role in ("designer", "judge"):
             if getattr(d, role) not in ("offline", "vlm"):
                 raise ValueError(f"design.{role} must be 'offline' or 'vlm', got {getattr(d, role)!r}")
         if (d.designer == "vlm" or d.judge == "vlm") and not d.vlm_config:
-            raise ValueError("a VLM designer or judge needs design.vlm_config (a VLMConfig JSON file); "
-                             "see docs/vlm.md, or use --designer offline --judge offline")
-        if not (self.handoff_std in ("phase1", "iql") or (isinstance(self.handoff_std, (int, float))
-                                                           and not isinstance(self.handoff_std, bool)
-                                                           and 0 < self.handoff_std < float("inf"))):
+            raise ValueError(
+                "a VLM designer or judge needs design.vlm_config (a VLMConfig JSON file); "
+                "see docs/vlm.md, or use --designer offline --judge offline"
+            )
+        if not (
+            self.handoff_std in ("phase1", "iql")
+            or (
+                isinstance(self.handoff_std, (int, float))
+                and not isinstance(self.handoff_std, bool)
+                and 0 < self.handoff_std < float("inf")
+            )
+        ):
             raise ValueError(f'handoff_std must be "phase1", "iql" or a std > 0, got {self.handoff_std!r}')
         self.iql.check_ppo_compatible(self.finetune)
 
 
 def _default_preset() -> LearnConfig:
     net = NetworkConfig()
-    phase1 = PPOConfig(num_envs=2048, num_iterations=500, chunk_iters=10, checkpoint_every=50, network=net,
-                       dataset=DatasetConfig(collect=True, every=5, env_fraction=0.125))
-    finetune = PPOConfig(num_envs=4096, num_iterations=300, chunk_iters=10, checkpoint_every=50, network=net,
-                         value_warmup_iters=10, anchor="kl", anchor_coef=0.1, learning_rate=3e-4)
+    phase1 = PPOConfig(
+        num_envs=2048,
+        num_iterations=500,
+        chunk_iters=10,
+        checkpoint_every=50,
+        network=net,
+        dataset=DatasetConfig(collect=True, every=5, env_fraction=0.125),
+    )
+    finetune = PPOConfig(
+        num_envs=4096,
+        num_iterations=300,
+        chunk_iters=10,
+        checkpoint_every=50,
+        network=net,
+        value_warmup_iters=10,
+        anchor="kl",
+        anchor_coef=0.1,
+        learning_rate=3e-4,
+    )
     iql = IQLConfig(network=net, num_steps=100_000, chunk_steps=5_000)
-    return LearnConfig(preset="default", phase1=phase1, iql=iql, finetune=finetune,
-                       eval=EvalConfig(n_envs=16, episode_s=10.0))
+    return LearnConfig(
+        preset="default",
+        phase1=phase1,
+        iql=iql,
+        finetune=finetune,
+        eval=EvalConfig(n_envs=16, episode_s=10.0),
+    )
 
 
 def _tiny_preset() -> LearnConfig:
     net = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32))
-    phase1 = PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=2, chunk_iters=2, checkpoint_every=2,
-                            network=net, dataset=DatasetConfig(collect=True, every=1, env_fraction=1.0))
-    finetune = PPOConfig.tiny(num_envs=8, unroll_length=8, num_iterations=2, chunk_iters=2, checkpoint_every=2,
-                              network=net, value_warmup_iters=1)
+    phase1 = PPOConfig.tiny(
+        num_envs=8,
+        unroll_length=8,
+        num_iterations=2,
+        chunk_iters=2,
+        checkpoint_every=2,
+        network=net,
+        dataset=DatasetConfig(collect=True, every=1, env_fraction=1.0),
+    )
+    finetune = PPOConfig.tiny(
+        num_envs=8,
+        unroll_length=8,
+        num_iterations=2,
+        chunk_iters=2,
+        checkpoint_every=2,
+        network=net,
+        value_warmup_iters=1,
+    )
     iql = IQLConfig.tiny(network=net, num_steps=40, chunk_steps=20)
-    return LearnConfig(preset="tiny", design=DesignConfig(phase1_candidates=2, phase2_candidates=2, phase2_rounds=1,
-                                                          frames_k=8),
-                       env={"episode_length": 50}, phase1=phase1, iql=iql, finetune=finetune,
-                       eval=EvalConfig(n_envs=2, episode_s=1.0, warmup_s=0.2, render=False),
-                       final_episodes=2, final_episode_s=1.0, render=False, video_seconds=1.0)
+    return LearnConfig(
+        preset="tiny",
+        design=DesignConfig(phase1_candidates=2, phase2_candidates=2, phase2_rounds=1, frames_k=8),
+        env={"episode_length": 50},
+        phase1=phase1,
+        iql=iql,
+        finetune=finetune,
+        eval=EvalConfig(n_envs=2, episode_s=1.0, warmup_s=0.2, render=False),
+        final_episodes=2,
+        final_episode_s=1.0,
+        render=False,
+        video_seconds=1.0,
+    )
 
 
 def preset(name: str) -> LearnConfig:
@@ -213,6 +269,7 @@ def preset(name: str) -> LearnConfig:
 
 
 # ------------------------------------------------------------------ overrides
+
 
 def _number_hint(hint: Any) -> Any:
     """int or float for `int`, `float`, `int | None` and `float | None` hints; else the hint."""
@@ -300,8 +357,9 @@ def _deep_merge(a: dict, b: dict) -> dict:
     return out
 
 
-def resolve_config(preset_name: str = "default", config_file: str | None = None, sets: list[str] | None = None,
-                   **top) -> LearnConfig:
+def resolve_config(
+    preset_name: str = "default", config_file: str | None = None, sets: list[str] | None = None, **top
+) -> LearnConfig:
     """Preset, then the JSON file, then --set flags, then the top-level design flags (e.g.
     designer=, vlm_config=), merged into one set of overrides and validated once."""
     overrides: dict = {}

@@ -15,8 +15,14 @@ import jax
 import numpy as np
 
 from maroesl_jax.fileio import atomic_savez
-from maroesl_jax.pipeline.run import (CLOCK_KEYS, Run, StageClock, StageRecord, candidate_gait_spec,
-                                      load_trained_policy)
+from maroesl_jax.pipeline.run import (
+    CLOCK_KEYS,
+    Run,
+    StageClock,
+    StageRecord,
+    candidate_gait_spec,
+    load_trained_policy,
+)
 from maroesl_jax.progress import waiting
 
 
@@ -54,11 +60,21 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
     task = go2.task_from_gait(candidate_gait_spec(run, cand))
     cfg = run.cfg
     key = run.subkey("final")
-    with waiting(f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
-                 "(compiling the rollout first)"):
-        report, episodes = evaluate(policy, run.eval_env, key, spec=spec, task=task, n_episodes=cfg.final_episodes,
-                                    episode_s=cfg.final_episode_s, warmup_s=warmup_s(cfg.final_episode_s),
-                                    return_trajectory=True)
+    with waiting(
+        f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
+        "(compiling the rollout first)"
+    ):
+        report, episodes = evaluate(
+            policy,
+            run.eval_env,
+            key,
+            spec=spec,
+            task=task,
+            n_episodes=cfg.final_episodes,
+            episode_s=cfg.final_episode_s,
+            warmup_s=warmup_s(cfg.final_episode_s),
+            return_trajectory=True,
+        )
     dt = float(run.eval_env.params.ctrl_dt)
     # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
     # episode, as much of it as final_episode_s holds: no second rollout program to compile.
@@ -68,22 +84,44 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
     contacts = np.asarray(rs.foot_contact)[:, 0]
     qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
     rd = run.rd
-    atomic_savez(rd.path("final", "rollout.npz"), contacts=contacts, qpos=qpos,
-                 joint_pos=np.asarray(rs.joint_pos)[:, 0], terminated=np.asarray(traj.terminated)[:, 0])
+    atomic_savez(
+        rd.path("final", "rollout.npz"),
+        contacts=contacts,
+        qpos=qpos,
+        joint_pos=np.asarray(rs.joint_pos)[:, 0],
+        terminated=np.asarray(traj.terminated)[:, 0],
+    )
     show = min(len(contacts) * dt, 4.0)
     skip = min(1.0, len(contacts) * dt / 4)
-    plot_contact_pattern(contacts, dt, str(rd.path("final", "contacts_policy.png")), title="policy (sim)",
-                         start_s=skip, duration_s=min(show, len(contacts) * dt - skip))
-    plot_contact_pattern(contacts_from_spec(spec, show, dt), dt, str(rd.path("final", "contacts_demo.png")),
-                         title=f"demo estimate: {spec.name} {spec.stride_hz:.2f} Hz, duty {spec.duty:.2f}")
+    plot_contact_pattern(
+        contacts,
+        dt,
+        str(rd.path("final", "contacts_policy.png")),
+        title="policy (sim)",
+        start_s=skip,
+        duration_s=min(show, len(contacts) * dt - skip),
+    )
+    plot_contact_pattern(
+        contacts_from_spec(spec, show, dt),
+        dt,
+        str(rd.path("final", "contacts_demo.png")),
+        title=f"demo estimate: {spec.name} {spec.stride_hz:.2f} Hz, duty {spec.duty:.2f}",
+    )
     extras: dict = {}
     try:
         from maroesl_jax.evaluation.plots import plot_thigh_joints, stable_window
 
         window = min(300, len(contacts) - 1)
-        start = stable_window(np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, len(contacts) - window))
-        plot_thigh_joints(np.asarray(rs.joint_pos)[:, 0], dt, str(rd.path("final", "thigh_joints.png")),
-                          start=start, window=window)
+        start = stable_window(
+            np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, len(contacts) - window)
+        )
+        plot_thigh_joints(
+            np.asarray(rs.joint_pos)[:, 0],
+            dt,
+            str(rd.path("final", "thigh_joints.png")),
+            start=start,
+            window=window,
+        )
     except Exception as e:  # noqa: BLE001 - a fall inside the window: say so in the report
         extras["thigh_plot"] = f"not drawn: {e}"
     extras.update(demo_dtw(run, qpos, dt))
@@ -105,8 +143,10 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
 
 
 # CPU model -> (stage, file) of the final sim-to-sim check
-SIM2SIM_STAGES = {"ours": ("final_sim2sim", "final/sim2sim.json"),
-                  "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json")}
+SIM2SIM_STAGES = {
+    "ours": ("final_sim2sim", "final/sim2sim.json"),
+    "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json"),
+}
 
 
 def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> FinalEvaluation:
@@ -123,8 +163,9 @@ def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> Final
     from maroesl_jax.evaluation import sim2sim as S
 
     stage, path = SIM2SIM_STAGES[model]
-    cfg = S.Sim2SimConfig(n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed,
-                          model=model)
+    cfg = S.Sim2SimConfig(
+        n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed, model=model
+    )
     cfg = dataclasses.replace(cfg, warmup_s=warmup_s(cfg.episode_s))
     sim = S.cpu_result_key(model)
     try:
@@ -136,24 +177,40 @@ def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> Final
         return FinalEvaluation(out)
     try:
         _, policy_fn, _ = S.load_policy_any(str(final_dir))
-        with waiting(f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
-                     f"{cfg.episode_s:g} s"):
-            arr = S.run_cpu_rollout(policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant)
+        with waiting(
+            f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
+            f"{cfg.episode_s:g} s"
+        ):
+            arr = S.run_cpu_rollout(
+                policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant
+            )
     except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
-        out = dict(simulator=sim, error=f"{type(e).__name__}: {e}",
-                   hint=f"experiments/sim_to_sim.py {final_dir} --model {model} runs it alone; delete "
-                        f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here")
-        print(f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})", file=sys.stderr, flush=True)
+        out = dict(
+            simulator=sim,
+            error=f"{type(e).__name__}: {e}",
+            hint=f"experiments/sim_to_sim.py {final_dir} --model {model} runs it alone; delete "
+            f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here",
+        )
+        print(
+            f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})",
+            file=sys.stderr,
+            flush=True,
+        )
         run.rd.write_json(path, out)
         return FinalEvaluation(out)
     rep = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s)
     out = rep.to_dict()
-    which = ("our full-collision model" if model == "ours"
-             else f"MuJoCo Menagerie's Go2 ({plant.source}; its joint damping, armature, frictionloss, geoms and motor "
-                  "limits, our PD law)")
-    out["protocol"] = (f"CPU MuJoCo {mujoco.__version__}, {which}, full collisions (trunk, hip or thigh on the floor "
-                       f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
-                       "randomization, pushes and observation noise")
+    which = (
+        "our full-collision model"
+        if model == "ours"
+        else f"MuJoCo Menagerie's Go2 ({plant.source}; its joint damping, armature, frictionloss, geoms and motor "
+        "limits, our PD law)"
+    )
+    out["protocol"] = (
+        f"CPU MuJoCo {mujoco.__version__}, {which}, full collisions (trunk, hip or thigh on the floor "
+        f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
+        "randomization, pushes and observation noise"
+    )
     run.rd.write_json(path, out)
     return FinalEvaluation(out)
 
@@ -162,15 +219,21 @@ def demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
     """Keypoint DTW to the demo, where the demo has keypoint ground truth (our generated clips)."""
     truth_path = run.video.with_suffix(".json")
     if not truth_path.exists():
-        return {"dtw": None, "dtw_note": "no keypoint track for this video (only generated demo clips carry one)"}
+        return {
+            "dtw": None,
+            "dtw_note": "no keypoint track for this video (only generated demo clips carry one)",
+        }
     try:
         from maroesl_jax.env.go2_model import load_mj_model
         from maroesl_jax.evaluation.keypoints import clip_dtw
 
         truth = json.loads(truth_path.read_text())
         dist = clip_dtw(load_mj_model("full"), qpos, 1.0 / dt, truth)
-        return {"dtw": dist, "dtw_note": "keypoint DTW to the demo's ground-truth track (clip camera, motion "
-                                         "features; other gaits' rollouts score about 0.85 to 1.0)"}
+        return {
+            "dtw": dist,
+            "dtw_note": "keypoint DTW to the demo's ground-truth track (clip camera, motion "
+            "features; other gaits' rollouts score about 0.85 to 1.0)",
+        }
     except Exception as e:  # noqa: BLE001 - informational
         return {"dtw": None, "dtw_note": f"not computed: {e}"}
 
@@ -182,9 +245,12 @@ def video_dtw(run: Run, rollout: Path) -> dict:
 
         with waiting("[final] comparing the rollout's video with the clip (leg motion, DTW)"):
             dist = video_dtw(run.video, rollout)
-        return {"video_dtw": dist, "video_dtw_note": "DTW of the legs' motion relative to the trunk, read by the "
-                                                     "video analysis from the clip and from the rollout's video "
-                                                     "(lower is more alike; 0 is identical)"}
+        return {
+            "video_dtw": dist,
+            "video_dtw_note": "DTW of the legs' motion relative to the trunk, read by the "
+            "video analysis from the clip and from the rollout's video "
+            "(lower is more alike; 0 is identical)",
+        }
     except Exception as e:  # noqa: BLE001 - informational
         return {"video_dtw": None, "video_dtw_note": f"not computed: {e}"}
 
@@ -195,17 +261,28 @@ def finish(run: Run, final_dir: Path, cand, extra: dict) -> dict:
     final = run.stage("final_eval", FinalEvaluation, lambda: final_eval(run, final_dir, cand))
     if run.cfg.sim2sim:
         for model, key in (("ours", "sim2sim"), ("menagerie", "sim2sim_menagerie")):
-            check = run.stage(SIM2SIM_STAGES[model][0], FinalEvaluation,
-                              lambda m=model: final_sim2sim(run, final_dir, cand, m))
+            check = run.stage(
+                SIM2SIM_STAGES[model][0],
+                FinalEvaluation,
+                lambda m=model: final_sim2sim(run, final_dir, cand, m),
+            )
             extra = dict(extra, **{key: check.to_dict()})
     from maroesl_jax.pipeline.report import write_report
 
-    summary = dict(extra, final=final.to_dict(), stage_times=run.rd.stage_times(),
-                   stage_profile=run.rd.stage_profile(), resumed_stages=run.rd.resumed_stages(),
-                   run_dir=str(run.rd.root),
-                   policy=str(final_dir), policy_rel=os.path.relpath(final_dir, run.rd.root), candidate=cand.id,
-                   video=str(run.video), demo_spec=run.demo.spec.to_dict(),
-                   device=str(jax.devices()[0].device_kind))
+    summary = dict(
+        extra,
+        final=final.to_dict(),
+        stage_times=run.rd.stage_times(),
+        stage_profile=run.rd.stage_profile(),
+        resumed_stages=run.rd.resumed_stages(),
+        run_dir=str(run.rd.root),
+        policy=str(final_dir),
+        policy_rel=os.path.relpath(final_dir, run.rd.root),
+        candidate=cand.id,
+        video=str(run.video),
+        demo_spec=run.demo.spec.to_dict(),
+        device=str(jax.devices()[0].device_kind),
+    )
     run.rd.write_json("summary.json", summary)
     write_report(run.rd.root)
     run.rd.event("done")

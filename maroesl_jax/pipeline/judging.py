@@ -15,8 +15,15 @@ from pathlib import Path
 import numpy as np
 
 from maroesl_jax.fileio import atomic_savez
-from maroesl_jax.pipeline.run import (PipelineError, Run, StageRecord, candidate, candidate_gait_spec,
-                                      load_trained_policy, say)
+from maroesl_jax.pipeline.run import (
+    PipelineError,
+    Run,
+    StageRecord,
+    candidate,
+    candidate_gait_spec,
+    load_trained_policy,
+    say,
+)
 from maroesl_jax.progress import waiting
 
 
@@ -42,15 +49,29 @@ def judge_candidates(run: Run, cands, policy_dirs: list[Path], rel_dir: str, key
         rel = f"{rel_dir}/eval/{c.id}"
         if not run.rd.path(rel + ".json").exists():
             t0 = time.perf_counter()
-            with waiting(f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
-                         "for the judge (the first one compiles)"):
-                out = evaluate_policies([load_trained_policy(pdir)], run.eval_env, key, run.demo.spec,
-                                        judge=OfflineJudge(), candidate_ids=[c.id], cfg=run.cfg.eval,
-                                        task=go2.task_from_gait(candidate_gait_spec(run, c)),
-                                        out_dir=str(run.rd.path(rel_dir, "eval")))
+            with waiting(
+                f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
+                "for the judge (the first one compiles)"
+            ):
+                out = evaluate_policies(
+                    [load_trained_policy(pdir)],
+                    run.eval_env,
+                    key,
+                    run.demo.spec,
+                    judge=OfflineJudge(),
+                    candidate_ids=[c.id],
+                    cfg=run.cfg.eval,
+                    task=go2.task_from_gait(candidate_gait_spec(run, c)),
+                    out_dir=str(run.rd.path(rel_dir, "eval")),
+                )
             _save_eval(run, rel, out.candidates[0])
-            run.rd.saved("candidate_evaluated", candidate=c.id, wall_s=time.perf_counter() - t0,
-                         falls=out.candidates[0].falls, gait_match=out.candidates[0].gait_match)
+            run.rd.saved(
+                "candidate_evaluated",
+                candidate=c.id,
+                wall_s=time.perf_counter() - t0,
+                falls=out.candidates[0].falls,
+                gait_match=out.candidates[0].gait_match,
+            )
         meta, summary = _load_eval(run, rel, c.id)
         summaries.append(summary)
         evals.append(meta)
@@ -60,21 +81,45 @@ def judge_candidates(run: Run, cands, policy_dirs: list[Path], rel_dir: str, key
     n_envs = run.cfg.eval.n_envs  # `episodes` counts each env's unfinished last episode too
     fell_everywhere = all(e["falls"] >= max(n_envs, e["episodes"] - n_envs) for e in evals)
     scores = [float(x) for x in ranking.scores]
-    say(f"[judge] {rel_dir}: " + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
-        + f" -> best {cands[best].id}")
-    return Judgement(best_id=cands[best].id, best_score=scores[best], scores=dict(zip([c.id for c in cands], scores)),
-                     fell_everywhere=fell_everywhere,
-                     evals={e["candidate_id"]: {k: e[k] for k in ("falls", "episodes", "forward_speed", "gait_match",
-                                                                   "gait_class_fraction", "wall_s")} for e in evals})
+    say(
+        f"[judge] {rel_dir}: "
+        + ", ".join(f"{c.id} {s:.1f}" for c, s in zip(cands, scores))
+        + f" -> best {cands[best].id}"
+    )
+    return Judgement(
+        best_id=cands[best].id,
+        best_score=scores[best],
+        scores=dict(zip([c.id for c in cands], scores)),
+        fell_everywhere=fell_everywhere,
+        evals={
+            e["candidate_id"]: {
+                k: e[k]
+                for k in ("falls", "episodes", "forward_speed", "gait_match", "gait_class_fraction", "wall_s")
+            }
+            for e in evals
+        },
+    )
 
 
 def _save_eval(run: Run, rel: str, ce) -> None:
     s = ce.summary
-    atomic_savez(run.rd.path(rel + ".npz"), contacts=s.contacts, base_height=s.base_height, roll=s.roll,
-                 pitch=s.pitch)
-    run.rd.write_json(rel + ".json", dict(ce.to_dict(), summary=dict(
-        dt=s.dt, falls=s.falls, episodes=s.episodes, forward_speed=s.forward_speed,
-        grid=str(s.grid) if isinstance(s.grid, (str, os.PathLike)) else None, keypoint_dtw=s.keypoint_dtw)))
+    atomic_savez(
+        run.rd.path(rel + ".npz"), contacts=s.contacts, base_height=s.base_height, roll=s.roll, pitch=s.pitch
+    )
+    run.rd.write_json(
+        rel + ".json",
+        dict(
+            ce.to_dict(),
+            summary=dict(
+                dt=s.dt,
+                falls=s.falls,
+                episodes=s.episodes,
+                forward_speed=s.forward_speed,
+                grid=str(s.grid) if isinstance(s.grid, (str, os.PathLike)) else None,
+                keypoint_dtw=s.keypoint_dtw,
+            ),
+        ),
+    )
 
 
 def _load_eval(run: Run, rel: str, candidate_id: str):
@@ -84,18 +129,29 @@ def _load_eval(run: Run, rel: str, candidate_id: str):
     meta = run.rd.read_json(rel + ".json")
     arr = np.load(run.rd.path(rel + ".npz"))
     s = meta["summary"]
-    return meta, RolloutSummary(candidate_id=candidate_id, contacts=arr["contacts"], dt=s["dt"],
-                                base_height=arr["base_height"], roll=arr["roll"], pitch=arr["pitch"],
-                                falls=s["falls"], episodes=s["episodes"], forward_speed=s["forward_speed"],
-                                grid=s.get("grid"), keypoint_dtw=s.get("keypoint_dtw"))
+    return meta, RolloutSummary(
+        candidate_id=candidate_id,
+        contacts=arr["contacts"],
+        dt=s["dt"],
+        base_height=arr["base_height"],
+        roll=arr["roll"],
+        pitch=arr["pitch"],
+        falls=s["falls"],
+        episodes=s["episodes"],
+        forward_speed=s["forward_speed"],
+        grid=s.get("grid"),
+        keypoint_dtw=s.get("keypoint_dtw"),
+    )
 
 
 def check_falls(judged: Judgement, what: str, policies: Path, analysis: Path) -> None:
     """Raise when every candidate fell in every evaluation episode: nothing to build on."""
     if judged.fell_everywhere:
-        raise PipelineError(f"every {what} candidate fell in every evaluation episode; the policies are kept in "
-                            f"{policies}. Train longer (--set phase1.num_iterations=... with a new "
-                            f"--out: a run dir keeps its settings) or check the gait estimate in {analysis}")
+        raise PipelineError(
+            f"every {what} candidate fell in every evaluation episode; the policies are kept in "
+            f"{policies}. Train longer (--set phase1.num_iterations=... with a new "
+            f"--out: a run dir keeps its settings) or check the gait estimate in {analysis}"
+        )
 
 
 def phase1_best(run: Run, p1: list[Judgement]):

@@ -31,23 +31,39 @@ import os
 from maroesl_jax.pipeline.config import LearnConfig
 from maroesl_jax.pipeline.final import finish
 from maroesl_jax.pipeline.phase2 import iql_rounds
-from maroesl_jax.pipeline.phases import (FinalPick, FineTune, best_overall, final_policy, finetune, pick_final,
-                                         ppo_round)
+from maroesl_jax.pipeline.phases import (
+    FinalPick,
+    FineTune,
+    best_overall,
+    final_policy,
+    finetune,
+    pick_final,
+    ppo_round,
+)
 from maroesl_jax.pipeline.run import PipelineError, candidate, policy_dir
 from maroesl_jax.pipeline.run_record import start_run
 
 __all__ = ["PipelineError", "baseline_sds", "learn"]
 
 
-def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *, gait_hint: str | None = None,
-          task_hint: str = "") -> dict:
+def learn(
+    video: str | os.PathLike,
+    out: str | os.PathLike,
+    cfg: LearnConfig,
+    *,
+    gait_hint: str | None = None,
+    task_hint: str = "",
+) -> dict:
     """Run (or resume) MA-ROESL on one video; returns the summary also written to summary.json."""
     # Analyze the video: the gait, the motion-aware frames the designer sees, the demo the judge compares with.
     run = start_run(video, out, cfg, "maroesl", gait_hint, task_hint)
     d = cfg.design
     # Phase 1, per round: K1 candidate rewards -> one PPO program over all K1, collecting the
     # dataset -> the judge ranks their rollouts -> feedback to the designer.
-    p1 = [ppo_round(run, "phase1", r, d.phase1_candidates, cfg.phase1, f"p1r{r}") for r in range(d.phase1_rounds)]
+    p1 = [
+        ppo_round(run, "phase1", r, d.phase1_candidates, cfg.phase1, f"p1r{r}")
+        for r in range(d.phase1_rounds)
+    ]
     # Phase 2, per round: K2 candidate rewards relabel that dataset -> K2 IQL learners in one
     # program -> the judge -> feedback.
     p2 = iql_rounds(run, p1)
@@ -58,15 +74,30 @@ def learn(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
     pick = run.stage("phase3_pick", FinalPick, lambda: pick_final(run, best, p1)) if d.final_guard else None
     # The final evaluation of the policy kept, its sim-to-sim checks, summary.json and report.html.
     final_dir, final_cand = final_policy(run, best, pick)
-    return finish(run, final_dir, final_cand,
-                  dict(mode="maroesl", phase1=[j.to_dict() for j in p1], phase2=[j.to_dict() for j in p2],
-                       finetune_from=best.phase, handoff=tuned.handoff(),
-                       final_policy_from=pick.final_policy_from if pick else "phase3",
-                       final_pick_note=pick.note if pick else "fine-tune final (design.final_guard off)"))
+    return finish(
+        run,
+        final_dir,
+        final_cand,
+        dict(
+            mode="maroesl",
+            phase1=[j.to_dict() for j in p1],
+            phase2=[j.to_dict() for j in p2],
+            finetune_from=best.phase,
+            handoff=tuned.handoff(),
+            final_policy_from=pick.final_policy_from if pick else "phase3",
+            final_pick_note=pick.note if pick else "fine-tune final (design.final_guard off)",
+        ),
+    )
 
 
-def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, *,
-                 gait_hint: str | None = None, task_hint: str = "") -> dict:
+def baseline_sds(
+    video: str | os.PathLike,
+    out: str | os.PathLike,
+    cfg: LearnConfig,
+    *,
+    gait_hint: str | None = None,
+    task_hint: str = "",
+) -> dict:
     """SDS-style loop: uniform frames; every candidate of every round is trained online with PPO.
 
     Rounds: phase1_rounds + phase2_rounds, with phase1_candidates then phase2_candidates per
@@ -78,5 +109,9 @@ def baseline_sds(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnCon
     rounds = [ppo_round(run, "sds", r, k, cfg_ppo, f"sds{r}") for r, k in enumerate(counts)]
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1].best_score)
     cand = candidate(run, "sds", r_best, judged.best_id)
-    return finish(run, policy_dir(run, "sds", r_best, cand.id), cand,
-                  dict(mode="sds", rounds=[j.to_dict() for j in rounds]))
+    return finish(
+        run,
+        policy_dir(run, "sds", r_best, cand.id),
+        cand,
+        dict(mode="sds", rounds=[j.to_dict() for j in rounds]),
+    )

@@ -37,8 +37,17 @@ from maroesl_jax.evaluation.judge_rollouts import EvalConfig, OfflineEvaluation,
 from maroesl_jax.iql.learner import IQLLearner, IQLResult, make_learner, train
 from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
 from maroesl_jax.pipeline.judging import Judgement, phase1_best
-from maroesl_jax.pipeline.run import (PipelineError, Run, StageRecord, candidate_dir, candidate_gait_spec,
-                                      load_candidates, optional, policy_meta, say)
+from maroesl_jax.pipeline.run import (
+    PipelineError,
+    Run,
+    StageRecord,
+    candidate_dir,
+    candidate_gait_spec,
+    load_candidates,
+    optional,
+    policy_meta,
+    say,
+)
 from maroesl_jax.ppo.dataset import Dataset
 from maroesl_jax.roles import Judge
 
@@ -69,24 +78,48 @@ class Phase2Result:
         return {c.candidate_id: share + c.wall_s for c in self.evaluation.candidates}
 
     def to_dict(self) -> dict:
-        return dict(candidate_ids=self.candidate_ids, best_id=self.best_id, order=self.evaluation.order,
-                    scores=self.evaluation.scores(), timings=self.timings, per_candidate_s=self.per_candidate_s,
-                    iql_steps=self.result.steps, iql_steps_per_s=self.result.steps_per_s,
-                    iql_first_chunk_s=self.result.first_chunk_s, iql_stopped=self.result.stopped,
-                    iql_final_metrics=self.result.final_metrics(), data=self.stats.to_dict(),
-                    evaluation=self.evaluation.to_dict(), action_spread=self.action_spread,
-                    reward_agreement=self.reward_agreement)
+        return dict(
+            candidate_ids=self.candidate_ids,
+            best_id=self.best_id,
+            order=self.evaluation.order,
+            scores=self.evaluation.scores(),
+            timings=self.timings,
+            per_candidate_s=self.per_candidate_s,
+            iql_steps=self.result.steps,
+            iql_steps_per_s=self.result.steps_per_s,
+            iql_first_chunk_s=self.result.first_chunk_s,
+            iql_stopped=self.result.stopped,
+            iql_final_metrics=self.result.final_metrics(),
+            data=self.stats.to_dict(),
+            evaluation=self.evaluation.to_dict(),
+            action_spread=self.action_spread,
+            reward_agreement=self.reward_agreement,
+        )
 
 
 def _wait(show: bool, what: str):
     return progress_lines.waiting(what) if show else contextlib.nullcontext()
 
 
-def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any, key: jax.Array, spec: GaitSpec, *,
-               judge: Judge, candidate_ids: Sequence[str] | None = None, rewards: np.ndarray | None = None,
-               cfg: IQLConfig = IQLConfig(), eval_cfg: EvalConfig = EvalConfig(),
-               env_spec: Any = None, task: Any = None, out_dir: str | None = None, eval_key: jax.Array | None = None,
-               progress: bool = True, demo: Any = None) -> Phase2Result:
+def run_phase2(
+    dataset: Dataset,
+    reward_fns: Sequence[Callable] | None,
+    env: Any,
+    key: jax.Array,
+    spec: GaitSpec,
+    *,
+    judge: Judge,
+    candidate_ids: Sequence[str] | None = None,
+    rewards: np.ndarray | None = None,
+    cfg: IQLConfig = IQLConfig(),
+    eval_cfg: EvalConfig = EvalConfig(),
+    env_spec: Any = None,
+    task: Any = None,
+    out_dir: str | None = None,
+    eval_key: jax.Array | None = None,
+    progress: bool = True,
+    demo: Any = None,
+) -> Phase2Result:
     """Train and judge K candidate rewards offline on one phase-1 dataset.
 
     reward_fns: K reward functions (compiled RewardFns, or callables s -> (total, comps)), or
@@ -97,12 +130,17 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
     from key); pass the same one to compare with other policies on the same starts.
     """
     if (reward_fns is None) == (rewards is None):
-        raise ValueError("run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)")
+        raise ValueError(
+            "run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)"
+        )
     k_key, e_key = jax.random.split(key)
     e_key = e_key if eval_key is None else eval_key
     t0 = time.perf_counter()
-    what = (f"[iql] relabeling the dataset with {len(reward_fns)} candidate rewards and putting it on the device"
-            if rewards is None else "[iql] putting the relabeled dataset on the device")
+    what = (
+        f"[iql] relabeling the dataset with {len(reward_fns)} candidate rewards and putting it on the device"
+        if rewards is None
+        else "[iql] putting the relabeled dataset on the device"
+    )
     with _wait(progress, what):  # one wait: the device copy can take as long as the relabel
         if rewards is None:
             rewards = relabel_rewards(dataset, reward_fns)
@@ -115,30 +153,69 @@ def run_phase2(dataset: Dataset, reward_fns: Sequence[Callable] | None, env: Any
         data, stats = make_device_data(dataset, rewards, cfg)
         jax.block_until_ready(data)
     t2 = time.perf_counter()
-    learner = make_learner(cfg, int(np.shape(dataset.obs)[-1]), int(np.shape(dataset.privileged_obs)[-1]),
-                           int(np.shape(dataset.action)[-1]))
+    learner = make_learner(
+        cfg,
+        int(np.shape(dataset.obs)[-1]),
+        int(np.shape(dataset.privileged_obs)[-1]),
+        int(np.shape(dataset.action)[-1]),
+    )
     result = train(learner, data, k_key, progress=progress)
     del data  # the K learners no longer need the device copy; free it before the rollouts
     t3 = time.perf_counter()
     policies = [learner.policy(result.states, stats, i) for i in range(k)]
     spread = action_spread(policies, dataset)
-    with _wait(progress, f"[iql] {k} IQL policies x {eval_cfg.n_envs} rollouts of {eval_cfg.episode_s:g} s in MJX "
-                         "for the judge (compiling the rollout first)"):
-        evaluation = evaluate_policies(policies, env, e_key, spec, candidate_ids=ids, judge=judge, cfg=eval_cfg,
-                                       env_spec=env_spec, task=task, out_dir=out_dir, demo=demo)
+    with _wait(
+        progress,
+        f"[iql] {k} IQL policies x {eval_cfg.n_envs} rollouts of {eval_cfg.episode_s:g} s in MJX "
+        "for the judge (compiling the rollout first)",
+    ):
+        evaluation = evaluate_policies(
+            policies,
+            env,
+            e_key,
+            spec,
+            candidate_ids=ids,
+            judge=judge,
+            cfg=eval_cfg,
+            env_spec=env_spec,
+            task=task,
+            out_dir=out_dir,
+            demo=demo,
+        )
     t4 = time.perf_counter()
     agreement = reward_judge_agreement(dataset, rewards, spec, ids)  # host NumPy, no training
     t5 = time.perf_counter()
-    timings = dict(relabel_s=t1 - t0, data_s=t2 - t1, train_s=t3 - t2, eval_s=t4 - t3, agreement_s=t5 - t4,
-                   total_s=t5 - t0)
-    p2 = Phase2Result(candidate_ids=ids, learner=learner, result=result, stats=stats, evaluation=evaluation,
-                      timings=timings, action_spread=spread, reward_agreement=agreement)
+    timings = dict(
+        relabel_s=t1 - t0,
+        data_s=t2 - t1,
+        train_s=t3 - t2,
+        eval_s=t4 - t3,
+        agreement_s=t5 - t4,
+        total_s=t5 - t0,
+    )
+    p2 = Phase2Result(
+        candidate_ids=ids,
+        learner=learner,
+        result=result,
+        stats=stats,
+        evaluation=evaluation,
+        timings=timings,
+        action_spread=spread,
+        reward_agreement=agreement,
+    )
     if progress:
-        print(f"[iql] phase 2: {k} candidates in {timings['total_s']:.1f} s (train {timings['train_s']:.1f} s, "
-              f"eval {timings['eval_s']:.1f} s); order {evaluation.order}", file=sys.stderr, flush=True)
+        print(
+            f"[iql] phase 2: {k} candidates in {timings['total_s']:.1f} s (train {timings['train_s']:.1f} s, "
+            f"eval {timings['eval_s']:.1f} s); order {evaluation.order}",
+            file=sys.stderr,
+            flush=True,
+        )
         rho = ", ".join(f"{c} {r:+.2f}" if r is not None else f"{c} -" for c, r in agreement["rho"].items())
-        print(f"[iql] reward vs judge on the dataset (Spearman over {agreement['groups']} groups): {rho}",
-              file=sys.stderr, flush=True)
+        print(
+            f"[iql] reward vs judge on the dataset (Spearman over {agreement['groups']} groups): {rho}",
+            file=sys.stderr,
+            flush=True,
+        )
         note = spread_note(spread)
         if note:
             print(f"[iql] note: {note}", file=sys.stderr, flush=True)
@@ -160,6 +237,7 @@ def pick_round_best(pick: str, judge_best: str, scores: dict, agreement: dict) -
 
 # ----------------------------------------------------------------------------------- learn's phase 2
 
+
 @dataclasses.dataclass(frozen=True)
 class IQLRound(StageRecord):
     """A phase2_round<r>_iql record: the judge's scores of the round's IQL policies, the one picked, and
@@ -175,7 +253,9 @@ class IQLRound(StageRecord):
     action_spread_ratio: float | None  # near 0: the K policies act alike (diagnostics.action_spread)
     near_copies: bool
     reward_agreement: dict  # candidate id -> Spearman rho of its reward with the judge on the dataset
-    task_spec: GaitSpec | None = optional()  # the task it was judged under: the phase-1 best's clock and command
+    task_spec: GaitSpec | None = (
+        optional()
+    )  # the task it was judged under: the phase-1 best's clock and command
 
     DECODE = dict(task_spec=GaitSpec.from_dict)
 
@@ -185,7 +265,10 @@ def phase1_dataset(run: Run) -> Dataset:
     from maroesl_jax.ppo import concat_datasets, load_run_dataset
 
     rounds = [candidate_dir("phase1", r) for r in range(run.cfg.design.phase1_rounds)]
-    parts = [run.datasets.pop(d) if d in run.datasets else load_run_dataset(str(run.rd.path(d, "ppo"))) for d in rounds]
+    parts = [
+        run.datasets.pop(d) if d in run.datasets else load_run_dataset(str(run.rd.path(d, "ppo")))
+        for d in rounds
+    ]
     parts = [p for p in parts if p is not None]
     if not parts:
         raise PipelineError("phase 1 collected no transitions; set phase1.dataset.collect=true")
@@ -209,21 +292,53 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec) -> IQLRou
         iql_cfg = dataclasses.replace(iql_cfg, devices=usable_devices(len(cands), iql_cfg.devices))
     # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all
     # an offline policy can have learned; phase 3 and the final evaluation keep it.
-    p2 = run_phase2(dataset, fns, run.eval_env, run.subkey(f"p2r{r}"), run.demo.spec,
-                    candidate_ids=[c.id for c in cands], cfg=iql_cfg, eval_cfg=run.cfg.eval, judge=run.judge,
-                    task=go2.task_from_gait(task_spec), out_dir=str(run.rd.path(d, "eval")), demo=run.demo)
+    p2 = run_phase2(
+        dataset,
+        fns,
+        run.eval_env,
+        run.subkey(f"p2r{r}"),
+        run.demo.spec,
+        candidate_ids=[c.id for c in cands],
+        cfg=iql_cfg,
+        eval_cfg=run.cfg.eval,
+        judge=run.judge,
+        task=go2.task_from_gait(task_spec),
+        out_dir=str(run.rd.path(d, "eval")),
+        demo=run.demo,
+    )
     for k, c in enumerate(cands):
-        export_candidate(str(run.rd.path(d, "warm", c.id)), p2.learner, p2.result.states, p2.stats, k,
-                         metadata=policy_meta(run, c, "phase2"))
+        export_candidate(
+            str(run.rd.path(d, "warm", c.id)),
+            p2.learner,
+            p2.result.states,
+            p2.stats,
+            k,
+            metadata=policy_meta(run, c, "phase2"),
+        )
     run.rd.write_json(f"{d}/phase2.json", p2.to_dict())
     run.rd.write_json(f"{d}/ranking.json", p2.evaluation.ranking.to_dict())
     scores = p2.evaluation.scores()
-    best, picked_by = pick_round_best(run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"])
-    say(f"[judge] {d}: " + ", ".join(f"{i} {s:.1f}" for i, s in scores.items()) + f" -> best {best} ({picked_by})")
-    return IQLRound(best_id=best, best_score=float(scores[best]), picked_by=picked_by, scores=scores,
-                    timings=p2.timings, iql_steps_per_s=p2.result.steps_per_s, per_candidate_s=p2.per_candidate_s,
-                    action_spread_ratio=p2.action_spread["ratio"], near_copies=p2.action_spread["same_policy"],
-                    reward_agreement=p2.reward_agreement["rho"], task_spec=task_spec)
+    best, picked_by = pick_round_best(
+        run.cfg.design.phase2_pick, p2.best_id, scores, p2.reward_agreement["rho"]
+    )
+    say(
+        f"[judge] {d}: "
+        + ", ".join(f"{i} {s:.1f}" for i, s in scores.items())
+        + f" -> best {best} ({picked_by})"
+    )
+    return IQLRound(
+        best_id=best,
+        best_score=float(scores[best]),
+        picked_by=picked_by,
+        scores=scores,
+        timings=p2.timings,
+        iql_steps_per_s=p2.result.steps_per_s,
+        per_candidate_s=p2.per_candidate_s,
+        action_spread_ratio=p2.action_spread["ratio"],
+        near_copies=p2.action_spread["same_policy"],
+        reward_agreement=p2.reward_agreement["rho"],
+        task_spec=task_spec,
+    )
 
 
 def iql_rounds(run: Run, p1: list[Judgement]) -> list[IQLRound]:
@@ -239,7 +354,11 @@ def iql_rounds(run: Run, p1: list[Judgement]) -> list[IQLRound]:
     run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the designer is told the clock and command
     results = []
     for r in range(cfg.design.phase2_rounds):
-        run.stage(f"phase2_round{r}_design", Proposal, lambda: propose(run, "phase2", r, cfg.design.phase2_candidates))
+        run.stage(
+            f"phase2_round{r}_design",
+            Proposal,
+            lambda: propose(run, "phase2", r, cfg.design.phase2_candidates),
+        )
         judged = run.stage(f"phase2_round{r}_iql", IQLRound, lambda: iql_round(run, r, dataset(), task_spec))
         send_feedback(run, "phase2", r, judged.best_id, None)
         results.append(judged)

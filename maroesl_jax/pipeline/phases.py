@@ -21,9 +21,22 @@ from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
 from maroesl_jax.pipeline.judging import Judgement, check_falls, judge_candidates, phase1_best
 from maroesl_jax.pipeline.phase2 import IQLRound
 from maroesl_jax.pipeline.stop_at_bar import bar_check
-from maroesl_jax.pipeline.run import (PipelineError, Run, StageRecord, candidate, candidate_dir, candidate_gait_spec,
-                                      fields_of, load_candidates, load_trained_policy, optional, plain, policy_dir,
-                                      policy_meta, say)
+from maroesl_jax.pipeline.run import (
+    PipelineError,
+    Run,
+    StageRecord,
+    candidate,
+    candidate_dir,
+    candidate_gait_spec,
+    fields_of,
+    load_candidates,
+    load_trained_policy,
+    optional,
+    plain,
+    policy_dir,
+    policy_meta,
+    say,
+)
 
 if TYPE_CHECKING:
     from maroesl_jax.roles import CandidateReward
@@ -55,7 +68,9 @@ class Training(StageRecord):
     first_chunk_s: float | None  # its first chunk, compile included
     candidates: tuple[CandidateTraining, ...]
     stopped: tuple[dict, ...]  # the candidates that stopped early
-    met_bar: bool | None  # every candidate met run.cfg.stop_at_bar before the budget (bar_checks.json); None: older run
+    met_bar: (
+        bool | None
+    )  # every candidate met run.cfg.stop_at_bar before the budget (bar_checks.json); None: older run
 
     DECODE = dict(candidates=lambda v: tuple(CandidateTraining.from_dict(c) for c in v), stopped=tuple)
 
@@ -68,10 +83,12 @@ def check_training(phase: str, stopped: list, n_candidates: int, checkpoints: Pa
     """Raise when every candidate of a PPO program stopped on NaN (the others would have gone on)."""
     if n_candidates and len(stopped) >= n_candidates:
         section = "finetune" if phase == "phase3" else "phase1"
-        raise PipelineError(f"{phase}: training became NaN/inf for every candidate ({stopped}); the last good "
-                            f"checkpoints are kept in {checkpoints}. Lower {section}.learning_rate "
-                            f"(--set {section}.learning_rate=3e-4, with a new --out: a run dir keeps its "
-                            f"settings) or check the reward code")
+        raise PipelineError(
+            f"{phase}: training became NaN/inf for every candidate ({stopped}); the last good "
+            f"checkpoints are kept in {checkpoints}. Lower {section}.learning_rate "
+            f"(--set {section}.learning_rate=3e-4, with a new --out: a run dir keeps its "
+            f"settings) or check the reward code"
+        )
 
 
 def _tasks(cands, run: Run):
@@ -94,29 +111,49 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
         cfg_ppo = dataclasses.replace(cfg_ppo, devices=usable_devices(len(cands), cfg_ppo.devices))
     trainer = make_train(cfg_ppo, run.env, fns)
     bar = run.cfg.stop_at_bar
-    res = ppo_run(trainer, key, run_dir=str(run.rd.path(rel_dir, "ppo")), tasks=_tasks(cands, run),
-                  warm_start=warm_start, metadata=dict(candidates=[c.id for c in cands], phase=phase),
-                  on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
-                  on_chunk=bar_check(run, trainer, cands, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
-                  if bar.enabled else None, stop_is_final=True)
+    res = ppo_run(
+        trainer,
+        key,
+        run_dir=str(run.rd.path(rel_dir, "ppo")),
+        tasks=_tasks(cands, run),
+        warm_start=warm_start,
+        metadata=dict(candidates=[c.id for c in cands], phase=phase),
+        on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
+        on_chunk=bar_check(run, trainer, cands, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
+        if bar.enabled
+        else None,
+        stop_is_final=True,
+    )
     if phase == "phase1" and res.dataset is not None and run.cfg.design.phase2_rounds > 0:
         run.datasets[rel_dir] = res.dataset
     stopped = {s.candidate: dataclasses.asdict(s) for s in res.stopped}
     per_cand = []
     for k, c in enumerate(cands):
-        save_policy(str(run.rd.path(rel_dir, "policies", c.id)), trainer.policy(res.state, k),
-                    policy_meta(run, c, phase))
+        save_policy(
+            str(run.rd.path(rel_dir, "policies", c.id)),
+            trainer.policy(res.state, k),
+            policy_meta(run, c, phase),
+        )
         # From the metrics files, not res.metrics: after a resume those hold only this call's iterations.
         rows = read_metrics(str(run.rd.path(rel_dir, "ppo")), k)
         last = {n: v for n, v in (rows[-1] if rows else {}).items() if isinstance(v, (int, float))}
-        traces = {n.split("/", 1)[1]: [r.get(n) for r in rows] for n in (rows[0] if rows else {})
-                  if n.startswith("reward/")}
+        traces = {
+            n.split("/", 1)[1]: [r.get(n) for r in rows]
+            for n in (rows[0] if rows else {})
+            if n.startswith("reward/")
+        }
         run.rd.write_json(f"{rel_dir}/traces/{c.id}.json", traces)
         per_cand.append(CandidateTraining(id=c.id, stopped=stopped.get(k), final=last))
     check_training(phase, list(stopped.values()), len(cands), run.rd.root / rel_dir / "ppo" / "checkpoints")
-    return Training(iterations=res.iterations, env_steps=res.env_steps, train_s_this_call=res.train_s,
-                    first_chunk_s=res.first_chunk_s, candidates=tuple(per_cand), stopped=tuple(stopped.values()),
-                    met_bar=res.ended_early)
+    return Training(
+        iterations=res.iterations,
+        env_steps=res.env_steps,
+        train_s_this_call=res.train_s,
+        first_chunk_s=res.first_chunk_s,
+        candidates=tuple(per_cand),
+        stopped=tuple(stopped.values()),
+        met_bar=res.ended_early,
+    )
 
 
 def ppo_round(run: Run, phase: str, r: int, k: int, cfg_ppo, tag: str) -> Judgement:
@@ -126,11 +163,19 @@ def ppo_round(run: Run, phase: str, r: int, k: int, cfg_ppo, tag: str) -> Judgem
     d = candidate_dir(phase, r)
     run.stage(f"{phase}_round{r}_design", Proposal, lambda: propose(run, phase, r, k))
     cands = load_candidates(run, phase, r)
-    trained = run.stage(f"{phase}_round{r}_train", Training,
-                        lambda: train_population(run, cands, cfg_ppo, d, phase, run.subkey(tag)))
+    trained = run.stage(
+        f"{phase}_round{r}_train",
+        Training,
+        lambda: train_population(run, cands, cfg_ppo, d, phase, run.subkey(tag)),
+    )
     alive = trained.alive(cands)
-    judged = run.stage(f"{phase}_round{r}_judge", Judgement, lambda: judge_candidates(
-        run, alive, [policy_dir(run, phase, r, c.id) for c in alive], d, run.subkey(f"eval-{tag}")))
+    judged = run.stage(
+        f"{phase}_round{r}_judge",
+        Judgement,
+        lambda: judge_candidates(
+            run, alive, [policy_dir(run, phase, r, c.id) for c in alive], d, run.subkey(f"eval-{tag}")
+        ),
+    )
     if phase == "phase1":  # phases 2 and 3 build on it
         check_falls(judged, f"phase-1 round {r}", run.rd.root / d / "policies", run.rd.root / "analysis.json")
     send_feedback(run, phase, r, judged.best_id, f"{d}/traces")
@@ -138,6 +183,7 @@ def ppo_round(run: Run, phase: str, r: int, k: int, cfg_ppo, tag: str) -> Judgem
 
 
 # ----------------------------------------------------------------------------------- phase 3
+
 
 @dataclasses.dataclass(frozen=True)
 class Best:
@@ -179,8 +225,15 @@ class FineTune(Training):
 
     def handoff(self) -> dict:
         """The summary's `handoff`: the three std fields, those that are set."""
-        return {k: plain(v) for k, v in (("handoff_std", self.handoff_std), ("iql_std", self.iql_std),
-                                         ("start_std", self.start_std)) if v is not None}
+        return {
+            k: plain(v)
+            for k, v in (
+                ("handoff_std", self.handoff_std),
+                ("iql_std", self.iql_std),
+                ("start_std", self.start_std),
+            )
+            if v is not None
+        }
 
 
 def _handoff(run: Run, warm, p1: list[Judgement]):
@@ -194,8 +247,9 @@ def _handoff(run: Run, warm, p1: list[Judgement]):
         warm = with_max_std(warm, policy_std(load_trained_policy(policy_dir(run, "phase1", r1, c1.id))))
     elif mode != "iql":
         warm = with_max_std(warm, float(mode))
-    return warm, dict(handoff_std=mode, iql_std=tuple(iql_std.tolist()),
-                      start_std=tuple(policy_std(warm.policy).tolist()))
+    return warm, dict(
+        handoff_std=mode, iql_std=tuple(iql_std.tolist()), start_std=tuple(policy_std(warm.policy).tolist())
+    )
 
 
 def finetune(run: Run, best: Best, p1: list[Judgement]) -> FineTune:
@@ -209,8 +263,15 @@ def finetune(run: Run, best: Best, p1: list[Judgement]) -> FineTune:
         warm, handoff = _handoff(run, warm, p1)
     else:
         warm = WarmStart(policy=load_trained_policy(run.rd.path(best.round_dir, "policies", cand.id)))
-    out = train_population(run, [dataclasses.replace(cand, spec=best.task_spec)], run.cfg.finetune, "phase3",
-                           "phase3", run.subkey("p3"), warm_start=warm)
+    out = train_population(
+        run,
+        [dataclasses.replace(cand, spec=best.task_spec)],
+        run.cfg.finetune,
+        "phase3",
+        "phase3",
+        run.subkey("p3"),
+        warm_start=warm,
+    )
     return FineTune(**fields_of(out), candidate=cand.id, from_phase=best.phase, **handoff)
 
 
@@ -236,24 +297,37 @@ def pick_final(run: Run, best: Best, p1: list[Judgement]) -> FinalPick:
     r1, c1 = phase1_best(run, p1)
     tuned = dataclasses.replace(cand, id=f"finetuned-{cand.id}", spec=best.task_spec)
     start = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=best.task_spec)
-    dirs = {tuned.id: run.rd.path("phase3", "policies", cand.id),
-            start.id: policy_dir(run, "phase1", r1, c1.id)}
+    dirs = {
+        tuned.id: run.rd.path("phase3", "policies", cand.id),
+        start.id: policy_dir(run, "phase1", r1, c1.id),
+    }
     judged = judge_candidates(run, [tuned, start], list(dirs.values()), "phase3/pick", run.subkey("pick"))
     a, b = judged.scores[tuned.id], judged.scores[start.id]
     keep_tuned = a >= b
     kept, rival = (tuned, start) if keep_tuned else (start, tuned)
-    note = (f"fine-tuned policy kept (judge {a:.2f} against {b:.2f} for the phase-1 best)" if keep_tuned else
-            f"the fine-tune judged lower ({a:.2f}) than the phase-1 best {c1.id} ({b:.2f}): keeping the phase-1 policy")
+    note = (
+        f"fine-tuned policy kept (judge {a:.2f} against {b:.2f} for the phase-1 best)"
+        if keep_tuned
+        else f"the fine-tune judged lower ({a:.2f}) than the phase-1 best {c1.id} ({b:.2f}): keeping the phase-1 policy"
+    )
     say(f"[maroesl] phase 3: {note}")
-    return FinalPick(**fields_of(judged), final_policy_from="phase3" if keep_tuned else "phase1",
-                     policy=str(dirs[kept.id]), candidate=cand.id if keep_tuned else c1.id, phase1_round=r1,
-                     note=note, compared_with=rival.id)
+    return FinalPick(
+        **fields_of(judged),
+        final_policy_from="phase3" if keep_tuned else "phase1",
+        policy=str(dirs[kept.id]),
+        candidate=cand.id if keep_tuned else c1.id,
+        phase1_round=r1,
+        note=note,
+        compared_with=rival.id,
+    )
 
 
 def final_policy(run: Run, best: Best, pick: FinalPick | None):
     """(directory, candidate under the task it was trained for) of the final policy: the fine-tune,
     or the phase-1 policy that the final pick kept."""
-    if pick is not None and pick.final_policy_from == "phase1":  # rebuilt, not read: the run dir may have moved
+    if (
+        pick is not None and pick.final_policy_from == "phase1"
+    ):  # rebuilt, not read: the run dir may have moved
         cand = candidate(run, "phase1", pick.phase1_round, pick.candidate)
         path = policy_dir(run, "phase1", pick.phase1_round, pick.candidate)
     else:

@@ -19,9 +19,14 @@ from maroesl_jax.progress import count
 
 MAX_INLINE_VIDEO = 24 * 2**20
 SCORE = "judge score (0-100)"
-PHASES = (("analyze", "video analysis"), ("phase1", "phase 1: PPO candidates + dataset"),
-          ("phase2", "phase 2: relabel + IQL candidates"), ("phase3", "phase 3: PPO fine-tune + final pick"),
-          ("sds", "SDS loop: PPO for every candidate"), ("final", "final evaluation"))
+PHASES = (
+    ("analyze", "video analysis"),
+    ("phase1", "phase 1: PPO candidates + dataset"),
+    ("phase2", "phase 2: relabel + IQL candidates"),
+    ("phase3", "phase 3: PPO fine-tune + final pick"),
+    ("sds", "SDS loop: PPO for every candidate"),
+    ("final", "final evaluation"),
+)
 
 
 def _img(path: Path, alt: str, width: str = "100%") -> str:
@@ -69,17 +74,26 @@ def _value(v) -> str:
 
 def _kv_table(d: dict, labels: dict | None = None) -> str:
     labels = labels or {}
-    rows = "".join(f"<tr><td>{html.escape(labels.get(k, str(k)))}</td><td>{_value(v)}</td></tr>" for k, v in d.items())
+    rows = "".join(
+        f"<tr><td>{html.escape(labels.get(k, str(k)))}</td><td>{_value(v)}</td></tr>" for k, v in d.items()
+    )
     return f"<table>{rows}</table>"
 
 
-SPEC_LABELS = {"name": "gait", "offsets": "foot phase offsets FL / FR / RL / RR (cycles)", "duty": "duty factor",
-               "stride_hz": "stride frequency (Hz)", "forward_speed": "forward speed (m/s)",
-               "base_height": "trunk height (m)", "foot_clearance": "foot clearance in swing (m)"}
+SPEC_LABELS = {
+    "name": "gait",
+    "offsets": "foot phase offsets FL / FR / RL / RR (cycles)",
+    "duty": "duty factor",
+    "stride_hz": "stride frequency (Hz)",
+    "forward_speed": "forward speed (m/s)",
+    "base_height": "trunk height (m)",
+    "foot_clearance": "foot clearance in swing (m)",
+}
 
 
-def _summary_html(root: Path, run: dict, analysis: dict, final: dict | None, summary: dict,
-                  times: dict[str, float]) -> str:
+def _summary_html(
+    root: Path, run: dict, analysis: dict, final: dict | None, summary: dict, times: dict[str, float]
+) -> str:
     """The page's opening: what was learned, how it held up, what it cost, where the policy came from."""
     cpu = _json(root / "final" / "sim2sim.json") or {}
     video_gait = (analysis.get("gait_spec") or {}).get("name")
@@ -87,15 +101,30 @@ def _summary_html(root: Path, run: dict, analysis: dict, final: dict | None, sum
     if final:
         got = (final.get("gait") or {}).get("majority_class")
         same = "the same" if got == video_gait else "different"
-        rows.append(("gait", f"learned {_fmt(got)} (majority over the final episodes), video {_fmt(video_gait)} "
-                             f"(read with confidence {_fmt(analysis.get('gait_confidence'), 2)}): {same}"))
-        rows.append(("falls in MJX", f"{final['falls']} in {final['episodes']} episodes of {final['episode_s']:g} s "
-                                     "(training model, nominal physics)"))
+        rows.append(
+            (
+                "gait",
+                f"learned {_fmt(got)} (majority over the final episodes), video {_fmt(video_gait)} "
+                f"(read with confidence {_fmt(analysis.get('gait_confidence'), 2)}): {same}",
+            )
+        )
+        rows.append(
+            (
+                "falls in MJX",
+                f"{final['falls']} in {final['episodes']} episodes of {final['episode_s']:g} s "
+                "(training model, nominal physics)",
+            )
+        )
     else:
         rows.append(("gait", f"video {_fmt(video_gait)}; no final policy yet"))
     if "falls" in cpu:
-        rows.append(("falls in CPU MuJoCo", f"{cpu['falls']} in {cpu['episodes']} episodes of {cpu['episode_s']:g} s "
-                                            "(full collisions, training randomization and pushes)"))
+        rows.append(
+            (
+                "falls in CPU MuJoCo",
+                f"{cpu['falls']} in {cpu['episodes']} episodes of {cpu['episode_s']:g} s "
+                "(full collisions, training randomization and pushes)",
+            )
+        )
     elif cpu.get("error"):
         rows.append(("falls in CPU MuJoCo", "not measured: the check failed (see sim-to-sim below)"))
     else:
@@ -105,10 +134,16 @@ def _summary_html(root: Path, run: dict, analysis: dict, final: dict | None, sum
         rows.append(("minutes per phase", f"{per_phase}; total {sum(times.values()) / 60:.2f}"))
     if summary:
         origin = summary.get("final_policy_from") or summary.get("mode")
-        origin = {"phase1": "phase 1 (PPO)", "phase3": "phase 3 (the fine-tune)",
-                  "sds": "the SDS loop"}.get(origin, origin)
-        rows.append(("final policy", f"from {_fmt(origin)}, candidate {_fmt(summary.get('candidate'))}: "
-                                     f"{_fmt(summary.get('final_pick_note') or 'the best judged candidate')}"))
+        origin = {"phase1": "phase 1 (PPO)", "phase3": "phase 3 (the fine-tune)", "sds": "the SDS loop"}.get(
+            origin, origin
+        )
+        rows.append(
+            (
+                "final policy",
+                f"from {_fmt(origin)}, candidate {_fmt(summary.get('candidate'))}: "
+                f"{_fmt(summary.get('final_pick_note') or 'the best judged candidate')}",
+            )
+        )
     body = "".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
     return f"<h2>Summary</h2><table class='summary'>{body}</table>"
 
@@ -133,8 +168,9 @@ def _round_key(p: Path) -> tuple:
 
 def _rounds_html(root: Path) -> str:
     parts = []
-    for rdir in sorted([*root.glob("phase1/round*"), *root.glob("phase2/round*"), *root.glob("sds/round*")],
-                       key=_round_key):
+    for rdir in sorted(
+        [*root.glob("phase1/round*"), *root.glob("phase2/round*"), *root.glob("sds/round*")], key=_round_key
+    ):
         status = _json(rdir / "compile_status.json", [])
         train = _json(root / "stages" / f"{rdir.parent.name}_{rdir.name}_train.json", {})
         stopped = {c["id"]: c["stopped"] for c in train.get("candidates", []) if c.get("stopped")}
@@ -150,20 +186,29 @@ def _rounds_html(root: Path) -> str:
             compiled = "ok" if s["ok"] else f"failed: {s['error']}"
             ref = s.get("reference") or {}
             if ref.get("prefers"):
-                compiled += (f"; prefers the {ref['prefers']} reference" if ref["prefers"] != ref["target"]
-                             else f"; prefers the {ref['target']} reference (as it should)")
+                compiled += (
+                    f"; prefers the {ref['prefers']} reference"
+                    if ref["prefers"] != ref["target"]
+                    else f"; prefers the {ref['target']} reference (as it should)"
+                )
             if cid in stopped:
-                compiled += f"; training stopped: {stopped[cid]['reason']} at iteration {stopped[cid]['iteration']}"
-            rows.append(f"<tr><td>{html.escape(cid)}</td><td>{html.escape(s.get('origin') or '')}</td>"
-                        f"<td>{html.escape(compiled)}</td><td>{_fmt(score.get(cid), 1)}</td>"
-                        f"<td>{html.escape(reason.get(cid, ''))}</td></tr>"
-                        f"<tr><td colspan='5'><details><summary>reward code ({len(src.splitlines())} lines)</summary>"
-                        f"<pre>{html.escape(src)}</pre></details></td></tr>")
+                compiled += (
+                    f"; training stopped: {stopped[cid]['reason']} at iteration {stopped[cid]['iteration']}"
+                )
+            rows.append(
+                f"<tr><td>{html.escape(cid)}</td><td>{html.escape(s.get('origin') or '')}</td>"
+                f"<td>{html.escape(compiled)}</td><td>{_fmt(score.get(cid), 1)}</td>"
+                f"<td>{html.escape(reason.get(cid, ''))}</td></tr>"
+                f"<tr><td colspan='5'><details><summary>reward code ({len(src.splitlines())} lines)</summary>"
+                f"<pre>{html.escape(src)}</pre></details></td></tr>"
+            )
         title = rdir.relative_to(root).as_posix()
         judge = f" (judge: {html.escape(ranking['judge'])})" if ranking else " (not judged yet)"
-        parts.append(f"<h3>{html.escape(title)}{judge}</h3><table><tr><th>candidate</th><th>origin</th>"
-                     f"<th>compile</th><th>{SCORE}</th><th>reason</th></tr>{''.join(rows)}</table>"
-                     + _phase2_pick_html(_json(root / "stages" / f"{rdir.parent.name}_{rdir.name}_iql.json", {})))
+        parts.append(
+            f"<h3>{html.escape(title)}{judge}</h3><table><tr><th>candidate</th><th>origin</th>"
+            f"<th>compile</th><th>{SCORE}</th><th>reason</th></tr>{''.join(rows)}</table>"
+            + _phase2_pick_html(_json(root / "stages" / f"{rdir.parent.name}_{rdir.name}_iql.json", {}))
+        )
     return "".join(parts) or "<p>No candidates yet.</p>"
 
 
@@ -174,15 +219,19 @@ def _phase2_pick_html(stage: dict) -> str:
     rho = stage.get("reward_agreement") or {}
     agreement = ", ".join(f"{c} {_fmt(r, 2)}" for c, r in rho.items())
     spread = stage.get("action_spread_ratio")
-    return (f"<p>picked {html.escape(stage['best_id'])} by {html.escape(stage.get('picked_by', 'judge'))}. "
-            f"Reward-judge agreement (Spearman on the dataset): {html.escape(agreement or 'not measured')}. "
-            f"Action spread of the IQL policies / the dataset's: {_fmt(spread, 2)}"
-            + (" (near copies: the judge's ranking says little)" if stage.get("near_copies") else "")
-            + ".</p>")
+    return (
+        f"<p>picked {html.escape(stage['best_id'])} by {html.escape(stage.get('picked_by', 'judge'))}. "
+        f"Reward-judge agreement (Spearman on the dataset): {html.escape(agreement or 'not measured')}. "
+        f"Action spread of the IQL policies / the dataset's: {_fmt(spread, 2)}"
+        + (" (near copies: the judge's ranking says little)" if stage.get("near_copies") else "")
+        + ".</p>"
+    )
 
 
-ANCHOR_LABELS = {"kl": "anchor loss (KL to the start policy)",
-                 "bc": "anchor loss (squared mean-action error to the start)"}
+ANCHOR_LABELS = {
+    "kl": "anchor loss (KL to the start policy)",
+    "bc": "anchor loss (squared mean-action error to the start)",
+}
 
 
 def _curve_rows(metrics_path: Path, cols: tuple[str, ...], n_rows: int = 6) -> str:
@@ -197,8 +246,12 @@ def _curve_rows(metrics_path: Path, cols: tuple[str, ...], n_rows: int = 6) -> s
             return f"{_fmt(rec.get('falls'), 0)} / {_fmt(rec.get('episodes'), 0)}"
         return _fmt(rec.get(col))
 
-    return "".join(f"<tr><td>{int(recs[i].get('iteration') or 0)}</td>"
-                   + "".join(f"<td>{cell(recs[i], c)}</td>" for c in cols) + "</tr>" for i in picks)
+    return "".join(
+        f"<tr><td>{int(recs[i].get('iteration') or 0)}</td>"
+        + "".join(f"<td>{cell(recs[i], c)}</td>" for c in cols)
+        + "</tr>"
+        for i in picks
+    )
 
 
 def _handoff_text(tune: dict) -> str:
@@ -206,9 +259,12 @@ def _handoff_text(tune: dict) -> str:
         return ""
     start, fit = (sum(tune[k]) / len(tune[k]) for k in ("start_std", "iql_std"))
     how = {"iql": "IQL's own", "phase1": "IQL's, capped at the phase-1 best policy's"}.get(
-        tune.get("handoff_std"), f"IQL's, capped at {_fmt(tune.get('handoff_std'), 2)}")
-    return (f" Starting action std (mean over joints): {_fmt(start, 3)}, {html.escape(how)} "
-            f"(IQL's: {_fmt(fit, 3)}; setting handoff_std).")
+        tune.get("handoff_std"), f"IQL's, capped at {_fmt(tune.get('handoff_std'), 2)}"
+    )
+    return (
+        f" Starting action std (mean over joints): {_fmt(start, 3)}, {html.escape(how)} "
+        f"(IQL's: {_fmt(fit, 3)}; setting handoff_std)."
+    )
 
 
 def _phase3_html(root: Path) -> str:
@@ -216,15 +272,22 @@ def _phase3_html(root: Path) -> str:
     tune = _json(root / "stages" / "phase3_finetune.json")
     if not tune:
         return ""
-    parts = [f"<h3>phase 3: PPO fine-tune of {html.escape(str(tune.get('candidate')))} "
-             f"(the best {html.escape(str(tune.get('from_phase', '?')).replace('phase', 'phase-'))} candidate)</h3>"
-             f"<p>{tune.get('iterations', '?')} iterations, {count(tune.get('env_steps') or 0)} env steps, "
-             "warm-started from that candidate's policy and trained under its reward."
-             + _handoff_text(tune) + "</p>"]
+    parts = [
+        f"<h3>phase 3: PPO fine-tune of {html.escape(str(tune.get('candidate')))} "
+        f"(the best {html.escape(str(tune.get('from_phase', '?')).replace('phase', 'phase-'))} candidate)</h3>"
+        f"<p>{tune.get('iterations', '?')} iterations, {count(tune.get('env_steps') or 0)} env steps, "
+        "warm-started from that candidate's policy and trained under its reward."
+        + _handoff_text(tune)
+        + "</p>"
+    ]
     anchor = ((_json(root / "run.json", {}).get("config") or {}).get("finetune") or {}).get("anchor", "none")
-    cols = {"step_reward": "step reward", "episode_return": "episode return",
-            "falls": "falls / episodes ended in the iteration (training: sampled actions, randomization, pushes)",
-            "action_std": "action std", **({"anchor_loss": ANCHOR_LABELS[anchor]} if anchor in ANCHOR_LABELS else {})}
+    cols = {
+        "step_reward": "step reward",
+        "episode_return": "episode return",
+        "falls": "falls / episodes ended in the iteration (training: sampled actions, randomization, pushes)",
+        "action_std": "action std",
+        **({"anchor_loss": ANCHOR_LABELS[anchor]} if anchor in ANCHOR_LABELS else {}),
+    }
     rows = _curve_rows(root / "phase3" / "ppo" / "metrics" / "candidate_0.jsonl", tuple(cols))
     if rows:
         head = "".join(f"<th>{html.escape(label)}</th>" for label in ("iteration", *cols.values()))
@@ -237,62 +300,86 @@ def _phase3_html(root: Path) -> str:
             f"<tr><td>{html.escape(cid)}</td><td>{_fmt(score, 1)}</td>"
             f"<td>{_fmt(evals.get(cid, {}).get('falls'))} / {_fmt(evals.get(cid, {}).get('episodes'))}</td>"
             f"<td>{_fmt(evals.get(cid, {}).get('forward_speed'), 2)}</td><td>{html.escape(reason)}</td></tr>"
-            for cid, score, reason in zip(ranking["candidate_ids"], ranking["scores"], ranking["reasons"]))
-        parts.append(f"<h3>final pick (judge: {html.escape(ranking.get('judge', '?'))})</h3><table><tr><th>policy</th>"
-                     f"<th>{SCORE}</th><th>falls / episodes</th><th>speed (m/s)</th><th>reason</th></tr>{body}</table>"
-                     f"<p>{html.escape(pick.get('note', ''))}</p>")
+            for cid, score, reason in zip(ranking["candidate_ids"], ranking["scores"], ranking["reasons"])
+        )
+        parts.append(
+            f"<h3>final pick (judge: {html.escape(ranking.get('judge', '?'))})</h3><table><tr><th>policy</th>"
+            f"<th>{SCORE}</th><th>falls / episodes</th><th>speed (m/s)</th><th>reason</th></tr>{body}</table>"
+            f"<p>{html.escape(pick.get('note', ''))}</p>"
+        )
     return "".join(parts)
 
 
 def _designer_frames(root: Path, mode: str | None) -> str:
     if mode == "sds":
-        return ("<p>64 uniformly sampled frames (shown to the SDS-style designer):</p>"
-                + _img(root / "frames" / "grid_sds64.png", "SDS grid", "70%"))
-    return ("<p>Motion-aware frames (shown to the designer):</p>"
-            + _img(root / "frames" / "grid_motion.png", "motion grid", "70%"))
+        return "<p>64 uniformly sampled frames (shown to the SDS-style designer):</p>" + _img(
+            root / "frames" / "grid_sds64.png", "SDS grid", "70%"
+        )
+    return "<p>Motion-aware frames (shown to the designer):</p>" + _img(
+        root / "frames" / "grid_motion.png", "motion grid", "70%"
+    )
 
 
 def _sim2sim_html(root: Path, final: dict | None) -> str:
     cpu = _json(root / "final" / "sim2sim.json")
     if not cpu:
-        return ("<p class='missing'>(no sim-to-sim check in this run: "
-                "<code>experiments/sim_to_sim.py POLICY_DIR</code> runs one)</p>")
+        return (
+            "<p class='missing'>(no sim-to-sim check in this run: "
+            "<code>experiments/sim_to_sim.py POLICY_DIR</code> runs one)</p>"
+        )
     if "error" in cpu:
-        return (f"<p class='missing'>(the sim-to-sim check failed: {html.escape(cpu['error'])}; "
-                f"{html.escape(cpu.get('hint', ''))})</p>")
+        return (
+            f"<p class='missing'>(the sim-to-sim check failed: {html.escape(cpu['error'])}; "
+            f"{html.escape(cpu.get('hint', ''))})</p>"
+        )
     # Menagerie's Go2 (a model we did not write) beside ours, where it ran
     men = _json(root / "final" / "sim2sim_menagerie.json") or {}
     ran = "falls" in men
     mjx = final or {}
-    rows = [("falls", "falls", mjx.get("falls")),
-            ("fall-free episodes", "fall_free_episodes", mjx.get("fall_free_episodes")),
-            ("forward speed (m/s)", "mean_forward_speed", mjx.get("mean_forward_speed")),
-            ("gait class (majority)", "majority_class", (mjx.get("gait") or {}).get("majority_class")),
-            ("gait-match score (0-1)", "gait_score", mjx.get("gait_score"))]
-    body = "".join(f"<tr><td>{html.escape(label)}</td><td>{_fmt(a)}</td><td>{_fmt(cpu.get(k))}</td>"
-                   + (f"<td>{_fmt(men.get(k))}</td>" if ran else "") + "</tr>" for label, k, a in rows)
+    rows = [
+        ("falls", "falls", mjx.get("falls")),
+        ("fall-free episodes", "fall_free_episodes", mjx.get("fall_free_episodes")),
+        ("forward speed (m/s)", "mean_forward_speed", mjx.get("mean_forward_speed")),
+        ("gait class (majority)", "majority_class", (mjx.get("gait") or {}).get("majority_class")),
+        ("gait-match score (0-1)", "gait_score", mjx.get("gait_score")),
+    ]
+    body = "".join(
+        f"<tr><td>{html.escape(label)}</td><td>{_fmt(a)}</td><td>{_fmt(cpu.get(k))}</td>"
+        + (f"<td>{_fmt(men.get(k))}</td>" if ran else "")
+        + "</tr>"
+        for label, k, a in rows
+    )
     notes = "".join(f"<li>{html.escape(n)}</li>" for n in cpu.get("notes", []))
     why_not = men.get("skipped") or men.get("error")
-    men_note = (f"<p>CPU MuJoCo Menagerie: {html.escape(men.get('protocol', ''))}.</p>" if ran else
-                f"<p class='missing'>(not run on MuJoCo Menagerie's Go2: {html.escape(why_not)})</p>" if why_not
-                else "")
+    men_note = (
+        f"<p>CPU MuJoCo Menagerie: {html.escape(men.get('protocol', ''))}.</p>"
+        if ran
+        else f"<p class='missing'>(not run on MuJoCo Menagerie's Go2: {html.escape(why_not)})</p>"
+        if why_not
+        else ""
+    )
     head = "<th></th><th>MJX</th><th>CPU MuJoCo</th>" + ("<th>CPU MuJoCo, Menagerie Go2</th>" if ran else "")
-    return (f"<p>{cpu['episodes']} x {cpu['episode_s']:.0f} s in each. MJX: the training model (feet-only "
-            f"collisions), nominal physics. CPU: {html.escape(cpu.get('protocol', ''))}.</p>{men_note}"
-            f"<table><tr>{head}</tr>{body}</table>"
-            + (f"<ul>{notes}</ul>" if notes else ""))
+    return (
+        f"<p>{cpu['episodes']} x {cpu['episode_s']:.0f} s in each. MJX: the training model (feet-only "
+        f"collisions), nominal physics. CPU: {html.escape(cpu.get('protocol', ''))}.</p>{men_note}"
+        f"<table><tr>{head}</tr>{body}</table>" + (f"<ul>{notes}</ul>" if notes else "")
+    )
 
 
 # The page's stylesheet and the note under the wall times, verbatim (line breaks included).
-_STYLE = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222} "
-          "table{border-collapse:collapse;margin:.5em 0}\n"
-          "td,th{border:1px solid #ccc;padding:3px 8px;vertical-align:top;font-size:14px} "
-          "pre{font-size:12px;background:#f6f6f6;padding:6px;overflow:auto}\n"
-          ".missing{color:#777} h2{border-bottom:1px solid #ddd} .summary th{text-align:left;background:#f3f3f3}")
-_TIME_NOTE = ("Sum of the stages of each phase, compiles included; a resumed stage counts its finishing attempt and "
-              "the killed attempts' time up to their last checkpoint or stored evaluation.\n"
-              "Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only "
-              "collisions, no\nrandomization); the sim-to-sim section above has the stricter CPU MuJoCo check.")
+_STYLE = (
+    "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222} "
+    "table{border-collapse:collapse;margin:.5em 0}\n"
+    "td,th{border:1px solid #ccc;padding:3px 8px;vertical-align:top;font-size:14px} "
+    "pre{font-size:12px;background:#f6f6f6;padding:6px;overflow:auto}\n"
+    ".missing{color:#777} h2{border-bottom:1px solid #ddd} .summary th{text-align:left;background:#f3f3f3}"
+)
+_TIME_NOTE = (
+    "Sum of the stages of each phase, compiles included; a resumed stage counts its finishing attempt and "
+    "the killed attempts' time up to their last checkpoint or stored evaluation.\n"
+    "Rollouts for the judge and the final evaluation run in MJX on the training model (feet-only "
+    "collisions, no\nrandomization); the sim-to-sim section above has the stricter CPU MuJoCo check."
+)
 
 
 def render_report(root: str | Path) -> str:
@@ -304,56 +391,72 @@ def render_report(root: str | Path) -> str:
     times = phase_times(root)
     gait = (final or {}).get("gait") or {}
     spec = analysis.get("gait_spec", {})
-    time_rows = "".join(f"<tr><td>{html.escape(label)}</td><td>{times[k] / 60:.2f}</td></tr>"
-                        for k, label in PHASES if k in times)
+    time_rows = "".join(
+        f"<tr><td>{html.escape(label)}</td><td>{times[k] / 60:.2f}</td></tr>"
+        for k, label in PHASES
+        if k in times
+    )
     total = sum(times.values())
     metrics_rows = ""
     if final:
-        items = [("episodes x seconds", f"{final['episodes']} x {final['episode_s']:.0f}"),
-                 ("falls", final["falls"]), ("fall-free episodes", final["fall_free_episodes"]),
-                 ("forward speed (m/s)", final["mean_forward_speed"]),
-                 ("commanded speed (m/s)", final["commanded_speed"]),
-                 ("gait class (majority)", gait.get("majority_class")), ("demo gait", spec.get("name")),
-                 ("stride frequency (Hz)", gait.get("stride_hz")), ("demo stride (Hz)", spec.get("stride_hz")),
-                 ("duty factor", gait.get("duty")), ("phase-offset error (cycles)", final.get("phase_offset_error")),
-                 ("gait-match score (0-1)", final.get("gait_score")),
-                 ("trunk height mean / p10 (m)",
-                  f"{_fmt(final.get('base_height_mean'))} / {_fmt(final.get('base_height_p10'))}"),
-                 ("keypoint DTW to demo", final.get("dtw")),
-                 ("DTW note", final.get("dtw_note")),
-                 ("video-feature DTW to the clip", final.get("video_dtw")),
-                 ("video DTW note", final.get("video_dtw_note")), ("final policy", summary.get("final_pick_note"))]
+        items = [
+            ("episodes x seconds", f"{final['episodes']} x {final['episode_s']:.0f}"),
+            ("falls", final["falls"]),
+            ("fall-free episodes", final["fall_free_episodes"]),
+            ("forward speed (m/s)", final["mean_forward_speed"]),
+            ("commanded speed (m/s)", final["commanded_speed"]),
+            ("gait class (majority)", gait.get("majority_class")),
+            ("demo gait", spec.get("name")),
+            ("stride frequency (Hz)", gait.get("stride_hz")),
+            ("demo stride (Hz)", spec.get("stride_hz")),
+            ("duty factor", gait.get("duty")),
+            ("phase-offset error (cycles)", final.get("phase_offset_error")),
+            ("gait-match score (0-1)", final.get("gait_score")),
+            (
+                "trunk height mean / p10 (m)",
+                f"{_fmt(final.get('base_height_mean'))} / {_fmt(final.get('base_height_p10'))}",
+            ),
+            ("keypoint DTW to demo", final.get("dtw")),
+            ("DTW note", final.get("dtw_note")),
+            ("video-feature DTW to the clip", final.get("video_dtw")),
+            ("video DTW note", final.get("video_dtw_note")),
+            ("final policy", summary.get("final_pick_note")),
+        ]
         metrics_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
     status = "finished" if summary else "in progress (rerun the same command to continue)"
-    gait_read = (f"<b>{html.escape(str(analysis.get('gait')))}</b> "
-                 f"(confidence {_fmt(analysis.get('gait_confidence'), 2)})")
-    policy_at = html.escape(str(summary.get('policy_rel') or summary.get('policy', '-')))
-    policy_at += ' (in this run folder)' if summary.get('policy_rel') else ''
-    contacts = _img(root / 'final' / 'contacts_policy.png', 'policy contacts') + _img(
-        root / 'final' / 'contacts_demo.png', 'demo contacts')
-    rollout = _video(root / 'final' / 'rollout.mp4', (run.get('config') or {}).get('render'),
-                     (final or {}).get('video'))
-    device = html.escape(str(run.get('versions', {}).get('device', '?')))
+    gait_read = (
+        f"<b>{html.escape(str(analysis.get('gait')))}</b> "
+        f"(confidence {_fmt(analysis.get('gait_confidence'), 2)})"
+    )
+    policy_at = html.escape(str(summary.get("policy_rel") or summary.get("policy", "-")))
+    policy_at += " (in this run folder)" if summary.get("policy_rel") else ""
+    contacts = _img(root / "final" / "contacts_policy.png", "policy contacts") + _img(
+        root / "final" / "contacts_demo.png", "demo contacts"
+    )
+    rollout = _video(
+        root / "final" / "rollout.mp4", (run.get("config") or {}).get("render"), (final or {}).get("video")
+    )
+    device = html.escape(str(run.get("versions", {}).get("device", "?")))
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>maroesl-jax run: {html.escape(root.name)}</title>
 <style>{_STYLE}</style></head><body>
 <h1>maroesl-jax run: {html.escape(root.name)}</h1>
-<p>Mode: <b>{html.escape(run.get('mode', '?'))}</b>. Video: {html.escape(run.get('video', '?'))}
-(sha256 {html.escape(str(run.get('video_sha256', ''))[:12])}). Status: {status}.</p>
+<p>Mode: <b>{html.escape(run.get("mode", "?"))}</b>. Video: {html.escape(run.get("video", "?"))}
+(sha256 {html.escape(str(run.get("video_sha256", ""))[:12])}). Status: {status}.</p>
 {_summary_html(root, run, analysis, final, summary, times)}
-<details><summary>versions</summary>{_kv_table(run.get('versions', {}))}</details>
+<details><summary>versions</summary>{_kv_table(run.get("versions", {}))}</details>
 <h2>Video analysis and frame selection</h2>
 <p>Estimated gait: {gait_read},
-stride {_fmt(analysis.get('stride_hz'), 2)} Hz. The gait the rewards were written for:</p>
+stride {_fmt(analysis.get("stride_hz"), 2)} Hz. The gait the rewards were written for:</p>
 {_kv_table(spec, SPEC_LABELS)}
-{_img(root / 'frames' / 'selection.png', 'motion-aware vs uniform selection')}
-{_designer_frames(root, run.get('mode'))}
+{_img(root / "frames" / "selection.png", "motion-aware vs uniform selection")}
+{_designer_frames(root, run.get("mode"))}
 <h2>Candidates per round</h2>{_rounds_html(root)}{_phase3_html(root)}
 <h2>Final policy</h2>
-<p>Candidate {html.escape(str(summary.get('candidate', '-')))}; policy at {policy_at}</p>
+<p>Candidate {html.escape(str(summary.get("candidate", "-")))}; policy at {policy_at}</p>
 <h3>Contact pattern (policy vs demo estimate; blue = stance; rows FL, FR, RL, RR)</h3>
 {contacts}
-<h3>Thigh joint positions over a stable window</h3>{_img(root / 'final' / 'thigh_joints.png', 'thigh joints')}
-<h3>Gait metrics and DTW</h3><table>{metrics_rows or '<tr><td>not evaluated yet</td></tr>'}</table>
+<h3>Thigh joint positions over a stable window</h3>{_img(root / "final" / "thigh_joints.png", "thigh joints")}
+<h3>Gait metrics and DTW</h3><table>{metrics_rows or "<tr><td>not evaluated yet</td></tr>"}</table>
 <h3>Sim-to-sim: the final policy in CPU MuJoCo</h3>{_sim2sim_html(root, final)}
 <h3>Rollout</h3>{rollout}
 <h2>Wall time per phase (minutes)</h2>

@@ -57,8 +57,12 @@ class StageClock:
     finished_at: str | None = None
 
     def to_dict(self) -> dict:
-        d = dict(compile=self.compile, wall_s=self.wall_s, wall_s_earlier_attempts=self.wall_s_earlier_attempts,
-                 finished_at=self.finished_at)
+        d = dict(
+            compile=self.compile,
+            wall_s=self.wall_s,
+            wall_s_earlier_attempts=self.wall_s_earlier_attempts,
+            finished_at=self.finished_at,
+        )
         return {k: v for k, v in d.items() if v is not None or k == "wall_s"}
 
     @classmethod
@@ -108,8 +112,11 @@ class StageRecord:
         return [f for f in dataclasses.fields(cls) if f.name not in ("clock", "extra")]
 
     def to_dict(self) -> dict:
-        d = {f.name: plain(getattr(self, f.name)) for f in self.record_fields()
-             if not (f.metadata.get("optional") and getattr(self, f.name) is None)}
+        d = {
+            f.name: plain(getattr(self, f.name))
+            for f in self.record_fields()
+            if not (f.metadata.get("optional") and getattr(self, f.name) is None)
+        }
         return dict(d, **self.extra, **(self.clock.to_dict() if self.clock else {}))
 
     @classmethod
@@ -127,6 +134,7 @@ class StageRecord:
 
 
 # ----------------------------------------------------------------------------------- the run context
+
 
 @dataclasses.dataclass
 class Run:
@@ -208,8 +216,13 @@ def policy_meta(run: Run, cand: CandidateReward, phase: str) -> dict:
     from maroesl_jax.env import go2
 
     spec = candidate_gait_spec(run, cand)
-    return dict(candidate_id=cand.id, phase=phase, gait_spec=spec.to_dict(),
-                env_params=dataclasses.asdict(go2.params_for_gait(run.env.params, spec)), reward_source=cand.source)
+    return dict(
+        candidate_id=cand.id,
+        phase=phase,
+        gait_spec=spec.to_dict(),
+        env_params=dataclasses.asdict(go2.params_for_gait(run.env.params, spec)),
+        reward_source=cand.source,
+    )
 
 
 def load_trained_policy(path: Path):

@@ -22,8 +22,14 @@ from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 from maroesl_jax.progress import waiting
 
 
-def start_run(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig, mode: str, gait_hint: str | None,
-              task_hint: str) -> Run:
+def start_run(
+    video: str | os.PathLike,
+    out: str | os.PathLike,
+    cfg: LearnConfig,
+    mode: str,
+    gait_hint: str | None,
+    task_hint: str,
+) -> Run:
     """Check the inputs, start (or resume) the run directory `out`, run the analyze stage, and build
     the envs, the designer and the judge, and the designer's context from the analysis."""
     from maroesl_jax.design import context_from_analysis, make_roles
@@ -35,13 +41,23 @@ def start_run(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig
 
     video = Path(video)
     if not video.exists():  # before the run dir is made: nothing to keep or resume
-        raise VideoNotFoundError(video, "no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
-                                        "clips with `maroesl demo-clips --out demos`")
+        raise VideoNotFoundError(
+            video,
+            "no such file; give the path of a video (mp4, avi, mov, ...), or make demo "
+            "clips with `maroesl demo-clips --out demos`",
+        )
     gait_hint, params, vlm = _validate_inputs(cfg, gait_hint)
     rd = RunDir(writable_dir(out))
     init_run_dir(rd, video, cfg, mode, gait_hint, task_hint)
-    run = Run(rd=rd, cfg=cfg, video=video, mode=mode, gait_hint=gait_hint, task_hint=task_hint,
-              key=jax.random.PRNGKey(cfg.seed))
+    run = Run(
+        rd=rd,
+        cfg=cfg,
+        video=video,
+        mode=mode,
+        gait_hint=gait_hint,
+        task_hint=task_hint,
+        key=jax.random.PRNGKey(cfg.seed),
+    )
     run.stage("analyze", Analysis, lambda: analyze_video(run))
     run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
@@ -49,16 +65,22 @@ def start_run(video: str | os.PathLike, out: str | os.PathLike, cfg: LearnConfig
         # Judge and final rollouts: the training model (feet-only collisions) without randomization;
         # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
         run.eval_env = go2.make_env(no_randomization(params))
-    run.designer, run.judge = make_roles(vlm, run_dir=str(rd.path("design")), seed=cfg.seed,
-                                         vlm_designer=cfg.design.designer == "vlm",
-                                         vlm_judge=cfg.design.judge == "vlm")
+    run.designer, run.judge = make_roles(
+        vlm,
+        run_dir=str(rd.path("design")),
+        seed=cfg.seed,
+        vlm_designer=cfg.design.designer == "vlm",
+        vlm_judge=cfg.design.judge == "vlm",
+    )
     # SDS shows its designer 64 uniformly sampled frames; MA-ROESL the motion-aware selection.
     # (With the offline designer the frames are not read, only the gait analysis.)
     grid = rd.path("frames", "grid_sds64.png" if mode == "sds" else "grid_motion.png")
-    run.ctx = context_from_analysis(run.analysis, grid=str(grid), task_hint=task_hint,
-                                    env_description=env_description_from_params(params))
-    run.demo = DemoReference(spec=run.analysis.gait_spec, grid=str(grid),
-                             gait_confidence=run.analysis.gait_confidence)
+    run.ctx = context_from_analysis(
+        run.analysis, grid=str(grid), task_hint=task_hint, env_description=env_description_from_params(params)
+    )
+    run.demo = DemoReference(
+        spec=run.analysis.gait_spec, grid=str(grid), gait_confidence=run.analysis.gait_confidence
+    )
     return run
 
 
@@ -81,11 +103,14 @@ def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | Non
         except json.JSONDecodeError as e:
             raise ValueError(f"VLM config {path} is not valid JSON: {e}") from e
     if cfg.design.phase2_rounds > 0 and not cfg.phase1.dataset.collect:
-        raise ValueError("phase 2 relabels the phase-1 dataset: set phase1.dataset.collect=true, or "
-                         "design.phase2_rounds=0")
+        raise ValueError(
+            "phase 2 relabels the phase-1 dataset: set phase1.dataset.collect=true, or design.phase2_rounds=0"
+        )
     if cfg.design.phase2_rounds == 0 and cfg.phase1.network != cfg.finetune.network:
-        raise ValueError("with design.phase2_rounds=0 phase 3 starts from a phase-1 policy: phase1.network and "
-                         "finetune.network must be equal")
+        raise ValueError(
+            "with design.phase2_rounds=0 phase 3 starts from a phase-1 policy: phase1.network and "
+            "finetune.network must be equal"
+        )
     return gait, params, vlm
 
 
@@ -94,8 +119,13 @@ def _versions() -> dict:
 
     import maroesl_jax
 
-    out = {"maroesl_jax": maroesl_jax.__version__, "jax": jax.__version__, "mujoco": mujoco.__version__,
-           "python": sys.version.split()[0], "device": str(jax.devices()[0].device_kind)}
+    out = {
+        "maroesl_jax": maroesl_jax.__version__,
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "python": sys.version.split()[0],
+        "device": str(jax.devices()[0].device_kind),
+    }
     for name in ("flax", "optax", "orbax.checkpoint", "cv2"):
         try:
             out[name] = __import__(name, fromlist=["__version__"]).__version__
@@ -104,14 +134,16 @@ def _versions() -> dict:
     return out
 
 
-def init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None,
-                 task_hint: str) -> None:
+def init_run_dir(
+    rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None, task_hint: str
+) -> None:
     """Write run.json and config.json for a new run; for an existing one, refuse changed arguments once
     it holds trained work (before that, start it over with the new ones)."""
     digest = file_sha256(video)
     record = rd.read_json("run.json")
-    wanted = dict(mode=mode, video_sha256=digest, gait_hint=gait_hint, task_hint=task_hint,
-                  config=config_to_dict(cfg))
+    wanted = dict(
+        mode=mode, video_sha256=digest, gait_hint=gait_hint, task_hint=task_hint, config=config_to_dict(cfg)
+    )
     if record is not None:
         for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
             if k == "config":
@@ -123,17 +155,24 @@ def init_run_dir(rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint
                 raise RunDirError(
                     f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
                     f"({'; '.join(changed[:5])}{more}); resume it with the same "
-                    f"arguments, or pass a new --out directory for the changed run")
-            if changed:  # nothing trained yet (e.g. a crash in the first training stage): start over, unpinned
-                say(f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
-                     f"again with the new arguments ({'; '.join(changed[:3])})")
+                    f"arguments, or pass a new --out directory for the changed run"
+                )
+            if (
+                changed
+            ):  # nothing trained yet (e.g. a crash in the first training stage): start over, unpinned
+                say(
+                    f"[{mode}] {rd.root} holds a run that stopped before any training finished; starting it "
+                    f"again with the new arguments ({'; '.join(changed[:3])})"
+                )
                 for marker in rd.root.joinpath("stages").glob("*.json"):
                     marker.unlink()
                 break
         else:
             return
-    rd.write_json("run.json", dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"),
-                                   versions=_versions()))
+    rd.write_json(
+        "run.json",
+        dict(wanted, video=str(video), started=time.strftime("%Y-%m-%dT%H:%M:%S"), versions=_versions()),
+    )
     rd.write_json("config.json", config_to_dict(cfg))
 
 
@@ -152,11 +191,20 @@ def config_differences(old, new, default=None, prefix: str = "") -> list[str]:
     asked of one is refused rather than silently ignored."""
     if isinstance(old, dict) and isinstance(new, dict):
         default = default if isinstance(default, dict) else {}
-        out = [d for k, v in old.items()
-               for d in (config_differences(v, new[k], default.get(k), f"{prefix}{k}.") if k in new
-                         else [f"{prefix}{k}: {v!r} -> (no longer a setting)"])]
+        out = [
+            d
+            for k, v in old.items()
+            for d in (
+                config_differences(v, new[k], default.get(k), f"{prefix}{k}.")
+                if k in new
+                else [f"{prefix}{k}: {v!r} -> (no longer a setting)"]
+            )
+        ]
         # Absent from the old record: a newer setting (a difference when set away from the preset)
         # or an entry of a free dict such as env (always one).
-        return out + [f"{prefix}{k}: (not set when the run started) -> {v!r}" for k, v in new.items()
-                      if k not in old and (k not in default or v != default[k])]
+        return out + [
+            f"{prefix}{k}: (not set when the run started) -> {v!r}"
+            for k, v in new.items()
+            if k not in old and (k not in default or v != default[k])
+        ]
     return [] if old == new else [f"{prefix.rstrip('.')}: {old!r} -> {new!r}"]

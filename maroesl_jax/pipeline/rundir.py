@@ -77,7 +77,9 @@ class RunDir:
     # ---- events
     def event(self, kind: str, **fields) -> None:
         """Append one line to events.jsonl (append of a single short line is atomic enough on POSIX)."""
-        fileio.append_jsonl(self.path("events.jsonl"), {"t": time.time(), "event": kind, **fileio.jsonable(fields)})
+        fileio.append_jsonl(
+            self.path("events.jsonl"), {"t": time.time(), "event": kind, **fileio.jsonable(fields)}
+        )
 
     def saved(self, what: str, **fields) -> None:
         """Log durable work of the running stage (a checkpoint, a stored evaluation). When the stage

@@ -40,20 +40,39 @@ def bar_check(run: Run, trainer, cands, rel_dir: str, key, bar: StopAtBar):
         for k, c in enumerate(cands):
             if not alive[k]:
                 continue  # stopped on NaN: keeps its last good state, nothing left to wait for
-            out = evaluate_policies([trainer.policy(state, k)], run.eval_env, key, run.demo.spec,
-                                    judge=OfflineJudge(), candidate_ids=[c.id], cfg=eval_cfg, task=tasks[k])
+            out = evaluate_policies(
+                [trainer.policy(state, k)],
+                run.eval_env,
+                key,
+                run.demo.spec,
+                judge=OfflineJudge(),
+                candidate_ids=[c.id],
+                cfg=eval_cfg,
+                task=tasks[k],
+            )
             e = out.candidates[0]
-            misses[c.id] = bar.unmet(dict(fall_rate=e.fall_rate, falls=e.falls, gait_match=e.gait_match,
-                                          gait_class_fraction=e.gait_class_fraction, speed_error=e.speed_error))
+            misses[c.id] = bar.unmet(
+                dict(
+                    fall_rate=e.fall_rate,
+                    falls=e.falls,
+                    gait_match=e.gait_match,
+                    gait_class_fraction=e.gait_class_fraction,
+                    speed_error=e.speed_error,
+                )
+            )
         met = bool(misses) and not any(misses.values())
         checks = run.rd.read_json(log_path, default=[])
         checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
-        checks.append(dict(iteration=iteration, met=met, misses=misses, wall_s=round(time.perf_counter() - t0, 3)))
+        checks.append(
+            dict(iteration=iteration, met=met, misses=misses, wall_s=round(time.perf_counter() - t0, 3))
+        )
         run.rd.write_json(log_path, checks)
         short = "; ".join(f"{cid}: {', '.join(m)}" for cid, m in misses.items() if m)
-        say(f"[ppo] bar check at iteration {iteration}/{cfg.num_iterations}: "
+        say(
+            f"[ppo] bar check at iteration {iteration}/{cfg.num_iterations}: "
             + ("every candidate meets it, training stops here" if met else f"not yet ({short})")
-            + f" [{time.perf_counter() - t0:.1f} s]")
+            + f" [{time.perf_counter() - t0:.1f} s]"
+        )
         return met
 
     return on_chunk

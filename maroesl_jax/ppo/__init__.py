@@ -9,17 +9,52 @@ from maroesl_jax.ppo.checkpoint import Checkpointer, load_policy, save_policy
 from maroesl_jax.ppo.config import DatasetConfig, PPOConfig
 from maroesl_jax.ppo.dataset import Dataset, concat_datasets, load_dataset, save_dataset
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec
-from maroesl_jax.ppo.networks import (NetworkConfig, Policy, make_actor, make_critic, make_policy, policy_action,
-                                      policy_distribution)
+from maroesl_jax.ppo.networks import (
+    NetworkConfig,
+    Policy,
+    make_actor,
+    make_critic,
+    make_policy,
+    policy_action,
+    policy_distribution,
+)
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
 from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout
 from maroesl_jax.ppo.runner import RunResult, load_run_dataset, run
 from maroesl_jax.ppo.train import Trainer, TrainState, WarmStart, make_train, stack_reward_fns
 
 __all__ = [
-    "Checkpointer", "load_policy", "save_policy", "DatasetConfig", "PPOConfig", "Dataset", "concat_datasets",
-    "load_dataset", "save_dataset", "EnvSpec", "env_spec", "NetworkConfig", "Policy", "make_actor", "make_critic",
-    "make_policy", "policy_action", "policy_distribution", "NormalizerState", "init_normalizer", "normalize",
-    "update_normalizer", "Trajectory", "qpos_from_trajectory", "rollout", "RunResult",
-    "load_run_dataset", "run", "Trainer", "TrainState", "WarmStart", "make_train", "stack_reward_fns",
+    "Checkpointer",
+    "load_policy",
+    "save_policy",
+    "DatasetConfig",
+    "PPOConfig",
+    "Dataset",
+    "concat_datasets",
+    "load_dataset",
+    "save_dataset",
+    "EnvSpec",
+    "env_spec",
+    "NetworkConfig",
+    "Policy",
+    "make_actor",
+    "make_critic",
+    "make_policy",
+    "policy_action",
+    "policy_distribution",
+    "NormalizerState",
+    "init_normalizer",
+    "normalize",
+    "update_normalizer",
+    "Trajectory",
+    "qpos_from_trajectory",
+    "rollout",
+    "RunResult",
+    "load_run_dataset",
+    "run",
+    "Trainer",
+    "TrainState",
+    "WarmStart",
+    "make_train",
+    "stack_reward_fns",
 ]

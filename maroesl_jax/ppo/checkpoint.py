@@ -33,8 +33,7 @@ class Checkpointer:
     def __init__(self, directory: str, max_to_keep: int = 3):
         self.directory = os.path.abspath(directory)
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
-        self._manager = ocp.CheckpointManager(self.directory, options=options,
-                                              item_names=("state", "meta"))
+        self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "meta"))
 
     def latest_step(self) -> int | None:
         return self._manager.latest_step()
@@ -44,8 +43,13 @@ class Checkpointer:
 
     def save(self, step: int, state: Any, meta: dict | None = None) -> None:
         """Write (and wait for) checkpoint `step`. meta must be JSON-able."""
-        self._manager.save(int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_pack(state)), meta=ocp.args.JsonSave(meta or {})), force=True)
+        self._manager.save(
+            int(step),
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(_pack(state)), meta=ocp.args.JsonSave(meta or {})
+            ),
+            force=True,
+        )
         self._manager.wait_until_finished()
 
     def restore(self, target: Any, step: int | None = None) -> tuple[Any, dict]:
@@ -55,8 +59,12 @@ class Checkpointer:
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
-        out = self._manager.restore(int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(_pack(abstract)), meta=ocp.args.JsonRestore()))
+        out = self._manager.restore(
+            int(step),
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(_pack(abstract)), meta=ocp.args.JsonRestore()
+            ),
+        )
         return _unpack(out["state"], abstract), dict(out["meta"] or {})
 
     def clear(self) -> None:
@@ -78,8 +86,12 @@ def _unpack(packed: dict, abstract: Any) -> Any:
     leaves, treedef = jax.tree.flatten(abstract)
     # Through numpy: orbax returns *committed* arrays, which would make train_chunk compile again
     # (fresh states are uncommitted jit outputs).
-    out = [jax.numpy.asarray(np.asarray(packed[f"{i:05d}"])) if int(np.prod(a.shape)) > 0
-           else jax.numpy.zeros(a.shape, a.dtype) for i, a in enumerate(leaves)]
+    out = [
+        jax.numpy.asarray(np.asarray(packed[f"{i:05d}"]))
+        if int(np.prod(a.shape)) > 0
+        else jax.numpy.zeros(a.shape, a.dtype)
+        for i, a in enumerate(leaves)
+    ]
     return jax.tree.unflatten(treedef, out)
 
 
@@ -126,18 +138,36 @@ def save_policy(path: str, policy: Policy, metadata: dict | None = None) -> str:
     """Write a Policy to directory `path` (overwriting). Returns the path."""
     path = os.path.abspath(path)
     info_file = start_manifest(path, "policy.json")
-    save_tree(os.path.join(path, "params"), {"actor_params": policy.actor_params, "obs_norm": {
-        "mean": policy.obs_norm.mean, "var": policy.obs_norm.var, "count": policy.obs_norm.count}})
-    write_manifest(info_file, dict(format=POLICY_FORMAT, network=dataclasses.asdict(policy.net),
-                                   action_size=policy.action_size, obs_size=int(np.shape(policy.obs_norm.mean)[-1]),
-                                   user=metadata or {}))
+    save_tree(
+        os.path.join(path, "params"),
+        {
+            "actor_params": policy.actor_params,
+            "obs_norm": {
+                "mean": policy.obs_norm.mean,
+                "var": policy.obs_norm.var,
+                "count": policy.obs_norm.count,
+            },
+        },
+    )
+    write_manifest(
+        info_file,
+        dict(
+            format=POLICY_FORMAT,
+            network=dataclasses.asdict(policy.net),
+            action_size=policy.action_size,
+            obs_size=int(np.shape(policy.obs_norm.mean)[-1]),
+            user=metadata or {},
+        ),
+    )
     return path
 
 
 def load_policy(path: str) -> tuple[Policy, dict]:
     """(Policy, user metadata) from save_policy's directory."""
     path = os.path.abspath(path)
-    info = read_manifest(path, "policy.json", POLICY_FORMAT, "policy", "maroesl_jax.ppo.checkpoint.save_policy")
+    info = read_manifest(
+        path, "policy.json", POLICY_FORMAT, "policy", "maroesl_jax.ppo.checkpoint.save_policy"
+    )
     net_d = dict(info["network"])
     net_d["actor_hidden"] = tuple(net_d["actor_hidden"])
     net_d["critic_hidden"] = tuple(net_d["critic_hidden"])

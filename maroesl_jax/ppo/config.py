@@ -110,9 +110,17 @@ class PPOConfig:
     @classmethod
     def tiny(cls, **overrides) -> "PPOConfig":
         """Small batches and networks for CPU tests and smoke runs."""
-        base = dict(num_envs=8, unroll_length=8, num_epochs=2, num_minibatches=2, num_iterations=2,
-                    chunk_iters=2, checkpoint_every=2, donate_state=False,
-                    network=NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)))
+        base = dict(
+            num_envs=8,
+            unroll_length=8,
+            num_epochs=2,
+            num_minibatches=2,
+            num_iterations=2,
+            chunk_iters=2,
+            checkpoint_every=2,
+            donate_state=False,
+            network=NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)),
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -133,24 +141,40 @@ class PPOConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
 
-        for name in ("num_envs", "unroll_length", "num_epochs", "num_minibatches", "num_iterations",
-                     "chunk_iters", "checkpoint_every", "keep_checkpoints"):
+        for name in (
+            "num_envs",
+            "unroll_length",
+            "num_epochs",
+            "num_minibatches",
+            "num_iterations",
+            "chunk_iters",
+            "checkpoint_every",
+            "keep_checkpoints",
+        ):
             positive(name)
         if self.batch_size % self.num_minibatches:
-            raise ValueError(f"num_envs * unroll_length = {self.batch_size} is not divisible by "
-                             f"num_minibatches = {self.num_minibatches}; pick a divisor")
+            raise ValueError(
+                f"num_envs * unroll_length = {self.batch_size} is not divisible by "
+                f"num_minibatches = {self.num_minibatches}; pick a divisor"
+            )
         if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"PPOConfig.lr_schedule={self.lr_schedule!r}; choose one of {', '.join(LR_SCHEDULES)}")
+            raise ValueError(
+                f"PPOConfig.lr_schedule={self.lr_schedule!r}; choose one of {', '.join(LR_SCHEDULES)}"
+            )
         if self.anchor not in ANCHORS:
             raise ValueError(f"PPOConfig.anchor={self.anchor!r}; choose one of {', '.join(ANCHORS)}")
         if self.num_iterations % self.chunk_iters:
             rounded = math.ceil(self.num_iterations / self.chunk_iters) * self.chunk_iters
-            raise ValueError(f"num_iterations={self.num_iterations} is not a multiple of chunk_iters="
-                             f"{self.chunk_iters}; round it to {rounded}")
+            raise ValueError(
+                f"num_iterations={self.num_iterations} is not a multiple of chunk_iters="
+                f"{self.chunk_iters}; round it to {rounded}"
+            )
         d = self.dataset
         if d.collect:
             if d.every < 1 or self.chunk_iters % d.every:
-                raise ValueError(f"dataset.every={d.every} must be >= 1 and divide chunk_iters={self.chunk_iters}")
+                raise ValueError(
+                    f"dataset.every={d.every} must be >= 1 and divide chunk_iters={self.chunk_iters}"
+                )
             if not 0.0 < d.env_fraction <= 1.0:
                 raise ValueError(f"dataset.env_fraction must be in (0, 1], got {d.env_fraction}")
             if d.max_transitions is not None and d.max_transitions < 1:
@@ -158,10 +182,13 @@ class PPOConfig:
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError("PPOConfig.gamma and gae_lambda must be in [0, 1]")
         if not 0.0 < self.lr_min <= self.learning_rate <= self.lr_max:
-            raise ValueError(f"need 0 < lr_min <= learning_rate <= lr_max, got {self.lr_min}, "
-                             f"{self.learning_rate}, {self.lr_max}")
+            raise ValueError(
+                f"need 0 < lr_min <= learning_rate <= lr_max, got {self.lr_min}, "
+                f"{self.learning_rate}, {self.lr_max}"
+            )
         if self.value_warmup_iters < 0:
             raise ValueError("PPOConfig.value_warmup_iters must be >= 0")
-        if self.devices is not None and (isinstance(self.devices, bool) or not isinstance(self.devices, int)
-                                         or self.devices < 1):
+        if self.devices is not None and (
+            isinstance(self.devices, bool) or not isinstance(self.devices, int) or self.devices < 1
+        ):
             raise ValueError(f"PPOConfig.devices must be None or a device count >= 1, got {self.devices!r}")

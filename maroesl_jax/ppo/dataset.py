@@ -22,8 +22,20 @@ from maroesl_jax.fileio import atomic_savez, jsonable
 from maroesl_jax.treeutil import checked
 
 FORMAT_VERSION = 1
-_ARRAY_FIELDS = ("obs", "privileged_obs", "action", "next_obs", "next_privileged_obs", "reward", "done",
-                 "terminated", "truncated", "candidate_id", "iteration", "source_id")
+_ARRAY_FIELDS = (
+    "obs",
+    "privileged_obs",
+    "action",
+    "next_obs",
+    "next_privileged_obs",
+    "reward",
+    "done",
+    "terminated",
+    "truncated",
+    "candidate_id",
+    "iteration",
+    "source_id",
+)
 
 
 @struct.dataclass
@@ -87,7 +99,9 @@ def concat_datasets(datasets: Sequence[Dataset], tag_sources: bool = False) -> D
     if not datasets:
         raise ValueError("concat_datasets needs at least one dataset")
     if tag_sources:
-        datasets = [d.replace(source_id=np.full_like(np.asarray(d.source_id), i)) for i, d in enumerate(datasets)]
+        datasets = [
+            d.replace(source_id=np.full_like(np.asarray(d.source_id), i)) for i, d in enumerate(datasets)
+        ]
     sizes = {(np.shape(d.obs)[1:], np.shape(d.privileged_obs)[1:], np.shape(d.action)[1:]) for d in datasets}
     if len(sizes) > 1:
         raise ValueError(f"cannot concatenate datasets with different obs/priv/action sizes: {sorted(sizes)}")
@@ -96,9 +110,12 @@ def concat_datasets(datasets: Sequence[Dataset], tag_sources: bool = False) -> D
 
 def dataset_counts(ds: Dataset) -> dict:
     cid = np.asarray(ds.candidate_id)
-    return dict(transitions=int(cid.shape[0]),
-                per_candidate={int(k): int(n) for k, n in zip(*np.unique(cid, return_counts=True))},
-                episodes_ended=int(np.sum(np.asarray(ds.done))), falls=int(np.sum(np.asarray(ds.terminated))))
+    return dict(
+        transitions=int(cid.shape[0]),
+        per_candidate={int(k): int(n) for k, n in zip(*np.unique(cid, return_counts=True))},
+        episodes_ended=int(np.sum(np.asarray(ds.done))),
+        falls=int(np.sum(np.asarray(ds.terminated))),
+    )
 
 
 def _versions() -> dict:
@@ -122,10 +139,17 @@ def save_dataset(path: str, ds: Dataset, metadata: dict | None = None) -> str:
     if not path.endswith(".npz"):
         path = path + ".npz"
     ds = to_numpy(ds)
-    meta = dict(format_version=FORMAT_VERSION, created=datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                versions=_versions(), counts=dataset_counts(ds), reward_state_fields=list(FIELD_NAMES),
-                obs_size=int(ds.obs.shape[-1]), privileged_obs_size=int(ds.privileged_obs.shape[-1]),
-                action_size=int(ds.action.shape[-1]), user=jsonable(metadata or {}))
+    meta = dict(
+        format_version=FORMAT_VERSION,
+        created=datetime.datetime.now(datetime.timezone.utc).isoformat(),
+        versions=_versions(),
+        counts=dataset_counts(ds),
+        reward_state_fields=list(FIELD_NAMES),
+        obs_size=int(ds.obs.shape[-1]),
+        privileged_obs_size=int(ds.privileged_obs.shape[-1]),
+        action_size=int(ds.action.shape[-1]),
+        user=jsonable(metadata or {}),
+    )
     arrays = {name: getattr(ds, name) for name in _ARRAY_FIELDS}
     arrays.update({f"reward_state/{name}": getattr(ds.reward_state, name) for name in FIELD_NAMES})
     # Atomic: a killed run never leaves a half-written file under the real name.
@@ -138,11 +162,15 @@ def load_dataset(path: str) -> tuple[Dataset, dict]:
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["metadata"]))
         if meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{path}: dataset format {meta.get('format_version')}, this code reads {FORMAT_VERSION}")
+            raise ValueError(
+                f"{path}: dataset format {meta.get('format_version')}, this code reads {FORMAT_VERSION}"
+            )
         missing = [n for n in FIELD_NAMES if f"reward_state/{n}" not in z.files]
         if missing:
-            raise ValueError(f"{path}: reward_state lacks fields {missing}; it was written by an older RewardState. "
-                             "Recollect the dataset or relabel it with the fields it has.")
+            raise ValueError(
+                f"{path}: reward_state lacks fields {missing}; it was written by an older RewardState. "
+                "Recollect the dataset or relabel it with the fields it has."
+            )
         rs = RewardState(**{n: z[f"reward_state/{n}"] for n in FIELD_NAMES})
         ds = Dataset(reward_state=rs, **{n: z[n] for n in _ARRAY_FIELDS})
     _check_rows(path, ds, meta)
@@ -152,13 +180,24 @@ def load_dataset(path: str) -> tuple[Dataset, dict]:
 def _check_rows(path: str, ds: Dataset, meta: dict) -> None:
     """Every array holds one row per transition, and the widths are the metadata's."""
     n = len(ds)
-    checked(chex.assert_tree_shape_prefix, ds, (n,),
-            message=f"{path}: every array must have {n} rows (one per transition); the file is damaged or "
-                    "was not written by save_dataset")
-    for fields, key in ((("obs", "next_obs"), "obs_size"), (("privileged_obs", "next_privileged_obs"),
-                                                             "privileged_obs_size"), (("action",), "action_size")):
+    checked(
+        chex.assert_tree_shape_prefix,
+        ds,
+        (n,),
+        message=f"{path}: every array must have {n} rows (one per transition); the file is damaged or "
+        "was not written by save_dataset",
+    )
+    for fields, key in (
+        (("obs", "next_obs"), "obs_size"),
+        (("privileged_obs", "next_privileged_obs"), "privileged_obs_size"),
+        (("action",), "action_size"),
+    ):
         width = meta.get(key)
         if width is not None:
-            checked(chex.assert_shape, [getattr(ds, f) for f in fields], (n, int(width)),
-                    message=f"{path}: {' and '.join(fields)} must be [{n}, {width}] as the file's metadata "
-                            f"{key} says; the file is damaged or was not written by save_dataset")
+            checked(
+                chex.assert_shape,
+                [getattr(ds, f) for f in fields],
+                (n, int(width)),
+                message=f"{path}: {' and '.join(fields)} must be [{n}, {width}] as the file's metadata "
+                f"{key} says; the file is damaged or was not written by save_dataset",
+            )

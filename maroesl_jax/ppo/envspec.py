@@ -44,12 +44,21 @@ def env_spec(module: types.ModuleType | EnvSpec | None = None) -> EnvSpec:
         except ImportError as e:  # pragma: no cover - only before the env exists
             raise ImportError(
                 "the Go2 env (maroesl_jax.env.go2) is not importable; pass env_spec(your_env_module) "
-                f"explicitly (e.g. tests/ppo_toy_env.py): {e}") from e
+                f"explicitly (e.g. tests/ppo_toy_env.py): {e}"
+            ) from e
     missing = [name for name in _REQUIRED if not hasattr(module, name)]
     if missing:
-        raise TypeError(f"env module {getattr(module, '__name__', module)!r} lacks {', '.join(missing)}; "
-                        f"an env module must define {', '.join(_REQUIRED)}")
-    return EnvSpec(reset=module.reset, step=module.step, default_task=module.default_task,
-                   obs_size=module.obs_size, privileged_obs_size=module.privileged_obs_size,
-                   action_size=int(module.ACTION_SIZE), name=getattr(module, "__name__", "env"),
-                   task_from_gait=getattr(module, "task_from_gait", None))
+        raise TypeError(
+            f"env module {getattr(module, '__name__', module)!r} lacks {', '.join(missing)}; "
+            f"an env module must define {', '.join(_REQUIRED)}"
+        )
+    return EnvSpec(
+        reset=module.reset,
+        step=module.step,
+        default_task=module.default_task,
+        obs_size=module.obs_size,
+        privileged_obs_size=module.privileged_obs_size,
+        action_size=int(module.ACTION_SIZE),
+        name=getattr(module, "__name__", "env"),
+        task_from_gait=getattr(module, "task_from_gait", None),
+    )

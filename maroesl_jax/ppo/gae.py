@@ -6,8 +6,15 @@ import jax
 import jax.numpy as jnp
 
 
-def compute_gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminated: jax.Array,
-                done: jax.Array, gamma: float, lam: float) -> tuple[jax.Array, jax.Array]:
+def compute_gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    next_values: jax.Array,
+    terminated: jax.Array,
+    done: jax.Array,
+    gamma: float,
+    lam: float,
+) -> tuple[jax.Array, jax.Array]:
     """Advantages and value targets, all arrays [T, B] in time order.
 
     values[t] = V(s_t); next_values[t] = V(s'_t), the value of the observation that followed

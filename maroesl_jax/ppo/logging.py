@@ -39,14 +39,23 @@ class MetricsLog:
                 keep = [json.dumps(r) + "\n" for r in read_jsonl(path) if r.get("iteration", 0) <= iteration]
                 atomic_write_text(path, "".join(keep))
 
-    def write(self, metrics: dict[str, np.ndarray], first_iteration: int, steps_per_candidate_iter: int,
-              wall_s: float) -> None:
+    def write(
+        self,
+        metrics: dict[str, np.ndarray],
+        first_iteration: int,
+        steps_per_candidate_iter: int,
+        wall_s: float,
+    ) -> None:
         n_iters = next(iter(metrics.values())).shape[0]
         for k, path in enumerate(self.paths):
             with open(path, "a") as f:
                 for i in range(n_iters):
                     it = first_iteration + i + 1
-                    rec = {"iteration": it, "env_steps": it * steps_per_candidate_iter, "wall_s": round(wall_s, 3)}
+                    rec = {
+                        "iteration": it,
+                        "env_steps": it * steps_per_candidate_iter,
+                        "wall_s": round(wall_s, 3),
+                    }
                     no_episodes = float(metrics["episodes"][i, k]) == 0
                     for name, arr in metrics.items():
                         if no_episodes and (name.startswith("episode_") and name != "episodes"):
@@ -72,14 +81,22 @@ class Progress:
         self.enabled = enabled
         self.stream = stream or sys.stderr  # stdout stays for results (learn's last line is JSON)
 
-    def update(self, iteration: int, env_steps: int, steps_per_s: float, metrics: dict[str, np.ndarray],
-               note: str = "") -> str:
+    def update(
+        self,
+        iteration: int,
+        env_steps: int,
+        steps_per_s: float,
+        metrics: dict[str, np.ndarray],
+        note: str = "",
+    ) -> str:
         last = {name: arr[-1] for name, arr in metrics.items()}
         rets = " ".join(f"{r:.3g}" for r in last["episode_return"])
         step_r = " ".join(f"{r:.3g}" for r in last["step_reward"])
         falls = " ".join(f"{int(f)}" for f in metrics["falls"].sum(axis=0))
         line = f"[ppo] it {iteration}/{self.total} | {count(env_steps)} steps | {count(steps_per_s)} steps/s"
-        if not note and 0 < iteration < self.total and steps_per_s > 0:  # a compiling chunk says nothing of speed
+        if (
+            not note and 0 < iteration < self.total and steps_per_s > 0
+        ):  # a compiling chunk says nothing of speed
             line += f" | ETA {seconds((self.total - iteration) * (env_steps / iteration) / steps_per_s)}"
         line += f" | ep_return {rets} | step_reward {step_r} | falls {falls}"
         if note:

@@ -29,8 +29,16 @@ class PPOBatch:
     anchor_mean: jax.Array  # [B, A] mean of the anchor policy (zeros when no anchor)
 
 
-def ppo_loss(params: dict, batch: PPOBatch, actor: nn.Module, critic: nn.Module, cfg: Any,
-             old_log_std: jax.Array, anchor_log_std: jax.Array, actor_weight: jax.Array) -> tuple[jax.Array, dict]:
+def ppo_loss(
+    params: dict,
+    batch: PPOBatch,
+    actor: nn.Module,
+    critic: nn.Module,
+    cfg: Any,
+    old_log_std: jax.Array,
+    anchor_log_std: jax.Array,
+    actor_weight: jax.Array,
+) -> tuple[jax.Array, dict]:
     """Total loss and diagnostics.
 
     params = {"actor": actor params, "critic": critic params}. cfg provides clip_eps,
@@ -67,6 +75,13 @@ def ppo_loss(params: dict, batch: PPOBatch, actor: nn.Module, critic: nn.Module,
     actor_loss = policy_loss - cfg.entropy_coef * entropy + cfg.anchor_coef * anchor_loss
     total = actor_weight * actor_loss + cfg.value_coef * value_loss
     clip_frac = jnp.mean((jnp.abs(ratio - 1.0) > cfg.clip_eps).astype(jnp.float32))
-    return total, dict(loss=total, policy_loss=policy_loss, value_loss=value_loss, entropy=entropy,
-                       kl=jax.lax.stop_gradient(kl), clip_frac=clip_frac, anchor_loss=anchor_loss,
-                       action_std=jnp.exp(log_std).mean())
+    return total, dict(
+        loss=total,
+        policy_loss=policy_loss,
+        value_loss=value_loss,
+        entropy=entropy,
+        kl=jax.lax.stop_gradient(kl),
+        clip_frac=clip_frac,
+        anchor_loss=anchor_loss,
+        action_std=jnp.exp(log_std).mean(),
+    )

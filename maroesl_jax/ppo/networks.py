@@ -28,7 +28,11 @@ from flax import struct
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
-    "elu": nn.elu, "swish": nn.swish, "silu": nn.swish, "tanh": nn.tanh, "relu": nn.relu,
+    "elu": nn.elu,
+    "swish": nn.swish,
+    "silu": nn.swish,
+    "tanh": nn.tanh,
+    "relu": nn.relu,
 }
 
 
@@ -49,7 +53,9 @@ class NetworkConfig:
 
     def __post_init__(self):
         if self.activation not in ACTIVATIONS:
-            raise ValueError(f"NetworkConfig.activation={self.activation!r}; choose one of {', '.join(ACTIVATIONS)}")
+            raise ValueError(
+                f"NetworkConfig.activation={self.activation!r}; choose one of {', '.join(ACTIVATIONS)}"
+            )
         if not self.actor_hidden or not self.critic_hidden or min(self.actor_hidden + self.critic_hidden) < 1:
             raise ValueError("NetworkConfig hidden sizes must be non-empty tuples of positive ints")
         if not self.init_std > 0:
@@ -69,8 +75,11 @@ class Actor(nn.Module):
         for i, width in enumerate(self.hidden):
             x = act(nn.Dense(width, name=f"hidden_{i}")(x))
         # A small last layer starts the policy near the default pose (mean ~ 0).
-        mean = nn.Dense(self.action_size, name="mean",
-                        kernel_init=nn.initializers.variance_scaling(0.01, "fan_in", "uniform"))(x)
+        mean = nn.Dense(
+            self.action_size,
+            name="mean",
+            kernel_init=nn.initializers.variance_scaling(0.01, "fan_in", "uniform"),
+        )(x)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_size,))
         return mean, log_std
 
@@ -89,8 +98,12 @@ class Critic(nn.Module):
 
 
 def make_actor(net: NetworkConfig, action_size: int) -> Actor:
-    return Actor(hidden=tuple(net.actor_hidden), activation=net.activation, action_size=action_size,
-                 init_log_std=math.log(net.init_std))
+    return Actor(
+        hidden=tuple(net.actor_hidden),
+        activation=net.activation,
+        action_size=action_size,
+        init_log_std=math.log(net.init_std),
+    )
 
 
 def make_critic(net: NetworkConfig) -> Critic:
@@ -120,7 +133,9 @@ def gaussian_entropy(log_std: jax.Array) -> jax.Array:
     return jnp.sum(log_std + 0.5 * (_LOG_2PI + 1.0), axis=-1)
 
 
-def gaussian_kl(mean_p: jax.Array, log_std_p: jax.Array, mean_q: jax.Array, log_std_q: jax.Array) -> jax.Array:
+def gaussian_kl(
+    mean_p: jax.Array, log_std_p: jax.Array, mean_q: jax.Array, log_std_q: jax.Array
+) -> jax.Array:
     """KL(p || q) of diagonal Gaussians, summed over the last axis."""
     var_p = jnp.exp(2.0 * log_std_p)
     var_q = jnp.exp(2.0 * log_std_q)
@@ -146,8 +161,12 @@ class Policy:
 
 def make_policy(net: NetworkConfig, key: jax.Array, obs_size: int, action_size: int) -> Policy:
     """A freshly initialised policy with an empty normalizer."""
-    return Policy(actor_params=init_actor_params(net, key, obs_size, action_size),
-                  obs_norm=init_normalizer(obs_size), net=net, action_size=action_size)
+    return Policy(
+        actor_params=init_actor_params(net, key, obs_size, action_size),
+        obs_norm=init_normalizer(obs_size),
+        net=net,
+        action_size=action_size,
+    )
 
 
 def policy_distribution(policy: Policy, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -156,8 +175,9 @@ def policy_distribution(policy: Policy, obs: jax.Array) -> tuple[jax.Array, jax.
     return make_actor(policy.net, policy.action_size).apply(policy.actor_params, x)
 
 
-def policy_action(policy: Policy, obs: jax.Array, key: jax.Array | None = None,
-                  deterministic: bool = True) -> jax.Array:
+def policy_action(
+    policy: Policy, obs: jax.Array, key: jax.Array | None = None, deterministic: bool = True
+) -> jax.Array:
     """Action [..., A] at raw obs [..., obs]: the mean, or a Gaussian sample when deterministic=False."""
     mean, log_std = policy_distribution(policy, obs)
     if deterministic:

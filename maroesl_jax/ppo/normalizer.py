@@ -21,11 +21,16 @@ class NormalizerState:
 
 
 def init_normalizer(size: int) -> NormalizerState:
-    return NormalizerState(mean=jnp.zeros((size,), jnp.float32), var=jnp.ones((size,), jnp.float32),
-                           count=jnp.zeros((), jnp.float32))
+    return NormalizerState(
+        mean=jnp.zeros((size,), jnp.float32),
+        var=jnp.ones((size,), jnp.float32),
+        count=jnp.zeros((), jnp.float32),
+    )
 
 
-def update_normalizer(state: NormalizerState, batch: jax.Array, max_count: float | None = None) -> NormalizerState:
+def update_normalizer(
+    state: NormalizerState, batch: jax.Array, max_count: float | None = None
+) -> NormalizerState:
     """Merge a batch [..., D] into the statistics. Past max_count the statistics stay fixed."""
     x = batch.reshape(-1, batch.shape[-1]).astype(jnp.float32)
     n = jnp.asarray(x.shape[0], jnp.float32)

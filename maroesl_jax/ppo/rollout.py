@@ -45,8 +45,19 @@ class Trajectory:
 
 
 @partial(jax.jit, static_argnames=("n_envs", "T", "deterministic", "spec", "reward_fn", "action_clip"))
-def _rollout(policy: Policy, env: Any, key: jax.Array, task: Any, *, n_envs: int, T: int, deterministic: bool,
-             spec: EnvSpec, reward_fn: Callable | None, action_clip: float | None) -> Trajectory:
+def _rollout(
+    policy: Policy,
+    env: Any,
+    key: jax.Array,
+    task: Any,
+    *,
+    n_envs: int,
+    T: int,
+    deterministic: bool,
+    spec: EnvSpec,
+    reward_fn: Callable | None,
+    action_clip: float | None,
+) -> Trajectory:
     k_reset, k_act = jax.random.split(key)
     state = jax.vmap(spec.reset, in_axes=(None, 0, None))(env, jax.random.split(k_reset, n_envs), task)
     v_step = jax.vmap(spec.step, in_axes=(None, 0, 0))
@@ -58,17 +69,34 @@ def _rollout(policy: Policy, env: Any, key: jax.Array, task: Any, *, n_envs: int
             action = jnp.clip(action, -action_clip, action_clip)
         nxt = v_step(env, st, action)
         reward = None if reward_fn is None else reward_fn(nxt.reward_state)[0]
-        out = Trajectory(obs=st.obs, privileged_obs=st.privileged_obs, action=action, reward_state=nxt.reward_state,
-                         done=nxt.done, terminated=nxt.terminated, truncated=nxt.truncated, reward=reward)
+        out = Trajectory(
+            obs=st.obs,
+            privileged_obs=st.privileged_obs,
+            action=action,
+            reward_state=nxt.reward_state,
+            done=nxt.done,
+            terminated=nxt.terminated,
+            truncated=nxt.truncated,
+            reward=reward,
+        )
         return nxt, out
 
     _, traj = jax.lax.scan(body, state, jax.random.split(k_act, T))
     return traj
 
 
-def rollout(policy: Policy, env: Any, n_envs: int, T: int, key: jax.Array, task: Any = None,
-            deterministic: bool = True, spec: EnvSpec | Any = None, reward_fn: Callable | None = None,
-            action_clip: float | None = None) -> Trajectory:
+def rollout(
+    policy: Policy,
+    env: Any,
+    n_envs: int,
+    T: int,
+    key: jax.Array,
+    task: Any = None,
+    deterministic: bool = True,
+    spec: EnvSpec | Any = None,
+    reward_fn: Callable | None = None,
+    action_clip: float | None = None,
+) -> Trajectory:
     """Run `n_envs` envs for `T` control steps with `policy` (mean action if deterministic).
 
     task: a Task (default: the env's default task); spec: EnvSpec or env module (default Go2);
@@ -82,11 +110,23 @@ def rollout(policy: Policy, env: Any, n_envs: int, T: int, key: jax.Array, task:
     key = jnp.asarray(key)
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         key = jax.random.key_data(key)
-    return _rollout(policy, env, key, task, n_envs=n_envs, T=T, deterministic=deterministic, spec=spec,
-                    reward_fn=reward_fn, action_clip=action_clip)
+    return _rollout(
+        policy,
+        env,
+        key,
+        task,
+        n_envs=n_envs,
+        T=T,
+        deterministic=deterministic,
+        spec=spec,
+        reward_fn=reward_fn,
+        action_clip=action_clip,
+    )
 
 
 def qpos_from_trajectory(traj: Trajectory) -> np.ndarray:
     """MuJoCo qpos [T, n, 19] (base_pos, base_quat w-x-y-z, 12 joints) for rendering."""
     rs = traj.reward_state
-    return np.concatenate([np.asarray(rs.base_pos), np.asarray(rs.base_quat), np.asarray(rs.joint_pos)], axis=-1)
+    return np.concatenate(
+        [np.asarray(rs.base_pos), np.asarray(rs.base_quat), np.asarray(rs.joint_pos)], axis=-1
+    )

@@ -24,8 +24,15 @@ import numpy as np
 
 from maroesl_jax import progress as progress_lines
 from maroesl_jax.ppo.checkpoint import Checkpointer
-from maroesl_jax.ppo.dataset import (Dataset, jsonable, concat_datasets, flatten_rows, load_dataset, save_dataset,
-                                     to_numpy)
+from maroesl_jax.ppo.dataset import (
+    Dataset,
+    jsonable,
+    concat_datasets,
+    flatten_rows,
+    load_dataset,
+    save_dataset,
+    to_numpy,
+)
 from maroesl_jax.ppo.logging import MetricsLog, Progress
 from maroesl_jax.ppo.train import Trainer, TrainState
 
@@ -100,7 +107,9 @@ class _DatasetBuffer:
         part = concat_datasets(self.pending)
         self.pending = []
         if self.run_dir:
-            save_dataset(os.path.join(self.run_dir, "dataset", f"part_{iteration:08d}.npz"), part, self.metadata)
+            save_dataset(
+                os.path.join(self.run_dir, "dataset", f"part_{iteration:08d}.npz"), part, self.metadata
+            )
         self.saved.append(part)
 
     def result(self) -> Dataset | None:
@@ -121,11 +130,21 @@ class _Outputs:
     on_save: Callable[[int], None] | None
 
     @classmethod
-    def open(cls, trainer: Trainer, run_dir: str | None, metadata: dict | None,
-             on_save: Callable[[int], None] | None) -> "_Outputs":
+    def open(
+        cls,
+        trainer: Trainer,
+        run_dir: str | None,
+        metadata: dict | None,
+        on_save: Callable[[int], None] | None,
+    ) -> "_Outputs":
         cfg, k_count = trainer.cfg, trainer.num_candidates
-        meta = dict(metadata or {}, component_names=list(trainer.component_names), num_candidates=k_count,
-                    env=trainer.spec.name, env_params=jsonable(getattr(trainer.env, "params", None)))
+        meta = dict(
+            metadata or {},
+            component_names=list(trainer.component_names),
+            num_candidates=k_count,
+            env=trainer.spec.name,
+            env_params=jsonable(getattr(trainer.env, "params", None)),
+        )
         ckpt = log = None
         if run_dir:
             os.makedirs(run_dir, exist_ok=True)
@@ -134,22 +153,37 @@ class _Outputs:
             ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), max_to_keep=cfg.keep_checkpoints)
             log = MetricsLog(run_dir, k_count)
         buffer = _DatasetBuffer(trainer, run_dir, meta) if cfg.dataset.collect else None
-        return cls(ckpt=ckpt, log=log, buffer=buffer, meta=meta, steps_per_iter=trainer.env_steps_per_iteration(),
-                   on_save=on_save)
+        return cls(
+            ckpt=ckpt,
+            log=log,
+            buffer=buffer,
+            meta=meta,
+            steps_per_iter=trainer.env_steps_per_iteration(),
+            on_save=on_save,
+        )
 
     def save(self, it: int, state: TrainState, stopped: list[Stopped], ended_early: bool = False) -> None:
         if self.buffer is not None:
             self.buffer.flush(it)
         if self.ckpt is not None:
-            self.ckpt.save(it, state, dict(iteration=it, env_steps=it * self.steps_per_iter,
-                                           stopped=[dataclasses.asdict(s) for s in stopped], metadata=self.meta,
-                                           ended_early=ended_early))
+            self.ckpt.save(
+                it,
+                state,
+                dict(
+                    iteration=it,
+                    env_steps=it * self.steps_per_iter,
+                    stopped=[dataclasses.asdict(s) for s in stopped],
+                    metadata=self.meta,
+                    ended_early=ended_early,
+                ),
+            )
             if self.on_save is not None:
                 self.on_save(it)
 
 
-def _restore_or_init(trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any, warm_start: Any, resume: bool,
-                     progress: bool) -> tuple[TrainState, list[Stopped], bool]:
+def _restore_or_init(
+    trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any, warm_start: Any, resume: bool, progress: bool
+) -> tuple[TrainState, list[Stopped], bool]:
     """The newest checkpoint's state, its stopped candidates and whether on_chunk ended the run
     there, when resuming; else a fresh state. Starting over drops what an earlier attempt left
     in the run dir."""
@@ -159,13 +193,19 @@ def _restore_or_init(trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any
         try:
             state, saved_meta = ckpt.restore(trainer.abstract_state(tasks, warm_start), step)
         except Exception as e:  # orbax raises assorted errors on a structure/shape mismatch
-            raise RuntimeError(f"checkpoint {ckpt.directory}/{step} does not fit this PPO setup ({e}); "
-                               "use another run_dir, or resume=False to start over") from e
+            raise RuntimeError(
+                f"checkpoint {ckpt.directory}/{step} does not fit this PPO setup ({e}); "
+                "use another run_dir, or resume=False to start over"
+            ) from e
         log.truncate_after(step)
         if buffer is not None:
             buffer.resume(step)
         print(f"[ppo] resumed from {ckpt.directory}/{step}", file=sys.stderr, flush=True)
-        return state, [Stopped(**s) for s in saved_meta.get("stopped", [])], bool(saved_meta.get("ended_early"))
+        return (
+            state,
+            [Stopped(**s) for s in saved_meta.get("stopped", [])],
+            bool(saved_meta.get("ended_early")),
+        )
     # Starting over: drop what an earlier attempt wrote (one killed before its first
     # checkpoint, or any with resume=False), or its lines and parts would join this run's.
     if log is not None:
@@ -174,8 +214,14 @@ def _restore_or_init(trainer: Trainer, out: _Outputs, key: jax.Array, tasks: Any
         if buffer is not None:
             buffer.resume(0)
     cfg = trainer.cfg
-    waiting = (progress_lines.waiting(f"[ppo] compiling and running the env reset ({trainer.num_candidates} "
-                                      f"candidates x {cfg.num_envs} envs)") if progress else contextlib.nullcontext())
+    waiting = (
+        progress_lines.waiting(
+            f"[ppo] compiling and running the env reset ({trainer.num_candidates} "
+            f"candidates x {cfg.num_envs} envs)"
+        )
+        if progress
+        else contextlib.nullcontext()
+    )
     with waiting:
         return trainer.init(key, tasks, warm_start), [], False
 
@@ -184,9 +230,14 @@ def _timed_chunk(trainer: Trainer, state: TrainState, announce: bool) -> tuple[T
     """One train_chunk with its metrics on the host, and its wall time (announced: the first, with its compile)."""
     cfg = trainer.cfg
     t0 = time.perf_counter()
-    first = (progress_lines.waiting(f"[ppo] compiling the PPO program (K={trainer.num_candidates}, {cfg.num_envs} "
-                                    f"envs each) and running its first {cfg.chunk_iters} iterations")
-             if announce else contextlib.nullcontext())
+    first = (
+        progress_lines.waiting(
+            f"[ppo] compiling the PPO program (K={trainer.num_candidates}, {cfg.num_envs} "
+            f"envs each) and running its first {cfg.chunk_iters} iterations"
+        )
+        if announce
+        else contextlib.nullcontext()
+    )
     with first:
         state, metrics, data = trainer.train_chunk(state)
         metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
@@ -199,17 +250,29 @@ def _note_stopped(metrics: dict, alive: np.ndarray, start: int, stopped: list[St
         i = int(np.flatnonzero(metrics["alive"][:, k] == 0)[0])
         reason = "nan_reward" if metrics["nan_reward"][i, k] else "nan_loss"
         stopped.append(Stopped(candidate=int(k), iteration=start + i + 1, reason=reason))
-        print(f"[ppo] candidate {k}: {'reward' if reason == 'nan_reward' else 'loss or parameters'} became "
-              f"NaN/inf at iteration {start + i + 1}; the candidate is stopped and keeps its last good state "
-              f"(iteration {start + i}), in memory and in every later checkpoint. The other candidates go on.",
-              file=sys.stderr, flush=True)
+        print(
+            f"[ppo] candidate {k}: {'reward' if reason == 'nan_reward' else 'loss or parameters'} became "
+            f"NaN/inf at iteration {start + i + 1}; the candidate is stopped and keeps its last good state "
+            f"(iteration {start + i}), in memory and in every later checkpoint. The other candidates go on.",
+            file=sys.stderr,
+            flush=True,
+        )
     return metrics["alive"][-1] > 0
 
 
-def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any = None, warm_start: Any = None,
-        resume: bool = True, progress: bool = True, metadata: dict | None = None,
-        on_chunk: Callable[[int, dict, TrainState], None] | None = None,
-        on_save: Callable[[int], None] | None = None, stop_is_final: bool = False) -> RunResult:
+def run(
+    trainer: Trainer,
+    key: jax.Array,
+    run_dir: str | None = None,
+    tasks: Any = None,
+    warm_start: Any = None,
+    resume: bool = True,
+    progress: bool = True,
+    metadata: dict | None = None,
+    on_chunk: Callable[[int, dict, TrainState], None] | None = None,
+    on_save: Callable[[int], None] | None = None,
+    stop_is_final: bool = False,
+) -> RunResult:
     """Train for trainer.cfg.num_iterations (resuming from run_dir's newest checkpoint if any).
 
     metadata: JSON-able facts stored with checkpoints and dataset files (env params, gait spec,
@@ -244,13 +307,24 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
         if out.log is not None:
             out.log.write(metrics, start, cfg.num_envs * cfg.unroll_length, train_s)
         stop = bool(on_chunk(iteration, metrics, state)) if on_chunk is not None else False
-        progress_line.update(iteration, iteration * steps_per_iter, cfg.chunk_iters * steps_per_iter / dt, metrics,
-                             note="incl. compile" if len(chunks) == 1 else "")
+        progress_line.update(
+            iteration,
+            iteration * steps_per_iter,
+            cfg.chunk_iters * steps_per_iter / dt,
+            metrics,
+            note="incl. compile" if len(chunks) == 1 else "",
+        )
         if not alive.any():
-            print("[ppo] every candidate stopped on NaN; saving and ending the run", file=sys.stderr, flush=True)
+            print(
+                "[ppo] every candidate stopped on NaN; saving and ending the run", file=sys.stderr, flush=True
+            )
             out.save(iteration, state, stopped)
             break
-        if stop or iteration // cfg.checkpoint_every > start // cfg.checkpoint_every or iteration >= cfg.num_iterations:
+        if (
+            stop
+            or iteration // cfg.checkpoint_every > start // cfg.checkpoint_every
+            or iteration >= cfg.num_iterations
+        ):
             out.save(iteration, state, stopped, ended_early=stop)
         if stop:
             break
@@ -258,6 +332,14 @@ def run(trainer: Trainer, key: jax.Array, run_dir: str | None = None, tasks: Any
     if out.ckpt is not None:
         out.ckpt.close()
     merged = {n: np.concatenate([c[n] for c in chunks]) for n in chunks[0]} if chunks else {}
-    return RunResult(state=state, metrics=merged, dataset=out.buffer.result() if out.buffer else None,
-                     stopped=stopped, iterations=iteration, env_steps=iteration * steps_per_iter, train_s=train_s,
-                     first_chunk_s=first_chunk_s, ended_early=stop)
+    return RunResult(
+        state=state,
+        metrics=merged,
+        dataset=out.buffer.result() if out.buffer else None,
+        stopped=stopped,
+        iterations=iteration,
+        env_steps=iteration * steps_per_iter,
+        train_s=train_s,
+        first_chunk_s=first_chunk_s,
+        ended_early=stop,
+    )

@@ -35,11 +35,24 @@ from maroesl_jax.ppo.dataset import Dataset
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
 from maroesl_jax.ppo.gae import compute_gae
 from maroesl_jax.ppo.losses import PPOBatch, ppo_loss
-from maroesl_jax.ppo.networks import (Policy, gaussian_log_prob, init_actor_params, init_critic_params, make_actor,
-                                      make_critic)
+from maroesl_jax.ppo.networks import (
+    Policy,
+    gaussian_log_prob,
+    init_actor_params,
+    init_critic_params,
+    make_actor,
+    make_critic,
+)
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
-from maroesl_jax.sharding import (candidate_mesh, candidate_sharding, candidate_spec, map_candidates, replicate,
-                                  replicated, shard_candidates)
+from maroesl_jax.sharding import (
+    candidate_mesh,
+    candidate_sharding,
+    candidate_spec,
+    map_candidates,
+    replicate,
+    replicated,
+    shard_candidates,
+)
 from maroesl_jax.treeutil import all_finite, checked, raw_key, where_tree
 
 RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
@@ -69,7 +82,9 @@ def stack_reward_fns(fns: Sequence[RewardFn]) -> tuple[StackedRewardFn, tuple[st
         raise ValueError("need at least one reward function")
     bad = [f for f in fns if not callable(f)]
     if bad:
-        raise TypeError(f"reward functions must be callables s -> (total, components), got {type(bad[0]).__name__}")
+        raise TypeError(
+            f"reward functions must be callables s -> (total, components), got {type(bad[0]).__name__}"
+        )
     from maroesl_jax.rewards.compiler import RewardFn as CompiledReward
 
     if all(isinstance(f, CompiledReward) for f in fns):
@@ -86,11 +101,16 @@ def stack_reward_fns(fns: Sequence[RewardFn]) -> tuple[StackedRewardFn, tuple[st
         def f(s):
             total, comps = fn(s)
             for what, x in {"total": total, **{f"component {n!r}": c for n, c in comps.items()}}.items():
-                checked(chex.assert_shape, x, s.base_height.shape,
-                        message=f"reward function {getattr(fn, '__name__', fn)!r}: its {what} must have the batch "
-                                f"shape {s.base_height.shape}, one value per env (reduce feet/joint axes)")
+                checked(
+                    chex.assert_shape,
+                    x,
+                    s.base_height.shape,
+                    message=f"reward function {getattr(fn, '__name__', fn)!r}: its {what} must have the batch "
+                    f"shape {s.base_height.shape}, one value per env (reduce feet/joint axes)",
+                )
             zero = jnp.zeros_like(total)
             return total, {n: comps.get(n, zero).astype(total.dtype) for n in names}
+
         return f
 
     branches = [padded(fn) for fn in fns]
@@ -225,7 +245,9 @@ class Trainer:
     mesh: Any = None
     _mesh_env: Any = dataclasses.field(default=None, repr=False)  # env replicated on the mesh, once
 
-    def init(self, key: jax.Array, tasks: Any = None, warm_start: WarmStart | Policy | None = None) -> TrainState:
+    def init(
+        self, key: jax.Array, tasks: Any = None, warm_start: WarmStart | Policy | None = None
+    ) -> TrainState:
         if isinstance(warm_start, Policy):
             warm_start = WarmStart(policy=warm_start)
         if warm_start is not None:
@@ -243,8 +265,9 @@ class Trainer:
             tasks = self.spec.default_task(self.env)
         if isinstance(tasks, (list, tuple)):
             if len(tasks) != k:
-                raise ValueError(f"got {len(tasks)} tasks for {k} reward candidates; "
-                                 "pass one task or one per candidate")
+                raise ValueError(
+                    f"got {len(tasks)} tasks for {k} reward candidates; pass one task or one per candidate"
+                )
             return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *tasks)
         single = jax.tree.map(jnp.asarray, tasks)
         ref = jax.tree.map(jnp.asarray, self.spec.default_task(self.env))
@@ -258,38 +281,62 @@ class Trainer:
     def policy(self, state: TrainState, k: int = 0) -> Policy:
         """Candidate k's policy (actor params + obs normalizer), without the K axis."""
         sel = jax.tree.map(lambda x: x[k], (state.params["actor"], state.obs_norm))
-        return Policy(actor_params=sel[0], obs_norm=sel[1], net=self.cfg.network, action_size=self.action_size)
+        return Policy(
+            actor_params=sel[0], obs_norm=sel[1], net=self.cfg.network, action_size=self.action_size
+        )
 
     def policies(self, state: TrainState) -> Policy:
         """All K policies stacked (leading K axis), e.g. for jax.vmap(rollout)."""
-        return Policy(actor_params=state.params["actor"], obs_norm=state.obs_norm, net=self.cfg.network,
-                      action_size=self.action_size)
+        return Policy(
+            actor_params=state.params["actor"],
+            obs_norm=state.obs_norm,
+            net=self.cfg.network,
+            action_size=self.action_size,
+        )
 
     def abstract_state(self, tasks: Any = None, warm_start: WarmStart | Policy | None = None) -> TrainState:
         """Shapes/dtypes of init's output, without computing it (checkpoint restore target)."""
         if isinstance(warm_start, Policy):
             warm_start = WarmStart(policy=warm_start)
-        return jax.eval_shape(self._init, self.env, jax.random.PRNGKey(0), self.stack_tasks(tasks), warm_start)
+        return jax.eval_shape(
+            self._init, self.env, jax.random.PRNGKey(0), self.stack_tasks(tasks), warm_start
+        )
 
     def env_steps_per_iteration(self) -> int:
         return self.num_candidates * self.cfg.num_envs * self.cfg.unroll_length
 
     def _check_warm_start(self, ws: WarmStart) -> None:
         net = self.cfg.network
-        want = jax.eval_shape(lambda: init_actor_params(net, jax.random.PRNGKey(0), self.obs_size, self.action_size))
-        _check_tree(ws.policy.actor_params, want, "warm-start actor params",
-                    f"build the actor with maroesl_jax.ppo.networks.make_actor(cfg.network, {self.action_size}) "
-                    f"for obs size {self.obs_size}, with cfg.network = {net}")
+        want = jax.eval_shape(
+            lambda: init_actor_params(net, jax.random.PRNGKey(0), self.obs_size, self.action_size)
+        )
+        _check_tree(
+            ws.policy.actor_params,
+            want,
+            "warm-start actor params",
+            f"build the actor with maroesl_jax.ppo.networks.make_actor(cfg.network, {self.action_size}) "
+            f"for obs size {self.obs_size}, with cfg.network = {net}",
+        )
         if ws.policy.obs_norm.mean.shape != (self.obs_size,):
-            raise ValueError(f"warm-start obs normalizer has shape {ws.policy.obs_norm.mean.shape}, "
-                             f"expected ({self.obs_size},)")
+            raise ValueError(
+                f"warm-start obs normalizer has shape {ws.policy.obs_norm.mean.shape}, "
+                f"expected ({self.obs_size},)"
+            )
         if ws.critic_params is not None:
-            want_c = jax.eval_shape(lambda: init_critic_params(net, jax.random.PRNGKey(0), self.privileged_obs_size))
-            _check_tree(ws.critic_params, want_c, "warm-start critic params",
-                        f"build it with make_critic(cfg.network) for privileged obs size {self.privileged_obs_size}")
+            want_c = jax.eval_shape(
+                lambda: init_critic_params(net, jax.random.PRNGKey(0), self.privileged_obs_size)
+            )
+            _check_tree(
+                ws.critic_params,
+                want_c,
+                "warm-start critic params",
+                f"build it with make_critic(cfg.network) for privileged obs size {self.privileged_obs_size}",
+            )
         if ws.privileged_norm is not None and ws.privileged_norm.mean.shape != (self.privileged_obs_size,):
-            raise ValueError(f"warm-start privileged normalizer has shape {ws.privileged_norm.mean.shape}, "
-                             f"expected ({self.privileged_obs_size},)")
+            raise ValueError(
+                f"warm-start privileged normalizer has shape {ws.privileged_norm.mean.shape}, "
+                f"expected ({self.privileged_obs_size},)"
+            )
 
 
 def _check_tree(got, want, what: str, fix: str) -> None:
@@ -372,11 +419,23 @@ def init_candidate(setup: Setup, env, key, k_index, task, warm: WarmStart | None
     anchor = Anchor(actor_params=actor_params, obs_norm=obs_norm) if cfg.anchor != "none" else None
     freeze = warm is not None and warm.freeze_normalizer
     freeze_priv = freeze and warm.privileged_norm is not None
-    return TrainState(params=params, opt_state=setup.tx.init(params), lr=jnp.asarray(cfg.learning_rate, jnp.float32),
-                      obs_norm=obs_norm, priv_norm=priv_norm, env_state=env_state, task=task, episode=episode,
-                      anchor=anchor, key=k_next, iteration=jnp.zeros((), jnp.int32),
-                      candidate=jnp.asarray(k_index, jnp.int32), alive=jnp.asarray(True),
-                      freeze_obs_norm=jnp.asarray(freeze), freeze_priv_norm=jnp.asarray(freeze_priv))
+    return TrainState(
+        params=params,
+        opt_state=setup.tx.init(params),
+        lr=jnp.asarray(cfg.learning_rate, jnp.float32),
+        obs_norm=obs_norm,
+        priv_norm=priv_norm,
+        env_state=env_state,
+        task=task,
+        episode=episode,
+        anchor=anchor,
+        key=k_next,
+        iteration=jnp.zeros((), jnp.int32),
+        candidate=jnp.asarray(k_index, jnp.int32),
+        alive=jnp.asarray(True),
+        freeze_obs_norm=jnp.asarray(freeze),
+        freeze_priv_norm=jnp.asarray(freeze_priv),
+    )
 
 
 def init_population(setup: Setup, env, key, tasks, warm: WarmStart | None) -> TrainState:
@@ -390,14 +449,21 @@ def _dataset_rows(cfg: PPOConfig, s: TrainState, env_state, env_action, nxt, tot
     """The first cfg.collect_envs envs' transitions of one step, as dataset rows [M, ...]."""
     n_collect = cfg.collect_envs
     sl = lambda x: x[:n_collect]  # noqa: E731
-    return Dataset(obs=sl(env_state.obs), privileged_obs=sl(env_state.privileged_obs),
-                   action=sl(env_action), next_obs=sl(nxt.final_obs),
-                   next_privileged_obs=sl(nxt.final_privileged_obs), reward=sl(total),
-                   done=sl(done), terminated=sl(term), truncated=sl(nxt.truncated.astype(jnp.float32)),
-                   reward_state=jax.tree.map(sl, nxt.reward_state),
-                   candidate_id=jnp.full((n_collect,), s.candidate, jnp.int32),
-                   iteration=jnp.full((n_collect,), s.iteration, jnp.int32),
-                   source_id=jnp.zeros((n_collect,), jnp.int32))
+    return Dataset(
+        obs=sl(env_state.obs),
+        privileged_obs=sl(env_state.privileged_obs),
+        action=sl(env_action),
+        next_obs=sl(nxt.final_obs),
+        next_privileged_obs=sl(nxt.final_privileged_obs),
+        reward=sl(total),
+        done=sl(done),
+        terminated=sl(term),
+        truncated=sl(nxt.truncated.astype(jnp.float32)),
+        reward_state=jax.tree.map(sl, nxt.reward_state),
+        candidate_id=jnp.full((n_collect,), s.candidate, jnp.int32),
+        iteration=jnp.full((n_collect,), s.iteration, jnp.int32),
+        source_id=jnp.zeros((n_collect,), jnp.int32),
+    )
 
 
 def _env_step(setup: Setup, env, s: TrainState, table, carry, key):
@@ -413,16 +479,32 @@ def _env_step(setup: Setup, env, s: TrainState, table, carry, key):
     ret, length = ep.ret + total, ep.length + 1.0
     comp_sums = {n: ep.components[n] + comps[n] for n in names}
     # Per-env sums (elementwise, fused); reduced over envs once after the unroll.
-    step_stats = dict(episodes=done, falls=term * done, ret=done * ret, length=done * length,
-                      **{f"c/{n}": done * comp_sums[n] for n in names},
-                      step_reward=total, **{f"s/{n}": comps[n] for n in names})
+    step_stats = dict(
+        episodes=done,
+        falls=term * done,
+        ret=done * ret,
+        length=done * length,
+        **{f"c/{n}": done * comp_sums[n] for n in names},
+        step_reward=total,
+        **{f"s/{n}": comps[n] for n in names},
+    )
     acc = {name: acc[name] + value for name, value in step_stats.items()}
     keep = 1.0 - done
-    ep = EpisodeAccumulator(ret=ret * keep, length=length * keep, components={n: comp_sums[n] * keep for n in names})
-    rec = _Step(obs=env_state.obs, privileged_obs=env_state.privileged_obs, action=action,
-                reward=total - cfg.termination_penalty * term, terminated=term, done=done,
-                next_privileged_obs=nxt.final_privileged_obs)
-    data = _dataset_rows(cfg, s, env_state, env_action, nxt, total, done, term) if cfg.dataset.collect else None
+    ep = EpisodeAccumulator(
+        ret=ret * keep, length=length * keep, components={n: comp_sums[n] * keep for n in names}
+    )
+    rec = _Step(
+        obs=env_state.obs,
+        privileged_obs=env_state.privileged_obs,
+        action=action,
+        reward=total - cfg.termination_penalty * term,
+        terminated=term,
+        done=done,
+        next_privileged_obs=nxt.final_privileged_obs,
+    )
+    data = (
+        _dataset_rows(cfg, s, env_state, env_action, nxt, total, done, term) if cfg.dataset.collect else None
+    )
     return (nxt, ep, acc), (rec, data)
 
 
@@ -430,13 +512,29 @@ def collect(setup: Setup, env, s: TrainState, table, key) -> Rollout:
     """Roll out cfg.unroll_length steps of candidate s's envs (reward: its reward fn)."""
     cfg, names = setup.cfg, setup.names
     zeros = jnp.zeros((cfg.num_envs,), jnp.float32)
-    acc0 = {name: zeros for name in ("episodes", "falls", "ret", "length", "step_reward",
-                                     *(f"c/{n}" for n in names), *(f"s/{n}" for n in names))}
+    acc0 = {
+        name: zeros
+        for name in (
+            "episodes",
+            "falls",
+            "ret",
+            "length",
+            "step_reward",
+            *(f"c/{n}" for n in names),
+            *(f"s/{n}" for n in names),
+        )
+    }
     step = functools.partial(_env_step, setup, env, s, table)
     (env_state, episode, acc), (traj, data) = jax.lax.scan(
-        step, (s.env_state, s.episode, acc0), jax.random.split(key, cfg.unroll_length))
-    return Rollout(env_state=env_state, episode=episode, sums={name: value.sum() for name, value in acc.items()},
-                   traj=traj, data=data)
+        step, (s.env_state, s.episode, acc0), jax.random.split(key, cfg.unroll_length)
+    )
+    return Rollout(
+        env_state=env_state,
+        episode=episode,
+        sums={name: value.sum() for name, value in acc.items()},
+        traj=traj,
+        data=data,
+    )
 
 
 def normalizers(setup: Setup, s: TrainState, traj: _Step) -> tuple[NormalizerState, NormalizerState]:
@@ -444,15 +542,20 @@ def normalizers(setup: Setup, s: TrainState, traj: _Step) -> tuple[NormalizerSta
     cfg = setup.cfg
     obs_norm, priv_norm = s.obs_norm, s.priv_norm
     if cfg.normalize_obs:
-        obs_norm = where_tree(s.freeze_obs_norm, obs_norm,
-                              update_normalizer(obs_norm, traj.obs, cfg.normalizer_max_count))
-        priv_norm = where_tree(s.freeze_priv_norm, priv_norm,
-                               update_normalizer(priv_norm, traj.privileged_obs, cfg.normalizer_max_count))
+        obs_norm = where_tree(
+            s.freeze_obs_norm, obs_norm, update_normalizer(obs_norm, traj.obs, cfg.normalizer_max_count)
+        )
+        priv_norm = where_tree(
+            s.freeze_priv_norm,
+            priv_norm,
+            update_normalizer(priv_norm, traj.privileged_obs, cfg.normalizer_max_count),
+        )
     return obs_norm, priv_norm
 
 
-def advantages(setup: Setup, s: TrainState, traj: _Step, obs_norm: NormalizerState,
-               priv_norm: NormalizerState) -> SGDBatch:
+def advantages(
+    setup: Setup, s: TrainState, traj: _Step, obs_norm: NormalizerState, priv_norm: NormalizerState
+) -> SGDBatch:
     """GAE (truncations bootstrap from the pre-reset successor) and the flat PPO batch.
 
     Old log-probs use the updated statistics (`normalizers`), so the first ratio is 1.
@@ -465,25 +568,36 @@ def advantages(setup: Setup, s: TrainState, traj: _Step, obs_norm: NormalizerSta
     old_log_prob = gaussian_log_prob(old_mean, old_log_std, traj.action)
     values = critic.apply(s.params["critic"], priv_n)
     next_values = critic.apply(s.params["critic"], norm(priv_norm, traj.next_privileged_obs))
-    adv, target = compute_gae(traj.reward, values, next_values, traj.terminated, traj.done,
-                              cfg.gamma, cfg.gae_lambda)
+    adv, target = compute_gae(
+        traj.reward, values, next_values, traj.terminated, traj.done, cfg.gamma, cfg.gae_lambda
+    )
     if cfg.anchor != "none":
         anchor_mean, anchor_log_std = actor.apply(s.anchor.actor_params, norm(s.anchor.obs_norm, traj.obs))
     else:
         anchor_mean, anchor_log_std = jnp.zeros_like(old_mean), jnp.zeros_like(old_log_std)
     flat = lambda x: x.reshape(cfg.batch_size, *x.shape[2:])  # noqa: E731
-    samples = PPOBatch(obs=flat(obs_n), privileged_obs=flat(priv_n), action=flat(traj.action),
-                       old_log_prob=flat(old_log_prob), old_mean=flat(old_mean), old_value=flat(values),
-                       advantage=flat(adv), target=flat(target), anchor_mean=flat(anchor_mean))
-    return SGDBatch(samples=samples, old_log_std=old_log_std, anchor_log_std=anchor_log_std, values=values,
-                    advantage=adv)
+    samples = PPOBatch(
+        obs=flat(obs_n),
+        privileged_obs=flat(priv_n),
+        action=flat(traj.action),
+        old_log_prob=flat(old_log_prob),
+        old_mean=flat(old_mean),
+        old_value=flat(values),
+        advantage=flat(adv),
+        target=flat(target),
+        anchor_mean=flat(anchor_mean),
+    )
+    return SGDBatch(
+        samples=samples, old_log_std=old_log_std, anchor_log_std=anchor_log_std, values=values, advantage=adv
+    )
 
 
 def _start_lr(cfg: PPOConfig, s: TrainState) -> jax.Array:
     """The learning rate this iteration starts from (the linear schedule's, else the carried one)."""
     if cfg.lr_schedule == "linear":
-        return cfg.learning_rate * jnp.maximum(1.0 - s.iteration / cfg.num_iterations,
-                                               cfg.lr_min / cfg.learning_rate)
+        return cfg.learning_rate * jnp.maximum(
+            1.0 - s.iteration / cfg.num_iterations, cfg.lr_min / cfg.learning_rate
+        )
     return s.lr
 
 
@@ -492,11 +606,13 @@ def _minibatch_step(setup: Setup, sgd: SGDBatch, warm_up, actor_weight, carry, m
     cfg = setup.cfg
     params, opt_state, lr = carry
     (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-        params, mb, setup.actor, setup.critic, cfg, sgd.old_log_std, sgd.anchor_log_std, actor_weight)
+        params, mb, setup.actor, setup.critic, cfg, sgd.old_log_std, sgd.anchor_log_std, actor_weight
+    )
     if cfg.lr_schedule == "adaptive":
         kl = aux["kl"]
-        adapted = jnp.where(kl > 2.0 * cfg.desired_kl, lr / 1.5,
-                            jnp.where(kl < 0.5 * cfg.desired_kl, lr * 1.5, lr))
+        adapted = jnp.where(
+            kl > 2.0 * cfg.desired_kl, lr / 1.5, jnp.where(kl < 0.5 * cfg.desired_kl, lr * 1.5, lr)
+        )
         lr = jnp.where(warm_up, lr, jnp.clip(adapted, cfg.lr_min, cfg.lr_max))
     updates, opt_state = setup.tx.update(grads, opt_state, params)
     params = optax.apply_updates(params, jax.tree.map(lambda u: -lr * u, updates))
@@ -522,7 +638,8 @@ def update(setup: Setup, s: TrainState, sgd: SGDBatch, key) -> tuple[dict, Any, 
         return jax.lax.scan(step, carry, mbs)
 
     (params, opt_state, lr), aux = jax.lax.scan(
-        epoch, (s.params, s.opt_state, lr0), jax.random.split(key, cfg.num_epochs))
+        epoch, (s.params, s.opt_state, lr0), jax.random.split(key, cfg.num_epochs)
+    )
     return params, opt_state, lr, jax.tree.map(jnp.mean, aux)
 
 
@@ -532,12 +649,20 @@ def metrics(setup: Setup, sums: dict, sgd: SGDBatch, lr, aux: dict) -> dict:
     n_ep = sums["episodes"].sum()
     per_ep = lambda x: x.sum() / jnp.maximum(n_ep, 1.0)  # noqa: E731
     n_steps = float(setup.cfg.batch_size)
-    return dict(episode_return=per_ep(sums["ret"]), episode_length=per_ep(sums["length"]), episodes=n_ep,
-                falls=sums["falls"].sum(), fall_rate=sums["falls"].sum() / jnp.maximum(n_ep, 1.0),
-                step_reward=sums["step_reward"].sum() / n_steps,
-                **{f"episode_reward/{n}": per_ep(sums[f"c/{n}"]) for n in names},
-                **{f"reward/{n}": sums[f"s/{n}"].sum() / n_steps for n in names},
-                value_mean=sgd.values.mean(), advantage_std=sgd.advantage.std(), lr=lr, **aux)
+    return dict(
+        episode_return=per_ep(sums["ret"]),
+        episode_length=per_ep(sums["length"]),
+        episodes=n_ep,
+        falls=sums["falls"].sum(),
+        fall_rate=sums["falls"].sum() / jnp.maximum(n_ep, 1.0),
+        step_reward=sums["step_reward"].sum() / n_steps,
+        **{f"episode_reward/{n}": per_ep(sums[f"c/{n}"]) for n in names},
+        **{f"reward/{n}": sums[f"s/{n}"].sum() / n_steps for n in names},
+        value_mean=sgd.values.mean(),
+        advantage_std=sgd.advantage.std(),
+        lr=lr,
+        **aux,
+    )
 
 
 def nan_guard(s: TrainState, new: TrainState, sums: dict, aux: dict) -> tuple[TrainState, dict]:
@@ -548,8 +673,12 @@ def nan_guard(s: TrainState, new: TrainState, sums: dict, aux: dict) -> tuple[Tr
     ok = ~bad_reward & ~bad_loss
     keep = s.alive & ok
     out = where_tree(keep, new, s).replace(iteration=s.iteration + 1, alive=keep)
-    return out, dict(alive=keep.astype(jnp.float32), nan_reward=(s.alive & bad_reward).astype(jnp.float32),
-                     nan_loss=(s.alive & bad_loss).astype(jnp.float32), iteration=(s.iteration + 1).astype(jnp.float32))
+    return out, dict(
+        alive=keep.astype(jnp.float32),
+        nan_reward=(s.alive & bad_reward).astype(jnp.float32),
+        nan_loss=(s.alive & bad_loss).astype(jnp.float32),
+        iteration=(s.iteration + 1).astype(jnp.float32),
+    )
 
 
 def iteration(setup: Setup, env, s: TrainState, table) -> tuple[TrainState, dict, Dataset | None]:
@@ -560,8 +689,16 @@ def iteration(setup: Setup, env, s: TrainState, table) -> tuple[TrainState, dict
     sgd = advantages(setup, s, roll.traj, obs_norm, priv_norm)
     params, opt_state, lr, aux = update(setup, s, sgd, k_sgd)
     stats = metrics(setup, roll.sums, sgd, lr, aux)
-    new = s.replace(params=params, opt_state=opt_state, lr=lr, obs_norm=obs_norm, priv_norm=priv_norm,
-                    env_state=roll.env_state, episode=roll.episode, key=key)
+    new = s.replace(
+        params=params,
+        opt_state=opt_state,
+        lr=lr,
+        obs_norm=obs_norm,
+        priv_norm=priv_norm,
+        env_state=roll.env_state,
+        episode=roll.episode,
+        key=key,
+    )
     out, health = nan_guard(s, new, roll.sums, aux)
     return out, {**stats, **health}, roll.data
 
@@ -572,9 +709,11 @@ def chunk(setup: Setup, env, state: TrainState, table) -> tuple[TrainState, dict
     cfg = setup.cfg
     pop_iteration = jax.vmap(functools.partial(iteration, setup), in_axes=(None, 0, None))
     if not cfg.dataset.collect:
+
         def body(st, _):
             st, m, _ = pop_iteration(env, st, table)
             return st, m
+
         state, stats = jax.lax.scan(body, _strong(state), None, length=cfg.chunk_iters)
         return _strong(state), stats, None
 
@@ -601,8 +740,9 @@ def chunk(setup: Setup, env, state: TrainState, table) -> tuple[TrainState, dict
 # --- make_train: the pieces composed -----------------------------------------------------------
 
 
-def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | RewardFn,
-               spec: EnvSpec | Any = None) -> Trainer:
+def make_train(
+    cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | RewardFn, spec: EnvSpec | Any = None
+) -> Trainer:
     """Build the population trainer for K = len(reward_fns) candidates (one reward fn each).
 
     reward_fns: callables s -> (total [N], {name: [N]}) on a batched RewardState (dt included),
@@ -621,32 +761,60 @@ def make_train(cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | Reward
     reward, names = stack_reward_fns(reward_fns)
     constants = jnp.asarray(reward_constant_table(reward, num_k))
     n_act = spec.action_size
-    setup = Setup(cfg=cfg, reward=reward, names=names, actor=make_actor(cfg.network, n_act),
-                  critic=make_critic(cfg.network),
-                  tx=optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam()),
-                  reset=jax.vmap(spec.reset, in_axes=(None, 0, None)), step=jax.vmap(spec.step, in_axes=(None, 0, 0)),
-                  num_candidates=num_k, obs_size=int(spec.obs_size(env)),
-                  privileged_obs_size=int(spec.privileged_obs_size(env)), action_size=n_act)
+    setup = Setup(
+        cfg=cfg,
+        reward=reward,
+        names=names,
+        actor=make_actor(cfg.network, n_act),
+        critic=make_critic(cfg.network),
+        tx=optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam()),
+        reset=jax.vmap(spec.reset, in_axes=(None, 0, None)),
+        step=jax.vmap(spec.step, in_axes=(None, 0, 0)),
+        num_candidates=num_k,
+        obs_size=int(spec.obs_size(env)),
+        privileged_obs_size=int(spec.privileged_obs_size(env)),
+        action_size=n_act,
+    )
     init = functools.partial(init_population, setup)
     run_chunk = functools.partial(chunk, setup)
     donate = (1,) if cfg.donate_state else ()
-    sizes = dict(num_candidates=num_k, component_names=names, obs_size=setup.obs_size,
-                 privileged_obs_size=setup.privileged_obs_size, action_size=n_act)
+    sizes = dict(
+        num_candidates=num_k,
+        component_names=names,
+        obs_size=setup.obs_size,
+        privileged_obs_size=setup.privileged_obs_size,
+        action_size=n_act,
+    )
     if mesh is None:
-        return Trainer(cfg=cfg, env=env, spec=spec, **sizes, _init=jax.jit(init),
-                       _chunk=jax.jit(run_chunk, donate_argnums=donate), reward_constants=constants)
+        return Trainer(
+            cfg=cfg,
+            env=env,
+            spec=spec,
+            **sizes,
+            _init=jax.jit(init),
+            _chunk=jax.jit(run_chunk, donate_argnums=donate),
+            reward_constants=constants,
+        )
 
     # Several devices: each runs `chunk` on its K / n candidates (no communication); the small
     # metrics are gathered to every device so any process can read them.
     k_spec, data_spec = candidate_spec(0), candidate_spec(1)
-    local_chunk = map_candidates(run_chunk, mesh, in_specs=(P(), k_spec, P()),
-                                 out_specs=(k_spec, data_spec, data_spec))
+    local_chunk = map_candidates(
+        run_chunk, mesh, in_specs=(P(), k_spec, P()), out_specs=(k_spec, data_spec, data_spec)
+    )
 
     def mesh_chunk(env, state, table):
         state, stats, data = local_chunk(env, state, table)
         return state, jax.lax.with_sharding_constraint(stats, replicated(mesh)), data
 
-    return Trainer(cfg=cfg, env=env, spec=spec, **sizes, mesh=mesh, _mesh_env=replicate(env, mesh),
-                   reward_constants=replicate(constants, mesh),
-                   _init=jax.jit(init, out_shardings=candidate_sharding(mesh)),
-                   _chunk=jax.jit(mesh_chunk, donate_argnums=donate))
+    return Trainer(
+        cfg=cfg,
+        env=env,
+        spec=spec,
+        **sizes,
+        mesh=mesh,
+        _mesh_env=replicate(env, mesh),
+        reward_constants=replicate(constants, mesh),
+        _init=jax.jit(init, out_shardings=candidate_sharding(mesh)),
+        _chunk=jax.jit(mesh_chunk, donate_argnums=donate),
+    )

@@ -43,27 +43,138 @@ REPORTED_PROBLEMS = 8
 
 # --- what reward code can see ----------------------------------------------------------------------
 JNP_NAMES = (
-    "abs", "absolute", "all", "any", "arange", "arccos", "arcsin", "arctan", "arctan2", "argmax",
-    "argmin", "array", "asarray", "bool_", "broadcast_to", "cbrt", "ceil", "clip", "concatenate",
-    "cos", "cosh", "cross", "cumsum", "deg2rad", "diff", "dot", "e", "einsum", "exp", "exp2",
-    "expand_dims", "expm1", "float32", "floor", "full", "full_like", "heaviside", "hypot", "inf",
-    "int32", "isfinite", "isnan", "linspace", "log", "log1p", "logical_and", "logical_not",
-    "logical_or", "logical_xor", "matmul", "max", "maximum", "mean", "median", "min", "minimum",
-    "mod", "moveaxis", "nan_to_num", "newaxis", "ones", "ones_like", "pi", "power", "prod",
-    "rad2deg", "remainder", "repeat", "reshape", "roll", "round", "sign", "sin", "sinh", "sqrt",
-    "square", "squeeze", "stack", "std", "sum", "swapaxes", "take", "take_along_axis", "tan",
-    "tanh", "tile", "transpose", "var", "where", "zeros", "zeros_like",
+    "abs",
+    "absolute",
+    "all",
+    "any",
+    "arange",
+    "arccos",
+    "arcsin",
+    "arctan",
+    "arctan2",
+    "argmax",
+    "argmin",
+    "array",
+    "asarray",
+    "bool_",
+    "broadcast_to",
+    "cbrt",
+    "ceil",
+    "clip",
+    "concatenate",
+    "cos",
+    "cosh",
+    "cross",
+    "cumsum",
+    "deg2rad",
+    "diff",
+    "dot",
+    "e",
+    "einsum",
+    "exp",
+    "exp2",
+    "expand_dims",
+    "expm1",
+    "float32",
+    "floor",
+    "full",
+    "full_like",
+    "heaviside",
+    "hypot",
+    "inf",
+    "int32",
+    "isfinite",
+    "isnan",
+    "linspace",
+    "log",
+    "log1p",
+    "logical_and",
+    "logical_not",
+    "logical_or",
+    "logical_xor",
+    "matmul",
+    "max",
+    "maximum",
+    "mean",
+    "median",
+    "min",
+    "minimum",
+    "mod",
+    "moveaxis",
+    "nan_to_num",
+    "newaxis",
+    "ones",
+    "ones_like",
+    "pi",
+    "power",
+    "prod",
+    "rad2deg",
+    "remainder",
+    "repeat",
+    "reshape",
+    "roll",
+    "round",
+    "sign",
+    "sin",
+    "sinh",
+    "sqrt",
+    "square",
+    "squeeze",
+    "stack",
+    "std",
+    "sum",
+    "swapaxes",
+    "take",
+    "take_along_axis",
+    "tan",
+    "tanh",
+    "tile",
+    "transpose",
+    "var",
+    "where",
+    "zeros",
+    "zeros_like",
 )
 JNP_LINALG_NAMES = ("norm",)
 # Attribute names allowed on any value that is not `jnp`: array data and methods, dict views,
 # and `.at[...].set/add/...` updates. None of these exist on str/int/function objects.
-ARRAY_ATTRIBUTES = frozenset({
-    "T", "add", "all", "any", "argmax", "argmin", "astype", "at", "clip", "cumsum", "dtype",
-    "get", "items", "keys", "max", "mean", "min", "multiply", "ndim", "prod", "reshape", "set",
-    "shape", "size", "squeeze", "std", "sum", "values", "var",
-})
-SAFE_BUILTINS = {f.__name__: f for f in (abs, bool, dict, enumerate, float, int, len, list, max, min,
-                                         range, round, sum, tuple, zip)}
+ARRAY_ATTRIBUTES = frozenset(
+    {
+        "T",
+        "add",
+        "all",
+        "any",
+        "argmax",
+        "argmin",
+        "astype",
+        "at",
+        "clip",
+        "cumsum",
+        "dtype",
+        "get",
+        "items",
+        "keys",
+        "max",
+        "mean",
+        "min",
+        "multiply",
+        "ndim",
+        "prod",
+        "reshape",
+        "set",
+        "shape",
+        "size",
+        "squeeze",
+        "std",
+        "sum",
+        "values",
+        "var",
+    }
+)
+SAFE_BUILTINS = {
+    f.__name__: f
+    for f in (abs, bool, dict, enumerate, float, int, len, list, max, min, range, round, sum, tuple, zip)
+}
 _FIELDS = frozenset(FIELD_NAMES)
 
 # Friendly explanations for names a model typically reaches for.
@@ -77,12 +188,39 @@ _NAME_HINTS = {
     "env": "there is no `env`: read the state from the argument `s` (e.g. s.base_lin_vel)",
     "print": "printing is not available in reward code",
 }
-_FORBIDDEN_CALLS = frozenset({
-    "__import__", "breakpoint", "compile", "delattr", "dir", "eval", "exec", "getattr", "globals",
-    "hasattr", "help", "input", "iter", "locals", "memoryview", "next", "object", "open", "setattr",
-    "super", "type", "vars", "bytearray", "bytes", "classmethod", "staticmethod", "property",
-    "exit", "quit",
-})
+_FORBIDDEN_CALLS = frozenset(
+    {
+        "__import__",
+        "breakpoint",
+        "compile",
+        "delattr",
+        "dir",
+        "eval",
+        "exec",
+        "getattr",
+        "globals",
+        "hasattr",
+        "help",
+        "input",
+        "iter",
+        "locals",
+        "memoryview",
+        "next",
+        "object",
+        "open",
+        "setattr",
+        "super",
+        "type",
+        "vars",
+        "bytearray",
+        "bytes",
+        "classmethod",
+        "staticmethod",
+        "property",
+        "exit",
+        "quit",
+    }
+)
 
 
 class _ReadOnlyNamespace:
@@ -112,7 +250,9 @@ class _ReadOnlyNamespace:
 
 def _jnp_members() -> dict[str, Any]:
     members = {name: getattr(jnp, name) for name in JNP_NAMES if hasattr(jnp, name)}
-    members["linalg"] = _ReadOnlyNamespace("jnp.linalg", {n: getattr(jnp.linalg, n) for n in JNP_LINALG_NAMES})
+    members["linalg"] = _ReadOnlyNamespace(
+        "jnp.linalg", {n: getattr(jnp.linalg, n) for n in JNP_LINALG_NAMES}
+    )
     return members
 
 
@@ -152,7 +292,8 @@ def _allowed_summary() -> str:
         "Reward code may use only: the argument `s` (a RewardState batch; its fields are listed by "
         f"`maroesl reward-doc`), jnp (a subset of jax.numpy), the helpers {helpers}, and the builtins "
         f"{builtins}. It must define compute_reward(s) returning (total [N] float, "
-        "{name: [N] float}).")
+        "{name: [N] float})."
+    )
 
 
 class RewardCompileError(ValueError):
@@ -173,7 +314,11 @@ class RewardCompileError(ValueError):
 
     def render(self) -> str:
         shown = self.problems[:REPORTED_PROBLEMS]
-        head = "Reward code rejected" + (f" ({len(self.problems)} problems)" if len(self.problems) > 1 else "") + ":"
+        head = (
+            "Reward code rejected"
+            + (f" ({len(self.problems)} problems)" if len(self.problems) > 1 else "")
+            + ":"
+        )
         lines = [head, *(p.render() for p in shown)]
         if len(self.problems) > len(shown):
             lines.append(f"- ... and {len(self.problems) - len(shown)} more")
@@ -190,17 +335,61 @@ class RewardCompileError(ValueError):
 
 # --- static check -------------------------------------------------------------------------------------
 
-_STATEMENTS = (ast.FunctionDef, ast.Return, ast.Assign, ast.AugAssign, ast.AnnAssign, ast.For, ast.If,
-               ast.Expr, ast.Pass, ast.Break, ast.Continue)
-_EXPRESSIONS = (ast.BoolOp, ast.NamedExpr, ast.BinOp, ast.UnaryOp, ast.Lambda, ast.IfExp, ast.Dict,
-                ast.ListComp, ast.DictComp, ast.GeneratorExp, ast.Compare, ast.Call, ast.FormattedValue,
-                ast.JoinedStr, ast.Constant, ast.Attribute, ast.Subscript, ast.Starred, ast.Name,
-                ast.List, ast.Tuple, ast.Slice)
-_OTHER = (ast.Module, ast.arguments, ast.arg, ast.keyword, ast.comprehension, ast.Load, ast.Store,
-          ast.operator, ast.unaryop, ast.cmpop, ast.boolop)
+_STATEMENTS = (
+    ast.FunctionDef,
+    ast.Return,
+    ast.Assign,
+    ast.AugAssign,
+    ast.AnnAssign,
+    ast.For,
+    ast.If,
+    ast.Expr,
+    ast.Pass,
+    ast.Break,
+    ast.Continue,
+)
+_EXPRESSIONS = (
+    ast.BoolOp,
+    ast.NamedExpr,
+    ast.BinOp,
+    ast.UnaryOp,
+    ast.Lambda,
+    ast.IfExp,
+    ast.Dict,
+    ast.ListComp,
+    ast.DictComp,
+    ast.GeneratorExp,
+    ast.Compare,
+    ast.Call,
+    ast.FormattedValue,
+    ast.JoinedStr,
+    ast.Constant,
+    ast.Attribute,
+    ast.Subscript,
+    ast.Starred,
+    ast.Name,
+    ast.List,
+    ast.Tuple,
+    ast.Slice,
+)
+_OTHER = (
+    ast.Module,
+    ast.arguments,
+    ast.arg,
+    ast.keyword,
+    ast.comprehension,
+    ast.Load,
+    ast.Store,
+    ast.operator,
+    ast.unaryop,
+    ast.cmpop,
+    ast.boolop,
+)
 _DISALLOWED_NODE_REASONS = {
-    ast.While: ("while loops are not allowed",
-                "loop with `for i in range(4):` (a constant bound of at most 64), or use jnp array operations"),
+    ast.While: (
+        "while loops are not allowed",
+        "loop with `for i in range(4):` (a constant bound of at most 64), or use jnp array operations",
+    ),
     ast.With: ("`with` blocks are not allowed", "remove the `with` block"),
     ast.Try: ("try/except is not allowed", "remove it; guard numerics with jnp.where / jnp.maximum instead"),
     ast.ClassDef: ("classes are not allowed", "write plain functions"),
@@ -219,8 +408,10 @@ _DISALLOWED_NODE_REASONS = {
     ast.SetComp: ("set comprehensions are not allowed", "use a list comprehension"),
     ast.Match: ("`match` statements are not allowed", "use if/elif or jnp.where"),
 }
-_LOOP_HINT = ("loop over `range(<constant>)`, a literal tuple/list, a module-level constant tuple, "
-              "zip/enumerate of those, or `d.items()` of a dict; at most 64 iterations")
+_LOOP_HINT = (
+    "loop over `range(<constant>)`, a literal tuple/list, a module-level constant tuple, "
+    "zip/enumerate of those, or `d.items()` of a dict; at most 64 iterations"
+)
 
 
 class _NotConstant(Exception):
@@ -249,8 +440,12 @@ class _Checker(ast.NodeVisitor):
         self.problems: list[Problem] = []
         self.bound = self._bound_names(tree)
         self.module_constants = self._module_constants(tree)
-        self.param_names = {a.arg for node in ast.walk(tree) if isinstance(node, (ast.FunctionDef, ast.Lambda))
-                            for a in (*node.args.posonlyargs, *node.args.args, *node.args.kwonlyargs)}
+        self.param_names = {
+            a.arg
+            for node in ast.walk(tree)
+            if isinstance(node, (ast.FunctionDef, ast.Lambda))
+            for a in (*node.args.posonlyargs, *node.args.args, *node.args.kwonlyargs)
+        }
         self.loop_counts: list[int] = []
         self.ok_range_calls: set[int] = set()
         self.reported: set[tuple] = set()
@@ -269,8 +464,9 @@ class _Checker(ast.NodeVisitor):
         if key in self.reported:
             return
         self.reported.add(key)
-        self.problems.append(Problem(reason=reason, line=line, code=self.code_at(node) if code is None else code,
-                                     hint=hint))
+        self.problems.append(
+            Problem(reason=reason, line=line, code=self.code_at(node) if code is None else code, hint=hint)
+        )
 
     @staticmethod
     def _bound_names(tree) -> set[str]:
@@ -292,7 +488,11 @@ class _Checker(ast.NodeVisitor):
                 store_counts[node.id] = store_counts.get(node.id, 0) + 1
         consts: dict[str, Any] = {}
         for stmt in tree.body:
-            if isinstance(stmt, ast.Assign) and len(stmt.targets) == 1 and isinstance(stmt.targets[0], ast.Name):
+            if (
+                isinstance(stmt, ast.Assign)
+                and len(stmt.targets) == 1
+                and isinstance(stmt.targets[0], ast.Name)
+            ):
                 name = stmt.targets[0].id
                 if store_counts.get(name) == 1:
                     try:
@@ -304,8 +504,11 @@ class _Checker(ast.NodeVisitor):
     def const_value(self, node, consts=None):
         """Evaluate a constant expression without executing code; raise _NotConstant otherwise."""
         consts = self.module_constants if consts is None else consts
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float, bool, str)) or (
-                isinstance(node, ast.Constant) and node.value is None):
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, (int, float, bool, str))
+            or (isinstance(node, ast.Constant) and node.value is None)
+        ):
             return node.value
         if isinstance(node, ast.Name) and node.id in consts:
             return consts[node.id]
@@ -315,8 +518,9 @@ class _Checker(ast.NodeVisitor):
             v = self.const_value(node.operand, consts)
             if isinstance(v, (int, float)):
                 return -v if isinstance(node.op, ast.USub) else v
-        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv,
-                                                                ast.Mod, ast.Pow)):
+        if isinstance(node, ast.BinOp) and isinstance(
+            node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv, ast.Mod, ast.Pow)
+        ):
             a, b = self.const_value(node.left, consts), self.const_value(node.right, consts)
             if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (a, b)):
                 raise _NotConstant
@@ -325,9 +529,15 @@ class _Checker(ast.NodeVisitor):
             if abs(a) > 1e100 or abs(b) > 1e100:
                 raise _NotConstant
             try:
-                op = {ast.Add: lambda x, y: x + y, ast.Sub: lambda x, y: x - y, ast.Mult: lambda x, y: x * y,
-                      ast.Div: lambda x, y: x / y, ast.FloorDiv: lambda x, y: x // y, ast.Mod: lambda x, y: x % y,
-                      ast.Pow: lambda x, y: x ** y}[type(node.op)]
+                op = {
+                    ast.Add: lambda x, y: x + y,
+                    ast.Sub: lambda x, y: x - y,
+                    ast.Mult: lambda x, y: x * y,
+                    ast.Div: lambda x, y: x / y,
+                    ast.FloorDiv: lambda x, y: x // y,
+                    ast.Mod: lambda x, y: x % y,
+                    ast.Pow: lambda x, y: x**y,
+                }[type(node.op)]
                 return op(a, b)
             except (ArithmeticError, ValueError):
                 raise _NotConstant from None
@@ -338,7 +548,8 @@ class _Checker(ast.NodeVisitor):
         if isinstance(node, (_STATEMENTS + _EXPRESSIONS + _OTHER)):
             return super().generic_visit(node)
         reason, hint = _DISALLOWED_NODE_REASONS.get(
-            type(node), (f"`{type(node).__name__}` syntax is not allowed in reward code", ""))
+            type(node), (f"`{type(node).__name__}` syntax is not allowed in reward code", "")
+        )
         self.fail(node, reason, hint)
 
     def check(self) -> list[Problem]:
@@ -346,7 +557,7 @@ class _Checker(ast.NodeVisitor):
         self.check_entry_point()
         self.visit(self.tree)
         self.check_recursion()
-        return sorted(self.problems, key=lambda p: (p.line or 0))
+        return sorted(self.problems, key=lambda p: p.line or 0)
 
     # -- module structure --
     def check_module_level(self):
@@ -355,20 +566,29 @@ class _Checker(ast.NodeVisitor):
                 continue
             if isinstance(stmt, (ast.Import, ast.ImportFrom)):
                 continue  # reported by visit_Import*
-            if (isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant)
-                    and isinstance(stmt.value.value, str)):
+            if (
+                isinstance(stmt, ast.Expr)
+                and isinstance(stmt.value, ast.Constant)
+                and isinstance(stmt.value.value, str)
+            ):
                 continue  # docstring / comment string
             if isinstance(stmt, ast.Pass):
                 continue
-            if (isinstance(stmt, (ast.Assign, ast.AnnAssign)) and stmt.value is not None
-                    and self.is_module_constant_expr(stmt.value)):
+            if (
+                isinstance(stmt, (ast.Assign, ast.AnnAssign))
+                and stmt.value is not None
+                and self.is_module_constant_expr(stmt.value)
+            ):
                 continue
             if isinstance(stmt, tuple(_DISALLOWED_NODE_REASONS)):
                 continue  # reported by generic_visit with a specific reason
-            self.fail(stmt, "at module level only constants, function definitions and `import jax.numpy as jnp` "
-                            "are allowed",
-                      "move computations into compute_reward(s); module constants may be numbers, strings, "
-                      "tuples/lists/dicts of them, or jnp.array(<literal>)")
+            self.fail(
+                stmt,
+                "at module level only constants, function definitions and `import jax.numpy as jnp` "
+                "are allowed",
+                "move computations into compute_reward(s); module constants may be numbers, strings, "
+                "tuples/lists/dicts of them, or jnp.array(<literal>)",
+            )
 
     def is_module_constant_expr(self, node) -> bool:
         if isinstance(node, ast.Constant):
@@ -379,16 +599,22 @@ class _Checker(ast.NodeVisitor):
             return all(self.is_module_constant_expr(e) for e in node.elts)
         if isinstance(node, ast.Dict):
             return all(k is not None and self.is_module_constant_expr(k) for k in node.keys) and all(
-                self.is_module_constant_expr(v) for v in node.values)
+                self.is_module_constant_expr(v) for v in node.values
+            )
         if isinstance(node, ast.UnaryOp):
             return self.is_module_constant_expr(node.operand)
         if isinstance(node, ast.BinOp):
             return self.is_module_constant_expr(node.left) and self.is_module_constant_expr(node.right)
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
-                and isinstance(node.func.value, ast.Name) and node.func.value.id == "jnp" \
-                and node.func.attr in ("array", "asarray", "float32", "int32"):
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and isinstance(node.func.value, ast.Name)
+            and node.func.value.id == "jnp"
+            and node.func.attr in ("array", "asarray", "float32", "int32")
+        ):
             return all(self.is_module_constant_expr(a) for a in node.args) and all(
-                self.is_module_constant_expr(k.value) for k in node.keywords)
+                self.is_module_constant_expr(k.value) for k in node.keywords
+            )
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "jnp":
             return True  # jnp.pi, jnp.float32 ...
         if isinstance(node, ast.Lambda):
@@ -398,29 +624,50 @@ class _Checker(ast.NodeVisitor):
     def check_entry_point(self):
         defs = [s for s in self.tree.body if isinstance(s, ast.FunctionDef) and s.name == "compute_reward"]
         if not defs:
-            nested = [n for n in ast.walk(self.tree) if isinstance(n, ast.FunctionDef) and n.name == "compute_reward"]
-            hint = ("define it at the top level (not inside another function or class)" if nested else
-                    "define `def compute_reward(s):` that returns (total, components)")
-            self.problems.append(Problem("no top-level function `compute_reward(s)` is defined", None, "", hint))
+            nested = [
+                n
+                for n in ast.walk(self.tree)
+                if isinstance(n, ast.FunctionDef) and n.name == "compute_reward"
+            ]
+            hint = (
+                "define it at the top level (not inside another function or class)"
+                if nested
+                else "define `def compute_reward(s):` that returns (total, components)"
+            )
+            self.problems.append(
+                Problem("no top-level function `compute_reward(s)` is defined", None, "", hint)
+            )
             return
         if len(defs) > 1:
             self.fail(defs[1], "compute_reward is defined more than once", "keep a single definition")
         fn = defs[0]
         a = fn.args
         if len(a.posonlyargs) + len(a.args) != 1 or a.vararg or a.kwarg or a.kwonlyargs:
-            self.fail(fn, "compute_reward must take exactly one argument, the RewardState batch `s`",
-                      "write `def compute_reward(s):` and read everything from s")
+            self.fail(
+                fn,
+                "compute_reward must take exactly one argument, the RewardState batch `s`",
+                "write `def compute_reward(s):` and read everything from s",
+            )
 
     # -- statements --
     def visit_Import(self, node):
         ok = len(node.names) == 1 and node.names[0].name == "jax.numpy" and node.names[0].asname == "jnp"
         if not ok:
-            self.fail(node, "imports are not allowed", "remove it: jnp and the helpers are already defined "
-                      "(only `import jax.numpy as jnp` is accepted, as a no-op)")
+            self.fail(
+                node,
+                "imports are not allowed",
+                "remove it: jnp and the helpers are already defined "
+                "(only `import jax.numpy as jnp` is accepted, as a no-op)",
+            )
 
     def visit_ImportFrom(self, node):
-        ok = node.module == "jax" and len(node.names) == 1 and node.names[0].name == "numpy" \
-            and node.names[0].asname == "jnp" and not node.level
+        ok = (
+            node.module == "jax"
+            and len(node.names) == 1
+            and node.names[0].name == "numpy"
+            and node.names[0].asname == "jnp"
+            and not node.level
+        )
         if not ok:
             self.fail(node, "imports are not allowed", "remove it: jnp and the helpers are already defined")
 
@@ -430,8 +677,11 @@ class _Checker(ast.NodeVisitor):
         if node.name in PROTECTED_NAMES:
             self.fail(node, f"`{node.name}` is a built-in name and cannot be redefined", "pick another name")
         if node.decorator_list:
-            self.fail(node.decorator_list[0], "decorators are not allowed",
-                      "remove it: the system jits the reward itself")
+            self.fail(
+                node.decorator_list[0],
+                "decorators are not allowed",
+                "remove it: the system jits the reward itself",
+            )
         self.visit(node.args)
         for stmt in node.body:
             self.visit(stmt)
@@ -453,8 +703,11 @@ class _Checker(ast.NodeVisitor):
     def push_loop(self, node, count):
         total = math.prod(self.loop_counts) * max(count, 1)
         if total > MAX_NESTED_ITERATIONS:
-            self.fail(node, f"nested loops run {total} iterations in total (limit {MAX_NESTED_ITERATIONS})",
-                      "vectorise with jnp over the feet/joint axes instead of looping")
+            self.fail(
+                node,
+                f"nested loops run {total} iterations in total (limit {MAX_NESTED_ITERATIONS})",
+                "vectorise with jnp over the feet/joint axes instead of looping",
+            )
         self.loop_counts.append(max(count, 1))
 
     def visit_comprehension_node(self, node, elements):
@@ -484,10 +737,18 @@ class _Checker(ast.NodeVisitor):
 
     def loop_iterations(self, it) -> int:
         """Number of iterations of an allowed loop iterable; records a problem otherwise."""
-        if isinstance(it, ast.Call) and isinstance(it.func, ast.Name) and it.func.id == "range" and not it.keywords:
+        if (
+            isinstance(it, ast.Call)
+            and isinstance(it.func, ast.Name)
+            and it.func.id == "range"
+            and not it.keywords
+        ):
             try:
                 args = [self.const_value(a) for a in it.args]
-                if not all(isinstance(a, int) and not isinstance(a, bool) for a in args) or not 1 <= len(args) <= 3:
+                if (
+                    not all(isinstance(a, int) and not isinstance(a, bool) for a in args)
+                    or not 1 <= len(args) <= 3
+                ):
                     raise _NotConstant
                 n = len(range(*args))
             except (_NotConstant, ValueError):
@@ -495,8 +756,11 @@ class _Checker(ast.NodeVisitor):
                 return 1
             self.ok_range_calls.add(id(it))
             if n > MAX_LOOP_ITERATIONS:
-                self.fail(it, f"this loop runs {n} iterations (limit {MAX_LOOP_ITERATIONS})",
-                          "vectorise with jnp instead")
+                self.fail(
+                    it,
+                    f"this loop runs {n} iterations (limit {MAX_LOOP_ITERATIONS})",
+                    "vectorise with jnp instead",
+                )
             return n
         if isinstance(it, (ast.Tuple, ast.List)):
             self.visit(it)
@@ -508,12 +772,22 @@ class _Checker(ast.NodeVisitor):
             if n > MAX_LOOP_ITERATIONS:
                 self.fail(it, f"loop over {n} items (limit {MAX_LOOP_ITERATIONS})")
             return n
-        if isinstance(it, ast.Call) and isinstance(it.func, ast.Name) and it.func.id in ("zip", "enumerate") \
-                and it.args and not it.keywords:
+        if (
+            isinstance(it, ast.Call)
+            and isinstance(it.func, ast.Name)
+            and it.func.id in ("zip", "enumerate")
+            and it.args
+            and not it.keywords
+        ):
             counts = [self.loop_iterations(a) for a in it.args]
             return min(counts) if it.func.id == "zip" else counts[0]
-        if isinstance(it, ast.Call) and isinstance(it.func, ast.Attribute) \
-                and it.func.attr in ("items", "keys", "values") and not it.args and not it.keywords:
+        if (
+            isinstance(it, ast.Call)
+            and isinstance(it.func, ast.Attribute)
+            and it.func.attr in ("items", "keys", "values")
+            and not it.args
+            and not it.keywords
+        ):
             self.visit(it.func.value)
             return MAX_LOOP_ITERATIONS  # a dict is bounded by the (bounded) code that built it
         self.fail(it, "loops may only run over constant, small iterables", _LOOP_HINT)
@@ -528,38 +802,58 @@ class _Checker(ast.NodeVisitor):
             return
         if isinstance(node.ctx, ast.Store):
             if name in PROTECTED_NAMES:
-                self.fail(node, f"`{name}` is a built-in name and cannot be reassigned", "pick another variable name")
+                self.fail(
+                    node,
+                    f"`{name}` is a built-in name and cannot be reassigned",
+                    "pick another variable name",
+                )
             return
         if name in PROTECTED_NAMES or name in self.bound:
             return
         if name in _FORBIDDEN_CALLS:
-            self.fail(node, f"`{name}` is not available in reward code", "use jnp array operations and the fields of s")
+            self.fail(
+                node,
+                f"`{name}` is not available in reward code",
+                "use jnp array operations and the fields of s",
+            )
             return
         hint = _NAME_HINTS.get(name)
         if hint is None:
             close = difflib.get_close_matches(name, [*PROTECTED_NAMES, *self.bound], n=1)
-            hint = (f"did you mean `{close[0]}`?" if close
-                    else "define it first, or use jnp / the helpers / the fields of s")
+            hint = (
+                f"did you mean `{close[0]}`?"
+                if close
+                else "define it first, or use jnp / the helpers / the fields of s"
+            )
         self.fail(node, f"unknown name `{name}`", hint)
 
     def visit_Attribute(self, node):
         attr = node.attr
         if attr.startswith("_"):
-            self.fail(node, f"attributes starting with `_` are not allowed (`.{attr}`)",
-                      "only RewardState fields (s.<field>), jnp functions and array methods like .shape/.astype "
-                      "are allowed")
+            self.fail(
+                node,
+                f"attributes starting with `_` are not allowed (`.{attr}`)",
+                "only RewardState fields (s.<field>), jnp functions and array methods like .shape/.astype "
+                "are allowed",
+            )
             return
         if isinstance(node.ctx, ast.Store):
-            self.fail(node, "assigning to attributes is not allowed",
-                      "RewardState and jnp are read-only; use local variables")
+            self.fail(
+                node,
+                "assigning to attributes is not allowed",
+                "RewardState and jnp are read-only; use local variables",
+            )
             return
         path = self.jnp_path(node)
         if path is not None:
             if path not in JNP_PATHS:
                 close = difflib.get_close_matches(path, sorted(JNP_PATHS), n=1)
                 hint = f"did you mean `jnp.{close[0]}`?" if close else "use another jnp function"
-                self.fail(node, f"`jnp.{path}` is not in the allowed jnp subset",
-                          hint + f"; allowed: {', '.join(sorted(JNP_PATHS))}")
+                self.fail(
+                    node,
+                    f"`jnp.{path}` is not in the allowed jnp subset",
+                    hint + f"; allowed: {', '.join(sorted(JNP_PATHS))}",
+                )
             return
         if attr in _FIELDS or attr in ARRAY_ATTRIBUTES:
             self.visit(node.value)
@@ -568,12 +862,18 @@ class _Checker(ast.NodeVisitor):
         close = difflib.get_close_matches(attr, FIELD_NAMES, n=3, cutoff=0.5 if base_is_state else 0.8)
         if base_is_state or close:
             suggestion = (" Did you mean " + " or ".join(f"`{c}`" for c in close) + "?") if close else ""
-            self.fail(node, f"RewardState has no field `{attr}`.{suggestion} Its fields are: {', '.join(FIELD_NAMES)}",
-                      "read only these fields (see `maroesl reward-doc` for shapes and units)")
+            self.fail(
+                node,
+                f"RewardState has no field `{attr}`.{suggestion} Its fields are: {', '.join(FIELD_NAMES)}",
+                "read only these fields (see `maroesl reward-doc` for shapes and units)",
+            )
         else:
-            self.fail(node, f"attribute `.{attr}` is not allowed",
-                      "attributes are allowed only as s.<field>, jnp.<function> and the array attributes "
-                      + ", ".join(sorted(ARRAY_ATTRIBUTES)))
+            self.fail(
+                node,
+                f"attribute `.{attr}` is not allowed",
+                "attributes are allowed only as s.<field>, jnp.<function> and the array attributes "
+                + ", ".join(sorted(ARRAY_ATTRIBUTES)),
+            )
         self.visit(node.value)
 
     def jnp_path(self, node) -> str | None:
@@ -606,10 +906,17 @@ class _Checker(ast.NodeVisitor):
         self.check_operator(node, node.op, node.right)
         if isinstance(node.op, ast.Mult):
             self.check_repetition(node, node.left, node.right)
-        if isinstance(node.op, ast.Mod) and isinstance(node.left, ast.Constant) and isinstance(node.left.value, str) \
-                and self.big_format_number(node.left.value):
-            self.fail(node, "%-format strings may not use `*` or widths above 100",
-                      "use a plain string or f\"{x:.3f}\"")
+        if (
+            isinstance(node.op, ast.Mod)
+            and isinstance(node.left, ast.Constant)
+            and isinstance(node.left.value, str)
+            and self.big_format_number(node.left.value)
+        ):
+            self.fail(
+                node,
+                "%-format strings may not use `*` or widths above 100",
+                'use a plain string or f"{x:.3f}"',
+            )
         self.generic_visit(node)
 
     def visit_AugAssign(self, node):
@@ -622,20 +929,27 @@ class _Checker(ast.NodeVisitor):
             if not isinstance(e, (int, float)) or isinstance(e, bool) or abs(e) > MAX_CONST_EXPONENT:
                 raise _NotConstant
         except _NotConstant:
-            self.fail(node, f"`**` needs a numeric constant exponent of at most {MAX_CONST_EXPONENT} in size",
-                      "write x ** 2 / jnp.square(x), or jnp.power(x, y) for array exponents")
+            self.fail(
+                node,
+                f"`**` needs a numeric constant exponent of at most {MAX_CONST_EXPONENT} in size",
+                "write x ** 2 / jnp.square(x), or jnp.power(x, y) for array exponents",
+            )
 
     def check_repetition(self, node, left, right):
         for seq, other in ((left, right), (right, left)):
             if isinstance(seq, (ast.List, ast.Tuple, ast.ListComp)) or (
-                    isinstance(seq, ast.Constant) and isinstance(seq.value, str)):
+                isinstance(seq, ast.Constant) and isinstance(seq.value, str)
+            ):
                 try:
                     n = self.const_value(other)
                     if not isinstance(n, int) or n > MAX_SEQUENCE_REPEAT:
                         raise _NotConstant
                 except _NotConstant:
-                    self.fail(node, f"sequence repetition needs a constant count of at most {MAX_SEQUENCE_REPEAT}",
-                              "build arrays with jnp.zeros / jnp.ones / jnp.full instead")
+                    self.fail(
+                        node,
+                        f"sequence repetition needs a constant count of at most {MAX_SEQUENCE_REPEAT}",
+                        "build arrays with jnp.zeros / jnp.ones / jnp.full instead",
+                    )
 
     def visit_Constant(self, node):
         if isinstance(node.value, (bytes, complex)):
@@ -646,8 +960,11 @@ class _Checker(ast.NodeVisitor):
         if node.format_spec is not None:
             for part in node.format_spec.values:
                 if not isinstance(part, ast.Constant) or self.big_format_number(str(part.value)):
-                    self.fail(node, "f-string format specs must be short constants",
-                              "e.g. f\"{x:.3f}\" or f\"foot_{i}\"")
+                    self.fail(
+                        node,
+                        "f-string format specs must be short constants",
+                        'e.g. f"{x:.3f}" or f"foot_{i}"',
+                    )
         self.visit(node.value)
 
     @staticmethod
@@ -668,17 +985,26 @@ class _Checker(ast.NodeVisitor):
                 for t in node.targets:
                     if isinstance(t, ast.Name):
                         funcs[t.id] = node.value
-        calls = {name: {c.func.id for c in ast.walk(body) if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)
-                        and c.func.id in funcs} for name, body in funcs.items()}
+        calls = {
+            name: {
+                c.func.id
+                for c in ast.walk(body)
+                if isinstance(c, ast.Call) and isinstance(c.func, ast.Name) and c.func.id in funcs
+            }
+            for name, body in funcs.items()
+        }
         state: dict[str, int] = {}
 
         def dfs(name, path):
             state[name] = 1
             for callee in sorted(calls[name]):
                 if state.get(callee) == 1:
-                    cycle = path[path.index(callee):] + [callee] if callee in path else [name, callee]
-                    self.fail(funcs[callee], "recursion is not allowed (" + " -> ".join(cycle) + ")",
-                              "write the computation without calling a function from itself")
+                    cycle = path[path.index(callee) :] + [callee] if callee in path else [name, callee]
+                    self.fail(
+                        funcs[callee],
+                        "recursion is not allowed (" + " -> ".join(cycle) + ")",
+                        "write the computation without calling a function from itself",
+                    )
                 elif callee not in state:
                     dfs(callee, path + [callee])
             state[name] = 2
@@ -717,21 +1043,28 @@ def check_code(code: str) -> CheckedSource:
     """Parse and statically check reward code (already extracted). Raises RewardCompileError;
     executes nothing."""
     if len(code) > MAX_SOURCE_CHARS:
-        raise RewardCompileError(Problem(f"reward code is {len(code)} characters long (limit {MAX_SOURCE_CHARS})",
-                                         hint="write a shorter reward"))
+        raise RewardCompileError(
+            Problem(
+                f"reward code is {len(code)} characters long (limit {MAX_SOURCE_CHARS})",
+                hint="write a shorter reward",
+            )
+        )
     try:
         tree = ast.parse(code, filename="<reward>", mode="exec")
     except SyntaxError as e:
-        raise RewardCompileError(Problem(f"syntax error: {e.msg}", e.lineno, (e.text or "").strip()[:80],
-                                         "fix the Python syntax")) from None
+        raise RewardCompileError(
+            Problem(f"syntax error: {e.msg}", e.lineno, (e.text or "").strip()[:80], "fix the Python syntax")
+        ) from None
     except (ValueError, RecursionError, MemoryError) as e:
-        raise RewardCompileError(Problem(f"the code cannot be parsed ({type(e).__name__})",
-                                         hint="simplify it")) from None
+        raise RewardCompileError(
+            Problem(f"the code cannot be parsed ({type(e).__name__})", hint="simplify it")
+        ) from None
     try:
         problems = _Checker(code, tree).check()
     except RecursionError:
-        raise RewardCompileError(Problem("the code is nested too deeply to check",
-                                         hint="write flatter expressions")) from None
+        raise RewardCompileError(
+            Problem("the code is nested too deeply to check", hint="write flatter expressions")
+        ) from None
     if problems:
         raise RewardCompileError(problems)
     tree = ast.fix_missing_locations(_Rewriter().visit(tree))

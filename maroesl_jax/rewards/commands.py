@@ -48,14 +48,18 @@ def _print_reference_check(fn, gait: str) -> int:
         print(str(e), file=sys.stderr)
         return 2
     try:
-        with waiting(f"scoring the reward on kinematic reference gaits and standing still ({spec.name} clock "
-                     f"{spec.stride_hz:g} Hz; compiling first)"):
+        with waiting(
+            f"scoring the reward on kinematic reference gaits and standing still ({spec.name} clock "
+            f"{spec.stride_hz:g} Hz; compiling first)"
+        ):
             returns = reference_returns(fn, spec)
     except Exception as e:  # noqa: BLE001 - the reward compiled but fails on these states
         print(f"the reward fails on kinematic reference states: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
-    print(f"reward per second on kinematic references ({spec.name} clock {spec.stride_hz:g} Hz, "
-          f"command {spec.forward_speed:g} m/s):")
+    print(
+        f"reward per second on kinematic references ({spec.name} clock {spec.stride_hz:g} Hz, "
+        f"command {spec.forward_speed:g} m/s):"
+    )
     for name, value in sorted(returns.items(), key=lambda kv: -kv[1]):
         print(f"  {name:6s} {value:8.3f}{'  <- target' if name == spec.name else ''}")
     best = max(returns, key=returns.get)
@@ -76,8 +80,11 @@ def reward_template(args: argparse.Namespace) -> int:
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.rewards.templates import reward_source
 
-    overrides = {k: v for k, v in (("stride_hz", args.stride_hz), ("duty", args.duty),
-                                   ("forward_speed", args.speed)) if v is not None}
+    overrides = {
+        k: v
+        for k, v in (("stride_hz", args.stride_hz), ("duty", args.duty), ("forward_speed", args.speed))
+        if v is not None
+    }
     try:
         spec = GaitSpec.for_gait(args.gait, **overrides)
     except ValueError as e:
@@ -88,17 +95,30 @@ def reward_template(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("check-reward", help="compile a reward source file and list its components",
-                              description="Compile one reward source (the format a VLM writes) through the sandboxed "
-                                          "compiler. Prints the component names and exits 0, or prints why the "
-                                          "source was rejected and exits 1.")
-    p.add_argument("file", help="reward source file, or - for stdin (a model reply with a ``` block works too)")
-    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit of the sandboxed check, seconds")
-    p.add_argument("--gait", default=None, help="also score the reward on kinematic reference gaits (trot, pace, "
-                   "bound, pronk, walk) and standing still; exit 1 if GAIT is not the one it prefers")
+    p = subparsers.add_parser(
+        "check-reward",
+        help="compile a reward source file and list its components",
+        description="Compile one reward source (the format a VLM writes) through the sandboxed "
+        "compiler. Prints the component names and exits 0, or prints why the "
+        "source was rejected and exits 1.",
+    )
+    p.add_argument(
+        "file", help="reward source file, or - for stdin (a model reply with a ``` block works too)"
+    )
+    p.add_argument(
+        "--timeout", type=float, default=None, help="wall-clock limit of the sandboxed check, seconds"
+    )
+    p.add_argument(
+        "--gait",
+        default=None,
+        help="also score the reward on kinematic reference gaits (trot, pace, "
+        "bound, pronk, walk) and standing still; exit 1 if GAIT is not the one it prefers",
+    )
     p.set_defaults(handler=check_reward)
 
-    p = subparsers.add_parser("reward-doc", help="print the reward format and RewardState documentation shown to a VLM")
+    p = subparsers.add_parser(
+        "reward-doc", help="print the reward format and RewardState documentation shown to a VLM"
+    )
     p.set_defaults(handler=reward_doc)
 
     p = subparsers.add_parser("reward-template", help="print the built-in reward source for a gait")

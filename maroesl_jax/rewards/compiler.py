@@ -43,10 +43,23 @@ from maroesl_jax.rewards.constants import NONE as NO_CONSTANTS
 from maroesl_jax.rewards.constants import LiftedConstants, rebind
 from maroesl_jax.rewards.constants import lift as lift_constants
 from maroesl_jax.rewards.helpers import helpers_doc
-from maroesl_jax.rewards.checker import (ARRAY_ATTRIBUTES, JNP_PATHS, MAX_LOOP_ITERATIONS, SAFE_BUILTINS, Problem,
-                                         RewardCompileError, check_code, source_digest)
-from maroesl_jax.rewards.dynamic_checks import (CHECK_BATCH_SIZES, abstract_batch, load_compute_reward, trace_reward,
-                                                validate_in_this_process)
+from maroesl_jax.rewards.checker import (
+    ARRAY_ATTRIBUTES,
+    JNP_PATHS,
+    MAX_LOOP_ITERATIONS,
+    SAFE_BUILTINS,
+    Problem,
+    RewardCompileError,
+    check_code,
+    source_digest,
+)
+from maroesl_jax.rewards.dynamic_checks import (
+    CHECK_BATCH_SIZES,
+    abstract_batch,
+    load_compute_reward,
+    trace_reward,
+    validate_in_this_process,
+)
 
 DEFAULT_IN_PROCESS_TIMEOUT_S = 60.0
 
@@ -81,7 +94,7 @@ def flatten_batch(s: RewardState) -> tuple[RewardState, tuple[int, ...]]:
     """Reshape any leading shape ((), [N], [T, N], ...) to one batch axis; return it and the shape."""
     lead = batch_shape(s)
     n = math.prod(lead)
-    flat = jax.tree.map(lambda x: x.reshape((n, *x.shape[len(lead):])), s)
+    flat = jax.tree.map(lambda x: x.reshape((n, *x.shape[len(lead) :])), s)
     return flat, lead
 
 
@@ -179,7 +192,9 @@ def _compile_uncached(code: str, *, isolate: bool, timeout_s: float | None) -> R
     names = trace_reward(fn, checked, CHECK_BATCH_SIZES[0])
     n = CHECK_BATCH_SIZES[0]
     lifted = lift_constants(fn, abstract_batch(n), check=random_reward_state(jax.random.PRNGKey(0), n))
-    return RewardFn(source=checked.code, digest=checked.digest, component_names=names, fn=fn, constants=lifted)
+    return RewardFn(
+        source=checked.code, digest=checked.digest, component_names=names, fn=fn, constants=lifted
+    )
 
 
 class _alarm:
@@ -191,8 +206,13 @@ class _alarm:
         self.active = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
 
     def _expired(self, signum, frame):
-        raise RewardCompileError(Problem(f"checking the reward took longer than {self.seconds:.0f} s",
-                                         hint="keep the reward a short, loop-free jnp computation"), cacheable=False)
+        raise RewardCompileError(
+            Problem(
+                f"checking the reward took longer than {self.seconds:.0f} s",
+                hint="keep the reward a short, loop-free jnp computation",
+            ),
+            cacheable=False,
+        )
 
     def __enter__(self):
         if self.active:
@@ -213,21 +233,23 @@ class _alarm:
 def reward_format_doc() -> str:
     """The rules of the reward format, for the VLM prompt and `maroesl reward-doc`."""
     jnp_list = ", ".join(sorted(JNP_PATHS))
-    return "\n".join([
-        "Reward format:",
-        "- Write Python source that defines `def compute_reward(s):` and returns `(total, components)`:",
-        "  total is a float array [N] (one value per env) and components a dict {name: float array [N]}.",
-        "- `s` is a RewardState batch (fields below; every field has a leading batch axis N).",
-        "- The function is traced by jax.jit: no Python `if` on array values; use jnp.where.",
-        f"- Available: jnp (only: {jnp_list}), the helpers below, and the builtins {', '.join(SAFE_BUILTINS)}.",
-        "- Not allowed: imports (`import jax.numpy as jnp` is accepted as a no-op), names or attributes starting",
-        "  with `_`/`__`, exec/eval/open/getattr, while/with/try/class, recursion, and attributes other than",
-        f"  s.<field>, jnp.<name> and the array attributes {', '.join(sorted(ARRAY_ATTRIBUTES))}.",
-        f"- Loops: `for` over range(<constant>) or a literal tuple, at most {MAX_LOOP_ITERATIONS} iterations.",
-        "- Every output must be finite, also for a robot standing still (zero velocities and forces).",
-        "",
-        helpers_doc(),
-    ])
+    return "\n".join(
+        [
+            "Reward format:",
+            "- Write Python source that defines `def compute_reward(s):` and returns `(total, components)`:",
+            "  total is a float array [N] (one value per env) and components a dict {name: float array [N]}.",
+            "- `s` is a RewardState batch (fields below; every field has a leading batch axis N).",
+            "- The function is traced by jax.jit: no Python `if` on array values; use jnp.where.",
+            f"- Available: jnp (only: {jnp_list}), the helpers below, and the builtins {', '.join(SAFE_BUILTINS)}.",
+            "- Not allowed: imports (`import jax.numpy as jnp` is accepted as a no-op), names or attributes starting",
+            "  with `_`/`__`, exec/eval/open/getattr, while/with/try/class, recursion, and attributes other than",
+            f"  s.<field>, jnp.<name> and the array attributes {', '.join(sorted(ARRAY_ATTRIBUTES))}.",
+            f"- Loops: `for` over range(<constant>) or a literal tuple, at most {MAX_LOOP_ITERATIONS} iterations.",
+            "- Every output must be finite, also for a robot standing still (zero velocities and forces).",
+            "",
+            helpers_doc(),
+        ]
+    )
 
 
 def reward_prompt_doc() -> str:

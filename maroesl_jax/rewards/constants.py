@@ -79,8 +79,15 @@ class LiftedConstants:
             n = 1 if kind == "float" else len(keys)
             leaves = [vector[j] for j in range(i, i + n)]
             i += n
-            out[name] = (leaves[0] if kind == "float" else tuple(leaves) if kind == "tuple"
-                         else list(leaves) if kind == "list" else dict(zip(keys, leaves)))
+            out[name] = (
+                leaves[0]
+                if kind == "float"
+                else tuple(leaves)
+                if kind == "tuple"
+                else list(leaves)
+                if kind == "list"
+                else dict(zip(keys, leaves))
+            )
         return out
 
 
@@ -115,8 +122,9 @@ def lift(fn: Callable, probe: Any, check: Any = None) -> LiftedConstants:
             if jax.tree.structure(baked) != jax.tree.structure(rebound):
                 return NONE
             for a, b in zip(jax.tree.leaves(baked), jax.tree.leaves(rebound)):
-                if not np.allclose(np.asarray(a, np.float32), np.asarray(b, np.float32), rtol=1e-4, atol=1e-5,
-                                   equal_nan=True):
+                if not np.allclose(
+                    np.asarray(a, np.float32), np.asarray(b, np.float32), rtol=1e-4, atol=1e-5, equal_nan=True
+                ):
                     return NONE
     except Exception:  # noqa: BLE001 - any failure means the code needs them concrete: keep them baked
         return NONE
@@ -128,5 +136,5 @@ def constant_table(constants: list[LiftedConstants]) -> np.ndarray:
     width = max([1] + [len(c) for c in constants])
     table = np.zeros((len(constants), width), np.float32)
     for k, c in enumerate(constants):
-        table[k, :len(c)] = c.vector
+        table[k, : len(c)] = c.vector
     return table

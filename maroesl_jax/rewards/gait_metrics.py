@@ -102,7 +102,7 @@ def debounce(contacts: np.ndarray, min_steps: int) -> np.ndarray:
             starts, lengths, values = _runs(out[:, j])
             for k, (st, ln, v) in enumerate(zip(starts, lengths, values)):
                 if v == value and ln < min_steps and 0 < k < len(starts) - 1:
-                    out[st:st + ln, j] = not value
+                    out[st : st + ln, j] = not value
     return out
 
 
@@ -130,14 +130,18 @@ def _swing_peaks(contacts: np.ndarray, heights: np.ndarray) -> tuple[float, floa
     peaks = []
     for j in range(4):
         starts, lengths, values = _runs(contacts[:, j])
-        per_swing = [heights[st:st + ln, j].max() for k, (st, ln, v) in enumerate(zip(starts, lengths, values))
-                     if not v and 0 < k < len(starts) - 1]
+        per_swing = [
+            heights[st : st + ln, j].max()
+            for k, (st, ln, v) in enumerate(zip(starts, lengths, values))
+            if not v and 0 < k < len(starts) - 1
+        ]
         peaks.append(float(np.median(per_swing)) if per_swing else math.nan)
     return tuple(peaks)  # type: ignore[return-value]
 
 
-def gait_metrics(contacts, dt: float, foot_heights=None, discard_s: float = 1.0,
-                 debounce_s: float = 0.03) -> GaitMetrics:
+def gait_metrics(
+    contacts, dt: float, foot_heights=None, discard_s: float = 1.0, debounce_s: float = 0.03
+) -> GaitMetrics:
     """Gait metrics of a contact sequence.
 
     contacts: [T, 4] bool (or 0/1), feet FL, FR, RL, RR, at the control rate.
@@ -152,7 +156,9 @@ def gait_metrics(contacts, dt: float, foot_heights=None, discard_s: float = 1.0,
         raise ValueError(f"dt must be positive seconds per sample, got {dt}")
     c = c.astype(bool)
     if c.shape[0] < 2:
-        raise ValueError(f"contacts hold {c.shape[0]} samples; gait metrics need a sequence (seconds of rollout)")
+        raise ValueError(
+            f"contacts hold {c.shape[0]} samples; gait metrics need a sequence (seconds of rollout)"
+        )
     skip = int(round(discard_s / dt))
     if c.shape[0] - skip < MIN_SAMPLES:
         skip = 0  # too short to drop the start-up; such a short sequence is rarely periodic anyway
@@ -183,7 +189,8 @@ def gait_metrics(contacts, dt: float, foot_heights=None, discard_s: float = 1.0,
         consistency.append(r)
 
     periodic = bool(
-        n_strides >= MIN_STRIDES and pooled.size
+        n_strides >= MIN_STRIDES
+        and pooled.size
         and all(len(i) >= 1 for i in intervals)
         and np.mean(np.abs(pooled - period) <= PERIODIC_TOLERANCE * period) >= 0.75
         and all(abs(np.median(i) - period) <= PERIODIC_TOLERANCE * period for i in intervals)
@@ -214,11 +221,19 @@ def gait_match(metrics: GaitMetrics, spec: GaitSpec) -> GaitMatch:
         phase_err = float(np.mean([circular_distance(o, t) for o, t in zip(metrics.offsets_rel, target)]))
     duty_err = float(np.mean(np.abs(np.asarray(metrics.duty) - spec.duty)))
     freq_err = abs(metrics.stride_hz - spec.stride_hz) / spec.stride_hz
-    parts = (max(0.0, 1.0 - phase_err / PHASE_ERROR_SCALE), max(0.0, 1.0 - duty_err / DUTY_ERROR_SCALE),
-             max(0.0, 1.0 - freq_err / FREQUENCY_ERROR_SCALE))
+    parts = (
+        max(0.0, 1.0 - phase_err / PHASE_ERROR_SCALE),
+        max(0.0, 1.0 - duty_err / DUTY_ERROR_SCALE),
+        max(0.0, 1.0 - freq_err / FREQUENCY_ERROR_SCALE),
+    )
     score = float(sum(w * p for w, p in zip(SCORE_WEIGHTS, parts))) if metrics.periodic else 0.0
-    return GaitMatch(score=score, phase_error=phase_err, duty_error=duty_err, frequency_error=float(freq_err),
-                     class_match=metrics.gait == spec.name)
+    return GaitMatch(
+        score=score,
+        phase_error=phase_err,
+        duty_error=duty_err,
+        frequency_error=float(freq_err),
+        class_match=metrics.gait == spec.name,
+    )
 
 
 def gait_match_score(metrics: GaitMetrics, spec: GaitSpec) -> float:

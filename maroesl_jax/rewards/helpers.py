@@ -84,8 +84,16 @@ def swing_height_target(phase, offsets, duty, height):
 # Name -> function, exactly what reward code sees.
 HELPERS = {
     f.__name__: f
-    for f in (exp_kernel, quat_rotate, quat_rotate_inverse, quat_to_yaw, wrap_to_pi, foot_phases,
-              phase_contact_target, swing_height_target)
+    for f in (
+        exp_kernel,
+        quat_rotate,
+        quat_rotate_inverse,
+        quat_to_yaw,
+        wrap_to_pi,
+        foot_phases,
+        phase_contact_target,
+        swing_height_target,
+    )
 }
 
 

@@ -28,8 +28,17 @@ def _tick_step(duration_s: float) -> float:
     return next(m * base for m in (1, 2, 5, 10) if m * base >= raw)
 
 
-def plot_contact_pattern(contacts, dt: float, path: str | None = None, title: str = "", *, start_s: float = 0.0,
-                         duration_s: float | None = None, width: int = 1000, row_height: int = 34) -> np.ndarray:
+def plot_contact_pattern(
+    contacts,
+    dt: float,
+    path: str | None = None,
+    title: str = "",
+    *,
+    start_s: float = 0.0,
+    duration_s: float | None = None,
+    width: int = 1000,
+    row_height: int = 34,
+) -> np.ndarray:
     """Draw contacts [T, 4] (bool, feet FL, FR, RL, RR) as four rows of stance blocks.
 
     start_s / duration_s select a time window (seconds); by default the whole sequence.
@@ -61,8 +70,13 @@ def plot_contact_pattern(contacts, dt: float, path: str | None = None, title: st
         col = c[:, row]
         edges = np.flatnonzero(np.diff(np.concatenate([[0], col.astype(np.int8), [0]])))
         for a, b in zip(edges[0::2], edges[1::2]):  # stance runs [a, b)
-            cv2.rectangle(img, (x_of(t0 + a * dt), y0),
-                          (max(x_of(t0 + b * dt) - 1, x_of(t0 + a * dt)), y0 + row_height), STANCE_BGR, -1)
+            cv2.rectangle(
+                img,
+                (x_of(t0 + a * dt), y0),
+                (max(x_of(t0 + b * dt) - 1, x_of(t0 + a * dt)), y0 + row_height),
+                STANCE_BGR,
+                -1,
+            )
         cv2.putText(img, foot, (12, y0 + row_height // 2 + 6), _FONT, 0.55, TEXT_BGR, 1, cv2.LINE_AA)
 
     axis_y = top + 4 * row_height + 3 * gap + 6
@@ -81,5 +95,7 @@ def plot_contact_pattern(contacts, dt: float, path: str | None = None, title: st
         folder = os.path.dirname(os.path.abspath(path))
         os.makedirs(folder, exist_ok=True)
         if not cv2.imwrite(path, img):
-            raise OSError(f"could not write the contact plot to {path} (use a .png path in a writable folder)")
+            raise OSError(
+                f"could not write the contact plot to {path} (use a .png path in a writable folder)"
+            )
     return img

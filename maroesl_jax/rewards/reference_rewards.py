@@ -26,8 +26,9 @@ STAND = "stand"
 
 
 def _joint_limits() -> tuple[np.ndarray, np.ndarray]:
-    ranges = ([(C.HIP_RANGE, C.FRONT_THIGH_RANGE, C.CALF_RANGE)] * 2
-              + [(C.HIP_RANGE, C.REAR_THIGH_RANGE, C.CALF_RANGE)] * 2)
+    ranges = [(C.HIP_RANGE, C.FRONT_THIGH_RANGE, C.CALF_RANGE)] * 2 + [
+        (C.HIP_RANGE, C.REAR_THIGH_RANGE, C.CALF_RANGE)
+    ] * 2
     flat = np.array([r for leg in ranges for r in leg], dtype=np.float32)
     return flat[:, 0], flat[:, 1]
 
@@ -47,8 +48,22 @@ def _timers(contact: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return air, stance
 
 
-def _states(*, base_pos, quat, rot, rpy, joints, feet, contact, phase, spec: GaitSpec, command, dt: float,
-            action_scale: float, skip: int) -> RewardState:
+def _states(
+    *,
+    base_pos,
+    quat,
+    rot,
+    rpy,
+    joints,
+    feet,
+    contact,
+    phase,
+    spec: GaitSpec,
+    command,
+    dt: float,
+    action_scale: float,
+    skip: int,
+) -> RewardState:
     """RewardState of a sampled motion (rot: body-to-world matrices), the first `skip` steps dropped."""
     grad = lambda x: np.gradient(x, dt, axis=0)  # noqa: E731
     v_world = grad(base_pos)
@@ -63,15 +78,33 @@ def _states(*, base_pos, quat, rot, rpy, joints, feet, contact, phase, spec: Gai
     t = len(phase)
     tile = lambda x: np.broadcast_to(np.asarray(x, np.float32), (t, *np.shape(x)))  # noqa: E731
     values = dict(
-        base_pos=base_pos, base_quat=quat, base_lin_vel=to_body(v_world), base_ang_vel=grad(np.unwrap(rpy, axis=0)),
-        projected_gravity=to_body(np.broadcast_to([0.0, 0.0, -1.0], (t, 3))), base_height=base_pos[:, 2],
-        joint_pos=joints, default_joint_pos=tile(C.DEFAULT_JOINT_POS), joint_vel=grad(joints),
-        joint_lower=tile(lower), joint_upper=tile(upper), torque=np.zeros((t, 12)),
-        action=action, last_action=np.concatenate([action[:1], action[:-1]]),
-        foot_contact=contact, last_contact=np.concatenate([contact[:1], contact[:-1]]), foot_force=force,
-        foot_pos=feet, foot_vel=grad(feet), foot_height=feet[..., 2] - C.FOOT_RADIUS,
-        air_time=air, contact_time=stance_t, command=tile(command), gait_phase=phase,
-        gait_hz=np.full(t, spec.stride_hz), dt=np.full(t, dt))
+        base_pos=base_pos,
+        base_quat=quat,
+        base_lin_vel=to_body(v_world),
+        base_ang_vel=grad(np.unwrap(rpy, axis=0)),
+        projected_gravity=to_body(np.broadcast_to([0.0, 0.0, -1.0], (t, 3))),
+        base_height=base_pos[:, 2],
+        joint_pos=joints,
+        default_joint_pos=tile(C.DEFAULT_JOINT_POS),
+        joint_vel=grad(joints),
+        joint_lower=tile(lower),
+        joint_upper=tile(upper),
+        torque=np.zeros((t, 12)),
+        action=action,
+        last_action=np.concatenate([action[:1], action[:-1]]),
+        foot_contact=contact,
+        last_contact=np.concatenate([contact[:1], contact[:-1]]),
+        foot_force=force,
+        foot_pos=feet,
+        foot_vel=grad(feet),
+        foot_height=feet[..., 2] - C.FOOT_RADIUS,
+        air_time=air,
+        contact_time=stance_t,
+        command=tile(command),
+        gait_phase=phase,
+        gait_hz=np.full(t, spec.stride_hz),
+        dt=np.full(t, dt),
+    )
     out = {}
     for k, v in values.items():
         v = np.asarray(v)[skip:]
@@ -79,8 +112,9 @@ def _states(*, base_pos, quat, rot, rpy, joints, feet, contact, phase, spec: Gai
     return RewardState(**out)
 
 
-def reference_reward_states(spec: GaitSpec, seconds: float = 2.0, dt: float = 0.02, command=None,
-                            action_scale: float = 0.3) -> RewardState:
+def reference_reward_states(
+    spec: GaitSpec, seconds: float = 2.0, dt: float = 0.02, command=None, action_scale: float = 0.3
+) -> RewardState:
     """RewardState batch [T] of the kinematic reference of `spec`, T = seconds / dt.
 
     One stride is simulated before the kept window so that timers and differences are settled.
@@ -93,14 +127,26 @@ def reference_reward_states(spec: GaitSpec, seconds: float = 2.0, dt: float = 0.
     t = (np.arange(n) - skip) * dt
     ref = reference_motion(spec, t)
     command = (spec.forward_speed, 0.0, 0.0) if command is None else command
-    return _states(base_pos=ref.base_pos, quat=ref.base_quat, rot=rpy_to_matrix(ref.base_rpy), rpy=ref.base_rpy,
-                   joints=ref.joint_angles, feet=ref.foot_world, contact=ref.contact,
-                   phase=np.mod(t * spec.stride_hz, 1.0), spec=spec, command=command, dt=dt,
-                   action_scale=action_scale, skip=skip)
+    return _states(
+        base_pos=ref.base_pos,
+        quat=ref.base_quat,
+        rot=rpy_to_matrix(ref.base_rpy),
+        rpy=ref.base_rpy,
+        joints=ref.joint_angles,
+        feet=ref.foot_world,
+        contact=ref.contact,
+        phase=np.mod(t * spec.stride_hz, 1.0),
+        spec=spec,
+        command=command,
+        dt=dt,
+        action_scale=action_scale,
+        skip=skip,
+    )
 
 
-def standing_reward_states(spec: GaitSpec, seconds: float = 2.0, dt: float = 0.02, command=None,
-                           action_scale: float = 0.3) -> RewardState:
+def standing_reward_states(
+    spec: GaitSpec, seconds: float = 2.0, dt: float = 0.02, command=None, action_scale: float = 0.3
+) -> RewardState:
     """The robot standing still at spec.base_height in the default pose, the clock running."""
     from maroesl_jax.env.reference_motion import reference_motion
 
@@ -112,11 +158,21 @@ def standing_reward_states(spec: GaitSpec, seconds: float = 2.0, dt: float = 0.0
     base = np.zeros((n, 3))
     base[:, 2] = spec.base_height
     command = (spec.forward_speed, 0.0, 0.0) if command is None else command
-    return _states(base_pos=base, quat=np.broadcast_to([1.0, 0.0, 0.0, 0.0], (n, 4)),
-                   rot=np.broadcast_to(np.eye(3), (n, 3, 3)), rpy=np.zeros((n, 3)),
-                   joints=np.broadcast_to(C.DEFAULT_JOINT_POS, (n, 12)), feet=feet,
-                   contact=np.ones((n, 4), bool), phase=np.mod(t * spec.stride_hz, 1.0), spec=spec,
-                   command=command, dt=dt, action_scale=action_scale, skip=0)
+    return _states(
+        base_pos=base,
+        quat=np.broadcast_to([1.0, 0.0, 0.0, 0.0], (n, 4)),
+        rot=np.broadcast_to(np.eye(3), (n, 3, 3)),
+        rpy=np.zeros((n, 3)),
+        joints=np.broadcast_to(C.DEFAULT_JOINT_POS, (n, 12)),
+        feet=feet,
+        contact=np.ones((n, 4), bool),
+        phase=np.mod(t * spec.stride_hz, 1.0),
+        spec=spec,
+        command=command,
+        dt=dt,
+        action_scale=action_scale,
+        skip=0,
+    )
 
 
 def pattern_spec(spec: GaitSpec, gait: str) -> GaitSpec:
@@ -124,8 +180,13 @@ def pattern_spec(spec: GaitSpec, gait: str) -> GaitSpec:
     return dataclasses.replace(spec, name=gait, offsets=GAIT_OFFSETS[gait], duty=GAIT_DEFAULTS[gait]["duty"])
 
 
-def reference_returns(reward_fn, spec: GaitSpec, gaits=("trot", "pace", "bound", "pronk", "walk"),
-                      seconds: float = 2.0, dt: float = 0.02) -> dict[str, float]:
+def reference_returns(
+    reward_fn,
+    spec: GaitSpec,
+    gaits=("trot", "pace", "bound", "pronk", "walk"),
+    seconds: float = 2.0,
+    dt: float = 0.02,
+) -> dict[str, float]:
     """Reward per second of `reward_fn` on the reference of `spec` itself (key spec.name), of
     each other gait (spec's clock and speed, that gait's foot pattern and duty), and of standing
     still (key "stand"), all under spec's command."""

@@ -62,7 +62,9 @@ class StackedReward:
 
     def component_mask(self) -> np.ndarray:
         """[K, C] bool: True where candidate k really has component c (False = zero padding)."""
-        return np.array([[n in fn.component_names for n in self.component_names] for fn in self.fns], dtype=bool)
+        return np.array(
+            [[n in fn.component_names for n in self.component_names] for fn in self.fns], dtype=bool
+        )
 
     def constant_table(self) -> np.ndarray:
         """[K, P] float32: each candidate's module-level floats (rewards.constants), the `table`
@@ -122,7 +124,9 @@ def _evaluate(stacked: StackedReward, s: RewardState, with_components: bool, tab
 
 
 @functools.partial(jax.jit, static_argnames=("stacked", "chunk", "with_components"))
-def _relabel_flat(flat: RewardState, table: jax.Array, stacked: StackedReward, chunk: int, with_components: bool):
+def _relabel_flat(
+    flat: RewardState, table: jax.Array, stacked: StackedReward, chunk: int, with_components: bool
+):
     """flat: a RewardState with one leading axis T; table: stacked.constant_table(). Returns
     totals [K, T], {name: [K, T]}."""
     t = flat.base_height.shape[0]
@@ -147,7 +151,7 @@ def _relabel_flat(flat: RewardState, table: jax.Array, stacked: StackedReward, c
 
     outs = jax.lax.fori_loop(0, n_full, body, (out_totals, out_comps))
     if n_full * chunk < t:  # the tail, with a static shape of its own
-        tail = jax.tree.map(lambda x: x[n_full * chunk:], flat)
+        tail = jax.tree.map(lambda x: x[n_full * chunk :], flat)
         outs = write(outs, n_full * chunk, *_evaluate(stacked, tail, with_components, table))
     return outs
 
@@ -174,7 +178,9 @@ def _all_jaxprs(jaxpr):
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled_temp_bytes_per_transition(stacked: StackedReward, with_components: bool, backend: str) -> float | None:
+def _compiled_temp_bytes_per_transition(
+    stacked: StackedReward, with_components: bool, backend: str
+) -> float | None:
     """Temporary memory per transition of the compiled (fused) program, from XLA's memory analysis."""
     probe = jax.eval_shape(lambda key: random_reward_state(key, _PROBE_TRANSITIONS), jax.random.PRNGKey(0))
     try:
@@ -186,8 +192,12 @@ def _compiled_temp_bytes_per_transition(stacked: StackedReward, with_components:
     return None if temp is None else max(float(temp), 0.0) / _PROBE_TRANSITIONS
 
 
-def choose_chunk_size(stacked: StackedReward, transitions: int, with_components: bool = True,
-                      max_temp_bytes: int = DEFAULT_MAX_TEMP_BYTES) -> int:
+def choose_chunk_size(
+    stacked: StackedReward,
+    transitions: int,
+    with_components: bool = True,
+    max_temp_bytes: int = DEFAULT_MAX_TEMP_BYTES,
+) -> int:
     """Largest power-of-two chunk of transitions whose temporaries fit in max_temp_bytes (or all)."""
     bound = _upper_bound_bytes_per_transition(stacked, with_components)
     if bound * transitions <= max_temp_bytes:
@@ -200,9 +210,14 @@ def choose_chunk_size(stacked: StackedReward, transitions: int, with_components:
     return int(min(max(chunk, MIN_CHUNK), transitions))
 
 
-def relabel(states: RewardState, fns: Sequence[RewardFn] | StackedReward | RewardFn, *,
-            with_components: bool = True, chunk_size: int | None = None,
-            max_temp_bytes: int = DEFAULT_MAX_TEMP_BYTES) -> Relabeled:
+def relabel(
+    states: RewardState,
+    fns: Sequence[RewardFn] | StackedReward | RewardFn,
+    *,
+    with_components: bool = True,
+    chunk_size: int | None = None,
+    max_temp_bytes: int = DEFAULT_MAX_TEMP_BYTES,
+) -> Relabeled:
     """Rewards of K candidates for every stored transition, in one jitted call.
 
     states: RewardState with any leading shape, e.g. [T] or [T, N_envs].
@@ -212,22 +227,29 @@ def relabel(states: RewardState, fns: Sequence[RewardFn] | StackedReward | Rewar
     Returns Relabeled(totals [K, *lead], components {name: [K, *lead]}).
     """
     if not isinstance(states, RewardState):
-        raise TypeError(f"relabel needs a RewardState (with leading [T, ...] axes), got {type(states).__name__}")
+        raise TypeError(
+            f"relabel needs a RewardState (with leading [T, ...] axes), got {type(states).__name__}"
+        )
     stacked = stack_rewards(fns)
     lead = batch_shape(states)
-    checked(chex.assert_tree_shape_prefix, states, lead,
-            message=f"relabel: every RewardState field needs the leading shape {lead} of base_height "
-                    "(one entry per stored transition); the states were stacked or sliced unevenly")
+    checked(
+        chex.assert_tree_shape_prefix,
+        states,
+        lead,
+        message=f"relabel: every RewardState field needs the leading shape {lead} of base_height "
+        "(one entry per stored transition); the states were stacked or sliced unevenly",
+    )
     t = math.prod(lead)
     if t == 0:
         raise ValueError("relabel got an empty dataset (0 transitions)")
-    flat = jax.tree.map(lambda x: x.reshape((t, *x.shape[len(lead):])), states)
+    flat = jax.tree.map(lambda x: x.reshape((t, *x.shape[len(lead) :])), states)
     if chunk_size is None:
         chunk_size = choose_chunk_size(stacked, t, with_components, max_temp_bytes)
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    totals, comps = _relabel_flat(flat, jnp.asarray(stacked.constant_table()), stacked, int(min(chunk_size, t)),
-                                  with_components)
+    totals, comps = _relabel_flat(
+        flat, jnp.asarray(stacked.constant_table()), stacked, int(min(chunk_size, t)), with_components
+    )
     shape = (len(stacked), *lead)
     return Relabeled(totals=totals.reshape(shape), components={n: v.reshape(shape) for n, v in comps.items()})
 
@@ -241,6 +263,9 @@ def input_bytes_read(stacked: StackedReward, transitions: int) -> int:
     is_var = lambda v: isinstance(v, jax.extend.core.Var)  # noqa: E731 - literals are not inputs
     used = {v for eqn in closed.jaxpr.eqns for v in eqn.invars if is_var(v)}
     used |= {v for v in closed.jaxpr.outvars if is_var(v)}
-    per_row = sum(math.prod(leaf.shape[1:]) * leaf.dtype.itemsize
-                  for var, leaf in zip(closed.jaxpr.invars, leaves) if var in used)
+    per_row = sum(
+        math.prod(leaf.shape[1:]) * leaf.dtype.itemsize
+        for var, leaf in zip(closed.jaxpr.invars, leaves)
+        if var in used
+    )
     return per_row * transitions

@@ -59,15 +59,23 @@ class SandboxWorker:
 
     def _start(self) -> None:
         cmd = [sys.executable, "-m", "maroesl_jax.rewards.sandbox", "--memory-mb", str(self.memory_mb)]
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                     env=_worker_env(), close_fds=True)
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            env=_worker_env(),
+            close_fds=True,
+        )
         self._buffer = b""
         ready = self._read_line(STARTUP_TIMEOUT_S)
         if ready is None or not json.loads(ready).get("ready"):
             self.kill()
-            raise RuntimeError("could not start the reward sandbox worker (python -m maroesl_jax.rewards.sandbox); "
-                               "check that maroesl_jax imports in a fresh interpreter, or compile trusted code "
-                               "with compile_reward(..., isolate=False)")
+            raise RuntimeError(
+                "could not start the reward sandbox worker (python -m maroesl_jax.rewards.sandbox); "
+                "check that maroesl_jax imports in a fresh interpreter, or compile trusted code "
+                "with compile_reward(..., isolate=False)"
+            )
 
     def _read_line(self, timeout_s: float) -> str | None:
         """One protocol line from the worker, or None on timeout or end of file."""
@@ -100,22 +108,30 @@ class SandboxWorker:
                 self.proc.stdin.flush()
             except (BrokenPipeError, OSError):
                 self.kill()
-                raise RewardCompileError(Problem("the sandbox worker was not running; try again"),
-                                         cacheable=False) from None
+                raise RewardCompileError(
+                    Problem("the sandbox worker was not running; try again"), cacheable=False
+                ) from None
             line = self._read_line(timeout_s)
             if line is None:
                 died = self.proc.poll() is not None
                 code_ = self.proc.returncode
                 self.kill()
                 if died:
-                    raise RewardCompileError(Problem(
-                        f"the sandbox process running the reward died ({_describe_exit(code_)})",
-                        hint=f"the code probably allocates too much memory (limit {self.memory_mb} MB) or computes "
-                             "too long; keep it a short vectorised jnp computation"), cacheable=False)
-                raise RewardCompileError(Problem(
-                    f"the reward did not finish within {timeout_s:.0f} s in the sandbox",
-                    hint="remove unbounded computation: rewards must be short vectorised jnp expressions"),
-                    cacheable=False)
+                    raise RewardCompileError(
+                        Problem(
+                            f"the sandbox process running the reward died ({_describe_exit(code_)})",
+                            hint=f"the code probably allocates too much memory (limit {self.memory_mb} MB) or computes "
+                            "too long; keep it a short vectorised jnp computation",
+                        ),
+                        cacheable=False,
+                    )
+                raise RewardCompileError(
+                    Problem(
+                        f"the reward did not finish within {timeout_s:.0f} s in the sandbox",
+                        hint="remove unbounded computation: rewards must be short vectorised jnp expressions",
+                    ),
+                    cacheable=False,
+                )
         reply = json.loads(line)
         if reply.get("ok"):
             return tuple(reply["components"])
@@ -150,8 +166,12 @@ def _describe_exit(returncode: int | None) -> str:
             name = signal.Signals(-returncode).name
         except ValueError:
             name = f"signal {-returncode}"
-        meaning = {"SIGXCPU": "CPU time limit exceeded", "SIGKILL": "killed, probably out of memory",
-                   "SIGABRT": "aborted, probably out of memory", "SIGSEGV": "crashed"}.get(name, "")
+        meaning = {
+            "SIGXCPU": "CPU time limit exceeded",
+            "SIGKILL": "killed, probably out of memory",
+            "SIGABRT": "aborted, probably out of memory",
+            "SIGSEGV": "crashed",
+        }.get(name, "")
         return f"{name}{': ' + meaning if meaning else ''}"
     return f"exit code {returncode}"
 
@@ -198,7 +218,9 @@ def _limit_memory_and_files(memory_mb: int) -> None:
     # limit then fails every check with bad_alloc.
     limit = memory_mb * 2**20
     _, hard = resource.getrlimit(resource.RLIMIT_DATA)
-    resource.setrlimit(resource.RLIMIT_DATA, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard))
+    resource.setrlimit(
+        resource.RLIMIT_DATA, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard)
+    )
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write then fails with an error instead of a kill
     resource.setrlimit(resource.RLIMIT_FSIZE, (0, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
 
@@ -220,12 +242,17 @@ def _serve(memory_mb: int) -> None:
         except RewardCompileError as e:
             reply = {"ok": False, "error": e.to_dict()}
         except MemoryError:
-            err = RewardCompileError(Problem(f"the reward ran out of memory in the sandbox (limit {memory_mb} MB)",
-                                             hint="do not build large arrays, lists or strings"))
+            err = RewardCompileError(
+                Problem(
+                    f"the reward ran out of memory in the sandbox (limit {memory_mb} MB)",
+                    hint="do not build large arrays, lists or strings",
+                )
+            )
             reply = {"ok": False, "error": err.to_dict()}
         except Exception as e:  # noqa: BLE001 - report, keep serving
-            err = RewardCompileError(Problem(f"{type(e).__name__} while checking the reward: {str(e)[:300]}"),
-                                     cacheable=False)
+            err = RewardCompileError(
+                Problem(f"{type(e).__name__} while checking the reward: {str(e)[:300]}"), cacheable=False
+            )
             reply = {"ok": False, "error": err.to_dict()}
         protocol.write(json.dumps(reply) + "\n")
 

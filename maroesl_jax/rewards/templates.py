@@ -122,7 +122,7 @@ _TERM_CODE = {
     "gait_contact": "jnp.mean(desired * contact + (1.0 - desired) * (1.0 - contact), axis=-1)",
     "gait_swing_force": "jnp.mean((1.0 - desired) * (1.0 - jnp.exp(-jnp.square(s.foot_force) / FORCE_SIGMA)), axis=-1)",
     "gait_stance_vel": "jnp.mean(desired * (1.0 - jnp.exp(-jnp.sum(jnp.square(s.foot_vel), axis=-1) "
-                       "/ FOOT_VEL_SIGMA)), axis=-1)",
+    "/ FOOT_VEL_SIGMA)), axis=-1)",
     "feet_clearance": "jnp.sum((1.0 - desired) * jnp.square(s.foot_height - swing_height), axis=-1)",
     "feet_slip": "jnp.sum(contact * jnp.sum(jnp.square(s.foot_vel[:, :, :2]), axis=-1), axis=-1)",
     "base_height": "jnp.square(s.base_height - TARGET_HEIGHT)",
@@ -161,7 +161,9 @@ def reward_source(spec: GaitSpec, weights: RewardWeights | None = None) -> str:
     """Reward source text (compiler format) for a gait spec and term weights
     (default: `default_weights(spec)`)."""
     if not isinstance(spec, GaitSpec):
-        raise TypeError(f"reward_source needs a GaitSpec, got {type(spec).__name__}; e.g. GaitSpec.for_gait('trot')")
+        raise TypeError(
+            f"reward_source needs a GaitSpec, got {type(spec).__name__}; e.g. GaitSpec.for_gait('trot')"
+        )
     weights = default_weights(spec) if weights is None else weights
     if not isinstance(weights, RewardWeights):
         raise TypeError(f"weights must be a RewardWeights, got {type(weights).__name__}")
@@ -205,10 +207,16 @@ def reward_source(spec: GaitSpec, weights: RewardWeights | None = None) -> str:
     if needs_contact:
         body.append("contact = s.foot_contact.astype(jnp.float32)  # [N, 4]")
     if "feet_clearance" in uses:
-        body.append("swing_height = swing_height_target(s.gait_phase, GAIT_OFFSETS, DUTY, CLEARANCE)  # [N, 4]")
+        body.append(
+            "swing_height = swing_height_target(s.gait_phase, GAIT_OFFSETS, DUTY, CLEARANCE)  # [N, 4]"
+        )
     if "tracking_lin_vel" in uses:
-        body.append("# the velocity sigma follows the command: a flat kernel would barely tell 0.2 from 0.3 m/s")
-        body.append("speed = jnp.maximum(jnp.sqrt(jnp.sum(jnp.square(s.command[:, :2]), axis=-1)), SIGMA_MIN_SPEED)")
+        body.append(
+            "# the velocity sigma follows the command: a flat kernel would barely tell 0.2 from 0.3 m/s"
+        )
+        body.append(
+            "speed = jnp.maximum(jnp.sqrt(jnp.sum(jnp.square(s.command[:, :2]), axis=-1)), SIGMA_MIN_SPEED)"
+        )
         body.append("lin_sigma = TRACKING_SIGMA * jnp.minimum(1.0, jnp.square(speed / SIGMA_SPEED))  # [N]")
     if "joint_limits" in uses:
         body.append("joint_mid = 0.5 * (s.joint_lower + s.joint_upper)")

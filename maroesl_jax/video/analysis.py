@@ -31,6 +31,7 @@ GAIT_CLASSES = gait_read.GAIT_CLASSES
 
 # ----------------------------------------------------------------------------- subject
 
+
 @dataclasses.dataclass(frozen=True)
 class SubjectTrack:
     """Box of the moving subject per flow pair, in small-grid cells: x0, y0, x1, y1 [T-1, 4].
@@ -43,7 +44,7 @@ class SubjectTrack:
     found: np.ndarray
     width: float
     height: float
-    core_width: float   # median width of the trunk blob (cells), for the body length
+    core_width: float  # median width of the trunk blob (cells), for the body length
 
 
 def _moving_blob(mag: np.ndarray, min_px: float):
@@ -76,7 +77,12 @@ def _moving_blob(mag: np.ndarray, min_px: float):
     ys, xs = np.nonzero(keep)
     if len(xs) == 0:
         return core, core
-    full = (float(xs.min() + wx0), float(ys.min() + wy0), float(xs.max() + wx0 + 1), float(ys.max() + wy0 + 1))
+    full = (
+        float(xs.min() + wx0),
+        float(ys.min() + wy0),
+        float(xs.max() + wx0 + 1),
+        float(ys.max() + wy0 + 1),
+    )
     return core, full
 
 
@@ -91,8 +97,9 @@ def track_subject(small_flows: np.ndarray, min_px: float = 0.5, smooth: int = 9)
             core[k], full[k] = boxes
     found = ~np.isnan(core[:, 0])
     if found.sum() < max(3, n // 5):
-        return SubjectTrack(boxes=full, found=found, width=float("nan"), height=float("nan"),
-                            core_width=float("nan"))
+        return SubjectTrack(
+            boxes=full, found=found, width=float("nan"), height=float("nan"), core_width=float("nan")
+        )
     # Stance legs stand still, so single-pair boxes are often short of the whole body; a high
     # percentile of the sizes is the body, and the centre/bottom are median-filtered in time.
     core_width = float(np.nanmedian(core[:, 2] - core[:, 0]))
@@ -108,13 +115,13 @@ def motion_pattern_features(small_flows: np.ndarray, track: SubjectTrack, size=(
     where the body is in the image. Frame i averages the pairs (i-1, i) and (i, i+1), like
     the frame scores."""
     n, gh, gw = small_flows.shape[:3]
-    mag = np.sqrt((small_flows ** 2).sum(-1))
+    mag = np.sqrt((small_flows**2).sum(-1))
     out = np.zeros((n, size[0] * size[1]), np.float32)
     for k in range(n):
         x0, y0, x1, y1 = track.boxes[k]
         xa, xb = int(np.clip(np.floor(x0), 0, gw - 1)), int(np.clip(np.ceil(x1), 1, gw))
         ya, yb = int(np.clip(np.floor(y0), 0, gh - 1)), int(np.clip(np.ceil(y1), 1, gh))
-        crop = mag[k, ya:max(yb, ya + 1), xa:max(xb, xa + 1)]
+        crop = mag[k, ya : max(yb, ya + 1), xa : max(xb, xa + 1)]
         out[k] = cv2.resize(crop, size, interpolation=cv2.INTER_AREA).ravel()
     frames = np.empty((n + 1, out.shape[1]), np.float32)
     frames[0], frames[-1] = out[0], out[-1]
@@ -125,6 +132,7 @@ def motion_pattern_features(small_flows: np.ndarray, track: SubjectTrack, size=(
 
 
 # ----------------------------------------------------------------------------- signals
+
 
 @dataclasses.dataclass(frozen=True)
 class BodySignals:
@@ -153,8 +161,9 @@ def _motion_threshold(mag: np.ndarray, min_px: float) -> float:
     return max(min_px, med + 5.0 * 1.4826 * float(np.median(np.abs(mag - med))))
 
 
-def body_signals(summary: flowlib.FlowSummary, track: SubjectTrack, pair_times: np.ndarray,
-                 fps: float, min_px: float = 0.5) -> BodySignals:
+def body_signals(
+    summary: flowlib.FlowSummary, track: SubjectTrack, pair_times: np.ndarray, fps: float, min_px: float = 0.5
+) -> BodySignals:
     """Body velocity, rise and pitch per pair (see BodySignals), from the coarse compensated
     flows: the median flow of the moving cells of the box above the legs, and of its halves."""
     small = summary.small_flows
@@ -183,7 +192,9 @@ def body_signals(summary: flowlib.FlowSummary, track: SubjectTrack, pair_times: 
     direction = 1 if speed > 0.15 else (-1 if speed < -0.15 else 0)
     pitch = (up_left - up_right) if direction < 0 else (up_right - up_left)
     t, sig = vio.resample_uniform(pair_times, np.stack([vert, fwd, pitch], 1), fps)
-    return BodySignals(t=t, vertical=sig[:, 0], pitch=sig[:, 2], forward=sig[:, 1], direction=direction, fps=fps)
+    return BodySignals(
+        t=t, vertical=sig[:, 0], pitch=sig[:, 2], forward=sig[:, 1], direction=direction, fps=fps
+    )
 
 
 def _fill_gaps(x: np.ndarray) -> np.ndarray:
@@ -207,12 +218,18 @@ LEG_SECONDS = 8.0
 # The gait is clear enough to train on without asking: class probability at least this.
 CLEAR_CONFIDENCE = 0.6
 STABILIZED_FOUND = 0.6  # share of frames with a silhouette on the stabilized canvas to trust it
-GO2_BODY_LENGTH_M = 0.553     # tail of the trunk to the nose (go2_facts: trunk box + head)
+GO2_BODY_LENGTH_M = 0.553  # tail of the trunk to the nose (go2_facts: trunk box + head)
 # Forward speeds (m/s) the Go2 can be asked for in each gait: the templates' tracking rewards
 # and the trained policies of benchmarks/RESULTS.md cover these; a bound or a pronk much faster
 # than ~1 m/s is beyond a 15 kg robot with 0.2 m legs, whatever the animal in the clip did.
-GO2_GAIT_SPEED = {"trot": (0.2, 1.2), "pace": (0.2, 1.0), "bound": (0.3, 1.0), "pronk": (0.1, 0.6),
-                  "walk": (0.1, 0.6), "gallop": (0.5, 1.5)}
+GO2_GAIT_SPEED = {
+    "trot": (0.2, 1.2),
+    "pace": (0.2, 1.0),
+    "bound": (0.3, 1.0),
+    "pronk": (0.1, 0.6),
+    "walk": (0.1, 0.6),
+    "gallop": (0.5, 1.5),
+}
 
 
 class GaitUnclearError(vio.VideoError):
@@ -263,42 +280,66 @@ class VideoAnalysis:
         the subject (a --gait hint always is). Through a travelling camera's parallax the body's
         rise and pitch, which tell a pronk from a pace and a bound from a trot, are the
         camera's as much as the body's (our tracking renders: a bound read pronk 0.66)."""
-        return self.gait_from_hint or (self.gait in GAIT_OFFSETS and self.gait_confidence >= CLEAR_CONFIDENCE
-                                       and not self.camera_travels)
+        return self.gait_from_hint or (
+            self.gait in GAIT_OFFSETS and self.gait_confidence >= CLEAR_CONFIDENCE and not self.camera_travels
+        )
 
     def to_json_dict(self) -> dict:
         """JSON-ready dict. `gait` is one of trot, pace, bound, pronk, walk, gallop, unknown."""
         return dict(
-            video=self.path, gait=self.gait, gait_class=self.gait, gait_confidence=round(self.gait_confidence, 4),
-            gait_clear=self.gait_is_clear(), gait_probabilities=self.gait_probabilities,
+            video=self.path,
+            gait=self.gait,
+            gait_class=self.gait,
+            gait_confidence=round(self.gait_confidence, 4),
+            gait_clear=self.gait_is_clear(),
+            gait_probabilities=self.gait_probabilities,
             gait_from_hint=self.gait_from_hint,
-            stride_hz=round(self.stride_hz, 4), stride_confidence=round(self.stride_confidence, 4),
-            speed_body_lengths_per_s=(None if self.speed_body_lengths_per_s is None
-                                      else round(self.speed_body_lengths_per_s, 4)),
-            direction=self.direction, gait_spec=self.gait_spec.to_dict(),
-            frames_motion=list(self.frames_motion), frames_uniform=list(self.frames_uniform),
+            stride_hz=round(self.stride_hz, 4),
+            stride_confidence=round(self.stride_confidence, 4),
+            speed_body_lengths_per_s=(
+                None if self.speed_body_lengths_per_s is None else round(self.speed_body_lengths_per_s, 4)
+            ),
+            direction=self.direction,
+            gait_spec=self.gait_spec.to_dict(),
+            frames_motion=list(self.frames_motion),
+            frames_uniform=list(self.frames_uniform),
             motion_scores=[round(s, 5) for s in self.motion_scores],
             selection_reasons=list(self.selection_reasons),
-            n_frames=self.n_frames, fps=round(self.fps, 4), n_corrupt=self.n_corrupt, n_repeats=self.n_repeats,
-            duration_s=round(self.duration_s, 4), camera_moving_fraction=round(self.camera_moving_fraction, 4),
+            n_frames=self.n_frames,
+            fps=round(self.fps, 4),
+            n_corrupt=self.n_corrupt,
+            n_repeats=self.n_repeats,
+            duration_s=round(self.duration_s, 4),
+            camera_moving_fraction=round(self.camera_moving_fraction, 4),
             camera_travels=self.camera_travels,
-            frame_size=list(self.frame_size), subject=self.subject, subject_frames=list(self.subject_frames),
-            notes=list(self.notes), evidence=self.evidence)
+            frame_size=list(self.frame_size),
+            subject=self.subject,
+            subject_frames=list(self.subject_frames),
+            notes=list(self.notes),
+            evidence=self.evidence,
+        )
 
 
 def unclear_gait_message(a: VideoAnalysis) -> str:
     """Why `learn` stops on this clip, and what to do instead."""
     best = max(a.gait_probabilities, key=a.gait_probabilities.get) if a.gait_probabilities else None
-    read = (f"it reads '{a.gait}' with confidence {a.gait_confidence:.2f}" if a.gait in GAIT_OFFSETS
-            else f"it found no steady gait ({a.gait}" + (f"; likeliest {best}" if best else "") + ")")
+    read = (
+        f"it reads '{a.gait}' with confidence {a.gait_confidence:.2f}"
+        if a.gait in GAIT_OFFSETS
+        else f"it found no steady gait ({a.gait}" + (f"; likeliest {best}" if best else "") + ")"
+    )
     if a.camera_travels and a.gait in GAIT_OFFSETS and a.gait_confidence >= CLEAR_CONFIDENCE:
-        read += (", but the camera travels with the subject, and through its parallax the body's rise and pitch "
-                 "that tell the gaits apart are not the body's alone")
-    return (f"the offline designer trains the gait the video analysis reads, and {read}, below the "
-            f"{CLEAR_CONFIDENCE:.2f} needed to train without asking; nothing was trained. Say which gait the clip "
-            f"shows with --gait GAIT (trot, pace, bound, pronk, walk; the stride and speed stay measured), or let "
-            f"a VLM read the frames with --designer vlm --vlm-config FILE. `maroesl analyze VIDEO --figure "
-            f"OUT.png` shows what the analysis saw")
+        read += (
+            ", but the camera travels with the subject, and through its parallax the body's rise and pitch "
+            "that tell the gaits apart are not the body's alone"
+        )
+    return (
+        f"the offline designer trains the gait the video analysis reads, and {read}, below the "
+        f"{CLEAR_CONFIDENCE:.2f} needed to train without asking; nothing was trained. Say which gait the clip "
+        f"shows with --gait GAIT (trot, pace, bound, pronk, walk; the stride and speed stay measured), or let "
+        f"a VLM read the frames with --designer vlm --vlm-config FILE. `maroesl analyze VIDEO --figure "
+        f"OUT.png` shows what the analysis saw"
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -355,8 +396,14 @@ def _longest_run(ok: np.ndarray) -> tuple[int, int]:
     return best
 
 
-def find_subject(small_gray: np.ndarray, summary: flowlib.FlowSummary, track: SubjectTrack,
-                 to_work: float, work_w: int, pair_times: np.ndarray) -> SubjectView:
+def find_subject(
+    small_gray: np.ndarray,
+    summary: flowlib.FlowSummary,
+    track: SubjectTrack,
+    to_work: float,
+    work_w: int,
+    pair_times: np.ndarray,
+) -> SubjectView:
     """The subject's boxes (see SubjectView): silhouettes when the camera stands still and the
     subject moves on (a background model needs it elsewhere in most frames), else flow blobs."""
     cell = small_gray.shape[2] / summary.small_flows.shape[2]
@@ -382,17 +429,22 @@ def find_subject(small_gray: np.ndarray, summary: flowlib.FlowSummary, track: Su
         times = np.asarray(pair_times)
         while b - a > 8 and times[b - 1] - times[a] > LEG_SECONDS:
             a, b = a + 1, b - 1
-    return SubjectView(boxes=boxes, source=source, frames=(a, b + 1 if b > a else a),
-                       camera_moving=float(np.mean(summary.camera_moving)))
+    return SubjectView(
+        boxes=boxes,
+        source=source,
+        frames=(a, b + 1 if b > a else a),
+        camera_moving=float(np.mean(summary.camera_moving)),
+    )
 
 
-def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView, sig: BodySignals,
-                       body_px: float):
+def _legs_and_evidence(
+    clip: vio.VideoClip, gray: np.ndarray, view: SubjectView, sig: BodySignals, body_px: float
+):
     """(LegEvidence, the two halves' class probabilities, leg cells sampled uniformly, their start
     time) where the subject is in view."""
     a, b = view.frames
-    legs = limbs.leg_motion(gray[a:b], view.boxes[a:b - 1])
-    pair_t = 0.5 * (clip.times[a + 1:b] + clip.times[a:b - 1])
+    legs = limbs.leg_motion(gray[a:b], view.boxes[a : b - 1])
+    pair_t = 0.5 * (clip.times[a + 1 : b] + clip.times[a : b - 1])
     shape = legs.cells.shape[1:]
     t, sampled = vio.resample_uniform(pair_t, legs.cells.reshape(len(pair_t), -1), clip.fps)
     body = None
@@ -408,8 +460,15 @@ def _legs_and_evidence(clip: vio.VideoClip, gray: np.ndarray, view: SubjectView,
     ev = gait_read.leg_evidence(cells, clip.fps, vert, pitch, body_px, body_seen=body_seen)
     probs, strides = gait_read.classify(ev)
     best = max(probs, key=probs.get) if probs else None
-    halves = gait_read.halves_readings(cells, clip.fps, vert, pitch, body_px, body_seen,
-                                       strides.get(best, float("nan")) if best else float("nan"))
+    halves = gait_read.halves_readings(
+        cells,
+        clip.fps,
+        vert,
+        pitch,
+        body_px,
+        body_seen,
+        strides.get(best, float("nan")) if best else float("nan"),
+    )
     return ev, halves, cells, float(t[0])
 
 
@@ -427,7 +486,13 @@ def estimate(ev: "gait_read.LegEvidence", gait_hint: str | None):
     if gait_hint is not None:
         stride = strides.get(gait_hint, stride) if strides else stride
         gait, conf = gait_hint, 1.0
-    return gait, float(conf), {k: round(float(v), 4) for k, v in probs.items()}, float(stride), float(ev.periodic)
+    return (
+        gait,
+        float(conf),
+        {k: round(float(v), 4) for k, v in probs.items()},
+        float(stride),
+        float(ev.periodic),
+    )
 
 
 def go2_speed(gait: str, speed_bl: float) -> tuple[float, bool]:
@@ -444,8 +509,9 @@ def read_clip(path: str | os.PathLike, **kwargs) -> vio.VideoClip:
     return vio.read_video(path, **kwargs)
 
 
-def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
-                 config: AnalysisConfig = AnalysisConfig()):
+def analyze_clip(
+    clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None, config: AnalysisConfig = AnalysisConfig()
+):
     """Analyse a decoded clip. Returns (VideoAnalysis, ClipDiagnostics) — the latter feeds figures.
 
     Raises ClipTooShortError when the subject is in the picture for fewer than
@@ -454,7 +520,9 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
         gait_hint = canonical_gait(gait_hint)
     gray = clip.gray()
     small, to_work = _downscale(gray, config.flow_side)
-    summary = flowlib.summarize_flow(small, clip.frame_intervals(), config.flow, config.camera, config.small_side)
+    summary = flowlib.summarize_flow(
+        small, clip.frame_intervals(), config.flow, config.camera, config.small_side
+    )
     frame_scores = sel.frame_scores_from_pairs(summary.pair_scores)
     k_eff = min(k, clip.n_frames)
     track = track_subject(summary.small_flows)
@@ -467,25 +535,38 @@ def analyze_clip(clip: vio.VideoClip, k: int = 16, gait_hint: str | None = None,
     reading = _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes)
     travels = summary.camera_travels()
     if travels:
-        notes.append(f"the camera travels with the subject: one 2-D motion explains "
-                     f"{float(np.nanmedian(summary.camera_fit[summary.camera_moving])):.0%} of the background "
-                     f"(parallax), so the body's own rise and pitch are uncertain and no gait reading is taken as "
-                     f"clear without --gait")
+        notes.append(
+            f"the camera travels with the subject: one 2-D motion explains "
+            f"{float(np.nanmedian(summary.camera_fit[summary.camera_moving])):.0%} of the background "
+            f"(parallax), so the body's own rise and pitch are uncertain and no gait reading is taken as "
+            f"clear without --gait"
+        )
     spec, analysis_fields = _gait_fields(clip, reading, gait_hint, notes)
     view = reading.view
     analysis = VideoAnalysis(
-        path=clip.path, gait_spec=spec, gait_from_hint=gait_hint is not None,
+        path=clip.path,
+        gait_spec=spec,
+        gait_from_hint=gait_hint is not None,
         frames_motion=tuple(int(i) for i in motion.indices),
         frames_uniform=tuple(int(i) for i in uniform),
         motion_scores=tuple(float(s) for s in frame_scores),
-        selection_reasons=tuple(motion.reasons), n_frames=clip.n_frames, fps=clip.fps,
-        n_corrupt=clip.n_corrupt, duration_s=clip.duration,
+        selection_reasons=tuple(motion.reasons),
+        n_frames=clip.n_frames,
+        fps=clip.fps,
+        n_corrupt=clip.n_corrupt,
+        duration_s=clip.duration,
         camera_moving_fraction=float(np.mean(summary.camera_moving)),
-        frame_size=clip.size, subject=view.source if view else "none",
-        subject_frames=view.frames if view else (0, 0), n_repeats=clip.n_repeats, notes=tuple(notes),
-        camera_travels=travels, **analysis_fields)
-    return analysis, ClipDiagnostics(summary=summary, view=view, leg_cells=reading.cells, fps=clip.fps,
-                                     t0=reading.t0)
+        frame_size=clip.size,
+        subject=view.source if view else "none",
+        subject_frames=view.frames if view else (0, 0),
+        n_repeats=clip.n_repeats,
+        notes=tuple(notes),
+        camera_travels=travels,
+        **analysis_fields,
+    )
+    return analysis, ClipDiagnostics(
+        summary=summary, view=view, leg_cells=reading.cells, fps=clip.fps, t0=reading.t0
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -493,11 +574,11 @@ class _GaitReading:
     """What the legs and the body said, where a subject was found (fields None where not)."""
 
     view: "SubjectView | None" = None
-    estimate: tuple | None = None        # (gait, confidence, probabilities, stride_hz, stride_confidence)
+    estimate: tuple | None = None  # (gait, confidence, probabilities, stride_hz, stride_confidence)
     evidence: "gait_read.LegEvidence | None" = None
     body: BodySignals | None = None
     body_len_cells: float | None = None
-    cell: float = 1.0                    # working px per small-grid cell
+    cell: float = 1.0  # working px per small-grid cell
     cells: np.ndarray | None = None
     t0: float = 0.0
 
@@ -514,10 +595,14 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
         notes.append("the subject is never wholly in the picture for long enough to read its legs")
         return _GaitReading(view=view, cell=cell)
     if view.frames != (0, clip.n_frames):
-        notes.append(f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
-                     f"inside the picture")
+        notes.append(
+            f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
+            f"inside the picture"
+        )
     sig = body_signals(summary, track, pair_times, clip.fps)
-    body_len_cells = body_length_cells(summary.small_flows, track, sig.direction, float(np.median(sig.forward)))
+    body_len_cells = body_length_cells(
+        summary.small_flows, track, sig.direction, float(np.median(sig.forward))
+    )
     body_px = (body_len_cells or 0.6 * track.width) * cell
     ev, halves, cells, t0 = _legs_and_evidence(clip, gray, view, sig, body_px)
     est = estimate(ev, gait_hint)
@@ -525,49 +610,82 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
         conf, capped = gait_read.steady_confidence(est[0], est[1], halves)
         if capped:
             seen = " and ".join(max(h, key=h.get) for h in halves if h)
-            notes.append(f"the clip's halves read {seen} on their own, not {est[0]}: the reading changes "
-                         f"over the clip (something crossing the view, a camera bump?); confidence "
-                         f"{est[1]:.2f} -> {conf:.2f}")
+            notes.append(
+                f"the clip's halves read {seen} on their own, not {est[0]}: the reading changes "
+                f"over the clip (something crossing the view, a camera bump?); confidence "
+                f"{est[1]:.2f} -> {conf:.2f}"
+            )
             est = (est[0], conf, *est[2:])
-    return _GaitReading(view=view, estimate=est, evidence=ev, body=sig, body_len_cells=body_len_cells, cell=cell,
-                        cells=cells, t0=t0)
+    return _GaitReading(
+        view=view,
+        estimate=est,
+        evidence=ev,
+        body=sig,
+        body_len_cells=body_len_cells,
+        cell=cell,
+        cells=cells,
+        t0=t0,
+    )
 
 
-def _gait_fields(clip: vio.VideoClip, r: _GaitReading, gait_hint: str | None, notes: list) -> tuple[GaitSpec, dict]:
+def _gait_fields(
+    clip: vio.VideoClip, r: _GaitReading, gait_hint: str | None, notes: list
+) -> tuple[GaitSpec, dict]:
     """(the GaitSpec to train, VideoAnalysis's gait fields) from a reading; the spec of the hint
     (or a trot) with nothing measured where there is no reading."""
     if r.estimate is None:
         gait = gait_hint or "unknown"
         spec = GaitSpec.for_gait(gait_hint or "trot")
-        return spec, dict(gait=gait, gait_confidence=1.0 if gait_hint else 0.0, gait_probabilities={},
-                          stride_hz=spec.stride_hz, stride_confidence=0.0,
-                          speed_body_lengths_per_s=None, direction="unknown", evidence={})
+        return spec, dict(
+            gait=gait,
+            gait_confidence=1.0 if gait_hint else 0.0,
+            gait_probabilities={},
+            stride_hz=spec.stride_hz,
+            stride_confidence=0.0,
+            speed_body_lengths_per_s=None,
+            direction="unknown",
+            evidence={},
+        )
     gait, conf, probs, stride, stride_conf = r.estimate
     a, b = r.view.frames
     seen_s = float(clip.times[b - 1] - clip.times[a]) + 1.0 / clip.fps
     if np.isfinite(stride) and gait != "unknown" and seen_s * stride < vio.MIN_STRIDES:
         raise vio.ClipTooShortError(
-            clip.path, f"too short: the subject is in the picture for {seen_s:.2f} s, {seen_s * stride:.1f} "
-                       f"strides at the {stride:.2f} Hz found, and reading a gait needs {vio.MIN_STRIDES:g}. "
-                       f"Use a longer clip in which the whole animal or robot stays in view")
+            clip.path,
+            f"too short: the subject is in the picture for {seen_s:.2f} s, {seen_s * stride:.1f} "
+            f"strides at the {stride:.2f} Hz found, and reading a gait needs {vio.MIN_STRIDES:g}. "
+            f"Use a longer clip in which the whole animal or robot stays in view",
+        )
     spec_name = gait if gait in GAIT_OFFSETS else (max(probs, key=probs.get) if probs else "trot")
-    stride = float(np.clip(stride if np.isfinite(stride) else GaitSpec.for_gait(spec_name).stride_hz, 0.1, 10.0))
+    stride = float(
+        np.clip(stride if np.isfinite(stride) else GaitSpec.for_gait(spec_name).stride_hz, 0.1, 10.0)
+    )
     speed_bl = None
     overrides = {"stride_hz": stride}
     if r.body_len_cells is not None:
         speed_bl = abs(float(np.median(r.body.forward))) * clip.fps / (r.body_len_cells * r.cell)
         overrides["forward_speed"], clamped = go2_speed(spec_name, speed_bl)
         if clamped:
-            notes.append(f"speed {speed_bl:.2f} body lengths/s is {speed_bl * GO2_BODY_LENGTH_M:.2f} m/s on the "
-                         f"Go2, clamped to {overrides['forward_speed']} m/s for a {spec_name}")
+            notes.append(
+                f"speed {speed_bl:.2f} body lengths/s is {speed_bl * GO2_BODY_LENGTH_M:.2f} m/s on the "
+                f"Go2, clamped to {overrides['forward_speed']} m/s for a {spec_name}"
+            )
     direction = {1: "left_to_right", -1: "right_to_left", 0: "unknown"}[r.body.direction]
     return GaitSpec.for_gait(spec_name, **overrides), dict(
-        gait=gait, gait_confidence=conf, gait_probabilities=probs, stride_hz=stride, stride_confidence=stride_conf,
-        speed_body_lengths_per_s=speed_bl, direction=direction, evidence=r.evidence.to_dict())
+        gait=gait,
+        gait_confidence=conf,
+        gait_probabilities=probs,
+        stride_hz=stride,
+        stride_confidence=stride_conf,
+        speed_body_lengths_per_s=speed_bl,
+        direction=direction,
+        evidence=r.evidence.to_dict(),
+    )
 
 
-def body_length_cells(small_flows: np.ndarray, track: SubjectTrack, direction: int,
-                      body_speed: float) -> float | None:
+def body_length_cells(
+    small_flows: np.ndarray, track: SubjectTrack, direction: int, body_speed: float
+) -> float | None:
     """Body length along the direction of travel, in small-grid cells.
 
     Flow is spatially smeared (Farneback windows, pyramid levels), so the moving blob is wider
@@ -601,11 +719,17 @@ def body_length_cells(small_flows: np.ndarray, track: SubjectTrack, direction: i
     return float(np.median(widths))
 
 
-def analyze_video(path: str | os.PathLike, k: int = 16, gait_hint: str | None = None,
-                  start: float | None = None, end: float | None = None,
-                  crop: tuple[int, int, int, int] | None = None,
-                  config: AnalysisConfig = AnalysisConfig(), max_side: int = ANALYSIS_MAX_SIDE,
-                  fps: float | None = None) -> VideoAnalysis:
+def analyze_video(
+    path: str | os.PathLike,
+    k: int = 16,
+    gait_hint: str | None = None,
+    start: float | None = None,
+    end: float | None = None,
+    crop: tuple[int, int, int, int] | None = None,
+    config: AnalysisConfig = AnalysisConfig(),
+    max_side: int = ANALYSIS_MAX_SIDE,
+    fps: float | None = None,
+) -> VideoAnalysis:
     """Read, select frames and estimate the gait of one clip (see VideoAnalysis)."""
     clip = read_clip(path, start=start, end=end, crop=crop, max_side=max_side, fps=fps)
     return analyze_clip(clip, k=k, gait_hint=gait_hint, config=config)[0]

@@ -22,35 +22,58 @@ def _crop(text: str) -> tuple[int, int, int, int]:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "analyze", help="frames for the VLM and the gait (class, stride frequency) of one video",
+        "analyze",
+        help="frames for the VLM and the gait (class, stride frequency) of one video",
         description="Read a clip, pick K frames by motion (and K uniformly, the baseline), and "
-                    "estimate the gait from optical flow. Prints a summary and writes the "
-                    "comparison figure, or prints one JSON object with --json.")
+        "estimate the gait from optical flow. Prints a summary and writes the "
+        "comparison figure, or prints one JSON object with --json.",
+    )
     p.add_argument("video", help="the clip (any container/codec OpenCV's FFmpeg reads)")
     p.add_argument("--k", type=int, default=16, help="frames to select (default 16; SDS uses 64)")
-    p.add_argument("--gait", default=None, help="gait class hint (trot, pace, bound, pronk, walk); "
-                                                 "replaces the estimated class, keeps the measured stride")
+    p.add_argument(
+        "--gait",
+        default=None,
+        help="gait class hint (trot, pace, bound, pronk, walk); "
+        "replaces the estimated class, keeps the measured stride",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
     p.add_argument("--start", type=float, default=None, help="start of the part to analyse, s")
     p.add_argument("--end", type=float, default=None, help="end of the part to analyse, s")
     p.add_argument("--crop", type=_crop, default=None, help="crop box X,Y,W,H in source pixels")
-    p.add_argument("--fps", type=float, default=None, help="the clip's true frame rate, where the file's timing is "
-                                                           "wrong (slow-motion phone clips, GIFs made for browsers)")
-    p.add_argument("--figure", default=None, help="where to write the diagnostic figure: subject boxes, leg signals, "
-                                                  "spectrum, evidence, then the frame selection (default: <video "
-                                                  "stem>_selection.png in the current directory)")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help="the clip's true frame rate, where the file's timing is "
+        "wrong (slow-motion phone clips, GIFs made for browsers)",
+    )
+    p.add_argument(
+        "--figure",
+        default=None,
+        help="where to write the diagnostic figure: subject boxes, leg signals, "
+        "spectrum, evidence, then the frame selection (default: <video "
+        "stem>_selection.png in the current directory)",
+    )
     p.add_argument("--grid", default=None, help="also write the motion-aware frame grid (PNG) here")
-    p.add_argument("--sds-grid", default=None, help="also write the SDS baseline grid: 64 uniformly "
-                                                    "sampled frames (fewer if the clip is shorter)")
-    p.add_argument("--camera-motion", choices=("similarity", "affine", "median", "none"), default="similarity",
-                   help="camera-motion compensation: RANSAC similarity (pan, zoom, roll; default) or affine fit "
-                        "to tracked points, one median translation, or none")
+    p.add_argument(
+        "--sds-grid",
+        default=None,
+        help="also write the SDS baseline grid: 64 uniformly sampled frames (fewer if the clip is shorter)",
+    )
+    p.add_argument(
+        "--camera-motion",
+        choices=("similarity", "affine", "median", "none"),
+        default="similarity",
+        help="camera-motion compensation: RANSAC similarity (pan, zoom, roll; default) or affine fit "
+        "to tracked points, one median translation, or none",
+    )
     p.set_defaults(handler=run_analyze)
 
 
 def run_analyze(args) -> int:
     from maroesl_jax.video import analysis, grid, io as vio, flow as flowlib, selection
     from maroesl_jax.gait import canonical_gait
+
     try:
         if args.gait is not None:
             canonical_gait(args.gait)
@@ -74,13 +97,21 @@ def run_analyze(args) -> int:
             print(json.dumps(result.to_json_dict()))
             return 0
         figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
-        img = grid.comparison_figure(clip.frames, result.motion_scores, result.frames_motion,
-                                     result.frames_uniform, result.selection_reasons, fps=clip.fps,
-                                     title=f"{Path(args.video).name}: motion score and selected frames")
+        img = grid.comparison_figure(
+            clip.frames,
+            result.motion_scores,
+            result.frames_motion,
+            result.frames_uniform,
+            result.selection_reasons,
+            fps=clip.fps,
+            title=f"{Path(args.video).name}: motion score and selected frames",
+        )
         grid.save_png(figure, np.vstack([gait_figure(clip.frames, result, diag), img]))
     except OSError as e:
         detail = f"could not write {e.filename}: {e.strerror}" if e.strerror else str(e)
-        print(f"maroesl analyze: {detail}; give a writable path (--figure, --grid, --sds-grid)", file=sys.stderr)
+        print(
+            f"maroesl analyze: {detail}; give a writable path (--figure, --grid, --sds-grid)", file=sys.stderr
+        )
         return 2
     print(summary_text(result))
     print(f"comparison figure: {figure}")
@@ -92,14 +123,18 @@ def run_analyze(args) -> int:
 
 
 def summary_text(r) -> str:
-    speed = ("n/a (camera does not show the subject's advance)" if r.speed_body_lengths_per_s is None
-             else f"{r.speed_body_lengths_per_s:.2f} body lengths/s, {r.direction.replace('_', ' ')}")
+    speed = (
+        "n/a (camera does not show the subject's advance)"
+        if r.speed_body_lengths_per_s is None
+        else f"{r.speed_body_lengths_per_s:.2f} body lengths/s, {r.direction.replace('_', ' ')}"
+    )
     gait = r.gait + (" (from --gait)" if r.gait_from_hint else f" (confidence {r.gait_confidence:.2f})")
     if not r.gait_is_clear():
         gait += "; unclear: `learn` with the offline designer asks for --gait"
     lines = [
         f"video:     {r.path}  ({r.n_frames} frames, {r.fps:.3g} fps, {r.duration_s:.2f} s"
-        + (f", {r.n_corrupt} corrupt frames skipped" if r.n_corrupt else "") + ")",
+        + (f", {r.n_corrupt} corrupt frames skipped" if r.n_corrupt else "")
+        + ")",
         f"gait:      {gait}",
         f"stride:    {r.stride_hz:.2f} Hz (periodicity {r.stride_confidence:.2f})",
         f"speed:     {speed}; commanded {r.gait_spec.forward_speed} m/s",

@@ -22,7 +22,7 @@ def _frames_row(frames: np.ndarray, view, n: int = 4) -> np.ndarray:
     a, b = view.frames
     w = WIDTH // n
     tiles = []
-    windows = limbs.follow_windows(view.boxes[a:max(a + 1, b - 1)], (frames.shape[2], frames.shape[1]))
+    windows = limbs.follow_windows(view.boxes[a : max(a + 1, b - 1)], (frames.shape[2], frames.shape[1]))
     for i in np.linspace(a, max(a, b - 2), n).round().astype(int):
         im = frames[i].copy()
         x0, y0, x1, y1 = view.boxes[min(i, len(view.boxes) - 1)].round().astype(int)
@@ -58,12 +58,22 @@ def _plot(curves, xs, title: str, marks=(), height: int = 200, xlabel: str = "")
         if xs[0] <= x <= xs[-1]:
             X = px(x, lo)[0]
             cv2.line(img, (X, y0), (X, y1), colour, 1, cv2.LINE_AA)
-            cv2.putText(img, label, (X + 4, y0 + 14 + 16 * (k % 2 if label else 0)), FONT, 0.45, colour, 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                img,
+                label,
+                (X + 4, y0 + 14 + 16 * (k % 2 if label else 0)),
+                FONT,
+                0.45,
+                colour,
+                1,
+                cv2.LINE_AA,
+            )
     legend = "   ".join(label for _, _, label in curves)
     cv2.putText(img, f"{title}   {legend}", (x0, 18), FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, f"{xs[0]:.2f}", (x0, height - 10), FONT, 0.42, (80, 80, 80), 1, cv2.LINE_AA)
-    cv2.putText(img, f"{xs[-1]:.2f} {xlabel}", (x1 - 110, height - 10), FONT, 0.42, (80, 80, 80), 1, cv2.LINE_AA)
+    cv2.putText(
+        img, f"{xs[-1]:.2f} {xlabel}", (x1 - 110, height - 10), FONT, 0.42, (80, 80, 80), 1, cv2.LINE_AA
+    )
     return img
 
 
@@ -78,9 +88,11 @@ def _text(lines, height: int | None = None) -> np.ndarray:
 def gait_figure(frames: np.ndarray, analysis, diag) -> np.ndarray:
     """The diagnostic picture (BGR, WIDTH wide) of one analysed clip (see the module doc)."""
     parts = []
-    head = (f"{analysis.path}: {analysis.gait} (confidence {analysis.gait_confidence:.2f}"
-            f"{', clear' if analysis.gait_is_clear() else ', unclear: learn asks for --gait'}), "
-            f"stride {analysis.stride_hz:.2f} Hz, subject from {analysis.subject}")
+    head = (
+        f"{analysis.path}: {analysis.gait} (confidence {analysis.gait_confidence:.2f}"
+        f"{', clear' if analysis.gait_is_clear() else ', unclear: learn asks for --gait'}), "
+        f"stride {analysis.stride_hz:.2f} Hz, subject from {analysis.subject}"
+    )
     parts.append(_text([head]))
     if diag.view is not None and diag.view.frames[1] - diag.view.frames[0] >= 2:
         parts.append(_frames_row(frames, diag.view))
@@ -89,12 +101,23 @@ def gait_figure(frames: np.ndarray, analysis, diag) -> np.ndarray:
         cells, fps = diag.leg_cells, diag.fps
         t = diag.t0 + np.arange(len(cells)) / fps
         (front_v, rear_v), _ = gait_read._end_signals(cells)
-        strides = [(diag.t0 + k / analysis.stride_hz, (120, 120, 120), "") for k in
-                   range(int((t[-1] - t[0]) * analysis.stride_hz) + 1)] if analysis.stride_hz > 0 else []
-        parts.append(_plot([(front_v, (200, 60, 0), "front legs (blue)"),
-                            (rear_v, (0, 120, 220), "rear legs (orange)")],
-                           t, "legs' vertical motion relative to the trunk, px/frame; grey lines: one per stride",
-                           marks=strides, xlabel="s"))
+        strides = (
+            [
+                (diag.t0 + k / analysis.stride_hz, (120, 120, 120), "")
+                for k in range(int((t[-1] - t[0]) * analysis.stride_hz) + 1)
+            ]
+            if analysis.stride_hz > 0
+            else []
+        )
+        parts.append(
+            _plot(
+                [(front_v, (200, 60, 0), "front legs (blue)"), (rear_v, (0, 120, 220), "rear legs (orange)")],
+                t,
+                "legs' vertical motion relative to the trunk, px/frame; grey lines: one per stride",
+                marks=strides,
+                xlabel="s",
+            )
+        )
         pattern = cells.reshape(len(cells), -1)
         hi = min(gait_read.MAX_HZ, 0.45 * fps)
         lo = max(gait_read.MIN_HZ, 1.2 * fps / len(cells))
@@ -104,14 +127,27 @@ def gait_figure(frames: np.ndarray, analysis, diag) -> np.ndarray:
             marks = [(analysis.stride_hz, (0, 150, 0), f"stride {analysis.stride_hz:.2f} Hz")]
             if ev.get("dominant_hz"):
                 marks.append((ev["dominant_hz"], (0, 0, 200), f"dominant {ev['dominant_hz']:.2f}"))
-            parts.append(_plot([(np.asarray(share), (60, 60, 60), "")], freqs,
-                               "share of the legs' motion one sinusoid explains", marks=marks, xlabel="Hz"))
-    probs = ", ".join(f"{k} {v:.2f}" for k, v in sorted(analysis.gait_probabilities.items(), key=lambda kv: -kv[1]))
+            parts.append(
+                _plot(
+                    [(np.asarray(share), (60, 60, 60), "")],
+                    freqs,
+                    "share of the legs' motion one sinusoid explains",
+                    marks=marks,
+                    xlabel="Hz",
+                )
+            )
+    probs = ", ".join(
+        f"{k} {v:.2f}" for k, v in sorted(analysis.gait_probabilities.items(), key=lambda kv: -kv[1])
+    )
     evidence = ", ".join(f"{k} {v}" for k, v in ev.items())
     lines = [f"class probabilities: {probs or 'none'}", f"evidence: {evidence[:160]}"]
     if len(evidence) > 160:
         lines.append(f"          {evidence[160:320]}")
     lines += [f"note: {n}" for n in analysis.notes]
     parts.append(_text(lines))
-    return np.vstack([p if p.shape[1] == WIDTH else cv2.resize(p, (WIDTH, int(p.shape[0] * WIDTH / p.shape[1])))
-                      for p in parts])
+    return np.vstack(
+        [
+            p if p.shape[1] == WIDTH else cv2.resize(p, (WIDTH, int(p.shape[0] * WIDTH / p.shape[1])))
+            for p in parts
+        ]
+    )

@@ -59,15 +59,28 @@ class CameraMotionConfig:
 
     def __post_init__(self):
         if self.method not in ("similarity", "affine", "median", "none"):
-            raise ValueError(f"camera motion method must be 'similarity', 'affine', 'median' or 'none', "
-                             f"got {self.method!r}")
+            raise ValueError(
+                f"camera motion method must be 'similarity', 'affine', 'median' or 'none', "
+                f"got {self.method!r}"
+            )
 
 
-def dense_flow(prev_gray: np.ndarray, gray: np.ndarray, params: FarnebackParams = FarnebackParams()) -> np.ndarray:
+def dense_flow(
+    prev_gray: np.ndarray, gray: np.ndarray, params: FarnebackParams = FarnebackParams()
+) -> np.ndarray:
     """[H, W, 2] float32 flow (dx, dy) in pixels from prev_gray to gray."""
-    return cv2.calcOpticalFlowFarneback(prev_gray, gray, None, params.pyr_scale, params.levels,
-                                        params.winsize, params.iterations, params.poly_n,
-                                        params.poly_sigma, params.flags())
+    return cv2.calcOpticalFlowFarneback(
+        prev_gray,
+        gray,
+        None,
+        params.pyr_scale,
+        params.levels,
+        params.winsize,
+        params.iterations,
+        params.poly_n,
+        params.poly_sigma,
+        params.flags(),
+    )
 
 
 def iter_flows(gray_frames, params: FarnebackParams = FarnebackParams()) -> Iterator[np.ndarray]:
@@ -88,13 +101,14 @@ def _track_points(gray: np.ndarray, max_points: int = 400) -> np.ndarray:
     """[N, 2] float32 corners worth tracking (Shi-Tomasi), plus a coarse grid where texture is thin."""
     h, w = gray.shape
     pts = cv2.goodFeaturesToTrack(gray, max_points, 0.01, max(3, min(h, w) // 40))
-    ys, xs = np.mgrid[h // 16:h:h // 8, w // 16:w:w // 8]
+    ys, xs = np.mgrid[h // 16 : h : h // 8, w // 16 : w : w // 8]
     grid = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float32)
     return grid if pts is None else np.concatenate([pts.reshape(-1, 2), grid])
 
 
-def fit_camera_motion(flow: np.ndarray, gray: np.ndarray | None, method: str = "similarity",
-                      rows: tuple[int, int] | None = None):
+def fit_camera_motion(
+    flow: np.ndarray, gray: np.ndarray | None, method: str = "similarity", rows: tuple[int, int] | None = None
+):
     """(2x3 transform, inlier share) of the dominant motion in `flow`, by RANSAC.
 
     The flow is read at tracked points of `gray` (the first frame of the pair), only those in
@@ -127,7 +141,9 @@ def motion_field(m: np.ndarray, w: int, h: int) -> np.ndarray:
 IDENTITY = np.float32([[1, 0, 0], [0, 1, 0]])
 
 
-def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
+def camera_motion(
+    flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None
+):
     """The dominant (camera) motion of one flow field.
 
     Returns (field, shift, transform, fit): field is None for a static camera (nothing to
@@ -153,12 +169,14 @@ def camera_motion(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig
     centre = field[h // 2, w // 2]
     # Below min_shift_px the fit is mostly noise; chained (video.stabilize) its sum drifts more
     # than a slow sway would (measured: a hand-held trot read 0.55 instead of 0.63), so it is 0.
-    if float(np.median(np.sqrt((field ** 2).sum(-1)))) < cfg.min_shift_px:
+    if float(np.median(np.sqrt((field**2).sum(-1)))) < cfg.min_shift_px:
         return None, centre.astype(np.float32), IDENTITY, float("nan")
     return field, centre.astype(np.float32), np.asarray(m, np.float32), fit
 
 
-def compensate(flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None):
+def compensate(
+    flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None
+):
     """(compensated flow, shift, camera_moving, transform, fit) (see camera_motion). Returns
     `flow` itself on a static camera."""
     field, shift, transform, fit = camera_motion(flow, cfg, gray)
@@ -206,9 +224,13 @@ def small_grid_size(width: int, height: int, small_side: int) -> tuple[int, int]
     return max(4, int(round(width * s))), max(4, int(round(height * s)))
 
 
-def summarize_flow(gray_frames: np.ndarray, intervals: np.ndarray | None = None,
-                   params: FarnebackParams = FarnebackParams(),
-                   camera: CameraMotionConfig = CameraMotionConfig(), small_side: int = 128) -> FlowSummary:
+def summarize_flow(
+    gray_frames: np.ndarray,
+    intervals: np.ndarray | None = None,
+    params: FarnebackParams = FarnebackParams(),
+    camera: CameraMotionConfig = CameraMotionConfig(),
+    small_side: int = 128,
+) -> FlowSummary:
     """Flow of every consecutive pair of `gray_frames` [T, H, W], reduced to a FlowSummary.
 
     intervals: [T-1] seconds between frames; flows are rescaled to the median interval, so a
@@ -224,8 +246,12 @@ def summarize_flow(gray_frames: np.ndarray, intervals: np.ndarray | None = None,
     if intervals is not None:
         intervals = np.asarray(intervals, dtype=np.float64)
         ratio = intervals / np.median(intervals)
-    pair, raw, shift, moving = (np.zeros(n - 1), np.zeros(n - 1), np.zeros((n - 1, 2), np.float32),
-                                np.zeros(n - 1, bool))
+    pair, raw, shift, moving = (
+        np.zeros(n - 1),
+        np.zeros(n - 1),
+        np.zeros((n - 1, 2), np.float32),
+        np.zeros(n - 1, bool),
+    )
     small = np.zeros((n - 1, sh, sw, 2), np.float32)
     transforms = np.zeros((n - 1, 2, 3), np.float32)
     fits = np.full(n - 1, np.nan)
@@ -237,5 +263,13 @@ def summarize_flow(gray_frames: np.ndarray, intervals: np.ndarray | None = None,
         transforms[k] = IDENTITY + np.float32(ratio[k]) * (fitted - IDENTITY)  # the gap's own motion
         pair[k] = raw[k] if not moving[k] else motion_score(comp)
         small[k] = cv2.resize(comp, (sw, sh), interpolation=cv2.INTER_AREA)
-    return FlowSummary(pair_scores=pair, raw_scores=raw, camera_shift=shift, camera_moving=moving,
-                       small_flows=small, flow_size=(w, h), camera_transforms=transforms, camera_fit=fits)
+    return FlowSummary(
+        pair_scores=pair,
+        raw_scores=raw,
+        camera_shift=shift,
+        camera_moving=moving,
+        small_flows=small,
+        flow_size=(w, h),
+        camera_transforms=transforms,
+        camera_fit=fits,
+    )

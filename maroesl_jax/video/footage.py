@@ -20,16 +20,16 @@ from maroesl_jax.video import io as vio
 
 @dataclasses.dataclass(frozen=True)
 class Hazards:
-    zoom: float = 0.12           # peak extra scale of a slow zoom in and out
-    shake_px: float = 2.0        # hand-held jitter (std, px at 320 wide)
-    shake_smooth: float = 0.0    # frames of Gaussian smoothing of the jitter: 0 is white (a jolt every
-                                 # frame), ~5 at 30 fps a hand's sway of a few Hz
-    blur_px: int = 5             # horizontal motion-blur kernel length
-    reflection: float = 0.3      # mirrored floor's strength (0: none)
-    floor_share: float = 0.28    # lower share of the frame that mirrors what is above it
-    occluder: bool = True        # a dark post crossing the frame in front of the subject
-    overlay: str = "REC"         # static text in a corner ("" for none)
-    jpeg_quality: int = 40       # re-encoding quality (100: none)
+    zoom: float = 0.12  # peak extra scale of a slow zoom in and out
+    shake_px: float = 2.0  # hand-held jitter (std, px at 320 wide)
+    shake_smooth: float = 0.0  # frames of Gaussian smoothing of the jitter: 0 is white (a jolt every
+    # frame), ~5 at 30 fps a hand's sway of a few Hz
+    blur_px: int = 5  # horizontal motion-blur kernel length
+    reflection: float = 0.3  # mirrored floor's strength (0: none)
+    floor_share: float = 0.28  # lower share of the frame that mirrors what is above it
+    occluder: bool = True  # a dark post crossing the frame in front of the subject
+    overlay: str = "REC"  # static text in a corner ("" for none)
+    jpeg_quality: int = 40  # re-encoding quality (100: none)
     seed: int = 0
 
 
@@ -55,7 +55,7 @@ def _reflect(frame: np.ndarray, hz: Hazards) -> np.ndarray:
     h = frame.shape[0]
     rows = int(round(hz.floor_share * h))
     top = h - rows
-    mirrored = frame[top - rows:top][::-1].astype(np.float32)
+    mirrored = frame[top - rows : top][::-1].astype(np.float32)
     out = frame.astype(np.float32)
     out[top:] = (1 - hz.reflection) * out[top:] + hz.reflection * mirrored
     return np.clip(out, 0, 255).astype(np.uint8)

@@ -57,7 +57,7 @@ def explained(x: np.ndarray, fps: float, f: float, harmonics=(1,)) -> float:
     total = float(((x - drift) ** 2).sum())
     if total <= 0:
         return 0.0
-    r2 = 1.0 - float((resid ** 2).sum()) / total
+    r2 = 1.0 - float((resid**2).sum()) / total
     return max(0.0, r2 - (a.shape[1] - 3) / max(n - a.shape[1], 1))
 
 
@@ -140,7 +140,7 @@ class LegEvidence:
 # ~0.05 body lengths apart, a level gait under 0.02.
 FLIGHT_BL = 0.06
 PITCH_BL = 0.045
-HALF_GAIN = 0.03    # odd-harmonic gain above this: the pattern repeats only every 2 / f_d
+HALF_GAIN = 0.03  # odd-harmonic gain above this: the pattern repeats only every 2 / f_d
 PERIODIC_MIN = 0.05  # below this the clip shows no stride
 
 
@@ -148,10 +148,12 @@ def _end_signals(cells: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """(front, rear) pairs of the leg cells [T, rows, cols, 2] (columns rear to front): the
     vertical motion and the motion energy of each half."""
     cols = cells.shape[2]
-    front, rear = cells[:, :, cols // 2:], cells[:, :, :cols // 2]
-    mag = np.sqrt((cells ** 2).sum(-1))
-    return [(front[..., 1].mean((1, 2)), rear[..., 1].mean((1, 2))),
-            (mag[:, :, cols // 2:].mean((1, 2)), mag[:, :, :cols // 2].mean((1, 2)))]
+    front, rear = cells[:, :, cols // 2 :], cells[:, :, : cols // 2]
+    mag = np.sqrt((cells**2).sum(-1))
+    return [
+        (front[..., 1].mean((1, 2)), rear[..., 1].mean((1, 2))),
+        (mag[:, :, cols // 2 :].mean((1, 2)), mag[:, :, : cols // 2].mean((1, 2))),
+    ]
 
 
 def in_phase(pairs, fps: float, f: float) -> float:
@@ -165,8 +167,14 @@ def in_phase(pairs, fps: float, f: float) -> float:
     return num / den if den else 0.0
 
 
-def leg_evidence(cells: np.ndarray, fps: float, vertical_px: np.ndarray | None, pitch_px: np.ndarray | None,
-                 body_px: float, body_seen: bool) -> LegEvidence:
+def leg_evidence(
+    cells: np.ndarray,
+    fps: float,
+    vertical_px: np.ndarray | None,
+    pitch_px: np.ndarray | None,
+    body_px: float,
+    body_seen: bool,
+) -> LegEvidence:
     """Measure a clip's legs (see LegEvidence).
 
     cells: [T, rows, cols, 2] leg flow relative to the trunk (video.limbs), uniformly sampled.
@@ -189,8 +197,18 @@ def leg_evidence(cells: np.ndarray, fps: float, vertical_px: np.ndarray | None, 
     if body and fd / 2 >= 1.0 * fps / len(pattern):
         signal = np.stack(body, 1)
         body_at_half = explained(signal, fps, fd / 2) - explained(signal, fps, fd)
-    return LegEvidence(fd, share, half_gain, in_phase(pairs, fps, fd), in_phase(pairs, fps, fd / 2), vert, pitch,
-                       body_seen, max(one, half_fit), body_at_half)
+    return LegEvidence(
+        fd,
+        share,
+        half_gain,
+        in_phase(pairs, fps, fd),
+        in_phase(pairs, fps, fd / 2),
+        vert,
+        pitch,
+        body_seen,
+        max(one, half_fit),
+        body_at_half,
+    )
 
 
 def _excursion(velocity: np.ndarray, fps: float, f: float) -> float:
@@ -216,8 +234,10 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
         # Twice the scale of a flight or a pitch is beyond what any alternating gait's body does
         # (a trot bobs ~0.02 body lengths): the legs' pattern then repeats once per stride, whatever
         # a near/far leg asymmetry makes of the half-stride fit (a tracking shot of a pronk).
-        strong = max(_sigmoid((ev.vertical_bl - 2 * FLIGHT_BL) / 0.02) if np.isfinite(ev.vertical_bl) else 0.0,
-                     _sigmoid((ev.pitch_bl - 2 * PITCH_BL) / 0.015) if np.isfinite(ev.pitch_bl) else 0.0)
+        strong = max(
+            _sigmoid((ev.vertical_bl - 2 * FLIGHT_BL) / 0.02) if np.isfinite(ev.vertical_bl) else 0.0,
+            _sigmoid((ev.pitch_bl - 2 * PITCH_BL) / 0.015) if np.isfinite(ev.pitch_bl) else 0.0,
+        )
         # Overridden, the stride is whichever of f_d and f_d / 2 the body's own rise and pitch
         # repeat at (once per stride in these gaits).
         repeats_every_2 = half > 0.5 and strong > 0.5 and ev.body_at_half > 0.0
@@ -255,8 +275,15 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
 HALF_MIN_STRIDES = 2.0  # each half needs this many strides of its own to be read
 
 
-def halves_readings(cells: np.ndarray, fps: float, vertical_px: np.ndarray | None, pitch_px: np.ndarray | None,
-                    body_px: float, body_seen: bool, stride_hz: float) -> list[dict]:
+def halves_readings(
+    cells: np.ndarray,
+    fps: float,
+    vertical_px: np.ndarray | None,
+    pitch_px: np.ndarray | None,
+    body_px: float,
+    body_seen: bool,
+    stride_hz: float,
+) -> list[dict]:
     """The class probabilities of the first and the second half of the clip, each read alone;
     [] when a half would hold fewer than HALF_MIN_STRIDES strides. A gait is a steady pattern:
     a post or a passer-by crossing the view, or a camera bump, changes the reading of the
@@ -266,8 +293,14 @@ def halves_readings(cells: np.ndarray, fps: float, vertical_px: np.ndarray | Non
         return []
     out = []
     for part in (slice(0, n // 2), slice(n // 2, n)):
-        ev = leg_evidence(cells[part], fps, None if vertical_px is None else vertical_px[part],
-                          None if pitch_px is None else pitch_px[part], body_px, body_seen)
+        ev = leg_evidence(
+            cells[part],
+            fps,
+            None if vertical_px is None else vertical_px[part],
+            None if pitch_px is None else pitch_px[part],
+            body_px,
+            body_seen,
+        )
         out.append(classify(ev)[0])
     return out
 

@@ -13,14 +13,15 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-MOTION_BGR = (40, 40, 220)    # red: motion-aware picks
+MOTION_BGR = (40, 40, 220)  # red: motion-aware picks
 UNIFORM_BGR = (200, 120, 30)  # blue: uniform picks
-FILL_BGR = (40, 160, 240)     # orange: gap-fill picks of the motion-aware selection
+FILL_BGR = (40, 160, 240)  # orange: gap-fill picks of the motion-aware selection
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4,
-           color=(255, 255, 255), bg=(0, 0, 0)) -> None:
+def _label(
+    img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4, color=(255, 255, 255), bg=(0, 0, 0)
+) -> None:
     """Text with a filled background box, legible on any frame."""
     (w, h), base = cv2.getTextSize(text, _FONT, scale, 1)
     x, y = org
@@ -28,9 +29,15 @@ def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4,
     cv2.putText(img, text, (x + 2, y - 1), _FONT, scale, color, 1, cv2.LINE_AA)
 
 
-def make_grid(frames: Sequence[np.ndarray] | np.ndarray, indices: Sequence[int] | None = None,
-              cols: int | None = None, tile_width: int | None = None, labels: bool = True,
-              pad: int = 2, fps: float | None = None) -> np.ndarray:
+def make_grid(
+    frames: Sequence[np.ndarray] | np.ndarray,
+    indices: Sequence[int] | None = None,
+    cols: int | None = None,
+    tile_width: int | None = None,
+    labels: bool = True,
+    pad: int = 2,
+    fps: float | None = None,
+) -> np.ndarray:
     """Tile frames (BGR) into one image, row-major, optional frame-index labels.
 
     frames: the frames to tile (already selected), or all frames with `indices` choosing them.
@@ -58,7 +65,7 @@ def make_grid(frames: Sequence[np.ndarray] | np.ndarray, indices: Sequence[int] 
         r, c = divmod(j, cols)
         y, x = pad + r * (th + pad), pad + c * (tw + pad)
         t = tile if tile.ndim == 3 else cv2.cvtColor(tile, cv2.COLOR_GRAY2BGR)
-        grid[y:y + th, x:x + tw] = cv2.resize(t, (tw, th), interpolation=cv2.INTER_AREA)
+        grid[y : y + th, x : x + tw] = cv2.resize(t, (tw, th), interpolation=cv2.INTER_AREA)
         if labels:
             text = f"#{fi}" if fps is None else f"#{fi} {fi / fps:.2f}s"
             _label(grid, text, (x + 2, y + 14), scale=max(0.3, min(0.5, tw / 300)))
@@ -89,9 +96,16 @@ def _thumb_row(frames, indices, reasons, width: int, color, title: str, fps: flo
     return np.vstack([head, grid])
 
 
-def comparison_figure(frames: np.ndarray, scores: Sequence[float], motion_indices: Sequence[int],
-                      uniform_indices: Sequence[int], motion_reasons: Sequence[str] | None = None,
-                      fps: float | None = None, width: int = 1280, title: str | None = None) -> np.ndarray:
+def comparison_figure(
+    frames: np.ndarray,
+    scores: Sequence[float],
+    motion_indices: Sequence[int],
+    uniform_indices: Sequence[int],
+    motion_reasons: Sequence[str] | None = None,
+    fps: float | None = None,
+    width: int = 1280,
+    title: str | None = None,
+) -> np.ndarray:
     """The paper's Fig. 3: the motion-score curve with both selections marked, and the frames
     each selection picked (motion-aware above, uniform below). Returns a BGR image."""
     scores = np.asarray(scores, dtype=np.float64)
@@ -129,8 +143,16 @@ def comparison_figure(frames: np.ndarray, scores: Sequence[float], motion_indice
         (tw, _), _ = cv2.getTextSize(label, _FONT, 0.33, 1)
         tx = int(np.clip(px(i) - tw // 2, 0, width - tw - 2))
         cv2.putText(plot, label, (tx, plot_h - 6), _FONT, 0.33, (90, 90, 90), 1, cv2.LINE_AA)
-    cv2.putText(plot, title or "motion score sigma_k (mean |flow|, px/frame)", (x0, 20), _FONT, 0.5,
-                (30, 30, 30), 1, cv2.LINE_AA)
+    cv2.putText(
+        plot,
+        title or "motion score sigma_k (mean |flow|, px/frame)",
+        (x0, 20),
+        _FONT,
+        0.5,
+        (30, 30, 30),
+        1,
+        cv2.LINE_AA,
+    )
     legend_x = width - 430
     cv2.circle(plot, (legend_x, 16), 4, MOTION_BGR, -1)
     cv2.putText(plot, "motion-aware", (legend_x + 8, 20), _FONT, 0.4, MOTION_BGR, 1, cv2.LINE_AA)
@@ -138,10 +160,18 @@ def comparison_figure(frames: np.ndarray, scores: Sequence[float], motion_indice
     cv2.putText(plot, "gap fill", (legend_x + 123, 20), _FONT, 0.4, FILL_BGR, 1, cv2.LINE_AA)
     cv2.drawMarker(plot, (legend_x + 200, 16), UNIFORM_BGR, cv2.MARKER_TRIANGLE_UP, 9, 2)
     cv2.putText(plot, "uniform", (legend_x + 208, 20), _FONT, 0.4, UNIFORM_BGR, 1, cv2.LINE_AA)
-    top_row = _thumb_row(frames, motion_indices, motion_reasons, width, MOTION_BGR,
-                         f"motion-aware selection (K={len(motion_indices)})", fps)
-    bottom_row = _thumb_row(frames, uniform_indices, None, width, UNIFORM_BGR,
-                            f"uniform sampling (K={len(uniform_indices)})", fps)
+    top_row = _thumb_row(
+        frames,
+        motion_indices,
+        motion_reasons,
+        width,
+        MOTION_BGR,
+        f"motion-aware selection (K={len(motion_indices)})",
+        fps,
+    )
+    bottom_row = _thumb_row(
+        frames, uniform_indices, None, width, UNIFORM_BGR, f"uniform sampling (K={len(uniform_indices)})", fps
+    )
     return np.vstack([plot, top_row, bottom_row])
 
 

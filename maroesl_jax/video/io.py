@@ -152,11 +152,17 @@ def working_size(width: int, height: int, max_side: int) -> tuple[int, int]:
 def _check_crop(path, crop, width: int, height: int) -> tuple[int, int, int, int]:
     x, y, w, h = (int(v) for v in crop)
     if w <= 0 or h <= 0:
-        raise BadTrimError(path, f"crop box {crop} has a non-positive width or height; give --crop X,Y,W,H "
-                                 f"with W, H > 0 in source pixels")
+        raise BadTrimError(
+            path,
+            f"crop box {crop} has a non-positive width or height; give --crop X,Y,W,H "
+            f"with W, H > 0 in source pixels",
+        )
     if x < 0 or y < 0 or x + w > width or y + h > height:
-        raise BadTrimError(path, f"crop box {crop} (x, y, w, h) is outside the {width}x{height} frame; "
-                                 f"keep x + w <= {width} and y + h <= {height}")
+        raise BadTrimError(
+            path,
+            f"crop box {crop} (x, y, w, h) is outside the {width}x{height} frame; "
+            f"keep x + w <= {width} and y + h <= {height}",
+        )
     if w < 16 or h < 16:
         raise BadTrimError(path, f"crop box {crop} is smaller than 16x16 pixels; nothing to analyse")
     return x, y, w, h
@@ -237,10 +243,18 @@ def _sequence_file(pattern: Path, i: int) -> Path:
         return pattern
 
 
-def read_video(path: str | os.PathLike, *, start: float | None = None, end: float | None = None,
-               crop: tuple[int, int, int, int] | None = None, max_side: int = DEFAULT_MAX_SIDE,
-               min_seconds: float = MIN_SECONDS, max_frames: int | None = None,
-               fps: float | None = None, keep_repeats: bool = False) -> VideoClip:
+def read_video(
+    path: str | os.PathLike,
+    *,
+    start: float | None = None,
+    end: float | None = None,
+    crop: tuple[int, int, int, int] | None = None,
+    max_side: int = DEFAULT_MAX_SIDE,
+    min_seconds: float = MIN_SECONDS,
+    max_frames: int | None = None,
+    fps: float | None = None,
+    keep_repeats: bool = False,
+) -> VideoClip:
     """Decode `path` into a VideoClip.
 
     start, end: seconds into the file (trim). crop: (x, y, w, h) in source pixels, applied
@@ -258,12 +272,18 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
     _check_request(p, sequence, start, end, fps)
     d = _decode(p, start, end, crop, max_side, max_frames)
     if d.n_good == 0:
-        raise NoFramesError(p, f"the file opens but no frame decodes ({d.failures} failed reads, "
-                               f"{d.n_declared} frames declared by the container); the video stream is "
-                               f"empty or its codec is missing. Re-encode it with ffmpeg")
+        raise NoFramesError(
+            p,
+            f"the file opens but no frame decodes ({d.failures} failed reads, "
+            f"{d.n_declared} frames declared by the container); the video stream is "
+            f"empty or its codec is missing. Re-encode it with ffmpeg",
+        )
     if not d.frames:
-        raise BadTrimError(p, f"no frames between --start {start} s and --end {end} s; the clip holds "
-                              f"{d.n_good} frames ({d.n_good / d.fps_guess:.2f} s at {d.fps_guess:g} fps)")
+        raise BadTrimError(
+            p,
+            f"no frames between --start {start} s and --end {end} s; the clip holds "
+            f"{d.n_good} frames ({d.n_good / d.fps_guess:.2f} s at {d.fps_guess:g} fps)",
+        )
     if fps is not None:
         times = np.arange(len(d.frames)) / float(fps)
     elif not sequence and is_gif(p) and len(d.raw_ms) >= 2:
@@ -288,29 +308,47 @@ def read_video(path: str | os.PathLike, *, start: float | None = None, end: floa
     duration = float(times[-1]) + 1.0 / rate if n else 0.0
     if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
         raise ClipTooShortError(
-            p, f"too short: {n} frames = {duration:.2f} s at {rate:.3g} fps; reading a gait needs at least "
-               f"{MIN_FRAMES} frames and {min_seconds:.2f} s ({MIN_STRIDES:g} strides of a fast gait). "
-               f"Use a longer clip (or widen --start/--end)")
+            p,
+            f"too short: {n} frames = {duration:.2f} s at {rate:.3g} fps; reading a gait needs at least "
+            f"{MIN_FRAMES} frames and {min_seconds:.2f} s ({MIN_STRIDES:g} strides of a fast gait). "
+            f"Use a longer clip (or widen --start/--end)",
+        )
     stack, crop_box, size = np.stack(frames), d.crop_box, d.size
     if crop is None:
         stack, crop_box, size = _cut_letterbox(stack, d.src_size, size)
     scale = size[0] / (crop_box[2] if crop_box else d.src_size[0])
-    return VideoClip(path=str(p), frames=stack, times=times,
-                     source_indices=np.asarray(good_idx), fps=rate, source_fps=d.source_fps,
-                     n_corrupt=int(d.failures), source_size=d.src_size, scale=float(scale),
-                     crop=crop_box, start_s=start_s,
-                     variable_fps=bool(len(dt) > 2 and np.std(dt) > 0.1 * np.median(dt)), n_repeats=n_repeats)
+    return VideoClip(
+        path=str(p),
+        frames=stack,
+        times=times,
+        source_indices=np.asarray(good_idx),
+        fps=rate,
+        source_fps=d.source_fps,
+        n_corrupt=int(d.failures),
+        source_size=d.src_size,
+        scale=float(scale),
+        crop=crop_box,
+        start_s=start_s,
+        variable_fps=bool(len(dt) > 2 and np.std(dt) > 0.1 * np.median(dt)),
+        n_repeats=n_repeats,
+    )
 
 
-def _check_request(p: Path, sequence: bool, start: float | None, end: float | None, fps: float | None) -> None:
+def _check_request(
+    p: Path, sequence: bool, start: float | None, end: float | None, fps: float | None
+) -> None:
     """Refuse a missing or empty file and a trim or frame rate that cannot be meant, before decoding."""
     if sequence:
         if not any(_sequence_file(p, i).exists() for i in (0, 1)):
-            raise VideoNotFoundError(p, f"image sequence pattern matches no file (looked for "
-                                        f"{_sequence_file(p, 0).name} and {_sequence_file(p, 1).name})")
+            raise VideoNotFoundError(
+                p,
+                f"image sequence pattern matches no file (looked for "
+                f"{_sequence_file(p, 0).name} and {_sequence_file(p, 1).name})",
+            )
     elif not p.exists():
-        raise VideoNotFoundError(p, "no such file; check the path (relative paths are taken from "
-                                    f"{Path.cwd()})")
+        raise VideoNotFoundError(
+            p, f"no such file; check the path (relative paths are taken from {Path.cwd()})"
+        )
     elif p.is_dir():
         raise VideoNotFoundError(p, "is a directory, not a video file")
     elif p.stat().st_size == 0:
@@ -335,7 +373,7 @@ class _Decoded:
     raw_ms: list = dataclasses.field(default_factory=list)
     good_idx: list = dataclasses.field(default_factory=list)
     n_good: int = 0
-    failures: int = 0   # reads that failed inside the stream (corrupt frames)
+    failures: int = 0  # reads that failed inside the stream (corrupt frames)
     src_size: tuple[int, int] | None = None
     size: tuple[int, int] | None = None
     crop_box: tuple[int, int, int, int] | None = None
@@ -345,12 +383,18 @@ def _decode(p: Path, start, end, crop, max_side: int, max_frames: int | None) ->
     cap = cv2.VideoCapture(str(p))
     try:
         if not cap.isOpened():
-            raise VideoDecodeError(p, "OpenCV/FFmpeg cannot open this file as a video: the container or "
-                                      "codec is not supported or the file is damaged. Re-encode it, e.g. "
-                                      "`ffmpeg -i IN -c:v libx264 -pix_fmt yuv420p OUT.mp4`")
+            raise VideoDecodeError(
+                p,
+                "OpenCV/FFmpeg cannot open this file as a video: the container or "
+                "codec is not supported or the file is damaged. Re-encode it, e.g. "
+                "`ffmpeg -i IN -c:v libx264 -pix_fmt yuv420p OUT.mp4`",
+            )
         source_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        d = _Decoded(source_fps=source_fps, fps_guess=source_fps if 1.0 <= source_fps <= 1000.0 else FALLBACK_FPS,
-                     n_declared=int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0))
+        d = _Decoded(
+            source_fps=source_fps,
+            fps_guess=source_fps if 1.0 <= source_fps <= 1000.0 else FALLBACK_FPS,
+            n_declared=int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0),
+        )
         pending = 0
         while True:
             ok = cap.grab()
@@ -403,7 +447,7 @@ def _working_frame(p: Path, bgr: np.ndarray, d: _Decoded, crop, max_side: int) -
         return None
     if d.crop_box is not None:
         x, y, w, h = d.crop_box
-        bgr = bgr[y:y + h, x:x + w]
+        bgr = bgr[y : y + h, x : x + w]
     if (bgr.shape[1], bgr.shape[0]) != d.size:
         bgr = cv2.resize(bgr, d.size, interpolation=cv2.INTER_AREA)
     return bgr
@@ -415,7 +459,7 @@ def _cut_letterbox(frames: np.ndarray, src_size, size):
     x, y, w, h = letterbox(gray.astype(np.float32))
     if (w, h) == (frames.shape[2], frames.shape[1]):
         return frames, None, size
-    frames = np.ascontiguousarray(frames[:, y:y + h, x:x + w])
+    frames = np.ascontiguousarray(frames[:, y : y + h, x : x + w])
     to_src = src_size[0] / size[0]
     box = tuple(int(round(v * to_src)) for v in (x, y, w, h))
     return frames, box, (w, h)

@@ -18,10 +18,10 @@ import numpy as np
 
 from maroesl_jax.video import flow as flowlib
 
-WINDOW_OUT_WIDTH = 192     # px of the resampled window: ~150 px of body length
+WINDOW_OUT_WIDTH = 192  # px of the resampled window: ~150 px of body length
 WINDOW_MARGIN = (1.25, 1.35)  # window / subject box (width, height): room for the legs' reach
-TRUNK_SHARE = 0.42            # upper share of the subject box taken by the trunk
-GRID = (6, 3)                 # leg cells (columns, rows) of the lower part of the box
+TRUNK_SHARE = 0.42  # upper share of the subject box taken by the trunk
+GRID = (6, 3)  # leg cells (columns, rows) of the lower part of the box
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,22 +53,26 @@ def _cut(gray: np.ndarray, window: np.ndarray, out_wh: tuple[int, int]) -> np.nd
     x0, y0, x1, y1 = window
     sx, sy = out_wh[0] / (x1 - x0), out_wh[1] / (y1 - y0)
     m = np.float32([[sx, 0, -x0 * sx], [0, sy, -y0 * sy]])
-    return cv2.warpAffine(gray, m, out_wh, flags=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REPLICATE)
+    return cv2.warpAffine(
+        gray, m, out_wh, flags=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
 
 
 def _trunk_motion(flow: np.ndarray, gray: np.ndarray, rows: tuple[int, int]) -> np.ndarray:
     """[H, W, 2] field of the trunk's rigid motion: RANSAC similarity fit to the trunk band."""
     m, _ = flowlib.fit_camera_motion(flow, gray, "similarity", rows=rows)
     if m is None:
-        band = flow[rows[0]:rows[1]].reshape(-1, 2)
+        band = flow[rows[0] : rows[1]].reshape(-1, 2)
         return np.broadcast_to(np.median(band, 0), flow.shape).astype(np.float32)
     return flowlib.motion_field(m, flow.shape[1], flow.shape[0])
 
 
-def leg_motion(gray_frames: np.ndarray, boxes_px: np.ndarray,
-               params: flowlib.FarnebackParams = flowlib.FarnebackParams(),
-               out_width: int = WINDOW_OUT_WIDTH) -> LegMotion:
+def leg_motion(
+    gray_frames: np.ndarray,
+    boxes_px: np.ndarray,
+    params: flowlib.FarnebackParams = flowlib.FarnebackParams(),
+    out_width: int = WINDOW_OUT_WIDTH,
+) -> LegMotion:
     """Measure the legs of the subject in `gray_frames` [T, H, W] inside the boxes [T-1, 4]."""
     n = len(gray_frames) - 1
     frame_wh = (gray_frames.shape[2], gray_frames.shape[1])
@@ -93,11 +97,11 @@ def leg_motion(gray_frames: np.ndarray, boxes_px: np.ndarray,
         rel = f - field
         for r in range(GRID[1]):
             for c in range(GRID[0]):
-                cells[k, r, c] = rel[ys[r]:ys[r + 1], xs[c]:xs[c + 1]].reshape(-1, 2).mean(0)
+                cells[k, r, c] = rel[ys[r] : ys[r + 1], xs[c] : xs[c + 1]].reshape(-1, 2).mean(0)
     u = cells[..., 0]
     # Swing is fast and short, stance slow and long: the legs' relative motion is skewed
     # towards the way the body faces.
-    forward = 1 if float(np.sum(u ** 3)) >= 0 else -1
+    forward = 1 if float(np.sum(u**3)) >= 0 else -1
     if forward < 0:
         cells = cells[:, :, ::-1].copy()
         cells[..., 0] *= -1

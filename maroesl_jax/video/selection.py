@@ -22,8 +22,8 @@ import numpy as np
 
 SDS_NUM_FRAMES = 64  # SDS feeds the VLM 64 uniformly sampled frames
 
-REASON_MOTION = "motion"        # among the top scores (after the spacing rule)
-REASON_GAP_FILL = "gap_fill"    # inserted to cover a long stretch without motion picks
+REASON_MOTION = "motion"  # among the top scores (after the spacing rule)
+REASON_GAP_FILL = "gap_fill"  # inserted to cover a long stretch without motion picks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,9 +49,9 @@ class SelectionConfig:
 
 @dataclasses.dataclass(frozen=True)
 class FrameSelection:
-    indices: np.ndarray         # [K] sorted frame indices
-    scores: np.ndarray          # [K] their motion scores
-    reasons: tuple[str, ...]    # [K] REASON_MOTION or REASON_GAP_FILL
+    indices: np.ndarray  # [K] sorted frame indices
+    scores: np.ndarray  # [K] their motion scores
+    reasons: tuple[str, ...]  # [K] REASON_MOTION or REASON_GAP_FILL
 
 
 def frame_scores_from_pairs(pair_scores: np.ndarray) -> np.ndarray:
@@ -84,8 +84,11 @@ def _gap_fills(chosen: list[int], n: int, max_gap: int) -> list[int]:
     """Frames spread evenly through every stretch longer than max_gap (clip ends included)."""
     anchors = sorted(chosen)
     fills = []
-    edges = [(0, anchors[0], True)] + [(a, b, False) for a, b in zip(anchors, anchors[1:])] + \
-            [(anchors[-1], n - 1, True)]
+    edges = (
+        [(0, anchors[0], True)]
+        + [(a, b, False) for a, b in zip(anchors, anchors[1:])]
+        + [(anchors[-1], n - 1, True)]
+    )
     for a, b, is_edge in edges:
         length = b - a
         if length <= max_gap:
@@ -98,8 +101,12 @@ def _gap_fills(chosen: list[int], n: int, max_gap: int) -> list[int]:
     return sorted(set(fills) - set(chosen))
 
 
-def select_motion_frames(frame_scores: np.ndarray, k: int, config: SelectionConfig = SelectionConfig(),
-                         features: np.ndarray | None = None) -> FrameSelection:
+def select_motion_frames(
+    frame_scores: np.ndarray,
+    k: int,
+    config: SelectionConfig = SelectionConfig(),
+    features: np.ndarray | None = None,
+) -> FrameSelection:
     """The paper's motion-aware selection with spacing, gap filling and (with `features`
     [n, d] per frame) a redundancy penalty between similar motion patterns. See module doc."""
     scores = np.asarray(frame_scores, dtype=np.float64)
@@ -120,7 +127,7 @@ def select_motion_frames(frame_scores: np.ndarray, k: int, config: SelectionConf
         picked = list(taken)
         allowed = np.ones(n, bool)
         for j in picked:
-            allowed[max(0, j - spacing + 1):j + spacing] = False
+            allowed[max(0, j - spacing + 1) : j + spacing] = False
         allowed[list(forbid)] = False
         redundancy = np.zeros(n)
         if feats is not None and picked:
@@ -132,7 +139,7 @@ def select_motion_frames(frame_scores: np.ndarray, k: int, config: SelectionConf
                 gain = np.where(allowed, rel - config.diversity * redundancy, -np.inf)
                 i = int(np.argmax(gain))
             picked.append(i)
-            allowed[max(0, i - spacing + 1):i + spacing] = False
+            allowed[max(0, i - spacing + 1) : i + spacing] = False
             if feats is not None:
                 redundancy = np.maximum(redundancy, feats @ feats[i])
         return picked
@@ -161,8 +168,11 @@ def select_motion_frames(frame_scores: np.ndarray, k: int, config: SelectionConf
     # remaining gap, clip ends included, until K frames are chosen.
     while len(chosen) < k:
         anchors = sorted(chosen)
-        spans = [(anchors[0], -1, anchors[0])] + [(b - a, a, b) for a, b in zip(anchors, anchors[1:])] + \
-                [(n - 1 - anchors[-1], anchors[-1], n)]
+        spans = (
+            [(anchors[0], -1, anchors[0])]
+            + [(b - a, a, b) for a, b in zip(anchors, anchors[1:])]
+            + [(n - 1 - anchors[-1], anchors[-1], n)]
+        )
         length, a, b = max(spans)
         if length < 1:
             break

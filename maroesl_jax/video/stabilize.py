@@ -19,7 +19,7 @@ import numpy as np
 # the silhouettes (our panning renders: canvases of 1.45-1.7 frames, legs misread). Those keep
 # the flow boxes.
 MAX_CANVAS = 1.3
-BORDER_PX = 3      # frame edges on the canvas are resampled: left out of the comparison
+BORDER_PX = 3  # frame edges on the canvas are resampled: left out of the comparison
 
 
 def _h(m: np.ndarray) -> np.ndarray:
@@ -35,9 +35,9 @@ def to_reference(transforms: np.ndarray, ref: int | None = None) -> np.ndarray:
         return np.full((n, 3, 3), np.nan)
     out = np.zeros((n, 3, 3))
     out[ref] = np.eye(3)
-    for k in range(ref - 1, -1, -1):          # k -> k+1 -> ... -> ref
+    for k in range(ref - 1, -1, -1):  # k -> k+1 -> ... -> ref
         out[k] = out[k + 1] @ _h(transforms[k])
-    for k in range(ref + 1, n):               # k -> k-1 -> ... -> ref
+    for k in range(ref + 1, n):  # k -> k-1 -> ... -> ref
         out[k] = out[k - 1] @ np.linalg.inv(_h(transforms[k - 1]))
     return out
 
@@ -50,7 +50,11 @@ def canvas(maps: np.ndarray, width: int, height: int) -> tuple[np.ndarray, tuple
     xy = pts[:, :2] / pts[:, 2:3]
     x0, y0 = np.floor(xy[:, 0].min()), np.floor(xy[:, 1].min())
     x1, y1 = np.ceil(xy[:, 0].max()), np.ceil(xy[:, 1].max())
-    if not np.all(np.isfinite([x0, y0, x1, y1])) or (x1 - x0) > MAX_CANVAS * width or (y1 - y0) > MAX_CANVAS * height:
+    if (
+        not np.all(np.isfinite([x0, y0, x1, y1]))
+        or (x1 - x0) > MAX_CANVAS * width
+        or (y1 - y0) > MAX_CANVAS * height
+    ):
         return None
     shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
     return shift @ maps, (int(x1 - x0), int(y1 - y0))
@@ -60,7 +64,7 @@ def warp_frames(gray: np.ndarray, maps: np.ndarray, size: tuple[int, int]) -> np
     """[T, Hc, Wc] float32 frames on the canvas, NaN where a frame has no pixel (or its border)."""
     h, w = gray.shape[1:3]
     inside = np.zeros((h, w), np.uint8)
-    inside[BORDER_PX:h - BORDER_PX, BORDER_PX:w - BORDER_PX] = 1
+    inside[BORDER_PX : h - BORDER_PX, BORDER_PX : w - BORDER_PX] = 1
     out = np.empty((len(gray), size[1], size[0]), np.float32)
     for k, (g, m) in enumerate(zip(gray, maps)):
         out[k] = cv2.warpPerspective(g.astype(np.float32), m, size, flags=cv2.INTER_LINEAR)
@@ -86,5 +90,6 @@ def map_boxes(boxes: np.ndarray, maps: np.ndarray, to_canvas: bool) -> np.ndarra
     """[N, 4] boxes of frames 0..N-1 onto the canvas or back (box k by map min(k, T-1), so the
     T-1 boxes of frame pairs go by their first frame); NaN boxes stay NaN."""
     move = box_to_canvas if to_canvas else box_to_frame
-    return np.array([move(b, maps[min(k, len(maps) - 1)]) if np.all(np.isfinite(b)) else b
-                     for k, b in enumerate(boxes)])
+    return np.array(
+        [move(b, maps[min(k, len(maps) - 1)]) if np.all(np.isfinite(b)) else b for k, b in enumerate(boxes)]
+    )

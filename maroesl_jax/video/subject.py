@@ -22,8 +22,8 @@ from scipy import ndimage
 from maroesl_jax.video import stabilize
 
 BACKGROUND_SAMPLES = 61
-MIN_CONTRAST = 15.0   # grey levels: sensor noise and compression stay under this
-STATIC_SHARE = 0.3    # camera compensated in fewer pairs than this: a static camera
+MIN_CONTRAST = 15.0  # grey levels: sensor noise and compression stay under this
+STATIC_SHARE = 0.3  # camera compensated in fewer pairs than this: a static camera
 
 
 def background(gray: np.ndarray) -> np.ndarray:
@@ -75,8 +75,12 @@ def _subject_component(mask: np.ndarray, near: np.ndarray | None):
             continue
         cx, cy = stats[1 + i, 0] + stats[1 + i, 2] / 2, stats[1 + i, 1] + stats[1 + i, 3] / 2
         if x - 0.1 * w <= cx <= x + 1.1 * w and y <= cy <= y + 1.6 * h:
-            box = [min(box[0], stats[1 + i, 0]), min(box[1], stats[1 + i, 1]),
-                   max(box[2], stats[1 + i, 0] + stats[1 + i, 2]), max(box[3], stats[1 + i, 1] + stats[1 + i, 3])]
+            box = [
+                min(box[0], stats[1 + i, 0]),
+                min(box[1], stats[1 + i, 1]),
+                max(box[2], stats[1 + i, 0] + stats[1 + i, 2]),
+                max(box[3], stats[1 + i, 1] + stats[1 + i, 3]),
+            ]
     return np.asarray(box, np.float64)
 
 
@@ -120,7 +124,9 @@ def stabilized_boxes(gray: np.ndarray, transforms: np.ndarray, flow_boxes: np.nd
     on_canvas = _component_boxes(foreground_masks(warped, background(warped)), near)
     # A subject that stays in one place over the background is part of the median: no model.
     centre = 0.5 * (on_canvas[:, 0] + on_canvas[:, 2])
-    if not np.isfinite(centre).any() or not np.nanstd(centre) > 0.3 * np.nanmedian(on_canvas[:, 2] - on_canvas[:, 0]):
+    if not np.isfinite(centre).any() or not np.nanstd(centre) > 0.3 * np.nanmedian(
+        on_canvas[:, 2] - on_canvas[:, 0]
+    ):
         return None, 0.0
     boxes = stabilize.map_boxes(on_canvas, maps, to_canvas=False)
     return _steady(boxes, smooth)
@@ -133,11 +139,14 @@ def _steady(boxes: np.ndarray, smooth: int):
         return None, float(found.mean())
     w = float(np.percentile((boxes[:, 2] - boxes[:, 0])[found], 80))
     h = float(np.percentile((boxes[:, 3] - boxes[:, 1])[found], 80))
-    return steady_boxes((boxes[:, 0] + boxes[:, 2]) / 2, boxes[:, 3], found, w, h, smooth), float(found.mean())
+    return steady_boxes((boxes[:, 0] + boxes[:, 2]) / 2, boxes[:, 3], found, w, h, smooth), float(
+        found.mean()
+    )
 
 
-def steady_boxes(centre_x: np.ndarray, bottom: np.ndarray, found: np.ndarray, width: float, height: float,
-                 smooth: int) -> np.ndarray:
+def steady_boxes(
+    centre_x: np.ndarray, bottom: np.ndarray, found: np.ndarray, width: float, height: float, smooth: int
+) -> np.ndarray:
     """[T, 4] boxes of one size whose centre and bottom follow the frames where the subject was
     found, filled in between and median-filtered over `smooth` frames (single frames glitch)."""
     n = len(found)
