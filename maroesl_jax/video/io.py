@@ -284,20 +284,9 @@ def read_video(
             f"no frames between --start {start} s and --end {end} s; the clip holds "
             f"{d.n_good} frames ({d.n_good / d.fps_guess:.2f} s at {d.fps_guess:g} fps)",
         )
-    if fps is not None:
-        times = np.arange(len(d.frames)) / float(fps)
-    elif not sequence and is_gif(p) and len(d.raw_ms) >= 2:
-        times = gif_times(d.raw_ms)
-    else:
-        times = _clean_times(d.raw_ms, d.good_idx, d.fps_guess)
-    frames, times, good_idx, n_repeats = d.frames, times, d.good_idx, 0
+    frames, times, good_idx, n_repeats = d.frames, _frame_times(p, d, sequence, fps), d.good_idx, 0
     if not keep_repeats and len(frames) > MIN_FRAMES:
-        repeats = repeated_frames(frames)
-        if repeats.sum() < 0.8 * len(frames):  # a still clip stays as it is (no motion to read)
-            keep = ~repeats
-            n_repeats = int(repeats.sum())
-            frames = [f for f, k in zip(frames, keep) if k]
-            times, good_idx = times[keep], [i for i, k in zip(good_idx, keep) if k]
+        frames, times, good_idx, n_repeats = _drop_repeats(frames, times, good_idx)
     start_s = float(times[0])
     times = times - times[0]
     dt = np.diff(times)
@@ -306,13 +295,7 @@ def read_video(
     rate = float(1.0 / np.median(dt)) if len(dt) else d.fps_guess
     n = len(frames)
     duration = float(times[-1]) + 1.0 / rate if n else 0.0
-    if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
-        raise ClipTooShortError(
-            p,
-            f"too short: {n} frames = {duration:.2f} s at {rate:.3g} fps; reading a gait needs at least "
-            f"{MIN_FRAMES} frames and {min_seconds:.2f} s ({MIN_STRIDES:g} strides of a fast gait). "
-            f"Use a longer clip (or widen --start/--end)",
-        )
+    _check_length(p, n, duration, rate, min_seconds)
     stack, crop_box, size = np.stack(frames), d.crop_box, d.size
     if crop is None:
         stack, crop_box, size = _cut_letterbox(stack, d.src_size, size)
@@ -332,6 +315,37 @@ def read_video(
         variable_fps=bool(len(dt) > 2 and np.std(dt) > 0.1 * np.median(dt)),
         n_repeats=n_repeats,
     )
+
+
+def _frame_times(p: Path, d: "_Decoded", sequence: bool, fps: float | None) -> np.ndarray:
+    """Seconds of each decoded frame: evenly spaced at a given `fps`, a GIF's own delays, else the
+    container's timestamps cleaned of glitches."""
+    if fps is not None:
+        return np.arange(len(d.frames)) / float(fps)
+    if not sequence and is_gif(p) and len(d.raw_ms) >= 2:
+        return gif_times(d.raw_ms)
+    return _clean_times(d.raw_ms, d.good_idx, d.fps_guess)
+
+
+def _check_length(p: Path, n: int, duration: float, rate: float, min_seconds: float) -> None:
+    if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
+        raise ClipTooShortError(
+            p,
+            f"too short: {n} frames = {duration:.2f} s at {rate:.3g} fps; reading a gait needs at least "
+            f"{MIN_FRAMES} frames and {min_seconds:.2f} s ({MIN_STRIDES:g} strides of a fast gait). "
+            f"Use a longer clip (or widen --start/--end)",
+        )
+
+
+def _drop_repeats(frames: list, times: np.ndarray, good_idx: list) -> tuple[list, np.ndarray, list, int]:
+    """The frames that are not repeats of the one before, their times and indices, and how many
+    were dropped; a still clip stays as it is (no motion to read either way)."""
+    repeats = repeated_frames(frames)
+    if repeats.sum() >= 0.8 * len(frames):
+        return frames, times, good_idx, 0
+    keep = ~repeats
+    kept = [f for f, k in zip(frames, keep) if k]
+    return kept, times[keep], [i for i, k in zip(good_idx, keep) if k], int(repeats.sum())
 
 
 def _check_request(

@@ -164,8 +164,15 @@ def select_motion_frames(
     chosen = {i: REASON_MOTION for i in motion}
     for i in fills:
         chosen.setdefault(i, REASON_GAP_FILL)
-    # Still short (few frames above the median, or spacing on tiny clips): split the largest
-    # remaining gap, clip ends included, until K frames are chosen.
+    # Still short (few frames above the median, or spacing on tiny clips): fill the gaps.
+    _split_largest_gaps(chosen, n, k)
+    idx = np.array(sorted(chosen)[:k])
+    return FrameSelection(indices=idx, scores=scores[idx], reasons=tuple(chosen[i] for i in idx))
+
+
+def _split_largest_gaps(chosen: dict, n: int, k: int) -> None:
+    """Add gap fills to `chosen` {frame: reason} in the middle of the largest remaining gap, clip
+    ends included, until it holds k frames (or no gap is left)."""
     while len(chosen) < k:
         anchors = sorted(chosen)
         spans = (
@@ -180,5 +187,3 @@ def select_motion_frames(
         if mid in chosen:
             mid = next(i for i in range(n) if i not in chosen)
         chosen[mid] = REASON_GAP_FILL
-    idx = np.array(sorted(chosen)[:k])
-    return FrameSelection(indices=idx, scores=scores[idx], reasons=tuple(chosen[i] for i in idx))
