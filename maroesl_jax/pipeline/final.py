@@ -50,36 +50,57 @@ def warmup_s(episode_s: float) -> float:
 
 def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
     from maroesl_jax.env import go2
-    from maroesl_jax.evaluation.final_eval import evaluate
-    from maroesl_jax.ppo import qpos_from_trajectory
-    from maroesl_jax.rewards.gait_metrics import contacts_from_spec
-    from maroesl_jax.rewards.plots import plot_contact_pattern
 
     policy = load_trained_policy(final_dir)
-    spec = run.demo.spec
     task = go2.task_from_gait(candidate_gait_spec(run, cand))
+    report, episodes = _evaluate_final_policy(run, policy, task)
+    dt = float(run.eval_env.params.ctrl_dt)
+    # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
+    # episode, as much of it as final_episode_s holds: no second rollout program to compile.
+    steps = max(int(round(max(run.cfg.video_seconds, 2.0) / dt)), 400)
+    traj = jax.tree.map(lambda x: x[:steps, :1], episodes)
+    contacts, qpos = _save_rollout_and_contact_plots(run, traj, dt)
+    extras = _thigh_plot(run, traj, len(contacts), dt)
+    extras.update(demo_dtw(run, qpos, dt))
+    if run.cfg.render:
+        extras.update(_render_final_video(run, qpos, dt))
+    out = dict(report.to_dict(), **extras)
+    out.pop("gait_per_episode", None)
+    run.rd.write_json("final/eval.json", out)
+    return FinalEvaluation(out)
+
+
+def _evaluate_final_policy(run: Run, policy, task):
+    """(EvalReport, the episodes' trajectory): cfg.final_episodes MJX episodes of the final policy."""
+    from maroesl_jax.evaluation.final_eval import evaluate
+
     cfg = run.cfg
     key = run.subkey("final")
     with waiting(
         f"[final] evaluating the final policy in MJX: {cfg.final_episodes} x {cfg.final_episode_s:g} s "
         "(compiling the rollout first)"
     ):
-        report, episodes = evaluate(
+        return evaluate(
             policy,
             run.eval_env,
             key,
-            spec=spec,
+            spec=run.demo.spec,
             task=task,
             n_episodes=cfg.final_episodes,
             episode_s=cfg.final_episode_s,
             warmup_s=warmup_s(cfg.final_episode_s),
             return_trajectory=True,
         )
-    dt = float(run.eval_env.params.ctrl_dt)
-    # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
-    # episode, as much of it as final_episode_s holds: no second rollout program to compile.
-    steps = max(int(round(max(cfg.video_seconds, 2.0) / dt)), 400)
-    traj = jax.tree.map(lambda x: x[:steps, :1], episodes)
+
+
+def _save_rollout_and_contact_plots(run: Run, traj, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(contacts, qpos) of the first episode; writes final/rollout.npz and the policy's and the demo's
+    contact patterns."""
+    from maroesl_jax.ppo import qpos_from_trajectory
+    from maroesl_jax.rewards.gait_metrics import contacts_from_spec
+    from maroesl_jax.rewards.plots import plot_contact_pattern
+
+    spec = run.demo.spec
     rs = traj.reward_state
     contacts = np.asarray(rs.foot_contact)[:, 0]
     qpos = np.asarray(qpos_from_trajectory(traj))[:, 0]
@@ -107,39 +128,43 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
         str(rd.path("final", "contacts_demo.png")),
         title=f"demo estimate: {spec.name} {spec.stride_hz:.2f} Hz, duty {spec.duty:.2f}",
     )
-    extras: dict = {}
+    return contacts, qpos
+
+
+def _thigh_plot(run: Run, traj, n_steps: int, dt: float) -> dict:
+    """Draws final/thigh_joints.png over a stable window; {} or {"thigh_plot": why it was not drawn}."""
     try:
         from maroesl_jax.evaluation.plots import plot_thigh_joints, stable_window
 
-        window = min(300, len(contacts) - 1)
-        start = stable_window(
-            np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, len(contacts) - window)
-        )
+        window = min(300, n_steps - 1)
+        start = stable_window(np.asarray(traj.terminated)[:, 0] > 0, window, skip=min(50, n_steps - window))
         plot_thigh_joints(
-            np.asarray(rs.joint_pos)[:, 0],
+            np.asarray(traj.reward_state.joint_pos)[:, 0],
             dt,
-            str(rd.path("final", "thigh_joints.png")),
+            str(run.rd.path("final", "thigh_joints.png")),
             start=start,
             window=window,
         )
     except Exception as e:  # noqa: BLE001 - a fall inside the window: say so in the report
-        extras["thigh_plot"] = f"not drawn: {e}"
-    extras.update(demo_dtw(run, qpos, dt))
-    if cfg.render:
-        try:
-            from maroesl_jax.env.render import render_rollout
+        return {"thigh_plot": f"not drawn: {e}"}
+    return {}
 
-            n = int(round(cfg.video_seconds / dt))
-            with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
-                render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
-            extras["video"] = "final/rollout.mp4"
-            extras.update(video_dtw(run, rd.path("final", "rollout.mp4")))
-        except Exception as e:  # noqa: BLE001 - no GL on this host
-            extras["video"] = f"not rendered: {e}"
-    out = dict(report.to_dict(), **extras)
-    out.pop("gait_per_episode", None)
-    rd.write_json("final/eval.json", out)
-    return FinalEvaluation(out)
+
+def _render_final_video(run: Run, qpos: np.ndarray, dt: float) -> dict:
+    """Renders video_seconds of the rollout to final/rollout.mp4: its path and video DTW, or why not."""
+    cfg, rd = run.cfg, run.rd
+    extras: dict = {}
+    try:
+        from maroesl_jax.env.render import render_rollout
+
+        n = int(round(cfg.video_seconds / dt))
+        with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
+            render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
+        extras["video"] = "final/rollout.mp4"
+        extras.update(video_dtw(run, rd.path("final", "rollout.mp4")))
+    except Exception as e:  # noqa: BLE001 - no GL on this host
+        extras["video"] = f"not rendered: {e}"
+    return extras
 
 
 # CPU model -> (stage, file) of the final sim-to-sim check

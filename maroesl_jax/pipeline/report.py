@@ -382,6 +382,43 @@ _TIME_NOTE = (
 )
 
 
+def _phase_time_rows(times: dict) -> str:
+    """The wall-time table's rows, in PHASES order, for the phases that ran."""
+    return "".join(
+        f"<tr><td>{html.escape(label)}</td><td>{times[k] / 60:.2f}</td></tr>"
+        for k, label in PHASES
+        if k in times
+    )
+
+
+def _final_metrics_rows(final: dict, gait: dict, spec: dict, summary: dict) -> str:
+    """The gait-metrics table's rows: final/eval.json's numbers beside the demo's."""
+    items = [
+        ("episodes x seconds", f"{final['episodes']} x {final['episode_s']:.0f}"),
+        ("falls", final["falls"]),
+        ("fall-free episodes", final["fall_free_episodes"]),
+        ("forward speed (m/s)", final["mean_forward_speed"]),
+        ("commanded speed (m/s)", final["commanded_speed"]),
+        ("gait class (majority)", gait.get("majority_class")),
+        ("demo gait", spec.get("name")),
+        ("stride frequency (Hz)", gait.get("stride_hz")),
+        ("demo stride (Hz)", spec.get("stride_hz")),
+        ("duty factor", gait.get("duty")),
+        ("phase-offset error (cycles)", final.get("phase_offset_error")),
+        ("gait-match score (0-1)", final.get("gait_score")),
+        (
+            "trunk height mean / p10 (m)",
+            f"{_fmt(final.get('base_height_mean'))} / {_fmt(final.get('base_height_p10'))}",
+        ),
+        ("keypoint DTW to demo", final.get("dtw")),
+        ("DTW note", final.get("dtw_note")),
+        ("video-feature DTW to the clip", final.get("video_dtw")),
+        ("video DTW note", final.get("video_dtw_note")),
+        ("final policy", summary.get("final_pick_note")),
+    ]
+    return "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
+
+
 def render_report(root: str | Path) -> str:
     root = Path(root)
     run = _json(root / "run.json", {})
@@ -391,38 +428,9 @@ def render_report(root: str | Path) -> str:
     times = phase_times(root)
     gait = (final or {}).get("gait") or {}
     spec = analysis.get("gait_spec", {})
-    time_rows = "".join(
-        f"<tr><td>{html.escape(label)}</td><td>{times[k] / 60:.2f}</td></tr>"
-        for k, label in PHASES
-        if k in times
-    )
+    time_rows = _phase_time_rows(times)
     total = sum(times.values())
-    metrics_rows = ""
-    if final:
-        items = [
-            ("episodes x seconds", f"{final['episodes']} x {final['episode_s']:.0f}"),
-            ("falls", final["falls"]),
-            ("fall-free episodes", final["fall_free_episodes"]),
-            ("forward speed (m/s)", final["mean_forward_speed"]),
-            ("commanded speed (m/s)", final["commanded_speed"]),
-            ("gait class (majority)", gait.get("majority_class")),
-            ("demo gait", spec.get("name")),
-            ("stride frequency (Hz)", gait.get("stride_hz")),
-            ("demo stride (Hz)", spec.get("stride_hz")),
-            ("duty factor", gait.get("duty")),
-            ("phase-offset error (cycles)", final.get("phase_offset_error")),
-            ("gait-match score (0-1)", final.get("gait_score")),
-            (
-                "trunk height mean / p10 (m)",
-                f"{_fmt(final.get('base_height_mean'))} / {_fmt(final.get('base_height_p10'))}",
-            ),
-            ("keypoint DTW to demo", final.get("dtw")),
-            ("DTW note", final.get("dtw_note")),
-            ("video-feature DTW to the clip", final.get("video_dtw")),
-            ("video DTW note", final.get("video_dtw_note")),
-            ("final policy", summary.get("final_pick_note")),
-        ]
-        metrics_rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in items)
+    metrics_rows = _final_metrics_rows(final, gait, spec, summary) if final else ""
     status = "finished" if summary else "in progress (rerun the same command to continue)"
     gait_read = (
         f"<b>{html.escape(str(analysis.get('gait')))}</b> "
