@@ -136,63 +136,22 @@ def run_phase2(
     k_key, e_key = jax.random.split(key)
     e_key = e_key if eval_key is None else eval_key
     t0 = time.perf_counter()
-    what = (
-        f"[iql] relabeling the dataset with {len(reward_fns)} candidate rewards and putting it on the device"
-        if rewards is None
-        else "[iql] putting the relabeled dataset on the device"
+    rewards, ids, data, stats, t1 = _relabeled_device_data(
+        dataset, reward_fns, rewards, candidate_ids, cfg, progress
     )
-    with _wait(progress, what):  # one wait: the device copy can take as long as the relabel
-        if rewards is None:
-            rewards = relabel_rewards(dataset, reward_fns)
-        t1 = time.perf_counter()
-        rewards = np.asarray(rewards)
-        k = rewards.shape[0] if rewards.ndim == 2 else 1
-        ids = [f"c{i}" for i in range(k)] if candidate_ids is None else [str(c) for c in candidate_ids]
-        if len(ids) != k:
-            raise ValueError(f"{len(ids)} candidate ids for {k} reward rows")
-        data, stats = make_device_data(dataset, rewards, cfg)
-        jax.block_until_ready(data)
     t2 = time.perf_counter()
-    learner = make_learner(
-        cfg,
-        int(np.shape(dataset.obs)[-1]),
-        int(np.shape(dataset.privileged_obs)[-1]),
-        int(np.shape(dataset.action)[-1]),
-    )
-    result = train(learner, data, k_key, progress=progress)
+    learner, result = _train_learners(dataset, data, cfg, k_key, progress)
     del data  # the K learners no longer need the device copy; free it before the rollouts
     t3 = time.perf_counter()
-    policies = [learner.policy(result.states, stats, i) for i in range(k)]
+    policies = [learner.policy(result.states, stats, i) for i in range(len(ids))]
     spread = action_spread(policies, dataset)
-    with _wait(
-        progress,
-        f"[iql] {k} IQL policies x {eval_cfg.n_envs} rollouts of {eval_cfg.episode_s:g} s in MJX "
-        "for the judge (compiling the rollout first)",
-    ):
-        evaluation = evaluate_policies(
-            policies,
-            env,
-            e_key,
-            spec,
-            candidate_ids=ids,
-            judge=judge,
-            cfg=eval_cfg,
-            env_spec=env_spec,
-            task=task,
-            out_dir=out_dir,
-            demo=demo,
-        )
+    evaluation = _judge_policies(
+        policies, env, e_key, spec, ids, judge, eval_cfg, env_spec, task, out_dir, demo, progress
+    )
     t4 = time.perf_counter()
     agreement = reward_judge_agreement(dataset, rewards, spec, ids)  # host NumPy, no training
     t5 = time.perf_counter()
-    timings = dict(
-        relabel_s=t1 - t0,
-        data_s=t2 - t1,
-        train_s=t3 - t2,
-        eval_s=t4 - t3,
-        agreement_s=t5 - t4,
-        total_s=t5 - t0,
-    )
+    timings = _stage_timings(t0, t1, t2, t3, t4, t5)
     p2 = Phase2Result(
         candidate_ids=ids,
         learner=learner,
@@ -204,24 +163,98 @@ def run_phase2(
         reward_agreement=agreement,
     )
     if progress:
-        print(
-            f"[iql] phase 2: {k} candidates in {timings['total_s']:.1f} s (train {timings['train_s']:.1f} s, "
-            f"eval {timings['eval_s']:.1f} s); order {evaluation.order}",
-            file=sys.stderr,
-            flush=True,
-        )
-        rho = ", ".join(f"{c} {r:+.2f}" if r is not None else f"{c} -" for c, r in agreement["rho"].items())
-        print(
-            f"[iql] reward vs judge on the dataset (Spearman over {agreement['groups']} groups): {rho}",
-            file=sys.stderr,
-            flush=True,
-        )
-        note = spread_note(spread)
-        if note:
-            print(f"[iql] note: {note}", file=sys.stderr, flush=True)
+        _print_phase2_summary(p2)
     if out_dir:
         atomic_write_json(os.path.join(out_dir, "phase2.json"), p2.to_dict())
     return p2
+
+
+def _judge_policies(policies, env, key, spec, ids, judge, eval_cfg, env_spec, task, out_dir, demo, progress):
+    """The judge's OfflineEvaluation of the K policies' MJX rollouts."""
+    with _wait(
+        progress,
+        f"[iql] {len(ids)} IQL policies x {eval_cfg.n_envs} rollouts of {eval_cfg.episode_s:g} s in MJX "
+        "for the judge (compiling the rollout first)",
+    ):
+        return evaluate_policies(
+            policies,
+            env,
+            key,
+            spec,
+            candidate_ids=ids,
+            judge=judge,
+            cfg=eval_cfg,
+            env_spec=env_spec,
+            task=task,
+            out_dir=out_dir,
+            demo=demo,
+        )
+
+
+def _stage_timings(t0: float, t1: float, t2: float, t3: float, t4: float, t5: float) -> dict[str, float]:
+    """Phase2Result.timings from the perf_counter marks between the stages."""
+    return dict(
+        relabel_s=t1 - t0,
+        data_s=t2 - t1,
+        train_s=t3 - t2,
+        eval_s=t4 - t3,
+        agreement_s=t5 - t4,
+        total_s=t5 - t0,
+    )
+
+
+def _relabeled_device_data(dataset, reward_fns, rewards, candidate_ids, cfg, progress):
+    """(rewards [K, N], candidate ids, device data, stats, the time the relabel ended): relabels with
+    reward_fns unless the rewards are given, then copies the dataset to the device."""
+    what = (
+        f"[iql] relabeling the dataset with {len(reward_fns)} candidate rewards and putting it on the device"
+        if rewards is None
+        else "[iql] putting the relabeled dataset on the device"
+    )
+    with _wait(progress, what):  # one wait: the device copy can take as long as the relabel
+        if rewards is None:
+            rewards = relabel_rewards(dataset, reward_fns)
+        relabeled_at = time.perf_counter()
+        rewards = np.asarray(rewards)
+        k = rewards.shape[0] if rewards.ndim == 2 else 1
+        ids = [f"c{i}" for i in range(k)] if candidate_ids is None else [str(c) for c in candidate_ids]
+        if len(ids) != k:
+            raise ValueError(f"{len(ids)} candidate ids for {k} reward rows")
+        data, stats = make_device_data(dataset, rewards, cfg)
+        jax.block_until_ready(data)
+    return rewards, ids, data, stats, relabeled_at
+
+
+def _train_learners(dataset: Dataset, data, cfg: IQLConfig, key: jax.Array, progress: bool):
+    """(learner, result): the K IQL learners, sized by the dataset's obs, privileged obs and action,
+    trained in one program."""
+    learner = make_learner(
+        cfg,
+        int(np.shape(dataset.obs)[-1]),
+        int(np.shape(dataset.privileged_obs)[-1]),
+        int(np.shape(dataset.action)[-1]),
+    )
+    return learner, train(learner, data, key, progress=progress)
+
+
+def _print_phase2_summary(p2: Phase2Result) -> None:
+    """Stderr lines: the stage times and order, the reward-judge agreement, and a near-copies note."""
+    timings, agreement = p2.timings, p2.reward_agreement
+    print(
+        f"[iql] phase 2: {len(p2.candidate_ids)} candidates in {timings['total_s']:.1f} s "
+        f"(train {timings['train_s']:.1f} s, eval {timings['eval_s']:.1f} s); order {p2.evaluation.order}",
+        file=sys.stderr,
+        flush=True,
+    )
+    rho = ", ".join(f"{c} {r:+.2f}" if r is not None else f"{c} -" for c, r in agreement["rho"].items())
+    print(
+        f"[iql] reward vs judge on the dataset (Spearman over {agreement['groups']} groups): {rho}",
+        file=sys.stderr,
+        flush=True,
+    )
+    note = spread_note(p2.action_spread)
+    if note:
+        print(f"[iql] note: {note}", file=sys.stderr, flush=True)
 
 
 def pick_round_best(pick: str, judge_best: str, scores: dict, agreement: dict) -> tuple[str, str]:
