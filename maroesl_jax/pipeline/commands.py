@@ -69,26 +69,73 @@ def register(sub) -> None:
     p.set_defaults(handler=_report)
 
 
+def _config_from_args(args):
+    """The run's config: preset, config file and --set overrides (--seed as one more), designer, judge."""
+    from maroesl_jax.pipeline.config import resolve_config
+
+    sets = list(args.set)
+    if args.seed is not None:
+        sets.append(f"seed={args.seed}")
+    return resolve_config(
+        args.preset,
+        args.config,
+        sets,
+        designer=args.designer,
+        judge=args.judge,
+        vlm_config=args.vlm_config,
+    )
+
+
+def _runtime_error(e: RuntimeError, out: str) -> int:
+    """Says what failed (an accelerator out of memory gets its fixes) and where the finished work is; 1."""
+    if _out_of_memory(e):
+        first = str(e).strip().splitlines()[0][:300]
+        print(f"error: the accelerator ran out of memory ({first})", file=sys.stderr)
+        print(
+            f"{_kept(out)}. Use fewer envs per candidate with a new --out, e.g. "
+            "--set phase1.num_envs=1024 --set finetune.num_envs=2048 (IQL: iql.batch_size), or spread "
+            "the candidates over several GPUs with --set phase1.devices=N; other programs holding the "
+            "GPU's memory also cause this (XLA_PYTHON_CLIENT_MEM_FRACTION)",
+            file=sys.stderr,
+        )
+        return 1
+    print(f"error: {e}", file=sys.stderr)
+    print(f"{_kept(out)}; if the settings changed, use a new --out", file=sys.stderr)
+    return 1
+
+
+def _print_run_summary(summary: dict) -> None:
+    """The finished run's headline numbers as one JSON line on stdout, and where its report is."""
+    final = summary["final"]
+    gait = (final.get("gait") or {}).get("majority_class")
+    print(
+        json.dumps(
+            dict(
+                run_dir=summary["run_dir"],
+                policy=summary["policy"],
+                gait=gait,
+                falls=final["falls"],
+                episodes=final["episodes"],
+                forward_speed=final["mean_forward_speed"],
+                gait_score=final.get("gait_score"),
+                sim2sim_falls=(summary.get("sim2sim") or {}).get("falls"),
+                sim2sim_menagerie_falls=(summary.get("sim2sim_menagerie") or {}).get("falls"),
+                stage_minutes={k: round(v / 60, 3) for k, v in summary["stage_times"].items()},
+            )
+        )
+    )
+    print(f"report: {summary['run_dir']}/report.html", file=sys.stderr)
+
+
 def _run(args, mode: str) -> int:
     print(f"[{'maroesl' if mode == 'learn' else 'sds'}] loading JAX and MuJoCo", file=sys.stderr, flush=True)
-    from maroesl_jax.pipeline.config import resolve_config
     from maroesl_jax.pipeline.learn import PipelineError, baseline_sds, learn
     from maroesl_jax.pipeline.rundir import RunDirError
     from maroesl_jax.design.vlm_client import VLMError
     from maroesl_jax.video.io import VideoError
 
     try:
-        sets = list(args.set)
-        if args.seed is not None:
-            sets.append(f"seed={args.seed}")
-        cfg = resolve_config(
-            args.preset,
-            args.config,
-            sets,
-            designer=args.designer,
-            judge=args.judge,
-            vlm_config=args.vlm_config,
-        )
+        cfg = _config_from_args(args)
         fn = learn if mode == "learn" else baseline_sds
         summary = fn(args.video, args.out, cfg, gait_hint=args.gait, task_hint=args.task)
     except VideoError as e:
@@ -117,39 +164,8 @@ def _run(args, mode: str) -> int:
         print(f"error: {e}{hint}", file=sys.stderr)
         return 1
     except RuntimeError as e:  # XLA's out-of-memory, or a checkpoint that does not fit the current setup
-        if _out_of_memory(e):
-            first = str(e).strip().splitlines()[0][:300]
-            print(f"error: the accelerator ran out of memory ({first})", file=sys.stderr)
-            print(
-                f"{_kept(args.out)}. Use fewer envs per candidate with a new --out, e.g. "
-                "--set phase1.num_envs=1024 --set finetune.num_envs=2048 (IQL: iql.batch_size), or spread "
-                "the candidates over several GPUs with --set phase1.devices=N; other programs holding the "
-                "GPU's memory also cause this (XLA_PYTHON_CLIENT_MEM_FRACTION)",
-                file=sys.stderr,
-            )
-            return 1
-        print(f"error: {e}", file=sys.stderr)
-        print(f"{_kept(args.out)}; if the settings changed, use a new --out", file=sys.stderr)
-        return 1
-    final = summary["final"]
-    gait = (final.get("gait") or {}).get("majority_class")
-    print(
-        json.dumps(
-            dict(
-                run_dir=summary["run_dir"],
-                policy=summary["policy"],
-                gait=gait,
-                falls=final["falls"],
-                episodes=final["episodes"],
-                forward_speed=final["mean_forward_speed"],
-                gait_score=final.get("gait_score"),
-                sim2sim_falls=(summary.get("sim2sim") or {}).get("falls"),
-                sim2sim_menagerie_falls=(summary.get("sim2sim_menagerie") or {}).get("falls"),
-                stage_minutes={k: round(v / 60, 3) for k, v in summary["stage_times"].items()},
-            )
-        )
-    )
-    print(f"report: {summary['run_dir']}/report.html", file=sys.stderr)
+        return _runtime_error(e, args.out)
+    _print_run_summary(summary)
     return 0
 
 
