@@ -155,6 +155,10 @@ def weights_to_mapping(w: RewardWeights) -> dict[str, float]:
     return {k: float(v) for k, v in w.terms(include_zero=True).items()}
 
 
+# A failure: what failed, and the move on the design that answers it.
+_Failure = tuple[str, Callable[[_Design], _Design]]
+
+
 def failures(
     d: _Design, video: GaitSpec, m: Mapping[str, float], cfg: OfflineDesignerConfig
 ) -> list[tuple[str, Callable[[_Design], _Design]]]:
@@ -164,12 +168,25 @@ def failures(
     follows the SDS/Eureka advice: a robot that does not step or falls must be fixed before
     its foot timing matters.
     """
-    out: list[tuple[str, Callable[[_Design], _Design]]] = []
+    stepping = not _has(m, "stepping") or m["stepping"] > 0
+    # Urgency order: stepping and falls, then the foot timing, then speed and stride, then height.
+    return (
+        _survival_failures(m, cfg)
+        + _foot_timing_failures(video, m, cfg, stepping)
+        + _speed_and_stride_failures(m, cfg, stepping)
+        + _height_failures(m, cfg)
+    )
 
-    def has(*keys):
-        return all(k in m for k in keys)
 
-    if has("stepping") and m["stepping"] <= 0:
+def _has(m: Mapping[str, float], *keys: str) -> bool:
+    """Whether the judge measured all of `keys` (a metric that is absent is not judged)."""
+    return all(k in m for k in keys)
+
+
+def _survival_failures(m: Mapping[str, float], cfg: OfflineDesignerConfig) -> list[_Failure]:
+    """No strides, or falls / a wobbly torso: the failures to fix before anything else."""
+    out: list[_Failure] = []
+    if _has(m, "stepping") and m["stepping"] <= 0:
         out.append(
             (
                 "no strides",
@@ -178,7 +195,9 @@ def failures(
                 ).with_note("(no strides: step, and lift the feet)"),
             )
         )
-    if (has("fall_rate") and m["fall_rate"] > 0.1) or (has("score_stability") and m["score_stability"] < 60):
+    if (_has(m, "fall_rate") and m["fall_rate"] > 0.1) or (
+        _has(m, "score_stability") and m["score_stability"] < 60
+    ):
         what = (
             f"falls {m.get('fall_rate', 0.0):.0%} of episodes"
             if m.get("fall_rate", 0.0) > 0.1
@@ -192,8 +211,15 @@ def failures(
                 ),
             )
         )
-    stepping = not has("stepping") or m["stepping"] > 0
-    if stepping and has("phase_error") and m["phase_error"] > 0.08:
+    return out
+
+
+def _foot_timing_failures(
+    video: GaitSpec, m: Mapping[str, float], cfg: OfflineDesignerConfig, stepping: bool
+) -> list[_Failure]:
+    """The foot pattern (phase offsets) and the duty factor, judged only on a robot that steps."""
+    out: list[_Failure] = []
+    if stepping and _has(m, "phase_error") and m["phase_error"] > 0.08:
 
         def fix_pattern(x: _Design) -> _Design:
             if tuple(x.spec.offsets) != tuple(video.offsets):
@@ -205,7 +231,7 @@ def failures(
             )
 
         out.append(("foot pattern", fix_pattern))
-    if stepping and has("duty", "duty_target") and abs(m["duty"] - m["duty_target"]) > 0.05:
+    if stepping and _has(m, "duty", "duty_target") and abs(m["duty"] - m["duty_target"]) > 0.05:
 
         def fix_duty(x: _Design) -> _Design:
             new = _clip(x.spec.duty - 0.7 * (m["duty"] - m["duty_target"]), DUTY_RANGE)
@@ -214,7 +240,15 @@ def failures(
             )
 
         out.append(("duty factor", fix_duty))
-    if has("forward_speed", "speed_target") and m["speed_target"] > 0:
+    return out
+
+
+def _speed_and_stride_failures(
+    m: Mapping[str, float], cfg: OfflineDesignerConfig, stepping: bool
+) -> list[_Failure]:
+    """Forward speed off its target, and (on a robot that steps) the stride frequency off the clock."""
+    out: list[_Failure] = []
+    if _has(m, "forward_speed", "speed_target") and m["speed_target"] > 0:
         ratio = m["forward_speed"] / m["speed_target"]
         if ratio < 0.75 or ratio > 1.33:
             out.append(
@@ -227,7 +261,7 @@ def failures(
             )
     if (
         stepping
-        and has("stride_hz", "stride_hz_target")
+        and _has(m, "stride_hz", "stride_hz_target")
         and m["stride_hz"] > 0
         and abs(math.log(m["stride_hz"] / m["stride_hz_target"])) > math.log(1.15)
     ):
@@ -239,7 +273,13 @@ def failures(
                 ),
             )
         )
-    if has("height_mean", "height_target") and abs(m["height_mean"] - m["height_target"]) > 0.04:
+    return out
+
+
+def _height_failures(m: Mapping[str, float], cfg: OfflineDesignerConfig) -> list[_Failure]:
+    """The trunk's mean height off its target."""
+    out: list[_Failure] = []
+    if _has(m, "height_mean", "height_target") and abs(m["height_mean"] - m["height_target"]) > 0.04:
         out.append(
             (
                 "base height",
