@@ -24,16 +24,37 @@ def _test_image() -> np.ndarray:
 
 
 def vlm_check(args: argparse.Namespace) -> int:
-    from maroesl_jax.design.vlm_client import (
-        ImagePart,
-        Message,
-        VLMClient,
-        VLMConfig,
-        VLMConnectionError,
-        VLMError,
-        VLMTimeout,
-    )
+    from maroesl_jax.design.vlm_client import ImagePart, Message, VLMClient, VLMError
     from maroesl_jax.progress import waiting
+
+    config = _check_config(args)
+    if isinstance(config, int):  # the config could not be read: its exit code
+        return config
+    run_dir = args.run_dir or tempfile.mkdtemp(prefix="maroesl-vlm-check-")
+    client = VLMClient(config, run_dir)
+    image = args.image if args.image else _test_image()
+    question = (
+        "What is in this image? Answer in one short sentence."
+        if args.image
+        else "What colour is the square in this image? Answer with one word."
+    )
+    t0 = time.monotonic()
+    try:
+        with waiting(
+            f"asking {config.model} at {config.base_url} (timeout {config.timeout_s:g} s, "
+            f"up to {config.max_retries} retries)"
+        ):
+            result = client.chat([Message("user", (question, ImagePart(image)))], n=1, tag="vlm-check")
+    except VLMError as e:
+        return _report_check_failure(e, run_dir)
+    _report_check_reply(config, client, result.texts[0].strip(), t0, bool(args.image), run_dir)
+    return 0
+
+
+def _check_config(args: argparse.Namespace):
+    """The VLMConfig to check: the --config file's fields under the flags given; or 2, said on stderr,
+    when the file or the fields are refused."""
+    from maroesl_jax.design.vlm_client import VLMConfig, VLMError
 
     flags = {
         "base_url": args.base_url,
@@ -62,40 +83,34 @@ def vlm_check(args: argparse.Namespace) -> int:
         "replay_dir": None,
     }
     try:
-        config = VLMConfig.from_dict(fields)
+        return VLMConfig.from_dict(fields)
     except VLMError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
-    run_dir = args.run_dir or tempfile.mkdtemp(prefix="maroesl-vlm-check-")
-    client = VLMClient(config, run_dir)
-    image = args.image if args.image else _test_image()
-    question = (
-        "What is in this image? Answer in one short sentence."
-        if args.image
-        else "What colour is the square in this image? Answer with one word."
-    )
-    t0 = time.monotonic()
-    try:
-        with waiting(
-            f"asking {config.model} at {config.base_url} (timeout {config.timeout_s:g} s, "
-            f"up to {config.max_retries} retries)"
-        ):
-            result = client.chat([Message("user", (question, ImagePart(image)))], n=1, tag="vlm-check")
-    except VLMError as e:
-        print(f"VLM check FAILED ({type(e).__name__}): {e}", file=sys.stderr)
-        if isinstance(e, (VLMConnectionError, VLMTimeout)):
-            print(
-                f"no server replied; the request and each attempt are saved under {run_dir}/vlm/",
-                file=sys.stderr,
-            )
-        else:
-            print(f"the request and the server's reply are saved under {run_dir}/vlm/", file=sys.stderr)
-        return 1
-    reply = result.texts[0].strip()
+
+
+def _report_check_failure(e: Exception, run_dir: str) -> int:
+    """Says why the check failed and where its record is; 1."""
+    from maroesl_jax.design.vlm_client import VLMConnectionError, VLMTimeout
+
+    print(f"VLM check FAILED ({type(e).__name__}): {e}", file=sys.stderr)
+    if isinstance(e, (VLMConnectionError, VLMTimeout)):
+        print(
+            f"no server replied; the request and each attempt are saved under {run_dir}/vlm/",
+            file=sys.stderr,
+        )
+    else:
+        print(f"the request and the server's reply are saved under {run_dir}/vlm/", file=sys.stderr)
+    return 1
+
+
+def _report_check_reply(config, client, reply: str, t0: float, own_image: bool, run_dir: str) -> None:
+    """Prints the reply, its time since t0, the usage and the record; warns when the model did not name
+    the test image's red square."""
     u = client.usage
     print(f"VLM check OK: {config.model} at {config.base_url}")
     print(f"  reply ({time.monotonic() - t0:.1f} s): {reply[:300]!r}")
-    if not args.image and "red" not in reply.lower():
+    if not own_image and "red" not in reply.lower():
         print(
             "  warning: the model did not name the red square; it may not see images "
             "(is it a vision model, and does the server pass images through?)"
@@ -105,7 +120,6 @@ def vlm_check(args: argparse.Namespace) -> int:
         f"HTTP requests: {u.requests}"
     )
     print(f"  record: {run_dir}/vlm/")
-    return 0
 
 
 def register(subparsers) -> None:
