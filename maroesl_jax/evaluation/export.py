@@ -146,6 +146,93 @@ OBS_DESCRIPTIONS = {
 }
 
 
+def _obs_layout(obs_size: int) -> list[dict]:
+    """The env's policy observation as named slices; it must add up to what the policy takes."""
+    from maroesl_jax.env.go2 import POLICY_OBS_LAYOUT
+
+    layout, start = [], 0
+    for name, size in POLICY_OBS_LAYOUT:
+        layout.append(
+            dict(name=name, start=start, size=size, scale=1.0, description=OBS_DESCRIPTIONS.get(name, ""))
+        )
+        start += size
+    if start != obs_size:
+        raise ValueError(
+            f"the env's observation layout has {start} entries but the policy takes {obs_size}; "
+            "export with the env version the policy was trained on"
+        )
+    return layout
+
+
+def _default_command(p, gait_spec, command):
+    """The command the robot starts with: the given one, the gait's speed, or mid training range."""
+    if command is not None:
+        return command
+    if gait_spec is not None:
+        return [float(gait_spec.forward_speed), 0.0, 0.0]
+    return [0.5 * (lo + hi) for lo, hi in zip(p.command_min, p.command_max)]
+
+
+def _control_section(p) -> dict:
+    """The PD loop the policy's actions drive (joint limits from the MuJoCo model)."""
+    from maroesl_jax.env import constants as c
+    from maroesl_jax.env.go2_model import load_mj_model
+
+    model = load_mj_model("feet")
+    jnt = np.asarray(model.jnt_range[1:])
+    return {
+        "ctrl_dt": float(p.ctrl_dt),
+        "pd_dt": float(p.sim_dt),
+        "kp": float(p.kp),
+        "kd": float(p.kd),
+        "action_scale": float(p.action_scale),
+        "action_clip": float(p.action_clip),
+        "torque_limits": [round(float(x), 6) for x in p.torque_limits],
+        "joint_lower": [float(x) for x in jnt[:, 0]],
+        "joint_upper": [float(x) for x in jnt[:, 1]],
+        "joint_target": "q_target = clip(default_joint_pos + action_scale * clip(action, -action_clip, "
+        "action_clip), joint_lower, joint_upper), held for one control step",
+        "torque": "tau = clip(kp * (q_target - q) - kd * qd, -torque_limits, torque_limits), every pd_dt",
+        "note": f"the simulated plant adds joint damping {c.JOINT_DAMPING} N*m*s/rad and armature "
+        f"{c.JOINT_ARMATURE} kg*m^2; they are not part of the controller",
+    }
+
+
+def _observation_section(p, obs_size: int, layout: list[dict], last_action_lag: int | None) -> dict:
+    from maroesl_jax.env.go2 import LAST_ACTION_LAG
+
+    n = p.obs_noise
+    return {
+        "size": int(obs_size),
+        "layout": layout,
+        "last_action_lag": int(LAST_ACTION_LAG if last_action_lag is None else last_action_lag),
+        "last_action_rule": "the last_action part at control step k is the clipped action of step "
+        "k - last_action_lag (zeros before the first actions)",
+        "normalization": "inside the policy (obs_mean, obs_var in the weights); scales here are 1",
+        "training_noise": {
+            "gravity": n.gravity,
+            "ang_vel": n.ang_vel,
+            "joint_pos": n.joint_pos,
+            "joint_vel": n.joint_vel,
+            "kind": "uniform +-scale",
+        },
+    }
+
+
+def _policy_section(activation: str, hidden: tuple[int, ...], obs_clip: float) -> dict:
+    return {
+        "module": "policy_numpy.py",
+        "weights": policy_numpy.WEIGHTS_FILE,
+        "activation": activation,
+        "hidden": [int(h) for h in hidden],
+        "obs_clip": float(obs_clip),
+        "norm_eps": _norm_eps(),
+        "output": "deterministic action = Gaussian mean (no tanh)",
+        "inference": "x = clip((obs - obs_mean) / sqrt(obs_var + norm_eps), -obs_clip, obs_clip); "
+        "x = act(x @ W_i + b_i) per hidden layer; action = x @ W_mean + b_mean",
+    }
+
+
 def deploy_spec(
     env_params,
     *,
@@ -161,68 +248,21 @@ def deploy_spec(
 ) -> dict:
     """The JSON a robot-side loop follows (policy_numpy.Go2Controller reads it)."""
     from maroesl_jax.env import constants as c
-    from maroesl_jax.env.go2 import LAST_ACTION_LAG, POLICY_OBS_LAYOUT
-    from maroesl_jax.env.go2_model import load_mj_model
 
-    layout, start = [], 0
-    for name, size in POLICY_OBS_LAYOUT:
-        layout.append(
-            dict(name=name, start=start, size=size, scale=1.0, description=OBS_DESCRIPTIONS.get(name, ""))
-        )
-        start += size
-    if start != obs_size:
-        raise ValueError(
-            f"the env's observation layout has {start} entries but the policy takes {obs_size}; "
-            "export with the env version the policy was trained on"
-        )
-    model = load_mj_model("feet")
-    jnt = np.asarray(model.jnt_range[1:])
+    # The layout check runs first: a mismatched env fails before the MuJoCo model loads.
+    layout = _obs_layout(obs_size)
     p = env_params
+    control = _control_section(p)
     hz = float(gait_spec.stride_hz) if gait_spec is not None else float(p.gait_hz)
-    if command is None:
-        command = (
-            [float(gait_spec.forward_speed), 0.0, 0.0]
-            if gait_spec is not None
-            else [0.5 * (lo + hi) for lo, hi in zip(p.command_min, p.command_max)]
-        )
-    n = p.obs_noise
+    command = _default_command(p, gait_spec, command)
     return {
         "format": policy_numpy.DEPLOY_FORMAT,
         "robot": "unitree_go2",
         "joint_names": list(c.JOINT_NAMES),
         "joint_order": "FL, FR, RL, RR x (hip abduction, thigh, calf)",
         "default_joint_pos": [round(float(x), 6) for x in c.DEFAULT_JOINT_POS],
-        "control": {
-            "ctrl_dt": float(p.ctrl_dt),
-            "pd_dt": float(p.sim_dt),
-            "kp": float(p.kp),
-            "kd": float(p.kd),
-            "action_scale": float(p.action_scale),
-            "action_clip": float(p.action_clip),
-            "torque_limits": [round(float(x), 6) for x in p.torque_limits],
-            "joint_lower": [float(x) for x in jnt[:, 0]],
-            "joint_upper": [float(x) for x in jnt[:, 1]],
-            "joint_target": "q_target = clip(default_joint_pos + action_scale * clip(action, -action_clip, "
-            "action_clip), joint_lower, joint_upper), held for one control step",
-            "torque": "tau = clip(kp * (q_target - q) - kd * qd, -torque_limits, torque_limits), every pd_dt",
-            "note": f"the simulated plant adds joint damping {c.JOINT_DAMPING} N*m*s/rad and armature "
-            f"{c.JOINT_ARMATURE} kg*m^2; they are not part of the controller",
-        },
-        "observation": {
-            "size": int(obs_size),
-            "layout": layout,
-            "last_action_lag": int(LAST_ACTION_LAG if last_action_lag is None else last_action_lag),
-            "last_action_rule": "the last_action part at control step k is the clipped action of step "
-            "k - last_action_lag (zeros before the first actions)",
-            "normalization": "inside the policy (obs_mean, obs_var in the weights); scales here are 1",
-            "training_noise": {
-                "gravity": n.gravity,
-                "ang_vel": n.ang_vel,
-                "joint_pos": n.joint_pos,
-                "joint_vel": n.joint_vel,
-                "kind": "uniform +-scale",
-            },
-        },
+        "control": control,
+        "observation": _observation_section(p, obs_size, layout, last_action_lag),
         "gait_clock": {
             "hz": hz,
             "phase_at_reset": 0.0,
@@ -234,17 +274,7 @@ def deploy_spec(
             "train_min": list(p.command_min),
             "train_max": list(p.command_max),
         },
-        "policy": {
-            "module": "policy_numpy.py",
-            "weights": policy_numpy.WEIGHTS_FILE,
-            "activation": activation,
-            "hidden": [int(h) for h in hidden],
-            "obs_clip": float(obs_clip),
-            "norm_eps": _norm_eps(),
-            "output": "deterministic action = Gaussian mean (no tanh)",
-            "inference": "x = clip((obs - obs_mean) / sqrt(obs_var + norm_eps), -obs_clip, obs_clip); "
-            "x = act(x @ W_i + b_i) per hidden layer; action = x @ W_mean + b_mean",
-        },
+        "policy": _policy_section(activation, hidden, obs_clip),
         "gait_spec": gait_spec.to_dict() if gait_spec is not None else None,
         "source": source or {},
     }
