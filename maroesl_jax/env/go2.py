@@ -476,53 +476,44 @@ def _pd_physics(env: Go2Env, model: mjx.Model, data: mjx.Data, target, dom: Doma
     return data, taus[-1]
 
 
-def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
-    """Advance one control step; when the episode ends, the returned state is already reset
-    (its reward_state/final_obs still describe the step that ended it)."""
+def _joint_target(env: Go2Env, state: EnvState, action: jax.Array) -> jax.Array:
+    """The PD target of the (already clipped) action; with latency the previous action is applied."""
     p = env.params
-    action = jnp.clip(action, -p.action_clip, p.action_clip)
     applied = jnp.where(state.domain.latency, state.last_action, action)
     target = jnp.asarray(c.DEFAULT_JOINT_POS) + p.action_scale * applied
-    target = jnp.clip(target, env.model.jnt_range[1:, 0], env.model.jnt_range[1:, 1])
+    return jnp.clip(target, env.model.jnt_range[1:, 0], env.model.jnt_range[1:, 1])
 
+
+def _push(env: Go2Env, state: EnvState) -> tuple[mjx.Data, jax.Array]:
+    """Every push_interval_s a random horizontal kick of the base (randomization only).
+    Returns the data and the key left for the rest of the step."""
+    p = env.params
     data = state.data
     r = p.randomization
-    if r.enabled and r.push_interval_s > 0:
-        push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1)
-        k_push, key = jax.random.split(state.key)
-        kick = jax.random.uniform(k_push, (2,), minval=-r.push_velocity, maxval=r.push_velocity)
-        do_push = (state.episode_step > 0) & (state.episode_step % push_every == 0)
-        data = data.replace(qvel=data.qvel.at[:2].add(jnp.where(do_push, kick, 0.0)))
-    else:
-        key = state.key
-    model = randomized_model(env, state.domain)
-    data, torque = _pd_physics(env, model, data, target, state.domain)
+    if not (r.enabled and r.push_interval_s > 0):
+        return data, state.key
+    push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1)
+    k_push, key = jax.random.split(state.key)
+    kick = jax.random.uniform(k_push, (2,), minval=-r.push_velocity, maxval=r.push_velocity)
+    do_push = (state.episode_step > 0) & (state.episode_step % push_every == 0)
+    return data.replace(qvel=data.qvel.at[:2].add(jnp.where(do_push, kick, 0.0))), key
 
-    foot_force, illegal = _foot_forces(env, data)
-    contact = foot_force > p.contact_force_threshold
+
+def _contact_timers(env: Go2Env, state: EnvState, contact: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Per foot: air time restarts on lift-off, contact time on touch-down."""
     last = state.last_contact
-    dt = p.ctrl_dt
+    dt = env.params.ctrl_dt
     air_time = jnp.where(last, jnp.where(contact, 0.0, dt), state.air_time + dt)
     contact_time = jnp.where(~last, jnp.where(contact, dt, 0.0), state.contact_time + dt)
-    phase = jnp.mod(state.gait_phase + state.task.gait_hz * dt, 1.0)
-    rs = _reward_state(
-        env,
-        data,
-        torque=torque,
-        action=action,
-        last_action=state.last_action,
-        contact=contact,
-        last_contact=last,
-        foot_force=foot_force,
-        air_time=air_time,
-        contact_time=contact_time,
-        command=state.command,
-        gait_phase=phase,
-        gait_hz=state.task.gait_hz,
-    )
-    k_obs, k_reset, key = jax.random.split(key, 3)
-    obs, priv = _observe(env, rs, state.domain, k_obs)
+    return air_time, contact_time
 
+
+def _episode_end(
+    env: Go2Env, state: EnvState, data: mjx.Data, rs: RewardState, illegal: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(terminated, truncated, episode_step): a fall or a non-finite state ends the episode;
+    the time limit truncates it."""
+    p = env.params
     up = -rs.projected_gravity[2]
     fallen = (up < jnp.cos(p.max_tilt)) | (rs.base_height < p.min_base_height)
     if p.collision == "full":
@@ -533,6 +524,41 @@ def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
     terminated = fallen | unstable
     episode_step = state.episode_step + 1
     truncated = (episode_step >= p.episode_length) & ~terminated
+    return terminated, truncated, episode_step
+
+
+def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
+    """Advance one control step; when the episode ends, the returned state is already reset
+    (its reward_state/final_obs still describe the step that ended it)."""
+    p = env.params
+    action = jnp.clip(action, -p.action_clip, p.action_clip)
+    target = _joint_target(env, state, action)
+    data, key = _push(env, state)
+    model = randomized_model(env, state.domain)
+    data, torque = _pd_physics(env, model, data, target, state.domain)
+
+    foot_force, illegal = _foot_forces(env, data)
+    contact = foot_force > p.contact_force_threshold
+    air_time, contact_time = _contact_timers(env, state, contact)
+    phase = jnp.mod(state.gait_phase + state.task.gait_hz * p.ctrl_dt, 1.0)
+    rs = _reward_state(
+        env,
+        data,
+        torque=torque,
+        action=action,
+        last_action=state.last_action,
+        contact=contact,
+        last_contact=state.last_contact,
+        foot_force=foot_force,
+        air_time=air_time,
+        contact_time=contact_time,
+        command=state.command,
+        gait_phase=phase,
+        gait_hz=state.task.gait_hz,
+    )
+    k_obs, k_reset, key = jax.random.split(key, 3)
+    obs, priv = _observe(env, rs, state.domain, k_obs)
+    terminated, truncated, episode_step = _episode_end(env, state, data, rs, illegal)
     done = terminated | truncated
 
     stepped = EnvState(
