@@ -24,6 +24,7 @@ import numpy as np
 
 from maroesl_jax import progress as progress_lines
 from maroesl_jax.ppo.checkpoint import Checkpointer
+from maroesl_jax.ppo.config import PPOConfig
 from maroesl_jax.ppo.dataset import (
     Dataset,
     jsonable,
@@ -260,6 +261,56 @@ def _note_stopped(metrics: dict, alive: np.ndarray, start: int, stopped: list[St
     return metrics["alive"][-1] > 0
 
 
+def _record_chunk(
+    out: _Outputs,
+    cfg: PPOConfig,
+    metrics: dict,
+    data: Any,
+    alive: np.ndarray,
+    start: int,
+    stopped: list[Stopped],
+    train_s: float,
+) -> np.ndarray:
+    """The chunk's transitions into the dataset buffer, its NaN stops noted, its metrics logged;
+    the new alive flags."""
+    if out.buffer is not None and data is not None:
+        out.buffer.add(data)
+    alive = _note_stopped(metrics, alive, start, stopped)
+    if out.log is not None:
+        out.log.write(metrics, start, cfg.num_envs * cfg.unroll_length, train_s)
+    return alive
+
+
+def _save_after_chunk(
+    out: _Outputs,
+    cfg: PPOConfig,
+    state: TrainState,
+    stopped: list[Stopped],
+    alive: np.ndarray,
+    start: int,
+    iteration: int,
+    stop: bool,
+) -> bool:
+    """Checkpoint when due (every checkpoint_every, at the end, on a stop, when all are dead);
+    True when the run ends here."""
+    if not alive.any():
+        print("[ppo] every candidate stopped on NaN; saving and ending the run", file=sys.stderr, flush=True)
+        out.save(iteration, state, stopped)
+        return True
+    if (
+        stop
+        or iteration // cfg.checkpoint_every > start // cfg.checkpoint_every
+        or iteration >= cfg.num_iterations
+    ):
+        out.save(iteration, state, stopped, ended_early=stop)
+    return stop
+
+
+def _merge_chunks(chunks: list[dict]) -> dict:
+    """Per-chunk metrics [chunk_iters, K] joined into [iterations, K]."""
+    return {n: np.concatenate([c[n] for c in chunks]) for n in chunks[0]} if chunks else {}
+
+
 def run(
     trainer: Trainer,
     key: jax.Array,
@@ -301,11 +352,7 @@ def run(
         start = iteration
         iteration += cfg.chunk_iters
         chunks.append(metrics)
-        if out.buffer is not None and data is not None:
-            out.buffer.add(data)
-        alive = _note_stopped(metrics, alive, start, stopped)
-        if out.log is not None:
-            out.log.write(metrics, start, cfg.num_envs * cfg.unroll_length, train_s)
+        alive = _record_chunk(out, cfg, metrics, data, alive, start, stopped, train_s)
         stop = bool(on_chunk(iteration, metrics, state)) if on_chunk is not None else False
         progress_line.update(
             iteration,
@@ -314,27 +361,14 @@ def run(
             metrics,
             note="incl. compile" if len(chunks) == 1 else "",
         )
-        if not alive.any():
-            print(
-                "[ppo] every candidate stopped on NaN; saving and ending the run", file=sys.stderr, flush=True
-            )
-            out.save(iteration, state, stopped)
-            break
-        if (
-            stop
-            or iteration // cfg.checkpoint_every > start // cfg.checkpoint_every
-            or iteration >= cfg.num_iterations
-        ):
-            out.save(iteration, state, stopped, ended_early=stop)
-        if stop:
+        if _save_after_chunk(out, cfg, state, stopped, alive, start, iteration, stop):
             break
 
     if out.ckpt is not None:
         out.ckpt.close()
-    merged = {n: np.concatenate([c[n] for c in chunks]) for n in chunks[0]} if chunks else {}
     return RunResult(
         state=state,
-        metrics=merged,
+        metrics=_merge_chunks(chunks),
         dataset=out.buffer.result() if out.buffer else None,
         stopped=stopped,
         iterations=iteration,
