@@ -398,6 +398,58 @@ def _postfix(metrics: dict[str, np.ndarray]) -> str:
     return f"q [{fmt('q_loss')}] v [{fmt('v_loss')}] actor [{fmt('actor_loss')}]"
 
 
+def _announce_compile(learner: IQLLearner, data: DeviceData, progress: bool) -> progress_lines.waiting | None:
+    """The waiting line shown until the first chunk (with its compile) is done; None without progress."""
+    cfg = learner.cfg
+    if not progress:
+        return None
+    return progress_lines.waiting(
+        f"[iql] compiling the IQL program (K={data.num_candidates}, batch "
+        f"{cfg.batch_size}) and running its first {cfg.chunk_steps} steps"
+    )
+
+
+def _prepare(
+    learner: IQLLearner,
+    data: DeviceData,
+    k_init: jax.Array,
+    states: IQLState | None,
+    wait: progress_lines.waiting | None,
+) -> tuple[DeviceData, IQLState, int]:
+    """The placed data, the starting states and their step count; an error closes the waiting line."""
+    cfg = learner.cfg
+    try:
+        data = learner.place_data(data)  # once, not per chunk
+        if states is None:
+            states = learner.init(jax.random.split(k_init, data.num_candidates))
+        start = int(np.asarray(states.step).max())
+        if start % cfg.chunk_steps:
+            raise ValueError(
+                f"the given states have done {start} steps, not a multiple of chunk_steps={cfg.chunk_steps}"
+            )
+    except BaseException:
+        if wait is not None:
+            wait.done()
+        raise
+    return data, states, start
+
+
+def _note_stopped(
+    metrics: dict[str, np.ndarray], alive: np.ndarray, steps: int, stopped: list[int]
+) -> np.ndarray:
+    """Record (in `stopped`) and report the candidates this chunk froze on NaN/inf; the new alive flags."""
+    for k in np.flatnonzero(alive & (metrics["alive"] == 0)):
+        stopped.append(int(k))
+        print(
+            f"[iql] candidate {k}: losses or parameters became NaN/inf in the chunk ending at step {steps}; "
+            "it keeps its state from before that chunk and stops training. The others go on. "
+            "Check its reward scale (DataStats.reward_summary).",
+            file=sys.stderr,
+            flush=True,
+        )
+    return metrics["alive"] > 0
+
+
 def train(
     learner: IQLLearner,
     data: DeviceData,
@@ -418,27 +470,8 @@ def train(
     cfg = learner.cfg
     k_init, k_sample = jax.random.split(raw_key(key))
     # Said before the init: placing the data and compiling the init take seconds of their own.
-    wait = (
-        progress_lines.waiting(
-            f"[iql] compiling the IQL program (K={data.num_candidates}, batch "
-            f"{cfg.batch_size}) and running its first {cfg.chunk_steps} steps"
-        )
-        if progress
-        else None
-    )
-    try:
-        data = learner.place_data(data)  # once, not per chunk
-        if states is None:
-            states = learner.init(jax.random.split(k_init, data.num_candidates))
-        start = int(np.asarray(states.step).max())
-        if start % cfg.chunk_steps:
-            raise ValueError(
-                f"the given states have done {start} steps, not a multiple of chunk_steps={cfg.chunk_steps}"
-            )
-    except BaseException:
-        if wait is not None:
-            wait.done()
-        raise
+    wait = _announce_compile(learner, data, progress)
+    data, states, start = _prepare(learner, data, k_init, states, wait)
     if wait is not None and start >= cfg.num_steps:
         wait.done()
         wait = None
@@ -461,22 +494,13 @@ def train(
                 wait.done()
                 wait = None
             if first_s is None:
-                first_s = dt
+                first_s = dt  # holds the compile; the steps/s rate leaves it out
             else:
                 timed_s += dt
                 timed_steps += cfg.chunk_steps
             steps += cfg.chunk_steps
             history.append(metrics)
-            for k in np.flatnonzero(alive & (metrics["alive"] == 0)):
-                stopped.append(int(k))
-                print(
-                    f"[iql] candidate {k}: losses or parameters became NaN/inf in the chunk ending at step {steps}; "
-                    "it keeps its state from before that chunk and stops training. The others go on. "
-                    "Check its reward scale (DataStats.reward_summary).",
-                    file=sys.stderr,
-                    flush=True,
-                )
-            alive = metrics["alive"] > 0
+            alive = _note_stopped(metrics, alive, steps, stopped)
             if bar is not None:
                 bar.update(cfg.chunk_steps, note=_postfix(metrics))
             if on_chunk is not None:
@@ -486,10 +510,9 @@ def train(
             wait.done()
         if bar is not None:
             bar.close()
-    merged = {n: np.stack([h[n] for h in history]) for n in history[0]} if history else {}
     return IQLResult(
         states=states,
-        history=merged,
+        history={n: np.stack([h[n] for h in history]) for n in history[0]} if history else {},
         steps=steps,
         train_s=train_s,
         first_chunk_s=first_s or 0.0,
