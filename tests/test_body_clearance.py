@@ -31,7 +31,7 @@ def test_kinematic_check_equals_full_model_contacts_on_random_poses():
     plant = cpu_models.our_plant("full")
     m = plant.model
     d = mujoco.MjData(m)
-    ids = sim2sim._contact_ids(plant)
+    ids = sim2sim.contact_ids(plant)
     shapes = bc.body_shapes(m)
     rng = np.random.default_rng(0)
     kinematic, contact = [], []

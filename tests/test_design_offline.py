@@ -309,7 +309,7 @@ def test_first_candidate_uses_the_demo_gait_offsets(demo_analyses):
 
 
 def test_reasons_never_print_nan_and_give_the_scale():
-    from maroesl_jax.design.offline_judge import _reason
+    from maroesl_jax.design.offline_judge import reason
 
     m = dict(
         stepping=0.0,
@@ -328,10 +328,10 @@ def test_reasons_never_print_nan_and_give_the_scale():
         forward_speed=0.0,
         speed_target=0.5,
     )  # a policy that stands: no offsets measured
-    text = _reason(m, dict(gait=0.0, stability=90.0, similarity=10.0, total=20.0))
+    text = reason(m, dict(gait=0.0, stability=90.0, similarity=10.0, total=20.0))
     assert "nan" not in text and "foot phases not measured: no periodic stepping" in text
     assert "gait 0/100" in text and "stability 90/100" in text and text.endswith("total 20.0/100")
     stepping = dict(m, stepping=1.0, phase_error=0.1, offset_FR=0.5, offset_RR=0.02)
-    assert "FR/RL/RR phase 0.50/-/0.02 vs target" in _reason(
+    assert "FR/RL/RR phase 0.50/-/0.02 vs target" in reason(
         stepping, dict(gait=50.0, stability=90.0, similarity=10.0, total=40.0)
     )

@@ -108,6 +108,7 @@ def test_bad_input_is_explained():
 
 
 def test_dtw_bar_chart_and_thigh_plot(tmp_path):
+    from maroesl_jax.env import constants as c
     from maroesl_jax.evaluation import plots as P
 
     img = P.plot_dtw_bars({"trot": 0.1, "pace": 0.2, "bound": float("nan")}, str(tmp_path / "bars.png"))
@@ -125,7 +126,8 @@ def test_dtw_bar_chart_and_thigh_plot(tmp_path):
     q = np.tile([0.0, 0.9, -1.8] * 4, (400, 1))
     q[:, 1] += 0.5 * np.sin(2 * np.pi * 2 * t)
     img = P.plot_thigh_joints(q, 0.02, str(tmp_path / "thigh.png"), start=50, window=300)
-    red = P._leg_bgr("FL")
+    r, g, b, _ = c.LEG_RGBA["FL"]
+    red = (int(b * 255), int(g * 255), int(r * 255))  # BGR: the plot draws FL in its leg colour
     assert np.all(img == np.array(red, np.uint8), axis=-1).sum() > 500
     with pytest.raises(ValueError, match="does not fit"):
         P.plot_thigh_joints(q, 0.02, start=200, window=300)

@@ -64,12 +64,12 @@ def test_the_demo_gaits_reward_agrees_with_the_judge_and_a_wrong_gaits_does_not(
 
 
 def test_group_ids_match_unique_rows():
-    from maroesl_jax.iql.diagnostics import _group_ids
+    from maroesl_jax.iql.diagnostics import group_ids
 
     rng = np.random.default_rng(3)
     cols = [rng.integers(0, 3, 500), rng.integers(0, 5, 500), rng.integers(0, 40, 500)]
     want = np.unique(np.stack(cols, 1), axis=0, return_inverse=True)[1].reshape(-1)
-    np.testing.assert_array_equal(_group_ids(*cols), want)
+    np.testing.assert_array_equal(group_ids(*cols), want)
     cols[0] = cols[0] - 1  # negative ids take the slow path, same answer
     want = np.unique(np.stack(cols, 1), axis=0, return_inverse=True)[1].reshape(-1)
-    np.testing.assert_array_equal(_group_ids(*cols), want)
+    np.testing.assert_array_equal(group_ids(*cols), want)

@@ -8,7 +8,7 @@ import pytest
 from maroesl_jax.env.reward_state import random_reward_state
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.rewards import compile_reward
-from maroesl_jax.rewards.relabel import _relabel_flat, stack_rewards
+from maroesl_jax.rewards.relabel import relabel_flat, stack_rewards
 from maroesl_jax.rewards.templates import reward_source
 
 
@@ -33,7 +33,7 @@ def test_template_floats_are_lifted_and_give_the_same_reward(templates, batch):
 
 
 def _program(stacked, batch, table):
-    return _relabel_flat.lower(batch, table, stacked=stacked, chunk=32, with_components=True).as_text(
+    return relabel_flat.lower(batch, table, stacked=stacked, chunk=32, with_components=True).as_text(
         debug_info=False
     )
 

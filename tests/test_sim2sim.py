@@ -23,10 +23,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _env_obs(env, qpos, qvel, last_action, command, phase):
-    """The env's own observation of a state: _reward_state + _observe, noise off."""
+    """The env's own observation of a state: reward_state + observe, noise off."""
     data = mjx.forward(env.model, env.init_data.replace(qpos=qpos, qvel=qvel))
     z4 = jnp.zeros(4)
-    rs = go2._reward_state(
+    rs = go2.reward_state(
         env,
         data,
         torque=jnp.zeros(12),
@@ -42,7 +42,7 @@ def _env_obs(env, qpos, qvel, last_action, command, phase):
         gait_hz=jnp.float32(2.5),
     )
     dom = go2.sample_domain(env.params, jax.random.PRNGKey(0))
-    obs, _ = go2._observe(env, rs, dom, jax.random.PRNGKey(1))
+    obs, _ = go2.observe(env, rs, dom, jax.random.PRNGKey(1))
     return obs
 
 
@@ -133,11 +133,9 @@ def test_cpu_rollout_stands_with_zero_action_and_randomization_runs():
 def test_domain_draws_stay_in_the_training_ranges():
     r = EnvParams().randomization
     rng = np.random.default_rng(0)
-    m = S.cpu_model()
-    nominal = S._Nominal(
-        m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy()
-    )
-    feet = S._foot_geoms(m)
+    plant = S.cpu_plant()
+    m, feet = plant.model, plant.feet
+    nominal = S.Nominal.of(m)
     for _ in range(20):
         dom = S.sample_domain(rng, r)
         assert r.friction[0] <= dom.friction <= r.friction[1]

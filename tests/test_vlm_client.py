@@ -319,7 +319,12 @@ def test_vlm_check_command(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "VLMAuthError" in err and "MAROESL_UNSET_KEY" in err and "is NOT set" in err
         sent = srv.chat_requests[0].body
-    assert any(p["type"] == "image_url" for p in sent["messages"][0]["content"])
+    urls = [p["image_url"]["url"] for p in sent["messages"][0]["content"] if p["type"] == "image_url"]
+    assert len(urls) == 1
+    # The check's test image must really be red, or its 'did it see the image' warning lies.
+    img = cv2.imdecode(np.frombuffer(base64.b64decode(urls[0].split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)
+    b, g, r = img[img.shape[0] // 2, img.shape[1] // 2]
+    assert r > 200 and g < 60 and b < 60
     assert main(["vlm-check", "--base-url", "localhost:1234", "--run-dir", str(tmp_path)]) == 2
 
 
@@ -329,11 +334,3 @@ def test_oversized_request_error_says_what_to_shrink(tmp_path):
         with pytest.raises(VLMRequestError, match="lower image_size"):
             client.chat(_msgs(image=_image()))
         assert len(srv.chat_requests) == 1
-
-
-def test_vlm_check_image_is_red(tmp_path):
-    """The check's test image must really be red, or its 'did it see the image' warning lies."""
-    from maroesl_jax.design.commands import _test_image
-
-    b, g, r = _test_image()[128, 128]
-    assert r > 200 and g < 60 and b < 60

@@ -155,7 +155,8 @@ def _offsets(m: dict[str, float]) -> str | None:
     )
 
 
-def _reason(m: dict[str, float], s: dict[str, float]) -> str:
+def reason(m: dict[str, float], s: dict[str, float]) -> str:
+    """One line of the sub-scores `score` gave and the `measure` metrics behind them (Ranking.reasons)."""
     dtw = f"{m['keypoint_dtw']:.3g}" if "keypoint_dtw" in m else "n/a"
     offs = _offsets(m)
     phase = (
@@ -254,7 +255,7 @@ class OfflineJudge:
             m.update({f"score_{k}": v for k, v in s.items()})
             metrics.append(m)
             subs.append({k: s[k] for k in ("gait", "stability", "similarity")})
-            reasons.append(_reason(m, s))
+            reasons.append(reason(m, s))
             advice[r.candidate_id] = _advice(m, s, demo.spec)
         scores = tuple(float(m["score_total"]) for m in metrics)
         best = min(range(len(ids)), key=lambda i: (-scores[i], i))

@@ -306,7 +306,7 @@ def _noise(key, x, scale):
     return x + scale * jax.random.uniform(key, x.shape, minval=-1.0, maxval=1.0)
 
 
-def _observe(env: Go2Env, rs: RewardState, dom: DomainSample, key: jax.Array):
+def observe(env: Go2Env, rs: RewardState, dom: DomainSample, key: jax.Array):
     """Policy obs (noisy) and privileged obs (clean + extras) from a RewardState."""
     n = env.params.obs_noise
     k = jax.random.split(key, 4)
@@ -341,7 +341,7 @@ def _observe(env: Go2Env, rs: RewardState, dom: DomainSample, key: jax.Array):
     return jnp.concatenate(noisy), jnp.concatenate(clean + extra)
 
 
-def _reward_state(
+def reward_state(
     env: Go2Env,
     data: mjx.Data,
     *,
@@ -357,6 +357,8 @@ def _reward_state(
     gait_phase,
     gait_hz,
 ) -> RewardState:
+    """The RewardState of one env's (forwarded) data and the step's controller quantities; `observe` builds
+    the observations from it."""
     quat = data.qpos[3:7]
     foot_pos, foot_vel = _foot_kinematics(env, data)
     return RewardState(
@@ -413,7 +415,7 @@ def _fresh_episode(env: Go2Env, key: jax.Array, task: Task, data: mjx.Data):
     command = jax.random.uniform(k_cmd, (3,), minval=task.command_min, maxval=task.command_max)
     phase = jax.random.uniform(k_phase, ()) if env.params.randomization.enabled else jnp.float32(0.0)
     zeros4, ones4 = jnp.zeros(4), jnp.ones(4, bool)
-    rs = _reward_state(
+    rs = reward_state(
         env,
         data,
         torque=jnp.zeros(12),
@@ -428,7 +430,7 @@ def _fresh_episode(env: Go2Env, key: jax.Array, task: Task, data: mjx.Data):
         gait_phase=phase,
         gait_hz=task.gait_hz,
     )
-    obs, priv = _observe(env, rs, dom, k_obs)
+    obs, priv = observe(env, rs, dom, k_obs)
     return dict(
         data=data,
         obs=obs,
@@ -505,7 +507,7 @@ def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
     air_time = jnp.where(last, jnp.where(contact, 0.0, dt), state.air_time + dt)
     contact_time = jnp.where(~last, jnp.where(contact, dt, 0.0), state.contact_time + dt)
     phase = jnp.mod(state.gait_phase + state.task.gait_hz * dt, 1.0)
-    rs = _reward_state(
+    rs = reward_state(
         env,
         data,
         torque=torque,
@@ -521,7 +523,7 @@ def step(env: Go2Env, state: EnvState, action: jax.Array) -> EnvState:
         gait_hz=state.task.gait_hz,
     )
     k_obs, k_reset, key = jax.random.split(key, 3)
-    obs, priv = _observe(env, rs, state.domain, k_obs)
+    obs, priv = observe(env, rs, state.domain, k_obs)
 
     up = -rs.projected_gravity[2]
     fallen = (up < jnp.cos(p.max_tilt)) | (rs.base_height < p.min_base_height)

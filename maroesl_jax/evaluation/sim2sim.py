@@ -104,7 +104,7 @@ def control_spec(env_params, gait_spec=None, command=None) -> dict:
 
 def observation(spec: dict, qpos, qvel, last_action, command, phase) -> np.ndarray:
     """The policy observation from a MuJoCo state (qpos [19], qvel [18]), noise-free: the
-    same vector env.go2._observe builds from the RewardState (tested to 1e-5)."""
+    same vector env.go2.observe builds from the RewardState (tested to 1e-5)."""
     qpos, qvel = np.asarray(qpos, np.float64), np.asarray(qvel, np.float64)
     return pn.build_observation(
         spec,
@@ -119,7 +119,7 @@ def observation(spec: dict, qpos, qvel, last_action, command, phase) -> np.ndarr
 
 
 def _noise_scales(env_params) -> np.ndarray:
-    """Per-entry uniform noise amplitudes in the order of POLICY_OBS_LAYOUT (as env._observe)."""
+    """Per-entry uniform noise amplitudes in the order of POLICY_OBS_LAYOUT (as env.go2.observe)."""
     from maroesl_jax.env.go2 import POLICY_OBS_LAYOUT
 
     n = env_params.obs_noise
@@ -190,18 +190,25 @@ def sample_domain(rng: np.random.Generator, randomization) -> Domain:
 
 
 @dataclasses.dataclass
-class _Nominal:
+class Nominal:
+    """A model's own masses, inertias, COMs and friction: what apply_domain scales from."""
+
     mass: np.ndarray
     inertia: np.ndarray
     ipos: np.ndarray
     friction: np.ndarray
 
+    @classmethod
+    def of(cls, model) -> "Nominal":
+        return cls(
+            model.body_mass.copy(),
+            model.body_inertia.copy(),
+            model.body_ipos.copy(),
+            model.geom_friction.copy(),
+        )
 
-def _foot_geoms(model) -> np.ndarray:
-    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in c.FOOT_GEOMS])
 
-
-def apply_domain(model, nominal: _Nominal, dom: Domain, foot_geoms: np.ndarray) -> None:
+def apply_domain(model, nominal: Nominal, dom: Domain, foot_geoms: np.ndarray) -> None:
     """Set the model's masses, trunk COM and foot friction for one draw (as env.randomized_model)."""
     mass = nominal.mass * dom.link_mass_scale
     inertia = nominal.inertia * dom.link_mass_scale
@@ -219,23 +226,26 @@ def apply_domain(model, nominal: _Nominal, dom: Domain, foot_geoms: np.ndarray) 
 
 
 @dataclasses.dataclass(frozen=True)
-class _ContactIds:
+class ContactIds:
+    """The geoms foot_forces reads: the floor, the four feet, and those that may not touch the floor."""
+
     floor: int
     feet: np.ndarray
     illegal_geoms: np.ndarray  # bool per geom: base, hip and thigh bodies
 
 
-def _contact_ids(plant: cpu_models.Plant) -> _ContactIds:
+def contact_ids(plant: cpu_models.Plant) -> ContactIds:
+    """The plant's floor and foot geoms, and which geoms belong to the base, hip and thigh bodies."""
     model = plant.model
     illegal_bodies = {
         mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
         for n in ["base"] + [f"{leg}_thigh" for leg in c.LEGS] + [f"{leg}_hip" for leg in c.LEGS]
     }
     illegal = np.array([model.geom_bodyid[g] in illegal_bodies for g in range(model.ngeom)])
-    return _ContactIds(floor=plant.floor, feet=plant.feet, illegal_geoms=illegal)
+    return ContactIds(floor=plant.floor, feet=plant.feet, illegal_geoms=illegal)
 
 
-def foot_forces(model, data, ids: _ContactIds) -> tuple[np.ndarray, bool]:
+def foot_forces(model, data, ids: ContactIds) -> tuple[np.ndarray, bool]:
     """Normal force on each foot [4] (N) and whether a trunk/hip/thigh geom touches the floor."""
     force = np.zeros(4)
     f6 = np.zeros(6)
@@ -293,9 +303,9 @@ class _CpuLoop:
     cmd: np.ndarray  # [3]
     hz: float
     n_sub: int
-    ids: _ContactIds
+    ids: ContactIds
     shapes: Any  # body_clearance shapes (feet-only plants judging body-floor contact), else None
-    nominal: _Nominal
+    nominal: Nominal
     noise: np.ndarray  # [OBS_SIZE] uniform observation-noise amplitudes
     push_every: int  # control steps between pushes; 0: none
     rng: np.random.Generator
@@ -314,16 +324,14 @@ class _CpuLoop:
         if abs(ratio - round(ratio)) > 1e-6:
             raise ValueError(f"ctrl_dt {p.ctrl_dt} is not a multiple of the CPU timestep {m.opt.timestep}")
         data = mujoco.MjData(m)
-        ids = _contact_ids(plant)
+        ids = contact_ids(plant)
         # Feet-only CPU runs judge body-floor contact as the feet-only training env does (from poses).
         shapes = (
             body_clearance.body_shapes(load_mj_model("full"), target=m)
             if not plant.full_collision and getattr(p, "body_floor_fall", False)
             else None
         )
-        nominal = _Nominal(
-            m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy(), m.geom_friction.copy()
-        )
+        nominal = Nominal.of(m)
         r = p.randomization if cfg.randomize else dataclasses.replace(p.randomization, enabled=False)
         noise = _noise_scales(p) if cfg.obs_noise else np.zeros(OBS_SIZE)
         push_every = (

@@ -120,8 +120,9 @@ def judge_proxy(dataset, spec, group: np.ndarray, n_groups: int) -> dict[str, np
     return dict(gait=gait, speed=speed, fall_rate=fall_rate, total=total)
 
 
-def _group_ids(*columns: np.ndarray) -> np.ndarray:
-    """Dense ids [N] of the distinct rows of the integer columns, in lexicographic order.
+def group_ids(*columns: np.ndarray) -> np.ndarray:
+    """Dense ids [N] of the distinct rows of the integer columns, in lexicographic order (the `group`
+    that `judge_proxy` takes).
 
     One int64 key per row (mixed radix) instead of np.unique(axis=0), which sorts rows as
     structured records: 1.2 s vs a few tens of ms on 1M rows (2-core CPU)."""
@@ -144,7 +145,7 @@ def reward_judge_agreement(dataset, rewards: np.ndarray, spec, candidate_ids: Se
     another gait or ignores the speed scores lower. It needs no training, and it measures the
     rewards on the data phase 2 has, not on behaviour the data does not hold.
     """
-    group = _group_ids(
+    group = group_ids(
         np.asarray(dataset.source_id), np.asarray(dataset.candidate_id), np.asarray(dataset.iteration)
     )
     n_groups = int(group.max()) + 1 if group.size else 0

@@ -124,10 +124,11 @@ def _evaluate(stacked: StackedReward, s: RewardState, with_components: bool, tab
 
 
 @functools.partial(jax.jit, static_argnames=("stacked", "chunk", "with_components"))
-def _relabel_flat(
+def relabel_flat(
     flat: RewardState, table: jax.Array, stacked: StackedReward, chunk: int, with_components: bool
 ):
-    """flat: a RewardState with one leading axis T; table: stacked.constant_table(). Returns
+    """The jitted program `relabel` runs. flat: a RewardState with one leading axis T; table:
+    stacked.constant_table(), an input, so skills from one template share one program. Returns
     totals [K, T], {name: [K, T]}."""
     t = flat.base_height.shape[0]
     if chunk >= t:
@@ -247,7 +248,7 @@ def relabel(
         chunk_size = choose_chunk_size(stacked, t, with_components, max_temp_bytes)
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    totals, comps = _relabel_flat(
+    totals, comps = relabel_flat(
         flat, jnp.asarray(stacked.constant_table()), stacked, int(min(chunk_size, t)), with_components
     )
     shape = (len(stacked), *lead)
