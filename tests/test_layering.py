@@ -125,7 +125,7 @@ def _described(cycle: list[str], graph) -> str:
 def test_the_graph_sees_module_level_and_function_level_imports():
     graph = import_graph()
     assert "maroesl_jax.rewards.checker" in graph["maroesl_jax.rewards.compiler"]  # module level
-    assert "maroesl_jax.rewards.dynamic_checks" in graph["maroesl_jax.rewards.sandbox"]  # inside _serve
+    assert "maroesl_jax.rewards.dynamic_checks" in graph["maroesl_jax.rewards.worker"]  # inside _serve
     assert (
         "maroesl_jax.evaluation.demo_clips" in graph["maroesl_jax.evaluation.keypoints"]
     )  # inside a function

@@ -14,7 +14,7 @@ from reward code has them. Checked code is executed in `reward_namespace()`: emp
 from SAFE_BUILTINS, a read-only jnp subset and the helpers.
 
 Every rejection is a `RewardCompileError` made of `Problem`s (also raised by the dynamic checks
-and the sandbox worker). Its first execution happens in the worker process of sandbox.py.
+and the sandbox worker). Its first execution happens in the sandbox worker process (worker.py).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ The code is untrusted input, so `compile_reward` passes it through these gates, 
 1. Extraction: the fenced code block of a model reply (the one defining compute_reward), else the
    whole text.
 2. The static AST whitelist of checker.py (`check_code`). Executes nothing.
-3. The first execution, in the sandbox worker process (resource limits, timeout; sandbox.py),
+3. The first execution, in the sandbox worker process (resource limits, timeout; worker.py),
    of `dynamic_checks.validate_in_this_process`: exec in the restricted namespace; trace with
    `jax.make_jaxpr` at two batch sizes; check the outputs' shapes and dtypes and the size of
    every intermediate; then run it on a random and on a standing-robot batch and require every
@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from maroesl_jax.env.reward_state import RewardState, random_reward_state, reward_state_doc
-from maroesl_jax.rewards import sandbox
+from maroesl_jax.rewards import worker
 from maroesl_jax.rewards.constants import NONE as NO_CONSTANTS
 from maroesl_jax.rewards.constants import LiftedConstants, rebind
 from maroesl_jax.rewards.constants import lift as lift_constants
@@ -158,7 +158,7 @@ def compile_reward(source: str, *, isolate: bool = True, timeout_s: float | None
 
     isolate: run the first execution in the sandbox worker process (default). False runs the
     dynamic checks in this process, with no resource limits: only for trusted code.
-    timeout_s: wall-clock limit of the sandboxed check (default sandbox.DEFAULT_TIMEOUT_S).
+    timeout_s: wall-clock limit of the sandboxed check (default worker.DEFAULT_TIMEOUT_S).
     Raises RewardCompileError (message meant for the VLM). Same source -> the cached result.
     """
     code = extract_code(source)
@@ -184,7 +184,7 @@ def compile_reward(source: str, *, isolate: bool = True, timeout_s: float | None
 def _compile_uncached(code: str, *, isolate: bool, timeout_s: float | None) -> RewardFn:
     checked = check_code(code)
     if isolate:
-        sandbox.check_in_sandbox(checked.code, timeout_s=timeout_s)
+        worker.check_in_sandbox(checked.code, timeout_s=timeout_s)
     else:
         with _alarm(timeout_s or DEFAULT_IN_PROCESS_TIMEOUT_S):
             validate_in_this_process(checked)

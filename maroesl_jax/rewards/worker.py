@@ -9,7 +9,7 @@ out-of-memory trainer. A fresh child per source would pay 3-5 s of `import jax` 
 so one worker is started per process on first use and reused; a worker that times out or dies
 is killed and replaced by the next check. Set MAROESL_SANDBOX_MEM_MB to change the memory limit.
 
-Run as `python -m maroesl_jax.rewards.sandbox` it is that worker (JSON lines on stdin/stdout): it
+Run as `python -m maroesl_jax.rewards.worker` it is that worker (JSON lines on stdin/stdout): it
 runs dynamic_checks.validate_in_this_process on each source.
 """
 
@@ -58,7 +58,7 @@ class SandboxWorker:
         self._lock = threading.Lock()
 
     def _start(self) -> None:
-        cmd = [sys.executable, "-m", "maroesl_jax.rewards.sandbox", "--memory-mb", str(self.memory_mb)]
+        cmd = [sys.executable, "-m", "maroesl_jax.rewards.worker", "--memory-mb", str(self.memory_mb)]
         self.proc = subprocess.Popen(
             cmd,
             stdin=subprocess.PIPE,
@@ -72,7 +72,7 @@ class SandboxWorker:
         if ready is None or not json.loads(ready).get("ready"):
             self.kill()
             raise RuntimeError(
-                "could not start the reward sandbox worker (python -m maroesl_jax.rewards.sandbox); "
+                "could not start the reward sandbox worker (python -m maroesl_jax.rewards.worker); "
                 "check that maroesl_jax imports in a fresh interpreter, or compile trusted code "
                 "with compile_reward(..., isolate=False)"
             )
