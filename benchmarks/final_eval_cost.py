@@ -59,7 +59,7 @@ def main(argv=None) -> int:
             policy,
             env,
             key,
-            spec=spec,
+            gait_spec=spec,
             task=task,
             n_episodes=args.episodes,
             episode_s=args.episode_s,

@@ -78,7 +78,7 @@ def main(argv=None) -> int:
             w.policy,
             env,
             jax.random.PRNGKey(args.seed),
-            spec=spec,
+            gait_spec=spec,
             task=task,
             n_episodes=args.envs,
             episode_s=args.seconds,

@@ -105,7 +105,7 @@ def trainer_names(m):
 def test_population_policies_diverge(trainer, trained, env):
     speeds = []
     for k in range(4):
-        traj = ppo.rollout(trainer.policy(trained.state, k), env, 8, 40, jax.random.PRNGKey(3), spec=toy)
+        traj = ppo.rollout(trainer.policy(trained.state, k), env, 8, 40, jax.random.PRNGKey(3), env_spec=toy)
         speeds.append(float(traj.reward_state.base_lin_vel[..., 0].mean()))
     assert speeds[0] > 1.0 and speeds[3] > 1.0, speeds  # both forward candidates go forward
     assert speeds[2] < -1.0, speeds  # the backward one goes backward
@@ -268,7 +268,7 @@ def test_resume_false_over_a_finished_run_starts_over(trainer, trained, tmp_path
 
 def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     pol = trainer.policy(trained.state, 0)
-    traj = ppo.rollout(pol, env, 8, 40, jax.random.PRNGKey(0), spec=toy, reward_fn=forward_reward)
+    traj = ppo.rollout(pol, env, 8, 40, jax.random.PRNGKey(0), env_spec=toy, reward_fn=forward_reward)
     assert traj.obs.shape == (40, 8, trainer.obs_size) and traj.reward.shape == (40, 8)
     np.testing.assert_allclose(traj.reward, forward_reward(traj.reward_state)[0], rtol=1e-6)
     assert ppo.qpos_from_trajectory(traj).shape == (40, 8, 19)
@@ -277,7 +277,7 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
         pol,
         env,
         jax.random.PRNGKey(1),
-        spec=GaitSpec.for_gait("trot"),
+        gait_spec=GaitSpec.for_gait("trot"),
         env_spec=toy,
         n_episodes=8,
         episode_s=2.0,
@@ -289,7 +289,7 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
     assert report.mean_forward_speed > 1.0
     assert report.speed_error == pytest.approx(abs(report.mean_forward_speed - 0.6) / 0.6, rel=1e-5)
     assert 0 <= report.fall_free_episodes <= 8
-    same = ppo.rollout(pol, env, 8, 40, jax.random.PRNGKey(1), spec=toy)  # evaluate's own rollout
+    same = ppo.rollout(pol, env, 8, 40, jax.random.PRNGKey(1), env_spec=toy)  # evaluate's own rollout
     heights = np.asarray(same.reward_state.base_height)[10:]  # after the 0.5 s warm-up, no fall steps
     heights = heights[np.asarray(same.terminated)[10:] == 0]
     assert report.base_height_mean == pytest.approx(float(heights.mean()), rel=1e-5)
@@ -299,7 +299,7 @@ def test_rollout_and_evaluate_on_toy(trainer, trained, env):
         pol,
         env,
         jax.random.PRNGKey(1),
-        spec=GaitSpec.for_gait("trot"),
+        gait_spec=GaitSpec.for_gait("trot"),
         env_spec=toy,
         n_episodes=8,
         episode_s=2.0,

@@ -1,7 +1,7 @@
 """The final evaluation of one policy in MJX: falls, speed against the command, trunk height, gait.
 
-    report = evaluate(policy, env, key, spec=GaitSpec.for_gait("trot"))
-    report, traj = evaluate(policy, env, key, spec=spec, n_episodes=10, episode_s=20.0,
+    report = evaluate(policy, env, key, gait_spec=GaitSpec.for_gait("trot"))
+    report, traj = evaluate(policy, env, key, gait_spec=gait_spec, n_episodes=10, episode_s=20.0,
                             return_trajectory=True)     # and the rollout [T, n], on the host
 
 The final stage of `learn` and `baseline-sds`, `maroesl eval`, and the benchmarks' evaluations
@@ -82,7 +82,7 @@ def evaluate(
     policy: Policy,
     env: Any,
     key: jax.Array,
-    spec: Any = None,
+    gait_spec: Any = None,
     task: Any = None,
     n_episodes: int = 10,
     episode_s: float = 20.0,
@@ -91,20 +91,20 @@ def evaluate(
     deterministic: bool = True,
     return_trajectory: bool = False,
 ) -> EvalReport | tuple[EvalReport, Trajectory]:
-    """Falls in n_episodes x episode_s, forward speed vs command, gait metrics (spec: GaitSpec).
+    """Falls in n_episodes x episode_s, forward speed vs command, gait metrics (gait_spec: GaitSpec).
 
-    The episodes run in parallel envs. Without a task, one is built from spec
+    The episodes run in parallel envs. Without a task, one is built from gait_spec
     (evaluation.rollouts.task_for: the env module's task_from_gait) or the env default. The first
     warmup_s seconds are left out of speed and gait statistics (the start from standing; at most
     half of each episode), not out of the fall count. return_trajectory: also return the rollout
     ([T, n_episodes], on the host), e.g. for plots and videos without compiling a second rollout.
     """
     spec_env = _env_spec(env_spec)
-    task = task_for(spec_env, env, spec) if task is None else task
+    task = task_for(spec_env, env, gait_spec) if task is None else task
     key = raw_key(key)
     dt = control_dt(env, spec_env, key, task)
     T = int(math.ceil(episode_s / dt))
-    traj = rollout(policy, env, n_episodes, T, key, task=task, deterministic=deterministic, spec=spec_env)
+    traj = rollout(policy, env, n_episodes, T, key, task=task, deterministic=deterministic, env_spec=spec_env)
     rs = traj.reward_state
     term = np.asarray(traj.terminated)
     skip = min(int(round(warmup_s / dt)), T // 2)  # short episodes keep at least half of their steps
@@ -122,6 +122,6 @@ def evaluate(
     height, standing = np.asarray(rs.base_height)[skip:], term[skip:] == 0
     height = height[standing] if standing.any() else height
     report.base_height_mean, report.base_height_p10 = float(height.mean()), float(np.percentile(height, 10))
-    if spec is not None:
-        _gait_summary(rs, skip, dt, spec, report)
+    if gait_spec is not None:
+        _gait_summary(rs, skip, dt, gait_spec, report)
     return (report, jax.device_get(traj)) if return_trajectory else report

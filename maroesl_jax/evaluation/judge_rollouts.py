@@ -1,6 +1,6 @@
 """The judge's rollouts, for every phase: roll out each candidate's policy in MJX, measure it, rank.
 
-    ev = evaluate_policies(policies, env, key, spec, judge=OfflineJudge(), candidate_ids=ids,
+    ev = evaluate_policies(policies, env, key, gait_spec, judge=OfflineJudge(), candidate_ids=ids,
                            out_dir="runs/p2/eval")
     ev.ranking.best_id, ev.order, ev.candidates[i].wall_s
 
@@ -210,7 +210,14 @@ def _evaluate_one(s: _Setting, i: int, cid: str, policy: Policy, dt: float, t0: 
     cfg = s.cfg
     steps = int(math.ceil(cfg.episode_s / dt))
     traj = rollout(
-        policy, s.env, cfg.n_envs, steps, s.key, task=s.task, deterministic=cfg.deterministic, spec=s.spec_env
+        policy,
+        s.env,
+        cfg.n_envs,
+        steps,
+        s.key,
+        task=s.task,
+        deterministic=cfg.deterministic,
+        env_spec=s.spec_env,
     )
     traj = jax.device_get(traj)
     t1 = time.perf_counter()
@@ -259,7 +266,7 @@ def evaluate_policies(
     policies: Sequence[Policy],
     env: Any,
     key: jax.Array,
-    spec: GaitSpec,
+    gait_spec: GaitSpec,
     *,
     judge: Judge,
     candidate_ids: Sequence[str] | None = None,
@@ -271,17 +278,17 @@ def evaluate_policies(
 ) -> OfflineEvaluation:
     """Roll out, measure, render and rank K policies (see the module docstring).
 
-    spec: the demo's GaitSpec (metrics target and, without `task`, the env task: its command
+    gait_spec: the demo's GaitSpec (metrics target and, without `task`, the env task: its command
     and gait clock). judge: any roles.Judge (design.OfflineJudge() ranks by numbers). out_dir:
     where frame grids are written (<out_dir>/<id>_grid.png); without it grids stay in memory.
     """
-    ids = _candidate_ids(policies, candidate_ids, spec)
+    ids = _candidate_ids(policies, candidate_ids, gait_spec)
     spec_env = _env_spec(env_spec)
-    task = task_for(spec_env, env, spec) if task is None else task
+    task = task_for(spec_env, env, gait_spec) if task is None else task
     s = _Setting(
         env=env,
         key=raw_key(key),
-        spec=spec,
+        spec=gait_spec,
         task=task,
         cfg=cfg,
         spec_env=spec_env,
@@ -299,7 +306,7 @@ def evaluate_policies(
             dt = control_dt(env, spec_env, s.key, task)
         evals.append(_evaluate_one(s, i, cid, policy, dt, t0))
 
-    demo = demo if demo is not None else DemoReference(spec=spec)
+    demo = demo if demo is not None else DemoReference(spec=gait_spec)
     ranking = judge.rank(demo, [e.summary for e in evals])
     order = ranking.order()
     for r, i in enumerate(order):

@@ -63,7 +63,7 @@ def _gait_per_env(contacts: np.ndarray, heights: np.ndarray, dt: float, spec: Ga
     return out
 
 
-def measure_trajectory(traj: Trajectory, spec: GaitSpec, warmup_s: float) -> dict:
+def measure_trajectory(traj: Trajectory, gait_spec: GaitSpec, warmup_s: float) -> dict:
     """Falls, episodes, speed and gait numbers of a rollout [T, n] (host side).
 
     warmup_s is left out of speed and gait numbers (at most all but the last step), not out of
@@ -79,7 +79,7 @@ def measure_trajectory(traj: Trajectory, spec: GaitSpec, warmup_s: float) -> dic
     mean_v, cmd_v, err = speed_vs_command(rs, skip)
     falls = int(term.sum())
     episodes = int(n + done[:-1].sum())  # every env starts one; each end but the last step starts another
-    per_env = _gait_per_env(np.asarray(rs.foot_contact), np.asarray(rs.foot_height), dt, spec, warmup_s)
+    per_env = _gait_per_env(np.asarray(rs.foot_contact), np.asarray(rs.foot_height), dt, gait_spec, warmup_s)
     matches = [pe[1] for pe in per_env if pe is not None]
     return dict(
         dt=dt,

@@ -102,12 +102,12 @@ def control_spec(env_params, gait_spec=None, command=None) -> dict:
     )
 
 
-def observation(spec: dict, qpos, qvel, last_action, command, phase) -> np.ndarray:
+def observation(deploy_spec: dict, qpos, qvel, last_action, command, phase) -> np.ndarray:
     """The policy observation from a MuJoCo state (qpos [19], qvel [18]), noise-free: the
     same vector env.go2.observe builds from the RewardState (tested to 1e-5)."""
     qpos, qvel = np.asarray(qpos, np.float64), np.asarray(qvel, np.float64)
     return pn.build_observation(
-        spec,
+        deploy_spec,
         quat_wxyz=qpos[3:7],
         gyro_body=qvel[3:6],
         q=qpos[7:19],
@@ -692,11 +692,11 @@ def load_policy_any(path: str) -> tuple[Any, Callable[[np.ndarray], np.ndarray],
     )
 
 
-def env_params_from_deploy(spec: dict):
+def env_params_from_deploy(deploy_spec: dict):
     """EnvParams for an export's deploy.json: its control law, the training randomization defaults."""
     from maroesl_jax.env.params import EnvParams
 
-    ctl = spec["control"]
+    ctl = deploy_spec["control"]
     return EnvParams(
         ctrl_dt=ctl["ctrl_dt"],
         sim_dt=ctl["pd_dt"],
@@ -705,7 +705,7 @@ def env_params_from_deploy(spec: dict):
         action_scale=ctl["action_scale"],
         action_clip=ctl["action_clip"],
         torque_limits=tuple(ctl["torque_limits"]),
-        gait_hz=spec["gait_clock"]["hz"],
+        gait_hz=deploy_spec["gait_clock"]["hz"],
     )
 
 

@@ -9,7 +9,7 @@
 
 The judge's rollouts of the K policies are `maroesl_jax.evaluation.judge_rollouts.evaluate_policies`;
 all of it at once, with the timings and phase2.json that `learn` records, is
-`maroesl_jax.pipeline.phase2.run_phase2(dataset, reward_fns, env, key, spec, judge=OfflineJudge())`.
+`maroesl_jax.pipeline.phase2.run_phase2(dataset, reward_fns, env, key, gait_spec, judge=OfflineJudge())`.
 """
 
 from maroesl_jax.iql.config import IQLConfig

@@ -206,7 +206,7 @@ def _eval(args) -> int:
             policy,
             env,
             jax.random.PRNGKey(0),
-            spec=spec,
+            gait_spec=spec,
             task=go2.task_from_gait(spec),
             n_episodes=args.episodes,
             episode_s=args.episode_s,

@@ -68,7 +68,7 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
             policy,
             run.eval_env,
             key,
-            spec=spec,
+            gait_spec=spec,
             task=task,
             n_episodes=cfg.final_episodes,
             episode_s=cfg.final_episode_s,

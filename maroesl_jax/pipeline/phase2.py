@@ -1,6 +1,6 @@
 """Phase 2 in one call: relabel -> device data -> K vmapped IQL learners -> evaluate -> rank.
 
-    p2 = run_phase2(dataset, reward_fns, env, key, spec, judge=OfflineJudge(), candidate_ids=ids,
+    p2 = run_phase2(dataset, reward_fns, env, key, gait_spec, judge=OfflineJudge(), candidate_ids=ids,
                     out_dir="runs/x/phase2")
     p2.best_id, p2.evaluation.order, p2.timings, p2.per_candidate_s
     export_candidate(path, p2.learner, p2.result.states, p2.stats, p2.best_index)
@@ -106,7 +106,7 @@ def run_phase2(
     reward_fns: Sequence[Callable] | None,
     env: Any,
     key: jax.Array,
-    spec: GaitSpec,
+    gait_spec: GaitSpec,
     *,
     judge: Judge,
     candidate_ids: Sequence[str] | None = None,
@@ -123,9 +123,9 @@ def run_phase2(
     """Train and judge K candidate rewards offline on one phase-1 dataset.
 
     reward_fns: K reward functions (compiled RewardFns, or callables s -> (total, comps)), or
-    None when `rewards` [K, N] are given already. spec: the demo's GaitSpec (evaluation target
+    None when `rewards` [K, N] are given already. gait_spec: the demo's GaitSpec (evaluation target
     and task). judge: ranks the candidates (design.OfflineJudge() or a VLM judge). demo: what
-    the judge compares against (DemoReference with the video's grid; default: the spec alone).
+    the judge compares against (DemoReference with the video's grid; default: the gait_spec alone).
     out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default: split
     from key); pass the same one to compare with other policies on the same starts.
     """
@@ -173,7 +173,7 @@ def run_phase2(
             policies,
             env,
             e_key,
-            spec,
+            gait_spec,
             candidate_ids=ids,
             judge=judge,
             cfg=eval_cfg,
@@ -183,7 +183,7 @@ def run_phase2(
             demo=demo,
         )
     t4 = time.perf_counter()
-    agreement = reward_judge_agreement(dataset, rewards, spec, ids)  # host NumPy, no training
+    agreement = reward_judge_agreement(dataset, rewards, gait_spec, ids)  # host NumPy, no training
     t5 = time.perf_counter()
     timings = dict(
         relabel_s=t1 - t0,

@@ -93,20 +93,20 @@ def rollout(
     key: jax.Array,
     task: Any = None,
     deterministic: bool = True,
-    spec: EnvSpec | Any = None,
+    env_spec: EnvSpec | Any = None,
     reward_fn: Callable | None = None,
     action_clip: float | None = None,
 ) -> Trajectory:
     """Run `n_envs` envs for `T` control steps with `policy` (mean action if deterministic).
 
-    task: a Task (default: the env's default task); spec: EnvSpec or env module (default Go2);
+    task: a Task (default: the env's default task); env_spec: EnvSpec or env module (default Go2);
     reward_fn: optional batched reward fn whose total is stored in traj.reward.
     One compile per (env, n_envs, T, deterministic, reward_fn) combination.
     """
-    spec = _env_spec(spec)
+    env_spec = _env_spec(env_spec)
     if n_envs < 1 or T < 1:
         raise ValueError(f"rollout needs n_envs >= 1 and T >= 1, got {n_envs}, {T}")
-    task = spec.default_task(env) if task is None else task
+    task = env_spec.default_task(env) if task is None else task
     key = jnp.asarray(key)
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         key = jax.random.key_data(key)
@@ -118,7 +118,7 @@ def rollout(
         n_envs=n_envs,
         T=T,
         deterministic=deterministic,
-        spec=spec,
+        spec=env_spec,
         reward_fn=reward_fn,
         action_clip=action_clip,
     )

@@ -741,26 +741,26 @@ def chunk(setup: Setup, env, state: TrainState, table) -> tuple[TrainState, dict
 
 
 def make_train(
-    cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | RewardFn, spec: EnvSpec | Any = None
+    cfg: PPOConfig, env: Any, reward_fns: Sequence[RewardFn] | RewardFn, env_spec: EnvSpec | Any = None
 ) -> Trainer:
     """Build the population trainer for K = len(reward_fns) candidates (one reward fn each).
 
     reward_fns: callables s -> (total [N], {name: [N]}) on a batched RewardState (dt included),
       e.g. rewards.compile_reward(source) results; or one such callable (K = 1); or a
       rewards.StackedReward. The PPO reward is total - cfg.termination_penalty * terminated.
-    spec: EnvSpec or env module (default: maroesl_jax.env.go2).
+    env_spec: EnvSpec or env module (default: maroesl_jax.env.go2).
     """
     if hasattr(reward_fns, "fns") and hasattr(reward_fns, "component_names"):  # a rewards.StackedReward
         reward_fns = list(reward_fns.fns)
     elif callable(reward_fns) and not isinstance(reward_fns, (list, tuple)):
         reward_fns = [reward_fns]
     reward_fns = list(reward_fns)
-    spec = _env_spec(spec)
+    env_spec = _env_spec(env_spec)
     num_k = len(reward_fns)
     mesh = candidate_mesh(cfg.devices, num_k)
     reward, names = stack_reward_fns(reward_fns)
     constants = jnp.asarray(reward_constant_table(reward, num_k))
-    n_act = spec.action_size
+    n_act = env_spec.action_size
     setup = Setup(
         cfg=cfg,
         reward=reward,
@@ -768,11 +768,11 @@ def make_train(
         actor=make_actor(cfg.network, n_act),
         critic=make_critic(cfg.network),
         tx=optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam()),
-        reset=jax.vmap(spec.reset, in_axes=(None, 0, None)),
-        step=jax.vmap(spec.step, in_axes=(None, 0, 0)),
+        reset=jax.vmap(env_spec.reset, in_axes=(None, 0, None)),
+        step=jax.vmap(env_spec.step, in_axes=(None, 0, 0)),
         num_candidates=num_k,
-        obs_size=int(spec.obs_size(env)),
-        privileged_obs_size=int(spec.privileged_obs_size(env)),
+        obs_size=int(env_spec.obs_size(env)),
+        privileged_obs_size=int(env_spec.privileged_obs_size(env)),
         action_size=n_act,
     )
     init = functools.partial(init_population, setup)
@@ -789,7 +789,7 @@ def make_train(
         return Trainer(
             cfg=cfg,
             env=env,
-            spec=spec,
+            spec=env_spec,
             **sizes,
             _init=jax.jit(init),
             _chunk=jax.jit(run_chunk, donate_argnums=donate),
@@ -810,7 +810,7 @@ def make_train(
     return Trainer(
         cfg=cfg,
         env=env,
-        spec=spec,
+        spec=env_spec,
         **sizes,
         mesh=mesh,
         _mesh_env=replicate(env, mesh),
