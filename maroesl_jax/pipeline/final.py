@@ -84,7 +84,7 @@ def _evaluate_final_policy(run: Run, policy, task):
             policy,
             run.eval_env,
             key,
-            spec=run.demo.spec,
+            gait_spec=run.demo.spec,
             task=task,
             n_episodes=cfg.final_episodes,
             episode_s=cfg.final_episode_s,
