@@ -2,8 +2,8 @@
 
 Every `StopAtBar.every` iterations (after `after` of the budget), each candidate still training
 is rolled out the way the judge will see it (run.cfg.eval's envs and length, the evaluation env
-without randomization, the candidate's own task and the same keys; the judge's program, so its
-compile is not paid twice) and measured: falls, gait match, gait class and speed. When all of
+without randomization, the candidate's own task, one key for every check of a round; the
+judge's program, so its compile is not paid twice) and measured: falls, gait match, gait class and speed. When all of
 them meet the bar, `ppo.run` stops there after a checkpoint. The checks are kept in
 `<round>/bar_checks.json` (appended as they happen, so a resumed run keeps the earlier ones).
 """
