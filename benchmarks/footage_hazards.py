@@ -63,6 +63,7 @@ def main() -> None:
                 stride=round(a.stride_hz, 2),
                 stride_truth=STRIDES[gait],
                 subject=a.subject,
+                camera_travels=a.camera_travels,
             )
             rows.append(row)
             print(json.dumps(row), flush=True)
