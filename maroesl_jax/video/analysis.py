@@ -537,7 +537,7 @@ def analyze_clip(
     if travels:
         notes.append(
             f"the camera travels with the subject: one 2-D motion explains "
-            f"{float(np.nanmedian(summary.camera_fit[summary.camera_moving])):.0%} of the background "
+            f"{summary.moving_camera_fit():.0%} of the background "
             f"(parallax), so the body's own rise and pitch are uncertain and no gait reading is taken as "
             f"clear without --gait"
         )

@@ -209,14 +209,20 @@ class FlowSummary:
     camera_transforms: np.ndarray | None = None
     camera_fit: np.ndarray | None = None
 
+    def moving_camera_fit(self) -> float:
+        """Median camera_fit over the pairs where the camera moved (NaN where none was fitted)."""
+        if self.camera_fit is None:
+            return float("nan")
+        fits = self.camera_fit[self.camera_moving]
+        return float(np.nanmedian(fits)) if np.isfinite(fits).any() else float("nan")
+
     def camera_travels(self, moving_share: float = 0.5, min_fit: float = 0.75) -> bool:
         """Whether the camera moves in most pairs and one 2-D motion explains less than
         `min_fit` of the background there: a dolly or tracking shot past things at several
         depths, whose parallax no compensation removes (a pan or a zoom is one 2-D motion)."""
-        if self.camera_fit is None or float(np.mean(self.camera_moving)) < moving_share:
+        if float(np.mean(self.camera_moving)) < moving_share:
             return False
-        fits = self.camera_fit[self.camera_moving]
-        return bool(np.isfinite(fits).any() and float(np.nanmedian(fits)) < min_fit)
+        return bool(self.moving_camera_fit() < min_fit)  # NaN (nothing fitted) compares False
 
 
 def small_grid_size(width: int, height: int, small_side: int) -> tuple[int, int]:
