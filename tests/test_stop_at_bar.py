@@ -75,11 +75,10 @@ def test_the_population_stops_once_every_candidate_still_training_meets_it(tmp_p
         return types.SimpleNamespace(candidates=[e])
 
     monkeypatch.setattr(judge_rollouts, "evaluate_policies", fake_evaluate)
-    monkeypatch.setattr(stop_at_bar, "candidate_gait_spec", lambda run, c: GaitSpec.for_gait("trot"))
     run = _run(tmp_path)
     cands = [types.SimpleNamespace(id="a"), types.SimpleNamespace(id="b"), types.SimpleNamespace(id="c")]
     bar = StopAtBar(every=10, after=0.25)
-    on_chunk = stop_at_bar.bar_check(run, _Trainer(), cands, "phase1/round0", None, bar)
+    on_chunk = stop_at_bar.bar_check(run, _Trainer(), cands, [None] * 3, "phase1/round0", None, bar)
     state = types.SimpleNamespace(alive=np.array([True, True, False]))  # c stopped on NaN
 
     measured.update(a=GOOD, b=dict(GOOD, gait_match=0.5))

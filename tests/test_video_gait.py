@@ -324,22 +324,27 @@ def test_stabilized_canvas_maps_frames_onto_the_middle_one():
     assert stabilize.canvas(stabilize.to_reference(np.stack([shift] * 80)), 320, 240) is None
 
 
+def _tracking_clip(tmp_path, gait: str, stride_hz: float, seed: int, **camera):
+    """A 4 s, 30 fps render of `gait` with the camera following the robot (CameraConfig "track")."""
+    from maroesl_jax.evaluation import demo_clips as dc
+
+    path = tmp_path / f"{gait}_track.mp4"
+    dc.render_demo_clip(
+        dc.demo_spec(gait, stride_hz=stride_hz),
+        path,
+        render=dc.RenderConfig(seconds=4.0, fps=30.0),
+        camera=dc.CameraConfig(mode="track", **camera),
+        seed=seed,
+        write_json=False,
+    )
+    return path
+
+
 def test_a_tracking_shot_of_a_pronk_gives_no_clear_alternating_gait(tmp_path):
     # The camera follows the robot: its legs' pattern fit best at half the dominant frequency (the
     # near/far legs differ), which read pace at 1.0; a body rising 0.2 body lengths each stride is
     # beyond any pace's or trot's bob, and now says the legs move together.
-    from maroesl_jax.evaluation import demo_clips as dc
-
-    path = tmp_path / "pronk_track.mp4"
-    dc.render_demo_clip(
-        dc.demo_spec("pronk", stride_hz=2.1),
-        path,
-        render=dc.RenderConfig(seconds=4.0, fps=30.0),
-        camera=dc.CameraConfig(mode="track"),
-        seed=5,
-        write_json=False,
-    )
-    res = analysis.analyze_video(path)
+    res = analysis.analyze_video(_tracking_clip(tmp_path, "pronk", 2.1, seed=5))
     assert res.gait == "pronk" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)
     if res.gait == "pronk":
         assert res.stride_hz == pytest.approx(2.1, rel=0.10), res.evidence
@@ -349,18 +354,7 @@ def test_a_camera_that_travels_with_the_subject_gives_no_clear_gait(tmp_path):
     # A dolly shot that keeps pace with a bound: the floor's parallax leaves the camera's fit at
     # ~0.5 of the background, the body's measured rise is inflated 3-8x, and this clip read pronk
     # 0.66, clear, before the analysis knew that the camera travels.
-    from maroesl_jax.evaluation import demo_clips as dc
-
-    path = tmp_path / "bound_track.mp4"
-    dc.render_demo_clip(
-        dc.demo_spec("bound", stride_hz=2.3),
-        path,
-        render=dc.RenderConfig(seconds=4.0, fps=30.0),
-        camera=dc.CameraConfig(mode="track", follow=1.0),
-        seed=18,
-        write_json=False,
-    )
-    res = analysis.analyze_video(path)
+    res = analysis.analyze_video(_tracking_clip(tmp_path, "bound", 2.3, seed=18, follow=1.0))
     assert res.camera_travels, (res.camera_moving_fraction, res.notes)
     assert res.gait == "bound" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)
     assert any("camera travels" in n for n in res.notes), res.notes

@@ -13,8 +13,6 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
@@ -91,11 +89,11 @@ def check_training(phase: str, stopped: list, n_candidates: int, checkpoints: Pa
         )
 
 
-def _tasks(cands, run: Run):
+def _tasks(cands, run: Run) -> list:
+    """Each candidate's env task: its gait's clock and command."""
     from maroesl_jax.env import go2
 
-    tasks = [go2.task_from_gait(candidate_gait_spec(run, c)) for c in cands]
-    return jax.tree.map(lambda *x: jnp.stack(x), *tasks)
+    return [go2.task_from_gait(candidate_gait_spec(run, c)) for c in cands]
 
 
 def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, warm_start=None) -> Training:
@@ -111,15 +109,16 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
         cfg_ppo = dataclasses.replace(cfg_ppo, devices=usable_devices(len(cands), cfg_ppo.devices))
     trainer = make_train(cfg_ppo, run.env, fns)
     bar = run.cfg.stop_at_bar
+    tasks = _tasks(cands, run)
     res = ppo_run(
         trainer,
         key,
         run_dir=str(run.rd.path(rel_dir, "ppo")),
-        tasks=_tasks(cands, run),
+        tasks=tasks,  # Trainer.stack_tasks stacks them over K
         warm_start=warm_start,
         metadata=dict(candidates=[c.id for c in cands], phase=phase),
         on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
-        on_chunk=bar_check(run, trainer, cands, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
+        on_chunk=bar_check(run, trainer, cands, tasks, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
         if bar.enabled
         else None,
         stop_is_final=True,

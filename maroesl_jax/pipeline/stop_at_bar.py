@@ -17,19 +17,18 @@ import jax
 import numpy as np
 
 from maroesl_jax.pipeline.config import StopAtBar
-from maroesl_jax.pipeline.run import Run, candidate_gait_spec, say
+from maroesl_jax.pipeline.run import Run, say
 
 
-def bar_check(run: Run, trainer, cands, rel_dir: str, key, bar: StopAtBar):
-    """An `on_chunk` for ppo.run: True (stop) once every candidate still training meets `bar`."""
+def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: StopAtBar):
+    """An `on_chunk` for ppo.run: True (stop) once every candidate still training meets `bar`.
+    tasks: each candidate's env task, as the population trains it."""
     from maroesl_jax.design.offline_judge import OfflineJudge
-    from maroesl_jax.env import go2
     from maroesl_jax.evaluation.judge_rollouts import evaluate_policies
 
     cfg = trainer.cfg
     log_path = f"{rel_dir}/bar_checks.json"
     eval_cfg = dataclasses.replace(run.cfg.eval, render=False)
-    tasks = [go2.task_from_gait(candidate_gait_spec(run, c)) for c in cands]
 
     def on_chunk(iteration: int, metrics: dict, state) -> bool:
         if not bar.is_check(iteration, cfg.num_iterations, cfg.chunk_iters):
