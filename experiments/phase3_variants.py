@@ -3,14 +3,15 @@ fine-tune beat the phase-1 policy?
 
     python experiments/phase3_variants.py runs/learn_bound \\
         --variant iqlstd handoff_std=iql \\
-        --variant noanchor finetune.anchor=none finetune.anchor_coef=0  # GPU, after `gpu_pending.sh learn-bound`
+        --variant noanchor finetune.anchor=none finetune.anchor_coef=0 \\
+        --variant fromiql design.phase3_start=iql  # GPU, after `gpu_pending.sh learn-bound`
     python experiments/phase3_variants.py /tmp/tiny_run --variant long finetune.num_iterations=4  # CPU, tiny run
 
 Each variant is a new run directory <run>__<tag> that holds the original's phases 1 and 2 (copied;
 dataset parts and checkpoints hard-linked where possible: they are never written again) and the original's config
 with the overrides applied; `learn` then resumes it, so only the fine-tune, the final pick and the
-final evaluation run. Only `finetune.*` and `handoff_std` may change: the reused phases were made
-with the rest.
+final evaluation run. Only `finetune.*`, `handoff_std` and `design.phase3_start` may change: the
+reused phases were made with the rest.
 A variant directory that exists is resumed, not rebuilt. The run's video must still exist at the
 path its run.json names (its hash is checked). Prints one JSON line per variant, and the base run's
 line first: the fine-tune's judge score beside the phase-1 best's, which one was kept, and the
@@ -31,6 +32,7 @@ LINK_MIN_BYTES = 1 << 20
 REDONE = ("phase3", "final", "summary.json", "report.html")
 REDONE_STAGES = ("phase3_", "final_")  # final_eval, final_sim2sim: the report's "final" phase
 PHASE3_SETTINGS = {"finetune", "handoff_std"}  # what only phase 3 reads
+PHASE3_DESIGN = {"phase3_start"}  # ... and of the design section
 
 
 def _write_once(root: Path, src: str) -> bool:
@@ -86,14 +88,21 @@ def make_variant(run_dir: Path, tag: str, sets: list[str]) -> tuple[Path, object
     from maroesl_jax.pipeline.config import apply_overrides, config_from_dict, config_to_dict, parse_set_flags
 
     overrides = parse_set_flags(sets)
-    if set(overrides) - PHASE3_SETTINGS:
+    design = overrides.get("design", {})
+    other = sorted(set(overrides) - PHASE3_SETTINGS - {"design"}) + [
+        f"design.{k}" for k in sorted(set(design) - PHASE3_DESIGN)
+    ]
+    if other:
         raise SystemExit(
-            f"variant {tag}: only finetune.* and handoff_std can change (phases 1 and 2 are reused); "
-            f"got {', '.join(sorted(set(overrides) - PHASE3_SETTINGS))}"
+            f"variant {tag}: only finetune.*, handoff_std and design.phase3_start can change (phases 1 "
+            f"and 2 are reused); got {', '.join(other)}"
         )
     record = json.loads((run_dir / "run.json").read_text())
-    # A run recorded before handoff_std existed handed IQL's own std over: keep that as its base.
-    cfg = apply_overrides(config_from_dict({"handoff_std": "iql", **record["config"]}), overrides)
+    # A run recorded before handoff_std existed handed IQL's own std over, and one before
+    # design.phase3_start fine-tuned the IQL policy: keep that as its base.
+    base = {"handoff_std": "iql", **record["config"]}
+    base["design"] = {"phase3_start": "iql", **base.get("design", {})}
+    cfg = apply_overrides(config_from_dict(base), overrides)
     dst = run_dir.parent / f"{run_dir.name}__{tag}"
     if (dst / "run.json").exists():
         old = json.loads((dst / "run.json").read_text())
@@ -128,7 +137,10 @@ def _line(label: str, run_dir: Path, summary: dict) -> dict:
         variant=label,
         run_dir=str(run_dir),
         finetune_score=pick["scores"][tuned],
-        handoff_std=tune.get("handoff_std", "iql (before handoff_std)"),
+        start_from=tune.get("start_from", tune.get("from_phase")),
+        handoff_std=tune.get(
+            "handoff_std", "iql (before handoff_std)" if tune.get("from_phase") == "phase2" else None
+        ),
         start_std_mean=sum(start_std) / len(start_std) if start_std else None,
         phase1_score=pick["scores"][start],
         kept=summary.get("final_policy_from"),

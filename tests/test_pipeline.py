@@ -83,22 +83,34 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     # The judge compared the fine-tune with the best phase-1 policy; the better one is final.
     summary = json.loads((out / "summary.json").read_text())
     p2 = summary["phase2"][0]  # phase 2's diagnostics, one value per candidate
-    hand = summary["handoff"]  # the fine-tune's start: IQL's std capped at the phase-1 best's (default)
-    assert hand["handoff_std"] == "phase1" and len(hand["start_std"]) == 12
-    assert all(a <= b + 1e-6 for a, b in zip(hand["start_std"], hand["iql_std"]))
     assert set(p2["reward_agreement"]) == set(p2["scores"]) and p2["action_spread_ratio"] >= 0.0
     assert p2["picked_by"] == "judge" and p2["best_id"] == max(p2["scores"], key=p2["scores"].get)
     pick = json.loads((out / "stages" / "phase3_pick.json").read_text())
     tuned, start = sorted(pick["scores"], key=lambda i: not i.startswith("finetuned-"))
-    # The fine-tune starts from the IQL policy with its std capped at the phase-1 best policy's.
+    tune = json.loads((out / "stages" / "phase3_finetune.json").read_text())
+    assert tune["from_phase"] == "phase2" and tune["candidate"] == p2["best_id"]
+    # Phase 3 starts from whichever of the IQL pick and the phase-1 best the judge rated higher
+    # (design.phase3_start "better", the default; ties: IQL), judged on the same starts.
+    first = json.loads((out / "stages" / "phase3_start.json").read_text())
+    assert sorted(first["scores"]) == sorted([f"iql-{p2['best_id']}", start])
+    from_iql = first["scores"][f"iql-{p2['best_id']}"] >= first["scores"][start]
+    want_start = "phase2" if from_iql else "phase1"
+    assert first["start_from"] == tune["start_from"] == summary["finetune_start"] == want_start, first
+    assert summary["phase3_start_note"] == first["note"]
     from maroesl_jax.iql import policy_std
     from maroesl_jax.ppo import load_policy
 
-    tune = json.loads((out / "stages" / "phase3_finetune.json").read_text())
-    p1_std = policy_std(load_policy(str(out / "phase1/round0/policies" / start.removeprefix("phase1-")))[0])
-    assert tune["handoff_std"] == "phase1" and tune["from_phase"] == "phase2"
-    np.testing.assert_allclose(tune["start_std"], np.minimum(tune["iql_std"], p1_std), rtol=1e-5)
-    assert np.any(np.less(tune["start_std"], tune["iql_std"]))  # the cap bit (on some joints here)
+    if from_iql:  # from the IQL policy with its std capped at the phase-1 best policy's
+        hand = summary["handoff"]
+        assert hand["handoff_std"] == "phase1" and len(hand["start_std"]) == 12
+        p1_std = policy_std(
+            load_policy(str(out / "phase1/round0/policies" / start.removeprefix("phase1-")))[0]
+        )
+        assert tune["handoff_std"] == "phase1"
+        np.testing.assert_allclose(tune["start_std"], np.minimum(tune["iql_std"], p1_std), rtol=1e-5)
+        assert np.any(np.less(tune["start_std"], tune["iql_std"]))  # the cap bit (on some joints here)
+    else:  # from the phase-1 policy itself: no hand-off of an IQL std
+        assert "handoff_std" not in tune and summary["handoff"] == {}
     want = "phase3" if pick["scores"][tuned] >= pick["scores"][start] else "phase1"
     assert pick["final_policy_from"] == summary["final_policy_from"] == want, pick
     assert summary["policy"] == pick["policy"] and Path(pick["policy"]).exists()
@@ -195,7 +207,10 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     ) in html
     assert "<th>falls / episodes ended in the iteration" in html and "final pick (judge: offline)" in html
     assert "<h2>Summary</h2>" in html and "nan/nan" not in html and "judge score (0-100)" in html
-    assert "capped at the phase-1 best policy&#x27;s" in html
+    if from_iql:
+        assert "capped at the phase-1 best policy&#x27;s" in html
+    else:
+        assert "from the best phase-1 policy: " + html_lib.escape(first["note"]) in html
     assert ("anchor loss" in html) == (run["config"]["finetune"]["anchor"] != "none")
     assert f"<td>{tuned}</td>" in html and f"<td>{start}</td>" in html
     assert f"picked {p2['best_id']} by judge. Reward-judge agreement" in html
@@ -798,7 +813,9 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
         text=True,
         timeout=300,
     )
-    assert refused.returncode != 0 and "only finetune.* and handoff_std can change" in refused.stderr
+    assert (
+        refused.returncode != 0 and "only finetune.*, handoff_std and design.phase3_start" in refused.stderr
+    )
     res = subprocess.run(
         [
             sys.executable,
@@ -808,6 +825,7 @@ def test_phase3_variant_redoes_only_the_fine_tune_and_leaves_the_run_alone(full_
             "long",
             "finetune.num_iterations=4",
             "handoff_std=iql",
+            "design.phase3_start=iql",
         ],
         cwd=ROOT,
         env=env,
@@ -943,3 +961,23 @@ def test_the_report_of_a_tiny_run_renders_in_a_browser(full_run, tmp_path):
     assert {"Final policy", "Wall time per phase (minutes)"} <= set(found["sections"])
     png = report_browser.screenshot(browser, out / "report.html", tmp_path / "report.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_judge_noise_judges_the_picks_two_policies_once_per_seed(full_run):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import judge_noise
+
+    out, _ = full_run
+    pick = json.loads((out / "stages" / "phase3_pick.json").read_text())
+    dirs = judge_noise.pick_policies(out)
+    assert sorted(dirs) == sorted(pick["scores"]) and all((d / "policy.json").exists() for d in dirs.values())
+    scores = judge_noise.judge_seeds(out, 2)
+    assert sorted(scores) == sorted(pick["scores"]) and all(len(v) == 2 for v in scores.values())
+    # The seed draws the episodes' starts (joint angles, base velocity, gait phase): they differ.
+    assert any(v[0] != v[1] for v in scores.values()), scores
+    lines = judge_noise.summarize(scores)
+    means = [ln["mean"] for ln in lines[:2]]
+    assert lines[-1]["gap"] == pytest.approx(abs(means[0] - means[1]), abs=2e-3)
+    assert lines[-1]["higher"] == lines[int(np.argmax(means))]["policy"]
+    assert lines[-1]["noise_std"] == max(ln["std"] for ln in lines[:2])

@@ -11,7 +11,7 @@ from maroesl_jax.pipeline.candidates import Proposal
 from maroesl_jax.pipeline.final import FinalEvaluation
 from maroesl_jax.pipeline.judging import Judgement
 from maroesl_jax.pipeline.phase2 import IQLRound
-from maroesl_jax.pipeline.phases import CandidateTraining, FinalPick, FineTune, Training
+from maroesl_jax.pipeline.phases import CandidateTraining, FinalPick, FineTune, StartPick, Training
 from maroesl_jax.pipeline.run import StageClock
 
 SPEC = GaitSpec.for_gait("trot", forward_speed=0.4)
@@ -79,6 +79,10 @@ RECORDS = [
         start_std=(0.8, 0.9),
     ),
     FineTune(**TRAINED, candidate="p1r0-c00", from_phase="phase1"),  # no hand-off after phase 1
+    StartPick(
+        **JUDGED, start_from="phase1", phase1_round=0, phase1_candidate="a", note="phase 1 judged higher"
+    ),
+    FineTune(**TRAINED, candidate="p2r0-c01", from_phase="phase2", start_from="phase1"),
     FinalPick(
         **JUDGED,
         final_policy_from="phase1",
@@ -122,7 +126,8 @@ def test_records_keep_the_keys_and_order_of_the_stage_markers():
     ]
     assert "handoff_std" not in RECORDS[6].to_dict() and RECORDS[6].handoff() == {}
     assert RECORDS[5].handoff() == dict(handoff_std="phase1", iql_std=[1.0, 0.9], start_std=[0.8, 0.9])
-    assert list(RECORDS[7].to_dict())[:6] == [
+    assert list(RECORDS[8].to_dict())[-3:] == ["candidate", "from_phase", "start_from"]
+    assert list(RECORDS[9].to_dict())[:6] == [
         "best_id",
         "best_score",
         "scores",

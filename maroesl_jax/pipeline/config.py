@@ -23,6 +23,7 @@ from maroesl_jax.ppo.networks import NetworkConfig
 
 PRESETS = ("default", "tiny")
 PHASE2_PICKS = ("judge", "agreement")
+PHASE3_STARTS = ("better", "iql")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +57,13 @@ class DesignConfig:
     second times the Go2's body length). The body length read from optical flow is rough: on
     our rendered test clips the video's speed came out x0.55 to x1.6 of the truth
     (benchmarks/RESULTS.md), so set this where the target speed is known."""
+    phase3_start: str = "better"
+    """Which policy phase 3 fine-tunes under the best phase-2 reward: better (the phase-2 pick's IQL
+    policy or the best phase-1 policy, whichever the judge rates higher on the same starts; stage
+    phase3_start) or iql (always the IQL policy, as in the paper). Why "better": on the H100 runs of
+    sessions 7-9 the best IQL policy judged 3 to 11 points below the phase-1 best and its fine-tune
+    never caught up (benchmarks/RESULTS.md), so a fine-tune from IQL spent its minutes catching up.
+    Without phase 2 phase 3 starts from the phase-1 best either way."""
     final_guard: bool = True
     """Judge the phase-3 fine-tune against the best phase-1 policy on the same starts and keep the
     better (ties: the fine-tune). False: the fine-tune is final, as in the paper's Algorithm 1."""
@@ -172,6 +180,10 @@ class LearnConfig:
         if d.phase2_pick not in PHASE2_PICKS:
             raise ValueError(
                 f"design.phase2_pick must be one of {', '.join(PHASE2_PICKS)}, got {d.phase2_pick!r}"
+            )
+        if d.phase3_start not in PHASE3_STARTS:
+            raise ValueError(
+                f"design.phase3_start must be one of {', '.join(PHASE3_STARTS)}, got {d.phase3_start!r}"
             )
         for role in ("designer", "judge"):
             if getattr(d, role) not in ("offline", "vlm"):

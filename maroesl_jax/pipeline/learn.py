@@ -5,8 +5,10 @@
               collected) -> rollouts -> judge -> feedback
     phase 2   N2 rounds: designer proposes K2 rewards -> relabel the phase-1 dataset -> K2 IQL
               learners in one vmapped program -> rollouts -> judge -> feedback
-    phase 3   PPO fine-tunes the best IQL policy under its own reward; the judge then compares it
-              with the best phase-1 policy and the better is final (design.final_guard)
+    phase 3   PPO fine-tunes under the best phase-2 reward, from its IQL policy or the best phase-1
+              policy, whichever the judge rates higher (design.phase3_start); the judge then
+              compares the fine-tune with the best phase-1 policy and the better is final
+              (design.final_guard)
     final     10 x 20 s evaluation, contact pattern, thigh plot, DTW, video, report.html
 
 `baseline_sds` runs the SDS-style loop instead: uniform frames, and every candidate of every
@@ -37,6 +39,7 @@ from maroesl_jax.pipeline.phases import (
     best_overall,
     final_policy,
     finetune,
+    phase3_start,
     pick_final,
     ppo_round,
 )
@@ -67,10 +70,12 @@ def learn(
     # Phase 2, per round: K2 candidate rewards relabel that dataset -> K2 IQL learners in one
     # program -> the judge -> feedback.
     p2 = iql_rounds(run, p1)
-    # Phase 3: PPO fine-tunes the best candidate (phase 2's, else phase 1's) from its offline policy;
-    # then the judge keeps it or the best phase-1 policy, whichever rolls out better.
+    # Phase 3: PPO fine-tunes under the best candidate's reward (phase 2's, else phase 1's), from its
+    # offline policy or the phase-1 best, whichever the judge rates higher; then the judge keeps the
+    # fine-tune or the best phase-1 policy, whichever rolls out better.
     best = best_overall(run, p1, p2)
-    tuned = run.stage("phase3_finetune", FineTune, lambda: finetune(run, best, p1))
+    start = phase3_start(run, best, p1)
+    tuned = run.stage("phase3_finetune", FineTune, lambda: finetune(run, best, p1, start))
     pick = run.stage("phase3_pick", FinalPick, lambda: pick_final(run, best, p1)) if d.final_guard else None
     # The final evaluation of the policy kept, its sim-to-sim checks, summary.json and report.html.
     final_dir, final_cand = final_policy(run, best, pick)
@@ -83,6 +88,8 @@ def learn(
             phase1=[j.to_dict() for j in p1],
             phase2=[j.to_dict() for j in p2],
             finetune_from=best.phase,
+            finetune_start=tuned.start_from or best.phase,
+            phase3_start_note=start.note if start else None,
             handoff=tuned.handoff(),
             final_policy_from=pick.final_policy_from if pick else "phase3",
             final_pick_note=pick.note if pick else "fine-tune final (design.final_guard off)",

@@ -211,11 +211,13 @@ def best_overall(run: Run, p1: list[Judgement], p2: list[IQLRound]) -> Best:
 
 @dataclasses.dataclass(frozen=True)
 class FineTune(Training):
-    """The phase3_finetune record: the PPO program's, which candidate it fine-tuned, and from which
-    policy std it started (an IQL warm start; none of it after phase 1)."""
+    """The phase3_finetune record: the PPO program's, which candidate's reward it fine-tuned under
+    (from_phase: that candidate's phase), from which phase's policy it started, and from which policy
+    std (an IQL warm start; none of it from a phase-1 policy)."""
 
     candidate: str
     from_phase: str
+    start_from: str | None = optional()  # "phase2" (IQL) or "phase1"; older runs: from_phase
     handoff_std: str | float | None = optional()  # cfg.handoff_std
     iql_std: tuple[float, ...] | None = optional()  # the IQL policy's own std per joint
     start_std: tuple[float, ...] | None = optional()  # the std the fine-tune started from
@@ -251,15 +253,70 @@ def _handoff(run: Run, warm, p1: list[Judgement]):
     )
 
 
-def finetune(run: Run, best: Best, p1: list[Judgement]) -> FineTune:
-    """Phase 3: PPO fine-tunes `best` under its own reward, from its IQL warm start (or phase-1 policy)."""
+@dataclasses.dataclass(frozen=True)
+class StartPick(Judgement):
+    """The phase3_start record: the judge's scores of the phase-2 pick's IQL policy and the best
+    phase-1 policy on the same starts, and which of them phase 3 fine-tunes (design.phase3_start)."""
+
+    start_from: str  # "phase2" or "phase1"
+    phase1_round: int
+    phase1_candidate: str
+    note: str
+
+
+def pick_start(run: Run, best: Best, p1: list[Judgement]) -> StartPick:
+    """Judge the IQL policy of phase 2's pick beside the best phase-1 policy, both under the task
+    phase 3 trains (ties: IQL, as in the paper)."""
+    cand = best.candidate
+    r1, c1 = phase1_best(run, p1)
+    iql = dataclasses.replace(cand, id=f"iql-{cand.id}", spec=best.task_spec)
+    ppo = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=best.task_spec)
+    dirs = [run.rd.path(best.round_dir, "warm", cand.id, "policy"), policy_dir(run, "phase1", r1, c1.id)]
+    judged = judge_candidates(run, [iql, ppo], dirs, "phase3/start", run.subkey("p3-start"))
+    a, b = judged.scores[iql.id], judged.scores[ppo.id]
+    from_iql = a >= b
+    note = (
+        f"fine-tuning the IQL policy of {cand.id} (judge {a:.2f} against {b:.2f} for the phase-1 best)"
+        if from_iql
+        else f"the IQL policy of {cand.id} judged lower ({a:.2f}) than the phase-1 best {c1.id} ({b:.2f}): "
+        f"fine-tuning the phase-1 policy under {cand.id}'s reward"
+    )
+    say(f"[maroesl] phase 3: {note}")
+    return StartPick(
+        **fields_of(judged),
+        start_from="phase2" if from_iql else "phase1",
+        phase1_round=r1,
+        phase1_candidate=c1.id,
+        note=note,
+    )
+
+
+def phase3_start(run: Run, best: Best, p1: list[Judgement]) -> StartPick | None:
+    """The phase3_start stage where there is a choice (design.phase3_start "better" after phase 2).
+    A run whose fine-tune began before this stage existed keeps the IQL start it began from."""
+    if best.phase != "phase2" or run.cfg.design.phase3_start != "better":
+        return None
+    if run.rd.path("phase3", "ppo").exists() and not run.rd.path("stages", "phase3_start.json").exists():
+        say("[maroesl] phase 3: resuming a fine-tune that started from the IQL policy")
+        return None
+    return run.stage("phase3_start", StartPick, lambda: pick_start(run, best, p1))
+
+
+def finetune(run: Run, best: Best, p1: list[Judgement], start: StartPick | None = None) -> FineTune:
+    """Phase 3: PPO fine-tunes under `best`'s reward, from its IQL warm start (or the phase-1 policy
+    that `start` says judged better, or `best`'s own phase-1 policy)."""
     from maroesl_jax.iql.export import load_warm_start
     from maroesl_jax.ppo import WarmStart
 
     cand, handoff = best.candidate, {}
-    if best.phase == "phase2":
+    start_from = best.phase
+    if best.phase == "phase2" and (start is None or start.start_from == "phase2"):
         warm, _ = load_warm_start(str(run.rd.path(best.round_dir, "warm", cand.id)))
         warm, handoff = _handoff(run, warm, p1)
+    elif best.phase == "phase2":
+        start_from = "phase1"
+        path = policy_dir(run, "phase1", start.phase1_round, start.phase1_candidate)
+        warm = WarmStart(policy=load_trained_policy(path))
     else:
         warm = WarmStart(policy=load_trained_policy(run.rd.path(best.round_dir, "policies", cand.id)))
     out = train_population(
@@ -271,7 +328,9 @@ def finetune(run: Run, best: Best, p1: list[Judgement]) -> FineTune:
         run.subkey("p3"),
         warm_start=warm,
     )
-    return FineTune(**fields_of(out), candidate=cand.id, from_phase=best.phase, **handoff)
+    return FineTune(
+        **fields_of(out), candidate=cand.id, from_phase=best.phase, start_from=start_from, **handoff
+    )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -267,6 +267,16 @@ def _handoff_text(tune: dict) -> str:
     )
 
 
+def _start_text(root: Path, tune: dict) -> str:
+    """Which policy the fine-tune started from (design.phase3_start), in one sentence."""
+    if tune.get("start_from", tune.get("from_phase")) == tune.get("from_phase"):
+        return "warm-started from that candidate's policy and trained under its reward."
+    start = _json(root / "stages" / "phase3_start.json", {})
+    return (
+        "trained under its reward from the best phase-1 policy: " + html.escape(start.get("note", "")) + "."
+    )
+
+
 def _phase3_html(root: Path) -> str:
     """What phase 3 started from, how its training went, and the judge's comparison with the phase-1 best."""
     tune = _json(root / "stages" / "phase3_finetune.json")
@@ -276,7 +286,7 @@ def _phase3_html(root: Path) -> str:
         f"<h3>phase 3: PPO fine-tune of {html.escape(str(tune.get('candidate')))} "
         f"(the best {html.escape(str(tune.get('from_phase', '?')).replace('phase', 'phase-'))} candidate)</h3>"
         f"<p>{tune.get('iterations', '?')} iterations, {count(tune.get('env_steps') or 0)} env steps, "
-        "warm-started from that candidate's policy and trained under its reward."
+        + _start_text(root, tune)
         + _handoff_text(tune)
         + "</p>"
     ]
