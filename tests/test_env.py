@@ -169,3 +169,21 @@ def test_importing_the_env_prints_no_notes_on_mujocos_optional_warp_backend():
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert "warp" not in res.stdout + res.stderr
+
+
+def test_the_evaluation_env_draws_each_start_but_keeps_the_physics_nominal(go2_env):
+    # With every randomization off, a deterministic policy runs one episode n times; the
+    # evaluation env (nominal_dynamics) draws the starts and nothing else.
+    from maroesl_jax.env.params import nominal_dynamics
+
+    env = go2.make_env(nominal_dynamics(go2_env.params))
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    reset = jax.jit(jax.vmap(lambda k: go2.reset(env, k)))
+    s = reset(keys)
+    qpos, phase = np.asarray(s.data.qpos), np.asarray(s.gait_phase)
+    assert np.ptp(qpos[:, 7:], axis=0).max() > 0.01 and np.ptp(phase) > 0.01  # four different starts
+    nominal = jax.jit(jax.vmap(lambda k: go2.reset(go2_env, k)))(keys)
+    for field in ("friction", "base_mass_offset", "com_offset", "link_mass_scale", "kp_scale", "latency"):
+        np.testing.assert_array_equal(getattr(s.domain, field), getattr(nominal.domain, field), err_msg=field)
+    assert go2.randomized_model(env, jax.tree.map(lambda x: x[0], s.domain)) is env.model
+    assert not env.params.randomization.dynamics and env.params.obs_noise == go2_env.params.obs_noise

@@ -13,6 +13,9 @@ class Randomization:
     """Per-env domain randomization, drawn at every reset. `enabled=False` turns all of it off."""
 
     enabled: bool = True
+    dynamics: bool = True
+    """False: nominal physics, no latency and no pushes; only the episode starts (initial joint
+    angles, base velocity, gait phase) are still drawn (`nominal_dynamics`, the evaluation env)."""
     friction: tuple[float, float] = (0.4, 1.0)  # foot sliding friction (feet win contacts: priority 1)
     base_mass_offset: tuple[float, float] = (-1.0, 1.0)  # kg added to the trunk
     com_offset: float = 0.03  # m, trunk COM shift, uniform per axis
@@ -141,6 +144,17 @@ def make_params(overrides: dict | None = None, **kwargs) -> EnvParams:
         raise ValueError(f"unknown EnvParams key(s) {unknown}; valid keys: {sorted(names)}")
     top = {k: tuple(v) if isinstance(v, list) else v for k, v in top.items()}
     return dataclasses.replace(base, randomization=randomization, obs_noise=obs_noise, **top)
+
+
+def nominal_dynamics(p: EnvParams) -> EnvParams:
+    """The evaluation env's params: nominal physics, no pushes, no observation noise, but every
+    episode's start still drawn (Randomization.dynamics off). With no_randomization a deterministic
+    policy runs the same episode in every env, so "0 falls in 10 episodes" would be one episode."""
+    return dataclasses.replace(
+        p,
+        randomization=dataclasses.replace(p.randomization, enabled=True, dynamics=False),
+        obs_noise=ObsNoise(0.0, 0.0, 0.0, 0.0),
+    )
 
 
 def no_randomization(p: EnvParams) -> EnvParams:

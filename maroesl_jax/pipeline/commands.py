@@ -187,7 +187,7 @@ def _eval(args) -> int:
     import jax
 
     from maroesl_jax.env import go2
-    from maroesl_jax.env.params import EnvParams, make_params, no_randomization
+    from maroesl_jax.env.params import EnvParams, make_params, nominal_dynamics
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.evaluation.final_eval import evaluate
     from maroesl_jax.ppo import load_policy
@@ -216,7 +216,7 @@ def _eval(args) -> int:
         if meta.get("env_params")
         else EnvParams()
     )
-    env = go2.make_env(no_randomization(params))
+    env = go2.make_env(nominal_dynamics(params))
     with waiting(f"[eval] {args.episodes} x {args.episode_s:g} s in MJX (compiling the rollout first)"):
         report = evaluate(
             policy,

@@ -35,7 +35,7 @@ def start_run(
     from maroesl_jax.design import context_from_analysis, make_roles
     from maroesl_jax.design.prompts import env_description_from_params
     from maroesl_jax.env import go2
-    from maroesl_jax.env.params import no_randomization
+    from maroesl_jax.env.params import nominal_dynamics
     from maroesl_jax.roles import DemoReference
     from maroesl_jax.video.io import VideoNotFoundError
 
@@ -62,9 +62,10 @@ def start_run(
     run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
         run.env = go2.make_env(params)
-        # Judge and final rollouts: the training model (feet-only collisions) without randomization;
-        # the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim.
-        run.eval_env = go2.make_env(no_randomization(params))
+        # Judge and final rollouts: the training model (feet-only collisions) with nominal physics
+        # but each episode's start drawn, so that n episodes are n; the stricter full-collision CPU
+        # check is maroesl_jax.evaluation.sim2sim.
+        run.eval_env = go2.make_env(nominal_dynamics(params))
     run.designer, run.judge = make_roles(
         vlm,
         run_dir=str(rd.path("design")),
