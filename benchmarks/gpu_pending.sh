@@ -113,12 +113,15 @@ case "$step" in
     export MAROESL_XLA_CACHE="/tmp/xla_cache_learn-${step#phase3-}"
     use_egl; g="${step#phase3-}"
     [ -f "runs/learn_$g/summary.json" ] || { echo "runs/learn_$g is not finished on this machine: run learn-$g first"; exit 2; }
-    # Base: the default hand-off (IQL's std capped at the phase-1 best's); iqlstd: IQL's own std,
-    # as in session 7 (std about 0.7); noanchor: the default hand-off without the KL anchor.
-    timeout 570 python3 experiments/phase3_variants.py "runs/learn_$g" \
-      --variant iqlstd handoff_std=iql \
+    # Base: the default start (the IQL pick or the phase-1 best, whichever judges higher;
+    # design.phase3_start "better"); fromiql: always from IQL (std capped at the phase-1 best's),
+    # as before session 14; noanchor: the default start without the KL anchor. Then the judge's
+    # seed noise on the base run's final pick (issue 24: "by more than the judge's seed noise").
+    timeout 480 python3 experiments/phase3_variants.py "runs/learn_$g" \
+      --variant fromiql design.phase3_start=iql \
       --variant noanchor finetune.anchor=none finetune.anchor_coef=0 \
       | tee "$OUTDIR/phase3_variants_$g.jsonl"
+    timeout 90 python3 experiments/judge_noise.py "runs/learn_$g" --seeds 3 | tee "$OUTDIR/judge_noise_$g.jsonl"
     for v in runs/learn_"$g"__*/; do
       [ -f "$v/summary.json" ] && cp "$v/summary.json" "$OUTDIR/summary_$(basename "$v").json"
       [ -f "$v/report.html" ] && cp "$v/report.html" "$OUTDIR/report_$(basename "$v").html"

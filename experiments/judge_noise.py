@@ -40,7 +40,7 @@ def judge_seeds(run_dir: Path, seeds: int) -> dict[str, list[float]]:
 
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.env import go2
-    from maroesl_jax.env.params import make_params, no_randomization
+    from maroesl_jax.env.params import make_params, nominal_dynamics
     from maroesl_jax.evaluation.judge_rollouts import evaluate_policies
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline.config import config_from_dict
@@ -52,7 +52,7 @@ def judge_seeds(run_dir: Path, seeds: int) -> dict[str, list[float]]:
     loaded = {cid: load_policy(str(d)) for cid, d in dirs.items()}
     tuned = next(cid for cid in loaded if cid.startswith("finetuned-"))
     task = go2.task_from_gait(GaitSpec.from_dict(loaded[tuned][1]["gait_spec"]))
-    env = go2.make_env(no_randomization(make_params(cfg.env)))
+    env = go2.make_env(nominal_dynamics(make_params(cfg.env)))
     eval_cfg = dataclasses.replace(cfg.eval, render=False)
     scores = {cid: [] for cid in loaded}
     for seed in range(seeds):

@@ -9,7 +9,9 @@ rollout of `n_envs` envs for `episode_s` seconds with the env's auto-reset (a fa
 episode and counts), gait metrics of every env (`maroesl_jax.rewards.gait_metrics`) and their
 match to the demo's GaitSpec, falls, forward speed, and a frame grid of env 0 over one stride
 for the judge. All candidates start from the same reset keys (common random numbers), so the
-comparison is not decided by which one got the easier pushes. The judge the caller passes in
+comparison is not decided by which one got the easier starts. The env should draw its starts
+(`env.params.nominal_dynamics`, what `learn` uses): with every randomization off, the n envs of a
+deterministic policy run one episode n times. The judge the caller passes in
 (design's offline or VLM judge) ranks the `RolloutSummary`s.
 """
 

@@ -148,7 +148,7 @@ class Run:
     task_hint: str
     key: jax.Array
     env: Go2Env | None = None  # training env
-    eval_env: Go2Env | None = None  # judge and final rollouts: no randomization
+    eval_env: Go2Env | None = None  # judge and final rollouts: nominal physics, drawn starts
     designer: Designer | None = None
     judge: Judge | None = None
     analysis: types.SimpleNamespace | None = None  # analyze.analysis_view: the gait fields of analysis.json
