@@ -36,14 +36,14 @@ def main(argv=None) -> int:
         args.episodes, args.episode_s, args.steps = 2, 1.0, 20
 
     from maroesl_jax.env import go2
-    from maroesl_jax.env.params import no_randomization
+    from maroesl_jax.env.params import nominal_dynamics
     from maroesl_jax.evaluation import sim2sim as S
     from maroesl_jax.evaluation.final_eval import evaluate
     from maroesl_jax.ppo import rollout
 
     policy, policy_fn, info = S.load_policy_any(args.policy)
     params, spec = info["env_params"], info["gait_spec"]
-    env = go2.make_env(no_randomization(params))
+    env = go2.make_env(nominal_dynamics(params))
     task = go2.task_from_gait(spec)
     key = jax.random.PRNGKey(0)
     out = dict(

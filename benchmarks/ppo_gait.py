@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     enable_compilation_cache()  # rebuilt programs load from disk instead of compiling again
 
     from maroesl_jax.env import go2
-    from maroesl_jax.env.params import EnvParams, no_randomization
+    from maroesl_jax.env.params import EnvParams, no_randomization, nominal_dynamics
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.evaluation.final_eval import evaluate
     from maroesl_jax.ppo import NetworkConfig, PPOConfig, make_train, run, save_policy
@@ -170,7 +170,7 @@ def main(argv=None) -> int:
             warm_start=init_policy,
         )
         train_s = time.perf_counter() - t_start
-        eval_env = go2.make_env(no_randomization(params))
+        eval_env = go2.make_env(nominal_dynamics(params))  # nominal physics, drawn starts
         reports = []
         for k, (label, spec, task) in enumerate(zip(labels, specs, tasks)):
             policy = trainer.policy(result.state, k)
