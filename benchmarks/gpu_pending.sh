@@ -20,7 +20,7 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix] | finetune | demos | learn-GAIT | phase3-GAIT | sds-GAIT | sim2sim-GAIT | final-eval-cost | dataset-read | determinism}"
+step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix|-warm] | finetune | demos | learn-GAIT | phase3-GAIT | sds-GAIT | sim2sim-GAIT | final-eval-cost | dataset-read | determinism}"
 case "$step" in
   gaits)            # issues 4 + 9: trot/bound/pronk/pace as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
@@ -46,7 +46,7 @@ case "$step" in
       | tee -a "$OUTDIR/ppo_throughput.jsonl" ;;
   iql-cost)         # issue 6: IQL gradient steps/s for K=1 and K=8, phase 2 beside one PPO candidate
     timeout 540 python3 benchmarks/iql_throughput.py --no-render | tee "$OUTDIR/iql_throughput.jsonl" ;;
-  ranking|ranking-offline|ranking-online|ranking-beta|ranking-mix) # issue 6: offline (IQL) vs online (PPO) ranking
+  ranking|ranking-offline|ranking-online|ranking-beta|ranking-mix|ranking-warm) # issue 6/24: offline (IQL) vs online (PPO) ranking
     # ranking-offline: phase-1 PPO dataset, then the 8 new candidates by IQL + rollout; ranking-online:
     # the same candidates by full PPO. They need nothing of each other, so they can run on different
     # machines; the report stage reads only their JSON and runs on a CPU:
@@ -56,6 +56,11 @@ case "$step" in
     # offline stage) and 10 (tag b10); ranking-mix does both on a dataset of the trot plus the pace's
     # and bound's offsets (runs/ranking_mix). Report each against the one online stage, e.g.
     #   --out runs/ranking_mix --online-from runs/ranking --stage report [--tag b10]
+    # ranking-warm (issue 24) makes the mixed dataset again (it now saves the phase-1 policies) and
+    # ranks it with IQL from scratch, with every actor started as the phase-1 trot policy (tag warm)
+    # and with expectile 0.9 (tag e9); report each against an online stage run with the same code
+    # (ranking-online: the judge's episodes now draw their starts, so session 6's online.json is
+    # from another protocol).
     # Stages resume from checkpoints on a machine that is still warm. One deadline for the whole call.
     out=runs/ranking; extra=()
     case "$step" in
@@ -63,6 +68,7 @@ case "$step" in
       ranking-offline) stages="phase1 offline";;
       ranking-online) stages="online";;
       ranking-beta) out=runs/ranking_beta; stages="phase1 offline offline:b10";;
+      ranking-warm) out=runs/ranking_mix; extra=(--phase1-mix); stages="phase1 offline offline:warm offline:e9";;
       *) out=runs/ranking_mix; extra=(--phase1-mix); stages="phase1 offline offline:b10";;
     esac
     rank_args=(--out "$out" --num-envs 1024 --phase1-envs 2048 --phase1-iterations 500 \
@@ -70,7 +76,12 @@ case "$step" in
     t0=$SECONDS
     for item in $stages; do
       left=$((570 - (SECONDS - t0))); [ "$left" -gt 10 ] || break
-      variant=(); [ "$item" = offline:b10 ] && variant=(--tag b10 --iql-beta 10)
+      case "$item" in
+        offline:b10) variant=(--tag b10 --iql-beta 10);;
+        offline:warm) variant=(--tag warm --iql-actor-init phase1);;
+        offline:e9) variant=(--tag e9 --iql-expectile 0.9);;
+        *) variant=();;
+      esac
       timeout "$left" python3 experiments/offline_vs_online_ranking.py --stage "${item%%:*}" "${rank_args[@]}" \
         "${variant[@]}" 2>&1 | tee -a "$OUTDIR/ranking.log" | grep -v '^\[ppo\] it'
     done

@@ -215,7 +215,9 @@ def settings(args) -> Settings:
                 chunk_steps=50,
                 network=p1.network,
                 termination_penalty=p1.termination_penalty,
+                actor_init=args.iql_actor_init,
                 **({} if args.iql_beta is None else dict(beta=args.iql_beta)),
+                **({} if args.iql_expectile is None else dict(expectile=args.iql_expectile)),
             ),
             eval=EvalConfig(n_envs=2, episode_s=1.2, warmup_s=0.2, render=False),
             n_phase1=min(args.phase1_candidates, 2),
@@ -240,6 +242,8 @@ def settings(args) -> Settings:
         network=base.network,
         gamma=base.gamma,
         termination_penalty=base.termination_penalty,
+        actor_init=args.iql_actor_init,
+        **({} if args.iql_expectile is None else dict(expectile=args.iql_expectile)),
     )
     return Settings(
         env_params=EnvParams(),
@@ -283,6 +287,8 @@ def stage_phase1(args, s: Settings, env, spec, out: str) -> dict:
         progress=True,
         metadata=dict(gait_spec=spec.to_dict(), candidates=[c["id"] for c in cands]),
     )
+    for k, c in enumerate(cands):  # the offline stage's --iql-actor-init phase1 starts from the first
+        ppo.save_policy(os.path.join(out, "phase1", "policies", c["id"]), trainer.policy(res.state, k), {})
     counts = dataset_counts(res.dataset)
     return dict(
         candidates=describe(cands),
@@ -317,6 +323,15 @@ def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
     fns = compile_candidates(cands)
     ids = [c["id"] for c in cands]
     offline_dir = os.path.join(out, _tagged("offline", args.tag))
+    init_policy, actor_start = None, "scratch"
+    if s.iql.actor_init == "phase1":  # the demo gait's default-weight phase-1 policy, the data's main mode
+        p1_id = _phase1_for(args, s, spec)[0]["id"]
+        actor_start = os.path.join(out, "phase1", "policies", p1_id)
+        if not os.path.exists(os.path.join(actor_start, "policy.json")):
+            raise SystemExit(
+                f"no phase-1 policy at {actor_start}; rerun --stage phase1 --force (older runs saved none)"
+            )
+        init_policy = ppo.load_policy(actor_start)[0]
     p2 = run_phase2(
         ds,
         fns,
@@ -330,6 +345,7 @@ def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
         out_dir=offline_dir,
         progress=True,
         eval_key=jax.random.PRNGKey(args.seed + 7),
+        init_policy=init_policy,
     )  # the online stage's evaluation key
     best = p2.best_index
     iql.export_candidate(
@@ -347,6 +363,8 @@ def stage_offline(args, s: Settings, env, spec, out: str) -> dict:
         dataset_transitions=len(ds),
         iql_beta=s.iql.beta,
         iql_steps=s.iql.num_steps,
+        iql_expectile=s.iql.expectile,
+        iql_actor_start=actor_start,
         phase1_candidates=p1_ids,
         phase2=p2.to_dict(),
         scores=p2.evaluation.scores(),
@@ -446,6 +464,11 @@ def _check_same_settings(name: str, done: dict, path: str, args, s: Settings, sp
     elif name == "offline":
         wanted["iql_beta"] = (s.iql.beta, done.get("iql_beta", s.iql.beta))
         wanted["iql_steps"] = (s.iql.num_steps, done.get("iql_steps", s.iql.num_steps))
+        wanted["iql_expectile"] = (s.iql.expectile, done.get("iql_expectile", 0.7))
+        wanted["iql_actor_init"] = (
+            s.iql.actor_init,
+            "scratch" if done.get("iql_actor_start", "scratch") == "scratch" else "phase1",
+        )
     for key, (now, then) in wanted.items():
         if now != then:
             raise SystemExit(
@@ -479,6 +502,13 @@ def main(argv=None) -> int:
     ap.add_argument("--iql-steps", type=int, default=None, help="IQL gradient steps (default IQLConfig's)")
     ap.add_argument(
         "--iql-beta", type=float, default=None, help="IQL inverse temperature (default IQLConfig's)"
+    )
+    ap.add_argument("--iql-expectile", type=float, default=None, help="IQL expectile (default IQLConfig's)")
+    ap.add_argument(
+        "--iql-actor-init",
+        choices=iql.ACTOR_INITS,
+        default="scratch",
+        help="phase1: every IQL actor starts as the first phase-1 candidate's policy (IQLConfig.actor_init)",
     )
     ap.add_argument(
         "--phase1-mix",

@@ -170,3 +170,25 @@ def test_action_spread_tells_copies_from_different_policies(phase1, phase2):
     shifted = iql.action_spread([fwd, fwd.replace(actor_params=actor)], ds, n=64)
     assert shifted["to_dataset"][1] > shifted["to_dataset"][0] and not shifted["same_policy"]
     assert iql.spread_note(shifted) == ""
+
+
+def test_iql_actors_can_start_as_the_phase1_policy_and_each_moves_by_its_reward(phase1, phase2, env):
+    ds, _, data, stats, learner, _ = phase2
+    p1 = ppo.make_train(PPO_CFG, env, [forward_reward], toy).policy(phase1.state, 0)
+    # The phase-1 policy's normalizer folded into its first layer: the same actions on IQL's.
+    actor = iql.actor_for_obs_norm(p1, stats.obs_norm)
+    obs = jnp.asarray(np.asarray(ds.obs)[:128])
+    folded = p1.replace(actor_params=actor, obs_norm=stats.obs_norm)
+    np.testing.assert_allclose(policy_action(folded, obs), policy_action(p1, obs), rtol=1e-4, atol=1e-5)
+    # Every learner starts as it; training moves each by its own reward, so they part.
+    start = learner.init(jax.random.split(jax.random.PRNGKey(1), 2), actor=actor)
+    for k in range(2):
+        np.testing.assert_array_equal(
+            policy_action(learner.policy(start, stats, k), obs), policy_action(folded, obs)
+        )
+    res = iql.train(learner, data, jax.random.PRNGKey(1), progress=False, init_actor=actor)
+    fwd, still = (policy_action(learner.policy(res.states, stats, k), obs) for k in range(2))
+    assert float(jnp.abs(fwd - still).mean()) > 0.0
+    assert float(jnp.abs(fwd - policy_action(folded, obs)).mean()) > 0.0
+    with pytest.raises(ValueError, match="actor_init"):
+        iql.IQLConfig.tiny(actor_init="phase2")

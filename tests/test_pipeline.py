@@ -981,3 +981,17 @@ def test_judge_noise_judges_the_picks_two_policies_once_per_seed(full_run):
     assert lines[-1]["gap"] == pytest.approx(abs(means[0] - means[1]), abs=2e-3)
     assert lines[-1]["higher"] == lines[int(np.argmax(means))]["policy"]
     assert lines[-1]["noise_std"] == max(ln["std"] for ln in lines[:2])
+
+
+@pytest.mark.slow
+def test_iql_actors_can_start_as_the_phase1_best(full_run, trot_clip, tmp_path):
+    ref, _ = full_run
+    out = tmp_path / "warm_actor"
+    res = _cli(["learn", str(trot_clip), "--out", str(out), *TINY, "--set", "iql.actor_init=phase1"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    judged = json.loads((out / "stages" / "phase1_round0_judge.json").read_text())
+    p2 = json.loads((out / "stages" / "phase2_round0_iql.json").read_text())
+    assert p2["actor_start"] == str(out / "phase1" / "round0" / "policies" / judged["best_id"])
+    # Phase 1 is the same run as the reference's; phase 2's policies are not.
+    assert judged["scores"] == json.loads((ref / "stages" / "phase1_round0_judge.json").read_text())["scores"]
+    assert json.loads((ref / "stages" / "phase2_round0_iql.json").read_text())["actor_start"] == "scratch"

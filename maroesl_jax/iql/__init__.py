@@ -12,7 +12,7 @@ all of it at once, with the timings and phase2.json that `learn` records, is
 `maroesl_jax.pipeline.phase2.run_phase2(dataset, reward_fns, env, key, gait_spec, judge=OfflineJudge())`.
 """
 
-from maroesl_jax.iql.config import IQLConfig
+from maroesl_jax.iql.config import ACTOR_INITS, IQLConfig
 from maroesl_jax.iql.data import (
     DataStats,
     DeviceData,
@@ -24,6 +24,7 @@ from maroesl_jax.iql.data import (
 )
 from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
 from maroesl_jax.iql.export import (
+    actor_for_obs_norm,
     export_candidate,
     load_warm_start,
     policy_std,
@@ -47,6 +48,7 @@ from maroesl_jax.iql.learner import (
 from maroesl_jax.iql.networks import IQLNetworks, TwinQ, make_networks
 
 __all__ = [
+    "ACTOR_INITS",
     "IQLConfig",
     "DataStats",
     "DeviceData",
@@ -58,6 +60,7 @@ __all__ = [
     "action_spread",
     "spread_note",
     "reward_judge_agreement",
+    "actor_for_obs_norm",
     "export_candidate",
     "load_warm_start",
     "save_warm_start",

@@ -20,6 +20,7 @@ import dataclasses
 from maroesl_jax.ppo.networks import ACTIVATIONS, NetworkConfig
 
 REWARD_NORMS = ("step_spread", "std", "none")
+ACTOR_INITS = ("scratch", "phase1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +85,11 @@ class IQLConfig:
     episodes; std: reward_norm_target / std; none: unscaled."""
     reward_norm_target: float = 1.0
     """Spread (or std) the normalised per-step rewards get."""
+    actor_init: str = "scratch"
+    """Where the K actors start: scratch (fresh weights, as in the paper) or phase1 (each starts as
+    the best phase-1 PPO policy, with its normalizer folded into the first layer, and AWR moves it
+    by its own reward's advantage; the caller passes that policy: learn does). The critics always
+    start fresh."""
     action_clip: float | None = None
     """Clip dataset actions to [-c, c] (e.g. the env's action_clip, 4.0 for Go2) before training."""
     donate_state: bool = True
@@ -158,6 +164,10 @@ class IQLConfig:
             raise ValueError(f"IQLConfig.reward_norm_target must be > 0, got {self.reward_norm_target}")
         if self.termination_penalty < 0.0:
             raise ValueError(f"IQLConfig.termination_penalty must be >= 0, got {self.termination_penalty}")
+        if self.actor_init not in ACTOR_INITS:
+            raise ValueError(
+                f"IQLConfig.actor_init={self.actor_init!r}; choose one of {', '.join(ACTOR_INITS)}"
+            )
         if self.action_clip is not None and not self.action_clip > 0.0:
             raise ValueError(f"IQLConfig.action_clip must be > 0 or None, got {self.action_clip}")
         if self.devices is not None and (

@@ -42,6 +42,7 @@ from maroesl_jax.ppo.checkpoint import (
     start_manifest,
     write_manifest,
 )
+from maroesl_jax.ppo.networks import Policy
 from maroesl_jax.ppo.normalizer import NormalizerState
 from maroesl_jax.ppo.train import WarmStart
 
@@ -129,6 +130,26 @@ def with_max_std(warm: WarmStart, max_std) -> WarmStart:
 
 def _norm_tree(n: NormalizerState) -> dict:
     return {"mean": n.mean, "var": n.var, "count": n.count}
+
+
+def actor_for_obs_norm(policy: Policy, obs_norm: NormalizerState, eps: float = 1e-4) -> Any:
+    """`policy`'s actor params rewritten to act the same on observations normalized by `obs_norm`
+    (IQL's dataset statistics) instead of its own running ones: the normalization is affine, so
+    the difference folds into the first layer, W' = diag(s2 / s1) W and b' = b + ((m2 - m1) / s1) W.
+    Exact wherever neither normalizer clips (at obs_clip standard deviations). eps as in
+    ppo.normalizer.normalize."""
+    s1 = np.sqrt(np.asarray(policy.obs_norm.var, np.float64) + eps)
+    s2 = np.sqrt(np.asarray(obs_norm.var, np.float64) + eps)
+    shift = (np.asarray(obs_norm.mean, np.float64) - np.asarray(policy.obs_norm.mean, np.float64)) / s1
+    layers = jax.tree.map(np.asarray, policy.actor_params)["params"]
+    name = "hidden_0" if "hidden_0" in layers else "mean"  # the layer that reads the observation
+    kernel, bias = layers[name]["kernel"], layers[name]["bias"]
+    k64 = kernel.astype(np.float64)
+    folded = dict(
+        kernel=(k64 * (s2 / s1)[:, None]).astype(kernel.dtype),
+        bias=(bias.astype(np.float64) + shift @ k64).astype(bias.dtype),
+    )
+    return {"params": {**layers, name: folded}}
 
 
 def save_warm_start(path: str, warm: WarmStart, metadata: dict | None = None) -> str:

@@ -280,8 +280,10 @@ class IQLLearner:
     def init_one(self, key: jax.Array) -> IQLState:
         return init_one(self.nets, self.txs, key)
 
-    def init(self, keys: jax.Array) -> IQLState:
-        """Stacked learners [K, ...], one per key (keys: [K] PRNG keys, e.g. jax.random.split(key, K))."""
+    def init(self, keys: jax.Array, actor: Any = None) -> IQLState:
+        """Stacked learners [K, ...], one per key (keys: [K] PRNG keys, e.g. jax.random.split(key, K)).
+        actor: one actor's params that every learner starts from (cfg.actor_init "phase1"; see
+        export.actor_for_obs_norm), with a fresh optimizer state; None: fresh weights."""
         keys = raw_key(keys)
         if keys.ndim != 2:
             raise ValueError(
@@ -290,6 +292,10 @@ class IQLLearner:
             )
         check_divisible(int(keys.shape[0]), self.mesh)
         states = self._init(keys)
+        if actor is not None:
+            k = int(keys.shape[0])
+            stacked = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (k, *np.shape(x))), actor)
+            states = states.replace(actor=stacked, actor_opt=jax.vmap(self.txs.actor.init)(stacked))
         # A real copy, made outside jit: donated chunks must never see q and q_target share a buffer.
         return states.replace(q_target=jax.tree.map(lambda x: jnp.array(x, copy=True), states.q_target))
 
@@ -415,13 +421,14 @@ def _prepare(
     k_init: jax.Array,
     states: IQLState | None,
     wait: progress_lines.waiting | None,
+    init_actor: Any = None,
 ) -> tuple[DeviceData, IQLState, int]:
     """The placed data, the starting states and their step count; an error closes the waiting line."""
     cfg = learner.cfg
     try:
         data = learner.place_data(data)  # once, not per chunk
         if states is None:
-            states = learner.init(jax.random.split(k_init, data.num_candidates))
+            states = learner.init(jax.random.split(k_init, data.num_candidates), actor=init_actor)
         start = int(np.asarray(states.step).max())
         if start % cfg.chunk_steps:
             raise ValueError(
@@ -457,6 +464,7 @@ def train(
     states: IQLState | None = None,
     progress: bool = True,
     on_chunk: Callable[[int, dict, IQLState], None] | None = None,
+    init_actor: Any = None,
 ) -> IQLResult:
     """Train K = data.num_candidates learners for cfg.num_steps gradient steps.
 
@@ -466,12 +474,13 @@ def train(
     train beside it.
     states: start from these (e.g. a previous result's states, or learner.init(keys)).
     on_chunk(steps_done, metrics {name: [K]}, states) runs after every chunk.
+    init_actor: the actor params every learner starts from when `states` is None (IQLLearner.init).
     """
     cfg = learner.cfg
     k_init, k_sample = jax.random.split(raw_key(key))
     # Said before the init: placing the data and compiling the init take seconds of their own.
     wait = _announce_compile(learner, data, progress)
-    data, states, start = _prepare(learner, data, k_init, states, wait)
+    data, states, start = _prepare(learner, data, k_init, states, wait, init_actor)
     if wait is not None and start >= cfg.num_steps:
         wait.done()
         wait = None

@@ -22,6 +22,7 @@ import functools
 import os
 import sys
 import time
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import jax
@@ -33,6 +34,7 @@ from maroesl_jax.gait import GaitSpec
 from maroesl_jax.iql.config import IQLConfig
 from maroesl_jax.iql.data import DataStats, make_device_data, relabel_rewards
 from maroesl_jax.iql.diagnostics import action_spread, reward_judge_agreement, spread_note
+from maroesl_jax.iql.export import actor_for_obs_norm
 from maroesl_jax.evaluation.judge_rollouts import EvalConfig, OfflineEvaluation, evaluate_policies
 from maroesl_jax.iql.learner import IQLLearner, IQLResult, make_learner, train
 from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
@@ -44,7 +46,9 @@ from maroesl_jax.pipeline.run import (
     candidate_dir,
     candidate_gait_spec,
     load_candidates,
+    load_trained_policy,
     optional,
+    policy_dir,
     policy_meta,
     say,
 )
@@ -119,6 +123,7 @@ def run_phase2(
     eval_key: jax.Array | None = None,
     progress: bool = True,
     demo: Any = None,
+    init_policy: Any = None,
 ) -> Phase2Result:
     """Train and judge K candidate rewards offline on one phase-1 dataset.
 
@@ -128,7 +133,11 @@ def run_phase2(
     the judge compares against (DemoReference with the video's grid; default: the gait_spec alone).
     out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default: split
     from key); pass the same one to compare with other policies on the same starts.
+    init_policy: the PPO policy every IQL actor starts from (needed by, and only used with,
+    cfg.actor_init "phase1").
     """
+    if cfg.actor_init == "phase1" and init_policy is None:
+        raise ValueError('IQLConfig.actor_init "phase1" needs the policy to start from: pass init_policy')
     if (reward_fns is None) == (rewards is None):
         raise ValueError(
             "run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)"
@@ -140,7 +149,8 @@ def run_phase2(
         dataset, reward_fns, rewards, candidate_ids, cfg, progress
     )
     t2 = time.perf_counter()
-    learner, result = _train_learners(dataset, data, cfg, k_key, progress)
+    start = actor_for_obs_norm(init_policy, stats.obs_norm) if cfg.actor_init == "phase1" else None
+    learner, result = _train_learners(dataset, data, cfg, k_key, progress, start)
     del data  # the K learners no longer need the device copy; free it before the rollouts
     t3 = time.perf_counter()
     policies = [learner.policy(result.states, stats, i) for i in range(len(ids))]
@@ -227,16 +237,16 @@ def _relabeled_device_data(dataset, reward_fns, rewards, candidate_ids, cfg, pro
     return rewards, ids, data, stats, relabeled_at
 
 
-def _train_learners(dataset: Dataset, data, cfg: IQLConfig, key: jax.Array, progress: bool):
+def _train_learners(dataset: Dataset, data, cfg: IQLConfig, key: jax.Array, progress: bool, init_actor=None):
     """(learner, result): the K IQL learners, sized by the dataset's obs, privileged obs and action,
-    trained in one program."""
+    trained in one program (each actor from `init_actor` where given)."""
     learner = make_learner(
         cfg,
         int(np.shape(dataset.obs)[-1]),
         int(np.shape(dataset.privileged_obs)[-1]),
         int(np.shape(dataset.action)[-1]),
     )
-    return learner, train(learner, data, key, progress=progress)
+    return learner, train(learner, data, key, progress=progress, init_actor=init_actor)
 
 
 def _print_phase2_summary(p2: Phase2Result) -> None:
@@ -291,6 +301,7 @@ class IQLRound(StageRecord):
     task_spec: GaitSpec | None = (
         optional()
     )  # the task it was judged under: the phase-1 best's clock and command
+    actor_start: str | None = optional()  # "scratch", or the phase-1 policy the actors started as
 
     DECODE = dict(task_spec=GaitSpec.from_dict)
 
@@ -310,9 +321,10 @@ def phase1_dataset(run: Run) -> Dataset:
     return concat_datasets(parts, tag_sources=True) if len(parts) > 1 else parts[0]
 
 
-def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec) -> IQLRound:
+def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec, phase1_policy: Path) -> IQLRound:
     """Round r's candidates relabel `dataset`, K IQL learners train in one program, the judge ranks them
-    under `task_spec`, and each one's warm start for phase 3 is exported."""
+    under `task_spec`, and each one's warm start for phase 3 is exported. phase1_policy: the
+    phase-1 best's policy directory."""
     from maroesl_jax.env import go2
     from maroesl_jax.iql.export import export_candidate
     from maroesl_jax.rewards import compile_reward
@@ -325,6 +337,8 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec) -> IQLRou
         from maroesl_jax.sharding import usable_devices
 
         iql_cfg = dataclasses.replace(iql_cfg, devices=usable_devices(len(cands), iql_cfg.devices))
+    # iql.actor_init "phase1": every actor starts as the phase-1 best policy.
+    init_policy = load_trained_policy(phase1_policy) if iql_cfg.actor_init == "phase1" else None
     # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all
     # an offline policy can have learned; phase 3 and the final evaluation keep it.
     p2 = run_phase2(
@@ -340,6 +354,7 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec) -> IQLRou
         task=go2.task_from_gait(task_spec),
         out_dir=str(run.rd.path(d, "eval")),
         demo=run.demo,
+        init_policy=init_policy,
     )
     for k, c in enumerate(cands):
         export_candidate(
@@ -373,6 +388,7 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec) -> IQLRou
         near_copies=p2.action_spread["same_policy"],
         reward_agreement=p2.reward_agreement["rho"],
         task_spec=task_spec,
+        actor_start=str(phase1_policy) if init_policy is not None else "scratch",
     )
 
 
@@ -384,8 +400,9 @@ def iql_rounds(run: Run, p1: list[Judgement]) -> list[IQLRound]:
         return []
     # Read once, inside the first IQL stage that runs, so its time is counted.
     dataset = functools.cache(lambda: phase1_dataset(run))
-    _, c1 = phase1_best(run, p1)
+    r1, c1 = phase1_best(run, p1)
     task_spec = candidate_gait_spec(run, c1)
+    p1_policy = policy_dir(run, "phase1", r1, c1.id)
     run.ctx = dataclasses.replace(run.ctx, fixed_task=task_spec)  # the designer is told the clock and command
     results = []
     for r in range(cfg.design.phase2_rounds):
@@ -394,7 +411,9 @@ def iql_rounds(run: Run, p1: list[Judgement]) -> list[IQLRound]:
             Proposal,
             lambda: propose(run, "phase2", r, cfg.design.phase2_candidates),
         )
-        judged = run.stage(f"phase2_round{r}_iql", IQLRound, lambda: iql_round(run, r, dataset(), task_spec))
+        judged = run.stage(
+            f"phase2_round{r}_iql", IQLRound, lambda: iql_round(run, r, dataset(), task_spec, p1_policy)
+        )
         send_feedback(run, "phase2", r, judged.best_id, None)
         results.append(judged)
     return results
