@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import time
 import uuid
 
 import jax
@@ -362,3 +363,23 @@ def test_runaway_python_arithmetic_is_stopped_by_the_sandbox():
     message = rejected(source, timeout_s=3)  # ... and is stopped in the sandbox process
     assert "sandbox" in message
     assert compile_reward(GOOD + "# after a killed worker\n").component_names == ("tracking", "upright")
+
+
+def test_a_worker_started_in_the_background_serves_the_first_check():
+    from maroesl_jax.rewards.worker import SandboxWorker
+
+    worker = SandboxWorker()
+    try:
+        worker.start_soon()
+        deadline = time.monotonic() + 10
+        while worker.proc is None and time.monotonic() < deadline:  # the thread spawns it at once
+            time.sleep(0.01)
+        assert worker.proc is not None and worker.proc.poll() is None
+        assert worker.check(GOOD + "# background start\n") == ("tracking", "upright")
+        pid = worker.proc.pid
+        worker.start_soon()  # already running: nothing new is started
+        time.sleep(0.2)
+        assert worker.proc.pid == pid and worker.check(GOOD + "# again\n") == ("tracking", "upright")
+    finally:
+        worker.close()
+    assert worker.proc is None

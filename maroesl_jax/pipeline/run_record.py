@@ -36,6 +36,7 @@ def start_run(
     from maroesl_jax.design.prompts import env_description_from_params
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import nominal_dynamics
+    from maroesl_jax.rewards.worker import default_worker
     from maroesl_jax.roles import DemoReference
     from maroesl_jax.video.io import VideoNotFoundError
 
@@ -58,6 +59,9 @@ def start_run(
         task_hint=task_hint,
         key=jax.random.PRNGKey(cfg.seed),
     )
+    # The reward sandbox's worker pays an `import jax` of its own before the first candidate
+    # compiles: start it now, beside the video analysis and the env build.
+    default_worker().start_soon()
     run.stage("analyze", Analysis, lambda: analyze_video(run))
     run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):

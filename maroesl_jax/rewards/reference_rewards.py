@@ -13,8 +13,10 @@ higher than a trot teaches the wrong thing, and this shows it before any GPU tim
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -195,8 +197,17 @@ def reference_returns(
     specs[spec.name] = spec
     cases = {name: reference_reward_states(s, seconds, dt, command=command) for name, s in specs.items()}
     cases[STAND] = standing_reward_states(spec, seconds, dt)
-    out = {}
-    for name, states in cases.items():
-        total, _ = reward_fn(states)
-        out[name] = float(np.sum(np.asarray(total)) / seconds)
-    return out
+    batch = jax.tree.map(lambda *xs: jnp.stack(xs), *cases.values())  # [cases, T]: one program
+    constants = getattr(getattr(reward_fn, "constants", None), "vector", np.zeros(0, np.float32))
+    totals = np.asarray(_case_totals(reward_fn, jnp.asarray(constants), batch))
+    return {name: float(totals[i].sum() / seconds) for i, name in enumerate(cases)}
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _case_totals(reward_fn, constants, batch: RewardState):
+    """[cases, T] reward of every case in one jitted program. Run eagerly, a reward is dozens of
+    small programs (182 compiles for three candidates' checks, none of them in the persistent
+    cache); a compiled reward reads its module floats from `constants`, so one template's
+    rewards for two skills share this program."""
+    call = reward_fn.call_with if len(constants) else lambda _, s: reward_fn(s)
+    return jax.vmap(lambda s: call(constants, s)[0])(batch)

@@ -77,6 +77,21 @@ class SandboxWorker:
                 "with compile_reward(..., isolate=False)"
             )
 
+    def start_soon(self) -> None:
+        """Start the worker in a background thread, so that its `import jax` overlaps the caller's
+        own work (learn: the video analysis and the env build); the first check waits for it. A
+        start that fails is left to that check, which starts again and reports."""
+
+        def start() -> None:
+            with self._lock:
+                if self.proc is None or self.proc.poll() is not None:
+                    try:
+                        self._start()
+                    except RuntimeError:
+                        pass
+
+        threading.Thread(target=start, name="reward-sandbox-start", daemon=True).start()
+
     def _read_line(self, timeout_s: float) -> str | None:
         """One protocol line from the worker, or None on timeout or end of file."""
         deadline = time.monotonic() + timeout_s
