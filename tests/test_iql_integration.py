@@ -3,6 +3,7 @@ ranking (with frame grids: the toy env's qpos is a valid Go2 qpos, so the Go2 mo
 it), export, and the PPO warm start acting exactly like the IQL policy. No MJX compile here:
 experiments/*.py --tiny run the same loop on the real env."""
 
+import dataclasses
 import json
 import os
 import sys
@@ -192,3 +193,14 @@ def test_iql_actors_can_start_as_the_phase1_policy_and_each_moves_by_its_reward(
     assert float(jnp.abs(fwd - policy_action(folded, obs)).mean()) > 0.0
     with pytest.raises(ValueError, match="actor_init"):
         iql.IQLConfig.tiny(actor_init="phase2")
+    # run_phase2 refuses a missing start and one of another network before any work.
+    from maroesl_jax.pipeline.phase2 import run_phase2
+
+    warm_cfg = dataclasses.replace(IQL_CFG, actor_init="phase1")
+    args = (ds, None, env, jax.random.PRNGKey(0), GaitSpec.for_gait("trot"))
+    kw = dict(judge=OfflineJudge(), rewards=np.zeros((2, len(ds)), np.float32), cfg=warm_cfg)
+    with pytest.raises(ValueError, match="pass init_policy"):
+        run_phase2(*args, **kw)
+    other = p1.replace(net=dataclasses.replace(p1.net, actor_hidden=(8,)))
+    with pytest.raises(ValueError, match="one network"):
+        run_phase2(*args, **kw, init_policy=other)

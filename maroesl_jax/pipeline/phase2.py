@@ -138,6 +138,11 @@ def run_phase2(
     """
     if cfg.actor_init == "phase1" and init_policy is None:
         raise ValueError('IQLConfig.actor_init "phase1" needs the policy to start from: pass init_policy')
+    if cfg.actor_init == "phase1" and init_policy.net != cfg.network:
+        raise ValueError(
+            f"IQLConfig.actor_init \"phase1\": the phase-1 policy's network {init_policy.net} is not IQL's "
+            f"{cfg.network}; give phase1, iql and finetune one network (the presets do)"
+        )
     if (reward_fns is None) == (rewards is None):
         raise ValueError(
             "run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)"
