@@ -264,16 +264,38 @@ class StartPick(Judgement):
     note: str
 
 
+@dataclasses.dataclass(frozen=True)
+class _Duel:
+    """A policy judged beside the best phase-1 policy, both under phase 3's task."""
+
+    judged: Judgement
+    mine: CandidateReward  # id prefixed by the duel's label
+    rival: CandidateReward  # the phase-1 best, id "phase1-<id>"
+    phase1_round: int
+    phase1_candidate: CandidateReward
+
+    @property
+    def scores(self) -> tuple[float, float]:
+        return self.judged.scores[self.mine.id], self.judged.scores[self.rival.id]
+
+
+def _duel_phase1(run: Run, best: Best, p1: list[Judgement], label: str, policy: Path, rel_dir: str, key: str):
+    """Judge `policy` (as "<label>-<best's id>") beside the best phase-1 policy on the same starts."""
+    r1, c1 = phase1_best(run, p1)
+    mine = dataclasses.replace(best.candidate, id=f"{label}-{best.candidate.id}", spec=best.task_spec)
+    rival = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=best.task_spec)
+    dirs = [policy, policy_dir(run, "phase1", r1, c1.id)]
+    judged = judge_candidates(run, [mine, rival], dirs, rel_dir, run.subkey(key))
+    return _Duel(judged, mine, rival, r1, c1)
+
+
 def pick_start(run: Run, best: Best, p1: list[Judgement]) -> StartPick:
     """Judge the IQL policy of phase 2's pick beside the best phase-1 policy, both under the task
     phase 3 trains (ties: IQL, as in the paper)."""
     cand = best.candidate
-    r1, c1 = phase1_best(run, p1)
-    iql = dataclasses.replace(cand, id=f"iql-{cand.id}", spec=best.task_spec)
-    ppo = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=best.task_spec)
-    dirs = [run.rd.path(best.round_dir, "warm", cand.id, "policy"), policy_dir(run, "phase1", r1, c1.id)]
-    judged = judge_candidates(run, [iql, ppo], dirs, "phase3/start", run.subkey("p3-start"))
-    a, b = judged.scores[iql.id], judged.scores[ppo.id]
+    warm_policy = run.rd.path(best.round_dir, "warm", cand.id, "policy")
+    duel = _duel_phase1(run, best, p1, "iql", warm_policy, "phase3/start", "p3-start")
+    (a, b), c1 = duel.scores, duel.phase1_candidate
     from_iql = a >= b
     note = (
         f"fine-tuning the IQL policy of {cand.id} (judge {a:.2f} against {b:.2f} for the phase-1 best)"
@@ -283,9 +305,9 @@ def pick_start(run: Run, best: Best, p1: list[Judgement]) -> StartPick:
     )
     say(f"[maroesl] phase 3: {note}")
     return StartPick(
-        **fields_of(judged),
+        **fields_of(duel.judged),
         start_from="phase2" if from_iql else "phase1",
-        phase1_round=r1,
+        phase1_round=duel.phase1_round,
         phase1_candidate=c1.id,
         note=note,
     )
@@ -352,17 +374,10 @@ def pick_final(run: Run, best: Best, p1: list[Judgement]) -> FinalPick:
     judged offline, and the offline ranking can pick a flawed reward whose fine-tune then drifts
     (H200, session 5: a pick without velocity tracking slowed from 0.59 to 0.27 m/s in 300 iterations)."""
     cand = best.candidate
-    r1, c1 = phase1_best(run, p1)
-    tuned = dataclasses.replace(cand, id=f"finetuned-{cand.id}", spec=best.task_spec)
-    start = dataclasses.replace(c1, id=f"phase1-{c1.id}", spec=best.task_spec)
-    dirs = {
-        tuned.id: run.rd.path("phase3", "policies", cand.id),
-        start.id: policy_dir(run, "phase1", r1, c1.id),
-    }
-    judged = judge_candidates(run, [tuned, start], list(dirs.values()), "phase3/pick", run.subkey("pick"))
-    a, b = judged.scores[tuned.id], judged.scores[start.id]
+    tuned_policy = run.rd.path("phase3", "policies", cand.id)
+    duel = _duel_phase1(run, best, p1, "finetuned", tuned_policy, "phase3/pick", "pick")
+    (a, b), c1, r1 = duel.scores, duel.phase1_candidate, duel.phase1_round
     keep_tuned = a >= b
-    kept, rival = (tuned, start) if keep_tuned else (start, tuned)
     note = (
         f"fine-tuned policy kept (judge {a:.2f} against {b:.2f} for the phase-1 best)"
         if keep_tuned
@@ -370,13 +385,13 @@ def pick_final(run: Run, best: Best, p1: list[Judgement]) -> FinalPick:
     )
     say(f"[maroesl] phase 3: {note}")
     return FinalPick(
-        **fields_of(judged),
+        **fields_of(duel.judged),
         final_policy_from="phase3" if keep_tuned else "phase1",
-        policy=str(dirs[kept.id]),
+        policy=str(tuned_policy if keep_tuned else policy_dir(run, "phase1", r1, c1.id)),
         candidate=cand.id if keep_tuned else c1.id,
         phase1_round=r1,
         note=note,
-        compared_with=rival.id,
+        compared_with=duel.rival.id if keep_tuned else duel.mine.id,
     )
 
 
