@@ -232,7 +232,7 @@ def _uniform(key, lo_hi, shape=()):
 
 def sample_domain(params: EnvParams, key: jax.Array) -> DomainSample:
     r = params.randomization
-    if not (r.enabled and r.dynamics):
+    if not r.draws_dynamics:
         return DomainSample(
             jnp.float32(0.8),
             jnp.float32(0.0),
@@ -260,7 +260,7 @@ def randomized_model(env: Go2Env, dom: DomainSample) -> mjx.Model:
     """The env's model with one DomainSample applied (cheap: only a few arrays change)."""
     m = env.model
     r = env.params.randomization
-    if not (r.enabled and r.dynamics):
+    if not r.draws_dynamics:
         return m
     mass = m.body_mass * dom.link_mass_scale
     inertia = m.body_inertia * dom.link_mass_scale
@@ -493,7 +493,7 @@ def _push(env: Go2Env, state: EnvState) -> tuple[mjx.Data, jax.Array]:
     p = env.params
     data = state.data
     r = p.randomization
-    if not (r.enabled and r.dynamics and r.push_interval_s > 0):
+    if not (r.draws_dynamics and r.push_interval_s > 0):
         return data, state.key
     push_every = max(int(round(r.push_interval_s / p.ctrl_dt)), 1)
     k_push, key = jax.random.split(state.key)

@@ -29,6 +29,11 @@ class Randomization:
     init_joint_noise: float = 0.1  # rad, uniform, on the initial joint angles
     init_base_vel_noise: float = 0.2  # m/s and rad/s, on the initial base velocity
 
+    @property
+    def draws_dynamics(self) -> bool:
+        """Whether physics (masses, friction, gains, latency) and pushes are drawn, not just starts."""
+        return self.enabled and self.dynamics
+
 
 @dataclasses.dataclass(frozen=True)
 class ObsNoise:

@@ -174,7 +174,7 @@ class Domain:
 def sample_domain(rng: np.random.Generator, randomization) -> Domain:
     """One draw from the env's Randomization ranges (as env.go2.sample_domain, with numpy)."""
     r = randomization
-    if not (r.enabled and r.dynamics):
+    if not r.draws_dynamics:
         return Domain()
     u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
     return Domain(
@@ -336,7 +336,7 @@ class _CpuLoop:
         noise = _noise_scales(p) if cfg.obs_noise else np.zeros(OBS_SIZE)
         push_every = (
             max(int(round(r.push_interval_s / p.ctrl_dt)), 1)
-            if (r.enabled and r.dynamics and cfg.pushes and r.push_interval_s > 0)
+            if (r.draws_dynamics and cfg.pushes and r.push_interval_s > 0)
             else 0
         )
         return cls(
