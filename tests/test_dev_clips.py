@@ -48,7 +48,7 @@ def test_stride_frequency(results):
 
 def test_gait_class(results):
     right = [n for n, (a, c) in results.items() if a.gait == c["gait_seen"]]
-    assert len(right) >= 8, sorted(set(results) - set(right))
+    assert len(right) >= 9, sorted(set(results) - set(right))
 
 
 def test_a_clear_reading_is_right(results):

@@ -100,7 +100,7 @@ def gait_figure(frames: np.ndarray, analysis, diag) -> np.ndarray:
     if diag.leg_cells is not None and len(diag.leg_cells) > 4:
         cells, fps = diag.leg_cells, diag.fps
         t = diag.t0 + np.arange(len(cells)) / fps
-        (front_v, rear_v), _ = gait_read._end_signals(cells)
+        front_v, rear_v = gait_read.end_signals(cells)
         strides = (
             [
                 (diag.t0 + k / analysis.stride_hz, (120, 120, 120), "")

@@ -107,8 +107,8 @@ class LegEvidence:
       harmonics explain: where near and far legs look alike, a trot, a pace or a walk repeats
       its pattern every 1 / f_d but its stride only every 2 / f_d.
     in_phase_fd / in_phase_half: front vs rear legs at f_d and at f_d / 2, from -1 (anti-phase)
-      to 1 (in phase), weighted by how clearly both ends show it; the mean over the legs'
-      vertical motion and their motion energy.
+      to 1 (in phase), weighted by how clearly both ends show it; from the legs' vertical
+      motion.
     vertical_bl / pitch_bl: peak-to-peak body rise and front-minus-rear rise at f_d, in body
       lengths (nan where unknown); body_seen: whether the camera stood still, so that the body's
       own motion is what the clip shows (a tracking camera hides it).
@@ -144,27 +144,21 @@ HALF_GAIN = 0.03  # odd-harmonic gain above this: the pattern repeats only every
 PERIODIC_MIN = 0.05  # below this the clip shows no stride
 
 
-def _end_signals(cells: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(front, rear) pairs of the leg cells [T, rows, cols, 2] (columns rear to front): the
-    vertical motion and the motion energy of each half."""
+def end_signals(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(front, rear) vertical motion of the leg cells [T, rows, cols, 2] (columns rear to front).
+
+    Not the motion energy: at a duty factor near 0.5 (a trot, a pace) a foot moves back in
+    stance about as fast as it swings forward, so its speed hardly changes over a stride and
+    the energy's phase at the stride is noise. A foot rises and falls in swing only, whatever
+    the duty factor."""
     cols = cells.shape[2]
-    front, rear = cells[:, :, cols // 2 :], cells[:, :, : cols // 2]
-    mag = np.sqrt((cells**2).sum(-1))
-    return [
-        (front[..., 1].mean((1, 2)), rear[..., 1].mean((1, 2))),
-        (mag[:, :, cols // 2 :].mean((1, 2)), mag[:, :, : cols // 2].mean((1, 2))),
-    ]
+    return cells[:, :, cols // 2 :, 1].mean((1, 2)), cells[:, :, : cols // 2, 1].mean((1, 2))
 
 
-def in_phase(pairs, fps: float, f: float) -> float:
-    """Mean over (front, rear) pairs of cos(2 pi phase) at f, each weighted by its contrast."""
-    num = den = 0.0
-    for a, b in pairs:
-        phase, contrast = phase_of(a, b, fps, f)
-        w = min(1.0, 2.0 * contrast)
-        num += w * math.cos(2 * math.pi * phase)
-        den += 1.0
-    return num / den if den else 0.0
+def in_phase(front: np.ndarray, rear: np.ndarray, fps: float, f: float) -> float:
+    """cos(2 pi phase) of rear vs front at f, scaled down where one end barely shows it."""
+    phase, contrast = phase_of(front, rear, fps, f)
+    return min(1.0, 2.0 * contrast) * math.cos(2 * math.pi * phase)
 
 
 def leg_evidence(
@@ -189,7 +183,7 @@ def leg_evidence(
     one = explained(pattern, fps, fd, (1, 2))
     half_fit = explained(pattern, fps, fd / 2, (1, 2, 3, 4)) if fd / 2 >= 1.0 * fps / len(pattern) else one
     half_gain = max(0.0, half_fit - one) / max(1e-6, 1.0 - one)
-    pairs = _end_signals(cells)
+    front, rear = end_signals(cells)
     vert = _excursion(vertical_px, fps, fd) / body_px if vertical_px is not None else nan
     pitch = _excursion(pitch_px, fps, fd) / body_px if pitch_px is not None else nan
     body = [x for x in (vertical_px, pitch_px) if x is not None]
@@ -201,8 +195,8 @@ def leg_evidence(
         fd,
         share,
         half_gain,
-        in_phase(pairs, fps, fd),
-        in_phase(pairs, fps, fd / 2),
+        in_phase(front, rear, fps, fd),
+        in_phase(front, rear, fps, fd / 2),
         vert,
         pitch,
         body_seen,
