@@ -71,6 +71,12 @@ def _parse(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--ablate", default="", help="comma-separated cpu_models.ABLATIONS for the Menagerie model"
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="processes the CPU episodes are spread over (default: one per core; the result does not depend on it)",
+    )
     return p.parse_args(argv)
 
 
@@ -131,6 +137,7 @@ def main(argv=None) -> int:
         randomize=not args.no_randomize,
         pushes=not args.no_pushes,
         obs_noise=not args.no_noise,
+        workers=max(1, min(args.workers, args.episodes)),
     )
     truth = None
     if args.demo:

@@ -550,12 +550,12 @@ def test_a_failing_sim2sim_check_is_recorded_and_the_run_can_finish(tmp_path):
     import types
 
     from maroesl_jax.pipeline.config import resolve_config
-    from maroesl_jax.pipeline.final import final_sim2sim
+    from maroesl_jax.pipeline.cpu_checks import final_sim2sim
     from maroesl_jax.pipeline.report import render_report
     from maroesl_jax.pipeline.rundir import RunDir
 
     run = types.SimpleNamespace(cfg=resolve_config("tiny"), rd=RunDir(tmp_path))
-    out = final_sim2sim(run, tmp_path / "no_policy_here", cand=None).report
+    out = final_sim2sim(run, tmp_path / "no_policy_here", cand=None)
     assert out["simulator"] == "cpu_mujoco" and "no_policy_here" in out["error"]
     assert json.loads((tmp_path / "final/sim2sim.json").read_text()) == out
     assert "the sim-to-sim check failed" in render_report(tmp_path)
@@ -572,7 +572,7 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     from maroesl_jax.evaluation import cpu_models
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline.config import resolve_config
-    from maroesl_jax.pipeline.final import final_sim2sim
+    from maroesl_jax.pipeline.cpu_checks import final_sim2sim
     from maroesl_jax.pipeline.report import render_report
     from maroesl_jax.pipeline.rundir import RunDir
     from maroesl_jax.ppo.checkpoint import save_policy
@@ -594,8 +594,8 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
         demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")),
     )
     cand = types.SimpleNamespace(spec=None)
-    ours = final_sim2sim(run, tmp_path / "pol", cand).report
-    men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie").report
+    ours = final_sim2sim(run, tmp_path / "pol", cand)
+    men = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
     assert (
         men["simulator"] == "cpu_mujoco_menagerie" and men["episodes"] == 1 and "Menagerie" in men["protocol"]
     )
@@ -604,10 +604,60 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
     assert "<th>CPU MuJoCo</th><th>CPU MuJoCo, Menagerie Go2</th>" in page
     assert f"<td>{ours['falls']}</td><td>{men['falls']}</td>" in page
     monkeypatch.setenv(cpu_models.MENAGERIE_ENV, str(tmp_path / "nowhere"))
-    out = final_sim2sim(run, tmp_path / "pol", cand, "menagerie").report
+    out = final_sim2sim(run, tmp_path / "pol", cand, "menagerie")
     assert str(tmp_path / "nowhere") in out["skipped"] and "falls" not in out
     page = render_report(tmp_path / "run")
     assert "not run on MuJoCo Menagerie" in page and "Menagerie Go2</th>" not in page
+
+
+def test_cpu_checks_started_beside_the_mjx_evaluation_record_what_the_stage_alone_does(tmp_path, monkeypatch):
+    """`cpu_checks.start` runs a default-size check in the background (here in two worker
+    processes); its stage then only collects it, and the record equals a check run in the stage."""
+    import os
+    import types
+
+    import jax
+
+    from maroesl_jax.env import go2
+    from maroesl_jax.env.params import EnvParams
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.pipeline import cpu_checks
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.rundir import RunDir
+    from maroesl_jax.ppo.checkpoint import save_policy
+    from maroesl_jax.ppo.networks import NetworkConfig, make_policy
+
+    pol = make_policy(
+        NetworkConfig(actor_hidden=(16,), critic_hidden=(8,)), jax.random.PRNGKey(0), go2.OBS_SIZE, 12
+    )
+    save_policy(str(tmp_path / "pol"), pol)
+    cfg = dataclasses.replace(resolve_config("tiny"), final_episodes=2, final_episode_s=10.0)
+
+    def fake_run(name):
+        return types.SimpleNamespace(
+            cfg=cfg,
+            rd=RunDir(tmp_path / name),
+            env=types.SimpleNamespace(params=EnvParams()),
+            demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")),
+        )
+
+    cand = types.SimpleNamespace(spec=None)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)  # two workers per check, on any host
+    background = fake_run("background")
+    assert cpu_checks.check_config(background, "ours").workers == 2
+    started = cpu_checks.start(background, tmp_path / "pol", cand)
+    assert set(started) == {"ours", "menagerie"} or set(started) == {"ours"}
+    got = cpu_checks.final_sim2sim(background, tmp_path / "pol", cand, "ours", started["ours"])
+    alone = cpu_checks.final_sim2sim(fake_run("alone"), tmp_path / "pol", cand, "ours")
+    assert got == alone and got["episodes"] == 2
+    if "menagerie" in started:
+        started["menagerie"].result()  # let it finish before the test's tmp dir goes
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    small = dataclasses.replace(cfg, final_episodes=2, final_episode_s=1.0)
+    assert (
+        cpu_checks.start(types.SimpleNamespace(cfg=small, rd=RunDir(tmp_path / "small")), tmp_path, cand)
+        == {}
+    )
 
 
 def test_phase2_pick_by_judge_or_by_reward_judge_agreement():

@@ -359,3 +359,35 @@ def test_committed_trot_policy_walks_on_both_cpu_models(model):
     assert rep.falls == 0, rep
     assert rep.majority_class == "trot" and rep.gait_score > 0.8, rep
     assert rep.speed_error < 0.25, rep
+
+
+def _random_numpy_policy(seed: int = 0):
+    from maroesl_jax.evaluation.policy_numpy import NumpyPolicy
+
+    rng = np.random.default_rng(seed)
+    weights = dict(
+        hidden_0_kernel=rng.normal(0, 0.3, (go2.OBS_SIZE, 16)),
+        hidden_0_bias=np.zeros(16),
+        mean_kernel=rng.normal(0, 0.3, (16, c.ACTION_SIZE)),
+        mean_bias=np.zeros(c.ACTION_SIZE),
+        obs_mean=np.zeros(go2.OBS_SIZE),
+        obs_var=np.ones(go2.OBS_SIZE),
+    )
+    return NumpyPolicy(weights, "elu", 5.0, 1e-8)
+
+
+def test_cpu_slots_in_worker_processes_give_the_same_rollout():
+    """Each slot draws from its own generator: two spawned workers give what one process gives,
+    randomization, pushes and noise on; a closure policy (not picklable) runs in-process."""
+    policy = _random_numpy_policy()
+    cfg = S.Sim2SimConfig(n_episodes=3, episode_s=0.6, sim_dt=0.004, iterations=20, ls_iterations=10)
+    p = dataclasses.replace(
+        EnvParams(), randomization=dataclasses.replace(EnvParams().randomization, push_interval_s=0.2)
+    )
+    one = S.run_cpu_rollout(policy, p, None, cfg)
+    two = S.run_cpu_rollout(policy, p, None, dataclasses.replace(cfg, workers=2))
+    for name in ("qpos", "base_lin_vel", "contacts", "foot_height", "terminated"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
+    assert np.abs(one.qpos[-1, 0] - one.qpos[-1, 1]).max() > 1e-3, "slots should differ (own draws)"
+    closure = S.run_cpu_rollout(lambda obs: policy(obs), p, None, dataclasses.replace(cfg, workers=2))
+    np.testing.assert_array_equal(closure.qpos, one.qpos)

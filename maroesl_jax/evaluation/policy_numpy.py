@@ -38,12 +38,17 @@ def _swish(x):
     return x / (1.0 + np.exp(-x))
 
 
+def _relu(x):
+    return np.maximum(x, 0.0)
+
+
+# Module-level functions, not lambdas: a NumpyPolicy pickles (sim2sim's worker processes).
 ACTIVATIONS = {
     "elu": _elu,
     "swish": _swish,
     "silu": _swish,
     "tanh": np.tanh,
-    "relu": lambda x: np.maximum(x, 0.0),
+    "relu": _relu,
 }
 
 

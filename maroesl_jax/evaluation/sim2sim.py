@@ -60,8 +60,13 @@ class Sim2SimConfig:
     model: str = "ours"
     model_path: str | None = None
     ablate: tuple = ()
+    workers: int = 1
+    """Processes the episode slots are spread over. Each slot draws from its own generator
+    (seed, slot), so the result does not depend on this."""
 
     def __post_init__(self):
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
         if self.n_episodes < 1 or not self.episode_s > 0:
             raise ValueError(
                 f"need n_episodes >= 1 and episode_s > 0, got {self.n_episodes}, {self.episode_s}"
@@ -356,6 +361,10 @@ class _CpuLoop:
             rng=np.random.default_rng(cfg.seed),
         )
 
+    def start_slot(self, seed: int, slot: int) -> None:
+        """Every slot draws from its own generator: slots can run in any order, or apart."""
+        self.rng = np.random.default_rng((seed, slot))
+
     def fresh(self) -> _Episode:
         """A new episode: a domain draw, the home pose (with noise under randomization), a clock phase."""
         from maroesl_jax.env.go2 import LAST_ACTION_LAG
@@ -431,11 +440,44 @@ def run_cpu_rollout(
     plant: cpu_models.Plant | None = None,
 ) -> RolloutArrays:
     """n_episodes slots of episode_s seconds in CPU MuJoCo (cpu_plant(cfg) unless a plant is
-    given); a fall auto-resets the slot. qpos comes back in our layout, whatever the model's."""
+    given); a fall auto-resets the slot. qpos comes back in our layout, whatever the model's.
+
+    cfg.workers > 1 spreads the slots over that many spawned processes (not forked: the caller
+    may hold JAX's threads), the same result as one; a policy_fn that cannot be pickled (a
+    closure) runs them here."""
+    slots = list(range(cfg.n_episodes))
+    workers = min(cfg.workers, len(slots))
+    if workers > 1 and _picklable(policy_fn):
+        import concurrent.futures as cf
+        import multiprocessing
+
+        groups = [slots[i::workers] for i in range(workers)]
+        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            jobs = [
+                pool.submit(_run_slots, policy_fn, env_params, gait_spec, cfg, command, plant, g)
+                for g in groups
+            ]
+            parts = [j.result() for j in jobs]
+        return _merge_slots(parts, groups, len(slots))
+    return _run_slots(policy_fn, env_params, gait_spec, cfg, command, plant, slots)
+
+
+def _picklable(obj) -> bool:
+    import pickle
+
+    try:
+        pickle.dumps(obj)
+    except Exception:  # noqa: BLE001 - any reason it cannot travel to a worker
+        return False
+    return True
+
+
+def _run_slots(policy_fn, env_params, gait_spec, cfg: Sim2SimConfig, command, plant, slots) -> RolloutArrays:
+    """The episode slots `slots` of run_cpu_rollout, in one process: [T, len(slots)] arrays."""
     loop = _CpuLoop.build(env_params, gait_spec, cfg, command, plant)
     p = env_params
     T = int(math.ceil(cfg.episode_s / p.ctrl_dt))
-    n = cfg.n_episodes
+    n = len(slots)
     out = RolloutArrays(
         qpos=np.zeros((T, n, 7 + c.NUM_JOINTS)),
         base_lin_vel=np.zeros((T, n, 3)),
@@ -445,18 +487,31 @@ def run_cpu_rollout(
         terminated=np.zeros((T, n), bool),
         dt=float(p.ctrl_dt),
     )
-    for slot in range(n):
+    for i, slot in enumerate(slots):
+        loop.start_slot(cfg.seed, slot)
         ep = loop.fresh()
         for t in range(T):
             loop.control_step(policy_fn, ep)
-            fallen = loop.record(out, t, slot)
+            fallen = loop.record(out, t, i)
             if fallen:
-                out.terminated[t, slot] = True
+                out.terminated[t, i] = True
             if fallen or ep.step >= p.episode_length:
                 ep = loop.fresh()
     nominal, feet = loop.nominal, loop.ids.feet
     apply_domain(loop.plant.model, nominal, Domain(friction=float(nominal.friction[feet[0], 0])), feet)
     return out
+
+
+def _merge_slots(parts: list[RolloutArrays], groups: list[list[int]], n: int) -> RolloutArrays:
+    """One RolloutArrays of n slots from the workers' parts (part k holds the slots groups[k])."""
+    merged = {}
+    for name in (f.name for f in dataclasses.fields(RolloutArrays) if f.name != "dt"):
+        first = getattr(parts[0], name)
+        full = np.zeros((first.shape[0], n) + first.shape[2:], first.dtype)
+        for part, group in zip(parts, groups):
+            full[:, group] = getattr(part, name)
+        merged[name] = full
+    return RolloutArrays(dt=parts[0].dt, **merged)
 
 
 def pd_physics(

@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 from pathlib import Path
 
 import jax
@@ -17,6 +16,7 @@ import numpy as np
 from maroesl_jax.fileio import atomic_savez
 from maroesl_jax.pipeline.run import (
     CLOCK_KEYS,
+    final_warmup_s,
     Run,
     StageClock,
     StageRecord,
@@ -40,12 +40,6 @@ class FinalEvaluation(StageRecord):
     @classmethod
     def from_dict(cls, d: dict) -> FinalEvaluation:
         return cls({k: v for k, v in d.items() if k not in CLOCK_KEYS}, clock=StageClock.from_dict(d))
-
-
-def warmup_s(episode_s: float) -> float:
-    """Seconds the final statistics leave out at each episode's start: 1 s, but at most half an episode
-    (a warm-up as long as the tiny preset's 1 s episodes left the gait metrics one sample)."""
-    return min(1.0, episode_s / 2)
 
 
 def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
@@ -88,7 +82,7 @@ def _evaluate_final_policy(run: Run, policy, task):
             task=task,
             n_episodes=cfg.final_episodes,
             episode_s=cfg.final_episode_s,
-            warmup_s=warmup_s(cfg.final_episode_s),
+            warmup_s=final_warmup_s(cfg.final_episode_s),
             return_trajectory=True,
         )
 
@@ -167,79 +161,6 @@ def _render_final_video(run: Run, qpos: np.ndarray, dt: float) -> dict:
     return extras
 
 
-# CPU model -> (stage, file) of the final sim-to-sim check
-SIM2SIM_STAGES = {
-    "ours": ("final_sim2sim", "final/sim2sim.json"),
-    "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json"),
-}
-
-
-def final_sim2sim(run: Run, final_dir: Path, cand, model: str = "ours") -> FinalEvaluation:
-    """The final policy in CPU MuJoCo on a full-collision model, with the training env's
-    randomization and pushes (the deployment loop of `maroesl export`), final_episodes x
-    final_episode_s: does the skill survive a stricter simulator? Scored against the demo's gait.
-
-    model "ours": our full model (final/sim2sim.json); "menagerie": MuJoCo Menagerie's Go2, a
-    model we did not write (final/sim2sim_menagerie.json; skipped, saying where it looked, when
-    ../shared/reference/menagerie_go2/ or $MAROESL_MENAGERIE_GO2 does not hold it)."""
-    import mujoco
-
-    from maroesl_jax.evaluation import cpu_models
-    from maroesl_jax.evaluation import sim2sim as S
-
-    stage, path = SIM2SIM_STAGES[model]
-    cfg = S.Sim2SimConfig(
-        n_episodes=run.cfg.final_episodes, episode_s=run.cfg.final_episode_s, seed=run.cfg.seed, model=model
-    )
-    cfg = dataclasses.replace(cfg, warmup_s=warmup_s(cfg.episode_s))
-    sim = S.cpu_result_key(model)
-    try:
-        plant = S.cpu_plant(cfg)
-    except cpu_models.ModelNotFoundError as e:
-        out = dict(simulator=sim, skipped=str(e))
-        print(f"[sim2sim] {model}: skipped ({e})", file=sys.stderr, flush=True)
-        run.rd.write_json(path, out)
-        return FinalEvaluation(out)
-    try:
-        _, policy_fn, _ = S.load_policy_any(str(final_dir))
-        with waiting(
-            f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
-            f"{cfg.episode_s:g} s"
-        ):
-            arr = S.run_cpu_rollout(
-                policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant
-            )
-    except Exception as e:  # noqa: BLE001 - a check after training: say why, keep the run finishable
-        out = dict(
-            simulator=sim,
-            error=f"{type(e).__name__}: {e}",
-            hint=f"experiments/sim_to_sim.py {final_dir} --model {model} runs it alone; delete "
-            f"{run.rd.root / 'stages' / (stage + '.json')} and rerun to retry it here",
-        )
-        print(
-            f"[sim2sim] the CPU MuJoCo check failed: {out['error']} ({out['hint']})",
-            file=sys.stderr,
-            flush=True,
-        )
-        run.rd.write_json(path, out)
-        return FinalEvaluation(out)
-    rep = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s)
-    out = rep.to_dict()
-    which = (
-        "our full-collision model"
-        if model == "ours"
-        else f"MuJoCo Menagerie's Go2 ({plant.source}; its joint damping, armature, frictionloss, geoms and motor "
-        "limits, our PD law)"
-    )
-    out["protocol"] = (
-        f"CPU MuJoCo {mujoco.__version__}, {which}, full collisions (trunk, hip or thigh on the floor "
-        f"is a fall), dt {cfg.sim_dt}, {cfg.iterations} solver iterations, {cfg.cone} cone, training "
-        "randomization, pushes and observation noise"
-    )
-    run.rd.write_json(path, out)
-    return FinalEvaluation(out)
-
-
 def demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
     """Keypoint DTW to the demo, where the demo has keypoint ground truth (our generated clips)."""
     truth_path = run.video.with_suffix(".json")
@@ -283,15 +204,24 @@ def video_dtw(run: Run, rollout: Path) -> dict:
 def finish(run: Run, final_dir: Path, cand, extra: dict) -> dict:
     """The final stages for the policy in `final_dir`, then summary.json (`extra`, the final
     records, the stage times and where the policy is) and report.html; returns the summary."""
-    final = run.stage("final_eval", FinalEvaluation, lambda: final_eval(run, final_dir, cand))
-    if run.cfg.sim2sim:
-        for model, key in (("ours", "sim2sim"), ("menagerie", "sim2sim_menagerie")):
-            check = run.stage(
-                SIM2SIM_STAGES[model][0],
-                FinalEvaluation,
-                lambda m=model: final_sim2sim(run, final_dir, cand, m),
-            )
-            extra = dict(extra, **{key: check.to_dict()})
+    from maroesl_jax.pipeline import cpu_checks
+
+    started = cpu_checks.start(run, final_dir, cand)  # they run while the MJX evaluation does
+    try:
+        final = run.stage("final_eval", FinalEvaluation, lambda: final_eval(run, final_dir, cand))
+        if run.cfg.sim2sim:
+            for model, (stage, _) in cpu_checks.STAGES.items():
+                check = run.stage(
+                    stage,
+                    FinalEvaluation,
+                    lambda m=model: FinalEvaluation(
+                        cpu_checks.final_sim2sim(run, final_dir, cand, m, started.get(m))
+                    ),
+                )
+                extra = dict(extra, **{cpu_checks.SUMMARY_KEYS[model]: check.to_dict()})
+    finally:
+        for job in started.values():
+            job.cancel()
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(

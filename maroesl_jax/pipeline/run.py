@@ -176,6 +176,12 @@ class Run:
         return jax.random.fold_in(self.key, salt)
 
 
+def final_warmup_s(episode_s: float) -> float:
+    """Seconds the final statistics leave out at each episode's start: 1 s, but at most half an episode
+    (a warm-up as long as the tiny preset's 1 s episodes left the gait metrics one sample)."""
+    return min(1.0, episode_s / 2)
+
+
 def candidate_dir(phase: str, r: int) -> str:
     """Round r of a phase, relative to the run directory."""
     return f"{phase}/round{r}"
