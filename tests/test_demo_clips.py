@@ -135,6 +135,18 @@ def test_pan_camera_moves_and_static_does_not():
     assert pan["camera_mode"] == "pan"
 
 
+def test_track_camera_looks_from_its_azimuth():
+    """A three-quarter tracking view: the camera keeps the azimuth it is given, side views 90."""
+    t = np.linspace(0.0, 2.0, 5)
+    x = 0.4 * t
+    rear = dc.camera_path(dc.CameraConfig(mode="track", azimuth_deg=125.0), x, t, 4 / 3, 45.0)
+    side = dc.camera_path(dc.CameraConfig(mode="track"), x, t, 4 / 3, 45.0)
+    assert np.all(rear.azimuth == 125.0) and np.all(side.azimuth == 90.0)
+    np.testing.assert_allclose(rear.lookat, side.lookat)
+    with pytest.raises(ValueError, match="azimuth"):
+        dc.CameraConfig(mode="static", azimuth_deg=125.0)
+
+
 def test_cli_writes_clips_with_ground_truth(tmp_path, capsys):
     from maroesl_jax.cli import main
     from maroesl_jax.video import io as vio

@@ -49,6 +49,9 @@ class CameraConfig:
     the robot with a lag and a slow sway: the background sweeps across the image, as in
     hand-held or tripod-panned footage), or "track" (translates with the robot, like a dolly
     shot: background parallax, which a global-motion model removes only partly).
+    azimuth_deg: where a "track" camera looks from, 90 = the robot's right side; above 90 it sees
+    the robot from behind as well (three-quarter view, as simulator tracking cameras often do),
+    below 90 from the front.
     """
 
     mode: str = "static"
@@ -58,10 +61,13 @@ class CameraConfig:
     follow: float = 0.85  # fraction of the robot's advance the pan/track follows
     sway_m: float = 0.08  # sway of the followed point, m
     sway_hz: float = 0.35
+    azimuth_deg: float = 90.0
 
     def __post_init__(self):
         if self.mode not in ("static", "pan", "track"):
             raise ValueError(f"CameraConfig.mode must be 'static', 'pan' or 'track', got {self.mode!r}")
+        if self.azimuth_deg != 90.0 and self.mode != "track":
+            raise ValueError("CameraConfig.azimuth_deg other than 90 needs mode='track'")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +97,7 @@ def camera_path(
     target_x = path_mid + cfg.follow * (base_x - path_mid) + cfg.sway_m * np.sin(2 * np.pi * cfg.sway_hz * t)
     target = np.stack([target_x, np.zeros(n), np.full(n, cfg.height)], -1)
     if cfg.mode == "track":
-        return CameraPath(target, np.full(n, cfg.distance or 1.7), np.full(n, 90.0), el)
+        return CameraPath(target, np.full(n, cfg.distance or 1.7), np.full(n, cfg.azimuth_deg), el)
     distance = cfg.distance or 2.0
     e = math.radians(cfg.elevation_deg)
     eye = np.array([path_mid, -distance * math.cos(e), cfg.height - distance * math.sin(e)])
