@@ -70,6 +70,28 @@ def test_analyze_figure_to_an_unwritable_path_is_a_message(tmp_path, capsys):
     assert "could not write /sys/maroesl_figure.png" in err and "--figure" in err
 
 
+def test_analyze_of_a_still_clip_says_nothing_moves(tmp_path, capsys):
+    """A clip of a still scene prints its analysis and exits 2 saying nothing moves, as learn stops."""
+    import cv2
+
+    path = tmp_path / "still.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (160, 120))
+    frame = (np.random.default_rng(0).random((120, 160, 3)) * 255).astype(np.uint8)
+    for _ in range(40):
+        writer.write(frame)
+    writer.release()
+    assert main(["analyze", str(path), "--k", "4", "--figure", str(tmp_path / "fig.png")]) == 2
+    out, err = capsys.readouterr()
+    assert "gait:      unknown" in out and "shows no motion" in err and "Traceback" not in err
+    assert main(["analyze", str(path), "--k", "4", "--json"]) == 2
+    assert '"gait": "unknown"' in capsys.readouterr().out
+    moving = _moving_square_clip(tmp_path / "clip.mp4")
+    assert main(["analyze", str(moving), "--k", "4", "--figure", str(tmp_path / "fig2.png")]) == 0
+    cv2.imwrite(str(tmp_path / "photo.png"), frame)
+    assert main(["analyze", str(tmp_path / "photo.png")]) == 2
+    assert "single frame (a still image?)" in capsys.readouterr().err
+
+
 def test_version_and_help_texts(capsys):
     from maroesl_jax import __version__
 

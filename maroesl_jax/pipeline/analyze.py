@@ -8,14 +8,11 @@ from __future__ import annotations
 import dataclasses
 import types
 
-import numpy as np
 
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.run import PipelineError, Run, StageRecord, say, with_set_speed
 from maroesl_jax.pipeline.rundir import RunDir
 from maroesl_jax.progress import waiting
-
-NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,13 +42,8 @@ def analyze_video(run: Run) -> Analysis:
     ):
         clip = va.read_clip(run.video)
         result, _ = va.analyze_clip(clip, k=run.cfg.design.frames_k, gait_hint=run.gait_hint)
-    scores = np.asarray(result.motion_scores, dtype=np.float64)
-    if scores.size == 0 or float(np.nanmax(scores)) < NO_MOTION_PX:
-        raise PipelineError(
-            f"{run.video}: the video shows no motion (largest mean optical flow "
-            f"{float(np.nanmax(scores)) if scores.size else 0.0:.3f} px/frame); give a clip in which "
-            f"the animal or robot moves, or trim it to the moving part with a shorter clip"
-        )
+    if not result.shows_motion():
+        raise PipelineError(result.no_motion_message())
     rd = run.rd
     vgrid.save_png(
         rd.path("frames", "grid_motion.png"), vgrid.make_grid(clip.frames, result.frames_motion, fps=clip.fps)

@@ -216,6 +216,7 @@ INSIDE_SHARE = 0.8
 # The legs are read over at most this long a stretch (a long clip adds time, not evidence).
 LEG_SECONDS = 8.0
 # The gait is clear enough to train on without asking: class probability at least this.
+NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
 CLEAR_CONFIDENCE = 0.6
 STABILIZED_FOUND = 0.6  # share of frames with a silhouette on the stabilized canvas to trust it
 GO2_BODY_LENGTH_M = 0.553  # tail of the trunk to the nose (go2_facts: trunk box + head)
@@ -282,6 +283,21 @@ class VideoAnalysis:
         camera's as much as the body's (our tracking renders: a bound read pronk 0.66)."""
         return self.gait_from_hint or (
             self.gait in GAIT_OFFSETS and self.gait_confidence >= CLEAR_CONFIDENCE and not self.camera_travels
+        )
+
+    def peak_motion_px(self) -> float:
+        """The largest mean optical flow of a frame pair (px/frame); 0 for no pairs."""
+        scores = np.asarray(self.motion_scores, np.float64)
+        return float(np.nanmax(scores)) if scores.size and np.isfinite(scores).any() else 0.0
+
+    def shows_motion(self) -> bool:
+        """Whether anything in the clip moves enough to read (NO_MOTION_PX)."""
+        return self.peak_motion_px() >= NO_MOTION_PX
+
+    def no_motion_message(self) -> str:
+        return (
+            f"{self.path}: the video shows no motion (largest mean optical flow {self.peak_motion_px():.3f} "
+            "px/frame); give a clip in which the animal or robot moves, or trim it to the moving part"
         )
 
     def to_json_dict(self) -> dict:

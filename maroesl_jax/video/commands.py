@@ -95,7 +95,7 @@ def run_analyze(args) -> int:
             grid.save_png(args.sds_grid, grid.make_grid(clip.frames, sds, fps=clip.fps))
         if args.json:
             print(json.dumps(result.to_json_dict()))
-            return 0
+            return 0 if result.shows_motion() else 2
         figure = Path(args.figure) if args.figure else Path(f"{Path(args.video).stem}_selection.png")
         img = grid.comparison_figure(
             clip.frames,
@@ -119,6 +119,9 @@ def run_analyze(args) -> int:
         print(f"frame grid: {args.grid}")
     if args.sds_grid:
         print(f"SDS grid: {args.sds_grid}")
+    if not result.shows_motion():  # the numbers above describe noise: say so, as `learn` does
+        print(f"maroesl analyze: {result.no_motion_message()}", file=sys.stderr)
+        return 2
     return 0
 
 
