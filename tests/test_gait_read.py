@@ -79,3 +79,19 @@ def test_a_hidden_body_makes_together_or_alternating_unsure():
     # A tracking camera hides flight and pitch: a pronk's legs alone also fit a pace.
     _, probs, _, _ = _read("pronk")
     assert max(probs.values()) < 0.6
+
+
+def test_the_evidence_in_words_says_what_the_reading_rests_on():
+    from maroesl_jax.video import gait_read as G
+
+    bound = dict(
+        dominant_hz=3.3, half_gain=0.0, in_phase_fd=-0.7, vertical_bl=0.02, pitch_bl=0.11, body_seen=True
+    )
+    text = " | ".join(G.describe(bound))
+    assert "out of phase (-0.70: bound or trot)" in text and "pitch 0.110 body lengths (pitches" in text
+    assert "rise 0.020 body lengths (level" in text and "camera follows" not in text
+    tracked = dict(bound, in_phase_fd=0.6, half_gain=0.2, body_seen=False, vertical_bl=None)
+    text = " | ".join(G.describe(tracked))
+    assert "in phase (+0.60: pronk or pace)" in text and "take turns" in text
+    assert "rise unknown" in text and "camera follows the body" in text
+    assert G.describe({}) == ["no periodic leg motion found"]

@@ -126,6 +126,8 @@ def run_analyze(args) -> int:
 
 
 def summary_text(r) -> str:
+    from maroesl_jax.video import gait_read
+
     speed = (
         "n/a (camera does not show the subject's advance)"
         if r.speed_body_lengths_per_s is None
@@ -134,11 +136,17 @@ def summary_text(r) -> str:
     gait = r.gait + (" (from --gait)" if r.gait_from_hint else f" (confidence {r.gait_confidence:.2f})")
     if not r.gait_is_clear():
         gait += "; unclear: `learn` with the offline designer asks for --gait"
+    probs = sorted(r.gait_probabilities.items(), key=lambda kv: -kv[1])
     lines = [
         f"video:     {r.path}  ({r.n_frames} frames, {r.fps:.3g} fps, {r.duration_s:.2f} s"
         + (f", {r.n_corrupt} corrupt frames skipped" if r.n_corrupt else "")
         + ")",
         f"gait:      {gait}",
+    ]
+    if probs and not r.gait_from_hint:
+        lines.append("classes:   " + ", ".join(f"{k} {v:.2f}" for k, v in probs if v >= 0.01))
+        lines += [f"evidence:  {line}" for line in gait_read.describe(r.evidence)]
+    lines += [
         f"stride:    {r.stride_hz:.2f} Hz (periodicity {r.stride_confidence:.2f})",
         f"speed:     {speed}; commanded {r.gait_spec.forward_speed} m/s",
         f"camera:    {'moving' if r.camera_moving_fraction > 0.5 else 'static'} "

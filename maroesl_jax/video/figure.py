@@ -139,10 +139,7 @@ def gait_figure(frames: np.ndarray, analysis, diag) -> np.ndarray:
     probs = ", ".join(
         f"{k} {v:.2f}" for k, v in sorted(analysis.gait_probabilities.items(), key=lambda kv: -kv[1])
     )
-    evidence = ", ".join(f"{k} {v}" for k, v in ev.items())
-    lines = [f"class probabilities: {probs or 'none'}", f"evidence: {evidence[:160]}"]
-    if len(evidence) > 160:
-        lines.append(f"          {evidence[160:320]}")
+    lines = [f"class probabilities: {probs or 'none'}"] + [f"evidence: {x}" for x in gait_read.describe(ev)]
     lines += [f"note: {n}" for n in analysis.notes]
     parts.append(_text(lines))
     return np.vstack(

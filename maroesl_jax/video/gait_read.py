@@ -307,3 +307,38 @@ def steady_confidence(gait: str, confidence: float, halves: list[dict]) -> tuple
         return confidence, False
     best = max((h.get(gait, 0.0) for h in halves), default=0.0)
     return min(confidence, best), best < confidence
+
+
+def describe(ev: dict) -> list[str]:
+    """The evidence in words (LegEvidence.to_dict()), for a person who must pick --gait: what the
+    legs and the body did, against the scales classify() reads them on."""
+    if not ev or ev.get("dominant_hz") is None:
+        return ["no periodic leg motion found"]
+
+    def phase(x: float) -> str:
+        if x > 0.3:
+            return f"in phase ({x:+.2f}: pronk or pace)"
+        if x < -0.3:
+            return f"out of phase ({x:+.2f}: bound or trot)"
+        return f"neither in nor out of phase ({x:+.2f})"
+
+    def size(x, scale: float, word: str, yes: str, whose: str) -> str:
+        if x is None:
+            return f"{word} unknown"
+        return f"{word} {x:.3f} body lengths ({yes if x > scale else 'level'}; {whose} is over {scale:g})"
+
+    half = ev.get("half_gain") or 0.0
+    lines = [
+        f"legs repeat at {ev['dominant_hz']:.2f} Hz; "
+        + (
+            f"every second repeat differs (gain {half:.2f}): near and far legs take turns, stride at half that"
+            if half > HALF_GAIN
+            else f"near and far legs not told apart (gain {half:.2f})"
+        ),
+        f"front vs rear legs: {phase(ev.get('in_phase_fd') or 0.0)}",
+        f"body: {size(ev.get('vertical_bl'), FLIGHT_BL, 'rise', 'flies', 'a pronk')}; "
+        f"{size(ev.get('pitch_bl'), PITCH_BL, 'pitch', 'pitches', 'a bound')}",
+    ]
+    if not ev.get("body_seen", True):
+        lines.append("the camera follows the body, so its own rise and pitch are uncertain")
+    return lines
