@@ -95,3 +95,25 @@ def test_the_evidence_in_words_says_what_the_reading_rests_on():
     assert "in phase (+0.60: pronk or pace)" in text and "take turns" in text
     assert "rise unknown" in text and "camera follows the body" in text
     assert G.describe({}) == ["no periodic leg motion found"]
+
+
+def test_learn_stop_message_names_the_runners_up_and_the_right_reason():
+    import types
+
+    from maroesl_jax.video.analysis import unclear_gait_message
+
+    probs = dict(bound=0.50, pronk=0.35, pace=0.10, trot=0.04, walk=0.01)
+    low = types.SimpleNamespace(
+        gait="bound", gait_confidence=0.50, gait_probabilities=probs, camera_travels=False
+    )
+    msg = unclear_gait_message(low)
+    assert "reads 'bound' with confidence 0.50 (then pronk 0.35, pace 0.10)" in msg
+    assert "below the 0.60 needed" in msg and "--gait GAIT" in msg and "trot 0.04" not in msg
+    travels = types.SimpleNamespace(
+        gait="pronk",
+        gait_confidence=0.66,
+        gait_probabilities={"pronk": 0.66, "bound": 0.3},
+        camera_travels=True,
+    )
+    msg = unclear_gait_message(travels)
+    assert "camera travels" in msg and "below the" not in msg

@@ -338,23 +338,27 @@ class VideoAnalysis:
 
 def unclear_gait_message(a: VideoAnalysis) -> str:
     """Why `learn` stops on this clip, and what to do instead."""
-    best = max(a.gait_probabilities, key=a.gait_probabilities.get) if a.gait_probabilities else None
-    read = (
-        f"it reads '{a.gait}' with confidence {a.gait_confidence:.2f}"
-        if a.gait in GAIT_OFFSETS
-        else f"it found no steady gait ({a.gait}" + (f"; likeliest {best}" if best else "") + ")"
-    )
-    if a.camera_travels and a.gait in GAIT_OFFSETS and a.gait_confidence >= CLEAR_CONFIDENCE:
-        read += (
-            ", but the camera travels with the subject, and through its parallax the body's rise and pitch "
-            "that tell the gaits apart are not the body's alone"
+    ranked = sorted(a.gait_probabilities.items(), key=lambda kv: -kv[1])
+    best = ranked[0][0] if ranked else None
+    others = ", ".join(f"{k} {v:.2f}" for k, v in ranked if k != a.gait and v >= 0.05)
+    if a.gait not in GAIT_OFFSETS:
+        read = f"it found no steady gait ({a.gait}" + (f"; likeliest {best}" if best else "") + ")"
+    else:
+        read = f"it reads '{a.gait}' with confidence {a.gait_confidence:.2f}" + (
+            f" (then {others})" if others else ""
         )
+    if a.camera_travels and a.gait in GAIT_OFFSETS and a.gait_confidence >= CLEAR_CONFIDENCE:
+        why = (
+            ", but the camera travels with the subject, and through its parallax the body's rise and pitch "
+            "that tell the gaits apart are not the body's alone, so it does not train that without asking"
+        )
+    else:
+        why = f", below the {CLEAR_CONFIDENCE:.2f} needed to train without asking"
     return (
-        f"the offline designer trains the gait the video analysis reads, and {read}, below the "
-        f"{CLEAR_CONFIDENCE:.2f} needed to train without asking; nothing was trained. Say which gait the clip "
-        f"shows with --gait GAIT (trot, pace, bound, pronk, walk; the stride and speed stay measured), or let "
-        f"a VLM read the frames with --designer vlm --vlm-config FILE. `maroesl analyze VIDEO --figure "
-        f"OUT.png` shows what the analysis saw"
+        f"the offline designer trains the gait the video analysis reads, and {read}{why}; nothing was trained. "
+        f"Say which gait the clip shows with --gait GAIT (trot, pace, bound, pronk, walk; the stride and speed "
+        f"stay measured), or let a VLM read the frames with --designer vlm --vlm-config FILE. `maroesl analyze "
+        f"VIDEO --figure OUT.png` shows what the analysis saw and why"
     )
 
 
