@@ -43,7 +43,7 @@ def test_every_clip_is_read(results):
 
 def test_stride_frequency(results):
     near = [n for n, (a, c) in results.items() if abs(a.stride_hz / c["stride_hz"] - 1) <= 0.15]
-    assert len(near) >= 11, sorted(set(results) - set(near))
+    assert len(near) >= 12, sorted(set(results) - set(near))
 
 
 def test_gait_class(results):

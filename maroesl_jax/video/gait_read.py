@@ -69,7 +69,8 @@ def amplitude(x: np.ndarray, fps: float, f: float) -> complex:
 
 
 def dominant_hz(x: np.ndarray, fps: float, lo: float = MIN_HZ, hi: float = MAX_HZ) -> tuple[float, float]:
-    """(frequency, explained share) of the single sinusoid that explains most of x [T, D].
+    """(frequency, explained share) of the single sinusoid that explains most of x [T, D], at a
+    peak of the share inside the search range where there is one.
 
     The search stops where fewer than ~1.2 cycles fit into the clip."""
     n = len(x)
@@ -79,7 +80,10 @@ def dominant_hz(x: np.ndarray, fps: float, lo: float = MIN_HZ, hi: float = MAX_H
         return float("nan"), 0.0
     grid = np.exp(np.linspace(np.log(lo), np.log(hi), 240))
     share = np.array([explained(x, fps, f) for f in grid])
-    i = int(np.argmax(share))
+    # A maximum at either end of the search is no located peak (drift slower than the search's
+    # floor, say, a subject speeding up): take the strongest peak inside the range if there is one.
+    inner = np.flatnonzero((share[1:-1] >= share[:-2]) & (share[1:-1] >= share[2:]) & (share[1:-1] > 0)) + 1
+    i = int(inner[np.argmax(share[inner])]) if len(inner) else int(np.argmax(share))
     # Refine between the neighbours.
     fine = np.linspace(grid[max(0, i - 1)], grid[min(len(grid) - 1, i + 1)], 21)
     s2 = np.array([explained(x, fps, f) for f in fine])
