@@ -74,10 +74,18 @@ def _parse(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--workers",
         type=int,
-        default=os.cpu_count() or 1,
-        help="processes the CPU episodes are spread over (default: one per core; the result does not depend on it)",
+        default=None,
+        help="processes the CPU episodes are spread over (default: one per core for 20 simulated seconds "
+        "or more, else 1; the result does not depend on it)",
     )
     return p.parse_args(argv)
+
+
+def _workers(args) -> int:
+    if args.workers is not None:
+        return max(1, min(args.workers, args.episodes))
+    big = args.episodes * args.episode_s >= 20.0  # below that, spawning costs more than it saves
+    return max(1, min(os.cpu_count() or 1, args.episodes)) if big else 1
 
 
 def main(argv=None) -> int:
@@ -137,7 +145,7 @@ def main(argv=None) -> int:
         randomize=not args.no_randomize,
         pushes=not args.no_pushes,
         obs_noise=not args.no_noise,
-        workers=max(1, min(args.workers, args.episodes)),
+        workers=_workers(args),
     )
     truth = None
     if args.demo:
@@ -147,7 +155,7 @@ def main(argv=None) -> int:
     results: dict = dict(
         policy=os.path.abspath(args.policy),
         gait=spec.name if spec else None,
-        protocol=dataclasses.asdict(cfg),
+        protocol={k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"},  # host, not protocol
         env_params=dict(
             kp=env_params.kp,
             kd=env_params.kd,

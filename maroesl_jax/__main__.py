@@ -2,5 +2,5 @@ import sys
 
 from maroesl_jax.cli import main
 
-if __name__ == "__main__":  # a spawned worker process imports this module too
+if __name__ == "__main__":  # runs only as `python -m maroesl_jax`, never on import
     sys.exit(main())

@@ -613,6 +613,7 @@ def test_final_sim2sim_on_menagerie_beside_ours_or_skipped_saying_where(tmp_path
 def test_cpu_checks_started_beside_the_mjx_evaluation_record_what_the_stage_alone_does(tmp_path, monkeypatch):
     """`cpu_checks.start` runs a default-size check in the background (here in two worker
     processes); its stage then only collects it, and the record equals a check run in the stage."""
+    import concurrent.futures
     import os
     import types
 
@@ -642,17 +643,19 @@ def test_cpu_checks_started_beside_the_mjx_evaluation_record_what_the_stage_alon
         )
 
     cand = types.SimpleNamespace(spec=None)
-    monkeypatch.setattr(os, "cpu_count", lambda: 4)  # two workers per check, on any host
+    monkeypatch.setattr(os, "cpu_count", lambda: 5)  # two workers per check, on any host
     background = fake_run("background")
     assert cpu_checks.check_config(background, "ours").workers == 2
     started = cpu_checks.start(background, tmp_path / "pol", cand)
-    assert set(started) == {"ours", "menagerie"} or set(started) == {"ours"}
+    assert set(started) == {"ours", "menagerie"}
     got = cpu_checks.final_sim2sim(background, tmp_path / "pol", cand, "ours", started["ours"])
-    alone = cpu_checks.final_sim2sim(fake_run("alone"), tmp_path / "pol", cand, "ours")
+    concurrent.futures.wait([started["menagerie"]])  # done (or skipped) before the tmp dir goes
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)  # the same check in its stage, one process
+    alone_run = fake_run("alone")
+    assert cpu_checks.check_config(alone_run, "ours").workers == 1
+    alone = cpu_checks.final_sim2sim(alone_run, tmp_path / "pol", cand, "ours")
+    assert got.pop("background_wall_s") > 0 and "background_wall_s" not in alone
     assert got == alone and got["episodes"] == 2
-    if "menagerie" in started:
-        started["menagerie"].result()  # let it finish before the test's tmp dir goes
-    monkeypatch.setattr(os, "cpu_count", lambda: 4)
     small = dataclasses.replace(cfg, final_episodes=2, final_episode_s=1.0)
     assert (
         cpu_checks.start(types.SimpleNamespace(cfg=small, rd=RunDir(tmp_path / "small")), tmp_path, cand)

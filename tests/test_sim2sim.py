@@ -376,18 +376,35 @@ def _random_numpy_policy(seed: int = 0):
     return NumpyPolicy(weights, "elu", 5.0, 1e-8)
 
 
-def test_cpu_slots_in_worker_processes_give_the_same_rollout():
+def test_cpu_slots_in_worker_processes_give_the_same_rollout(monkeypatch):
     """Each slot draws from its own generator: two spawned workers give what one process gives,
     randomization, pushes and noise on; a closure policy (not picklable) runs in-process."""
+    import multiprocessing
+
+    pools = []
+    real_context = multiprocessing.get_context
+
+    class CountingContext:
+        def __init__(self, method):
+            self.ctx = real_context(method)
+
+        def Pool(self, n, **kw):  # noqa: N802 - multiprocessing's name
+            pools.append(n)
+            return self.ctx.Pool(n, **kw)
+
+    monkeypatch.setattr(multiprocessing, "get_context", CountingContext)
     policy = _random_numpy_policy()
     cfg = S.Sim2SimConfig(n_episodes=3, episode_s=0.6, sim_dt=0.004, iterations=20, ls_iterations=10)
     p = dataclasses.replace(
         EnvParams(), randomization=dataclasses.replace(EnvParams().randomization, push_interval_s=0.2)
     )
     one = S.run_cpu_rollout(policy, p, None, cfg)
+    assert pools == []
     two = S.run_cpu_rollout(policy, p, None, dataclasses.replace(cfg, workers=2))
+    assert pools == [2], "the slots should have run in two worker processes"
     for name in ("qpos", "base_lin_vel", "contacts", "foot_height", "terminated"):
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
     assert np.abs(one.qpos[-1, 0] - one.qpos[-1, 1]).max() > 1e-3, "slots should differ (own draws)"
     closure = S.run_cpu_rollout(lambda obs: policy(obs), p, None, dataclasses.replace(cfg, workers=2))
     np.testing.assert_array_equal(closure.qpos, one.qpos)
+    assert pools == [2], "a closure cannot travel to a worker: it runs here"

@@ -49,9 +49,9 @@ class CameraConfig:
     the robot with a lag and a slow sway: the background sweeps across the image, as in
     hand-held or tripod-panned footage), or "track" (translates with the robot, like a dolly
     shot: background parallax, which a global-motion model removes only partly).
-    azimuth_deg: where a "track" camera looks from, 90 = the robot's right side; above 90 it sees
-    the robot from behind as well (three-quarter view, as simulator tracking cameras often do),
-    below 90 from the front.
+    azimuth_deg: where a "track" camera looks from (MuJoCo's free-camera azimuth), 90 = from the
+    robot's right side (-y); above 90 the camera moves ahead of the robot (a three-quarter view of
+    its front), below 90 behind it (of its rear, as simulator tracking cameras often show).
     """
 
     mode: str = "static"
@@ -405,6 +405,7 @@ def _ground_truth(
         size=list(render.size),
         seconds=n / render.fps,
         camera_mode=camera.mode,
+        camera_azimuth_deg=float(cam_path.azimuth.mean()),
         camera_distance=float(cam_path.distance.mean()),
         direction="left_to_right",
         body_length_m=BODY_LENGTH_M,

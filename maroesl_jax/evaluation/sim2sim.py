@@ -444,22 +444,25 @@ def run_cpu_rollout(
 
     cfg.workers > 1 spreads the slots over that many spawned processes (not forked: the caller
     may hold JAX's threads), the same result as one; a policy_fn that cannot be pickled (a
-    closure) runs them here."""
+    closure) runs them here. The workers ignore Ctrl-C (the caller's process handles it, and its
+    exit ends them) and are terminated when the rollout stops, finished or not."""
     slots = list(range(cfg.n_episodes))
     workers = min(cfg.workers, len(slots))
     if workers > 1 and _picklable(policy_fn):
-        import concurrent.futures as cf
         import multiprocessing
 
         groups = [slots[i::workers] for i in range(workers)]
-        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            jobs = [
-                pool.submit(_run_slots, policy_fn, env_params, gait_spec, cfg, command, plant, g)
-                for g in groups
-            ]
-            parts = [j.result() for j in jobs]
+        jobs = [(policy_fn, env_params, gait_spec, cfg, command, plant, g) for g in groups]
+        with multiprocessing.get_context("spawn").Pool(workers, initializer=_ignore_sigint) as pool:
+            parts = pool.starmap(_run_slots, jobs)
         return _merge_slots(parts, groups, len(slots))
     return _run_slots(policy_fn, env_params, gait_spec, cfg, command, plant, slots)
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _picklable(obj) -> bool:

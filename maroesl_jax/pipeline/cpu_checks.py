@@ -1,9 +1,12 @@
 """The final policy's sim-to-sim checks in CPU MuJoCo (final/sim2sim*.json), on our full model and
 on MuJoCo Menagerie's Go2.
 
-A default-size check (10 x 20 s per model) is a few seconds of CPU work per episode. `start`
-launches the checks still to do in worker processes before the MJX final evaluation, so that they
-run beside it on the host's other cores; each check's stage then only collects its result.
+A default-size check (10 x 20 s per model) is about a second of CPU work per episode. `start`
+launches the checks still to do before the MJX final evaluation, each in a background thread that
+spreads its episodes over worker processes where the host has cores to spare, so that they run
+beside the evaluation; each check's stage then only collects its result. The record keeps what the
+check itself took (`background_wall_s`): the stage's wall time is only the wait after the MJX
+evaluation.
 """
 
 from __future__ import annotations
@@ -11,6 +14,8 @@ from __future__ import annotations
 import concurrent.futures as cf
 import os
 import sys
+import threading
+import time
 from pathlib import Path
 
 from maroesl_jax.pipeline.run import Run, candidate_gait_spec, final_warmup_s
@@ -22,18 +27,19 @@ STAGES = {
     "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json"),
 }
 SUMMARY_KEYS = {"ours": "sim2sim", "menagerie": "sim2sim_menagerie"}
-# Simulated seconds (episodes x length) below which spawning workers costs more than it saves
-# (each imports numpy, MuJoCo and JAX: ~2 s).
+# Simulated seconds (episodes x length) below which a check stays in its stage: starting it early,
+# and spawning workers (each imports NumPy, MuJoCo and JAX: ~2 s), costs more than it saves.
 PARALLEL_MIN_S = 20.0
 
 
 def check_config(run: Run, model: str):
     """The protocol of `model`'s check: final_episodes x final_episode_s, training randomization,
-    the run's seed; spread over half the host's cores when it is big enough to gain."""
+    the run's seed. A big check gets its share of the host's cores but one (the MJX evaluation's)."""
     from maroesl_jax.evaluation import sim2sim as S
 
     n, length = run.cfg.final_episodes, run.cfg.final_episode_s
-    workers = 1 if n * length < PARALLEL_MIN_S else max(1, min(n, (os.cpu_count() or 2) // 2))
+    share = ((os.cpu_count() or 1) - 1) // len(STAGES)
+    workers = 1 if n * length < PARALLEL_MIN_S else max(1, min(n, share))
     return S.Sim2SimConfig(
         n_episodes=n,
         episode_s=length,
@@ -45,9 +51,9 @@ def check_config(run: Run, model: str):
 
 
 def start(run: Run, final_dir: Path, cand) -> dict[str, cf.Future]:
-    """The checks still to do, started now in a background thread (and from there in worker
-    processes): {model: future of (plant, rollout arrays)}. Checks under PARALLEL_MIN_S simulated
-    seconds (the tiny preset's) run in their stage instead."""
+    """The big checks still to do, started now: {model: future of (plant, rollout arrays, seconds)}.
+    Each runs in a daemon thread, so that an error or Ctrl-C in the main thread does not wait for
+    it (its worker processes end with the process)."""
     from maroesl_jax.evaluation import sim2sim as S
 
     todo = {
@@ -62,18 +68,31 @@ def start(run: Run, final_dir: Path, cand) -> dict[str, cf.Future]:
         _, policy_fn, _ = S.load_policy_any(str(final_dir))  # here: loading may touch JAX
     except Exception:  # noqa: BLE001 - the stage itself reports it
         return {}
-    pool = cf.ThreadPoolExecutor(max_workers=len(todo), thread_name_prefix="sim2sim")
     spec = candidate_gait_spec(run, cand)
-    jobs = {m: pool.submit(_rollout, policy_fn, run.env.params, spec, cfg) for m, cfg in todo.items()}
-    pool.shutdown(wait=False)
-    return jobs
+    return {m: _in_background(_rollout, policy_fn, run.env.params, spec, cfg) for m, cfg in todo.items()}
+
+
+def _in_background(fn, *args) -> cf.Future:
+    future: cf.Future = cf.Future()
+
+    def work():
+        if future.set_running_or_notify_cancel():
+            try:
+                future.set_result(fn(*args))
+            except BaseException as e:  # noqa: BLE001 - handed to whoever collects the result
+                future.set_exception(e)
+
+    threading.Thread(target=work, name="sim2sim", daemon=True).start()
+    return future
 
 
 def _rollout(policy_fn, env_params, gait_spec, cfg):
     from maroesl_jax.evaluation import sim2sim as S
 
+    t0 = time.perf_counter()
     plant = S.cpu_plant(cfg)
-    return plant, S.run_cpu_rollout(policy_fn, env_params, gait_spec, cfg, plant=plant)
+    arr = S.run_cpu_rollout(policy_fn, env_params, gait_spec, cfg, plant=plant)
+    return plant, arr, time.perf_counter() - t0
 
 
 def final_sim2sim(
@@ -96,9 +115,11 @@ def final_sim2sim(
     try:
         with waiting(
             f"[sim2sim] the final policy in CPU MuJoCo ({model} model, full collisions): {cfg.n_episodes} x "
-            f"{cfg.episode_s:g} s" + (f", {cfg.workers} processes" if cfg.workers > 1 else "")
+            f"{cfg.episode_s:g} s" + (" (started beside the MJX evaluation)" if started is not None else "")
         ):
-            plant, arr = started.result() if started is not None else _rollout_here(final_dir, run, cand, cfg)
+            plant, arr, seconds = (
+                started.result() if started is not None else _rollout_here(final_dir, run, cand, cfg)
+            )
     except cpu_models.ModelNotFoundError as e:
         out = dict(simulator=sim, skipped=str(e))
         print(f"[sim2sim] {model}: skipped ({e})", file=sys.stderr, flush=True)
@@ -120,6 +141,8 @@ def final_sim2sim(
         return out
     out = S.summarize(arr, sim, run.demo.spec, cfg.warmup_s).to_dict()
     out["protocol"] = _protocol(cfg, plant, model)
+    if started is not None:  # the stage's own wall time is only the wait for it
+        out["background_wall_s"] = round(seconds, 2)
     run.rd.write_json(path, out)
     return out
 
@@ -127,10 +150,11 @@ def final_sim2sim(
 def _rollout_here(final_dir: Path, run: Run, cand, cfg):
     from maroesl_jax.evaluation import sim2sim as S
 
+    t0 = time.perf_counter()
     plant = S.cpu_plant(cfg)  # first: a missing Menagerie model is a skip, not a failure
     _, policy_fn, _ = S.load_policy_any(str(final_dir))
     arr = S.run_cpu_rollout(policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant)
-    return plant, arr
+    return plant, arr, time.perf_counter() - t0
 
 
 def _protocol(cfg, plant, model: str) -> str:

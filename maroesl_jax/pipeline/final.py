@@ -207,21 +207,17 @@ def finish(run: Run, final_dir: Path, cand, extra: dict) -> dict:
     from maroesl_jax.pipeline import cpu_checks
 
     started = cpu_checks.start(run, final_dir, cand)  # they run while the MJX evaluation does
-    try:
-        final = run.stage("final_eval", FinalEvaluation, lambda: final_eval(run, final_dir, cand))
-        if run.cfg.sim2sim:
-            for model, (stage, _) in cpu_checks.STAGES.items():
-                check = run.stage(
-                    stage,
-                    FinalEvaluation,
-                    lambda m=model: FinalEvaluation(
-                        cpu_checks.final_sim2sim(run, final_dir, cand, m, started.get(m))
-                    ),
-                )
-                extra = dict(extra, **{cpu_checks.SUMMARY_KEYS[model]: check.to_dict()})
-    finally:
-        for job in started.values():
-            job.cancel()
+    final = run.stage("final_eval", FinalEvaluation, lambda: final_eval(run, final_dir, cand))
+    if run.cfg.sim2sim:
+        for model, (stage, _) in cpu_checks.STAGES.items():
+            check = run.stage(
+                stage,
+                FinalEvaluation,
+                lambda m=model: FinalEvaluation(
+                    cpu_checks.final_sim2sim(run, final_dir, cand, m, started.get(m))
+                ),
+            )
+            extra = dict(extra, **{cpu_checks.SUMMARY_KEYS[model]: check.to_dict()})
     from maroesl_jax.pipeline.report import write_report
 
     summary = dict(

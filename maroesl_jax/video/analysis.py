@@ -215,8 +215,8 @@ FLOW_SIDE = 320
 INSIDE_SHARE = 0.8
 # The legs are read over at most this long a stretch (a long clip adds time, not evidence).
 LEG_SECONDS = 8.0
-# The gait is clear enough to train on without asking: class probability at least this.
 NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
+# The gait is clear enough to train on without asking: class probability at least this.
 CLEAR_CONFIDENCE = 0.6
 STABILIZED_FOUND = 0.6  # share of frames with a silhouette on the stabilized canvas to trust it
 GO2_BODY_LENGTH_M = 0.553  # tail of the trunk to the nose (go2_facts: trunk box + head)

@@ -319,11 +319,11 @@ def describe(ev: dict) -> list[str]:
     if not ev or ev.get("dominant_hz") is None:
         return ["no periodic leg motion found"]
 
-    def phase(x: float) -> str:
+    def phase(x: float, together: str, apart: str) -> str:
         if x > 0.3:
-            return f"in phase ({x:+.2f}: pronk or pace)"
+            return f"in phase ({x:+.2f}: {together})"
         if x < -0.3:
-            return f"out of phase ({x:+.2f}: bound or trot)"
+            return f"out of phase ({x:+.2f}: {apart})"
         return f"neither in nor out of phase ({x:+.2f})"
 
     def size(x, scale: float, word: str, yes: str, whose: str) -> str:
@@ -332,14 +332,21 @@ def describe(ev: dict) -> list[str]:
         return f"{word} {x:.3f} body lengths ({yes if x > scale else 'level'}; {whose} is over {scale:g})"
 
     half = ev.get("half_gain") or 0.0
-    lines = [
-        f"legs repeat at {ev['dominant_hz']:.2f} Hz; "
-        + (
-            f"every second repeat differs (gain {half:.2f}): near and far legs take turns, stride at half that"
-            if half > HALF_GAIN
-            else f"near and far legs not told apart (gain {half:.2f})"
-        ),
-        f"front vs rear legs: {phase(ev.get('in_phase_fd') or 0.0)}",
+    fd, at_half = ev.get("in_phase_fd") or 0.0, ev.get("in_phase_half") or 0.0
+    if half > HALF_GAIN:  # the legs' repeat is half a stride (classify's alternating branch)
+        legs = [
+            f"legs repeat at {ev['dominant_hz']:.2f} Hz; every second repeat differs (gain {half:.2f}): near "
+            "and far legs take turns, so the stride is half that",
+            f"front vs rear legs at each repeat: {phase(fd, 'trot or pace', 'walk')}",
+            f"front vs rear legs over a stride: {phase(at_half, 'pace', 'trot')}",
+        ]
+    else:
+        legs = [
+            f"legs repeat at {ev['dominant_hz']:.2f} Hz, the stride; near and far legs not told apart "
+            f"(gain {half:.2f})",
+            f"front vs rear legs: {phase(fd, 'pronk or pace', 'bound or trot')}",
+        ]
+    lines = legs + [
         f"body: {size(ev.get('vertical_bl'), FLIGHT_BL, 'rise', 'flies', 'a pronk')}; "
         f"{size(ev.get('pitch_bl'), PITCH_BL, 'pitch', 'pitches', 'a bound')}",
     ]

@@ -330,7 +330,9 @@ def _frame_times(p: Path, d: "_Decoded", sequence: bool, fps: float | None) -> n
 def _check_length(p: Path, n: int, duration: float, rate: float, min_seconds: float) -> None:
     if n == 1:
         raise ClipTooShortError(
-            p, "holds a single frame (a still image?): reading a gait needs a video of the subject moving"
+            p,
+            "holds a single frame (a still image?): reading a gait needs a video of the subject moving "
+            "(or widen --start/--end)",
         )
     if n < MIN_FRAMES or duration + 1e-9 < min_seconds:
         raise ClipTooShortError(
