@@ -82,10 +82,11 @@ def _parse(argv=None) -> argparse.Namespace:
 
 
 def _workers(args) -> int:
+    from maroesl_jax.evaluation import sim2sim as S
+
     if args.workers is not None:
-        return max(1, min(args.workers, args.episodes))
-    big = args.episodes * args.episode_s >= 20.0  # below that, spawning costs more than it saves
-    return max(1, min(os.cpu_count() or 1, args.episodes)) if big else 1
+        return max(1, args.workers)  # run_cpu_rollout uses at most one per episode
+    return S.auto_workers(args.episodes, args.episode_s, os.cpu_count() or 1)
 
 
 def main(argv=None) -> int:

@@ -80,6 +80,17 @@ class Sim2SimConfig:
 
 
 CPU_MODELS = ("ours", "menagerie")
+# Simulated seconds (episodes x length) below which spreading a CPU rollout over workers costs more
+# than it saves (each spawned worker imports NumPy, MuJoCo and JAX: ~2 s).
+PARALLEL_MIN_S = 20.0
+
+
+def auto_workers(n_episodes: int, episode_s: float, cores: int) -> int:
+    """Sim2SimConfig.workers for a rollout of this size given `cores` to spend: 1 below PARALLEL_MIN_S
+    simulated seconds, else one per core, at most one per episode."""
+    if n_episodes * episode_s < PARALLEL_MIN_S:
+        return 1
+    return max(1, min(n_episodes, cores))
 
 
 def cpu_result_key(model: str) -> str:

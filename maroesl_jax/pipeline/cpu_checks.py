@@ -27,9 +27,6 @@ STAGES = {
     "menagerie": ("final_sim2sim_menagerie", "final/sim2sim_menagerie.json"),
 }
 SUMMARY_KEYS = {"ours": "sim2sim", "menagerie": "sim2sim_menagerie"}
-# Simulated seconds (episodes x length) below which a check stays in its stage: starting it early,
-# and spawning workers (each imports NumPy, MuJoCo and JAX: ~2 s), costs more than it saves.
-PARALLEL_MIN_S = 20.0
 
 
 def check_config(run: Run, model: str):
@@ -39,13 +36,12 @@ def check_config(run: Run, model: str):
 
     n, length = run.cfg.final_episodes, run.cfg.final_episode_s
     share = ((os.cpu_count() or 1) - 1) // len(STAGES)
-    workers = 1 if n * length < PARALLEL_MIN_S else max(1, min(n, share))
     return S.Sim2SimConfig(
         n_episodes=n,
         episode_s=length,
         seed=run.cfg.seed,
         model=model,
-        workers=workers,
+        workers=S.auto_workers(n, length, share),
         warmup_s=final_warmup_s(length),
     )
 
@@ -61,7 +57,8 @@ def start(run: Run, final_dir: Path, cand) -> dict[str, cf.Future]:
         for m, (stage, _) in STAGES.items()
         if run.cfg.sim2sim and not run.rd.stage_done(stage)
     }
-    todo = {m: cfg for m, cfg in todo.items() if cfg.n_episodes * cfg.episode_s >= PARALLEL_MIN_S}
+    # Small checks (the tiny preset's) stay in their stage: starting them early gains nothing.
+    todo = {m: cfg for m, cfg in todo.items() if cfg.n_episodes * cfg.episode_s >= S.PARALLEL_MIN_S}
     if not todo:
         return {}
     try:
@@ -86,11 +83,12 @@ def _in_background(fn, *args) -> cf.Future:
     return future
 
 
-def _rollout(policy_fn, env_params, gait_spec, cfg):
+def _rollout(policy_fn, env_params, gait_spec, cfg, plant=None):
+    """(plant, rollout arrays, seconds) of one check."""
     from maroesl_jax.evaluation import sim2sim as S
 
     t0 = time.perf_counter()
-    plant = S.cpu_plant(cfg)
+    plant = plant if plant is not None else S.cpu_plant(cfg)
     arr = S.run_cpu_rollout(policy_fn, env_params, gait_spec, cfg, plant=plant)
     return plant, arr, time.perf_counter() - t0
 
@@ -150,11 +148,9 @@ def final_sim2sim(
 def _rollout_here(final_dir: Path, run: Run, cand, cfg):
     from maroesl_jax.evaluation import sim2sim as S
 
-    t0 = time.perf_counter()
     plant = S.cpu_plant(cfg)  # first: a missing Menagerie model is a skip, not a failure
     _, policy_fn, _ = S.load_policy_any(str(final_dir))
-    arr = S.run_cpu_rollout(policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant=plant)
-    return plant, arr, time.perf_counter() - t0
+    return _rollout(policy_fn, run.env.params, candidate_gait_spec(run, cand), cfg, plant)
 
 
 def _protocol(cfg, plant, model: str) -> str:
