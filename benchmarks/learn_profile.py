@@ -7,6 +7,10 @@ its wall time and JAX's own compile timings for it (trace + lowering + backend c
 persistent-cache load counted as a backend compile; maroesl_jax.compile_clock). Running time is
 wall minus compile. Stages are grouped by phase. Prints one JSON line per run, or with
 --markdown the table for benchmarks/RESULTS.md.
+
+A CPU sim-to-sim check started beside the MJX final evaluation (pipeline.cpu_checks) has a stage
+time that is only the wait for it; its own time (`background_wall_s` of final/sim2sim*.json) is
+reported as `beside_s`, outside the total.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import json
 import re
 from pathlib import Path
 
+from maroesl_jax.pipeline.cpu_checks import STAGES as CPU_CHECKS
 from maroesl_jax.pipeline.rundir import RunDir
 
 GROUPS = (
@@ -34,10 +39,22 @@ def load_profile(path: Path) -> tuple[str, dict[str, dict]]:
     """(label, {stage: {wall_s, compile_s, ...}}) from a run dir or its summary.json."""
     path = Path(path)
     if path.is_dir() and (path / "stages").is_dir():
-        return path.name, RunDir(path).stage_profile()
+        stages = RunDir(path).stage_profile()
+        for stage, result in CPU_CHECKS.values():
+            beside = _background_s(path / result)
+            if stage in stages and beside is not None:
+                stages[stage]["beside_s"] = beside
+        return path.name, stages
     summary = json.loads((path / "summary.json" if path.is_dir() else path).read_text())
     stages = summary.get("stage_profile") or {k: {"wall_s": v} for k, v in summary["stage_times"].items()}
     return Path(summary.get("run_dir", path)).name, stages
+
+
+def _background_s(result: Path) -> float | None:
+    try:
+        return float(json.loads(result.read_text())["background_wall_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def group_of(stage: str) -> str:
@@ -53,6 +70,8 @@ def profile_rows(stages: dict[str, dict]) -> list[dict]:
             dict(wall_s=0.0, compile_s=0.0, earlier_s=0.0, n_compiles=0, cache_hits=0, stages=[], timed=True),
         )
         row["wall_s"] += rec["wall_s"]
+        if "beside_s" in rec:
+            row["beside_s"] = row.get("beside_s", 0.0) + rec["beside_s"]
         row["stages"].append(name)
         if "compile_s" not in rec:  # a record from before compile timings
             row["timed"] = False
@@ -97,6 +116,10 @@ def markdown(label: str, rows: list[dict]) -> str:
             f"| {r['group']} | {s(r['wall_s'])} | {s(r['compile_s'])} | {s(r['run_s'])} | "
             f"{r['n_compiles']} ({r['cache_hits']}) |"
         )
+    beside = [r for r in rows if "beside_s" in r]
+    if beside:
+        lines += ["", "Ran beside the MJX final evaluation (its row above is the wait only): "]
+        lines[-1] += ", ".join(f"{r['group']} {r['beside_s']:.1f} s" for r in beside) + "."
     return "\n".join(lines)
 
 

@@ -158,3 +158,31 @@ def test_a_record_of_an_older_version_reads_back_and_writes_the_same():
     assert r.task_spec is None and r.picked_by is None and r.extra == dict(gone=3) and r.clock.wall_s == 4.0
     assert r.to_dict()["gone"] == 3 and "task_spec" not in r.to_dict()
     assert IQLRound.from_dict(r.to_dict()) == r
+
+
+def test_learn_profile_reports_a_background_check_apart(tmp_path):
+    """A CPU check started beside the MJX evaluation: its row is the wait, its own time is said
+    apart and kept out of the total."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    run = tmp_path / "learn_trot"
+    (run / "stages").mkdir(parents=True)
+    (run / "final").mkdir()
+    records = dict(
+        phase1_r0_train=dict(wall_s=100.0, compile=dict(compile_s=30.0, n_compiles=3)),
+        final_eval=dict(wall_s=20.0, compile=dict(compile_s=5.0, n_compiles=1)),
+        final_sim2sim=dict(wall_s=1.5, compile=dict(compile_s=0.0, n_compiles=0)),
+    )
+    for name, rec in records.items():
+        (run / "stages" / f"{name}.json").write_text(json.dumps(rec))
+    (run / "final" / "sim2sim.json").write_text(json.dumps(dict(background_wall_s=8.25)))
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "learn_profile.py"
+    out = subprocess.run([sys.executable, str(script), str(run)], capture_output=True, text=True, check=True)
+    rows = {r["group"]: r for r in json.loads(out.stdout)["rows"]}
+    assert rows["CPU sim-to-sim"]["wall_s"] == 1.5
+    assert rows["CPU sim-to-sim"]["beside_s"] == 8.25
+    assert rows["total"]["wall_s"] == 121.5 and "beside_s" not in rows["total"]
+    md = subprocess.run([sys.executable, str(script), str(run), "--markdown"], capture_output=True, text=True)
+    assert "CPU sim-to-sim 8.2 s" in md.stdout or "CPU sim-to-sim 8.3 s" in md.stdout
