@@ -86,7 +86,7 @@ def _workers(args) -> int:
 
     if args.workers is not None:
         return max(1, args.workers)  # run_cpu_rollout uses at most one per episode
-    return S.auto_workers(args.episodes, args.episode_s, os.cpu_count() or 1)
+    return S.auto_workers(args.episodes, args.episode_s, S.usable_cores())
 
 
 def main(argv=None) -> int:

@@ -408,3 +408,10 @@ def test_cpu_slots_in_worker_processes_give_the_same_rollout(monkeypatch):
     closure = S.run_cpu_rollout(lambda obs: policy(obs), p, None, dataclasses.replace(cfg, workers=2))
     np.testing.assert_array_equal(closure.qpos, one.qpos)
     assert pools == [2], "a closure cannot travel to a worker: it runs here"
+
+
+def test_worker_count_follows_the_rollout_size_and_the_cores_this_process_may_use():
+    assert 1 <= S.usable_cores() <= (os.cpu_count() or 1)
+    assert S.auto_workers(2, 1.0, 8) == 1  # too small to be worth spawning workers
+    assert S.auto_workers(10, 20.0, 3) == 3  # one per core
+    assert S.auto_workers(4, 20.0, 16) == 4  # at most one per episode

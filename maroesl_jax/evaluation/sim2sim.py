@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Any, Callable
 
 import mujoco
@@ -91,6 +92,15 @@ def auto_workers(n_episodes: int, episode_s: float, cores: int) -> int:
     if n_episodes * episode_s < PARALLEL_MIN_S:
         return 1
     return max(1, min(n_episodes, cores))
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity: a container's share, where
+    os.cpu_count() says the whole host's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity call here (macOS, Windows)
+        return os.cpu_count() or 1
 
 
 def cpu_result_key(model: str) -> str:
@@ -464,16 +474,21 @@ def run_cpu_rollout(
 
         groups = [slots[i::workers] for i in range(workers)]
         jobs = [(policy_fn, env_params, gait_spec, cfg, command, plant, g) for g in groups]
-        with multiprocessing.get_context("spawn").Pool(workers, initializer=_ignore_sigint) as pool:
+        with multiprocessing.get_context("spawn").Pool(workers, initializer=_cpu_worker) as pool:
             parts = pool.starmap(_run_slots, jobs)
         return _merge_slots(parts, groups, len(slots))
     return _run_slots(policy_fn, env_params, gait_spec, cfg, command, plant, slots)
 
 
-def _ignore_sigint() -> None:
+def _cpu_worker() -> None:
+    """A rollout worker ignores Ctrl-C, and its JAX (imported with our modules) stays on the CPU:
+    on a GPU host a worker that touched the GPU would preallocate most of its memory."""
     import signal
 
+    import jax
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    jax.config.update("jax_platforms", "cpu")
 
 
 def _picklable(obj) -> bool:

@@ -12,7 +12,6 @@ evaluation.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import os
 import sys
 import threading
 import time
@@ -35,7 +34,7 @@ def check_config(run: Run, model: str):
     from maroesl_jax.evaluation import sim2sim as S
 
     n, length = run.cfg.final_episodes, run.cfg.final_episode_s
-    share = ((os.cpu_count() or 1) - 1) // len(STAGES)
+    share = (S.usable_cores() - 1) // len(STAGES)
     return S.Sim2SimConfig(
         n_episodes=n,
         episode_s=length,
