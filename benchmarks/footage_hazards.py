@@ -29,6 +29,7 @@ ALONE = {
     "floor reflection": dict(reflection=0.3),
     "occluding post": dict(occluder=True),
     "overlay + JPEG 40": dict(overlay="REC", jpeg_quality=40),
+    "rider": dict(rider=True),
 }
 
 

@@ -239,10 +239,15 @@ def test_blur_overlay_and_compression_do_not_change_the_reading(tmp_path):
     assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10)
 
 
-@pytest.mark.parametrize("name,hazard", [("trot", dict(occluder=True)), ("pronk", dict(reflection=0.3))])
-def test_a_post_crossing_or_a_floor_reflection_gives_no_clear_wrong_gait(tmp_path, name, hazard):
-    # Both read a wrong class with confidence >= 0.6 over the whole clip (walk, pace), which `learn`
-    # would train; each half of the clip read alone says the true gait, so the reading is not steady.
+@pytest.mark.parametrize(
+    "name,hazard",
+    [("trot", dict(occluder=True)), ("pronk", dict(reflection=0.3)), ("bound", dict(rider=True))],
+)
+def test_a_post_crossing_a_floor_reflection_or_a_rider_gives_no_clear_wrong_gait(tmp_path, name, hazard):
+    # The post and the reflection read a wrong class with confidence >= 0.6 over the whole clip
+    # (walk, pace), which `learn` would train; each half of the clip read alone says the true gait,
+    # so the reading is not steady. A rider makes the subject box taller than the body, so its
+    # trunk band holds the rider and its leg band the trunk (session 16: bound 0.84 -> 0.36).
     from maroesl_jax.video import footage
 
     path, truth = clip(name)
@@ -264,6 +269,16 @@ def test_a_post_crossing_or_a_floor_reflection_gives_no_clear_wrong_gait(tmp_pat
     assert res.gait == name or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.notes)
     if res.gait_is_clear():  # and what learn would train runs at the clip's stride
         assert res.stride_hz == pytest.approx(truth["gait_spec"]["stride_hz"], rel=0.10), res.evidence
+
+
+def test_a_rider_needs_the_renders_keypoints(tmp_path):
+    from maroesl_jax.video import footage
+
+    path, _ = clip("bound")
+    bare = tmp_path / "bare.mp4"
+    bare.write_bytes(path.read_bytes())  # the clip without its ground truth beside it
+    with pytest.raises(FileNotFoundError, match="keypoints"):
+        footage.degrade(bare, tmp_path / "rider.mp4", footage.Hazards(rider=True))
 
 
 def test_a_reading_neither_half_of_the_clip_gives_is_capped():

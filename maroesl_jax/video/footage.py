@@ -3,11 +3,14 @@
 `degrade(src, dst)` rewrites a clip with the hazards of real videos, each switchable: a slow
 zoom and hand-held shake, motion blur, a shiny floor that mirrors the subject, a post that
 sweeps past in front of it, a text overlay, and strong JPEG compression. Deterministic per seed.
+A rider on the subject's back (a person on a horse, a payload on a robot) needs to know where
+the back is: it is drawn from a render's ground truth (the keypoints in `<clip>.json`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 
@@ -30,6 +33,7 @@ class Hazards:
     occluder: bool = True  # a dark post crossing the frame in front of the subject
     overlay: str = "REC"  # static text in a corner ("" for none)
     jpeg_quality: int = 40  # re-encoding quality (100: none)
+    rider: bool = False  # a rider on the back, swaying behind the trunk's motion (needs keypoints)
     seed: int = 0
 
 
@@ -69,14 +73,47 @@ def _occlude(frame: np.ndarray, k: int, n: int) -> np.ndarray:
     return out
 
 
-def degrade_frames(frames, hz: Hazards = Hazards()) -> list[np.ndarray]:
-    """The hazards applied to BGR uint8 frames (see Hazards)."""
+RIDER_LAG = 3  # frames a rider's upper body trails the trunk (it is carried, not driven)
+
+
+def _px(p) -> tuple[int, int]:
+    return int(round(float(p[0]))), int(round(float(p[1])))
+
+
+def _draw_rider(frame: np.ndarray, k: int, keypoints: dict[str, np.ndarray]) -> np.ndarray:
+    """A seated figure on the back at frame k: torso, head and a leg down the near flank, scaled to
+    the body's length in the picture; the seat moves with the trunk, the upper body RIDER_LAG
+    frames behind it."""
+    front = 0.5 * (keypoints["FL_hip"] + keypoints["FR_hip"])
+    rear = 0.5 * (keypoints["RL_hip"] + keypoints["RR_hip"])
+    seat = 0.5 * (front[k] + rear[k])
+    length = float(np.linalg.norm(front[k] - rear[k])) or 1.0
+    late = max(0, k - RIDER_LAG)
+    shoulders = seat + (0.5 * (front[late] + rear[late]) - seat) + np.array([0.0, -0.55 * length])
+    knee = seat + np.array([0.12, 0.12]) * length
+    foot = knee + np.array([-0.04, 0.22]) * length
+    torso, limb = max(2, int(round(0.16 * length))), max(2, int(round(0.08 * length)))
+    out = frame.copy()
+    cv2.line(out, _px(seat - [0, 0.06 * length]), _px(shoulders), (40, 60, 150), torso, cv2.LINE_AA)
+    cv2.circle(out, _px(shoulders - [0, 0.13 * length]), limb, (90, 120, 170), -1)
+    cv2.line(out, _px(seat), _px(knee), (60, 50, 40), limb, cv2.LINE_AA)
+    cv2.line(out, _px(knee), _px(foot), (60, 50, 40), limb, cv2.LINE_AA)
+    return out
+
+
+def degrade_frames(frames, hz: Hazards = Hazards(), keypoints: dict | None = None) -> list[np.ndarray]:
+    """The hazards applied to BGR uint8 frames (see Hazards). keypoints: {name: [T, 2]} pixels of
+    the render's hips ("FL_hip", ...), for the rider."""
+    if hz.rider and not keypoints:
+        raise ValueError("Hazards.rider needs the render's keypoints (degrade reads them from <clip>.json)")
     rng = np.random.default_rng(hz.seed)
     n = len(frames)
     path = _shake_path(n, hz, rng)
     kernel = np.full((1, max(1, hz.blur_px)), 1.0 / max(1, hz.blur_px), np.float32)
+    kp = {name: np.asarray(v, np.float64) for name, v in (keypoints or {}).items()}
     out = []
     for k, f in enumerate(frames):
+        f = _draw_rider(f, k, kp) if hz.rider else f
         g = _zoom_shake(f, k, n, hz, path[k]) if (hz.zoom or hz.shake_px) else f
         if hz.blur_px > 1:
             g = cv2.filter2D(g, -1, kernel)
@@ -96,4 +133,10 @@ def degrade_frames(frames, hz: Hazards = Hazards()) -> list[np.ndarray]:
 def degrade(src: str | os.PathLike, dst: str | os.PathLike, hz: Hazards = Hazards()) -> Path:
     """Rewrite the clip `src` as `dst` with the hazards (same frame rate, same size)."""
     clip = vio.read_video(src, max_side=4096, keep_repeats=True)
-    return vio.write_video(dst, degrade_frames(list(clip.frames), hz), clip.fps)
+    keypoints = None
+    if hz.rider:
+        truth = Path(src).with_suffix(".json")
+        if not truth.exists():
+            raise FileNotFoundError(f"a rider is drawn from the render's keypoints: expected {truth}")
+        keypoints = json.loads(truth.read_text())["keypoints_px"]
+    return vio.write_video(dst, degrade_frames(list(clip.frames), hz, keypoints), clip.fps)
