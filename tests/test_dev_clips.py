@@ -62,3 +62,41 @@ def test_tracking_camera_clips_are_followed(results):
         if name.startswith("go1_isaac"):
             assert a.subject == "flow"  # the subject stays put: no background model
             assert abs(a.stride_hz / dict(results)[name][1]["stride_hz"] - 1) <= 0.15, name
+
+
+def test_learn_stops_on_a_clip_it_reads_unclear_and_names_the_runners_up(results, tmp_path):
+    # A user's first run on their own footage: what the analysis cannot read clearly is not
+    # trained; the message says what it read and how to go on.
+    import os
+    import subprocess
+    import sys
+
+    unclear = sorted(n for n, (a, _) in results.items() if not a.gait_is_clear())
+    if not unclear:
+        pytest.skip("every dev clip reads clearly")
+    name = unclear[0]
+    a = results[name][0]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "maroesl_jax",
+            "learn",
+            str(CLIPS / name),
+            "--preset",
+            "tiny",
+            "--out",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "nothing was trained" in res.stderr and "--gait GAIT" in res.stderr, res.stderr[-2000:]
+    assert f"'{a.gait}'" in res.stderr or "no steady gait" in res.stderr, res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    assert not list((tmp_path / "stages").glob("*.json"))
