@@ -614,13 +614,13 @@ def test_cpu_checks_started_beside_the_mjx_evaluation_record_what_the_stage_alon
     """`cpu_checks.start` runs a default-size check in the background (here in two worker
     processes); its stage then only collects it, and the record equals a check run in the stage."""
     import concurrent.futures
-    import os
     import types
 
     import jax
 
     from maroesl_jax.env import go2
     from maroesl_jax.env.params import EnvParams
+    from maroesl_jax.evaluation import sim2sim
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline import cpu_checks
     from maroesl_jax.pipeline.config import resolve_config
@@ -643,14 +643,14 @@ def test_cpu_checks_started_beside_the_mjx_evaluation_record_what_the_stage_alon
         )
 
     cand = types.SimpleNamespace(spec=None)
-    monkeypatch.setattr(os, "cpu_count", lambda: 5)  # two workers per check, on any host
+    monkeypatch.setattr(sim2sim, "usable_cores", lambda: 5)  # two workers per check, on any host
     background = fake_run("background")
     assert cpu_checks.check_config(background, "ours").workers == 2
     started = cpu_checks.start(background, tmp_path / "pol", cand)
     assert set(started) == {"ours", "menagerie"}
     got = cpu_checks.final_sim2sim(background, tmp_path / "pol", cand, "ours", started["ours"])
     concurrent.futures.wait([started["menagerie"]])  # done (or skipped) before the tmp dir goes
-    monkeypatch.setattr(os, "cpu_count", lambda: 1)  # the same check in its stage, one process
+    monkeypatch.setattr(sim2sim, "usable_cores", lambda: 1)  # the same check in its stage, one process
     alone_run = fake_run("alone")
     assert cpu_checks.check_config(alone_run, "ours").workers == 1
     alone = cpu_checks.final_sim2sim(alone_run, tmp_path / "pol", cand, "ours")
