@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import threading
 from typing import Iterator
 
 _DURATIONS = {
@@ -37,6 +38,7 @@ class CompileClock:
     n_compiles: int = 0  # backend compiles, persistent-cache loads included
     cache_hits: int = 0
     cache_misses: int = 0
+    thread: int | None = dataclasses.field(default=None, repr=False)  # only this thread's compiles
 
     @property
     def compile_s(self) -> float:
@@ -44,7 +46,7 @@ class CompileClock:
 
     def on_duration(self, event: str, seconds: float, **_) -> None:
         field = _DURATIONS.get(event)
-        if field is None:
+        if field is None or not self._mine():
             return
         setattr(self, field, getattr(self, field) + float(seconds))
         if field == "backend_s":
@@ -52,19 +54,26 @@ class CompileClock:
 
     def on_event(self, event: str, **_) -> None:
         field = _COUNTS.get(event)
-        if field is not None:
+        if field is not None and self._mine():
             setattr(self, field, getattr(self, field) + 1)
 
+    def _mine(self) -> bool:
+        # JAX calls the listeners in the thread that compiles.
+        return self.thread is None or threading.get_ident() == self.thread
+
     def as_dict(self) -> dict:
-        return dict(dataclasses.asdict(self), compile_s=self.compile_s)
+        out = dict(dataclasses.asdict(self), compile_s=self.compile_s)
+        out.pop("thread")
+        return out
 
 
 @contextlib.contextmanager
 def compile_clock() -> Iterator[CompileClock]:
-    """Time JAX's compiles for the length of the block (every thread of the process)."""
+    """Time JAX's compiles for the length of the block, those of the calling thread only (a program
+    compiled ahead in a background thread is not this block's work)."""
     from jax import monitoring
 
-    clock = CompileClock()
+    clock = CompileClock(thread=threading.get_ident())
     monitoring.register_event_duration_secs_listener(clock.on_duration)
     try:
         monitoring.register_event_listener(clock.on_event)

@@ -2,6 +2,7 @@
 resume, dataset collection and NaN handling. Compiled programs are shared per module."""
 
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -379,3 +380,39 @@ def test_value_warmup_then_actor_moves_with_anchor(nan_run):
     # The warm-start normalizer is frozen, so during warm-up the policy is exactly the anchor.
     np.testing.assert_array_equal(result.metrics["anchor_loss"][:2, 0], 0.0)
     assert result.metrics["anchor_loss"][-1, 0] > 0.0
+
+
+def test_precompile_fills_the_cache_so_a_later_trainer_compiles_nothing(tmp_path):
+    """A trainer built anew for a later stage (another reward object, a policy loaded from disk as
+    its warm start) loads init's and the chunk's programs that `precompile` built."""
+    from maroesl_jax.compile_clock import compile_clock
+
+    # A program nobody compiled before in this cache (a static env number is in its text), and
+    # small programs written to the cache too.
+    drift = float(np.random.default_rng().uniform(2.0, 3.0))
+    env = toy.make_env(toy.EnvParams(drift_limit=drift))
+    cfg = dataclasses.replace(CFG, num_iterations=10, dataset=ppo.DatasetConfig(collect=False))
+    old_min = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    try:
+        ppo.make_train(cfg, env, [forward_reward], toy).precompile(warm_start="policy")
+        source = ppo.make_train(cfg, env, [forward_reward], toy)
+        path = ppo.save_policy(str(tmp_path / "pol"), source.policy(source.init(jax.random.PRNGKey(1)), 0))
+        loaded, _ = ppo.load_policy(path)
+
+        def first_chunk(e):
+            later = ppo.make_train(cfg, e, [forward_reward], toy)
+            with compile_clock() as clock:
+                state = later.init(jax.random.fold_in(jax.random.PRNGKey(2), 3), warm_start=loaded)
+                jax.block_until_ready(later.train_chunk(state)[0])
+            return clock
+
+        ahead = first_chunk(env)
+        # Not precompiled: its chunk (which steps the env) compiles; its init may be the same.
+        cold = first_chunk(toy.make_env(toy.EnvParams(drift_limit=drift + 1.0)))
+    finally:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", old_min)
+    assert ahead.cache_misses == 0 and ahead.cache_hits >= 2, ahead
+    assert cold.cache_misses >= 1, cold
+    with pytest.raises(ValueError, match="warm_start"):
+        source.precompile(warm_start="iql")

@@ -160,6 +160,11 @@ class LearnConfig:
     counts in the final-evaluation phase; a failure is printed and recorded, not raised (delete
     stages/final_sim2sim.json or stages/final_sim2sim_menagerie.json to retry it on a rerun)."""
 
+    precompile: bool = True
+    """Build a later stage's PPO program in the background while earlier stages train (the phase-3
+    fine-tune's in `learn`, the later rounds' in `baseline-sds`), so that the stage loads it from
+    the persistent compilation cache (pipeline/precompile.py). Off: each stage compiles its own."""
+
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {PRESETS}, got {self.preset!r}")

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.candidates import Proposal, propose, send_feedback
 from maroesl_jax.pipeline.judging import Judgement, check_falls, judge_candidates, phase1_best
+from maroesl_jax.pipeline import precompile
 from maroesl_jax.pipeline.phase2 import IQLRound
 from maroesl_jax.pipeline.stop_at_bar import bar_check
 from maroesl_jax.pipeline.run import (
@@ -102,6 +103,7 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
     from maroesl_jax.ppo.logging import read_metrics
     from maroesl_jax.rewards import compile_reward
 
+    precompile.wait(run.precompiling, cfg_ppo, len(cands), warm_start is not None)
     fns = [compile_reward(c.source) for c in cands]
     if cfg_ppo.devices:  # K may have shrunk (failed candidates): use the most devices K divides evenly
         from maroesl_jax.sharding import usable_devices

@@ -216,6 +216,15 @@ def _strong(tree):
     return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), tree)
 
 
+def _on_default_device(tree):
+    """Abstract arrays placed as the real inputs will be: a program lowered for an array without a
+    placement differs in its text (and so in its cache key) from one lowered for a device array."""
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type, sharding=device), tree
+    )
+
+
 # --- trainer -----------------------------------------------------------------------------------
 
 
@@ -252,6 +261,9 @@ class Trainer:
             warm_start = WarmStart(policy=warm_start)
         if warm_start is not None:
             self._check_warm_start(warm_start)
+            if self.mesh is None:  # committed to the device whatever it was loaded as (NumPy
+                # from disk, say): one init program for either, the one `precompile` builds
+                warm_start = jax.device_put(warm_start, jax.devices()[0])
         return self._init(self.env, raw_key(key), self.stack_tasks(tasks), warm_start)
 
     def train_chunk(self, state: TrainState) -> tuple[TrainState, dict, Dataset | None]:
@@ -301,6 +313,36 @@ class Trainer:
         return jax.eval_shape(
             self._init, self.env, jax.random.PRNGKey(0), self.stack_tasks(tasks), warm_start
         )
+
+    def precompile(self, tasks: Any = None, warm_start: str = "none") -> None:
+        """Build the programs of init and train_chunk for these tasks without running them, so that
+        JAX's persistent compilation cache holds them when a trainer of the same setup (a later
+        stage's, built anew) first calls them: a later PPO stage can compile while an earlier one
+        trains. warm_start: "none", or "policy" (init from a policy of this network, as a fine-tune
+        from a trained PPO policy starts); the chunk's program is the same for either."""
+        if warm_start not in ("none", "policy"):
+            raise ValueError(f'precompile: warm_start must be "none" or "policy", got {warm_start!r}')
+        if self.mesh is not None:
+            raise NotImplementedError("precompile covers one device (cfg.devices None)")
+        ws = None
+        if warm_start == "policy":
+            net = self.cfg.network
+            ws = WarmStart(
+                policy=Policy(
+                    actor_params=jax.eval_shape(
+                        lambda: init_actor_params(net, jax.random.PRNGKey(0), self.obs_size, self.action_size)
+                    ),
+                    obs_norm=jax.eval_shape(lambda: init_normalizer(self.obs_size)),
+                    net=net,
+                    action_size=self.action_size,
+                )
+            )
+        key = raw_key(jax.random.PRNGKey(0))
+        stacked = self.stack_tasks(tasks)
+        ws = _on_default_device(ws)
+        self._init.lower(self.env, key, stacked, ws).compile()
+        state = _on_default_device(jax.eval_shape(self._init, self.env, key, stacked, ws))
+        self._chunk.lower(self.env, state, self.reward_constants).compile()
 
     def env_steps_per_iteration(self) -> int:
         return self.num_candidates * self.cfg.num_envs * self.cfg.unroll_length
