@@ -342,6 +342,44 @@ def test_missing_video_is_a_clear_error(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def test_phase3s_program_is_built_while_phases_1_and_2_run(full_run):
+    """The fine-tune's PPO program compiles in the background from the reward template, and phase 3
+    loads it from the persistent cache: its stage compiles nothing."""
+    out, _ = full_run
+    built = json.loads((out / "precompile.json").read_text())["phase3_finetune"]
+    assert "error" not in built and built["wall_s"] > 0 and built["n_compiles"] >= 3, built
+    tune = json.loads((out / "stages" / "phase3_finetune.json").read_text())
+    assert tune["compile"]["cache_misses"] == 0, tune["compile"]
+
+
+def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_it(tmp_path):
+    import types
+
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.pipeline import precompile
+    from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.rundir import RunDir
+
+    cfg = resolve_config("tiny")
+    run = types.SimpleNamespace(
+        cfg=cfg,
+        mode="maroesl",
+        rd=RunDir(tmp_path / "run"),
+        demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")),
+        env=None,  # no env to build a trainer on: the build fails
+    )
+    futures = precompile.start(run)
+    assert len(futures) == 1
+    t0 = time.monotonic()
+    precompile.wait(futures, cfg.finetune, 1, True)
+    assert time.monotonic() - t0 < precompile.WAIT_S
+    built = json.loads((run.rd.root / "precompile.json").read_text())["phase3_finetune"]
+    assert "error" in built
+    precompile.wait(futures, cfg.phase1, 2, False)  # no build for that program: returns at once
+    off = types.SimpleNamespace(**dict(vars(run), cfg=dataclasses.replace(cfg, precompile=False)))
+    assert precompile.start(off) == {}
+
+
 def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):
     import types
 

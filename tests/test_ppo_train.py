@@ -387,6 +387,9 @@ def test_precompile_fills_the_cache_so_a_later_trainer_compiles_nothing(tmp_path
     its warm start) loads init's and the chunk's programs that `precompile` built."""
     from maroesl_jax.compile_clock import compile_clock
 
+    if not jax.config.jax_compilation_cache_dir:
+        pytest.skip("the persistent compilation cache is off (MAROESL_XLA_CACHE=off)")
+
     # A program nobody compiled before in this cache (a static env number is in its text), and
     # small programs written to the cache too.
     drift = float(np.random.default_rng().uniform(2.0, 3.0))
@@ -395,15 +398,17 @@ def test_precompile_fills_the_cache_so_a_later_trainer_compiles_nothing(tmp_path
     old_min = jax.config.jax_persistent_cache_min_compile_time_secs
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     try:
-        ppo.make_train(cfg, env, [forward_reward], toy).precompile(warm_start="policy")
+        ppo.make_train(cfg, env, [forward_reward], toy).precompile(warm_starts=("policy", "critic"))
         source = ppo.make_train(cfg, env, [forward_reward], toy)
         path = ppo.save_policy(str(tmp_path / "pol"), source.policy(source.init(jax.random.PRNGKey(1)), 0))
         loaded, _ = ppo.load_policy(path)
 
+        key = jax.random.fold_in(jax.random.PRNGKey(2), 3)
+
         def first_chunk(e):
             later = ppo.make_train(cfg, e, [forward_reward], toy)
             with compile_clock() as clock:
-                state = later.init(jax.random.fold_in(jax.random.PRNGKey(2), 3), warm_start=loaded)
+                state = later.init(key, warm_start=loaded)
                 jax.block_until_ready(later.train_chunk(state)[0])
             return clock
 
@@ -414,5 +419,5 @@ def test_precompile_fills_the_cache_so_a_later_trainer_compiles_nothing(tmp_path
         jax.config.update("jax_persistent_cache_min_compile_time_secs", old_min)
     assert ahead.cache_misses == 0 and ahead.cache_hits >= 2, ahead
     assert cold.cache_misses >= 1, cold
-    with pytest.raises(ValueError, match="warm_start"):
-        source.precompile(warm_start="iql")
+    with pytest.raises(ValueError, match="warm_starts"):
+        source.precompile(warm_starts=("iql",))

@@ -13,9 +13,11 @@ caches, without which the stage's lowering need not match the build's).
 - `baseline-sds`: its rounds of phase2_candidates, where that count differs from the first round's.
 
 Nothing is built where it could not be used: with the VLM designer (its rewards are other code),
-without the persistent cache, on several devices, or when the stage is already done. A build that
-fails only costs the stage its usual compile; `precompile.json` in the run dir says what was built
-and how long it took.
+without the persistent cache, with `devices` set (the sharded programs), or when the stage is
+already done. A build that fails only costs the stage its usual compile; `precompile.json` in the
+run dir says what was built and how long it took. Whether a build matches rests on the two
+lowerings seeing the same trace history (see `wait`): measured on a CPU, not yet on a GPU, where
+the build also autotunes on the device beside phase 1's training.
 """
 
 from __future__ import annotations
@@ -27,10 +29,13 @@ import time
 from maroesl_jax.pipeline.run import Run, say
 
 
+WAIT_S = 900.0  # longest wait for a build before the stage compiles on its own
+
+
 def _cache_on() -> bool:
     import jax
 
-    return bool(jax.config.jax_compilation_cache_dir)
+    return bool(jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir)
 
 
 def program_key(cfg_ppo, k: int, warm: bool) -> tuple:
@@ -49,7 +54,10 @@ def _build(run: Run, cfg_ppo, k: int, warm: bool) -> dict:
     with compile_clock() as clock:
         spec = run.demo.spec
         trainer = make_train(cfg_ppo, run.env, [compile_reward(reward_source(spec))] * k)
-        trainer.precompile([go2.task_from_gait(spec)] * k, warm_start="policy" if warm else "none")
+        # A fine-tune starts from the phase-1 policy or from IQL's (with its critic).
+        trainer.precompile(
+            [go2.task_from_gait(spec)] * k, warm_starts=("policy", "critic") if warm else ("none",)
+        )
     return dict(wall_s=round(time.perf_counter() - t0, 2), **clock.as_dict())
 
 
@@ -83,16 +91,20 @@ def start(run: Run) -> dict[tuple, cf.Future]:
         for name, job in jobs:
             future = futures[program_key(*job)]
             future.set_running_or_notify_cancel()
+            note = "was not built ahead"
             try:
                 record[name] = _build(run, *job)
-                say(
-                    f"[precompile] {name}'s PPO program built in the background ({record[name]['wall_s']:.0f} s)"
-                )
-            except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
+                note = f"built in the background ({record[name]['wall_s']:.0f} s)"
+            except BaseException as e:  # noqa: BLE001 - the stage then compiles it itself
                 record[name] = dict(error=f"{type(e).__name__}: {e}")
-                say(f"[precompile] {name}'s PPO program was not built ahead ({record[name]['error']})")
-            run.rd.write_json("precompile.json", record)
-            future.set_result(record[name])
+                note = f"was not built ahead ({record[name]['error']})"
+            finally:
+                try:
+                    run.rd.write_json("precompile.json", record)
+                    say(f"[precompile] {name}'s PPO program {note}")
+                except Exception:  # noqa: BLE001 - a note about a speed-up is not worth a failed run
+                    pass
+                future.set_result(record.get(name))  # whatever happened: `wait` must not hang
 
     threading.Thread(target=work, name="precompile", daemon=True).start()
     return futures
@@ -108,7 +120,13 @@ def wait(futures: dict[tuple, cf.Future], cfg_ppo, k: int, warm: bool) -> None:
         from maroesl_jax.progress import waiting
 
         with waiting(f"[precompile] its PPO program (K={k}, {cfg_ppo.num_envs} envs) is still being built"):
-            future.result()
+            try:
+                future.result(timeout=WAIT_S)
+            except cf.TimeoutError:
+                return  # compile it here, as without the build
+    built = future.result()
+    if not built or "error" in built:
+        return  # nothing to match
     import jax
 
     # A lowered program's text, and so its cache key, depends on what the process traced before

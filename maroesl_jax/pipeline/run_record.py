@@ -139,6 +139,14 @@ def _versions() -> dict:
     return out
 
 
+# Settings that change how fast a run goes, not what it computes: a resumed run may change them.
+UNPINNED = ("precompile",)
+
+
+def _pinned(config: dict | None) -> dict | None:
+    return {k: v for k, v in config.items() if k not in UNPINNED} if isinstance(config, dict) else config
+
+
 def init_run_dir(
     rd: RunDir, video: Path, cfg: LearnConfig, mode: str, gait_hint: str | None, task_hint: str
 ) -> None:
@@ -152,7 +160,9 @@ def init_run_dir(
     if record is not None:
         for k in ("mode", "video_sha256", "gait_hint", "task_hint", "config"):
             if k == "config":
-                changed = config_differences(record.get(k), wanted[k], config_to_dict(preset(cfg.preset)))
+                changed = config_differences(
+                    _pinned(record.get(k)), _pinned(wanted[k]), _pinned(config_to_dict(preset(cfg.preset)))
+                )
             else:
                 changed = [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"]
             if changed and _holds_trained_work(rd):

@@ -216,10 +216,13 @@ def _strong(tree):
     return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), tree)
 
 
+WARM_START_KINDS = ("none", "policy", "critic")  # Trainer.precompile's warm starts
+
+
 def _on_default_device(tree):
     """Abstract arrays placed as the real inputs will be: a program lowered for an array without a
     placement differs in its text (and so in its cache key) from one lowered for a device array."""
-    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     return jax.tree.map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type, sharding=device), tree
     )
@@ -263,7 +266,7 @@ class Trainer:
             self._check_warm_start(warm_start)
             if self.mesh is None:  # committed to the device whatever it was loaded as (NumPy
                 # from disk, say): one init program for either, the one `precompile` builds
-                warm_start = jax.device_put(warm_start, jax.devices()[0])
+                warm_start = jax.device_put(warm_start, jax.local_devices()[0])
         return self._init(self.env, raw_key(key), self.stack_tasks(tasks), warm_start)
 
     def train_chunk(self, state: TrainState) -> tuple[TrainState, dict, Dataset | None]:
@@ -314,35 +317,45 @@ class Trainer:
             self._init, self.env, jax.random.PRNGKey(0), self.stack_tasks(tasks), warm_start
         )
 
-    def precompile(self, tasks: Any = None, warm_start: str = "none") -> None:
+    def precompile(self, tasks: Any = None, warm_starts: Sequence[str] = ("none",)) -> None:
         """Build the programs of init and train_chunk for these tasks without running them, so that
         JAX's persistent compilation cache holds them when a trainer of the same setup (a later
         stage's, built anew) first calls them: a later PPO stage can compile while an earlier one
-        trains. warm_start: "none", or "policy" (init from a policy of this network, as a fine-tune
-        from a trained PPO policy starts); the chunk's program is the same for either."""
-        if warm_start not in ("none", "policy"):
-            raise ValueError(f'precompile: warm_start must be "none" or "policy", got {warm_start!r}')
+        trains. warm_starts: init's program for each of "none", "policy" (a policy of this
+        network, as a fine-tune from a trained PPO policy starts) and "critic" (a policy with a
+        critic and its input normalizer, as IQL hands over); the chunk's program is one for all."""
+        bad = [w for w in warm_starts if w not in WARM_START_KINDS]
+        if bad or not warm_starts:
+            raise ValueError(
+                f"precompile: warm_starts must be some of {WARM_START_KINDS}, got {tuple(warm_starts)}"
+            )
         if self.mesh is not None:
             raise NotImplementedError("precompile covers one device (cfg.devices None)")
-        ws = None
-        if warm_start == "policy":
-            net = self.cfg.network
-            ws = WarmStart(
-                policy=Policy(
-                    actor_params=jax.eval_shape(
-                        lambda: init_actor_params(net, jax.random.PRNGKey(0), self.obs_size, self.action_size)
-                    ),
-                    obs_norm=jax.eval_shape(lambda: init_normalizer(self.obs_size)),
-                    net=net,
-                    action_size=self.action_size,
-                )
-            )
         key = raw_key(jax.random.PRNGKey(0))
         stacked = self.stack_tasks(tasks)
-        ws = _on_default_device(ws)
-        self._init.lower(self.env, key, stacked, ws).compile()
-        state = _on_default_device(jax.eval_shape(self._init, self.env, key, stacked, ws))
+        starts = [_on_default_device(self._abstract_warm_start(w)) for w in warm_starts]
+        for ws in starts:
+            self._init.lower(self.env, key, stacked, ws).compile()
+        state = _on_default_device(jax.eval_shape(self._init, self.env, key, stacked, starts[0]))
         self._chunk.lower(self.env, state, self.reward_constants).compile()
+
+    def _abstract_warm_start(self, kind: str) -> WarmStart | None:
+        if kind == "none":
+            return None
+        net, key = self.cfg.network, jax.random.PRNGKey(0)
+        policy = Policy(
+            actor_params=jax.eval_shape(lambda: init_actor_params(net, key, self.obs_size, self.action_size)),
+            obs_norm=jax.eval_shape(lambda: init_normalizer(self.obs_size)),
+            net=net,
+            action_size=self.action_size,
+        )
+        if kind == "policy":
+            return WarmStart(policy=policy)
+        return WarmStart(
+            policy=policy,
+            critic_params=jax.eval_shape(lambda: init_critic_params(net, key, self.privileged_obs_size)),
+            privileged_norm=jax.eval_shape(lambda: init_normalizer(self.privileged_obs_size)),
+        )
 
     def env_steps_per_iteration(self) -> int:
         return self.num_candidates * self.cfg.num_envs * self.cfg.unroll_length
