@@ -165,6 +165,12 @@ class LearnConfig:
     fine-tune's in `learn`, the later rounds' in `baseline-sds`), so that the stage loads it from
     the persistent compilation cache (pipeline/precompile.py). Off: each stage compiles its own."""
 
+    def sds_ppo(self) -> PPOConfig:
+        """PPO of every SDS-style round: phase 1's, without the dataset that only phase 2 reads."""
+        return dataclasses.replace(
+            self.phase1, dataset=dataclasses.replace(self.phase1.dataset, collect=False)
+        )
+
     def __post_init__(self):
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {PRESETS}, got {self.preset!r}")

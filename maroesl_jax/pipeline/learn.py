@@ -27,7 +27,6 @@ over K candidates) and final.py (the final evaluation, summary.json, report.html
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 from maroesl_jax.pipeline.config import LearnConfig
@@ -115,7 +114,7 @@ def baseline_sds(
     run.precompiling = precompile.start(run)  # the later rounds' PPO program, while the first runs
     d = cfg.design
     counts = [d.phase1_candidates] * d.phase1_rounds + [d.phase2_candidates] * d.phase2_rounds
-    cfg_ppo = dataclasses.replace(cfg.phase1, dataset=dataclasses.replace(cfg.phase1.dataset, collect=False))
+    cfg_ppo = cfg.sds_ppo()
     rounds = [ppo_round(run, "sds", r, k, cfg_ppo, f"sds{r}") for r, k in enumerate(counts)]
     r_best, judged = max(enumerate(rounds), key=lambda t: t[1].best_score)
     cand = candidate(run, "sds", r_best, judged.best_id)

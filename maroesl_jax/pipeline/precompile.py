@@ -71,10 +71,7 @@ def _jobs(run: Run) -> list[tuple[str, tuple]]:
     first_later = f"sds_round{d.phase1_rounds}_train"
     if not later or run.rd.stage_done(first_later):
         return []
-    import dataclasses
-
-    sds_ppo = dataclasses.replace(cfg.phase1, dataset=dataclasses.replace(cfg.phase1.dataset, collect=False))
-    return [(first_later, (sds_ppo, d.phase2_candidates, False))]
+    return [(first_later, (cfg.sds_ppo(), d.phase2_candidates, False))]
 
 
 def start(run: Run) -> dict[tuple, cf.Future]:
