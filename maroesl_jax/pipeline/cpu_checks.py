@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import sys
-import threading
 import time
 from pathlib import Path
 
-from maroesl_jax.pipeline.run import Run, candidate_gait_spec, final_warmup_s
+from maroesl_jax.pipeline.run import Run, candidate_gait_spec, final_warmup_s, in_background
 from maroesl_jax.progress import waiting
 
 # CPU model -> (stage, file) of its check, and its key in summary.json
@@ -65,21 +64,7 @@ def start(run: Run, final_dir: Path, cand) -> dict[str, cf.Future]:
     except Exception:  # noqa: BLE001 - the stage itself reports it
         return {}
     spec = candidate_gait_spec(run, cand)
-    return {m: _in_background(_rollout, policy_fn, run.env.params, spec, cfg) for m, cfg in todo.items()}
-
-
-def _in_background(fn, *args) -> cf.Future:
-    future: cf.Future = cf.Future()
-
-    def work():
-        if future.set_running_or_notify_cancel():
-            try:
-                future.set_result(fn(*args))
-            except BaseException as e:  # noqa: BLE001 - handed to whoever collects the result
-                future.set_exception(e)
-
-    threading.Thread(target=work, name="sim2sim", daemon=True).start()
-    return future
+    return {m: in_background(_rollout, policy_fn, run.env.params, spec, cfg) for m, cfg in todo.items()}
 
 
 def _rollout(policy_fn, env_params, gait_spec, cfg, plant=None):

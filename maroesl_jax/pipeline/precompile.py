@@ -23,10 +23,9 @@ the build also autotunes on the device beside phase 1's training.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import threading
 import time
 
-from maroesl_jax.pipeline.run import Run, say
+from maroesl_jax.pipeline.run import Run, in_background, say
 
 
 WAIT_S = 900.0  # longest wait for a build before the stage compiles on its own
@@ -74,43 +73,39 @@ def _jobs(run: Run) -> list[tuple[str, tuple]]:
     return [(first_later, (cfg.sds_ppo(), d.phase2_candidates, False))]
 
 
-def start(run: Run) -> dict[tuple, cf.Future]:
-    """Start building the later stages' PPO programs (see the module doc): {program_key: future}."""
+def start(run: Run) -> dict[tuple, tuple[str, cf.Future]]:
+    """Start building the later stages' PPO programs (see the module doc) in a daemon thread:
+    {program_key: (stage, future of precompile.json's record)}."""
     if not run.cfg.precompile or run.cfg.design.designer == "vlm" or not _cache_on():
         return {}
     jobs = [(name, job) for name, job in _jobs(run) if job[0].devices is None]
     if not jobs:
         return {}
-    futures = {program_key(*job): cf.Future() for _, job in jobs}
+    future = in_background(_build_all, run, jobs)
+    return {program_key(*job): (name, future) for name, job in jobs}
+
+
+def _build_all(run: Run, jobs: list[tuple[str, tuple]]) -> dict[str, dict]:
     record: dict[str, dict] = {}
-
-    def work():
-        for name, job in jobs:
-            future = futures[program_key(*job)]
-            future.set_running_or_notify_cancel()
-            note = "was not built ahead"
-            try:
-                record[name] = _build(run, *job)
-                note = f"built in the background ({record[name]['wall_s']:.0f} s)"
-            except BaseException as e:  # noqa: BLE001 - the stage then compiles it itself
-                record[name] = dict(error=f"{type(e).__name__}: {e}")
-                note = f"was not built ahead ({record[name]['error']})"
-            finally:
-                try:
-                    run.rd.write_json("precompile.json", record)
-                    say(f"[precompile] {name}'s PPO program {note}")
-                except Exception:  # noqa: BLE001 - a note about a speed-up is not worth a failed run
-                    pass
-                future.set_result(record.get(name))  # whatever happened: `wait` must not hang
-
-    threading.Thread(target=work, name="precompile", daemon=True).start()
-    return futures
+    for name, job in jobs:
+        try:
+            record[name] = _build(run, *job)
+            note = f"built in the background ({record[name]['wall_s']:.0f} s)"
+        except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
+            record[name] = dict(error=f"{type(e).__name__}: {e}")
+            note = f"was not built ahead ({record[name]['error']})"
+        try:
+            run.rd.write_json("precompile.json", record)
+            say(f"[precompile] {name}'s PPO program {note}")
+        except Exception:  # noqa: BLE001 - a note about a speed-up is not worth a failed run
+            pass
+    return record
 
 
-def wait(futures: dict[tuple, cf.Future], cfg_ppo, k: int, warm: bool) -> None:
+def wait(futures: dict[tuple, tuple[str, cf.Future]], cfg_ppo, k: int, warm: bool) -> None:
     """Before a PPO stage: let a background build of its program finish, then clear JAX's
     in-process caches, so that the stage lowers its program as the build did."""
-    future = futures.get(program_key(cfg_ppo, k, warm))
+    name, future = futures.get(program_key(cfg_ppo, k, warm), (None, None))
     if future is None:
         return
     if not future.done():
@@ -118,10 +113,10 @@ def wait(futures: dict[tuple, cf.Future], cfg_ppo, k: int, warm: bool) -> None:
 
         with waiting(f"[precompile] its PPO program (K={k}, {cfg_ppo.num_envs} envs) is still being built"):
             try:
-                future.result(timeout=WAIT_S)
+                future.exception(timeout=WAIT_S)
             except cf.TimeoutError:
                 return  # compile it here, as without the build
-    built = future.result()
+    built = None if future.exception() is not None else future.result().get(name)
     if not built or "error" in built:
         return  # nothing to match
     import jax

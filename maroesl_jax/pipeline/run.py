@@ -10,9 +10,11 @@ the trained policies in `policies/<candidate id>/`, the evaluations and the judg
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import hashlib
 import sys
+import threading
 import types
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, ClassVar, TypeVar
@@ -160,7 +162,8 @@ class Run:
     """Phase-1 datasets this process trained (PPO dir -> Dataset): phase 2 takes them from memory
     instead of reading gigabytes back from disk; a resumed run reads the files."""
     precompiling: dict = dataclasses.field(default_factory=dict)
-    """PPO programs being built in the background (pipeline.precompile): program key -> future."""
+    """PPO programs being built in the background (pipeline.precompile): program key -> (stage,
+    future)."""
 
     def stage(self, name: str, record: type[R], fn: Callable[[], R]) -> R:
         """Stage `name`: fn() as a `record`, or, when a rerun finds the stage finished, its record read back."""
@@ -176,6 +179,22 @@ class Run:
         """A key per stage name: stages stay reproducible whichever of them a resumed run redoes."""
         salt = int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "little") & 0x7FFFFFFF
         return jax.random.fold_in(self.key, salt)
+
+
+def in_background(fn: Callable, *args) -> cf.Future:
+    """fn(*args) in a daemon thread, so that an error or Ctrl-C in the main thread does not wait
+    for it: a future of its result, or of what it raised."""
+    future: cf.Future = cf.Future()
+
+    def work():
+        if future.set_running_or_notify_cancel():
+            try:
+                future.set_result(fn(*args))
+            except BaseException as e:  # noqa: BLE001 - handed to whoever collects the result
+                future.set_exception(e)
+
+    threading.Thread(target=work, name=getattr(fn, "__name__", "background"), daemon=True).start()
+    return future
 
 
 def final_warmup_s(episode_s: float) -> float:

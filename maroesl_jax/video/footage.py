@@ -86,10 +86,10 @@ def _draw_rider(frame: np.ndarray, k: int, keypoints: dict[str, np.ndarray]) -> 
     frames behind it."""
     front = 0.5 * (keypoints["FL_hip"] + keypoints["FR_hip"])
     rear = 0.5 * (keypoints["RL_hip"] + keypoints["RR_hip"])
-    seat = 0.5 * (front[k] + rear[k])
+    back = 0.5 * (front + rear)
+    seat = back[k]
     length = float(np.linalg.norm(front[k] - rear[k])) or 1.0
-    late = max(0, k - RIDER_LAG)
-    shoulders = seat + (0.5 * (front[late] + rear[late]) - seat) + np.array([0.0, -0.55 * length])
+    shoulders = back[max(0, k - RIDER_LAG)] + np.array([0.0, -0.55 * length])
     knee = seat + np.array([0.12, 0.12]) * length
     foot = knee + np.array([-0.04, 0.22]) * length
     torso, limb = max(2, int(round(0.16 * length))), max(2, int(round(0.08 * length)))
