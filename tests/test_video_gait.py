@@ -374,3 +374,45 @@ def test_a_camera_that_travels_with_the_subject_gives_no_clear_gait(tmp_path):
     assert res.gait == "bound" or not res.gait_is_clear(), (res.gait, res.gait_confidence, res.evidence)
     assert any("camera travels" in n for n in res.notes), res.notes
     assert res.to_json_dict()["camera_travels"] is True
+
+
+def test_moving_corners_box_holds_the_cluster_that_moves_against_the_camera():
+    from maroesl_jax.video import flow as flowlib
+
+    gray = np.zeros((120, 160), np.uint8)
+    spots = [(40, 30), (52, 34), (64, 30), (40, 50), (64, 52), (52, 56)]  # the subject's corners
+    for x, y in spots + [(140, 100), (130, 12)]:  # two more, off the subject
+        gray[y : y + 4, x : x + 4] = 255
+    comp = np.zeros((120, 160, 2), np.float32)
+    comp[24:64, 34:74, 0] = 3.0  # what the camera's motion does not explain
+    box = flowlib.moving_corners_box(comp, gray)
+    assert 36 <= box[0] <= 42 and 26 <= box[1] <= 32 and 64 <= box[2] <= 70 and 54 <= box[3] <= 62, box
+    assert np.isnan(flowlib.moving_corners_box(np.zeros_like(comp), gray)).all()  # nothing moves
+
+
+def test_a_close_pan_keeps_the_whole_body_in_the_box(tmp_path):
+    # The camera turns to follow a robot 1.2 m away: its plain trunk has almost no flow of its own
+    # against the background, so the flow blobs held a leg or two (the random-view renders: pan
+    # boxes held a median 42 % of the keypoints). The corners that do not move with the
+    # background hold the body.
+    from maroesl_jax.evaluation import demo_clips as dc
+
+    path = tmp_path / "trot_close_pan.mp4"
+    truth = dc.render_demo_clip(
+        dc.demo_spec("trot", stride_hz=2.2),
+        path,
+        render=dc.RenderConfig(seconds=4.0),
+        camera=dc.CameraConfig(mode="pan", distance=1.2, elevation_deg=-8.0),
+    )
+    a, diag = analysis.analyze_clip(analysis.read_clip(path))
+    assert a.subject == "moving corners"
+    keypoints = np.stack([np.asarray(v) for k, v in truth["keypoints_px"].items() if k != "base"], 1)
+    start, stop = diag.view.frames
+    inside = []
+    for k in range(start, stop - 1):
+        x0, y0, x1, y1 = diag.view.boxes[k]
+        p = keypoints[k]
+        inside.append(np.mean((p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)))
+    assert np.percentile(inside, 20) >= 0.8, np.percentile(inside, [20, 50])
+    assert a.stride_hz == pytest.approx(2.2, rel=0.10), a.evidence
+    assert a.gait in SYMMETRIC_OK, (a.gait, a.gait_probabilities)

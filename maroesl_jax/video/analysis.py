@@ -441,6 +441,12 @@ def find_subject(
         sil, found = subject.stabilized_boxes(small_gray, summary.camera_transforms, flow_boxes)
         if sil is not None and found >= STABILIZED_FOUND:
             source, boxes = "stabilized silhouette", 0.5 * (sil[1:] + sil[:-1])
+        elif summary.corner_boxes is not None:
+            # A camera that follows the subject: the flow blobs miss its plain trunk (see
+            # flow.moving_corners_box); the corners that do not move with the background hold it.
+            pts, found = subject.steady_point_boxes(summary.corner_boxes)
+            if pts is not None and found >= STABILIZED_FOUND:
+                source, boxes = "moving corners", pts
     boxes = boxes / to_work
     width = boxes[:, 2] - boxes[:, 0]
     inside = (np.minimum(boxes[:, 2], work_w) - np.maximum(boxes[:, 0], 0)) >= INSIDE_SHARE * width
@@ -619,6 +625,8 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
             f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
             f"inside the picture"
         )
+    if view.source == "moving corners":  # the body's motion inside the box that holds it
+        track = dataclasses.replace(track, boxes=view.boxes / cell)
     sig = body_signals(summary, track, pair_times, clip.fps)
     body_len_cells = body_length_cells(
         summary.small_flows, track, sig.direction, float(np.median(sig.forward))

@@ -174,6 +174,38 @@ def camera_motion(
     return field, centre.astype(np.float32), np.asarray(m, np.float32), fit
 
 
+MOVING_CORNER_PX = 1.0  # a corner moves with the subject when the camera's motion misses it by this
+
+
+def moving_corners_box(comp: np.ndarray, gray: np.ndarray, cluster_px: int = 4) -> np.ndarray:
+    """(x0, y0, x1, y1) of the largest cluster of corners (Shi-Tomasi) whose compensated flow
+    `comp` exceeds MOVING_CORNER_PX, in `comp`'s pixels; NaN where fewer than 4 move.
+
+    The flow blobs of a camera that follows the subject miss a plain trunk: dense flow fills a
+    patch without texture from its surroundings, and there the surroundings are the background.
+    A corner (a joint, the trunk's ends, the head) holds its own motion. Corners within about
+    five `cluster_px` cells of each other form one cluster."""
+    h, w = comp.shape[:2]
+    pts = cv2.goodFeaturesToTrack(gray, 600, 0.01, max(3, min(h, w) // 60))
+    if pts is None:
+        return np.full(4, np.nan)
+    pts = pts.reshape(-1, 2)
+    xi = np.clip(pts[:, 0].round().astype(int), 0, w - 1)
+    yi = np.clip(pts[:, 1].round().astype(int), 0, h - 1)
+    moving = pts[np.hypot(*comp[yi, xi].T) > MOVING_CORNER_PX]
+    if len(moving) < 4:
+        return np.full(4, np.nan)
+    cells = (moving // cluster_px).astype(int)
+    occupied = np.zeros((h // cluster_px + 1, w // cluster_px + 1), np.uint8)
+    occupied[cells[:, 1], cells[:, 0]] = 1
+    _, labels = cv2.connectedComponents(cv2.dilate(occupied, np.ones((5, 5), np.uint8)))
+    label = labels[cells[:, 1], cells[:, 0]]
+    cluster = moving[label == np.bincount(label).argmax()]
+    if len(cluster) < 4:
+        return np.full(4, np.nan)
+    return np.array([cluster[:, 0].min(), cluster[:, 1].min(), cluster[:, 0].max(), cluster[:, 1].max()])
+
+
 def compensate(
     flow: np.ndarray, cfg: CameraMotionConfig = CameraMotionConfig(), gray: np.ndarray | None = None
 ):
@@ -197,6 +229,8 @@ class FlowSummary:
     (identity where the camera stood still), at the size of the flow fields.
     camera_shift is the camera's translation at the frame centre. camera_fit: [T-1] share of
     tracked points the camera's transform explains (NaN where the camera stood still).
+    corner_boxes: [T-1, 4] the moving corners' box per pair (moving_corners_box; NaN where none),
+    in the flow fields' pixels.
     flow_size: (W, H) of the full flow fields. All flows are per nominal frame interval.
     """
 
@@ -208,6 +242,7 @@ class FlowSummary:
     flow_size: tuple[int, int]
     camera_transforms: np.ndarray | None = None
     camera_fit: np.ndarray | None = None
+    corner_boxes: np.ndarray | None = None
 
     def moving_camera_fit(self) -> float:
         """Median camera_fit over the pairs where the camera moved (NaN where none was fitted)."""
@@ -261,6 +296,7 @@ def summarize_flow(
     small = np.zeros((n - 1, sh, sw, 2), np.float32)
     transforms = np.zeros((n - 1, 2, 3), np.float32)
     fits = np.full(n - 1, np.nan)
+    corners = np.full((n - 1, 4), np.nan)
     for k, flow in enumerate(iter_flows(gray_frames, params)):
         if ratio[k] != 1.0:
             flow = flow / np.float32(ratio[k])
@@ -269,6 +305,7 @@ def summarize_flow(
         transforms[k] = IDENTITY + np.float32(ratio[k]) * (fitted - IDENTITY)  # the gap's own motion
         pair[k] = raw[k] if not moving[k] else motion_score(comp)
         small[k] = cv2.resize(comp, (sw, sh), interpolation=cv2.INTER_AREA)
+        corners[k] = moving_corners_box(comp, gray_frames[k])
     return FlowSummary(
         pair_scores=pair,
         raw_scores=raw,
@@ -278,4 +315,5 @@ def summarize_flow(
         flow_size=(w, h),
         camera_transforms=transforms,
         camera_fit=fits,
+        corner_boxes=corners,
     )

@@ -7,8 +7,9 @@ only what moves and smears it over its window, so its boxes are loose and miss t
 legs. Overlays drawn on the frames (a path line, a marker) are thin and are opened away; a
 floor reflection is dimmer than the subject and mostly stays under the threshold.
 
-A camera that moves (pan, tracking shot) has no single background; there the flow blobs of
-`analysis.track_subject` are used as they are.
+A camera that moves (pan, tracking shot) has no single background: frames stabilized onto one
+canvas give it one while the camera stays in place (video.stabilize); a camera that follows the
+subject further is left with the corners that do not move with the background.
 """
 
 from __future__ import annotations
@@ -130,6 +131,13 @@ def stabilized_boxes(gray: np.ndarray, transforms: np.ndarray, flow_boxes: np.nd
         return None, 0.0
     boxes = stabilize.map_boxes(on_canvas, maps, to_canvas=False)
     return _steady(boxes, smooth)
+
+
+def steady_point_boxes(boxes: np.ndarray, smooth: int = 5):
+    """([T, 4] boxes of one size following per-frame boxes [T, 4] (NaN where none), found share);
+    (None, share) when fewer than a fifth of the frames have one. For the boxes of the moving
+    corners (flow.moving_corners_box)."""
+    return _steady(np.asarray(boxes, np.float64), smooth)
 
 
 def _steady(boxes: np.ndarray, smooth: int):
