@@ -478,9 +478,10 @@ def _legs_and_evidence(
         vert = np.interp(t, sig.t, sig.vertical)
         pitch = np.interp(t, sig.t, sig.pitch)
         body = (vert, pitch)
-    # The body's own rise and pitch show against a still background or a compensated pan; a
-    # camera that follows the subject over a bare floor hides them.
-    body_seen = view.source != "flow" or view.camera_moving >= 0.5
+    # The body's own rise and pitch show against a still background. A camera that moves leaves
+    # what its compensation misses in them (random-view renders: trots "rose" 0.2-0.7 body lengths
+    # under pans and tracking shots), and one that follows the subject hides them.
+    body_seen = view.camera_moving < 0.5 and view.source != "flow"
     cells = sampled.reshape(len(t), *shape)
     vert, pitch = body if body else (None, None)
     ev = gait_read.leg_evidence(cells, clip.fps, vert, pitch, body_px, body_seen=body_seen)
