@@ -406,6 +406,7 @@ def test_a_close_pan_keeps_the_whole_body_in_the_box(tmp_path):
     )
     a, diag = analysis.analyze_clip(analysis.read_clip(path))
     assert a.subject == "moving corners"
+    assert a.evidence["body_seen"] is False  # what the pan's compensation misses is in the body's rise
     keypoints = np.stack([np.asarray(v) for k, v in truth["keypoints_px"].items() if k != "base"], 1)
     start, stop = diag.view.frames
     inside = []
