@@ -9,7 +9,8 @@ factor within the gait's usual range, speed, camera (static; a pan from a fixed 
 shot from azimuth 35-145 deg), elevation, distance, shadows, frame rate, length, sky, floor tint,
 how much the body pitches and rolls, and in about a third of the clips real-footage hazards
 (video.footage: zoom, shake, blur, reflection, a post, an overlay, JPEG, a rider). The same i
-gives the same clip, so a shard of the range can run per core. Prints a line per clip and the
+gives the same clip under the same --modes (the draws after the camera depend on it), so a shard
+of the range can run per core. Prints a line per clip and the
 class and stride accuracy per camera mode (stride: within 15 % of the rendered one).
 """
 
@@ -121,6 +122,8 @@ def render_and_read(i: int, out: Path, modes: tuple[str, ...], model, keep: bool
         row.update(read=a.gait, confidence=round(a.gait_confidence, 3), stride_read=round(a.stride_hz, 3))
     except vio.VideoError as e:
         row.update(read="refused", confidence=0.0, stride_read=None, error=str(e)[-120:])
+    except Exception as e:  # a crash on one clip is a finding, not the end of the run
+        row.update(read="crashed", confidence=0.0, stride_read=None, error=repr(e)[-200:])
     if not keep:
         path.unlink(missing_ok=True)
         path.with_suffix(".json").unlink(missing_ok=True)

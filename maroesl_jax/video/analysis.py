@@ -3,7 +3,9 @@
 1. Optical flow on the whole frame (flow.summarize_flow), with the camera's own motion removed
    by a RANSAC fit: it scores frames for the designer and finds the moving subject.
 2. The subject's box per frame (video.subject): its silhouette against a background model when
-   the camera stands still and the subject moves on, else the flow blobs. Only the frames in
+   the camera stands still and the subject moves on (on frames stabilized onto one canvas where
+   the camera sways or turns a little); with a camera that follows it, the corners that move
+   against the background (flow.moving_corners_box); else the flow blobs. Only the frames in
    which the subject is inside the picture count (clips often end with it walking out).
 3. The legs' motion relative to the trunk, in a window that follows the subject at the clip's
    best resolution (video.limbs), and the body's rise and pitch against the background.
@@ -244,7 +246,8 @@ class GaitUnclearError(vio.VideoError):
 class VideoAnalysis:
     """Everything the designer and the judge need from the user's clip.
 
-    subject: how the subject was found ("silhouette", "flow" or "none"); subject_frames: the
+    subject: how the subject was found ("silhouette", "stabilized silhouette", "moving corners",
+    "flow" or "none"); subject_frames: the
     first and last frame (exclusive) in which it is inside the picture, the part the gait is
     read from. notes: plain-language remarks on the clip (repeated frames dropped, subject
     leaving the picture, speed clamped, ...)."""
@@ -425,7 +428,8 @@ def find_subject(
     pair_times: np.ndarray,
 ) -> SubjectView:
     """The subject's boxes (see SubjectView): silhouettes when the camera stands still and the
-    subject moves on (a background model needs it elsewhere in most frames), else flow blobs."""
+    subject moves on (a background model needs it elsewhere in most frames); with a moving camera,
+    silhouettes on a stabilized canvas, else the moving corners' boxes; else flow blobs."""
     cell = small_gray.shape[2] / summary.small_flows.shape[2]
     flow_boxes = track.boxes * cell
     source, boxes = "flow", flow_boxes
@@ -481,7 +485,7 @@ def _legs_and_evidence(
     # The body's own rise and pitch show against a still background. A camera that moves leaves
     # what its compensation misses in them (random-view renders: trots "rose" 0.2-0.7 body lengths
     # under pans and tracking shots), and one that follows the subject hides them.
-    body_seen = view.camera_moving < 0.5 and view.source != "flow"
+    body_seen = view.source == "silhouette"  # a still camera's background model
     cells = sampled.reshape(len(t), *shape)
     vert, pitch = body if body else (None, None)
     ev = gait_read.leg_evidence(cells, clip.fps, vert, pitch, body_px, body_seen=body_seen)
@@ -627,7 +631,9 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
             f"inside the picture"
         )
     if view.source == "moving corners":  # the body's motion inside the box that holds it
-        track = dataclasses.replace(track, boxes=view.boxes / cell)
+        cells = view.boxes / cell
+        size = np.nanmedian(cells[:, 2:] - cells[:, :2], axis=0)
+        track = dataclasses.replace(track, boxes=cells, width=float(size[0]), height=float(size[1]))
     sig = body_signals(summary, track, pair_times, clip.fps)
     body_len_cells = body_length_cells(
         summary.small_flows, track, sig.direction, float(np.median(sig.forward))

@@ -184,7 +184,8 @@ def moving_corners_box(comp: np.ndarray, gray: np.ndarray, cluster_px: int = 4) 
     The flow blobs of a camera that follows the subject miss a plain trunk: dense flow fills a
     patch without texture from its surroundings, and there the surroundings are the background.
     A corner (a joint, the trunk's ends, the head) holds its own motion. Corners within about
-    five `cluster_px` cells of each other form one cluster."""
+    five `cluster_px` cells of each other form one cluster. A planted foot moves with the
+    ground, so the box's bottom may stop a little above it (the leg band reaches below the box)."""
     h, w = comp.shape[:2]
     pts = cv2.goodFeaturesToTrack(gray, 600, 0.01, max(3, min(h, w) // 60))
     if pts is None:
@@ -305,7 +306,8 @@ def summarize_flow(
         transforms[k] = IDENTITY + np.float32(ratio[k]) * (fitted - IDENTITY)  # the gap's own motion
         pair[k] = raw[k] if not moving[k] else motion_score(comp)
         small[k] = cv2.resize(comp, (sw, sh), interpolation=cv2.INTER_AREA)
-        corners[k] = moving_corners_box(comp, gray_frames[k])
+        if np.all(np.isfinite(fitted)):  # where the fit failed, comp is the raw flow: all of it moves
+            corners[k] = moving_corners_box(comp, gray_frames[k])
     return FlowSummary(
         pair_scores=pair,
         raw_scores=raw,

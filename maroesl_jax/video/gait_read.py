@@ -231,7 +231,7 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
     if ev.body_seen:
         # Twice the scale of a flight or a pitch is beyond what any alternating gait's body does
         # (a trot bobs ~0.02 body lengths): the legs' pattern then repeats once per stride, whatever
-        # a near/far leg asymmetry makes of the half-stride fit (a tracking shot of a pronk).
+        # a near/far leg asymmetry makes of the half-stride fit.
         strong = max(
             _sigmoid((ev.vertical_bl - 2 * FLIGHT_BL) / 0.02) if np.isfinite(ev.vertical_bl) else 0.0,
             _sigmoid((ev.pitch_bl - 2 * PITCH_BL) / 0.015) if np.isfinite(ev.pitch_bl) else 0.0,
@@ -351,5 +351,5 @@ def describe(ev: dict) -> list[str]:
         f"{size(ev.get('pitch_bl'), PITCH_BL, 'pitch', 'pitches', 'a bound')}",
     ]
     if not ev.get("body_seen", True):
-        lines.append("the camera follows the body, so its own rise and pitch are uncertain")
+        lines.append("the camera moves or follows the body, so its own rise and pitch are uncertain")
     return lines

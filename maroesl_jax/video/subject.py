@@ -134,9 +134,9 @@ def stabilized_boxes(gray: np.ndarray, transforms: np.ndarray, flow_boxes: np.nd
 
 
 def steady_point_boxes(boxes: np.ndarray, smooth: int = 5):
-    """([T, 4] boxes of one size following per-frame boxes [T, 4] (NaN where none), found share);
-    (None, share) when fewer than a fifth of the frames have one. For the boxes of the moving
-    corners (flow.moving_corners_box)."""
+    """([N, 4] boxes of one size following the boxes [N, 4] of N frames or frame pairs (NaN where
+    none), found share); (None, share) when fewer than a fifth have one. For the boxes of the
+    moving corners (flow.moving_corners_box, one per pair)."""
     return _steady(np.asarray(boxes, np.float64), smooth)
 
 
