@@ -89,11 +89,11 @@ def test_the_evidence_in_words_says_what_the_reading_rests_on():
     )
     text = " | ".join(G.describe(bound))
     assert "out of phase (-0.70: bound or trot)" in text and "pitch 0.110 body lengths (pitches" in text
-    assert "rise 0.020 body lengths (level" in text and "camera follows" not in text
+    assert "rise 0.020 body lengths (level" in text and "camera moves" not in text
     tracked = dict(bound, in_phase_fd=0.6, body_seen=False, vertical_bl=None)
     text = " | ".join(G.describe(tracked))
     assert "in phase (+0.60: pronk or pace)" in text and "take turns" not in text
-    assert "rise unknown" in text and "camera follows the body" in text
+    assert "rise unknown" in text and "camera moves or follows the body" in text
     # near and far legs taking turns: the legs repeat twice a stride, and the stride's phase decides
     trot = dict(bound, half_gain=0.2, in_phase_fd=0.9, in_phase_half=-0.8)
     text = " | ".join(G.describe(trot))
