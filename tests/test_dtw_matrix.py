@@ -2,22 +2,14 @@
 features ignore posture and stride amplitude, the setups are sim2sim.demo_dtw's, and every
 gait's clip is nearest to its own gait's playback."""
 
-import importlib.util
-import os
-
 import numpy as np
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from script_loader import load_script
 
 
 @pytest.fixture(scope="module")
 def M():
-    path = os.path.join(ROOT, "experiments", "dtw_gait_matrix.py")
-    spec = importlib.util.spec_from_file_location("dtw_gait_matrix", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("experiments/dtw_gait_matrix.py")
 
 
 def _fake_clip(gait: str, seconds: float = 3.0, fps: float = 30.0, size=(320, 240)) -> dict:

@@ -1,19 +1,12 @@
 """benchmarks/ppo_gait.py refuses bad population specs before any JAX work."""
 
-import importlib.util
-import os
-
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from script_loader import load_script
 
 
 @pytest.fixture(scope="module")
 def ppo_gait():
-    spec = importlib.util.spec_from_file_location("ppo_gait", os.path.join(ROOT, "benchmarks", "ppo_gait.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/ppo_gait.py")
 
 
 @pytest.mark.parametrize(

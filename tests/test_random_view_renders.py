@@ -1,21 +1,13 @@
 """benchmarks/random_view_renders.py: the drawn scenes are reproducible, cover every gait and the
 camera modes asked for, and the summary counts what it reads."""
 
-import importlib.util
-import os
-
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from script_loader import load_script
 
 
 @pytest.fixture(scope="module")
 def rv():
-    path = os.path.join(ROOT, "benchmarks", "random_view_renders.py")
-    spec = importlib.util.spec_from_file_location("random_view_renders", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/random_view_renders.py")
 
 
 def test_the_same_clip_number_draws_the_same_scene(rv):

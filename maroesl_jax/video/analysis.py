@@ -448,7 +448,7 @@ def find_subject(
         elif summary.corner_boxes is not None:
             # A camera that follows the subject: the flow blobs miss its plain trunk (see
             # flow.moving_corners_box); the corners that do not move with the background hold it.
-            pts, found = subject.steady_point_boxes(summary.corner_boxes)
+            pts, found = subject.one_size_boxes(summary.corner_boxes)
             if pts is not None and found >= STABILIZED_FOUND:
                 source, boxes = "moving corners", pts
     boxes = boxes / to_work
@@ -631,9 +631,9 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
             f"inside the picture"
         )
     if view.source == "moving corners":  # the body's motion inside the box that holds it
-        cells = view.boxes / cell
-        size = np.nanmedian(cells[:, 2:] - cells[:, :2], axis=0)
-        track = dataclasses.replace(track, boxes=cells, width=float(size[0]), height=float(size[1]))
+        box_cells = view.boxes / cell
+        size = np.nanmedian(box_cells[:, 2:] - box_cells[:, :2], axis=0)
+        track = dataclasses.replace(track, boxes=box_cells, width=float(size[0]), height=float(size[1]))
     sig = body_signals(summary, track, pair_times, clip.fps)
     body_len_cells = body_length_cells(
         summary.small_flows, track, sig.direction, float(np.median(sig.forward))

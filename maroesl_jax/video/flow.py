@@ -106,6 +106,14 @@ def _track_points(gray: np.ndarray, max_points: int = 400) -> np.ndarray:
     return grid if pts is None else np.concatenate([pts.reshape(-1, 2), grid])
 
 
+def _flow_at_points(flow: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """[N, 2] flow at the pixels nearest the [N, 2] points (clipped to the frame)."""
+    h, w = flow.shape[:2]
+    xi = np.clip(pts[:, 0].round().astype(int), 0, w - 1)
+    yi = np.clip(pts[:, 1].round().astype(int), 0, h - 1)
+    return flow[yi, xi]
+
+
 def fit_camera_motion(
     flow: np.ndarray, gray: np.ndarray | None, method: str = "similarity", rows: tuple[int, int] | None = None
 ):
@@ -120,9 +128,7 @@ def fit_camera_motion(
         pts = pts[(pts[:, 1] >= rows[0]) & (pts[:, 1] < rows[1])]
         if len(pts) < 6:
             return None, 0.0
-    xi = np.clip(pts[:, 0].round().astype(int), 0, w - 1)
-    yi = np.clip(pts[:, 1].round().astype(int), 0, h - 1)
-    dst = pts + flow[yi, xi]
+    dst = pts + _flow_at_points(flow, pts)
     estimate = cv2.estimateAffinePartial2D if method == "similarity" else cv2.estimateAffine2D
     m, inliers = estimate(pts, dst, method=cv2.RANSAC, ransacReprojThreshold=1.0, maxIters=500)
     if m is None:
@@ -191,9 +197,7 @@ def moving_corners_box(comp: np.ndarray, gray: np.ndarray, cluster_px: int = 4) 
     if pts is None:
         return np.full(4, np.nan)
     pts = pts.reshape(-1, 2)
-    xi = np.clip(pts[:, 0].round().astype(int), 0, w - 1)
-    yi = np.clip(pts[:, 1].round().astype(int), 0, h - 1)
-    moving = pts[np.hypot(*comp[yi, xi].T) > MOVING_CORNER_PX]
+    moving = pts[np.hypot(*_flow_at_points(comp, pts).T) > MOVING_CORNER_PX]
     if len(moving) < 4:
         return np.full(4, np.nan)
     cells = (moving // cluster_px).astype(int)

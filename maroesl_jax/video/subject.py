@@ -108,7 +108,7 @@ def silhouette_boxes(gray: np.ndarray, flow_boxes: np.ndarray | None = None, smo
     fifth of the frames show a subject.
     """
     boxes = _component_boxes(foreground_masks(gray, background(gray)), flow_boxes)
-    return _steady(boxes, smooth)
+    return one_size_boxes(boxes, smooth)
 
 
 def stabilized_boxes(gray: np.ndarray, transforms: np.ndarray, flow_boxes: np.ndarray, smooth: int = 5):
@@ -130,17 +130,14 @@ def stabilized_boxes(gray: np.ndarray, transforms: np.ndarray, flow_boxes: np.nd
     ):
         return None, 0.0
     boxes = stabilize.map_boxes(on_canvas, maps, to_canvas=False)
-    return _steady(boxes, smooth)
+    return one_size_boxes(boxes, smooth)
 
 
-def steady_point_boxes(boxes: np.ndarray, smooth: int = 5):
+def one_size_boxes(boxes: np.ndarray, smooth: int = 5):
     """([N, 4] boxes of one size following the boxes [N, 4] of N frames or frame pairs (NaN where
-    none), found share); (None, share) when fewer than a fifth have one. For the boxes of the
-    moving corners (flow.moving_corners_box, one per pair)."""
-    return _steady(np.asarray(boxes, np.float64), smooth)
-
-
-def _steady(boxes: np.ndarray, smooth: int):
+    none), found share); (None, share) when fewer than a fifth have one. The size is the 80th
+    percentile of the found boxes' (a box that misses a limb is smaller, not larger)."""
+    boxes = np.asarray(boxes, np.float64)
     n = len(boxes)
     found = np.isfinite(boxes[:, 0])
     if found.sum() < max(3, n // 5):
