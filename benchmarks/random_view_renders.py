@@ -119,7 +119,12 @@ def render_and_read(i: int, out: Path, modes: tuple[str, ...], model, keep: bool
     )
     try:
         a = analysis.analyze_video(path)
-        row.update(read=a.gait, confidence=round(a.gait_confidence, 3), stride_read=round(a.stride_hz, 3))
+        row.update(
+            read=a.gait,
+            confidence=round(a.gait_confidence, 3),
+            stride_read=round(a.stride_hz, 3),
+            clear=a.gait_is_clear(),
+        )
     except vio.VideoError as e:
         row.update(read="refused", confidence=0.0, stride_read=None, error=str(e)[-120:])
     except Exception as e:  # a crash on one clip is a finding, not the end of the run
@@ -131,18 +136,22 @@ def render_and_read(i: int, out: Path, modes: tuple[str, ...], model, keep: bool
 
 
 def summary(rows: list[dict]) -> list[str]:
-    by = collections.defaultdict(lambda: [0, 0, 0])
+    """Per camera mode: clips, class right, stride within 15 %, and the reads that `learn` would
+    train on without asking (gait_is_clear), with how many of those are wrong: the silent guesses
+    that the refusal exists to prevent. Rows from before the clear flag count as unclear."""
+    by = collections.defaultdict(lambda: [0, 0, 0, 0, 0])
     for r in rows:
         near = r["stride_read"] is not None and abs(r["stride_read"] / r["stride_hz"] - 1) <= 0.15
+        right = r["read"] == r["gait"]
+        clear = bool(r.get("clear"))
         for key in (r["mode"], "all"):
-            by[key][0] += 1
-            by[key][1] += r["read"] == r["gait"]
-            by[key][2] += near
-    lines = [f"{'camera':8s} {'clips':>5s} {'class':>6s} {'stride':>6s}"]
+            for j, x in enumerate((1, right, near, clear, clear and not right)):
+                by[key][j] += x
+    lines = [f"{'camera':8s} {'clips':>5s} {'class':>6s} {'stride':>6s} {'clear':>6s} {'clear wrong':>11s}"]
     for key in ("static", "pan", "track", "all"):
         if key in by:
-            n, right, near = by[key]
-            lines.append(f"{key:8s} {n:5d} {right:6d} {near:6d}")
+            n, right, near, clear, clear_wrong = by[key]
+            lines.append(f"{key:8s} {n:5d} {right:6d} {near:6d} {clear:6d} {clear_wrong:11d}")
     wrong = collections.Counter((r["gait"], r["read"]) for r in rows if r["read"] != r["gait"])
     lines.append("wrong (truth -> read): " + ", ".join(f"{a}->{b} {n}" for (a, b), n in wrong.most_common()))
     return lines

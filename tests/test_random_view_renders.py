@@ -28,15 +28,16 @@ def test_scenes_cover_the_gaits_and_only_the_modes_asked_for(rv):
     assert any(s["hazards"] is not None for s in scenes) and any(s["hazards"] is None for s in scenes)
 
 
-def test_summary_counts_class_and_stride_per_mode(rv):
+def test_summary_counts_class_stride_and_silent_guesses_per_mode(rv):
     rows = [
-        dict(gait="trot", read="trot", stride_hz=2.0, stride_read=2.1, mode="pan"),
-        dict(gait="pace", read="pronk", stride_hz=2.0, stride_read=4.0, mode="pan"),
+        dict(gait="trot", read="trot", stride_hz=2.0, stride_read=2.1, mode="pan", clear=True),
+        dict(gait="pace", read="pronk", stride_hz=2.0, stride_read=4.0, mode="pan", clear=True),
+        dict(gait="walk", read="pace", stride_hz=1.0, stride_read=1.0, mode="pan", clear=False),
         dict(gait="bound", read="refused", stride_hz=2.0, stride_read=None, mode="static"),
     ]
     lines = rv.summary(rows)
     table = {line.split()[0]: line.split()[1:] for line in lines[1:-1]}
-    assert table["pan"] == ["2", "1", "1"]
-    assert table["static"] == ["1", "0", "0"]
-    assert table["all"] == ["3", "1", "1"]
+    assert table["pan"] == ["3", "1", "2", "2", "1"]
+    assert table["static"] == ["1", "0", "0", "0", "0"]  # a row without the flag is not clear
+    assert table["all"] == ["4", "1", "2", "2", "1"]
     assert "pace->pronk 1" in lines[-1] and "bound->refused 1" in lines[-1]
