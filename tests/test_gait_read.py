@@ -1,5 +1,6 @@
 """The gait reader's logic on leg signals built from the gaits' phase offsets (no video)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -111,7 +112,11 @@ def test_learn_stop_message_names_the_runners_up_and_the_right_reason():
 
     probs = dict(bound=0.50, pronk=0.35, pace=0.10, trot=0.04, walk=0.01)
     low = types.SimpleNamespace(
-        gait="bound", gait_confidence=0.50, gait_probabilities=probs, camera_travels=False
+        gait="bound",
+        gait_confidence=0.50,
+        gait_probabilities=probs,
+        camera_travels=False,
+        body_seen=lambda: True,
     )
     msg = unclear_gait_message(low)
     assert "reads 'bound' with confidence 0.50 (then pronk 0.35, pace 0.10)" in msg
@@ -121,6 +126,44 @@ def test_learn_stop_message_names_the_runners_up_and_the_right_reason():
         gait_confidence=0.66,
         gait_probabilities={"pronk": 0.66, "bound": 0.3},
         camera_travels=True,
+        body_seen=lambda: False,
     )
     msg = unclear_gait_message(travels)
     assert "camera travels" in msg and "below the" not in msg
+    unseen = types.SimpleNamespace(**dict(vars(travels), camera_travels=False))
+    msg = unclear_gait_message(unseen)
+    assert "were not seen" in msg and "camera travels" not in msg and "below the" not in msg
+
+
+def test_a_reading_is_clear_only_where_a_still_camera_showed_the_body():
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.video.analysis import VideoAnalysis
+
+    base = VideoAnalysis(
+        path="clip.mp4",
+        gait_spec=GaitSpec.for_gait("bound"),
+        gait="bound",
+        gait_confidence=0.8,
+        gait_probabilities={"bound": 0.8, "trot": 0.2},
+        gait_from_hint=False,
+        stride_hz=3.0,
+        stride_confidence=0.3,
+        speed_body_lengths_per_s=1.0,
+        direction="left_to_right",
+        frames_motion=(),
+        frames_uniform=(),
+        motion_scores=(),
+        selection_reasons=(),
+        n_frames=90,
+        fps=30.0,
+        n_corrupt=0,
+        duration_s=3.0,
+        camera_moving_fraction=0.0,
+        evidence={"body_seen": True},
+        frame_size=(320, 240),
+    )
+    assert base.gait_is_clear()
+    unseen = dataclasses.replace(base, evidence={"body_seen": False})
+    assert not unseen.gait_is_clear() and not dataclasses.replace(base, evidence={}).gait_is_clear()
+    assert dataclasses.replace(unseen, gait_from_hint=True).gait_is_clear()  # --gait skips the question
+    assert not dataclasses.replace(base, gait_confidence=0.5).gait_is_clear()

@@ -24,7 +24,7 @@ from scipy import ndimage
 
 from maroesl_jax.gait import GAIT_OFFSETS, GaitSpec, canonical_gait
 from maroesl_jax.video import flow as flowlib
-from maroesl_jax.video import gait_read, limbs, subject
+from maroesl_jax.video import gait_read, limbs, reflection, subject
 from maroesl_jax.video import io as vio
 from maroesl_jax.video import selection as sel
 
@@ -280,13 +280,22 @@ class VideoAnalysis:
     camera_travels: bool = False
 
     def gait_is_clear(self) -> bool:
-        """A concrete gait at CLEAR_CONFIDENCE or more, from a camera that does not travel with
-        the subject (a --gait hint always is). Through a travelling camera's parallax the body's
-        rise and pitch, which tell a pronk from a pace and a bound from a trot, are the
-        camera's as much as the body's (our tracking renders: a bound read pronk 0.66)."""
+        """A concrete gait at CLEAR_CONFIDENCE or more, read where the body's own motion was
+        seen (a --gait hint always is). The body's rise and pitch tell a pronk from a pace and a
+        bound from a trot, and only a still camera's silhouette shows them: a camera that moves
+        or follows the subject leaves its own motion in them or hides them (random-view renders,
+        session 18: such readings at 0.6 or more were right 9 times in 20, against 21 in 23 with
+        the body seen; a tracking shot's parallax read a bound pronk 0.66)."""
         return self.gait_from_hint or (
-            self.gait in GAIT_OFFSETS and self.gait_confidence >= CLEAR_CONFIDENCE and not self.camera_travels
+            self.gait in GAIT_OFFSETS
+            and self.gait_confidence >= CLEAR_CONFIDENCE
+            and not self.camera_travels
+            and self.body_seen()
         )
+
+    def body_seen(self) -> bool:
+        """Whether the gait was read from a still camera's silhouette (LegEvidence.body_seen)."""
+        return bool(self.evidence.get("body_seen", False))
 
     def peak_motion_px(self) -> float:
         """The largest mean optical flow of a frame pair (px/frame); 0 for no pairs."""
@@ -350,10 +359,17 @@ def unclear_gait_message(a: VideoAnalysis) -> str:
         read = f"it reads '{a.gait}' with confidence {a.gait_confidence:.2f}" + (
             f" (then {others})" if others else ""
         )
-    if a.camera_travels and a.gait in GAIT_OFFSETS and a.gait_confidence >= CLEAR_CONFIDENCE:
+    confident = a.gait in GAIT_OFFSETS and a.gait_confidence >= CLEAR_CONFIDENCE
+    if confident and a.camera_travels:
         why = (
             ", but the camera travels with the subject, and through its parallax the body's rise and pitch "
             "that tell the gaits apart are not the body's alone, so it does not train that without asking"
+        )
+    elif confident and not a.body_seen():
+        why = (
+            ", but the camera moves or follows the subject (or no still background showed it whole), so the "
+            "body's own rise and pitch that tell the gaits apart were not seen, and it does not train that "
+            "without asking"
         )
     else:
         why = f", below the {CLEAR_CONFIDENCE:.2f} needed to train without asking"
@@ -383,6 +399,7 @@ class SubjectView:
     source: str
     frames: tuple[int, int]
     camera_moving: float = 0.0
+    reflection_cut: float | None = None  # share of the box height kept above a floor reflection
 
 
 @dataclasses.dataclass(frozen=True)
@@ -614,6 +631,26 @@ class _GaitReading:
     t0: float = 0.0
 
 
+def _without_reflection(
+    gray: np.ndarray, view: SubjectView, summary: flowlib.FlowSummary, to_work: float, notes: list
+) -> SubjectView:
+    """The view with its boxes cut at the ground line where the floor mirrors the subject. Under
+    a moving camera the test reads the flow with the camera's motion taken out."""
+    a, b = view.frames
+    camera = None
+    if view.camera_moving >= subject.STATIC_SHARE and summary.camera_transforms is not None:
+        camera = np.array(summary.camera_transforms[a : b - 1], np.float64)
+        camera[:, :, 2] /= to_work  # the flow's pixels to the frames'
+    share, score = reflection.mirror_line(gray[a:b], view.boxes[a : b - 1], camera)
+    if share is None or share >= reflection.KEEP_SHARE:  # the box already ends at the feet
+        return view
+    notes.append(
+        f"the floor mirrors the subject below its feet (a reflection, mirror score {score:.2f}); "
+        f"the subject box was cut at {share:.2f} of its height"
+    )
+    return dataclasses.replace(view, boxes=reflection.cut_boxes(view.boxes, share), reflection_cut=share)
+
+
 def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: list) -> _GaitReading:
     """Find the subject, measure its legs and body and read the gait (notes: what the reader
     should know, appended)."""
@@ -630,7 +667,10 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
             f"gait read from frames {view.frames[0]}-{view.frames[1] - 1}, where the subject is "
             f"inside the picture"
         )
-    if view.source == "moving corners":  # the body's motion inside the box that holds it
+    view = _without_reflection(gray, view, summary, to_work, notes)
+    # The body's motion inside the box that holds it: the flow blob misses a following camera's
+    # subject, and takes a floor reflection in.
+    if view.source == "moving corners" or view.reflection_cut is not None:
         box_cells = view.boxes / cell
         size = np.nanmedian(box_cells[:, 2:] - box_cells[:, :2], axis=0)
         track = dataclasses.replace(track, boxes=box_cells, width=float(size[0]), height=float(size[1]))

@@ -4,8 +4,9 @@ With a camera that stands still, the median of frames spread over the clip is th
 (a subject that moves on is elsewhere in most of them), and what differs from it is the
 subject: trunk, legs in stance and in swing alike, with crisp edges. Optical flow alone sees
 only what moves and smears it over its window, so its boxes are loose and miss the planted
-legs. Overlays drawn on the frames (a path line, a marker) are thin and are opened away; a
-floor reflection is dimmer than the subject and mostly stays under the threshold.
+legs. Overlays drawn on the frames (a path line, a marker) are thin and are opened away. A
+floor that mirrors the subject adds its copy below the feet to the silhouette: video.reflection
+finds it by its motion and the analysis cuts it off the box.
 
 A camera that moves (pan, tracking shot) has no single background: frames stabilized onto one
 canvas give it one while the camera stays in place (video.stabilize); a camera that follows the
