@@ -85,9 +85,8 @@ def analyze_video(run: Run) -> Analysis:
         if run.cfg.design.designer == "offline":  # it trains what the analysis read: no guessing
             raise va.GaitUnclearError(run.video, va.unclear_gait_message(result))
         warn = (
-            f"the gait could not be read from the video ({result.gait}, confidence "
-            f"{result.gait_confidence:.2f}); the VLM designer reads it from the frames. Pass --gait to "
-            f"say which gait the clip shows"
+            f"the video analysis is unsure: {va.unclear_gait_reason(result)}; the VLM designer reads the gait from the "
+            f"frames. Pass --gait to say which gait the clip shows"
         )
         say(f"[analyze] warning: {warn}")
     return Analysis(

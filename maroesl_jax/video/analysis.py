@@ -5,8 +5,9 @@
 2. The subject's box per frame (video.subject): its silhouette against a background model when
    the camera stands still and the subject moves on (on frames stabilized onto one canvas where
    the camera sways or turns a little); with a camera that follows it, the corners that move
-   against the background (flow.moving_corners_box); else the flow blobs. Only the frames in
-   which the subject is inside the picture count (clips often end with it walking out).
+   against the background (flow.moving_corners_box); else the flow blobs. A floor reflection
+   under the feet is cut off the box (video.reflection). Only the frames in which the subject is
+   inside the picture count (clips often end with it walking out).
 3. The legs' motion relative to the trunk, in a window that follows the subject at the clip's
    best resolution (video.limbs), and the body's rise and pitch against the background.
 4. Stride and class from those (video.gait_read), and the forward speed in body lengths/s,
@@ -350,6 +351,16 @@ class VideoAnalysis:
 
 def unclear_gait_message(a: VideoAnalysis) -> str:
     """Why `learn` stops on this clip, and what to do instead."""
+    return (
+        f"the offline designer trains the gait the video analysis reads, and {unclear_gait_reason(a)}; nothing "
+        f"was trained. Say which gait the clip shows with --gait GAIT (trot, pace, bound, pronk, walk; the "
+        f"stride and speed stay measured), or let a VLM read the frames with --designer vlm --vlm-config FILE. "
+        f"`maroesl analyze VIDEO --figure OUT.png` shows what the analysis saw and why"
+    )
+
+
+def unclear_gait_reason(a: VideoAnalysis) -> str:
+    """What the analysis read and why that is not clear enough to train without asking."""
     ranked = sorted(a.gait_probabilities.items(), key=lambda kv: -kv[1])
     best = ranked[0][0] if ranked else None
     others = ", ".join(f"{k} {v:.2f}" for k, v in ranked if k != a.gait and v >= 0.05)
@@ -373,12 +384,7 @@ def unclear_gait_message(a: VideoAnalysis) -> str:
         )
     else:
         why = f", below the {CLEAR_CONFIDENCE:.2f} needed to train without asking"
-    return (
-        f"the offline designer trains the gait the video analysis reads, and {read}{why}; nothing was trained. "
-        f"Say which gait the clip shows with --gait GAIT (trot, pace, bound, pronk, walk; the stride and speed "
-        f"stay measured), or let a VLM read the frames with --designer vlm --vlm-config FILE. `maroesl analyze "
-        f"VIDEO --figure OUT.png` shows what the analysis saw and why"
-    )
+    return read + why
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,7 +19,9 @@ import numpy as np
 from maroesl_jax.video import flow as flowlib
 from maroesl_jax.video import limbs
 
-MIRROR_MIN = 0.2  # both correlations at least this: measured 0.19-0.58 with a reflection, <= 0.17 without
+# Both correlations at least this. Random-view renders (session 18): 0.19-0.68 at the feet with
+# a reflection under a still camera; at most 0.17 anywhere in the box without one.
+MIRROR_MIN = 0.2
 WINDOW_WIDTH = 96  # px: the test needs the shapes of legs, not their detail
 MAX_PAIRS = 60
 KEEP_SHARE = 0.9  # a mirror line this low in the box: the copy is mostly outside it already
@@ -28,6 +30,16 @@ KEEP_SHARE = 0.9  # a mirror line this low in the box: the copy is mostly outsid
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a - a.mean(), b - b.mean()
     return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum() + 1e-9))
+
+
+def _centred_windows(boxes: np.ndarray) -> np.ndarray:
+    """[N, 4] windows of one size centred on the boxes, unlike limbs.follow_windows not held
+    inside the frame: a box with a reflection reaches the frame's bottom, and a window moved up
+    would put the box's rows elsewhere than the test reads them (limbs._cut pads the outside)."""
+    w = np.median(boxes[:, 2] - boxes[:, 0]) * limbs.WINDOW_MARGIN[0]
+    h = np.median(boxes[:, 3] - boxes[:, 1]) * limbs.WINDOW_MARGIN[1]
+    cx, cy = 0.5 * (boxes[:, 0] + boxes[:, 2]), 0.5 * (boxes[:, 1] + boxes[:, 3])
+    return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1)
 
 
 def _in_window(m: np.ndarray, window: np.ndarray, out_wh: tuple[int, int]) -> np.ndarray:
@@ -44,7 +56,7 @@ def _window_flows(gray: np.ndarray, boxes: np.ndarray, camera: np.ndarray | None
     box's top row and height in window rows) for up to MAX_PAIRS pairs spread over the clip. The
     camera's motion (camera: [T-1, 2, 3] frame-pixel maps) is taken out; with none, the
     window's median flow."""
-    windows = limbs.follow_windows(boxes, (gray.shape[2], gray.shape[1]))
+    windows = _centred_windows(boxes)
     ww, wh = windows[0, 2] - windows[0, 0], windows[0, 3] - windows[0, 1]
     out_wh = (WINDOW_WIDTH, max(32, int(round(WINDOW_WIDTH * wh / ww))))
     picks = np.unique(np.linspace(0, len(boxes) - 1, min(MAX_PAIRS, len(boxes))).round().astype(int))
