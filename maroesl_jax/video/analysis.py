@@ -284,9 +284,9 @@ class VideoAnalysis:
         """A concrete gait at CLEAR_CONFIDENCE or more, read where the body's own motion was
         seen (a --gait hint always is). The body's rise and pitch tell a pronk from a pace and a
         bound from a trot, and only a still camera's silhouette shows them: a camera that moves
-        or follows the subject leaves its own motion in them or hides them (random-view renders,
-        session 18: such readings at 0.6 or more were right 9 times in 20, against 21 in 23 with
-        the body seen; a tracking shot's parallax read a bound pronk 0.66)."""
+        or follows the subject leaves its own motion in them or hides them (120 random-view renders
+        at 7cffcd0: readings at 0.6 or more were right 8 times in 19 without the body seen, 12 in 16
+        with it; a tracking shot's parallax read a bound pronk 0.66)."""
         return self.gait_from_hint or (
             self.gait in GAIT_OFFSETS
             and self.gait_confidence >= CLEAR_CONFIDENCE

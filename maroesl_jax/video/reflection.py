@@ -19,8 +19,9 @@ import numpy as np
 from maroesl_jax.video import flow as flowlib
 from maroesl_jax.video import limbs
 
-# Both correlations at least this. Random-view renders (session 18): 0.19-0.68 at the feet with
-# a reflection under a still camera; at most 0.17 anywhere in the box without one.
+# Both correlations at least this. 60 random-view renders (session 18): 0.19-0.68 at the feet with
+# a reflection under a still camera, at most 0.17 anywhere in the box without one. Over 120: cuts on
+# 15 of the 64 clips with a reflection (most of those under pans are missed) and on 0 of 56 without.
 MIRROR_MIN = 0.2
 WINDOW_WIDTH = 96  # px: the test needs the shapes of legs, not their detail
 MAX_PAIRS = 60
