@@ -15,6 +15,14 @@ def raw_key(key: jax.Array) -> jax.Array:
     return key
 
 
+def on_first_device(tree):
+    """Every leaf committed to the first local device. A program lowered for NumPy (or uncommitted)
+    leaves differs in its text, and so in its compile-cache key, from one lowered for device
+    arrays: inputs that may come either way (loaded from disk, or sliced from a training state)
+    go through this to share one compiled program."""
+    return jax.device_put(tree, jax.local_devices()[0])
+
+
 def all_finite(tree) -> jax.Array:
     """True when no float leaf of `tree` holds a NaN or inf."""
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]

@@ -99,6 +99,22 @@ def test_return_and_loss_move_the_right_way(trained):
     np.testing.assert_array_equal(m["reward/backward"][:, [0, 1, 3]], 0.0)
 
 
+def test_a_loaded_policy_reuses_the_rollout_program_of_a_sliced_one(trainer, trained, env, tmp_path):
+    # The bar check rolls out policies sliced from the training state, the judge and the final
+    # evaluation ones loaded from disk (NumPy leaves): both must use one compiled program.
+    from maroesl_jax.compile_clock import compile_clock
+
+    # A restored or sharded training state is committed to its device; so is its slice.
+    sliced = jax.device_put(trainer.policy(trained.state, 1), jax.local_devices()[0])
+    first = ppo.rollout(sliced, env, 8, 24, jax.random.PRNGKey(5), env_spec=toy)
+    loaded, _ = ppo.load_policy(ppo.save_policy(str(tmp_path / "pol"), sliced))
+    assert isinstance(jax.tree.leaves(loaded.actor_params)[0], np.ndarray)
+    with compile_clock() as clock:
+        again = ppo.rollout(loaded, env, 8, 24, jax.random.PRNGKey(5), env_spec=toy)
+    assert clock.n_compiles == 0 and clock.trace_s == 0.0, clock.as_dict()
+    np.testing.assert_array_equal(first.reward_state.base_pos, again.reward_state.base_pos)
+
+
 def trainer_names(m):
     return {n.split("/", 1)[1] for n in m if n.startswith("reward/")}
 

@@ -23,6 +23,7 @@ from flax import struct
 from maroesl_jax.env.reward_state import RewardState
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
 from maroesl_jax.ppo.networks import Policy, policy_distribution
+from maroesl_jax.treeutil import on_first_device, raw_key
 
 
 @struct.dataclass
@@ -107,9 +108,9 @@ def rollout(
     if n_envs < 1 or T < 1:
         raise ValueError(f"rollout needs n_envs >= 1 and T >= 1, got {n_envs}, {T}")
     task = env_spec.default_task(env) if task is None else task
-    key = jnp.asarray(key)
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
+    # Placed alike, a policy sliced from a training state (the bar check) and one loaded from disk
+    # (the judge, the final evaluation) use one compiled program.
+    policy, task, key = on_first_device((policy, task, raw_key(key)))
     return _rollout(
         policy,
         env,

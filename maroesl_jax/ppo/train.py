@@ -53,7 +53,7 @@ from maroesl_jax.sharding import (
     replicated,
     shard_candidates,
 )
-from maroesl_jax.treeutil import all_finite, checked, raw_key, where_tree
+from maroesl_jax.treeutil import all_finite, checked, on_first_device, raw_key, where_tree
 
 RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
 StackedRewardFn = Callable[..., tuple[jax.Array, dict[str, jax.Array]]]  # (k, s, table=None)
@@ -266,7 +266,7 @@ class Trainer:
             self._check_warm_start(warm_start)
             if self.mesh is None:  # committed to the device whatever it was loaded as (NumPy
                 # from disk, say): one init program for either, the one `precompile` builds
-                warm_start = jax.device_put(warm_start, jax.local_devices()[0])
+                warm_start = on_first_device(warm_start)
         return self._init(self.env, raw_key(key), self.stack_tasks(tasks), warm_start)
 
     def train_chunk(self, state: TrainState) -> tuple[TrainState, dict, Dataset | None]:
