@@ -2,8 +2,8 @@
 sum and first element of every state and dataset leaf plus every metric. Refactors of
 maroesl_jax.ppo.train must keep it bit-for-bit (test_ppo_fingerprint.py checks it on CPU).
 
-    PYTHONPATH=. JAX_PLATFORMS=cpu python tests/ppo_fingerprint.py [out.json]
-    # no argument: rewrite tests/data/ppo_fingerprint.json
+    PYTHONPATH=. JAX_PLATFORMS=cpu python tests/ppo_fingerprint.py
+    # records this environment's fingerprint in tests/data/ppo_fingerprint.json
 """
 
 from __future__ import annotations
@@ -96,8 +96,17 @@ def dumps(fp: dict) -> str:
     )
 
 
+def entries() -> list[dict]:
+    """The stored fingerprints, one per environment (numerics_env)."""
+    with open(PATH) as f:
+        return json.load(f)["fingerprints"]
+
+
 if __name__ == "__main__":
-    path = sys.argv[1] if len(sys.argv) > 1 else PATH
-    with open(path, "w") as f:
-        f.write(dumps(fingerprint()) + "\n")
-    print("wrote", path)
+    import numerics_env
+
+    entry = dict(environment=numerics_env.environment(), numbers=fingerprint())
+    text = dumps(dict(fingerprints=numerics_env.recorded(entries(), entry)))
+    with open(PATH, "w") as f:
+        f.write(text + "\n")
+    print("recorded", entry["environment"], "in", PATH)

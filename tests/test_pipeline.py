@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numerics_env
 import numpy as np
 import pytest
 
@@ -313,22 +314,28 @@ def _policy_fingerprint(run_dir: Path) -> dict:
 
 @pytest.mark.slow
 def test_tiny_learn_trains_the_same_policies_as_the_checked_in_fingerprint(full_run):
-    """A refactor of the pipeline keeps every trained array (CPU JAX is deterministic). The
-    fingerprint was made by the code before the stages became dataclasses (commit 4861b86);
-    MAROESL_WRITE_FINGERPRINT=1 rewrites it, for a change that means to train differently."""
+    """A refactor of the pipeline keeps every trained array (CPU JAX is deterministic on one
+    machine and package set, not across them). The file holds a fingerprint per such environment;
+    the first one (commit 4861b86's code) was made before they were named and stands for any
+    environment without its own (tests/numerics_env.py). MAROESL_WRITE_FINGERPRINT=1 records
+    this environment's, for a change that means to train differently or for a machine whose
+    numbers differ with the unchanged code."""
     import jax
 
     out, _ = full_run
+    env = numerics_env.environment()
     got = dict(_policy_fingerprint(out), jax=jax.__version__, platform=jax.devices()[0].platform)
+    entries = json.loads(FINGERPRINT.read_text())["fingerprints"]
     if os.environ.get("MAROESL_WRITE_FINGERPRINT"):
-        FINGERPRINT.write_text(json.dumps(got, indent=1) + "\n")
-    want = json.loads(FINGERPRINT.read_text())
+        entries = numerics_env.recorded(entries, dict(got, environment=env))
+        FINGERPRINT.write_text(json.dumps(dict(fingerprints=entries), indent=1) + "\n")
+    want, where = numerics_env.pick(entries, env)
     if (want["jax"], want["platform"]) != (got["jax"], got["platform"]):
         pytest.skip(f"the fingerprint was made with jax {want['jax']} on {want['platform']}")
-    assert got["final"] == want["final"]
-    assert got["policies"].keys() == want["policies"].keys()
+    assert got["final"] == want["final"], where
+    assert got["policies"].keys() == want["policies"].keys(), where
     for rel, arrays in want["policies"].items():
-        assert got["policies"][rel] == arrays, rel
+        assert got["policies"][rel] == arrays, f"{rel}: {where}"
 
 
 # ------------------------------------------------------------------ bad input (no MJX needed)

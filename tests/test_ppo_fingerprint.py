@@ -1,6 +1,7 @@
 """PPO's numbers are pinned: two tiny toy chunks must give the stored fingerprint bit-for-bit
-(CPU is deterministic). A change that is meant to move the numbers rewrites the file with
-`python tests/ppo_fingerprint.py` and says so in its commit."""
+(CPU is deterministic on one machine and package set: the file holds one per environment, see
+numerics_env). A change that is meant to move the numbers records them with `python
+tests/ppo_fingerprint.py` and says so in its commit."""
 
 import json
 import os
@@ -9,6 +10,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
+import numerics_env  # noqa: E402
 import ppo_fingerprint  # noqa: E402
 
 
@@ -24,8 +26,7 @@ def _differences(want, got, where=""):
 
 
 def test_ppo_numbers_match_the_stored_fingerprint():
-    with open(ppo_fingerprint.PATH) as f:
-        want = json.load(f)
+    want, where = numerics_env.pick(ppo_fingerprint.entries(), numerics_env.environment())
     got = json.loads(ppo_fingerprint.dumps(ppo_fingerprint.fingerprint()))
-    diff = _differences(want, got)
-    assert not diff, f"{len(diff)} numbers moved:\n" + "\n".join(diff[:20])
+    diff = _differences(want["numbers"], got)
+    assert not diff, f"{len(diff)} numbers moved ({where}):\n" + "\n".join(diff[:20])
