@@ -19,8 +19,15 @@ def on_first_device(tree):
     """Every leaf committed to the first local device. A program lowered for NumPy (or uncommitted)
     leaves differs in its text, and so in its compile-cache key, from one lowered for device
     arrays: inputs that may come either way (loaded from disk, or sliced from a training state)
-    go through this to share one compiled program."""
-    return jax.device_put(tree, jax.local_devices()[0])
+    go through this to share one compiled program. A replicated array that spans other hosts
+    (a multi-host mesh) gives its local copy."""
+
+    def local(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable and x.sharding.is_fully_replicated:
+            return x.addressable_data(0)
+        return x
+
+    return jax.device_put(jax.tree.map(local, tree), jax.local_devices()[0])
 
 
 def all_finite(tree) -> jax.Array:

@@ -2,8 +2,9 @@
 sum and first element of every state and dataset leaf plus every metric. Refactors of
 maroesl_jax.ppo.train must keep it bit-for-bit (test_ppo_fingerprint.py checks it on CPU).
 
-    PYTHONPATH=. JAX_PLATFORMS=cpu python tests/ppo_fingerprint.py
-    # records this environment's fingerprint in tests/data/ppo_fingerprint.json
+    PYTHONPATH=. python tests/ppo_fingerprint.py [--moved]
+    # records this environment's fingerprint in tests/data/ppo_fingerprint.json (on the CPU);
+    # --moved, for a change meant to move the numbers, keeps only that one
 """
 
 from __future__ import annotations
@@ -13,9 +14,11 @@ import os
 import re
 import sys
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+os.environ.setdefault("JAX_PLATFORMS", "cpu")  # the stored numbers are the CPU's
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
 import ppo_toy_env as toy  # noqa: E402
@@ -106,7 +109,8 @@ if __name__ == "__main__":
     import numerics_env
 
     entry = dict(environment=numerics_env.environment(), numbers=fingerprint())
-    text = dumps(dict(fingerprints=numerics_env.recorded(entries(), entry)))
+    moved = "--moved" in sys.argv[1:]  # the change means to move the numbers: keep only this entry
+    text = dumps(dict(fingerprints=numerics_env.recorded(entries(), entry, moved=moved)))
     with open(PATH, "w") as f:
         f.write(text + "\n")
     print("recorded", entry["environment"], "in", PATH)

@@ -314,20 +314,20 @@ def _policy_fingerprint(run_dir: Path) -> dict:
 
 @pytest.mark.slow
 def test_tiny_learn_trains_the_same_policies_as_the_checked_in_fingerprint(full_run):
-    """A refactor of the pipeline keeps every trained array (CPU JAX is deterministic on one
-    machine and package set, not across them). The file holds a fingerprint per such environment;
-    the first one (commit 4861b86's code) was made before they were named and stands for any
-    environment without its own (tests/numerics_env.py). MAROESL_WRITE_FINGERPRINT=1 records
-    this environment's, for a change that means to train differently or for a machine whose
-    numbers differ with the unchanged code."""
+    """A refactor of the pipeline keeps every trained array. CPU JAX is deterministic on one
+    machine and package set, so the file holds a fingerprint per such environment
+    (tests/numerics_env.py). MAROESL_WRITE_FINGERPRINT=1 records this environment's, for a machine
+    whose numbers differ with the unchanged code; =moved, for a change that means to train
+    differently (it keeps only the new one)."""
     import jax
 
     out, _ = full_run
     env = numerics_env.environment()
     got = dict(_policy_fingerprint(out), jax=jax.__version__, platform=jax.devices()[0].platform)
     entries = json.loads(FINGERPRINT.read_text())["fingerprints"]
-    if os.environ.get("MAROESL_WRITE_FINGERPRINT"):
-        entries = numerics_env.recorded(entries, dict(got, environment=env))
+    if os.environ.get("MAROESL_WRITE_FINGERPRINT"):  # "moved": the code means to train differently
+        moved = os.environ["MAROESL_WRITE_FINGERPRINT"] == "moved"
+        entries = numerics_env.recorded(entries, dict(got, environment=env), moved=moved)
         FINGERPRINT.write_text(json.dumps(dict(fingerprints=entries), indent=1) + "\n")
     want, where = numerics_env.pick(entries, env)
     if (want["jax"], want["platform"]) != (got["jax"], got["platform"]):
