@@ -758,6 +758,23 @@ def iteration(setup: Setup, env, s: TrainState, table) -> tuple[TrainState, dict
     return out, {**stats, **health}, roll.data
 
 
+def _collected_shape(setup: Setup, state: TrainState) -> Dataset:
+    """Shapes of one iteration's dataset rows [K, T, M, ...], from the rows of a step built on the
+    envs' current state: the scan needs them for its carry, and `jax.eval_shape` of a whole
+    iteration would trace the physics once more only to learn them (seconds of Python)."""
+    cfg = setup.cfg
+
+    def rows(s: TrainState) -> Dataset:
+        es = s.env_state  # a step's successor has the same structure (the scan carries it)
+        envs = es.obs.shape[:-1]
+        zeros = jnp.zeros(envs, jnp.float32)
+        action = jnp.zeros((*envs, setup.action_size), jnp.float32)
+        one = _dataset_rows(cfg, s, es, action, es, zeros, zeros, zeros)
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (cfg.unroll_length, *x.shape)), one)
+
+    return jax.eval_shape(jax.vmap(rows), state)
+
+
 def chunk(setup: Setup, env, state: TrainState, table) -> tuple[TrainState, dict, Dataset | None]:
     """cfg.chunk_iters iterations of the whole population (vmapped over K): (state, metrics
     {name: [chunk_iters, K]}, the dataset rows of every cfg.dataset.every-th iteration [G, K, T, M] or None)."""
@@ -773,8 +790,7 @@ def chunk(setup: Setup, env, state: TrainState, table) -> tuple[TrainState, dict
         return _strong(state), stats, None
 
     every = cfg.dataset.every
-    data_shape = jax.eval_shape(pop_iteration, env, state, table)[2]
-    empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), data_shape)
+    empty = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), _collected_shape(setup, state))
 
     def inner(carry, _):
         st, _last = carry
