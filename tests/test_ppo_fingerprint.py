@@ -1,7 +1,8 @@
 """PPO's numbers are pinned: two tiny toy chunks must give the stored fingerprint bit-for-bit
 (CPU is deterministic on one machine and package set: the file holds one per environment, see
 numerics_env). A change that is meant to move the numbers records them with `python
-tests/ppo_fingerprint.py` and says so in its commit."""
+tests/ppo_fingerprint.py --moved` and says so in its commit; the same code on a machine whose
+numbers differ records its own entry without `--moved`."""
 
 import json
 import os
