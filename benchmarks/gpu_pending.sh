@@ -20,7 +20,7 @@ use_egl() {
   export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
   v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f "$v" ] && export __EGL_VENDOR_LIBRARY_FILENAMES="$v"
 }
-step="${1:?step: gaits | throughput | iql-cost | ranking[-offline|-online|-beta|-mix|-warm] | finetune | demos | learn-GAIT | phase3-GAIT | sds-GAIT | sim2sim-GAIT | final-eval-cost | dataset-read | determinism}"
+step="${1:?step: gaits | throughput | compile-flags | iql-cost | ranking[-offline|-online|-beta|-mix|-warm] | finetune | demos | learn-GAIT | phase3-GAIT | sds-GAIT | sim2sim-GAIT | final-eval-cost | dataset-read | determinism}"
 case "$step" in
   gaits)            # issues 4 + 9: trot/bound/pronk/pace as one population, then sim-to-sim of each
     # GAITS / MINUTES override the population and its training budget (for a short device window).
@@ -144,6 +144,9 @@ case "$step" in
       2> >(tee -a "$OUTDIR/sds_$g.err" >&2) | tee -a "$OUTDIR/sds.jsonl"
     cp "runs/sds_$g/summary.json" "$OUTDIR/summary_sds_$g.json" 2>/dev/null || true
     python3 benchmarks/learn_profile.py "runs/sds_$g" --markdown > "$OUTDIR/profile_sds_$g.md" 2>&1 || true ;;
+  compile-flags)    # issue 23: XLA's GPU flags, compile s vs run steps/s of phase 1's chunk (cold, no cache)
+    timeout 575 python3 benchmarks/compile_flags.py ${FLAG_SETTINGS:---setting autotune0 --setting none --setting triton_any} \
+      --timeout 185 | tee "$OUTDIR/compile_flags.jsonl" ;;
   determinism)      # known gap: are GPU runs bit-reproducible, and what do XLA's deterministic ops cost?
     timeout 400 python3 benchmarks/gpu_determinism.py --child-timeout 120 | tee "$OUTDIR/gpu_determinism.jsonl" ;;
   dataset-read)     # issue 8: reading a default-size phase-1 dataset back (learn did so between stages until session 9)
