@@ -30,6 +30,19 @@ def on_first_device(tree):
     return jax.device_put(jax.tree.map(local, tree), jax.local_devices()[0])
 
 
+def abstract_on_first_device(tree):
+    """Shapes and dtypes (arrays or ShapeDtypeStructs) as on_first_device would place them: what a
+    program is lowered for ahead of its inputs, so that its text, and so its compile-cache key,
+    is that of the real call's."""
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(
+            x.shape, x.dtype, weak_type=getattr(x, "weak_type", False), sharding=device
+        ),
+        tree,
+    )
+
+
 def all_finite(tree) -> jax.Array:
     """True when no float leaf of `tree` holds a NaN or inf."""
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]

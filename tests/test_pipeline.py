@@ -349,14 +349,33 @@ def test_missing_video_is_a_clear_error(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_phase3s_program_is_built_while_phases_1_and_2_run(full_run):
-    """The fine-tune's PPO program compiles in the background from the reward template, and phase 3
-    loads it from the persistent cache: its stage compiles nothing."""
+def test_the_ppo_programs_are_built_ahead_and_the_stages_load_them(full_run):
+    """Phase 1's PPO program compiles in the background from the reward template while the video is
+    analysed and the candidates designed, the fine-tune's while phases 1 and 2 run, and each stage
+    loads its program from the persistent cache: it compiles nothing of its own."""
     out, _ = full_run
-    built = json.loads((out / "precompile.json").read_text())["phase3_finetune"]
-    assert "error" not in built and built["wall_s"] > 0 and built["n_compiles"] >= 3, built
-    tune = json.loads((out / "stages" / "phase3_finetune.json").read_text())
-    assert tune["compile"]["cache_misses"] == 0, tune["compile"]
+    built = json.loads((out / "precompile.json").read_text())
+    records = {}
+    for stage in ("phase1_round0_train", "phase3_finetune"):
+        assert "error" not in built[stage] and built[stage]["n_compiles"] >= 2, built[stage]
+        records[stage] = json.loads((out / "stages" / f"{stage}.json").read_text())["compile"]
+    assert records["phase3_finetune"]["cache_misses"] == 0, records
+    # Phase 1 also runs small eager ops that no cache keeps (misses); compiling its chunk again
+    # would cost about what the build's compile did (where the build compiled: a test cache that
+    # an earlier session filled hands the build its programs too).
+    build_s = built["phase1_round0_train"]["backend_s"]
+    if build_s > 10.0:
+        assert records["phase1_round0_train"]["backend_s"] < 0.5 * build_s, (records, built)
+
+
+def test_the_evaluation_rollouts_are_built_in_the_background(full_run):
+    """The judges' rollout and the final evaluation's depend only on shapes and are built from a
+    policy's shapes (that these are the programs that trained and loaded policies then run is
+    tests/test_ppo_train.py's; the tiny preset's first bar check comes before the build)."""
+    out, _ = full_run
+    built = json.loads((out / "precompile.json").read_text())
+    for name in ("judge_rollout", "final_rollout"):
+        assert "error" not in built[name] and built[name]["wall_s"] > 0, built
 
 
 def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_it(tmp_path):
@@ -374,17 +393,23 @@ def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_i
         rd=RunDir(tmp_path / "run"),
         demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")),
         env=None,  # no env to build a trainer on: the build fails
+        eval_env=None,  # nor one to roll out on
     )
-    futures = precompile.start(run)
-    assert len(futures) == 1
+    builds = precompile.start(run)
+    assert len(builds.futures) == 2  # phase 1's and phase 3's PPO programs
     t0 = time.monotonic()
-    precompile.wait(futures, cfg.finetune, 1, True)
+    precompile.wait(builds, cfg.phase1, cfg.design.phase1_candidates, False)
+    # The thread holds the later builds back until phase 1's stage has lowered its programs.
+    assert not builds.lowering_may_go_on.is_set()
+    precompile.after_first_chunk(builds, None)(2, {}, None)
+    precompile.wait(builds, cfg.finetune, 1, True)
     assert time.monotonic() - t0 < precompile.WAIT_S
-    built = json.loads((run.rd.root / "precompile.json").read_text())["phase3_finetune"]
-    assert "error" in built
-    precompile.wait(futures, cfg.phase1, 2, False)  # no build for that program: returns at once
+    built = json.loads((run.rd.root / "precompile.json").read_text())
+    names = ("phase1_round0_train", "judge_rollout", "final_rollout", "phase3_finetune")
+    assert all("error" in built[name] for name in names), built
+    precompile.wait(builds, cfg.phase1, 5, False)  # no build for that program: returns at once
     off = types.SimpleNamespace(**dict(vars(run), cfg=dataclasses.replace(cfg, precompile=False)))
-    assert precompile.start(off) == {}
+    assert precompile.start(off).futures == {}
 
 
 def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):

@@ -115,6 +115,38 @@ def test_a_loaded_policy_reuses_the_rollout_program_of_a_sliced_one(trainer, tra
     np.testing.assert_array_equal(first.reward_state.base_pos, again.reward_state.base_pos)
 
 
+def test_a_rollout_compiled_ahead_from_shapes_is_the_one_a_trained_policy_loads(
+    trainer, trained, env, tmp_path
+):
+    # pipeline.precompile builds the evaluation rollouts from a policy's shapes before any policy
+    # is trained; the real rollout must then compile nothing new (in this process jit reuses the
+    # build; in a later one, or after jax.clear_caches, the persistent cache hands it over).
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    from maroesl_jax.compile_clock import compile_clock
+
+    before = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the toy compiles fast
+    cc.reset_cache()
+    try:
+        net, key = trainer.cfg.network, jax.random.PRNGKey(0)
+        shapes = jax.eval_shape(lambda: ppo.make_policy(net, key, trainer.obs_size, trainer.action_size))
+        with compile_clock() as ahead:
+            ppo.lower_rollout(shapes, env, 5, 13, jax.random.PRNGKey(0), env_spec=toy).compile()
+        sliced = trainer.policy(trained.state, 2)  # the bar check's
+        loaded, _ = ppo.load_policy(ppo.save_policy(str(tmp_path / "pol"), sliced))  # the judge's
+        with compile_clock() as real:
+            for policy in (sliced, loaded):
+                ppo.rollout(policy, env, 5, 13, jax.random.PRNGKey(9), env_spec=toy)
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
+        cc.reset_cache()
+    assert ahead.cache_misses == 1, ahead.as_dict()
+    assert real.cache_misses == 0, real.as_dict()
+
+
 def trainer_names(m):
     return {n.split("/", 1)[1] for n in m if n.startswith("reward/")}
 

@@ -60,7 +60,7 @@ def learn(
     """Run (or resume) MA-ROESL on one video; returns the summary also written to summary.json."""
     # Analyze the video: the gait, the motion-aware frames the designer sees, the demo the judge compares with.
     run = start_run(video, out, cfg, "maroesl", gait_hint, task_hint)
-    run.precompiling = precompile.start(run)  # phase 3's PPO program, while phases 1 and 2 run
+    run.precompiling = precompile.start(run)  # phase 1's, the rollouts' and phase 3's programs
     d = cfg.design
     # Phase 1, per round: K1 candidate rewards -> one PPO program over all K1, collecting the
     # dataset -> the judge ranks their rollouts -> feedback to the designer.
@@ -111,7 +111,7 @@ def baseline_sds(
     Rounds: phase1_rounds + phase2_rounds, with phase1_candidates then phase2_candidates per
     round, so both methods see the same number of candidates. PPO per round as in phase 1."""
     run = start_run(video, out, cfg, "sds", gait_hint, task_hint)
-    run.precompiling = precompile.start(run)  # the later rounds' PPO program, while the first runs
+    run.precompiling = precompile.start(run)  # round 0's, the rollouts' and later rounds' programs
     d = cfg.design
     counts = [d.phase1_candidates] * d.phase1_rounds + [d.phase2_candidates] * d.phase2_rounds
     cfg_ppo = cfg.sds_ppo()

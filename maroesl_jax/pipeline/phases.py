@@ -120,9 +120,12 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
         warm_start=warm_start,
         metadata=dict(candidates=[c.id for c in cands], phase=phase),
         on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
-        on_chunk=bar_check(run, trainer, cands, tasks, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
-        if bar.enabled
-        else None,
+        on_chunk=precompile.after_first_chunk(
+            run.precompiling,
+            bar_check(run, trainer, cands, tasks, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
+            if bar.enabled
+            else None,
+        ),
         stop_is_final=True,
     )
     if phase == "phase1" and res.dataset is not None and run.cfg.design.phase2_rounds > 0:

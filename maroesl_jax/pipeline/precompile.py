@@ -1,39 +1,51 @@
-"""Later PPO programs compiled in the background while earlier stages run (issue 23).
+"""Later stages' programs compiled in the background while earlier stages run (issue 23).
 
-The GPU trains phase 1 and phase 2 for minutes while the host's cores wait. The PPO program of a
-later stage does not depend on what those stages find: with the offline designer every candidate
-is the reward template with other numbers, and a reward's numbers are an input of the program
-(rewards.constants). So `start` builds that program now, in a daemon thread, from the template for
-the demo's gait, and JAX's persistent compilation cache keeps it; when the stage comes, its own
-trainer finds it there and loads it in seconds instead of compiling it (`wait` first lets a build
-still under way finish rather than compile the same program twice, and clears JAX's in-process
-caches, without which the stage's lowering need not match the build's).
+The host's cores wait while the GPU trains, and most PPO programs do not depend on what earlier
+stages find: with the offline designer every candidate is the reward template with other
+numbers, and a reward's numbers are an input of the program (rewards.constants). So `start`
+builds them now, in a daemon thread, from the template for the demo's gait, and JAX's persistent
+compilation cache keeps them; when a stage comes, its own trainer finds its program there and
+loads it in seconds instead of compiling it (`wait` first lets a build still under way finish
+rather than compile the same program twice, and clears JAX's in-process caches, without which
+the stage's lowering need not match the build's). In the order the stages need them:
 
-- `learn`: the phase-3 fine-tune (K = 1, `finetune` settings, from a trained policy).
-- `baseline-sds`: its rounds of phase2_candidates, where that count differs from the first round's.
+- the first round's PPO program (`learn`: phase 1; `baseline-sds`: round 0), which compiles
+  while the designer writes its candidates (the thread starts once the video is analysed and the
+  envs are built: it needs both);
+- the evaluation rollouts, which depend only on shapes: the judges' (which the bar checks share)
+  and the final evaluation's. Their stages need no `wait`: a rollout lowers to the same text
+  whatever the process traced before, so a stage that comes first compiles it itself, and one
+  that comes later loads it. They are lowered only once the first round's stage has lowered its
+  own programs (Builds);
+- `learn`: the phase-3 fine-tune (K = 1, `finetune` settings, from a trained policy);
+  `baseline-sds`: its rounds of phase2_candidates, where that count differs from the first's.
 
-Nothing is built where it could not be used: with the VLM designer (its rewards are other code),
-without the persistent cache, with `devices` set (the sharded programs), or when the stage is
-already done. A build that fails only costs the stage its usual compile; `precompile.json` in the
-run dir says what was built and how long it took. Whether a build matches rests on the two
-lowerings seeing the same trace history (see `wait`): measured on a CPU, not yet on a GPU, where
-the build also autotunes on the device beside phase 1's training.
+Nothing is built where it could not be used: without the persistent cache, PPO programs with the
+VLM designer (its rewards are other code) or with `devices` set (the sharded programs), or when
+the stage is already done. A build that fails only costs the stage its usual compile;
+`precompile.json` in the run dir says what was built and how long it took. Whether a build
+matches rests on the two lowerings seeing the same trace history (see `wait`): measured on a CPU
+(the stages' cache misses), not yet on a GPU, where the build also autotunes on the device.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
+import threading
 import time
+from typing import Callable
+
+import jax
 
 from maroesl_jax.pipeline.run import Run, in_background, say
 
 
 WAIT_S = 900.0  # longest wait for a build before the stage compiles on its own
+FIRST_ROUNDS = ("phase1_round0_train", "sds_round0_train")
 
 
 def _cache_on() -> bool:
-    import jax
-
     return bool(jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir)
 
 
@@ -61,51 +73,153 @@ def _build(run: Run, cfg_ppo, k: int, warm: bool) -> dict:
 
 
 def _jobs(run: Run) -> list[tuple[str, tuple]]:
+    """The PPO programs to build, in the order the stages need them: the first round's (phase 1,
+    or SDS round 0) first, since it is needed first; then the later one."""
     cfg, d = run.cfg, run.cfg.design
-    if run.mode == "maroesl":
-        if run.rd.stage_done("phase3_finetune"):
-            return []
-        return [("phase3_finetune", (cfg.finetune, 1, True))]
+    maroesl = run.mode == "maroesl"
+    first = "phase1_round0_train" if maroesl else "sds_round0_train"
+    jobs = []
+    if not run.rd.stage_done(first):
+        jobs.append((first, (cfg.phase1 if maroesl else cfg.sds_ppo(), d.phase1_candidates, False)))
+    if maroesl:
+        if not run.rd.stage_done("phase3_finetune"):
+            jobs.append(("phase3_finetune", (cfg.finetune, 1, True)))
+        return jobs
     later = d.phase2_rounds > 0 and d.phase2_candidates != d.phase1_candidates
     first_later = f"sds_round{d.phase1_rounds}_train"
-    if not later or run.rd.stage_done(first_later):
+    if later and not run.rd.stage_done(first_later):
+        jobs.append((first_later, (cfg.sds_ppo(), d.phase2_candidates, False)))
+    return jobs
+
+
+def _rollout_jobs(run: Run) -> list[tuple[str, tuple]]:
+    """The judges' rollouts (the bar checks' too), one per network that a judge sees, and the final
+    evaluation's, each (record name, (network, n_envs, episode_s, deterministic))."""
+    cfg = run.cfg
+    if run.rd.stage_done("final_eval"):  # the last stage to roll out in MJX
         return []
-    return [(first_later, (cfg.sds_ppo(), d.phase2_candidates, False))]
+    if run.mode == "maroesl":  # phase 1's policies, IQL's and the fine-tune's
+        judged, final_net = [cfg.phase1.network, cfg.iql.network, cfg.finetune.network], cfg.finetune.network
+    else:
+        judged, final_net = [cfg.sds_ppo().network], cfg.sds_ppo().network
+    e = cfg.eval
+    jobs = [
+        (f"judge{i if i else ''}_rollout", (net, e.n_envs, e.episode_s, e.deterministic))
+        for i, net in enumerate(dict.fromkeys(judged))  # distinct, in order
+    ]
+    jobs.append(("final_rollout", (final_net, cfg.final_episodes, cfg.final_episode_s, True)))
+    return jobs
 
 
-def start(run: Run) -> dict[tuple, tuple[str, cf.Future]]:
-    """Start building the later stages' PPO programs (see the module doc) in a daemon thread:
-    {program_key: (stage, future of precompile.json's record)}."""
-    if not run.cfg.precompile or run.cfg.design.designer == "vlm" or not _cache_on():
-        return {}
-    jobs = [(name, job) for name, job in _jobs(run) if job[0].devices is None]
-    if not jobs:
-        return {}
-    future = in_background(_build_all, run, jobs)
-    return {program_key(*job): (name, future) for name, job in jobs}
+def _build_rollout(run: Run, net, n_envs: int, episode_s: float, deterministic: bool) -> dict:
+    """The evaluation rollout's program (ppo.rollout.lower_rollout), for a policy of `net`'s shapes
+    on the evaluation env: it depends on neither reward nor training, only on shapes."""
+    import math
+
+    from maroesl_jax.compile_clock import compile_clock
+    from maroesl_jax.env import go2
+    from maroesl_jax.ppo.networks import make_policy
+    from maroesl_jax.ppo.rollout import lower_rollout
+
+    t0 = time.perf_counter()
+    env = run.eval_env
+    with compile_clock() as clock:
+        shapes = jax.eval_shape(
+            lambda: make_policy(net, jax.random.PRNGKey(0), go2.obs_size(env), go2.ACTION_SIZE)
+        )
+        steps = int(math.ceil(episode_s / float(env.params.ctrl_dt)))
+        task = go2.task_from_gait(run.demo.spec)
+        lower_rollout(shapes, env, n_envs, steps, jax.random.PRNGKey(0), task, deterministic).compile()
+    return dict(wall_s=round(time.perf_counter() - t0, 2), **clock.as_dict())
 
 
-def _build_all(run: Run, jobs: list[tuple[str, tuple]]) -> dict[str, dict]:
+@dataclasses.dataclass
+class Builds:
+    """The background builds that PPO stages wait for: program key -> (stage, future of its record
+    in precompile.json). `lowering_may_go_on` holds the thread back after the first round's build
+    until that stage has cleared JAX's caches and lowered its own programs (after_first_chunk): a
+    clear while a program is being lowered changes that program's text (and so its cache key) at
+    random, and what one thread traces can change how the other's lowering shares functions."""
+
+    futures: dict[tuple, tuple[str, cf.Future]] = dataclasses.field(default_factory=dict)
+    lowering_may_go_on: threading.Event = dataclasses.field(default_factory=threading.Event)
+    building: threading.Lock = dataclasses.field(default_factory=threading.Lock)
+    """Held while a build runs: a stage clears the caches only when none does."""
+
+
+def start(run: Run) -> Builds:
+    """Start building later stages' programs (see the module doc) in a daemon thread."""
+    builds = Builds()
+    if not run.cfg.precompile or not _cache_on():
+        return builds
+    ppo = []
+    if run.cfg.design.designer != "vlm":  # a VLM's rewards are other code: other programs
+        ppo = [(name, job) for name, job in _jobs(run) if job[0].devices is None]
+    first = [(n, j) for n, j in ppo if n in FIRST_ROUNDS]
+    jobs = [*first, *_rollout_jobs(run), *(j for j in ppo if j not in first)]
+    futures = {name: cf.Future() for name, _ in jobs}
+    builds.futures = {program_key(*job): (name, futures[name]) for name, job in ppo}
+    if not first:
+        builds.lowering_may_go_on.set()
+    in_background(_build_all, run, jobs, futures, builds)
+    return builds
+
+
+def _build_all(run: Run, jobs, futures: dict[str, cf.Future], builds: Builds) -> dict[str, dict]:
     record: dict[str, dict] = {}
-    for name, job in jobs:
-        try:
-            record[name] = _build(run, *job)
-            note = f"built in the background ({record[name]['wall_s']:.0f} s)"
-        except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
-            record[name] = dict(error=f"{type(e).__name__}: {e}")
-            note = f"was not built ahead ({record[name]['error']})"
-        try:
-            run.rd.write_json("precompile.json", record)
-            say(f"[precompile] {name}'s PPO program {note}")
-        except Exception:  # noqa: BLE001 - a note about a speed-up is not worth a failed run
-            pass
+    try:  # a resumed run keeps what the first one built
+        record.update(run.rd.read_json("precompile.json", default={}))
+    except Exception:  # noqa: BLE001 - an unreadable note is replaced
+        pass
+    try:
+        for name, job in jobs:
+            rollout = name.endswith("_rollout")
+            try:
+                with builds.building:
+                    record[name] = (_build_rollout if rollout else _build)(run, *job)
+                note = f"built in the background ({record[name]['wall_s']:.0f} s)"
+            except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
+                record[name] = dict(error=f"{type(e).__name__}: {e}")
+                note = f"was not built ahead ({record[name]['error']})"
+            try:  # the note first: a stage that waited for the build may read it at once
+                run.rd.write_json("precompile.json", record)
+                what = f"{name.removesuffix('_rollout')}'s rollout" if rollout else f"{name}'s PPO"
+                say(f"[precompile] {what} program {note}")
+            except Exception:  # noqa: BLE001 - a note about a speed-up is not worth a failed run
+                pass
+            futures[name].set_result(record[name])
+            if name in FIRST_ROUNDS:  # its stage clears the caches first (see Builds)
+                builds.lowering_may_go_on.wait(WAIT_S)
+    finally:  # a stage must never wait for a build that will not come
+        for future in futures.values():
+            if not future.done():
+                future.set_result(dict(error="the background build stopped"))
     return record
 
 
-def wait(futures: dict[tuple, tuple[str, cf.Future]], cfg_ppo, k: int, warm: bool) -> None:
+def wait(builds: Builds | None, cfg_ppo, k: int, warm: bool) -> None:
     """Before a PPO stage: let a background build of its program finish, then clear JAX's
     in-process caches, so that the stage lowers its program as the build did."""
-    name, future = futures.get(program_key(cfg_ppo, k, warm), (None, None))
+    if builds is not None:
+        _wait_for_build(builds, cfg_ppo, k, warm)
+
+
+def after_first_chunk(builds: Builds | None, on_chunk: Callable | None) -> Callable | None:
+    """A PPO stage's `on_chunk` that first lets the background thread go on to its next build:
+    the stage's programs are lowered and running by then, whether or not they were the ones built
+    (a candidate that failed to compile changes K)."""
+    if builds is None:
+        return on_chunk
+
+    def chunk_done(iteration: int, metrics: dict, state) -> bool:
+        builds.lowering_may_go_on.set()
+        return bool(on_chunk(iteration, metrics, state)) if on_chunk is not None else False
+
+    return chunk_done
+
+
+def _wait_for_build(builds: Builds, cfg_ppo, k: int, warm: bool) -> None:
+    name, future = builds.futures.get(program_key(cfg_ppo, k, warm), (None, None))
     if future is None:
         return
     if not future.done():
@@ -113,16 +227,19 @@ def wait(futures: dict[tuple, tuple[str, cf.Future]], cfg_ppo, k: int, warm: boo
 
         with waiting(f"[precompile] its PPO program (K={k}, {cfg_ppo.num_envs} envs) is still being built"):
             try:
-                future.exception(timeout=WAIT_S)
+                future.result(timeout=WAIT_S)
             except cf.TimeoutError:
                 return  # compile it here, as without the build
-    built = None if future.exception() is not None else future.result().get(name)
-    if not built or "error" in built:
+    if "error" in future.result():
         return  # nothing to match
-    import jax
-
     # A lowered program's text, and so its cache key, depends on what the process traced before
     # (nested functions are shared or emitted twice): after phases 1 and 2 the fine-tune's chunk
     # missed the cache that the early build filled (session 16, tiny preset), and from a cleared
-    # cache it loads. The programs that later stages reload cost seconds.
-    jax.clear_caches()
+    # cache it loads. The programs that later stages reload cost seconds. Never while a build
+    # lowers (Builds): a stage that comes while one runs (a second SDS round of the first round's
+    # program) lowers on warm caches instead, as without the builds.
+    if builds.building.acquire(blocking=False):
+        try:
+            jax.clear_caches()
+        finally:
+            builds.building.release()

@@ -161,9 +161,8 @@ class Run:
     datasets: dict[str, Dataset] = dataclasses.field(default_factory=dict)
     """Phase-1 datasets this process trained (PPO dir -> Dataset): phase 2 takes them from memory
     instead of reading gigabytes back from disk; a resumed run reads the files."""
-    precompiling: dict = dataclasses.field(default_factory=dict)
-    """PPO programs being built in the background (pipeline.precompile): program key -> (stage,
-    future)."""
+    precompiling: Any = None
+    """Programs being built in the background (pipeline.precompile.Builds), or None."""
 
     def stage(self, name: str, record: type[R], fn: Callable[[], R]) -> R:
         """Stage `name`: fn() as a `record`, or, when a rerun finds the stage finished, its record read back."""

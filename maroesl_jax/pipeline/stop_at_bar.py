@@ -16,6 +16,7 @@ import time
 import jax
 import numpy as np
 
+from maroesl_jax.compile_clock import compile_clock
 from maroesl_jax.pipeline.config import StopAtBar
 from maroesl_jax.pipeline.run import Run, say
 
@@ -36,41 +37,49 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
         t0 = time.perf_counter()
         alive = np.asarray(jax.device_get(state.alive))
         misses = {}
-        for k, c in enumerate(cands):
-            if not alive[k]:
-                continue  # stopped on NaN: keeps its last good state, nothing left to wait for
-            out = evaluate_policies(
-                [trainer.policy(state, k)],
-                run.eval_env,
-                key,
-                run.demo.spec,
-                judge=OfflineJudge(),
-                candidate_ids=[c.id],
-                cfg=eval_cfg,
-                task=tasks[k],
-            )
-            e = out.candidates[0]
-            misses[c.id] = bar.unmet(
-                dict(
-                    fall_rate=e.fall_rate,
-                    falls=e.falls,
-                    gait_match=e.gait_match,
-                    gait_class_fraction=e.gait_class_fraction,
-                    speed_error=e.speed_error,
+        with compile_clock() as clock:  # the check's own compiling, kept with it
+            for k, c in enumerate(cands):
+                if not alive[k]:
+                    continue  # stopped on NaN: keeps its last good state, nothing left to wait for
+                out = evaluate_policies(
+                    [trainer.policy(state, k)],
+                    run.eval_env,
+                    key,
+                    run.demo.spec,
+                    judge=OfflineJudge(),
+                    candidate_ids=[c.id],
+                    cfg=eval_cfg,
+                    task=tasks[k],
                 )
-            )
+                e = out.candidates[0]
+                misses[c.id] = bar.unmet(
+                    dict(
+                        fall_rate=e.fall_rate,
+                        falls=e.falls,
+                        gait_match=e.gait_match,
+                        gait_class_fraction=e.gait_class_fraction,
+                        speed_error=e.speed_error,
+                    )
+                )
         met = bool(misses) and not any(misses.values())
         checks = run.rd.read_json(log_path, default=[])
         checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
+        wall_s = round(time.perf_counter() - t0, 3)
         checks.append(
-            dict(iteration=iteration, met=met, misses=misses, wall_s=round(time.perf_counter() - t0, 3))
+            dict(
+                iteration=iteration,
+                met=met,
+                misses=misses,
+                wall_s=wall_s,
+                backend_s=round(clock.backend_s, 3),
+            )
         )
         run.rd.write_json(log_path, checks)
         short = "; ".join(f"{cid}: {', '.join(m)}" for cid, m in misses.items() if m)
         say(
             f"[ppo] bar check at iteration {iteration}/{cfg.num_iterations}: "
             + ("every candidate meets it, training stops here" if met else f"not yet ({short})")
-            + f" [{time.perf_counter() - t0:.1f} s]"
+            + f" [{wall_s:.1f} s]"
         )
         return met
 

@@ -19,7 +19,7 @@ from maroesl_jax.ppo.networks import (
     policy_distribution,
 )
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
-from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout
+from maroesl_jax.ppo.rollout import Trajectory, lower_rollout, qpos_from_trajectory, rollout
 from maroesl_jax.ppo.runner import RunResult, load_run_dataset, run
 from maroesl_jax.ppo.train import Trainer, TrainState, WarmStart, make_train, stack_reward_fns
 
@@ -49,6 +49,7 @@ __all__ = [
     "Trajectory",
     "qpos_from_trajectory",
     "rollout",
+    "lower_rollout",
     "RunResult",
     "load_run_dataset",
     "run",

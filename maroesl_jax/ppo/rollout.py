@@ -23,7 +23,7 @@ from flax import struct
 from maroesl_jax.env.reward_state import RewardState
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
 from maroesl_jax.ppo.networks import Policy, policy_distribution
-from maroesl_jax.treeutil import on_first_device, raw_key
+from maroesl_jax.treeutil import abstract_on_first_device, on_first_device, raw_key
 
 
 @struct.dataclass
@@ -122,6 +122,37 @@ def rollout(
         spec=env_spec,
         reward_fn=reward_fn,
         action_clip=action_clip,
+    )
+
+
+def lower_rollout(
+    policy_shapes: Policy,
+    env: Any,
+    n_envs: int,
+    T: int,
+    key: jax.Array,
+    task: Any = None,
+    deterministic: bool = True,
+    env_spec: EnvSpec | Any = None,
+):
+    """The lowered program that `rollout(policy, env, n_envs, T, key, task, deterministic, env_spec)`
+    runs, for a policy of these shapes (e.g. jax.eval_shape of networks.make_policy). `.compile()`
+    it ahead of the first rollout (in a background thread, say): JAX's persistent compilation cache
+    then holds the program, and the rollout loads it instead of compiling it."""
+    env_spec = _env_spec(env_spec)
+    task = env_spec.default_task(env) if task is None else task
+    task, key = on_first_device((task, raw_key(key)))
+    return _rollout.lower(
+        abstract_on_first_device(policy_shapes),
+        env,
+        key,
+        task,
+        n_envs=n_envs,
+        T=T,
+        deterministic=deterministic,
+        spec=env_spec,
+        reward_fn=None,
+        action_clip=None,
     )
 
 

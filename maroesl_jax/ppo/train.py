@@ -53,7 +53,14 @@ from maroesl_jax.sharding import (
     replicated,
     shard_candidates,
 )
-from maroesl_jax.treeutil import all_finite, checked, on_first_device, raw_key, where_tree
+from maroesl_jax.treeutil import (
+    abstract_on_first_device,
+    all_finite,
+    checked,
+    on_first_device,
+    raw_key,
+    where_tree,
+)
 
 RewardFn = Callable[[RewardState], tuple[jax.Array, dict[str, jax.Array]]]
 StackedRewardFn = Callable[..., tuple[jax.Array, dict[str, jax.Array]]]  # (k, s, table=None)
@@ -219,15 +226,6 @@ def _strong(tree):
 WARM_START_KINDS = ("none", "policy", "critic")  # Trainer.precompile's warm starts
 
 
-def _on_default_device(tree):
-    """Abstract arrays placed as the real inputs will be: a program lowered for an array without a
-    placement differs in its text (and so in its cache key) from one lowered for a device array."""
-    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    return jax.tree.map(
-        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type, sharding=device), tree
-    )
-
-
 # --- trainer -----------------------------------------------------------------------------------
 
 
@@ -333,10 +331,10 @@ class Trainer:
             raise NotImplementedError("precompile covers one device (cfg.devices None)")
         key = raw_key(jax.random.PRNGKey(0))
         stacked = self.stack_tasks(tasks)
-        starts = [_on_default_device(self._abstract_warm_start(w)) for w in warm_starts]
+        starts = [abstract_on_first_device(self._abstract_warm_start(w)) for w in warm_starts]
         for ws in starts:
             self._init.lower(self.env, key, stacked, ws).compile()
-        state = _on_default_device(jax.eval_shape(self._init, self.env, key, stacked, starts[0]))
+        state = abstract_on_first_device(jax.eval_shape(self._init, self.env, key, stacked, starts[0]))
         self._chunk.lower(self.env, state, self.reward_constants).compile()
 
     def _abstract_warm_start(self, kind: str) -> WarmStart | None:
