@@ -104,25 +104,10 @@ def rollout(
     reward_fn: optional batched reward fn whose total is stored in traj.reward.
     One compile per (env, n_envs, T, deterministic, reward_fn) combination.
     """
-    env_spec = _env_spec(env_spec)
-    if n_envs < 1 or T < 1:
-        raise ValueError(f"rollout needs n_envs >= 1 and T >= 1, got {n_envs}, {T}")
-    task = env_spec.default_task(env) if task is None else task
     # Placed alike, a policy sliced from a training state (the bar check) and one loaded from disk
     # (the judge, the final evaluation) use one compiled program.
-    policy, task, key = on_first_device((policy, task, raw_key(key)))
-    return _rollout(
-        policy,
-        env,
-        key,
-        task,
-        n_envs=n_envs,
-        T=T,
-        deterministic=deterministic,
-        spec=env_spec,
-        reward_fn=reward_fn,
-        action_clip=action_clip,
-    )
+    args, kw = _arguments(env, n_envs, T, key, task, deterministic, env_spec, reward_fn, action_clip)
+    return _rollout(on_first_device(policy), *args, **kw)
 
 
 def lower_rollout(
@@ -139,21 +124,26 @@ def lower_rollout(
     runs, for a policy of these shapes (e.g. jax.eval_shape of networks.make_policy). `.compile()`
     it ahead of the first rollout (in a background thread, say): JAX's persistent compilation cache
     then holds the program, and the rollout loads it instead of compiling it."""
+    args, kw = _arguments(env, n_envs, T, key, task, deterministic, env_spec, None, None)
+    return _rollout.lower(abstract_on_first_device(policy_shapes), *args, **kw)
+
+
+def _arguments(env, n_envs, T, key, task, deterministic, env_spec, reward_fn, action_clip) -> tuple:
+    """_rollout's arguments after the policy, as rollout and lower_rollout both pass them."""
     env_spec = _env_spec(env_spec)
+    if n_envs < 1 or T < 1:
+        raise ValueError(f"rollout needs n_envs >= 1 and T >= 1, got {n_envs}, {T}")
     task = env_spec.default_task(env) if task is None else task
     task, key = on_first_device((task, raw_key(key)))
-    return _rollout.lower(
-        abstract_on_first_device(policy_shapes),
-        env,
-        key,
-        task,
+    kw = dict(
         n_envs=n_envs,
         T=T,
         deterministic=deterministic,
         spec=env_spec,
-        reward_fn=None,
-        action_clip=None,
+        reward_fn=reward_fn,
+        action_clip=action_clip,
     )
+    return (env, key, task), kw
 
 
 def qpos_from_trajectory(traj: Trajectory) -> np.ndarray:
