@@ -399,8 +399,10 @@ def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_i
     assert len(builds.futures) == 2  # phase 1's and phase 3's PPO programs
     t0 = time.monotonic()
     precompile.wait(builds, cfg.phase1, cfg.design.phase1_candidates, False)
-    # The thread holds the later builds back until phase 1's stage has lowered its programs.
-    assert not builds.lowering_may_go_on.is_set()
+    # The thread holds the later builds back until phase 1's stage has lowered its programs: the
+    # rollouts' builds (which fail at once here) have not run yet.
+    time.sleep(0.5)
+    assert set(json.loads((run.rd.root / "precompile.json").read_text())) == {"phase1_round0_train"}
     precompile.after_first_chunk(builds, None)(2, {}, None)
     precompile.wait(builds, cfg.finetune, 1, True)
     assert time.monotonic() - t0 < precompile.WAIT_S

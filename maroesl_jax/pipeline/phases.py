@@ -112,22 +112,25 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
     trainer = make_train(cfg_ppo, run.env, fns)
     bar = run.cfg.stop_at_bar
     tasks = _tasks(cands, run)
-    res = ppo_run(
-        trainer,
-        key,
-        run_dir=str(run.rd.path(rel_dir, "ppo")),
-        tasks=tasks,  # Trainer.stack_tasks stacks them over K
-        warm_start=warm_start,
-        metadata=dict(candidates=[c.id for c in cands], phase=phase),
-        on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
-        on_chunk=precompile.after_first_chunk(
-            run.precompiling,
-            bar_check(run, trainer, cands, tasks, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
-            if bar.enabled
-            else None,
-        ),
-        stop_is_final=True,
-    )
+    try:
+        res = ppo_run(
+            trainer,
+            key,
+            run_dir=str(run.rd.path(rel_dir, "ppo")),
+            tasks=tasks,  # Trainer.stack_tasks stacks them over K
+            warm_start=warm_start,
+            metadata=dict(candidates=[c.id for c in cands], phase=phase),
+            on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
+            on_chunk=precompile.after_first_chunk(
+                run.precompiling,
+                bar_check(run, trainer, cands, tasks, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
+                if bar.enabled
+                else None,
+            ),
+            stop_is_final=True,
+        )
+    finally:  # a stage that runs no chunk (a resumed PPO already at its end) holds no build back
+        precompile.release(run.precompiling)
     if phase == "phase1" and res.dataset is not None and run.cfg.design.phase2_rounds > 0:
         run.datasets[rel_dir] = res.dataset
     stopped = {s.candidate: dataclasses.asdict(s) for s in res.stopped}

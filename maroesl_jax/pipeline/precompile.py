@@ -21,8 +21,10 @@ the stage's lowering need not match the build's). In the order the stages need t
   `baseline-sds`: its rounds of phase2_candidates, where that count differs from the first's.
 
 Nothing is built where it could not be used: without the persistent cache, PPO programs with the
-VLM designer (its rewards are other code) or with `devices` set (the sharded programs), or when
-the stage is already done. A build that fails only costs the stage its usual compile;
+VLM designer (its rewards are other code) or with `devices` set (the sharded programs), a PPO
+program whose stage is already done, or rollouts once the final evaluation is done. A stage that
+comes while its rollout is still being built compiles it itself, beside the build (the tiny
+preset's first bar check). A build that fails only costs the stage its usual compile;
 `precompile.json` in the run dir says what was built and how long it took. Whether a build
 matches rests on the two lowerings seeing the same trace history (see `wait`): measured on a CPU
 (the stages' cache misses), not yet on a GPU, where the build also autotunes on the device.
@@ -136,10 +138,13 @@ def _build_rollout(run: Run, net, n_envs: int, episode_s: float, deterministic: 
 @dataclasses.dataclass
 class Builds:
     """The background builds that PPO stages wait for: program key -> (stage, future of its record
-    in precompile.json). `lowering_may_go_on` holds the thread back after the first round's build
-    until that stage has cleared JAX's caches and lowered its own programs (after_first_chunk): a
-    clear while a program is being lowered changes that program's text (and so its cache key) at
-    random, and what one thread traces can change how the other's lowering shares functions."""
+    in precompile.json). A clear of JAX's caches while a program is being lowered changes that
+    program's text (and so its cache key) at random, and once broke the lowering outright. So
+    `lowering_may_go_on` holds the thread back after the first round's build until that stage has
+    cleared the caches and lowered its own programs (after_first_chunk, release), and `building`
+    is held during every build, so that a stage clears only between builds. Lowerings in two
+    threads at once, with no clear between them, gave the same texts (a CPU stress test of a
+    rollout beside a PPO chunk); they are not prevented."""
 
     futures: dict[tuple, tuple[str, cf.Future]] = dataclasses.field(default_factory=dict)
     lowering_may_go_on: threading.Event = dataclasses.field(default_factory=threading.Event)
@@ -199,7 +204,8 @@ def _build_all(run: Run, jobs, futures: dict[str, cf.Future], builds: Builds) ->
 
 def wait(builds: Builds | None, cfg_ppo, k: int, warm: bool) -> None:
     """Before a PPO stage: let a background build of its program finish, then clear JAX's
-    in-process caches, so that the stage lowers its program as the build did."""
+    in-process caches (unless another build is lowering: see Builds), so that the stage lowers its
+    program as the build did."""
     if builds is not None:
         _wait_for_build(builds, cfg_ppo, k, warm)
 
@@ -212,10 +218,17 @@ def after_first_chunk(builds: Builds | None, on_chunk: Callable | None) -> Calla
         return on_chunk
 
     def chunk_done(iteration: int, metrics: dict, state) -> bool:
-        builds.lowering_may_go_on.set()
+        release(builds)
         return bool(on_chunk(iteration, metrics, state)) if on_chunk is not None else False
 
     return chunk_done
+
+
+def release(builds: Builds | None) -> None:
+    """Let the background thread go on (see Builds): after a PPO stage's first chunk, or at its end
+    when it ran none."""
+    if builds is not None:
+        builds.lowering_may_go_on.set()
 
 
 def _wait_for_build(builds: Builds, cfg_ppo, k: int, warm: bool) -> None:
