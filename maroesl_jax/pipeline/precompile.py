@@ -79,7 +79,7 @@ def _jobs(run: Run) -> list[tuple[str, tuple]]:
     or SDS round 0) first, since it is needed first; then the later one."""
     cfg, d = run.cfg, run.cfg.design
     maroesl = run.mode == "maroesl"
-    first = "phase1_round0_train" if maroesl else "sds_round0_train"
+    first = FIRST_ROUNDS[0 if maroesl else 1]
     jobs = []
     if not run.rd.stage_done(first):
         jobs.append((first, (cfg.phase1 if maroesl else cfg.sds_ppo(), d.phase1_candidates, False)))
@@ -206,33 +206,9 @@ def wait(builds: Builds | None, cfg_ppo, k: int, warm: bool) -> None:
     """Before a PPO stage: let a background build of its program finish, then clear JAX's
     in-process caches (unless another build is lowering: see Builds), so that the stage lowers its
     program as the build did."""
-    if builds is not None:
-        _wait_for_build(builds, cfg_ppo, k, warm)
-
-
-def after_first_chunk(builds: Builds | None, on_chunk: Callable | None) -> Callable | None:
-    """A PPO stage's `on_chunk` that first lets the background thread go on to its next build:
-    the stage's programs are lowered and running by then, whether or not they were the ones built
-    (a candidate that failed to compile changes K)."""
     if builds is None:
-        return on_chunk
-
-    def chunk_done(iteration: int, metrics: dict, state) -> bool:
-        release(builds)
-        return bool(on_chunk(iteration, metrics, state)) if on_chunk is not None else False
-
-    return chunk_done
-
-
-def release(builds: Builds | None) -> None:
-    """Let the background thread go on (see Builds): after a PPO stage's first chunk, or at its end
-    when it ran none."""
-    if builds is not None:
-        builds.lowering_may_go_on.set()
-
-
-def _wait_for_build(builds: Builds, cfg_ppo, k: int, warm: bool) -> None:
-    name, future = builds.futures.get(program_key(cfg_ppo, k, warm), (None, None))
+        return
+    _, future = builds.futures.get(program_key(cfg_ppo, k, warm), (None, None))
     if future is None:
         return
     if not future.done():
@@ -256,3 +232,24 @@ def _wait_for_build(builds: Builds, cfg_ppo, k: int, warm: bool) -> None:
             jax.clear_caches()
         finally:
             builds.building.release()
+
+
+def after_first_chunk(builds: Builds | None, on_chunk: Callable | None) -> Callable | None:
+    """A PPO stage's `on_chunk` that first lets the background thread go on to its next build:
+    the stage's programs are lowered and running by then, whether or not they were the ones built
+    (a candidate that failed to compile changes K)."""
+    if builds is None:
+        return on_chunk
+
+    def chunk_done(iteration: int, metrics: dict, state) -> bool:
+        release(builds)
+        return bool(on_chunk(iteration, metrics, state)) if on_chunk is not None else False
+
+    return chunk_done
+
+
+def release(builds: Builds | None) -> None:
+    """Let the background thread go on (see Builds): after a PPO stage's first chunk, or at its end
+    when it ran none."""
+    if builds is not None:
+        builds.lowering_may_go_on.set()
