@@ -1,6 +1,7 @@
 """IQL units on synthetic data (no MJX): losses, update order, target, masks, reward
 normalisation, vmapped-vs-separate equivalence, learning direction, NaN freeze, config errors."""
 
+import logging
 import math
 
 import jax
@@ -398,3 +399,67 @@ def test_nan_candidate_is_frozen_and_others_train(bandit_learner):
         np.asarray(jax.tree.leaves(res.states.v)[0])[1], init_v[1]
     )  # kept its start
     assert int(res.states.step[0]) == 1500 and int(res.states.step[1]) == 0
+
+
+# --- padded datasets: one program for every dataset size ----------------------------------------
+
+
+def test_a_padded_dataset_trains_as_the_unpadded_one_and_never_samples_its_padding():
+    cfg = iql.IQLConfig.tiny(num_steps=40, chunk_steps=20, batch_size=16)
+    learner = iql.make_learner(cfg, OBS, PRIV, ACT)
+    data = synthetic_data(50, 2, seed=3)
+    keys, key = jax.random.split(jax.random.PRNGKey(1), 2), jax.random.PRNGKey(2)
+    plain = iql.train(learner, data, key, states=learner.init(keys), progress=False)
+    padded = data.padded(80)
+    assert padded.num_rows == 80 and padded.num_transitions == 50
+    np.testing.assert_array_equal(padded.rewards[:, 50:], 0.0)
+    got = iql.train(learner, padded, key, states=learner.init(keys), progress=False)
+    for a, b in zip(jax.tree.leaves(plain.states.q), jax.tree.leaves(got.states.q)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    # Padding rows of huge rewards would move the critic if a minibatch ever drew one.
+    poisoned = padded.replace(rewards=padded.rewards.at[:, 50:].set(1e6))
+    bad = iql.train(learner, poisoned, key, states=learner.init(keys), progress=False)
+    for a, b in zip(jax.tree.leaves(got.states.q), jax.tree.leaves(bad.states.q)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="cannot pad"):
+        data.padded(10)
+
+
+def test_datasets_of_two_sizes_padded_alike_share_the_program_built_ahead(tmp_path, caplog):
+    # pipeline.precompile builds IQL's programs before phase 1 has collected anything, and a phase 1
+    # that stops at the bar collects a dataset of its own size: the padded copies of any size must
+    # load those programs (a fresh persistent cache, so that a miss shows; the compiler logs each
+    # program's hit or miss by name, and the small eager ops around them miss as they always do).
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    cfg = iql.IQLConfig.tiny(num_steps=20, chunk_steps=20, batch_size=16)
+    before = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    cc.reset_cache()
+    caplog.set_level(logging.DEBUG, logger="jax._src.compiler")
+
+    def looked_up():
+        found = [r.getMessage() for r in caplog.records if "compilation cache" in r.getMessage().lower()]
+        caplog.clear()
+        return [(m.split("'")[1], "MISS" in m) for m in found if " for '" in m]
+
+    try:
+        iql.make_learner(cfg, OBS, PRIV, ACT).precompile(96, 2)
+        ahead = looked_up()
+        runs = []
+        for n in (40, 70):
+            jax.clear_caches()  # as a later process would start: only the disk cache is shared
+            ds = synthetic_dataset(n, seed=n)
+            data, _ = iql.make_device_data(ds, np.ones((2, n), np.float32), cfg, rows=96)
+            iql.train(iql.make_learner(cfg, OBS, PRIV, ACT), data, jax.random.PRNGKey(0), progress=False)
+            runs.append(looked_up())
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
+        cc.reset_cache()
+    programs = {"jit_init_one", "jit_chunk"}
+    assert {name for name, miss in ahead if miss} >= programs, ahead
+    for run in runs:
+        assert {name for name, miss in run if not miss} >= programs, run
+        assert not {name for name, miss in run if miss} & programs, run

@@ -38,6 +38,8 @@ class DeviceData:
     normalized critic inputs at s and s' (s' is the true successor, also at an episode end);
     action [N, A]; mask [N] float32: 1 - terminated (0 only for falls, so truncations
     bootstrap); rewards [K, N]: normalized rewards of each candidate.
+    valid: int32 scalar, the rows [0, valid) that hold transitions; the rest is padding (`padded`),
+    which nothing samples. None: every row.
     """
 
     obs: jax.Array
@@ -46,10 +48,49 @@ class DeviceData:
     next_privileged_obs: jax.Array
     mask: jax.Array
     rewards: jax.Array
+    valid: jax.Array | None = None
 
     @property
     def num_transitions(self) -> int:
+        return int(self.mask.shape[0]) if self.valid is None else int(self.valid)
+
+    @property
+    def num_rows(self) -> int:
+        """Rows of the arrays, padding included."""
         return int(self.mask.shape[0])
+
+    def with_valid(self) -> "DeviceData":
+        """The same data with `valid` set (every row, where it was None)."""
+        if self.valid is not None:
+            return self
+        return self.replace(valid=jnp.asarray(self.num_rows, jnp.int32))
+
+    def padded(self, rows: int) -> "DeviceData":
+        """The data in arrays of `rows` rows (>= its own), zeros after the transitions.
+
+        A phase-1 run that stops at the bar keeps fewer transitions than its budget allows, by
+        how early it stopped; IQL's program depends on the row count, so at its own size each
+        dataset compiled a program of its own. Padded to the budget's size, every dataset of one
+        setup shares one program, which can also be compiled before the dataset exists."""
+        n = self.num_transitions
+        if rows < self.num_rows:
+            raise ValueError(f"cannot pad {self.num_rows} rows down to {rows}")
+        extra = rows - self.num_rows
+
+        def pad(x, axis):
+            widths = [(0, 0)] * x.ndim
+            widths[axis] = (0, extra)
+            return jnp.pad(x, widths)
+
+        return DeviceData(
+            obs=pad(self.obs, 0),
+            privileged_obs=pad(self.privileged_obs, 0),
+            action=pad(self.action, 0),
+            next_privileged_obs=pad(self.next_privileged_obs, 0),
+            mask=pad(self.mask, 0),
+            rewards=pad(self.rewards, 1),
+            valid=jnp.asarray(n, jnp.int32),
+        )
 
     @property
     def num_candidates(self) -> int:
@@ -291,11 +332,15 @@ def _upload_checked(
     return x, stats
 
 
-def make_device_data(ds: Dataset, rewards: Any, cfg: IQLConfig) -> tuple[DeviceData, DataStats]:
+def make_device_data(
+    ds: Dataset, rewards: Any, cfg: IQLConfig, rows: int | None = None
+) -> tuple[DeviceData, DataStats]:
     """Normalize and move the dataset to the default device (see the module docstring).
 
     Everything past the upload (statistics, finiteness checks, reward scales) runs on the
     device: on millions of rows host NumPy took seconds (session 5: 11.5 s for 4M rows).
+    rows: pad the arrays to this many rows (DeviceData.padded) where the dataset has no more;
+    the statistics are the transitions' own.
     """
     n = _check_shapes(ds)
     terminated = jnp.asarray(ds.terminated, jnp.float32).reshape(-1)
@@ -320,6 +365,8 @@ def make_device_data(ds: Dataset, rewards: Any, cfg: IQLConfig) -> tuple[DeviceD
         mask=1.0 - terminated,
         rewards=norm_r,
     )
+    if rows is not None and rows >= n:
+        data = data.padded(rows)
     stats = DataStats(
         obs_norm=obs_norm,
         privileged_norm=priv_norm,

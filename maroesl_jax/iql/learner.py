@@ -52,7 +52,7 @@ from maroesl_jax.sharding import (
     replicated,
     shard_candidates,
 )
-from maroesl_jax.treeutil import all_finite, raw_key, where_tree
+from maroesl_jax.treeutil import abstract_on_first_device, all_finite, on_first_device, raw_key, where_tree
 
 
 @struct.dataclass
@@ -206,7 +206,7 @@ def make_chunk(cfg: IQLConfig, step: Callable[[IQLState, Batch], tuple[IQLState,
     """chunk(states [K], data, key) -> (states, {name: [K]}): `step` vmapped over K, scanned."""
 
     def chunk(states: IQLState, data: DeviceData, key: jax.Array):
-        n = data.mask.shape[0]
+        n = data.valid  # traced: padded datasets of any length share the program (DeviceData.padded)
         bsz = cfg.batch_size
 
         def shared_step(st, k):
@@ -291,7 +291,7 @@ class IQLLearner:
                 "Use jax.random.split(key, K)."
             )
         check_divisible(int(keys.shape[0]), self.mesh)
-        states = self._init(keys)
+        states = self._init(keys if self.mesh is not None else on_first_device(keys))
         if actor is not None:
             k = int(keys.shape[0])
             stacked = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (k, *np.shape(x))), actor)
@@ -311,16 +311,55 @@ class IQLLearner:
                 f"the data has {data.num_candidates} reward rows but the state has {k_states} "
                 "candidates; use data.select([...]) or init one learner per reward row"
             )
+        data = data.with_valid()
         if self.mesh is not None:
             check_divisible(k_states, self.mesh)
             states, data = shard_candidates(states, self.mesh), self.place_data(data)
-        return self._chunk(states, data, raw_key(key))
+            return self._chunk(states, data, raw_key(key))
+        # Committed to the device, as `precompile` lowers for: an uncommitted input lowers to
+        # another program text, which would miss the program built ahead.
+        return self._chunk(*on_first_device((states, data, raw_key(key))))
+
+    def precompile(self, rows: int, k: int) -> None:
+        """Build init's and the chunk's programs for K learners on a dataset of `rows` rows
+        (DeviceData.padded) without running them, so that JAX's persistent compilation cache holds
+        them when a learner of the same setup first trains: before the dataset exists."""
+        for lowered in self.lower_ahead(rows, k):
+            lowered.compile()
+
+    def lower_ahead(self, rows: int, k: int) -> list:
+        """The lowered (jax.stages.Lowered) programs that `precompile` compiles."""
+        if self.mesh is not None:
+            raise NotImplementedError("precompile covers one device (cfg.devices None)")
+        keys = raw_key(jax.random.split(jax.random.PRNGKey(0), k))
+        init = self._init.lower(abstract_on_first_device(keys))
+        states = abstract_on_first_device(jax.eval_shape(self._init, keys))  # init: the same shapes
+        n = self.nets
+
+        def rows_of(*shape):
+            return jax.ShapeDtypeStruct(shape, jnp.float32)
+
+        data = DeviceData(
+            obs=rows_of(rows, n.obs_size),
+            privileged_obs=rows_of(rows, n.privileged_obs_size),
+            action=rows_of(rows, n.action_size),
+            next_privileged_obs=rows_of(rows, n.privileged_obs_size),
+            mask=rows_of(rows),
+            rewards=rows_of(k, rows),
+            valid=jax.ShapeDtypeStruct((), jnp.int32),
+        )
+        key = raw_key(jax.random.PRNGKey(0))
+        return [
+            init,
+            self._chunk.lower(states, abstract_on_first_device(data), abstract_on_first_device(key)),
+        ]
 
     def place_data(self, data: DeviceData) -> DeviceData:
         """The dataset as the chunks read it: with a mesh, a full copy per device and the reward
         rows [K, N] split over K (done once by `train`; already placed data is not copied again)."""
+        data = data.with_valid()
         if self.mesh is None:
-            return data
+            return on_first_device(data)
         check_divisible(data.num_candidates, self.mesh)
         return replicate(data, self.mesh).replace(rewards=shard_candidates(data.rewards, self.mesh))
 
@@ -353,7 +392,7 @@ def make_learner(cfg: IQLConfig, obs_size: int, privileged_obs_size: int, action
     # key is replicated, so with shared indices every device draws the single-device indices.
     k_spec = candidate_spec(0)
     data_spec = DeviceData(
-        obs=P(), privileged_obs=P(), action=P(), next_privileged_obs=P(), mask=P(), rewards=k_spec
+        obs=P(), privileged_obs=P(), action=P(), next_privileged_obs=P(), mask=P(), rewards=k_spec, valid=P()
     )
     local_chunk = map_candidates(chunk, mesh, in_specs=(k_spec, data_spec, P()), out_specs=(k_spec, k_spec))
 

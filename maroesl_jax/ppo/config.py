@@ -136,6 +136,14 @@ class PPOConfig:
     def collect_envs(self) -> int:
         return max(1, math.ceil(self.dataset.env_fraction * self.num_envs))
 
+    @property
+    def max_dataset_rows(self) -> int:
+        """The most transitions one candidate's run keeps (its whole budget; 0 without collection)."""
+        if not self.dataset.collect:
+            return 0
+        rows = self.num_iterations // self.dataset.every * self.unroll_length * self.collect_envs
+        return rows if self.dataset.max_transitions is None else min(rows, self.dataset.max_transitions)
+
     def validate(self) -> None:
         def positive(name):
             if getattr(self, name) < 1:
