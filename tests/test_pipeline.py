@@ -379,24 +379,24 @@ def test_the_evaluation_rollouts_are_built_in_the_background(full_run):
 
 
 def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_it(tmp_path):
+    import concurrent.futures as cf
     import types
 
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline import precompile
     from maroesl_jax.pipeline.config import resolve_config
+    from maroesl_jax.pipeline.phase2 import dataset_rows
     from maroesl_jax.pipeline.rundir import RunDir
 
     cfg = resolve_config("tiny")
-    run = types.SimpleNamespace(
-        cfg=cfg,
-        mode="maroesl",
-        rd=RunDir(tmp_path / "run"),
-        demo=types.SimpleNamespace(spec=GaitSpec.for_gait("trot")),
-        env=None,  # no env to build a trainer on: the build fails
-        eval_env=None,  # nor one to roll out on
-    )
-    builds = precompile.start(run)
-    assert len(builds.futures) == 2  # phase 1's and phase 3's PPO programs
+    run = types.SimpleNamespace(cfg=cfg, mode="maroesl", rd=RunDir(tmp_path / "run"))
+    envs = cf.Future()  # the envs, still being built
+    builds = precompile.start(run, GaitSpec.for_gait("trot"), envs)
+    assert len(builds.futures) == 3  # phase 1's and phase 3's PPO programs, phase 2's IQL program
+    time.sleep(0.3)  # the thread waits for the envs: nothing is built or recorded yet
+    assert not any(f.done() for _, f in builds.futures.values())
+    assert not (run.rd.root / "precompile.json").exists()
+    envs.set_exception(RuntimeError("no envs here"))  # so every build fails
     t0 = time.monotonic()
     precompile.wait(builds, cfg.phase1, cfg.design.phase1_candidates, False)
     # The thread holds the later builds back until phase 1's stage has lowered its programs: the
@@ -407,11 +407,12 @@ def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_i
     precompile.wait(builds, cfg.finetune, 1, True)
     assert time.monotonic() - t0 < precompile.WAIT_S
     built = json.loads((run.rd.root / "precompile.json").read_text())
-    names = ("phase1_round0_train", "judge_rollout", "final_rollout", "phase3_finetune")
-    assert all("error" in built[name] for name in names), built
+    precompile.wait_iql(builds, cfg.iql, dataset_rows(cfg), cfg.design.phase2_candidates)
+    names = ("phase1_round0_train", "judge_rollout", "final_rollout", "phase2_round0_iql", "phase3_finetune")
+    assert all("no envs here" in built[name]["error"] for name in names), built
     precompile.wait(builds, cfg.phase1, 5, False)  # no build for that program: returns at once
     off = types.SimpleNamespace(**dict(vars(run), cfg=dataclasses.replace(cfg, precompile=False)))
-    assert precompile.start(off).futures == {}
+    assert precompile.start(off, GaitSpec.for_gait("trot"), envs).futures == {}
 
 
 def test_a_set_forward_speed_replaces_the_videos(trot_clip, tmp_path):

@@ -42,7 +42,6 @@ from maroesl_jax.pipeline.phases import (
     pick_final,
     ppo_round,
 )
-from maroesl_jax.pipeline import precompile
 from maroesl_jax.pipeline.run import PipelineError, candidate, policy_dir
 from maroesl_jax.pipeline.run_record import start_run
 
@@ -58,9 +57,9 @@ def learn(
     task_hint: str = "",
 ) -> dict:
     """Run (or resume) MA-ROESL on one video; returns the summary also written to summary.json."""
-    # Analyze the video: the gait, the motion-aware frames the designer sees, the demo the judge compares with.
+    # Analyze the video: the gait, the motion-aware frames the designer sees, the demo the judge
+    # compares with; the later stages' programs start building in the background (precompile).
     run = start_run(video, out, cfg, "maroesl", gait_hint, task_hint)
-    run.precompiling = precompile.start(run)  # phase 1's, the rollouts' and phase 3's programs
     d = cfg.design
     # Phase 1, per round: K1 candidate rewards -> one PPO program over all K1, collecting the
     # dataset -> the judge ranks their rollouts -> feedback to the designer.
@@ -111,7 +110,6 @@ def baseline_sds(
     Rounds: phase1_rounds + phase2_rounds, with phase1_candidates then phase2_candidates per
     round, so both methods see the same number of candidates. PPO per round as in phase 1."""
     run = start_run(video, out, cfg, "sds", gait_hint, task_hint)
-    run.precompiling = precompile.start(run)  # round 0's, the rollouts' and later rounds' programs
     d = cfg.design
     counts = [d.phase1_candidates] * d.phase1_rounds + [d.phase2_candidates] * d.phase2_rounds
     cfg_ppo = cfg.sds_ppo()

@@ -124,6 +124,8 @@ def run_phase2(
     progress: bool = True,
     demo: Any = None,
     init_policy: Any = None,
+    rows: int | None = None,
+    before_training: Callable[[], None] | None = None,
 ) -> Phase2Result:
     """Train and judge K candidate rewards offline on one phase-1 dataset.
 
@@ -134,7 +136,9 @@ def run_phase2(
     out_dir: frame grids and phase2.json. eval_key: the evaluation's reset key (default: split
     from key); pass the same one to compare with other policies on the same starts.
     init_policy: the PPO policy every IQL actor starts from (needed by, and only used with,
-    cfg.actor_init "phase1").
+    cfg.actor_init "phase1"). rows: pad the device copy of the dataset to this many rows
+    (iql.DeviceData.padded), so that datasets of other sizes share IQL's program.
+    before_training: called once the data is on the device, before the learners are built.
     """
     if cfg.actor_init == "phase1" and init_policy is None:
         raise ValueError('IQLConfig.actor_init "phase1" needs the policy to start from: pass init_policy')
@@ -151,8 +155,10 @@ def run_phase2(
     e_key = e_key if eval_key is None else eval_key
     t0 = time.perf_counter()
     rewards, ids, data, stats, t1 = _relabeled_device_data(
-        dataset, reward_fns, rewards, candidate_ids, cfg, progress
+        dataset, reward_fns, rewards, candidate_ids, cfg, progress, rows
     )
+    if before_training is not None:
+        before_training()
     t2 = time.perf_counter()
     start = actor_for_obs_norm(init_policy, stats.obs_norm) if cfg.actor_init == "phase1" else None
     learner, result = _train_learners(dataset, data, cfg, k_key, progress, start)
@@ -220,7 +226,7 @@ def _stage_timings(t0: float, t1: float, t2: float, t3: float, t4: float, t5: fl
     )
 
 
-def _relabeled_device_data(dataset, reward_fns, rewards, candidate_ids, cfg, progress):
+def _relabeled_device_data(dataset, reward_fns, rewards, candidate_ids, cfg, progress, rows=None):
     """(rewards [K, N], candidate ids, device data, stats, the time the relabel ended): relabels with
     reward_fns unless the rewards are given, then copies the dataset to the device."""
     what = (
@@ -237,7 +243,7 @@ def _relabeled_device_data(dataset, reward_fns, rewards, candidate_ids, cfg, pro
         ids = [f"c{i}" for i in range(k)] if candidate_ids is None else [str(c) for c in candidate_ids]
         if len(ids) != k:
             raise ValueError(f"{len(ids)} candidate ids for {k} reward rows")
-        data, stats = make_device_data(dataset, rewards, cfg)
+        data, stats = make_device_data(dataset, rewards, cfg, rows)
         jax.block_until_ready(data)
     return rewards, ids, data, stats, relabeled_at
 
@@ -311,6 +317,12 @@ class IQLRound(StageRecord):
     DECODE = dict(task_spec=GaitSpec.from_dict)
 
 
+def dataset_rows(cfg) -> int:
+    """The most transitions the phase-1 rounds of a LearnConfig can collect: phase 2 pads its
+    datasets to this size, which a run that stops at the bar falls short of by how early it stopped."""
+    return cfg.design.phase1_rounds * cfg.design.phase1_candidates * cfg.phase1.max_dataset_rows
+
+
 def phase1_dataset(run: Run) -> Dataset:
     """The transitions every phase-1 round collected: from memory when this process trained them, else from disk."""
     from maroesl_jax.ppo import concat_datasets, load_run_dataset
@@ -332,6 +344,7 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec, phase1_po
     phase-1 best's policy directory."""
     from maroesl_jax.env import go2
     from maroesl_jax.iql.export import export_candidate
+    from maroesl_jax.pipeline import precompile
     from maroesl_jax.rewards import compile_reward
 
     d = candidate_dir("phase2", r)
@@ -342,6 +355,7 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec, phase1_po
         from maroesl_jax.sharding import usable_devices
 
         iql_cfg = dataclasses.replace(iql_cfg, devices=usable_devices(len(cands), iql_cfg.devices))
+    rows = dataset_rows(run.cfg)
     # iql.actor_init "phase1": every actor starts as the phase-1 best policy.
     init_policy = load_trained_policy(phase1_policy) if iql_cfg.actor_init == "phase1" else None
     # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all
@@ -360,6 +374,9 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec, phase1_po
         out_dir=str(run.rd.path(d, "eval")),
         demo=run.demo,
         init_policy=init_policy,
+        rows=rows,
+        # The learners lower their programs as the background build did (precompile.wait).
+        before_training=lambda: precompile.wait_iql(run.precompiling, iql_cfg, rows, len(cands)),
     )
     for k, c in enumerate(cands):
         export_candidate(

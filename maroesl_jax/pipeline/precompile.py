@@ -3,20 +3,26 @@
 The host's cores wait while the GPU trains, and most PPO programs do not depend on what earlier
 stages find: with the offline designer every candidate is the reward template with other
 numbers, and a reward's numbers are an input of the program (rewards.constants). So `start`
-builds them now, in a daemon thread, from the template for the demo's gait, and JAX's persistent
-compilation cache keeps them; when a stage comes, its own trainer finds its program there and
-loads it in seconds instead of compiling it (`wait` first lets a build still under way finish
-rather than compile the same program twice, and clears JAX's in-process caches, without which
-the stage's lowering need not match the build's). In the order the stages need them:
+builds them now, from the template for the demo's gait, and JAX's persistent compilation cache
+keeps them: a daemon thread traces and lowers them one at a time, and each lowered program's
+backend compile, the slow part, runs in a thread of its own, COMPILE_THREADS at a time. When a
+stage comes, its own trainer finds its program there and loads it in seconds instead of
+compiling it (`wait` first lets a build still under way finish rather than compile the same
+program twice, and clears JAX's in-process caches, without which the stage's lowering need not
+match the build's). In the order the stages need them:
 
 - the first round's PPO program (`learn`: phase 1; `baseline-sds`: round 0), which compiles
-  while the designer writes its candidates (the thread starts once the video is analysed and the
-  envs are built: it needs both);
+  while the designer writes its candidates. The thread starts with the envs' build, and builds
+  once they are there: with `--gait` given before the video is analysed (the template's
+  structure is the gait's, and the video's numbers are program inputs), else after;
 - the evaluation rollouts, which depend only on shapes: the judges' (which the bar checks share)
   and the final evaluation's. Their stages need no `wait`: a rollout lowers to the same text
   whatever the process traced before, so a stage that comes first compiles it itself, and one
   that comes later loads it. They are lowered only once the first round's stage has lowered its
   own programs (Builds);
+- `learn`: phase 2's IQL program (K = phase2_candidates learners on the phase-1 dataset padded
+  to the most rows that phase 1 can collect, iql.DeviceData.padded: a run that stops at the bar
+  has fewer). It depends on no reward (the rewards are data), so it is built for a VLM's too;
 - `learn`: the phase-3 fine-tune (K = 1, `finetune` settings, from a trained policy);
   `baseline-sds`: its rounds of phase2_candidates, where that count differs from the first's.
 
@@ -27,7 +33,7 @@ comes while its rollout is still being built compiles it itself, beside the buil
 preset's first bar check). A build that fails only costs the stage its usual compile;
 `precompile.json` in the run dir says what was built and how long it took. Whether a build
 matches rests on the two lowerings seeing the same trace history (see `wait`): measured on a CPU
-(the stages' cache misses), not yet on a GPU, where the build also autotunes on the device.
+(the stages' cache misses) and on an H100 (phase 1 and phase 3 loaded their builds, session 21).
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from typing import Callable
 
 import jax
 
+from maroesl_jax.compile_clock import compile_clock
 from maroesl_jax.pipeline.run import Run, in_background, say
 
 
@@ -56,22 +63,45 @@ def program_key(cfg_ppo, k: int, warm: bool) -> tuple:
     return (cfg_ppo, k, warm)
 
 
-def _build(run: Run, cfg_ppo, k: int, warm: bool) -> dict:
-    from maroesl_jax.compile_clock import compile_clock
+def _lower_ppo(run: Run, spec, envs: tuple, cfg_ppo, k: int, warm: bool) -> list:
+    """A PPO stage's programs (init and chunk) for K template rewards, lowered."""
     from maroesl_jax.env import go2
     from maroesl_jax.ppo import make_train
     from maroesl_jax.rewards import compile_reward
     from maroesl_jax.rewards.templates import reward_source
 
-    t0 = time.perf_counter()
-    with compile_clock() as clock:
-        spec = run.demo.spec
-        trainer = make_train(cfg_ppo, run.env, [compile_reward(reward_source(spec))] * k)
-        # A fine-tune starts from the phase-1 policy or from IQL's (with its critic).
-        trainer.precompile(
-            [go2.task_from_gait(spec)] * k, warm_starts=("policy", "critic") if warm else ("none",)
-        )
-    return dict(wall_s=round(time.perf_counter() - t0, 2), **clock.as_dict())
+    trainer = make_train(cfg_ppo, envs[0], [compile_reward(reward_source(spec))] * k)
+    # A fine-tune starts from the phase-1 policy or from IQL's (with its critic).
+    return trainer.lower_ahead(
+        [go2.task_from_gait(spec)] * k, warm_starts=("policy", "critic") if warm else ("none",)
+    )
+
+
+def iql_key(cfg_iql, rows: int, k: int) -> tuple:
+    """What makes two IQL stages' programs the same."""
+    return ("iql", cfg_iql, rows, k)
+
+
+def _lower_iql(run: Run, spec, envs: tuple, cfg_iql, rows: int, k: int) -> list:
+    """Phase 2's IQL programs (init and chunk) for K learners on `rows` dataset rows, lowered."""
+    from maroesl_jax.env import go2
+    from maroesl_jax.iql import make_learner
+
+    env = envs[0]  # the dataset's observations are the training env's
+    learner = make_learner(cfg_iql, go2.obs_size(env), go2.privileged_obs_size(env), go2.ACTION_SIZE)
+    return learner.lower_ahead(rows, k)
+
+
+def _iql_jobs(run: Run) -> list[tuple[str, tuple]]:
+    """Phase 2's IQL program, which every round shares: (record name, (IQLConfig, rows, K))."""
+    from maroesl_jax.pipeline.phase2 import dataset_rows
+
+    cfg, d = run.cfg, run.cfg.design
+    if run.mode != "maroesl" or d.phase2_rounds == 0 or cfg.iql.devices is not None:
+        return []
+    if run.rd.stage_done(f"phase2_round{d.phase2_rounds - 1}_iql"):
+        return []
+    return [("phase2_round0_iql", (cfg.iql, dataset_rows(cfg), d.phase2_candidates))]
 
 
 def _jobs(run: Run) -> list[tuple[str, tuple]]:
@@ -113,26 +143,24 @@ def _rollout_jobs(run: Run) -> list[tuple[str, tuple]]:
     return jobs
 
 
-def _build_rollout(run: Run, net, n_envs: int, episode_s: float, deterministic: bool) -> dict:
+def _lower_rollout(
+    run: Run, spec, envs: tuple, net, n_envs: int, episode_s: float, deterministic: bool
+) -> list:
     """The evaluation rollout's program (ppo.rollout.lower_rollout), for a policy of `net`'s shapes
-    on the evaluation env: it depends on neither reward nor training, only on shapes."""
+    on the evaluation env, lowered: it depends on neither reward nor training, only on shapes."""
     import math
 
-    from maroesl_jax.compile_clock import compile_clock
     from maroesl_jax.env import go2
     from maroesl_jax.ppo.networks import make_policy
     from maroesl_jax.ppo.rollout import lower_rollout
 
-    t0 = time.perf_counter()
-    env = run.eval_env
-    with compile_clock() as clock:
-        shapes = jax.eval_shape(
-            lambda: make_policy(net, jax.random.PRNGKey(0), go2.obs_size(env), go2.ACTION_SIZE)
-        )
-        steps = int(math.ceil(episode_s / float(env.params.ctrl_dt)))
-        task = go2.task_from_gait(run.demo.spec)
-        lower_rollout(shapes, env, n_envs, steps, jax.random.PRNGKey(0), task, deterministic).compile()
-    return dict(wall_s=round(time.perf_counter() - t0, 2), **clock.as_dict())
+    env = envs[1]
+    shapes = jax.eval_shape(
+        lambda: make_policy(net, jax.random.PRNGKey(0), go2.obs_size(env), go2.ACTION_SIZE)
+    )
+    steps = int(math.ceil(episode_s / float(env.params.ctrl_dt)))
+    task = go2.task_from_gait(spec)
+    return [lower_rollout(shapes, env, n_envs, steps, jax.random.PRNGKey(0), task, deterministic)]
 
 
 @dataclasses.dataclass
@@ -142,18 +170,21 @@ class Builds:
     program's text (and so its cache key) at random, and once broke the lowering outright. So
     `lowering_may_go_on` holds the thread back after the first round's build until that stage has
     cleared the caches and lowered its own programs (after_first_chunk, release), and `building`
-    is held during every build, so that a stage clears only between builds. Lowerings in two
-    threads at once, with no clear between them, gave the same texts (a CPU stress test of a
-    rollout beside a PPO chunk); they are not prevented."""
+    is held while a build traces and lowers, so that a stage clears only between lowerings (the
+    backend compiles of lowered programs may run on). Lowerings in two threads at once, with no
+    clear between them, gave the same texts (a CPU stress test of a rollout beside a PPO chunk);
+    they are not prevented."""
 
     futures: dict[tuple, tuple[str, cf.Future]] = dataclasses.field(default_factory=dict)
     lowering_may_go_on: threading.Event = dataclasses.field(default_factory=threading.Event)
     building: threading.Lock = dataclasses.field(default_factory=threading.Lock)
-    """Held while a build runs: a stage clears the caches only when none does."""
+    """Held while a build lowers: a stage clears the caches only when none does."""
 
 
-def start(run: Run) -> Builds:
-    """Start building later stages' programs (see the module doc) in a daemon thread."""
+def start(run: Run, spec, envs: cf.Future) -> Builds:
+    """Start building later stages' programs (see the module doc) in a daemon thread, from the
+    reward template of the GaitSpec `spec`, on the envs that the future `envs` gives ((training
+    env, evaluation env))."""
     builds = Builds()
     if not run.cfg.precompile or not _cache_on():
         return builds
@@ -161,40 +192,83 @@ def start(run: Run) -> Builds:
     if run.cfg.design.designer != "vlm":  # a VLM's rewards are other code: other programs
         ppo = [(name, job) for name, job in _jobs(run) if job[0].devices is None]
     first = [(n, j) for n, j in ppo if n in FIRST_ROUNDS]
-    jobs = [*first, *_rollout_jobs(run), *(j for j in ppo if j not in first)]
+    iql = _iql_jobs(run)
+    jobs = [*first, *_rollout_jobs(run), *iql, *(j for j in ppo if j not in first)]
     futures = {name: cf.Future() for name, _ in jobs}
     builds.futures = {program_key(*job): (name, futures[name]) for name, job in ppo}
+    builds.futures.update({iql_key(*job): (name, futures[name]) for name, job in iql})
     if not first:
         builds.lowering_may_go_on.set()
-    in_background(_build_all, run, jobs, futures, builds)
+    in_background(_build_all, run, spec, envs, jobs, futures, builds)
     return builds
 
 
-def _build_all(run: Run, jobs, futures: dict[str, cf.Future], builds: Builds) -> dict[str, dict]:
+COMPILE_THREADS = 3  # backend compiles at once: XLA's compile of one program leaves most host cores idle
+
+
+def _build_all(
+    run: Run, spec, envs: cf.Future, jobs, futures: dict[str, cf.Future], builds: Builds
+) -> dict[str, dict]:
+    """Lower the jobs' programs one by one (holding builds.building) and compile each in a thread
+    of its own, COMPILE_THREADS at a time; each record goes to precompile.json and its future."""
     record: dict[str, dict] = {}
     try:  # a resumed run keeps what the first one built
         record.update(run.rd.read_json("precompile.json", default={}))
     except Exception:  # noqa: BLE001 - an unreadable note is replaced
         pass
-    try:
-        for name, job in jobs:
-            rollout = name.endswith("_rollout")
-            try:
-                with builds.building:
-                    record[name] = (_build_rollout if rollout else _build)(run, *job)
-                note = f"built in the background ({record[name]['wall_s']:.0f} s)"
-            except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
-                record[name] = dict(error=f"{type(e).__name__}: {e}")
-                note = f"was not built ahead ({record[name]['error']})"
+    writing = threading.Lock()
+    slots = threading.Semaphore(COMPILE_THREADS)
+
+    def finish(name: str, rec: dict) -> None:
+        what = f"{name.removesuffix('_rollout')}'s rollout" if name.endswith("_rollout") else f"{name}'s"
+        what += "" if name.endswith("_rollout") else " IQL" if name.endswith("_iql") else " PPO"
+        note = (
+            f"built in the background ({rec['wall_s']:.0f} s)"
+            if "error" not in rec
+            else (f"was not built ahead ({rec['error']})")
+        )
+        with writing:
+            record[name] = rec
             try:  # the note first: a stage that waited for the build may read it at once
                 run.rd.write_json("precompile.json", record)
-                what = f"{name.removesuffix('_rollout')}'s rollout" if rollout else f"{name}'s PPO"
                 say(f"[precompile] {what} program {note}")
             except Exception:  # noqa: BLE001 - a note about a speed-up is not worth a failed run
                 pass
-            futures[name].set_result(record[name])
+        futures[name].set_result(rec)
+
+    def compile_all(name: str, lowered: list, lowering, t0: float, started: str) -> None:
+        try:
+            with compile_clock() as clock:  # this thread's: the backend compiles
+                for program in lowered:
+                    program.compile()
+            rec = dict(
+                wall_s=round(time.perf_counter() - t0, 2), **_summed(lowering, clock), started_at=started
+            )
+        except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
+            rec = dict(error=f"{type(e).__name__}: {e}")
+        finally:
+            slots.release()
+        finish(name, rec)
+
+    lower = dict(rollout=_lower_rollout, iql=_lower_iql, ppo=_lower_ppo)
+    compiling = []
+    try:
+        for name, job in jobs:
+            kind = name.rsplit("_", 1)[-1] if name.endswith(("_rollout", "_iql")) else "ppo"
+            t0, started = time.perf_counter(), time.strftime("%Y-%m-%dT%H:%M:%S")
+            try:
+                built = envs.result()  # raises what the envs' build raised: every build fails alike
+                with builds.building, compile_clock() as lowering:
+                    lowered = lower[kind](run, spec, built, *job)
+            except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
+                finish(name, dict(error=f"{type(e).__name__}: {e}"))
+            else:
+                slots.acquire()
+                compiling.append(in_background(compile_all, name, lowered, lowering, t0, started))
             if name in FIRST_ROUNDS:  # its stage clears the caches first (see Builds)
                 builds.lowering_may_go_on.wait(WAIT_S)
+        for done in compiling:
+            done.result()
     finally:  # a stage must never wait for a build that will not come
         for future in futures.values():
             if not future.done():
@@ -202,19 +276,37 @@ def _build_all(run: Run, jobs, futures: dict[str, cf.Future], builds: Builds) ->
     return record
 
 
+def _summed(*clocks) -> dict:
+    """The compile_clock records of a build's lowering and its compiling, added up."""
+    out: dict = {}
+    for clock in clocks:
+        for k, v in clock.as_dict().items():
+            out[k] = out.get(k, 0) + v
+    return out
+
+
 def wait(builds: Builds | None, cfg_ppo, k: int, warm: bool) -> None:
     """Before a PPO stage: let a background build of its program finish, then clear JAX's
     in-process caches (unless another build is lowering: see Builds), so that the stage lowers its
     program as the build did."""
+    _wait_for(builds, program_key(cfg_ppo, k, warm), f"its PPO program (K={k}, {cfg_ppo.num_envs} envs)")
+
+
+def wait_iql(builds: Builds | None, cfg_iql, rows: int, k: int) -> None:
+    """`wait` before phase 2's learners first train (their data relabeled and on the device)."""
+    _wait_for(builds, iql_key(cfg_iql, rows, k), f"its IQL program (K={k}, {rows} rows)")
+
+
+def _wait_for(builds: Builds | None, key: tuple, what: str) -> None:
     if builds is None:
         return
-    _, future = builds.futures.get(program_key(cfg_ppo, k, warm), (None, None))
+    _, future = builds.futures.get(key, (None, None))
     if future is None:
         return
     if not future.done():
         from maroesl_jax.progress import waiting
 
-        with waiting(f"[precompile] its PPO program (K={k}, {cfg_ppo.num_envs} envs) is still being built"):
+        with waiting(f"[precompile] {what} is still being built"):
             try:
                 future.result(timeout=WAIT_S)
             except cf.TimeoutError:

@@ -17,7 +17,7 @@ import jax
 from maroesl_jax.fileio import read_jsonl, writable_dir
 from maroesl_jax.pipeline.analyze import Analysis, analysis_view, analyze_video
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
-from maroesl_jax.pipeline.run import Run, say
+from maroesl_jax.pipeline.run import Run, in_background, say
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 from maroesl_jax.progress import waiting
 
@@ -34,8 +34,8 @@ def start_run(
     the envs, the designer and the judge, and the designer's context from the analysis."""
     from maroesl_jax.design import context_from_analysis, make_roles
     from maroesl_jax.design.prompts import env_description_from_params
-    from maroesl_jax.env import go2
-    from maroesl_jax.env.params import nominal_dynamics
+    from maroesl_jax.gait import GaitSpec
+    from maroesl_jax.pipeline import precompile
     from maroesl_jax.rewards.worker import default_worker
     from maroesl_jax.roles import DemoReference
     from maroesl_jax.video.io import VideoNotFoundError
@@ -62,14 +62,16 @@ def start_run(
     # The reward sandbox's worker pays an `import jax` of its own before the first candidate
     # compiles: start it now, beside the video analysis and the env build.
     default_worker().start_soon()
+    # The envs need only the settings: they build (each compiles a forward step) beside the analysis.
+    envs = in_background(_make_envs, params)
+    # With the gait given, the reward template's structure is known before the video is read (the
+    # video's numbers are program inputs), so the background builds start now (precompile).
+    if gait_hint is not None:
+        run.precompiling = precompile.start(run, GaitSpec.for_gait(gait_hint), envs)
     run.stage("analyze", Analysis, lambda: analyze_video(run))
     run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
-        run.env = go2.make_env(params)
-        # Judge and final rollouts: the training model (feet-only collisions) with nominal physics
-        # but each episode's start drawn, so that n episodes are n; the stricter full-collision CPU
-        # check is maroesl_jax.evaluation.sim2sim.
-        run.eval_env = go2.make_env(nominal_dynamics(params))
+        run.env, run.eval_env = envs.result()
     run.designer, run.judge = make_roles(
         vlm,
         run_dir=str(rd.path("design")),
@@ -86,7 +88,19 @@ def start_run(
     run.demo = DemoReference(
         spec=run.analysis.gait_spec, grid=str(grid), gait_confidence=run.analysis.gait_confidence
     )
+    if run.precompiling is None:  # the template is the analysed gait's
+        run.precompiling = precompile.start(run, run.demo.spec, envs)
     return run
+
+
+def _make_envs(params) -> tuple:
+    """(training env, evaluation env). The judge and the final rollouts use the training model
+    (feet-only collisions) with nominal physics but each episode's start drawn, so that n episodes
+    are n; the stricter full-collision CPU check is maroesl_jax.evaluation.sim2sim."""
+    from maroesl_jax.env import go2
+    from maroesl_jax.env.params import nominal_dynamics
+
+    return go2.make_env(params), go2.make_env(nominal_dynamics(params))
 
 
 def _validate_inputs(cfg: LearnConfig, gait_hint: str | None) -> tuple[str | None, Any, Any]:

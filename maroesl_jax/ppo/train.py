@@ -322,6 +322,13 @@ class Trainer:
         trains. warm_starts: init's program for each of "none", "policy" (a policy of this
         network, as a fine-tune from a trained PPO policy starts) and "critic" (a policy with a
         critic and its input normalizer, as IQL hands over); the chunk's program is one for all."""
+        for lowered in self.lower_ahead(tasks, warm_starts):
+            lowered.compile()
+
+    def lower_ahead(self, tasks: Any = None, warm_starts: Sequence[str] = ("none",)) -> list:
+        """The lowered (jax.stages.Lowered) programs that `precompile` compiles: tracing and
+        lowering, which must not overlap a jax.clear_caches, apart from the backend compile,
+        which may run in another thread."""
         bad = [w for w in warm_starts if w not in WARM_START_KINDS]
         if bad or not warm_starts:
             raise ValueError(
@@ -332,10 +339,9 @@ class Trainer:
         key = raw_key(jax.random.PRNGKey(0))
         stacked = self.stack_tasks(tasks)
         starts = [abstract_on_first_device(self._abstract_warm_start(w)) for w in warm_starts]
-        for ws in starts:
-            self._init.lower(self.env, key, stacked, ws).compile()
+        lowered = [self._init.lower(self.env, key, stacked, ws) for ws in starts]
         state = abstract_on_first_device(jax.eval_shape(self._init, self.env, key, stacked, starts[0]))
-        self._chunk.lower(self.env, state, self.reward_constants).compile()
+        return [*lowered, self._chunk.lower(self.env, state, self.reward_constants)]
 
     def _abstract_warm_start(self, kind: str) -> WarmStart | None:
         if kind == "none":
