@@ -219,6 +219,19 @@ def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
         rollouts[g] = likeness.leg_features(path)
     dist = np.array([[likeness.feature_dtw(clips[a], rollouts[b]) for b in gaits] for a in gaits])
     assert [gaits[j] for j in dist.argmin(axis=1)] == list(gaits), dist.round(3)
+    # learn's final stage reads the clip's side in the background while MJX rolls out.
+    import concurrent.futures as cf
+
+    from maroesl_jax.pipeline.final import video_dtw
+
+    ready = cf.Future()
+    ready.set_result(clips["trot"])
+    got = video_dtw(tmp_path / "trot_rollout.mp4", ready)
+    assert got["video_dtw"] == pytest.approx(dist[0, 0]), got
+    failed = cf.Future()
+    failed.set_exception(ValueError("no subject whose legs could be read"))
+    got = video_dtw(tmp_path / "trot_rollout.mp4", failed)
+    assert got["video_dtw"] is None and "no subject" in got["video_dtw_note"], got
 
 
 def test_blur_overlay_and_compression_do_not_change_the_reading(tmp_path):

@@ -21,6 +21,7 @@ from maroesl_jax.pipeline.run import (
     StageClock,
     StageRecord,
     candidate_gait_spec,
+    in_background,
     load_trained_policy,
 )
 from maroesl_jax.progress import waiting
@@ -47,6 +48,8 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
 
     policy = load_trained_policy(final_dir)
     task = go2.task_from_gait(candidate_gait_spec(run, cand))
+    # The clip's side of the video DTW needs no rollout: it is read on the host beside the MJX work.
+    clip_legs = in_background(_clip_leg_features, run.video) if run.cfg.render else None
     report, episodes = _evaluate_final_policy(run, policy, task)
     dt = float(run.eval_env.params.ctrl_dt)
     # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
@@ -57,7 +60,7 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
     extras = _thigh_plot(run, traj, len(contacts), dt)
     extras.update(demo_dtw(run, qpos, dt))
     if run.cfg.render:
-        extras.update(_render_final_video(run, qpos, dt))
+        extras.update(_render_final_video(run, qpos, dt, clip_legs))
     out = dict(report.to_dict(), **extras)
     out.pop("gait_per_episode", None)
     run.rd.write_json("final/eval.json", out)
@@ -144,8 +147,9 @@ def _thigh_plot(run: Run, traj, n_steps: int, dt: float) -> dict:
     return {}
 
 
-def _render_final_video(run: Run, qpos: np.ndarray, dt: float) -> dict:
-    """Renders video_seconds of the rollout to final/rollout.mp4: its path and video DTW, or why not."""
+def _render_final_video(run: Run, qpos: np.ndarray, dt: float, clip_legs) -> dict:
+    """Renders video_seconds of the rollout to final/rollout.mp4: its path and video DTW, or why not.
+    clip_legs: a future of the clip's leg features (likeness.leg_features)."""
     cfg, rd = run.cfg, run.rd
     extras: dict = {}
     try:
@@ -155,7 +159,7 @@ def _render_final_video(run: Run, qpos: np.ndarray, dt: float) -> dict:
         with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
             render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
         extras["video"] = "final/rollout.mp4"
-        extras.update(video_dtw(run, rd.path("final", "rollout.mp4")))
+        extras.update(video_dtw(rd.path("final", "rollout.mp4"), clip_legs))
     except Exception as e:  # noqa: BLE001 - no GL on this host
         extras["video"] = f"not rendered: {e}"
     return extras
@@ -184,13 +188,20 @@ def demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
         return {"dtw": None, "dtw_note": f"not computed: {e}"}
 
 
-def video_dtw(run: Run, rollout: Path) -> dict:
-    """The rollout's likeness to the clip in the video analysis's feature space (any clip)."""
+def _clip_leg_features(video: Path):
+    from maroesl_jax.evaluation.likeness import leg_features
+
+    return leg_features(video)
+
+
+def video_dtw(rollout: Path, clip_legs) -> dict:
+    """The rollout's likeness to the clip in the video analysis's feature space (any clip);
+    clip_legs: a future of the clip's leg features."""
     try:
-        from maroesl_jax.evaluation.likeness import video_dtw
+        from maroesl_jax.evaluation.likeness import feature_dtw, leg_features
 
         with waiting("[final] comparing the rollout's video with the clip (leg motion, DTW)"):
-            dist = video_dtw(run.video, rollout)
+            dist = feature_dtw(clip_legs.result(), leg_features(rollout))
         return {
             "video_dtw": dist,
             "video_dtw_note": "DTW of the legs' motion relative to the trunk, read by the "
