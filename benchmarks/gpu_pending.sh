@@ -5,8 +5,12 @@
 # while it stays warm (about 30 s after a call): resume a `learn-*` step, or run `sim2sim-*` after
 # `gaits`, with the next call right away, or carry $OUT/gait_policies.tgz back in and untar it first.
 # Carry [".whl"] always, and [".whl", ".gl"] for the steps that render (demos, learn-*, sds-*).
+# ../shared does not travel: for learn's sim-to-sim on MuJoCo Menagerie's Go2, copy
+# ../shared/reference/menagerie_go2 to .ref/menagerie_go2 (an ignored folder: add /.ref/ to
+# .git/info/exclude) and carry ".ref" too.
 set -uo pipefail
 source benchmarks/gpu_setup.sh >/dev/null || exit 1
+[ -d .ref/menagerie_go2 ] && export MAROESL_MENAGERIE_GO2="$PWD/.ref/menagerie_go2"
 OUTDIR="${OUT:-runs/gpu}"; mkdir -p "$OUTDIR"
 # The population of the `gaits` step. A member LABEL=GAIT with LABEL=FILE in REWARDS trains GAIT's
 # clock and command under the reward in FILE (e.g. pronk_tall=pronk and

@@ -67,19 +67,50 @@ class CompileClock:
         return out
 
 
+class _Listeners:
+    """One pair of jax.monitoring listeners for the process, handing each event to the clocks open
+    in the thread that reports it. Registering a listener per clock would add and remove entries
+    of JAX's listener lists while other threads (the background builds) walk them, and a removal
+    then makes a walk skip the next listener: a clock would miss a compile."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.open: list[CompileClock] = []
+        self.registered = False
+
+    def add(self, clock: CompileClock) -> None:
+        from jax import monitoring
+
+        with self.lock:
+            if not self.registered:
+                monitoring.register_event_duration_secs_listener(self.on_duration)
+                monitoring.register_event_listener(self.on_event)
+                self.registered = True
+            self.open = [*self.open, clock]  # a new list: walks under way keep theirs
+
+    def remove(self, clock: CompileClock) -> None:
+        with self.lock:
+            self.open = [c for c in self.open if c is not clock]
+
+    def on_duration(self, event: str, seconds: float, **kw) -> None:
+        for clock in self.open:
+            clock.on_duration(event, seconds, **kw)
+
+    def on_event(self, event: str, **kw) -> None:
+        for clock in self.open:
+            clock.on_event(event, **kw)
+
+
+_LISTENERS = _Listeners()  # process-wide, as jax.monitoring's own listener lists are
+
+
 @contextlib.contextmanager
 def compile_clock() -> Iterator[CompileClock]:
     """Time JAX's compiles for the length of the block, those of the calling thread only (a program
     compiled ahead in a background thread is not this block's work)."""
-    from jax import monitoring
-
     clock = CompileClock(thread=threading.get_ident())
-    monitoring.register_event_duration_secs_listener(clock.on_duration)
+    _LISTENERS.add(clock)
     try:
-        monitoring.register_event_listener(clock.on_event)
-        try:
-            yield clock
-        finally:
-            monitoring.unregister_event_listener(clock.on_event)
+        yield clock
     finally:
-        monitoring.unregister_event_duration_listener(clock.on_duration)
+        _LISTENERS.remove(clock)

@@ -432,7 +432,8 @@ def test_datasets_of_two_sizes_padded_alike_share_the_program_built_ahead(tmp_pa
     # program's hit or miss by name, and the small eager ops around them miss as they always do).
     from jax.experimental.compilation_cache import compilation_cache as cc
 
-    cfg = iql.IQLConfig.tiny(num_steps=20, chunk_steps=20, batch_size=16)
+    # The default configuration donates the states to the chunk, as here.
+    cfg = iql.IQLConfig.tiny(num_steps=40, chunk_steps=20, batch_size=16, donate_state=True)
     before = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
     jax.config.update("jax_compilation_cache_dir", str(tmp_path / "cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

@@ -366,6 +366,13 @@ def test_the_ppo_programs_are_built_ahead_and_the_stages_load_them(full_run):
     build_s = built["phase1_round0_train"]["backend_s"]
     if build_s > 10.0:
         assert records["phase1_round0_train"]["backend_s"] < 0.5 * build_s, (records, built)
+    # Phase 2's IQL program, for the dataset padded to phase 1's budget: the stage compiles its
+    # relabel programs and small eager ops, not the learners' init and chunk again.
+    assert "error" not in built["phase2_round0_iql"] and built["phase2_round0_iql"]["n_compiles"] >= 2
+    iql = json.loads((out / "stages" / "phase2_round0_iql.json").read_text())["compile"]
+    assert iql["cache_hits"] >= 2, iql
+    if built["phase2_round0_iql"]["backend_s"] > 5.0:
+        assert iql["backend_s"] < built["phase2_round0_iql"]["backend_s"], (iql, built)
 
 
 def test_the_evaluation_rollouts_are_built_in_the_background(full_run):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 from typing import Any, Callable, Sequence
 
 import jax
@@ -72,24 +73,16 @@ class DeviceData:
         how early it stopped; IQL's program depends on the row count, so at its own size each
         dataset compiled a program of its own. Padded to the budget's size, every dataset of one
         setup shares one program, which can also be compiled before the dataset exists."""
-        n = self.num_transitions
         if rows < self.num_rows:
             raise ValueError(f"cannot pad {self.num_rows} rows down to {rows}")
-        extra = rows - self.num_rows
-
-        def pad(x, axis):
-            widths = [(0, 0)] * x.ndim
-            widths[axis] = (0, extra)
-            return jnp.pad(x, widths)
-
         return DeviceData(
-            obs=pad(self.obs, 0),
-            privileged_obs=pad(self.privileged_obs, 0),
-            action=pad(self.action, 0),
-            next_privileged_obs=pad(self.next_privileged_obs, 0),
-            mask=pad(self.mask, 0),
-            rewards=pad(self.rewards, 1),
-            valid=jnp.asarray(n, jnp.int32),
+            obs=pad_rows(self.obs, rows),
+            privileged_obs=pad_rows(self.privileged_obs, rows),
+            action=pad_rows(self.action, rows),
+            next_privileged_obs=pad_rows(self.next_privileged_obs, rows),
+            mask=pad_rows(self.mask, rows),
+            rewards=pad_rows(self.rewards, rows, axis=1),
+            valid=jnp.asarray(self.num_transitions, jnp.int32),
         )
 
     @property
@@ -99,6 +92,16 @@ class DeviceData:
     def select(self, candidates: Sequence[int]) -> "DeviceData":
         """The same shared data with only some candidates' reward rows."""
         return self.replace(rewards=self.rewards[np.asarray(candidates, dtype=np.int32)])
+
+
+def pad_rows(x: jax.Array, rows: int, axis: int = 0) -> jax.Array:
+    """x with zeros appended along `axis` up to `rows` (x itself where it has that many)."""
+    extra = rows - x.shape[axis]
+    if extra <= 0:
+        return x
+    widths = [(0, 0)] * x.ndim
+    widths[axis] = (0, extra)
+    return jnp.pad(x, widths)
 
 
 @dataclasses.dataclass
@@ -339,34 +342,42 @@ def make_device_data(
 
     Everything past the upload (statistics, finiteness checks, reward scales) runs on the
     device: on millions of rows host NumPy took seconds (session 5: 11.5 s for 4M rows).
-    rows: pad the arrays to this many rows (DeviceData.padded) where the dataset has no more;
-    the statistics are the transitions' own.
+    rows: pad the arrays to this many rows (DeviceData.padded), each as it is made; a dataset
+    with more rows keeps its own size (a note on stderr says so). The statistics are the
+    transitions' own.
     """
     n = _check_shapes(ds)
+    if rows is not None and rows < n:
+        print(
+            f"[iql] the dataset has {n} rows, more than the {rows} it is padded to: IQL compiles a "
+            "program for its own size",
+            file=sys.stderr,
+        )
+        rows = None
+    fit = (lambda x, axis=0: x) if rows is None else functools.partial(pad_rows, rows=rows)
     terminated = jnp.asarray(ds.terminated, jnp.float32).reshape(-1)
     norm_r, scales, summaries = _device_rewards(rewards, terminated, cfg)
     clip = cfg.network.obs_clip
     norm = jax.jit(lambda st, x: normalize(st, x, clip=clip))
     # Each raw array is dropped as soon as its normalized copy exists: one extra copy at a time.
     obs, obs_norm = _upload_checked(ds, "obs")
-    obs = norm(obs_norm, obs)
+    obs = fit(norm(obs_norm, obs))
     priv, priv_norm = _upload_checked(ds, "privileged_obs")
-    priv = norm(priv_norm, priv)
+    priv = fit(norm(priv_norm, priv))
     # next_privileged_obs shares priv's normalizer and actions are not normalized: no statistics.
-    next_priv = norm(priv_norm, _upload_checked(ds, "next_privileged_obs", with_stats=False)[0])
+    next_priv = fit(norm(priv_norm, _upload_checked(ds, "next_privileged_obs", with_stats=False)[0]))
     action, _ = _upload_checked(ds, "action", with_stats=False)
     if cfg.action_clip is not None:
         action = jnp.clip(action, -cfg.action_clip, cfg.action_clip)
     data = DeviceData(
         obs=obs,
         privileged_obs=priv,
-        action=action,
+        action=fit(action),
         next_privileged_obs=next_priv,
-        mask=1.0 - terminated,
-        rewards=norm_r,
+        mask=fit(1.0 - terminated),
+        rewards=fit(norm_r, axis=1),
+        valid=None if rows is None else jnp.asarray(n, jnp.int32),
     )
-    if rows is not None and rows >= n:
-        data = data.padded(rows)
     stats = DataStats(
         obs_norm=obs_norm,
         privileged_norm=priv_norm,

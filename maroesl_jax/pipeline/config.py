@@ -161,9 +161,10 @@ class LearnConfig:
     stages/final_sim2sim.json or stages/final_sim2sim_menagerie.json to retry it on a rerun)."""
 
     precompile: bool = True
-    """Build a later stage's PPO program in the background while earlier stages train (the phase-3
-    fine-tune's in `learn`, the later rounds' in `baseline-sds`), so that the stage loads it from
-    the persistent compilation cache (pipeline/precompile.py). Off: each stage compiles its own."""
+    """Build later stages' programs in the background while earlier stages run (the first round's
+    and later rounds' PPO programs, phase 2's IQL program, the evaluation rollouts), so that each
+    stage loads its program from the persistent compilation cache (pipeline/precompile.py). Off:
+    each stage compiles its own."""
 
     def sds_ppo(self) -> PPOConfig:
         """PPO of every SDS-style round: phase 1's, without the dataset that only phase 2 reads."""

@@ -157,9 +157,11 @@ def run_phase2(
     rewards, ids, data, stats, t1 = _relabeled_device_data(
         dataset, reward_fns, rewards, candidate_ids, cfg, progress, rows
     )
+    waited = time.perf_counter()
     if before_training is not None:
         before_training()
     t2 = time.perf_counter()
+    waited = t2 - waited
     start = actor_for_obs_norm(init_policy, stats.obs_norm) if cfg.actor_init == "phase1" else None
     learner, result = _train_learners(dataset, data, cfg, k_key, progress, start)
     del data  # the K learners no longer need the device copy; free it before the rollouts
@@ -173,6 +175,7 @@ def run_phase2(
     agreement = reward_judge_agreement(dataset, rewards, gait_spec, ids)  # host NumPy, no training
     t5 = time.perf_counter()
     timings = _stage_timings(t0, t1, t2, t3, t4, t5)
+    timings.update(data_s=timings["data_s"] - waited, build_wait_s=waited)  # before_training's wait
     p2 = Phase2Result(
         candidate_ids=ids,
         learner=learner,
@@ -355,7 +358,9 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec, phase1_po
         from maroesl_jax.sharding import usable_devices
 
         iql_cfg = dataclasses.replace(iql_cfg, devices=usable_devices(len(cands), iql_cfg.devices))
-    rows = dataset_rows(run.cfg)
+    # Padded, datasets of every size share one IQL program: the background build's, and through the
+    # persistent cache another skill's (whose phase 1 stopped at another iteration).
+    rows = dataset_rows(run.cfg) if iql_cfg.devices is None and precompile.cache_on() else None
     # iql.actor_init "phase1": every actor starts as the phase-1 best policy.
     init_policy = load_trained_policy(phase1_policy) if iql_cfg.actor_init == "phase1" else None
     # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all

@@ -5,7 +5,7 @@ stages find: with the offline designer every candidate is the reward template wi
 numbers, and a reward's numbers are an input of the program (rewards.constants). So `start`
 builds them now, from the template for the demo's gait, and JAX's persistent compilation cache
 keeps them: a daemon thread traces and lowers them one at a time, and each lowered program's
-backend compile, the slow part, runs in a thread of its own, COMPILE_THREADS at a time. When a
+backend compile, the slow part, runs in a thread of its own, compile_threads() at a time. When a
 stage comes, its own trainer finds its program there and loads it in seconds instead of
 compiling it (`wait` first lets a build still under way finish rather than compile the same
 program twice, and clears JAX's in-process caches, without which the stage's lowering need not
@@ -33,13 +33,15 @@ comes while its rollout is still being built compiles it itself, beside the buil
 preset's first bar check). A build that fails only costs the stage its usual compile;
 `precompile.json` in the run dir says what was built and how long it took. Whether a build
 matches rests on the two lowerings seeing the same trace history (see `wait`): measured on a CPU
-(the stages' cache misses) and on an H100 (phase 1 and phase 3 loaded their builds, session 21).
+(the stages' cache misses) and on an H100 (phase 1 and phase 3 loaded their builds; session 21,
+before the IQL build and the compile threads, which are measured on a CPU only).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
+import os
 import threading
 import time
 from typing import Callable
@@ -54,7 +56,8 @@ WAIT_S = 900.0  # longest wait for a build before the stage compiles on its own
 FIRST_ROUNDS = ("phase1_round0_train", "sds_round0_train")
 
 
-def _cache_on() -> bool:
+def cache_on() -> bool:
+    """Whether JAX's persistent compilation cache is on (without it nothing built here is kept)."""
     return bool(jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir)
 
 
@@ -99,7 +102,7 @@ def _iql_jobs(run: Run) -> list[tuple[str, tuple]]:
     cfg, d = run.cfg, run.cfg.design
     if run.mode != "maroesl" or d.phase2_rounds == 0 or cfg.iql.devices is not None:
         return []
-    if run.rd.stage_done(f"phase2_round{d.phase2_rounds - 1}_iql"):
+    if run.rd.stage_done(f"phase2_round{d.phase2_rounds - 1}_iql") or dataset_rows(cfg) == 0:
         return []
     return [("phase2_round0_iql", (cfg.iql, dataset_rows(cfg), d.phase2_candidates))]
 
@@ -186,7 +189,7 @@ def start(run: Run, spec, envs: cf.Future) -> Builds:
     reward template of the GaitSpec `spec`, on the envs that the future `envs` gives ((training
     env, evaluation env))."""
     builds = Builds()
-    if not run.cfg.precompile or not _cache_on():
+    if not run.cfg.precompile or not cache_on():
         return builds
     ppo = []
     if run.cfg.design.designer != "vlm":  # a VLM's rewards are other code: other programs
@@ -203,21 +206,26 @@ def start(run: Run, spec, envs: cf.Future) -> Builds:
     return builds
 
 
-COMPILE_THREADS = 3  # backend compiles at once: XLA's compile of one program leaves most host cores idle
+def compile_threads() -> int:
+    """Backend compiles at once: XLA's compile of one program keeps about one core busy, and the
+    stages need the rest (1 on a 2-core CPU, where the builds already slow the stages beside them;
+    3 on the GPU hosts' 16 cores)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(3, cores // 4))
 
 
 def _build_all(
     run: Run, spec, envs: cf.Future, jobs, futures: dict[str, cf.Future], builds: Builds
 ) -> dict[str, dict]:
     """Lower the jobs' programs one by one (holding builds.building) and compile each in a thread
-    of its own, COMPILE_THREADS at a time; each record goes to precompile.json and its future."""
+    of its own, compile_threads() at a time; each record goes to precompile.json and its future."""
     record: dict[str, dict] = {}
     try:  # a resumed run keeps what the first one built
         record.update(run.rd.read_json("precompile.json", default={}))
     except Exception:  # noqa: BLE001 - an unreadable note is replaced
         pass
     writing = threading.Lock()
-    slots = threading.Semaphore(COMPILE_THREADS)
+    slots = threading.Semaphore(compile_threads())
 
     def finish(name: str, rec: dict) -> None:
         what = f"{name.removesuffix('_rollout')}'s rollout" if name.endswith("_rollout") else f"{name}'s"
