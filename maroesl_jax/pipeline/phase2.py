@@ -140,17 +140,7 @@ def run_phase2(
     (iql.DeviceData.padded), so that datasets of other sizes share IQL's program.
     before_training: called once the data is on the device, before the learners are built.
     """
-    if cfg.actor_init == "phase1" and init_policy is None:
-        raise ValueError('IQLConfig.actor_init "phase1" needs the policy to start from: pass init_policy')
-    if cfg.actor_init == "phase1" and init_policy.net != cfg.network:
-        raise ValueError(
-            f"IQLConfig.actor_init \"phase1\": the phase-1 policy's network {init_policy.net} is not IQL's "
-            f"{cfg.network}; give phase1, iql and finetune one network (the presets do)"
-        )
-    if (reward_fns is None) == (rewards is None):
-        raise ValueError(
-            "run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)"
-        )
+    _check_inputs(cfg, init_policy, reward_fns, rewards)
     k_key, e_key = jax.random.split(key)
     e_key = e_key if eval_key is None else eval_key
     t0 = time.perf_counter()
@@ -191,6 +181,20 @@ def run_phase2(
     if out_dir:
         atomic_write_json(os.path.join(out_dir, "phase2.json"), p2.to_dict())
     return p2
+
+
+def _check_inputs(cfg: IQLConfig, init_policy, reward_fns, rewards) -> None:
+    if cfg.actor_init == "phase1" and init_policy is None:
+        raise ValueError('IQLConfig.actor_init "phase1" needs the policy to start from: pass init_policy')
+    if cfg.actor_init == "phase1" and init_policy.net != cfg.network:
+        raise ValueError(
+            f"IQLConfig.actor_init \"phase1\": the phase-1 policy's network {init_policy.net} is not IQL's "
+            f"{cfg.network}; give phase1, iql and finetune one network (the presets do)"
+        )
+    if (reward_fns is None) == (rewards is None):
+        raise ValueError(
+            "run_phase2 needs exactly one of reward_fns (to relabel) or rewards ([K, N], relabeled)"
+        )
 
 
 def _judge_policies(
