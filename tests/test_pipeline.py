@@ -392,7 +392,6 @@ def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_i
     from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline import precompile
     from maroesl_jax.pipeline.config import resolve_config
-    from maroesl_jax.pipeline.phase2 import dataset_rows
     from maroesl_jax.pipeline.rundir import RunDir
 
     cfg = resolve_config("tiny")
@@ -414,7 +413,7 @@ def test_a_failed_background_build_is_recorded_and_the_stage_does_not_wait_for_i
     precompile.wait(builds, cfg.finetune, 1, True)
     assert time.monotonic() - t0 < precompile.WAIT_S
     built = json.loads((run.rd.root / "precompile.json").read_text())
-    precompile.wait_iql(builds, cfg.iql, dataset_rows(cfg), cfg.design.phase2_candidates)
+    precompile.wait_iql(builds, cfg.iql, cfg.phase1_dataset_rows(), cfg.design.phase2_candidates)
     names = ("phase1_round0_train", "judge_rollout", "final_rollout", "phase2_round0_iql", "phase3_finetune")
     assert all("no envs here" in built[name]["error"] for name in names), built
     precompile.wait(builds, cfg.phase1, 5, False)  # no build for that program: returns at once

@@ -166,6 +166,11 @@ class LearnConfig:
     stage loads its program from the persistent compilation cache (pipeline/precompile.py). Off:
     each stage compiles its own."""
 
+    def phase1_dataset_rows(self) -> int:
+        """The most transitions the phase-1 rounds can collect: phase 2 pads its datasets to this
+        size, which a run that stops at the bar falls short of by how early it stopped."""
+        return self.design.phase1_rounds * self.design.phase1_candidates * self.phase1.max_dataset_rows
+
     def sds_ppo(self) -> PPOConfig:
         """PPO of every SDS-style round: phase 1's, without the dataset that only phase 2 reads."""
         return dataclasses.replace(

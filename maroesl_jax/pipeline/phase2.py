@@ -324,12 +324,6 @@ class IQLRound(StageRecord):
     DECODE = dict(task_spec=GaitSpec.from_dict)
 
 
-def dataset_rows(cfg) -> int:
-    """The most transitions the phase-1 rounds of a LearnConfig can collect: phase 2 pads its
-    datasets to this size, which a run that stops at the bar falls short of by how early it stopped."""
-    return cfg.design.phase1_rounds * cfg.design.phase1_candidates * cfg.phase1.max_dataset_rows
-
-
 def phase1_dataset(run: Run) -> Dataset:
     """The transitions every phase-1 round collected: from memory when this process trained them, else from disk."""
     from maroesl_jax.ppo import concat_datasets, load_run_dataset
@@ -364,7 +358,7 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec, phase1_po
         iql_cfg = dataclasses.replace(iql_cfg, devices=usable_devices(len(cands), iql_cfg.devices))
     # Padded, datasets of every size share one IQL program: the background build's, and through the
     # persistent cache another skill's (whose phase 1 stopped at another iteration).
-    rows = dataset_rows(run.cfg) if iql_cfg.devices is None and precompile.cache_on() else None
+    rows = run.cfg.phase1_dataset_rows() if iql_cfg.devices is None and precompile.cache_on() else None
     # iql.actor_init "phase1": every actor starts as the phase-1 best policy.
     init_policy = load_trained_policy(phase1_policy) if iql_cfg.actor_init == "phase1" else None
     # Judged under the phase-1 best's task: the dataset's gait clock and command, which is all

@@ -97,14 +97,12 @@ def _lower_iql(run: Run, spec, envs: tuple, cfg_iql, rows: int, k: int) -> list:
 
 def _iql_jobs(run: Run) -> list[tuple[str, tuple]]:
     """Phase 2's IQL program, which every round shares: (record name, (IQLConfig, rows, K))."""
-    from maroesl_jax.pipeline.phase2 import dataset_rows
-
     cfg, d = run.cfg, run.cfg.design
     if run.mode != "maroesl" or d.phase2_rounds == 0 or cfg.iql.devices is not None:
         return []
-    if run.rd.stage_done(f"phase2_round{d.phase2_rounds - 1}_iql") or dataset_rows(cfg) == 0:
+    if run.rd.stage_done(f"phase2_round{d.phase2_rounds - 1}_iql") or cfg.phase1_dataset_rows() == 0:
         return []
-    return [("phase2_round0_iql", (cfg.iql, dataset_rows(cfg), d.phase2_candidates))]
+    return [("phase2_round0_iql", (cfg.iql, cfg.phase1_dataset_rows(), d.phase2_candidates))]
 
 
 def _jobs(run: Run) -> list[tuple[str, tuple]]:
