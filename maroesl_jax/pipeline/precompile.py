@@ -12,9 +12,9 @@ program twice, and clears JAX's in-process caches, without which the stage's low
 match the build's). In the order the stages need them:
 
 - the first round's PPO program (`learn`: phase 1; `baseline-sds`: round 0), which compiles
-  while the designer writes its candidates. The thread starts with the envs' build, and builds
-  once they are there: with `--gait` given before the video is analysed (the template's
-  structure is the gait's, and the video's numbers are program inputs), else after;
+  while the designer writes its candidates (the thread starts once the video is analysed and the
+  envs are built. Not before: a clip refused by the analysis ends the process, and a thread still
+  inside XLA at exit aborts it);
 - the evaluation rollouts, which depend only on shapes: the judges' (which the bar checks share)
   and the final evaluation's. Their stages need no `wait`: a rollout lowers to the same text
   whatever the process traced before, so a stage that comes first compiles it itself, and one

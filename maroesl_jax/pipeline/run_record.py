@@ -5,6 +5,7 @@ stage, and the run context the later stages read.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import os
 import sys
@@ -17,7 +18,7 @@ import jax
 from maroesl_jax.fileio import read_jsonl, writable_dir
 from maroesl_jax.pipeline.analyze import Analysis, analysis_view, analyze_video
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
-from maroesl_jax.pipeline.run import Run, in_background, say
+from maroesl_jax.pipeline.run import Run, say
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 from maroesl_jax.progress import waiting
 
@@ -34,7 +35,6 @@ def start_run(
     the envs, the designer and the judge, and the designer's context from the analysis."""
     from maroesl_jax.design import context_from_analysis, make_roles
     from maroesl_jax.design.prompts import env_description_from_params
-    from maroesl_jax.gait import GaitSpec
     from maroesl_jax.pipeline import precompile
     from maroesl_jax.rewards.worker import default_worker
     from maroesl_jax.roles import DemoReference
@@ -62,16 +62,14 @@ def start_run(
     # The reward sandbox's worker pays an `import jax` of its own before the first candidate
     # compiles: start it now, beside the video analysis and the env build.
     default_worker().start_soon()
-    # The envs need only the settings: they build (each compiles a forward step) beside the analysis.
-    envs = in_background(_make_envs, params)
-    # With the gait given, the reward template's structure is known before the video is read (the
-    # video's numbers are program inputs), so the background builds start now (precompile).
-    if gait_hint is not None:
-        run.precompiling = precompile.start(run, GaitSpec.for_gait(gait_hint), envs)
+    # Nothing compiles in the background before the video is read: a clip refused there ends the
+    # process, and a thread still inside XLA at exit aborts it (CI, session 21: rc -6, not 1).
     run.stage("analyze", Analysis, lambda: analyze_video(run))
     run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
-        run.env, run.eval_env = envs.result()
+        run.env, run.eval_env = _make_envs(params)
+    envs: cf.Future = cf.Future()
+    envs.set_result((run.env, run.eval_env))
     run.designer, run.judge = make_roles(
         vlm,
         run_dir=str(rd.path("design")),
@@ -88,8 +86,7 @@ def start_run(
     run.demo = DemoReference(
         spec=run.analysis.gait_spec, grid=str(grid), gait_confidence=run.analysis.gait_confidence
     )
-    if run.precompiling is None:  # the template is the analysed gait's
-        run.precompiling = precompile.start(run, run.demo.spec, envs)
+    run.precompiling = precompile.start(run, run.demo.spec, envs)
     return run
 
 
