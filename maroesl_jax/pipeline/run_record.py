@@ -31,8 +31,9 @@ def start_run(
     gait_hint: str | None,
     task_hint: str,
 ) -> Run:
-    """Check the inputs, start (or resume) the run directory `out`, run the analyze stage, and build
-    the envs, the designer and the judge, and the designer's context from the analysis."""
+    """Check the inputs, start (or resume) the run directory `out`, run the analyze stage, build
+    the envs, the designer and the judge, and the designer's context from the analysis, and start
+    the later stages' background builds (pipeline/precompile.py)."""
     from maroesl_jax.design import context_from_analysis, make_roles
     from maroesl_jax.design.prompts import env_description_from_params
     from maroesl_jax.pipeline import precompile
