@@ -95,3 +95,45 @@ def test_the_population_stops_once_every_candidate_still_training_meets_it(tmp_p
     assert on_chunk(20, {}, state) is False
     log = run.rd.read_json("phase1/round0/bar_checks.json")
     assert [(c["iteration"], c["met"]) for c in log] == [(10, False), (20, False)]
+
+
+def test_the_population_stops_without_laggards_once_another_candidate_meets_it(tmp_path, monkeypatch):
+    measured = {}
+
+    def fake_evaluate(policies, env, key, spec, *, judge, candidate_ids, cfg, task):
+        return types.SimpleNamespace(candidates=[types.SimpleNamespace(**measured[candidate_ids[0]])])
+
+    monkeypatch.setattr(judge_rollouts, "evaluate_policies", fake_evaluate)
+    cands = [types.SimpleNamespace(id=i) for i in "abc"]
+    state = types.SimpleNamespace(alive=np.array([True, True, True]))
+
+    def checks(bar, sequence, rel_dir):
+        on_chunk = stop_at_bar.bar_check(_run(tmp_path), _Trainer(), cands, [None] * 3, rel_dir, None, bar)
+        out = []
+        for it, m in zip((10, 20, 30), sequence):
+            measured.update(m)
+            out.append(on_chunk(it, {}, state))
+        return out
+
+    stuck = [
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, gait_match=0.87)),  # the first check: c may still learn
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, gait_match=0.875)),  # c gained 0.005 < 0.01: a laggard
+    ]
+    assert checks(StopAtBar(every=10, after=0.25), stuck, "stuck") == [False, True]
+    log = _run(tmp_path).rd.read_json("stuck/bar_checks.json")
+    assert [(c["met"], c["stop"], c["laggards"]) for c in log] == [(False, False, []), (False, True, ["c"])]
+    assert log[1]["gait_match"] == {"a": 0.96, "b": 0.96, "c": 0.875}
+    # Without laggard_gain the population waits for c, as it did before.
+    assert checks(StopAtBar(every=10, after=0.25, laggard_gain=None), stuck, "wait") == [False, False]
+    # A candidate still gaining is waited for; one that newly misses the bar is no laggard yet.
+    gaining = [stuck[0], dict(stuck[0], c=dict(GOOD, gait_match=0.9))]
+    assert checks(StopAtBar(every=10, after=0.25), gaining, "gaining") == [False, False]
+    relapse = [dict(a=GOOD, b=GOOD, c=GOOD), dict(a=GOOD, b=GOOD, c=dict(GOOD, falls=1, fall_rate=0.1))]
+    assert checks(StopAtBar(every=10, after=0.25), relapse, "relapse") == [True, False]
+    # No candidate meets it: nothing to stop for, however little the others gain.
+    none_met = [
+        dict(a=dict(GOOD, gait_match=0.8), b=dict(GOOD, gait_match=0.8), c=dict(GOOD, gait_match=0.8))
+    ] * 2
+    assert checks(StopAtBar(every=10, after=0.25), none_met, "none") == [False, False]
+    with pytest.raises(ValueError, match="laggard_gain"):
+        StopAtBar(laggard_gain=-0.1)

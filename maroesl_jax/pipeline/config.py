@@ -87,6 +87,12 @@ class StopAtBar:
     """Share of rollout envs whose measured gait class is the clip's."""
     max_speed_error: float = 0.2
     """|forward speed - command| / command."""
+    laggard_gain: float | None = 0.01
+    """A candidate that misses the bar at two checks in a row and gains less than this in gait
+    match between them is a laggard. Once another candidate meets the bar, the population stops
+    without waiting for its laggards: the judge picks among all of them anyway (session 21's pace
+    waited 300 iterations on one stuck at 0.86-0.87 while the two others had met it). None:
+    wait for every candidate."""
 
     def __post_init__(self):
         if self.every < 1 or not 0.0 <= self.after <= 1.0:
@@ -94,6 +100,8 @@ class StopAtBar:
                 f"stop_at_bar needs every >= 1 and 0 <= after <= 1, got every={self.every}, "
                 f"after={self.after}"
             )
+        if self.laggard_gain is not None and self.laggard_gain < 0:
+            raise ValueError(f"stop_at_bar.laggard_gain must be >= 0 or None, got {self.laggard_gain}")
 
     def first_check(self, num_iterations: int, chunk_iters: int) -> int:
         return max(chunk_iters, int(np.ceil(self.after * num_iterations / chunk_iters)) * chunk_iters)
@@ -116,6 +124,21 @@ class StopAtBar:
         if measured["speed_error"] > self.max_speed_error:
             out.append(f"speed error {measured['speed_error']:.2f}")
         return out
+
+    def laggards(self, misses: dict, gait_match: dict, previous: dict | None) -> list[str]:
+        """The candidates of this check that are laggards (see laggard_gain). misses and gait_match:
+        this check's, per candidate id; previous: the last check's log entry, or None."""
+        if self.laggard_gain is None or not previous:
+            return []
+        before_miss, before_match = previous.get("misses", {}), previous.get("gait_match", {})
+        return [
+            cid
+            for cid, miss in misses.items()
+            if miss
+            and before_miss.get(cid)
+            and cid in before_match
+            and gait_match[cid] - before_match[cid] < self.laggard_gain
+        ]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -67,9 +67,9 @@ class Training(StageRecord):
     first_chunk_s: float | None  # its first chunk, compile included
     candidates: tuple[CandidateTraining, ...]
     stopped: tuple[dict, ...]  # the candidates that stopped early
-    met_bar: (
-        bool | None
-    )  # every candidate met run.cfg.stop_at_bar before the budget (bar_checks.json); None: older run
+    # Stopped at run.cfg.stop_at_bar before the budget: every candidate met it, or the others did and
+    # these lagged (bar_checks.json says which); None: an older run.
+    met_bar: bool | None
 
     DECODE = dict(candidates=lambda v: tuple(CandidateTraining.from_dict(c) for c in v), stopped=tuple)
 

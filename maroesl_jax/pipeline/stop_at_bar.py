@@ -1,10 +1,12 @@
-"""Train a PPO population only as long as needed: stop it once every candidate meets the bar.
+"""Train a PPO population only as long as needed: stop it once every candidate meets the bar,
+or once some do and the rest have stopped gaining (laggards, StopAtBar.laggard_gain).
 
 Every `StopAtBar.every` iterations (after `after` of the budget), each candidate still training
 is rolled out the way the judge will see it (run.cfg.eval's envs and length, the evaluation env
 without randomization, the candidate's own task, one key for every check of a round; the
 judge's program, so its compile is not paid twice) and measured: falls, gait match, gait class and speed. When all of
-them meet the bar, `ppo.run` stops there after a checkpoint. The checks are kept in
+them meet the bar, or the ones that miss it are laggards, `ppo.run` stops there after a
+checkpoint. The checks are kept in
 `<round>/bar_checks.json` (appended as they happen, so a resumed run keeps the earlier ones).
 """
 
@@ -22,7 +24,8 @@ from maroesl_jax.pipeline.run import Run, say
 
 
 def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: StopAtBar):
-    """An `on_chunk` for ppo.run: True (stop) once every candidate still training meets `bar`.
+    """An `on_chunk` for ppo.run: True (stop) once every candidate still training meets `bar`, or
+    some do and the others are laggards.
     tasks: each candidate's env task, as the population trains it."""
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.evaluation.judge_rollouts import evaluate_policies
@@ -36,7 +39,7 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
             return False
         t0 = time.perf_counter()
         alive = np.asarray(jax.device_get(state.alive))
-        misses = {}
+        misses, gait_match = {}, {}
         with compile_clock() as clock:  # the check's own compiling, kept with it
             for k, c in enumerate(cands):
                 if not alive[k]:
@@ -52,6 +55,7 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
                     task=tasks[k],
                 )
                 e = out.candidates[0]
+                gait_match[c.id] = round(float(e.gait_match), 4)
                 misses[c.id] = bar.unmet(
                     dict(
                         fall_rate=e.fall_rate,
@@ -61,26 +65,37 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
                         speed_error=e.speed_error,
                     )
                 )
-        met = bool(misses) and not any(misses.values())
         checks = run.rd.read_json(log_path, default=[])
         checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
+        met = bool(misses) and not any(misses.values())
+        lagging = bar.laggards(misses, gait_match, checks[-1] if checks else None)
+        missing = [cid for cid, m in misses.items() if m]
+        stop = met or (len(missing) < len(misses) and set(missing) <= set(lagging))
         wall_s = round(time.perf_counter() - t0, 3)
         checks.append(
             dict(
                 iteration=iteration,
                 met=met,
+                stop=stop,
                 misses=misses,
+                gait_match=gait_match,
+                laggards=lagging,
                 wall_s=wall_s,
                 backend_s=round(clock.backend_s, 3),
             )
         )
         run.rd.write_json(log_path, checks)
-        short = "; ".join(f"{cid}: {', '.join(m)}" for cid, m in misses.items() if m)
-        say(
-            f"[ppo] bar check at iteration {iteration}/{cfg.num_iterations}: "
-            + ("every candidate meets it, training stops here" if met else f"not yet ({short})")
-            + f" [{wall_s:.1f} s]"
-        )
-        return met
+        verdict = _verdict(met, stop, misses)
+        say(f"[ppo] bar check at iteration {iteration}/{cfg.num_iterations}: {verdict} [{wall_s:.1f} s]")
+        return stop
 
     return on_chunk
+
+
+def _verdict(met: bool, stop: bool, misses: dict) -> str:
+    short = "; ".join(f"{cid}: {', '.join(m)}" for cid, m in misses.items() if m)
+    if met:
+        return "every candidate meets it, training stops here"
+    if stop:
+        return f"training stops here: the others meet it, and these gained too little since the last check ({short})"
+    return f"not yet ({short})"
