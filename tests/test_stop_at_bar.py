@@ -107,8 +107,10 @@ def test_the_population_stops_without_laggards_once_another_candidate_meets_it(t
     cands = [types.SimpleNamespace(id=i) for i in "abc"]
     state = types.SimpleNamespace(alive=np.array([True, True, True]))
 
-    def checks(bar, sequence, rel_dir):
-        on_chunk = stop_at_bar.bar_check(_run(tmp_path), _Trainer(), cands, [None] * 3, rel_dir, None, bar)
+    def checks(bar, sequence, rel_dir, incumbent=None):
+        on_chunk = stop_at_bar.bar_check(
+            _run(tmp_path), _Trainer(), cands, [None] * 3, rel_dir, None, bar, incumbent
+        )
         out = []
         for it, m in zip((10, 20, 30), sequence):
             measured.update(m)
@@ -135,5 +137,24 @@ def test_the_population_stops_without_laggards_once_another_candidate_meets_it(t
         dict(a=dict(GOOD, gait_match=0.8), b=dict(GOOD, gait_match=0.8), c=dict(GOOD, gait_match=0.8))
     ] * 2
     assert checks(StopAtBar(every=10, after=0.25), none_met, "none") == [False, False]
+    # Unless a policy outside the population met it (phase 3's fallback, the phase-1 best).
+    assert checks(StopAtBar(every=10, after=0.25), none_met, "incumbent", "p1-best") == [False, True]
     with pytest.raises(ValueError, match="laggard_gain"):
         StopAtBar(laggard_gain=-0.1)
+
+
+def test_phase3_counts_the_phase1_best_as_met_only_if_it_met_the_bar_at_the_last_check(tmp_path, monkeypatch):
+    from maroesl_jax.pipeline import phases
+
+    run = _run(tmp_path)
+    monkeypatch.setattr(phases, "phase1_best", lambda run, p1: (0, types.SimpleNamespace(id="b")))
+    assert phases._phase1_best_at_bar(run, ["judged"]) is None  # no checks (the tiny preset's)
+    log = [
+        dict(iteration=200, misses={"a": [], "b": []}),
+        dict(iteration=300, misses={"a": [], "b": ["falls 1"]}),
+    ]
+    run.rd.write_json("phase1/round0/bar_checks.json", log)
+    assert phases._phase1_best_at_bar(run, ["judged"]) is None  # met it at 200, not at the last check
+    run.rd.write_json("phase1/round0/bar_checks.json", log[:1])
+    assert phases._phase1_best_at_bar(run, ["judged"]) == "b"
+    assert phases._phase1_best_at_bar(run, []) is None  # no phase 1 (an SDS run)

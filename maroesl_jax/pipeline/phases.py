@@ -97,8 +97,11 @@ def _tasks(cands, run: Run) -> list:
     return [go2.task_from_gait(candidate_gait_spec(run, c)) for c in cands]
 
 
-def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, warm_start=None) -> Training:
-    """Train every candidate of `cands` in one PPO program under `rel_dir`; saves their policies and traces."""
+def train_population(
+    run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, warm_start=None, incumbent=None
+) -> Training:
+    """Train every candidate of `cands` in one PPO program under `rel_dir`; saves their policies and
+    traces. incumbent: the id of a policy that met the bar outside this population (bar_check)."""
     from maroesl_jax.ppo import make_train, run as ppo_run, save_policy
     from maroesl_jax.ppo.logging import read_metrics
     from maroesl_jax.rewards import compile_reward
@@ -123,7 +126,7 @@ def train_population(run: Run, cands, cfg_ppo, rel_dir: str, phase: str, key, wa
             on_save=lambda it: run.rd.saved("ppo_checkpoint", iteration=it),
             on_chunk=precompile.after_first_chunk(
                 run.precompiling,
-                bar_check(run, trainer, cands, tasks, rel_dir, run.subkey(f"bar-{rel_dir}"), bar)
+                bar_check(run, trainer, cands, tasks, rel_dir, run.subkey(f"bar-{rel_dir}"), bar, incumbent)
                 if bar.enabled
                 else None,
             ),
@@ -357,10 +360,21 @@ def finetune(run: Run, best: Best, p1: list[Judgement], start: StartPick | None 
         "phase3",
         run.subkey("p3"),
         warm_start=warm,
+        incumbent=_phase1_best_at_bar(run, p1),
     )
     return FineTune(
         **fields_of(out), candidate=cand.id, from_phase=best.phase, start_from=start_from, **handoff
     )
+
+
+def _phase1_best_at_bar(run: Run, p1: list[Judgement]) -> str | None:
+    """The id of the phase-1 best (the final pick's fallback) if it met the bar at its round's
+    last check, else None."""
+    if not p1:
+        return None
+    r1, c1 = phase1_best(run, p1)
+    checks = run.rd.read_json(f"{candidate_dir('phase1', r1)}/bar_checks.json", default=[])
+    return c1.id if checks and checks[-1]["misses"].get(c1.id) == [] else None
 
 
 @dataclasses.dataclass(frozen=True)

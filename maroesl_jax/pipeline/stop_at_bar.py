@@ -23,9 +23,11 @@ from maroesl_jax.pipeline.config import StopAtBar
 from maroesl_jax.pipeline.run import Run, say
 
 
-def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: StopAtBar):
+def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: StopAtBar, incumbent=None):
     """An `on_chunk` for ppo.run: True (stop) once every candidate still training meets `bar`, or
-    some do and the others are laggards.
+    some do and the others are laggards. incumbent: the id of a policy outside the population that
+    met the bar (phase 3's fallback, the phase-1 best): it counts as one that meets it, so a
+    fine-tune that stops gaining below the bar stops too (the final pick keeps the better one).
     tasks: each candidate's env task, as the population trains it."""
     from maroesl_jax.design.offline_judge import OfflineJudge
     from maroesl_jax.evaluation.judge_rollouts import evaluate_policies
@@ -70,7 +72,8 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
         met = bool(misses) and not any(misses.values())
         lagging = bar.laggards(misses, gait_match, checks[-1] if checks else None)
         missing = [cid for cid, m in misses.items() if m]
-        stop = met or (len(missing) < len(misses) and set(missing) <= set(lagging))
+        someone_met = len(missing) < len(misses) or (incumbent is not None and bool(misses))
+        stop = met or (someone_met and set(missing) <= set(lagging))
         wall_s = round(time.perf_counter() - t0, 3)
         checks.append(
             dict(
@@ -85,17 +88,18 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
             )
         )
         run.rd.write_json(log_path, checks)
-        verdict = _verdict(met, stop, misses)
+        verdict = _verdict(met, stop, misses, incumbent)
         say(f"[ppo] bar check at iteration {iteration}/{cfg.num_iterations}: {verdict} [{wall_s:.1f} s]")
         return stop
 
     return on_chunk
 
 
-def _verdict(met: bool, stop: bool, misses: dict) -> str:
+def _verdict(met: bool, stop: bool, misses: dict, incumbent: str | None) -> str:
     short = "; ".join(f"{cid}: {', '.join(m)}" for cid, m in misses.items() if m)
     if met:
         return "every candidate meets it, training stops here"
     if stop:
-        return f"training stops here: the others meet it, and these gained too little since the last check ({short})"
+        who = "the others meet it" if len(misses) > 1 or incumbent is None else f"{incumbent} met it"
+        return f"training stops here: {who}, and these gained too little since the last check ({short})"
     return f"not yet ({short})"
