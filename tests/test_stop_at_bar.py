@@ -148,13 +148,13 @@ def test_phase3_counts_the_phase1_best_as_met_only_if_it_met_the_bar_at_the_last
 
     run = _run(tmp_path)
     monkeypatch.setattr(phases, "phase1_best", lambda run, p1: (0, types.SimpleNamespace(id="b")))
-    assert phases._phase1_best_at_bar(run, ["judged"]) is None  # no checks (the tiny preset's)
+    assert phases.phase1_best_at_bar(run, ["judged"]) is None  # no checks (the tiny preset's)
     log = [
         dict(iteration=200, misses={"a": [], "b": []}),
         dict(iteration=300, misses={"a": [], "b": ["falls 1"]}),
     ]
     run.rd.write_json("phase1/round0/bar_checks.json", log)
-    assert phases._phase1_best_at_bar(run, ["judged"]) is None  # met it at 200, not at the last check
+    assert phases.phase1_best_at_bar(run, ["judged"]) is None  # met it at 200, not at the last check
     run.rd.write_json("phase1/round0/bar_checks.json", log[:1])
-    assert phases._phase1_best_at_bar(run, ["judged"]) == "b"
-    assert phases._phase1_best_at_bar(run, []) is None  # no phase 1 (an SDS run)
+    assert phases.phase1_best_at_bar(run, ["judged"]) == "b"
+    assert phases.phase1_best_at_bar(run, []) is None  # no phase 1 (an SDS run)

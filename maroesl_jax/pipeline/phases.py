@@ -360,14 +360,14 @@ def finetune(run: Run, best: Best, p1: list[Judgement], start: StartPick | None 
         "phase3",
         run.subkey("p3"),
         warm_start=warm,
-        incumbent=_phase1_best_at_bar(run, p1),
+        incumbent=phase1_best_at_bar(run, p1),
     )
     return FineTune(
         **fields_of(out), candidate=cand.id, from_phase=best.phase, start_from=start_from, **handoff
     )
 
 
-def _phase1_best_at_bar(run: Run, p1: list[Judgement]) -> str | None:
+def phase1_best_at_bar(run: Run, p1: list[Judgement]) -> str | None:
     """The id of the phase-1 best (the final pick's fallback) if it met the bar at its round's
     last check, else None."""
     if not p1:
