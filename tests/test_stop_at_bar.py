@@ -10,7 +10,7 @@ import pytest
 from maroesl_jax.evaluation import judge_rollouts
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline import stop_at_bar
-from maroesl_jax.pipeline.config import LearnConfig, StopAtBar, preset
+from maroesl_jax.pipeline.config import DesignConfig, LearnConfig, StopAtBar, preset
 from maroesl_jax.pipeline.rundir import RunDir
 
 GOOD = dict(fall_rate=0.0, falls=0, gait_match=0.96, gait_class_fraction=1.0, speed_error=0.05)
@@ -124,12 +124,23 @@ def test_the_population_stops_without_laggards_once_another_candidate_meets_it(t
     assert checks(StopAtBar(every=10, after=0.25), stuck, "stuck") == [False, True]
     log = _run(tmp_path).rd.read_json("stuck/bar_checks.json")
     assert [(c["met"], c["stop"], c["laggards"]) for c in log] == [(False, False, []), (False, True, ["c"])]
-    assert log[1]["gait_match"] == {"a": 0.96, "b": 0.96, "c": 0.875}
+    assert {k: m["gait_match"] for k, m in log[1]["measured"].items()} == {"a": 0.96, "b": 0.96, "c": 0.875}
     # Without laggard_gain the population waits for c, as it did before.
     assert checks(StopAtBar(every=10, after=0.25, laggard_gain=None), stuck, "wait") == [False, False]
     # A candidate still gaining is waited for; one that newly misses the bar is no laggard yet.
     gaining = [stuck[0], dict(stuck[0], c=dict(GOOD, gait_match=0.9))]
     assert checks(StopAtBar(every=10, after=0.25), gaining, "gaining") == [False, False]
+    # Fewer falls, or a smaller speed error, is a gain too, whatever the gait match does.
+    falling = [
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, falls=5, fall_rate=0.3)),
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, falls=1, fall_rate=0.06)),
+    ]
+    assert checks(StopAtBar(every=10, after=0.25), falling, "falling") == [False, False]
+    slow = [
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, speed_error=0.5)),
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, speed_error=0.3)),
+    ]
+    assert checks(StopAtBar(every=10, after=0.25), slow, "slow") == [False, False]
     relapse = [dict(a=GOOD, b=GOOD, c=GOOD), dict(a=GOOD, b=GOOD, c=dict(GOOD, falls=1, fall_rate=0.1))]
     assert checks(StopAtBar(every=10, after=0.25), relapse, "relapse") == [True, False]
     # No candidate meets it: nothing to stop for, however little the others gain.
@@ -158,3 +169,6 @@ def test_phase3_counts_the_phase1_best_as_met_only_if_it_met_the_bar_at_the_last
     run.rd.write_json("phase1/round0/bar_checks.json", log[:1])
     assert phases.phase1_best_at_bar(run, ["judged"]) == "b"
     assert phases.phase1_best_at_bar(run, []) is None  # no phase 1 (an SDS run)
+    # Without the final pick the fine-tune is final: nothing to fall back on.
+    unguarded = types.SimpleNamespace(rd=run.rd, cfg=LearnConfig(design=DesignConfig(final_guard=False)))
+    assert phases.phase1_best_at_bar(unguarded, ["judged"]) is None

@@ -88,11 +88,11 @@ class StopAtBar:
     max_speed_error: float = 0.2
     """|forward speed - command| / command."""
     laggard_gain: float | None = 0.01
-    """A candidate that misses the bar at two checks in a row and gains less than this in gait
-    match between them is a laggard. Once another candidate meets the bar, the population stops
-    without waiting for its laggards: the judge picks among all of them anyway (session 21's pace
-    waited 300 iterations on one stuck at 0.86-0.87 while the two others had met it). None:
-    wait for every candidate."""
+    """A candidate that misses the bar at two checks in a row and gains less than this between
+    them (in gait match, gait class share and speed error, with no fewer falls) is a laggard.
+    Once another candidate meets the bar, the population stops without waiting for its laggards:
+    the judge picks among all of them anyway (session 21's pace waited 300 iterations on one
+    stuck at 0.86-0.87 while the two others had met it). None: wait for every candidate."""
 
     def __post_init__(self):
         if self.every < 1 or not 0.0 <= self.after <= 1.0:
@@ -125,19 +125,28 @@ class StopAtBar:
             out.append(f"speed error {measured['speed_error']:.2f}")
         return out
 
-    def laggards(self, misses: dict, gait_match: dict, previous: dict | None) -> list[str]:
-        """The candidates of this check that are laggards (see laggard_gain). misses and gait_match:
-        this check's, per candidate id; previous: the last check's log entry, or None."""
+    def laggards(self, misses: dict, measured: dict, previous: dict | None) -> list[str]:
+        """The candidates of this check that are laggards (see laggard_gain): they missed the bar
+        here and at the previous check, and none of what they miss improved in between (gait
+        match and gait class by laggard_gain, the speed error by as much, falls by one).
+        misses, measured: this check's, per candidate id; previous: the last check's log entry."""
         if self.laggard_gain is None or not previous:
             return []
-        before_miss, before_match = previous.get("misses", {}), previous.get("gait_match", {})
+        before_miss, before = previous.get("misses", {}), previous.get("measured", {})
+        g = self.laggard_gain
+
+        def gained(now: dict, then: dict) -> bool:
+            return (
+                now["gait_match"] - then["gait_match"] >= g
+                or now["gait_class_fraction"] - then["gait_class_fraction"] >= g
+                or then["speed_error"] - now["speed_error"] >= g
+                or now["falls"] < then["falls"]
+            )
+
         return [
             cid
             for cid, miss in misses.items()
-            if miss
-            and before_miss.get(cid)
-            and cid in before_match
-            and gait_match[cid] - before_match[cid] < self.laggard_gain
+            if miss and before_miss.get(cid) and cid in before and not gained(measured[cid], before[cid])
         ]
 
 

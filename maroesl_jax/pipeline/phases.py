@@ -369,8 +369,8 @@ def finetune(run: Run, best: Best, p1: list[Judgement], start: StartPick | None 
 
 def phase1_best_at_bar(run: Run, p1: list[Judgement]) -> str | None:
     """The id of the phase-1 best (the final pick's fallback) if it met the bar at its round's
-    last check, else None."""
-    if not p1:
+    last check, else None (also without the final pick, design.final_guard: no fallback)."""
+    if not p1 or not run.cfg.design.final_guard:
         return None
     r1, c1 = phase1_best(run, p1)
     checks = run.rd.read_json(f"{candidate_dir('phase1', r1)}/bar_checks.json", default=[])

@@ -41,7 +41,7 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
             return False
         t0 = time.perf_counter()
         alive = np.asarray(jax.device_get(state.alive))
-        misses, gait_match = {}, {}
+        misses, measured = {}, {}
         with compile_clock() as clock:  # the check's own compiling, kept with it
             for k, c in enumerate(cands):
                 if not alive[k]:
@@ -57,20 +57,19 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
                     task=tasks[k],
                 )
                 e = out.candidates[0]
-                gait_match[c.id] = round(float(e.gait_match), 4)
-                misses[c.id] = bar.unmet(
-                    dict(
-                        fall_rate=e.fall_rate,
-                        falls=e.falls,
-                        gait_match=e.gait_match,
-                        gait_class_fraction=e.gait_class_fraction,
-                        speed_error=e.speed_error,
-                    )
+                m = dict(
+                    fall_rate=e.fall_rate,
+                    falls=e.falls,
+                    gait_match=e.gait_match,
+                    gait_class_fraction=e.gait_class_fraction,
+                    speed_error=e.speed_error,
                 )
+                misses[c.id] = bar.unmet(m)
+                measured[c.id] = {k: round(float(v), 4) for k, v in m.items()}
         checks = run.rd.read_json(log_path, default=[])
         checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
         met = bool(misses) and not any(misses.values())
-        lagging = bar.laggards(misses, gait_match, checks[-1] if checks else None)
+        lagging = bar.laggards(misses, measured, checks[-1] if checks else None)
         missing = [cid for cid, m in misses.items() if m]
         someone_met = len(missing) < len(misses) or (incumbent is not None and bool(misses))
         stop = met or (someone_met and set(missing) <= set(lagging))
@@ -81,7 +80,7 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
                 met=met,
                 stop=stop,
                 misses=misses,
-                gait_match=gait_match,
+                measured=measured,
                 laggards=lagging,
                 wall_s=wall_s,
                 backend_s=round(clock.backend_s, 3),
