@@ -1,10 +1,10 @@
 """`maroesl analyze` on third-party footage: the dev clips in ../shared/dev_clips (a real Go1
 filmed in a lab, IsaacGym renders with a tracking camera) against tests/data/dev_clips_truth.json.
 
-Issue 22 asks for the right class on 12 of 14 and the stride within 15 % on 11 of 14. The
-floors below are what the analysis reaches now (benchmarks/RESULTS.md, "Gait from third-party
-footage"): they stop a regression, they are not the bar. A clip it cannot read must come out
-unclear (learn then asks for --gait) rather than as a confident wrong gait.
+Issue 22 asks for the right class on 12 of 14 and the stride within 15 % on 11 of 14; the
+analysis reaches 12 and 12 (benchmarks/RESULTS.md, "Gait from third-party footage"). A clip it
+cannot read must come out unclear (learn then asks for --gait) rather than as a confident wrong
+gait.
 """
 
 import json
@@ -48,7 +48,7 @@ def test_stride_frequency(results):
 
 def test_gait_class(results):
     right = [n for n, (a, c) in results.items() if a.gait == c["gait_seen"]]
-    assert len(right) >= 9, sorted(set(results) - set(right))
+    assert len(right) >= 12, sorted(set(results) - set(right))
 
 
 def test_a_clear_reading_is_right(results):
@@ -60,7 +60,9 @@ def test_a_clear_reading_is_right(results):
 def test_tracking_camera_clips_are_followed(results):
     for name, (a, _) in results.items():
         if name.startswith("go1_isaac"):
-            assert a.subject == "flow"  # the subject stays put: no background model
+            # The subject stays put: no background model; the floor is plain, so the flow's box is
+            # narrowed to the robot without its shadows.
+            assert a.subject == analysis.NARROWED
             assert abs(a.stride_hz / dict(results)[name][1]["stride_hz"] - 1) <= 0.15, name
 
 

@@ -82,6 +82,39 @@ def test_a_hidden_body_makes_together_or_alternating_unsure():
     assert max(probs.values()) < 0.6
 
 
+def _feet(gait):
+    """[T, 2] front and rear near feet heights (a side view's lowest points), from the offsets."""
+    t = np.arange(int(SECONDS * FPS)) / FPS
+    fl, _, rl, _ = GAIT_OFFSETS[gait]
+    return 5.0 * np.stack([_swing(STRIDE * t + fl), _swing(STRIDE * t + rl)], 1)  # a bump per swing
+
+
+@pytest.mark.parametrize("gait,pitched", [("trot", False), ("pace", False), ("bound", True), ("pronk", True)])
+def test_where_only_the_pitch_shows_the_feet_and_the_pitch_read_the_gait(gait, pitched):
+    # A camera that follows the subject over a plain floor (IsaacGym renders): the rise is hidden,
+    # the far legs barely show, and the flow's leg cells share a motion at the stride (a shadow
+    # reaching across the box moves with one leg); the feet and the pitch show.
+    cells = _cells(gait, far=0.1, noise=0.3, seed=3)
+    t = np.arange(len(cells)) / FPS
+    cells[..., 1] += 2.0 * _swing(STRIDE * t)[:, None, None]
+    level, pitch = _body("pitch" if pitched else "level")
+    kw = dict(body_px=100.0, body_seen=False, pitch_seen=True)
+    ev = gait_read.leg_evidence(cells, FPS, level, pitch, feet=_feet(gait), **kw)
+    probs, _ = gait_read.classify(ev)
+    assert ev.feet_share > gait_read.FEET_SHARE[1] and ev.pitch_seen
+    assert max(probs, key=probs.get) == gait, (probs, ev)
+    if gait in ("trot", "bound"):  # mixed cells read front and rear in phase; the feet do not
+        alone = gait_read.leg_evidence(cells, FPS, level, pitch, **kw)
+        assert alone.in_phase_fd > 0.5 and ev.in_phase_fd < -0.9
+
+
+def test_a_rise_that_shows_still_counts_where_only_the_pitch_is_sure_to():
+    # A pronk on the spot before a still camera, on a plain floor: it flies, level.
+    ev = gait_read.LegEvidence(2.5, 0.3, 0.0, 0.95, 0.9, 0.15, 0.01, False, 0.3, 0.0, float("nan"), True)
+    probs, _ = gait_read.classify(ev)
+    assert max(probs, key=probs.get) == "pronk", probs
+
+
 def test_the_evidence_in_words_says_what_the_reading_rests_on():
     from maroesl_jax.video import gait_read as G
 
@@ -102,6 +135,13 @@ def test_the_evidence_in_words_says_what_the_reading_rests_on():
     assert "over a stride: out of phase (-0.80: trot)" in text and "bound or trot" not in text
     walk = dict(trot, in_phase_fd=-0.9)
     assert "out of phase (-0.90: walk)" in " | ".join(G.describe(walk))
+    # a plain floor under a camera that may follow: the feet and the pitch are read
+    plain = dict(tracked, feet_share=0.7, pitch_seen=True)
+    text = " | ".join(G.describe(plain))
+    assert "read from the feet's rise on a plain floor (the stride explains 0.70" in text
+    assert "its rise is hidden, its pitch is read" in text and "uncertain" not in text
+    assert "partly from the feet" in " | ".join(G.describe(dict(plain, feet_share=0.4)))
+    assert "feet" not in " | ".join(G.describe(dict(plain, feet_share=0.1)))
     assert G.describe({}) == ["no periodic leg motion found"]
 
 

@@ -25,6 +25,7 @@ from scipy import ndimage
 
 from maroesl_jax.gait import GAIT_OFFSETS, GaitSpec, canonical_gait
 from maroesl_jax.video import flow as flowlib
+from maroesl_jax.video import shadow as shadowlib
 from maroesl_jax.video import gait_read, limbs, reflection, subject
 from maroesl_jax.video import io as vio
 from maroesl_jax.video import selection as sel
@@ -221,6 +222,7 @@ LEG_SECONDS = 8.0
 NO_MOTION_PX = 0.05  # mean flow (px/frame) below which a clip has no usable motion
 # The gait is clear enough to train on without asking: class probability at least this.
 CLEAR_CONFIDENCE = 0.6
+FEET_FOUND = 0.8  # share of pairs whose mask shows both feet, to read them
 STABILIZED_FOUND = 0.6  # share of frames with a silhouette on the stabilized canvas to trust it
 GO2_BODY_LENGTH_M = 0.553  # tail of the trunk to the nose (go2_facts: trunk box + head)
 # Forward speeds (m/s) the Go2 can be asked for in each gait: the templates' tracking rewards
@@ -406,6 +408,7 @@ class SubjectView:
     frames: tuple[int, int]
     camera_moving: float = 0.0
     reflection_cut: float | None = None  # share of the box height kept above a floor reflection
+    feet: np.ndarray | None = None  # [b - a - 1, 2] right and left feet heights on a plain floor (px, up)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -511,7 +514,13 @@ def _legs_and_evidence(
     body_seen = view.source == "silhouette"  # a still camera's background model
     cells = sampled.reshape(len(t), *shape)
     vert, pitch = body if body else (None, None)
-    ev = gait_read.leg_evidence(cells, clip.fps, vert, pitch, body_px, body_seen=body_seen)
+    # On a plain floor nothing was compensated: a camera that follows the subject hides its rise,
+    # not its pitch.
+    narrowed = view.source == NARROWED
+    feet = _feet(view, legs.forward, pair_t, clip.fps) if narrowed else None
+    ev = gait_read.leg_evidence(
+        cells, clip.fps, vert, pitch, body_px, body_seen=body_seen, feet=feet, pitch_seen=narrowed
+    )
     probs, strides = gait_read.classify(ev)
     best = max(probs, key=probs.get) if probs else None
     halves = gait_read.halves_readings(
@@ -522,8 +531,20 @@ def _legs_and_evidence(
         body_px,
         body_seen,
         strides.get(best, float("nan")) if best else float("nan"),
+        feet,
+        narrowed,
     )
     return ev, halves, cells, float(t[0])
+
+
+def _feet(view: SubjectView, forward: int, pair_t: np.ndarray, fps: float) -> np.ndarray | None:
+    """[T, 2] front and rear feet heights on a plain floor (SubjectView.feet), sampled like the
+    leg cells; None where the mask shows them in under FEET_FOUND of the pairs."""
+    if view.feet is None or np.isfinite(view.feet[:, 0]).mean() < FEET_FOUND:
+        return None
+    right, left = _fill_gaps(view.feet[:, 0]), _fill_gaps(view.feet[:, 1])
+    front_rear = np.stack([right, left] if forward > 0 else [left, right], 1)
+    return vio.resample_uniform(pair_t, front_rear, fps)[1]
 
 
 def estimate(ev: "gait_read.LegEvidence", gait_hint: str | None):
@@ -657,6 +678,28 @@ def _without_reflection(
     return dataclasses.replace(view, boxes=reflection.cut_boxes(view.boxes, share), reflection_cut=share)
 
 
+NARROWED = "flow, narrowed on a plain floor"
+
+
+def _on_plain_floor(clip: vio.VideoClip, view: SubjectView) -> SubjectView:
+    """The flow's boxes narrowed to what is neither floor nor shadow, and the feet's heights
+    (video.shadow), where the floor is plain; the view as it is elsewhere. Only the frames the
+    legs are read in, at the flow's resolution (a mask needs no more)."""
+    a, b = view.frames
+    s = min(1.0, FLOW_SIDE / max(clip.size))
+    frames = clip.frames[a:b]
+    if s < 1.0:
+        size = (max(8, round(clip.size[0] * s)), max(8, round(clip.size[1] * s)))
+        frames = np.stack([cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames])
+    found = shadowlib.on_plain_floor(frames, view.boxes[a : b - 1] * s)
+    if found is None:
+        return view
+    narrowed, feet = found
+    boxes = view.boxes.copy()
+    boxes[a : b - 1] = narrowed / s
+    return dataclasses.replace(view, boxes=boxes, source=NARROWED, feet=feet / s)
+
+
 def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: list) -> _GaitReading:
     """Find the subject, measure its legs and body and read the gait (notes: what the reader
     should know, appended)."""
@@ -674,11 +717,14 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
             f"inside the picture"
         )
     view = _without_reflection(gray, view, summary, to_work, notes)
+    if view.source == "flow":
+        view = _on_plain_floor(clip, view)
     # The body's motion inside the box that holds it: the flow blob misses a following camera's
     # subject, and takes a floor reflection in.
-    if view.source == "moving corners" or view.reflection_cut is not None:
+    if view.source in ("moving corners", NARROWED) or view.reflection_cut is not None:
         box_cells = view.boxes / cell
-        size = np.nanmedian(box_cells[:, 2:] - box_cells[:, :2], axis=0)
+        a, b = view.frames if view.source == NARROWED else (0, len(box_cells) + 1)  # only those narrowed
+        size = np.nanmedian(box_cells[a : b - 1, 2:] - box_cells[a : b - 1, :2], axis=0)
         track = dataclasses.replace(track, boxes=box_cells, width=float(size[0]), height=float(size[1]))
     sig = body_signals(summary, track, pair_times, clip.fps)
     body_len_cells = body_length_cells(

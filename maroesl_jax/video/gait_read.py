@@ -119,6 +119,13 @@ class LegEvidence:
     periodic: share of the legs' motion that the stride's harmonics explain.
     body_at_half: how much more of the body's rise (and pitch) a sinusoid at f_d / 2 explains than
       one at f_d (> 0: the body repeats every 2 / f_d; 0 where unknown).
+    pitch_seen: whether the pitch is seen where the rise is not (body_seen False): a camera that
+      may follow the subject's position, which its rise then hides, leaves a difference within
+      the body (front minus rear) as it is. Only where nothing was compensated (a plain floor).
+    feet_share: share of the feet's rise (the lowest points of the subject's front and rear
+      halves, where a per-frame mask shows them) that a sinusoid at f_d explains; from
+      FEET_SHARE[0] to [1], in_phase_fd goes from the legs' flow's to the feet's (nan where no
+      mask).
     """
 
     dominant_hz: float
@@ -131,6 +138,8 @@ class LegEvidence:
     body_seen: bool
     periodic: float
     body_at_half: float = 0.0
+    feet_share: float = float("nan")
+    pitch_seen: bool = False
 
     def to_dict(self) -> dict:
         out = {}
@@ -146,6 +155,11 @@ FLIGHT_BL = 0.06
 PITCH_BL = 0.045
 HALF_GAIN = 0.03  # odd-harmonic gain above this: the pattern repeats only every 2 / f_d
 PERIODIC_MIN = 0.05  # below this the clip shows no stride
+# The feet's rise repeating clearly at f_d tells front from rear better than the legs' flow: a
+# mask follows each foot, the flow's cells mix it with the shin above and the floor around. Their
+# phase takes over from the flow's as the share the stride explains goes from the first to the
+# second (a flight lifts both ends at once and blurs it: a bound's feet repeat less cleanly).
+FEET_SHARE = (0.3, 0.6)
 
 
 def end_signals(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -172,12 +186,15 @@ def leg_evidence(
     pitch_px: np.ndarray | None,
     body_px: float,
     body_seen: bool,
+    feet: np.ndarray | None = None,
+    pitch_seen: bool = False,
 ) -> LegEvidence:
     """Measure a clip's legs (see LegEvidence).
 
     cells: [T, rows, cols, 2] leg flow relative to the trunk (video.limbs), uniformly sampled.
     vertical_px, pitch_px: [T] body rise and pitch velocity against the background (px/frame),
-    or None. body_px: body length in the same pixels.
+    or None. body_px: body length in the same pixels. feet: [T, 2] front and rear feet heights
+    (video.shadow.feet_heights), or None.
     """
     pattern = cells.reshape(len(cells), -1)
     fd, share = dominant_hz(pattern, fps)
@@ -188,6 +205,12 @@ def leg_evidence(
     half_fit = explained(pattern, fps, fd / 2, (1, 2, 3, 4)) if fd / 2 >= 1.0 * fps / len(pattern) else one
     half_gain = max(0.0, half_fit - one) / max(1e-6, 1.0 - one)
     front, rear = end_signals(cells)
+    in_fd = in_phase(front, rear, fps, fd)
+    feet_share = float("nan")
+    if feet is not None:
+        feet_share = explained(feet, fps, fd)
+        w = float(np.clip((feet_share - FEET_SHARE[0]) / (FEET_SHARE[1] - FEET_SHARE[0]), 0.0, 1.0))
+        in_fd = w * in_phase(feet[:, 0], feet[:, 1], fps, fd) + (1.0 - w) * in_fd
     vert = _excursion(vertical_px, fps, fd) / body_px if vertical_px is not None else nan
     pitch = _excursion(pitch_px, fps, fd) / body_px if pitch_px is not None else nan
     body = [x for x in (vertical_px, pitch_px) if x is not None]
@@ -199,13 +222,15 @@ def leg_evidence(
         fd,
         share,
         half_gain,
-        in_phase(front, rear, fps, fd),
+        in_fd,
         in_phase(front, rear, fps, fd / 2),
         vert,
         pitch,
         body_seen,
         max(one, half_fit),
         body_at_half,
+        feet_share,
+        pitch_seen and not body_seen,
     )
 
 
@@ -245,13 +270,20 @@ def classify(ev: LegEvidence) -> tuple[dict, dict]:
     # At f_d = stride: both ends' legs together (pronk, bound) or alternating with the near leg
     # showing (pace, trot). A body that flies or pitches says together; a level body leans to
     # alternating, weakly (a small robot's hop lifts it little), and not at all where the camera
-    # follows the body and hides its motion.
-    together = (0.25 + 0.65 * body) if ev.body_seen else (0.5 + 0.4 * body)
+    # follows the body and hides its motion. Where only the pitch is sure to show, a level pitch
+    # still says "not a bound", a rise that shows still says "together", and a missing rise says
+    # nothing (the camera may have followed it): pronk against bound leans neither way.
+    if ev.body_seen:
+        together = 0.25 + 0.65 * body
+    elif ev.pitch_seen:
+        together = max(0.25 + 0.65 * pitch, 0.5 + 0.4 * fly)
+    else:
+        together = 0.5 + 0.4 * body
     in_fd = 0.5 * (1.0 + ev.in_phase_fd)
     in_half = 0.5 * (1.0 + ev.in_phase_half)
     full = 1.0 - half
     # Which of the two: a pronk flies, a bound pitches; front and rear legs in or out of phase.
-    lean = 0.5 if fly + pitch < 0.2 else fly / (fly + pitch)
+    lean = 0.5 if ev.pitch_seen or fly + pitch < 0.2 else fly / (fly + pitch)
     pronk_share = 0.5 * in_fd + 0.5 * lean
     scores = {
         "pronk": full * together * pronk_share,
@@ -281,6 +313,8 @@ def halves_readings(
     body_px: float,
     body_seen: bool,
     stride_hz: float,
+    feet: np.ndarray | None = None,
+    pitch_seen: bool = False,
 ) -> list[dict]:
     """The class probabilities of the first and the second half of the clip, each read alone;
     [] when a half would hold fewer than HALF_MIN_STRIDES strides. A gait is a steady pattern:
@@ -298,6 +332,8 @@ def halves_readings(
             None if pitch_px is None else pitch_px[part],
             body_px,
             body_seen,
+            None if feet is None else feet[part],
+            pitch_seen,
         )
         out.append(classify(ev)[0])
     return out
@@ -350,6 +386,14 @@ def describe(ev: dict) -> list[str]:
         f"body: {size(ev.get('vertical_bl'), FLIGHT_BL, 'rise', 'flies', 'a pronk')}; "
         f"{size(ev.get('pitch_bl'), PITCH_BL, 'pitch', 'pitches', 'a bound')}",
     ]
-    if not ev.get("body_seen", True):
+    feet = ev.get("feet_share")
+    if feet is not None and feet >= FEET_SHARE[0]:
+        lines.append(
+            f"front vs rear read {'' if feet >= FEET_SHARE[1] else 'partly '}from the feet's rise on a plain "
+            f"floor (the stride explains {feet:.2f} of it)"
+        )
+    if ev.get("pitch_seen"):
+        lines.append("the camera may follow the body on a plain floor: its rise is hidden, its pitch is read")
+    elif not ev.get("body_seen", True):
         lines.append("the camera moves or follows the body, so its own rise and pitch are uncertain")
     return lines
