@@ -60,18 +60,6 @@ def _floor_chroma(pixels: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return _chroma_distance(pixels, ref) < tol
 
 
-def shadow_share(frames: np.ndarray, grid_wh: tuple[int, int], floor: np.ndarray) -> np.ndarray:
-    """[T, gh, gw] share of each grid cell's pixels that look like the floor in shadow."""
-    out = np.empty((len(frames), grid_wh[1], grid_wh[0]), np.float32)
-    v_floor = float(floor.max())
-    for k, f in enumerate(frames):
-        px = f.astype(np.float32)
-        ratio = px.max(-1) / v_floor
-        mask = _floor_chroma(px, floor) & (ratio > DARKER[0]) & (ratio < DARKER[1])
-        out[k] = cv2.resize(mask.astype(np.float32), grid_wh, interpolation=cv2.INTER_AREA)
-    return out
-
-
 def _floor_rows(frame: np.ndarray, floor: np.ndarray) -> int:
     """The first row from the top where both side bands show the floor (lit or shaded): what is
     above it (a sky, a wall) is no floor, and its colour says nothing of the subject."""
