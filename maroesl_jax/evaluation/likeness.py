@@ -19,7 +19,9 @@ from maroesl_jax.video import analysis
 
 def leg_features(path: str | os.PathLike, **read) -> tuple[np.ndarray, float]:
     """([T, D] scaled leg cells, fps) of a clip; ValueError when its legs cannot be read."""
-    _, diag = analysis.analyze_clip(analysis.read_clip(path, **read))
+    # The flow's boxes as they are (AnalysisConfig.plain_floor): one feature space for both sides.
+    config = analysis.AnalysisConfig(plain_floor=False)
+    _, diag = analysis.analyze_clip(analysis.read_clip(path, **read), config=config)
     if diag.leg_cells is None:
         raise ValueError(f"{path}: no subject whose legs could be read")
     cells = diag.leg_cells.reshape(len(diag.leg_cells), -1).astype(np.float64)

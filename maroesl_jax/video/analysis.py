@@ -396,6 +396,11 @@ class AnalysisConfig:
     selection: sel.SelectionConfig = sel.SelectionConfig()
     small_side: int = 128
     flow_side: int = FLOW_SIDE
+    plain_floor: bool = True
+    """Narrow the flow's subject boxes on a plain floor (video.shadow). The likeness features
+    (evaluation.likeness) keep the flow's boxes: they compare a clip and a rollout whose boxes may
+    come from different sources (a still camera's silhouette, a tracking camera's flow), and
+    narrowing only the flow's put those further apart."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -607,7 +612,7 @@ def analyze_clip(
     notes = []
     if clip.n_repeats:
         notes.append(f"{clip.n_repeats} repeated frames dropped (the file repeats pictures; times kept)")
-    reading = _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes)
+    reading = _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes, config.plain_floor)
     travels = summary.camera_travels()
     if travels:
         notes.append(
@@ -700,7 +705,9 @@ def _on_plain_floor(clip: vio.VideoClip, view: SubjectView) -> SubjectView:
     return dataclasses.replace(view, boxes=boxes, source=NARROWED, feet=feet / s)
 
 
-def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: list) -> _GaitReading:
+def _read_gait(
+    clip, gray, small, summary, track, to_work, gait_hint, notes: list, plain_floor: bool = True
+) -> _GaitReading:
     """Find the subject, measure its legs and body and read the gait (notes: what the reader
     should know, appended)."""
     cell = clip.size[0] / summary.small_flows.shape[2]
@@ -717,7 +724,7 @@ def _read_gait(clip, gray, small, summary, track, to_work, gait_hint, notes: lis
             f"inside the picture"
         )
     view = _without_reflection(gray, view, summary, to_work, notes)
-    if view.source == "flow":
+    if view.source == "flow" and plain_floor:
         view = _on_plain_floor(clip, view)
     # The body's motion inside the box that holds it: the flow blob misses a following camera's
     # subject, and takes a floor reflection in.
