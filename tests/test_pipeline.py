@@ -26,6 +26,10 @@ TINY = [
     "phase1.num_iterations=4",
     "--set",
     "phase1.checkpoint_every=2",
+    # The speed the analysis read when the fingerprint was recorded: the fingerprint guards the
+    # training, and a change in the video reading (session 22: 0.384) does not move it.
+    "--set",
+    "design.forward_speed=0.382",
 ]
 
 
@@ -124,11 +128,12 @@ def test_learn_runs_all_three_phases_and_writes_a_complete_run_dir(full_run):
     )
     assert (out / summary["policy_rel"]).resolve() == Path(summary["policy"]).resolve()
     # ... and records the one command and clock it was trained at (export's deploy.json reads it):
-    # the speed read from the clip.
+    # the speed TINY sets (the clip's own is kept beside it; test_a_set_forward_speed_replaces_the_videos).
     meta = load_policy(str(out / summary["policy_rel"]))[1]
     spec = meta["gait_spec"]
     analysis = json.loads((out / "analysis.json").read_text())
-    assert analysis["forward_speed_source"] == "video"
+    assert analysis["forward_speed_source"] == "design.forward_speed" and spec["forward_speed"] == 0.382
+    assert analysis["forward_speed_from_video"] > 0
     assert (
         spec["forward_speed"]
         == analysis["gait_spec"]["forward_speed"]
