@@ -57,20 +57,20 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
                     task=tasks[k],
                 )
                 e = out.candidates[0]
-                m = dict(
+                measures = dict(
                     fall_rate=e.fall_rate,
                     falls=e.falls,
                     gait_match=e.gait_match,
                     gait_class_fraction=e.gait_class_fraction,
                     speed_error=e.speed_error,
                 )
-                misses[c.id] = bar.unmet(m)
-                measured[c.id] = {k: round(float(v), 4) for k, v in m.items()}
+                misses[c.id] = bar.unmet(measures)
+                measured[c.id] = {name: round(float(v), 4) for name, v in measures.items()}
         checks = run.rd.read_json(log_path, default=[])
         checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
         met = bool(misses) and not any(misses.values())
         lagging = bar.laggards(misses, measured, checks[-1] if checks else None)
-        missing = [cid for cid, m in misses.items() if m]
+        missing = [cid for cid, unmet in misses.items() if unmet]
         someone_met = len(missing) < len(misses) or (incumbent is not None and bool(misses))
         stop = met or (someone_met and set(missing) <= set(lagging))
         wall_s = round(time.perf_counter() - t0, 3)

@@ -194,7 +194,7 @@ def leg_evidence(
     cells: [T, rows, cols, 2] leg flow relative to the trunk (video.limbs), uniformly sampled.
     vertical_px, pitch_px: [T] body rise and pitch velocity against the background (px/frame),
     or None. body_px: body length in the same pixels. feet: [T, 2] front and rear feet heights
-    (video.shadow.feet_heights), or None.
+    (video.shadow.on_plain_floor), or None.
     """
     pattern = cells.reshape(len(cells), -1)
     fd, share = dominant_hz(pattern, fps)
