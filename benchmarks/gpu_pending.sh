@@ -122,7 +122,7 @@ case "$step" in
     python3 benchmarks/learn_profile.py "runs/learn_$g" --markdown > "$OUTDIR/profile_learn_$g.md" 2>&1 || true
     # One archive: the device tool brings back only so many files per call (session 22: 2 of 14).
     (cd "runs/learn_$g" && tar czf "$OUTDIR/records_learn_$g.tgz" stages precompile.json \
-      $(ls -d phase*/round*/bar_checks.json phase3/bar_checks.json 2>/dev/null)) || true ;;
+      $(ls -d phase*/round*/bar_checks.json phase*/round*/compile_status.json phase3/bar_checks.json 2>/dev/null)) || true ;;
   phase3-*)         # issue 8: phase 3 again under other hand-off / fine-tune settings, on learn-GAIT's finished run
     # runs/ survives only while the machine stays warm: call right after `learn-GAIT`. The variants
     # share learn's compilation cache (same programs where the settings allow), so their fine-tune

@@ -1,5 +1,6 @@
 """Small pytree and PRNG-key helpers shared by the PPO and IQL programs."""
 
+import contextlib
 from typing import Callable
 
 import jax
@@ -28,6 +29,17 @@ def on_first_device(tree):
         return x
 
     return jax.device_put(jax.tree.map(local, tree), jax.local_devices()[0])
+
+
+def on_host_cpu():
+    """A context (for this thread) in which eager ops and jit calls run on the host's CPU, where
+    JAX has one. For small checks run op by op: on a GPU each of their dozens of tiny programs
+    compiles a kernel of its own (320 compiles, 37 s, in the design stages of one H200 run)."""
+    try:
+        cpu = jax.devices("cpu")[0]
+    except RuntimeError:
+        return contextlib.nullcontext()
+    return jax.default_device(cpu)
 
 
 def abstract_on_first_device(tree):

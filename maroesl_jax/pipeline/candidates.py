@@ -7,6 +7,7 @@ A round's files: `<phase>/round<r>/<candidate id>.py`, candidates.json and compi
 from __future__ import annotations
 
 import dataclasses
+import time
 
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.pipeline.run import (
@@ -50,15 +51,19 @@ def propose(run: Run, phase: str, r: int, k: int) -> Proposal:
         error = c.error
         components: list = []
         reference = None
+        seconds = {}  # where a candidate's check goes (issue 23: 7-25 s each on a GPU host)
         if error is None:
             try:
                 with waiting(
                     f"[design] {c.id}: compiling the reward (sandboxed) and scoring it on kinematic "
                     "reference gaits"
                 ):
+                    t0 = time.perf_counter()
                     fn = compile_reward(c.source)
+                    seconds["compile_s"] = round(time.perf_counter() - t0, 2)
                     components = list(fn.component_names)
                     reference = reference_check(fn, candidate_gait_spec(run, c), run.demo.spec)
+                    seconds["reference_s"] = round(time.perf_counter() - t0 - seconds["compile_s"], 2)
             except RewardCompileError as e:
                 error = f"compile error: {e}"
         checked.append(dataclasses.replace(c, error=error))
@@ -72,6 +77,7 @@ def propose(run: Run, phase: str, r: int, k: int) -> Proposal:
                 rationale=c.rationale,
                 spec=None if c.spec is None else c.spec.to_dict(),
                 reference=reference,
+                **seconds,
             )
         )
         if reference and reference.get("prefers") not in (None, reference["target"]):

@@ -42,6 +42,7 @@ from maroesl_jax.rewards import worker
 from maroesl_jax.rewards.constants import NONE as NO_CONSTANTS
 from maroesl_jax.rewards.constants import LiftedConstants, rebind
 from maroesl_jax.rewards.constants import lift as lift_constants
+from maroesl_jax.treeutil import on_host_cpu
 from maroesl_jax.rewards.helpers import helpers_doc
 from maroesl_jax.rewards.checker import (
     ARRAY_ATTRIBUTES,
@@ -186,12 +187,14 @@ def _compile_uncached(code: str, *, isolate: bool, timeout_s: float | None) -> R
     if isolate:
         worker.check_in_sandbox(checked.code, timeout_s=timeout_s)
     else:
-        with _alarm(timeout_s or DEFAULT_IN_PROCESS_TIMEOUT_S):
+        with _alarm(timeout_s or DEFAULT_IN_PROCESS_TIMEOUT_S), on_host_cpu():
             validate_in_this_process(checked)
     fn = load_compute_reward(checked)
     names = trace_reward(fn, checked, CHECK_BATCH_SIZES[0])
     n = CHECK_BATCH_SIZES[0]
-    lifted = lift_constants(fn, abstract_batch(n), check=random_reward_state(jax.random.PRNGKey(0), n))
+    with on_host_cpu():  # the constants' check runs the reward op by op
+        check = random_reward_state(jax.random.PRNGKey(0), n)
+        lifted = lift_constants(fn, abstract_batch(n), check=check)
     return RewardFn(
         source=checked.code, digest=checked.digest, component_names=names, fn=fn, constants=lifted
     )

@@ -23,6 +23,7 @@ import numpy as np
 from maroesl_jax.env import constants as C
 from maroesl_jax.env.reward_state import RewardState
 from maroesl_jax.gait import GAIT_DEFAULTS, GAIT_OFFSETS, GaitSpec
+from maroesl_jax.treeutil import on_host_cpu
 
 STAND = "stand"
 
@@ -195,11 +196,14 @@ def reference_returns(
     command = (spec.forward_speed, 0.0, 0.0)
     specs = {g: pattern_spec(spec, g) for g in gaits if g != spec.name}
     specs[spec.name] = spec
-    cases = {name: reference_reward_states(s, seconds, dt, command=command) for name, s in specs.items()}
-    cases[STAND] = standing_reward_states(spec, seconds, dt)
-    batch = jax.tree.map(lambda *xs: jnp.stack(xs), *cases.values())  # [cases, T]: one program
-    constants = getattr(getattr(reward_fn, "constants", None), "vector", np.zeros(0, np.float32))
-    totals = np.asarray(_case_totals(reward_fn, jnp.asarray(constants), batch))
+    # On the host's CPU: on a GPU these few hundred small arrays and one small program would each
+    # compile kernels, beside the training's builds.
+    with on_host_cpu():
+        cases = {name: reference_reward_states(s, seconds, dt, command=command) for name, s in specs.items()}
+        cases[STAND] = standing_reward_states(spec, seconds, dt)
+        batch = jax.tree.map(lambda *xs: jnp.stack(xs), *cases.values())  # [cases, T]: one program
+        constants = getattr(getattr(reward_fn, "constants", None), "vector", np.zeros(0, np.float32))
+        totals = np.asarray(_case_totals(reward_fn, jnp.asarray(constants), batch))
     return {name: float(totals[i].sum() / seconds) for i, name in enumerate(cases)}
 
 
