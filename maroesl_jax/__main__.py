@@ -1,6 +1,4 @@
-import sys
-
-from maroesl_jax.cli import main
+from maroesl_jax.cli import console_main
 
 if __name__ == "__main__":  # runs only as `python -m maroesl_jax`, never on import
-    sys.exit(main())
+    console_main()

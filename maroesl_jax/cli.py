@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import threading
 
 # Modules that add subcommands; each defines register(subparsers).
 COMMAND_MODULES = (
@@ -46,5 +48,21 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The `maroesl` command: main(), then exit. A run that stops early (a refused clip, an error,
+    Ctrl-C) may leave a build thread inside XLA's compiler (pipeline/precompile.py), and Python's
+    shutdown would then abort the process (rc -6, in place of the run's exit code and message).
+    Everything the run keeps is written by then, so the process leaves at once instead."""
+    code = main()
+    from maroesl_jax.compile_cache import BUILD_THREAD
+
+    building = [t for t in threading.enumerate() if t.name.startswith(BUILD_THREAD) and t.is_alive()]
+    if building:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

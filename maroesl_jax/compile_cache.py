@@ -15,6 +15,9 @@ from __future__ import annotations
 import os
 
 ENV_VAR = "MAROESL_XLA_CACHE"
+BUILD_THREAD = "maroesl-build"
+"""Name prefix of the threads that build envs and programs in the background (XLA inside them):
+see cli.console_main."""
 MIN_COMPILE_S = 0.5  # programs that compile faster than this are not worth a disk entry
 
 

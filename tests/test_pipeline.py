@@ -466,7 +466,10 @@ def test_corrupt_video_is_a_clear_error(tmp_path):
     assert "broken.mp4" in res.stderr and "Traceback" not in res.stderr
 
 
-def test_video_without_motion_is_refused(tmp_path):
+@pytest.mark.parametrize("hint", [[], ["--gait", "trot"]], ids=["no_hint", "gait_hint"])
+def test_video_without_motion_is_refused(tmp_path, hint):
+    """With --gait the builds start before the analysis, so the refusal comes while a build thread
+    is inside XLA: the process still exits 1 with its message (not rc -6 at Python's shutdown)."""
     import cv2
 
     path = tmp_path / "still.mp4"
@@ -476,7 +479,7 @@ def test_video_without_motion_is_refused(tmp_path):
     for _ in range(120):
         writer.write(frame)
     writer.release()
-    res = _cli(["learn", str(path), "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    res = _cli(["learn", str(path), "--out", str(tmp_path / "run"), "--preset", "tiny", *hint])
     assert res.returncode == 1, res.stderr[-2000:]
     assert "no motion" in res.stderr and "Traceback" not in res.stderr
     assert (tmp_path / "run" / "run.json").exists()  # what was done is kept

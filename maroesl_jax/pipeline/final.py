@@ -48,8 +48,9 @@ def final_eval(run: Run, final_dir: Path, cand) -> FinalEvaluation:
 
     policy = load_trained_policy(final_dir)
     task = go2.task_from_gait(candidate_gait_spec(run, cand))
-    # The clip's side of the video DTW needs no rollout: it is read on the host beside the MJX work.
-    clip_legs = in_background(_clip_leg_features, run.video) if run.cfg.render else None
+    # The clip's side of the video DTW needs no rollout: read on the host since the run started
+    # (start_run), or now, beside the MJX work.
+    clip_legs = run.clip_legs or (in_background(clip_leg_features, run.video) if run.cfg.render else None)
     report, episodes = _evaluate_final_policy(run, policy, task)
     dt = float(run.eval_env.params.ctrl_dt)
     # Plots, DTW and video show the first 8 s (or video_seconds, if longer) of the first evaluation
@@ -188,7 +189,7 @@ def demo_dtw(run: Run, qpos: np.ndarray, dt: float) -> dict:
         return {"dtw": None, "dtw_note": f"not computed: {e}"}
 
 
-def _clip_leg_features(video: Path):
+def clip_leg_features(video: Path):
     from maroesl_jax.evaluation.likeness import leg_features
 
     return leg_features(video)

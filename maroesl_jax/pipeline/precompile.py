@@ -12,9 +12,10 @@ program twice, and clears JAX's in-process caches, without which the stage's low
 match the build's). In the order the stages need them:
 
 - the first round's PPO program (`learn`: phase 1; `baseline-sds`: round 0), which compiles
-  while the designer writes its candidates (the thread starts once the video is analysed and the
-  envs are built. Not before: a clip refused by the analysis ends the process, and a thread still
-  inside XLA at exit aborts it);
+  while the designer writes its candidates. The thread starts once the video is analysed, or with
+  `--gait` before (run_record.start_run: the hinted gait's template has the structure of every
+  candidate's); a clip refused by the analysis then ends the process with this thread inside XLA,
+  which cli.console_main leaves at once (Python's shutdown over it aborts);
 - the evaluation rollouts, which depend only on shapes: the judges' (which the bar checks share)
   and the final evaluation's. Their stages need no `wait`: a rollout lowers to the same text
   whatever the process traced before, so a stage that comes first compiles it itself, and one
@@ -49,6 +50,7 @@ from typing import Callable
 import jax
 
 from maroesl_jax.compile_clock import compile_clock
+from maroesl_jax.compile_cache import BUILD_THREAD
 from maroesl_jax.pipeline.run import Run, in_background, say
 
 
@@ -200,7 +202,7 @@ def start(run: Run, spec, envs: cf.Future) -> Builds:
     builds.futures.update({iql_key(*job): (name, futures[name]) for name, job in iql})
     if not first:
         builds.lowering_may_go_on.set()
-    in_background(_build_all, run, spec, envs, jobs, futures, builds)
+    in_background(_build_all, run, spec, envs, jobs, futures, builds, name=f"{BUILD_THREAD}: lowering")
     return builds
 
 
@@ -270,7 +272,11 @@ def _build_all(
                 finish(name, dict(error=f"{type(e).__name__}: {e}"))
             else:
                 slots.acquire()
-                compiling.append(in_background(compile_all, name, lowered, lowering, t0, started))
+                compiling.append(
+                    in_background(
+                        compile_all, name, lowered, lowering, t0, started, name=f"{BUILD_THREAD}: {name}"
+                    )
+                )
             if name in FIRST_ROUNDS:  # its stage clears the caches first (see Builds)
                 builds.lowering_may_go_on.wait(WAIT_S)
         for done in compiling:

@@ -163,6 +163,9 @@ class Run:
     instead of reading gigabytes back from disk; a resumed run reads the files."""
     precompiling: Any = None
     """Programs being built in the background (pipeline.precompile.Builds), or None."""
+    clip_legs: cf.Future | None = None
+    """The clip's side of the final video DTW (final.clip_leg_features), read on the host from
+    the start of the run; None: the final stage reads it itself."""
 
     def stage(self, name: str, record: type[R], fn: Callable[[], R]) -> R:
         """Stage `name`: fn() as a `record`, or, when a rerun finds the stage finished, its record read back."""
@@ -180,9 +183,10 @@ class Run:
         return jax.random.fold_in(self.key, salt)
 
 
-def in_background(fn: Callable, *args) -> cf.Future:
+def in_background(fn: Callable, *args, name: str | None = None) -> cf.Future:
     """fn(*args) in a daemon thread, so that an error or Ctrl-C in the main thread does not wait
-    for it: a future of its result, or of what it raised."""
+    for it: a future of its result, or of what it raised. The thread is named `name` (else after
+    fn); builds' names start with compile_cache.BUILD_THREAD."""
     future: cf.Future = cf.Future()
 
     def work():
@@ -192,7 +196,7 @@ def in_background(fn: Callable, *args) -> cf.Future:
             except BaseException as e:  # noqa: BLE001 - handed to whoever collects the result
                 future.set_exception(e)
 
-    threading.Thread(target=work, name=getattr(fn, "__name__", "background"), daemon=True).start()
+    threading.Thread(target=work, name=name or getattr(fn, "__name__", "background"), daemon=True).start()
     return future
 
 

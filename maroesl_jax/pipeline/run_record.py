@@ -5,7 +5,6 @@ stage, and the run context the later stages read.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
 import os
 import sys
@@ -18,7 +17,10 @@ import jax
 from maroesl_jax.fileio import read_jsonl, writable_dir
 from maroesl_jax.pipeline.analyze import Analysis, analysis_view, analyze_video
 from maroesl_jax.pipeline.config import LearnConfig, config_to_dict, preset
-from maroesl_jax.pipeline.run import Run, say
+from maroesl_jax.pipeline.final import clip_leg_features
+from maroesl_jax.gait import GaitSpec
+from maroesl_jax.compile_cache import BUILD_THREAD
+from maroesl_jax.pipeline.run import Run, in_background, say
 from maroesl_jax.pipeline.rundir import RunDir, RunDirError, file_sha256
 from maroesl_jax.progress import waiting
 
@@ -61,16 +63,18 @@ def start_run(
         key=jax.random.PRNGKey(cfg.seed),
     )
     # The reward sandbox's worker pays an `import jax` of its own before the first candidate
-    # compiles: start it now, beside the video analysis and the env build.
+    # compiles, and the envs take seconds to build: both start now, beside the video analysis.
+    # With --gait the programs' structure is known before the video is read (the template of the
+    # hinted gait; the video gives only numbers, which are program inputs), so their builds start
+    # now too. A clip refused by the analysis then ends the run with builds inside XLA, which
+    # cli.console_main leaves without Python's shutdown (that aborted: CI, session 21).
     default_worker().start_soon()
-    # Nothing compiles in the background before the video is read: a clip refused there ends the
-    # process, and a thread still inside XLA at exit aborts it (CI, session 21: rc -6, not 1).
+    envs = in_background(_make_envs, params, name=f"{BUILD_THREAD}: envs")
+    early = precompile.start(run, GaitSpec.for_gait(gait_hint), envs) if gait_hint else None
     run.stage("analyze", Analysis, lambda: analyze_video(run))
     run.analysis = analysis_view(rd)
     with waiting(f"[{mode}] building the MJX envs (training and evaluation)"):
-        run.env, run.eval_env = _make_envs(params)
-    envs: cf.Future = cf.Future()
-    envs.set_result((run.env, run.eval_env))
+        run.env, run.eval_env = envs.result()
     run.designer, run.judge = make_roles(
         vlm,
         run_dir=str(rd.path("design")),
@@ -87,7 +91,9 @@ def start_run(
     run.demo = DemoReference(
         spec=run.analysis.gait_spec, grid=str(grid), gait_confidence=run.analysis.gait_confidence
     )
-    run.precompiling = precompile.start(run, run.demo.spec, envs)
+    run.precompiling = early or precompile.start(run, run.demo.spec, envs)
+    if cfg.render and not rd.stage_done("final_eval"):  # the final video DTW's clip side: seconds of CPU
+        run.clip_legs = in_background(clip_leg_features, video)
     return run
 
 
