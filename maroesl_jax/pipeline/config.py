@@ -40,8 +40,10 @@ class DesignConfig:
     """N1: rounds of online PPO candidates (each round is one population program)."""
     phase1_candidates: int = 3
     """K1: candidates per phase-1 round."""
-    phase2_rounds: int = 2
-    """N2: rounds of offline (IQL) candidates."""
+    phase2_rounds: int = 1
+    """N2: rounds of offline (IQL) candidates. One by default (issue 23): on the H100 and H200 runs
+    of sessions 21-22 a second round cost about a minute and the final policy was a phase-1
+    policy fine-tuned either way (benchmarks/RESULTS.md); 2 was the default before."""
     phase2_candidates: int = 4
     """K2: candidates per phase-2 round."""
     frames_k: int = 16
@@ -275,7 +277,9 @@ def _default_preset() -> LearnConfig:
         anchor_coef=0.1,
         learning_rate=3e-4,
     )
-    iql = IQLConfig(network=net, num_steps=100_000, chunk_steps=5_000)
+    # 50k steps (100k before issue 23): on the H200 trot the Q, V and actor losses were flat from
+    # about 30k steps on, and the actor's learning rate decays to 0 over num_steps either way.
+    iql = IQLConfig(network=net, num_steps=50_000, chunk_steps=5_000)
     return LearnConfig(
         preset="default",
         phase1=phase1,
