@@ -40,6 +40,20 @@ def test_checks_run_after_the_first_share_every_so_often_and_never_at_the_end():
         StopAtBar(every=0)
 
 
+def test_a_fine_tune_is_first_checked_earlier_than_a_population_from_scratch():
+    default = preset("default")
+    bar, ft = default.stop_at_bar, default.finetune
+    checks = {
+        warm: [i for i in range(0, 301, 10) if bar.for_population(warm).is_check(i, 300, ft.chunk_iters)]
+        for warm in (False, True)
+    }
+    assert checks[False] == [120, 220]  # phase 1's share (0.4) of the fine-tune's 300 iterations
+    assert checks[True] == [50, 150, 250]  # after_warm 0.15, rounded up to whole chunks
+    assert bar.for_population(warm=False) == bar
+    with pytest.raises(ValueError, match="after_warm"):
+        StopAtBar(after_warm=1.5)
+
+
 def test_the_bar_is_the_final_evaluations():
     bar = LearnConfig().stop_at_bar
     assert bar.unmet(GOOD) == []

@@ -81,6 +81,10 @@ class StopAtBar:
     """Iterations between checks (rounded up to whole chunks)."""
     after: float = 0.4
     """Share of the iteration budget trained before the first check."""
+    after_warm: float = 0.15
+    """The same for a population that starts from a trained policy (phase 3's fine-tune), which
+    starts near the bar: on the H200 trot of session 22 the fine-tune met it at its first check,
+    iteration 120 of 300 (after 0.4), where the final pick kept it."""
     max_fall_rate: float = 0.0
     """Falls per episode allowed (the final evaluation's bar is none)."""
     min_gait_match: float = 0.93
@@ -97,13 +101,18 @@ class StopAtBar:
     stuck at 0.86-0.87 while the two others had met it). None: wait for every candidate."""
 
     def __post_init__(self):
-        if self.every < 1 or not 0.0 <= self.after <= 1.0:
+        if self.every < 1 or not (0.0 <= self.after <= 1.0 and 0.0 <= self.after_warm <= 1.0):
             raise ValueError(
-                f"stop_at_bar needs every >= 1 and 0 <= after <= 1, got every={self.every}, "
-                f"after={self.after}"
+                f"stop_at_bar needs every >= 1 and 0 <= after, after_warm <= 1, got every={self.every}, "
+                f"after={self.after}, after_warm={self.after_warm}"
             )
         if self.laggard_gain is not None and self.laggard_gain < 0:
             raise ValueError(f"stop_at_bar.laggard_gain must be >= 0 or None, got {self.laggard_gain}")
+
+    def for_population(self, warm: bool) -> "StopAtBar":
+        """The bar of a population: with after_warm as its `after` when it starts from a trained
+        policy (warm)."""
+        return dataclasses.replace(self, after=self.after_warm) if warm else self
 
     def first_check(self, num_iterations: int, chunk_iters: int) -> int:
         return max(chunk_iters, int(np.ceil(self.after * num_iterations / chunk_iters)) * chunk_iters)
