@@ -91,7 +91,21 @@ def test_relabel_train_and_rank(phase2, env, tmp_path):
     assert [c.rank for c in ev.candidates] != [-1, -1] and sorted(c.rank for c in ev.candidates) == [0, 1]
     for c in ev.candidates:
         assert c.wall_s > 0 and c.rollout_s > 0 and c.episodes >= EVAL_CFG.n_envs and 0 <= c.score <= 100
-    assert ev.candidates[0].includes_compile and not ev.candidates[1].includes_compile
+    # One program rolls out both; one policy padded to two runs that program again, compiling nothing,
+    # and measures what it measured beside the other.
+    assert all(c.includes_compile for c in ev.candidates)
+    alone = evaluate_policies(
+        policies[1:],
+        env,
+        jax.random.PRNGKey(2),
+        GaitSpec.for_gait("trot"),
+        judge=OfflineJudge(),
+        cfg=EVAL_CFG,
+        env_spec=toy,
+        pad_to=2,
+    )
+    assert not alone.candidates[0].includes_compile
+    assert alone.candidates[0].forward_speed == pytest.approx(ev.candidates[1].forward_speed, abs=1e-5)
     for c in ev.candidates:  # frames for the judge, or a note saying why there are none
         if c.grid_path is None:
             assert any("no frames" in n for n in c.notes), c.notes

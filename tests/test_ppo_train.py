@@ -132,19 +132,30 @@ def test_a_rollout_compiled_ahead_from_shapes_is_the_one_a_trained_policy_loads(
     try:
         net, key = trainer.cfg.network, jax.random.PRNGKey(0)
         shapes = jax.eval_shape(lambda: ppo.make_policy(net, key, trainer.obs_size, trainer.action_size))
+        task = toy.default_task(env)
         with compile_clock() as ahead:
             ppo.lower_rollout(shapes, env, 5, 13, jax.random.PRNGKey(0), env_spec=toy).compile()
+            ppo.lower_rollout_many(shapes, env, 5, 13, jax.random.PRNGKey(0), task, 3, env_spec=toy).compile()
         sliced = trainer.policy(trained.state, 2)  # the bar check's
         loaded, _ = ppo.load_policy(ppo.save_policy(str(tmp_path / "pol"), sliced))  # the judge's
         with compile_clock() as real:
             for policy in (sliced, loaded):
                 ppo.rollout(policy, env, 5, 13, jax.random.PRNGKey(9), env_spec=toy)
+            # The judges' K at once, padded to the build's 3: a bar check's sliced and a judge's loaded.
+            both = ppo.rollout_many(
+                [sliced, loaded], env, 5, 13, jax.random.PRNGKey(9), [task] * 2, env_spec=toy, pad_to=3
+            )
+            alone = ppo.rollout(loaded, env, 5, 13, jax.random.PRNGKey(9), env_spec=toy)
     finally:
         jax.config.update("jax_compilation_cache_dir", before[0])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
         cc.reset_cache()
-    assert ahead.cache_misses == 1, ahead.as_dict()
+    assert ahead.cache_misses == 2, ahead.as_dict()
     assert real.cache_misses == 0, real.as_dict()
+    # The same policy, keys and task: in the batch as on its own (common random numbers).
+    assert len(both) == 2
+    np.testing.assert_allclose(both[1].reward_state.base_pos, alone.reward_state.base_pos, atol=1e-5)
+    np.testing.assert_allclose(both[0].reward_state.base_pos, both[1].reward_state.base_pos, atol=1e-5)
 
 
 def trainer_names(m):

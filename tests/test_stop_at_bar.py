@@ -82,11 +82,11 @@ def test_the_population_stops_once_every_candidate_still_training_meets_it(tmp_p
     measured = {}  # candidate id -> what its rollout measures at this check
     calls = []
 
-    def fake_evaluate(policies, env, key, spec, *, judge, candidate_ids, cfg, task):
-        calls.append((candidate_ids[0], cfg.render))
-        m = measured[candidate_ids[0]]
-        e = types.SimpleNamespace(**m)
-        return types.SimpleNamespace(candidates=[e])
+    def fake_evaluate(policies, env, key, spec, *, judge, candidate_ids, cfg, tasks, pad_to):
+        # One rollout program for the candidates still training, padded to the largest round (phase 2's 4).
+        assert policies == [f"policy{k}" for k in range(len(candidate_ids))] and pad_to == 4
+        calls.extend((cid, cfg.render) for cid in candidate_ids)
+        return types.SimpleNamespace(candidates=[types.SimpleNamespace(**measured[c]) for c in candidate_ids])
 
     monkeypatch.setattr(judge_rollouts, "evaluate_policies", fake_evaluate)
     run = _run(tmp_path)
@@ -114,8 +114,8 @@ def test_the_population_stops_once_every_candidate_still_training_meets_it(tmp_p
 def test_the_population_stops_without_laggards_once_another_candidate_meets_it(tmp_path, monkeypatch):
     measured = {}
 
-    def fake_evaluate(policies, env, key, spec, *, judge, candidate_ids, cfg, task):
-        return types.SimpleNamespace(candidates=[types.SimpleNamespace(**measured[candidate_ids[0]])])
+    def fake_evaluate(policies, env, key, spec, *, judge, candidate_ids, cfg, tasks, pad_to):
+        return types.SimpleNamespace(candidates=[types.SimpleNamespace(**measured[c]) for c in candidate_ids])
 
     monkeypatch.setattr(judge_rollouts, "evaluate_policies", fake_evaluate)
     cands = [types.SimpleNamespace(id=i) for i in "abc"]

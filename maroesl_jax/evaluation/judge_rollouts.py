@@ -4,11 +4,13 @@
                            out_dir="runs/p2/eval")
     ev.ranking.best_id, ev.order, ev.candidates[i].wall_s
 
-For every candidate (one after the other, so its wall time is its own): a deterministic
-rollout of `n_envs` envs for `episode_s` seconds with the env's auto-reset (a fall starts a new
-episode and counts), gait metrics of every env (`maroesl_jax.rewards.gait_metrics`) and their
-match to the demo's GaitSpec, falls, forward speed, and a frame grid of env 0 over one stride
-for the judge. All candidates start from the same reset keys (common random numbers), so the
+For every candidate: a deterministic rollout of `n_envs` envs for `episode_s` seconds with the
+env's auto-reset (a fall starts a new episode and counts), gait metrics of every env
+(`maroesl_jax.rewards.gait_metrics`) and their match to the demo's GaitSpec, falls, forward speed,
+and a frame grid of env 0 over one stride for the judge. The K candidates roll out in one program
+(ppo.rollout.rollout_many, padded to `pad_to` so that the phases' populations share it): on an
+H200 one candidate's 16 x 10 s took about 3 s, bound by the episode's length, not by the GPU.
+All candidates start from the same reset keys (common random numbers), so the
 comparison is not decided by which one got the easier starts. The env should draw its starts
 (`env.params.nominal_dynamics`, what `learn` uses): with every randomization off, the n envs of a
 deterministic policy run one episode n times. The judge the caller passes in
@@ -26,11 +28,12 @@ from typing import Any, Sequence
 import jax
 import numpy as np
 
+from maroesl_jax.compile_clock import compile_clock
 from maroesl_jax.evaluation.rollouts import control_dt, measure_trajectory, rollout_summary, task_for
 from maroesl_jax.gait import GaitSpec
 from maroesl_jax.ppo.envspec import EnvSpec, env_spec as _env_spec
 from maroesl_jax.ppo.networks import Policy
-from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout
+from maroesl_jax.ppo.rollout import Trajectory, qpos_from_trajectory, rollout_many
 from maroesl_jax.roles import DemoReference, Judge, Ranking, RolloutSummary
 from maroesl_jax.treeutil import raw_key
 
@@ -86,11 +89,11 @@ class CandidateEval:
     score: float = math.nan  # the judge's total, 0-100
     rank: int = -1  # 0 = best
     grid_path: str | None = None
-    rollout_s: float = 0.0  # includes the rollout's compile for the first candidate
+    rollout_s: float = 0.0  # its share (1/K) of the K candidates' one rollout, compile included
     metrics_s: float = 0.0
     render_s: float = 0.0
     wall_s: float = 0.0  # rollout + metrics + render of this candidate
-    includes_compile: bool = False
+    includes_compile: bool = False  # the rollout compiled (or loaded) its program
     notes: list = dataclasses.field(default_factory=list)
     summary: RolloutSummary | None = dataclasses.field(default=None, repr=False)
 
@@ -206,22 +209,11 @@ class _Setting:
     out_dir: str | None
 
 
-def _evaluate_one(s: _Setting, i: int, cid: str, policy: Policy, dt: float, t0: float) -> CandidateEval:
-    """Candidate i's rollout, measurements and frames; t0: when its work began (for the first, before
-    the control step was found)."""
+def _evaluate_one(
+    s: _Setting, i: int, cid: str, traj: Trajectory, dt: float, rollout_s: float, first: bool
+) -> CandidateEval:
+    """Candidate i's measurements and frames from its rollout `traj` (on the host)."""
     cfg = s.cfg
-    steps = int(math.ceil(cfg.episode_s / dt))
-    traj = rollout(
-        policy,
-        s.env,
-        cfg.n_envs,
-        steps,
-        s.key,
-        task=s.task,
-        deterministic=cfg.deterministic,
-        env_spec=s.spec_env,
-    )
-    traj = jax.device_get(traj)
     t1 = time.perf_counter()
     measured = measure_trajectory(traj, s.spec, cfg.warmup_s)
     t2 = time.perf_counter()
@@ -241,11 +233,11 @@ def _evaluate_one(s: _Setting, i: int, cid: str, policy: Policy, dt: float, t0: 
         gait_class_fraction=measured["gait_class_fraction"],
         gait=measured["gait"],
         grid_path=grid_path,
-        rollout_s=t1 - t0,
+        rollout_s=rollout_s,
         metrics_s=t2 - t1,
         render_s=t3 - t2,
-        wall_s=t3 - t0,
-        includes_compile=i == 0,
+        wall_s=rollout_s + t3 - t1,
+        includes_compile=first,
         notes=notes,
         summary=summary,
     )
@@ -275,18 +267,27 @@ def evaluate_policies(
     cfg: EvalConfig = EvalConfig(),
     env_spec: EnvSpec | Any = None,
     task: Any = None,
+    tasks: Sequence[Any] | None = None,
     out_dir: str | None = None,
     demo: DemoReference | None = None,
+    pad_to: int | None = None,
 ) -> OfflineEvaluation:
     """Roll out, measure, render and rank K policies (see the module docstring).
 
     gait_spec: the demo's GaitSpec (metrics target and, without `task`, the env task: its command
-    and gait clock). judge: any roles.Judge (design.OfflineJudge() ranks by numbers). out_dir:
-    where frame grids are written (<out_dir>/<id>_grid.png); without it grids stay in memory.
+    and gait clock). tasks: one task per policy instead (each candidate's own clock and command).
+    judge: any roles.Judge (design.OfflineJudge() ranks by numbers). out_dir: where frame grids
+    are written (<out_dir>/<id>_grid.png); without it grids stay in memory. pad_to: roll out this
+    many policies (rollout_many), so that populations of every size up to it share one program.
     """
     ids = _candidate_ids(policies, candidate_ids, gait_spec)
     spec_env = _env_spec(env_spec)
     task = task_for(spec_env, env, gait_spec) if task is None else task
+    tasks = [task] * len(ids) if tasks is None else list(tasks)
+    if len(tasks) != len(ids):
+        raise ValueError(
+            f"evaluate_policies needs one task per policy: {len(ids)} policies, {len(tasks)} tasks"
+        )
     s = _Setting(
         env=env,
         key=raw_key(key),
@@ -301,12 +302,16 @@ def evaluate_policies(
         os.makedirs(out_dir, exist_ok=True)
 
     t_all = time.perf_counter()
-    evals: list[CandidateEval] = []
-    for i, (cid, policy) in enumerate(zip(ids, policies)):
-        t0 = time.perf_counter()
-        if i == 0:
-            dt = control_dt(env, spec_env, s.key, task)
-        evals.append(_evaluate_one(s, i, cid, policy, dt, t0))
+    dt = control_dt(env, spec_env, s.key, task)
+    steps = int(math.ceil(cfg.episode_s / dt))
+    with compile_clock() as clock:
+        trajs = rollout_many(
+            policies, env, cfg.n_envs, steps, s.key, tasks, cfg.deterministic, spec_env, pad_to=pad_to
+        )
+    share, built = (time.perf_counter() - t_all) / len(ids), clock.n_compiles > 0
+    evals = [
+        _evaluate_one(s, i, cid, traj, dt, share, built) for i, (cid, traj) in enumerate(zip(ids, trajs))
+    ]
 
     demo = demo if demo is not None else DemoReference(spec=gait_spec)
     ranking = judge.rank(demo, [e.summary for e in evals])

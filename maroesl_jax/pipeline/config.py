@@ -214,6 +214,13 @@ class LearnConfig:
         size, which a run that stops at the bar falls short of by how early it stopped."""
         return self.design.phase1_rounds * self.design.phase1_candidates * self.phase1.max_dataset_rows
 
+    def judge_population(self) -> int:
+        """How many policies every judge's rollout runs at once (evaluate_policies' pad_to): the
+        largest round's candidates, and phase 3's two, so that the judges, the bar checks and
+        phase 2 share one rollout program."""
+        d = self.design
+        return max(d.phase1_candidates, d.phase2_candidates, 2)
+
     def sds_ppo(self) -> PPOConfig:
         """PPO of every SDS-style round: phase 1's, without the dataset that only phase 2 reads."""
         return dataclasses.replace(

@@ -44,35 +44,41 @@ def judge_candidates(run: Run, cands, policy_dirs: list[Path], rel_dir: str, key
     from maroesl_jax.env import go2
     from maroesl_jax.evaluation.judge_rollouts import evaluate_policies
 
-    summaries, evals = [], []
-    for c, pdir in zip(cands, policy_dirs):
-        rel = f"{rel_dir}/eval/{c.id}"
-        if not run.rd.path(rel + ".json").exists():
-            t0 = time.perf_counter()
-            with waiting(
-                f"[eval] {c.id}: {run.cfg.eval.n_envs} rollouts of {run.cfg.eval.episode_s:g} s in MJX "
-                "for the judge (the first one compiles)"
-            ):
-                out = evaluate_policies(
-                    [load_trained_policy(pdir)],
-                    run.eval_env,
-                    key,
-                    run.demo.spec,
-                    judge=OfflineJudge(),
-                    candidate_ids=[c.id],
-                    cfg=run.cfg.eval,
-                    task=go2.task_from_gait(candidate_gait_spec(run, c)),
-                    out_dir=str(run.rd.path(rel_dir, "eval")),
-                )
-            _save_eval(run, rel, out.candidates[0])
+    todo = [
+        (c, pdir)
+        for c, pdir in zip(cands, policy_dirs)
+        if not run.rd.path(f"{rel_dir}/eval/{c.id}.json").exists()
+    ]
+    if todo:  # in one rollout program (each stored on its own: a resumed run skips the stored ones)
+        t0 = time.perf_counter()
+        with waiting(
+            f"[eval] {', '.join(c.id for c, _ in todo)}: {run.cfg.eval.n_envs} rollouts of "
+            f"{run.cfg.eval.episode_s:g} s each in MJX for the judge, in one program (the first call compiles)"
+        ):
+            out = evaluate_policies(
+                [load_trained_policy(pdir) for _, pdir in todo],
+                run.eval_env,
+                key,
+                run.demo.spec,
+                judge=OfflineJudge(),
+                candidate_ids=[c.id for c, _ in todo],
+                cfg=run.cfg.eval,
+                tasks=[go2.task_from_gait(candidate_gait_spec(run, c)) for c, _ in todo],
+                out_dir=str(run.rd.path(rel_dir, "eval")),
+                pad_to=run.cfg.judge_population(),
+            )
+        for (c, _), ce in zip(todo, out.candidates):
+            _save_eval(run, f"{rel_dir}/eval/{c.id}", ce)
             run.rd.saved(
                 "candidate_evaluated",
                 candidate=c.id,
-                wall_s=time.perf_counter() - t0,
-                falls=out.candidates[0].falls,
-                gait_match=out.candidates[0].gait_match,
+                wall_s=(time.perf_counter() - t0) / len(todo),
+                falls=ce.falls,
+                gait_match=ce.gait_match,
             )
-        meta, summary = _load_eval(run, rel, c.id)
+    summaries, evals = [], []
+    for c in cands:
+        meta, summary = _load_eval(run, f"{rel_dir}/eval/{c.id}", c.id)
         summaries.append(summary)
         evals.append(meta)
     ranking = run.judge.rank(run.demo, summaries)

@@ -126,6 +126,7 @@ def run_phase2(
     init_policy: Any = None,
     rows: int | None = None,
     before_training: Callable[[], None] | None = None,
+    pad_to: int | None = None,
 ) -> Phase2Result:
     """Train and judge K candidate rewards offline on one phase-1 dataset.
 
@@ -139,6 +140,7 @@ def run_phase2(
     cfg.actor_init "phase1"). rows: pad the device copy of the dataset to this many rows
     (iql.DeviceData.padded), so that datasets of other sizes share IQL's program.
     before_training: called once the data is on the device, before the learners are built.
+    pad_to: the judge's rollouts run this many policies in one program (evaluate_policies).
     """
     _check_inputs(cfg, init_policy, reward_fns, rewards)
     k_key, e_key = jax.random.split(key)
@@ -159,7 +161,7 @@ def run_phase2(
     policies = [learner.policy(result.states, stats, i) for i in range(len(ids))]
     spread = action_spread(policies, dataset)
     evaluation = _judge_policies(
-        policies, env, e_key, gait_spec, ids, judge, eval_cfg, env_spec, task, out_dir, demo, progress
+        policies, env, e_key, gait_spec, ids, judge, eval_cfg, env_spec, task, out_dir, demo, progress, pad_to
     )
     t4 = time.perf_counter()
     agreement = reward_judge_agreement(dataset, rewards, gait_spec, ids)  # host NumPy, no training
@@ -198,13 +200,13 @@ def _check_inputs(cfg: IQLConfig, init_policy, reward_fns, rewards) -> None:
 
 
 def _judge_policies(
-    policies, env, key, gait_spec, ids, judge, eval_cfg, env_spec, task, out_dir, demo, progress
+    policies, env, key, gait_spec, ids, judge, eval_cfg, env_spec, task, out_dir, demo, progress, pad_to
 ):
-    """The judge's OfflineEvaluation of the K policies' MJX rollouts."""
+    """The judge's OfflineEvaluation of the K policies' MJX rollouts (one program, padded to pad_to)."""
     with _wait(
         progress,
         f"[iql] {len(ids)} IQL policies x {eval_cfg.n_envs} rollouts of {eval_cfg.episode_s:g} s in MJX "
-        "for the judge (compiling the rollout first)",
+        "for the judge, in one program (the first call compiles it)",
     ):
         return evaluate_policies(
             policies,
@@ -218,6 +220,7 @@ def _judge_policies(
             task=task,
             out_dir=out_dir,
             demo=demo,
+            pad_to=pad_to,
         )
 
 
@@ -380,6 +383,7 @@ def iql_round(run: Run, r: int, dataset: Dataset, task_spec: GaitSpec, phase1_po
         rows=rows,
         # The learners lower their programs as the background build did (precompile.wait).
         before_training=lambda: precompile.wait_iql(run.precompiling, iql_cfg, rows, len(cands)),
+        pad_to=run.cfg.judge_population(),
     )
     for k, c in enumerate(cands):
         export_candidate(

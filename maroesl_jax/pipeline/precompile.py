@@ -129,7 +129,8 @@ def _jobs(run: Run) -> list[tuple[str, tuple]]:
 
 def _rollout_jobs(run: Run) -> list[tuple[str, tuple]]:
     """The judges' rollouts (the bar checks' too), one per network that a judge sees, and the final
-    evaluation's, each (record name, (network, n_envs, episode_s, deterministic))."""
+    evaluation's, each (record name, (network, n_envs, episode_s, deterministic, policies at once:
+    the judges' cfg.judge_population(), None for the final evaluation's single rollout))."""
     cfg = run.cfg
     if run.rd.stage_done("final_eval"):  # the last stage to roll out in MJX
         return []
@@ -138,32 +139,36 @@ def _rollout_jobs(run: Run) -> list[tuple[str, tuple]]:
     else:
         judged, final_net = [cfg.sds_ppo().network], cfg.sds_ppo().network
     e = cfg.eval
+    k = cfg.judge_population()
     jobs = [
-        (f"judge{i if i else ''}_rollout", (net, e.n_envs, e.episode_s, e.deterministic))
+        (f"judge{i if i else ''}_rollout", (net, e.n_envs, e.episode_s, e.deterministic, k))
         for i, net in enumerate(dict.fromkeys(judged))  # distinct, in order
     ]
-    jobs.append(("final_rollout", (final_net, cfg.final_episodes, cfg.final_episode_s, True)))
+    jobs.append(("final_rollout", (final_net, cfg.final_episodes, cfg.final_episode_s, True, None)))
     return jobs
 
 
 def _lower_rollout(
-    run: Run, spec, envs: tuple, net, n_envs: int, episode_s: float, deterministic: bool
+    run: Run, spec, envs: tuple, net, n_envs: int, episode_s: float, deterministic: bool, k: int | None
 ) -> list:
-    """The evaluation rollout's program (ppo.rollout.lower_rollout), for a policy of `net`'s shapes
-    on the evaluation env, lowered: it depends on neither reward nor training, only on shapes."""
+    """The evaluation rollout's program (ppo.rollout.lower_rollout, or lower_rollout_many for k
+    policies at once), for policies of `net`'s shapes on the evaluation env, lowered: it depends on
+    neither reward nor training, only on shapes."""
     import math
 
     from maroesl_jax.env import go2
     from maroesl_jax.ppo.networks import make_policy
-    from maroesl_jax.ppo.rollout import lower_rollout
+    from maroesl_jax.ppo.rollout import lower_rollout, lower_rollout_many
 
     env = envs[1]
     shapes = jax.eval_shape(
         lambda: make_policy(net, jax.random.PRNGKey(0), go2.obs_size(env), go2.ACTION_SIZE)
     )
     steps = int(math.ceil(episode_s / float(env.params.ctrl_dt)))
-    task = go2.task_from_gait(spec)
-    return [lower_rollout(shapes, env, n_envs, steps, jax.random.PRNGKey(0), task, deterministic)]
+    task, key = go2.task_from_gait(spec), jax.random.PRNGKey(0)
+    if k is not None:
+        return [lower_rollout_many(shapes, env, n_envs, steps, key, task, k, deterministic)]
+    return [lower_rollout(shapes, env, n_envs, steps, key, task, deterministic)]
 
 
 @dataclasses.dataclass

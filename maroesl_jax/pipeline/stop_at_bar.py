@@ -1,12 +1,12 @@
 """Train a PPO population only as long as needed: stop it once every candidate meets the bar,
 or once some do and the rest have stopped gaining (laggards, StopAtBar.laggard_gain).
 
-Every `StopAtBar.every` iterations (after `after` of the budget), each candidate still training
-is rolled out the way the judge will see it (run.cfg.eval's envs and length, the evaluation env
-without randomization, the candidate's own task, one key for every check of a round; the
-judge's program, so its compile is not paid twice) and measured: falls, gait match, gait class and speed. When all of
-them meet the bar, or the ones that miss it are laggards, `ppo.run` stops there after a
-checkpoint. The checks are kept in
+Every `StopAtBar.every` iterations (after `after` of the budget), the candidates still training
+are rolled out, in one program, the way the judge will see them (run.cfg.eval's envs and length,
+the evaluation env without randomization, each candidate's own task, one key for every check of a
+round; the judge's program, so its compile is not paid twice) and measured: falls, gait match,
+gait class and speed. When all of them meet the bar, or the ones that miss it are laggards,
+`ppo.run` stops there after a checkpoint. The checks are kept in
 `<round>/bar_checks.json` (appended as they happen, so a resumed run keeps the earlier ones).
 """
 
@@ -42,30 +42,34 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
         t0 = time.perf_counter()
         alive = np.asarray(jax.device_get(state.alive))
         misses, measured = {}, {}
+        # A candidate stopped on NaN keeps its last good state: nothing left to wait for.
+        training = [k for k in range(len(cands)) if alive[k]]
         with compile_clock() as clock:  # the check's own compiling, kept with it
-            for k, c in enumerate(cands):
-                if not alive[k]:
-                    continue  # stopped on NaN: keeps its last good state, nothing left to wait for
-                out = evaluate_policies(
-                    [trainer.policy(state, k)],
+            out = (
+                evaluate_policies(
+                    [trainer.policy(state, k) for k in training],
                     run.eval_env,
                     key,
                     run.demo.spec,
                     judge=OfflineJudge(),
-                    candidate_ids=[c.id],
+                    candidate_ids=[cands[k].id for k in training],
                     cfg=eval_cfg,
-                    task=tasks[k],
+                    tasks=[tasks[k] for k in training],
+                    pad_to=run.cfg.judge_population(),
                 )
-                e = out.candidates[0]
-                measures = dict(
-                    fall_rate=e.fall_rate,
-                    falls=e.falls,
-                    gait_match=e.gait_match,
-                    gait_class_fraction=e.gait_class_fraction,
-                    speed_error=e.speed_error,
-                )
-                misses[c.id] = bar.unmet(measures)
-                measured[c.id] = {name: round(float(v), 4) for name, v in measures.items()}
+                if training
+                else None
+            )
+        for k, e in zip(training, out.candidates if out else []):
+            measures = dict(
+                fall_rate=e.fall_rate,
+                falls=e.falls,
+                gait_match=e.gait_match,
+                gait_class_fraction=e.gait_class_fraction,
+                speed_error=e.speed_error,
+            )
+            misses[cands[k].id] = bar.unmet(measures)
+            measured[cands[k].id] = {name: round(float(v), 4) for name, v in measures.items()}
         checks = run.rd.read_json(log_path, default=[])
         checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
         met = bool(misses) and not any(misses.values())

@@ -19,7 +19,14 @@ from maroesl_jax.ppo.networks import (
     policy_distribution,
 )
 from maroesl_jax.ppo.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
-from maroesl_jax.ppo.rollout import Trajectory, lower_rollout, qpos_from_trajectory, rollout
+from maroesl_jax.ppo.rollout import (
+    Trajectory,
+    lower_rollout,
+    lower_rollout_many,
+    qpos_from_trajectory,
+    rollout,
+    rollout_many,
+)
 from maroesl_jax.ppo.runner import RunResult, load_run_dataset, run
 from maroesl_jax.ppo.train import Trainer, TrainState, WarmStart, make_train, stack_reward_fns
 
@@ -50,6 +57,8 @@ __all__ = [
     "qpos_from_trajectory",
     "rollout",
     "lower_rollout",
+    "rollout_many",
+    "lower_rollout_many",
     "RunResult",
     "load_run_dataset",
     "run",

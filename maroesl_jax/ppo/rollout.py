@@ -13,7 +13,7 @@ fall shows as `terminated`. `qpos_from_trajectory` gives MuJoCo qpos [T, n, 19] 
 from __future__ import annotations
 
 from functools import partial
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -45,8 +45,7 @@ class Trajectory:
     reward: jax.Array | None = None
 
 
-@partial(jax.jit, static_argnames=("n_envs", "T", "deterministic", "spec", "reward_fn", "action_clip"))
-def _rollout(
+def _rollout_body(
     policy: Policy,
     env: Any,
     key: jax.Array,
@@ -79,6 +78,51 @@ def _rollout(
             terminated=nxt.terminated,
             truncated=nxt.truncated,
             reward=reward,
+        )
+        return nxt, out
+
+    _, traj = jax.lax.scan(body, state, jax.random.split(k_act, T))
+    return traj
+
+
+_rollout = jax.jit(
+    _rollout_body, static_argnames=("n_envs", "T", "deterministic", "spec", "reward_fn", "action_clip")
+)
+
+
+@partial(jax.jit, static_argnames=("n_envs", "T", "deterministic", "spec"))
+def _rollout_many(
+    policies: Policy, env: Any, key: jax.Array, tasks: Any, *, n_envs: int, T: int, deterministic: bool, spec
+) -> Trajectory:
+    """K policies (stacked on a leading axis, one task each) as K groups of n_envs envs of one env
+    batch, every group from the same reset keys and action noise as `_rollout_body`'s: [T, K * n, ...].
+
+    The envs are one vmap over K * n, as in a single rollout, not a vmap over K of a vmap over n:
+    that traces about three times as long, and it shares its batched physics with the PPO chunk (a
+    vmap over candidates of a vmap over envs), whose program text then depended on which of the two
+    was traced first in the process, and a background build of it missed its stage (CPU, tiny)."""
+    k = jax.tree.leaves(tasks)[0].shape[0]
+    k_reset, k_act = jax.random.split(key)
+    keys = jnp.tile(jax.random.split(k_reset, n_envs), (k, 1))
+    group_tasks = jax.tree.map(lambda x: jnp.repeat(x, n_envs, axis=0), tasks)
+    state = jax.vmap(spec.reset, in_axes=(None, 0, 0))(env, keys, group_tasks)
+    v_step = jax.vmap(spec.step, in_axes=(None, 0, 0))
+
+    def body(st, key_t):
+        obs = st.obs.reshape(k, n_envs, -1)
+        mean, log_std = jax.vmap(policy_distribution)(policies, obs)  # [K, n, A]
+        if not deterministic:
+            mean = mean + jnp.exp(log_std) * jax.random.normal(key_t, mean.shape[1:])
+        action = mean.reshape(k * n_envs, -1)
+        nxt = v_step(env, st, action)
+        out = Trajectory(
+            obs=st.obs,
+            privileged_obs=st.privileged_obs,
+            action=action,
+            reward_state=nxt.reward_state,
+            done=nxt.done,
+            terminated=nxt.terminated,
+            truncated=nxt.truncated,
         )
         return nxt, out
 
@@ -126,6 +170,64 @@ def lower_rollout(
     then holds the program, and the rollout loads it instead of compiling it."""
     args, kw = _arguments(env, n_envs, T, key, task, deterministic, env_spec, None, None)
     return _rollout.lower(abstract_on_first_device(policy_shapes), *args, **kw)
+
+
+def rollout_many(
+    policies: Sequence[Policy],
+    env: Any,
+    n_envs: int,
+    T: int,
+    key: jax.Array,
+    tasks: Sequence[Any],
+    deterministic: bool = True,
+    env_spec: EnvSpec | Any = None,
+    pad_to: int | None = None,
+) -> list[Trajectory]:
+    """`rollout` of K policies (each with its own task) in one program, all from the same keys
+    (common random numbers): K small rollouts one after another are each bound by the length of
+    the episode, not by the GPU, and together they cost about one. pad_to: run this many, the
+    last policy repeated, so that every K up to it shares one compiled program. Returns the K
+    trajectories on the host."""
+    policies, tasks = list(policies), list(tasks)
+    if not policies or len(tasks) != len(policies):
+        raise ValueError(
+            f"rollout_many needs one task per policy, got {len(policies)} policies, {len(tasks)} tasks"
+        )
+    k = len(policies)
+    n = max(k, pad_to or k)
+    args, kw = _arguments(env, n_envs, T, key, tasks[0], deterministic, env_spec, None, None)
+    kw = {name: kw[name] for name in ("n_envs", "T", "deterministic", "spec")}
+    stacked = _stack([*policies, *[policies[-1]] * (n - k)])
+    stacked_tasks = on_first_device(_stack([*tasks, *[tasks[-1]] * (n - k)]))
+    traj = jax.device_get(_rollout_many(on_first_device(stacked), args[0], args[1], stacked_tasks, **kw))
+    # [T, n_pad * n_envs, ...] -> each policy's [T, n_envs, ...]
+    return [jax.tree.map(lambda x: x[:, i * n_envs : (i + 1) * n_envs], traj) for i in range(k)]
+
+
+def lower_rollout_many(
+    policy_shapes: Policy,
+    env: Any,
+    n_envs: int,
+    T: int,
+    key: jax.Array,
+    task: Any,
+    k: int,
+    deterministic: bool = True,
+    env_spec: EnvSpec | Any = None,
+):
+    """The lowered program that `rollout_many` runs for k policies of these shapes (after pad_to)."""
+    args, kw = _arguments(env, n_envs, T, key, task, deterministic, env_spec, None, None)
+    kw = {name: kw[name] for name in ("n_envs", "T", "deterministic", "spec")}
+    stacked = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct((k, *np.shape(x)), x.dtype), (policy_shapes, args[2])
+    )
+    policies, tasks = abstract_on_first_device(stacked)
+    return _rollout_many.lower(policies, args[0], args[1], tasks, **kw)
+
+
+def _stack(trees: list) -> Any:
+    """Leafwise stack on the host (small trees: policies and tasks), so that no stack op compiles."""
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
 
 
 def _arguments(env, n_envs, T, key, task, deterministic, env_spec, reward_fn, action_clip) -> tuple:
