@@ -157,3 +157,29 @@ def test_flight_gaits_get_flight_weights():
     assert w.lin_vel_z == 0.0 and w.gait_contact > DEFAULT_WEIGHTS.gait_contact
     src = reward_source(pronk)
     assert "'lin_vel_z'" not in src and src == reward_source(pronk, w)
+
+
+def test_the_templates_of_gaits_without_flight_are_one_program(gait_fns):
+    """A second skill loads the first one's PPO and relabel programs from the compilation cache
+    only if its rewards trace alike: the templates differ in numbers alone, which are inputs
+    (rewards.constants). A flight gait drops a term (FLIGHT_CHANGES), so it is a program of its own."""
+    from maroesl_jax.rewards.relabel import stack_rewards
+    from maroesl_jax.rewards.templates import FLIGHT_AERIAL_MIN, clock_aerial_fraction
+
+    s = random_reward_state(jax.random.PRNGKey(0), N)
+
+    def program(gait: str, spec: GaitSpec) -> str:
+        stacked = stack_rewards([compile_reward(reward_source(spec))] * 2)
+        table = stacked.constant_table()
+        return str(jax.make_jaxpr(lambda t, x: stacked(1, x, t))(table, s))
+
+    walking = [g for g in GAIT_NAMES if clock_aerial_fraction(GaitSpec.for_gait(g)) < FLIGHT_AERIAL_MIN]
+    assert {"trot", "pace", "bound"} <= set(walking)
+    texts = {g: program(g, GaitSpec.for_gait(g)) for g in GAIT_NAMES}
+    # Other numbers from another video (stride, speed, height, clearance) change no program either.
+    video = GaitSpec.for_gait(
+        "pace", stride_hz=1.7, forward_speed=0.31, base_height=0.29, foot_clearance=0.06
+    )
+    assert program("pace", video) == texts["trot"]
+    assert all(texts[g] == texts["trot"] for g in walking), [g for g in walking if texts[g] != texts["trot"]]
+    assert texts["pronk"] != texts["trot"]
