@@ -49,7 +49,7 @@ from typing import Callable
 
 import jax
 
-from maroesl_jax.compile_clock import compile_clock
+from maroesl_jax.compile_clock import CompileClock, compile_clock
 from maroesl_jax.compile_cache import BUILD_THREAD
 from maroesl_jax.pipeline.run import Run, in_background, say
 
@@ -249,13 +249,20 @@ def _build_all(
                 pass
         futures[name].set_result(rec)
 
+    def compile_one(program) -> CompileClock:
+        with compile_clock() as clock:  # this thread's: the backend compile
+            program.compile()
+        return clock
+
     def compile_all(name: str, lowered: list, lowering, t0: float, started: str) -> None:
         try:
-            with compile_clock() as clock:  # this thread's: the backend compiles
-                for program in lowered:
-                    program.compile()
+            # A job's programs side by side where the host has the cores (a PPO stage's init and
+            # chunk, which phase 1's build compiled one after the other).
+            side_by_side = len(lowered) if compile_threads() > 1 else 1
+            with cf.ThreadPoolExecutor(side_by_side, thread_name_prefix=f"{BUILD_THREAD}: {name}") as pool:
+                clocks = list(pool.map(compile_one, lowered))
             rec = dict(
-                wall_s=round(time.perf_counter() - t0, 2), **_summed(lowering, clock), started_at=started
+                wall_s=round(time.perf_counter() - t0, 2), **_summed(lowering, *clocks), started_at=started
             )
         except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
             rec = dict(error=f"{type(e).__name__}: {e}")
