@@ -49,7 +49,7 @@ from typing import Callable
 
 import jax
 
-from maroesl_jax.compile_clock import CompileClock, compile_clock
+from maroesl_jax.compile_clock import compile_clock
 from maroesl_jax.compile_cache import BUILD_THREAD
 from maroesl_jax.pipeline.run import Run, in_background, say
 
@@ -187,6 +187,9 @@ class Builds:
     lowering_may_go_on: threading.Event = dataclasses.field(default_factory=threading.Event)
     building: threading.Lock = dataclasses.field(default_factory=threading.Lock)
     """Held while a build lowers: a stage clears the caches only when none does."""
+    programs: dict[str, list] = dataclasses.field(default_factory=dict)
+    """Record name -> its compiled programs (jax.stages.Compiled), which a stage of this process
+    calls directly (with_built) instead of lowering its own and loading it from the cache."""
 
 
 def start(run: Run, spec, envs: cf.Future) -> Builds:
@@ -249,10 +252,10 @@ def _build_all(
                 pass
         futures[name].set_result(rec)
 
-    def compile_one(program) -> CompileClock:
+    def compile_one(program) -> tuple:
         with compile_clock() as clock:  # this thread's: the backend compile
-            program.compile()
-        return clock
+            compiled = program.compile()
+        return compiled, clock
 
     def compile_all(name: str, lowered: list, lowering, t0: float, started: str) -> None:
         try:
@@ -260,7 +263,8 @@ def _build_all(
             # chunk, which phase 1's build compiled one after the other).
             side_by_side = len(lowered) if compile_threads() > 1 else 1
             with cf.ThreadPoolExecutor(side_by_side, thread_name_prefix=f"{BUILD_THREAD}: {name}") as pool:
-                clocks = list(pool.map(compile_one, lowered))
+                compiled, clocks = zip(*pool.map(compile_one, lowered))
+            builds.programs[name] = list(compiled)
             rec = dict(
                 wall_s=round(time.perf_counter() - t0, 2), **_summed(lowering, *clocks), started_at=started
             )
@@ -314,6 +318,14 @@ def wait(builds: Builds | None, cfg_ppo, k: int, warm: bool) -> None:
     in-process caches (unless another build is lowering: see Builds), so that the stage lowers its
     program as the build did."""
     _wait_for(builds, program_key(cfg_ppo, k, warm), f"its PPO program (K={k}, {cfg_ppo.num_envs} envs)")
+
+
+def with_built(builds: Builds | None, trainer, cfg_ppo, k: int, warm: bool):
+    """`trainer` calling the programs built for its stage in this process (Trainer.with_programs),
+    after `wait`; the trainer itself where none were (another process, a failed build)."""
+    name, _ = (builds.futures.get(program_key(cfg_ppo, k, warm)) if builds else None) or (None, None)
+    programs = builds.programs.get(name) if name else None
+    return trainer.with_programs(programs) if programs else trainer
 
 
 def wait_iql(builds: Builds | None, cfg_iql, rows: int, k: int) -> None:

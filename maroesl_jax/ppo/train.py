@@ -130,6 +130,28 @@ def stack_reward_fns(fns: Sequence[RewardFn]) -> tuple[StackedRewardFn, tuple[st
     return stacked_fn, names
 
 
+@dataclasses.dataclass(frozen=True)
+class _Prebuilt:
+    """A jitted function that first tries executables compiled ahead for it (jax.stages.Compiled)."""
+
+    compiled: tuple
+    jitted: Callable
+
+    def __call__(self, *args):
+        if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):  # not under eval_shape
+            for program in self.compiled:
+                try:
+                    return program(*args)
+                except (TypeError, ValueError):  # built for other argument types, structure or placement
+                    continue
+        return self.jitted(*args)
+
+    def __getattr__(self, name: str):  # lower, trace, ...: the jitted function's
+        if name in ("compiled", "jitted"):  # not set yet (a copy being built)
+            raise AttributeError(name)
+        return getattr(self.jitted, name)
+
+
 def reward_constant_table(reward: StackedRewardFn, num_k: int) -> np.ndarray:
     """[K, P] constants of compiled rewards (rewards.constants), a program input of the PPO chunk
     so that a second skill whose rewards differ only in numbers loads the first one's program;
@@ -313,6 +335,18 @@ class Trainer:
             warm_start = WarmStart(policy=warm_start)
         return jax.eval_shape(
             self._init, self.env, jax.random.PRNGKey(0), self.stack_tasks(tasks), warm_start
+        )
+
+    def with_programs(self, compiled: Sequence[Any]) -> "Trainer":
+        """This trainer calling programs built for it ahead (lower_ahead's, compiled, in its order:
+        the inits, then the chunk) instead of tracing, lowering and loading its own from the
+        compilation cache (on an H200, 13-15 s of a PPO stage's start); a call they do not fit
+        (other shapes, a warm start of another kind) goes to its own programs."""
+        if self.mesh is not None or not compiled:
+            return self
+        *inits, chunk = compiled
+        return dataclasses.replace(
+            self, _init=_Prebuilt(tuple(inits), self._init), _chunk=_Prebuilt((chunk,), self._chunk)
         )
 
     def precompile(self, tasks: Any = None, warm_starts: Sequence[str] = ("none",)) -> None:
