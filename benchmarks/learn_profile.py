@@ -26,7 +26,7 @@ from maroesl_jax.pipeline.rundir import RunDir
 GROUPS = (
     ("video + design", r"^(analyze|.*_design)$"),
     ("phase 1 train", r"^phase1_.*_train$"),
-    ("judge", r"_judge$|_pick$"),
+    ("judge", r"_judge$|_pick$|^phase3_start$"),  # phase 3's start judges two policies too
     ("phase 2 IQL", r"^phase2_.*_iql$"),
     ("phase 3 fine-tune", r"^phase3_finetune$"),
     ("SDS rounds", r"^sds_.*_train$"),
