@@ -45,6 +45,20 @@ class Trajectory:
     reward: jax.Array | None = None
 
 
+def _step_record(st, action: jax.Array, nxt, reward: jax.Array | None = None) -> Trajectory:
+    """One step of a trajectory: what the action was taken at, and what the env gave back."""
+    return Trajectory(
+        obs=st.obs,
+        privileged_obs=st.privileged_obs,
+        action=action,
+        reward_state=nxt.reward_state,
+        done=nxt.done,
+        terminated=nxt.terminated,
+        truncated=nxt.truncated,
+        reward=reward,
+    )
+
+
 def _rollout_body(
     policy: Policy,
     env: Any,
@@ -69,17 +83,7 @@ def _rollout_body(
             action = jnp.clip(action, -action_clip, action_clip)
         nxt = v_step(env, st, action)
         reward = None if reward_fn is None else reward_fn(nxt.reward_state)[0]
-        out = Trajectory(
-            obs=st.obs,
-            privileged_obs=st.privileged_obs,
-            action=action,
-            reward_state=nxt.reward_state,
-            done=nxt.done,
-            terminated=nxt.terminated,
-            truncated=nxt.truncated,
-            reward=reward,
-        )
-        return nxt, out
+        return nxt, _step_record(st, action, nxt, reward)
 
     _, traj = jax.lax.scan(body, state, jax.random.split(k_act, T))
     return traj
@@ -115,16 +119,7 @@ def _rollout_many(
             mean = mean + jnp.exp(log_std) * jax.random.normal(key_t, mean.shape[1:])
         action = mean.reshape(k * n_envs, -1)
         nxt = v_step(env, st, action)
-        out = Trajectory(
-            obs=st.obs,
-            privileged_obs=st.privileged_obs,
-            action=action,
-            reward_state=nxt.reward_state,
-            done=nxt.done,
-            terminated=nxt.terminated,
-            truncated=nxt.truncated,
-        )
-        return nxt, out
+        return nxt, _step_record(st, action, nxt)
 
     _, traj = jax.lax.scan(body, state, jax.random.split(k_act, T))
     return traj
