@@ -8,6 +8,7 @@ import importlib
 import os
 import sys
 import threading
+import traceback
 
 # Modules that add subcommands; each defines register(subparsers).
 COMMAND_MODULES = (
@@ -51,16 +52,21 @@ def main(argv: list[str] | None = None) -> int:
 def console_main() -> None:
     """The `maroesl` command: main(), then exit. A run that stops early (a refused clip, an error,
     Ctrl-C) may leave a build thread inside XLA's compiler (pipeline/precompile.py), and Python's
-    shutdown would then abort the process (rc -6, in place of the run's exit code and message).
-    Everything the run keeps is written by then, so the process leaves at once instead."""
-    code = main()
-    from maroesl_jax.compile_cache import BUILD_THREAD
+    shutdown would then abort the process (rc -6, in place of the run's exit code and message) or
+    wait for the compile. Everything the run keeps is written by then (atomic files, checkpoints
+    saved to the end), so the process leaves at once instead, an uncaught error's traceback first."""
+    code = 1
+    try:
+        code = main()
+    finally:
+        from maroesl_jax.compile_cache import BUILD_THREAD
 
-    building = [t for t in threading.enumerate() if t.name.startswith(BUILD_THREAD) and t.is_alive()]
-    if building:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+        if any(t.name.startswith(BUILD_THREAD) and t.is_alive() for t in threading.enumerate()):
+            if sys.exc_info()[0] is not None:
+                traceback.print_exc()
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
     sys.exit(code)
 
 

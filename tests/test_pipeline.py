@@ -537,8 +537,13 @@ def test_a_run_dir_that_never_trained_takes_new_settings(trot_clip, tmp_path):
     assert rd.read_json("run.json")["config"]["phase1"]["num_envs"] == 8
     assert not rd.stage_done("analyze")  # redone under the new settings
     rd.saved("ppo_checkpoint", iteration=2)  # trained work exists now: the settings are pinned
-    with pytest.raises(RunDirError, match="phase1.num_envs: 8 -> 4"):
+    with pytest.raises(RunDirError, match="phase1.num_envs: 8 -> 4") as refused:
         init_run_dir(rd, trot_clip, first, "maroesl", None, "")
+    # The advice for settings that changed under the run (a preset's new defaults) resumes it.
+    assert f"--config {rd.root / 'config.json'}" in str(refused.value)
+    init_run_dir(
+        rd, trot_clip, resolve_config("tiny", config_file=str(rd.root / "config.json")), "maroesl", None, ""
+    )
 
 
 def test_a_setting_of_the_wrong_type_names_the_setting():

@@ -145,17 +145,32 @@ def test_a_rollout_compiled_ahead_from_shapes_is_the_one_a_trained_policy_loads(
             both = ppo.rollout_many(
                 [sliced, loaded], env, 5, 13, jax.random.PRNGKey(9), [task] * 2, env_spec=toy, pad_to=3
             )
-            alone = ppo.rollout(loaded, env, 5, 13, jax.random.PRNGKey(9), env_spec=toy)
     finally:
         jax.config.update("jax_compilation_cache_dir", before[0])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
         cc.reset_cache()
     assert ahead.cache_misses == 2, ahead.as_dict()
     assert real.cache_misses == 0, real.as_dict()
-    # The same policy, keys and task: in the batch as on its own (common random numbers).
-    assert len(both) == 2
-    np.testing.assert_allclose(both[1].reward_state.base_pos, alone.reward_state.base_pos, atol=1e-5)
+    assert len(both) == 2  # the sliced policy and its loaded copy: the same rollout
     np.testing.assert_allclose(both[0].reward_state.base_pos, both[1].reward_state.base_pos, atol=1e-5)
+
+
+@pytest.mark.parametrize("deterministic", [True, False], ids=["mean", "sampled"])
+def test_policies_rolled_out_together_move_as_each_does_alone(trainer, trained, env, deterministic):
+    """rollout_many gives every policy the reset keys and action noise of a rollout of its own, at
+    its own std, whatever the padding (the judges compare candidates on common random numbers)."""
+    policies = [trainer.policy(trained.state, k) for k in (2, 0, 1)]
+    params = policies[1].actor_params  # one policy acts with a far wider std than the others
+    wide = {"params": dict(params["params"], log_std=params["params"]["log_std"] + 1.5)}
+    policies[1] = policies[1].replace(actor_params=wide)
+    tasks = [toy.default_task(env)] * 3
+    key = jax.random.PRNGKey(4)
+    together = ppo.rollout_many(policies, env, 4, 11, key, tasks, deterministic, env_spec=toy, pad_to=5)
+    for policy, traj in zip(policies, together):
+        alone = ppo.rollout(policy, env, 4, 11, key, tasks[0], deterministic, env_spec=toy)
+        np.testing.assert_allclose(traj.action, alone.action, atol=1e-5)
+        np.testing.assert_allclose(traj.reward_state.base_pos, alone.reward_state.base_pos, atol=1e-5)
+    assert not np.allclose(together[0].action, together[1].action)  # three policies, three rollouts
 
 
 def trainer_names(m):
@@ -480,3 +495,22 @@ def test_precompile_fills_the_cache_so_a_later_trainer_compiles_nothing(tmp_path
     assert cold.cache_misses >= 1, cold
     with pytest.raises(ValueError, match="warm_starts"):
         source.precompile(warm_starts=("iql",))
+
+
+def test_a_trainer_runs_the_programs_built_for_it_and_its_own_for_other_shapes(trainer, trained, env):
+    """pipeline.precompile hands a PPO stage the programs its background build compiled: the stage
+    then neither traces nor compiles, and computes what its own programs would; programs built for
+    another population size are not used."""
+    from maroesl_jax.compile_clock import compile_clock
+
+    programs = [lowered.compile() for lowered in trainer.lower_ahead()]
+    twin = ppo.make_train(CFG, env, REWARDS, toy).with_programs(programs)
+    state = twin.init(jax.random.PRNGKey(3))
+    with compile_clock() as clock:
+        _, metrics, _ = twin.train_chunk(state)
+    assert clock.n_compiles == 0 and clock.trace_s == 0.0, clock.as_dict()
+    _, own, _ = trainer.train_chunk(trainer.init(jax.random.PRNGKey(3)))
+    np.testing.assert_allclose(metrics["step_reward"], own["step_reward"], rtol=1e-6)
+    smaller = ppo.make_train(CFG, env, REWARDS[:2], toy).with_programs(programs)
+    _, metrics, _ = smaller.train_chunk(smaller.init(jax.random.PRNGKey(3)))
+    assert metrics["step_reward"].shape[-1] == 2

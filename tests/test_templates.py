@@ -183,3 +183,18 @@ def test_the_templates_of_gaits_without_flight_are_one_program(gait_fns):
     assert program("pace", video) == texts["trot"]
     assert all(texts[g] == texts["trot"] for g in walking), [g for g in walking if texts[g] != texts["trot"]]
     assert texts["pronk"] != texts["trot"]
+
+
+def test_a_build_is_run_only_by_rewards_that_differ_from_its_own_in_numbers():
+    """ppo.reward_signature, which decides whether a PPO stage may run the program built ahead
+    for the template (pipeline.precompile.with_built)."""
+    from maroesl_jax.ppo import reward_signature
+
+    def sig(spec: GaitSpec, weights=None, k: int = 3) -> str:
+        return reward_signature([compile_reward(reward_source(spec, weights))] * k)
+
+    trot = sig(GaitSpec.for_gait("trot"))
+    assert sig(GaitSpec.for_gait("pace", stride_hz=1.9, forward_speed=0.4)) == trot
+    assert sig(GaitSpec.for_gait("trot"), DEFAULT_WEIGHTS.replace(feet_slip=0.0)) != trot  # a term dropped
+    assert sig(GaitSpec.for_gait("trot"), k=2) != trot
+    assert sig(GaitSpec.for_gait("pronk")) != trot  # flight: no vertical-velocity term

@@ -243,6 +243,29 @@ def _evaluate_one(
     )
 
 
+def _rollouts(policies, tasks, env, cfg: EvalConfig, steps: int, key, spec_env, pad_to) -> list[Trajectory]:
+    """Each policy's trajectory: one rollout_many per network layout among them (one, unless a
+    phase-3 duel sets policies of two layouts side by side), in the policies' order."""
+    layout = [(p.net, p.action_size) for p in policies]
+    trajs: list = [None] * len(policies)
+    for net in dict.fromkeys(layout):
+        idx = [i for i, n in enumerate(layout) if n == net]
+        run = rollout_many(
+            [policies[i] for i in idx],
+            env,
+            cfg.n_envs,
+            steps,
+            key,
+            [tasks[i] for i in idx],
+            cfg.deterministic,
+            spec_env,
+            pad_to=pad_to,
+        )
+        for i, traj in zip(idx, run):
+            trajs[i] = traj
+    return trajs
+
+
 def _candidate_ids(policies: Sequence[Policy], candidate_ids: Sequence[str] | None, spec: Any) -> list[str]:
     if not policies:
         raise ValueError("evaluate_policies needs at least one policy")
@@ -305,9 +328,7 @@ def evaluate_policies(
     dt = control_dt(env, spec_env, s.key, task)
     steps = int(math.ceil(cfg.episode_s / dt))
     with compile_clock() as clock:
-        trajs = rollout_many(
-            policies, env, cfg.n_envs, steps, s.key, tasks, cfg.deterministic, spec_env, pad_to=pad_to
-        )
+        trajs = _rollouts(policies, tasks, env, cfg, steps, s.key, spec_env, pad_to)
     share, built = (time.perf_counter() - t_all) / len(ids), clock.n_compiles > 0
     evals = [
         _evaluate_one(s, i, cid, traj, dt, share, built) for i, (cid, traj) in enumerate(zip(ids, trajs))

@@ -113,7 +113,7 @@ def train_population(
 
         cfg_ppo = dataclasses.replace(cfg_ppo, devices=usable_devices(len(cands), cfg_ppo.devices))
     trainer = make_train(cfg_ppo, run.env, fns)
-    trainer = precompile.with_built(run.precompiling, trainer, cfg_ppo, len(cands), warm_start is not None)
+    trainer = precompile.with_built(run.precompiling, trainer, fns, cfg_ppo, warm_start is not None)
     bar = run.cfg.stop_at_bar.for_population(warm=warm_start is not None)
     tasks = _tasks(cands, run)
     try:

@@ -4,12 +4,14 @@ The host's cores wait while the GPU trains, and most PPO programs do not depend 
 stages find: with the offline designer every candidate is the reward template with other
 numbers, and a reward's numbers are an input of the program (rewards.constants). So `start`
 builds them now, from the template for the demo's gait, and JAX's persistent compilation cache
-keeps them: a daemon thread traces and lowers them one at a time, and each lowered program's
+keeps them: a daemon thread traces and lowers them one at a time, and each lowered build's
 backend compile, the slow part, runs in a thread of its own, compile_threads() at a time. When a
-stage comes, its own trainer finds its program there and loads it in seconds instead of
-compiling it (`wait` first lets a build still under way finish rather than compile the same
-program twice, and clears JAX's in-process caches, without which the stage's lowering need not
-match the build's). In the order the stages need them:
+PPO stage comes, its trainer calls the programs that its build compiled (with_built; where the
+rewards differ from the template in more than numbers it compiles its own), and other stages find
+theirs in the cache and load them in seconds instead of compiling them (`wait` first lets a build
+still under way finish rather than compile the same program twice, and clears JAX's in-process
+caches, without which the stage's lowering need not match the build's). In the order the stages
+need them:
 
 - the first round's PPO program (`learn`: phase 1; `baseline-sds`: round 0), which compiles
   while the designer writes its candidates. The thread starts once the video is analysed, or with
@@ -68,14 +70,19 @@ def program_key(cfg_ppo, k: int, warm: bool) -> tuple:
     return (cfg_ppo, k, warm)
 
 
+def _template_rewards(spec, k: int) -> list:
+    from maroesl_jax.rewards import compile_reward
+    from maroesl_jax.rewards.templates import reward_source
+
+    return [compile_reward(reward_source(spec))] * k
+
+
 def _lower_ppo(run: Run, spec, envs: tuple, cfg_ppo, k: int, warm: bool) -> list:
     """A PPO stage's programs (init and chunk) for K template rewards, lowered."""
     from maroesl_jax.env import go2
     from maroesl_jax.ppo import make_train
-    from maroesl_jax.rewards import compile_reward
-    from maroesl_jax.rewards.templates import reward_source
 
-    trainer = make_train(cfg_ppo, envs[0], [compile_reward(reward_source(spec))] * k)
+    trainer = make_train(cfg_ppo, envs[0], _template_rewards(spec, k))
     # A fine-tune starts from the phase-1 policy or from IQL's (with its critic).
     return trainer.lower_ahead(
         [go2.task_from_gait(spec)] * k, warm_starts=("policy", "critic") if warm else ("none",)
@@ -190,6 +197,9 @@ class Builds:
     programs: dict[str, list] = dataclasses.field(default_factory=dict)
     """Record name -> its compiled programs (jax.stages.Compiled), which a stage of this process
     calls directly (with_built) instead of lowering its own and loading it from the cache."""
+    rewards: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Record name -> ppo.reward_signature of the rewards a PPO build was made for: a stage whose
+    rewards differ in more than numbers (a term dropped) must not run that program."""
 
 
 def start(run: Run, spec, envs: cf.Future) -> Builds:
@@ -215,9 +225,10 @@ def start(run: Run, spec, envs: cf.Future) -> Builds:
 
 
 def compile_threads() -> int:
-    """Backend compiles at once: XLA's compile of one program keeps about one core busy, and the
+    """Builds compiling at once: XLA's compile of one program keeps about one core busy, and the
     stages need the rest (1 on a 2-core CPU, where the builds already slow the stages beside them;
-    3 on the GPU hosts' 16 cores)."""
+    3 on the GPU hosts' 16 cores, where the first round's build compiles its two programs side by
+    side)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, min(3, cores // 4))
 
@@ -259,9 +270,10 @@ def _build_all(
 
     def compile_all(name: str, lowered: list, lowering, t0: float, started: str) -> None:
         try:
-            # A job's programs side by side where the host has the cores (a PPO stage's init and
-            # chunk, which phase 1's build compiled one after the other).
-            side_by_side = len(lowered) if compile_threads() > 1 else 1
+            # The first round's programs (init and chunk) side by side where the host has the cores:
+            # phase 1 waits for them. Later builds have time, and one at a time keeps the compiles
+            # at compile_threads() + 1.
+            side_by_side = len(lowered) if compile_threads() > 1 and name in FIRST_ROUNDS else 1
             with cf.ThreadPoolExecutor(side_by_side, thread_name_prefix=f"{BUILD_THREAD}: {name}") as pool:
                 compiled, clocks = zip(*pool.map(compile_one, lowered))
             builds.programs[name] = list(compiled)
@@ -284,6 +296,10 @@ def _build_all(
                 built = envs.result()  # raises what the envs' build raised: every build fails alike
                 with builds.building, compile_clock() as lowering:
                     lowered = lower[kind](run, spec, built, *job)
+                    if kind == "ppo":
+                        from maroesl_jax.ppo import reward_signature
+
+                        builds.rewards[name] = reward_signature(_template_rewards(spec, job[1]))
             except Exception as e:  # noqa: BLE001 - the stage then compiles it itself
                 finish(name, dict(error=f"{type(e).__name__}: {e}"))
             else:
@@ -320,12 +336,17 @@ def wait(builds: Builds | None, cfg_ppo, k: int, warm: bool) -> None:
     _wait_for(builds, program_key(cfg_ppo, k, warm), f"its PPO program (K={k}, {cfg_ppo.num_envs} envs)")
 
 
-def with_built(builds: Builds | None, trainer, cfg_ppo, k: int, warm: bool):
-    """`trainer` calling the programs built for its stage in this process (Trainer.with_programs),
-    after `wait`; the trainer itself where none were (another process, a failed build)."""
-    name, _ = (builds.futures.get(program_key(cfg_ppo, k, warm)) if builds else None) or (None, None)
+def with_built(builds: Builds | None, trainer, fns: list, cfg_ppo, warm: bool):
+    """`trainer` (of the rewards `fns`) calling the programs built for its stage in this process
+    (Trainer.with_programs), after `wait`; the trainer itself where none were (another process, a
+    failed build) or where its rewards are not the build's but for their numbers."""
+    from maroesl_jax.ppo import reward_signature
+
+    name, _ = (builds.futures.get(program_key(cfg_ppo, len(fns), warm)) if builds else None) or (None, None)
     programs = builds.programs.get(name) if name else None
-    return trainer.with_programs(programs) if programs else trainer
+    if not programs or builds.rewards.get(name) != reward_signature(fns):
+        return trainer
+    return trainer.with_programs(programs)
 
 
 def wait_iql(builds: Builds | None, cfg_iql, rows: int, k: int) -> None:

@@ -63,11 +63,12 @@ def start_run(
         key=jax.random.PRNGKey(cfg.seed),
     )
     # The reward sandbox's worker pays an `import jax` of its own before the first candidate
-    # compiles, and the envs take seconds to build: both start now, beside the video analysis.
-    # With --gait the programs' structure is known before the video is read (the template of the
-    # hinted gait; the video gives only numbers, which are program inputs), so their builds start
-    # now too. A clip refused by the analysis then ends the run with builds inside XLA, which
-    # cli.console_main leaves without Python's shutdown (that aborted: CI, session 21).
+    # compiles, and the envs take seconds to build: both start now, beside the video analysis. With
+    # --gait the programs' structure is known before the video is read (the template of the hinted
+    # gait; the video gives only numbers, which are program inputs, unless its duty makes the gait a
+    # flight gait: then a stage compiles its own), so their builds start now too. A clip refused by
+    # the analysis then ends the run with builds inside XLA, which cli.console_main leaves without
+    # Python's shutdown (that aborted: CI, session 21).
     default_worker().start_soon()
     envs = in_background(_make_envs, params, name=f"{BUILD_THREAD}: envs")
     early = precompile.start(run, GaitSpec.for_gait(gait_hint), envs) if gait_hint else None
@@ -185,10 +186,13 @@ def init_run_dir(
                 changed = [] if record.get(k) == wanted[k] else [f"{record.get(k)} -> {wanted[k]}"]
             if changed and _holds_trained_work(rd):
                 more = f" and {len(changed) - 5} more" if len(changed) > 5 else ""
+                # A preset's defaults may have changed since (session 23: design.phase2_rounds).
+                started = f" (or `--config {rd.root / 'config.json'}`, the settings it was started with)"
                 raise RunDirError(
                     f"{rd.root} holds a run started with a different {k.replace('_', ' ')} "
                     f"({'; '.join(changed[:5])}{more}); resume it with the same "
-                    f"arguments, or pass a new --out directory for the changed run"
+                    f"arguments{started if k == 'config' else ''}, or pass a new --out directory for "
+                    "the changed run"
                 )
             if (
                 changed

@@ -28,7 +28,14 @@ from maroesl_jax.ppo.rollout import (
     rollout_many,
 )
 from maroesl_jax.ppo.runner import RunResult, load_run_dataset, run
-from maroesl_jax.ppo.train import Trainer, TrainState, WarmStart, make_train, stack_reward_fns
+from maroesl_jax.ppo.train import (
+    Trainer,
+    TrainState,
+    WarmStart,
+    make_train,
+    reward_signature,
+    stack_reward_fns,
+)
 
 __all__ = [
     "Checkpointer",
@@ -67,4 +74,5 @@ __all__ = [
     "WarmStart",
     "make_train",
     "stack_reward_fns",
+    "reward_signature",
 ]

@@ -114,9 +114,10 @@ def _rollout_many(
 
     def body(st, key_t):
         obs = st.obs.reshape(k, n_envs, -1)
-        mean, log_std = jax.vmap(policy_distribution)(policies, obs)  # [K, n, A]
-        if not deterministic:
-            mean = mean + jnp.exp(log_std) * jax.random.normal(key_t, mean.shape[1:])
+        mean, log_std = jax.vmap(policy_distribution)(policies, obs)  # [K, n, A], [K, A]
+        if not deterministic:  # each group the noise of a rollout of its own, at its own std
+            std = jnp.exp(log_std).reshape(k, -1, mean.shape[-1])  # [K, 1 or n, A]
+            mean = mean + std * jax.random.normal(key_t, mean.shape[1:])
         action = mean.reshape(k * n_envs, -1)
         nxt = v_step(env, st, action)
         return nxt, _step_record(st, action, nxt)

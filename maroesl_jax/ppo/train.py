@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 from typing import Any, Callable, Sequence
 
 import chex
@@ -150,6 +151,18 @@ class _Prebuilt:
         if name in ("compiled", "jitted"):  # not set yet (a copy being built)
             raise AttributeError(name)
         return getattr(self.jitted, name)
+
+
+def reward_signature(fns: Sequence[RewardFn]) -> str:
+    """What a PPO program knows of its K rewards: a digest of the stacked reward's jaxpr, with the
+    constants table as an input. Two reward lists with one signature differ only in their numbers,
+    so a program built for one runs the other (Trainer.with_programs' check)."""
+    stacked, _ = stack_reward_fns(fns)
+    table = reward_constant_table(stacked, len(fns))
+    probe = jax.eval_shape(lambda: random_reward_state(jax.random.PRNGKey(0), 2))
+    every = lambda t, s: jax.vmap(lambda k: stacked(k, s, t))(jnp.arange(len(fns)))  # noqa: E731
+    text = str(jax.make_jaxpr(every)(table, probe))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def reward_constant_table(reward: StackedRewardFn, num_k: int) -> np.ndarray:
