@@ -263,20 +263,9 @@ def _build_all(
                 pass
         futures[name].set_result(rec)
 
-    def compile_one(program) -> tuple:
-        with compile_clock() as clock:  # this thread's: the backend compile
-            compiled = program.compile()
-        return compiled, clock
-
     def compile_all(name: str, lowered: list, lowering, t0: float, started: str) -> None:
         try:
-            # The first round's programs (init and chunk) side by side where the host has the cores:
-            # phase 1 waits for them. Later builds have time, and one at a time keeps the compiles
-            # at compile_threads() + 1.
-            side_by_side = len(lowered) if compile_threads() > 1 and name in FIRST_ROUNDS else 1
-            with cf.ThreadPoolExecutor(side_by_side, thread_name_prefix=f"{BUILD_THREAD}: {name}") as pool:
-                compiled, clocks = zip(*pool.map(compile_one, lowered))
-            builds.programs[name] = list(compiled)
+            builds.programs[name], clocks = _compile_programs(name, lowered)
             rec = dict(
                 wall_s=round(time.perf_counter() - t0, 2), **_summed(lowering, *clocks), started_at=started
             )
@@ -318,6 +307,22 @@ def _build_all(
             if not future.done():
                 future.set_result(dict(error="the background build stopped"))
     return record
+
+
+def _compile_programs(name: str, lowered: list) -> tuple[list, list]:
+    """(the compiled programs, their compile clocks). The first round's (init and chunk) compile
+    side by side where the host has the cores: phase 1 waits for them. Later builds have time, and
+    one program at a time keeps the compiles at compile_threads() + 1."""
+
+    def one(program) -> tuple:
+        with compile_clock() as clock:  # this thread's: the backend compile
+            compiled = program.compile()
+        return compiled, clock
+
+    side_by_side = len(lowered) if compile_threads() > 1 and name in FIRST_ROUNDS else 1
+    with cf.ThreadPoolExecutor(side_by_side, thread_name_prefix=f"{BUILD_THREAD}: {name}") as pool:
+        compiled, clocks = zip(*pool.map(one, lowered))
+    return list(compiled), list(clocks)
 
 
 def _summed(*clocks) -> dict:
