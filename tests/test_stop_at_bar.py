@@ -141,6 +141,14 @@ def test_the_population_stops_without_laggards_once_another_candidate_meets_it(t
     assert {k: m["gait_match"] for k, m in log[1]["measured"].items()} == {"a": 0.96, "b": 0.96, "c": 0.875}
     # Without laggard_gain the population waits for c, as it did before.
     assert checks(StopAtBar(every=10, after=0.25, laggard_gain=None), stuck, "wait") == [False, False]
+    # Gains are counted against a candidate's best earlier check, not its last: up and down is no
+    # gain (the H100 pace of session 23, where b's miss at the second check kept the population on).
+    wobbly = [
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, gait_match=0.89)),
+        dict(a=GOOD, b=dict(GOOD, gait_match=0.92), c=dict(GOOD, gait_match=0.81)),
+        dict(a=GOOD, b=GOOD, c=dict(GOOD, gait_match=0.85)),
+    ]
+    assert checks(StopAtBar(every=10, after=0.25), wobbly, "wobbly") == [False, False, True]
     # A candidate still gaining is waited for; one that newly misses the bar is no laggard yet.
     gaining = [stuck[0], dict(stuck[0], c=dict(GOOD, gait_match=0.9))]
     assert checks(StopAtBar(every=10, after=0.25), gaining, "gaining") == [False, False]

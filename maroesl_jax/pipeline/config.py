@@ -94,8 +94,9 @@ class StopAtBar:
     max_speed_error: float = 0.2
     """|forward speed - command| / command."""
     laggard_gain: float | None = 0.01
-    """A candidate that misses the bar at two checks in a row and gains less than this between
-    them (in gait match, gait class share and speed error, with no fewer falls) is a laggard.
+    """A candidate that misses the bar at two checks in a row and is better by less than this
+    than at its best earlier check (in gait match, gait class share and speed error, with no
+    fewer falls) is a laggard.
     Once another candidate meets the bar, the population stops without waiting for its laggards:
     the judge picks among all of them anyway (session 21's pace waited 300 iterations on one
     stuck at 0.86-0.87 while the two others had met it). None: wait for every candidate."""
@@ -136,15 +137,25 @@ class StopAtBar:
             out.append(f"speed error {measured['speed_error']:.2f}")
         return out
 
-    def laggards(self, misses: dict, measured: dict, previous: dict | None) -> list[str]:
+    def laggards(self, misses: dict, measured: dict, earlier: list[dict]) -> list[str]:
         """The candidates of this check that are laggards (see laggard_gain): they missed the bar
-        here and at the previous check, and none of what they miss improved in between (gait
-        match and gait class by laggard_gain, the speed error by as much, falls by one).
-        misses, measured: this check's, per candidate id; previous: the last check's log entry."""
-        if self.laggard_gain is None or not previous:
+        here and at the previous check, and are no better than at their best earlier check (gait
+        match and gait class by laggard_gain, the speed error by as much, falls by one). Against
+        the best, not the last: a gait match of 0.89, 0.81, 0.85 at three checks (an H100 pace,
+        session 23) had gained nothing. misses, measured: this check's, per candidate id;
+        earlier: the log entries of the earlier checks, oldest first."""
+        if self.laggard_gain is None or not earlier:
             return []
-        before_miss, before = previous.get("misses", {}), previous.get("measured", {})
         g = self.laggard_gain
+
+        def best(cid: str) -> dict:
+            seen = [c["measured"][cid] for c in earlier if cid in c.get("measured", {})]
+            return dict(
+                gait_match=max(m["gait_match"] for m in seen),
+                gait_class_fraction=max(m["gait_class_fraction"] for m in seen),
+                speed_error=min(m["speed_error"] for m in seen),
+                falls=min(m["falls"] for m in seen),
+            )
 
         def gained(now: dict, then: dict) -> bool:
             return (
@@ -154,10 +165,11 @@ class StopAtBar:
                 or now["falls"] < then["falls"]
             )
 
+        last_miss, last = earlier[-1].get("misses", {}), earlier[-1].get("measured", {})
         return [
             cid
             for cid, miss in misses.items()
-            if miss and before_miss.get(cid) and cid in before and not gained(measured[cid], before[cid])
+            if miss and last_miss.get(cid) and cid in last and not gained(measured[cid], best(cid))
         ]
 
 

@@ -73,7 +73,7 @@ def bar_check(run: Run, trainer, cands, tasks: list, rel_dir: str, key, bar: Sto
         checks = run.rd.read_json(log_path, default=[])
         checks = [c for c in checks if c["iteration"] < iteration]  # a resumed run redoes later ones
         met = bool(misses) and not any(misses.values())
-        lagging = bar.laggards(misses, measured, checks[-1] if checks else None)
+        lagging = bar.laggards(misses, measured, checks)
         missing = [cid for cid, unmet in misses.items() if unmet]
         someone_met = len(missing) < len(misses) or (incumbent is not None and bool(misses))
         stop = met or (someone_met and set(missing) <= set(lagging))
