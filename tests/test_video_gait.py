@@ -204,9 +204,11 @@ def test_corrupt_frames_do_not_break_the_analysis(tmp_path):
 
 def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
     # Issue 22: likeness for any clip, in the analysis's own feature space. Stand-ins for the
-    # rollouts: the same gaits rendered again at their default strides and another seed.
+    # rollouts: the same gaits rendered again at their default strides and another seed, at the
+    # frame rate of learn's final video.
     from maroesl_jax.evaluation import demo_clips as dc
     from maroesl_jax.evaluation import likeness
+    from maroesl_jax.pipeline.final import VIDEO_FPS
 
     gaits = ("trot", "pace", "bound", "pronk")
     clips = {g: likeness.leg_features(clip(g)[0]) for g in gaits}
@@ -214,7 +216,11 @@ def test_video_feature_dtw_finds_each_clips_own_gait(tmp_path):
     for g in gaits:
         path = tmp_path / f"{g}_rollout.mp4"
         dc.render_demo_clip(
-            dc.demo_spec(g), path, render=dc.RenderConfig(seconds=3.0, fps=30.0), seed=7, write_json=False
+            dc.demo_spec(g),
+            path,
+            render=dc.RenderConfig(seconds=3.0, fps=VIDEO_FPS),
+            seed=7,
+            write_json=False,
         )
         rollouts[g] = likeness.leg_features(path)
     dist = np.array([[likeness.feature_dtw(clips[a], rollouts[b]) for b in gaits] for a in gaits])

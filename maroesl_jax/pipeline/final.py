@@ -148,6 +148,11 @@ def _thigh_plot(run: Run, traj, n_steps: int, dt: float) -> dict:
     return {}
 
 
+VIDEO_FPS = 25.0
+"""About the final video's frame rate: a phone clip's, and half the control steps to render and
+then read back for the video DTW (15-19 s of an H100 run's final stage at 50 fps, session 23)."""
+
+
 def _render_final_video(run: Run, qpos: np.ndarray, dt: float, clip_legs) -> dict:
     """Renders video_seconds of the rollout to final/rollout.mp4: its path and video DTW, or why not.
     clip_legs: a future of the clip's leg features (likeness.leg_features)."""
@@ -157,8 +162,9 @@ def _render_final_video(run: Run, qpos: np.ndarray, dt: float, clip_legs) -> dic
         from maroesl_jax.env.render import render_rollout
 
         n = int(round(cfg.video_seconds / dt))
+        every = max(1, int(round(1.0 / (dt * VIDEO_FPS))))  # every 2nd control step at 50 Hz
         with waiting(f"[final] rendering {cfg.video_seconds:g} s of the rollout to final/rollout.mp4"):
-            render_rollout(qpos[:n], rd.path("final", "rollout.mp4"), fps=1.0 / dt)
+            render_rollout(qpos[:n:every], rd.path("final", "rollout.mp4"), fps=1.0 / (dt * every))
         extras["video"] = "final/rollout.mp4"
         extras.update(video_dtw(rd.path("final", "rollout.mp4"), clip_legs))
     except Exception as e:  # noqa: BLE001 - no GL on this host
