@@ -149,8 +149,9 @@ def _thigh_plot(run: Run, traj, n_steps: int, dt: float) -> dict:
 
 
 VIDEO_FPS = 25.0
-"""About the final video's frame rate: a phone clip's, and half the control steps to render and
-then read back for the video DTW (15-19 s of an H100 run's final stage at 50 fps, session 23)."""
+"""The final video's frame rate, to a whole number of control steps per frame: a phone clip's,
+and half the steps to render and then read back for the video DTW (15-19 s of an H100 run's final
+stage at 50 fps, session 23)."""
 
 
 def _render_final_video(run: Run, qpos: np.ndarray, dt: float, clip_legs) -> dict:
