@@ -202,7 +202,6 @@ class _Setting:
     env: Any
     key: jax.Array
     spec: GaitSpec
-    task: Any
     cfg: EvalConfig
     spec_env: EnvSpec
     mj_model: Any
@@ -315,7 +314,6 @@ def evaluate_policies(
         env=env,
         key=raw_key(key),
         spec=gait_spec,
-        task=task,
         cfg=cfg,
         spec_env=spec_env,
         mj_model=_render_model(cfg),
