@@ -191,8 +191,7 @@ def rollout_many(
         )
     k = len(policies)
     n = max(k, pad_to or k)
-    args, kw = _arguments(env, n_envs, T, key, tasks[0], deterministic, env_spec, None, None)
-    kw = {name: kw[name] for name in ("n_envs", "T", "deterministic", "spec")}
+    args, kw = _arguments_many(env, n_envs, T, key, tasks[0], deterministic, env_spec)
     stacked = _stack([*policies, *[policies[-1]] * (n - k)])
     stacked_tasks = on_first_device(_stack([*tasks, *[tasks[-1]] * (n - k)]))
     traj = jax.device_get(_rollout_many(on_first_device(stacked), args[0], args[1], stacked_tasks, **kw))
@@ -212,13 +211,19 @@ def lower_rollout_many(
     env_spec: EnvSpec | Any = None,
 ):
     """The lowered program that `rollout_many` runs for k policies of these shapes (after pad_to)."""
-    args, kw = _arguments(env, n_envs, T, key, task, deterministic, env_spec, None, None)
-    kw = {name: kw[name] for name in ("n_envs", "T", "deterministic", "spec")}
+    args, kw = _arguments_many(env, n_envs, T, key, task, deterministic, env_spec)
     stacked = jax.tree.map(
         lambda x: jax.ShapeDtypeStruct((k, *np.shape(x)), x.dtype), (policy_shapes, args[2])
     )
     policies, tasks = abstract_on_first_device(stacked)
     return _rollout_many.lower(policies, args[0], args[1], tasks, **kw)
+
+
+def _arguments_many(env, n_envs, T, key, task, deterministic, env_spec) -> tuple:
+    """_rollout_many's (env, key, task) and static keywords, as rollout_many and lower_rollout_many
+    both pass them (the single rollout's, without its reward_fn and action_clip)."""
+    args, kw = _arguments(env, n_envs, T, key, task, deterministic, env_spec, None, None)
+    return args, {name: kw[name] for name in ("n_envs", "T", "deterministic", "spec")}
 
 
 def _stack(trees: list) -> Any:
